@@ -1,0 +1,47 @@
+"""uavtrack_env: cooperative multi-UAV target tracking as PettingZoo and SB3 environments.
+
+    import uavtrack_env
+    env = uavtrack_env.parallel_env("paper-3uav")          # PettingZoo ParallelEnv
+    aec = uavtrack_env.env("paper-3uav")                   # PettingZoo AEC env
+    venv = uavtrack_env.vector_env(64, "paper-3uav")       # SB3 VecEnv, 64 envs x 3 UAVs
+
+All three run the same batched core (``World``); see SPEC.md for the models.
+"""
+
+from __future__ import annotations
+
+from . import fim, scenarios
+from .parallel import UavTrackParallelEnv
+from .scenarios import Scenario
+from .world import World
+
+__version__ = "0.1.0"
+
+__all__ = ["parallel_env", "env", "raw_env", "vector_env", "Scenario", "World", "UavTrackParallelEnv",
+           "scenarios", "fim", "__version__"]
+
+
+def parallel_env(scenario="paper-2uav", render_mode: str | None = None, **overrides) -> UavTrackParallelEnv:
+    """The PettingZoo ParallelEnv for ``scenario`` (a preset name or a Scenario)."""
+    return UavTrackParallelEnv(scenario, render_mode=render_mode, **overrides)
+
+
+def raw_env(scenario="paper-2uav", render_mode: str | None = None, **overrides):
+    """The AEC env without PettingZoo's order-enforcing wrapper."""
+    from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+
+    return parallel_to_aec_wrapper(parallel_env(scenario, render_mode=render_mode, **overrides))
+
+
+def env(scenario="paper-2uav", render_mode: str | None = None, **overrides):
+    """The PettingZoo AEC env (agents act in turn; the step happens when all have acted)."""
+    from pettingzoo.utils.wrappers import OrderEnforcingWrapper
+
+    return OrderEnforcingWrapper(raw_env(scenario, render_mode=render_mode, **overrides))
+
+
+def vector_env(num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, **overrides):
+    """The SB3 VecEnv: ``num_envs`` envs x N UAV slots sharing one policy."""
+    from .vector import UavTrackVecEnv
+
+    return UavTrackVecEnv(num_envs, scenario, seed=seed, **overrides)

@@ -1,0 +1,7 @@
+"""Public Fisher-information helpers (SPEC §2); see ``uavtrack_env.models.fim``."""
+
+from .models.fim import (bearing_separations, bearings_from_target, det_fim_closed_form,  # noqa: F401
+                         geometry_residual, optimal_bearings, position_fim)
+
+__all__ = ["position_fim", "det_fim_closed_form", "optimal_bearings", "bearing_separations",
+           "bearings_from_target", "geometry_residual"]

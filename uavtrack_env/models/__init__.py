@@ -1,0 +1,1 @@
+"""The physics: pure batched functions, no PettingZoo, SB3 or policies here."""

@@ -1,0 +1,78 @@
+"""Range/bearing sensors on every UAV (SPEC §1.3, paper §2.4).
+
+    z_i = [r_i, theta_i] + v_i,   r_i = |p_t - p_i|,
+    theta_i = atan2(y_t - y_i, x_t - x_i),   v_i ~ N(0, diag(sigma_r^2, sigma_theta^2))
+
+Arrays carry batch axes first: UAV positions ``(B, N, 2)``, target positions ``(B, 2)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import rng as _rng
+from .kinematics import wrap_angle
+
+#: Ranges below this [m] are clamped in Jacobians: the bearing derivative is 1/r.
+RANGE_EPS = 1e-6
+#: Offsets of the measurement-noise and detection draws inside a step's random block.
+NOISE_STREAM = 16
+DETECT_STREAM = 2048
+MAX_UAVS = (DETECT_STREAM - NOISE_STREAM) // 2
+
+
+def range_bearing(uav_xy: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-free ``(r, theta)`` of the target seen from each UAV, each ``(..., N)``."""
+    d = target_xy[..., None, :] - uav_xy
+    return np.hypot(d[..., 0], d[..., 1]), np.arctan2(d[..., 1], d[..., 0])
+
+
+def position_information(r: np.ndarray, theta: np.ndarray, sigma_r: float,
+                         sigma_theta: float) -> np.ndarray:
+    """Per-UAV position information ``H^T R^-1 H`` as ``(..., N, 2, 2)``.
+
+    With ``u = (cos theta, sin theta)`` and ``n = (-sin theta, cos theta)``, the
+    Jacobian rows are ``u`` (range) and ``n / r`` (bearing), so
+    ``H^T R^-1 H = a u u^T + b n n^T`` with ``a = 1/sigma_r^2``, ``b = 1/(sigma_theta r)^2``.
+    """
+    c, s = np.cos(theta), np.sin(theta)
+    a = 1.0 / sigma_r**2
+    b = 1.0 / (sigma_theta * np.maximum(r, RANGE_EPS)) ** 2
+    J = np.empty(r.shape + (2, 2))
+    J[..., 0, 0] = a * c * c + b * s * s
+    J[..., 1, 1] = a * s * s + b * c * c
+    J[..., 0, 1] = J[..., 1, 0] = (a - b) * c * s
+    return J
+
+
+def jacobian_position(r: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """``d[r, theta]/d[x_t, y_t]`` as ``(..., N, 2, 2)`` (range clamped at RANGE_EPS)."""
+    c, s = np.cos(theta), np.sin(theta)
+    rr = np.maximum(r, RANGE_EPS)
+    H = np.empty(r.shape + (2, 2))
+    H[..., 0, 0], H[..., 0, 1] = c, s
+    H[..., 1, 0], H[..., 1, 1] = -s / rr, c / rr
+    return H
+
+
+def measure(keys: np.ndarray, counter: np.ndarray, uav_xy: np.ndarray, target_xy: np.ndarray,
+            sigma_r: float, sigma_theta: float, max_range: float = np.inf,
+            p_detect: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Noisy scans of the true target by every UAV.
+
+    Returns:
+        ``z`` ``(B, N, 2)`` as [range, bearing] (bearing wrapped), and ``detected``
+        ``(B, N)``: False where the target is beyond ``max_range`` or the scan
+        missed (probability ``1 - p_detect``). Undetected rows carry no information
+        and must be ignored by the filter.
+    """
+    B, N = uav_xy.shape[:2]
+    r, th = range_bearing(uav_xy, target_xy)
+    noise = _rng.normal(keys, counter + NOISE_STREAM, 2 * N).reshape(B, N, 2)
+    z = np.empty((B, N, 2))
+    z[..., 0] = r + sigma_r * noise[..., 0]
+    z[..., 1] = wrap_angle(th + sigma_theta * noise[..., 1])
+    detected = r <= max_range
+    if p_detect < 1.0:
+        detected &= _rng.uniform(keys, counter + DETECT_STREAM, N) < p_detect
+    return z, detected

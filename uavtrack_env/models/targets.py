@@ -1,0 +1,183 @@
+"""Target motion: the filter's models (CV, Singer) and the true motion (SPEC §1.2).
+
+State ordering follows ``filterpy.common.Q_discrete_white_noise(order_by_dim=True)``:
+``[x, vx, y, vy]`` for CV and ``[x, vx, ax, y, vy, ay]`` for Singer.
+
+The *true* target is always kept as six numbers per env, ``[x, vx, ax, y, vy, ay]``
+(acceleration zero for the CV truth), and projected onto the filter's ordering for
+metrics with :func:`truth_in_model_order`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import rng as _rng
+
+
+@dataclass(frozen=True)
+class MotionModel:
+    """A linear-Gaussian motion model ``x(k+1) = F x(k) + w``, ``w ~ N(0, Q)``.
+
+    Attributes:
+        name: ``"cv"`` or ``"singer"``.
+        F, Q: ``(n, n)`` transition and process-noise matrices, two axes stacked.
+        order: states per axis (2 for CV, 3 for Singer).
+    """
+
+    name: str
+    F: np.ndarray
+    Q: np.ndarray
+    order: int
+
+    @property
+    def dim(self) -> int:
+        """State dimension n."""
+        return 2 * self.order
+
+    @property
+    def pos_idx(self) -> tuple[int, int]:
+        """Indices of x and y in the state vector."""
+        return (0, self.order)
+
+    @property
+    def vel_idx(self) -> tuple[int, int]:
+        """Indices of vx and vy in the state vector."""
+        return (1, self.order + 1)
+
+    def power(self, m: int) -> "MotionModel":
+        """The same model over ``m`` steps: ``F^m`` and ``sum_j F^j Q F^jT``."""
+        F_m = np.eye(self.dim)
+        Q_m = np.zeros((self.dim, self.dim))
+        for _ in range(m):
+            Q_m = self.F @ Q_m @ self.F.T + self.Q
+            F_m = self.F @ F_m
+        return MotionModel(self.name, F_m, 0.5 * (Q_m + Q_m.T), self.order)
+
+
+def _two_axes(block: np.ndarray) -> np.ndarray:
+    k = block.shape[0]
+    out = np.zeros((2 * k, 2 * k))
+    out[:k, :k] = block
+    out[k:, k:] = block
+    return out
+
+
+def cv_axis(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis CV ``(F, Q)``; Q is the discrete white-noise acceleration model.
+
+    ``Q = q [[dt^4/4, dt^3/2], [dt^3/2, dt^2]]``, filterpy's
+    ``Q_discrete_white_noise(dim=2, dt=dt, var=q)``.
+    """
+    F = np.array([[1.0, dt], [0.0, 1.0]])
+    Q = q * np.array([[dt**4 / 4.0, dt**3 / 2.0], [dt**3 / 2.0, dt**2]])
+    return F, Q
+
+
+def singer_axis(dt: float, alpha: float, sigma2: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis Singer ``(F, Q)`` (Singer 1970), states ``[p, v, a]``.
+
+    ``Q = 2 alpha sigma2 q`` with the closed-form ``q_ij`` of SPEC §1.2.
+    """
+    if alpha <= 0:
+        raise ValueError(f"Singer manoeuvre rate alpha must be > 0, got {alpha!r}")
+    a, T = alpha, dt
+    E = np.exp(-a * T)
+    F = np.array([
+        [1.0, T, (a * T - 1.0 + E) / a**2],
+        [0.0, 1.0, (1.0 - E) / a],
+        [0.0, 0.0, E],
+    ])
+    q11 = (1 - E**2 + 2 * a * T + 2 * a**3 * T**3 / 3 - 2 * a**2 * T**2 - 4 * a * T * E) / (2 * a**5)
+    q12 = (E**2 + 1 - 2 * E + 2 * a * T * E - 2 * a * T + a**2 * T**2) / (2 * a**4)
+    q13 = (1 - E**2 - 2 * a * T * E) / (2 * a**3)
+    q22 = (4 * E - 3 - E**2 + 2 * a * T) / (2 * a**3)
+    q23 = (E**2 + 1 - 2 * E) / (2 * a**2)
+    q33 = (1 - E**2) / (2 * a)
+    q = np.array([[q11, q12, q13], [q12, q22, q23], [q13, q23, q33]])
+    return F, 2.0 * a * sigma2 * q
+
+
+def cv_model(dt: float, q: float) -> MotionModel:
+    """Two-axis constant-velocity model, state ``[x, vx, y, vy]``."""
+    F, Q = cv_axis(dt, q)
+    return MotionModel("cv", _two_axes(F), _two_axes(Q), 2)
+
+
+def singer_model(dt: float, alpha: float, sigma2: float) -> MotionModel:
+    """Two-axis Singer model, state ``[x, vx, ax, y, vy, ay]``."""
+    F, Q = singer_axis(dt, alpha, sigma2)
+    return MotionModel("singer", _two_axes(F), _two_axes(Q), 3)
+
+
+def psd_sqrt(Q: np.ndarray) -> np.ndarray:
+    """A factor ``L`` with ``L L^T = Q`` for a PSD (possibly singular) ``Q``."""
+    w, V = np.linalg.eigh(0.5 * (Q + Q.T))
+    return V * np.sqrt(np.clip(w, 0.0, None))
+
+
+def truth_in_model_order(truth: np.ndarray, model: MotionModel) -> np.ndarray:
+    """Project ``(..., 6)`` true states ``[x, vx, ax, y, vy, ay]`` onto the model's ordering."""
+    if model.order == 3:
+        return truth
+    return truth[..., [0, 1, 3, 4]]
+
+
+class TrueMotion:
+    """The true target motion, batched: ``"cv"``, ``"singer"`` or ``"maneuver"``.
+
+    ``cv`` and ``singer`` sample the model's own process noise (paper §5.1-5.2);
+    ``maneuver`` is the deterministic acceleration schedule of paper §5.3, given as
+    ``(t_start, t_end, ax, ay)`` rows, integrated exactly over each step.
+    """
+
+    #: Offset of the process-noise draws inside one step's block of random numbers.
+    STREAM = 0
+
+    def __init__(self, kind: str, dt: float, *, q: float = 0.0, alpha: float = 1.0,
+                 sigma2: float = 0.0, schedule=()):
+        self.kind, self.dt = kind, dt
+        if kind == "cv":
+            F, Q = cv_axis(dt, q)
+        elif kind == "singer":
+            F, Q = singer_axis(dt, alpha, sigma2)
+        elif kind == "maneuver":
+            F, Q = None, None
+            self.schedule = np.asarray(schedule, dtype=np.float64).reshape(-1, 4)
+        else:
+            raise ValueError(f"unknown true target motion {kind!r}; use 'cv', 'singer' or 'maneuver'")
+        if F is not None:
+            self.F_axis, self.L_axis = F, psd_sqrt(Q)
+            self.order = F.shape[0]
+
+    def acceleration(self, t: np.ndarray) -> np.ndarray:
+        """``(B, 2)`` scripted acceleration at times ``t`` (zero outside the schedule)."""
+        acc = np.zeros((len(t), 2))
+        for t0, t1, ax, ay in self.schedule:
+            on = (t >= t0) & (t < t1)
+            acc[on, 0] += ax
+            acc[on, 1] += ay
+        return acc
+
+    def step(self, truth: np.ndarray, t: np.ndarray, keys: np.ndarray, counter: np.ndarray) -> np.ndarray:
+        """Advance ``(B, 6)`` true states from time ``t`` by one step."""
+        out = np.empty_like(truth)
+        dt = self.dt
+        if self.kind == "maneuver":
+            acc = self.acceleration(t)
+            for ax_i, (p, v, a) in enumerate(((0, 1, 2), (3, 4, 5))):
+                out[:, p] = truth[:, p] + dt * truth[:, v] + 0.5 * dt * dt * acc[:, ax_i]
+                out[:, v] = truth[:, v] + dt * acc[:, ax_i]
+                out[:, a] = acc[:, ax_i]
+            return out
+        k = self.order
+        z = _rng.normal(keys, counter + self.STREAM, 2 * k).reshape(-1, 2, k)
+        noise = z @ self.L_axis.T  # (B, 2 axes, k)
+        for ax_i, base in enumerate((0, 3)):
+            s = truth[:, base:base + k]
+            out[:, base:base + k] = s @ self.F_axis.T + noise[:, ax_i]
+            if k == 2:
+                out[:, base + 2] = 0.0
+        return out

@@ -1,0 +1,140 @@
+"""The PettingZoo ParallelEnv face: one World with B = 1.
+
+Agents ``uav_0 ... uav_{N-1}`` act simultaneously; they share one team reward. Episodes
+never terminate, they truncate at the scenario horizon. See ``observations`` for the
+observation table, ``rewards`` for the rewards and ``actions`` for the action space.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import EzPickle
+from pettingzoo import ParallelEnv
+
+from . import scenarios as _scenarios
+from .actions import action_space, check_action
+from .observations import global_state, obs_dim, observe, state_dim
+from .world import World
+
+
+def team_infos(world, b: int = 0) -> dict:
+    """``{"team": ..., "truth": ...}`` for env ``b`` of a World (unbatched arrays)."""
+    team = world.team()
+    return {
+        "team": {k: v[b] for k, v in team.items()},
+        "truth": {"target": world.truth_state()[b]},
+    }
+
+
+class UavTrackParallelEnv(ParallelEnv, EzPickle):
+    """Cooperative multi-UAV target tracking as a PettingZoo parallel environment.
+
+    Args:
+        scenario: a preset name (``uavtrack_env.scenarios.names()``) or a ``Scenario``.
+        render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        **overrides: Scenario fields to change (validated: unknown names raise with the
+            closest valid ones).
+    """
+
+    metadata = {"name": "uavtrack_v0", "render_modes": ["human", "rgb_array"], "render_fps": 10,
+                "is_parallelizable": True}
+
+    def __init__(self, scenario="paper-2uav", render_mode: str | None = None, **overrides):
+        EzPickle.__init__(self, scenario, render_mode, **overrides)
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        self.scenario = _scenarios.get(scenario, **overrides)
+        self.render_mode = render_mode
+        self.world = World(self.scenario, num_envs=1)
+        n = self.scenario.n_uavs
+        self.possible_agents = [f"uav_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self._obs_space = spaces.Box(-1.0, 1.0, (obs_dim(n),), np.float32)
+        self._act_space = action_space()
+        self.state_space = spaces.Box(-1.0, 1.0, (state_dim(n),), np.float32)
+        self.observation_spaces = {a: self._obs_space for a in self.possible_agents}
+        self.action_spaces = {a: self._act_space for a in self.possible_agents}
+        self._history: dict[str, list] = {}
+        self._renderer = None
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The observation space of ``agent`` (the same Box for every UAV)."""
+        return self._obs_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """``Box(-1, 1, (2,), float32)``: [turn-rate fraction, speed fraction]."""
+        return self._act_space
+
+    # -- episode ------------------------------------------------------------------
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """Start an episode; ``seed`` fixes every random draw of it."""
+        self.world.reset(seeds=None if seed is None else [seed])
+        self.agents = list(self.possible_agents)
+        self._history = {"uav": [], "truth": [], "estimate": []}
+        self._record(self.world)
+        return self._observations(), self._infos()
+
+    def step(self, actions: dict):
+        """Apply one action per live agent (clipped to [-1, 1]); see ``actions.check_action``."""
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
+        unknown = [k for k in actions if k not in self.agents]
+        if unknown:
+            raise ValueError(f"unknown agent key {unknown[0]!r} in actions; live agents: {self.agents}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"missing action for agent {missing[0]!r}; every live agent must act")
+        act = np.stack([check_action(a, actions[a]) for a in self.possible_agents])[None]
+        record = self._record if self.render_mode is not None else None
+        reward = float(self.world.act(act, on_substep=record)[0])
+        truncated = bool(self.world.truncated[0])
+        obs = self._observations()
+        infos = self._infos()
+        rewards = {a: reward for a in self.agents}
+        terminations = {a: False for a in self.agents}
+        truncations = {a: truncated for a in self.agents}
+        if truncated:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        """Global state for centralised critics (see ``observations.global_state``)."""
+        return global_state(self.world)[0]
+
+    def _observations(self) -> dict:
+        obs = observe(self.world)[0]
+        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
+
+    def _infos(self) -> dict:
+        info = team_infos(self.world)
+        return {a: info for a in self.possible_agents}
+
+    def _record(self, world) -> None:
+        if self._history:
+            self._history["uav"].append(world.uav_pos[0].copy())
+            self._history["truth"].append(world.target_xy[0].copy())
+            self._history["estimate"].append(world.estimate_xy[0].copy())
+
+    # -- rendering ----------------------------------------------------------------
+    def render(self):
+        """``rgb_array``: an ``(H, W, 3)`` uint8 picture; ``human``: draws in a window."""
+        if self.render_mode is None:
+            import warnings
+            warnings.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+            return None
+        from .render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.scenario, human=self.render_mode == "human")
+        return self._renderer.draw(self._history, self.world)
+
+    def close(self):
+        """Close the render window, if any."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

@@ -1,0 +1,233 @@
+"""Scenarios: plain dataclasses describing one tracking problem (SPEC §5).
+
+Copy one and change it::
+
+    from dataclasses import replace
+    from uavtrack_env import scenarios
+    sc = replace(scenarios.get("paper-3uav"), sigma_theta=np.deg2rad(0.5), p_detect=0.9)
+
+Every field is validated when the object is built (also by ``dataclasses.replace``),
+so an impossible scenario fails with a ``ValueError`` naming the field and value.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import asdict, dataclass, field, fields, replace
+
+import numpy as np
+
+from .models.sensors import MAX_UAVS
+
+DEG = math.pi / 180.0
+
+#: Scripted acceleration of the paper's manoeuvring target (SPEC §1.2): (t0, t1, ax, ay).
+PAPER_MANEUVER = ((200.0, 550.0, 0.075, -0.075), (550.0, 1000.0, -0.15, 0.15))
+
+REWARDS = ("info_gain", "fim_logdet", "neg_position_error")
+TRUTHS = ("cv", "singer", "maneuver")
+FILTERS = ("cv", "singer")
+
+
+def default_starts(n: int) -> tuple[tuple[float, float], ...]:
+    """UAV starts of SPEC §5: a line through the origin perpendicular to the line of sight.
+
+    N = 2 at (-2000, 2000) and (2000, -2000); otherwise 3000 m apart along (1, -1),
+    centred on the origin (N = 3, 4 match the paper's table).
+    """
+    step = 4000.0 if n == 2 else 3000.0
+    return tuple(((i - (n - 1) / 2.0) * step, -(i - (n - 1) / 2.0) * step) for i in range(n))
+
+
+@dataclass
+class Scenario:
+    """One cooperative tracking problem. Units: m, s, rad.
+
+    Groups of fields: the team (``n_uavs`` ... ``omega_max``), random starts
+    (``*_jitter``, zero = the deterministic paper starts), the target truth and the
+    filter's model, the sensors, the filter's initialisation, the reward, and the
+    decision interval (``action_repeat`` simulation steps per action).
+    """
+
+    name: str = "custom"
+    n_uavs: int = 2
+    dt: float = 1.0
+    horizon: float = 1500.0
+    # team
+    uav_starts: tuple | None = None  # ((x, y), ...); None -> default_starts(n_uavs)
+    uav_heading0: float = 45 * DEG
+    v_cruise: float = 110.0
+    v_min: float = 70.0
+    v_max: float = 130.0
+    omega_max: float = 3 * DEG
+    # random starts (seeded by reset); zero keeps the paper's deterministic starts
+    start_jitter_xy: float = 0.0
+    start_jitter_heading: float = 0.0
+    target_jitter_xy: float = 0.0
+    # target truth and the filter's motion model
+    target_truth: str = "cv"
+    target_xy0: tuple = (80_000.0, 80_000.0)
+    target_speed: float = 6.0
+    target_heading: float = 90 * DEG
+    target_v0: tuple | None = None  # overrides speed/heading when given
+    q_cv: float = 0.01
+    filter_model: str = "cv"
+    singer_alpha: float = 0.9
+    singer_sigma2: float = 0.66
+    maneuver_schedule: tuple = PAPER_MANEUVER
+    # sensors
+    sigma_r: float = 10.0
+    sigma_theta: float = 0.1 * DEG
+    max_range: float = math.inf
+    p_detect: float = 1.0
+    # filter initialisation and guards
+    init_vel_std: float = 15.0
+    init_acc_std: float = 1.0
+    cue_std: float = 5_000.0
+    min_fuse_range: float = 100.0
+    # reward
+    reward: str = "info_gain"
+    reward_scale: float = 1.0
+    min_separation: float = 0.0
+    separation_penalty: float = 1.0
+    keepout_radius: float = 0.0
+    keepout_penalty: float = 1.0
+    # decisions
+    action_repeat: int = 1
+    extra: dict = field(default_factory=dict)  # free-form notes; not read by the simulator
+
+    def __post_init__(self):
+        if self.uav_starts is not None:
+            self.uav_starts = tuple(tuple(float(c) for c in p) for p in self.uav_starts)
+        self.target_xy0 = tuple(float(c) for c in self.target_xy0)
+        if self.target_v0 is not None:
+            self.target_v0 = tuple(float(c) for c in self.target_v0)
+        self.maneuver_schedule = tuple(tuple(float(c) for c in row) for row in self.maneuver_schedule)
+        self.validate()
+
+    # -- derived -------------------------------------------------------------
+    @property
+    def n_steps(self) -> int:
+        """Simulation steps in one episode."""
+        return int(round(self.horizon / self.dt))
+
+    @property
+    def starts(self) -> np.ndarray:
+        """``(N, 2)`` UAV start positions."""
+        return np.asarray(self.uav_starts if self.uav_starts is not None else default_starts(self.n_uavs))
+
+    @property
+    def target_velocity0(self) -> np.ndarray:
+        """Initial target velocity ``(vx, vy)``."""
+        if self.target_v0 is not None:
+            return np.asarray(self.target_v0)
+        return self.target_speed * np.array([math.cos(self.target_heading), math.sin(self.target_heading)])
+
+    def to_dict(self) -> dict:
+        """A JSON-friendly copy of every field."""
+        d = asdict(self)
+        d["max_range"] = None if math.isinf(self.max_range) else self.max_range
+        return d
+
+    # -- checks --------------------------------------------------------------
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first impossible field."""
+
+        def bad(name, why):
+            raise ValueError(f"scenario {self.name!r}: {name}={getattr(self, name)!r} {why}")
+
+        if not isinstance(self.n_uavs, (int, np.integer)) or isinstance(self.n_uavs, bool) or not 1 <= self.n_uavs <= MAX_UAVS:
+            bad("n_uavs", f"must be an integer in [1, {MAX_UAVS}]")
+        for name in ("dt", "horizon", "v_cruise", "v_max", "omega_max", "sigma_r", "sigma_theta",
+                     "init_vel_std", "init_acc_std", "cue_std", "singer_alpha", "max_range"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating, np.integer)) and v > 0 and not math.isnan(v)):
+                bad(name, "must be a positive number")
+        for name in ("v_min", "q_cv", "singer_sigma2", "start_jitter_xy", "start_jitter_heading",
+                     "target_jitter_xy", "min_fuse_range", "min_separation", "separation_penalty",
+                     "keepout_radius", "keepout_penalty", "target_speed"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v >= 0):
+                bad(name, "must be a finite number >= 0")
+        for name in ("dt", "horizon", "v_cruise", "v_max", "omega_max", "sigma_r", "sigma_theta"):
+            if not math.isfinite(getattr(self, name)):
+                bad(name, "must be finite")
+        if not self.v_min <= self.v_cruise <= self.v_max:
+            bad("v_cruise", f"must lie in [v_min={self.v_min}, v_max={self.v_max}]")
+        if self.n_steps < 1:
+            bad("horizon", f"must cover at least one step of dt={self.dt}")
+        if not 0.0 < self.p_detect <= 1.0:
+            bad("p_detect", "must lie in (0, 1]")
+        if not isinstance(self.action_repeat, (int, np.integer)) or self.action_repeat < 1:
+            bad("action_repeat", "must be an integer >= 1")
+        if self.target_truth not in TRUTHS:
+            bad("target_truth", f"must be one of {TRUTHS}")
+        if self.filter_model not in FILTERS:
+            bad("filter_model", f"must be one of {FILTERS}")
+        if self.reward not in REWARDS:
+            bad("reward", f"must be one of {REWARDS}")
+        if not math.isfinite(self.reward_scale):
+            bad("reward_scale", "must be finite")
+        starts = self.starts
+        if starts.shape != (self.n_uavs, 2) or not np.isfinite(starts).all():
+            bad("uav_starts", f"must be {self.n_uavs} finite (x, y) pairs")
+        if len(self.target_xy0) != 2 or not np.isfinite(self.target_xy0).all():
+            bad("target_xy0", "must be a finite (x, y) pair")
+        if self.target_v0 is not None and (len(self.target_v0) != 2 or not np.isfinite(self.target_v0).all()):
+            bad("target_v0", "must be a finite (vx, vy) pair or None")
+        for row in self.maneuver_schedule:
+            if len(row) != 4 or not np.isfinite(row).all() or row[1] < row[0]:
+                bad("maneuver_schedule", "rows must be finite (t0, t1, ax, ay) with t1 >= t0")
+        if not math.isfinite(self.uav_heading0):
+            bad("uav_heading0", "must be finite")
+
+
+def _paper(n: int, **kw) -> Scenario:
+    return Scenario(name=f"paper-{n}uav", n_uavs=n, **kw)
+
+
+def _maneuver(n: int) -> Scenario:
+    return Scenario(name=f"maneuver-{n}uav", n_uavs=n, target_truth="maneuver", filter_model="singer",
+                    target_v0=(20.0, 0.0))
+
+
+def _random(n: int) -> Scenario:
+    return Scenario(name=f"random-{n}uav", n_uavs=n, start_jitter_xy=2_000.0,
+                    start_jitter_heading=30 * DEG, target_jitter_xy=15_000.0)
+
+
+_PRESETS = {
+    **{f"paper-{n}uav": (lambda n=n: _paper(n)) for n in (2, 3, 4)},
+    **{f"maneuver-{n}uav": (lambda n=n: _maneuver(n)) for n in (2, 3, 4)},
+    **{f"random-{n}uav": (lambda n=n: _random(n)) for n in (2, 3, 4)},
+}
+
+
+def names() -> list[str]:
+    """Names of the preset scenarios."""
+    return list(_PRESETS)
+
+
+def check_overrides(keys) -> None:
+    """Raise ``ValueError`` for override keys that are not Scenario fields, with close matches."""
+    valid = [f.name for f in fields(Scenario)]
+    for k in keys:
+        if k not in valid:
+            close = difflib.get_close_matches(k, valid, n=3, cutoff=0.5)
+            hint = f"; did you mean {', '.join(close)}?" if close else f"; valid fields: {', '.join(valid)}"
+            raise ValueError(f"unknown scenario field {k!r}{hint}")
+
+
+def get(name: str | Scenario = "paper-2uav", **overrides) -> Scenario:
+    """A fresh copy of preset ``name`` (or of a Scenario) with validated keyword overrides."""
+    if isinstance(name, Scenario):
+        base = name
+    elif name in _PRESETS:
+        base = _PRESETS[name]()
+    else:
+        close = difflib.get_close_matches(str(name), names(), n=3, cutoff=0.4)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise ValueError(f"unknown scenario {name!r}{hint} (presets: {', '.join(names())})")
+    check_overrides(overrides)
+    return replace(base, **overrides)

@@ -1,0 +1,123 @@
+"""The Stable-Baselines3 VecEnv face: one World with B = num_envs, parameter sharing.
+
+Every (env, UAV) pair is one slot: slot ``b * N + i`` is UAV ``i`` of env ``b``, so one
+shared policy network drives all UAVs (decentralised execution). Each slot gets the
+team reward of its env. Envs truncate together at the horizon and auto-reset, with
+``terminal_observation`` and ``TimeLimit.truncated`` in that step's infos.
+
+The per-slot info dicts stay light (SB3 wants one dict per slot per step); the team
+picture and the truth are batched arrays on ``team()`` and ``truth()``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from . import scenarios as _scenarios
+from .actions import action_space, check_action_batch
+from .observations import global_state, obs_dim, observe, state_dim
+from .world import World
+
+
+class UavTrackVecEnv(VecEnv):
+    """``num_envs`` tracking problems stepped as one batch; ``num_envs * N`` SB3 slots.
+
+    Args:
+        num_envs: number of independent environments (B).
+        scenario: preset name or ``Scenario``; ``**overrides`` change its fields.
+        seed: if given, env ``b`` is seeded ``seed + b`` at the first reset, which makes
+            its trajectory identical to ``parallel_env(...).reset(seed=seed + b)``.
+    """
+
+    render_mode = None
+
+    def __init__(self, num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, **overrides):
+        self.scenario = _scenarios.get(scenario, **overrides)
+        self.world = World(self.scenario, num_envs)
+        self.n_worlds = int(num_envs)
+        self.n_agents = self.scenario.n_uavs
+        self.possible_agents = [f"uav_{i}" for i in range(self.n_agents)]
+        self.state_space = spaces.Box(-1.0, 1.0, (state_dim(self.n_agents),), np.float32)
+        super().__init__(self.n_worlds * self.n_agents,
+                         spaces.Box(-1.0, 1.0, (obs_dim(self.n_agents),), np.float32), action_space())
+        self._world_seeds: list[int] | None = None
+        self._actions: np.ndarray | None = None
+        if seed is not None:
+            self.seed(seed)
+
+    # -- SB3 API --------------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed env ``b`` with ``seed + b`` at the next reset (all UAV slots of an env share it)."""
+        if seed is None:
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+        self._world_seeds = [int(seed) + b for b in range(self.n_worlds)]
+        return [s for s in self._world_seeds for _ in range(self.n_agents)]
+
+    def reset(self) -> np.ndarray:
+        """Reset every env; returns ``(num_envs * N, obs_dim)`` observations."""
+        self.world.reset(seeds=self._world_seeds)
+        self._world_seeds = None
+        self._reset_seeds()
+        self._reset_options()
+        return self._flat_obs()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Store ``(num_envs * N, 2)`` actions (validated here, so a bad batch changes nothing)."""
+        self._actions = check_action_batch(actions, self.n_worlds, self.possible_agents)
+
+    def step_wait(self):
+        """Step all envs; returns ``(obs, rewards, dones, infos)`` with auto-reset."""
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        reward = self.world.act(self._actions)
+        self._actions = None
+        rewards = np.repeat(reward, self.n_agents).astype(np.float32)
+        done = self.world.truncated
+        dones = np.repeat(done, self.n_agents)
+        obs = self._flat_obs()
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        if done.any():
+            for slot in np.flatnonzero(dones):
+                infos[slot] = {"terminal_observation": obs[slot], "TimeLimit.truncated": True}
+            self.world.reset(mask=done)
+            obs = self._flat_obs()
+        return obs, rewards, dones, infos
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        """The attribute of this (single, batched) env, once per selected slot."""
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        """Set an attribute on the batched env (slots share it)."""
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        """Call a method of the batched env once per selected slot."""
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        """No slot is wrapped by a gymnasium wrapper."""
+        return [False for _ in self._get_indices(indices)]
+
+    # -- batched views -----------------------------------------------------------------
+    def team(self) -> dict:
+        """The team picture of every env as batched arrays (see ``World.team``)."""
+        return self.world.team()
+
+    def truth(self) -> dict:
+        """``{"target": (num_envs, n)}`` true target states, for evaluation only."""
+        return {"target": self.world.truth_state()}
+
+    def state(self) -> np.ndarray:
+        """``(num_envs, state_dim)`` global states for centralised critics."""
+        return global_state(self.world)
+
+    def _flat_obs(self) -> np.ndarray:
+        return observe(self.world).reshape(self.num_envs, -1)

@@ -17,7 +17,9 @@ import numpy as np
 
 def wrap_angle(a):
     """Wrap angles to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
+    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
+    # mod can round up to exactly 2 pi (e.g. for a just above pi), which gives -pi
+    return w + 2.0 * np.pi * (w <= -np.pi)
 
 
 def speed_from_fraction(frac, v_min: float, v_max: float):

@@ -90,6 +90,10 @@ def singer_axis(dt: float, alpha: float, sigma2: float) -> tuple[np.ndarray, np.
         [0.0, 1.0, (1.0 - E) / a],
         [0.0, 0.0, E],
     ])
+    if a * T < 1.0:
+        # The closed form cancels catastrophically for small alpha*T (q11 ~ T^5/20 is a
+        # difference of O(1) terms over alpha^5): sum its Taylor series instead.
+        return F, 2.0 * a * sigma2 * _singer_q_series(a * T, T)
     q11 = (1 - E**2 + 2 * a * T + 2 * a**3 * T**3 / 3 - 2 * a**2 * T**2 - 4 * a * T * E) / (2 * a**5)
     q12 = (E**2 + 1 - 2 * E + 2 * a * T * E - 2 * a * T + a**2 * T**2) / (2 * a**4)
     q13 = (1 - E**2 - 2 * a * T * E) / (2 * a**3)
@@ -98,6 +102,31 @@ def singer_axis(dt: float, alpha: float, sigma2: float) -> tuple[np.ndarray, np.
     q33 = (1 - E**2) / (2 * a)
     q = np.array([[q11, q12, q13], [q12, q22, q23], [q13, q23, q33]])
     return F, 2.0 * a * sigma2 * q
+
+
+def _singer_q_series(x: float, T: float) -> np.ndarray:
+    """Singer ``q_ij`` of SPEC §1.2 by their Taylor series in ``x = alpha T`` (``x < 1``).
+
+    Each ``q_ij = T^k B(x) / (2 x^k)`` with ``B`` a combination of ``1, x^m, e^{-x},
+    e^{-2x}, x e^{-x}`` whose coefficients below ``x^k`` vanish; the series keeps the rest.
+    """
+    n = np.arange(1, 40)
+    inv_fact = np.cumprod(1.0 / n)                   # 1/n!
+    e1 = (-1.0) ** n * inv_fact                      # e^{-x}
+    e2 = (-2.0) ** n * inv_fact                      # e^{-2x}
+    xe = np.concatenate([[1.0], e1[:-1]])            # x e^{-x}
+    coef = {  # (k, coefficients of x^n, n >= 1)
+        "11": (5, -e2 - 4.0 * xe), "12": (4, e2 - 2.0 * e1 + 2.0 * xe),
+        "13": (3, -e2 - 2.0 * xe), "22": (3, 4.0 * e1 - e2),
+        "23": (2, e2 - 2.0 * e1), "33": (1, -e2),
+    }
+    v = {}
+    for key, (k, c) in coef.items():
+        m = n[k - 1:] - k
+        v[key] = 0.5 * T**k * np.sum(c[k - 1:] * x**m)
+    return np.array([[v["11"], v["12"], v["13"]],
+                     [v["12"], v["22"], v["23"]],
+                     [v["13"], v["23"], v["33"]]])
 
 
 def cv_model(dt: float, q: float) -> MotionModel:

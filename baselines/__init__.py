@@ -1,0 +1,51 @@
+"""Policies for uavtrack: the paper's guidance laws, references and learned models.
+
+    policy = baselines.make_policy("feedback", env, k=(1.5, 1.5))
+
+Registry names: ``feedback``, ``rho``, ``lgvf``, ``pursuit``, ``random``; ``ppo:<model.zip>``
+loads a Stable-Baselines3 model; ``module:Class`` loads any user Policy subclass.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from .policy import Policy
+
+# name -> (module, class), imported on first use so that e.g. torch loads only for RHO/PPO
+REGISTRY = {
+    "feedback": ("baselines.feedback", "FeedbackGuidance"),
+    "rho": ("baselines.rho", "RecedingHorizon"),
+    "lgvf": ("baselines.lgvf", "LGVF"),
+    "pursuit": ("baselines.simple", "Pursuit"),
+    "random": ("baselines.simple", "RandomPolicy"),
+}
+
+
+def names() -> list[str]:
+    """The registered scripted policies."""
+    return list(REGISTRY)
+
+
+def policy_class(name: str) -> type:
+    """Resolve a registry name or ``module:Class`` to a Policy class."""
+    if name in REGISTRY:
+        mod, cls = REGISTRY[name]
+    elif ":" in name and not name.startswith(("ppo:", "rllib:")):
+        mod, cls = name.split(":", 1)
+    else:
+        raise ValueError(f"unknown policy {name!r}; registered: {', '.join(names())}, "
+                         "or ppo:<model.zip>, or module:Class")
+    return getattr(importlib.import_module(mod), cls)
+
+
+def make_policy(name: str, env, **params) -> Policy:
+    """Build policy ``name`` for ``env`` (a ParallelEnv or VecEnv) with its parameters."""
+    if name.startswith("ppo:"):
+        from .learned import PPOPolicy
+
+        return PPOPolicy.from_env(env, path=name[4:], **params)
+    return policy_class(name).from_env(env, **params)
+
+
+__all__ = ["Policy", "make_policy", "names", "policy_class", "REGISTRY"]

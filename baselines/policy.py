@@ -1,0 +1,96 @@
+"""The one interface every policy implements, scripted or learned.
+
+A policy decides for a whole batch of envs at once from the *team picture* (the batched
+dict of ``World.team()``: ``uav_states (B, N, 4)`` as [x, y, heading, speed],
+``estimate (B, n)``, ``covariance (B, n, n)``, ``delta (B, N, N)``, ``time (B,)``) and,
+for learned policies, the observations ``(B, N, obs_dim)``. It returns actions
+``(B, N, 2)`` in [-1, 1]. Scripted policies never read the truth.
+
+    policy = baselines.make_policy("feedback", env)
+    policy.reset(seed)
+    actions = policy.act(observations, infos)        # PettingZoo dicts (B = 1)
+    actions = policy.act_batch(team, observations)   # batched arrays
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from uavtrack_env.models.kinematics import fraction_from_speed, turn_fraction_for_heading
+
+
+class Policy:
+    """Base class: subclasses implement :meth:`decide`; timing and adapters live here.
+
+    Args:
+        scenario: the env's Scenario (limits, dt, N).
+        model: the filter's MotionModel (state ordering of the estimate).
+    """
+
+    name = "policy"
+
+    def __init__(self, scenario, model):
+        self.scenario = scenario
+        self.model = model
+        self.n = scenario.n_uavs
+        self._latency_s: list[float] = []
+        self.rng = np.random.default_rng()
+
+    @classmethod
+    def from_env(cls, env, **params):
+        """Build for a ParallelEnv or VecEnv (anything with ``.scenario`` and ``.world``)."""
+        return cls(env.scenario, env.world.model, **params)
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode (clears any plan; reseeds stochastic policies)."""
+        self.rng = np.random.default_rng(seed)
+
+    def decide(self, team: dict, obs: np.ndarray | None) -> np.ndarray:
+        """``(B, N, 2)`` actions from the batched team picture (and observations)."""
+        raise NotImplementedError
+
+    def act_batch(self, team: dict, obs: np.ndarray | None = None) -> np.ndarray:
+        """Timed :meth:`decide`; one latency sample per call (one team decision per env)."""
+        t0 = time.perf_counter()
+        a = self.decide(team, obs)
+        B = team["uav_states"].shape[0]
+        self._latency_s.append((time.perf_counter() - t0) / B)
+        return np.clip(a, -1.0, 1.0)
+
+    def act(self, observations: dict, infos: dict) -> dict:
+        """PettingZoo adapter: per-agent dicts in, per-agent actions out (B = 1)."""
+        agents = list(observations)
+        team = {k: np.asarray(v)[None] for k, v in infos[agents[0]]["team"].items()}
+        obs = np.stack([observations[a] for a in agents])[None]
+        a = self.act_batch(team, obs)[0].astype(np.float32)
+        return {agent: a[int(agent.split("_")[1])] for agent in agents}
+
+    def median_latency_us(self) -> float:
+        """Median wall time of one team decision [µs] (NaN before the first)."""
+        return float(np.median(self._latency_s) * 1e6) if self._latency_s else float("nan")
+
+    # -- helpers for scripted policies ------------------------------------------------
+    def estimate_xy(self, team: dict) -> np.ndarray:
+        """``(B, 2)`` estimated target position."""
+        i, j = self.model.pos_idx
+        return team["estimate"][:, [i, j]]
+
+    def estimate_vel(self, team: dict) -> np.ndarray:
+        """``(B, 2)`` estimated target velocity."""
+        i, j = self.model.vel_idx
+        return team["estimate"][:, [i, j]]
+
+    def command(self, team: dict, heading_cmd: np.ndarray, speed_cmd=None) -> np.ndarray:
+        """Heading ``(B, N)`` [rad] and speed ``(B, N)`` [m/s] commands -> ``(B, N, 2)`` actions.
+
+        The heading becomes a turn rate through the limit of SPEC §1.1; speed defaults
+        to cruise.
+        """
+        sc = self.scenario
+        s = team["uav_states"]
+        turn = turn_fraction_for_heading(heading_cmd, s[..., 2], sc.dt, sc.omega_max)
+        if speed_cmd is None:
+            speed_cmd = np.full(turn.shape, sc.v_cruise)
+        return np.stack([turn, fraction_from_speed(speed_cmd, sc.v_min, sc.v_max)], axis=-1)

@@ -1,0 +1,119 @@
+"""The SB3 VecEnv face: identical to the ParallelEnv, auto-reset, SB3 and SuperSuit routes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import uavtrack_env
+
+
+def _actions(rng, n_envs, n_uavs):
+    return rng.uniform(-1.2, 1.2, (n_envs * n_uavs, 2))
+
+
+@pytest.mark.parametrize("name", ["paper-2uav", "maneuver-4uav", "random-3uav"])
+def test_vector_env_matches_parallel_env_for_same_seeds(name):
+    """Same seeds, same actions: the same trajectories. UAV motion and every random draw are
+    bit-identical; the filter may differ in the last bits because LAPACK/BLAS round batched and
+    single small matrices differently, so estimates are compared to 1e-9 relative."""
+    B, seed, steps = 4, 100, 60
+    venv = uavtrack_env.vector_env(B, name, seed=seed, horizon=steps)
+    N = venv.n_agents
+    rng = np.random.default_rng(0)
+    acts = [_actions(rng, B, N) for _ in range(steps)]
+    vobs = [venv.reset()]
+    vrew, vx, vst = [], [], []
+    for k in range(steps):
+        obs, rew, dones, infos = venv.step(acts[k])
+        if k == steps - 1:
+            assert dones.all()
+            obs = np.stack([i["terminal_observation"] for i in infos])
+            assert all(i["TimeLimit.truncated"] for i in infos)
+        else:
+            vx.append(venv.team()["estimate"].copy())
+            vst.append(venv.team()["uav_states"].copy())
+            assert not dones.any()
+        vobs.append(obs)
+        vrew.append(rew)
+    for b in range(B):
+        env = uavtrack_env.parallel_env(name, horizon=steps)
+        obs, infos = env.reset(seed=seed + b)
+        np.testing.assert_allclose(np.stack([obs[a] for a in env.possible_agents]), vobs[0][b * N:(b + 1) * N],
+                                   atol=1e-6)
+        for k in range(steps):
+            act = {a: acts[k][b * N + i] for i, a in enumerate(env.possible_agents)}
+            obs, rew, term, trunc, infos = env.step(act)
+            np.testing.assert_allclose(np.stack([obs[a] for a in env.possible_agents]),
+                                       vobs[k + 1][b * N:(b + 1) * N], atol=1e-6)
+            np.testing.assert_allclose(vrew[k][b * N:(b + 1) * N], np.float32(rew["uav_0"]), rtol=1e-5, atol=1e-6)
+            if k < steps - 1:
+                np.testing.assert_allclose(infos["uav_0"]["team"]["estimate"], vx[k][b], rtol=1e-9, atol=1e-9)
+                np.testing.assert_array_equal(infos["uav_0"]["team"]["uav_states"], vst[k][b])
+
+
+def test_auto_reset_continues_streams_like_parallel_reset():
+    venv = uavtrack_env.vector_env(2, "random-2uav", seed=7, horizon=5)
+    venv.reset()
+    zero = np.zeros((4, 2))
+    for _ in range(5):
+        obs, _, dones, _ = venv.step(zero)
+    assert dones.all()
+    after = venv.world.uav_pos.copy()
+    for b in range(2):
+        env = uavtrack_env.parallel_env("random-2uav", horizon=5)
+        env.reset(seed=7 + b)
+        env.reset()  # next episode of the same stream
+        np.testing.assert_array_equal(env.world.uav_pos[0], after[b])
+        np.testing.assert_allclose(np.stack(list(env._observations().values())), obs[2 * b:2 * b + 2], atol=1e-6)
+
+
+def test_vector_env_bad_actions():
+    venv = uavtrack_env.vector_env(3, "paper-2uav", seed=0)
+    venv.reset()
+    before = venv.world.x.copy()
+    with pytest.raises(ValueError, match=r"shape \(6, 2\)"):
+        venv.step_async(np.zeros((5, 2)))
+    a = np.zeros((6, 2))
+    a[3, 1] = np.nan
+    with pytest.raises(ValueError, match="env 1, uav_1"):
+        venv.step_async(a)
+    np.testing.assert_array_equal(venv.world.x, before)
+
+
+def test_team_and_truth_are_batched():
+    venv = uavtrack_env.vector_env(5, "maneuver-3uav", seed=0)
+    venv.reset()
+    team, truth = venv.team(), venv.truth()
+    assert team["uav_states"].shape == (5, 3, 4)
+    assert team["estimate"].shape == (5, 6) and team["covariance"].shape == (5, 6, 6)
+    assert team["delta"].shape == (5, 3, 3) and truth["target"].shape == (5, 6)
+    assert venv.state().shape == (5,) + venv.state_space.shape
+
+
+def test_sb3_check_and_ppo_learns_a_step():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    venv = VecMonitor(uavtrack_env.vector_env(2, "paper-2uav", horizon=64, action_repeat=10))
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=3,
+                policy_kwargs={"net_arch": [16]}, device="cpu")
+    model.learn(total_timesteps=128)
+    obs = venv.reset()
+    act, _ = model.predict(obs, deterministic=True)
+    assert act.shape == (4, 2)
+
+
+def test_supersuit_route_still_works():
+    ss = pytest.importorskip("supersuit")
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    env = uavtrack_env.parallel_env("paper-2uav", horizon=30)
+    vec = ss.pettingzoo_env_to_vec_env_v1(env)
+    vec = ss.concat_vec_envs_v1(vec, 2, num_cpus=0, base_class="stable_baselines3")
+    vec = VecMonitor(vec)
+    obs = vec.reset()
+    assert obs.shape == (4, env.observation_space("uav_0").shape[0])
+    for _ in range(30):
+        obs, rew, dones, infos = vec.step(np.zeros((4, 2)))
+    assert dones.all()

@@ -1,0 +1,92 @@
+"""Scenario presets and validation."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import uavtrack_env
+from uavtrack_env import scenarios
+
+
+def test_presets_match_spec():
+    assert set(scenarios.names()) >= {f"{k}-{n}uav" for k in ("paper", "maneuver") for n in (2, 3, 4)}
+    p4 = scenarios.get("paper-4uav")
+    np.testing.assert_allclose(p4.starts, [(-4500, 4500), (-1500, 1500), (1500, -1500), (4500, -4500)])
+    np.testing.assert_allclose(scenarios.get("paper-2uav").starts, [(-2000, 2000), (2000, -2000)])
+    np.testing.assert_allclose(scenarios.get("paper-3uav").starts, [(-3000, 3000), (0, 0), (3000, -3000)])
+    assert p4.horizon == 1500 and p4.dt == 1 and p4.target_truth == "cv" and p4.q_cv == 0.01
+    assert p4.sigma_r == 10 and p4.sigma_theta == pytest.approx(math.radians(0.1))
+    np.testing.assert_allclose(p4.target_velocity0, [0.0, 6.0], atol=1e-12)
+    m = scenarios.get("maneuver-3uav")
+    assert m.filter_model == "singer" and m.target_truth == "maneuver"
+    assert (m.singer_alpha, m.singer_sigma2) == (0.9, 0.66)
+    np.testing.assert_allclose(m.target_velocity0, [20.0, 0.0])
+
+
+def test_get_returns_independent_copies():
+    a = scenarios.get("paper-2uav")
+    a.sigma_r = 99.0
+    assert scenarios.get("paper-2uav").sigma_r == 10.0
+
+
+def test_unknown_names_suggest_close_matches():
+    with pytest.raises(ValueError, match="did you mean.*sigma_r"):
+        scenarios.get("paper-2uav", sigma_rr=3.0)
+    with pytest.raises(ValueError, match="did you mean.*paper-2uav"):
+        scenarios.get("paper-2uavs")
+    with pytest.raises(ValueError, match="sigma_thet"):
+        uavtrack_env.parallel_env("paper-2uav", sigma_thet=1.0)
+
+
+@pytest.mark.parametrize("field, value", [
+    ("n_uavs", 0), ("n_uavs", 2.5), ("sigma_r", 0.0), ("sigma_r", -1.0), ("sigma_theta", float("nan")),
+    ("dt", 0.0), ("horizon", 0.1), ("v_min", 120.0), ("p_detect", 0.0), ("p_detect", 1.5),
+    ("action_repeat", 0), ("target_truth", "zigzag"), ("filter_model", "imm"), ("reward", "fun"),
+    ("max_range", -5.0), ("q_cv", -0.1), ("uav_starts", ((0, 0),)), ("target_xy0", (1.0, float("inf"))),
+])
+def test_impossible_values_raise_naming_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        scenarios.get("paper-2uav", **{field: value})
+
+
+def test_replace_validates_too():
+    with pytest.raises(ValueError, match="sigma_r"):
+        replace(scenarios.get("paper-3uav"), sigma_r=-2.0)
+
+
+def test_n_uavs_override_uses_default_line_and_env_runs():
+    env = uavtrack_env.parallel_env("paper-2uav", n_uavs=6)
+    obs, infos = env.reset(seed=0)
+    assert len(env.agents) == 6
+    assert obs["uav_5"].shape == (8 + 3 * 5,)
+    np.testing.assert_allclose(infos["uav_0"]["team"]["uav_states"][:, :2], scenarios.default_starts(6))
+
+
+def test_single_uav_and_sensor_options():
+    env = uavtrack_env.parallel_env("paper-2uav", n_uavs=1, max_range=50_000.0, p_detect=0.5)
+    obs, infos = env.reset(seed=0)
+    assert obs["uav_0"].shape == (8,)
+    # the target is ~113 km away: beyond max range, so the filter starts from the cue
+    assert not env.world.detected.any()
+    P0 = infos["uav_0"]["team"]["covariance"]
+    assert P0[0, 0] == pytest.approx(5000.0**2)
+    for _ in range(5):
+        env.step({"uav_0": np.zeros(2)})
+    assert np.isfinite(env.world.x).all()
+    assert not env.world.detected.any()  # still out of range: prediction only
+    assert env.world.P[0, 0, 0] > P0[0, 0]
+
+
+def test_random_detection_rate():
+    w = uavtrack_env.World(scenarios.get("paper-4uav", p_detect=0.7), num_envs=500)
+    w.reset(seeds=list(range(500)))
+    hits = 0
+    for _ in range(10):
+        w.step(np.zeros((500, 4)), np.zeros((500, 4)))
+        hits += w.detected.sum()
+    rate = hits / (500 * 4 * 10)
+    assert abs(rate - 0.7) < 0.02  # 20 000 Bernoulli draws: sd 0.003

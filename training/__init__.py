@@ -1,0 +1,1 @@
+"""Training learned policies against uavtrack_env (Stable-Baselines3 PPO)."""

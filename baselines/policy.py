@@ -30,6 +30,8 @@ class Policy:
     """
 
     name = "policy"
+    #: learned policies read the observations; scripted ones only the team picture
+    uses_observations = False
 
     def __init__(self, scenario, model):
         self.scenario = scenario
@@ -40,8 +42,9 @@ class Policy:
 
     @classmethod
     def from_env(cls, env, **params):
-        """Build for a ParallelEnv or VecEnv (anything with ``.scenario`` and ``.world``)."""
-        return cls(env.scenario, env.world.model, **params)
+        """Build for a ParallelEnv, a VecEnv or a World (anything with ``.scenario`` and a model)."""
+        model = env.world.model if hasattr(env, "world") else env.model
+        return cls(env.scenario, model, **params)
 
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode (clears any plan; reseeds stochastic policies)."""

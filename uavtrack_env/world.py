@@ -56,6 +56,7 @@ class World:
         self.detected = np.zeros((B, N), dtype=bool)
         self.t = np.zeros(B, dtype=np.int64)
         self.info_logdet = np.zeros(B)
+        self.last_reward = np.zeros(B)
         self.keys = rng.keys_from_seeds([None] * B)
         self.episode = np.zeros(B, dtype=np.int64)
         self._seeded = np.zeros(B, dtype=bool)
@@ -181,4 +182,5 @@ class World:
         self.t = self.t + 1
         prev = self.info_logdet
         self.info_logdet = position_information_logdet(P, self.model)
-        return team_reward(self, prev)
+        self.last_reward = team_reward(self, prev)
+        return self.last_reward

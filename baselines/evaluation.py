@@ -1,0 +1,118 @@
+"""Monte Carlo episodes of one policy on one scenario, as a pure function.
+
+``run_episodes(policy, scenario, seeds)`` steps all the seeds' episodes in *one* batched
+World (B = len(seeds)), so a scripted policy decides for every episode at once. Its
+result depends only on its arguments, which is what lets the serial, process and Ray
+backends return identical records for the same seeds.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from uavtrack_env import scenarios
+from uavtrack_env.models.fim import bearing_separations
+from uavtrack_env.observations import observe
+from uavtrack_env.world import World
+
+from . import metrics
+
+SERIES = ("pos_sq", "vel_sq", "entropy", "nees", "form_err", "crlb_pos")
+
+
+@dataclass
+class EpisodeSpec:
+    """What to run: a policy name with parameters and a scenario name with overrides."""
+
+    policy: str
+    scenario: str
+    policy_params: dict = field(default_factory=dict)
+    overrides: dict = field(default_factory=dict)
+
+    def build_scenario(self):
+        """The Scenario object."""
+        return scenarios.get(self.scenario, **self.overrides)
+
+
+def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
+    """Run one episode per seed; returns per-step series ``(M, T)`` and per-episode records.
+
+    Returns a dict with ``series`` (``SERIES`` plus ``reward``, each ``(M, T)``), ``seeds``,
+    ``latency_us`` (median per team decision), ``wall_s`` and, if ``record_tracks``, the
+    first episode's ``tracks`` (UAV positions ``(T+1, N, 2)``, true and estimated target).
+    """
+    from . import make_policy
+
+    seeds = [int(s) for s in seeds]
+    sc = spec.build_scenario()
+    world = World(sc, num_envs=len(seeds))
+    world.reset(seeds=seeds)
+    policy = make_policy(spec.policy, world, **spec.policy_params)
+    policy.reset(seed=seeds[0])
+    pcrlb = metrics.PCRLB(world)
+    T, M = sc.n_steps, len(seeds)
+    out = {k: np.empty((M, T)) for k in SERIES}
+    reward = np.zeros((M, T))
+    tracks = {"uav": [world.uav_pos[0].copy()], "truth": [world.target_xy[0].copy()],
+              "estimate": [world.estimate_xy[0].copy()]}
+    pi, vi = list(world.model.pos_idx), list(world.model.vel_idx)
+
+    def record(w):
+        k = int(w.t[0]) - 1
+        err = w.x - w.truth_state()
+        out["pos_sq"][:, k] = (err[:, pi] ** 2).sum(axis=1)
+        out["vel_sq"][:, k] = (err[:, vi] ** 2).sum(axis=1)
+        out["entropy"][:, k] = metrics.entropy(w.P)
+        out["nees"][:, k] = metrics.nees(err, w.P)
+        out["form_err"][:, k] = metrics.formation_error(bearing_separations(w.uav_pos, w.target_xy))
+        out["crlb_pos"][:, k] = pcrlb.step()
+        reward[:, k] = w.last_reward
+        if record_tracks:
+            tracks["uav"].append(w.uav_pos[0].copy())
+            tracks["truth"].append(w.target_xy[0].copy())
+            tracks["estimate"].append(w.estimate_xy[0].copy())
+
+    t0 = time.perf_counter()
+    while not world.truncated.all():
+        obs = observe(world) if policy.uses_observations else None
+        world.act(policy.act_batch(world.team(), obs), on_substep=record)
+    wall = time.perf_counter() - t0
+    result = {"series": {**out, "reward": reward}, "seeds": seeds, "latency_us": policy.median_latency_us(),
+              "wall_s": wall, "n_state": world.model.dim, "dt": sc.dt}
+    if record_tracks:
+        result["tracks"] = {k: np.asarray(v) for k, v in tracks.items()}
+    return result
+
+
+def episode_records(result: dict) -> list[dict]:
+    """Per-episode scalar records (one dict per seed) for the JSON output."""
+    s = result["series"]
+    ttf = metrics.time_to_formation(s["form_err"], result["dt"])
+    return [{
+        "seed": seed,
+        "pos_rms": float(np.sqrt(s["pos_sq"][m].mean())),
+        "vel_rms": float(np.sqrt(s["vel_sq"][m].mean())),
+        "entropy_mean": float(s["entropy"][m].mean()),
+        "nees_mean": float(s["nees"][m].mean()),
+        "formation_time": None if np.isnan(ttf[m]) else float(ttf[m]),
+        "return": float(s["reward"][m].sum()),
+    } for m, seed in enumerate(result["seeds"])]
+
+
+def merge(results: list[dict]) -> dict:
+    """Concatenate chunk results (in seed order) into one."""
+    first = results[0]
+    merged = {
+        "series": {k: np.concatenate([r["series"][k] for r in results]) for k in first["series"]},
+        "seeds": [s for r in results for s in r["seeds"]],
+        "latency_us": float(np.median([r["latency_us"] for r in results])),
+        "wall_s": float(sum(r["wall_s"] for r in results)),
+        "n_state": first["n_state"],
+        "dt": first["dt"],
+    }
+    if "tracks" in first:
+        merged["tracks"] = first["tracks"]
+    return merged

@@ -1,0 +1,120 @@
+"""Tracking metrics of SPEC §4, on batched per-step arrays.
+
+Per step and trial: squared position/velocity errors, the filter's entropy
+``H = ½ ln((2πe)^n det P)``, the NEES ``eᵀ P⁻¹ e``, the true bearing separations and the
+posterior Cramér–Rao bound of the flown trajectory. Over M trials: RMSE(t), time means,
+time to formation, PCRLB efficiency, average NEES against its 95 % χ² band.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+from uavtrack_env.models import filters
+from uavtrack_env.models.fim import bearing_separations, optimal_bearings
+from uavtrack_env.models.sensors import range_bearing
+
+
+def entropy(P: np.ndarray) -> np.ndarray:
+    """Differential entropy ``½ ln((2πe)^n det P)`` of Gaussian covariances ``(..., n, n)``."""
+    n = P.shape[-1]
+    _, logdet = np.linalg.slogdet(P)
+    return 0.5 * (n * np.log(2.0 * np.pi * np.e) + logdet)
+
+
+def nees(err: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Normalised estimation error squared ``eᵀ P⁻¹ e`` for ``(..., n)`` errors."""
+    return np.einsum("...i,...i->...", err, np.linalg.solve(P, err[..., None])[..., 0])
+
+
+def nees_band(n_trials: int, dim: int, level: float = 0.95) -> tuple[float, float]:
+    """Two-sided χ² band of the NEES averaged over ``n_trials`` consistent trials."""
+    lo, hi = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], n_trials * dim)
+    return float(lo / n_trials), float(hi / n_trials)
+
+
+def rmse(sq_err: np.ndarray) -> np.ndarray:
+    """RMSE over trials (axis 0) of squared errors ``(M, T)`` -> ``(T,)``."""
+    return np.sqrt(np.mean(sq_err, axis=0))
+
+
+def target_separations(n: int) -> np.ndarray:
+    """Sorted pairwise separations (i < j) of the paper's optimal layout for n UAVs.
+
+    N = 4 uses the paper's paired layout (two pairs 90° apart), every other N the fan.
+    """
+    phi = optimal_bearings(n, "paired" if n == 4 else "fan")
+    d = bearing_separations(np.stack([np.cos(phi), np.sin(phi)], axis=-1), np.zeros(2))
+    return np.sort(d[np.triu_indices(n, 1)])
+
+
+def formation_error(delta: np.ndarray) -> np.ndarray:
+    """Largest ``|δ_ij - δ*_ij|`` [rad], labels matched by sorting, for ``(..., N, N)`` δ."""
+    n = delta.shape[-1]
+    if n < 2:
+        return np.zeros(delta.shape[:-2])
+    iu = np.triu_indices(n, 1)
+    return np.abs(np.sort(delta[..., iu[0], iu[1]], axis=-1) - target_separations(n)).max(axis=-1)
+
+
+def time_to_formation(form_err: np.ndarray, dt: float, tol: float = np.deg2rad(5.0)) -> np.ndarray:
+    """First time [s] with formation error below ``tol`` per trial (NaN if never), ``(M, T)`` in."""
+    hit = form_err < tol
+    first = np.argmax(hit, axis=-1).astype(np.float64)
+    first[~hit.any(axis=-1)] = np.nan
+    return (first + 1) * dt
+
+
+class PCRLB:
+    """Posterior Cramér–Rao bound along the flown trajectories (Tichavský et al. 1998).
+
+    For linear-Gaussian motion and additive Gaussian sensor noise the recursion is the
+    information filter's, with Jacobians at the *true* target:
+    ``J_{k+1} = (F J_k⁻¹ Fᵀ + Q)⁻¹ + Σ_i H_iᵀ R⁻¹ H_i(p_i, x_true)``. It reuses
+    ``filters.predict``/``filters.fuse`` linearised at the truth with noise-free scans.
+    """
+
+    def __init__(self, world):
+        self.world = world
+        self.P = world.P.copy()  # the prior information of the filter's first scan
+
+    def step(self) -> np.ndarray:
+        """Advance after ``world.step``; returns ``tr`` of the position block of the bound."""
+        w, sc = self.world, self.world.scenario
+        truth = w.truth_state()
+        r, th = range_bearing(w.uav_pos, w.target_xy)
+        z = np.stack([r, th], axis=-1)
+        _, _, Y_pred = filters.predict(truth, self.P, w.model)
+        _, _, self.P = filters.fuse(truth, Y_pred, w.uav_pos, z, w.detected, w.model,
+                                    sc.sigma_r, sc.sigma_theta, sc.min_fuse_range)
+        Pp = filters.position_block(self.P, w.model)
+        return Pp[:, 0, 0] + Pp[:, 1, 1]
+
+
+def summarise(series: dict, dt: float, n_state: int) -> dict:
+    """Aggregate per-trial series ``(M, T)`` into the leaderboard's scalar metrics.
+
+    ``series`` keys: ``pos_sq``, ``vel_sq``, ``entropy``, ``nees``, ``form_err``, ``crlb_pos``
+    (trace of the bound's position block), ``reward``.
+    """
+    M = series["pos_sq"].shape[0]
+    pos_rmse, vel_rmse = rmse(series["pos_sq"]), rmse(series["vel_sq"])
+    bound = np.sqrt(np.mean(series["crlb_pos"], axis=0))
+    anees = series["nees"].mean(axis=0)
+    lo, hi = nees_band(M, n_state)
+    ttf = time_to_formation(series["form_err"], dt)
+    return {
+        "trials": M,
+        "pos_rmse_mean": float(pos_rmse.mean()),
+        "vel_rmse_mean": float(vel_rmse.mean()),
+        "entropy_mean": float(series["entropy"].mean()),
+        "efficiency": float(np.mean(pos_rmse / bound)),
+        "anees": float(anees.mean()),
+        "anees_band": [lo, hi],
+        "anees_in_band": float(np.mean((anees >= lo) & (anees <= hi))),
+        "formation_time_median": float(np.nanmedian(ttf)) if np.isfinite(ttf).any() else float("nan"),
+        "formation_rate": float(np.isfinite(ttf).mean()),
+        "final_formation_err_deg": float(np.degrees(np.median(series["form_err"][:, -1]))),
+        "return_mean": float(series["reward"].sum(axis=1).mean()),
+    }

@@ -139,12 +139,11 @@ class Scenario:
 
         if not isinstance(self.n_uavs, (int, np.integer)) or isinstance(self.n_uavs, bool) or not 1 <= self.n_uavs <= MAX_UAVS:
             bad("n_uavs", f"must be an integer in [1, {MAX_UAVS}]")
-        for name in ("dt", "horizon", "v_cruise", "v_max", "omega_max", "sigma_r", "sigma_theta",
-                     "init_vel_std", "init_acc_std", "cue_std", "singer_alpha", "max_range"):
+        for name in ("dt", "horizon", "v_max", "omega_max", "sigma_r", "sigma_theta", "init_vel_std", "init_acc_std", "cue_std", "singer_alpha", "max_range"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating, np.integer)) and v > 0 and not math.isnan(v)):
                 bad(name, "must be a positive number")
-        for name in ("v_min", "q_cv", "singer_sigma2", "start_jitter_xy", "start_jitter_heading",
+        for name in ("v_min", "v_cruise", "q_cv", "singer_sigma2", "start_jitter_xy", "start_jitter_heading",
                      "target_jitter_xy", "min_fuse_range", "min_separation", "separation_penalty",
                      "keepout_radius", "keepout_penalty", "target_speed"):
             v = getattr(self, name)

@@ -1,0 +1,114 @@
+"""SPEC §4 metrics against hand-computed values and closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from baselines import metrics
+from baselines.evaluation import EpisodeSpec, run_episodes
+from baselines.policy import Policy
+from uavtrack_env import World, scenarios
+
+
+def test_rmse_entropy_nees_by_hand():
+    sq = np.array([[1.0, 4.0], [9.0, 16.0]])
+    np.testing.assert_allclose(metrics.rmse(sq), [np.sqrt(5.0), np.sqrt(10.0)])
+    P = np.diag([4.0, 9.0])
+    assert metrics.entropy(P) == pytest.approx(0.5 * (2 * np.log(2 * np.pi * np.e) + np.log(36.0)))
+    # a 2-D standard normal: H = ln(2 pi e)
+    assert metrics.entropy(np.eye(2)) == pytest.approx(np.log(2 * np.pi * np.e))
+    assert metrics.nees(np.array([2.0, 3.0]), P) == pytest.approx(4 / 4 + 9 / 9)
+    A = np.array([[2.0, 0.5], [0.5, 1.0]])
+    e = np.array([0.3, -0.7])
+    assert metrics.nees(e, A) == pytest.approx(e @ np.linalg.inv(A) @ e)
+
+
+def test_nees_band_is_chi2():
+    lo, hi = metrics.nees_band(1, 2)
+    assert (lo, hi) == pytest.approx((0.05064, 7.3778), rel=1e-3)
+    lo, hi = metrics.nees_band(200, 4)
+    assert lo == pytest.approx(stats.chi2.ppf(0.025, 800) / 200)
+    assert lo < 4 < hi and hi - lo < 1.0
+
+
+def test_formation_error_and_time():
+    # 3 UAVs at the fan optimum (-60, 0, +60 deg) and one 10 deg off
+    def delta(phis):
+        d = np.abs(np.angle(np.exp(1j * (np.subtract.outer(phis, phis)))))
+        return d
+
+    ok = delta(np.radians([-60.0, 0.0, 60.0]))
+    off = delta(np.radians([-60.0, 10.0, 60.0]))
+    assert metrics.formation_error(ok) == pytest.approx(0.0, abs=1e-12)
+    assert np.degrees(metrics.formation_error(off)) == pytest.approx(10.0)
+    # paper's 4-UAV layout: two pairs 90 deg apart
+    four = delta(np.radians([-45.0, 45.0, -45.0, 45.0]))
+    assert metrics.formation_error(four) == pytest.approx(0.0, abs=1e-12)
+    err = np.radians([[20.0, 6.0, 4.0, 3.0], [9.0, 8.0, 7.0, 6.0]])
+    ttf = metrics.time_to_formation(err, dt=1.0)
+    assert ttf[0] == 3.0 and np.isnan(ttf[1])
+
+
+class Hover(Policy):
+    """Keeps still (needs a scenario with v_min = 0)."""
+
+    def decide(self, team, obs):
+        return np.tile([0.0, -1.0], team["uav_states"].shape[:2] + (1,))
+
+
+def test_pcrlb_matches_batch_fisher_information(monkeypatch):
+    """Stationary UAVs, a deterministic CV target (Q = 0): the PCRLB recursion must equal the
+    batch Fisher information of a linear regression, J_k = F^-kT J_0 F^-k + sum_j F^-(k-j)T M_j F^-(k-j)."""
+    sc = scenarios.get("paper-2uav", v_min=0.0, v_cruise=0.0, v_max=1.0, q_cv=0.0, horizon=40,
+                       target_xy0=(30_000.0, 20_000.0))
+    w = World(sc, 1)
+    w.reset(seeds=[0])
+    bound = metrics.PCRLB(w)
+    J0 = np.linalg.inv(bound.P[0])
+    F = w.model.F
+    Finv = np.linalg.inv(F)
+    traces, Ms = [], []
+    for _ in range(40):
+        w.step(np.zeros((1, 2)), -np.ones((1, 2)))
+        traces.append(bound.step()[0])
+        from uavtrack_env.models.sensors import position_information, range_bearing
+
+        r, th = range_bearing(w.uav_pos, w.target_xy)
+        Jp = position_information(r, th, sc.sigma_r, sc.sigma_theta).sum(axis=1)[0]
+        M = np.zeros((4, 4))
+        M[np.ix_([0, 2], [0, 2])] = Jp
+        Ms.append(M)
+    for k in (1, 10, 40):
+        Fk = np.linalg.matrix_power(Finv, k)
+        J = Fk.T @ J0 @ Fk
+        for j in range(1, k + 1):
+            G = np.linalg.matrix_power(Finv, k - j)
+            J += G.T @ Ms[j - 1] @ G
+        C = np.linalg.inv(J)
+        assert traces[k - 1] == pytest.approx(C[0, 0] + C[2, 2], rel=1e-8)
+
+
+def test_run_episodes_series_consistent_with_world(monkeypatch):
+    import sys
+    import types
+
+    mod = types.ModuleType("hover_mod")
+    mod.Hover = Hover
+    monkeypatch.setitem(sys.modules, "hover_mod", mod)
+    spec = EpisodeSpec("hover_mod:Hover", "paper-2uav",
+                       overrides={"v_min": 0.0, "v_cruise": 0.0, "v_max": 1.0, "horizon": 30})
+    res = run_episodes(spec, [3, 4])
+    s = res["series"]
+    assert s["pos_sq"].shape == (2, 30)
+    w = World(spec.build_scenario(), 2)
+    w.reset(seeds=[3, 4])
+    for _ in range(30):
+        w.step(np.zeros((2, 2)), -np.ones((2, 2)))
+    err = w.x - w.truth_state()
+    np.testing.assert_allclose(s["pos_sq"][:, -1], err[:, 0] ** 2 + err[:, 2] ** 2)
+    np.testing.assert_allclose(s["entropy"][:, -1], metrics.entropy(w.P))
+    np.testing.assert_allclose(res["tracks"]["uav"][-1], w.uav_pos[0])
+    summary = metrics.summarise(s, 1.0, 4)
+    assert summary["trials"] == 2 and summary["efficiency"] > 0

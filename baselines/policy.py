@@ -32,6 +32,8 @@ class Policy:
     name = "policy"
     #: learned policies read the observations; scripted ones only the team picture
     uses_observations = False
+    #: set by decide() when it returned a held decision (not timed as a decision)
+    held = False
 
     def __init__(self, scenario, model):
         self.scenario = scenario
@@ -56,10 +58,11 @@ class Policy:
 
     def act_batch(self, team: dict, obs: np.ndarray | None = None) -> np.ndarray:
         """Timed :meth:`decide`; one latency sample per call (one team decision per env)."""
+        self.held = False
         t0 = time.perf_counter()
         a = self.decide(team, obs)
-        B = team["uav_states"].shape[0]
-        self._latency_s.append((time.perf_counter() - t0) / B)
+        if not self.held:  # a call that only repeats a held decision is not a decision
+            self._latency_s.append((time.perf_counter() - t0) / team["uav_states"].shape[0])
         return np.clip(a, -1.0, 1.0)
 
     def act(self, observations: dict, infos: dict) -> dict:

@@ -1,0 +1,91 @@
+"""Train one PPO network shared by every UAV (decentralised execution) with Stable-Baselines3.
+
+    python -m training.train_ppo --total-timesteps 1000000 --out runs/ppo
+    python -m training.train_ppo --out runs/ppo --resume          # continue the same run
+    tensorboard --logdir runs/ppo/tb
+
+The env is ``uavtrack_env.vector_env``: ``num_envs`` batched envs, one SB3 slot per
+(env, UAV), so the rollout holds ``num_envs * n_uavs * n_steps`` transitions per update.
+Outputs in ``--out``: ``final_model.zip``, ``best_model.zip`` (best held-out position RMSE),
+``checkpoints/``, ``tb/`` and each model's config as ``<model>.json``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import CallbackList
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+import uavtrack_env
+
+from .callbacks import EvalAndCheckpoint, TrackingMetrics, latest_checkpoint
+from .config import TrainConfig
+
+
+def make_env(cfg: TrainConfig):
+    """The training VecEnv (monitored; rewards normalised if configured)."""
+    base = uavtrack_env.vector_env(cfg.num_envs, cfg.scenario, seed=cfg.seed, **cfg.env_overrides())
+    env = VecMonitor(base)
+    if cfg.normalize_reward:
+        env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
+    return base, env
+
+
+def make_model(cfg: TrainConfig, env, out: Path) -> PPO:
+    """A fresh PPO learner with the configured hyperparameters."""
+    return PPO(
+        "MlpPolicy", env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
+        ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, seed=cfg.seed,
+        policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init},
+        tensorboard_log=str(out / "tb"), device="cpu", verbose=0,
+    )
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run (or resume) training; returns the path of the final model."""
+    torch.set_num_threads(cfg.torch_threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base, env = make_env(cfg)
+    ckpt = latest_checkpoint(out) if cfg.resume else None
+    if cfg.resume and ckpt is None:
+        print(f"--resume: no checkpoint in {out / 'checkpoints'}; starting fresh", file=sys.stderr)
+    if ckpt is not None:
+        zip_path, norm_path = ckpt
+        if norm_path is not None and isinstance(env, VecNormalize):
+            env = VecNormalize.load(str(norm_path), env.venv)
+        model = PPO.load(zip_path, env=env, device="cpu", tensorboard_log=str(out / "tb"))
+        print(f"resuming from {zip_path} at {model.num_timesteps} timesteps", file=sys.stderr)
+    else:
+        model = make_model(cfg, env, out)
+    cfg.save(out / "config.json")
+    evalcb = EvalAndCheckpoint(cfg, out, env if isinstance(env, VecNormalize) else None)
+    evalcb.verbose = 1
+    remaining = cfg.total_timesteps - model.num_timesteps
+    t0 = time.perf_counter()
+    if remaining > 0:
+        model.learn(total_timesteps=remaining, callback=CallbackList([TrackingMetrics(base), evalcb]),
+                    reset_num_timesteps=ckpt is None, progress_bar=cfg.progress, tb_log_name="PPO")
+    wall = time.perf_counter() - t0
+    evalcb.checkpoint()
+    final = evalcb.save_model(out / "final_model.zip")
+    if not (out / "best_model.zip").exists():
+        evalcb.save_model(out / "best_model.zip")
+    print(f"trained to {model.num_timesteps} timesteps in {wall:.0f} s "
+          f"({max(remaining, 0) / max(wall, 1e-9):.0f} timesteps/s); model: {final}")
+    return final
+
+
+def main(argv=None) -> None:
+    """Command-line entry point (``uavtrack-train``)."""
+    train(TrainConfig.from_args(argv))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,448 @@
+"""Receding horizon optimisation, RHO (SPEC §3.3, paper §5.1 Eq. (33)).
+
+Every re-plan solves, for all envs of the batch at once,
+
+    max_u  f(u) = sum_{j=1..Np} -log det E^T P_j E          (position marginal of P_j = Y_j^-1)
+    P_{j+1} = (  (F_m P_j F_m^T + Q_m)^-1 + E J_N(p_{j+1}, F_m^{j+1} x0) E^T  )^-1,   P_0 = team covariance
+    u in [-1, 1]^{N x Np}:  turn-rate fractions, each held for m steps of Ts, speed = v_cruise
+
+with ``E`` the ``n x 2`` selector of the position states and ``J_N`` the position FIM of SPEC §2.
+The UAV path is integrated at Ts resolution with the simulator's own explicit-Euler step
+(SPEC §1.1), so the planned points are the points the simulator will fly.
+
+Solver: bounded quasi-Newton (scipy L-BFGS-B) on the exact analytic gradient, one stacked
+problem over all envs that re-plan (the objective is a sum over envs). Each env starts from
+the better of its warm starts (the previous plan shifted to the present, the feedback
+guidance's controls rolled out over the horizon, ...) and keeps the start wherever the
+solver did not improve on it, so a plan is never worse than its warm start.
+
+Beyond the paper: the information alone is myopic. At 100 km the range scans carry some
+400 times the information of the bearing scans (SPEC §2, R ~ 17), so once the bearings are
+spread, flying *away* for 90 s costs about 0.01 nats, while turning back costs more (the turn
+moves the bearings): from a formed geometry and a plan that flies away, the solver keeps
+flying away, which is the divergence of the paper's Fig. 12. The objective therefore carries
+a range-opening penalty ``closing_weight * sum_{i,j} max(0, -cos beta_ij)^2`` (``beta_ij``:
+heading of UAV i relative to its line of sight to the predicted target at planning point j,
+so ``-cos beta`` is the opening range rate over the speed). Closing and tangential flight
+(the triangulating turn) cost nothing; ``closing_weight = 0`` is the bare objective.
+
+Inside the standoff the paper is silent; the planner keeps planning. The bearing
+information grows as 1/r^2, so in the planner the range is clamped at ``min_range``:
+the objective and its gradient stay finite even when a UAV passes over the estimate.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import replace
+
+import numpy as np
+from scipy.optimize import Bounds, minimize
+
+from uavtrack_env.models.fim import bearing_separations
+from uavtrack_env.models.kinematics import fraction_from_speed, wrap_angle
+
+from .policy import Policy
+
+#: Warm starts understood by name (a callable ``f(policy, team) -> (B, N, Np)`` works too).
+WARM_STARTS = ("shift", "feedback", "pursuit", "straight")
+
+
+class RecedingHorizon(Policy):
+    """RHO of SPEC §3.3: maximise the predicted position information over ``Np`` steps of ``m Ts``.
+
+    Args:
+        scenario, model: as for every :class:`Policy` (the filter's MotionModel gives F, Q).
+        horizon_steps: ``Np``, planning steps (paper: 9).
+        step_multiple: ``m``, simulator steps per planning step (SPEC §3.3, chosen: 10).
+        replan_every: simulator steps between re-plans; in between the plan is flown
+            (step ``e`` after a plan applies ``u[:, e // m]``). 1 = re-plan every decision.
+        tol: solver tolerance in nats of the summed log det per env (mean over the envs of a
+            stacked solve): L-BFGS-B stops when an iteration improves the objective by less
+            than ``tol`` (``ftol``) or the projected gradient falls below ``tol`` (``gtol``).
+        maxiter: iteration cap of one solve.
+        min_range: range clamp [m] of the planner's sensor information (default: the
+            scenario's ``min_fuse_range``, at least 1 m): the filter fuses nothing closer.
+        closing_weight: weight of the range-opening penalty (module notes) **(chosen)** 1.0
+            per unit ``(-cos beta)^2`` and planning point; 0 = SPEC §3.3's objective alone.
+        warm_starts: candidates tried per env, the best kept: ``"shift"`` (previous plan
+            shifted to now), ``"feedback"`` (FeedbackGuidance rolled out over the horizon;
+            ``"pursuit"`` stands in when it is not importable), ``"pursuit"``, ``"straight"``
+            (u = 0), or callables ``f(policy, team) -> (B, N, Np)``.
+        feedback_params: keyword arguments for the FeedbackGuidance used as warm start.
+    """
+
+    name = "rho"
+
+    def __init__(self, scenario, model, horizon_steps: int = 9, step_multiple: int = 10,
+                 replan_every: int = 1, tol: float = 1e-4, maxiter: int = 60,
+                 min_range: float | None = None, closing_weight: float = 1.0,
+                 warm_starts=("shift", "feedback"), feedback_params: dict | None = None):
+        super().__init__(scenario, model)
+        for name, v in (("horizon_steps", horizon_steps), ("step_multiple", step_multiple),
+                        ("replan_every", replan_every), ("maxiter", maxiter)):
+            if not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if not tol > 0:
+            raise ValueError(f"tol must be > 0, got {tol!r}")
+        for w in warm_starts:
+            if not callable(w) and w not in WARM_STARTS:
+                raise ValueError(f"unknown warm start {w!r}; use {WARM_STARTS} or a callable")
+        sc = scenario
+        self.Np, self.m = int(horizon_steps), int(step_multiple)
+        self.replan_every, self.tol, self.maxiter = int(replan_every), float(tol), int(maxiter)
+        if not closing_weight >= 0:
+            raise ValueError(f"closing_weight must be >= 0, got {closing_weight!r}")
+        self.closing_weight = float(closing_weight)
+        self.warm_starts = tuple(warm_starts)
+        self.min_range = float(min_range if min_range is not None else max(sc.min_fuse_range, 1.0))
+        if not self.min_range > 0:
+            raise ValueError(f"min_range must be > 0, got {min_range!r}")
+        self.model_m = model.power(self.m)
+        n = model.dim
+        self._F, self._Q = self.model_m.F, self.model_m.Q
+        # F_m^j x0 for j = 1..Np gives the predicted target of every planning point
+        self._Fpow = np.stack([np.linalg.matrix_power(self._F, j) for j in range(1, self.Np + 1)])
+        self._pi = list(model.pos_idx)
+        self._a = 1.0 / sc.sigma_r**2
+        self._c = 1.0 / sc.sigma_theta**2
+        self._s0 = self.min_range**2
+        self._aw = sc.dt * sc.omega_max              # heading change of one step at full turn
+        self._dv = sc.dt * sc.v_cruise               # distance of one step
+        M = self.Np * self.m
+        k = np.arange(M)[:, None]
+        # d psi_k / d u_j: how many steps of plan segment j lie before step k
+        self._C = self._aw * np.clip(k - self.m * np.arange(self.Np)[None], 0, self.m).astype(float)
+        # d psi(point J) / d u_j: segments 0..J lie before planning point J + 1
+        self._C_pt = self._aw * self.m * np.tril(np.ones((self.Np, self.Np)))
+        self._eye_n = np.eye(n)
+        self._eye2 = np.eye(2)
+        self._speed_frac = float(fraction_from_speed(sc.v_cruise, sc.v_min, sc.v_max))
+        self.feedback_params = dict(feedback_params or {})
+        self._fb = None
+        self._fb_failed = False
+        self.plan_latency_s: list[float] = []
+        self.last_solve: dict = {}
+        self._clear()
+
+    # -- episode -------------------------------------------------------------------
+    def _clear(self):
+        self._plan = None        # (B, N, Np) current plans
+        self._plan_step = None   # (B,) simulator step at which each plan starts
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode: forget the plans (SPEC §3.3)."""
+        super().reset(seed)
+        self._clear()
+        if self._fb is not None:
+            self._fb.reset(seed)
+
+    def median_plan_latency_us(self) -> float:
+        """Median wall time of one re-plan per env [µs] (equals the decision latency at replan_every = 1)."""
+        return float(np.median(self.plan_latency_s) * 1e6) if self.plan_latency_s else float("nan")
+
+    # -- decisions -------------------------------------------------------------------
+    def decide(self, team: dict, obs=None) -> np.ndarray:
+        """Fly the plan; re-plan the envs whose plan is ``replan_every`` steps old (or missing)."""
+        B, N = team["uav_states"].shape[:2]
+        if "feedback" in self.warm_starts and self._feedback() is not None:
+            # the guidance latches (3-UAV stage, hand-over) follow the real team, not the rollouts
+            self._fb.decide(team, None)
+        step = np.rint(np.asarray(team["time"], dtype=float) / self.scenario.dt).astype(np.int64)
+        if self._plan is None or self._plan.shape[0] != B:
+            self._plan = np.zeros((B, N, self.Np))
+            self._plan_step = np.full(B, np.iinfo(np.int64).min // 2)
+            fresh = np.ones(B, dtype=bool)
+        else:
+            fresh = np.zeros(B, dtype=bool)
+        age = step - self._plan_step
+        # a reset env's clock runs backwards; its old plan means nothing
+        fresh |= age < 0
+        todo = fresh | (age >= self.replan_every)
+        if todo.any():
+            t0 = time.perf_counter()
+            idx = np.flatnonzero(todo)
+            sub = {k: np.asarray(v)[idx] for k, v in team.items()}
+            prev = None
+            valid = ~fresh[idx] & (age[idx] < self.Np * self.m)
+            if valid.any():
+                prev = (self._plan[idx], age[idx], valid)
+            self._plan[idx] = self.plan(sub, prev)
+            self._plan_step[idx] = step[idx]
+            self.plan_latency_s.append((time.perf_counter() - t0) / len(idx))
+        seg = np.clip((step - self._plan_step) // self.m, 0, self.Np - 1)
+        turn = self._plan[np.arange(B), :, seg]
+        return np.stack([turn, np.full_like(turn, self._speed_frac)], axis=-1)
+
+    # -- planning -------------------------------------------------------------------
+    def plan(self, team: dict, prev=None) -> np.ndarray:
+        """Solve Eq. (33) of SPEC §3.3 for every env of ``team``; returns ``u`` ``(B, N, Np)``.
+
+        ``prev``: ``(u_prev (B, N, Np), age (B,) steps since it was made, valid (B,) bool)``
+        for the shifted warm start. Records the solve in :attr:`last_solve`.
+        """
+        ctx = self.context(team)
+        B, N = ctx["pos0"].shape[:2]
+        cands, names = [], []
+        for w in self.warm_starts:
+            if w == "shift":
+                if prev is None:
+                    continue
+                u_prev, age, valid = prev
+                u = self.shift(u_prev, age)
+                # envs without a previous plan get a candidate that can never win
+                cands.append((u, valid))
+            else:
+                u = self._named_guess(w, team, ctx) if not callable(w) else np.asarray(w(self, team), float)
+                if u is None:
+                    continue
+                cands.append((np.clip(u.reshape(B, N, self.Np), -1.0, 1.0), np.ones(B, dtype=bool)))
+            names.append(w if isinstance(w, str) else getattr(w, "__name__", "callable"))
+        covered = np.any([ok for _, ok in cands], axis=0) if cands else np.zeros(B, dtype=bool)
+        if not covered.all():
+            # an env with no usable warm start flies straight (u = 0) as its start
+            cands.append((np.zeros((B, N, self.Np)), ~covered))
+            names.append("straight")
+        vals = np.stack([np.where(ok, self.objective(u, ctx)[0], -np.inf) for u, ok in cands])
+        best = np.argmax(vals, axis=0)
+        u0 = np.stack([c[0] for c in cands])[best, np.arange(B)]
+        f0 = vals[best, np.arange(B)]
+        last = {}
+
+        def fun(x):
+            f, g = self.objective(x.reshape(B, N, self.Np), ctx, grad=True)
+            last["x"], last["f"] = x.copy(), f
+            # minimise the mean loss relative to the start: tol is then in nats per env
+            return -float(np.sum(f - f0)) / B, -g.ravel() / B
+
+        res = minimize(fun, u0.ravel(), jac=True, method="L-BFGS-B",
+                       bounds=Bounds(-np.ones(u0.size), np.ones(u0.size)),
+                       options={"maxiter": self.maxiter, "maxfun": 2 * self.maxiter,
+                                "ftol": self.tol, "gtol": self.tol})
+        u = np.clip(res.x.reshape(B, N, self.Np), -1.0, 1.0)
+        if "x" in last and np.array_equal(last["x"], u.ravel()):
+            f = last["f"]
+        else:
+            f = self.objective(u, ctx)[0]
+        # the stacked solve can trade one env against another: no env may end worse than it began
+        worse = ~(f >= f0)
+        u[worse], f = u0[worse], np.where(worse, f0, f)
+        self.last_solve = {"start": [names[i] for i in best], "f_start": f0, "f": f,
+                           "candidates": dict(zip(names, vals)), "nit": res.nit, "nfev": res.nfev,
+                           "message": res.message}
+        return u
+
+    def shift(self, u_prev: np.ndarray, age: np.ndarray) -> np.ndarray:
+        """Previous plan ``(B, N, Np)`` made ``age (B,)`` steps ago, re-gridded onto the present.
+
+        New segment j gets the mean turn of the old plan over its m steps (the old plan's last
+        segment held beyond its end), so the headings at the new planning points are the
+        old plan's headings exactly (SPEC §3.3, warm start).
+        """
+        m, Np = self.m, self.Np
+        fine = np.repeat(u_prev, m, axis=-1)
+        fine = np.concatenate([fine, np.repeat(u_prev[..., -1:], Np * m, axis=-1)], axis=-1)
+        k = np.clip(age, 0, Np * m)[:, None] + np.arange(Np * m)[None]   # (B, M)
+        taken = np.take_along_axis(fine, k[:, None, :], axis=-1)
+        return taken.reshape(*u_prev.shape[:2], Np, m).mean(axis=-1)
+
+    # -- the objective -------------------------------------------------------------------
+    def context(self, team: dict) -> dict:
+        """What one solve needs from the team picture (SPEC §3.3): UAV starts ``pos0 (B, N, 2)``,
+        ``psi0 (B, N)``, estimate ``x0`` and covariance ``P0``, the predicted target
+        ``target (B, Np, 2)`` = position of ``F_m^j x0`` (j = 1..Np), and ``time``."""
+        s = np.asarray(team["uav_states"], dtype=float)
+        x0 = np.asarray(team["estimate"], dtype=float)
+        P0 = np.asarray(team["covariance"], dtype=float)
+        tgt = np.einsum("jkl,bl->bjk", self._Fpow, x0)[..., self._pi]     # (B, Np, 2)
+        return {"pos0": s[..., :2], "psi0": s[..., 2], "x0": x0, "P0": 0.5 * (P0 + np.swapaxes(P0, -1, -2)),
+                "target": tgt, "time": np.asarray(team["time"], dtype=float)}
+
+    def path(self, u: np.ndarray, pos0: np.ndarray, psi0: np.ndarray):
+        """UAV positions at the planning points, ``(B, N, Np, 2)``, for plans ``u (B, N, Np)``.
+
+        SPEC §1.1 at Ts resolution: ``p_{k+1} = p_k + Ts v [cos psi_k, sin psi_k]``,
+        ``psi_{k+1} = psi_k + Ts omega_max u_{k // m}``. Also returns the step headings ``psi_k``.
+        """
+        us = np.repeat(u, self.m, axis=-1)
+        psi = psi0[..., None] + self._aw * np.concatenate(
+            [np.zeros(us.shape[:-1] + (1,)), np.cumsum(us[..., :-1], axis=-1)], axis=-1)
+        steps = self._dv * np.stack([np.cos(psi), np.sin(psi)], axis=-1)
+        pts = pos0[..., None, :] + np.cumsum(steps, axis=-2)[..., self.m - 1::self.m, :]
+        return pts, psi
+
+    def objective(self, u: np.ndarray, ctx: dict, grad: bool = False, parts: dict | None = None):
+        """Planning objective per env and, if asked, its exact gradient ``df/du``.
+
+        ``f(u) = sum_j -log det E^T P_j E - closing_weight sum_{i,j} max(0, -cos beta_ij)^2``:
+        the information of SPEC §3.3 less the range-opening penalty (``beta_ij``: heading of
+        UAV i relative to its line of sight to the predicted target at planning point j).
+        Returns ``(f (B,), g (B, N, Np) or None)``; ``parts``, if given, receives ``info`` and
+        ``penalty`` ``(B,)``. The update uses the covariance form
+        ``P_{j+1} = M - K (I + J W)^-1 J K^T`` with ``M = F P_j F^T + Q``, ``K = M E``,
+        ``W = E^T M E``, so only 2 x 2 systems are solved, and
+        ``-log det E^T P_{j+1} E = log det (I + J W) - log det W``.
+        The gradient is the exact reverse-mode derivative of this recursion.
+        """
+        u = np.asarray(u, dtype=float)
+        B, N, Np = u.shape
+        F, FT, Q, o = self._F, self._F.T, self._Q, self.model.order
+        pts, psi = self.path(u, ctx["pos0"], ctx["psi0"])
+        d = ctx["target"][:, None] - pts                        # (B, N, Np, 2) UAV -> target
+        s = np.einsum("...k,...k->...", d, d)
+        se = np.maximum(s, self._s0)
+        b = self._c / se                                        # bearing information (clamped range)
+        h = (self._a - b) / se                                  # J_i = b I + h d d^T
+        J = (h[..., None, None] * d[..., :, None] * d[..., None, :]).sum(axis=1)
+        J[..., 0, 0] += b.sum(axis=1)
+        J[..., 1, 1] += b.sum(axis=1)                           # (B, Np, 2, 2)
+        I2 = self._eye2
+        P = ctx["P0"]
+        info = np.zeros(B)
+        store = []
+        for j in range(Np):
+            M = F @ P @ FT + Q
+            K = M[..., ::o]                                     # M E, (B, n, 2): position = every o-th state
+            W = K[..., ::o, :]
+            Jj = J[:, j]
+            S = I2 + Jj @ W
+            detS = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+            detW = W[:, 0, 0] * W[:, 1, 1] - W[:, 0, 1] * W[:, 1, 0]
+            # 2 x 2 inverse by Cayley-Hamilton: S^-1 = (tr S I - S) / det S
+            T = ((S[:, 0, 0] + S[:, 1, 1])[:, None, None] * I2 - S) @ Jj / detS[:, None, None]
+            KT = K @ T
+            # symmetric up to rounding (T is); nine steps do not let the asymmetry grow
+            P = M - KT @ np.swapaxes(K, -1, -2)
+            info += np.log(detS / detW)
+            store.append((KT, P))
+        # range-opening penalty at the planning points (see the module notes)
+        psi_pt = psi[..., self.m - 1::self.m] + self._aw * u
+        ch, sh = np.cos(psi_pt), np.sin(psi_pt)
+        rho = np.sqrt(se)
+        cb = (ch * d[..., 0] + sh * d[..., 1]) / rho
+        opening = np.maximum(-cb, 0.0)
+        pen = self.closing_weight * (opening**2).sum(axis=(1, 2))
+        f = info - pen
+        if parts is not None:
+            parts["info"], parts["penalty"] = info, pen
+        if not grad:
+            return f, None
+        # reverse sweep, Pbar = df/dP_j; the direct term is d(-log det V)/dP = -E V^-1 E^T
+        def add_direct(Pbar, Pj):
+            V = Pj[..., ::o, ::o]
+            detV = V[:, 0, 0] * V[:, 1, 1] - V[:, 0, 1] * V[:, 1, 0]
+            Pbar[..., ::o, ::o] -= ((V[:, 0, 0] + V[:, 1, 1])[:, None, None] * I2 - V) / detV[:, None, None]
+            return Pbar
+
+        Jbar = np.empty((B, Np, 2, 2))
+        Pbar = add_direct(np.zeros_like(P), store[-1][1])
+        eye = np.broadcast_to(self._eye_n, P.shape)
+        for j in range(Np - 1, -1, -1):
+            KT, Pj = store[j]
+            PE = Pj[..., ::o]
+            Jbar[:, j] = -np.swapaxes(PE, -1, -2) @ Pbar @ PE
+            if j > 0:
+                A = eye.copy()
+                A[..., ::o] -= KT                               # A = P_j M_j^-1 = I - K T E^T
+                Pbar = add_direct(FT @ (np.swapaxes(A, -1, -2) @ Pbar @ A) @ F, store[j - 1][1])
+        Jbar = 0.5 * (Jbar + np.swapaxes(Jbar, -1, -2))
+        # d tr(Jbar J_i) / d d_i for J_i = (c/se) I + (a/se - c/se^2) d d^T, se = max(|d|^2, r_min^2)
+        Jb = Jbar[:, None]                                      # (B, 1, Np, 2, 2)
+        tr = Jb[..., 0, 0] + Jb[..., 1, 1]
+        Jd = (Jb @ d[..., None])[..., 0]
+        q = np.einsum("...k,...k->...", d, Jd)
+        dg_dse = (-(self._c * tr + self._a * q) / se**2 + 2.0 * self._c * q / se**3) * (s > self._s0)
+        gp = -2.0 * (dg_dse[..., None] * d + h[..., None] * Jd)  # df/dp at the planning points
+        dcb = 2.0 * self.closing_weight * opening               # df/dcos(beta)
+        dpsi_pt = dcb * (ch * d[..., 1] - sh * d[..., 0]) / rho
+        gp -= dcb[..., None] * (np.stack([ch, sh], axis=-1) / rho[..., None]
+                                - (cb * (s > self._s0) / rho**2)[..., None] * d)
+        # df/dpsi_k = Ts v sum_{points after step k} gp . (-sin, cos)
+        G = np.repeat(np.cumsum(gp[..., ::-1, :], axis=-2)[..., ::-1, :], self.m, axis=-2)
+        w = self._dv * (G[..., 1] * np.cos(psi) - G[..., 0] * np.sin(psi))
+        return f, w @ self._C + dpsi_pt @ self._C_pt
+
+    # -- warm starts ------------------------------------------------------------------
+    def _named_guess(self, name: str, team: dict, ctx: dict):
+        B, N = ctx["pos0"].shape[:2]
+        if name == "straight":
+            return np.zeros((B, N, self.Np))
+        if name == "pursuit":
+            return self.rollout(ctx, lambda pos, psi, tgt, j: np.arctan2(
+                tgt[:, None, 1] - pos[..., 1], tgt[:, None, 0] - pos[..., 0]))
+        if name == "feedback":
+            fb = self._feedback()
+            if fb is None:
+                return self._named_guess("pursuit", team, ctx)
+            return self._feedback_guess(fb, team, ctx)
+        raise ValueError(name)
+
+    def rollout(self, ctx: dict, heading_cmd) -> np.ndarray:
+        """Plan ``(B, N, Np)`` that flies ``heading_cmd(pos, psi, target, j) -> (B, N)`` over the horizon.
+
+        Segment j turns toward the command issued at planning point j at the rate that
+        reaches it in m steps (saturated at omega_max): SPEC §1.1 with a step of m Ts.
+        """
+        pos, psi = ctx["pos0"].copy(), ctx["psi0"].copy()
+        tgt0 = ctx["x0"][:, self._pi]
+        B, N = psi.shape
+        u = np.zeros((B, N, self.Np))
+        for j in range(self.Np):
+            tgt = tgt0 if j == 0 else ctx["target"][:, j - 1]
+            cmd = heading_cmd(pos, psi, tgt, j)
+            u[..., j] = np.clip(wrap_angle(cmd - psi) / (self.m * self._aw), -1.0, 1.0)
+            p, ps = self.path(u[..., j:j + 1], pos, psi)
+            pos = p[..., -1, :]
+            psi = ps[..., -1] + self._aw * u[..., j]
+        return u
+
+    def _feedback(self):
+        """The FeedbackGuidance behind the ``"feedback"`` warm start (None if not importable).
+
+        Its scenario has dt = m Ts, so one decision of it spans a planning step. It is fed
+        the real team picture at every decision (its latches follow the real episode); each
+        rollout flies a shallow copy, so predicted pictures never set the real latches.
+        """
+        if self._fb is None and not self._fb_failed:
+            try:
+                from . import policy_class
+
+                cls = policy_class("feedback")
+            except ImportError:
+                self._fb_failed = True
+                return None
+            coarse = replace(self.scenario, dt=self.scenario.dt * self.m)
+            self._fb = cls(coarse, self.model_m, **self.feedback_params)
+        return self._fb
+
+    def _feedback_guess(self, fb, team: dict, ctx: dict) -> np.ndarray:
+        """Feedback guidance (SPEC §3.1) rolled out over the horizon on predicted team pictures.
+
+        Picture j: the UAVs where the rollout has flown them, the estimate ``F_m^j x0``, the
+        current covariance, the time ``t + j m Ts``. The turn fraction the guidance returns
+        for its step of m Ts is the one that, held for a planning step, reaches its heading
+        command at the turn-rate limit (SPEC §1.1).
+        """
+        fb = copy.copy(fb)
+        pos, psi = ctx["pos0"].copy(), ctx["psi0"].copy()
+        B, N = psi.shape
+        x = ctx["x0"]
+        u = np.zeros((B, N, self.Np))
+        speed = np.full((B, N, 1), self.scenario.v_cruise)
+        for j in range(self.Np):
+            if j > 0:
+                x = x @ self._F.T
+            picture = {
+                "uav_states": np.concatenate([pos, psi[..., None], speed], axis=-1),
+                "estimate": x,
+                "covariance": ctx["P0"],
+                "delta": bearing_separations(pos, x[:, self._pi]),
+                "time": ctx["time"] + j * self.m * self.scenario.dt,
+            }
+            # decide(), not act_batch(): the rollouts are not decisions to time
+            u[..., j] = np.clip(np.asarray(fb.decide(picture, None))[..., 0], -1.0, 1.0)
+            p, ps = self.path(u[..., j:j + 1], pos, psi)
+            pos = p[..., -1, :]
+            psi = ps[..., -1] + self._aw * u[..., j]
+        return u

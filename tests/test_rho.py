@@ -1,0 +1,305 @@
+"""RHO (SPEC §3.3): objective and gradient, warm starts, robustness to bad starts, env faces."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+
+import uavtrack_env
+from baselines import policy_class
+from baselines.rho import RecedingHorizon
+from uavtrack_env import scenarios
+from uavtrack_env.models import filters, kinematics, sensors
+from uavtrack_env.world import World
+
+HAS_FEEDBACK = importlib.util.find_spec("baselines.feedback") is not None
+
+
+def _world(name, B=2, steps=50, seeds=None, **overrides):
+    sc = scenarios.get(name, **overrides)
+    w = World(sc, num_envs=B)
+    w.reset(seeds=seeds or list(range(B)))
+    for _ in range(steps):
+        w.act(np.zeros((B, sc.n_uavs, 2)))
+    return sc, w
+
+
+def _flee(policy, team):
+    """A deliberately bad warm start: every UAV turns to fly straight away from the estimate."""
+    ctx = policy.context(team)
+    return policy.rollout(ctx, lambda pos, psi, tgt, j: np.arctan2(pos[..., 1] - tgt[:, None, 1],
+                                                                   pos[..., 0] - tgt[:, None, 0]))
+
+
+def _ranges(w):
+    d = w.uav_pos - w.target_xy[:, None, :]
+    return np.hypot(d[..., 0], d[..., 1])
+
+
+# -- the model inside the objective ----------------------------------------------------
+def test_path_matches_the_simulator_kinematics():
+    sc, w = _world("paper-3uav", B=2, steps=0)
+    pol = RecedingHorizon(sc, w.model)
+    u = np.random.default_rng(0).uniform(-1, 1, (2, 3, pol.Np))
+    pts, _ = pol.path(u, w.uav_pos, w.uav_heading)
+    pos, hd = w.uav_pos.copy(), w.uav_heading.copy()
+    frac = kinematics.fraction_from_speed(sc.v_cruise, sc.v_min, sc.v_max)
+    for k in range(pol.Np * pol.m):
+        pos, hd, _ = kinematics.step(pos, hd, u[..., k // pol.m], frac, sc.dt, sc.omega_max, sc.v_min, sc.v_max)
+        if (k + 1) % pol.m == 0:
+            np.testing.assert_allclose(pts[..., (k + 1) // pol.m - 1, :], pos, rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", ["paper-2uav", "maneuver-2uav"])
+def test_information_part_matches_the_information_form(name):
+    # oracle: SPEC §3.3 literally, Y_{j+1} = (F Y_j^-1 F^T + Q)^-1 + E J_N E^T with explicit inverses
+    sc, w = _world(name, B=2, steps=40)
+    pol = RecedingHorizon(sc, w.model, closing_weight=0.0)
+    team = w.team()
+    ctx = pol.context(team)
+    u = np.random.default_rng(1).uniform(-1, 1, (2, sc.n_uavs, pol.Np))
+    parts = {}
+    f, _ = pol.objective(u, ctx, parts=parts)
+    np.testing.assert_allclose(f, parts["info"])
+    pts, _ = pol.path(u, ctx["pos0"], ctx["psi0"])
+    Fm, Qm = w.model.power(pol.m).F, w.model.power(pol.m).Q
+    i, j = w.model.pos_idx
+    Y = filters.spd_inverse(team["covariance"])
+    x = team["estimate"].copy()
+    ref = np.zeros(2)
+    for step in range(pol.Np):
+        x = x @ Fm.T
+        r, th = sensors.range_bearing(pts[:, :, step], x[:, [i, j]])
+        J = sensors.position_information(r, th, sc.sigma_r, sc.sigma_theta).sum(axis=1)
+        Y = filters.spd_inverse(Fm @ filters.spd_inverse(Y) @ Fm.T + Qm)
+        Y[:, [i, i, j, j], [i, j, i, j]] += J.reshape(-1, 4)
+        ref += -filters.logdet_2x2(filters.position_block(filters.spd_inverse(Y), w.model))
+    np.testing.assert_allclose(f, ref, rtol=1e-9, atol=1e-7)
+
+
+@pytest.mark.parametrize("name,steps", [("paper-2uav", 60), ("paper-4uav", 60), ("maneuver-2uav", 60),
+                                        ("paper-4uav", 900)])
+def test_gradient_matches_central_differences(name, steps):
+    # steps=900 with 45 degree headings brings the UAVs within a few km, where the range
+    # penalty and the 1/r^2 bearing information are active
+    sc, w = _world(name, B=2, steps=steps)
+    pol = RecedingHorizon(sc, w.model)
+    ctx = pol.context(w.team())
+    rng = np.random.default_rng(7)
+    eps = 1e-6
+    for _ in range(3):
+        u = rng.uniform(-0.95, 0.95, (2, sc.n_uavs, pol.Np))
+        _, g = pol.objective(u, ctx, grad=True)
+        num = np.zeros_like(u)
+        for idx in np.ndindex(u.shape):
+            up, um = u.copy(), u.copy()
+            up[idx] += eps
+            um[idx] -= eps
+            num[idx] = (pol.objective(up, ctx)[0][idx[0]] - pol.objective(um, ctx)[0][idx[0]]) / (2 * eps)
+        scale = max(np.abs(num).max(), 1e-3)
+        assert np.abs(g - num).max() <= 1e-5 * scale + 1e-7, (np.abs(g - num).max(), scale)
+
+
+def test_no_nan_when_a_uav_sits_on_the_estimate():
+    sc, w = _world("paper-2uav", B=1, steps=5)
+    pol = RecedingHorizon(sc, w.model)
+    team = w.team()
+    est = team["estimate"][0, list(w.model.pos_idx)]
+    states = team["uav_states"].copy()
+    states[0, 0, :2] = est                      # on the estimate
+    states[0, 1, :2] = est + [30.0, -20.0]      # inside the range clamp
+    team["uav_states"] = states
+    ctx = pol.context(team)
+    for u in (np.zeros((1, 2, pol.Np)), np.random.default_rng(3).uniform(-1, 1, (1, 2, pol.Np))):
+        f, g = pol.objective(u, ctx, grad=True)
+        assert np.isfinite(f).all() and np.isfinite(g).all()
+    # a plan whose target estimate the UAV crosses exactly at a planning point
+    ctx2 = dict(ctx)
+    pts, _ = pol.path(np.zeros((1, 2, pol.Np)), ctx["pos0"], ctx["psi0"])
+    ctx2["target"] = np.repeat(pts[:, :1, 3:4, :], pol.Np, axis=2)[:, 0]
+    f, g = pol.objective(np.zeros((1, 2, pol.Np)), ctx2, grad=True)
+    assert np.isfinite(f).all() and np.isfinite(g).all()
+    # inside the clamp the gradient is still the exact one
+    ctx2["target"] = ctx2["target"] + np.array([20.0, -10.0])
+    u = np.zeros((1, 2, pol.Np))
+    _, g = pol.objective(u, ctx2, grad=True)
+    num = np.zeros_like(u)
+    for idx in np.ndindex(u.shape):
+        up, um = u.copy(), u.copy()
+        up[idx] += 1e-6
+        um[idx] -= 1e-6
+        num[idx] = (pol.objective(up, ctx2)[0][0] - pol.objective(um, ctx2)[0][0]) / 2e-6
+    assert np.abs(g - num).max() <= 1e-5 * np.abs(num).max() + 1e-7
+    with np.errstate(all="raise"):
+        u = pol.plan(team)
+    assert np.isfinite(u).all() and np.abs(u).max() <= 1.0
+
+
+# -- the solver and its warm starts ----------------------------------------------------------
+def test_plan_is_never_worse_than_its_warm_starts():
+    sc, w = _world("paper-3uav", B=4, steps=30)
+    rng = np.random.default_rng(11)
+    guesses = [lambda p, t: rng.uniform(-1, 1, (4, 3, p.Np)), _flee,
+               lambda p, t: np.ones((4, 3, p.Np)), lambda p, t: -np.ones((4, 3, p.Np))]
+    pol = RecedingHorizon(sc, w.model, warm_starts=("feedback", "pursuit", "straight", *guesses), maxiter=5)
+    team = w.team()
+    ctx = pol.context(team)
+    u = pol.plan(team)
+    f = pol.objective(u, ctx)[0]
+    best = np.max(np.stack(list(pol.last_solve["candidates"].values())), axis=0)
+    assert (f >= best - 1e-12).all()
+    np.testing.assert_allclose(f, pol.last_solve["f"])
+    # and over an episode, with the shifted plan among the starts
+    pol = RecedingHorizon(sc, w.model, replan_every=5)
+    for _ in range(60):
+        team = w.team()
+        w.act(pol.act_batch(team))
+        if pol.last_solve:
+            cand = np.max(np.stack(list(pol.last_solve["candidates"].values())), axis=0)
+            assert (pol.last_solve["f"] >= cand - 1e-12).all()
+
+
+def test_shift_keeps_the_old_headings_at_the_new_planning_points():
+    sc, w = _world("paper-2uav", B=3, steps=0)
+    pol = RecedingHorizon(sc, w.model)
+    u = np.random.default_rng(5).uniform(-1, 1, (3, 2, pol.Np))
+    np.testing.assert_allclose(pol.shift(u, np.zeros(3, int)), u, rtol=0, atol=1e-15)
+    one = pol.shift(u, np.full(3, pol.m))
+    np.testing.assert_allclose(one[..., :-1], u[..., 1:], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(one[..., -1], u[..., -1], rtol=0, atol=1e-15)
+    age = np.array([1, 7, 23])
+    s = pol.shift(u, age)
+    for b, e in enumerate(age):
+        # heading change accumulated by the old plan between now and each new planning point
+        old = np.repeat(u[b], pol.m, axis=-1)
+        old = np.concatenate([old, np.repeat(u[b, :, -1:], pol.Np * pol.m, axis=-1)], axis=-1)
+        want = np.cumsum(old[:, e:e + pol.Np * pol.m], axis=-1)[:, pol.m - 1::pol.m]
+        np.testing.assert_allclose(np.cumsum(s[b] * pol.m, axis=-1), want, atol=1e-12)
+
+
+@pytest.mark.skipif(not HAS_FEEDBACK, reason="baselines.feedback not available")
+def test_feedback_warm_start_is_used_and_leaves_its_latches_alone():
+    sc, w = _world("paper-3uav", B=2, steps=0)
+    pol = RecedingHorizon(sc, w.model, replan_every=10)
+    w.act(pol.act_batch(w.team()))
+    assert "feedback" in pol.last_solve["candidates"]
+    ref = policy_class("feedback")(sc, w.model)
+    for _ in range(200):
+        team = w.team()
+        ref.act_batch(team)
+        w.act(pol.act_batch(team))
+    # the shadow guidance saw the same real pictures as a plain FeedbackGuidance: same stage latch
+    np.testing.assert_array_equal(pol._fb.stage2(w.team()), ref.stage2(w.team()))
+    assert np.isfinite(pol.last_solve["candidates"]["feedback"]).all()
+
+
+def test_replan_interval_and_plan_following():
+    sc, w = _world("paper-2uav", B=1, steps=0)
+    pol = RecedingHorizon(sc, w.model, replan_every=15, step_multiple=10)
+    acts = []
+    for _ in range(30):
+        a = pol.act_batch(w.team())
+        acts.append(a)
+        if len(acts) == 1:
+            plan = pol._plan.copy()
+        if len(acts) == 15:
+            assert len(pol.plan_latency_s) == 1
+        w.act(a)
+    assert len(pol.plan_latency_s) == 2       # at steps 0 and 15
+    for k in range(15):
+        np.testing.assert_allclose(acts[k][0, :, 0], plan[0, :, k // 10])
+    speed = kinematics.speed_from_fraction(acts[3][0, :, 1], sc.v_min, sc.v_max)
+    np.testing.assert_allclose(speed, sc.v_cruise)
+    # a new episode (time back at 0) plans afresh
+    w.reset(seeds=[1])
+    pol.act_batch(w.team())
+    assert len(pol.plan_latency_s) == 3 and "shift" not in pol.last_solve["candidates"]
+
+
+def test_batched_envs_reset_independently():
+    sc, w = _world("paper-2uav", B=3, steps=0)
+    pol = RecedingHorizon(sc, w.model, replan_every=10)
+    for _ in range(25):
+        w.act(pol.act_batch(w.team()))
+    w.reset(seeds=[9], mask=np.array([False, True, False]))
+    a = pol.act_batch(w.team())
+    assert a.shape == (3, 2, 2) and np.isfinite(a).all()
+    np.testing.assert_array_equal(pol._plan_step, [20, 0, 20])
+
+
+def test_parameter_validation():
+    sc = scenarios.get("paper-2uav")
+    model = World(sc).model
+    for bad in ({"horizon_steps": 0}, {"step_multiple": 1.5}, {"replan_every": 0}, {"tol": 0.0},
+                {"maxiter": -1}, {"closing_weight": -1.0}, {"warm_starts": ("nope",)}, {"min_range": -5.0}):
+        with pytest.raises(ValueError):
+            RecedingHorizon(sc, model, **bad)
+
+
+# -- behaviour over episodes ----------------------------------------------------------------
+def _episode(pol, w):
+    r0 = _ranges(w)[0].copy()
+    rmax = r0.copy()
+    for _ in range(w.scenario.n_steps):
+        w.act(pol.act_batch(w.team()))
+        rmax = np.maximum(rmax, _ranges(w)[0])
+    return r0, _ranges(w)[0], rmax
+
+
+def test_closes_in_when_the_uavs_start_heading_away():
+    sc, w = _world("paper-2uav", B=1, steps=0, uav_heading0=np.deg2rad(225.0))
+    pol = RecedingHorizon(sc, w.model, replan_every=10)
+    r0, r1, _ = _episode(pol, w)
+    assert (r1 < 0.6 * r0).all(), (r0, r1)
+
+
+def test_closes_in_from_a_warm_start_that_flies_away():
+    # the trap of the paper's Fig. 12: the bearings already 90 degrees apart, both UAVs heading
+    # away, and the only warm starts the shifted plan and a plan that keeps fleeing
+    starts = ((-30_000.0, 80_000.0), (80_000.0, -30_000.0))
+    sc, w = _world("paper-2uav", B=1, steps=0, uav_starts=starts, uav_heading0=np.deg2rad(225.0))
+    pol = RecedingHorizon(sc, w.model, replan_every=10, warm_starts=("shift", _flee))
+    r0, r1, rmax = _episode(pol, w)
+    assert (r1 < 0.5 * r0).all(), (r0, r1)
+    assert (rmax < r0 + 5_000.0).all(), rmax
+
+
+def test_information_alone_is_myopic():
+    # why closing_weight exists: without it the 90 s look-ahead prefers keeping a formed
+    # geometry over turning back, and the same trap flies away (what the paper's Fig. 12 shows)
+    starts = ((-30_000.0, 80_000.0), (80_000.0, -30_000.0))
+    sc, w = _world("paper-2uav", B=1, steps=0, uav_starts=starts, uav_heading0=np.deg2rad(225.0), horizon=600.0)
+    pol = RecedingHorizon(sc, w.model, replan_every=10, closing_weight=0.0, warm_starts=("shift", _flee))
+    r0, r1, _ = _episode(pol, w)
+    assert (r1 > r0 + 30_000.0).all(), (r0, r1)
+
+
+@pytest.mark.parametrize("name", ["paper-2uav", "paper-3uav", "paper-4uav", "maneuver-2uav"])
+def test_runs_through_the_pettingzoo_adapter(name):
+    env = uavtrack_env.parallel_env(name, horizon=30)
+    pol = policy_class("rho").from_env(env)
+    obs, infos = env.reset(seed=3)
+    pol.reset(seed=3)
+    steps = 0
+    while env.agents:
+        actions = pol.act(obs, infos)
+        assert set(actions) == set(env.agents)
+        for a in actions.values():
+            assert a.shape == (2,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1.0)
+        obs, rew, term, trunc, infos = env.step(actions)
+        steps += 1
+    assert steps == 30
+    assert np.isfinite(pol.median_latency_us()) and pol.median_latency_us() > 0
+    assert len(pol.plan_latency_s) == 30
+
+
+@pytest.mark.slow
+def test_decision_latency_budget():
+    # SPEC §3.3 / the benchmark's target: <= 20 ms per team decision at N = 4, Np = 9, m = 10
+    sc, w = _world("paper-4uav", B=1, steps=0)
+    pol = RecedingHorizon(sc, w.model)
+    for _ in range(300):
+        w.act(pol.act_batch(w.team()))
+    assert pol.median_latency_us() <= 20_000.0, pol.median_latency_us()

@@ -60,7 +60,9 @@ def position_block(P: np.ndarray, model: MotionModel) -> np.ndarray:
 def predict(x: np.ndarray, P: np.ndarray, model: MotionModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Time update: ``(x-, P-, Y-)`` from ``(x, P)`` with shapes ``(B, n)``, ``(B, n, n)``."""
     F = model.F
-    x_pred = x @ F.T
+    # a stacked matrix-vector product per env: ``x @ F.T`` is one BLAS gemm whose rounding
+    # depends on the batch size, which broke "env b of a batch replays a single env"
+    x_pred = (F @ x[..., None])[..., 0]
     P_pred = F @ P @ F.T + model.Q
     return x_pred, P_pred, spd_inverse(P_pred)
 

@@ -92,8 +92,10 @@ def singer_axis(dt: float, alpha: float, sigma2: float) -> tuple[np.ndarray, np.
     ])
     if a * T < 1.0:
         # The closed form cancels catastrophically for small alpha*T (q11 ~ T^5/20 is a
-        # difference of O(1) terms over alpha^5): sum its Taylor series instead.
-        return F, 2.0 * a * sigma2 * _singer_q_series(a * T, T)
+        # difference of O(1) terms over alpha^5, F[0, 2] ~ T^2/2 one over alpha^2):
+        # sum the Taylor series instead.
+        F[0, 2], F[1, 2], q = _singer_series(a * T, T)
+        return F, 2.0 * a * sigma2 * q
     q11 = (1 - E**2 + 2 * a * T + 2 * a**3 * T**3 / 3 - 2 * a**2 * T**2 - 4 * a * T * E) / (2 * a**5)
     q12 = (E**2 + 1 - 2 * E + 2 * a * T * E - 2 * a * T + a**2 * T**2) / (2 * a**4)
     q13 = (1 - E**2 - 2 * a * T * E) / (2 * a**3)
@@ -104,15 +106,18 @@ def singer_axis(dt: float, alpha: float, sigma2: float) -> tuple[np.ndarray, np.
     return F, 2.0 * a * sigma2 * q
 
 
-def _singer_q_series(x: float, T: float) -> np.ndarray:
-    """Singer ``q_ij`` of SPEC §1.2 by their Taylor series in ``x = alpha T`` (``x < 1``).
+def _singer_series(x: float, T: float):
+    """Singer ``F[0, 2]``, ``F[1, 2]`` and ``q_ij`` (SPEC §1.2) by Taylor series in ``x = alpha T``.
 
-    Each ``q_ij = T^k B(x) / (2 x^k)`` with ``B`` a combination of ``1, x^m, e^{-x},
-    e^{-2x}, x e^{-x}`` whose coefficients below ``x^k`` vanish; the series keeps the rest.
+    For ``x < 1``. Each ``q_ij = T^k B(x) / (2 x^k)`` with ``B`` a combination of ``1, x^m,
+    e^{-x}, e^{-2x}, x e^{-x}`` whose coefficients below ``x^k`` vanish; the series keeps
+    the rest. Likewise ``F[0, 2] = T^2 (x - 1 + e^{-x}) / x^2``, ``F[1, 2] = T (1 - e^{-x}) / x``.
     """
     n = np.arange(1, 40)
     inv_fact = np.cumprod(1.0 / n)                   # 1/n!
     e1 = (-1.0) ** n * inv_fact                      # e^{-x}
+    f02 = T**2 * np.sum(e1[1:] * x ** (n[1:] - 2))
+    f12 = -T * np.sum(e1 * x ** (n - 1))
     e2 = (-2.0) ** n * inv_fact                      # e^{-2x}
     xe = np.concatenate([[1.0], e1[:-1]])            # x e^{-x}
     coef = {  # (k, coefficients of x^n, n >= 1)
@@ -124,9 +129,10 @@ def _singer_q_series(x: float, T: float) -> np.ndarray:
     for key, (k, c) in coef.items():
         m = n[k - 1:] - k
         v[key] = 0.5 * T**k * np.sum(c[k - 1:] * x**m)
-    return np.array([[v["11"], v["12"], v["13"]],
-                     [v["12"], v["22"], v["23"]],
-                     [v["13"], v["23"], v["33"]]])
+    q = np.array([[v["11"], v["12"], v["13"]],
+                  [v["12"], v["22"], v["23"]],
+                  [v["13"], v["23"], v["33"]]])
+    return f02, f12, q
 
 
 def cv_model(dt: float, q: float) -> MotionModel:
@@ -196,17 +202,18 @@ class TrueMotion:
         dt = self.dt
         if self.kind == "maneuver":
             acc = self.acceleration(t)
+            acc_next = self.acceleration(t + dt)  # the state's acceleration at t + dt, as at reset
             for ax_i, (p, v, a) in enumerate(((0, 1, 2), (3, 4, 5))):
                 out[:, p] = truth[:, p] + dt * truth[:, v] + 0.5 * dt * dt * acc[:, ax_i]
                 out[:, v] = truth[:, v] + dt * acc[:, ax_i]
-                out[:, a] = acc[:, ax_i]
+                out[:, a] = acc_next[:, ax_i]
             return out
         k = self.order
         z = _rng.normal(keys, counter + self.STREAM, 2 * k).reshape(-1, 2, k)
         noise = z @ self.L_axis.T  # (B, 2 axes, k)
         for ax_i, base in enumerate((0, 3)):
             s = truth[:, base:base + k]
-            out[:, base:base + k] = s @ self.F_axis.T + noise[:, ax_i]
+            out[:, base:base + k] = (self.F_axis @ s[..., None])[..., 0] + noise[:, ax_i]
             if k == 2:
                 out[:, base + 2] = 0.0
         return out

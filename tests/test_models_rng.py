@@ -1,0 +1,291 @@
+"""Counter-based RNG and UAV kinematics against independent oracles.
+
+RNG oracles: a pure-Python SplitMix64 written from the published algorithm (Steele,
+Lea, Flood 2014) with its well-known first outputs for seed 0, scipy's KS tests, and
+plain moment checks. Every random check uses fixed keys, so the tests are deterministic;
+the tolerances are several standard errors wide so a correct generator passes for
+essentially any key, while a biased or correlated one fails by a wide margin.
+
+Kinematics oracles: the SPEC §1.1 equations written out by hand in the tests.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from uavtrack_env import scenarios
+from uavtrack_env.models import kinematics, rng, sensors, targets
+from uavtrack_env.world import World
+
+MASK64 = (1 << 64) - 1
+GOLDEN = 0x9E3779B97F4A7C15
+M1, M2 = 0xBF58476D1CE4E5B9, 0x94D049BB133111EB
+
+
+# --------------------------------------------------------------------------- oracle
+def _py_mix(z: int) -> int:
+    z = ((z ^ (z >> 30)) * M1) & MASK64
+    z = ((z ^ (z >> 27)) * M2) & MASK64
+    return z ^ (z >> 31)
+
+
+def _py_splitmix64(seed: int, n: int, skip: int = 0) -> list[int]:
+    """Reference SplitMix64: ``state += golden; return mix(state)``, after ``skip`` outputs."""
+    out, state = [], (seed + skip * GOLDEN) & MASK64  # skip increments of the Weyl state
+    for _ in range(n):
+        state = (state + GOLDEN) & MASK64
+        out.append(_py_mix(state))
+    return out
+
+
+def _unxorshift(y: int, s: int) -> int:
+    x = y
+    for _ in range(64 // s + 1):
+        x = y ^ (x >> s)
+    return x
+
+
+def _py_unmix(z: int) -> int:
+    """Inverse of the SplitMix64 finaliser (used to hit the ends of [0, 1) on purpose)."""
+    z = _unxorshift(z, 31)
+    z = (z * pow(M2, -1, 1 << 64)) & MASK64
+    z = _unxorshift(z, 27)
+    z = (z * pow(M1, -1, 1 << 64)) & MASK64
+    return _unxorshift(z, 30)
+
+
+def _keys(*ints) -> np.ndarray:
+    return np.array(ints, dtype=np.uint64)
+
+
+# --------------------------------------------------------------------------- SplitMix64
+def test_reference_splitmix64_known_vector():
+    # the published first outputs of SplitMix64 seeded with 0 (validates the oracle itself)
+    assert _py_splitmix64(0, 3) == [0xE220A8397B1DCDAF, 0x6E789E6AA1B965F4, 0x06C45D188009454F]
+
+
+@pytest.mark.parametrize("key", [0, 1, 0xDEADBEEFCAFEBABE, MASK64])
+@pytest.mark.parametrize("counter", [0, 7, 4096 * 1500 + 16])
+def test_uniform_matches_reference_splitmix64(key, counter):
+    n = 40
+    ref = _py_splitmix64(key, n, skip=counter)
+    if counter < 100:  # the skip is the same as drawing and discarding
+        assert ref == _py_splitmix64(key, counter + n)[counter:]
+    expected = np.array([(z >> 11) * 2.0**-53 for z in ref])
+    got = rng.uniform(_keys(key), np.array([counter], dtype=np.uint64), n)
+    assert got.shape == (1, n)
+    np.testing.assert_array_equal(got[0], expected)
+
+
+def test_uniform_endpoints_are_half_open():
+    # choose keys whose first draw mixes to exactly 0 and to 2^64 - 1
+    k_zero = (_py_unmix(0) - GOLDEN) & MASK64
+    k_ones = (_py_unmix(MASK64) - GOLDEN) & MASK64
+    assert _py_mix((k_ones + GOLDEN) & MASK64) == MASK64  # the inverse is right
+    u = rng.uniform(_keys(k_zero, k_ones), np.zeros(2, dtype=np.uint64), 1)[:, 0]
+    assert u[0] == 0.0
+    assert u[1] == 1.0 - 2.0**-53 and u[1] < 1.0
+
+
+def test_uniform_moments_and_ks():
+    n = 200_000
+    # one long stream, and one draw from each of many keys
+    long = rng.uniform(rng.keys_from_seeds([12345]), np.zeros(1, dtype=np.uint64), n)[0]
+    wide = rng.uniform(rng.keys_from_seeds(range(n)), np.full(n, 4096, dtype=np.uint64), 1)[:, 0]
+    for u in (long, wide):
+        assert u.min() >= 0.0 and u.max() < 1.0
+        se_mean = math.sqrt(1 / 12 / n)
+        assert abs(u.mean() - 0.5) < 5 * se_mean
+        se_var = math.sqrt(1 / 180 / n)  # Var of (U - 1/2)^2 is 1/80 - 1/144 = 1/180
+        assert abs(u.var() - 1 / 12) < 5 * se_var
+        assert stats.kstest(u, "uniform").pvalue > 1e-4
+        # equidistribution on a 100-bin histogram
+        counts = np.bincount((u * 100).astype(int), minlength=100)
+        assert stats.chisquare(counts).pvalue > 1e-4
+
+
+def test_normal_moments_and_ks():
+    n = 200_000
+    z = rng.normal(rng.keys_from_seeds([777]), np.zeros(1, dtype=np.uint64), n)[0]
+    assert np.isfinite(z).all()
+    assert abs(z.mean()) < 5 / math.sqrt(n)
+    assert abs(z.var() - 1.0) < 5 * math.sqrt(2 / n)
+    assert abs(stats.skew(z)) < 5 * math.sqrt(6 / n)
+    assert abs(stats.kurtosis(z)) < 5 * math.sqrt(24 / n)
+    assert stats.kstest(z, "norm").pvalue > 1e-4
+    # the two halves of Box-Muller (cos and sin) are both normal and uncorrelated
+    zz = rng.normal(rng.keys_from_seeds(range(50_000)), np.zeros(50_000, dtype=np.uint64), 2)
+    assert stats.kstest(zz[:, 0], "norm").pvalue > 1e-4
+    assert stats.kstest(zz[:, 1], "norm").pvalue > 1e-4
+    assert abs(np.corrcoef(zz[:, 0], zz[:, 1])[0, 1]) < 5 / math.sqrt(50_000)
+
+
+def test_normal_odd_count_is_prefix_of_even():
+    keys = rng.keys_from_seeds([1, 2, 3])
+    c = np.array([0, 4096, 8192], dtype=np.uint64)
+    np.testing.assert_array_equal(rng.normal(keys, c, 3), rng.normal(keys, c, 4)[:, :3])
+
+
+# --------------------------------------------------------------------------- independence
+def test_adjacent_seeds_and_counters_are_uncorrelated():
+    B, n = 64, 4000
+    keys = rng.keys_from_seeds(range(B))
+    assert len(set(keys.tolist())) == B
+    u = rng.uniform(keys, np.zeros(B, dtype=np.uint64), n)
+    lim = 5 / math.sqrt(n)
+    c = np.corrcoef(u)  # envs b and b+1 (adjacent seeds)
+    assert np.abs(np.diag(c, 1)).max() < lim
+    assert np.abs(c[np.triu_indices(B, 1)]).mean() < 1.5 / math.sqrt(n)
+    # lag-1 serial correlation inside each stream
+    for b in range(0, B, 8):
+        assert abs(np.corrcoef(u[b, :-1], u[b, 1:])[0, 1]) < lim
+    # adjacent integer keys (not hashed) too: SplitMix64 decorrelates them
+    raw = rng.uniform(np.arange(B, dtype=np.uint64), np.zeros(B, dtype=np.uint64), n)
+    assert np.abs(np.diag(np.corrcoef(raw), 1)).max() < lim
+
+
+def test_derived_keys_give_fresh_uncorrelated_streams():
+    n = 4000
+    keys = rng.keys_from_seeds([5, 6])
+    d1 = rng.derive_keys(keys, np.array([1, 1]))
+    d2 = rng.derive_keys(keys, np.array([2, 2]))
+    assert len({*keys.tolist(), *d1.tolist(), *d2.tolist()}) == 6
+    z = np.zeros(2, dtype=np.uint64)
+    streams = np.concatenate([rng.uniform(k, z, n) for k in (keys, d1, d2)])
+    c = np.corrcoef(streams)
+    assert np.abs(c[np.triu_indices(6, 1)]).max() < 5 / math.sqrt(n)
+    np.testing.assert_array_equal(rng.derive_keys(keys, 1), d1)  # deterministic
+
+
+def test_step_streams_do_not_overlap():
+    # one step's block of draws: truth noise, then sensor noise, then detections
+    singer_draws = 2 * 3
+    assert targets.TrueMotion.STREAM + singer_draws <= sensors.NOISE_STREAM
+    assert sensors.NOISE_STREAM + 2 * sensors.MAX_UAVS <= sensors.DETECT_STREAM
+    assert sensors.DETECT_STREAM + sensors.MAX_UAVS <= rng.STEP_STRIDE
+
+
+def test_batch_row_equals_single_env():
+    keys = rng.keys_from_seeds([10, 11, 12, 13])
+    counter = np.array([0, 4096, 123, 4096 * 999], dtype=np.uint64)
+    U, Z = rng.uniform(keys, counter, 9), rng.normal(keys, counter, 9)
+    for b in range(4):
+        np.testing.assert_array_equal(U[b], rng.uniform(keys[b:b + 1], counter[b:b + 1], 9)[0])
+        np.testing.assert_array_equal(Z[b], rng.normal(keys[b:b + 1], counter[b:b + 1], 9)[0])
+    assert not np.array_equal(U[0], U[1])
+
+
+@pytest.mark.parametrize("name,over", [
+    ("random-2uav", {"p_detect": 0.8}),
+    ("maneuver-3uav", {}),
+    ("random-3uav", {"target_truth": "singer", "filter_model": "singer", "p_detect": 0.9}),
+])
+def test_world_env_in_batch_replays_alone(name, over):
+    sc = scenarios.get(name, **over)
+    seeds = [101, 202, 303, 404]
+    batch, alone = World(sc, 4), World(sc, 1)
+    batch.reset(seeds=seeds)
+    alone.reset(seeds=[seeds[2]])
+    act = np.random.default_rng(0)
+    for k in range(60):
+        turn = act.uniform(-1, 1, (4, sc.n_uavs))
+        speed = act.uniform(-1, 1, (4, sc.n_uavs))
+        rb = batch.step(turn, speed)
+        ra = alone.step(turn[2:3], speed[2:3])
+        if k == 30:  # a new episode continues each env's own stream
+            batch.reset()
+            alone.reset()
+        for attr in ("uav_pos", "uav_heading", "truth", "x", "P", "z", "detected"):
+            np.testing.assert_array_equal(getattr(batch, attr)[2], getattr(alone, attr)[0], err_msg=attr)
+        np.testing.assert_array_equal(rb[2], ra[0])
+    assert not np.array_equal(batch.z[1], batch.z[2])
+
+
+# --------------------------------------------------------------------------- kinematics
+def test_wrap_angle_range_and_congruence():
+    g = np.random.default_rng(3)
+    a = np.concatenate([
+        g.uniform(-1e4, 1e4, 100_000),
+        np.arange(-41, 42) * np.pi,  # odd and even multiples of pi
+        # one ulp either side of odd multiples of pi
+        np.nextafter(np.arange(-41, 42, 2) * np.pi, np.inf),
+        np.nextafter(np.arange(-41, 42, 2) * np.pi, -np.inf),
+        [0.0, -0.0, 1e-300, -1e-300, np.pi, -np.pi],
+    ])
+    w = kinematics.wrap_angle(a)
+    assert np.all(w > -np.pi) and np.all(w <= np.pi)
+    k = (a - w) / (2 * np.pi)
+    np.testing.assert_allclose(k, np.round(k), atol=1e-9)
+    assert kinematics.wrap_angle(np.pi) == np.pi
+    assert kinematics.wrap_angle(-np.pi) == np.pi
+    just_above = kinematics.wrap_angle(np.nextafter(np.pi, 4.0))  # was -pi before the fix
+    assert -np.pi < just_above <= np.pi and abs(abs(just_above) - np.pi) < 1e-15
+    inside = g.uniform(-3.14, 3.14, 1000)
+    np.testing.assert_allclose(kinematics.wrap_angle(inside), inside, atol=1e-15)
+    np.testing.assert_allclose(kinematics.wrap_angle(w), w, atol=1e-15)
+
+
+def _params():
+    return dict(dt=1.0, omega_max=np.deg2rad(3.0), v_min=70.0, v_max=130.0)
+
+
+def test_step_turn_rate_limit_speed_clip_and_euler_position():
+    p = _params()
+    g = np.random.default_rng(4)
+    B, N = 500, 3
+    pos = g.uniform(-1e5, 1e5, (B, N, 2))
+    psi = g.uniform(-np.pi, np.pi, (B, N))
+    turn = g.uniform(-5, 5, (B, N))
+    speed_cmd = g.uniform(-3, 3, (B, N))
+    new_pos, new_psi, v = kinematics.step(pos, psi, turn, speed_cmd, **p)
+    dpsi = kinematics.wrap_angle(new_psi - psi)
+    assert np.all(np.abs(dpsi) <= p["omega_max"] * p["dt"] + 1e-12)
+    np.testing.assert_allclose(dpsi, np.clip(turn, -1, 1) * p["omega_max"] * p["dt"], atol=1e-12)
+    assert np.all((v >= p["v_min"]) & (v <= p["v_max"]))
+    expected_v = np.where(speed_cmd >= 1, 130.0, np.where(speed_cmd <= -1, 70.0, 100.0 + 30.0 * speed_cmd))
+    np.testing.assert_allclose(v, expected_v, rtol=1e-14)
+    # explicit Euler along the old heading at the commanded speed
+    np.testing.assert_allclose(new_pos[..., 0], pos[..., 0] + v * np.cos(psi), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(new_pos[..., 1], pos[..., 1] + v * np.sin(psi), rtol=0, atol=1e-9)
+    assert np.all((new_psi > -np.pi) & (new_psi <= np.pi))
+
+
+def test_speed_fraction_round_trip():
+    f = np.linspace(-1, 1, 41)
+    v = kinematics.speed_from_fraction(f, 70.0, 130.0)
+    assert v[0] == 70.0 and v[-1] == 130.0 and v[20] == 100.0
+    np.testing.assert_allclose(kinematics.fraction_from_speed(v, 70.0, 130.0), f, atol=1e-14)
+    assert kinematics.fraction_from_speed(500.0, 70.0, 130.0) == 1.0
+    assert kinematics.fraction_from_speed(0.0, 70.0, 130.0) == -1.0
+
+
+def test_turn_fraction_reaches_heading_in_minimum_steps():
+    p = _params()
+    g = np.random.default_rng(5)
+    B = 2000
+    psi0 = g.uniform(-np.pi, np.pi, B)
+    delta = g.uniform(-np.pi + 1e-6, np.pi - 1e-6, B)  # the short way round, unambiguous
+    delta[:5] = [0.0, 1e-9, -1e-9, p["omega_max"], -2 * p["omega_max"]]  # exact multiples too
+    cmd = kinematics.wrap_angle(psi0 + delta)
+    min_steps = np.ceil(np.round(np.abs(delta) / (p["omega_max"] * p["dt"]), 9)).astype(int)
+    pos = np.zeros((B, 2))
+    psi = psi0.copy()
+    reached = np.where(np.abs(delta) < 1e-12, 0, -1)
+    err_prev = np.abs(delta)
+    for k in range(1, 62):  # 180 deg at 3 deg/s takes 60 steps
+        frac = kinematics.turn_fraction_for_heading(cmd, psi, p["dt"], p["omega_max"])
+        assert np.all(np.abs(frac) <= 1.0)
+        pos, psi, _ = kinematics.step(pos, psi, frac, np.zeros(B), **p)
+        err = np.abs(kinematics.wrap_angle(cmd - psi))
+        assert np.all(err <= err_prev + 1e-12)  # never overshoots, never turns the long way
+        err_prev = err
+        reached[(reached < 0) & (err < 1e-9)] = k
+    assert np.all(reached >= 0)
+    np.testing.assert_array_equal(reached, min_steps)
+    # once there, it holds the heading
+    frac = kinematics.turn_fraction_for_heading(cmd, psi, p["dt"], p["omega_max"])
+    assert np.abs(frac).max() < 1e-6

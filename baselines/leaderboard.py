@@ -25,17 +25,21 @@ import numpy as np
 import uavtrack_env
 from uavtrack_env import scenarios
 
-from . import backends, figures, metrics, names as policy_names
+from . import backends, figures, metrics, names as policy_names, policy_class
 from .evaluation import EpisodeSpec, episode_records, merge
 
 MODELS_DIR = Path(__file__).parent / "models"
 RMSE_TIMES = (300, 600, 900, 1200, 1500)
+#: End of the "approach stage" window [s] for the approach RMSE: from about 113 km at 110 m/s
+#: no UAV reaches the 20 km standoff before ~850 s, whatever it flies.
+APPROACH_S = 800.0
 DEFAULT_SCENARIOS = ["paper-2uav", "paper-3uav", "paper-4uav", "maneuver-2uav", "maneuver-3uav", "maneuver-4uav"]
 
 # column key, header, format, lower-is-better (None: not ranked)
 COLUMNS = [
     ("pos_rmse_mean", "pos RMSE [m]", "{:.2f}", True),
     ("vel_rmse_mean", "vel RMSE [m/s]", "{:.3f}", True),
+    ("pos_rmse_approach", "pos RMSE ≤800 s", "{:.2f}", True),
     ("entropy_mean", "entropy [nats]", "{:.2f}", True),
     ("formation_time_median", "formation [s]", "{:.0f}", True),
     ("final_formation_err_deg", "final δ err [°]", "{:.1f}", True),
@@ -94,6 +98,9 @@ def summary_row(res: dict) -> dict:
     s["latency_us"] = res["latency_us"]
     pos_rmse = metrics.rmse(res["series"]["pos_sq"])
     T = len(pos_rmse)
+    ka = min(T, int(round(APPROACH_S / res["dt"])))
+    s["pos_rmse_approach"] = float(pos_rmse[:ka].mean())
+    s["vel_rmse_approach"] = float(metrics.rmse(res["series"]["vel_sq"])[:ka].mean())
     for t in RMSE_TIMES:
         k = int(round(t / res["dt"])) - 1
         if 0 <= k < T:
@@ -215,6 +222,12 @@ def main(argv=None) -> dict:
         raise SystemExit(f"--episodes must be >= 1, got {episodes}")
     pols = args.policies or (policy_names() + [m for s in scen for m in shipped_models(s)])
     pols = list(dict.fromkeys(pols))
+    for pol in pols:  # fail before any work on a policy that cannot be built
+        if pol.startswith("ppo:"):
+            if not Path(pol[4:]).exists():
+                raise ValueError(f"PPO model file not found: {pol[4:]!r}")
+        else:
+            policy_class(pol)
     command = "python -m baselines.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
     args_dict = {"scenarios": scen, "policies": pols, "episodes": episodes, "seed": args.seed,
                  "workers": args.workers, "backend": args.backend, "overrides": overrides,

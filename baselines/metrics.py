@@ -39,23 +39,37 @@ def rmse(sq_err: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(sq_err, axis=0))
 
 
-def target_separations(n: int) -> np.ndarray:
-    """Sorted pairwise separations (i < j) of the paper's optimal layout for n UAVs.
-
-    N = 4 uses the paper's paired layout (two pairs 90° apart), every other N the fan.
-    """
-    phi = optimal_bearings(n, "paired" if n == 4 else "fan")
+def _sorted_separations(phi: np.ndarray) -> np.ndarray:
+    n = len(phi)
     d = bearing_separations(np.stack([np.cos(phi), np.sin(phi)], axis=-1), np.zeros(2))
     return np.sort(d[np.triu_indices(n, 1)])
 
 
+def target_separations(n: int) -> np.ndarray:
+    """Sorted pairwise separations (i < j) of the optimal layouts for n UAVs, ``(L, n(n-1)/2)``.
+
+    Every layout here maximises det J_N at equal ranges (SPEC §2): the paper's (the paired
+    layout for N = 4, the fan otherwise), the fan, and for N >= 3 the regular polygon that
+    the LGVF orbit keeps (phases 2π/N apart). A team in any of them is "in formation".
+    """
+    layouts = [optimal_bearings(n, "paired" if n == 4 else "fan"), optimal_bearings(n, "fan")]
+    if n >= 3:
+        layouts.append(2.0 * np.pi * np.arange(n) / n)
+    return np.unique(np.stack([_sorted_separations(p) for p in layouts]).round(12), axis=0)
+
+
 def formation_error(delta: np.ndarray) -> np.ndarray:
-    """Largest ``|δ_ij - δ*_ij|`` [rad], labels matched by sorting, for ``(..., N, N)`` δ."""
+    """Distance [rad] to the nearest optimal layout, for ``(..., N, N)`` separations δ.
+
+    ``min`` over the layouts of :func:`target_separations` of ``max_ij |δ_ij - δ*_ij|``,
+    with labels matched by sorting the separations.
+    """
     n = delta.shape[-1]
     if n < 2:
         return np.zeros(delta.shape[:-2])
     iu = np.triu_indices(n, 1)
-    return np.abs(np.sort(delta[..., iu[0], iu[1]], axis=-1) - target_separations(n)).max(axis=-1)
+    d = np.sort(delta[..., iu[0], iu[1]], axis=-1)[..., None, :]
+    return np.abs(d - target_separations(n)).max(axis=-1).min(axis=-1)
 
 
 def time_to_formation(form_err: np.ndarray, dt: float, tol: float = np.deg2rad(5.0)) -> np.ndarray:

@@ -1,0 +1,287 @@
+"""Feedback guidance for the approaching stage (SPEC §3.1, paper §4).
+
+Notation (all from the *estimated* target): ``φ_i`` bearing of UAV i seen from the target,
+``θ_i = φ_i + π`` its line of sight, ``r_i`` its range. A heading ``ψ_i = θ_i + β_i`` gives
+
+    ṙ_i = -v_i cos β_i,        φ̇_i = -v_i sin β_i / r_i        (target at rest)
+
+so a UAV closes in while ``|β_i| < π/2`` and the sign of ``β_i`` moves its bearing.
+
+Every law here has one shape. It defines errors ``e = c - A φ`` (locally linear in the
+bearings: signed, wrapped angle differences) whose zero is the optimal geometry of SPEC §2,
+hands each UAV the combination ``x = Aᵀ e`` and steers ``β_i = -clip(k_i x_i, ±β_max)``.
+Then, for ``V = |e|²/2``,
+
+    V̇ = -eᵀ A φ̇ = -Σ_i x_i v_i sin(clip(k_i x_i, ±β_max)) / r_i  <= 0
+
+whenever ``0 < β_max < π`` (each term has the sign of ``x_i²``), with equality only at
+``x = 0``, i.e. ``e = 0`` when A has full row rank. For two UAVs ``x = s (-e, e)`` and this is
+the paper's Eq. (21) and its Theorem 2; ``k_i |x_i| < π/2`` gives ``|β_i| < π/2``, so the
+ranges shrink (Theorem 1).
+
+The paper's equations (26)-(29) were lost in extraction; the 3- and 4-UAV laws below are
+restorations in this form from the text (two stages with UAV 2 on the bisector; two pairs
+90° apart) with the same Lyapunov argument. UAV numbering is the paper's (UAV 1 = index 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uavtrack_env.models.fim import optimal_bearings
+from uavtrack_env.models.kinematics import wrap_angle
+
+from .lgvf import lgvf_heading
+from .policy import Policy
+
+HALF_PI = 0.5 * np.pi
+
+#: The paper's gains (SPEC §3.1) by number of UAVs.
+PAPER_GAINS = {2: (1.5, 1.5), 3: (1.6, 1.58, 1.6), 4: (1.6, 1.6, 1.6, 1.6)}
+#: Gain of the general-N law **(chosen)**: the paper's 2-UAV gain.
+GENERAL_GAIN = 1.5
+#: Default heading-offset limit **(chosen)** 0.8 π = 144°: equal to the paper's largest
+#: unclipped command (k = 1.6 at |e| = π/2), so the paper laws run unclipped, and below π,
+#: which keeps V̇ <= 0.
+BETA_MAX = 0.8 * np.pi
+
+
+def _sign(a):
+    # sign() with ties broken to +1: UAVs on the same bearing must still separate
+    return np.where(a >= 0.0, 1.0, -1.0)
+
+
+def bearings_and_ranges(uav_xy, target_xy) -> tuple[np.ndarray, np.ndarray]:
+    """Bearings ``φ_i`` of the UAVs from the target and ranges ``r_i``, each ``(B, N)`` (SPEC §3)."""
+    d = np.asarray(uav_xy)[..., :2] - np.asarray(target_xy)[..., None, :]
+    return np.arctan2(d[..., 1], d[..., 0]), np.hypot(d[..., 0], d[..., 1])
+
+
+def errors_two(phi) -> tuple[np.ndarray, np.ndarray]:
+    """Two UAVs, Eq. (21) (SPEC §3.1): ``e = π/2 - δ12`` ``(B, 1)`` and ``x = s (-e, e)`` ``(B, 2)``.
+
+    ``s = sign(wrap(φ_2 - φ_1))``, so ``β = -k x`` is ``ψ_1 = θ_1 + s k_1 e``,
+    ``ψ_2 = θ_2 - s k_2 e``.
+    """
+    d = wrap_angle(phi[..., 1] - phi[..., 0])
+    s = _sign(d)
+    e = HALF_PI - s * d
+    return e[..., None], np.stack([-s * e, s * e], axis=-1)
+
+
+def errors_three(phi, stage2) -> tuple[np.ndarray, np.ndarray]:
+    """Three UAVs, two stages, Eqs. (26)-(27) (SPEC §3.1); ``stage2`` ``(B,)`` bool.
+
+    Stage 1: the 2-UAV law on UAVs 1 and 3, ``e = π/2 - δ13``, UAV 2 flies at the target
+    (``x_2 = 0``). Stage 2 (once δ13 reached π/2): ``e = (π/3 - δ12, π/3 - δ23)`` with signed
+    separations along ``s = sign(wrap(φ_3 - φ_1))``, ``x = s (-e12, e12 - e23, e23)``: UAVs 1
+    and 3 open their gaps to UAV 2 and UAV 2 steers by ``δ23 - δ12``, i.e. toward the
+    bisector of 1 and 3. The zero is δ12 = δ23 = π/3, δ13 = 2π/3. Returns ``e`` ``(B, 2)``
+    (stage 1 pads a zero) and ``x`` ``(B, 3)``.
+    """
+    s = _sign(wrap_angle(phi[..., 2] - phi[..., 0]))
+    d13 = s * wrap_angle(phi[..., 2] - phi[..., 0])
+    d12 = s * wrap_angle(phi[..., 1] - phi[..., 0])
+    d23 = s * wrap_angle(phi[..., 2] - phi[..., 1])
+    e1 = HALF_PI - d13
+    x1 = np.stack([-s * e1, np.zeros_like(e1), s * e1], axis=-1)
+    e12, e23 = np.pi / 3 - d12, np.pi / 3 - d23
+    x2 = s[..., None] * np.stack([-e12, e12 - e23, e23], axis=-1)
+    st = np.asarray(stage2, dtype=bool)
+    e = np.where(st[..., None], np.stack([e12, e23], axis=-1), np.stack([e1, np.zeros_like(e1)], axis=-1))
+    return e, np.where(st[..., None], x2, x1)
+
+
+def errors_four(phi) -> tuple[np.ndarray, np.ndarray]:
+    """Four UAVs, two pairs 90° apart, Eq. (29) (SPEC §3.1): ``e`` ``(B, 3)``, ``x`` ``(B, 4)``.
+
+    Pairs A = (1, 3) and B = (2, 4) merge, ``e_A = -wrap(φ_3 - φ_1)``, ``e_B = -wrap(φ_4 - φ_2)``,
+    and their mid-bearings ``c_A, c_B`` open to 90°, ``e_g = π/2 - s wrap(c_B - c_A)`` with
+    ``s = sign(wrap(c_B - c_A))``; ``x = (-e_A - s e_g/2, -e_B + s e_g/2, e_A - s e_g/2, e_B + s e_g/2)``.
+    The three error rows are orthogonal, the zero is δ12 = δ14 = δ32 = π/2, δ13 = δ24 = 0.
+    """
+    dA = wrap_angle(phi[..., 2] - phi[..., 0])
+    dB = wrap_angle(phi[..., 3] - phi[..., 1])
+    cA, cB = phi[..., 0] + 0.5 * dA, phi[..., 1] + 0.5 * dB
+    g = wrap_angle(cB - cA)
+    s = _sign(g)
+    eA, eB, eg = -dA, -dB, HALF_PI - s * g
+    h = 0.5 * s * eg
+    return np.stack([eA, eB, eg], axis=-1), np.stack([-eA - h, -eB + h, eA - h, eB + h], axis=-1)
+
+
+def slot_offsets(n: int, layout: str = "fan") -> np.ndarray:
+    """Sorted slot offsets ``(n,)`` of the optimal placement about its centre (SPEC §2, ``optimal_bearings``)."""
+    if n == 1:
+        return np.zeros(1)
+    return np.sort(optimal_bearings(n, layout, 0.0))
+
+
+def errors_general(phi, layout: str = "fan") -> tuple[np.ndarray, np.ndarray]:
+    """General N (SPEC §3.1): slot errors ``e_i = wrap(φ*_i - φ_i)``; ``x = e``; both ``(B, N)``.
+
+    Slots ``φ*_i = φ_c + o_(rank i)``, ``o`` the sorted offsets of ``optimal_bearings(N, layout)``,
+    ranks by angular order about the centre. The centre is the circular mean of the bearings
+    refined to the arithmetic mean of the bearings unwrapped about it: then ``Σ e_i = 0``
+    (the offsets sum to zero), ``e = o - (I - 11ᵀ/N) φ`` and ``Aᵀe = e``, so V̇ <= 0 holds
+    exactly; the plain circular mean only approximates that.
+    """
+    phi = np.asarray(phi, dtype=np.float64)
+    n = phi.shape[-1]
+    c0 = np.angle(np.exp(1j * phi).sum(axis=-1))
+    dev = wrap_angle(phi - c0[..., None])
+    dev = dev - dev.mean(axis=-1, keepdims=True)
+    rank = np.argsort(np.argsort(dev, axis=-1, kind="stable"), axis=-1)
+    e = wrap_angle(slot_offsets(n, layout)[rank] - dev)
+    return e, e
+
+
+def heading_offsets(x, k, beta_max: float = BETA_MAX) -> np.ndarray:
+    """``β_i = -clip(k_i x_i, -β_max, β_max)`` ``(B, N)`` (SPEC §3.1): the heading is ``θ_i + β_i``."""
+    return -np.clip(np.asarray(k) * x, -beta_max, beta_max)
+
+
+def lyapunov_rate(x, k, speed, r, beta_max: float = BETA_MAX) -> np.ndarray:
+    """Continuous-time ``V̇ = -Σ_i x_i v_i sin(clip(k_i x_i, ±β_max)) / r_i`` ``(B,)`` (SPEC §3.1)."""
+    return -(x * speed * np.sin(np.clip(np.asarray(k) * x, -beta_max, beta_max)) / r).sum(axis=-1)
+
+
+class FeedbackGuidance(Policy):
+    """The paper's feedback guidance laws and the general-N law (SPEC §3.1, paper §4).
+
+    Heading ``ψ_i = θ_i + β_i`` with ``β_i = -clip(k_i x_i, ±β_max)`` (see the module
+    docstring), speed ``v_cruise``; inside the standoff radius a UAV hands over to the
+    LGVF orbit of SPEC §3.2 (``baselines.lgvf.lgvf_heading``) and stays there for the episode.
+
+    Args:
+        k: gains, a number or one per UAV; ``None``: the paper's gains (2: (1.5, 1.5),
+            3: (1.6, 1.58, 1.6), 4: 1.6 each) or 1.5 for the general law.
+        law: ``"paper"`` (Eqs. 21, 26-27, 29; N = 2, 3, 4), ``"general"`` (slots, any N) or
+            ``"auto"`` (paper where it exists, general otherwise).
+        layout: slots of the general law, ``"fan"`` or ``"paired"`` (even N >= 4).
+        handover: hand over to the LGVF orbit inside ``standoff``.
+        standoff: the hand-over radius R0 [m] (20 km), also the LGVF orbit radius.
+        handover_k_v: phase keeping on the orbit [1/s] **(chosen)** 0.005, LGVF's ``k_v``:
+            ``v_i = clip(v_cruise + k_v R0 x_i, v_min, v_max)`` with the law's own ``x_i``.
+            The orbit circulates counter-clockwise (φ grows) and ``x_i > 0`` asks for a larger
+            φ_i, so the orbit keeps driving the approach geometry to its optimum instead of
+            reshuffling it to LGVF's equal spacing; once every UAV is on the orbit
+            ``Σ x_i = 0`` and ``V̇ = -k_v Σ x_i² <= 0`` (before the speed clip, which keeps
+            the sign). 0 flies the orbit at ``v_cruise``.
+        beta_max: heading-offset limit [rad], in (0, π); 0.8 π by default.
+        stage_tol: the 3-UAV law enters stage 2 once ``δ13 >= π/2 - stage_tol`` [rad]
+            **(chosen)** 1°: stage 1 approaches π/2 only asymptotically, so an exact
+            threshold would leave the switch to noise.
+    """
+
+    name = "feedback"
+
+    def __init__(self, scenario, model, k=None, law: str = "auto", layout: str = "fan",
+                 handover: bool = True, standoff: float = 20_000.0, beta_max: float = BETA_MAX,
+                 handover_k_v: float = 0.005, stage_tol: float = np.deg2rad(1.0)):
+        super().__init__(scenario, model)
+        n = self.n
+        if law not in ("auto", "paper", "general"):
+            raise ValueError(f"law must be 'auto', 'paper' or 'general', got {law!r}")
+        if law == "paper" and n not in PAPER_GAINS:
+            raise ValueError(f"the paper's laws exist for 2, 3 or 4 UAVs, not {n}; use law='general'")
+        self.law = ("paper" if n in PAPER_GAINS else "general") if law == "auto" else law
+        if layout not in ("fan", "paired"):
+            raise ValueError(f"layout must be 'fan' or 'paired', got {layout!r}")
+        if self.law == "general" and n > 1:
+            optimal_bearings(n, layout)  # raises for a layout this N cannot take
+        self.layout = layout
+        if k is None:
+            k = PAPER_GAINS[n] if self.law == "paper" else GENERAL_GAIN
+        k = np.broadcast_to(np.asarray(k, dtype=np.float64), (n,)) if np.ndim(k) == 0 else np.asarray(k, dtype=np.float64)
+        if k.shape != (n,) or not (np.isfinite(k).all() and (k > 0).all()):
+            raise ValueError(f"k must be a positive gain or {n} positive gains, got {k!r}")
+        self.k = k.copy()
+        if not 0.0 < beta_max < np.pi:
+            raise ValueError(f"beta_max must lie in (0, pi) rad, got {beta_max!r}")
+        if not (np.isfinite(standoff) and standoff > 0):
+            raise ValueError(f"standoff must be a positive distance [m], got {standoff!r}")
+        if not (np.isfinite(handover_k_v) and handover_k_v >= 0):
+            raise ValueError(f"handover_k_v must be a finite gain >= 0 [1/s], got {handover_k_v!r}")
+        self.beta_max, self.standoff, self.handover = float(beta_max), float(standoff), bool(handover)
+        self.handover_k_v = float(handover_k_v)
+        if not 0.0 <= stage_tol < HALF_PI:
+            raise ValueError(f"stage_tol must lie in [0, pi/2) rad, got {stage_tol!r}")
+        self.stage_tol = float(stage_tol)
+        self._stage2 = None   # (B,) 3-UAV law: stage 2 reached
+        self._handed = None   # (B, N) UAV handed over to the orbit
+
+    def reset(self, seed: int | None = None) -> None:
+        """New episode: clears the 3-UAV stage and the hand-over latches."""
+        super().reset(seed)
+        self._stage2 = self._handed = None
+
+    # -- the law -------------------------------------------------------------------
+    def errors(self, phi, stage2=None) -> tuple[np.ndarray, np.ndarray]:
+        """``(e, x)`` of the active law at bearings ``phi`` ``(B, N)``; ``V = |e|²/2``.
+
+        ``stage2`` ``(B,)`` selects the 3-UAV stage (default: stage 2 where
+        ``δ13 >= π/2 - stage_tol``, without the latch).
+        """
+        n = phi.shape[-1]
+        if self.law == "general":
+            return errors_general(phi, self.layout)
+        if n == 2:
+            return errors_two(phi)
+        if n == 3:
+            if stage2 is None:
+                stage2 = np.abs(wrap_angle(phi[..., 2] - phi[..., 0])) >= HALF_PI - self.stage_tol
+            return errors_three(phi, stage2)
+        return errors_four(phi)
+
+    def _latched(self, latch, now, fresh):
+        # a latch lives for one episode: time 0 (or a new batch size) starts it afresh
+        if latch is None or latch.shape != now.shape:
+            return now.copy()
+        fresh = fresh.reshape(fresh.shape + (1,) * (now.ndim - fresh.ndim))
+        return np.where(fresh, now, latch | now)
+
+    def stage2(self, team: dict, phi=None) -> np.ndarray:
+        """``(B,)`` whether the 3-UAV law is in stage 2 for this picture (does not update the latch)."""
+        if phi is None:
+            phi, _ = bearings_and_ranges(team["uav_states"], self.estimate_xy(team))
+        now = np.abs(wrap_angle(phi[..., 2] - phi[..., 0])) >= HALF_PI - self.stage_tol
+        return self._latched(self._stage2, now, np.asarray(team["time"]) <= 0)
+
+    def lyapunov(self, team: dict) -> np.ndarray:
+        """``V = |e|²/2`` ``(B,)`` of the active law and stage (SPEC §3.1)."""
+        phi, _ = bearings_and_ranges(team["uav_states"], self.estimate_xy(team))
+        st = self.stage2(team, phi) if (self.law == "paper" and self.n == 3) else None
+        e, _ = self.errors(phi, st)
+        return 0.5 * (e**2).sum(axis=-1)
+
+    def guidance(self, team: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Heading ``(B, N)`` [rad] and speed ``(B, N)`` [m/s] commands; updates the latches."""
+        sc = self.scenario
+        s = team["uav_states"]
+        p_t = self.estimate_xy(team)
+        phi, rho = bearings_and_ranges(s, p_t)
+        st = None
+        if self.law == "paper" and self.n == 3:
+            st = self._stage2 = self.stage2(team, phi)
+        _, x = self.errors(phi, st)
+        heading = wrap_angle(phi + np.pi + heading_offsets(x, self.k, self.beta_max))
+        speed = np.full(heading.shape, sc.v_cruise)
+        if self.handover:
+            fresh = np.asarray(team["time"]) <= 0
+            self._handed = self._latched(self._handed, rho < self.standoff, fresh)
+            if self._handed.any():
+                orbit = lgvf_heading(s[..., :2] - p_t[:, None, :], self.estimate_vel(team),
+                                     self.standoff, sc.v_cruise)
+                keep = np.clip(sc.v_cruise + self.handover_k_v * self.standoff * x, sc.v_min, sc.v_max)
+                heading = np.where(self._handed, orbit, heading)
+                speed = np.where(self._handed, keep, speed)
+        return heading, speed
+
+    def decide(self, team: dict, obs) -> np.ndarray:
+        """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (SPEC §1.1)."""
+        return self.command(team, *self.guidance(team))
+
+
+__all__ = ["FeedbackGuidance", "bearings_and_ranges", "errors_two", "errors_three", "errors_four",
+           "errors_general", "heading_offsets", "lyapunov_rate", "slot_offsets", "PAPER_GAINS"]

@@ -1,0 +1,141 @@
+"""Lyapunov guidance vector field (LGVF) standoff tracking with phase keeping (SPEC §3.2).
+
+Paper §5.2, after Frew, Lawrence and Morris (2008). With the relative position
+``(x, y) = p_i - p̂_t``, ``ρ = |(x, y)|``, standoff radius ``R0`` and desired speed ``v_d``:
+
+    v_field = -v_d / (ρ (ρ² + R0²)) * [ x (ρ² - R0²) + y (2 ρ R0),
+                                        y (ρ² - R0²) - x (2 ρ R0) ]
+
+``|v_field| = v_d`` everywhere; far out it points at the target, on the circle ``ρ = R0``
+it circulates counter-clockwise, and ``ρ = R0`` is its globally attracting limit cycle.
+The moving-target form adds the estimated target velocity; the heading command is the
+direction of the sum. Phase keeping works through speed:
+``v_i = clip(v_d + k_v R0 e_i, v_min, v_max)``, with ``e_i`` the phase error of UAV i.
+
+:func:`lgvf_field` is the one implementation of the field; ``baselines.feedback`` reuses it
+for its hand-over orbit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .policy import Policy
+
+_TWO_PI = 2.0 * np.pi
+
+
+def lgvf_field(rel_xy, standoff: float = 20_000.0, v_d: float = 110.0, direction: int = 1) -> np.ndarray:
+    """LGVF velocity ``(..., 2)`` at relative positions ``rel_xy = p_i - p̂_t`` ``(..., 2)`` (SPEC §3.2).
+
+        v = -v_d / (ρ (ρ² + R0²)) [x (ρ² - R0²) + d y 2ρR0,  y (ρ² - R0²) - d x 2ρR0]
+
+    ``d = +1`` circulates counter-clockwise on the circle, ``d = -1`` clockwise. Written with
+    the unit vector ``u = (x, y)/ρ`` so that it stays finite at ρ = 0 (there ``u`` is taken
+    as +x and the field points straight out at speed v_d).
+    """
+    rel = np.asarray(rel_xy, dtype=np.float64)
+    x, y = rel[..., 0], rel[..., 1]
+    rho = np.hypot(x, y)
+    safe = rho > 0.0
+    ux = np.where(safe, x / np.where(safe, rho, 1.0), 1.0)
+    uy = np.where(safe, y / np.where(safe, rho, 1.0), 0.0)
+    r0 = float(standoff)
+    c = -v_d / (rho * rho + r0 * r0)
+    rad = rho * rho - r0 * r0
+    tan = 2.0 * rho * r0 * direction
+    return np.stack([c * (ux * rad + uy * tan), c * (uy * rad - ux * tan)], axis=-1)
+
+
+def phase_errors(phi, separation: float = np.pi / 2, direction: int = 1) -> np.ndarray:
+    """Phase error ``e_i`` [rad] of each UAV on the orbit, ``(..., N)`` from phases ``(..., N)`` (SPEC §3.2).
+
+    Phases are the bearings ``φ_i`` of the UAVs seen from the target. Sorted along the
+    direction of circulation, UAV i has a gap ``g_i`` to the UAV ahead and a desired gap
+    ``g*_i``; its error is ``e_i = ((g_i - g*_i) - (g_{i-1} - g*_{i-1})) / 2`` (positive:
+    too far behind the UAV ahead, so speed up). N >= 3 wants equal gaps ``2π/N``; N = 2
+    wants one gap of ``separation`` (π/2 by default) and the other ``2π - separation``, the
+    smaller gap taking ``separation``. The errors sum to zero, so the mean speed stays v_d,
+    and ``ġ_i = (v_{i+1} - v_i) / R0`` makes the gaps a consensus that converges.
+    """
+    p = np.mod(direction * np.asarray(phi, dtype=np.float64), _TWO_PI)
+    n = p.shape[-1]
+    if n < 2:
+        return np.zeros_like(p)
+    order = np.argsort(p, axis=-1)
+    ps = np.take_along_axis(p, order, axis=-1)
+    gap = np.roll(ps, -1, axis=-1) - ps
+    gap[..., -1] += _TWO_PI
+    if n == 2:
+        small_first = gap[..., :1] <= np.pi
+        want = np.where(small_first, [separation, _TWO_PI - separation], [_TWO_PI - separation, separation])
+    else:
+        want = np.full_like(gap, _TWO_PI / n)
+    excess = gap - want
+    err_sorted = 0.5 * (excess - np.roll(excess, 1, axis=-1))
+    err = np.empty_like(err_sorted)
+    np.put_along_axis(err, order, err_sorted, axis=-1)
+    return err
+
+
+def lgvf_heading(rel_xy, target_vel, standoff: float, v_d: float, direction: int = 1) -> np.ndarray:
+    """Heading command ``(...)`` of the moving-target LGVF: ``atan2`` of ``v_field + v̂_t`` (SPEC §3.2).
+
+    ``rel_xy`` ``(B, N, 2)``, ``target_vel`` ``(B, 2)`` (the estimated target velocity).
+    """
+    v = lgvf_field(rel_xy, standoff, v_d, direction) + np.asarray(target_vel)[..., None, :]
+    return np.arctan2(v[..., 1], v[..., 0])
+
+
+class LGVF(Policy):
+    """LGVF standoff tracking with speed-based phase keeping (SPEC §3.2, paper §5.2).
+
+    Heading: the direction of ``lgvf_field(p_i - p̂_t) + v̂_t``; speed:
+    ``clip(v_d + k_v R0 e_i, v_min, v_max)`` with ``e_i`` from :func:`phase_errors`
+    (N = 2 keeps π/2 apart, N >= 3 keeps 2π/N).
+
+    Args:
+        standoff: orbit radius R0 [m] (20 km).
+        v_d: desired speed [m/s]; ``None`` takes the scenario's ``v_cruise`` (110 m/s).
+        k_v: phase-keeping gain [1/s] **(chosen)** 0.005: ``k_v R0`` = 100 m/s per rad of
+            error, so the speed saturates beyond 11° (fast side) / 23° (slow side) of error
+            and the gaps settle within ~1000 s on a 20 km orbit.
+        direction: +1 counter-clockwise orbit, -1 clockwise.
+        separation: the N = 2 phase separation [rad] (π/2).
+    """
+
+    name = "lgvf"
+
+    def __init__(self, scenario, model, standoff: float = 20_000.0, v_d: float | None = None,
+                 k_v: float = 0.005, direction: int = 1, separation: float = np.pi / 2):
+        super().__init__(scenario, model)
+        if not (np.isfinite(standoff) and standoff > 0):
+            raise ValueError(f"standoff must be a positive distance [m], got {standoff!r}")
+        self.v_d = float(scenario.v_cruise if v_d is None else v_d)
+        if not (np.isfinite(self.v_d) and self.v_d > 0):
+            raise ValueError(f"v_d must be a positive speed [m/s], got {v_d!r}")
+        if not (np.isfinite(k_v) and k_v >= 0):
+            raise ValueError(f"k_v must be a finite gain >= 0 [1/s], got {k_v!r}")
+        if direction not in (1, -1):
+            raise ValueError(f"direction must be +1 (counter-clockwise) or -1 (clockwise), got {direction!r}")
+        if not 0.0 < separation < np.pi:
+            raise ValueError(f"separation must lie in (0, pi) rad, got {separation!r}")
+        self.standoff, self.k_v = float(standoff), float(k_v)
+        self.direction, self.separation = int(direction), float(separation)
+
+    def guidance(self, team: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Heading ``(B, N)`` [rad] and speed ``(B, N)`` [m/s] commands from the team picture."""
+        sc = self.scenario
+        rel = team["uav_states"][..., :2] - self.estimate_xy(team)[:, None, :]
+        heading = lgvf_heading(rel, self.estimate_vel(team), self.standoff, self.v_d, self.direction)
+        phi = np.arctan2(rel[..., 1], rel[..., 0])
+        err = phase_errors(phi, self.separation, self.direction)
+        speed = np.clip(self.v_d + self.k_v * self.standoff * err, sc.v_min, sc.v_max)
+        return heading, speed
+
+    def decide(self, team: dict, obs) -> np.ndarray:
+        """``(B, N, 2)`` actions: the LGVF heading and the phase-keeping speed."""
+        return self.command(team, *self.guidance(team))
+
+
+__all__ = ["LGVF", "lgvf_field", "lgvf_heading", "phase_errors"]

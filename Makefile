@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m uavtrack_env.demo --out out/demo
+	$(BIN)/python -m baselines.leaderboard --quick --out out/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q

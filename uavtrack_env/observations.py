@@ -25,6 +25,7 @@ the time fraction, and the number of UAVs detecting the target / N.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from .models.filters import logdet_2x2, position_block
 from .models.kinematics import fraction_from_speed
@@ -47,36 +48,57 @@ def _uncertainty(world) -> np.ndarray:
     return logdet_2x2(position_block(world.P, world.model)) / (4.0 * LN10) / 4.0
 
 
+@njit(cache=True)
+def _clip1(v):
+    return min(1.0, max(-1.0, v))
+
+
+@njit(cache=True)
+def _observe_batch(uav, heading, speed, est, est_vel, unc, tfrac, v_min, v_max, out):
+    # one env and UAV at a time: a dozen scalars each, where numpy would make ~40 temporaries
+    B, N = heading.shape
+    span = v_max - v_min
+    r = np.empty(N)
+    phi = np.empty(N)
+    for b in range(B):
+        for i in range(N):
+            dx, dy = uav[b, i, 0] - est[b, 0], uav[b, i, 1] - est[b, 1]  # target -> UAV
+            r[i] = np.hypot(dx, dy)
+            phi[i] = np.arctan2(dy, dx)
+        for i in range(N):
+            los = phi[i] + np.pi
+            beta = heading[b, i] - los
+            o = out[b, i]
+            o[0] = _clip1(2.0 * (speed[b, i] - v_min) / span - 1.0) if span > 0 else 0.0
+            o[1] = np.sin(beta)
+            o[2] = np.cos(beta)
+            o[3] = _clip1(np.log10(max(r[i], 1.0) / 1000.0) / 3.0)
+            vx = est_vel[b, 0] - speed[b, i] * np.cos(heading[b, i])
+            vy = est_vel[b, 1] - speed[b, i] * np.sin(heading[b, i])
+            c, s = np.cos(los), np.sin(los)
+            o[4] = _clip1((vx * c + vy * s) / (2.0 * v_max))
+            o[5] = _clip1((-vx * s + vy * c) / (2.0 * v_max))
+            o[6] = _clip1(unc[b])
+            o[7] = _clip1(tfrac[b])
+            for k in range(1, N):
+                j = (i + k) % N
+                d = phi[j] - phi[i]
+                base = 8 + 3 * (k - 1)
+                o[base] = np.sin(d)
+                o[base + 1] = np.cos(d)
+                o[base + 2] = _clip1(np.log(max(r[j], 1.0) / max(r[i], 1.0)) / 5.0)
+
+
 def observe(world) -> np.ndarray:
-    """``(B, N, obs_dim)`` float32 observations of every agent in every env."""
+    """``(B, N, obs_dim)`` float32 observations of every agent in every env (table above)."""
     sc = world.scenario
     B, N = world.num_envs, world.n_uavs
-    rel = world.uav_pos - world.estimate_xy[:, None, :]  # target -> UAV
-    r = np.hypot(rel[..., 0], rel[..., 1])
-    phi = np.arctan2(rel[..., 1], rel[..., 0])
-    los = phi + np.pi
-    beta = world.uav_heading - los
-    obs = np.empty((B, N, obs_dim(N)))
-    obs[..., 0] = fraction_from_speed(world.uav_speed, sc.v_min, sc.v_max)
-    obs[..., 1] = np.sin(beta)
-    obs[..., 2] = np.cos(beta)
-    obs[..., 3] = np.log10(np.maximum(r, 1.0) / 1000.0) / 3.0
-    v_rel = world.estimate_vel[:, None, :] - world.uav_speed[..., None] * np.stack(
-        [np.cos(world.uav_heading), np.sin(world.uav_heading)], axis=-1)
-    c, s = np.cos(los), np.sin(los)
-    obs[..., 4] = (v_rel[..., 0] * c + v_rel[..., 1] * s) / (2.0 * sc.v_max)
-    obs[..., 5] = (-v_rel[..., 0] * s + v_rel[..., 1] * c) / (2.0 * sc.v_max)
-    obs[..., 6] = _uncertainty(world)[:, None]
-    obs[..., 7] = (world.t / sc.n_steps)[:, None]
-    if N > 1:
-        k = np.arange(1, N)
-        partner = (np.arange(N)[:, None] + k[None, :]) % N  # (N, N-1)
-        dphi = phi[:, partner] - phi[:, :, None]
-        logratio = np.log(np.maximum(r[:, partner], 1.0) / np.maximum(r[:, :, None], 1.0))
-        obs[..., 8::3] = np.sin(dphi)
-        obs[..., 9::3] = np.cos(dphi)
-        obs[..., 10::3] = logratio / 5.0
-    return np.clip(obs, -1.0, 1.0).astype(np.float32)
+    out = np.empty((B, N, obs_dim(N)), dtype=np.float32)
+    _observe_batch(world.uav_pos, world.uav_heading, world.uav_speed,
+                   np.ascontiguousarray(world.estimate_xy), np.ascontiguousarray(world.estimate_vel),
+                   _uncertainty(world), (world.t / sc.n_steps).astype(np.float64), float(sc.v_min),
+                   float(sc.v_max), out)
+    return out
 
 
 def global_state(world) -> np.ndarray:

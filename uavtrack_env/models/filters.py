@@ -15,9 +15,10 @@ come out symmetric positive definite by construction.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from .kinematics import wrap_angle
-from .sensors import jacobian_position, position_information, range_bearing
+from .kinematics import wrap_scalar
+from .sensors import information_entries, jacobian_entries, position_information
 from .targets import MotionModel
 
 
@@ -25,23 +26,106 @@ def _swap(A: np.ndarray) -> np.ndarray:
     return np.swapaxes(A, -1, -2)
 
 
+# The filter's linear algebra runs in small compiled loops, one env at a time: a batch of
+# 4096 tiny 4x4/6x6 Cholesky factorisations through numpy costs more in temporaries and
+# per-call overhead than in arithmetic, and a per-env loop also rounds identically whatever
+# the batch size (env b of a batch replays a lone env bit for bit).
+
+@njit(cache=True)
+def _chol_inverse(A, out, L, Linv) -> bool:
+    """``out = A^-1`` for one SPD matrix via ``A = L L^T`` (reads the symmetric part of A).
+
+    Returns False, leaving ``out`` undefined, when a pivot is not positive.
+    """
+    n = A.shape[0]
+    for j in range(n):
+        d = A[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return False
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, n):
+            v = 0.5 * (A[i, j] + A[j, i])
+            for k in range(j):
+                v -= L[i, k] * L[j, k]
+            L[i, j] = v / L[j, j]
+    for i in range(n):  # L^-1, lower triangular
+        Linv[i, i] = 1.0 / L[i, i]
+        for j in range(i):
+            v = 0.0
+            for k in range(j, i):
+                v -= L[i, k] * Linv[k, j]
+            Linv[i, j] = v / L[i, i]
+    for i in range(n):  # A^-1 = L^-T L^-1, symmetric by construction
+        for j in range(i, n):
+            v = 0.0
+            for k in range(j, n):
+                v += Linv[k, i] * Linv[k, j]
+            out[i, j] = v
+            out[j, i] = v
+    return True
+
+
+@njit(cache=True)
+def _spd_inverse_batch(A, out, ok):
+    n = A.shape[1]
+    L = np.zeros((n, n))
+    Linv = np.zeros((n, n))
+    for b in range(A.shape[0]):
+        ok[b] = _chol_inverse(A[b], out[b], L, Linv)
+
+
+@njit(cache=True)
+def _predict_batch(x, P, F, Q, x_out, P_out, Y_out, ok):
+    B, n = x.shape
+    L = np.zeros((n, n))
+    Linv = np.zeros((n, n))
+    FP = np.zeros((n, n))
+    for b in range(B):
+        for i in range(n):
+            v = 0.0
+            for k in range(n):
+                v += F[i, k] * x[b, k]
+            x_out[b, i] = v
+            for j in range(n):
+                v = 0.0
+                for k in range(n):
+                    v += F[i, k] * P[b, k, j]
+                FP[i, j] = v
+        for i in range(n):
+            for j in range(i, n):
+                v = Q[i, j]
+                for k in range(n):
+                    v += FP[i, k] * F[j, k]
+                P_out[b, i, j] = v
+                P_out[b, j, i] = v
+        ok[b] = _chol_inverse(P_out[b], Y_out[b], L, Linv)
+
+
+def _repair_inverse(A: np.ndarray) -> np.ndarray:
+    """Inverse of matrices that rounding pushed off positive definiteness (eigenvalue floor)."""
+    A = 0.5 * (A + _swap(A))
+    w, V = np.linalg.eigh(A)
+    w = np.maximum(w, 1e-12 * np.abs(w).max(axis=-1, keepdims=True) + 1e-300)
+    return (V / w[..., None, :]) @ _swap(V)
+
+
 def spd_inverse(A: np.ndarray) -> np.ndarray:
-    """Inverse of a batch of symmetric positive definite matrices through Cholesky.
+    """Inverse of a batch ``(..., n, n)`` of symmetric positive definite matrices via Cholesky.
 
     ``A = L L^T`` gives ``A^-1 = L^-T L^-1``, symmetric PSD by construction. A matrix
     that rounding pushed off positive definiteness is repaired by clipping its
     eigenvalues to a tiny positive floor relative to its largest one.
     """
-    A = 0.5 * (A + _swap(A))
-    try:
-        L = np.linalg.cholesky(A)
-    except np.linalg.LinAlgError:
-        w, V = np.linalg.eigh(A)
-        w = np.maximum(w, 1e-12 * np.abs(w).max(axis=-1, keepdims=True) + 1e-300)
-        L = np.linalg.cholesky((V * w[..., None, :]) @ _swap(V))
-    eye = np.broadcast_to(np.eye(A.shape[-1]), A.shape)
-    Linv = np.linalg.solve(L, eye)
-    return _swap(Linv) @ Linv
+    A = np.asarray(A, dtype=np.float64)
+    flat = np.ascontiguousarray(A.reshape((-1,) + A.shape[-2:]))
+    out = np.empty_like(flat)
+    ok = np.empty(len(flat), dtype=np.bool_)
+    _spd_inverse_batch(flat, out, ok)
+    if not ok.all():
+        out[~ok] = _repair_inverse(flat[~ok])
+    return out.reshape(A.shape)
 
 
 def logdet_2x2(M: np.ndarray) -> np.ndarray:
@@ -58,13 +142,18 @@ def position_block(P: np.ndarray, model: MotionModel) -> np.ndarray:
 
 
 def predict(x: np.ndarray, P: np.ndarray, model: MotionModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Time update: ``(x-, P-, Y-)`` from ``(x, P)`` with shapes ``(B, n)``, ``(B, n, n)``."""
-    F = model.F
-    # a stacked matrix-vector product per env: ``x @ F.T`` is one BLAS gemm whose rounding
-    # depends on the batch size, which broke "env b of a batch replays a single env"
-    x_pred = (F @ x[..., None])[..., 0]
-    P_pred = F @ P @ F.T + model.Q
-    return x_pred, P_pred, spd_inverse(P_pred)
+    """Time update: ``(x-, P-, Y-)`` from ``(x, P)`` with shapes ``(B, n)``, ``(B, n, n)``.
+
+    ``x- = F x``, ``P- = F P F^T + Q`` (symmetric by construction), ``Y- = (P-)^-1``.
+    """
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    x_pred, P_pred, Y_pred = np.empty_like(x), np.empty_like(P), np.empty_like(P)
+    ok = np.empty(len(x), dtype=np.bool_)
+    _predict_batch(x, P, model.F, model.Q, x_pred, P_pred, Y_pred, ok)
+    if not ok.all():
+        Y_pred[~ok] = _repair_inverse(P_pred[~ok])
+    return x_pred, P_pred, Y_pred
 
 
 def _embed_pos(vec2: np.ndarray, mat22: np.ndarray, model: MotionModel):
@@ -79,10 +168,57 @@ def _embed_pos(vec2: np.ndarray, mat22: np.ndarray, model: MotionModel):
     return v, M
 
 
+@njit(cache=True)
+def _fuse_batch(x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, g_out, ok):
+    B, n = x_pred.shape
+    L = np.zeros((n, n))
+    Linv = np.zeros((n, n))
+    for b in range(B):
+        px, py = x_pred[b, pi], x_pred[b, pj]
+        j00 = j01 = j11 = g0 = g1 = 0.0
+        for k in range(uav.shape[1]):
+            if not use[b, k]:
+                continue
+            dx, dy = px - uav[b, k, 0], py - uav[b, k, 1]
+            r = np.hypot(dx, dy)
+            if not r > min_range:
+                continue
+            th = np.arctan2(dy, dx)
+            c, s = np.cos(th), np.sin(th)
+            i00, i01, i11 = information_entries(r, c, s, a, inv_st2)
+            j00 += i00
+            j01 += i01
+            j11 += i11
+            h00, h01, h10, h11 = jacobian_entries(r, c, s)
+            nr = (z[b, k, 0] - r) * a
+            nt = wrap_scalar(z[b, k, 1] - th) * inv_st2
+            g0 += h00 * nr + h10 * nt
+            g1 += h01 * nr + h11 * nt
+        for i in range(n):
+            for j in range(i, n):
+                v = 0.5 * (Y_pred[b, i, j] + Y_pred[b, j, i])
+                Y_out[b, i, j] = v
+                Y_out[b, j, i] = v
+        Y_out[b, pi, pi] += j00
+        Y_out[b, pj, pj] += j11
+        Y_out[b, pi, pj] += j01
+        Y_out[b, pj, pi] += j01
+        g_out[b, 0], g_out[b, 1] = g0, g1
+        ok[b] = _chol_inverse(Y_out[b], P_out[b], L, Linv)
+        if not ok[b]:
+            continue
+        for i in range(n):
+            x_out[b, i] = x_pred[b, i] + P_out[b, i, pi] * g0 + P_out[b, i, pj] * g1
+
+
 def fuse(x_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarray,
          use: np.ndarray, model: MotionModel, sigma_r: float, sigma_theta: float,
          min_fuse_range: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Measurement update fusing all UAVs' scans in information form.
+    """Measurement update fusing all UAVs' scans in information form (SPEC §1.4).
+
+    Per env, every used scan i adds ``H_i^T R^-1 H_i`` to the position block of ``Y-`` and
+    ``H_i^T R^-1 nu_i`` to the gradient ``g`` (``H_i`` at the predicted target, bearing
+    innovation wrapped); then ``P = Y^-1`` (Cholesky) and ``x = x- + P g``.
 
     Args:
         x_pred, Y_pred: predicted state ``(B, n)`` and information ``(B, n, n)``.
@@ -95,20 +231,18 @@ def fuse(x_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarr
         ``(x, Y, P)`` after the update.
     """
     i, j = model.pos_idx
-    pos = np.stack([x_pred[:, i], x_pred[:, j]], axis=-1)
-    r_hat, th_hat = range_bearing(uav_xy, pos)
-    w = (use & (r_hat > max(min_fuse_range, 0.0))).astype(np.float64)
-    J = position_information(r_hat, th_hat, sigma_r, sigma_theta) * w[..., None, None]
-    H = jacobian_position(r_hat, th_hat)
-    nu_r = (z[..., 0] - r_hat) / sigma_r**2 * w
-    nu_t = wrap_angle(z[..., 1] - th_hat) / sigma_theta**2 * w
-    # sum_i H_i^T R^-1 nu_i in position space
-    g = H[..., 0, :] * nu_r[..., None] + H[..., 1, :] * nu_t[..., None]
-    g_full, J_full = _embed_pos(g.sum(axis=1), J.sum(axis=1), model)
-    Y = Y_pred + J_full
-    Y = 0.5 * (Y + _swap(Y))
-    P = spd_inverse(Y)
-    x = x_pred + np.einsum("bij,bj->bi", P, g_full)
+    x_pred = np.ascontiguousarray(x_pred, dtype=np.float64)
+    Y_pred = np.ascontiguousarray(Y_pred, dtype=np.float64)
+    x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
+    g = np.empty((len(x), 2))
+    ok = np.empty(len(x), dtype=np.bool_)
+    _fuse_batch(x_pred, Y_pred, np.ascontiguousarray(uav_xy, dtype=np.float64),
+                np.ascontiguousarray(z, dtype=np.float64), np.ascontiguousarray(use, dtype=np.bool_),
+                i, j, 1.0 / sigma_r**2, 1.0 / sigma_theta**2, max(min_fuse_range, 0.0), x, Y, P, g, ok)
+    if not ok.all():  # rounding broke positive definiteness: repair those envs
+        bad = ~ok
+        P[bad] = _repair_inverse(Y[bad])
+        x[bad] = x_pred[bad] + P[bad][:, :, i] * g[bad][:, :1] + P[bad][:, :, j] * g[bad][:, 1:]
     return x, Y, P
 
 

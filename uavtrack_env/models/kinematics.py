@@ -13,13 +13,25 @@ as a real autopilot would fly it.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, vectorize
+
+
+def _wrap(a):
+    w = np.pi - (np.pi - a) % (2.0 * np.pi)
+    # the modulo can round up to exactly 2 pi (e.g. for a just above pi), which gives -pi
+    if w <= -np.pi:
+        w += 2.0 * np.pi
+    return w
+
+
+#: scalar form for compiled kernels
+wrap_scalar = njit(cache=True)(_wrap)
+_wrap_ufunc = vectorize(["float64(float64)"], cache=True)(_wrap)
 
 
 def wrap_angle(a):
-    """Wrap angles to (-pi, pi]."""
-    w = np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
-    # mod can round up to exactly 2 pi (e.g. for a just above pi), which gives -pi
-    return w + 2.0 * np.pi * (w <= -np.pi)
+    """Wrap angles to (-pi, pi] (elementwise; one compiled formula shared with the kernels)."""
+    return _wrap_ufunc(np.asarray(a, dtype=np.float64))
 
 
 def speed_from_fraction(frac, v_min: float, v_max: float):

@@ -15,6 +15,7 @@ a full-period generator that passes BigCrush. Keys come from
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -47,18 +48,51 @@ def derive_keys(keys: np.ndarray, salt: np.ndarray | int) -> np.ndarray:
         return _mix(_mix(keys ^ _M2) + np.asarray(salt, dtype=np.uint64) * _GOLDEN)
 
 
+@njit(cache=True)
+def _mix1(z):
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@njit(cache=True)
+def _uniform_batch(keys, counter, out):
+    one = np.uint64(1)
+    for b in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            z = _mix1(keys[b] + (counter[b] + np.uint64(k) + one) * _GOLDEN)
+            out[b, k] = np.float64(z >> _S11) * _TWO53
+
+
+@njit(cache=True)
+def _normal_batch(keys, counter, out):
+    n = out.shape[1]
+    m = (n + 1) // 2
+    u = np.empty((out.shape[0], 2 * m))
+    _uniform_batch(keys, counter, u)
+    for b in range(out.shape[0]):
+        for k in range(m):
+            rad = np.sqrt(-2.0 * np.log1p(-u[b, k]))  # 1 - u lies in (0, 1]: the log is finite
+            ang = 2.0 * np.pi * u[b, m + k]
+            out[b, k] = rad * np.cos(ang)
+            if m + k < n:
+                out[b, m + k] = rad * np.sin(ang)
+
+
 def uniform(keys: np.ndarray, counter: np.ndarray, n: int) -> np.ndarray:
-    """``(B, n)`` uniforms in [0, 1) for draw indices ``counter[b] + 0..n-1`` of each key."""
-    idx = np.asarray(counter, dtype=np.uint64)[:, None] + np.arange(n, dtype=np.uint64)
-    with np.errstate(over="ignore"):
-        z = _mix(keys[:, None] + (idx + np.uint64(1)) * _GOLDEN)
-    return (z >> _S11).astype(np.float64) * _TWO53
+    """``(B, n)`` uniforms in [0, 1) for draw indices ``counter[b] + 0..n-1`` of each key.
+
+    Draw ``k`` of key ``K`` is ``mix(K + (counter + k + 1) * golden) >> 11`` scaled by 2^-53.
+    """
+    keys = np.ascontiguousarray(keys, dtype=np.uint64)
+    out = np.empty((len(keys), n))
+    _uniform_batch(keys, np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), keys.shape)), out)
+    return out
 
 
 def normal(keys: np.ndarray, counter: np.ndarray, n: int) -> np.ndarray:
-    """``(B, n)`` standard normals (Box-Muller on ``2 * ceil(n/2)`` uniforms)."""
-    m = (n + 1) // 2
-    u = uniform(keys, counter, 2 * m)
-    rad = np.sqrt(-2.0 * np.log1p(-u[:, :m]))  # 1 - u lies in (0, 1], so the log is finite
-    ang = 2.0 * np.pi * u[:, m:]
-    return np.concatenate([rad * np.cos(ang), rad * np.sin(ang)], axis=1)[:, :n]
+    """``(B, n)`` standard normals: Box-Muller on ``2 * ceil(n/2)`` uniforms, cosines first."""
+    keys = np.ascontiguousarray(keys, dtype=np.uint64)
+    out = np.empty((len(keys), n))
+    _normal_batch(keys, np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), keys.shape)), out)
+    return out

@@ -9,6 +9,7 @@ Arrays carry batch axes first: UAV positions ``(B, N, 2)``, target positions ``(
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from . import rng as _rng
 from .kinematics import wrap_angle
@@ -27,6 +28,39 @@ def range_bearing(uav_xy: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarray
     return np.hypot(d[..., 0], d[..., 1]), np.arctan2(d[..., 1], d[..., 0])
 
 
+@njit(cache=True)
+def information_entries(r, c, s, a, inv_st2):
+    """``(j00, j01, j11)`` of one scan's ``H^T R^-1 H = a u u^T + b n n^T`` (scalars).
+
+    ``u = (c, s)`` is the line of sight, ``n = (-s, c)``, ``a = 1/sigma_r^2`` and
+    ``b = inv_st2 / r^2`` with ``inv_st2 = 1/sigma_theta^2`` (range clamped at RANGE_EPS).
+    """
+    rr = max(r, RANGE_EPS)
+    b = inv_st2 / (rr * rr)
+    return a * c * c + b * s * s, (a - b) * c * s, a * s * s + b * c * c
+
+
+@njit(cache=True)
+def jacobian_entries(r, c, s):
+    """``d[r, theta]/d[x_t, y_t]`` of one scan as ``(h00, h01, h10, h11)``: rows ``u``, ``n / r``."""
+    rr = max(r, RANGE_EPS)
+    return c, s, -s / rr, c / rr
+
+
+@njit(cache=True)
+def _information_flat(r, th, a, inv_st2, out):
+    for k in range(r.shape[0]):
+        j00, j01, j11 = information_entries(r[k], np.cos(th[k]), np.sin(th[k]), a, inv_st2)
+        out[k, 0, 0], out[k, 0, 1], out[k, 1, 0], out[k, 1, 1] = j00, j01, j01, j11
+
+
+@njit(cache=True)
+def _jacobian_flat(r, th, out):
+    for k in range(r.shape[0]):
+        h = jacobian_entries(r[k], np.cos(th[k]), np.sin(th[k]))
+        out[k, 0, 0], out[k, 0, 1], out[k, 1, 0], out[k, 1, 1] = h
+
+
 def position_information(r: np.ndarray, theta: np.ndarray, sigma_r: float,
                          sigma_theta: float) -> np.ndarray:
     """Per-UAV position information ``H^T R^-1 H`` as ``(..., N, 2, 2)``.
@@ -35,24 +69,19 @@ def position_information(r: np.ndarray, theta: np.ndarray, sigma_r: float,
     Jacobian rows are ``u`` (range) and ``n / r`` (bearing), so
     ``H^T R^-1 H = a u u^T + b n n^T`` with ``a = 1/sigma_r^2``, ``b = 1/(sigma_theta r)^2``.
     """
-    c, s = np.cos(theta), np.sin(theta)
-    a = 1.0 / sigma_r**2
-    b = 1.0 / (sigma_theta * np.maximum(r, RANGE_EPS)) ** 2
-    J = np.empty(r.shape + (2, 2))
-    J[..., 0, 0] = a * c * c + b * s * s
-    J[..., 1, 1] = a * s * s + b * c * c
-    J[..., 0, 1] = J[..., 1, 0] = (a - b) * c * s
-    return J
+    r, theta = np.broadcast_arrays(np.asarray(r, dtype=np.float64), np.asarray(theta, dtype=np.float64))
+    out = np.empty((r.size, 2, 2))
+    _information_flat(np.ascontiguousarray(r).reshape(-1), np.ascontiguousarray(theta).reshape(-1),
+                      1.0 / sigma_r**2, 1.0 / sigma_theta**2, out)
+    return out.reshape(r.shape + (2, 2))
 
 
 def jacobian_position(r: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """``d[r, theta]/d[x_t, y_t]`` as ``(..., N, 2, 2)`` (range clamped at RANGE_EPS)."""
-    c, s = np.cos(theta), np.sin(theta)
-    rr = np.maximum(r, RANGE_EPS)
-    H = np.empty(r.shape + (2, 2))
-    H[..., 0, 0], H[..., 0, 1] = c, s
-    H[..., 1, 0], H[..., 1, 1] = -s / rr, c / rr
-    return H
+    r, theta = np.broadcast_arrays(np.asarray(r, dtype=np.float64), np.asarray(theta, dtype=np.float64))
+    out = np.empty((r.size, 2, 2))
+    _jacobian_flat(np.ascontiguousarray(r).reshape(-1), np.ascontiguousarray(theta).reshape(-1), out)
+    return out.reshape(r.shape + (2, 2))
 
 
 def measure(keys: np.ndarray, counter: np.ndarray, uav_xy: np.ndarray, target_xy: np.ndarray,

@@ -21,6 +21,14 @@ def _plt():
     return plt
 
 
+def _finish(plt, fig, path: Path, title: str) -> Path:
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def trajectories(results: dict, path: Path, title: str, los_every: int = 150) -> Path:
     """One panel per policy: UAV tracks, true/estimated target, lines of sight every ``los_every`` s."""
     plt = _plt()
@@ -46,11 +54,7 @@ def trajectories(results: dict, path: Path, title: str, los_every: int = 150) ->
     for ax in list(axes.flat)[len(names):]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, path, title)
 
 
 def separations(results: dict, path: Path, title: str, dt: float = 1.0) -> Path:
@@ -71,11 +75,7 @@ def separations(results: dict, path: Path, title: str, dt: float = 1.0) -> Path:
         ax.grid(alpha=0.3)
     axes.flat[0].set_ylabel("δ [deg]")
     axes.flat[0].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, path, title)
 
 
 def errors(results: dict, path: Path, title: str, dt: float = 1.0) -> Path:
@@ -93,11 +93,7 @@ def errors(results: dict, path: Path, title: str, dt: float = 1.0) -> Path:
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3, which="both")
     axes[0].legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, path, title)
 
 
 def all_figures(results: dict, out: Path, scenario: str, dt: float = 1.0) -> list[Path]:

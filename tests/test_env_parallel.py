@@ -213,11 +213,13 @@ def test_pickle_roundtrip_gives_same_episode():
             np.testing.assert_array_equal(x[k], y[k])
 
 
-def test_render_rgb_array():
-    env = uavtrack_env.parallel_env("paper-2uav", render_mode="rgb_array", horizon=50)
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_render_rgb_array_and_state(name):
+    env = uavtrack_env.parallel_env(name, render_mode="rgb_array", horizon=50)
     env.reset(seed=0)
     while env.agents:
         env.step({a: np.array([0.5, 0.0]) for a in env.agents})
+        assert env.state_space.contains(env.state())
     img = env.render()
     assert img.dtype == np.uint8 and img.ndim == 3 and img.shape[2] == 3
     assert img.std() > 5  # something was drawn

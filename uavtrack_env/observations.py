@@ -27,7 +27,6 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .models.filters import logdet_2x2, position_block
 from .models.kinematics import fraction_from_speed
 
 LN10 = np.log(10.0)
@@ -44,8 +43,9 @@ def state_dim(n_uavs: int) -> int:
 
 
 def _uncertainty(world) -> np.ndarray:
-    # log det P_pos / 4 = log of the geometric-mean position std [m]
-    return logdet_2x2(position_block(world.P, world.model)) / (4.0 * LN10) / 4.0
+    # log det P_pos / 4 = log of the geometric-mean position std [m]; the World keeps
+    # -log det P_pos (the position information) up to date for the reward
+    return -world.info_logdet / (4.0 * LN10) / 4.0
 
 
 @njit(cache=True)

@@ -87,7 +87,7 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing action for agent {missing[0]!r}; every live agent must act")
-        act = np.stack([check_action(a, actions[a]) for a in self.possible_agents])[None]
+        act = self._action_array(actions)
         record = self._record if self.render_mode is not None else None
         reward = float(self.world.act(act, on_substep=record)[0])
         truncated = bool(self.world.truncated[0])
@@ -101,6 +101,16 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         if self.render_mode == "human":
             self.render()
         return obs, rewards, terminations, truncations, infos
+
+    def _action_array(self, actions: dict) -> np.ndarray:
+        # fast path for well-formed input; the per-agent checks name the culprit otherwise
+        try:
+            act = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+        except (TypeError, ValueError):
+            act = None
+        if act is None or act.shape != (len(self.possible_agents), 2) or not np.isfinite(act).all():
+            act = np.stack([check_action(a, actions[a]) for a in self.possible_agents])
+        return act[None]
 
     def state(self) -> np.ndarray:
         """Global state for centralised critics (see ``observations.global_state``)."""

@@ -23,6 +23,12 @@ from .scenarios import Scenario
 _RESET_SALT = 0x5EED
 
 
+def _readonly(view: np.ndarray) -> np.ndarray:
+    # views of the state arrays: cheap, and callers cannot corrupt the World through them
+    view.flags.writeable = False
+    return view
+
+
 class World:
     """Batched state of ``num_envs`` copies of one scenario.
 
@@ -64,20 +70,18 @@ class World:
     # -- views -----------------------------------------------------------------
     @property
     def target_xy(self) -> np.ndarray:
-        """``(B, 2)`` true target positions."""
-        return self.truth[:, [0, 3]]
+        """``(B, 2)`` true target positions (a read-only view)."""
+        return _readonly(self.truth[:, ::3])
 
     @property
     def estimate_xy(self) -> np.ndarray:
-        """``(B, 2)`` estimated target positions."""
-        i, j = self.model.pos_idx
-        return self.x[:, [i, j]]
+        """``(B, 2)`` estimated target positions (a read-only view)."""
+        return _readonly(self.x[:, ::self.model.order])
 
     @property
     def estimate_vel(self) -> np.ndarray:
-        """``(B, 2)`` estimated target velocities."""
-        i, j = self.model.vel_idx
-        return self.x[:, [i, j]]
+        """``(B, 2)`` estimated target velocities (a read-only view)."""
+        return _readonly(self.x[:, 1::self.model.order])
 
     @property
     def truncated(self) -> np.ndarray:

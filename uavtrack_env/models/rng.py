@@ -79,6 +79,11 @@ def _normal_batch(keys, counter, out):
                 out[b, m + k] = rad * np.sin(ang)
 
 
+def _counters(counter, shape) -> np.ndarray:
+    c = np.asarray(counter, dtype=np.uint64)
+    return c if c.shape == shape and c.flags.c_contiguous else np.ascontiguousarray(np.broadcast_to(c, shape))
+
+
 def uniform(keys: np.ndarray, counter: np.ndarray, n: int) -> np.ndarray:
     """``(B, n)`` uniforms in [0, 1) for draw indices ``counter[b] + 0..n-1`` of each key.
 
@@ -86,7 +91,7 @@ def uniform(keys: np.ndarray, counter: np.ndarray, n: int) -> np.ndarray:
     """
     keys = np.ascontiguousarray(keys, dtype=np.uint64)
     out = np.empty((len(keys), n))
-    _uniform_batch(keys, np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), keys.shape)), out)
+    _uniform_batch(keys, _counters(counter, keys.shape), out)
     return out
 
 
@@ -94,5 +99,5 @@ def normal(keys: np.ndarray, counter: np.ndarray, n: int) -> np.ndarray:
     """``(B, n)`` standard normals: Box-Muller on ``2 * ceil(n/2)`` uniforms, cosines first."""
     keys = np.ascontiguousarray(keys, dtype=np.uint64)
     out = np.empty((len(keys), n))
-    _normal_batch(keys, np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), keys.shape)), out)
+    _normal_batch(keys, _counters(counter, keys.shape), out)
     return out

@@ -25,5 +25,31 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m slow
 
+.PHONY: bench
+BENCH_ARGS ?=
+JAX_VENV := $(VENV)/jax
+# The benchmarks (benchmarks/README.md): peers from the [bench] extra, JaxMARL best-effort in
+# its own venv (skipped with a note where it does not install), then every script -> RESULTS.md
+bench: $(STAMP)
+	$(BIN)/python -m pip install -q torch==2.13.0 -e ".[bench]"
+	-test -x $(JAX_VENV)/bin/python || ($(PY) -m venv $(JAX_VENV) && timeout 600 $(JAX_VENV)/bin/python -m pip install -q "jaxmarl>=0.2") || (rm -rf $(JAX_VENV); echo "jaxmarl did not install: its figure is skipped")
+	$(BIN)/python benchmarks/make_results.py $(BENCH_ARGS)
+
+# The scale-out extras (docs/scaling.md) in their own venv, since RLlib pins gymnasium to one
+# version: torch first (pinned, or pip may backtrack into a CUDA build), then .[test,rllib];
+# runs the Ray backend and RLlib tests only (UAVTRACK_REQUIRE_RAY: fail, never skip)
+RAY_VENV := $(VENV)/ray
+RAY_STAMP := $(RAY_VENV)/.installed
+$(RAY_STAMP): pyproject.toml
+	test -x $(RAY_VENV)/bin/python || $(PY) -m venv $(RAY_VENV)
+	$(RAY_VENV)/bin/python -m pip install -q --upgrade pip
+	$(RAY_VENV)/bin/python -m pip install -q torch==2.13.0
+	$(RAY_VENV)/bin/python -m pip install -q torch==2.13.0 -e ".[test,rllib]"
+	touch $(RAY_STAMP)
+
+.PHONY: test-ray
+test-ray: $(RAY_STAMP)
+	UAVTRACK_REQUIRE_RAY=1 OMP_NUM_THREADS=1 $(RAY_VENV)/bin/python -m pytest -q tests/test_ray_backend.py tests/test_rllib.py
+
 clean:
 	rm -rf $(VENV) out .pytest_cache

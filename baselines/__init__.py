@@ -3,7 +3,8 @@
     policy = baselines.make_policy("feedback", env, k=(1.5, 1.5))
 
 Registry names: ``feedback``, ``rho``, ``lgvf``, ``pursuit``, ``random``; ``ppo:<model.zip>``
-loads a Stable-Baselines3 model; ``module:Class`` loads any user Policy subclass.
+loads a Stable-Baselines3 model; ``rllib:<checkpoint>`` an RLlib checkpoint of
+``training.train_rllib`` (``pip install .[rllib]``); ``module:Class`` loads any user Policy subclass.
 """
 
 from __future__ import annotations
@@ -31,11 +32,16 @@ def policy_class(name: str) -> type:
     """Resolve a registry name or ``module:Class`` to a Policy class."""
     if name in REGISTRY:
         mod, cls = REGISTRY[name]
+    elif name.startswith("rllib:"):
+        from .learned_rllib import RLlibPolicy, check_checkpoint
+
+        check_checkpoint(name[6:])  # fails before any work: no checkpoint, or RLlib missing
+        return RLlibPolicy
     elif ":" in name and not name.startswith(("ppo:", "rllib:")):
         mod, cls = name.split(":", 1)
     else:
         raise ValueError(f"unknown policy {name!r}; registered: {', '.join(names())}, "
-                         "or ppo:<model.zip>, or module:Class")
+                         "or ppo:<model.zip>, rllib:<checkpoint>, or module:Class")
     return getattr(importlib.import_module(mod), cls)
 
 
@@ -45,6 +51,10 @@ def make_policy(name: str, env, **params) -> Policy:
         from .learned import PPOPolicy
 
         return PPOPolicy.from_env(env, path=name[4:], **params)
+    if name.startswith("rllib:"):
+        from .learned_rllib import RLlibPolicy
+
+        return RLlibPolicy.from_env(env, path=name[6:], **params)
     return policy_class(name).from_env(env, **params)
 
 

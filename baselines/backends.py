@@ -1,14 +1,25 @@
-"""Where episode batches run: ``serial`` (in this process) or ``process`` (a local pool).
+"""Where episode batches run: ``serial`` (in this process), ``process`` (a local pool, the
+default) or ``ray`` (Ray core tasks, on this machine or a cluster; ``pip install .[ray]``).
 
 Tasks are ``(EpisodeSpec, seeds)`` chunks of a fixed size, cut independently of the number
 of workers, and each runs the pure ``evaluation.run_episodes``: the same seeds give the same
 records on every backend and any worker count.
+
+The Ray backend starts a local Ray instance (``address=None``; ~5 s and ~0.9 GB, so it is not
+the default) or connects to a running cluster (``address="auto"`` or ``"ray://host:10001"``).
+It keeps Ray's session files in a short temporary directory, never in ``$HOME``, and shuts
+down the Ray it started on success, on errors and on Ctrl-C, so no workers linger.
 """
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import os
+import secrets
+import shutil
+import sys
+import tempfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from .evaluation import EpisodeSpec, run_episodes
@@ -16,6 +27,7 @@ from .evaluation import EpisodeSpec, run_episodes
 #: Episodes per task: each task steps this many episodes as one batch.
 CHUNK = 25
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+BACKENDS = ("serial", "process", "ray")
 
 
 def chunks(seeds, size: int = CHUNK) -> list[list[int]]:
@@ -30,13 +42,19 @@ def _task(args):
 
 
 def run_tasks(tasks: list[tuple[EpisodeSpec, list[int], bool]], backend: str = "process",
-              workers: int | None = None, progress=None) -> list[dict]:
+              workers: int | None = None, progress=None, address: str | None = None) -> list[dict]:
     """Run ``(spec, seeds, record_tracks)`` tasks; results come back in task order.
 
-    ``progress(n_done)`` is called as tasks finish (e.g. a tqdm update).
+    ``progress(n_done)`` is called as tasks finish (e.g. a tqdm update). ``address`` is for
+    the ``ray`` backend only: ``None`` starts a local Ray with ``workers`` CPUs, ``"auto"``
+    or ``"ray://host:port"`` connects to a running cluster (its own CPUs).
     """
-    if backend not in ("serial", "process"):
-        raise ValueError(f"unknown backend {backend!r}; use 'serial' or 'process'")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; use one of {', '.join(BACKENDS)}")
+    if address is not None and backend != "ray":
+        raise ValueError(f"address={address!r} needs backend='ray', got backend={backend!r}")
+    if backend == "ray":
+        return run_tasks_ray(tasks, workers=workers, progress=progress, address=address)
     workers = workers or os.cpu_count() or 1
     if backend == "serial" or workers == 1 or len(tasks) == 1:
         out = []
@@ -64,3 +82,162 @@ def run_tasks(tasks: list[tuple[EpisodeSpec, list[int], bool]], backend: str = "
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+# -- Ray ----------------------------------------------------------------------------------
+def _import_ray():
+    try:
+        import ray
+    except ImportError as e:
+        raise ImportError("the ray backend needs Ray: pip install 'uavtrack[ray]' "
+                          "(or pip install -e '.[ray]' in a checkout)") from e
+    return ray
+
+
+def _writable(obj):
+    """Copy the read-only numpy views that ``ray.get`` returns (same values, own memory)."""
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        return np.array(obj, copy=True)
+    if isinstance(obj, dict):
+        return {k: _writable(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_writable(v) for v in obj]
+    return obj
+
+
+_ENV_SET: dict[str, str | None] = {}
+
+
+def _set_env(key: str, value: str) -> None:
+    """Set an environment variable for the Ray session; ``ray_shutdown`` restores it."""
+    _ENV_SET.setdefault(key, os.environ.get(key))
+    os.environ[key] = value
+
+
+def _local_only(on: bool) -> None:
+    """Keep a local Ray on the loopback address (127.0.0.1) instead of the host's network IP.
+
+    Ray binds its local node to the reachable IP unless it thinks it runs on a laptop
+    (``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0``, read at import); set both the flag of this
+    process and the variable its children (raylet, workers) read.
+    """
+    try:
+        from ray._private import ray_constants
+    except ImportError:  # another Ray layout: it picks its address itself
+        return
+    if on:
+        _set_env("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+        _ENV_SET.setdefault("_cluster_flag", ray_constants.ENABLE_RAY_CLUSTER)
+        ray_constants.ENABLE_RAY_CLUSTER = False
+    elif "_cluster_flag" in _ENV_SET:
+        ray_constants.ENABLE_RAY_CLUSTER = _ENV_SET.pop("_cluster_flag")
+
+
+def ray_init(address: str | None = None, num_cpus: int | None = None, temp_dir: str | None = None,
+             **kwargs) -> str | None:
+    """Start (``address=None``) or join a Ray instance quietly, without touching ``$HOME``.
+
+    Returns the session directory it created (remove it after ``ray.shutdown()``), or None
+    when it connected to a running cluster. A local start keeps its sockets and logs in
+    ``temp_dir`` (default ``/tmp/ray_uavtrack_<pid>``: Ray needs a short path for its
+    sockets) and uses ``num_cpus`` CPUs (default: all).
+    """
+    ray = _import_ray()
+    if "RAY_USAGE_STATS_ENABLED" not in os.environ:
+        _set_env("RAY_USAGE_STATS_ENABLED", "0")
+    opts = dict(include_dashboard=False, log_to_driver=False, configure_logging=True,
+                logging_level="warning")
+    opts.update(kwargs)
+    if address is None:
+        temp_dir = temp_dir or os.path.join(tempfile.gettempdir(), f"ray_uavtrack_{os.getpid()}")
+        os.makedirs(temp_dir, exist_ok=True)
+        # a new local cluster turns token auth on and would save a fresh token in
+        # ~/.ray/auth_token; give it a per-session token in the environment instead
+        if not (os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH")
+                or os.path.exists(os.path.expanduser("~/.ray/auth_token"))):
+            _set_env("RAY_AUTH_TOKEN", secrets.token_hex(32))
+        # Ray turns token auth on itself (and refreshes its config); only its notice is muted
+        logging.getLogger("ray._private.authentication.authentication_token_setup").setLevel(logging.ERROR)
+        for k in _THREAD_VARS:  # one BLAS thread per worker, as in the process pool
+            _set_env(k, "1")
+        _local_only(True)
+        try:
+            ray.init(num_cpus=num_cpus or os.cpu_count() or 1, _temp_dir=temp_dir, **opts)
+        except BaseException:
+            ray_shutdown(temp_dir, keep=True)
+            raise
+        return temp_dir
+    runtime_env = {"env_vars": {k: "1" for k in _THREAD_VARS}}
+    if address.startswith("ray://"):
+        # Ray Client: the cluster's workers need this package; ship it with the job
+        import baselines
+        import uavtrack_env
+
+        runtime_env["py_modules"] = [os.path.dirname(m.__file__) for m in (uavtrack_env, baselines)]
+        opts.pop("include_dashboard", None)
+    opts.setdefault("runtime_env", runtime_env)
+    try:
+        ray.init(address=address, **opts)
+    except BaseException:
+        ray_shutdown(None)
+        raise
+    return None
+
+
+def ray_shutdown(session_dir: str | None, keep: bool = False) -> None:
+    """Shut down the Ray this process started and remove its session directory."""
+    ray = _import_ray()
+    ray.shutdown()
+    _local_only(False)
+    while _ENV_SET:
+        key, old = _ENV_SET.popitem()
+        if old is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = old
+    if session_dir and not keep:
+        shutil.rmtree(session_dir, ignore_errors=True)
+
+
+def run_tasks_ray(tasks, workers: int | None = None, progress=None, address: str | None = None) -> list[dict]:
+    """The ``ray`` backend: one Ray task per ``(spec, seeds, record_tracks)`` chunk.
+
+    Reuses a Ray that is already initialised in this process (and leaves it running);
+    otherwise starts or joins one and shuts it down before returning, also on errors and
+    on KeyboardInterrupt (pending tasks are cancelled first).
+    """
+    ray = _import_ray()
+    if not tasks:
+        return []
+    started = not ray.is_initialized()
+    session = ray_init(address, num_cpus=workers) if started else None
+    ok = False
+    refs: list = []
+    try:
+        remote = ray.remote(num_cpus=1, max_retries=0)(_task)
+        refs = [remote.remote(t) for t in tasks]
+        index = {ref: i for i, ref in enumerate(refs)}
+        results: list[dict | None] = [None] * len(tasks)
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                results[index[ref]] = _writable(ray.get(ref))
+                if progress:
+                    progress(1)
+        ok = True
+        return results
+    except KeyboardInterrupt:
+        for ref in refs:
+            try:
+                ray.cancel(ref, force=True)
+            except Exception:  # already finished or gone
+                pass
+        raise
+    finally:
+        if started:
+            ray_shutdown(session, keep=not ok)
+            if not ok and session:
+                print(f"ray: session logs kept in {session}", file=sys.stderr)

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from uavtrack_env.models.fim import optimal_bearings
-from uavtrack_env.models.kinematics import wrap_angle
+from uavtrack_env.models.kinematics import clip, wrap_angle
 
 from .lgvf import lgvf_heading
 from .policy import Policy
@@ -138,7 +138,7 @@ def errors_general(phi, layout: str = "fan") -> tuple[np.ndarray, np.ndarray]:
 
 def heading_offsets(x, k, beta_max: float = BETA_MAX) -> np.ndarray:
     """``β_i = -clip(k_i x_i, -β_max, β_max)`` ``(B, N)`` (SPEC §3.1): the heading is ``θ_i + β_i``."""
-    return -np.clip(np.asarray(k) * x, -beta_max, beta_max)
+    return -clip(np.asarray(k) * x, -beta_max, beta_max)
 
 
 def lyapunov_rate(x, k, speed, r, beta_max: float = BETA_MAX) -> np.ndarray:

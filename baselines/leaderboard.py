@@ -30,8 +30,8 @@ from .evaluation import EpisodeSpec, episode_records, merge
 
 MODELS_DIR = Path(__file__).parent / "models"
 RMSE_TIMES = (300, 600, 900, 1200, 1500)
-#: End of the "approach stage" window [s] for the approach RMSE: from about 113 km at 110 m/s
-#: no UAV reaches the 20 km standoff before ~850 s, whatever it flies.
+#: End of the "approach stage" window [s] for the approach RMSE: from about 113 km at the
+#: 110 m/s cruise speed no UAV reaches the 20 km standoff before ~850 s.
 APPROACH_S = 800.0
 DEFAULT_SCENARIOS = ["paper-2uav", "paper-3uav", "paper-4uav", "maneuver-2uav", "maneuver-3uav", "maneuver-4uav"]
 
@@ -65,7 +65,7 @@ def policy_label(spec: str) -> str:
 
 
 def evaluate(policies, scenario_names, episodes: int, seed: int, overrides: dict, backend: str,
-             workers: int | None, show_progress: bool = True) -> dict:
+             workers: int | None, show_progress: bool = True, address: str | None = None) -> dict:
     """Run every policy on every scenario; returns ``{scenario: {label: merged result}}``."""
     seeds = list(range(seed, seed + episodes))
     tasks, keys = [], []
@@ -81,7 +81,8 @@ def evaluate(policies, scenario_names, episodes: int, seed: int, overrides: dict
 
         bar = tqdm(total=len(tasks), desc="episode batches", unit="batch", file=sys.stderr)
     t0 = time.perf_counter()
-    raw = backends.run_tasks(tasks, backend=backend, workers=workers, progress=bar.update if bar else None)
+    raw = backends.run_tasks(tasks, backend=backend, workers=workers, progress=bar.update if bar else None,
+                             address=address)
     if bar:
         bar.close()
     grouped: dict = {}
@@ -207,7 +208,11 @@ def main(argv=None) -> dict:
     p.add_argument("--episodes", type=int, default=None, help="episodes per policy and scenario (default 200; 10 with --quick)")
     p.add_argument("--seed", type=int, default=0, help="first seed; episodes use seed, seed+1, ...")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("--backend", default="process", choices=["serial", "process"])
+    p.add_argument("--backend", default="process", choices=list(backends.BACKENDS),
+                   help="serial (one process), process (a local pool, default) or ray (pip install .[ray])")
+    p.add_argument("--address", default=None,
+                   help="ray backend: a running cluster, 'auto' or 'ray://host:10001' "
+                        "(default: start a local Ray with --workers CPUs)")
     p.add_argument("--out", default="out/leaderboard")
     p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="scenario overrides for every scenario")
     p.add_argument("--quick", action="store_true", help="few episodes on paper-2uav (CI and the README demo)")
@@ -232,8 +237,10 @@ def main(argv=None) -> dict:
     args_dict = {"scenarios": scen, "policies": pols, "episodes": episodes, "seed": args.seed,
                  "workers": args.workers, "backend": args.backend, "overrides": overrides,
                  "quick": args.quick, "command": command.strip()}
+    if args.address is not None and args.backend != "ray":
+        raise SystemExit("--address needs --backend ray")
     results = evaluate(pols, scen, episodes, args.seed, overrides, args.backend, args.workers,
-                       show_progress=not args.no_progress)
+                       show_progress=not args.no_progress, address=args.address)
     out = Path(args.out)
     summaries, figs = write_outputs(results, out, args_dict)
     for sc, rows in summaries.items():

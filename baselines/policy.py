@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from uavtrack_env.models.kinematics import fraction_from_speed, turn_fraction_for_heading
+from uavtrack_env.models.kinematics import clip, fraction_from_speed, turn_fraction_for_heading
 
 
 class Policy:
@@ -63,7 +63,7 @@ class Policy:
         a = self.decide(team, obs)
         if not self.held:  # a call that only repeats a held decision is not a decision
             self._latency_s.append((time.perf_counter() - t0) / team["uav_states"].shape[0])
-        return np.clip(a, -1.0, 1.0)
+        return clip(a, -1.0, 1.0)
 
     def act(self, observations: dict, infos: dict) -> dict:
         """PettingZoo adapter: per-agent dicts in, per-agent actions out (B = 1)."""

@@ -49,6 +49,10 @@ def _section_51(res, rows, out_fig) -> list[str]:
                   f"{_t(f['formation_time_median'])} | {_t(r['formation_time_median'])} | "
                   f"{f['latency_us']:.0f} | {r['latency_us']:.0f} |")
     md.append("")
+    md.append("On paper-3uav the paper's two-stage law (restored in `baselines/feedback.py`) never leaves stage 1 "
+              "within the horizon: its middle UAV flies straight in and reaches the 20 km standoff (~890 s) long "
+              "before UAVs 1 and 3 are 90° apart (~1800 s at this range), so 'never' in formation is the law's "
+              "behaviour here, not a failure to converge; SPEC §3.1's time-scale note predicts it.\n")
     for sc in PAPER:
         sub = {p: res[sc][p] for p in ("feedback", "rho")}
         t = figures.trajectories(sub, out_fig / f"s51_{sc}_trajectories.png", f"{sc}: feedback vs RHO")
@@ -63,8 +67,8 @@ def _section_52(res, rows, out_fig) -> list[str]:
     md = ["## §5.2 Feedback guidance vs LGVF: estimation accuracy\n",
           f"Paper: in the approach stage feedback guidance cuts the position RMSE by about half (52.2 % for "
           f"two UAVs) and the velocity RMSE by about 14 % against LGVF; RMSE falls as N grows. Here the "
-          f"approach stage is the first {APPROACH_S:.0f} s (no UAV can reach the 20 km standoff before "
-          f"~850 s); whole-episode means are given too.\n"]
+          f"approach stage is the first {APPROACH_S:.0f} s (at the 110 m/s cruise speed no UAV can reach the "
+          f"20 km standoff before ~850 s); whole-episode means are given too.\n"]
     md.append("| scenario | policy | pos RMSE ≤800 s [m] | vel RMSE ≤800 s [m/s] | pos RMSE [m] | vel RMSE [m/s] | "
               "RMSE/PCRLB | ANEES |")
     md.append("|---|---|---|---|---|---|---|---|")
@@ -189,9 +193,23 @@ def findings(rows) -> str:
                      f"feedback {f['pos_rmse_mean']:.2f} m over the episode, {q['pos_rmse_approach']:.2f} m vs "
                      f"{f['pos_rmse_approach']:.2f} m in the approach stage. It is not bound by the 20 km "
                      "standoff the scripted laws hand over to, so it keeps closing in after the approach.")
-    lines.append("- RMSE/PCRLB near 1 and ANEES inside its χ² band say the filter is efficient and consistent "
-                 "for every policy: the differences between policies come from the geometry they fly, which is "
-                 "what the paper claims.")
+    def band_check(names):
+        eff = [r["efficiency"] for sc in names for r in rows[sc].values()]
+        inside = [r["anees_band"][0] <= r["anees"] <= r["anees_band"][1] for sc in names for r in rows[sc].values()]
+        return min(eff), max(eff), sum(inside), len(inside)
+
+    lo, hi, k, n = band_check(PAPER)
+    lines.append(f"- Constant-velocity target (paper-*): RMSE/PCRLB lies in [{lo:.3f}, {hi:.3f}] and the ANEES is "
+                 f"inside its 95 % χ² band for {k} of {n} policy/scenario pairs: the filter is efficient and "
+                 "consistent whatever the UAVs fly, so the differences between policies come from the geometry "
+                 "they fly, which is the paper's point.")
+    lo, hi, k, n = band_check(MANEUVER)
+    an = [r["anees"] for sc in MANEUVER for r in rows[sc].values()]
+    lines.append(f"- Manoeuvring target: ANEES {min(an):.2f}-{max(an):.2f} for a 6-state filter, inside its band for "
+                 f"{k} of {n} pairs: the Singer model (σ_m² = 0.66 m²/s²) assumes far more manoeuvre than the "
+                 "scripted ≤ 0.21 m/s² accelerations, so the filter over-states its uncertainty (conservative). "
+                 f"RMSE/PCRLB ({lo:.3f}-{hi:.3f}) is below 1 there because that bound is computed for the Singer "
+                 "model, which the true motion does not follow: it is no bound for this target.")
     return "\n".join(lines) + "\n"
 
 

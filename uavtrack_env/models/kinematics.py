@@ -34,16 +34,21 @@ def wrap_angle(a):
     return _wrap_ufunc(np.asarray(a, dtype=np.float64))
 
 
+def clip(a, lo: float, hi: float):
+    """``np.clip`` for hot paths: the same values (NaN propagates) with far less call overhead."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def speed_from_fraction(frac, v_min: float, v_max: float):
     """Map a speed fraction in [-1, 1] onto [v_min, v_max] (-1 -> v_min, +1 -> v_max)."""
-    return v_min + 0.5 * (np.clip(frac, -1.0, 1.0) + 1.0) * (v_max - v_min)
+    return v_min + 0.5 * (clip(frac, -1.0, 1.0) + 1.0) * (v_max - v_min)
 
 
 def fraction_from_speed(speed, v_min: float, v_max: float):
     """Inverse of :func:`speed_from_fraction`, clipped to [-1, 1]."""
     if v_max == v_min:
         return np.zeros_like(np.asarray(speed, dtype=np.float64))
-    return np.clip(2.0 * (np.asarray(speed) - v_min) / (v_max - v_min) - 1.0, -1.0, 1.0)
+    return clip(2.0 * (np.asarray(speed) - v_min) / (v_max - v_min) - 1.0, -1.0, 1.0)
 
 
 def turn_fraction_for_heading(psi_cmd, psi, dt: float, omega_max: float):
@@ -52,7 +57,7 @@ def turn_fraction_for_heading(psi_cmd, psi, dt: float, omega_max: float):
     ``omega = clip(wrap(psi_cmd - psi) / dt, -omega_max, omega_max)`` (SPEC §1.1),
     returned as ``omega / omega_max`` in [-1, 1].
     """
-    return np.clip(wrap_angle(np.asarray(psi_cmd) - psi) / (dt * omega_max), -1.0, 1.0)
+    return clip(wrap_angle(np.asarray(psi_cmd) - psi) / (dt * omega_max), -1.0, 1.0)
 
 
 def step(pos, heading, turn_frac, speed_frac, dt: float, omega_max: float,
@@ -71,5 +76,5 @@ def step(pos, heading, turn_frac, speed_frac, dt: float, omega_max: float,
     new_pos = np.empty_like(pos)
     new_pos[..., 0] = pos[..., 0] + dt * speed * np.cos(heading)
     new_pos[..., 1] = pos[..., 1] + dt * speed * np.sin(heading)
-    omega = np.clip(turn_frac, -1.0, 1.0) * omega_max
+    omega = clip(turn_frac, -1.0, 1.0) * omega_max
     return new_pos, wrap_angle(heading + dt * omega), speed

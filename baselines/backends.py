@@ -204,16 +204,16 @@ def ray_shutdown(session_dir: str | None, keep: bool = False) -> None:
 def run_tasks_ray(tasks, workers: int | None = None, progress=None, address: str | None = None) -> list[dict]:
     """The ``ray`` backend: one Ray task per ``(spec, seeds, record_tracks)`` chunk.
 
-    Reuses a Ray that is already initialised in this process (and leaves it running);
-    otherwise starts or joins one and shuts it down before returning, also on errors and
-    on KeyboardInterrupt (pending tasks are cancelled first).
+    Reuses a Ray that is already initialised in this process (and leaves it running, with
+    this call's pending tasks cancelled on KeyboardInterrupt); otherwise starts or joins one
+    and shuts it down before returning, also on errors and on KeyboardInterrupt.
     """
     ray = _import_ray()
     if not tasks:
         return []
     started = not ray.is_initialized()
     session = ray_init(address, num_cpus=workers) if started else None
-    ok = False
+    ok = False  # True also after Ctrl-C: session logs are kept for errors only
     refs: list = []
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(_task)
@@ -230,11 +230,16 @@ def run_tasks_ray(tasks, workers: int | None = None, progress=None, address: str
         ok = True
         return results
     except KeyboardInterrupt:
-        for ref in refs:
-            try:
-                ray.cancel(ref, force=True)
-            except Exception:  # already finished or gone
-                pass
+        # a Ray this call started goes down whole below (its workers with it); force-cancelling
+        # first can race a finishing task and abort the driver (Ray 2.60). On a shared Ray,
+        # cancel what is left of ours.
+        if not started:
+            for ref in refs:
+                try:
+                    ray.cancel(ref)
+                except Exception:  # already finished or gone
+                    pass
+        ok = True
         raise
     finally:
         if started:

@@ -250,5 +250,10 @@ def main(argv=None) -> dict:
     return summaries
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """Console-script entry point: like ``main`` but returns nothing, so the exit status is 0."""
     main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -184,21 +184,6 @@ def write_outputs(results: dict, out: Path, args_dict: dict) -> dict:
     return summaries, figs
 
 
-def parse_overrides(items) -> dict:
-    """``key=value`` pairs (values parsed as JSON where possible) -> dict, validated."""
-    out = {}
-    for item in items or []:
-        if "=" not in item:
-            raise SystemExit(f"--set expects key=value, got {item!r}")
-        k, v = item.split("=", 1)
-        try:
-            out[k] = json.loads(v)
-        except json.JSONDecodeError:
-            out[k] = v
-    scenarios.check_overrides(out)
-    return out
-
-
 def main(argv=None) -> dict:
     """Command-line entry point (``uavtrack-leaderboard``)."""
     p = argparse.ArgumentParser(prog="uavtrack-leaderboard", description=__doc__.splitlines()[0])
@@ -218,7 +203,7 @@ def main(argv=None) -> dict:
     p.add_argument("--quick", action="store_true", help="few episodes on paper-2uav (CI and the README demo)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
-    overrides = parse_overrides(args.set)
+    overrides = scenarios.parse_overrides(args.set)
     scen = args.scenarios or (["paper-2uav"] if args.quick else DEFAULT_SCENARIOS)
     for s in scen:
         scenarios.get(s)  # unknown names fail before any work

@@ -69,28 +69,30 @@ class TrainConfig:
     @classmethod
     def from_args(cls, argv=None) -> "TrainConfig":
         """Parse ``--field value`` options (``--set key=value`` for scenario overrides)."""
-        p = argparse.ArgumentParser(prog="uavtrack-train", description="Train a shared-parameter PPO "
-                                    "policy on uavtrack_env.vector_env with Stable-Baselines3.")
-        defaults = cls.__new__(cls)
-        for f in fields(cls):
-            if f.name == "overrides":
-                continue
-            default = f.default if not callable(f.default_factory) else f.default_factory()
-            setattr(defaults, f.name, default)
-            opt = "--" + f.name.replace("_", "-")
-            if isinstance(default, bool):
-                p.add_argument(opt, action=argparse.BooleanOptionalAction, default=default)
-            elif isinstance(default, list):
-                p.add_argument(opt, type=int, nargs="+", default=default)
-            else:
-                p.add_argument(opt, type=type(default), default=default)
-        p.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[], help="scenario overrides")
-        a = vars(p.parse_args(argv))
-        overrides = {}
-        for item in a.pop("set"):
-            k, _, v = item.partition("=")
-            try:
-                overrides[k] = json.loads(v)
-            except json.JSONDecodeError:
-                overrides[k] = v
-        return cls(overrides=overrides, **a)
+        return config_from_args(cls, argv, "uavtrack-train", "Train a shared-parameter PPO policy on "
+                                "uavtrack_env.vector_env with Stable-Baselines3.")
+
+
+def config_from_args(cls, argv, prog: str, description: str):
+    """A config dataclass from the command line: one ``--field-name`` option per field
+    (booleans as ``--x/--no-x``, lists as several values), ``--set key=value`` for its
+    ``overrides`` (scenario fields)."""
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    for f in fields(cls):
+        if f.name == "overrides":
+            continue
+        default = f.default if not callable(f.default_factory) else f.default_factory()
+        opt = "--" + f.name.rstrip("_").replace("_", "-")
+        if isinstance(default, bool):
+            p.add_argument(opt, dest=f.name, action=argparse.BooleanOptionalAction, default=default)
+        elif isinstance(default, list):
+            p.add_argument(opt, dest=f.name, type=int, nargs="+", default=default)
+        else:
+            p.add_argument(opt, dest=f.name, type=type(default), default=default)
+    p.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[], help="scenario overrides")
+    a = vars(p.parse_args(argv))
+    try:
+        overrides = scenarios.parse_overrides(a.pop("set"))
+    except ValueError as e:
+        p.error(str(e))
+    return cls(overrides=overrides, **a)

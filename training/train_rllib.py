@@ -22,12 +22,11 @@ errors and on Ctrl-C.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from uavtrack_env import scenarios
@@ -99,29 +98,10 @@ class RLlibConfig:
     @classmethod
     def from_args(cls, argv=None) -> "RLlibConfig":
         """Parse ``--field value`` options (``--set key=value`` for scenario overrides)."""
-        p = argparse.ArgumentParser(prog="python -m training.train_rllib", description="Train a shared-"
-                                    "parameter PPO module on uavtrack_env.parallel_env with RLlib.")
-        for f in fields(cls):
-            if f.name == "overrides":
-                continue
-            default = f.default if not callable(f.default_factory) else f.default_factory()
-            opt = "--" + f.name.rstrip("_").replace("_", "-")
-            if isinstance(default, bool):
-                p.add_argument(opt, dest=f.name, action=argparse.BooleanOptionalAction, default=default)
-            elif isinstance(default, list):
-                p.add_argument(opt, dest=f.name, type=int, nargs="+", default=default)
-            else:
-                p.add_argument(opt, dest=f.name, type=type(default), default=default)
-        p.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[], help="scenario overrides")
-        a = vars(p.parse_args(argv))
-        overrides = {}
-        for item in a.pop("set"):
-            k, _, v = item.partition("=")
-            try:
-                overrides[k] = json.loads(v)
-            except json.JSONDecodeError:
-                overrides[k] = v
-        return cls(overrides=overrides, **a)
+        from .config import config_from_args
+
+        return config_from_args(cls, argv, "python -m training.train_rllib", "Train a shared-parameter "
+                                "PPO module on uavtrack_env.parallel_env with RLlib.")
 
 
 def make_env(env_config: dict):

@@ -13,6 +13,7 @@ so an impossible scenario fails with a ``ValueError`` naming the field and value
 from __future__ import annotations
 
 import difflib
+import json
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
 
@@ -216,6 +217,21 @@ def check_overrides(keys) -> None:
             close = difflib.get_close_matches(k, valid, n=3, cutoff=0.5)
             hint = f"; did you mean {', '.join(close)}?" if close else f"; valid fields: {', '.join(valid)}"
             raise ValueError(f"unknown scenario field {k!r}{hint}")
+
+
+def parse_overrides(items) -> dict:
+    """``["key=value", ...]`` (values parsed as JSON where they parse) -> validated overrides."""
+    out = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"scenario overrides are key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    check_overrides(out)
+    return out
 
 
 def get(name: str | Scenario = "paper-2uav", **overrides) -> Scenario:

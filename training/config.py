@@ -10,9 +10,28 @@ from pathlib import Path
 from uavtrack_env import scenarios
 
 
+class CommandLineConfig:
+    """Mixin for the config dataclasses: JSON saving and ``--field value`` parsing."""
+
+    PROG = ""
+    DESCRIPTION = ""
+
+    def save(self, path: Path) -> None:
+        """Write the config as JSON."""
+        Path(path).write_text(json.dumps(asdict(self), indent=1))
+
+    @classmethod
+    def from_args(cls, argv=None):
+        """Parse ``--field value`` options (``--set key=value`` for scenario overrides)."""
+        return config_from_args(cls, argv, cls.PROG, cls.DESCRIPTION)
+
+
 @dataclass
-class TrainConfig:
+class TrainConfig(CommandLineConfig):
     """Everything a PPO run depends on. ``--help`` lists the fields as options."""
+
+    PROG = "uavtrack-train"
+    DESCRIPTION = "Train a shared-parameter PPO policy on uavtrack_env.vector_env with Stable-Baselines3."
 
     scenario: str = "random-2uav"  # training scenario (random starts generalise better)
     eval_scenario: str = "paper-2uav"  # held-out evaluation scenario
@@ -62,15 +81,6 @@ class TrainConfig:
         """Scenario overrides for the training env."""
         return {**self.overrides, "action_repeat": self.action_repeat, "reward": self.reward}
 
-    def save(self, path: Path) -> None:
-        """Write the config as JSON."""
-        Path(path).write_text(json.dumps(asdict(self), indent=1))
-
-    @classmethod
-    def from_args(cls, argv=None) -> "TrainConfig":
-        """Parse ``--field value`` options (``--set key=value`` for scenario overrides)."""
-        return config_from_args(cls, argv, "uavtrack-train", "Train a shared-parameter PPO policy on "
-                                "uavtrack_env.vector_env with Stable-Baselines3.")
 
 
 def config_from_args(cls, argv, prog: str, description: str):

@@ -31,14 +31,19 @@ from pathlib import Path
 
 from uavtrack_env import scenarios
 
+from .config import CommandLineConfig
+
 ENV_NAME = "uavtrack_v0"
 MODULE_ID = "shared"
 CONFIG_NAME = "uavtrack_config.json"
 
 
 @dataclass
-class RLlibConfig:
+class RLlibConfig(CommandLineConfig):
     """Everything an RLlib run depends on. ``--help`` lists the fields as options."""
+
+    PROG = "python -m training.train_rllib"
+    DESCRIPTION = "Train a shared-parameter PPO module on uavtrack_env.parallel_env with RLlib."
 
     scenario: str = "random-2uav"  # training scenario (random starts generalise better)
     eval_scenario: str = "paper-2uav"  # held-out evaluation of the final checkpoint
@@ -91,17 +96,6 @@ class RLlibConfig:
         return {"scenario": self.scenario,
                 "overrides": {**self.overrides, "action_repeat": self.action_repeat, "reward": self.reward}}
 
-    def save(self, path: Path) -> None:
-        """Write the config as JSON."""
-        Path(path).write_text(json.dumps(asdict(self), indent=1))
-
-    @classmethod
-    def from_args(cls, argv=None) -> "RLlibConfig":
-        """Parse ``--field value`` options (``--set key=value`` for scenario overrides)."""
-        from .config import config_from_args
-
-        return config_from_args(cls, argv, "python -m training.train_rllib", "Train a shared-parameter "
-                                "PPO module on uavtrack_env.parallel_env with RLlib.")
 
 
 def make_env(env_config: dict):

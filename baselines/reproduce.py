@@ -24,7 +24,7 @@ import numpy as np
 
 import uavtrack_env
 
-from . import figures, metrics
+from . import figures
 from .leaderboard import APPROACH_S, evaluate, markdown_table, shipped_models, summary_row
 
 PAPER = ["paper-2uav", "paper-3uav", "paper-4uav"]

@@ -65,7 +65,6 @@ class World:
         self.last_reward = np.zeros(B)
         self.keys = rng.keys_from_seeds([None] * B)
         self.episode = np.zeros(B, dtype=np.int64)
-        self._seeded = np.zeros(B, dtype=bool)
 
     # -- views -----------------------------------------------------------------
     @property
@@ -123,7 +122,6 @@ class World:
                 raise ValueError(f"got {len(seeds)} seeds for {len(idx)} envs")
             self.keys[idx] = rng.keys_from_seeds(list(seeds))
             self.episode[idx] = 0
-            self._seeded[idx] = True
         else:
             self.episode[idx] += 1
             self.keys[idx] = rng.derive_keys(self.keys[idx], self.episode[idx])

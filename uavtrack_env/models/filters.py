@@ -156,16 +156,14 @@ def predict(x: np.ndarray, P: np.ndarray, model: MotionModel) -> tuple[np.ndarra
     return x_pred, P_pred, Y_pred
 
 
-def _embed_pos(vec2: np.ndarray, mat22: np.ndarray, model: MotionModel):
-    """Place position-space vectors/matrices into the full state space."""
-    B, n = vec2.shape[0], model.dim
+def _embed_pos(mat22: np.ndarray, model: MotionModel) -> np.ndarray:
+    """``(B, n, n)`` state-space matrix holding ``(B, 2, 2)`` in its position block."""
+    B, n = mat22.shape[0], model.dim
     i, j = model.pos_idx
-    v = np.zeros((B, n))
-    v[:, i], v[:, j] = vec2[:, 0], vec2[:, 1]
     M = np.zeros((B, n, n))
     M[:, i, i], M[:, i, j] = mat22[:, 0, 0], mat22[:, 0, 1]
     M[:, j, i], M[:, j, j] = mat22[:, 1, 0], mat22[:, 1, 1]
-    return v, M
+    return M
 
 
 @njit(cache=True)
@@ -276,7 +274,7 @@ def initialise(uav_xy: np.ndarray, z: np.ndarray, use: np.ndarray, model: Motion
     i, j = model.pos_idx
     x = np.zeros((B, n))
     x[:, i], x[:, j] = pos[:, 0], pos[:, 1]
-    _, Y = _embed_pos(pos, J, model)
+    Y = _embed_pos(J, model)
     vi, vj = model.vel_idx
     Y[:, vi, vi] = Y[:, vj, vj] = 1.0 / vel_std**2
     if model.order == 3:

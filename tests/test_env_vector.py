@@ -14,9 +14,8 @@ def _actions(rng, n_envs, n_uavs):
 
 @pytest.mark.parametrize("name", ["paper-2uav", "maneuver-4uav", "random-3uav"])
 def test_vector_env_matches_parallel_env_for_same_seeds(name):
-    """Same seeds, same actions: the same trajectories. UAV motion and every random draw are
-    bit-identical; the filter may differ in the last bits because LAPACK/BLAS round batched and
-    single small matrices differently, so estimates are compared to 1e-9 relative."""
+    """Same seeds, same actions: the same trajectories, bit for bit (observations, rewards,
+    estimates): both faces run one per-env step kernel, so the batch size changes no rounding."""
     B, seed, steps = 4, 100, 60
     venv = uavtrack_env.vector_env(B, name, seed=seed, horizon=steps)
     N = venv.n_agents
@@ -44,12 +43,32 @@ def test_vector_env_matches_parallel_env_for_same_seeds(name):
         for k in range(steps):
             act = {a: acts[k][b * N + i] for i, a in enumerate(env.possible_agents)}
             obs, rew, term, trunc, infos = env.step(act)
-            np.testing.assert_allclose(np.stack([obs[a] for a in env.possible_agents]),
-                                       vobs[k + 1][b * N:(b + 1) * N], atol=1e-6)
-            np.testing.assert_allclose(vrew[k][b * N:(b + 1) * N], np.float32(rew["uav_0"]), rtol=1e-5, atol=1e-6)
+            np.testing.assert_array_equal(np.stack([obs[a] for a in env.possible_agents]),
+                                          vobs[k + 1][b * N:(b + 1) * N])
+            np.testing.assert_array_equal(vrew[k][b * N:(b + 1) * N], np.float32(rew["uav_0"]))
             if k < steps - 1:
-                np.testing.assert_allclose(infos["uav_0"]["team"]["estimate"], vx[k][b], rtol=1e-9, atol=1e-9)
+                np.testing.assert_array_equal(infos["uav_0"]["team"]["estimate"], vx[k][b])
                 np.testing.assert_array_equal(infos["uav_0"]["team"]["uav_states"], vst[k][b])
+
+
+@pytest.mark.parametrize("name", ["maneuver-3uav", "random-4uav"])
+def test_threads_change_nothing(name):
+    """Every env is stepped alone by the same kernel, so splitting the batch over threads
+    (uneven slices here: 7 envs) gives bit-identical trajectories, rewards and resets."""
+    B, steps = 7, 40
+    runs = []
+    for threads in (1, 2, 3):
+        venv = uavtrack_env.vector_env(B, name, seed=11, threads=threads, horizon=25, action_repeat=2)
+        trace = [venv.reset()]
+        for k in range(steps):
+            obs, rew, dones, _ = venv.step(_actions(np.random.default_rng(k), B, venv.n_agents))
+            trace += [obs, rew, dones, venv.world.x.copy(), venv.world.P.copy(), venv.world.truth.copy()]
+        runs.append(trace)
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other):
+            np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="threads must be a positive integer, got 0"):
+        uavtrack_env.vector_env(2, name, threads=0)
 
 
 def test_auto_reset_continues_streams_like_parallel_reset():

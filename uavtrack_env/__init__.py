@@ -4,6 +4,7 @@
     env = uavtrack_env.parallel_env("paper-3uav")          # PettingZoo ParallelEnv
     aec = uavtrack_env.env("paper-3uav")                   # PettingZoo AEC env
     venv = uavtrack_env.vector_env(64, "paper-3uav")       # SB3 VecEnv, 64 envs x 3 UAVs
+    venv = uavtrack_env.vector_env(4096, threads=2)        # the same numbers, on 2 cores
 
 All three run the same batched core (``World``); see SPEC.md for the models.
 """
@@ -40,8 +41,12 @@ def env(scenario="paper-2uav", render_mode: str | None = None, **overrides):
     return OrderEnforcingWrapper(raw_env(scenario, render_mode=render_mode, **overrides))
 
 
-def vector_env(num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, **overrides):
-    """The SB3 VecEnv: ``num_envs`` envs x N UAV slots sharing one policy."""
+def vector_env(num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, threads: int = 1,
+               **overrides):
+    """The SB3 VecEnv: ``num_envs`` envs x N UAV slots sharing one policy.
+
+    ``threads``: CPU threads a step may use; the numbers are the same for any value.
+    """
     from .vector import UavTrackVecEnv
 
-    return UavTrackVecEnv(num_envs, scenario, seed=seed, **overrides)
+    return UavTrackVecEnv(num_envs, scenario, seed=seed, threads=threads, **overrides)

@@ -31,13 +31,16 @@ class UavTrackVecEnv(VecEnv):
         scenario: preset name or ``Scenario``; ``**overrides`` change its fields.
         seed: if given, env ``b`` is seeded ``seed + b`` at the first reset, which makes
             its trajectory identical to ``parallel_env(...).reset(seed=seed + b)``.
+        threads: CPU threads a step may use (the envs are split into that many slices).
+            Every env is computed alone, so the numbers are identical for any value.
     """
 
     render_mode = None
 
-    def __init__(self, num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, **overrides):
+    def __init__(self, num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, threads: int = 1,
+                 **overrides):
         self.scenario = _scenarios.get(scenario, **overrides)
-        self.world = World(self.scenario, num_envs)
+        self.world = World(self.scenario, num_envs, threads=threads)
         self.n_worlds = int(num_envs)
         self.n_agents = self.scenario.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(self.n_agents)]

@@ -4,6 +4,14 @@ One step, for every env at once (no Python loop over envs):
 
     kinematics -> target truth -> sensors -> EIF predict + fuse -> reward
 
+A step runs as one compiled kernel, ``_advance``, that calls each model's own per-env
+function (``kinematics.uav_step_one``, ``targets.truth_step_one``, ``sensors.measure_one``,
+``filters.predict_one``/``fuse_one``, ``rewards.reward_one``): the batched numpy functions of
+those modules loop over the same per-env functions, so there is one implementation of each
+model. A single kernel call per decision (all ``action_repeat`` steps inside it) is what
+makes a lone env and a small batch fast: the per-call overhead of a dozen numpy calls per
+step, not the arithmetic, dominated there.
+
 The World knows nothing of PettingZoo or SB3; the ParallelEnv (B = 1) and the VecEnv
 (B > 1) are two faces over it, and the scripted policies read its team picture.
 Randomness is counter-based (``models.rng``): env ``b``'s numbers depend only on its own
@@ -13,14 +21,79 @@ seed and step, so env ``b`` of a batch replays exactly what a single env seeded 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit, prange
 
 from .models import filters, kinematics, rng, sensors
+from .models.filters import fuse_one, predict_one
 from .models.fim import bearing_separations
-from .models.targets import TrueMotion, cv_model, singer_model, truth_in_model_order
-from .rewards import position_information_logdet, team_reward
+from .models.kinematics import uav_step_one
+from .models.sensors import measure_one
+from .models.targets import TrueMotion, cv_model, singer_model, truth_in_model_order, truth_step_one
+from .rewards import REWARD_CODES, info_logdet_one, position_information_logdet, reward_one
 from .scenarios import Scenario
 
 _RESET_SALT = 0x5EED
+
+
+#: Order of the scenario constants in the step kernels' ``par`` array.
+_PAR = ("dt", "omega_max", "v_min", "v_max", "sigma_r", "sigma_theta", "max_range", "p_detect",
+        "min_fuse_range", "min_separation", "separation_penalty", "keepout_radius", "keepout_penalty",
+        "reward_scale")
+
+
+@njit(cache=True, error_model="numpy")
+def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y, z, detected, t, keys,
+                  info_logdet, last_reward, total, F_true, L_true, schedule, F_ptr, F_col, F_val, Q, codes, par):
+    """``n_steps`` steps of envs ``b0 .. b1 - 1``, updating the state arrays in place.
+
+    ``actions`` ``(B, N, 2)``; ``codes = (truth motion, reward, x index, y index)``; ``par``: the
+    scenario constants in :data:`_PAR` order. ``total`` gets each env's summed reward.
+    """
+    N = heading.shape[1]
+    n = x.shape[1]
+    truth_code, reward_code, pi, pj = codes[0], codes[1], codes[2], codes[3]
+    dt, omega_max, v_min, v_max = par[0], par[1], par[2], par[3]
+    sigma_r, sigma_theta, max_range, p_detect, min_fuse_range = par[4], par[5], par[6], par[7], par[8]
+    min_sep, sep_pen, keep_r, keep_pen, scale = par[9], par[10], par[11], par[12], par[13]
+    a, inv_st2 = 1.0 / sigma_r**2, 1.0 / sigma_theta**2
+    L, Linv, FP = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
+    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(2 * F_true.shape[0]), np.empty(2 * N)
+    stride = np.uint64(rng.STEP_STRIDE)
+    for b in range(b0, b1):
+        # one view of each env's rows for all its steps: every view costs a reference count
+        pos_b, hd_b, sp_b, tr_b, act_b = pos[b], heading[b], speed[b], truth[b], actions[b]
+        x_b, P_b, Y_b, z_b, det_b = x[b], P[b], Y[b], z[b], detected[b]
+        tot = 0.0
+        for _ in range(n_steps):
+            for i in range(N):
+                pos_b[i, 0], pos_b[i, 1], hd_b[i], sp_b[i] = uav_step_one(
+                    pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], dt, omega_max, v_min, v_max)
+            counter = np.uint64(t[b] + 1) * stride
+            truth_step_one(truth_code, F_true, L_true, schedule, dt, tr_b, t[b] * dt, keys[b], counter,
+                           new_truth, truth_noise)
+            tr_b[:] = new_truth
+            measure_one(keys[b], counter, pos_b, tr_b[0], tr_b[3], sigma_r, sigma_theta, max_range,
+                        p_detect, z_b, det_b, scan_noise)
+            predict_one(x_b, P_b, F_ptr, F_col, F_val, Q, x_pred, P_pred, Y_pred, L, Linv, FP)
+            fuse_one(x_pred, Y_pred, pos_b, z_b, det_b, pi, pj, a, inv_st2, min_fuse_range, x_b, Y_b, P_b, L, Linv)
+            t[b] += 1
+            prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
+            last_reward[b] = reward_one(reward_code, info_logdet[b], prev, x_b, pi, pj, pos_b, tr_b, a,
+                                        inv_st2, min_sep, sep_pen, keep_r, keep_pen, scale)
+            tot += last_reward[b]
+        total[b] = tot
+
+
+@njit(cache=True, error_model="numpy", parallel=True)
+def _advance_threads(n_chunks, n_steps, actions, pos, heading, speed, truth, x, P, Y, z, detected, t, keys,
+                     info_logdet, last_reward, total, F_true, L_true, schedule, F_ptr, F_col, F_val, Q, codes, par):
+    """:func:`_advance_envs` on ``n_chunks`` contiguous slices of the batch, one per thread."""
+    B = heading.shape[0]
+    for c in prange(n_chunks):
+        _advance_envs(c * B // n_chunks, (c + 1) * B // n_chunks, n_steps, actions, pos, heading, speed, truth,
+                      x, P, Y, z, detected, t, keys, info_logdet, last_reward, total, F_true, L_true, schedule,
+                      F_ptr, F_col, F_val, Q, codes, par)
 
 
 def _readonly(view: np.ndarray) -> np.ndarray:
@@ -39,9 +112,13 @@ class World:
         t ``(B,)`` steps taken this episode; z ``(B, N, 2)`` and detected ``(B, N)``: last scan.
     """
 
-    def __init__(self, scenario: Scenario, num_envs: int = 1):
+    def __init__(self, scenario: Scenario, num_envs: int = 1, threads: int = 1):
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        #: CPU threads a step may use (envs split into that many slices); any value gives the same numbers
+        self.threads = int(threads)
         sc = self.scenario = scenario
         B, N = self.num_envs, self.n_uavs = int(num_envs), sc.n_uavs
         if sc.filter_model == "cv":
@@ -64,6 +141,13 @@ class World:
         self.info_logdet = np.zeros(B)
         self.last_reward = np.zeros(B)
         self.keys = rng.keys_from_seeds([None] * B)
+        # the scenario's constants as the step kernels take them, fixed at construction like the models
+        consts = {**{k: getattr(sc, k) for k in _PAR}, "min_fuse_range": max(sc.min_fuse_range, 0.0)}
+        self._par = np.array([float(consts[k]) for k in _PAR])
+        i, j = self.model.pos_idx
+        self._codes = np.array([self.truth_motion.code, REWARD_CODES[sc.reward], i, j], dtype=np.int64)
+        m = self.truth_motion
+        self._models = (m.F_axis, m.L_axis, m.schedule, *self.model.F_sparse, self.model.Q)
         self.episode = np.zeros(B, dtype=np.int64)
 
     # -- views -----------------------------------------------------------------
@@ -156,11 +240,14 @@ class World:
         after each step (the env faces use it to record tracks for rendering).
         """
         remaining = self.scenario.n_steps - int(self.t.max())
+        n = max(1, min(self.scenario.action_repeat, remaining))
+        actions = np.ascontiguousarray(actions, dtype=np.float64)
+        if on_substep is None:
+            return self._advance(actions, n)
         total = np.zeros(self.num_envs)
-        for _ in range(max(1, min(self.scenario.action_repeat, remaining))):
-            total += self.step(actions[..., 0], actions[..., 1])
-            if on_substep is not None:
-                on_substep(self)
+        for _ in range(n):
+            total += self._advance(actions, 1)
+            on_substep(self)
         return total
 
     def step(self, turn_frac: np.ndarray, speed_frac: np.ndarray) -> np.ndarray:
@@ -169,20 +256,22 @@ class World:
         ``turn_frac``, ``speed_frac``: ``(B, N)`` commands in [-1, 1] (clipped), as fractions
         of ``omega_max`` and of the speed range. Inputs are assumed validated by the caller.
         """
-        sc = self.scenario
-        pos, heading, speed = kinematics.step(self.uav_pos, self.uav_heading, turn_frac, speed_frac,
-                                              sc.dt, sc.omega_max, sc.v_min, sc.v_max)
-        counter = (self.t + 1).astype(np.uint64) * np.uint64(rng.STEP_STRIDE)
-        truth = self.truth_motion.step(self.truth, self.t * sc.dt, self.keys, counter)
-        z, det = sensors.measure(self.keys, counter, pos, truth[:, [0, 3]], sc.sigma_r, sc.sigma_theta,
-                                 sc.max_range, sc.p_detect)
-        x_pred, _, Y_pred = filters.predict(self.x, self.P, self.model)
-        x, Y, P = filters.fuse(x_pred, Y_pred, pos, z, det, self.model, sc.sigma_r, sc.sigma_theta,
-                               sc.min_fuse_range)
-        self.uav_pos, self.uav_heading, self.uav_speed = pos, heading, speed
-        self.truth, self.x, self.Y, self.P, self.z, self.detected = truth, x, Y, P, z, det
-        self.t = self.t + 1
-        prev = self.info_logdet
-        self.info_logdet = position_information_logdet(P, self.model)
-        self.last_reward = team_reward(self, prev)
-        return self.last_reward
+        shape = (self.num_envs, self.n_uavs)
+        return self._advance(np.stack(np.broadcast_arrays(np.broadcast_to(turn_frac, shape),
+                                                          np.broadcast_to(speed_frac, shape)), axis=-1)
+                             .astype(np.float64), 1)
+
+    def _advance(self, actions: np.ndarray, n_steps: int) -> np.ndarray:
+        # fresh arrays every call: views handed out earlier keep showing the state they were taken from
+        state = (self.uav_pos.copy(), self.uav_heading.copy(), self.uav_speed.copy(), self.truth.copy(),
+                 self.x.copy(), self.P.copy(), self.Y.copy(), self.z.copy(), self.detected.copy(), self.t.copy(),
+                 self.keys, self.info_logdet.copy(), np.empty(self.num_envs), np.empty(self.num_envs))
+        chunks = min(self.threads, self.num_envs)
+        if chunks > 1:
+            _advance_threads(chunks, n_steps, actions, *state, *self._models, self._codes, self._par)
+        else:
+            _advance_envs(0, self.num_envs, n_steps, actions, *state, *self._models, self._codes, self._par)
+        (self.uav_pos, self.uav_heading, self.uav_speed, self.truth, self.x, self.P, self.Y, self.z,
+         self.detected, self.t, _, self.info_logdet, last, total) = state
+        self.last_reward = last
+        return total

@@ -31,7 +31,7 @@ def _swap(A: np.ndarray) -> np.ndarray:
 # per-call overhead than in arithmetic, and a per-env loop also rounds identically whatever
 # the batch size (env b of a batch replays a lone env bit for bit).
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _chol_inverse(A, out, L, Linv) -> bool:
     """``out = A^-1`` for one SPD matrix via ``A = L L^T`` (reads the symmetric part of A).
 
@@ -45,18 +45,19 @@ def _chol_inverse(A, out, L, Linv) -> bool:
         if not d > 0.0:
             return False
         L[j, j] = np.sqrt(d)
+        # one division per pivot: the rest multiply by the reciprocal (divisions are the slow part)
+        rinv = Linv[j, j] = 1.0 / L[j, j]
         for i in range(j + 1, n):
             v = 0.5 * (A[i, j] + A[j, i])
             for k in range(j):
                 v -= L[i, k] * L[j, k]
-            L[i, j] = v / L[j, j]
+            L[i, j] = v * rinv
     for i in range(n):  # L^-1, lower triangular
-        Linv[i, i] = 1.0 / L[i, i]
         for j in range(i):
             v = 0.0
             for k in range(j, i):
                 v -= L[i, k] * Linv[k, j]
-            Linv[i, j] = v / L[i, i]
+            Linv[i, j] = v * Linv[i, i]
     for i in range(n):  # A^-1 = L^-T L^-1, symmetric by construction
         for j in range(i, n):
             v = 0.0
@@ -67,48 +68,79 @@ def _chol_inverse(A, out, L, Linv) -> bool:
     return True
 
 
-@njit(cache=True)
-def _spd_inverse_batch(A, out, ok):
+@njit(cache=True, error_model="numpy")
+def _repair_inverse(A, out):
+    """Inverse of a matrix that rounding pushed off positive definiteness (eigenvalue floor)."""
+    n = A.shape[0]
+    w, V = np.linalg.eigh(0.5 * (A + A.T))
+    floor = 1e-12 * np.abs(w).max() + 1e-300
+    for k in range(n):
+        w[k] = max(w[k], floor)
+    for i in range(n):  # V diag(1/w) V^T, mirrored so the result is exactly symmetric
+        for j in range(i, n):
+            v = 0.0
+            for k in range(n):
+                v += V[i, k] * V[j, k] / w[k]
+            out[i, j] = v
+            out[j, i] = v
+
+
+@njit(cache=True, error_model="numpy")
+def spd_inverse_one(A, out, L, Linv):
+    """``out = A^-1`` for one SPD matrix (Cholesky; eigenvalue-floor repair if a pivot fails).
+
+    ``L``, ``Linv``: ``(n, n)`` scratch.
+    """
+    if not _chol_inverse(A, out, L, Linv):
+        _repair_inverse(np.ascontiguousarray(A), out)
+
+
+@njit(cache=True, error_model="numpy")
+def _spd_inverse_batch(A, out):
     n = A.shape[1]
     L = np.zeros((n, n))
     Linv = np.zeros((n, n))
     for b in range(A.shape[0]):
-        ok[b] = _chol_inverse(A[b], out[b], L, Linv)
+        spd_inverse_one(A[b], out[b], L, Linv)
 
 
-@njit(cache=True)
-def _predict_batch(x, P, F, Q, x_out, P_out, Y_out, ok):
-    B, n = x.shape
+@njit(cache=True, error_model="numpy")
+def predict_one(x, P, F_ptr, F_col, F_val, Q, x_out, P_out, Y_out, L, Linv, FP):
+    """One env's time update into ``(x_out, P_out, Y_out)``.
+
+    ``F`` comes as its nonzeros row by row (``MotionModel.F_sparse``): a two-axis F is
+    mostly zeros, and skipping them cuts ``F P F^T`` to a third without changing a bit of
+    the result. ``L``, ``Linv``, ``FP``: ``(n, n)`` scratch.
+    """
+    n = x.shape[0]
+    for i in range(n):
+        v = 0.0
+        for p in range(F_ptr[i], F_ptr[i + 1]):
+            v += F_val[p] * x[F_col[p]]
+        x_out[i] = v
+        for j in range(n):
+            v = 0.0
+            for p in range(F_ptr[i], F_ptr[i + 1]):
+                v += F_val[p] * P[F_col[p], j]
+            FP[i, j] = v
+    for i in range(n):
+        for j in range(i, n):
+            v = Q[i, j]
+            for p in range(F_ptr[j], F_ptr[j + 1]):
+                v += FP[i, F_col[p]] * F_val[p]
+            P_out[i, j] = v
+            P_out[j, i] = v
+    spd_inverse_one(P_out, Y_out, L, Linv)
+
+
+@njit(cache=True, error_model="numpy")
+def _predict_batch(x, P, F_ptr, F_col, F_val, Q, x_out, P_out, Y_out):
+    n = x.shape[1]
     L = np.zeros((n, n))
     Linv = np.zeros((n, n))
     FP = np.zeros((n, n))
-    for b in range(B):
-        for i in range(n):
-            v = 0.0
-            for k in range(n):
-                v += F[i, k] * x[b, k]
-            x_out[b, i] = v
-            for j in range(n):
-                v = 0.0
-                for k in range(n):
-                    v += F[i, k] * P[b, k, j]
-                FP[i, j] = v
-        for i in range(n):
-            for j in range(i, n):
-                v = Q[i, j]
-                for k in range(n):
-                    v += FP[i, k] * F[j, k]
-                P_out[b, i, j] = v
-                P_out[b, j, i] = v
-        ok[b] = _chol_inverse(P_out[b], Y_out[b], L, Linv)
-
-
-def _repair_inverse(A: np.ndarray) -> np.ndarray:
-    """Inverse of matrices that rounding pushed off positive definiteness (eigenvalue floor)."""
-    A = 0.5 * (A + _swap(A))
-    w, V = np.linalg.eigh(A)
-    w = np.maximum(w, 1e-12 * np.abs(w).max(axis=-1, keepdims=True) + 1e-300)
-    return (V / w[..., None, :]) @ _swap(V)
+    for b in range(x.shape[0]):
+        predict_one(x[b], P[b], F_ptr, F_col, F_val, Q, x_out[b], P_out[b], Y_out[b], L, Linv, FP)
 
 
 def spd_inverse(A: np.ndarray) -> np.ndarray:
@@ -121,10 +153,7 @@ def spd_inverse(A: np.ndarray) -> np.ndarray:
     A = np.asarray(A, dtype=np.float64)
     flat = np.ascontiguousarray(A.reshape((-1,) + A.shape[-2:]))
     out = np.empty_like(flat)
-    ok = np.empty(len(flat), dtype=np.bool_)
-    _spd_inverse_batch(flat, out, ok)
-    if not ok.all():
-        out[~ok] = _repair_inverse(flat[~ok])
+    _spd_inverse_batch(flat, out)
     return out.reshape(A.shape)
 
 
@@ -149,10 +178,7 @@ def predict(x: np.ndarray, P: np.ndarray, model: MotionModel) -> tuple[np.ndarra
     x = np.ascontiguousarray(x, dtype=np.float64)
     P = np.ascontiguousarray(P, dtype=np.float64)
     x_pred, P_pred, Y_pred = np.empty_like(x), np.empty_like(P), np.empty_like(P)
-    ok = np.empty(len(x), dtype=np.bool_)
-    _predict_batch(x, P, model.F, model.Q, x_pred, P_pred, Y_pred, ok)
-    if not ok.all():
-        Y_pred[~ok] = _repair_inverse(P_pred[~ok])
+    _predict_batch(x, P, *model.F_sparse, model.Q, x_pred, P_pred, Y_pred)
     return x_pred, P_pred, Y_pred
 
 
@@ -166,47 +192,52 @@ def _embed_pos(mat22: np.ndarray, model: MotionModel) -> np.ndarray:
     return M
 
 
-@njit(cache=True)
-def _fuse_batch(x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, g_out, ok):
-    B, n = x_pred.shape
+@njit(cache=True, error_model="numpy")
+def fuse_one(x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, L, Linv):
+    """One env's measurement update (see :func:`fuse`); ``L``, ``Linv``: ``(n, n)`` scratch."""
+    n = x_pred.shape[0]
+    px, py = x_pred[pi], x_pred[pj]
+    j00 = j01 = j11 = g0 = g1 = 0.0
+    for k in range(uav.shape[0]):
+        if not use[k]:
+            continue
+        dx, dy = px - uav[k, 0], py - uav[k, 1]
+        r = np.hypot(dx, dy)
+        if not r > min_range:
+            continue
+        th = np.arctan2(dy, dx)
+        c, s = dx / r, dy / r  # cos and sin of th, without the trigonometry
+        i00, i01, i11 = information_entries(r, c, s, a, inv_st2)
+        j00 += i00
+        j01 += i01
+        j11 += i11
+        h00, h01, h10, h11 = jacobian_entries(r, c, s)
+        nr = (z[k, 0] - r) * a
+        nt = wrap_scalar(z[k, 1] - th) * inv_st2
+        g0 += h00 * nr + h10 * nt
+        g1 += h01 * nr + h11 * nt
+    for i in range(n):
+        for j in range(i, n):
+            v = 0.5 * (Y_pred[i, j] + Y_pred[j, i])
+            Y_out[i, j] = v
+            Y_out[j, i] = v
+    Y_out[pi, pi] += j00
+    Y_out[pj, pj] += j11
+    Y_out[pi, pj] += j01
+    Y_out[pj, pi] += j01
+    spd_inverse_one(Y_out, P_out, L, Linv)
+    for i in range(n):
+        x_out[i] = x_pred[i] + P_out[i, pi] * g0 + P_out[i, pj] * g1
+
+
+@njit(cache=True, error_model="numpy")
+def _fuse_batch(x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out):
+    n = x_pred.shape[1]
     L = np.zeros((n, n))
     Linv = np.zeros((n, n))
-    for b in range(B):
-        px, py = x_pred[b, pi], x_pred[b, pj]
-        j00 = j01 = j11 = g0 = g1 = 0.0
-        for k in range(uav.shape[1]):
-            if not use[b, k]:
-                continue
-            dx, dy = px - uav[b, k, 0], py - uav[b, k, 1]
-            r = np.hypot(dx, dy)
-            if not r > min_range:
-                continue
-            th = np.arctan2(dy, dx)
-            c, s = np.cos(th), np.sin(th)
-            i00, i01, i11 = information_entries(r, c, s, a, inv_st2)
-            j00 += i00
-            j01 += i01
-            j11 += i11
-            h00, h01, h10, h11 = jacobian_entries(r, c, s)
-            nr = (z[b, k, 0] - r) * a
-            nt = wrap_scalar(z[b, k, 1] - th) * inv_st2
-            g0 += h00 * nr + h10 * nt
-            g1 += h01 * nr + h11 * nt
-        for i in range(n):
-            for j in range(i, n):
-                v = 0.5 * (Y_pred[b, i, j] + Y_pred[b, j, i])
-                Y_out[b, i, j] = v
-                Y_out[b, j, i] = v
-        Y_out[b, pi, pi] += j00
-        Y_out[b, pj, pj] += j11
-        Y_out[b, pi, pj] += j01
-        Y_out[b, pj, pi] += j01
-        g_out[b, 0], g_out[b, 1] = g0, g1
-        ok[b] = _chol_inverse(Y_out[b], P_out[b], L, Linv)
-        if not ok[b]:
-            continue
-        for i in range(n):
-            x_out[b, i] = x_pred[b, i] + P_out[b, i, pi] * g0 + P_out[b, i, pj] * g1
+    for b in range(x_pred.shape[0]):
+        fuse_one(x_pred[b], Y_pred[b], uav[b], z[b], use[b], pi, pj, a, inv_st2, min_range,
+                 x_out[b], Y_out[b], P_out[b], L, Linv)
 
 
 def fuse(x_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarray,
@@ -232,15 +263,9 @@ def fuse(x_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarr
     x_pred = np.ascontiguousarray(x_pred, dtype=np.float64)
     Y_pred = np.ascontiguousarray(Y_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
-    g = np.empty((len(x), 2))
-    ok = np.empty(len(x), dtype=np.bool_)
     _fuse_batch(x_pred, Y_pred, np.ascontiguousarray(uav_xy, dtype=np.float64),
                 np.ascontiguousarray(z, dtype=np.float64), np.ascontiguousarray(use, dtype=np.bool_),
-                i, j, 1.0 / sigma_r**2, 1.0 / sigma_theta**2, max(min_fuse_range, 0.0), x, Y, P, g, ok)
-    if not ok.all():  # rounding broke positive definiteness: repair those envs
-        bad = ~ok
-        P[bad] = _repair_inverse(Y[bad])
-        x[bad] = x_pred[bad] + P[bad][:, :, i] * g[bad][:, :1] + P[bad][:, :, j] * g[bad][:, 1:]
+                i, j, 1.0 / sigma_r**2, 1.0 / sigma_theta**2, max(min_fuse_range, 0.0), x, Y, P)
     return x, Y, P
 
 

@@ -17,6 +17,13 @@ from numba import njit, vectorize
 
 
 def _wrap(a):
+    if -np.pi < a <= np.pi:
+        return a
+    # an angle once around (nearly every other one) skips the slow modulo; the shift by
+    # 2 pi is exact there (Sterbenz: |a| <= 4 pi), so nothing is rounded
+    w = a - 2.0 * np.pi if a > 0.0 else a + 2.0 * np.pi
+    if -np.pi < w <= np.pi:
+        return w
     w = np.pi - (np.pi - a) % (2.0 * np.pi)
     # the modulo can round up to exactly 2 pi (e.g. for a just above pi), which gives -pi
     if w <= -np.pi:
@@ -39,9 +46,27 @@ def clip(a, lo: float, hi: float):
     return np.minimum(np.maximum(a, lo), hi)
 
 
+@njit(cache=True, error_model="numpy")
+def clip_scalar(a, lo, hi):
+    """Scalar clip for compiled kernels (NaN passes through, as with :func:`clip`)."""
+    if a < lo:
+        return lo
+    if a > hi:
+        return hi
+    return a
+
+
+@njit(cache=True, error_model="numpy")
+def _speed(frac, v_min, v_max):
+    return v_min + 0.5 * (clip_scalar(frac, -1.0, 1.0) + 1.0) * (v_max - v_min)
+
+
+_speed_ufunc = vectorize(["float64(float64, float64, float64)"], cache=True)(_speed)
+
+
 def speed_from_fraction(frac, v_min: float, v_max: float):
     """Map a speed fraction in [-1, 1] onto [v_min, v_max] (-1 -> v_min, +1 -> v_max)."""
-    return v_min + 0.5 * (clip(frac, -1.0, 1.0) + 1.0) * (v_max - v_min)
+    return _speed_ufunc(np.asarray(frac, dtype=np.float64), float(v_min), float(v_max))
 
 
 def fraction_from_speed(speed, v_min: float, v_max: float):
@@ -60,6 +85,21 @@ def turn_fraction_for_heading(psi_cmd, psi, dt: float, omega_max: float):
     return clip(wrap_angle(np.asarray(psi_cmd) - psi) / (dt * omega_max), -1.0, 1.0)
 
 
+@njit(cache=True, error_model="numpy")
+def uav_step_one(x, y, psi, turn_frac, speed_frac, dt, omega_max, v_min, v_max):
+    """One UAV, one step: ``(x, y, psi, speed)`` after it (the formula :func:`step` batches)."""
+    speed = _speed(speed_frac, v_min, v_max)
+    return (x + dt * speed * np.cos(psi), y + dt * speed * np.sin(psi),
+            wrap_scalar(psi + dt * (clip_scalar(turn_frac, -1.0, 1.0) * omega_max)), speed)
+
+
+@njit(cache=True, error_model="numpy")
+def _step_flat(pos, heading, turn, speed_frac, dt, omega_max, v_min, v_max, pos_out, heading_out, speed_out):
+    for k in range(heading.shape[0]):
+        pos_out[k, 0], pos_out[k, 1], heading_out[k], speed_out[k] = uav_step_one(
+            pos[k, 0], pos[k, 1], heading[k], turn[k], speed_frac[k], dt, omega_max, v_min, v_max)
+
+
 def step(pos, heading, turn_frac, speed_frac, dt: float, omega_max: float,
          v_min: float, v_max: float):
     """Advance UAVs one step of ``dt``.
@@ -72,9 +112,14 @@ def step(pos, heading, turn_frac, speed_frac, dt: float, omega_max: float,
         command, the position after flying it along the old heading (explicit
         Euler, as in SPEC §1.1), and the heading after the turn.
     """
-    speed = speed_from_fraction(speed_frac, v_min, v_max)
-    new_pos = np.empty_like(pos)
-    new_pos[..., 0] = pos[..., 0] + dt * speed * np.cos(heading)
-    new_pos[..., 1] = pos[..., 1] + dt * speed * np.sin(heading)
-    omega = clip(turn_frac, -1.0, 1.0) * omega_max
-    return new_pos, wrap_angle(heading + dt * omega), speed
+    heading = np.asarray(heading, dtype=np.float64)
+    shape = heading.shape
+
+    def flat(a):
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), shape)).reshape(-1)
+
+    pos_flat = np.ascontiguousarray(np.broadcast_to(np.asarray(pos, dtype=np.float64), shape + (2,))).reshape(-1, 2)
+    pos_out, heading_out, speed_out = np.empty((heading.size, 2)), np.empty(heading.size), np.empty(heading.size)
+    _step_flat(pos_flat, flat(heading), flat(turn_frac), flat(speed_frac), float(dt), float(omega_max),
+               float(v_min), float(v_max), pos_out, heading_out, speed_out)
+    return pos_out.reshape(shape + (2,)), heading_out.reshape(shape), speed_out.reshape(shape)

@@ -48,35 +48,44 @@ def derive_keys(keys: np.ndarray, salt: np.ndarray | int) -> np.ndarray:
         return _mix(_mix(keys ^ _M2) + np.asarray(salt, dtype=np.uint64) * _GOLDEN)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mix1(z):
     z = (z ^ (z >> _S30)) * _M1
     z = (z ^ (z >> _S27)) * _M2
     return z ^ (z >> _S31)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def uniform_one(key, counter, k):
+    """Draw ``k`` after ``counter`` of one key (the scalar form the batched calls and kernels share)."""
+    z = _mix1(key + (counter + np.uint64(k) + np.uint64(1)) * _GOLDEN)
+    return np.float64(z >> _S11) * _TWO53
+
+
+@njit(cache=True, error_model="numpy")
+def normal_into(key, counter, out):
+    """Fill ``out`` with standard normals: Box-Muller on ``2 * ceil(n/2)`` uniforms, cosines first."""
+    n = out.shape[0]
+    m = (n + 1) // 2
+    for k in range(m):
+        rad = np.sqrt(-2.0 * np.log1p(-uniform_one(key, counter, k)))  # 1 - u in (0, 1]: finite log
+        ang = 2.0 * np.pi * uniform_one(key, counter, m + k)
+        out[k] = rad * np.cos(ang)
+        if m + k < n:
+            out[m + k] = rad * np.sin(ang)
+
+
+@njit(cache=True, error_model="numpy")
 def _uniform_batch(keys, counter, out):
-    one = np.uint64(1)
     for b in range(out.shape[0]):
         for k in range(out.shape[1]):
-            z = _mix1(keys[b] + (counter[b] + np.uint64(k) + one) * _GOLDEN)
-            out[b, k] = np.float64(z >> _S11) * _TWO53
+            out[b, k] = uniform_one(keys[b], counter[b], k)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _normal_batch(keys, counter, out):
-    n = out.shape[1]
-    m = (n + 1) // 2
-    u = np.empty((out.shape[0], 2 * m))
-    _uniform_batch(keys, counter, u)
     for b in range(out.shape[0]):
-        for k in range(m):
-            rad = np.sqrt(-2.0 * np.log1p(-u[b, k]))  # 1 - u lies in (0, 1]: the log is finite
-            ang = 2.0 * np.pi * u[b, m + k]
-            out[b, k] = rad * np.cos(ang)
-            if m + k < n:
-                out[b, m + k] = rad * np.sin(ang)
+        normal_into(keys[b], counter[b], out[b])
 
 
 def _counters(counter, shape) -> np.ndarray:

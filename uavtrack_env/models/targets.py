@@ -11,8 +11,10 @@ metrics with :func:`truth_in_model_order`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+from numba import njit
 
 from . import rng as _rng
 
@@ -36,6 +38,13 @@ class MotionModel:
     def dim(self) -> int:
         """State dimension n."""
         return 2 * self.order
+
+    @cached_property
+    def F_sparse(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``F``'s nonzeros row by row (CSR): row pointers, columns, values, for the kernels."""
+        rows, cols = np.nonzero(self.F)
+        ptr = np.searchsorted(rows, np.arange(self.dim + 1)).astype(np.int64)
+        return ptr, cols.astype(np.int64), np.ascontiguousarray(self.F[rows, cols], dtype=np.float64)
 
     @property
     def pos_idx(self) -> tuple[int, int]:
@@ -160,6 +169,63 @@ def truth_in_model_order(truth: np.ndarray, model: MotionModel) -> np.ndarray:
     return truth[..., [0, 1, 3, 4]]
 
 
+#: ``TrueMotion.code``: how compiled kernels tell the true motions apart.
+TRUTH_CODES = {"cv": 0, "singer": 1, "maneuver": 2}
+#: Offset of the process-noise draws inside one step's block of random numbers.
+NOISE_STREAM = 0
+
+
+@njit(cache=True, error_model="numpy")
+def scheduled_acceleration(schedule, t):
+    """``(ax, ay)`` of a ``(t_start, t_end, ax, ay)`` schedule at time ``t`` (zero outside it)."""
+    ax = ay = 0.0
+    for row in range(schedule.shape[0]):
+        if schedule[row, 0] <= t < schedule[row, 1]:
+            ax += schedule[row, 2]
+            ay += schedule[row, 3]
+    return ax, ay
+
+
+@njit(cache=True, error_model="numpy")
+def truth_step_one(code, F, L, schedule, dt, truth, t, key, counter, out, z):
+    """Advance one env's true state ``truth`` ``(6,)`` from time ``t`` into ``out``.
+
+    ``code`` from :data:`TRUTH_CODES`; ``F``, ``L``: per-axis transition and noise factor
+    (``k x k``, k = 2 or 3); ``z``: ``(2 k,)`` scratch for the normals drawn at ``counter``.
+    """
+    if code == 2:
+        ax, ay = scheduled_acceleration(schedule, t)
+        nx, ny = scheduled_acceleration(schedule, t + dt)  # the state's acceleration at t + dt, as at reset
+        out[0] = truth[0] + dt * truth[1] + 0.5 * dt * dt * ax
+        out[1] = truth[1] + dt * ax
+        out[2] = nx
+        out[3] = truth[3] + dt * truth[4] + 0.5 * dt * dt * ay
+        out[4] = truth[4] + dt * ay
+        out[5] = ny
+        return
+    k = F.shape[0]
+    _rng.normal_into(key, counter + np.uint64(NOISE_STREAM), z)
+    for axis in range(2):
+        base = 3 * axis
+        for i in range(k):
+            v = 0.0
+            for j in range(k):
+                v += F[i, j] * truth[base + j]
+            w = 0.0
+            for j in range(k):
+                w += z[axis * k + j] * L[i, j]
+            out[base + i] = v + w
+        if k == 2:
+            out[base + 2] = 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _truth_step_batch(code, F, L, schedule, dt, truth, t, keys, counter, out):
+    z = np.empty(2 * F.shape[0])
+    for b in range(truth.shape[0]):
+        truth_step_one(code, F, L, schedule, dt, truth[b], t[b], keys[b], counter[b], out[b], z)
+
+
 class TrueMotion:
     """The true target motion, batched: ``"cv"``, ``"singer"`` or ``"maneuver"``.
 
@@ -168,8 +234,7 @@ class TrueMotion:
     ``(t_start, t_end, ax, ay)`` rows, integrated exactly over each step.
     """
 
-    #: Offset of the process-noise draws inside one step's block of random numbers.
-    STREAM = 0
+    STREAM = NOISE_STREAM
 
     def __init__(self, kind: str, dt: float, *, q: float = 0.0, alpha: float = 1.0,
                  sigma2: float = 0.0, schedule=()):
@@ -186,34 +251,22 @@ class TrueMotion:
         if F is not None:
             self.F_axis, self.L_axis = F, psd_sqrt(Q)
             self.order = F.shape[0]
+            self.schedule = np.zeros((0, 4))
+        else:
+            self.F_axis = self.L_axis = np.zeros((3, 3))
+        self.code = TRUTH_CODES[kind]
 
     def acceleration(self, t: np.ndarray) -> np.ndarray:
         """``(B, 2)`` scripted acceleration at times ``t`` (zero outside the schedule)."""
-        acc = np.zeros((len(t), 2))
-        for t0, t1, ax, ay in self.schedule:
-            on = (t >= t0) & (t < t1)
-            acc[on, 0] += ax
-            acc[on, 1] += ay
-        return acc
+        return np.array([scheduled_acceleration(self.schedule, float(ti)) for ti in t]).reshape(-1, 2)
 
     def step(self, truth: np.ndarray, t: np.ndarray, keys: np.ndarray, counter: np.ndarray) -> np.ndarray:
-        """Advance ``(B, 6)`` true states from time ``t`` by one step."""
+        """Advance ``(B, 6)`` true states from times ``t`` by one step."""
+        truth = np.ascontiguousarray(truth, dtype=np.float64)
+        B = len(truth)
         out = np.empty_like(truth)
-        dt = self.dt
-        if self.kind == "maneuver":
-            acc = self.acceleration(t)
-            acc_next = self.acceleration(t + dt)  # the state's acceleration at t + dt, as at reset
-            for ax_i, (p, v, a) in enumerate(((0, 1, 2), (3, 4, 5))):
-                out[:, p] = truth[:, p] + dt * truth[:, v] + 0.5 * dt * dt * acc[:, ax_i]
-                out[:, v] = truth[:, v] + dt * acc[:, ax_i]
-                out[:, a] = acc_next[:, ax_i]
-            return out
-        k = self.order
-        z = _rng.normal(keys, counter + self.STREAM, 2 * k).reshape(-1, 2, k)
-        noise = z @ self.L_axis.T  # (B, 2 axes, k)
-        for ax_i, base in enumerate((0, 3)):
-            s = truth[:, base:base + k]
-            out[:, base:base + k] = (self.F_axis @ s[..., None])[..., 0] + noise[:, ax_i]
-            if k == 2:
-                out[:, base + 2] = 0.0
+        _truth_step_batch(self.code, self.F_axis, self.L_axis, self.schedule, float(self.dt), truth,
+                          np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))),
+                          np.ascontiguousarray(keys, dtype=np.uint64),
+                          np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))), out)
         return out

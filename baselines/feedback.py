@@ -26,12 +26,15 @@ restorations in this form from the text (two stages with UAV 2 on the bisector; 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit, vectorize
 
 from uavtrack_env.models.fim import optimal_bearings
-from uavtrack_env.models.kinematics import clip, wrap_angle
+from uavtrack_env.models.kinematics import clip_scalar, wrap_angle, wrap_scalar
 
-from .lgvf import lgvf_heading
+from .lgvf import heading_scalar
 from .policy import Policy
 
 HALF_PI = 0.5 * np.pi
@@ -45,16 +48,136 @@ GENERAL_GAIN = 1.5
 #: which keeps V̇ <= 0.
 BETA_MAX = 0.8 * np.pi
 
+# Each law is written once, as a compiled scalar function. The batched public functions
+# loop it over envs and FeedbackGuidance.guidance runs it inside one kernel per decision:
+# at B = 1 the cost of a decision is call overhead, which a kernel pays once.
 
+
+@njit(cache=True)
 def _sign(a):
     # sign() with ties broken to +1: UAVs on the same bearing must still separate
-    return np.where(a >= 0.0, 1.0, -1.0)
+    return 1.0 if a >= 0.0 else -1.0
+
+
+@njit(cache=True)
+def _bearing_range(dx, dy):
+    # bearing from the target and range of the offset (dx, dy) = p_i - p̂_t
+    return math.atan2(dy, dx), math.hypot(dx, dy)
+
+
+@njit(cache=True)
+def _law_two(p0, p1):
+    # Eq. (21): (e, x_1, x_2)
+    d = wrap_scalar(p1 - p0)
+    s = _sign(d)
+    e = HALF_PI - s * d
+    return e, -s * e, s * e
+
+
+@njit(cache=True)
+def _law_three(p0, p1, p2, stage2):
+    # Eqs. (26)-(27): (e_1, e_2, x_1, x_2, x_3); stage 1 pads e with a zero
+    w13 = wrap_scalar(p2 - p0)
+    s = _sign(w13)
+    if stage2:
+        e12 = np.pi / 3 - s * wrap_scalar(p1 - p0)
+        e23 = np.pi / 3 - s * wrap_scalar(p2 - p1)
+        return e12, e23, s * -e12, s * (e12 - e23), s * e23
+    e1 = HALF_PI - s * w13
+    return e1, 0.0, -s * e1, 0.0, s * e1
+
+
+@njit(cache=True)
+def _law_four(p0, p1, p2, p3):
+    # Eq. (29): (e_A, e_B, e_g, x_1, ..., x_4)
+    dA = wrap_scalar(p2 - p0)
+    dB = wrap_scalar(p3 - p1)
+    cA, cB = p0 + 0.5 * dA, p1 + 0.5 * dB
+    g = wrap_scalar(cB - cA)
+    s = _sign(g)
+    eA, eB, eg = -dA, -dB, HALF_PI - s * g
+    h = 0.5 * s * eg
+    return eA, eB, eg, -eA - h, -eB + h, eA - h, eB + h
+
+
+@njit(cache=True)
+def _paper_law(p, stage2, e, x):
+    # the paper's law for len(p) = 2, 3, 4 UAVs into e and x
+    n = p.shape[0]
+    if n == 2:
+        e[0], x[0], x[1] = _law_two(p[0], p[1])
+    elif n == 3:
+        e[0], e[1], x[0], x[1], x[2] = _law_three(p[0], p[1], p[2], stage2)
+    else:
+        e[0], e[1], e[2], x[0], x[1], x[2], x[3] = _law_four(p[0], p[1], p[2], p[3])
+
+
+@njit(cache=True)
+def _paper_rows(phi, stage2):
+    n = phi.shape[1]
+    e = np.empty((phi.shape[0], n - 1))
+    x = np.empty(phi.shape)
+    for m in range(phi.shape[0]):
+        _paper_law(phi[m], stage2[m], e[m], x[m])
+    return e, x
+
+
+@njit(cache=True)
+def _bearing_rows(d):
+    phi, rho = np.empty(d.shape[0]), np.empty(d.shape[0])
+    for m in range(d.shape[0]):
+        phi[m], rho[m] = _bearing_range(d[m, 0], d[m, 1])
+    return phi, rho
+
+
+def _offset(kx, beta_max):
+    # -clip(k x, ±β_max), written so that NaN propagates as through np.clip
+    if kx < -beta_max:
+        kx = -beta_max
+    if kx > beta_max:
+        kx = beta_max
+    return -kx
+
+
+def _stage2_now(p0, p2, threshold):
+    # the 3-UAV switch: δ13 >= π/2 - stage_tol
+    return abs(wrap_scalar(p2 - p0)) >= threshold
+
+
+def _latch(held, now, fresh):
+    # a latch lives for one episode: at time 0 it starts afresh
+    return now if fresh else (held or now)
+
+
+# scalar forms for the kernel, elementwise ones for the public numpy functions
+_offset_nb = njit(cache=True)(_offset)
+_offset_uf = vectorize(["float64(float64, float64)"], cache=True)(_offset)
+_stage2_now_nb = njit(cache=True)(_stage2_now)
+_stage2_now_uf = vectorize(["boolean(float64, float64, float64)"], cache=True)(_stage2_now)
+_latch_nb = njit(cache=True)(_latch)
+_latch_uf = vectorize(["boolean(boolean, boolean, boolean)"], cache=True)(_latch)
+
+
+def _rows(phi, n: int) -> np.ndarray:
+    phi = np.asarray(phi, dtype=np.float64)
+    if phi.ndim == 0 or phi.shape[-1] != n:
+        raise ValueError(f"this law takes the bearings of {n} UAVs, shape (..., {n}); got shape {phi.shape}")
+    return phi.reshape(-1, n)
+
+
+def _paper_errors(phi, n: int, stage2=False) -> tuple[np.ndarray, np.ndarray]:
+    rows = _rows(phi, n)
+    lead = np.shape(phi)[:-1]
+    st = np.broadcast_to(np.asarray(stage2, dtype=bool), lead).reshape(-1)
+    e, x = _paper_rows(rows, st)
+    return e.reshape(lead + (n - 1,)), x.reshape(lead + (n,))
 
 
 def bearings_and_ranges(uav_xy, target_xy) -> tuple[np.ndarray, np.ndarray]:
     """Bearings ``φ_i`` of the UAVs from the target and ranges ``r_i``, each ``(B, N)`` (SPEC §3)."""
-    d = np.asarray(uav_xy)[..., :2] - np.asarray(target_xy)[..., None, :]
-    return np.arctan2(d[..., 1], d[..., 0]), np.hypot(d[..., 0], d[..., 1])
+    d = np.asarray(uav_xy, dtype=np.float64)[..., :2] - np.asarray(target_xy, dtype=np.float64)[..., None, :]
+    phi, rho = _bearing_rows(d.reshape(-1, 2))
+    return phi.reshape(d.shape[:-1]), rho.reshape(d.shape[:-1])
 
 
 def errors_two(phi) -> tuple[np.ndarray, np.ndarray]:
@@ -63,10 +186,7 @@ def errors_two(phi) -> tuple[np.ndarray, np.ndarray]:
     ``s = sign(wrap(φ_2 - φ_1))``, so ``β = -k x`` is ``ψ_1 = θ_1 + s k_1 e``,
     ``ψ_2 = θ_2 - s k_2 e``.
     """
-    d = wrap_angle(phi[..., 1] - phi[..., 0])
-    s = _sign(d)
-    e = HALF_PI - s * d
-    return e[..., None], np.stack([-s * e, s * e], axis=-1)
+    return _paper_errors(phi, 2)
 
 
 def errors_three(phi, stage2) -> tuple[np.ndarray, np.ndarray]:
@@ -79,17 +199,7 @@ def errors_three(phi, stage2) -> tuple[np.ndarray, np.ndarray]:
     bisector of 1 and 3. The zero is δ12 = δ23 = π/3, δ13 = 2π/3. Returns ``e`` ``(B, 2)``
     (stage 1 pads a zero) and ``x`` ``(B, 3)``.
     """
-    s = _sign(wrap_angle(phi[..., 2] - phi[..., 0]))
-    d13 = s * wrap_angle(phi[..., 2] - phi[..., 0])
-    d12 = s * wrap_angle(phi[..., 1] - phi[..., 0])
-    d23 = s * wrap_angle(phi[..., 2] - phi[..., 1])
-    e1 = HALF_PI - d13
-    x1 = np.stack([-s * e1, np.zeros_like(e1), s * e1], axis=-1)
-    e12, e23 = np.pi / 3 - d12, np.pi / 3 - d23
-    x2 = s[..., None] * np.stack([-e12, e12 - e23, e23], axis=-1)
-    st = np.asarray(stage2, dtype=bool)
-    e = np.where(st[..., None], np.stack([e12, e23], axis=-1), np.stack([e1, np.zeros_like(e1)], axis=-1))
-    return e, np.where(st[..., None], x2, x1)
+    return _paper_errors(phi, 3, stage2)
 
 
 def errors_four(phi) -> tuple[np.ndarray, np.ndarray]:
@@ -100,14 +210,7 @@ def errors_four(phi) -> tuple[np.ndarray, np.ndarray]:
     ``s = sign(wrap(c_B - c_A))``; ``x = (-e_A - s e_g/2, -e_B + s e_g/2, e_A - s e_g/2, e_B + s e_g/2)``.
     The three error rows are orthogonal, the zero is δ12 = δ14 = δ32 = π/2, δ13 = δ24 = 0.
     """
-    dA = wrap_angle(phi[..., 2] - phi[..., 0])
-    dB = wrap_angle(phi[..., 3] - phi[..., 1])
-    cA, cB = phi[..., 0] + 0.5 * dA, phi[..., 1] + 0.5 * dB
-    g = wrap_angle(cB - cA)
-    s = _sign(g)
-    eA, eB, eg = -dA, -dB, HALF_PI - s * g
-    h = 0.5 * s * eg
-    return np.stack([eA, eB, eg], axis=-1), np.stack([-eA - h, -eB + h, eA - h, eB + h], axis=-1)
+    return _paper_errors(phi, 4)
 
 
 def slot_offsets(n: int, layout: str = "fan") -> np.ndarray:
@@ -138,12 +241,54 @@ def errors_general(phi, layout: str = "fan") -> tuple[np.ndarray, np.ndarray]:
 
 def heading_offsets(x, k, beta_max: float = BETA_MAX) -> np.ndarray:
     """``β_i = -clip(k_i x_i, -β_max, β_max)`` ``(B, N)`` (SPEC §3.1): the heading is ``θ_i + β_i``."""
-    return -clip(np.asarray(k) * x, -beta_max, beta_max)
+    return _offset_uf(np.asarray(k) * x, beta_max)
 
 
 def lyapunov_rate(x, k, speed, r, beta_max: float = BETA_MAX) -> np.ndarray:
     """Continuous-time ``V̇ = -Σ_i x_i v_i sin(clip(k_i x_i, ±β_max)) / r_i`` ``(B,)`` (SPEC §3.1)."""
     return -(x * speed * np.sin(np.clip(np.asarray(k) * x, -beta_max, beta_max)) / r).sum(axis=-1)
+
+
+@njit(cache=True)
+def _guide_kernel(states, est, ix, iy, ivx, ivy, k, paper, x_general, stage_held, stage_threshold,
+                  beta_max, handover, handed_held, time, standoff, kv_r0, v_cruise, v_min, v_max):
+    # FeedbackGuidance.guidance for B envs in one call; an empty held latch starts afresh.
+    # Returns heading, speed, the new stage and hand-over latches and whether any UAV is handed.
+    B, N = states.shape[0], states.shape[1]
+    heading, speed = np.empty((B, N)), np.empty((B, N))
+    stage, handed = np.zeros(B, np.bool_), np.zeros((B, N), np.bool_)
+    phi, rho, x, e = np.empty(N), np.empty(N), np.empty(N), np.empty(max(N - 1, 1))
+    any_handed = False
+    for b in range(B):
+        tx, ty = est[b, ix], est[b, iy]
+        for i in range(N):
+            phi[i], rho[i] = _bearing_range(states[b, i, 0] - tx, states[b, i, 1] - ty)
+        fresh = time[b] <= 0.0
+        if paper:
+            st = False
+            if N == 3:
+                now = _stage2_now_nb(phi[0], phi[2], stage_threshold)
+                st = now if stage_held.shape[0] == 0 else _latch_nb(stage_held[b], now, fresh)
+                stage[b] = st
+            _paper_law(phi, st, e, x)
+        else:
+            x[:] = x_general[b]
+        for i in range(N):
+            heading[b, i] = wrap_scalar(phi[i] + np.pi + _offset_nb(k[i] * x[i], beta_max))
+            speed[b, i] = v_cruise
+            if handover:
+                now = rho[i] < standoff
+                h = now if handed_held.shape[0] == 0 else _latch_nb(handed_held[b, i], now, fresh)
+                handed[b, i] = h
+                if h:
+                    any_handed = True
+                    heading[b, i] = heading_scalar(states[b, i, 0] - tx, states[b, i, 1] - ty,
+                                                   est[b, ivx], est[b, ivy], standoff, v_cruise, 1.0)
+                    speed[b, i] = clip_scalar(v_cruise + kv_r0 * x[i], v_min, v_max)
+    return heading, speed, stage, handed, any_handed
+
+
+_NO_STAGE, _NO_HANDED, _NO_X = np.zeros(0, np.bool_), np.zeros((0, 0), np.bool_), np.zeros((0, 0))
 
 
 class FeedbackGuidance(Policy):
@@ -230,7 +375,7 @@ class FeedbackGuidance(Policy):
             return errors_two(phi)
         if n == 3:
             if stage2 is None:
-                stage2 = np.abs(wrap_angle(phi[..., 2] - phi[..., 0])) >= HALF_PI - self.stage_tol
+                stage2 = _stage2_now_uf(phi[..., 0], phi[..., 2], HALF_PI - self.stage_tol)
             return errors_three(phi, stage2)
         return errors_four(phi)
 
@@ -239,13 +384,13 @@ class FeedbackGuidance(Policy):
         if latch is None or latch.shape != now.shape:
             return now.copy()
         fresh = fresh.reshape(fresh.shape + (1,) * (now.ndim - fresh.ndim))
-        return np.where(fresh, now, latch | now)
+        return _latch_uf(latch, now, fresh)
 
     def stage2(self, team: dict, phi=None) -> np.ndarray:
         """``(B,)`` whether the 3-UAV law is in stage 2 for this picture (does not update the latch)."""
         if phi is None:
             phi, _ = bearings_and_ranges(team["uav_states"], self.estimate_xy(team))
-        now = np.abs(wrap_angle(phi[..., 2] - phi[..., 0])) >= HALF_PI - self.stage_tol
+        now = _stage2_now_uf(phi[..., 0], phi[..., 2], HALF_PI - self.stage_tol)
         return self._latched(self._stage2, now, np.asarray(team["time"]) <= 0)
 
     def lyapunov(self, team: dict) -> np.ndarray:
@@ -257,30 +402,45 @@ class FeedbackGuidance(Policy):
 
     def guidance(self, team: dict) -> tuple[np.ndarray, np.ndarray]:
         """Heading ``(B, N)`` [rad] and speed ``(B, N)`` [m/s] commands; updates the latches."""
-        sc = self.scenario
-        s = team["uav_states"]
-        p_t = self.estimate_xy(team)
-        phi, rho = bearings_and_ranges(s, p_t)
-        st = None
-        if self.law == "paper" and self.n == 3:
-            st = self._stage2 = self.stage2(team, phi)
-        _, x = self.errors(phi, st)
-        heading = wrap_angle(phi + np.pi + heading_offsets(x, self.k, self.beta_max))
-        speed = np.full(heading.shape, sc.v_cruise)
-        if self.handover:
-            fresh = np.asarray(team["time"]) <= 0
-            self._handed = self._latched(self._handed, rho < self.standoff, fresh)
-            if self._handed.any():
-                orbit = lgvf_heading(s[..., :2] - p_t[:, None, :], self.estimate_vel(team),
-                                     self.standoff, sc.v_cruise)
-                keep = np.clip(sc.v_cruise + self.handover_k_v * self.standoff * x, sc.v_min, sc.v_max)
-                heading = np.where(self._handed, orbit, heading)
-                speed = np.where(self._handed, keep, speed)
+        heading, speed, _ = self._guide(team)
         return heading, speed
+
+    def _guide(self, team: dict):
+        # guidance() and whether any UAV flies the orbit (else every speed is v_cruise)
+        sc = self.scenario
+        s, est = np.asarray(team["uav_states"]), np.asarray(team["estimate"])
+        if s.ndim != 3 or s.shape[1] != self.n or s.shape[2] < 3 or est.ndim != 2 or len(est) != len(s):
+            raise ValueError(f"team picture for {self.n} UAVs wants uav_states (B, {self.n}, 4) and "
+                             f"estimate (B, n), got {s.shape} and {est.shape}")
+        B = s.shape[0]
+        t = np.asarray(team["time"])
+        if t.shape != (B,):
+            t = np.broadcast_to(t.reshape(-1) if t.size == B else t, (B,))
+        # the general law sorts its slots in numpy; the kernel then steers with its x
+        x_general = _NO_X
+        if self.law == "general":
+            x_general = self.errors(bearings_and_ranges(s, self.estimate_xy(team))[0])[1]
+        paper3 = self.law == "paper" and self.n == 3
+        st = self._stage2 if paper3 and self._stage2 is not None and self._stage2.shape == (B,) else _NO_STAGE
+        held = self._handed
+        if not (self.handover and held is not None and held.shape == (B, self.n)):
+            held = _NO_HANDED
+        (i, j), (vi, vj) = self.model.pos_idx, self.model.vel_idx
+        heading, speed, stage, handed, any_handed = _guide_kernel(
+            s, est, i, j, vi, vj, self.k, self.law == "paper", x_general, st, HALF_PI - self.stage_tol,
+            self.beta_max, self.handover, held, t, self.standoff, self.handover_k_v * self.standoff,
+            float(sc.v_cruise), float(sc.v_min), float(sc.v_max))
+        if paper3:
+            self._stage2 = stage
+        if self.handover:
+            self._handed = handed
+        return heading, speed, any_handed
 
     def decide(self, team: dict, obs) -> np.ndarray:
         """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (SPEC §1.1)."""
-        return self.command(team, *self.guidance(team))
+        heading, speed, any_handed = self._guide(team)
+        # with no UAV on the orbit every speed is v_cruise: command()'s default is the same fraction
+        return self.command(team, heading, speed if any_handed else None)
 
 
 __all__ = ["FeedbackGuidance", "bearings_and_ranges", "errors_two", "errors_three", "errors_four",

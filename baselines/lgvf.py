@@ -12,17 +12,58 @@ The moving-target form adds the estimated target velocity; the heading command i
 direction of the sum. Phase keeping works through speed:
 ``v_i = clip(v_d + k_v R0 e_i, v_min, v_max)``, with ``e_i`` the phase error of UAV i.
 
-:func:`lgvf_field` is the one implementation of the field; ``baselines.feedback`` reuses it
-for its hand-over orbit.
+:func:`field_scalar` is the one implementation of the field (compiled, one relative position):
+:func:`lgvf_field` and :func:`lgvf_heading` loop it over arrays, and ``baselines.feedback``
+calls it through :func:`heading_scalar` for its hand-over orbit.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 from .policy import Policy
 
 _TWO_PI = 2.0 * np.pi
+
+
+@njit(cache=True)
+def field_scalar(x, y, r0, v_d, direction):
+    """The field ``(vx, vy)`` at one relative position (compiled; the formula of :func:`lgvf_field`)."""
+    rho = math.hypot(x, y)
+    if rho > 0.0:
+        ux, uy = x / rho, y / rho
+    else:
+        ux, uy = 1.0, 0.0
+    c = -v_d / (rho * rho + r0 * r0)
+    rad = rho * rho - r0 * r0
+    tan = 2.0 * rho * r0 * direction
+    return c * (ux * rad + uy * tan), c * (uy * rad - ux * tan)
+
+
+@njit(cache=True)
+def heading_scalar(x, y, vtx, vty, r0, v_d, direction):
+    """Moving-target LGVF heading at one relative position (compiled; see :func:`lgvf_heading`)."""
+    vx, vy = field_scalar(x, y, r0, v_d, direction)
+    return math.atan2(vy + vty, vx + vtx)
+
+
+@njit(cache=True)
+def _field_rows(rel, r0, v_d, direction):
+    out = np.empty(rel.shape)
+    for m in range(rel.shape[0]):
+        out[m, 0], out[m, 1] = field_scalar(rel[m, 0], rel[m, 1], r0, v_d, direction)
+    return out
+
+
+@njit(cache=True)
+def _heading_rows(rel, vel, r0, v_d, direction):
+    out = np.empty(rel.shape[0])
+    for m in range(rel.shape[0]):
+        out[m] = heading_scalar(rel[m, 0], rel[m, 1], vel[m, 0], vel[m, 1], r0, v_d, direction)
+    return out
 
 
 def lgvf_field(rel_xy, standoff: float = 20_000.0, v_d: float = 110.0, direction: int = 1) -> np.ndarray:
@@ -35,16 +76,9 @@ def lgvf_field(rel_xy, standoff: float = 20_000.0, v_d: float = 110.0, direction
     as +x and the field points straight out at speed v_d).
     """
     rel = np.asarray(rel_xy, dtype=np.float64)
-    x, y = rel[..., 0], rel[..., 1]
-    rho = np.hypot(x, y)
-    safe = rho > 0.0
-    ux = np.where(safe, x / np.where(safe, rho, 1.0), 1.0)
-    uy = np.where(safe, y / np.where(safe, rho, 1.0), 0.0)
-    r0 = float(standoff)
-    c = -v_d / (rho * rho + r0 * r0)
-    rad = rho * rho - r0 * r0
-    tan = 2.0 * rho * r0 * direction
-    return np.stack([c * (ux * rad + uy * tan), c * (uy * rad - ux * tan)], axis=-1)
+    if rel.ndim == 0 or rel.shape[-1] != 2:
+        raise ValueError(f"rel_xy must have shape (..., 2), got {rel.shape}")
+    return _field_rows(rel.reshape(-1, 2), float(standoff), float(v_d), float(direction)).reshape(rel.shape)
 
 
 def phase_errors(phi, separation: float = np.pi / 2, direction: int = 1) -> np.ndarray:
@@ -83,8 +117,15 @@ def lgvf_heading(rel_xy, target_vel, standoff: float, v_d: float, direction: int
 
     ``rel_xy`` ``(B, N, 2)``, ``target_vel`` ``(B, 2)`` (the estimated target velocity).
     """
-    v = lgvf_field(rel_xy, standoff, v_d, direction) + np.asarray(target_vel)[..., None, :]
-    return np.arctan2(v[..., 1], v[..., 0])
+    rel = np.asarray(rel_xy, dtype=np.float64)
+    if rel.ndim == 0 or rel.shape[-1] != 2:
+        raise ValueError(f"rel_xy must have shape (..., 2), got {rel.shape}")
+    vel = np.asarray(target_vel, dtype=np.float64)[..., None, :]
+    if vel.shape != rel.shape:
+        shape = np.broadcast_shapes(rel.shape, vel.shape)
+        rel, vel = np.broadcast_to(rel, shape), np.broadcast_to(vel, shape)
+    return _heading_rows(rel.reshape(-1, 2), vel.reshape(-1, 2), float(standoff), float(v_d),
+                         float(direction)).reshape(rel.shape[:-1])
 
 
 class LGVF(Policy):
@@ -138,4 +179,4 @@ class LGVF(Policy):
         return self.command(team, *self.guidance(team))
 
 
-__all__ = ["LGVF", "lgvf_field", "lgvf_heading", "phase_errors"]
+__all__ = ["LGVF", "lgvf_field", "lgvf_heading", "phase_errors", "field_scalar", "heading_scalar"]

@@ -95,8 +95,23 @@ class Policy:
         to cruise.
         """
         sc = self.scenario
-        s = team["uav_states"]
-        turn = turn_fraction_for_heading(heading_cmd, s[..., 2], sc.dt, sc.omega_max)
+        turn = turn_fraction_for_heading(heading_cmd, team["uav_states"][..., 2], sc.dt, sc.omega_max)
         if speed_cmd is None:
-            speed_cmd = np.full(turn.shape, sc.v_cruise)
-        return np.stack([turn, fraction_from_speed(speed_cmd, sc.v_min, sc.v_max)], axis=-1)
+            frac = self._cruise_fraction(sc)
+        else:
+            frac = fraction_from_speed(speed_cmd, sc.v_min, sc.v_max)
+            if np.shape(frac) != turn.shape:
+                raise ValueError(f"speed command of shape {np.shape(frac)} for headings of shape {turn.shape}")
+        # filling one array costs far less than np.stack on (B, N) inputs
+        out = np.empty(turn.shape + (2,))
+        out[..., 0] = turn
+        out[..., 1] = frac
+        return out
+
+    def _cruise_fraction(self, sc):
+        # the speed fraction of v_cruise, kept while the scenario's speeds stay the same
+        key = (sc.v_cruise, sc.v_min, sc.v_max)
+        cached = getattr(self, "_cruise_frac", None)
+        if cached is None or cached[0] != key:
+            cached = self._cruise_frac = (key, fraction_from_speed(sc.v_cruise, sc.v_min, sc.v_max))
+        return cached[1]

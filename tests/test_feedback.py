@@ -403,3 +403,24 @@ def test_feedback_beats_lgvf_on_approach_position_rmse():
     rmse_fb = np.sqrt(fb[:T].mean(axis=1)).mean()
     rmse_lg = np.sqrt(lg[:T].mean(axis=1)).mean()
     assert rmse_fb < 0.8 * rmse_lg, (rmse_fb, rmse_lg)
+
+
+def test_guidance_kernel_agrees_with_the_public_laws_and_rejects_bad_shapes():
+    """guidance() (one compiled kernel) steers by errors() and heading_offsets() exactly."""
+    from baselines.feedback import errors_four, errors_two, heading_offsets
+
+    rng = np.random.default_rng(21)
+    for n, law in [(2, "paper"), (3, "paper"), (4, "paper"), (5, "general")]:
+        pol = _policy(n, law)
+        phi = rng.uniform(-np.pi, np.pi, (40, n))
+        team = _team(_place(phi, rng.uniform(25_000, 90_000, (40, n))), np.zeros((40, n)))
+        phi, _ = bearings_and_ranges(team["uav_states"], np.zeros((40, 2)))
+        psi, _ = pol.guidance(team)
+        _, x = pol.errors(phi, pol.stage2(team, phi) if n == 3 else None)
+        assert np.allclose(psi, wrap_angle(phi + np.pi + heading_offsets(x, pol.k, pol.beta_max)), rtol=0, atol=1e-14)
+        with pytest.raises(ValueError):
+            pol.guidance(_team(np.zeros((1, n + 1, 2)) + 1e4, np.zeros((1, n + 1))))
+    with pytest.raises(ValueError):
+        errors_two(np.zeros((3, 4)))
+    with pytest.raises(ValueError):
+        errors_four(np.zeros(3))

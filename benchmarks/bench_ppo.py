@@ -8,7 +8,8 @@ callback; no evaluation, no checkpoints, no TensorBoard). Peer: MPE2 simple_spre
 ``concat_vec_envs_v1(16, num_cpus=0)``, i.e. 48 slots, with the same PPO hyperparameters.
 
 One round = one ``learn()`` of one rollout (n_steps x slots timesteps) and its 10 epochs
-of updates; the rounds alternate between the two learners after one warm-up round each.
+of updates; the rounds alternate between the learners after one warm-up round each. A third
+learner, ours with the env's step on 2 threads (``env_threads=2``), shows what threads buy.
 A timing VecEnvWrapper directly around each raw VecEnv splits the wall time into
 ``step_wait`` (the env) and the rest (policy inference, buffer, PPO updates, wrappers).
 ``torch.set_num_threads(1)`` as in training.
@@ -21,6 +22,7 @@ from __future__ import annotations
 import sys
 import time
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -140,10 +142,10 @@ class Learner:
 
 
 def make_ours(cfg):
-    import uavtrack_env
     from training.callbacks import TrackingMetrics
+    from training.train_ppo import make_env
 
-    base = uavtrack_env.vector_env(cfg.num_envs, cfg.scenario, seed=cfg.seed, **cfg.env_overrides())
+    base, _ = make_env(cfg)  # the trainer's own env (its wrappers are rebuilt around the timer)
     return Learner("uavtrack", base, cfg, extra_callbacks=[TrackingMetrics(base)])
 
 
@@ -174,7 +176,9 @@ def main(argv=None) -> dict:
     cfg = TrainConfig(progress=False)
     info = common.machine_info()
     ours = make_ours(cfg)
-    cases = {"uavtrack": ours.round}
+    # the same learner with the env's step on 2 threads (vector_env(threads=2)): what they buy
+    ours2 = make_ours(replace(cfg, env_threads=2))
+    cases = {"uavtrack": ours.round, "uavtrack_threads2": ours2.round}
     notes = {}
     try:
         peer = make_mpe2(cfg)
@@ -186,16 +190,20 @@ def main(argv=None) -> dict:
     hp = {k: getattr(cfg, k) for k in ("num_envs", "n_steps", "batch_size", "n_epochs", "learning_rate", "gamma",
                                          "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm",
                                          "net_arch", "log_std_init", "normalize_reward")}
-    osplit = ours.split()
+    osplit, osplit2 = ours.split(), ours2.split()
+    env_desc = f"vector_env({cfg.num_envs}, {cfg.scenario!r}, action_repeat={cfg.action_repeat}, threads={{}})"
     out = {"name": NAME, "machine": info, "rounds": rounds, "hyperparameters": hp, "notes": notes,
-           "ours": {"env": f"vector_env({cfg.num_envs}, {cfg.scenario!r}, action_repeat={cfg.action_repeat})",
+           "ours": {"env": env_desc.format(cfg.env_threads), "env_threads": cfg.env_threads,
                     "slots": ours.slots, "rollout_timesteps": ours.rollout_size,
                     "timesteps_per_s": res["uavtrack"], "split": osplit, "rounds_raw": list(ours.rounds)},
+           "ours_threads2": {"env": env_desc.format(2), "env_threads": 2, "timesteps_per_s": res["uavtrack_threads2"],
+                             "split": osplit2, "rounds_raw": list(ours2.rounds)},
            "targets": {"env_share": common.target(osplit["env_share"], GOAL_ENV_SHARE, higher_is_better=False,
                                                   unit="of wall time")}}
-    rows = [["uavtrack (random-2uav, 16x2 slots)", common.fmt(res["uavtrack"]["median"]),
-             f"{100 * osplit['env_share']:.1f} %", f"{osplit['env_s']:.2f}", f"{osplit['rollout_other_s']:.2f}",
-             f"{osplit['update_s']:.2f}"]]
+    rows = [[f"uavtrack (random-2uav, 16x2 slots, env threads {k})", common.fmt(res[key]["median"]),
+             f"{100 * sp['env_share']:.1f} %", f"{sp['env_s']:.3f}", f"{sp['rollout_other_s']:.3f}",
+             f"{sp['update_s']:.3f}"]
+            for k, key, sp in ((cfg.env_threads, "uavtrack", osplit), (2, "uavtrack_threads2", osplit2))]
     if peer is not None:
         psplit = peer.split()
         rt = common.ratio(res["uavtrack"], res["mpe2"])
@@ -205,8 +213,8 @@ def main(argv=None) -> dict:
         out["ratio"] = rt
         out["targets"]["ratio"] = common.target(rt["median"], GOAL_RATIO, unit="x MPE2 PPO")
         rows.append(["mpe2 simple_spread (16x3 slots)", common.fmt(res["mpe2"]["median"]),
-                     f"{100 * psplit['env_share']:.1f} %", f"{psplit['env_s']:.2f}",
-                     f"{psplit['rollout_other_s']:.2f}", f"{psplit['update_s']:.2f}"])
+                     f"{100 * psplit['env_share']:.1f} %", f"{psplit['env_s']:.3f}",
+                     f"{psplit['rollout_other_s']:.3f}", f"{psplit['update_s']:.3f}"])
     print(f"Figure 3: SB3 PPO training throughput ({rounds} rounds of 1 rollout + {cfg.n_epochs} epochs, "
           f"after 1 warm-up; torch threads {torch.get_num_threads()})")
     print(common.table(["learner", "timesteps/s", "env share", "env s", "rollout other s", "update s"], rows))

@@ -7,6 +7,8 @@ under random actions), and, where an interpreter with ``jaxmarl`` is found, JaxM
 simple_spread_v3 (3 agents, continuous actions) under ``jax.vmap`` + ``lax.scan``
 (jit-compiled; auto-resets every 25 steps as JaxMARL does). Random actions are sampled
 before the clock starts. Rounds alternate between the engines; medians over the rounds.
+Ours is single-threaded like VMAS (torch threads 1); from 64 envs ``vector_env(threads=2)``
+is timed too, as an extra column.
 
 JaxMARL pins conflict with this project's (it wants gymnasium < 1.4), so it is looked for,
 in order, at ``--jax-python``, ``$JAXMARL_PYTHON``, ``.venv/jax/bin/python`` and this
@@ -35,6 +37,7 @@ SCENARIO = "paper-4uav"
 N_AGENTS = 4
 SIZES = (1, 64, 1024, 4096)
 GOAL_AGENT_STEPS = 1_000_000.0  # agent steps/s at 4096 envs, N = 4
+THREADS_FROM = 64  # num_envs from which vector_env(threads=2) is timed too
 # steps per timed round (chosen for ~0.2-2 s per round on 2 cores)
 STEPS = {"uavtrack": {1: 2000, 64: 800, 1024: 100, 4096: 30},
          "vmas": {1: 200, 64: 50, 1024: 10, 4096: 5},
@@ -44,10 +47,10 @@ QUICK_STEPS = {"uavtrack": {1: 100, 64: 20, 1024: 3, 4096: 2},
                "jaxmarl": {1: 100, 64: 50, 1024: 10, 4096: 5}}
 
 
-def make_ours(B: int, steps: int, seed: int = 0):
+def make_ours(B: int, steps: int, seed: int = 0, threads: int = 1):
     import uavtrack_env
 
-    venv = uavtrack_env.vector_env(B, SCENARIO, seed=seed)
+    venv = uavtrack_env.vector_env(B, SCENARIO, seed=seed, threads=threads)
     venv.reset()
     rng = np.random.default_rng(seed)
     pool = [rng.uniform(-1.0, 1.0, (B * N_AGENTS, 2)).astype(np.float32) for _ in range(min(steps, 8))]
@@ -173,6 +176,9 @@ def main(argv=None) -> dict:
     for B in sizes:
         cases = {"uavtrack": make_ours(B, steps["uavtrack"].get(B, 10))}
         agents = {"uavtrack": N_AGENTS}
+        if B >= THREADS_FROM:  # the same env on 2 threads (an extra column; the comparisons use 1 thread)
+            cases["uavtrack_threads2"] = make_ours(B, steps["uavtrack"].get(B, 10), threads=2)
+            agents["uavtrack_threads2"] = N_AGENTS
         if have_vmas:
             cases["vmas"], agents["vmas"] = make_vmas(B, steps["vmas"].get(B, 5))
         if jax is not None:
@@ -201,7 +207,7 @@ def main(argv=None) -> dict:
     out["targets"]["rising"] = {"goal": "rate rises with num_envs up to the largest", "value": rising,
                                 "met": rising, "curve_env_steps_per_s": ours_curve}
     print(f"\nFigure 2: batched throughput ({rounds} rounds, median env steps/s; agent steps/s = x agents)")
-    hdr = ["num_envs", "uavtrack env/s", "agent/s"]
+    hdr = ["num_envs", "uavtrack env/s", "agent/s", "2 threads env/s"]
     if have_vmas:
         hdr += ["vmas env/s", "agent/s", "x vmas"]
     if jax is not None:
@@ -209,7 +215,8 @@ def main(argv=None) -> dict:
     rows = []
     for B in sizes:
         r = results[B]
-        row = [B, common.fmt(r["uavtrack"]["env_steps_per_s"]["median"]), common.fmt(r["uavtrack"]["agent_steps_per_s"])]
+        row = [B, common.fmt(r["uavtrack"]["env_steps_per_s"]["median"]), common.fmt(r["uavtrack"]["agent_steps_per_s"]),
+               common.fmt(r["uavtrack_threads2"]["env_steps_per_s"]["median"]) if "uavtrack_threads2" in r else "-"]
         if have_vmas:
             row += [common.fmt(r["vmas"]["env_steps_per_s"]["median"]), common.fmt(r["vmas"]["agent_steps_per_s"]),
                     f"{r['ratio_vs_vmas']['median']:.2f}"]

@@ -85,6 +85,72 @@ def machine_line(m: dict) -> str:
             f"OMP_NUM_THREADS={th.get('OMP_NUM_THREADS')}, OPENBLAS_NUM_THREADS={th.get('OPENBLAS_NUM_THREADS')}")
 
 
+BEFORE = common.RESULTS / "before"  # the figures of record before the compiled step kernel (commit a7ae9d8)
+
+
+def _headline(res: dict) -> dict:
+    """The figures before/after compares: {label: (value, unit, higher is better, peer in the same run)}."""
+    out = {}
+    p = res.get("parallel")
+    if p:
+        peer = p.get("peer", {}).get("env_steps_per_s", {}).get("median")
+        out["1. parallel_env paper-4uav step rate"] = (p["ours"]["env_steps_per_s"]["median"], "env steps/s", True,
+                                                       f"MPE2 {f0(peer)}" if peer else "")
+    vv = res.get("vector")
+    if vv:
+        for b in ("64", "4096"):
+            r = vv["results"].get(b)
+            if r:
+                vm = r.get("vmas", {}).get("agent_steps_per_s")
+                out[f"2. vector_env({b}) paper-4uav"] = (r["uavtrack"]["agent_steps_per_s"], "agent steps/s", True,
+                                                         f"VMAS {f0(vm)}" if vm else "")
+    pp = res.get("ppo")
+    if pp:
+        peer = pp.get("peer", {}).get("timesteps_per_s", {}).get("median")
+        out["3. SB3 PPO throughput"] = (pp["ours"]["timesteps_per_s"]["median"], "timesteps/s", True,
+                                        f"MPE2 {f0(peer)}" if peer else "")
+        out["3. env (step_wait) per rollout"] = (pp["ours"]["split"]["env_s"], "s", False, "")
+        out["3. env share of PPO wall time"] = (100 * pp["ours"]["split"]["env_share"], "%", False, "")
+    lt = res.get("latency")
+    if lt:
+        for label, r in lt["results"].items():
+            if "median_us" in r:
+                out[f"4. latency {label}"] = (r["median_us"], "µs", False, "")
+    rp = res.get("reproduce")
+    if rp and "wall_s" in rp:
+        out["5. paper reproduction, 200 trials each"] = (rp["wall_s"], "s", False, "")
+    return out
+
+
+def before_after(res: dict) -> list[str]:
+    """A table of this run's headline figures beside those before the compiled step (different runs)."""
+    files = {n: BEFORE / f"{n}.json" for n in BENCHES}
+    before = {n: json.loads(f.read_text()) for n, f in files.items() if f.exists()}
+    if not before:
+        return []
+    commit = next(iter(before.values()))["machine"].get("git", {}).get("commit", "?")
+    old, new = _headline(before), _headline(res)
+    md = [f"## Before and after the compiled step", "",
+          f"Headline figures of record before the work on the misses (commit {commit}, "
+          "`benchmarks/results/before/`) beside this run. These are **two runs** on a shared machine: the peers' "
+          "figures, measured in each run, show how much the machine itself drifted.", "",
+          "| figure | before | after | change | peer before | peer after |", "|---|---|---|---|---|---|"]
+    for label, (v1, unit, higher, peer1) in new.items():
+        if label not in old:
+            continue
+        v0, _, _, peer0 = old[label]
+        ch = v1 / v0 if v0 else float("nan")
+        better = ch > 1 if higher else ch < 1
+        md.append(f"| {label} | {v0:,.3g} {unit} | {v1:,.3g} {unit} | {ch:.2f}x ({'better' if better else 'worse'}) "
+                  f"| {peer0} | {peer1} |")
+    md += ["", "What changed: the whole `World.step` (kinematics, target truth, scans, EIF predict + fusion, reward) "
+           "became one compiled numba kernel per decision that calls each model's own per-env function, with "
+           "compile-time matrix sizes; the batched numpy functions of the models loop those same functions. "
+           "Feedback guidance became one kernel per decision. Profiles of the old hot paths are in the git history "
+           "of this file.", ""]
+    return md
+
+
 def render(res: dict, walls: dict, quick: bool) -> str:
     any_m = next((r["machine"] for r in res.values() if r and "machine" in r), {})
     v = dict(any_m.get("versions", {}))
@@ -190,8 +256,9 @@ def render(res: dict, walls: dict, quick: bool) -> str:
                "(CPU, n_agents = 4, torch threads as below, no resets in the loop) and JaxMARL MPE simple_spread_v3 "
                "(3 agents, continuous, `jax.vmap` + `lax.scan`, jit, auto-reset every 25 steps). Env steps/s are "
                "medians; agent steps/s = env steps/s x agents.", ""]
-        hdr = "| num_envs | uavtrack env/s | uavtrack agent/s | VMAS env/s | VMAS agent/s | x VMAS | JaxMARL env/s | JaxMARL agent/s | x JaxMARL (agent) |"
-        md += [hdr, "|---" * 9 + "|"]
+        hdr = ("| num_envs | uavtrack env/s | uavtrack agent/s | VMAS env/s | VMAS agent/s | x VMAS | JaxMARL env/s | "
+               "JaxMARL agent/s | x JaxMARL (agent) | uavtrack, 2 threads: env/s |")
+        md += [hdr, "|---" * 10 + "|"]
         for b in sorted(vv["results"], key=int):
             r = vv["results"][b]
             cells = [b, f0(r["uavtrack"]["env_steps_per_s"]["median"]), f0(r["uavtrack"]["agent_steps_per_s"])]
@@ -205,8 +272,13 @@ def render(res: dict, walls: dict, quick: bool) -> str:
                           f"{r['agent_ratio_vs_jaxmarl']['median']:.2f}"]
             else:
                 cells += ["-"] * 3
+            t2 = r.get("uavtrack_threads2")
+            cells.append(f"{f0(t2['env_steps_per_s']['median'])} "
+                         f"({t2['env_steps_per_s']['median'] / r['uavtrack']['env_steps_per_s']['median']:.2f}x)"
+                         if t2 else "-")
             md.append("| " + " | ".join(str(c) for c in cells) + " |")
-        md.append("")
+        md += ["", "The comparisons use our single-threaded step (VMAS runs with torch threads 1); the last column "
+               "is `vector_env(B, threads=2)`, the same numbers bit for bit, on both cores.", ""]
         for k, note in vv.get("notes", {}).items():
             md.append(f"- **{k}**: {note}")
         jw = vv["machine"].get("jaxmarl_worker")
@@ -236,7 +308,8 @@ def render(res: dict, walls: dict, quick: bool) -> str:
                "VecNormalize), and the PPO update.", "",
                "| learner | timesteps/s | env (step_wait) s | rollout other s | update s | env share |",
                "|---|---|---|---|---|---|"]
-        for key, lab in (("ours", "uavtrack"), ("peer", "MPE2 simple_spread")):
+        for key, lab in (("ours", "uavtrack"), ("ours_threads2", "uavtrack, env_threads=2 (not the reference)"),
+                         ("peer", "MPE2 simple_spread")):
             if key in pp and "split" in pp[key]:
                 s = pp[key]["split"]
                 md.append(f"| {lab} | {f0(pp[key]['timesteps_per_s']['median'])} | {s['env_s']:.3f} | "
@@ -290,6 +363,7 @@ def render(res: dict, walls: dict, quick: bool) -> str:
                        for r in bd["rows"]]
                 md.append("")
             md += hot_spots(rp.get("profile"), title=rp.get("profile", {}).get("what", ""))
+    md += before_after(res)
     if walls:
         md += ["## Benchmark wall times", "", "| script | wall s | exit |", "|---|---|---|"]
         md += [f"| bench_{n}.py | {w['wall_s']:.0f} | {w['returncode']} |" for n, w in walls.items()]

@@ -71,6 +71,22 @@ def test_threads_change_nothing(name):
         uavtrack_env.vector_env(2, name, threads=0)
 
 
+def test_threaded_step_keeps_torch_thread_count():
+    """numba's OpenMP pool and PyTorch share one OpenMP runtime; starting the pool must not
+    change the thread count a learner set."""
+    torch = pytest.importorskip("torch")
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        (torch.ones(64, 64) @ torch.ones(64, 64)).sum()
+        venv = uavtrack_env.vector_env(4, "paper-2uav", seed=0, threads=2)
+        venv.reset()
+        venv.step(np.zeros((8, 2)))
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_auto_reset_continues_streams_like_parallel_reset():
     venv = uavtrack_env.vector_env(2, "random-2uav", seed=7, horizon=5)
     venv.reset()

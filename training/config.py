@@ -61,6 +61,7 @@ class TrainConfig(CommandLineConfig):
     out: str = "runs/ppo"
     resume: bool = False  # continue from the latest checkpoint in ``out``
     torch_threads: int = 1  # the env and the learner share 2 cores: 1 thread is faster here
+    env_threads: int = 1  # threads of the env's step (same numbers for any value; on 2 cores 1 is fastest)
     progress: bool = True
 
     def __post_init__(self):
@@ -68,7 +69,7 @@ class TrainConfig(CommandLineConfig):
         scenarios.get(self.scenario, **self.overrides)
         scenarios.get(self.eval_scenario, **self.overrides)
         for name in ("total_timesteps", "num_envs", "action_repeat", "n_steps", "batch_size", "n_epochs",
-                     "eval_episodes"):
+                     "eval_episodes", "env_threads"):
             v = getattr(self, name)
             if not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")

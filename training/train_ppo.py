@@ -29,7 +29,8 @@ from .config import TrainConfig
 
 def make_env(cfg: TrainConfig):
     """The training VecEnv (monitored; rewards normalised if configured)."""
-    base = uavtrack_env.vector_env(cfg.num_envs, cfg.scenario, seed=cfg.seed, **cfg.env_overrides())
+    base = uavtrack_env.vector_env(cfg.num_envs, cfg.scenario, seed=cfg.seed, threads=cfg.env_threads,
+                                  **cfg.env_overrides())
     env = VecMonitor(base)
     if cfg.normalize_reward:
         env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)

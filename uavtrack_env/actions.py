@@ -40,6 +40,8 @@ def check_action_batch(actions, num_envs: int, agents: list[str]) -> np.ndarray:
         raise ValueError(f"actions must be a numeric array of shape ({num_envs * n}, 2)") from None
     if a.shape != (num_envs * n, ACTION_DIM):
         raise ValueError(f"actions must have shape ({num_envs * n}, 2) = (num_envs * n_uavs, 2), got {a.shape}")
+    if np.isfinite(a).all():
+        return a.reshape(num_envs, n, ACTION_DIM)
     bad = ~np.isfinite(a).all(axis=1)
     if bad.any():
         slot = int(np.flatnonzero(bad)[0])

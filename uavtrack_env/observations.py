@@ -42,10 +42,17 @@ def state_dim(n_uavs: int) -> int:
     return 5 * n_uavs + 5
 
 
-def _uncertainty(world) -> np.ndarray:
+def _uncertainty_of(info_logdet):
     # log det P_pos / 4 = log of the geometric-mean position std [m]; the World keeps
     # -log det P_pos (the position information) up to date for the reward
-    return -world.info_logdet / (4.0 * LN10) / 4.0
+    return -info_logdet / (4.0 * LN10) / 4.0
+
+
+_uncertainty_scalar = njit(cache=True)(_uncertainty_of)  # the same formula inside the kernel
+
+
+def _uncertainty(world) -> np.ndarray:
+    return _uncertainty_of(world.info_logdet)
 
 
 @njit(cache=True)
@@ -54,15 +61,19 @@ def _clip1(v):
 
 
 @njit(cache=True)
-def _observe_batch(uav, heading, speed, est, est_vel, unc, tfrac, v_min, v_max, out):
-    # one env and UAV at a time: a dozen scalars each, where numpy would make ~40 temporaries
+def _observe_batch(uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, v_max, out):
+    # one env and UAV at a time: a dozen scalars each, where numpy would make ~40 temporaries;
+    # idx: where x, y, vx, vy sit in the filter state
     B, N = heading.shape
     span = v_max - v_min
     r = np.empty(N)
     phi = np.empty(N)
     for b in range(B):
+        ex, ey, evx, evy = x[b, idx[0]], x[b, idx[1]], x[b, idx[2]], x[b, idx[3]]
+        unc = _uncertainty_scalar(info_logdet[b])
+        tfrac = t[b] / n_steps
         for i in range(N):
-            dx, dy = uav[b, i, 0] - est[b, 0], uav[b, i, 1] - est[b, 1]  # target -> UAV
+            dx, dy = uav[b, i, 0] - ex, uav[b, i, 1] - ey  # target -> UAV
             r[i] = np.hypot(dx, dy)
             phi[i] = np.arctan2(dy, dx)
         for i in range(N):
@@ -73,13 +84,13 @@ def _observe_batch(uav, heading, speed, est, est_vel, unc, tfrac, v_min, v_max, 
             o[1] = np.sin(beta)
             o[2] = np.cos(beta)
             o[3] = _clip1(np.log10(max(r[i], 1.0) / 1000.0) / 3.0)
-            vx = est_vel[b, 0] - speed[b, i] * np.cos(heading[b, i])
-            vy = est_vel[b, 1] - speed[b, i] * np.sin(heading[b, i])
+            vx = evx - speed[b, i] * np.cos(heading[b, i])
+            vy = evy - speed[b, i] * np.sin(heading[b, i])
             c, s = np.cos(los), np.sin(los)
             o[4] = _clip1((vx * c + vy * s) / (2.0 * v_max))
             o[5] = _clip1((-vx * s + vy * c) / (2.0 * v_max))
-            o[6] = _clip1(unc[b])
-            o[7] = _clip1(tfrac[b])
+            o[6] = _clip1(unc)
+            o[7] = _clip1(tfrac)
             for k in range(1, N):
                 j = (i + k) % N
                 d = phi[j] - phi[i]
@@ -94,10 +105,10 @@ def observe(world) -> np.ndarray:
     sc = world.scenario
     B, N = world.num_envs, world.n_uavs
     out = np.empty((B, N, obs_dim(N)), dtype=np.float32)
-    _observe_batch(world.uav_pos, world.uav_heading, world.uav_speed,
-                   np.ascontiguousarray(world.estimate_xy), np.ascontiguousarray(world.estimate_vel),
-                   _uncertainty(world), (world.t / sc.n_steps).astype(np.float64), float(sc.v_min),
-                   float(sc.v_max), out)
+    m = world.model
+    _observe_batch(world.uav_pos, world.uav_heading, world.uav_speed, world.x,
+                   np.array(m.pos_idx + m.vel_idx, dtype=np.int64), world.info_logdet, world.t, float(sc.n_steps),
+                   float(sc.v_min), float(sc.v_max), out)
     return out
 
 

@@ -78,7 +78,7 @@ class UavTrackVecEnv(VecEnv):
             raise RuntimeError("step_wait() called without step_async()")
         reward = self.world.act(self._actions)
         self._actions = None
-        rewards = np.repeat(reward, self.n_agents).astype(np.float32)
+        rewards = np.repeat(reward.astype(np.float32), self.n_agents)
         done = self.world.truncated
         dones = np.repeat(done, self.n_agents)
         obs = self._flat_obs()

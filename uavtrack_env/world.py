@@ -4,13 +4,15 @@ One step, for every env at once (no Python loop over envs):
 
     kinematics -> target truth -> sensors -> EIF predict + fuse -> reward
 
-A step runs as one compiled kernel, ``_advance``, that calls each model's own per-env
-function (``kinematics.uav_step_one``, ``targets.truth_step_one``, ``sensors.measure_one``,
-``filters.predict_one``/``fuse_one``, ``rewards.reward_one``): the batched numpy functions of
-those modules loop over the same per-env functions, so there is one implementation of each
-model. A single kernel call per decision (all ``action_repeat`` steps inside it) is what
-makes a lone env and a small batch fast: the per-call overhead of a dozen numpy calls per
-step, not the arithmetic, dominated there.
+A decision runs as one compiled kernel, ``_advance_envs``, that calls each model's own
+per-env function (``kinematics.uav_step_one``, ``targets.truth_step_one``,
+``sensors.measure_one``, ``filters.predict_one``/``fuse_one``, ``rewards.reward_one``) for
+all ``action_repeat`` steps; the batched numpy functions of those modules loop over the same
+per-env functions, so there is one implementation of each model. One call per decision is
+what makes a lone env and a small batch fast: the per-call overhead of a dozen numpy calls
+per step, not the arithmetic, dominated there. With ``threads > 1`` the batch is split into
+slices run by ``_advance_threads`` on numba's thread pool; each env is still stepped alone
+by the same code, so the numbers do not depend on the thread count.
 
 The World knows nothing of PettingZoo or SB3; the ParallelEnv (B = 1) and the VecEnv
 (B > 1) are two faces over it, and the scripted policies read its team picture.
@@ -19,6 +21,8 @@ seed and step, so env ``b`` of a batch replays exactly what a single env seeded 
 """
 
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 from numba import njit, prange
@@ -43,7 +47,7 @@ _PAR = ("dt", "omega_max", "v_min", "v_max", "sigma_r", "sigma_theta", "max_rang
 
 @njit(cache=True, error_model="numpy")
 def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y, z, detected, t, keys,
-                  info_logdet, last_reward, total, F_true, L_true, schedule, F_ptr, F_col, F_val, Q, codes, par):
+                  info_logdet, last_reward, total, kdims, F_true, L_true, schedule, dims, F, Q, codes, par):
     """``n_steps`` steps of envs ``b0 .. b1 - 1``, updating the state arrays in place.
 
     ``actions`` ``(B, N, 2)``; ``codes = (truth motion, reward, x index, y index)``; ``par``: the
@@ -70,13 +74,15 @@ def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y,
                 pos_b[i, 0], pos_b[i, 1], hd_b[i], sp_b[i] = uav_step_one(
                     pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], dt, omega_max, v_min, v_max)
             counter = np.uint64(t[b] + 1) * stride
-            truth_step_one(truth_code, F_true, L_true, schedule, dt, tr_b, t[b] * dt, keys[b], counter,
+            truth_step_one(truth_code, kdims, F_true, L_true, schedule, dt, tr_b, t[b] * dt, keys[b], counter,
                            new_truth, truth_noise)
-            tr_b[:] = new_truth
+            for q in range(6):
+                tr_b[q] = new_truth[q]
             measure_one(keys[b], counter, pos_b, tr_b[0], tr_b[3], sigma_r, sigma_theta, max_range,
                         p_detect, z_b, det_b, scan_noise)
-            predict_one(x_b, P_b, F_ptr, F_col, F_val, Q, x_pred, P_pred, Y_pred, L, Linv, FP)
-            fuse_one(x_pred, Y_pred, pos_b, z_b, det_b, pi, pj, a, inv_st2, min_fuse_range, x_b, Y_b, P_b, L, Linv)
+            predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, L, Linv, FP)
+            fuse_one(dims, x_pred, Y_pred, pos_b, z_b, det_b, pi, pj, a, inv_st2, min_fuse_range,
+                     x_b, Y_b, P_b, L, Linv)
             t[b] += 1
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
             last_reward[b] = reward_one(reward_code, info_logdet[b], prev, x_b, pi, pj, pos_b, tr_b, a,
@@ -87,13 +93,13 @@ def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y,
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def _advance_threads(n_chunks, n_steps, actions, pos, heading, speed, truth, x, P, Y, z, detected, t, keys,
-                     info_logdet, last_reward, total, F_true, L_true, schedule, F_ptr, F_col, F_val, Q, codes, par):
+                     info_logdet, last_reward, total, kdims, F_true, L_true, schedule, dims, F, Q, codes, par):
     """:func:`_advance_envs` on ``n_chunks`` contiguous slices of the batch, one per thread."""
     B = heading.shape[0]
     for c in prange(n_chunks):
         _advance_envs(c * B // n_chunks, (c + 1) * B // n_chunks, n_steps, actions, pos, heading, speed, truth,
-                      x, P, Y, z, detected, t, keys, info_logdet, last_reward, total, F_true, L_true, schedule,
-                      F_ptr, F_col, F_val, Q, codes, par)
+                      x, P, Y, z, detected, t, keys, info_logdet, last_reward, total, kdims, F_true, L_true,
+                      schedule, dims, F, Q, codes, par)
 
 
 def _readonly(view: np.ndarray) -> np.ndarray:
@@ -110,6 +116,9 @@ class World:
         truth ``(B, 6)`` as ``[x, vx, ax, y, vy, ay]``;
         x ``(B, n)``, P and Y ``(B, n, n)``: the fused estimate, covariance, information;
         t ``(B,)`` steps taken this episode; z ``(B, N, 2)`` and detected ``(B, N)``: last scan.
+
+    ``threads``: CPU threads a step may use (worth it from a few hundred envs; on 2 cores a
+    learner's own work suffers from a second busy thread, so training defaults to 1).
     """
 
     def __init__(self, scenario: Scenario, num_envs: int = 1, threads: int = 1):
@@ -147,7 +156,7 @@ class World:
         i, j = self.model.pos_idx
         self._codes = np.array([self.truth_motion.code, REWARD_CODES[sc.reward], i, j], dtype=np.int64)
         m = self.truth_motion
-        self._models = (m.F_axis, m.L_axis, m.schedule, *self.model.F_sparse, self.model.Q)
+        self._models = (m.kdims, m.F_axis, m.L_axis, m.schedule, filters.dims(n), self.model.F, self.model.Q)
         self.episode = np.zeros(B, dtype=np.int64)
 
     # -- views -----------------------------------------------------------------
@@ -268,7 +277,13 @@ class World:
                  self.keys, self.info_logdet.copy(), np.empty(self.num_envs), np.empty(self.num_envs))
         chunks = min(self.threads, self.num_envs)
         if chunks > 1:
+            torch = sys.modules.get("torch")
+            before = torch.get_num_threads() if torch is not None else None
             _advance_threads(chunks, n_steps, actions, *state, *self._models, self._codes, self._par)
+            # numba's OpenMP layer shares the OpenMP runtime with PyTorch, and starting its
+            # pool resets the thread count: keep the one a learner set
+            if torch is not None and torch.get_num_threads() != before:
+                torch.set_num_threads(before)
         else:
             _advance_envs(0, self.num_envs, n_steps, actions, *state, *self._models, self._codes, self._par)
         (self.uav_pos, self.uav_heading, self.uav_speed, self.truth, self.x, self.P, self.Y, self.z,

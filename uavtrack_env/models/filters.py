@@ -30,14 +30,24 @@ def _swap(A: np.ndarray) -> np.ndarray:
 # 4096 tiny 4x4/6x6 Cholesky factorisations through numpy costs more in temporaries and
 # per-call overhead than in arithmetic, and a per-env loop also rounds identically whatever
 # the batch size (env b of a batch replays a lone env bit for bit).
+#
+# ``dims`` is ``tuple(range(n))`` (see :func:`dims`): its length is part of its numba type,
+# so each state size compiles its own kernels with constant loop bounds, which the compiler
+# unrolls (2-3x faster than the same loops over a run-time n).
+
+
+def dims(n: int) -> tuple:
+    """The size token the kernels take for n x n matrices: ``tuple(range(n))``."""
+    return tuple(range(int(n)))
+
 
 @njit(cache=True, error_model="numpy")
-def _chol_inverse(A, out, L, Linv) -> bool:
+def _chol_inverse(dims, A, out, L, Linv) -> bool:
     """``out = A^-1`` for one SPD matrix via ``A = L L^T`` (reads the symmetric part of A).
 
     Returns False, leaving ``out`` undefined, when a pivot is not positive.
     """
-    n = A.shape[0]
+    n = len(dims)
     for j in range(n):
         d = A[j, j]
         for k in range(j):
@@ -86,61 +96,56 @@ def _repair_inverse(A, out):
 
 
 @njit(cache=True, error_model="numpy")
-def spd_inverse_one(A, out, L, Linv):
+def spd_inverse_one(dims, A, out, L, Linv):
     """``out = A^-1`` for one SPD matrix (Cholesky; eigenvalue-floor repair if a pivot fails).
 
-    ``L``, ``Linv``: ``(n, n)`` scratch.
+    ``dims``: the size token; ``L``, ``Linv``: ``(n, n)`` scratch.
     """
-    if not _chol_inverse(A, out, L, Linv):
+    if not _chol_inverse(dims, A, out, L, Linv):
         _repair_inverse(np.ascontiguousarray(A), out)
 
 
 @njit(cache=True, error_model="numpy")
-def _spd_inverse_batch(A, out):
-    n = A.shape[1]
+def _spd_inverse_batch(dims, A, out):
+    n = len(dims)
     L = np.zeros((n, n))
     Linv = np.zeros((n, n))
     for b in range(A.shape[0]):
-        spd_inverse_one(A[b], out[b], L, Linv)
+        spd_inverse_one(dims, A[b], out[b], L, Linv)
 
 
 @njit(cache=True, error_model="numpy")
-def predict_one(x, P, F_ptr, F_col, F_val, Q, x_out, P_out, Y_out, L, Linv, FP):
-    """One env's time update into ``(x_out, P_out, Y_out)``.
-
-    ``F`` comes as its nonzeros row by row (``MotionModel.F_sparse``): a two-axis F is
-    mostly zeros, and skipping them cuts ``F P F^T`` to a third without changing a bit of
-    the result. ``L``, ``Linv``, ``FP``: ``(n, n)`` scratch.
-    """
-    n = x.shape[0]
+def predict_one(dims, x, P, F, Q, x_out, P_out, Y_out, L, Linv, FP):
+    """One env's time update into ``(x_out, P_out, Y_out)``; ``L``, ``Linv``, ``FP``: ``(n, n)`` scratch."""
+    n = len(dims)
     for i in range(n):
         v = 0.0
-        for p in range(F_ptr[i], F_ptr[i + 1]):
-            v += F_val[p] * x[F_col[p]]
+        for k in range(n):
+            v += F[i, k] * x[k]
         x_out[i] = v
         for j in range(n):
             v = 0.0
-            for p in range(F_ptr[i], F_ptr[i + 1]):
-                v += F_val[p] * P[F_col[p], j]
+            for k in range(n):
+                v += F[i, k] * P[k, j]
             FP[i, j] = v
     for i in range(n):
         for j in range(i, n):
             v = Q[i, j]
-            for p in range(F_ptr[j], F_ptr[j + 1]):
-                v += FP[i, F_col[p]] * F_val[p]
+            for k in range(n):
+                v += FP[i, k] * F[j, k]
             P_out[i, j] = v
             P_out[j, i] = v
-    spd_inverse_one(P_out, Y_out, L, Linv)
+    spd_inverse_one(dims, P_out, Y_out, L, Linv)
 
 
 @njit(cache=True, error_model="numpy")
-def _predict_batch(x, P, F_ptr, F_col, F_val, Q, x_out, P_out, Y_out):
-    n = x.shape[1]
+def _predict_batch(dims, x, P, F, Q, x_out, P_out, Y_out):
+    n = len(dims)
     L = np.zeros((n, n))
     Linv = np.zeros((n, n))
     FP = np.zeros((n, n))
     for b in range(x.shape[0]):
-        predict_one(x[b], P[b], F_ptr, F_col, F_val, Q, x_out[b], P_out[b], Y_out[b], L, Linv, FP)
+        predict_one(dims, x[b], P[b], F, Q, x_out[b], P_out[b], Y_out[b], L, Linv, FP)
 
 
 def spd_inverse(A: np.ndarray) -> np.ndarray:
@@ -153,7 +158,7 @@ def spd_inverse(A: np.ndarray) -> np.ndarray:
     A = np.asarray(A, dtype=np.float64)
     flat = np.ascontiguousarray(A.reshape((-1,) + A.shape[-2:]))
     out = np.empty_like(flat)
-    _spd_inverse_batch(flat, out)
+    _spd_inverse_batch(dims(flat.shape[-1]), flat, out)
     return out.reshape(A.shape)
 
 
@@ -178,7 +183,7 @@ def predict(x: np.ndarray, P: np.ndarray, model: MotionModel) -> tuple[np.ndarra
     x = np.ascontiguousarray(x, dtype=np.float64)
     P = np.ascontiguousarray(P, dtype=np.float64)
     x_pred, P_pred, Y_pred = np.empty_like(x), np.empty_like(P), np.empty_like(P)
-    _predict_batch(x, P, *model.F_sparse, model.Q, x_pred, P_pred, Y_pred)
+    _predict_batch(dims(model.dim), x, P, model.F, model.Q, x_pred, P_pred, Y_pred)
     return x_pred, P_pred, Y_pred
 
 
@@ -193,16 +198,16 @@ def _embed_pos(mat22: np.ndarray, model: MotionModel) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def fuse_one(x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, L, Linv):
+def fuse_one(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, L, Linv):
     """One env's measurement update (see :func:`fuse`); ``L``, ``Linv``: ``(n, n)`` scratch."""
-    n = x_pred.shape[0]
+    n = len(dims)
     px, py = x_pred[pi], x_pred[pj]
     j00 = j01 = j11 = g0 = g1 = 0.0
     for k in range(uav.shape[0]):
         if not use[k]:
             continue
         dx, dy = px - uav[k, 0], py - uav[k, 1]
-        r = np.hypot(dx, dy)
+        r = np.sqrt(dx * dx + dy * dy)  # not hypot: its overflow guard is moot at these scales and slow
         if not r > min_range:
             continue
         th = np.arctan2(dy, dx)
@@ -225,18 +230,18 @@ def fuse_one(x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, 
     Y_out[pj, pj] += j11
     Y_out[pi, pj] += j01
     Y_out[pj, pi] += j01
-    spd_inverse_one(Y_out, P_out, L, Linv)
+    spd_inverse_one(dims, Y_out, P_out, L, Linv)
     for i in range(n):
         x_out[i] = x_pred[i] + P_out[i, pi] * g0 + P_out[i, pj] * g1
 
 
 @njit(cache=True, error_model="numpy")
-def _fuse_batch(x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out):
-    n = x_pred.shape[1]
+def _fuse_batch(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out):
+    n = len(dims)
     L = np.zeros((n, n))
     Linv = np.zeros((n, n))
     for b in range(x_pred.shape[0]):
-        fuse_one(x_pred[b], Y_pred[b], uav[b], z[b], use[b], pi, pj, a, inv_st2, min_range,
+        fuse_one(dims, x_pred[b], Y_pred[b], uav[b], z[b], use[b], pi, pj, a, inv_st2, min_range,
                  x_out[b], Y_out[b], P_out[b], L, Linv)
 
 
@@ -263,7 +268,7 @@ def fuse(x_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarr
     x_pred = np.ascontiguousarray(x_pred, dtype=np.float64)
     Y_pred = np.ascontiguousarray(Y_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
-    _fuse_batch(x_pred, Y_pred, np.ascontiguousarray(uav_xy, dtype=np.float64),
+    _fuse_batch(dims(model.dim), x_pred, Y_pred, np.ascontiguousarray(uav_xy, dtype=np.float64),
                 np.ascontiguousarray(z, dtype=np.float64), np.ascontiguousarray(use, dtype=np.bool_),
                 i, j, 1.0 / sigma_r**2, 1.0 / sigma_theta**2, max(min_fuse_range, 0.0), x, Y, P)
     return x, Y, P

@@ -94,7 +94,7 @@ def measure_one(key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_de
     _rng.normal_into(key, counter + np.uint64(NOISE_STREAM), noise)
     for k in range(n):
         dx, dy = tx - uav[k, 0], ty - uav[k, 1]
-        r = np.hypot(dx, dy)
+        r = np.sqrt(dx * dx + dy * dy)  # not hypot: its overflow guard is moot at these scales and slow
         z[k, 0] = r + sigma_r * noise[2 * k]
         z[k, 1] = wrap_scalar(np.arctan2(dy, dx) + sigma_theta * noise[2 * k + 1])
         detected[k] = r <= max_range

@@ -11,7 +11,6 @@ metrics with :func:`truth_in_model_order`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 from numba import njit
@@ -38,13 +37,6 @@ class MotionModel:
     def dim(self) -> int:
         """State dimension n."""
         return 2 * self.order
-
-    @cached_property
-    def F_sparse(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``F``'s nonzeros row by row (CSR): row pointers, columns, values, for the kernels."""
-        rows, cols = np.nonzero(self.F)
-        ptr = np.searchsorted(rows, np.arange(self.dim + 1)).astype(np.int64)
-        return ptr, cols.astype(np.int64), np.ascontiguousarray(self.F[rows, cols], dtype=np.float64)
 
     @property
     def pos_idx(self) -> tuple[int, int]:
@@ -187,11 +179,12 @@ def scheduled_acceleration(schedule, t):
 
 
 @njit(cache=True, error_model="numpy")
-def truth_step_one(code, F, L, schedule, dt, truth, t, key, counter, out, z):
+def truth_step_one(code, kdims, F, L, schedule, dt, truth, t, key, counter, out, z):
     """Advance one env's true state ``truth`` ``(6,)`` from time ``t`` into ``out``.
 
     ``code`` from :data:`TRUTH_CODES`; ``F``, ``L``: per-axis transition and noise factor
-    (``k x k``, k = 2 or 3); ``z``: ``(2 k,)`` scratch for the normals drawn at ``counter``.
+    (``k x k``, k = 2 or 3, ``kdims = tuple(range(k))`` so the loops compile unrolled);
+    ``z``: ``(2 k,)`` scratch for the normals drawn at ``counter``.
     """
     if code == 2:
         ax, ay = scheduled_acceleration(schedule, t)
@@ -203,7 +196,7 @@ def truth_step_one(code, F, L, schedule, dt, truth, t, key, counter, out, z):
         out[4] = truth[4] + dt * ay
         out[5] = ny
         return
-    k = F.shape[0]
+    k = len(kdims)
     _rng.normal_into(key, counter + np.uint64(NOISE_STREAM), z)
     for axis in range(2):
         base = 3 * axis
@@ -220,10 +213,10 @@ def truth_step_one(code, F, L, schedule, dt, truth, t, key, counter, out, z):
 
 
 @njit(cache=True, error_model="numpy")
-def _truth_step_batch(code, F, L, schedule, dt, truth, t, keys, counter, out):
-    z = np.empty(2 * F.shape[0])
+def _truth_step_batch(code, kdims, F, L, schedule, dt, truth, t, keys, counter, out):
+    z = np.empty(2 * len(kdims))
     for b in range(truth.shape[0]):
-        truth_step_one(code, F, L, schedule, dt, truth[b], t[b], keys[b], counter[b], out[b], z)
+        truth_step_one(code, kdims, F, L, schedule, dt, truth[b], t[b], keys[b], counter[b], out[b], z)
 
 
 class TrueMotion:
@@ -255,6 +248,7 @@ class TrueMotion:
         else:
             self.F_axis = self.L_axis = np.zeros((3, 3))
         self.code = TRUTH_CODES[kind]
+        self.kdims = tuple(range(self.F_axis.shape[0]))  # the kernels' size token (filters.dims)
 
     def acceleration(self, t: np.ndarray) -> np.ndarray:
         """``(B, 2)`` scripted acceleration at times ``t`` (zero outside the schedule)."""
@@ -265,7 +259,7 @@ class TrueMotion:
         truth = np.ascontiguousarray(truth, dtype=np.float64)
         B = len(truth)
         out = np.empty_like(truth)
-        _truth_step_batch(self.code, self.F_axis, self.L_axis, self.schedule, float(self.dt), truth,
+        _truth_step_batch(self.code, self.kdims, self.F_axis, self.L_axis, self.schedule, float(self.dt), truth,
                           np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))),
                           np.ascontiguousarray(keys, dtype=np.uint64),
                           np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))), out)

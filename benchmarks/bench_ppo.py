@@ -166,7 +166,7 @@ def main(argv=None) -> dict:
     p = common.parser(__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, default=1, help="torch.set_num_threads (default 1, as training)")
     args = p.parse_args(argv)
-    rounds = common.repeats(args)
+    rounds = common.repeats(args, default=7)  # rounds are short; more of them steady the medians
     warnings.filterwarnings("ignore")
     import torch
 

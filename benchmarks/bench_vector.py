@@ -139,7 +139,9 @@ def main(argv=None) -> dict:
                    "on 2 shared cores 2 threads run VMAS several times slower; 0 = torch's default)")
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     args = p.parse_args(argv)
-    rounds = common.repeats(args)
+    # 7 rounds: on this shared machine a round now and then runs at half speed, and the curve
+    # compares medians across sizes
+    rounds = common.repeats(args, default=7)
     steps = QUICK_STEPS if args.quick else STEPS
     if args.torch_threads:
         import torch
@@ -185,7 +187,7 @@ def main(argv=None) -> dict:
             cases["jaxmarl"], agents["jaxmarl"] = jax.case(B, steps["jaxmarl"].get(B, 50)), 3
         res = common.interleaved(cases, rounds, warmup=1)
         row = {k: {"env_steps_per_s": r, "n_agents": agents[k], "agent_steps_per_s": r["median"] * agents[k],
-                   "steps_per_round": steps[k].get(B)} for k, r in res.items()}
+                   "steps_per_round": steps.get(k, steps["uavtrack"]).get(B)} for k, r in res.items()}
         if "vmas" in res:
             row["ratio_vs_vmas"] = common.ratio(res["uavtrack"], res["vmas"])
         if "jaxmarl" in res:  # agent steps: N = 4 vs 3 agents

@@ -40,7 +40,7 @@ def parser(description: str) -> argparse.ArgumentParser:
     """The options every benchmark script takes."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--quick", action="store_true", help="a fast smoke run (fewer, shorter repeats)")
-    p.add_argument("--repeats", type=int, default=None, help="timed rounds (default 5; 2 with --quick)")
+    p.add_argument("--repeats", type=int, default=None, help="timed rounds (default 5, 7 for the vector and PPO figures; 2 with --quick)")
     p.add_argument("--no-profile", action="store_true", help="skip the pyinstrument profile of a missed target")
     p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/<name>.json, "
                    "benchmarks/results/quick/<name>.json with --quick)")
@@ -54,9 +54,9 @@ def results_dir(args) -> Path:
     return d
 
 
-def repeats(args) -> int:
-    """Timed rounds: ``--repeats`` or 5 (2 with ``--quick``)."""
-    return args.repeats if args.repeats else (2 if args.quick else 5)
+def repeats(args, default: int = 5) -> int:
+    """Timed rounds: ``--repeats`` or ``default`` (2 with ``--quick``)."""
+    return args.repeats if args.repeats else (2 if args.quick else default)
 
 
 # -- machine ---------------------------------------------------------------------------

@@ -141,7 +141,8 @@ def before_after(res: dict) -> list[str]:
         v0, _, _, peer0 = old[label]
         ch = v1 / v0 if v0 else float("nan")
         better = ch > 1 if higher else ch < 1
-        md.append(f"| {label} | {v0:,.3g} {unit} | {v1:,.3g} {unit} | {ch:.2f}x ({'better' if better else 'worse'}) "
+        fmt = (lambda v: f"{v:,.3f}") if unit == "s" and v0 < 10 else (lambda v: f"{v:,.1f}" if v < 100 else f0(v))
+        md.append(f"| {label} | {fmt(v0)} {unit} | {fmt(v1)} {unit} | {ch:.2f}x ({'better' if better else 'worse'}) "
                   f"| {peer0} | {peer1} |")
     md += ["", "What changed: the whole `World.step` (kinematics, target truth, scans, EIF predict + fusion, reward) "
            "became one compiled numba kernel per decision that calls each model's own per-env function, with "

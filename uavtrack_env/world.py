@@ -117,6 +117,9 @@ class World:
         x ``(B, n)``, P and Y ``(B, n, n)``: the fused estimate, covariance, information;
         t ``(B,)`` steps taken this episode; z ``(B, N, 2)`` and detected ``(B, N)``: last scan.
 
+    Steps and resets update these arrays in place: copy what you keep (``team()``,
+    ``truth_state()`` and the env faces' observations and infos are copies already).
+
     ``threads``: CPU threads a step may use (worth it from a few hundred envs; on 2 cores a
     learner's own work suffers from a second busy thread, so training defaults to 1).
     """
@@ -195,8 +198,8 @@ class World:
         }
 
     def truth_state(self) -> np.ndarray:
-        """``(B, n)`` true target states in the filter's ordering (evaluation only)."""
-        return truth_in_model_order(self.truth, self.model)
+        """``(B, n)`` true target states in the filter's ordering (a copy; evaluation only)."""
+        return truth_in_model_order(self.truth, self.model).copy()
 
     # -- dynamics ----------------------------------------------------------------
     def reset(self, seeds=None, mask=None) -> None:
@@ -271,10 +274,10 @@ class World:
                              .astype(np.float64), 1)
 
     def _advance(self, actions: np.ndarray, n_steps: int) -> np.ndarray:
-        # fresh arrays every call: views handed out earlier keep showing the state they were taken from
-        state = (self.uav_pos.copy(), self.uav_heading.copy(), self.uav_speed.copy(), self.truth.copy(),
-                 self.x.copy(), self.P.copy(), self.Y.copy(), self.z.copy(), self.detected.copy(), self.t.copy(),
-                 self.keys, self.info_logdet.copy(), np.empty(self.num_envs), np.empty(self.num_envs))
+        # in place, as reset() does: a fresh copy of every array per step cost more than the
+        # step itself for a small batch
+        state = (self.uav_pos, self.uav_heading, self.uav_speed, self.truth, self.x, self.P, self.Y, self.z,
+                 self.detected, self.t, self.keys, self.info_logdet, np.empty(self.num_envs), np.empty(self.num_envs))
         chunks = min(self.threads, self.num_envs)
         if chunks > 1:
             torch = sys.modules.get("torch")
@@ -286,7 +289,6 @@ class World:
                 torch.set_num_threads(before)
         else:
             _advance_envs(0, self.num_envs, n_steps, actions, *state, *self._models, self._codes, self._par)
-        (self.uav_pos, self.uav_heading, self.uav_speed, self.truth, self.x, self.P, self.Y, self.z,
-         self.detected, self.t, _, self.info_logdet, last, total) = state
+        last, total = state[-2:]
         self.last_reward = last
         return total

@@ -157,6 +157,9 @@ def timed(fn: Callable[[], object]) -> tuple[float, float]:
     return dt, (1.0 if res is None else float(res))
 
 
+SETTLE_S = 0.2  # idle seconds before each timed round (not timed)
+
+
 def interleaved(cases: dict[str, Callable[[], object]], rounds: int, warmup: int = 1) -> dict:
     """Rates (units/s) of several cases measured in alternating-order rounds.
 
@@ -171,6 +174,9 @@ def interleaved(cases: dict[str, Callable[[], object]], rounds: int, warmup: int
     for r in range(rounds):
         order = names if r % 2 == 0 else names[::-1]
         for n in order:
+            # let the previous engine's thread pools (OpenMP, XLA's) stop spinning first: their
+            # busy-waiting workers would otherwise take the core from the next engine's round
+            time.sleep(SETTLE_S)
             dt, units = timed(cases[n])
             rates[n].append(units / dt)
     return {n: summary(v) for n, v in rates.items()}

@@ -81,6 +81,35 @@ def lgvf_field(rel_xy, standoff: float = 20_000.0, v_d: float = 110.0, direction
     return _field_rows(rel.reshape(-1, 2), float(standoff), float(v_d), float(direction)).reshape(rel.shape)
 
 
+@njit(cache=True)
+def _phase_error_row(phi, separation, direction, err):
+    # one team's phase errors (see phase_errors); a stable sort keeps tied UAVs in index order
+    n = phi.shape[0]
+    if n < 2:
+        err[:] = 0.0
+        return
+    p = np.mod(direction * phi, _TWO_PI)
+    order = np.argsort(p, kind="mergesort")
+    excess = np.empty(n)
+    for k in range(n):
+        nxt = p[order[(k + 1) % n]] + (_TWO_PI if k == n - 1 else 0.0)
+        gap = nxt - p[order[k]]
+        if n == 2:
+            small_first = (p[order[1]] - p[order[0]]) <= np.pi
+            want = separation if (k == 0) == small_first else _TWO_PI - separation
+        else:
+            want = _TWO_PI / n
+        excess[k] = gap - want
+    for k in range(n):
+        err[order[k]] = 0.5 * (excess[k] - excess[k - 1])  # k - 1 = -1 wraps to the last, as np.roll
+
+
+@njit(cache=True)
+def _phase_error_rows(phi, separation, direction, err):
+    for m in range(phi.shape[0]):
+        _phase_error_row(phi[m], separation, direction, err[m])
+
+
 def phase_errors(phi, separation: float = np.pi / 2, direction: int = 1) -> np.ndarray:
     """Phase error ``e_i`` [rad] of each UAV on the orbit, ``(..., N)`` from phases ``(..., N)`` (SPEC §3.2).
 
@@ -92,24 +121,12 @@ def phase_errors(phi, separation: float = np.pi / 2, direction: int = 1) -> np.n
     smaller gap taking ``separation``. The errors sum to zero, so the mean speed stays v_d,
     and ``ġ_i = (v_{i+1} - v_i) / R0`` makes the gaps a consensus that converges.
     """
-    p = np.mod(direction * np.asarray(phi, dtype=np.float64), _TWO_PI)
-    n = p.shape[-1]
-    if n < 2:
-        return np.zeros_like(p)
-    order = np.argsort(p, axis=-1)
-    ps = np.take_along_axis(p, order, axis=-1)
-    gap = np.roll(ps, -1, axis=-1) - ps
-    gap[..., -1] += _TWO_PI
-    if n == 2:
-        small_first = gap[..., :1] <= np.pi
-        want = np.where(small_first, [separation, _TWO_PI - separation], [_TWO_PI - separation, separation])
-    else:
-        want = np.full_like(gap, _TWO_PI / n)
-    excess = gap - want
-    err_sorted = 0.5 * (excess - np.roll(excess, 1, axis=-1))
-    err = np.empty_like(err_sorted)
-    np.put_along_axis(err, order, err_sorted, axis=-1)
-    return err
+    p = np.ascontiguousarray(np.asarray(phi, dtype=np.float64))
+    if p.ndim == 0:
+        raise ValueError(f"phases must have shape (..., N), got shape {p.shape}")
+    out = np.empty_like(p)
+    _phase_error_rows(p.reshape(-1, p.shape[-1]), float(separation), float(direction), out.reshape(-1, p.shape[-1]))
+    return out
 
 
 def lgvf_heading(rel_xy, target_vel, standoff: float, v_d: float, direction: int = 1) -> np.ndarray:

@@ -194,6 +194,7 @@ def main(argv=None) -> dict:
     env_desc = f"vector_env({cfg.num_envs}, {cfg.scenario!r}, action_repeat={cfg.action_repeat}, threads={{}})"
     out = {"name": NAME, "machine": info, "rounds": rounds, "hyperparameters": hp, "notes": notes,
            "ours": {"env": env_desc.format(cfg.env_threads), "env_threads": cfg.env_threads,
+                    "action_repeat": cfg.action_repeat, "n_uavs": ours.slots // cfg.num_envs,
                     "slots": ours.slots, "rollout_timesteps": ours.rollout_size,
                     "timesteps_per_s": res["uavtrack"], "split": osplit, "rounds_raw": list(ours.rounds)},
            "ours_threads2": {"env": env_desc.format(2), "env_threads": 2, "timesteps_per_s": res["uavtrack_threads2"],

@@ -23,13 +23,14 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
-BENCHES = ["parallel", "vector", "ppo", "latency", "reproduce"]
+BENCHES = ["parallel", "vector", "ppo", "latency", "reproduce", "before_after"]
 TITLES = {
     "parallel": "1. Single-env PettingZoo step rate",
     "vector": "2. Batched throughput",
     "ppo": "3. PPO training throughput",
     "latency": "4. Policy decision latency",
     "reproduce": "5. Paper reproduction wall time",
+    "before_after": "Before and after the compiled step, in the same run",
 }
 
 
@@ -85,70 +86,76 @@ def machine_line(m: dict) -> str:
             f"OMP_NUM_THREADS={th.get('OMP_NUM_THREADS')}, OPENBLAS_NUM_THREADS={th.get('OPENBLAS_NUM_THREADS')}")
 
 
-BEFORE = common.RESULTS / "before"  # the figures of record before the compiled step kernel (commit a7ae9d8)
-
-
-def _headline(res: dict) -> dict:
-    """The figures before/after compares: {label: (value, unit, higher is better, peer in the same run)}."""
-    out = {}
-    p = res.get("parallel")
-    if p:
-        peer = p.get("peer", {}).get("env_steps_per_s", {}).get("median")
-        out["1. parallel_env paper-4uav step rate"] = (p["ours"]["env_steps_per_s"]["median"], "env steps/s", True,
-                                                       f"MPE2 {f0(peer)}" if peer else "")
-    vv = res.get("vector")
-    if vv:
-        for b in ("64", "4096"):
-            r = vv["results"].get(b)
-            if r:
-                vm = r.get("vmas", {}).get("agent_steps_per_s")
-                out[f"2. vector_env({b}) paper-4uav"] = (r["uavtrack"]["agent_steps_per_s"], "agent steps/s", True,
-                                                         f"VMAS {f0(vm)}" if vm else "")
+def misses_explained(res: dict) -> list[str]:
+    """For each missed target: by how much, and why, from this run's own figures."""
+    md = []
     pp = res.get("ppo")
-    if pp:
-        peer = pp.get("peer", {}).get("timesteps_per_s", {}).get("median")
-        out["3. SB3 PPO throughput"] = (pp["ours"]["timesteps_per_s"]["median"], "timesteps/s", True,
-                                        f"MPE2 {f0(peer)}" if peer else "")
-        out["3. env (step_wait) per rollout"] = (pp["ours"]["split"]["env_s"], "s", False, "")
-        out["3. env share of PPO wall time"] = (100 * pp["ours"]["split"]["env_share"], "%", False, "")
-    lt = res.get("latency")
-    if lt:
-        for label, r in lt["results"].items():
-            if "median_us" in r:
-                out[f"4. latency {label}"] = (r["median_us"], "µs", False, "")
-    rp = res.get("reproduce")
-    if rp and "wall_s" in rp:
-        out["5. paper reproduction, 200 trials each"] = (rp["wall_s"], "s", False, "")
-    return out
+    if pp and not pp["targets"]["env_share"]["met"]:
+        s, ts = pp["ours"]["split"], pp["ours"]["rollout_timesteps"]
+        env_us = 1e6 * s["env_s"] / ts
+        sb3_us = 1e6 * (s["rollout_other_s"] + s["update_s"]) / ts
+        need = sb3_us / 9.0  # env / (env + sb3) < 10 %  <=>  env < sb3 / 9
+        t2 = pp.get("ours_threads2", {}).get("split")
+        rep, nu = pp["ours"].get("action_repeat", 10), pp["ours"].get("n_uavs", 2)
+        md += ["### Why the env share of PPO time misses 10 %", "",
+               f"Per SB3 timestep this run spent {env_us:.1f} µs in the env and {sb3_us:.1f} µs in SB3 itself "
+               f"(policy inference, buffer, wrappers and the update of a 64x64 MLP). Below 10 % the env would "
+               f"need <= {need:.1f} µs a timestep, {env_us / need:.2f}x less than now. One timestep is one UAV's "
+               f"decision, and a decision is {rep} simulated steps of its env (`action_repeat = {rep}`): per env and "
+               f"step, a full EIF predict and fusion (two Cholesky inversions of the 4x4 information and "
+               f"covariance), {4 + 2 * nu} Gaussian draws (Box-Muller: log, sqrt, sin, cos) and {2 * nu} "
+               f"arctangents; once per decision, the observations. At {1e3 * env_us * nu / rep:.0f} ns per env "
+               "and step that is about 20 math-library calls plus the small matrix algebra, in scalar per-env "
+               "kernels. The next factor would need the envs vectorised across SIMD lanes, or fewer simulated "
+               "steps per decision, which would change the reference set-up.", ""]
+        if t2:
+            x = pp["ours_threads2"]["timesteps_per_s"]["median"] / pp["ours"]["timesteps_per_s"]["median"]
+            md += [f"With the env's step on both cores (`env_threads=2`, same run) the share is "
+                   f"{100 * t2['env_share']:.1f} % and PPO's throughput {x:.2f}x that with one env thread: "
+                   + ("the learner has no second core to spare here. " if x < 1.0 else "")
+                   + "The verdict is on the reference set-up (`TrainConfig` defaults, one env thread).", ""]
+    vv = res.get("vector")
+    if vv and not vv["targets"]["rising"]["met"]:
+        sizes = sorted(vv["results"], key=int)
+        cells = []
+        for b in sizes:
+            r = vv["results"][b]["uavtrack"]["env_steps_per_s"]
+            cells.append(f"{b}: {f0(r['median'])} ({f0(r['min'])}-{f0(r['max'])})")
+        t2 = [vv["results"][b]["uavtrack_threads2"]["env_steps_per_s"]["median"] for b in sizes
+              if "uavtrack_threads2" in vv["results"][b]]
+        t2_rises = len(t2) > 1 and all(b > a for a, b in zip(t2, t2[1:]))
+        md += ["### Why the batch curve does not keep rising", "",
+               "Median env steps/s (range over the rounds) by num_envs: " + "; ".join(cells) + ". From 64 envs the "
+               "fixed cost of a step call is already amortised and the per-env cost (the kernels above) sets the "
+               "rate, so the curve is flat: where its medians differ by less than the round-to-round spread on "
+               "this shared machine, their order is noise."
+               + (" The 2-thread column, where the thread pool's launch cost still amortises with the batch, "
+                  "rises to the largest size." if t2_rises else ""), ""]
+    return (["## Misses: by how much, and why", "", "Profiles of the misses are in their sections above.", ""] + md
+            if md else [])
 
 
 def before_after(res: dict) -> list[str]:
-    """A table of this run's headline figures beside those before the compiled step (different runs)."""
-    files = {n: BEFORE / f"{n}.json" for n in BENCHES}
-    before = {n: json.loads(f.read_text()) for n, f in files.items() if f.exists()}
-    if not before:
+    """This checkout against the baseline commit, timed in alternating rounds of one run."""
+    ba = res.get("before_after")
+    if not ba:
         return []
-    commit = next(iter(before.values()))["machine"].get("git", {}).get("commit", "?")
-    old, new = _headline(before), _headline(res)
-    md = [f"## Before and after the compiled step", "",
-          f"Headline figures of record before the work on the misses (commit {commit}, "
-          "`benchmarks/results/before/`) beside this run. These are **two runs** on a shared machine: the peers' "
-          "figures, measured in each run, show how much the machine itself drifted.", "",
-          "| figure | before | after | change | peer before | peer after |", "|---|---|---|---|---|---|"]
-    for label, (v1, unit, higher, peer1) in new.items():
-        if label not in old:
-            continue
-        v0, _, _, peer0 = old[label]
-        ch = v1 / v0 if v0 else float("nan")
-        better = ch > 1 if higher else ch < 1
-        fmt = (lambda v: f"{v:,.3f}") if unit == "s" and v0 < 10 else (lambda v: f"{v:,.1f}" if v < 100 else f0(v))
-        md.append(f"| {label} | {fmt(v0)} {unit} | {fmt(v1)} {unit} | {ch:.2f}x ({'better' if better else 'worse'}) "
-                  f"| {peer0} | {peer1} |")
-    md += ["", "What changed: the whole `World.step` (kinematics, target truth, scans, EIF predict + fusion, reward) "
-           "became one compiled numba kernel per decision that calls each model's own per-env function, with "
-           "compile-time matrix sizes; the batched numpy functions of the models loop those same functions. "
-           "Feedback guidance became one kernel per decision. Profiles of the old hot paths are in the git history "
-           "of this file.", ""]
+    md = [f"## {TITLES['before_after']}", "",
+          f"`benchmarks/bench_before_after.py`: commit {ba['baseline']} (the last run of record before the work "
+          f"on the misses) checked out into a temporary worktree and timed against this checkout, "
+          f"{ba['rounds']} alternating rounds, each in a fresh interpreter. Medians; the change is the median "
+          "of the per-round ratios after / before.", "",
+          "| figure | before | after | after / before |", "|---|---|---|---|"]
+    for fig, f in ba["figures"].items():
+        better = (f["change"]["median"] > 1) == f["higher_is_better"]
+        md.append(f"| {fig} | {f0(f['before']['median'])} | {f0(f['after']['median'])} | "
+                  f"{f['change']['median']:.2f}x ({'better' if better else 'worse'}) |")
+    md += ["", "What changed: a decision of the World (kinematics, target truth, scans, EIF predict + fusion, "
+           "reward, for all `action_repeat` steps) became one compiled numba call that runs each model's own "
+           "per-env function, with compile-time matrix sizes; the models' batched numpy functions loop those same "
+           "functions. Feedback guidance and the LGVF phase errors became compiled per-env laws. Large batches "
+           "gain least: there numpy's per-call overhead was already amortised.", "",
+           f"_{machine_line(ba['machine'])}_", ""]
     return md
 
 
@@ -364,6 +371,7 @@ def render(res: dict, walls: dict, quick: bool) -> str:
                        for r in bd["rows"]]
                 md.append("")
             md += hot_spots(rp.get("profile"), title=rp.get("profile", {}).get("what", ""))
+    md += misses_explained(res)
     md += before_after(res)
     if walls:
         md += ["## Benchmark wall times", "", "| script | wall s | exit |", "|---|---|---|"]

@@ -131,12 +131,8 @@ def _bearing_rows(d):
 
 
 def _offset(kx, beta_max):
-    # -clip(k x, ±β_max), written so that NaN propagates as through np.clip
-    if kx < -beta_max:
-        kx = -beta_max
-    if kx > beta_max:
-        kx = beta_max
-    return -kx
+    # -clip(k x, ±β_max); clip_scalar lets NaN through, as np.clip does
+    return -clip_scalar(kx, -beta_max, beta_max)
 
 
 def _stage2_now(p0, p2, threshold):

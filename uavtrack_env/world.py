@@ -62,7 +62,7 @@ def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y,
     a, inv_st2 = 1.0 / sigma_r**2, 1.0 / sigma_theta**2
     L, Linv, FP = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
     x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
-    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(2 * F_true.shape[0]), np.empty(2 * N)
+    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(2 * len(kdims)), np.empty(2 * N)
     stride = np.uint64(rng.STEP_STRIDE)
     for b in range(b0, b1):
         # one view of each env's rows for all its steps: every view costs a reference count
@@ -157,8 +157,8 @@ class World:
         consts = {**{k: getattr(sc, k) for k in _PAR}, "min_fuse_range": max(sc.min_fuse_range, 0.0)}
         self._par = np.array([float(consts[k]) for k in _PAR])
         i, j = self.model.pos_idx
-        self._codes = np.array([self.truth_motion.code, REWARD_CODES[sc.reward], i, j], dtype=np.int64)
         m = self.truth_motion
+        self._codes = np.array([m.code, REWARD_CODES[sc.reward], i, j], dtype=np.int64)
         self._models = (m.kdims, m.F_axis, m.L_axis, m.schedule, filters.dims(n), self.model.F, self.model.Q)
         self.episode = np.zeros(B, dtype=np.int64)
 
@@ -269,9 +269,8 @@ class World:
         of ``omega_max`` and of the speed range. Inputs are assumed validated by the caller.
         """
         shape = (self.num_envs, self.n_uavs)
-        return self._advance(np.stack(np.broadcast_arrays(np.broadcast_to(turn_frac, shape),
-                                                          np.broadcast_to(speed_frac, shape)), axis=-1)
-                             .astype(np.float64), 1)
+        actions = np.stack([np.broadcast_to(turn_frac, shape), np.broadcast_to(speed_frac, shape)], axis=-1)
+        return self._advance(actions.astype(np.float64), 1)
 
     def _advance(self, actions: np.ndarray, n_steps: int) -> np.ndarray:
         # in place, as reset() does: a fresh copy of every array per step cost more than the

@@ -161,6 +161,8 @@ class World:
         self._codes = np.array([m.code, REWARD_CODES[sc.reward], i, j], dtype=np.int64)
         self._models = (m.kdims, m.F_axis, m.L_axis, m.schedule, filters.dims(n), self.model.F, self.model.Q)
         self.episode = np.zeros(B, dtype=np.int64)
+        #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
+        self.started = np.zeros(B, dtype=bool)
 
     # -- views -----------------------------------------------------------------
     @property
@@ -244,6 +246,7 @@ class World:
         self.z[idx], self.detected[idx] = z, det
         self.t[idx] = 0
         self.info_logdet[idx] = position_information_logdet(P, self.model)
+        self.started[idx] = True
 
     def act(self, actions: np.ndarray, on_substep=None) -> np.ndarray:
         """Apply one decision ``(B, N, 2)`` for ``action_repeat`` steps (fewer at the horizon).
@@ -251,9 +254,9 @@ class World:
         Returns the team reward summed over the steps taken. ``on_substep(world)`` is called
         after each step (the env faces use it to record tracks for rendering).
         """
+        actions = self._check_actions(actions)
         remaining = self.scenario.n_steps - int(self.t.max())
         n = max(1, min(self.scenario.action_repeat, remaining))
-        actions = np.ascontiguousarray(actions, dtype=np.float64)
         if on_substep is None:
             return self._advance(actions, n)
         total = np.zeros(self.num_envs)
@@ -262,15 +265,37 @@ class World:
             on_substep(self)
         return total
 
+    def _check_actions(self, actions) -> np.ndarray:
+        """``(B, N, 2)`` finite real actions as contiguous float64; ``ValueError`` naming env and UAV.
+
+        The batched path (policies, the leaderboard) gets the same checks as the env faces:
+        a NaN would otherwise fly the UAVs to NaN positions and score as a number.
+        """
+        if not self.started.all():
+            b = int(np.flatnonzero(~self.started)[0])
+            raise RuntimeError(f"env {b} of the World was never reset: call reset() before stepping")
+        shape = (self.num_envs, self.n_uavs, 2)
+        arr = np.asarray(actions)
+        if arr.dtype.kind not in "biuf":
+            raise ValueError(f"actions must be a real numeric array of shape {shape}, got dtype {arr.dtype}")
+        if arr.shape != shape:
+            raise ValueError(f"actions must have shape {shape} = (num_envs, n_uavs, 2), got {arr.shape}")
+        arr = np.ascontiguousarray(arr, dtype=np.float64)
+        finite = np.isfinite(arr).all(axis=-1)
+        if not finite.all():
+            b, i = (int(k[0]) for k in np.nonzero(~finite))
+            raise ValueError(f"action for env {b}, uav_{i} must be finite, got {arr[b, i].tolist()}")
+        return arr
+
     def step(self, turn_frac: np.ndarray, speed_frac: np.ndarray) -> np.ndarray:
         """Advance every env one step of ``dt``; returns the ``(B,)`` team reward.
 
         ``turn_frac``, ``speed_frac``: ``(B, N)`` commands in [-1, 1] (clipped), as fractions
-        of ``omega_max`` and of the speed range. Inputs are assumed validated by the caller.
+        of ``omega_max`` and of the speed range. NaN, inf and non-numeric input raise.
         """
         shape = (self.num_envs, self.n_uavs)
         actions = np.stack([np.broadcast_to(turn_frac, shape), np.broadcast_to(speed_frac, shape)], axis=-1)
-        return self._advance(actions.astype(np.float64), 1)
+        return self._advance(self._check_actions(actions), 1)
 
     def _advance(self, actions: np.ndarray, n_steps: int) -> np.ndarray:
         # in place, as reset() does: a fresh copy of every array per step cost more than the

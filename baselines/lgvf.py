@@ -10,7 +10,12 @@ Paper §5.2, after Frew, Lawrence and Morris (2008). With the relative position
 it circulates counter-clockwise, and ``ρ = R0`` is its globally attracting limit cycle.
 The moving-target form adds the estimated target velocity; the heading command is the
 direction of the sum. Phase keeping works through speed:
-``v_i = clip(v_d + k_v R0 e_i, v_min, v_max)``, with ``e_i`` the phase error of UAV i.
+``v_i = clip(v_d + k_v R0 e_i, v_min, v_max)``, with ``e_i`` the phase error of UAV i, but
+only inside a gate ``ρ_i <= gate R0`` (default 1.5 R0); farther out a UAV flies at ``v_d``.
+Phase keeping belongs to the orbit (the cited standoff-tracking laws keep phase *on* the
+circle): applied from 100 km out it would spread the bearings during the approach, i.e. the
+baseline would triangulate, which the paper's LGVF runs do not show (docs/model.md §3.2).
+``gate=None`` gives the always-on form.
 
 :func:`field_scalar` is the one implementation of the field (compiled, one relative position):
 :func:`lgvf_field` and :func:`lgvf_heading` loop it over arrays, and ``baselines.feedback``
@@ -148,9 +153,9 @@ def lgvf_heading(rel_xy, target_vel, standoff: float, v_d: float, direction: int
 class LGVF(Policy):
     """LGVF standoff tracking with speed-based phase keeping (SPEC §3.2, paper §5.2).
 
-    Heading: the direction of ``lgvf_field(p_i - p̂_t) + v̂_t``; speed:
-    ``clip(v_d + k_v R0 e_i, v_min, v_max)`` with ``e_i`` from :func:`phase_errors`
-    (N = 2 keeps π/2 apart, N >= 3 keeps 2π/N).
+    Heading: the direction of ``lgvf_field(p_i - p̂_t) + v̂_t``; speed inside the gate
+    ``ρ_i <= gate R0``: ``clip(v_d + k_v R0 e_i, v_min, v_max)`` with ``e_i`` from
+    :func:`phase_errors` (N = 2 keeps π/2 apart, N >= 3 keeps 2π/N); outside it ``v_d``.
 
     Args:
         standoff: orbit radius R0 [m] (20 km).
@@ -160,12 +165,15 @@ class LGVF(Policy):
             and the gaps settle within ~1000 s on a 20 km orbit.
         direction: +1 counter-clockwise orbit, -1 clockwise.
         separation: the N = 2 phase separation [rad] (π/2).
+        gate: phase keeping acts on UAV i only while ``ρ_i <= gate * standoff`` **(chosen)**
+            1.5; outside it the UAV flies at ``v_d``. ``None`` (or ``inf``): always on.
     """
 
     name = "lgvf"
 
     def __init__(self, scenario, model, standoff: float = 20_000.0, v_d: float | None = None,
-                 k_v: float = 0.005, direction: int = 1, separation: float = np.pi / 2):
+                 k_v: float = 0.005, direction: int = 1, separation: float = np.pi / 2,
+                 gate: float | None = 1.5):
         super().__init__(scenario, model)
         if not (np.isfinite(standoff) and standoff > 0):
             raise ValueError(f"standoff must be a positive distance [m], got {standoff!r}")
@@ -178,6 +186,9 @@ class LGVF(Policy):
             raise ValueError(f"direction must be +1 (counter-clockwise) or -1 (clockwise), got {direction!r}")
         if not 0.0 < separation < np.pi:
             raise ValueError(f"separation must lie in (0, pi) rad, got {separation!r}")
+        if gate is not None and not (gate > 0 and not np.isnan(gate)):
+            raise ValueError(f"gate must be a positive multiple of the standoff radius or None, got {gate!r}")
+        self.gate = np.inf if gate is None else float(gate)
         self.standoff, self.k_v = float(standoff), float(k_v)
         self.direction, self.separation = int(direction), float(separation)
 
@@ -189,6 +200,9 @@ class LGVF(Policy):
         phi = np.arctan2(rel[..., 1], rel[..., 0])
         err = phase_errors(phi, self.separation, self.direction)
         speed = np.clip(self.v_d + self.k_v * self.standoff * err, sc.v_min, sc.v_max)
+        if np.isfinite(self.gate):
+            outside = np.hypot(rel[..., 0], rel[..., 1]) > self.gate * self.standoff
+            speed = np.where(outside, np.clip(self.v_d, sc.v_min, sc.v_max), speed)
         return heading, speed
 
     def decide(self, team: dict, obs) -> np.ndarray:

@@ -76,7 +76,7 @@ def test_phase_errors():
 
 def test_speed_command_is_vd_plus_kv_r0_error_clipped():
     env = ue.parallel_env("paper-3uav")
-    pol = make_policy("lgvf", env, k_v=0.002)
+    pol = make_policy("lgvf", env, k_v=0.002, gate=None)  # always-on phase keeping
     _, infos = env.reset(seed=0)
     team = {k: np.asarray(v)[None] for k, v in infos["uav_0"]["team"].items()}
     _, speed = pol.guidance(team)
@@ -87,6 +87,34 @@ def test_speed_command_is_vd_plus_kv_r0_error_clipped():
         LGVF(env.scenario, env.world.model, standoff=-1.0)
     with pytest.raises(ValueError):
         LGVF(env.scenario, env.world.model, direction=0)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="gate"):
+            LGVF(env.scenario, env.world.model, gate=bad)
+
+
+def test_phase_keeping_acts_only_inside_the_gate():
+    """Default gate 1.5 R0: outside it the speed is v_d whatever the phase error; inside it
+    the always-on rule; ``gate=None`` applies the rule at any range."""
+    env = ue.parallel_env("paper-2uav")
+    gated, always = make_policy("lgvf", env), make_policy("lgvf", env, gate=None)
+    assert gated.gate == 1.5 and np.isinf(always.gate)
+    est = np.zeros((1, 4))
+    # UAV 0 at 25 km (inside 30 km), UAV 1 at 40 km (outside), 10° apart: both far off π/2
+    pos = np.array([[[25_000.0, 0.0], [40_000.0 * np.cos(0.17), 40_000.0 * np.sin(0.17)]]])
+    team = {"uav_states": np.concatenate([pos, np.zeros((1, 2, 1)), np.full((1, 2, 1), 110.0)], -1),
+            "estimate": est, "covariance": np.eye(4)[None], "time": np.array([10.0])}
+    e = phase_errors(np.arctan2(pos[..., 1], pos[..., 0]))
+    rule = np.clip(110.0 + 0.005 * R0 * e, 70.0, 130.0)
+    assert abs(e).min() > 0.3 and not np.allclose(rule, 110.0)
+    _, v_gated = gated.guidance(team)
+    _, v_always = always.guidance(team)
+    assert np.allclose(v_always, rule)
+    assert np.isclose(v_gated[0, 0], rule[0, 0]) and v_gated[0, 1] == 110.0
+    # at the paper's starts (~113 km) the gated law flies both UAVs at v_d
+    _, infos = env.reset(seed=0)
+    team0 = {k: np.asarray(v)[None] for k, v in infos["uav_0"]["team"].items()}
+    assert np.all(gated.guidance(team0)[1] == 110.0)
+    assert not np.allclose(always.guidance(team0)[1], 110.0)
 
 
 def _line_starts(n, dist, spacing=3_000.0):

@@ -20,7 +20,7 @@ from uavtrack_env.world import World
 
 from . import metrics
 
-SERIES = ("pos_sq", "vel_sq", "entropy", "nees", "form_err", "crlb_pos")
+SERIES = ("pos_sq", "vel_sq", "entropy", "nees", "form_err", "crlb_pos", "min_range", "min_sep")
 
 
 @dataclass
@@ -59,6 +59,7 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
     tracks = {"uav": [world.uav_pos[0].copy()], "truth": [world.target_xy[0].copy()],
               "estimate": [world.estimate_xy[0].copy()]}
     pi, vi = list(world.model.pos_idx), list(world.model.vel_idx)
+    tracks["cov"] = [world.P[0][np.ix_(pi, pi)].copy()]  # position block, for the replay's 3-sigma ellipse
 
     def record(w):
         k = int(w.t[0]) - 1
@@ -70,10 +71,13 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         out["form_err"][:, k] = metrics.formation_error(bearing_separations(w.uav_pos, w.target_xy))
         out["crlb_pos"][:, k] = pcrlb.step()
         reward[:, k] = w.last_reward
+        # the rules are scored from the truth, never from the estimate a policy sees
+        out["min_range"][:, k], out["min_sep"][:, k] = metrics.rule_distances(w.uav_pos, w.target_xy)
         if record_tracks:
             tracks["uav"].append(w.uav_pos[0].copy())
             tracks["truth"].append(w.target_xy[0].copy())
             tracks["estimate"].append(w.estimate_xy[0].copy())
+            tracks["cov"].append(w.P[0][np.ix_(pi, pi)].copy())
 
     t0 = time.perf_counter()
     while not world.truncated.all():
@@ -81,7 +85,7 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         world.act(policy.act_batch(world.team(), obs), on_substep=record)
     wall = time.perf_counter() - t0
     result = {"series": {**out, "reward": reward}, "seeds": seeds, "latency_us": policy.median_latency_us(),
-              "wall_s": wall, "n_state": world.model.dim, "dt": sc.dt}
+              "wall_s": wall, "n_state": world.model.dim, "dt": sc.dt, "standoff": float(sc.standoff)}
     if record_tracks:
         result["tracks"] = {k: np.asarray(v) for k, v in tracks.items()}
     return result
@@ -99,6 +103,7 @@ def episode_records(result: dict) -> list[dict]:
         "nees_mean": float(s["nees"][m].mean()),
         "formation_time": None if np.isnan(ttf[m]) else float(ttf[m]),
         "return": float(s["reward"][m].sum()),
+        **metrics.rule_record(s["min_range"][m], s["min_sep"][m], result["dt"], result.get("standoff", 0.0)),
     } for m, seed in enumerate(result["seeds"])]
 
 
@@ -112,6 +117,7 @@ def merge(results: list[dict]) -> dict:
         "wall_s": float(sum(r["wall_s"] for r in results)),
         "n_state": first["n_state"],
         "dt": first["dt"],
+        "standoff": first.get("standoff", 0.0),
     }
     if "tracks" in first:
         merged["tracks"] = first["tracks"]

@@ -8,6 +8,8 @@ time to formation, PCRLB efficiency, average NEES against its 95 % χ² band.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy import stats
 
@@ -132,3 +134,48 @@ def summarise(series: dict, dt: float, n_state: int) -> dict:
         "final_formation_err_deg": float(np.degrees(np.median(series["form_err"][:, -1]))),
         "return_mean": float(series["reward"].sum(axis=1).mean()),
     }
+
+
+# -- the rules, scored from the truth ----------------------------------------------------
+def rule_distances(uav_pos: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per env: the closest UAV's range to the *true* target and the closest UAV-UAV distance.
+
+    ``uav_pos (B, N, 2)``, ``target_xy (B, 2)`` -> two ``(B,)`` arrays [m]; the separation is
+    ``inf`` for a single UAV (no pair can collide).
+    """
+    uav_pos = np.asarray(uav_pos, dtype=np.float64)
+    rng = np.sqrt(((uav_pos - np.asarray(target_xy, dtype=np.float64)[:, None, :]) ** 2).sum(axis=-1))
+    n = uav_pos.shape[1]
+    if n < 2:
+        return rng.min(axis=1), np.full(uav_pos.shape[0], np.inf)
+    i, j = np.triu_indices(n, 1)
+    sep = np.sqrt(((uav_pos[:, i] - uav_pos[:, j]) ** 2).sum(axis=-1))
+    return rng.min(axis=1), sep.min(axis=1)
+
+
+def rule_record(min_range: np.ndarray, min_sep: np.ndarray, dt: float, standoff: float) -> dict:
+    """One episode's rule metrics from its per-step ``min_range`` and ``min_sep`` series ``(T,)``.
+
+    ``time_inside_s``: time with some UAV strictly inside the ``standoff`` keep-out radius
+    (0 when there is no rule, ``standoff = 0``); ``violation``: that time is positive.
+    """
+    inside = float(np.count_nonzero(np.asarray(min_range) < standoff) * dt) if standoff > 0 else 0.0
+    sep = float(np.min(min_sep))
+    return {"min_range_m": float(np.min(min_range)), "min_separation_m": sep if math.isfinite(sep) else None,
+            "time_inside_s": inside, "violation": bool(inside > 0)}
+
+
+def episode_rms(sq_err: np.ndarray, dt: float, window: tuple[float, float | None] = (0.0, None)) -> np.ndarray:
+    """Per-episode RMS error over the time window ``[t0, t1)`` [s] of squared errors ``(M, T)`` -> ``(M,)``.
+
+    Step ``k`` (0-based) holds the error at time ``(k + 1) dt``; ``t1 = None`` is the horizon.
+    A per-episode value is what a confidence interval over seeds needs.
+    """
+    sq_err = np.asarray(sq_err)
+    T = sq_err.shape[-1]
+    t = (np.arange(T) + 1) * dt
+    t0, t1 = window
+    sel = (t > t0) & (t <= (t1 if t1 is not None else math.inf))
+    if not sel.any():
+        raise ValueError(f"window {window!r} holds no step of an episode of {T} steps of dt={dt}")
+    return np.sqrt(sq_err[..., sel].mean(axis=-1))

@@ -94,6 +94,9 @@ class Scenario:
     separation_penalty: float = 1.0
     keepout_radius: float = 0.0
     keepout_penalty: float = 1.0
+    # the rule a benchmark task scores from the truth (never read by the simulator or the reward):
+    # no UAV closer to the true target than ``standoff`` [m]; 0 = no rule (baselines.tasks sets it)
+    standoff: float = 0.0
     # decisions
     action_repeat: int = 1
     extra: dict = field(default_factory=dict)  # free-form notes; not read by the simulator
@@ -146,7 +149,7 @@ class Scenario:
                 bad(name, "must be a positive number")
         for name in ("v_min", "v_cruise", "q_cv", "singer_sigma2", "start_jitter_xy", "start_jitter_heading",
                      "target_jitter_xy", "min_fuse_range", "min_separation", "separation_penalty",
-                     "keepout_radius", "keepout_penalty", "target_speed"):
+                     "keepout_radius", "keepout_penalty", "target_speed", "standoff"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v >= 0):
                 bad(name, "must be a finite number >= 0")

@@ -5,6 +5,7 @@
     aec = uavtrack_env.env("paper-3uav")                   # PettingZoo AEC env
     venv = uavtrack_env.vector_env(64, "paper-3uav")       # SB3 VecEnv, 64 envs x 3 UAVs
     venv = uavtrack_env.vector_env(4096, threads=2)        # the same numbers, on 2 cores
+    venv = uavtrack_env.mixed_vector_env({"random-2uav": 8, "random-4uav": 8})  # N = 2 and 4, one VecEnv
 
 All three run the same batched core (``World``); see SPEC.md for the models.
 """
@@ -18,8 +19,8 @@ from .world import World
 
 __version__ = "0.1.0"
 
-__all__ = ["parallel_env", "env", "raw_env", "vector_env", "Scenario", "World", "UavTrackParallelEnv",
-           "scenarios", "fim", "__version__"]
+__all__ = ["parallel_env", "env", "raw_env", "vector_env", "mixed_vector_env", "Scenario", "World",
+           "UavTrackParallelEnv", "scenarios", "fim", "__version__"]
 
 
 def parallel_env(scenario="paper-2uav", render_mode: str | None = None, **overrides) -> UavTrackParallelEnv:
@@ -50,3 +51,15 @@ def vector_env(num_envs: int = 1, scenario="paper-2uav", seed: int | None = None
     from .vector import UavTrackVecEnv
 
     return UavTrackVecEnv(num_envs, scenario, seed=seed, threads=threads, **overrides)
+
+
+def mixed_vector_env(mix, seed: int | None = None, max_partners: int | None = None, threads: int = 1,
+                     **overrides):
+    """One SB3 VecEnv over several team sizes: ``mix`` is ``{scenario: num_envs}``.
+
+    Every slot gets the padded observation with ``max_partners`` partner slots (default: the
+    largest team's ``N - 1``); see ``uavtrack_env.mixed``.
+    """
+    from .mixed import MixedVecEnv
+
+    return MixedVecEnv(mix, seed=seed, max_partners=max_partners, threads=threads, **overrides)

@@ -16,6 +16,21 @@ Per-agent observation (float32, every entry in [-1, 1]; N UAVs, ``3 (N - 1) + 8`
 cos) so a shared policy can tell its partners apart by side. Partners are listed in
 cyclic index order, so "partner 0" is always the same neighbour.
 
+**Padded layout** (``max_partners = K``, a Scenario field; ``None``, the default, keeps the
+table above): the length ``8 + 4 K`` no longer depends on N, so one network can fly any
+team of up to ``K + 1`` UAVs:
+
+| index            | entry                                                              |
+|------------------|--------------------------------------------------------------------|
+| 0 ... 7          | own features, as above                                             |
+| 8 + 3k, +1, +2   | partner slot k < K: the k-th partner's block as above if k < N - 1, else 0, 0, 0 |
+| 8 + 3K + k       | presence mask of slot k: 1 if k < N - 1 (a real partner), else 0   |
+
+With ``K = N - 1`` the first ``8 + 3 (N - 1)`` entries are the default observation, bit for
+bit (``pad_observations`` turns one into the other). Slots keep the cyclic order, but a
+network meant for any N should not rely on it: ``training.extractor`` pools the slots
+symmetrically and ignores absent ones.
+
 Global state for a centralised critic (``5 N + 5`` entries in [-1, 1]): per UAV its
 position relative to the estimated target / 200 km (2), sin/cos heading (2), speed as
 above (1); then the estimate's velocity / v_max (2), its position uncertainty as above,
@@ -32,9 +47,27 @@ from .models.kinematics import fraction_from_speed
 LN10 = np.log(10.0)
 
 
-def obs_dim(n_uavs: int) -> int:
-    """Length of one agent's observation."""
-    return 8 + 3 * (n_uavs - 1)
+#: Entries of the own block, and of each partner block, in either layout.
+OWN_DIM, PARTNER_DIM = 8, 3
+
+
+def check_max_partners(n_uavs: int, max_partners) -> None:
+    """Raise ``ValueError`` unless ``max_partners`` is None or an integer >= ``n_uavs - 1``."""
+    if max_partners is None:
+        return
+    if not isinstance(max_partners, (int, np.integer)) or isinstance(max_partners, bool) or max_partners < 0:
+        raise ValueError(f"max_partners={max_partners!r} must be None or an integer >= 0")
+    if max_partners < n_uavs - 1:
+        raise ValueError(f"max_partners={max_partners!r} is too small for {n_uavs} UAVs "
+                         f"(each has {n_uavs - 1} partners)")
+
+
+def obs_dim(n_uavs: int, max_partners: int | None = None) -> int:
+    """Length of one agent's observation (``8 + 4 max_partners`` in the padded layout)."""
+    check_max_partners(n_uavs, max_partners)
+    if max_partners is None:
+        return OWN_DIM + PARTNER_DIM * (n_uavs - 1)
+    return OWN_DIM + (PARTNER_DIM + 1) * int(max_partners)
 
 
 def state_dim(n_uavs: int) -> int:
@@ -61,10 +94,11 @@ def _clip1(v):
 
 
 @njit(cache=True)
-def _observe_batch(uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, v_max, out):
+def _observe_batch(uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, v_max, slots, padded, out):
     # one env and UAV at a time: a dozen scalars each, where numpy would make ~40 temporaries;
-    # idx: where x, y, vx, vy sit in the filter state
+    # idx: where x, y, vx, vy sit in the filter state; slots: partner slots (N - 1 unpadded)
     B, N = heading.shape
+    mask0 = 8 + 3 * slots
     span = v_max - v_min
     r = np.empty(N)
     phi = np.empty(N)
@@ -98,17 +132,56 @@ def _observe_batch(uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, 
                 o[base] = np.sin(d)
                 o[base + 1] = np.cos(d)
                 o[base + 2] = _clip1(np.log(max(r[j], 1.0) / max(r[i], 1.0)) / 5.0)
+            if padded:
+                for k in range(slots):
+                    o[mask0 + k] = 1.0 if k < N - 1 else 0.0
+                for q in range(8 + 3 * (N - 1), mask0):
+                    o[q] = 0.0
 
 
-def observe(world) -> np.ndarray:
-    """``(B, N, obs_dim)`` float32 observations of every agent in every env (table above)."""
+def observe(world, max_partners: int | None = None, out: np.ndarray | None = None) -> np.ndarray:
+    """``(B, N, obs_dim)`` float32 observations of every agent in every env (tables above).
+
+    ``max_partners``: the padded layout with that many partner slots; default: the
+    scenario's ``max_partners`` (``None`` there: the unpadded layout). ``out``: an array of
+    that shape and dtype to fill instead of a new one (the mixed-N env writes each World's
+    rows straight into its batch).
+    """
     sc = world.scenario
     B, N = world.num_envs, world.n_uavs
-    out = np.empty((B, N, obs_dim(N)), dtype=np.float32)
+    if max_partners is None:
+        max_partners = getattr(sc, "max_partners", None)
+    dim = obs_dim(N, max_partners)
+    if out is None:
+        out = np.empty((B, N, dim), dtype=np.float32)
+    elif out.shape != (B, N, dim) or out.dtype != np.float32:
+        raise ValueError(f"out must be a float32 array of shape {(B, N, dim)}, got {out.dtype} {out.shape}")
+    padded = max_partners is not None
     m = world.model
     _observe_batch(world.uav_pos, world.uav_heading, world.uav_speed, world.x,
                    np.array(m.pos_idx + m.vel_idx, dtype=np.int64), world.info_logdet, world.t, float(sc.n_steps),
-                   float(sc.v_min), float(sc.v_max), out)
+                   float(sc.v_min), float(sc.v_max), int(max_partners) if padded else N - 1, padded, out)
+    return out
+
+
+def pad_observations(obs: np.ndarray, max_partners: int) -> np.ndarray:
+    """Unpadded observations ``(..., N, 8 + 3 (N - 1))`` -> the padded layout with ``max_partners`` slots.
+
+    The same numbers ``observe`` gives with ``max_partners`` (it is what lets a padded model
+    read an env built without the option).
+    """
+    obs = np.asarray(obs)
+    if obs.ndim < 2:
+        raise ValueError(f"observations must be (..., N, obs_dim), got shape {obs.shape}")
+    N, d = obs.shape[-2:]
+    if d != obs_dim(N):
+        raise ValueError(f"observations of shape {obs.shape} are not the unpadded layout for {N} UAVs "
+                         f"(expected last dimension {obs_dim(N)})")
+    check_max_partners(N, max_partners)
+    K = int(max_partners)
+    out = np.zeros(obs.shape[:-1] + (obs_dim(N, K),), dtype=np.float32)
+    out[..., :d] = obs
+    out[..., OWN_DIM + PARTNER_DIM * K:OWN_DIM + PARTNER_DIM * K + N - 1] = 1.0
     return out
 
 

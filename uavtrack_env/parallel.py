@@ -50,7 +50,7 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         n = self.scenario.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]
         self.agents: list[str] = []
-        self._obs_space = spaces.Box(-1.0, 1.0, (obs_dim(n),), np.float32)
+        self._obs_space = spaces.Box(-1.0, 1.0, (obs_dim(n, self.scenario.max_partners),), np.float32)
         self._act_space = action_space()
         self.state_space = spaces.Box(-1.0, 1.0, (state_dim(n),), np.float32)
         self.observation_spaces = {a: self._obs_space for a in self.possible_agents}

@@ -99,6 +99,9 @@ class Scenario:
     standoff: float = 0.0
     # decisions
     action_repeat: int = 1
+    # observation layout: None = partner blocks follow N; K = K padded partner slots + a presence
+    # mask (observations.py), the same length for any N <= K + 1
+    max_partners: int | None = None
     extra: dict = field(default_factory=dict)  # free-form notes; not read by the simulator
 
     def __post_init__(self):
@@ -184,6 +187,10 @@ class Scenario:
                 bad("maneuver_schedule", "rows must be finite (t0, t1, ax, ay) with t1 >= t0")
         if not math.isfinite(self.uav_heading0):
             bad("uav_heading0", "must be finite")
+        mp = self.max_partners
+        if mp is not None and (not isinstance(mp, (int, np.integer)) or isinstance(mp, bool)
+                               or not self.n_uavs - 1 <= mp < MAX_UAVS):
+            bad("max_partners", f"must be None or an integer in [n_uavs - 1 = {self.n_uavs - 1}, {MAX_UAVS - 1}]")
 
 
 def _paper(n: int, **kw) -> Scenario:

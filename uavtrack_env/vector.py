@@ -46,7 +46,8 @@ class UavTrackVecEnv(VecEnv):
         self.possible_agents = [f"uav_{i}" for i in range(self.n_agents)]
         self.state_space = spaces.Box(-1.0, 1.0, (state_dim(self.n_agents),), np.float32)
         super().__init__(self.n_worlds * self.n_agents,
-                         spaces.Box(-1.0, 1.0, (obs_dim(self.n_agents),), np.float32), action_space())
+                         spaces.Box(-1.0, 1.0, (obs_dim(self.n_agents, self.scenario.max_partners),), np.float32),
+                         action_space())
         self._world_seeds: list[int] | None = None
         self._actions: np.ndarray | None = None
         if seed is not None:

@@ -1,0 +1,210 @@
+"""Mixed team sizes in one SB3 VecEnv: several Worlds of different N stepped side by side.
+
+    venv = uavtrack_env.mixed_vector_env({"random-2uav": 8, "random-3uav": 8, "random-4uav": 8}, seed=0)
+
+Each entry of the mix is one World (its own scenario and ``num_envs``); every World uses the
+same padded observation (``max_partners`` slots, default: the largest team's ``N - 1``), so one
+shared network sees one observation space. Slots are laid out World after World, env after
+env, UAV after UAV: env ``b`` (counted across the whole mix) owns the next ``N_b`` slots.
+
+Replay: with ``seed``, env ``b`` is seeded ``seed + b`` at the first reset, and its trajectory is
+the one ``parallel_env(scenario_b, max_partners=K).reset(seed=seed + b)`` gives, bit for bit
+(each World steps each env alone with the same kernel). Every World truncates and auto-resets
+on its own horizon, as ``vector_env`` does.
+
+Each env counts ``N`` slots, so a mix with equal env counts gives larger teams more of the
+samples (a 2/3/4 mix is 2/9, 3/9, 4/9 of the slots); weight the env counts to change that.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from . import scenarios as _scenarios
+from .actions import ACTION_DIM, action_space
+from .observations import obs_dim, observe
+from .vector import UavTrackVecEnv
+from .world import World
+
+
+def parse_mix(text: str) -> list[tuple[str, float]]:
+    """``"random-2uav:1,random-3uav:2"`` -> ``[("random-2uav", 1.0), ("random-3uav", 2.0)]``.
+
+    The weight after ``:`` is optional (default 1). Names are checked against the presets.
+    """
+    if not isinstance(text, str) or not text.strip():
+        raise ValueError(f"scenario mix must be a non-empty 'name[:weight],...' string, got {text!r}")
+    out = []
+    for item in text.split(","):
+        name, _, w = item.strip().partition(":")
+        _scenarios.get(name)  # unknown names raise with the closest presets
+        try:
+            weight = float(w) if w else 1.0
+        except ValueError:
+            raise ValueError(f"scenario mix weight of {name!r} must be a number, got {w!r}") from None
+        if not (np.isfinite(weight) and weight > 0):
+            raise ValueError(f"scenario mix weight of {name!r} must be a positive number, got {w!r}")
+        out.append((name, weight))
+    names = [n for n, _ in out]
+    if len(set(names)) != len(names):
+        raise ValueError(f"scenario mix lists a scenario twice: {text!r}")
+    return out
+
+
+def split_envs(weights: Sequence[float], total: int) -> list[int]:
+    """``total`` envs split in proportion to ``weights`` (largest remainder; at least one each)."""
+    w = np.asarray(weights, dtype=np.float64)
+    if w.ndim != 1 or len(w) == 0 or not (np.isfinite(w).all() and (w > 0).all()):
+        raise ValueError(f"weights must be positive numbers, got {list(weights)!r}")
+    if not isinstance(total, (int, np.integer)) or total < len(w):
+        raise ValueError(f"num_envs={total!r} must be an integer >= the {len(w)} scenarios of the mix")
+    # one env each first, the rest by largest remainder: no scenario of the mix is dropped
+    share = (total - len(w)) * w / w.sum()
+    counts = np.floor(share).astype(int)
+    order = np.argsort(-(share - counts), kind="stable")
+    counts[order[:total - len(w) - counts.sum()]] += 1
+    return [int(c) + 1 for c in counts]
+
+
+class MixedVecEnv(VecEnv):
+    """Worlds of different team sizes as one SB3 VecEnv with the padded observation.
+
+    Args:
+        mix: ``{scenario: num_envs}`` or ``[(scenario, num_envs), ...]``; a scenario is a preset
+            name or a ``Scenario``. Each entry becomes one World.
+        seed: if given, env ``b`` of the whole mix is seeded ``seed + b`` at the first reset.
+        max_partners: partner slots of the padded observation; default the largest ``N - 1``
+            of the mix.
+        threads: CPU threads each World's step may use (the same numbers for any value).
+        **overrides: Scenario fields applied to every scenario of the mix.
+    """
+
+    render_mode = None
+
+    def __init__(self, mix, seed: int | None = None, max_partners: int | None = None, threads: int = 1,
+                 **overrides):
+        entries = list(mix.items()) if isinstance(mix, Mapping) else list(mix)
+        if not entries:
+            raise ValueError("mix must name at least one scenario")
+        for e in entries:
+            if not (isinstance(e, (tuple, list)) and len(e) == 2):
+                raise ValueError(f"mix entries must be (scenario, num_envs) pairs, got {e!r}")
+        base = [_scenarios.get(sc, **overrides) for sc, _ in entries]
+        if max_partners is None:
+            max_partners = max(sc.n_uavs for sc in base) - 1
+        # Scenario validation names a max_partners too small for one of the teams
+        self.scenarios = [_scenarios.get(sc, max_partners=max_partners) for sc in base]
+        self.max_partners = int(max_partners)
+        self.worlds = [World(sc, n, threads=threads) for sc, (_, n) in zip(self.scenarios, entries)]
+        self.n_worlds = sum(w.num_envs for w in self.worlds)  # envs of the mix, as vector_env names them
+        sizes = [w.num_envs * w.n_uavs for w in self.worlds]
+        self._slot0 = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
+        self._env0 = np.concatenate([[0], np.cumsum([w.num_envs for w in self.worlds])]).astype(int)
+        #: per slot: the env of the mix it belongs to and its UAV index in that env
+        self.slot_env = np.concatenate([e0 + np.repeat(np.arange(w.num_envs), w.n_uavs)
+                                        for e0, w in zip(self._env0, self.worlds)])
+        self.slot_uav = np.concatenate([np.tile(np.arange(w.n_uavs), w.num_envs) for w in self.worlds])
+        dim = obs_dim(max(w.n_uavs for w in self.worlds), self.max_partners)
+        super().__init__(int(self._slot0[-1]), spaces.Box(-1.0, 1.0, (dim,), np.float32), action_space())
+        self._obs = np.empty((self.num_envs, dim), dtype=np.float32)
+        self._world_seeds: list[int] | None = None
+        self._actions: np.ndarray | None = None
+        if seed is not None:
+            self.seed(seed)
+
+    # -- SB3 API --------------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed env ``b`` of the mix with ``seed + b`` at the next reset (its slots share it)."""
+        if seed is None:
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+        self._world_seeds = [int(seed) + b for b in range(self.n_worlds)]
+        return [self._world_seeds[b] for b in self.slot_env]
+
+    def reset(self) -> np.ndarray:
+        """Reset every env; returns ``(num_envs, obs_dim)`` padded observations."""
+        for k, w in enumerate(self.worlds):
+            seeds = None if self._world_seeds is None else self._world_seeds[self._env0[k]:self._env0[k + 1]]
+            w.reset(seeds=seeds)
+            self._observe(k)
+        self._world_seeds = None
+        self._reset_seeds()
+        self._reset_options()
+        return self._obs.copy()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Store ``(num_envs, 2)`` actions, one per slot (validated here, so a bad batch changes nothing)."""
+        self._actions = self._check_actions(actions)
+
+    def step_wait(self):
+        """Step every World; returns ``(obs, rewards, dones, infos)`` with per-World auto-reset."""
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        actions, self._actions = self._actions, None
+        rewards = np.empty(self.num_envs, dtype=np.float32)
+        dones = np.zeros(self.num_envs, dtype=bool)
+        finished = []
+        for k, w in enumerate(self.worlds):
+            s0, s1 = self._slot0[k], self._slot0[k + 1]
+            reward = w.act(actions[s0:s1].reshape(w.num_envs, w.n_uavs, ACTION_DIM))
+            rewards[s0:s1] = np.repeat(reward.astype(np.float32), w.n_uavs)
+            done = w.truncated
+            dones[s0:s1] = np.repeat(done, w.n_uavs)
+            self._observe(k)
+            if done.any():
+                finished.append((k, done.copy()))
+        obs = self._obs.copy()
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for k, done in finished:
+            for slot in np.flatnonzero(dones[self._slot0[k]:self._slot0[k + 1]]) + self._slot0[k]:
+                infos[slot] = {"terminal_observation": obs[slot], "TimeLimit.truncated": True}
+            self.worlds[k].reset(mask=done)
+            self._observe(k)
+        if finished:
+            obs = self._obs.copy()
+        return obs, rewards, dones, infos
+
+    def _check_actions(self, actions) -> np.ndarray:
+        try:
+            a = np.asarray(actions, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"actions must be a numeric array of shape ({self.num_envs}, 2)") from None
+        if a.shape != (self.num_envs, ACTION_DIM):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2) = (slots, 2), got {a.shape}")
+        bad = ~np.isfinite(a).all(axis=1)
+        if bad.any():
+            slot = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"action for env {self.slot_env[slot]}, uav_{self.slot_uav[slot]} (slot {slot}) "
+                             f"must be finite, got {a[slot].tolist()}")
+        return a
+
+    def _observe(self, k: int) -> None:
+        w = self.worlds[k]
+        view = self._obs[self._slot0[k]:self._slot0[k + 1]].reshape(w.num_envs, w.n_uavs, -1)
+        observe(w, self.max_partners, out=view)
+
+    # the SB3 plumbing of one batched env is vector_env's (slots share one object)
+    close = UavTrackVecEnv.close
+    get_attr = UavTrackVecEnv.get_attr
+    set_attr = UavTrackVecEnv.set_attr
+    env_method = UavTrackVecEnv.env_method
+    env_is_wrapped = UavTrackVecEnv.env_is_wrapped
+
+    # -- batched views -----------------------------------------------------------------
+    def env_of(self, b: int) -> tuple[int, int]:
+        """``(world index, env index in that World)`` of env ``b`` of the mix."""
+        if not 0 <= b < self.n_worlds:
+            raise ValueError(f"env index {b!r} outside [0, {self.n_worlds})")
+        k = int(np.searchsorted(self._env0, b, side="right") - 1)
+        return k, int(b - self._env0[k])
+
+    def team(self) -> list[dict]:
+        """The team picture of each World (see ``World.team``), in mix order."""
+        return [w.team() for w in self.worlds]
+
+    def truth(self) -> list[dict]:
+        """``{"target": (num_envs_k, n)}`` true target states of each World, for evaluation only."""
+        return [{"target": w.truth_state()} for w in self.worlds]

@@ -20,8 +20,11 @@ the paper's Eq. (21) and its Theorem 2; ``k_i |x_i| < π/2`` gives ``|β_i| < π
 ranges shrink (Theorem 1).
 
 The paper's equations (26)-(29) were lost in extraction; the 3- and 4-UAV laws below are
-restorations in this form from the text (two stages with UAV 2 on the bisector; two pairs
-90° apart) with the same Lyapunov argument. UAV numbering is the paper's (UAV 1 = index 0).
+restorations in this form from the text with the same Lyapunov argument (docs/model.md §3.1):
+three UAVs in two stages, switching once δ13 is within ``stage_tol`` (5°) of π/2, with UAV 2
+paced in stage 1 so that it does not reach the target before UAVs 1 and 3 have spread; four
+UAVs with the separations Theorem 6 names (δ12 = δ14 = δ32 = π/2, δ13 = 0), UAVs 2 and 3
+coupled directly. UAV numbering is the paper's (UAV 1 = index 0).
 """
 
 from __future__ import annotations
@@ -75,7 +78,7 @@ def _law_two(p0, p1):
 
 
 @njit(cache=True)
-def _law_three(p0, p1, p2, stage2):
+def _law_three(p0, p1, p2, stage2, aim):
     # Eqs. (26)-(27): (e_1, e_2, x_1, x_2, x_3); stage 1 pads e with a zero
     w13 = wrap_scalar(p2 - p0)
     s = _sign(w13)
@@ -83,42 +86,65 @@ def _law_three(p0, p1, p2, stage2):
         e12 = np.pi / 3 - s * wrap_scalar(p1 - p0)
         e23 = np.pi / 3 - s * wrap_scalar(p2 - p1)
         return e12, e23, s * -e12, s * (e12 - e23), s * e23
-    e1 = HALF_PI - s * w13
+    e1 = aim - s * w13
     return e1, 0.0, -s * e1, 0.0, s * e1
 
 
 @njit(cache=True)
-def _law_four(p0, p1, p2, p3):
-    # Eq. (29): (e_A, e_B, e_g, x_1, ..., x_4)
-    dA = wrap_scalar(p2 - p0)
-    dB = wrap_scalar(p3 - p1)
-    cA, cB = p0 + 0.5 * dA, p1 + 0.5 * dB
-    g = wrap_scalar(cB - cA)
-    s = _sign(g)
-    eA, eB, eg = -dA, -dB, HALF_PI - s * g
-    h = 0.5 * s * eg
-    return eA, eB, eg, -eA - h, -eB + h, eA - h, eB + h
+def _four_errors(s, u2, u3, u4):
+    # Theorem 6's errors for orientation s from u_i = wrap(φ_i - φ_1), each wrapped so |e| <= π
+    return (wrap_scalar(HALF_PI - s * u2), wrap_scalar(HALF_PI - s * u4),
+            wrap_scalar(HALF_PI - s * (u2 - u3)), -u3)
 
 
 @njit(cache=True)
-def _paper_law(p, stage2, e, x):
+def _law_four(p0, p1, p2, p3):
+    # Eq. (29): (e12, e14, e32, e13, x_1, ..., x_4); UAVs 2 and 3 coupled directly by e32.
+    # The orientation s (which side of UAV 1 the group 2, 4 sits) is the one with the smaller V.
+    u2, u3, u4 = wrap_scalar(p1 - p0), wrap_scalar(p2 - p0), wrap_scalar(p3 - p0)
+    a12, a14, a32, a13 = _four_errors(1.0, u2, u3, u4)
+    b12, b14, b32, b13 = _four_errors(-1.0, u2, u3, u4)
+    s = 1.0
+    if b12 * b12 + b14 * b14 + b32 * b32 < a12 * a12 + a14 * a14 + a32 * a32:
+        s, a12, a14, a32 = -1.0, b12, b14, b32
+    return (a12, a14, a32, a13, -s * (a12 + a14) - a13, s * (a12 + a32), a13 - s * a32, s * a14)
+
+
+@njit(cache=True)
+def _pace_middle(phi1, phi2, phi3, r1, r2, r3, beta1, beta3, v_cruise, v_min, v_max, gain):
+    # 3-UAV stage 1: UAV 2's (heading offset, speed) so that its range tracks the outer UAVs'
+    want = v_cruise * 0.5 * (math.cos(beta1) + math.cos(beta3)) - gain * (0.5 * (r1 + r3) - r2)
+    if want >= v_min:
+        return 0.0, min(want, v_max)
+    mid = phi1 + 0.5 * wrap_scalar(phi3 - phi1)
+    return -_sign(wrap_scalar(mid - phi2)) * math.acos(max(want / v_min, -1.0)), v_min
+
+
+@njit(cache=True)
+def _paper_law(p, stage2, e, x, aim):
     # the paper's law for len(p) = 2, 3, 4 UAVs into e and x
     n = p.shape[0]
     if n == 2:
         e[0], x[0], x[1] = _law_two(p[0], p[1])
     elif n == 3:
-        e[0], e[1], x[0], x[1], x[2] = _law_three(p[0], p[1], p[2], stage2)
+        e[0], e[1], x[0], x[1], x[2] = _law_three(p[0], p[1], p[2], stage2, aim)
     else:
-        e[0], e[1], e[2], x[0], x[1], x[2], x[3] = _law_four(p[0], p[1], p[2], p[3])
+        e[0], e[1], e[2], e[3], x[0], x[1], x[2], x[3] = _law_four(p[0], p[1], p[2], p[3])
 
 
 @njit(cache=True)
-def _paper_rows(phi, stage2):
+def _n_errors(n):
+    # error rows of the paper's law: 1 (N = 2), 2 (N = 3), 4 (N = 4)
+    return 4 if n == 4 else n - 1
+
+
+@njit(cache=True)
+def _paper_rows(phi, stage2, aim):
     n = phi.shape[1]
-    e = np.empty((phi.shape[0], n - 1))
+    e = np.empty((phi.shape[0], _n_errors(n)))
     x = np.empty(phi.shape)
     for m in range(phi.shape[0]):
-        _paper_law(phi[m], stage2[m], e[m], x[m])
+        _paper_law(phi[m], stage2[m], e[m], x[m], aim)
     return e, x
 
 
@@ -161,12 +187,12 @@ def _rows(phi, n: int) -> np.ndarray:
     return phi.reshape(-1, n)
 
 
-def _paper_errors(phi, n: int, stage2=False) -> tuple[np.ndarray, np.ndarray]:
+def _paper_errors(phi, n: int, stage2=False, aim: float = HALF_PI) -> tuple[np.ndarray, np.ndarray]:
     rows = _rows(phi, n)
     lead = np.shape(phi)[:-1]
     st = np.broadcast_to(np.asarray(stage2, dtype=bool), lead).reshape(-1)
-    e, x = _paper_rows(rows, st)
-    return e.reshape(lead + (n - 1,)), x.reshape(lead + (n,))
+    e, x = _paper_rows(rows, st, float(aim))
+    return e.reshape(lead + (e.shape[-1],)), x.reshape(lead + (n,))
 
 
 def bearings_and_ranges(uav_xy, target_xy) -> tuple[np.ndarray, np.ndarray]:
@@ -185,26 +211,31 @@ def errors_two(phi) -> tuple[np.ndarray, np.ndarray]:
     return _paper_errors(phi, 2)
 
 
-def errors_three(phi, stage2) -> tuple[np.ndarray, np.ndarray]:
+def errors_three(phi, stage2, aim: float = HALF_PI) -> tuple[np.ndarray, np.ndarray]:
     """Three UAVs, two stages, Eqs. (26)-(27) (SPEC §3.1); ``stage2`` ``(B,)`` bool.
 
-    Stage 1: the 2-UAV law on UAVs 1 and 3, ``e = π/2 - δ13``, UAV 2 flies at the target
-    (``x_2 = 0``). Stage 2 (once δ13 reached π/2): ``e = (π/3 - δ12, π/3 - δ23)`` with signed
+    Stage 1: the 2-UAV law on UAVs 1 and 3, ``e = aim - δ13`` (``aim`` = π/2 by default),
+    UAV 2 flies at the target (``x_2 = 0``; :class:`FeedbackGuidance` paces its speed). Stage 2 (once δ13 reached π/2): ``e = (π/3 - δ12, π/3 - δ23)`` with signed
     separations along ``s = sign(wrap(φ_3 - φ_1))``, ``x = s (-e12, e12 - e23, e23)``: UAVs 1
     and 3 open their gaps to UAV 2 and UAV 2 steers by ``δ23 - δ12``, i.e. toward the
     bisector of 1 and 3. The zero is δ12 = δ23 = π/3, δ13 = 2π/3. Returns ``e`` ``(B, 2)``
     (stage 1 pads a zero) and ``x`` ``(B, 3)``.
     """
-    return _paper_errors(phi, 3, stage2)
+    return _paper_errors(phi, 3, stage2, aim)
 
 
 def errors_four(phi) -> tuple[np.ndarray, np.ndarray]:
-    """Four UAVs, two pairs 90° apart, Eq. (29) (SPEC §3.1): ``e`` ``(B, 3)``, ``x`` ``(B, 4)``.
+    """Four UAVs, two groups 90° apart, Eq. (29) (docs/model.md §3.1): ``e`` ``(B, 4)``, ``x`` ``(B, 4)``.
 
-    Pairs A = (1, 3) and B = (2, 4) merge, ``e_A = -wrap(φ_3 - φ_1)``, ``e_B = -wrap(φ_4 - φ_2)``,
-    and their mid-bearings ``c_A, c_B`` open to 90°, ``e_g = π/2 - s wrap(c_B - c_A)`` with
-    ``s = sign(wrap(c_B - c_A))``; ``x = (-e_A - s e_g/2, -e_B + s e_g/2, e_A - s e_g/2, e_B + s e_g/2)``.
-    The three error rows are orthogonal, the zero is δ12 = δ14 = δ32 = π/2, δ13 = δ24 = 0.
+    The errors are the four separations Theorem 6 names. With ``u_i = wrap(φ_i - φ_1)`` and an
+    orientation ``s = ±1``: ``e12 = wrap(π/2 - s u_2)``, ``e14 = wrap(π/2 - s u_4)``,
+    ``e32 = wrap(π/2 - s (u_2 - u_3))``, ``e13 = -u_3``; ``x = Aᵀe`` gives
+    ``x = (-s(e12 + e14) - e13, s(e12 + e32), e13 - s e32, s e14)``. UAVs 2 and 3 are coupled
+    directly through δ32 (not through pair midpoints). The rows are dependent
+    (δ32 = δ12 - δ13) but consistent, so ``x = 0`` only at the zero δ12 = δ14 = δ32 = π/2,
+    δ13 = 0, and V̇ <= 0 for any positive gains. ``s`` is the orientation with the smaller
+    ``V = |e|²/2``: both mirror images are optimal, and taking the smaller makes V continuous
+    (a fixed ``sign(u_2)`` would make V jump where UAV 2 crosses the point opposite UAV 1).
     """
     return _paper_errors(phi, 4)
 
@@ -247,13 +278,14 @@ def lyapunov_rate(x, k, speed, r, beta_max: float = BETA_MAX) -> np.ndarray:
 
 @njit(cache=True)
 def _guide_kernel(states, est, ix, iy, ivx, ivy, k, paper, x_general, stage_held, stage_threshold,
-                  beta_max, handover, handed_held, time, standoff, kv_r0, v_cruise, v_min, v_max):
+                  beta_max, handover, handed_held, time, standoff, kv_r0, v_cruise, v_min, v_max, pace_gain,
+                  stage1_aim):
     # FeedbackGuidance.guidance for B envs in one call; an empty held latch starts afresh.
     # Returns heading, speed, the new stage and hand-over latches and whether any UAV is handed.
     B, N = states.shape[0], states.shape[1]
     heading, speed = np.empty((B, N)), np.empty((B, N))
     stage, handed = np.zeros(B, np.bool_), np.zeros((B, N), np.bool_)
-    phi, rho, x, e = np.empty(N), np.empty(N), np.empty(N), np.empty(max(N - 1, 1))
+    phi, rho, x, e, beta = np.empty(N), np.empty(N), np.empty(N), np.empty(max(N, 1)), np.empty(N)
     any_handed = False
     for b in range(B):
         tx, ty = est[b, ix], est[b, iy]
@@ -266,12 +298,19 @@ def _guide_kernel(states, est, ix, iy, ivx, ivy, k, paper, x_general, stage_held
                 now = _stage2_now_nb(phi[0], phi[2], stage_threshold)
                 st = now if stage_held.shape[0] == 0 else _latch_nb(stage_held[b], now, fresh)
                 stage[b] = st
-            _paper_law(phi, st, e, x)
+            _paper_law(phi, st, e, x, stage1_aim)
         else:
             x[:] = x_general[b]
         for i in range(N):
-            heading[b, i] = wrap_scalar(phi[i] + np.pi + _offset_nb(k[i] * x[i], beta_max))
+            beta[i] = _offset_nb(k[i] * x[i], beta_max)
             speed[b, i] = v_cruise
+        if paper and N == 3 and not st and pace_gain >= 0.0:
+            beta[1], speed[b, 1] = _pace_middle(phi[0], phi[1], phi[2], rho[0], rho[1], rho[2], beta[0], beta[2],
+                                                v_cruise, v_min, v_max, pace_gain)
+            if speed[b, 1] != v_cruise:
+                any_handed = True  # not every speed is v_cruise
+        for i in range(N):
+            heading[b, i] = wrap_scalar(phi[i] + np.pi + beta[i])
             if handover:
                 now = rho[i] < standoff
                 h = now if handed_held.shape[0] == 0 else _latch_nb(handed_held[b, i], now, fresh)
@@ -311,15 +350,26 @@ class FeedbackGuidance(Policy):
             the sign). 0 flies the orbit at ``v_cruise``.
         beta_max: heading-offset limit [rad], in (0, π); 0.8 π by default.
         stage_tol: the 3-UAV law enters stage 2 once ``δ13 >= π/2 - stage_tol`` [rad]
-            **(chosen)** 1°: stage 1 approaches π/2 only asymptotically, so an exact
-            threshold would leave the switch to noise.
+            **(chosen)** 5°: stage 1 approaches π/2 only asymptotically (ė ∝ e near the
+            target angle), so a 1° switch comes late or never; 5° switches in finite time.
+        stage_aim: stage 1 drives δ13 to ``π/2 + stage_aim`` [rad] (0 by default; aiming
+            past π/2 is the other way to a finite-time switch, but with the paper's gains it
+            makes UAVs 1 and 3 fly away from the target for longer).
+        pace_gain: 3-UAV stage 1 only: UAV 2 (which the law flies straight in) is paced so
+            that its range tracks the mean of UAVs 1 and 3: its desired closing speed is the
+            outer UAVs' mean closing speed minus ``pace_gain`` times its lead [1/s]
+            **(chosen)** 0.01 (100 m/s per 10 km). Below ``v_min`` it flies at ``v_min`` with
+            a heading offset toward the bisector of 1 and 3 that gives that closing speed.
+            Stage-1 V involves only UAVs 1 and 3, so pacing leaves V̇ unchanged.
+            ``None``: no pacing (UAV 2 at ``v_cruise`` straight at the target).
     """
 
     name = "feedback"
 
     def __init__(self, scenario, model, k=None, law: str = "auto", layout: str = "fan",
                  handover: bool = True, standoff: float = 20_000.0, beta_max: float = BETA_MAX,
-                 handover_k_v: float = 0.005, stage_tol: float = np.deg2rad(1.0)):
+                 handover_k_v: float = 0.005, stage_tol: float = np.deg2rad(5.0),
+                 pace_gain: float | None = 0.01, stage_aim: float = 0.0):
         super().__init__(scenario, model)
         n = self.n
         if law not in ("auto", "paper", "general"):
@@ -349,6 +399,12 @@ class FeedbackGuidance(Policy):
         if not 0.0 <= stage_tol < HALF_PI:
             raise ValueError(f"stage_tol must lie in [0, pi/2) rad, got {stage_tol!r}")
         self.stage_tol = float(stage_tol)
+        if pace_gain is not None and not (np.isfinite(pace_gain) and pace_gain >= 0):
+            raise ValueError(f"pace_gain must be a finite gain >= 0 [1/s] or None, got {pace_gain!r}")
+        self.pace_gain = None if pace_gain is None else float(pace_gain)
+        if not 0.0 <= stage_aim < HALF_PI:
+            raise ValueError(f"stage_aim must lie in [0, pi/2) rad, got {stage_aim!r}")
+        self.stage_aim = float(stage_aim)
         self._stage2 = None   # (B,) 3-UAV law: stage 2 reached
         self._handed = None   # (B, N) UAV handed over to the orbit
 
@@ -372,7 +428,7 @@ class FeedbackGuidance(Policy):
         if n == 3:
             if stage2 is None:
                 stage2 = _stage2_now_uf(phi[..., 0], phi[..., 2], HALF_PI - self.stage_tol)
-            return errors_three(phi, stage2)
+            return errors_three(phi, stage2, HALF_PI + self.stage_aim)
         return errors_four(phi)
 
     def _latched(self, latch, now, fresh):
@@ -425,7 +481,8 @@ class FeedbackGuidance(Policy):
         heading, speed, stage, handed, any_handed = _guide_kernel(
             s, est, i, j, vi, vj, self.k, self.law == "paper", x_general, st, HALF_PI - self.stage_tol,
             self.beta_max, self.handover, held, t, self.standoff, self.handover_k_v * self.standoff,
-            float(sc.v_cruise), float(sc.v_min), float(sc.v_max))
+            float(sc.v_cruise), float(sc.v_min), float(sc.v_max), -1.0 if self.pace_gain is None else self.pace_gain,
+            HALF_PI + self.stage_aim)
         if paper3:
             self._stage2 = stage
         if self.handover:
@@ -435,7 +492,7 @@ class FeedbackGuidance(Policy):
     def decide(self, team: dict, obs) -> np.ndarray:
         """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (SPEC §1.1)."""
         heading, speed, any_handed = self._guide(team)
-        # with no UAV on the orbit every speed is v_cruise: command()'s default is the same fraction
+        # with no UAV on the orbit (or paced) every speed is v_cruise: command()'s default is the same fraction
         return self.command(team, heading, speed if any_handed else None)
 
 

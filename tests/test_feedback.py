@@ -31,6 +31,7 @@ from uavtrack_env.models.targets import cv_model
 
 HALF_PI = np.pi / 2
 DEG = np.pi / 180
+STAGE_TOL = 5 * DEG  # the 3-UAV law's default switch tolerance
 
 
 def _scenario(n, **kw):
@@ -40,7 +41,9 @@ def _scenario(n, **kw):
 
 
 def _policy(n, law="paper", **kw):
+    # the theorems are about the heading law: UAV 2's stage-1 pacing is off unless asked for
     sc = _scenario(n, omega_max=np.pi)
+    kw.setdefault("pace_gain", None)
     return FeedbackGuidance(sc, cv_model(sc.dt, 0.0), law=law, handover=False, **kw)
 
 
@@ -69,12 +72,16 @@ def v_three(phi, stage2):
     return np.where(stage2, v2, v1)
 
 
+def _v_four_oriented(phi, s):
+    w = lambda i, j: wrap_angle(phi[:, j] - phi[:, i])  # noqa: E731
+    terms = [wrap_angle(HALF_PI - s * w(0, 1)), wrap_angle(HALF_PI - s * w(0, 3)),
+             wrap_angle(HALF_PI - s * (w(0, 1) - w(0, 2)))]
+    return 0.5 * (sum(t**2 for t in terms) + w(0, 2) ** 2), terms
+
+
 def v_four(phi):
-    z = np.exp(1j * phi)
-    gap = np.abs(np.angle((z[:, 1] + z[:, 3]) / (z[:, 0] + z[:, 2])))  # between the pair means
-    d13 = np.abs(wrap_angle(phi[:, 2] - phi[:, 0]))
-    d24 = np.abs(wrap_angle(phi[:, 3] - phi[:, 1]))
-    return 0.5 * (d13**2 + d24**2 + (HALF_PI - gap) ** 2)
+    # Theorem 6's separations δ12 = δ14 = δ32 = π/2, δ13 = 0, in the better of the two mirror images
+    return np.minimum(_v_four_oriented(phi, 1.0)[0], _v_four_oriented(phi, -1.0)[0])
 
 
 def v_general(phi, layout):
@@ -102,17 +109,17 @@ def _sample(case, B, rng):
         f = rng.uniform(0.05, 0.95, B)
         sgn = rng.choice([-1, 1], B)
         phi = np.stack([a, a + sgn * f * d13, a + sgn * d13], 1)
-        stage2 = np.abs(wrap_angle(phi[:, 2] - phi[:, 0])) >= HALF_PI - DEG
+        stage2 = np.abs(wrap_angle(phi[:, 2] - phi[:, 0])) >= HALF_PI - STAGE_TOL
         # keep clear of the stage switch, where V changes definition
-        keep = np.abs(np.abs(wrap_angle(phi[:, 2] - phi[:, 0])) - (HALF_PI - DEG)) > 0.01
+        keep = np.abs(np.abs(wrap_angle(phi[:, 2] - phi[:, 0])) - (HALF_PI - STAGE_TOL)) > 0.01
         return phi[keep], lambda p, s=stage2[keep]: v_three(p, s)
     if law == "paper" and n == 4:
         phi = rng.uniform(-np.pi, np.pi, (B, 4))
-        z = np.exp(1j * phi)
-        gap = np.abs(np.angle((z[:, 1] + z[:, 3]) / (z[:, 0] + z[:, 2])))
-        d13 = np.abs(wrap_angle(phi[:, 2] - phi[:, 0]))
-        d24 = np.abs(wrap_angle(phi[:, 3] - phi[:, 1]))
-        keep = (gap > 0.02) & (gap < np.pi - 0.02) & (d13 < np.pi - 0.02) & (d24 < np.pi - 0.02)
+        # keep clear of the kinks of V: equal mirror images, wrapped errors near ±π, δ13 near π
+        (vp, tp), (vm, tm) = _v_four_oriented(phi, 1.0), _v_four_oriented(phi, -1.0)
+        t = [np.where(vp <= vm, a, b) for a, b in zip(tp, tm)]
+        keep = (np.abs(vp - vm) > 0.02) & np.logical_and.reduce([np.abs(x) < np.pi - 0.02 for x in t])
+        keep &= np.abs(wrap_angle(phi[:, 2] - phi[:, 0])) < np.pi - 0.02
         return phi[keep], v_four
     phi = rng.uniform(-np.pi, np.pi, (B, 1)) + rng.uniform(0, 150 * DEG, (B, n))
     return phi, lambda p: v_general(p, layout)
@@ -424,3 +431,67 @@ def test_guidance_kernel_agrees_with_the_public_laws_and_rejects_bad_shapes():
         errors_two(np.zeros((3, 4)))
     with pytest.raises(ValueError):
         errors_four(np.zeros(3))
+
+
+# -- the 3-UAV law's switch and UAV 2's pacing -------------------------------------------
+def test_pacing_moves_only_uav_2_in_stage_1_and_follows_its_rule():
+    """Stage 1: UAVs 1 and 3 fly the same commands with or without pacing (so V̇ is unchanged:
+    stage-1 V involves only them); UAV 2's closing speed ``v cos β2`` is the outer UAVs' mean
+    closing speed minus ``pace_gain`` times its lead, within what [v_min, v_max] allows, and a
+    heading offset (when it must close slower than v_min) turns it toward the bisector."""
+    rng = np.random.default_rng(8)
+    B = 400
+    a = rng.uniform(-np.pi, np.pi, B)
+    d13 = rng.uniform(5 * DEG, 80 * DEG, B)
+    phi = np.stack([a, a + rng.uniform(0.1, 0.9, B) * d13, a + d13], 1)
+    r = rng.uniform(30_000, 120_000, (B, 3))
+    team = _team(_place(phi, r), np.zeros((B, 3)))
+    paced, plain = _policy(3, pace_gain=0.01), _policy(3)
+    assert not paced.stage2(team).any()
+    (psi_p, v_p), (psi_0, v_0) = paced.guidance(team), plain.guidance(team)
+    assert np.allclose(psi_p[:, [0, 2]], psi_0[:, [0, 2]]) and np.allclose(v_p[:, [0, 2]], 110.0)
+    assert np.allclose(psi_0[:, 1], wrap_angle(phi[:, 1] + np.pi)) and np.allclose(v_0, 110.0)
+    beta = wrap_angle(psi_p - (phi + np.pi))
+    closing_outer = 110.0 * 0.5 * (np.cos(beta[:, 0]) + np.cos(beta[:, 2]))
+    want = closing_outer - 0.01 * (0.5 * (r[:, 0] + r[:, 2]) - r[:, 1])
+    closing2 = v_p[:, 1] * np.cos(beta[:, 1])
+    assert np.allclose(closing2, np.clip(want, -70.0, 130.0), atol=1e-9)
+    slow = want < 70.0
+    assert slow.any() and (~slow).any() and np.allclose(v_p[slow, 1], 70.0)
+    assert np.allclose(beta[~slow, 1], 0.0)
+    # the offset moves UAV 2's bearing toward the bisector: phi-dot = -v sin(beta) / r
+    mid = phi[:, 0] + 0.5 * wrap_angle(phi[:, 2] - phi[:, 0])
+    turning = slow & (np.abs(beta[:, 1]) > 1e-6) & (np.abs(beta[:, 1]) < np.pi - 1e-6)
+    assert turning.any()
+    assert (np.sign(-np.sin(beta[turning, 1])) == np.sign(wrap_angle(mid - phi[:, 1]))[turning]).all()
+    with pytest.raises(ValueError, match="pace_gain"):
+        _policy(3, pace_gain=-1.0)
+    with pytest.raises(ValueError, match="stage_aim"):
+        _policy(3, stage_aim=2.0)
+
+
+def _paper3_run(steps, seeds=(0, 1, 2, 3), **kw):
+    sc = ue.scenarios.get("paper-3uav")
+    w = ue.World(sc, len(seeds))
+    w.reset(seeds=list(seeds))
+    pol = FeedbackGuidance(sc, w.model, **kw)
+    pol.reset(0)
+    lead, stage = [], []
+    for _ in range(steps):
+        w.act(pol.act_batch(w.team()))
+        r = np.linalg.norm(w.uav_pos - w.target_xy[:, None], axis=-1)
+        lead.append(0.5 * (r[:, 0] + r[:, 2]) - r[:, 1])
+        stage.append(pol._stage2.copy())
+    return np.array(lead), np.array(stage)
+
+
+def test_three_uav_law_switches_in_finite_time_with_uav_2_paced():
+    """paper-3uav, default starts, real filter: with the 5° switch tolerance every trial enters
+    stage 2 by 1250 s, and in stage 1 the paced UAV 2 stays within 5 km (1 km on average) of the outer UAVs' mean
+    range; unpaced it flies straight in and leads them by more than 10 km by 800 s."""
+    lead, stage = _paper3_run(1250)
+    assert stage[-1].all() and not stage[600].any()
+    in1 = ~stage
+    assert np.abs(lead[in1]).max() < 5_000 and np.abs(lead[in1]).mean() < 1_000
+    lead0, _ = _paper3_run(800, pace_gain=None)
+    assert lead0[-1].min() > 10_000

@@ -5,6 +5,9 @@
 Registry names: ``feedback``, ``rho``, ``lgvf``, ``pursuit``, ``random``; ``ppo:<model.zip>``
 loads a Stable-Baselines3 model; ``rllib:<checkpoint>`` an RLlib checkpoint of
 ``training.train_rllib`` (``pip install .[rllib]``); ``module:Class`` loads any user Policy subclass.
+
+``module:Class`` imports and runs that module: it is trusted code, like a model zip's
+``vecnormalize*.pkl`` (``ppo:<zip>`` itself loads without unpickling; see ``baselines.learned``).
 """
 
 from __future__ import annotations
@@ -42,7 +45,15 @@ def policy_class(name: str) -> type:
     else:
         raise ValueError(f"unknown policy {name!r}; registered: {', '.join(names())}, "
                          "or ppo:<model.zip>, rllib:<checkpoint>, or module:Class")
-    return getattr(importlib.import_module(mod), cls)
+    try:
+        obj = getattr(importlib.import_module(mod), cls)
+    except ImportError as e:
+        raise ValueError(f"policy {name!r}: cannot import module {mod!r} ({e})") from None
+    except AttributeError:
+        raise ValueError(f"policy {name!r}: module {mod!r} has no attribute {cls!r}") from None
+    if not (isinstance(obj, type) and issubclass(obj, Policy)):
+        raise ValueError(f"policy {name!r} is {obj!r}, not a subclass of baselines.Policy")
+    return obj
 
 
 def make_policy(name: str, env, **params) -> Policy:

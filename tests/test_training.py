@@ -92,3 +92,77 @@ def test_bad_config_raises():
         TrainConfig(overrides={"sigma_rr": 1.0})
     with pytest.raises(ValueError, match="num_envs"):
         TrainConfig(num_envs=0)
+
+
+# -- hardening: bad options, resume edge cases, crash-safe checkpoints ----------------------
+@pytest.mark.parametrize("flag,value,match", [
+    ("--checkpoint-every", "-1", "checkpoint_every"), ("--eval-every", "-5", "eval_every"),
+    ("--total-timesteps", "0", "total_timesteps"), ("--learning-rate", "nan", "learning_rate"),
+    ("--batch-size", "1", "batch_size"), ("--net-arch", "0", "net_arch"), ("--gamma", "1.5", "gamma"),
+])
+def test_cli_refuses_bad_numbers_before_any_work(tmp_path, flag, value, match):
+    r = _train(tmp_path / "run", 64, flag, value)
+    assert r.returncode == 2 and match in r.stderr
+    assert not (tmp_path / "run").exists()  # refused before any output
+
+
+def test_config_types_and_seed_overlap():
+    from training.config import TrainConfig
+
+    with pytest.raises(ValueError, match="num_envs must be a positive integer"):
+        TrainConfig(num_envs=2.5)
+    with pytest.raises(ValueError, match="eval_every"):
+        TrainConfig(eval_every=True)
+    with pytest.raises(ValueError, match="overlap"):
+        TrainConfig(seed=0, num_envs=16, eval_seed=10)
+    with pytest.raises(ValueError, match="overrides"):
+        TrainConfig(overrides="p_detect=0.5")
+
+
+def test_help_describes_every_option():
+    from dataclasses import fields
+
+    from training.config import TrainConfig
+
+    r = subprocess.run([sys.executable, "-m", "training.train_ppo", "--help"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0
+    assert all(f.metadata.get("help") for f in fields(TrainConfig))
+    assert "timesteps between held-out evaluations (0: never)" in " ".join(r.stdout.split())
+    assert "(default: 100000)" in r.stdout
+
+
+def test_checkpoints_only_between_rollouts(tmp_path):
+    # rollouts hold 2 envs x 2 UAVs x 32 steps = 128 timesteps; a checkpoint asked for at 100
+    # waits for the update, so its step count is what its weights learned from
+    r = _train(tmp_path / "run", 256, "--checkpoint-every", "100", "--eval-every", "0")
+    assert r.returncode == 0, r.stderr
+    steps = sorted(int(p.stem.split("_")[1]) for p in (tmp_path / "run" / "checkpoints").glob("ppo_*_steps.zip"))
+    assert steps == [128, 256]
+    assert not list((tmp_path / "run").rglob("*.tmp*")) and not list((tmp_path / "run").rglob(".*.zip"))
+
+
+def test_resume_skips_a_checkpoint_cut_short(trained, tmp_path):
+    import shutil
+
+    out, _ = trained
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    (run / "checkpoints" / "ppo_9999_steps.zip").write_bytes(b"")  # kill -9 during a save, before atomic writes
+    (run / "checkpoints" / "ppo_5000_steps.zip").write_bytes(b"PK\x03\x04 truncated")
+    r = _train(run, 384, "--resume", "--checkpoint-every", "128", "--eval-every", "0")
+    assert r.returncode == 0, r.stderr
+    assert "skipping ppo_9999_steps.zip" in r.stderr and "skipping ppo_5000_steps.zip" in r.stderr
+    assert "at 256 timesteps" in r.stderr
+
+
+def test_resume_below_steps_done_is_not_an_error(trained, tmp_path):
+    import shutil
+
+    out, _ = trained
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    r = _train(run, 100, "--resume", "--eval-every", "0")
+    assert r.returncode == 0, r.stderr
+    assert "nothing to train" in r.stderr
+    assert (run / "final_model.zip").exists()

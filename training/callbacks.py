@@ -1,17 +1,35 @@
 """Training callbacks: tracking metrics in TensorBoard, held-out evaluation with the
-leaderboard's metrics (best model kept), and checkpoints that ``--resume`` picks up."""
+leaderboard's metrics (best model kept), and checkpoints that ``--resume`` picks up.
+
+Every file is written atomically (temporary file, then rename), so ``kill -9`` mid-save
+leaves the previous file, never a truncated one. A checkpoint is taken between rollouts,
+after the update: its step count is exactly the experience its weights have learned from,
+so a resumed run neither repeats nor drops a rollout.
+"""
 
 from __future__ import annotations
 
 import json
-import shutil
+import sys
+import warnings
+import zipfile
 from pathlib import Path
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from baselines import metrics
+from baselines.atomic import save_with, write_bytes, write_json
 from baselines.evaluation import EpisodeSpec, run_episodes
+from baselines.learned import safe_custom_objects
+
+
+def save_model(model, cfg, path: Path) -> Path:
+    """Save an SB3 model zip atomically, with its config JSON beside it (what ``ppo:<zip>`` reads)."""
+    path = Path(path)
+    cfg.save(path.with_suffix(".json"))
+    save_with(path, model.save)
+    return path
 
 
 class TrackingMetrics(BaseCallback):
@@ -49,19 +67,19 @@ class EvalAndCheckpoint(BaseCallback):
         self.best = json.loads(best.read_text())["pos_rmse_mean"] if best.exists() else np.inf
         self._next_eval = cfg.eval_every
         self._next_ckpt = cfg.checkpoint_every
+        self._ckpt_due = False
 
     def _init_callback(self) -> None:
         # on resume, continue the schedules from the restored step count
         n = self.model.num_timesteps
         if self.cfg.eval_every:
             self._next_eval = (n // self.cfg.eval_every + 1) * self.cfg.eval_every
-        self._next_ckpt = (n // self.cfg.checkpoint_every + 1) * self.cfg.checkpoint_every
+        if self.cfg.checkpoint_every:
+            self._next_ckpt = (n // self.cfg.checkpoint_every + 1) * self.cfg.checkpoint_every
 
     def save_model(self, path: Path) -> Path:
         """Save the model zip with its config JSON beside it (what ``ppo:<zip>`` reads)."""
-        self.model.save(path)
-        self.cfg.save(path.with_suffix(".json"))
-        return path
+        return save_model(self.model, self.cfg, path)
 
     def evaluate(self) -> dict:
         """Leaderboard metrics of the current model on ``eval_episodes`` held-out seeds."""
@@ -81,30 +99,65 @@ class EvalAndCheckpoint(BaseCallback):
                 self.logger.record(f"eval/{k}", s[k])
             if s["pos_rmse_mean"] < self.best:
                 self.best = s["pos_rmse_mean"]
-                shutil.copy(self.out / "eval_current.zip", self.out / "best_model.zip")
                 self.cfg.save(self.out / "best_model.json")
-                (self.out / "best.json").write_text(json.dumps({**s, "timesteps": n}, indent=1))
+                write_bytes(self.out / "best_model.zip", (self.out / "eval_current.zip").read_bytes())
+                write_json(self.out / "best.json", {**s, "timesteps": n})
             if self.verbose:
                 print(f"[eval @ {n}] pos RMSE {s['pos_rmse_mean']:.2f} m (best {self.best:.2f})")
-        if n >= self._next_ckpt:
-            self._next_ckpt += self.cfg.checkpoint_every
-            self.checkpoint()
+        if self.cfg.checkpoint_every and n >= self._next_ckpt:
+            while self._next_ckpt <= n:
+                self._next_ckpt += self.cfg.checkpoint_every
+            self._ckpt_due = True  # taken at the next rollout start, after this rollout's update
         return True
 
+    def _on_rollout_start(self) -> None:
+        if self._ckpt_due:
+            self._ckpt_due = False
+            self.checkpoint()
+
     def checkpoint(self) -> Path:
-        """Save ``checkpoints/ppo_<steps>_steps.zip`` (+ the reward normaliser)."""
+        """Save ``checkpoints/ppo_<steps>_steps.zip`` (the reward normaliser first, then the zip,
+        whose presence marks the checkpoint complete)."""
         n = self.model.num_timesteps
-        path = self.save_model(self.ckpt_dir / f"ppo_{n}_steps.zip")
         if self.venv_norm is not None:
-            self.venv_norm.save(str(self.ckpt_dir / f"vecnormalize_{n}_steps.pkl"))
-        return path
+            save_with(self.ckpt_dir / f"vecnormalize_{n}_steps.pkl", lambda p: self.venv_norm.save(str(p)))
+        return self.save_model(self.ckpt_dir / f"ppo_{n}_steps.zip")
+
+
+def _loadable(path: Path) -> str | None:
+    """None if ``path`` is a complete SB3 zip uavtrack loads; otherwise why not."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            bad = z.testzip()
+        if bad is not None:
+            return f"corrupt member {bad}"
+        safe_custom_objects(path)
+    except (OSError, zipfile.BadZipFile, ValueError) as e:
+        return str(e)
+    return None
+
+
+def _steps(p: Path) -> int:
+    try:
+        return int(p.stem.split("_")[1])
+    except (IndexError, ValueError):
+        return -1
 
 
 def latest_checkpoint(out: Path) -> tuple[Path, Path | None] | None:
-    """The newest checkpoint zip in ``out/checkpoints`` and its normaliser, if any."""
-    zips = sorted((out / "checkpoints").glob("ppo_*_steps.zip"), key=lambda p: int(p.stem.split("_")[1]))
-    if not zips:
-        return None
-    z = zips[-1]
-    norm = z.parent / f"vecnormalize_{z.stem.split('_')[1]}_steps.pkl"
-    return z, (norm if norm.exists() else None)
+    """The newest *loadable* checkpoint zip in ``out/checkpoints`` and its normaliser, if any.
+
+    A checkpoint that does not load (a zero-byte or truncated zip from a killed save, or a
+    file that is not a model) is skipped with a warning, and the next older one is tried.
+    """
+    zips = sorted((p for p in (Path(out) / "checkpoints").glob("ppo_*_steps.zip") if _steps(p) >= 0),
+                  key=_steps, reverse=True)
+    for z in zips:
+        why = _loadable(z)
+        if why is not None:
+            warnings.warn(f"skipping checkpoint {z} that does not load: {why}", stacklevel=2)
+            print(f"--resume: skipping {z.name} (does not load: {why})", file=sys.stderr)
+            continue
+        norm = z.parent / f"vecnormalize_{_steps(z)}_steps.pkl"
+        return z, (norm if norm.exists() else None)
+    return None

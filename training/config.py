@@ -1,109 +1,169 @@
-"""The typed training configuration, parsed from the command line and saved beside the model."""
+"""The typed training configuration, parsed from the command line and saved beside the model.
+
+Each field carries its own ``--help`` text (``opt(default, "help")``), so the dataclass is the
+one place that says what an option means, CleanRL-style. Every value is checked when the
+config is built (also from the command line), before any env or learner exists.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
+import copy
+import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from uavtrack_env import scenarios
 
 
+def opt(default, help: str):
+    """A config field with its command-line help text."""
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: copy.deepcopy(d), metadata={"help": help})
+    return field(default=default, metadata={"help": help})
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 class CommandLineConfig:
-    """Mixin for the config dataclasses: JSON saving and ``--field value`` parsing."""
+    """Mixin for the config dataclasses: JSON saving, ``--field value`` parsing and checks."""
 
     PROG = ""
     DESCRIPTION = ""
 
     def save(self, path: Path) -> None:
-        """Write the config as JSON."""
-        Path(path).write_text(json.dumps(asdict(self), indent=1))
+        """Write the config as JSON (atomically: a crash never leaves half a config)."""
+        from baselines.atomic import write_json
+
+        write_json(path, asdict(self))
 
     @classmethod
     def from_args(cls, argv=None):
         """Parse ``--field value`` options (``--set key=value`` for scenario overrides)."""
         return config_from_args(cls, argv, cls.PROG, cls.DESCRIPTION)
 
-
-@dataclass
-class TrainConfig(CommandLineConfig):
-    """Everything a PPO run depends on. ``--help`` lists the fields as options."""
-
-    PROG = "uavtrack-train"
-    DESCRIPTION = "Train a shared-parameter PPO policy on uavtrack_env.vector_env with Stable-Baselines3."
-
-    scenario: str = "random-2uav"  # training scenario (random starts generalise better)
-    eval_scenario: str = "paper-2uav"  # held-out evaluation scenario
-    overrides: dict = field(default_factory=dict)  # scenario field overrides (train and eval)
-    total_timesteps: int = 1_000_000  # SB3 timesteps = decisions x UAV slots
-    num_envs: int = 16  # batched envs; slots = num_envs x n_uavs
-    action_repeat: int = 10  # simulation steps per decision (decision interval, s at dt = 1)
-    seed: int = 0
-    learning_rate: float = 3e-4
-    n_steps: int = 150  # rollout length per slot (150 decisions = one 1500 s episode)
-    batch_size: int = 1200
-    n_epochs: int = 10
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip_range: float = 0.2
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    net_arch: list = field(default_factory=lambda: [64, 64])
-    log_std_init: float = -0.5
-    reward: str = "info_gain"
-    normalize_reward: bool = True  # VecNormalize on rewards only (observations are already scaled)
-    eval_every: int = 100_000  # timesteps between evaluations (0: never)
-    eval_episodes: int = 20
-    eval_seed: int = 100_000  # evaluation seeds start here: disjoint from training seeds
-    checkpoint_every: int = 100_000
-    out: str = "runs/ppo"
-    resume: bool = False  # continue from the latest checkpoint in ``out``
-    torch_threads: int = 1  # the env and the learner share 2 cores: 1 thread is faster here
-    env_threads: int = 1  # threads of the env's step (same numbers for any value; on 2 cores 1 is fastest)
-    progress: bool = True
-
-    def __post_init__(self):
-        scenarios.check_overrides(self.overrides)
-        scenarios.get(self.scenario, **self.overrides)
-        scenarios.get(self.eval_scenario, **self.overrides)
-        for name in ("total_timesteps", "num_envs", "action_repeat", "n_steps", "batch_size", "n_epochs",
-                     "eval_episodes", "env_threads"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
-        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-            raise ValueError(f"gamma must be in (0, 1] and gae_lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
-        if self.learning_rate <= 0:
-            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
-
-    def env_overrides(self) -> dict:
-        """Scenario overrides for the training env."""
+    def scenario_overrides(self) -> dict:
+        """Scenario overrides of the training env: ``overrides`` plus the decision interval and reward."""
         return {**self.overrides, "action_repeat": self.action_repeat, "reward": self.reward}
 
+    def _check_scenarios(self) -> None:
+        if not isinstance(self.overrides, dict):
+            raise ValueError(f"overrides must be a dict of scenario fields, got {self.overrides!r}")
+        scenarios.check_overrides(self.overrides)
+        scenarios.get(self.scenario, **self.scenario_overrides())
+        scenarios.get(self.eval_scenario, **self.overrides)
+
+    def _check(self, positive_int=(), nonneg_int=(), positive=(), nonneg=(), finite=()) -> None:
+        """``ValueError`` naming the first field outside its range (types included)."""
+        for names, ok, what in ((positive_int, lambda v: _is_int(v) and v >= 1, "a positive integer"),
+                                (nonneg_int, lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
+                                (positive, lambda v: _is_real(v) and v > 0, "a finite number > 0"),
+                                (nonneg, lambda v: _is_real(v) and v >= 0, "a finite number >= 0"),
+                                (finite, _is_real, "a finite number")):
+            for name in names:
+                v = getattr(self, name)
+                if not ok(v):
+                    raise ValueError(f"{name} must be {what}, got {v!r}")
+
+
+@dataclass
+class RunConfig(CommandLineConfig):
+    """The fields every trainer shares: the task, the decision interval, the seed and the output."""
+
+    scenario: str = opt("random-2uav", "training scenario (random starts generalise better)")
+    eval_scenario: str = opt("paper-2uav", "held-out evaluation scenario")
+    overrides: dict = opt({}, "scenario field overrides for training and evaluation (--set key=value)")
+    action_repeat: int = opt(10, "simulation steps per decision (the decision interval in s at dt = 1)")
+    reward: str = opt("info_gain", f"team reward: one of {', '.join(scenarios.REWARDS)}")
+    seed: int = opt(0, "seed of the learner and of training env b (seeded seed + b)")
+    gamma: float = opt(0.99, "discount factor, in (0, 1]")
+    net_arch: list = opt([64, 64], "hidden layer sizes of the policy and value networks")
+    torch_threads: int = opt(1, "PyTorch threads (the env and the learner share 2 cores: 1 is faster here)")
+
+    def _check_run(self) -> None:
+        self._check(positive_int=("action_repeat", "torch_threads"), nonneg_int=("seed",))
+        if not (_is_real(self.gamma) and 0 < self.gamma <= 1):
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
+        if not (isinstance(self.net_arch, list) and self.net_arch and all(_is_int(k) and k >= 1 for k in self.net_arch)):
+            raise ValueError(f"net_arch must be a non-empty list of positive layer sizes, got {self.net_arch!r}")
+        self._check_scenarios()
+
+
+@dataclass
+class TrainConfig(RunConfig):
+    """Everything a PPO run depends on. ``--help`` lists the fields as options."""
+
+    PROG = "python -m training.train_ppo"
+    DESCRIPTION = "Train a shared-parameter PPO policy on uavtrack_env.vector_env with Stable-Baselines3."
+
+    total_timesteps: int = opt(1_000_000, "SB3 timesteps in total (decisions x UAV slots), counting resumed ones")
+    num_envs: int = opt(16, "batched envs; SB3 slots = num_envs x n_uavs")
+    learning_rate: float = opt(3e-4, "Adam learning rate")
+    n_steps: int = opt(150, "rollout length per slot (150 decisions = one 1500 s episode)")
+    batch_size: int = opt(1200, "minibatch size of each SGD step (>= 2)")
+    n_epochs: int = opt(10, "SGD passes over each rollout")
+    gae_lambda: float = opt(0.95, "GAE lambda, in [0, 1]")
+    clip_range: float = opt(0.2, "PPO clipping range (> 0)")
+    ent_coef: float = opt(0.0, "entropy bonus coefficient (>= 0)")
+    vf_coef: float = opt(0.5, "value-loss coefficient (>= 0)")
+    max_grad_norm: float = opt(0.5, "gradient-norm clip (> 0)")
+    log_std_init: float = opt(-0.5, "initial log standard deviation of the Gaussian policy")
+    normalize_reward: bool = opt(True, "VecNormalize on rewards only (observations are already scaled)")
+    eval_every: int = opt(100_000, "timesteps between held-out evaluations (0: never)")
+    eval_episodes: int = opt(20, "episodes per evaluation")
+    eval_seed: int = opt(100_000, "first evaluation seed: disjoint from training seeds")
+    checkpoint_every: int = opt(100_000, "timesteps between checkpoints (0: only at the end)")
+    out: str = opt("runs/ppo", "output directory: models, checkpoints/, tb/, configs")
+    resume: bool = opt(False, "continue from the newest loadable checkpoint in --out")
+    env_threads: int = opt(1, "threads of the env's step (same numbers for any value; on 2 cores 1 is fastest)")
+    progress: bool = opt(True, "show a progress bar")
+
+    def __post_init__(self):
+        self._check(positive_int=("total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs",
+                                  "eval_episodes", "env_threads"),
+                    nonneg_int=("eval_every", "eval_seed", "checkpoint_every"),
+                    positive=("learning_rate", "clip_range", "max_grad_norm"),
+                    nonneg=("ent_coef", "vf_coef"), finite=("log_std_init",))
+        if not (_is_real(self.gae_lambda) and 0 <= self.gae_lambda <= 1):
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
+        if self.batch_size < 2:
+            raise ValueError(f"batch_size must be >= 2 (advantages are normalised per minibatch), got {self.batch_size}")
+        self._check_run()
+        if self.eval_seed < self.seed + self.num_envs and self.eval_seed + self.eval_episodes > self.seed:
+            raise ValueError(f"evaluation seeds {self.eval_seed}..{self.eval_seed + self.eval_episodes - 1} overlap "
+                             f"the training seeds {self.seed}..{self.seed + self.num_envs - 1}")
 
 
 def config_from_args(cls, argv, prog: str, description: str):
     """A config dataclass from the command line: one ``--field-name`` option per field
     (booleans as ``--x/--no-x``, lists as several values), ``--set key=value`` for its
-    ``overrides`` (scenario fields)."""
-    p = argparse.ArgumentParser(prog=prog, description=description)
+    ``overrides`` (scenario fields). A value the config refuses is a usage error."""
+    p = argparse.ArgumentParser(prog=prog, description=description,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     for f in fields(cls):
         if f.name == "overrides":
             continue
         default = f.default if not callable(f.default_factory) else f.default_factory()
-        opt = "--" + f.name.rstrip("_").replace("_", "-")
+        opt_name = "--" + f.name.rstrip("_").replace("_", "-")
+        help_text = f.metadata.get("help", "")
         if isinstance(default, bool):
-            p.add_argument(opt, dest=f.name, action=argparse.BooleanOptionalAction, default=default)
+            p.add_argument(opt_name, dest=f.name, action=argparse.BooleanOptionalAction, default=default,
+                           help=help_text)
         elif isinstance(default, list):
-            p.add_argument(opt, dest=f.name, type=int, nargs="+", default=default)
+            p.add_argument(opt_name, dest=f.name, type=int, nargs="+", default=default, help=help_text)
         else:
-            p.add_argument(opt, dest=f.name, type=type(default), default=default)
-    p.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[], help="scenario overrides")
+            p.add_argument(opt_name, dest=f.name, type=type(default), default=default, help=help_text)
+    p.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
+                   help="scenario field overrides for training and evaluation, e.g. --set p_detect=0.9")
     a = vars(p.parse_args(argv))
     try:
         overrides = scenarios.parse_overrides(a.pop("set"))
+        return cls(overrides=overrides, **a)
     except ValueError as e:
         p.error(str(e))
-    return cls(overrides=overrides, **a)

@@ -8,6 +8,11 @@ The env is ``uavtrack_env.vector_env``: ``num_envs`` batched envs, one SB3 slot 
 (env, UAV), so the rollout holds ``num_envs * n_uavs * n_steps`` transitions per update.
 Outputs in ``--out``: ``final_model.zip``, ``best_model.zip`` (best held-out position RMSE),
 ``checkpoints/``, ``tb/`` and each model's config as ``<model>.json``.
+
+Every file is written atomically; ``--resume`` continues from the newest checkpoint that
+loads (a checkpoint cut short by a crash is skipped). Checkpoints are loaded without
+unpickling the zip (``baselines.learned.load_ppo``); the ``vecnormalize_*.pkl`` beside them
+is a pickle, so resume only from run directories you trust.
 """
 
 from __future__ import annotations
@@ -23,14 +28,16 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 import uavtrack_env
 
-from .callbacks import EvalAndCheckpoint, TrackingMetrics, latest_checkpoint
+from baselines.learned import load_ppo
+
+from .callbacks import EvalAndCheckpoint, TrackingMetrics, latest_checkpoint, save_model
 from .config import TrainConfig
 
 
 def make_env(cfg: TrainConfig):
     """The training VecEnv (monitored; rewards normalised if configured)."""
     base = uavtrack_env.vector_env(cfg.num_envs, cfg.scenario, seed=cfg.seed, threads=cfg.env_threads,
-                                  **cfg.env_overrides())
+                                  **cfg.scenario_overrides())
     env = VecMonitor(base)
     if cfg.normalize_reward:
         env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
@@ -61,7 +68,10 @@ def train(cfg: TrainConfig) -> Path:
         zip_path, norm_path = ckpt
         if norm_path is not None and isinstance(env, VecNormalize):
             env = VecNormalize.load(str(norm_path), env.venv)
-        model = PPO.load(zip_path, env=env, device="cpu", tensorboard_log=str(out / "tb"))
+        elif isinstance(env, VecNormalize):
+            print(f"--resume: no reward normaliser saved with {zip_path.name}; its statistics restart",
+                  file=sys.stderr)
+        model = load_ppo(zip_path, env=env, tensorboard_log=str(out / "tb"))
         print(f"resuming from {zip_path} at {model.num_timesteps} timesteps", file=sys.stderr)
     else:
         model = make_model(cfg, env, out)
@@ -73,11 +83,14 @@ def train(cfg: TrainConfig) -> Path:
     if remaining > 0:
         model.learn(total_timesteps=remaining, callback=CallbackList([TrackingMetrics(base), evalcb]),
                     reset_num_timesteps=ckpt is None, progress_bar=cfg.progress, tb_log_name="PPO")
+        evalcb.checkpoint()
+    else:
+        print(f"the model is already at {model.num_timesteps} timesteps >= --total-timesteps "
+              f"{cfg.total_timesteps}: nothing to train", file=sys.stderr)
     wall = time.perf_counter() - t0
-    evalcb.checkpoint()
-    final = evalcb.save_model(out / "final_model.zip")
+    final = save_model(model, cfg, out / "final_model.zip")
     if not (out / "best_model.zip").exists():
-        evalcb.save_model(out / "best_model.zip")
+        save_model(model, cfg, out / "best_model.zip")
     print(f"trained to {model.num_timesteps} timesteps in {wall:.0f} s "
           f"({max(remaining, 0) / max(wall, 1e-9):.0f} timesteps/s); model: {final}")
     return final

@@ -26,12 +26,12 @@ import json
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from uavtrack_env import scenarios
+from baselines.atomic import write_json
 
-from .config import CommandLineConfig
+from .config import RunConfig, opt
 
 ENV_NAME = "uavtrack_v0"
 MODULE_ID = "shared"
@@ -39,62 +39,44 @@ CONFIG_NAME = "uavtrack_config.json"
 
 
 @dataclass
-class RLlibConfig(CommandLineConfig):
+class RLlibConfig(RunConfig):
     """Everything an RLlib run depends on. ``--help`` lists the fields as options."""
 
     PROG = "python -m training.train_rllib"
     DESCRIPTION = "Train a shared-parameter PPO module on uavtrack_env.parallel_env with RLlib."
 
-    scenario: str = "random-2uav"  # training scenario (random starts generalise better)
-    eval_scenario: str = "paper-2uav"  # held-out evaluation of the final checkpoint
-    overrides: dict = field(default_factory=dict)  # scenario field overrides (train and eval)
-    iterations: int = 100  # RLlib training iterations (each: sample, then SGD)
-    train_batch_size: int = 3000  # env steps per iteration (x n_uavs agent steps)
-    minibatch_size: int = 500  # agent steps per SGD minibatch
-    num_epochs: int = 10
-    action_repeat: int = 10  # simulation steps per decision (decision interval, s at dt = 1)
-    reward: str = "info_gain"
-    seed: int = 0
-    lr: float = 3e-4
-    gamma: float = 0.99
-    lambda_: float = 0.95
-    clip_param: float = 0.2
-    entropy_coeff: float = 0.0
-    vf_loss_coeff: float = 0.5
-    grad_clip: float = 0.5
-    net_arch: list = field(default_factory=lambda: [64, 64])
-    num_env_runners: int = 0  # sampling actors (0: sample in the driver, fastest on 2 cores)
-    num_envs_per_env_runner: int = 4
-    num_learners: int = 0  # 0: learn in the driver; >0: learner actors (e.g. one per GPU)
-    checkpoint_every: int = 10  # iterations between checkpoints (the last one is always saved)
-    eval_episodes: int = 10  # episodes of eval_scenario for the final checkpoint (0: skip)
-    out: str = "runs/rllib"
-    resume: bool = False  # continue from ``out/checkpoint``
-    address: str = ""  # Ray cluster ("auto", "ray://host:10001"); empty: start a local Ray
-    num_cpus: int = 0  # CPUs of a local Ray (0: all cores)
-    torch_threads: int = 1
+    iterations: int = opt(100, "RLlib training iterations (each: sample, then SGD)")
+    train_batch_size: int = opt(3000, "env steps per iteration (x n_uavs agent steps)")
+    minibatch_size: int = opt(500, "agent steps per SGD minibatch")
+    num_epochs: int = opt(10, "SGD passes over each iteration's batch")
+    lr: float = opt(3e-4, "Adam learning rate")
+    lambda_: float = opt(0.95, "GAE lambda, in [0, 1]")
+    clip_param: float = opt(0.2, "PPO clipping range (> 0)")
+    entropy_coeff: float = opt(0.0, "entropy bonus coefficient (>= 0)")
+    vf_loss_coeff: float = opt(0.5, "value-loss coefficient (>= 0)")
+    grad_clip: float = opt(0.5, "gradient-norm clip (> 0)")
+    num_env_runners: int = opt(0, "sampling actors (0: sample in the driver, fastest on 2 cores)")
+    num_envs_per_env_runner: int = opt(4, "envs per sampling actor")
+    num_learners: int = opt(0, "0: learn in the driver; > 0: learner actors (e.g. one per GPU)")
+    checkpoint_every: int = opt(10, "iterations between checkpoints (the last one is always saved)")
+    eval_episodes: int = opt(10, "episodes of eval_scenario for the final checkpoint (0: skip)")
+    out: str = opt("runs/rllib", "output directory: checkpoint/, checkpoints/, progress.jsonl, config.json")
+    resume: bool = opt(False, "continue from --out/checkpoint")
+    address: str = opt("", "Ray cluster ('auto', 'ray://host:10001'); empty: start a local Ray")
+    num_cpus: int = opt(0, "CPUs of a local Ray (0: all cores)")
 
     def __post_init__(self):
-        scenarios.check_overrides(self.overrides)
-        scenarios.get(self.scenario, **self.overrides)
-        scenarios.get(self.eval_scenario, **self.overrides)
-        for name in ("iterations", "train_batch_size", "minibatch_size", "num_epochs", "action_repeat",
-                     "num_envs_per_env_runner", "checkpoint_every", "torch_threads"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name} must be a positive integer, got {v!r}")
-        for name in ("num_env_runners", "num_learners", "eval_episodes", "num_cpus"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        if not 0 < self.gamma <= 1 or not 0 <= self.lambda_ <= 1:
-            raise ValueError(f"gamma must be in (0, 1] and lambda_ in [0, 1], got {self.gamma}, {self.lambda_}")
-        if self.lr <= 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
+        self._check(positive_int=("iterations", "train_batch_size", "minibatch_size", "num_epochs",
+                                  "num_envs_per_env_runner", "checkpoint_every"),
+                    nonneg_int=("num_env_runners", "num_learners", "eval_episodes", "num_cpus"),
+                    positive=("lr", "clip_param", "grad_clip"), nonneg=("entropy_coeff", "vf_loss_coeff"))
+        if not (isinstance(self.lambda_, (int, float)) and 0 <= self.lambda_ <= 1):
+            raise ValueError(f"lambda_ must be in [0, 1], got {self.lambda_!r}")
+        self._check_run()
 
     def env_config(self) -> dict:
         """RLlib's ``env_config``: the scenario and its overrides for every env runner."""
-        return {"scenario": self.scenario,
-                "overrides": {**self.overrides, "action_repeat": self.action_repeat, "reward": self.reward}}
+        return {"scenario": self.scenario, "overrides": self.scenario_overrides()}
 
 
 
@@ -160,7 +142,7 @@ def save_checkpoint(algo, cfg: RLlibConfig, path: Path, iteration: int) -> Path:
     if path.exists():
         shutil.rmtree(path)
     algo.save_to_path(str(path.resolve()))
-    (path / CONFIG_NAME).write_text(json.dumps({**asdict(cfg), "iteration": iteration}, indent=1))
+    write_json(path / CONFIG_NAME, {**asdict(cfg), "iteration": iteration})
     return path
 
 
@@ -256,7 +238,7 @@ def evaluate(checkpoint: Path, cfg: RLlibConfig) -> dict:
     pos_rmse = float(metrics.rmse(res["series"]["pos_sq"]).mean())
     row = {"scenario": cfg.eval_scenario, "episodes": len(seeds), "pos_rmse_mean": pos_rmse,
            "return_mean": float(res["series"]["reward"].sum(axis=1).mean())}
-    (Path(cfg.out) / "eval.json").write_text(json.dumps(row, indent=1))
+    write_json(Path(cfg.out) / "eval.json", row)
     print(f"eval on {cfg.eval_scenario} ({len(seeds)} episodes): pos RMSE {pos_rmse:.2f} m")
     return row
 

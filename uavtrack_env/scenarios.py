@@ -41,6 +41,25 @@ def default_starts(n: int) -> tuple[tuple[float, float], ...]:
     return tuple(((i - (n - 1) / 2.0) * step, -(i - (n - 1) / 2.0) * step) for i in range(n))
 
 
+#: Float fields that may be ``inf`` (switching something off); every other one must be finite.
+_MAY_BE_INF = ("max_range", "track_init_index", "track_iterate_index")
+
+#: Magnitude limits. Their squares and inverse squares (the filter's information 1/σ², its
+#: covariance σ², q·dt³) stay far inside float64, so a reset never overflows to inf or NaN
+#: (tests/test_scenarios.py resets and steps at both ends); every real sensor, target and
+#: prior lies well inside them.
+_BOUNDS = {
+    "dt": (1e-3, 1e3), "horizon": (1e-3, 1e8),
+    "sigma_r": (1e-6, 1e9), "sigma_theta": (1e-9, math.pi), "cue_std": (1e-6, 1e9),
+    "init_vel_std": (1e-6, 1e6), "init_acc_std": (1e-6, 1e6),
+    "q_cv": (0.0, 1e6), "singer_sigma2": (0.0, 1e6), "singer_alpha": (1e-6, 1e3),
+    "v_min": (0.0, 1e5), "v_max": (1e-6, 1e5), "v_cruise": (0.0, 1e5), "omega_max": (1e-9, 1e3),
+    "target_speed": (0.0, 1e5), "start_jitter_xy": (0.0, 1e9), "target_jitter_xy": (0.0, 1e9),
+    "reward_scale": (-1e12, 1e12), "separation_penalty": (0.0, 1e12), "keepout_penalty": (0.0, 1e12),
+    "min_separation": (0.0, 1e9), "keepout_radius": (0.0, 1e9), "min_fuse_range": (0.0, 1e9),
+}
+
+
 @dataclass
 class Scenario:
     """One cooperative tracking problem. Units: m, s, rad.
@@ -87,6 +106,16 @@ class Scenario:
     init_acc_std: float = 1.0
     cue_std: float = 5_000.0
     min_fuse_range: float = 100.0
+    # track management (docs/robust_tracking.md): each step acts only where the prior is wide,
+    # eta = lambda_max(P_pos) / (range * sigma_r) above track_iterate_index, or after a coast
+    track_init_index: float = 10.0  # eta above this: initiate from the scans (converted update); inf = never
+    track_iterate_index: float = 1.0  # eta above this: gate and iterate the update; inf = never
+    track_iterations: int = 5  # Gauss-Newton passes of the iterated update (1 = the single update)
+    track_gate: float = 0.999  # chi-square(2) validation gate probability (1 = no gate)
+    track_gate_coast: int = 10  # also gate after this many steps without a fused scan
+    track_reinit_gated: int = 3  # restart the track after this many consecutive all-gated steps
+    track_nis_window: int = 20  # steps with scans in the windowed NIS consistency test
+    track_nis_level: float = 0.999  # its one-sided chi-square level
     # reward
     reward: str = "info_gain"
     reward_scale: float = 1.0
@@ -105,12 +134,25 @@ class Scenario:
     extra: dict = field(default_factory=dict)  # free-form notes; not read by the simulator
 
     def __post_init__(self):
-        if self.uav_starts is not None:
-            self.uav_starts = tuple(tuple(float(c) for c in p) for p in self.uav_starts)
-        self.target_xy0 = tuple(float(c) for c in self.target_xy0)
-        if self.target_v0 is not None:
-            self.target_v0 = tuple(float(c) for c in self.target_v0)
-        self.maneuver_schedule = tuple(tuple(float(c) for c in row) for row in self.maneuver_schedule)
+        def floats(name, nested):
+            v = getattr(self, name)
+            if v is None:
+                return None
+            try:
+                if isinstance(v, (str, bytes)) or (not nested and any(isinstance(c, (str, bytes, bool)) for c in v)):
+                    raise TypeError
+                if nested and any(isinstance(row, (str, bytes)) or any(isinstance(c, (str, bytes, bool)) for c in row)
+                                  for row in v):
+                    raise TypeError
+                return tuple(tuple(float(c) for c in row) for row in v) if nested else tuple(float(c) for c in v)
+            except (TypeError, ValueError):
+                raise ValueError(f"scenario {self.name!r}: {name}={v!r} must be "
+                                 + ("a sequence of number sequences" if nested else "a sequence of numbers")) from None
+
+        self.uav_starts = floats("uav_starts", True)
+        self.target_xy0 = floats("target_xy0", False)
+        self.target_v0 = floats("target_v0", False)
+        self.maneuver_schedule = floats("maneuver_schedule", True)
         self.validate()
 
     # -- derived -------------------------------------------------------------
@@ -144,6 +186,27 @@ class Scenario:
         def bad(name, why):
             raise ValueError(f"scenario {self.name!r}: {name}={getattr(self, name)!r} {why}")
 
+        # types first, for every numeric field (a new field gets them by its default's type):
+        # a string or bool where a number belongs would otherwise fail later as a TypeError
+        if not isinstance(self.name, str):
+            bad("name", "must be a string")
+        if not isinstance(self.extra, dict):
+            bad("extra", "must be a dict")
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(f.default, bool) or not isinstance(f.default, (int, float)):
+                continue
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                bad(f.name, "must be a number")
+            if isinstance(f.default, int) and not isinstance(v, (int, np.integer)):
+                bad(f.name, "must be an integer")
+            if math.isnan(v) or (math.isinf(v) and f.name not in _MAY_BE_INF):
+                bad(f.name, "must be finite" + (" or inf" if f.name in _MAY_BE_INF else ""))
+        for name, (lo, hi) in _BOUNDS.items():
+            if not lo <= getattr(self, name) <= hi:
+                bad(name, f"is outside [{lo:g}, {hi:g}] (beyond it the filter's 1/σ², σ² or q·dt³ "
+                          "leave float64's safe range)")
+
         if not isinstance(self.n_uavs, (int, np.integer)) or isinstance(self.n_uavs, bool) or not 1 <= self.n_uavs <= MAX_UAVS:
             bad("n_uavs", f"must be an integer in [1, {MAX_UAVS}]")
         for name in ("dt", "horizon", "v_max", "omega_max", "sigma_r", "sigma_theta", "init_vel_std", "init_acc_std", "cue_std", "singer_alpha", "max_range"):
@@ -163,9 +226,11 @@ class Scenario:
             bad("v_cruise", f"must lie in [v_min={self.v_min}, v_max={self.v_max}]")
         if self.n_steps < 1:
             bad("horizon", f"must cover at least one step of dt={self.dt}")
+        if abs(self.horizon / self.dt - self.n_steps) > 1e-9 * max(1, self.n_steps):
+            bad("horizon", f"must be a whole number of steps of dt={self.dt} (nearest: {self.n_steps * self.dt:g})")
         if not 0.0 < self.p_detect <= 1.0:
             bad("p_detect", "must lie in (0, 1]")
-        if not isinstance(self.action_repeat, (int, np.integer)) or self.action_repeat < 1:
+        if not isinstance(self.action_repeat, (int, np.integer)) or isinstance(self.action_repeat, bool) or self.action_repeat < 1:
             bad("action_repeat", "must be an integer >= 1")
         if self.target_truth not in TRUTHS:
             bad("target_truth", f"must be one of {TRUTHS}")
@@ -187,6 +252,18 @@ class Scenario:
                 bad("maneuver_schedule", "rows must be finite (t0, t1, ax, ay) with t1 >= t0")
         if not math.isfinite(self.uav_heading0):
             bad("uav_heading0", "must be finite")
+        for name in ("track_init_index", "track_iterate_index"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float, np.floating, np.integer)) and v > 0 and not math.isnan(v)):
+                bad(name, "must be a positive number (inf switches the step off)")
+        for name in ("track_iterations", "track_gate_coast", "track_reinit_gated", "track_nis_window"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                bad(name, "must be an integer >= 1")
+        if not (isinstance(self.track_gate, (int, float, np.floating, np.integer)) and 0.0 < self.track_gate <= 1.0):
+            bad("track_gate", "must lie in (0, 1] (1 = no gate)")
+        if not (isinstance(self.track_nis_level, (float, np.floating)) and 0.5 <= self.track_nis_level < 1.0):
+            bad("track_nis_level", "must lie in [0.5, 1)")
         mp = self.max_partners
         if mp is not None and (not isinstance(mp, (int, np.integer)) or isinstance(mp, bool)
                                or not self.n_uavs - 1 <= mp < MAX_UAVS):

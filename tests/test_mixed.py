@@ -102,6 +102,7 @@ def test_seed_none_mix_mapping_and_views():
     assert [t["uav_states"].shape for t in venv.team()] == [(2, 2, 4), (1, 4, 4)]
     assert [t["target"].shape for t in venv.truth()] == [(2, 4), (1, 4)]
     assert venv.env_of(2) == (1, 0) and venv.get_attr("max_partners", [0, 3]) == [5, 5]
+    venv.close()
 
 
 def test_bad_input_raises():

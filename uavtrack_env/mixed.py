@@ -186,8 +186,10 @@ class MixedVecEnv(VecEnv):
         view = self._obs[self._slot0[k]:self._slot0[k + 1]].reshape(w.num_envs, w.n_uavs, -1)
         observe(w, self.max_partners, out=view)
 
+    def close(self) -> None:
+        """Nothing to release."""
+
     # the SB3 plumbing of one batched env is vector_env's (slots share one object)
-    close = UavTrackVecEnv.close
     get_attr = UavTrackVecEnv.get_attr
     set_attr = UavTrackVecEnv.set_attr
     env_method = UavTrackVecEnv.env_method

@@ -104,6 +104,10 @@ def test_action_repeat_reward_is_sum_of_steps():
     ({"uav_0": [0.0, np.inf], "uav_1": [0, 0]}, "uav_0.*finite"),
     ({"uav_0": [0.0, 0.0, 0.0], "uav_1": [0, 0]}, "uav_0.*shape"),
     ({"uav_0": [0.0, 0.0], "uav_1": "fast"}, "uav_1"),
+    ({"uav_0": ["0.5", "0.1"], "uav_1": [0, 0]}, "uav_0.*real numeric"),
+    ({"uav_0": "0.5", "uav_1": [0, 0]}, "uav_0.*real numeric"),
+    ({"uav_0": [1 + 1j, 0.0], "uav_1": [0, 0]}, "uav_0.*real numeric"),
+    ({"uav_0": np.array([0.1, 0.2], dtype=object), "uav_1": [0, 0]}, "uav_0.*real numeric"),
     ({"uav_0": [0.0, 0.0]}, "missing.*uav_1"),
     ({"uav_0": [0.0, 0.0], "uav_1": [0, 0], "uav_7": [0, 0]}, "unknown.*uav_7"),
 ])
@@ -228,3 +232,43 @@ def test_render_rgb_array_and_state(name):
         assert uavtrack_env.parallel_env("paper-2uav").render() is None
     with pytest.raises(ValueError, match="render_mode"):
         uavtrack_env.parallel_env("paper-2uav", render_mode="video")
+
+
+def test_state_and_render_before_reset_raise():
+    env = uavtrack_env.parallel_env("paper-2uav", render_mode="rgb_array")
+    with pytest.raises(RuntimeError, match="state.*before reset"):
+        env.state()
+    with pytest.raises(RuntimeError, match="render.*before reset"):
+        env.render()
+
+
+def test_max_cycles_sets_the_episode_length():
+    env = uavtrack_env.parallel_env("paper-2uav", max_cycles=7, action_repeat=3)
+    env.reset(seed=0)
+    steps = 0
+    while env.agents:
+        env.step({a: np.zeros(2) for a in env.agents})
+        steps += 1
+    assert steps == 7 and env.scenario.horizon == 21.0
+    with pytest.raises(ValueError, match="max_cycles"):
+        uavtrack_env.parallel_env(max_cycles=0)
+    with pytest.raises(ValueError, match="not both"):
+        uavtrack_env.parallel_env(max_cycles=5, horizon=100.0)
+
+
+def test_human_mode_without_display_warns_once(monkeypatch):
+    import warnings
+
+    from uavtrack_env import render
+
+    monkeypatch.setattr(render, "_warned_headless", False)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for _ in range(2):
+            env = uavtrack_env.parallel_env("paper-2uav", render_mode="human", horizon=5.0)
+            env.reset(seed=0)
+            env.step({a: np.zeros(2) for a in env.agents})
+            env.close()
+    assert sum("no window can open" in str(w.message) for w in caught) == 1

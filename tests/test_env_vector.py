@@ -152,3 +152,56 @@ def test_supersuit_route_still_works():
     for _ in range(30):
         obs, rew, dones, infos = vec.step(np.zeros((4, 2)))
     assert dones.all()
+
+
+def test_vector_env_refuses_non_numeric_actions():
+    venv = uavtrack_env.vector_env(3, "paper-2uav", seed=0)
+    venv.reset()
+    before = venv.world.x.copy()
+    with pytest.raises(ValueError, match="real numeric"):
+        venv.step_async(np.full((6, 2), "0.1"))
+    with pytest.raises(ValueError, match="real numeric"):
+        venv.step_async(np.zeros((6, 2), dtype=complex))
+    np.testing.assert_array_equal(venv.world.x, before)
+
+
+def test_step_before_reset_raises():
+    venv = uavtrack_env.vector_env(2, "paper-2uav")
+    with pytest.raises(RuntimeError, match="before reset"):
+        venv.step(np.zeros((4, 2)))
+    from uavtrack_env import World, scenarios
+
+    w = World(scenarios.get("paper-2uav"), 2)
+    w.reset(seeds=[0], mask=np.array([True, False]))
+    with pytest.raises(RuntimeError, match="env 1 .*never reset"):
+        w.act(np.zeros((2, 2, 2)))
+
+
+def test_world_act_refuses_nan_and_non_numeric():
+    from uavtrack_env import World, scenarios
+
+    w = World(scenarios.get("paper-2uav"), 3)
+    w.reset(seeds=[0, 1, 2])
+    a = np.zeros((3, 2, 2))
+    a[2, 1, 0] = np.nan
+    with pytest.raises(ValueError, match="env 2, uav_1 must be finite"):
+        w.act(a)
+    with pytest.raises(ValueError, match="real numeric"):
+        w.act(np.zeros((3, 2, 2)).astype(str))
+    with pytest.raises(ValueError, match="shape"):
+        w.act(np.zeros((3, 2)))
+    assert (w.t == 0).all()
+
+
+def test_render_rgb_array_for_sb3_video(tmp_path):
+    venv = uavtrack_env.vector_env(2, "paper-2uav", render_mode="rgb_array", max_cycles=3, seed=0)
+    assert venv.render_mode == "rgb_array" and "rgb_array" in venv.metadata["render_modes"]
+    venv.reset()
+    for _ in range(4):  # past the horizon: env 0 resets and its track restarts
+        venv.step(np.zeros((4, 2)))
+    img = venv.render()
+    assert img.shape[2] == 3 and img.dtype == np.uint8 and img.std() > 0
+    # what SB3's VecVideoRecorder checks and calls (building one needs moviepy, not a dependency)
+    assert venv.get_attr("render_mode") == ["rgb_array"] * venv.num_envs
+    with pytest.raises(ValueError, match="render_mode"):
+        uavtrack_env.vector_env(2, render_mode="human")

@@ -23,34 +23,40 @@ __all__ = ["parallel_env", "env", "raw_env", "vector_env", "mixed_vector_env", "
            "UavTrackParallelEnv", "scenarios", "fim", "__version__"]
 
 
-def parallel_env(scenario="paper-2uav", render_mode: str | None = None, **overrides) -> UavTrackParallelEnv:
-    """The PettingZoo ParallelEnv for ``scenario`` (a preset name or a Scenario)."""
-    return UavTrackParallelEnv(scenario, render_mode=render_mode, **overrides)
+def parallel_env(scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None,
+                 **overrides) -> UavTrackParallelEnv:
+    """The PettingZoo ParallelEnv for ``scenario`` (a preset name or a Scenario).
+
+    ``max_cycles``: decisions per episode, PettingZoo's usual option (sets the horizon).
+    """
+    return UavTrackParallelEnv(scenario, render_mode=render_mode, max_cycles=max_cycles, **overrides)
 
 
-def raw_env(scenario="paper-2uav", render_mode: str | None = None, **overrides):
-    """The AEC env without PettingZoo's order-enforcing wrapper."""
-    from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+def raw_env(scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides):
+    """The AEC env without PettingZoo's order-enforcing wrapper (each action checked on its turn)."""
+    from .aec import CheckedParallelToAEC
 
-    return parallel_to_aec_wrapper(parallel_env(scenario, render_mode=render_mode, **overrides))
+    return CheckedParallelToAEC(parallel_env(scenario, render_mode=render_mode, max_cycles=max_cycles, **overrides))
 
 
-def env(scenario="paper-2uav", render_mode: str | None = None, **overrides):
+def env(scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides):
     """The PettingZoo AEC env (agents act in turn; the step happens when all have acted)."""
     from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
-    return OrderEnforcingWrapper(raw_env(scenario, render_mode=render_mode, **overrides))
+    return OrderEnforcingWrapper(raw_env(scenario, render_mode=render_mode, max_cycles=max_cycles, **overrides))
 
 
 def vector_env(num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, threads: int = 1,
-               **overrides):
+               render_mode: str | None = None, max_cycles: int | None = None, **overrides):
     """The SB3 VecEnv: ``num_envs`` envs x N UAV slots sharing one policy.
 
     ``threads``: CPU threads a step may use; the numbers are the same for any value.
+    ``render_mode="rgb_array"``: ``render()`` draws env 0 (for SB3's ``VecVideoRecorder``).
     """
     from .vector import UavTrackVecEnv
 
-    return UavTrackVecEnv(num_envs, scenario, seed=seed, threads=threads, **overrides)
+    return UavTrackVecEnv(num_envs, scenario, seed=seed, threads=threads, render_mode=render_mode,
+                          max_cycles=max_cycles, **overrides)
 
 
 def mixed_vector_env(mix, seed: int | None = None, max_partners: int | None = None, threads: int = 1,

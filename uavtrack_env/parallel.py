@@ -33,6 +33,8 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
     Args:
         scenario: a preset name (``uavtrack_env.scenarios.names()``) or a ``Scenario``.
         render_mode: ``None``, ``"rgb_array"`` or ``"human"``.
+        max_cycles: PettingZoo's usual episode length, in decisions (``step`` calls): sets
+            ``horizon = max_cycles * action_repeat * dt``. ``None`` keeps the scenario's horizon.
         **overrides: Scenario fields to change (validated: unknown names raise with the
             closest valid ones).
     """
@@ -40,11 +42,13 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
     metadata = {"name": "uavtrack_v0", "render_modes": ["human", "rgb_array"], "render_fps": 10,
                 "is_parallelizable": True}
 
-    def __init__(self, scenario="paper-2uav", render_mode: str | None = None, **overrides):
-        EzPickle.__init__(self, scenario, render_mode, **overrides)
+    def __init__(self, scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None,
+                 **overrides):
+        EzPickle.__init__(self, scenario, render_mode, max_cycles, **overrides)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        self.scenario = _scenarios.get(scenario, **overrides)
+        self.scenario = _scenarios.with_max_cycles(_scenarios.get(scenario, **overrides), max_cycles,
+                                                   "horizon" in overrides)
         self.render_mode = render_mode
         self.world = World(self.scenario, num_envs=1)
         n = self.scenario.n_uavs
@@ -105,16 +109,23 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
     def _action_array(self, actions: dict) -> np.ndarray:
         # fast path for well-formed input; the per-agent checks name the culprit otherwise
         try:
-            act = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+            act = np.array([actions[a] for a in self.possible_agents])
         except (TypeError, ValueError):
             act = None
-        if act is None or act.shape != (len(self.possible_agents), 2) or not np.isfinite(act).all():
+        if (act is None or act.dtype.kind not in "iuf" or act.shape != (len(self.possible_agents), 2)
+                or not np.isfinite(act).all()):
             act = np.stack([check_action(a, actions[a]) for a in self.possible_agents])
-        return act[None]
+        return act[None].astype(np.float64)
 
     def state(self) -> np.ndarray:
         """Global state for centralised critics (see ``observations.global_state``)."""
+        self._require_reset("state")
         return global_state(self.world)[0]
+
+    def _require_reset(self, what: str) -> None:
+        # before the first reset the World holds placeholders, not an episode
+        if not self.world.started[0]:
+            raise RuntimeError(f"{what}() called before reset(): call reset() first")
 
     def _observations(self) -> dict:
         obs = observe(self.world)[0]
@@ -137,6 +148,7 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
             import warnings
             warnings.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
             return None
+        self._require_reset("render")
         from .render import Renderer
 
         if self._renderer is None:

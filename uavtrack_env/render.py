@@ -16,6 +16,28 @@ def ellipse_points(center, cov2, n_sigma: float = 3.0, n: int = 64) -> np.ndarra
     return np.asarray(center) + n_sigma * (circle * np.sqrt(np.maximum(w, 0.0))) @ V.T
 
 
+_warned_headless = False
+
+#: matplotlib backends that never open a window
+_HEADLESS = {"agg", "cairo", "pdf", "pgf", "ps", "svg", "template"}
+
+
+def _warn_if_headless(plt) -> None:
+    """Warn (once per process) that ``render_mode="human"`` has no window to draw in."""
+    global _warned_headless
+    import os
+    import sys
+    import warnings
+
+    backend = plt.get_backend().lower()
+    no_display = sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if (backend in _HEADLESS or no_display) and not _warned_headless:
+        _warned_headless = True
+        warnings.warn(f"render_mode='human' but no window can open here (matplotlib backend {backend!r}"
+                      f"{', no DISPLAY' if no_display else ''}): nothing is shown; use render_mode='rgb_array' "
+                      "to get the pictures as arrays", RuntimeWarning, stacklevel=3)
+
+
 class Renderer:
     """Draws one env (index 0 of a World) with its recorded history."""
 
@@ -31,6 +53,7 @@ class Renderer:
         self.fig = plt.figure(figsize=(size_px / dpi, size_px / dpi), dpi=dpi)
         self.ax = self.fig.add_subplot(1, 1, 1)
         if human:
+            _warn_if_headless(plt)
             plt.ion()
             plt.show(block=False)
 

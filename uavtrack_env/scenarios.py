@@ -321,6 +321,21 @@ def parse_overrides(items) -> dict:
     return out
 
 
+def with_max_cycles(sc: Scenario, max_cycles: int | None, horizon_given: bool = False) -> Scenario:
+    """``sc`` with PettingZoo's ``max_cycles`` (decisions per episode) as its horizon.
+
+    ``max_cycles=None`` returns ``sc``. Giving both ``max_cycles`` and a ``horizon`` override
+    is ambiguous and raises.
+    """
+    if max_cycles is None:
+        return sc
+    if not isinstance(max_cycles, (int, np.integer)) or isinstance(max_cycles, bool) or max_cycles < 1:
+        raise ValueError(f"max_cycles must be a positive integer (decisions per episode), got {max_cycles!r}")
+    if horizon_given:
+        raise ValueError("give either max_cycles or a horizon override, not both")
+    return replace(sc, horizon=int(max_cycles) * sc.action_repeat * sc.dt)
+
+
 def get(name: str | Scenario = "paper-2uav", **overrides) -> Scenario:
     """A fresh copy of preset ``name`` (or of a Scenario) with validated keyword overrides."""
     if isinstance(name, Scenario):

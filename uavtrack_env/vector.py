@@ -33,13 +33,21 @@ class UavTrackVecEnv(VecEnv):
             its trajectory identical to ``parallel_env(...).reset(seed=seed + b)``.
         threads: CPU threads a step may use (the envs are split into that many slices).
             Every env is computed alone, so the numbers are identical for any value.
+        render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns a picture of env 0).
+        max_cycles: decisions per episode (PettingZoo's name); sets the horizon.
     """
 
-    render_mode = None
-
     def __init__(self, num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, threads: int = 1,
-                 **overrides):
-        self.scenario = _scenarios.get(scenario, **overrides)
+                 render_mode: str | None = None, max_cycles: int | None = None, **overrides):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array' (SB3 shows that with render('human')), "
+                             f"got {render_mode!r}")
+        #: ``"rgb_array"``: ``render()`` draws env 0 (what SB3's ``VecVideoRecorder`` records)
+        self.render_mode = render_mode
+        self._history: dict[str, list] = {}
+        self._renderer = None
+        self.scenario = _scenarios.with_max_cycles(_scenarios.get(scenario, **overrides), max_cycles,
+                                                   "horizon" in overrides)
         self.world = World(self.scenario, num_envs, threads=threads)
         self.n_worlds = int(num_envs)
         self.n_agents = self.scenario.n_uavs
@@ -67,17 +75,20 @@ class UavTrackVecEnv(VecEnv):
         self._world_seeds = None
         self._reset_seeds()
         self._reset_options()
+        self._start_history()
         return self._flat_obs()
 
     def step_async(self, actions: np.ndarray) -> None:
         """Store ``(num_envs * N, 2)`` actions (validated here, so a bad batch changes nothing)."""
+        if not self.world.started.all():
+            raise RuntimeError("step() called before reset(): call reset() first")
         self._actions = check_action_batch(actions, self.n_worlds, self.possible_agents)
 
     def step_wait(self):
         """Step all envs; returns ``(obs, rewards, dones, infos)`` with auto-reset."""
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async()")
-        reward = self.world.act(self._actions)
+        reward = self.world.act(self._actions, on_substep=self._record if self.render_mode else None)
         self._actions = None
         rewards = np.repeat(reward.astype(np.float32), self.n_agents)
         done = self.world.truncated
@@ -88,11 +99,43 @@ class UavTrackVecEnv(VecEnv):
             for slot in np.flatnonzero(dones):
                 infos[slot] = {"terminal_observation": obs[slot], "TimeLimit.truncated": True}
             self.world.reset(mask=done)
+            if done[0]:
+                self._start_history()
             obs = self._flat_obs()
         return obs, rewards, dones, infos
 
+    # -- rendering (env 0) -------------------------------------------------------------
+    def _start_history(self) -> None:
+        if self.render_mode:
+            self._history = {"uav": [], "truth": [], "estimate": []}
+            self._record(self.world)
+
+    def _record(self, world) -> None:
+        if self._history:
+            self._history["uav"].append(world.uav_pos[0].copy())
+            self._history["truth"].append(world.target_xy[0].copy())
+            self._history["estimate"].append(world.estimate_xy[0].copy())
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One picture, of env 0 (its tracks since its last reset), as ``render()`` tiles it."""
+        if self.render_mode != "rgb_array":
+            import warnings
+
+            warnings.warn("get_images() needs render_mode='rgb_array'", stacklevel=2)
+            return [None]
+        if not self.world.started[0]:
+            raise RuntimeError("render() called before reset(): call reset() first")
+        from .render import Renderer
+
+        if self._renderer is None:
+            self._renderer = Renderer(self.scenario)
+        return [self._renderer.draw(self._history, self.world)]
+
     def close(self) -> None:
-        """Nothing to release."""
+        """Release the render figure, if any."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
         """The attribute of this (single, batched) env, once per selected slot."""

@@ -23,8 +23,8 @@ The paper's equations (26)-(29) were lost in extraction; the 3- and 4-UAV laws b
 restorations in this form from the text with the same Lyapunov argument (docs/model.md §3.1):
 three UAVs in two stages, switching once δ13 is within ``stage_tol`` (5°) of π/2, with UAV 2
 paced in stage 1 so that it does not reach the target before UAVs 1 and 3 have spread; four
-UAVs with the separations Theorem 6 names (δ12 = δ14 = δ32 = π/2, δ13 = 0), UAVs 2 and 3
-coupled directly. UAV numbering is the paper's (UAV 1 = index 0).
+UAVs as two merging groups (1, 3) and (2, 4) whose mid-bearings open to 90°. UAV numbering
+is the paper's (UAV 1 = index 0).
 """
 
 from __future__ import annotations
@@ -91,23 +91,16 @@ def _law_three(p0, p1, p2, stage2, aim):
 
 
 @njit(cache=True)
-def _four_errors(s, u2, u3, u4):
-    # Theorem 6's errors for orientation s from u_i = wrap(φ_i - φ_1), each wrapped so |e| <= π
-    return (wrap_scalar(HALF_PI - s * u2), wrap_scalar(HALF_PI - s * u4),
-            wrap_scalar(HALF_PI - s * (u2 - u3)), -u3)
-
-
-@njit(cache=True)
 def _law_four(p0, p1, p2, p3):
-    # Eq. (29): (e12, e14, e32, e13, x_1, ..., x_4); UAVs 2 and 3 coupled directly by e32.
-    # The orientation s (which side of UAV 1 the group 2, 4 sits) is the one with the smaller V.
-    u2, u3, u4 = wrap_scalar(p1 - p0), wrap_scalar(p2 - p0), wrap_scalar(p3 - p0)
-    a12, a14, a32, a13 = _four_errors(1.0, u2, u3, u4)
-    b12, b14, b32, b13 = _four_errors(-1.0, u2, u3, u4)
-    s = 1.0
-    if b12 * b12 + b14 * b14 + b32 * b32 < a12 * a12 + a14 * a14 + a32 * a32:
-        s, a12, a14, a32 = -1.0, b12, b14, b32
-    return (a12, a14, a32, a13, -s * (a12 + a14) - a13, s * (a12 + a32), a13 - s * a32, s * a14)
+    # Eq. (29): (e_A, e_B, e_g, x_1, ..., x_4)
+    dA = wrap_scalar(p2 - p0)
+    dB = wrap_scalar(p3 - p1)
+    cA, cB = p0 + 0.5 * dA, p1 + 0.5 * dB
+    g = wrap_scalar(cB - cA)
+    s = _sign(g)
+    eA, eB, eg = -dA, -dB, HALF_PI - s * g
+    h = 0.5 * s * eg
+    return eA, eB, eg, -eA - h, -eB + h, eA - h, eB + h
 
 
 @njit(cache=True)
@@ -129,19 +122,13 @@ def _paper_law(p, stage2, e, x, aim):
     elif n == 3:
         e[0], e[1], x[0], x[1], x[2] = _law_three(p[0], p[1], p[2], stage2, aim)
     else:
-        e[0], e[1], e[2], e[3], x[0], x[1], x[2], x[3] = _law_four(p[0], p[1], p[2], p[3])
-
-
-@njit(cache=True)
-def _n_errors(n):
-    # error rows of the paper's law: 1 (N = 2), 2 (N = 3), 4 (N = 4)
-    return 4 if n == 4 else n - 1
+        e[0], e[1], e[2], x[0], x[1], x[2], x[3] = _law_four(p[0], p[1], p[2], p[3])
 
 
 @njit(cache=True)
 def _paper_rows(phi, stage2, aim):
     n = phi.shape[1]
-    e = np.empty((phi.shape[0], _n_errors(n)))
+    e = np.empty((phi.shape[0], n - 1))
     x = np.empty(phi.shape)
     for m in range(phi.shape[0]):
         _paper_law(phi[m], stage2[m], e[m], x[m], aim)
@@ -215,7 +202,8 @@ def errors_three(phi, stage2, aim: float = HALF_PI) -> tuple[np.ndarray, np.ndar
     """Three UAVs, two stages, Eqs. (26)-(27) (SPEC §3.1); ``stage2`` ``(B,)`` bool.
 
     Stage 1: the 2-UAV law on UAVs 1 and 3, ``e = aim - δ13`` (``aim`` = π/2 by default),
-    UAV 2 flies at the target (``x_2 = 0``; :class:`FeedbackGuidance` paces its speed). Stage 2 (once δ13 reached π/2): ``e = (π/3 - δ12, π/3 - δ23)`` with signed
+    UAV 2 flies at the target (``x_2 = 0``; :class:`FeedbackGuidance` paces its speed).
+    Stage 2 (once δ13 reached the switch): ``e = (π/3 - δ12, π/3 - δ23)`` with signed
     separations along ``s = sign(wrap(φ_3 - φ_1))``, ``x = s (-e12, e12 - e23, e23)``: UAVs 1
     and 3 open their gaps to UAV 2 and UAV 2 steers by ``δ23 - δ12``, i.e. toward the
     bisector of 1 and 3. The zero is δ12 = δ23 = π/3, δ13 = 2π/3. Returns ``e`` ``(B, 2)``
@@ -225,17 +213,14 @@ def errors_three(phi, stage2, aim: float = HALF_PI) -> tuple[np.ndarray, np.ndar
 
 
 def errors_four(phi) -> tuple[np.ndarray, np.ndarray]:
-    """Four UAVs, two groups 90° apart, Eq. (29) (docs/model.md §3.1): ``e`` ``(B, 4)``, ``x`` ``(B, 4)``.
+    """Four UAVs, two groups 90° apart, Eq. (29) (docs/model.md §3.1): ``e`` ``(B, 3)``, ``x`` ``(B, 4)``.
 
-    The errors are the four separations Theorem 6 names. With ``u_i = wrap(φ_i - φ_1)`` and an
-    orientation ``s = ±1``: ``e12 = wrap(π/2 - s u_2)``, ``e14 = wrap(π/2 - s u_4)``,
-    ``e32 = wrap(π/2 - s (u_2 - u_3))``, ``e13 = -u_3``; ``x = Aᵀe`` gives
-    ``x = (-s(e12 + e14) - e13, s(e12 + e32), e13 - s e32, s e14)``. UAVs 2 and 3 are coupled
-    directly through δ32 (not through pair midpoints). The rows are dependent
-    (δ32 = δ12 - δ13) but consistent, so ``x = 0`` only at the zero δ12 = δ14 = δ32 = π/2,
-    δ13 = 0, and V̇ <= 0 for any positive gains. ``s`` is the orientation with the smaller
-    ``V = |e|²/2``: both mirror images are optimal, and taking the smaller makes V continuous
-    (a fixed ``sign(u_2)`` would make V jump where UAV 2 crosses the point opposite UAV 1).
+    Groups A = (1, 3) and B = (2, 4) merge, ``e_A = -wrap(φ_3 - φ_1)``, ``e_B = -wrap(φ_4 - φ_2)``,
+    and their mid-bearings ``c_A, c_B`` open to 90°, ``e_g = π/2 - s wrap(c_B - c_A)`` with
+    ``s = sign(wrap(c_B - c_A))``; ``x = (-e_A - s e_g/2, -e_B + s e_g/2, e_A - s e_g/2, e_B + s e_g/2)``.
+    The three error rows are orthogonal, the zero is δ12 = δ14 = δ32 = π/2, δ13 = δ24 = 0.
+    Why the groups are coupled through their mid-bearings and not UAVs 2 and 3 directly
+    (which Theorem 6's k2 = k3 might suggest): docs/model.md §3.1.
     """
     return _paper_errors(phi, 4)
 

@@ -72,16 +72,12 @@ def v_three(phi, stage2):
     return np.where(stage2, v2, v1)
 
 
-def _v_four_oriented(phi, s):
-    w = lambda i, j: wrap_angle(phi[:, j] - phi[:, i])  # noqa: E731
-    terms = [wrap_angle(HALF_PI - s * w(0, 1)), wrap_angle(HALF_PI - s * w(0, 3)),
-             wrap_angle(HALF_PI - s * (w(0, 1) - w(0, 2)))]
-    return 0.5 * (sum(t**2 for t in terms) + w(0, 2) ** 2), terms
-
-
 def v_four(phi):
-    # Theorem 6's separations δ12 = δ14 = δ32 = π/2, δ13 = 0, in the better of the two mirror images
-    return np.minimum(_v_four_oriented(phi, 1.0)[0], _v_four_oriented(phi, -1.0)[0])
+    z = np.exp(1j * phi)
+    gap = np.abs(np.angle((z[:, 1] + z[:, 3]) / (z[:, 0] + z[:, 2])))  # between the pair means
+    d13 = np.abs(wrap_angle(phi[:, 2] - phi[:, 0]))
+    d24 = np.abs(wrap_angle(phi[:, 3] - phi[:, 1]))
+    return 0.5 * (d13**2 + d24**2 + (HALF_PI - gap) ** 2)
 
 
 def v_general(phi, layout):
@@ -115,11 +111,11 @@ def _sample(case, B, rng):
         return phi[keep], lambda p, s=stage2[keep]: v_three(p, s)
     if law == "paper" and n == 4:
         phi = rng.uniform(-np.pi, np.pi, (B, 4))
-        # keep clear of the kinks of V: equal mirror images, wrapped errors near ±π, δ13 near π
-        (vp, tp), (vm, tm) = _v_four_oriented(phi, 1.0), _v_four_oriented(phi, -1.0)
-        t = [np.where(vp <= vm, a, b) for a, b in zip(tp, tm)]
-        keep = (np.abs(vp - vm) > 0.02) & np.logical_and.reduce([np.abs(x) < np.pi - 0.02 for x in t])
-        keep &= np.abs(wrap_angle(phi[:, 2] - phi[:, 0])) < np.pi - 0.02
+        z = np.exp(1j * phi)
+        gap = np.abs(np.angle((z[:, 1] + z[:, 3]) / (z[:, 0] + z[:, 2])))
+        d13 = np.abs(wrap_angle(phi[:, 2] - phi[:, 0]))
+        d24 = np.abs(wrap_angle(phi[:, 3] - phi[:, 1]))
+        keep = (gap > 0.02) & (gap < np.pi - 0.02) & (d13 < np.pi - 0.02) & (d24 < np.pi - 0.02)
         return phi[keep], v_four
     phi = rng.uniform(-np.pi, np.pi, (B, 1)) + rng.uniform(0, 150 * DEG, (B, n))
     return phi, lambda p: v_general(p, layout)

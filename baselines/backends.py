@@ -30,6 +30,15 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 BACKENDS = ("serial", "process", "ray")
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_tasks`: ``results`` holds the finished tasks' results (task order),
+    ``None`` where a task had not finished. Queued tasks were cancelled and the workers stopped."""
+
+    def __init__(self, results: list):
+        super().__init__(f"interrupted after {sum(r is not None for r in results)} of {len(results)} tasks")
+        self.results = results
+
+
 def chunks(seeds, size: int = CHUNK) -> list[list[int]]:
     """Split seeds into consecutive chunks of ``size``."""
     seeds = list(seeds)
@@ -55,13 +64,18 @@ def run_tasks(tasks: list[tuple[EpisodeSpec, list[int], bool]], backend: str = "
         raise ValueError(f"address={address!r} needs backend='ray', got backend={backend!r}")
     if backend == "ray":
         return run_tasks_ray(tasks, workers=workers, progress=progress, address=address)
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1 (or None for all cores), got {workers!r}")
     workers = workers or os.cpu_count() or 1
     if backend == "serial" or workers == 1 or len(tasks) == 1:
-        out = []
-        for t in tasks:
-            out.append(run_episodes(t[0], t[1], record_tracks=t[2]))
-            if progress:
-                progress(1)
+        out: list[dict | None] = [None] * len(tasks)
+        try:
+            for i, t in enumerate(tasks):
+                out[i] = run_episodes(t[0], t[1], record_tracks=t[2])
+                if progress:
+                    progress(1)
+        except KeyboardInterrupt:
+            raise Interrupted(out) from None
         return out
     # one BLAS thread per worker: the matrices are tiny and the cores are the workers'
     saved = {k: os.environ.get(k) for k in _THREAD_VARS}
@@ -69,12 +83,21 @@ def run_tasks(tasks: list[tuple[EpisodeSpec, list[int], bool]], backend: str = "
     try:
         ctx = mp.get_context("spawn")
         results: list[dict | None] = [None] * len(tasks)
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as pool:
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx)
+        try:
             futures = {pool.submit(_task, t): i for i, t in enumerate(tasks)}
             for f in as_completed(futures):
                 results[futures[f]] = f.result()
                 if progress:
                     progress(1)
+        except BaseException as e:
+            # Ctrl-C or a failing task: drop the queue and stop the workers now, instead of
+            # waiting for every queued task (the pool's own exit would)
+            _stop_pool(pool)
+            if isinstance(e, KeyboardInterrupt):
+                raise Interrupted(results) from None
+            raise
+        pool.shutdown(wait=True)
         return results
     finally:
         for k, v in saved.items():
@@ -82,6 +105,17 @@ def run_tasks(tasks: list[tuple[EpisodeSpec, list[int], bool]], backend: str = "
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel a pool's queued tasks and terminate its worker processes at once."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=5)
 
 
 # -- Ray ----------------------------------------------------------------------------------
@@ -215,11 +249,11 @@ def run_tasks_ray(tasks, workers: int | None = None, progress=None, address: str
     session = ray_init(address, num_cpus=workers) if started else None
     ok = False  # True also after Ctrl-C: session logs are kept for errors only
     refs: list = []
+    results: list[dict | None] = [None] * len(tasks)
     try:
         remote = ray.remote(num_cpus=1, max_retries=0)(_task)
         refs = [remote.remote(t) for t in tasks]
         index = {ref: i for i, ref in enumerate(refs)}
-        results: list[dict | None] = [None] * len(tasks)
         pending = list(refs)
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
@@ -240,7 +274,7 @@ def run_tasks_ray(tasks, workers: int | None = None, progress=None, address: str
                 except Exception:  # already finished or gone
                     pass
         ok = True
-        raise
+        raise Interrupted(results) from None
     finally:
         if started:
             ray_shutdown(session, keep=not ok)

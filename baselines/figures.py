@@ -9,6 +9,7 @@ import numpy as np
 
 from uavtrack_env.models.fim import bearing_separations
 
+from .atomic import save_with
 from .metrics import rmse
 
 
@@ -24,9 +25,11 @@ def _plt():
 def _finish(plt, fig, path: Path, title: str) -> Path:
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    try:  # temp file + rename: Ctrl-C mid-save never leaves a truncated PNG
+        save_with(path, lambda tmp: fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png"))
+    finally:
+        plt.close(fig)
+    return Path(path)
 
 
 def trajectories(results: dict, path: Path, title: str, los_every: int = 150) -> Path:
@@ -93,6 +96,27 @@ def errors(results: dict, path: Path, title: str, dt: float = 1.0) -> Path:
         ax.set_ylabel(lab)
         ax.grid(alpha=0.3, which="both")
     axes[0].legend(fontsize=7)
+    return _finish(plt, fig, path, title)
+
+
+def distribution(per_seed: dict, path: Path, title: str, ylabel: str = "position RMS error [m]",
+                 marked: set | None = None) -> Path:
+    """Box plot of each policy's per-seed values (every seed a dot); ``marked`` policies in red (rule violations)."""
+    plt = _plt()
+    names = list(per_seed)
+    marked = marked or set()
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.1 * len(names) + 1.5), 3.6))
+    data = [np.asarray(per_seed[n], dtype=float) for n in names]
+    ax.boxplot(data, showfliers=False, widths=0.55)
+    jitter = np.random.default_rng(0)  # fixed: the figure regenerates identically
+    for i, (n, v) in enumerate(zip(names, data), 1):
+        ax.plot(i + jitter.uniform(-0.15, 0.15, len(v)), v, ".", ms=3, alpha=0.6,
+                color="tab:red" if n in marked else "tab:blue")
+    ax.set_xticks(range(1, len(names) + 1))
+    ax.set_xticklabels([n + (" ✗" if n in marked else "") for n in names], rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel(ylabel)
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both", axis="y")
     return _finish(plt, fig, path, title)
 
 

@@ -1,23 +1,32 @@
-"""Monte Carlo leaderboard: every policy on every scenario, fixed listed seeds.
+"""Monte Carlo leaderboard: policies ranked on benchmark tasks, with confidence intervals.
 
-    python -m baselines.leaderboard --quick                       # CI / README demo
+    python -m baselines.leaderboard --quick                        # make demo: task approach-2, 10 episodes
+    python -m baselines.leaderboard --task approach-3 --episodes 100
+    python -m baselines.leaderboard --suite                        # every task, one summary table
     python -m baselines.leaderboard --scenarios paper-2uav paper-3uav --episodes 200
-    python -m baselines.leaderboard --policies feedback lgvf ppo:baselines/models/ppo_paper-2uav.zip
+    python -m baselines.leaderboard --policies feedback "feedback[k=[2.0,2.0]]" ppo:baselines/models/ppo_paper-2uav.zip
 
-Writes ``leaderboard.md`` (one ranked table per scenario, best in bold), ``leaderboard.csv``,
-``leaderboard.json`` (per-episode records with seeds, config and package version) and the
-figures into ``--out``. Ranked by time-mean position RMSE (lower is better).
+Every policy runs the same held-out seeds, so policies are compared *paired* (per-seed
+differences). Each reported mean has a 95 % bootstrap interval over seeds; policies whose
+paired interval against the one ranked above includes 0 share its rank; a policy with a UAV
+inside the task's keep-out radius (scored from the true target) is marked and left out of the
+ranking unless ``--allow-violations``. Writes ``leaderboard.md``, ``leaderboard.csv``,
+``leaderboard.json`` (schema: ``docs/leaderboard.schema.json``) and figures into ``--out``,
+each atomically; ``--replay`` adds animated GIFs.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
-import json
+import io
 import math
+import os
 import platform
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -25,15 +34,19 @@ import numpy as np
 import uavtrack_env
 from uavtrack_env import scenarios
 
-from . import backends, figures, metrics, names as policy_names, policy_class
+from . import backends, figures, metrics, names as policy_names, stats, tasks
+from .atomic import write_json, write_text
 from .evaluation import EpisodeSpec, episode_records, merge
 
 MODELS_DIR = Path(__file__).parent / "models"
 RMSE_TIMES = (300, 600, 900, 1200, 1500)
 #: End of the "approach stage" window [s] for the approach RMSE: from about 113 km at the
 #: 110 m/s cruise speed no UAV reaches the 20 km standoff before ~850 s.
-APPROACH_S = 800.0
+APPROACH_S = tasks.APPROACH_WINDOW[1]
 DEFAULT_SCENARIOS = ["paper-2uav", "paper-3uav", "paper-4uav", "maneuver-2uav", "maneuver-3uav", "maneuver-4uav"]
+DEFAULT_REFERENCE = "feedback"
+SCHEMA = "uavtrack-leaderboard/2"
+LOCK_NAME = ".lock"
 
 # column key, header, format, lower-is-better (None: not ranked)
 COLUMNS = [
@@ -50,6 +63,7 @@ COLUMNS = [
 ]
 
 
+# -- policies ------------------------------------------------------------------------------
 def shipped_models(scenario: str | None = None) -> list[str]:
     """``ppo:<zip>`` specs of the models shipped in ``baselines/models`` (for ``scenario`` if given)."""
     zips = sorted(MODELS_DIR.glob("*.zip")) if MODELS_DIR.exists() else []
@@ -57,44 +71,190 @@ def shipped_models(scenario: str | None = None) -> list[str]:
 
 
 def policy_label(spec: str) -> str:
-    """Short display name (``ppo:path/to/x.zip`` -> ``ppo:x``)."""
-    if spec.startswith(("ppo:", "rllib:")):
-        kind, path = spec.split(":", 1)
-        return f"{kind}:{Path(path).stem}"
-    return spec
+    """Short display name (``ppo:path/to/x.zip`` -> ``ppo:x``; parameters kept as written)."""
+    name, _ = split_params(spec)
+    short = name
+    if name.startswith(("ppo:", "rllib:")):
+        kind, path = name.split(":", 1)
+        short = f"{kind}:{Path(path).stem}"
+    return short + spec[len(name):]
+
+
+def _split_top(text: str) -> list[str]:
+    # split on commas outside brackets, braces and quotes, so JSON lists stay whole
+    parts, depth, quote, cur = [], 0, None, []
+    for ch in text:
+        if quote:
+            quote = None if ch == quote else quote
+        elif ch in "\"'":
+            quote = ch
+        elif ch in "[{(":
+            depth += 1
+        elif ch in "]})":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append("".join(cur))
+            cur = []
+            continue
+        cur.append(ch)
+    parts.append("".join(cur))
+    return [p.strip() for p in parts if p.strip()]
+
+
+def split_params(spec: str) -> tuple[str, dict]:
+    """``name[key=value,...]`` -> ``(name, {key: value})``; values parse as JSON where they do.
+
+    ``feedback[k=[2.0,2.0],handover=false]`` -> ``("feedback", {"k": [2.0, 2.0], "handover": False})``.
+    The square brackets keep parameters apart from ``module:Class`` and ``ppo:<path>``.
+    """
+    import json
+
+    if not spec.endswith("]") or "[" not in spec:
+        if "[" in spec or "]" in spec:
+            raise ValueError(f"policy {spec!r}: parameters are written name[key=value,...]")
+        return spec, {}
+    name, inner = spec[:spec.index("[")], spec[spec.index("[") + 1:-1]
+    if not name:
+        raise ValueError(f"policy {spec!r}: a policy name must come before [parameters]")
+    params = {}
+    for item in _split_top(inner):
+        key, eq, val = item.partition("=")
+        key = key.strip()
+        if not eq or not key.isidentifier():
+            raise ValueError(f"policy {spec!r}: parameter {item!r} is not key=value")
+        try:
+            params[key] = json.loads(val)
+        except json.JSONDecodeError:
+            params[key] = val.strip()
+    return name, params
+
+
+def unique_labels(specs: list[str]) -> dict[str, str]:
+    """A distinct display label per spec: models with the same file name get their folders."""
+    labels = {s: policy_label(s) for s in specs}
+    for depth in range(2, 6):
+        dup = {lab for lab in labels.values() if list(labels.values()).count(lab) > 1}
+        if not dup:
+            break
+        for s in specs:
+            name, _ = split_params(s)
+            if labels[s] in dup and name.startswith(("ppo:", "rllib:")):
+                kind, path = name.split(":", 1)
+                p = Path(path)
+                tail = "/".join((p.parent.parts[-(depth - 1):] if depth > 1 else ()) + (p.stem,))
+                labels[s] = f"{kind}:{tail}" + s[len(name):]
+    seen: dict[str, int] = {}
+    for s in specs:  # still equal (same folders): number them, keep both rows
+        seen[labels[s]] = seen.get(labels[s], 0) + 1
+        if seen[labels[s]] > 1:
+            labels[s] = f"{labels[s]}#{seen[labels[s]]}"
+    return labels
+
+
+_LOADED: dict = {}  # ppo spec -> its SB3 model, loaded once per run for the checks
+
+
+def check_policy(spec: str, scenario) -> None:
+    """Build ``spec`` for ``scenario`` (as the workers will); raises ``ValueError`` saying why not."""
+    from uavtrack_env.world import World
+
+    from . import make_policy
+    from .policy import Policy
+
+    name, params = split_params(spec)
+    if name in _LOADED:  # the same zip for another scenario: reuse the network, check the layout
+        params = {**params, "sb3_model": _LOADED[name]}
+    try:
+        pol = make_policy(name, World(scenario, num_envs=1), **params)
+        if name.startswith("ppo:"):
+            _LOADED[name] = pol.sb3
+    except (ValueError, TypeError, ImportError, AttributeError, FileNotFoundError) as e:
+        raise ValueError(f"policy {spec!r} cannot run scenario {scenario.name!r}: {e}") from e
+    if not isinstance(pol, Policy):
+        raise ValueError(f"policy {spec!r} is a {type(pol).__name__}, not a baselines.Policy subclass")
+
+
+# -- what runs -----------------------------------------------------------------------------
+@dataclass
+class Unit:
+    """One table of the leaderboard: a task (or a bare scenario), its seeds and its policies."""
+
+    key: str
+    scenario: str
+    overrides: dict
+    window: tuple
+    task: tasks.Task | None = None
+    policies: dict = field(default_factory=dict)  # label -> spec
+    skipped: dict = field(default_factory=dict)  # label -> why
+
+    def build(self):
+        """The scenario object (validates the overrides)."""
+        return scenarios.get(self.scenario, **self.overrides)
+
+
+def _progress(total: int, show: bool):
+    """A progress callback and its closer (tqdm on stderr, or nothing)."""
+    if not show:
+        return None, lambda: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc="episode batches", unit="batch", file=sys.stderr)
+    return bar.update, bar.close
+
+
+def run_units(units: list[Unit], seeds: list[int], backend: str, workers: int | None, show_progress: bool = True,
+              address: str | None = None, keep_partial: bool = False) -> tuple[dict, float, bool]:
+    """Run every unit's policies on ``seeds``; returns ``({key: {label: merged}}, wall_s, partial)``.
+
+    With ``keep_partial``, Ctrl-C returns what finished (``partial=True``; a policy keeps the
+    seed chunks it finished) instead of raising.
+    """
+    jobs, keys = [], []
+    for u in units:
+        for label, spec in u.policies.items():
+            name, params = split_params(spec)
+            es = EpisodeSpec(name, u.scenario, policy_params=params, overrides=dict(u.overrides))
+            for k, chunk in enumerate(backends.chunks(seeds)):
+                jobs.append((es, chunk, k == 0))
+                keys.append((u.key, label))
+    update, close = _progress(len(jobs), show_progress)
+    t0 = time.perf_counter()
+    partial = False
+    try:
+        raw = backends.run_tasks(jobs, backend=backend, workers=workers, progress=update, address=address)
+    except backends.Interrupted as e:
+        if not keep_partial:
+            raise
+        raw, partial = e.results, True
+    finally:
+        close()
+    grouped: dict = {u.key: {} for u in units}
+    for (key, label), res in zip(keys, raw):
+        if res is not None:
+            grouped[key].setdefault(label, []).append(res)
+    out = {key: {label: merge(rs) for label, rs in pols.items()} for key, pols in grouped.items()}
+    return out, time.perf_counter() - t0, partial
 
 
 def evaluate(policies, scenario_names, episodes: int, seed: int, overrides: dict, backend: str,
              workers: int | None, show_progress: bool = True, address: str | None = None) -> dict:
-    """Run every policy on every scenario; returns ``{scenario: {label: merged result}}``."""
-    seeds = list(range(seed, seed + episodes))
-    tasks, keys = [], []
-    for sc in scenario_names:
-        for pol in policies:
-            spec = EpisodeSpec(pol, sc, overrides=dict(overrides))
-            for k, chunk in enumerate(backends.chunks(seeds)):
-                tasks.append((spec, chunk, k == 0))
-                keys.append((sc, pol))
-    bar = None
-    if show_progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(tasks), desc="episode batches", unit="batch", file=sys.stderr)
-    t0 = time.perf_counter()
-    raw = backends.run_tasks(tasks, backend=backend, workers=workers, progress=bar.update if bar else None,
-                             address=address)
-    if bar:
-        bar.close()
-    grouped: dict = {}
-    for (sc, pol), res in zip(keys, raw):
-        grouped.setdefault(sc, {}).setdefault(pol, []).append(res)
-    out = {sc: {policy_label(p): merge(rs) for p, rs in pols.items()} for sc, pols in grouped.items()}
-    out["_wall_s"] = time.perf_counter() - t0
+    """Run every policy on every scenario; returns ``{scenario: {label: merged result}, "_wall_s": s}``."""
+    labels = unique_labels(list(dict.fromkeys(policies)))
+    units = [Unit(sc, sc, dict(overrides), tasks.WHOLE_EPISODE, policies={v: k for k, v in labels.items()})
+             for sc in scenario_names]
+    out, wall, _ = run_units(units, list(range(seed, seed + episodes)), backend, workers, show_progress, address)
+    out["_wall_s"] = wall
     return out
 
 
-def summary_row(res: dict) -> dict:
-    """The scalar metrics of one policy on one scenario."""
+# -- statistics ----------------------------------------------------------------------------
+def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE) -> dict:
+    """The scalar metrics of one policy on one scenario (``window``: the headline's, in s).
+
+    Besides the time-mean RMSE columns: ``headline_*`` (mean and 95 % CI over seeds of the
+    per-episode position RMS error over ``window``) and the rule columns (violations, closest
+    UAV-target range, time inside the keep-out radius, closest UAV-UAV separation).
+    """
     s = metrics.summarise(res["series"], res["dt"], res["n_state"])
     s["latency_us"] = res["latency_us"]
     pos_rmse = metrics.rmse(res["series"]["pos_sq"])
@@ -106,16 +266,127 @@ def summary_row(res: dict) -> dict:
         k = int(round(t / res["dt"])) - 1
         if 0 <= k < T:
             s[f"pos_rmse_t{t}"] = float(pos_rmse[k])
+    if "min_range" in res["series"]:
+        head = stats.mean_ci(headline_values(res, window))
+        s.update(headline_mean=head.mean, headline_lo=head.lo, headline_hi=head.hi, headline_n=head.n)
+        recs = episode_records(res)
+        inside = stats.mean_ci([r["time_inside_s"] for r in recs])
+        seps = [r["min_separation_m"] for r in recs if r["min_separation_m"] is not None]
+        s.update(standoff_m=res.get("standoff", 0.0), violations=int(sum(r["violation"] for r in recs)),
+                 violation_rate=float(np.mean([r["violation"] for r in recs])),
+                 min_range_min_m=float(min(r["min_range_m"] for r in recs)),
+                 min_range_mean_m=float(np.mean([r["min_range_m"] for r in recs])),
+                 time_inside_mean_s=inside.mean, time_inside_lo=inside.lo, time_inside_hi=inside.hi,
+                 min_separation_min_m=float(min(seps)) if seps else None)
     return s
 
 
+def headline_values(res: dict, window: tuple) -> np.ndarray:
+    """Per-seed headline values: each episode's position RMS error over ``window`` [m]."""
+    return metrics.episode_rms(res["series"]["pos_sq"], res["dt"], tuple(window))
+
+
+def _common(a_seeds, a_vals, b_seeds, b_vals):
+    # the seeds both ran (all of them unless a run was interrupted), in a's order
+    ib = {s: i for i, s in enumerate(b_seeds)}
+    seeds = [s for s in a_seeds if s in ib]
+    ia = {s: i for i, s in enumerate(a_seeds)}
+    return seeds, np.asarray([a_vals[ia[s]] for s in seeds]), np.asarray([b_vals[ib[s]] for s in seeds])
+
+
+def compare(per_seed: dict, a: str, b: str) -> stats.Paired:
+    """Paired comparison of policy ``a`` against ``b`` on the seeds both ran."""
+    seeds, va, vb = _common(*per_seed[a], *per_seed[b])
+    if not seeds:
+        raise ValueError(f"{a} and {b} share no seed: nothing to pair")
+    return stats.paired(va, vb, seeds=seeds, reference_seeds=seeds)
+
+
+def rank_policies(per_seed: dict, violations: dict | None = None, allow_violations: bool = False) -> dict:
+    """Ranks with ties from per-seed headline values ``{label: (seeds, values)}`` (lower is better).
+
+    Policies are sorted by mean; one whose paired 95 % interval against the policy ranked just
+    above includes 0 shares that rank (``tied``). A policy with violations (``{label: count}``)
+    gets no rank (``excluded``) unless ``allow_violations``. Returns
+    ``{label: {"rank", "tied", "excluded", "order"}}``, ``order`` the display position.
+    """
+    violations = violations or {}
+    means = {p: float(np.nanmean(v)) for p, (_, v) in per_seed.items()}
+    excluded = {p for p in per_seed if violations.get(p, 0) > 0 and not allow_violations}
+    ranked = sorted((p for p in per_seed if p not in excluded), key=lambda p: means[p])
+    out, rank = {}, 0
+    for i, p in enumerate(ranked):
+        tied = i > 0 and not compare(per_seed, p, ranked[i - 1]).distinguishable
+        rank = rank if tied else i + 1
+        out[p] = {"rank": rank, "tied": bool(tied), "excluded": False, "order": i}
+    for j, p in enumerate(sorted(excluded, key=lambda p: means[p])):
+        out[p] = {"rank": None, "tied": False, "excluded": True, "order": len(ranked) + j}
+    return out
+
+
+def unit_summary(unit: Unit, results: dict, reference: str | None, allow_violations: bool) -> tuple[dict, list]:
+    """``({label: row}, display order)`` of one unit: metrics, CIs, paired diffs, ranks."""
+    rows = {p: summary_row(r, unit.window) for p, r in results.items()}
+    per_seed = {p: (r["seeds"], headline_values(r, unit.window)) for p, r in results.items()}
+    ranks = rank_policies(per_seed, {p: rows[p]["violations"] for p in rows}, allow_violations)
+    ref = reference if reference in results else None
+    for p, row in rows.items():
+        row.update(ranks[p])
+        row["reference"] = ref
+        if ref is not None and p != ref:
+            d = compare(per_seed, p, ref)
+            row.update(vs_ref_diff=d.diff.mean, vs_ref_lo=d.diff.lo, vs_ref_hi=d.diff.hi,
+                       vs_ref_p_improve=d.p_improve, vs_ref_distinguishable=d.distinguishable)
+    return rows, sorted(rows, key=lambda p: ranks[p]["order"])
+
+
+# -- tables --------------------------------------------------------------------------------
 def _fmt(v, fmt):
     return "–" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
 
 
-def markdown_table(rows: dict) -> str:
-    """A ranked markdown table (by position RMSE), the best value of each ranked column in bold."""
-    order = sorted(rows, key=lambda p: rows[p]["pos_rmse_mean"])
+def _est(row, key, spec="{:.2f}"):
+    return stats.Estimate(row[f"{key}_mean" if f"{key}_mean" in row else key], row[f"{key}_lo"], row[f"{key}_hi"],
+                          0).fmt(spec)
+
+
+def rank_text(row: dict) -> str:
+    """``1``, ``=2`` (shares rank 2 with the policy above) or ``✗`` (violates the rule)."""
+    if row.get("excluded"):
+        return "✗"
+    if row.get("rank") is None:
+        return "–"
+    return f"={row['rank']}" if row.get("tied") else str(row["rank"])
+
+
+def ranked_table(rows: dict, order: list, headline: str = "pos error [m]") -> str:
+    """The ranked table: headline with CI, paired difference to the reference, the rules."""
+    ref = next((r.get("reference") for r in rows.values() if r.get("reference")), None)
+    head = ["rank", "policy", f"{headline} (95 % CI)"]
+    if ref:
+        head += [f"Δ vs {ref} (95 % CI)", f"P(better than {ref})"]
+    head += ["standoff violations", "closest range [km]", "time inside [s]", "min UAV sep. [m]"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for p in order:
+        r = rows[p]
+        cells = [rank_text(r), p, _est(r, "headline")]
+        if ref:
+            if p == ref:
+                cells += ["(reference)", "–"]
+            else:
+                mark = "" if r.get("vs_ref_distinguishable") else " ~"
+                cells += [stats.Estimate(r["vs_ref_diff"], r["vs_ref_lo"], r["vs_ref_hi"], 0).fmt("{:+.2f}") + mark,
+                          _fmt(r["vs_ref_p_improve"], "{:.0%}")]
+        v = f"{r['violations']}/{r['headline_n']}"
+        cells += [f"**{v} ✗**" if r["violations"] else v, _fmt(r["min_range_min_m"] / 1e3, "{:.1f}"),
+                  _fmt(r["time_inside_mean_s"], "{:.0f}"), _fmt(r["min_separation_min_m"], "{:.0f}")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def markdown_table(rows: dict, order: list | None = None) -> str:
+    """The full metrics table (by position RMSE, or in ``order``), the best value of each ranked column in bold."""
+    order = list(order) if order is not None else sorted(rows, key=lambda p: rows[p]["pos_rmse_mean"])
     best = {}
     for key, _, _, lower in COLUMNS:
         vals = [rows[p].get(key) for p in order if rows[p].get(key) is not None and not math.isnan(rows[p].get(key))]
@@ -131,107 +402,332 @@ def markdown_table(rows: dict) -> str:
             txt = _fmt(r.get(key), fmt)
             return f"**{txt}**" if key in best and r.get(key) == best[key] else txt
 
-        cells = [str(rank), p] + [cell(k, f) for k, _, f, _ in COLUMNS[:2]]
+        cells = [rank_text(r) if "rank" in r else str(rank), p] + [cell(k, f) for k, _, f, _ in COLUMNS[:2]]
         cells += [_fmt(r.get(f"pos_rmse_t{t}"), "{:.2f}") for t in times]
         cells += [cell(k, f) for k, _, f, _ in COLUMNS[2:]]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def write_outputs(results: dict, out: Path, args_dict: dict) -> dict:
-    """Write md/csv/json/figures; returns ``{scenario: {policy: summary}}``."""
+def suite_table(summaries: dict, units: list[Unit]) -> str:
+    """Policies × tasks: headline mean [95 % CI] (rank), ✗ for rule violations, – where skipped."""
+    pols = list(dict.fromkeys(p for u in units for p in list(u.policies) + list(u.skipped)))
+    lines = ["| policy | " + " | ".join(u.key for u in units) + " |", "|---|" + "---|" * len(units)]
+    for p in pols:
+        cells = []
+        for u in units:
+            r = summaries.get(u.key, {}).get(p)
+            if r is None:
+                cells.append("– (skipped)" if p in u.skipped else "–")
+                continue
+            txt = f"{_est(r, 'headline')} ({rank_text(r)})"
+            cells.append(f"{txt} {r['violations']}/{r['headline_n']} viol." if r["violations"] else txt)
+        lines.append(f"| {p} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+# -- outputs -------------------------------------------------------------------------------
+@contextlib.contextmanager
+def out_lock(out: Path):
+    """Hold ``out/.lock`` (this pid) while a run writes into ``out``; refuse a folder another live run holds.
+
+    A lock left by a process that no longer exists (a crash, ``kill -9``) is taken over.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    wall = results.pop("_wall_s", float("nan"))
-    summaries, md, figs = {}, [], []
+    lock = out / LOCK_NAME
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and pid != os.getpid() and _alive(pid):
+                raise SystemExit(f"another leaderboard run (pid {pid}) is writing into {out}; wait for it or "
+                                 f"use another --out (remove {lock} if that process is not a leaderboard)")
+            print(f"note: taking over the stale lock {lock} (pid {pid} is gone)", file=sys.stderr)
+            lock.unlink(missing_ok=True)
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        break
+    try:
+        yield lock
+    finally:
+        with contextlib.suppress(OSError, ValueError):
+            if int(lock.read_text().strip()) == os.getpid():
+                lock.unlink()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, someone else's
+        return True
+    return True
+
+
+def _csv(summaries: dict) -> str:
+    keys = sorted({k for rows in summaries.values() for r in rows.values() for k in r if k != "anees_band"})
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["task", "policy"] + keys)
+    for key, rows in summaries.items():
+        for p, r in rows.items():
+            w.writerow([key, p] + ["" if r.get(k) is None else r.get(k) for k in keys])
+    return buf.getvalue()
+
+
+def write_outputs(results: dict, out: Path, args_dict: dict, units: list[Unit] | None = None,
+                  reference: str | None = DEFAULT_REFERENCE, allow_violations: bool = False,
+                  replay: list[str] | None = None, wall: float | None = None, partial: bool = False):
+    """Write md/csv/json/figures (and replays) atomically; returns ``(summaries, figure paths)``."""
+    from . import replay as replays
+
+    out.mkdir(parents=True, exist_ok=True)
+    if wall is None:
+        wall = results.pop("_wall_s", float("nan"))
+    if units is None:
+        units = [Unit(k, k, dict(args_dict.get("overrides", {})), tasks.WHOLE_EPISODE,
+                      policies={p: p for p in pols}) for k, pols in results.items()]
+    summaries, orders, md, figs = {}, {}, [], []
+    seeds = args_dict["seeds"]
     md.append("# uavtrack leaderboard\n")
-    md.append(f"{args_dict['episodes']} episodes per policy and scenario, seeds {args_dict['seed']}…"
-              f"{args_dict['seed'] + args_dict['episodes'] - 1}; uavtrack {uavtrack_env.__version__}. "
-              f"Ranked by time-mean position RMSE. Regenerate: `{args_dict['command']}`\n")
-    md.append("Columns: time-mean RMSE over the episode; pos@t: position RMSE at time t; entropy: mean "
-              "filter entropy; formation: median first time all bearing separations are within 5° of the "
-              "optimal layout (–: not reached); final δ err: median largest separation error at the end; "
-              "RMSE/PCRLB: filter RMSE over the Cramér–Rao bound of the flown trajectory (≥ 1 up to noise); "
-              "ANEES: average NEES (its 95 % band in the JSON); latency: median per team decision.\n")
-    for sc, pols in results.items():
-        rows = {p: summary_row(r) for p, r in pols.items()}
-        summaries[sc] = rows
-        md.append(f"## {sc}\n")
-        md.append(markdown_table(rows) + "\n")
-        paths = figures.all_figures(pols, out / "figures", sc, dt=next(iter(pols.values()))["dt"])
+    if partial:
+        md.append("> **PARTIAL RESULTS: the run was interrupted.** Only the episode batches that finished "
+                  "are included; policies may have fewer episodes than asked (see n), and comparisons use "
+                  "the seeds both policies finished.\n")
+    md.append(f"{len(seeds)} episodes per policy and task, held-out seeds {seeds[0]}…{seeds[-1]}; "
+              f"uavtrack {uavtrack_env.__version__}. Regenerate: `{args_dict['command']}`\n")
+    md.append(READING)
+    for u in units:
+        pols = results.get(u.key, {})
+        for p, why in u.skipped.items():
+            md.append(f"- note: `{p}` skipped on {u.key}: {why}")
+        if u.skipped:
+            md.append("")
+        if not pols:
+            continue
+        rows, order = unit_summary(u, pols, reference, allow_violations)
+        summaries[u.key], orders[u.key] = rows, order
+        sc = u.build()
+        w = f"{u.window[0]:.0f}–{u.window[1]:.0f} s" if u.window[1] is not None else "the whole episode"
+        rule = f"no UAV within {sc.standoff / 1e3:.0f} km of the true target" if sc.standoff > 0 else "none"
+        md.append(f"## {u.key}\n")
+        md.append(f"Scenario `{sc.name}` ({sc.n_uavs} UAVs); headline: position RMS error over {w}; "
+                  f"rule: {rule}.\n")
+        md.append(ranked_table(rows, order) + "\n")
+        md.append("All metrics (time-mean RMSE over the episode, the same episodes):\n")
+        md.append(markdown_table(rows, order) + "\n")
+        with_tracks = {p: pols[p] for p in order if "tracks" in pols[p]}
+        paths = figures.all_figures(with_tracks, out / "figures", u.key, dt=sc.dt) if with_tracks else []
+        per_seed = {p: headline_values(pols[p], u.window) for p in order}
+        paths.append(figures.distribution(per_seed, out / "figures" / f"{u.key}_distribution.png",
+                                          f"{u.key}: per-seed position RMS error ({w})",
+                                          marked={p for p in order if rows[p]["violations"]}))
+        for p in (order if replay == [] else [q for q in (replay or []) if q in with_tracks]):
+            if p in with_tracks:
+                path = out / "replays" / f"{u.key}_{_file_safe(p)}.gif"
+                paths.append(replays.write_gif(with_tracks[p]["tracks"], path, title=f"{p} on {u.key}",
+                                               dt=sc.dt, standoff=sc.standoff))
         figs += paths
-        md.append("\n".join(f"![{p.stem}](figures/{p.name})" for p in paths) + "\n")
+        md.append("\n".join(f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in paths) + "\n")
+    if len(units) > 1 and summaries:
+        md.insert(3, "## Summary (policies × tasks)\n\n" + suite_table(summaries, units) + "\n")
     md.append(f"Wall time: {wall:.1f} s on {platform.processor() or platform.machine()}, "
               f"{args_dict['workers'] or 'all'} workers ({args_dict['backend']} backend).\n")
-    (out / "leaderboard.md").write_text("\n".join(md))
-    with open(out / "leaderboard.csv", "w", newline="") as f:
-        keys = sorted({k for rows in summaries.values() for r in rows.values() for k in r if k != "anees_band"})
-        w = csv.writer(f)
-        w.writerow(["scenario", "policy"] + keys)
-        for sc, rows in summaries.items():
-            for p, r in rows.items():
-                w.writerow([sc, p] + [r.get(k) for k in keys])
+    write_text(out / "leaderboard.md", "\n".join(md))
+    write_text(out / "leaderboard.csv", _csv(summaries))
     record = {
+        "schema": SCHEMA,
         "version": uavtrack_env.__version__,
-        "config": args_dict,
         "python": platform.python_version(),
         "numpy": np.__version__,
+        "config": args_dict,
+        "partial": partial,
         "wall_s": wall,
-        "scenarios": {sc: scenarios.get(sc, **args_dict["overrides"]).to_dict() for sc in results},
+        "seed_split": {"train": [tasks.TRAIN_SEEDS.start, tasks.TRAIN_SEEDS.stop - 1],
+                       "validation": [tasks.VALIDATION_SEEDS.start, tasks.VALIDATION_SEEDS.stop - 1],
+                       "evaluation": [tasks.EVAL_SEEDS.start, tasks.EVAL_SEEDS.stop - 1]},
+        "tasks": {u.key: {"task": u.task.as_dict() if u.task else None, "scenario_name": u.scenario,
+                          "window": list(u.window), "metric": "pos_rms", "seeds": seeds,
+                          "reference": next((r["reference"] for r in summaries.get(u.key, {}).values()), None),
+                          "ranking": orders.get(u.key, []), "policies": u.policies, "skipped": u.skipped}
+                  for u in units},
+        "scenarios": {u.key: u.build().to_dict() for u in units},
         "summary": summaries,
-        "episodes": {sc: {p: episode_records(r) for p, r in pols.items()} for sc, pols in results.items()},
+        "episodes": {u.key: {p: _records(r, u.window) for p, r in results.get(u.key, {}).items()} for u in units},
     }
-    (out / "leaderboard.json").write_text(json.dumps(record, indent=1, default=float))
+    write_json(out / "leaderboard.json", record)
     return summaries, figs
 
 
-def main(argv=None) -> dict:
-    """Command-line entry point (``uavtrack-leaderboard``)."""
-    p = argparse.ArgumentParser(prog="uavtrack-leaderboard", description=__doc__.splitlines()[0])
-    p.add_argument("--scenarios", nargs="+", default=None, help=f"default: {' '.join(DEFAULT_SCENARIOS)}")
-    p.add_argument("--policies", nargs="+", default=None,
-                   help="registry names, ppo:<model.zip>, module:Class (default: all registered + shipped models)")
-    p.add_argument("--episodes", type=int, default=None, help="episodes per policy and scenario (default 200; 10 with --quick)")
-    p.add_argument("--seed", type=int, default=0, help="first seed; episodes use seed, seed+1, ...")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+def _records(res: dict, window: tuple) -> list[dict]:
+    # per-episode records with the headline value the CIs and pairings were computed from
+    head = headline_values(res, window)
+    return [{**rec, "headline": float(h)} for rec, h in zip(episode_records(res), head)]
+
+
+def _file_safe(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+
+
+READING = """How to read a table: *pos error* is each episode's RMS position error of the fused estimate over
+the task's window, averaged over the seeds, with its 95 % bootstrap interval over seeds. Every policy
+runs the same seeds, so *Δ vs reference* is the mean per-seed difference (negative: better) with its
+interval, and *P(better)* the share of seeds on which the policy beat the reference; `~` marks a
+difference whose interval includes 0 (not distinguishable at these episodes). *rank* `=k` shares rank
+k: its paired interval against the policy above includes 0. *standoff violations* counts episodes
+with some UAV inside the keep-out radius of the true target (`✗`: excluded from the ranking unless
+`--allow-violations`); *closest range* is the closest any UAV came to the target, *min UAV sep.* the
+closest two UAVs came to each other (reported, not a rule).
+"""
+
+
+# -- command line --------------------------------------------------------------------------
+def _int_at_least(lo: int, what: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{what} must be >= {lo}, got {v}")
+        return v
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line options, each with its default."""
+    p = argparse.ArgumentParser(prog="uavtrack-leaderboard", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog="Tasks: " + ", ".join(tasks.names()) + ". See README.md, section Leaderboard.")
+    what = p.add_argument_group("what to run (default: --scenarios' default list)")
+    what.add_argument("--task", nargs="+", metavar="NAME", default=None,
+                      help=f"benchmark tasks to run (choices: {', '.join(tasks.names())}); default: none")
+    what.add_argument("--suite", action="store_true", help="run every task and write a policies x tasks summary")
+    what.add_argument("--scenarios", nargs="+", default=None,
+                      help=f"bare scenarios instead of tasks (default: {' '.join(DEFAULT_SCENARIOS)}); "
+                           f"the standoff rule applies ({tasks.STANDOFF / 1e3:.0f} km) unless --set standoff=0")
+    what.add_argument("--quick", action="store_true",
+                      help="the demo: task approach-2 with 10 episodes (unless --task/--scenarios/--episodes say otherwise)")
+    p.add_argument("--policies", nargs="+", default=None, metavar="SPEC",
+                   help="registry names, ppo:<model.zip>, rllib:<checkpoint>, module:Class, each optionally with "
+                        "parameters as name[key=value,...] (JSON values), e.g. 'feedback[k=[2.0,2.0]]' "
+                        "(default: every registered policy + the shipped models; ones that cannot run a task "
+                        "are skipped with a note, named ones are refused)")
+    p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None,
+                   help=f"episodes per policy and task (default: {tasks.DEFAULT_EPISODES} for tasks, "
+                        "200 for --scenarios, 10 with --quick)")
+    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=tasks.EVAL_SEED0,
+                   help="first seed; episodes use seed, seed+1, ... (default: %(default)s, the held-out range; "
+                        "tasks accept only seeds in it)")
+    p.add_argument("--reference", default=DEFAULT_REFERENCE,
+                   help="policy label the paired differences are taken against (default: %(default)s)")
+    p.add_argument("--allow-violations", action="store_true",
+                   help="rank policies that break the standoff rule too (default: they are marked and unranked)")
+    p.add_argument("--replay", nargs="*", metavar="LABEL", default=None,
+                   help="write an animated GIF of each named policy's first episode per task "
+                        "(no label: every policy; default: no replays)")
+    p.add_argument("--workers", type=_int_at_least(1, "--workers"), default=None,
+                   help="worker processes (default: all cores)")
     p.add_argument("--backend", default="process", choices=list(backends.BACKENDS),
-                   help="serial (one process), process (a local pool, default) or ray (pip install .[ray])")
+                   help="serial (one process), process (a local pool) or ray (pip install .[ray]) (default: %(default)s)")
     p.add_argument("--address", default=None,
                    help="ray backend: a running cluster, 'auto' or 'ray://host:10001' "
                         "(default: start a local Ray with --workers CPUs)")
-    p.add_argument("--out", default="out/leaderboard")
-    p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="scenario overrides for every scenario")
-    p.add_argument("--quick", action="store_true", help="few episodes on paper-2uav (CI and the README demo)")
-    p.add_argument("--no-progress", action="store_true")
-    args = p.parse_args(argv)
+    p.add_argument("--out", default="out/leaderboard", help="output folder (default: %(default)s)")
+    p.add_argument("--set", nargs="*", metavar="KEY=VALUE",
+                   help="scenario field overrides for every task, e.g. horizon=300 (default: none)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (default: a bar on stderr)")
+    return p
+
+
+def plan(args) -> tuple[list[Unit], list[int], dict]:
+    """Units, seeds and args record from parsed ``args``; every check runs here, before any work."""
     overrides = scenarios.parse_overrides(args.set)
-    scen = args.scenarios or (["paper-2uav"] if args.quick else DEFAULT_SCENARIOS)
-    for s in scen:
-        scenarios.get(s)  # unknown names fail before any work
-    episodes = args.episodes or (10 if args.quick else 200)
-    if episodes < 1:
-        raise SystemExit(f"--episodes must be >= 1, got {episodes}")
-    pols = args.policies or (policy_names() + [m for s in scen for m in shipped_models(s)])
-    pols = list(dict.fromkeys(pols))
-    for pol in pols:  # fail before any work on a policy that cannot be built
-        if pol.startswith("ppo:"):
-            if not Path(pol[4:]).exists():
-                raise ValueError(f"PPO model file not found: {pol[4:]!r}")
-        else:
-            policy_class(pol)
-    command = "python -m baselines.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
-    args_dict = {"scenarios": scen, "policies": pols, "episodes": episodes, "seed": args.seed,
-                 "workers": args.workers, "backend": args.backend, "overrides": overrides,
-                 "quick": args.quick, "command": command.strip()}
+    if args.task or args.suite:
+        if args.scenarios:
+            raise ValueError("give --task/--suite or --scenarios, not both")
+        chosen = [tasks.get(t) for t in (tasks.names() if args.suite else args.task)]
+        units = [Unit(t.name, t.scenario, t.scenario_overrides(overrides), t.window, task=t) for t in chosen]
+        episodes = args.episodes or (10 if args.quick else tasks.DEFAULT_EPISODES)
+        seeds = tasks.eval_seeds(episodes, args.seed)
+    elif args.scenarios or not args.quick:
+        ov = {"standoff": tasks.STANDOFF, **overrides}
+        units = [Unit(s, s, dict(ov), tasks.WHOLE_EPISODE) for s in (args.scenarios or DEFAULT_SCENARIOS)]
+        episodes = args.episodes or (10 if args.quick else 200)
+        seeds = list(range(args.seed, args.seed + episodes))
+    else:  # --quick alone: the demo task
+        t = tasks.get("approach-2")
+        units = [Unit(t.name, t.scenario, t.scenario_overrides(overrides), t.window, task=t)]
+        seeds = tasks.eval_seeds(args.episodes or 10, args.seed)
+    built = {u.key: u.build() for u in units}  # unknown scenarios, bad --set values: fail now
+    explicit = args.policies is not None
+    specs = list(dict.fromkeys(args.policies or (policy_names() + shipped_models())))
+    for s in specs:
+        split_params(s)
+    labels = unique_labels(specs)
+    for u in units:
+        for spec in specs:
+            try:
+                check_policy(spec, built[u.key])
+                tasks.check_seeds(split_params(spec)[0], seeds)
+            except ValueError as e:
+                if explicit:
+                    raise
+                u.skipped[labels[spec]] = str(e)
+                continue
+            u.policies[labels[spec]] = spec
+    if args.reference not in labels.values() and args.reference != DEFAULT_REFERENCE:
+        raise ValueError(f"--reference {args.reference!r} is not among the policies ({', '.join(labels.values())})")
+    if args.replay:
+        unknown = [r for r in args.replay if r not in labels.values()]
+        if unknown:
+            raise ValueError(f"--replay {unknown[0]!r} is not among the policies ({', '.join(labels.values())})")
+    return units, seeds, {"policies": specs, "labels": labels, "overrides": overrides}
+
+
+def main(argv=None) -> dict:
+    """Command-line entry point (``uavtrack-leaderboard``); returns ``{task: {policy: summary}}``."""
+    args = build_parser().parse_args(argv)
     if args.address is not None and args.backend != "ray":
         raise SystemExit("--address needs --backend ray")
-    results = evaluate(pols, scen, episodes, args.seed, overrides, args.backend, args.workers,
-                       show_progress=not args.no_progress, address=args.address)
+    units, seeds, info = plan(args)
+    for u in units:
+        for p, why in u.skipped.items():
+            print(f"note: skipping {p} on {u.key}: {why}", file=sys.stderr)
+    if not any(u.policies for u in units):
+        raise ValueError("no policy can run the chosen tasks")
+    command = "python -m baselines.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
+    args_dict = {"tasks": [u.key for u in units], "scenarios": [u.scenario for u in units], **info,
+                 "episodes": len(seeds), "seed": seeds[0], "seeds": seeds, "workers": args.workers,
+                 "backend": args.backend, "reference": args.reference, "allow_violations": args.allow_violations,
+                 "quick": args.quick, "command": command.strip()}
     out = Path(args.out)
-    summaries, figs = write_outputs(results, out, args_dict)
-    for sc, rows in summaries.items():
-        print(f"\n## {sc} ({episodes} episodes)\n\n" + markdown_table(rows))
+    with out_lock(out):
+        results, wall, partial = run_units(units, seeds, args.backend, args.workers,
+                                           show_progress=not args.no_progress, address=args.address,
+                                           keep_partial=True)
+        summaries, figs = write_outputs(results, out, args_dict, units, reference=args.reference,
+                                        allow_violations=args.allow_violations, replay=args.replay, wall=wall,
+                                        partial=partial)
+    for u in units:
+        if u.key in summaries:
+            rows = summaries[u.key]
+            order = sorted(rows, key=lambda p: rows[p]["order"])
+            print(f"\n## {u.key} ({len(seeds)} episodes{', PARTIAL' if partial else ''})\n\n" + ranked_table(rows, order))
+    if len(units) > 1 and summaries:
+        print("\n## Summary\n\n" + suite_table(summaries, units))
     print(f"\ntables: {out / 'leaderboard.md'}  csv: {out / 'leaderboard.csv'}  json: {out / 'leaderboard.json'}")
-    print(f"figures: {out / 'figures'}/")
+    print(f"figures: {out / 'figures'}/" + (f"  replays: {out / 'replays'}/" if args.replay is not None else ""))
+    if partial:
+        print("interrupted: the files above hold PARTIAL results (only finished episode batches)", file=sys.stderr)
+        raise SystemExit(130)
     return summaries
 
 

@@ -116,3 +116,56 @@ def test_run_episodes_series_consistent_with_world(monkeypatch):
     np.testing.assert_allclose(res["tracks"]["uav"][-1], w.uav_pos[0])
     summary = metrics.summarise(s, 1.0, 4)
     assert summary["trials"] == 2 and summary["efficiency"] > 0
+
+
+class Straight(Policy):
+    """Holds every UAV's heading at cruise speed: a scripted fly-over when aimed past the target."""
+
+    def decide(self, team, obs):
+        return self.command(team, team["uav_states"][..., 2])
+
+
+def test_rule_distances_brute_force():
+    rng = np.random.default_rng(1)
+    uav, tgt = rng.normal(size=(5, 3, 2)) * 1e3, rng.normal(size=(5, 2)) * 1e3
+    r, sep = metrics.rule_distances(uav, tgt)
+    for b in range(5):
+        assert r[b] == pytest.approx(min(np.linalg.norm(uav[b, i] - tgt[b]) for i in range(3)))
+        assert sep[b] == pytest.approx(min(np.linalg.norm(uav[b, i] - uav[b, j]) for i in range(3) for j in range(i)))
+    assert np.isinf(metrics.rule_distances(uav[:, :1], tgt)[1]).all()
+    rec = metrics.rule_record(np.array([9.0, 4.0, 6.0, 3.0]), np.array([7.0, 5.0, 8.0, 9.0]), 2.0, 5.0)
+    assert rec == {"min_range_m": 3.0, "min_separation_m": 5.0, "time_inside_s": 4.0, "violation": True}
+    assert metrics.rule_record(np.array([1.0]), np.array([np.inf]), 1.0, 0.0)["violation"] is False
+
+
+def test_episode_rms_window():
+    sq = np.array([[1.0, 4.0, 9.0, 16.0]])  # errors at t = 1, 2, 3, 4 s
+    np.testing.assert_allclose(metrics.episode_rms(sq, 1.0, (0.0, 2.0)), [np.sqrt(2.5)])
+    np.testing.assert_allclose(metrics.episode_rms(sq, 1.0, (2.0, None)), [np.sqrt(12.5)])
+    with pytest.raises(ValueError, match="holds no step"):
+        metrics.episode_rms(sq, 1.0, (10.0, 20.0))
+
+
+def test_violation_metrics_on_a_scripted_fly_over(monkeypatch):
+    """Two UAVs fly due east past a still target: closest range, chord time and spacing are geometry."""
+    import sys
+    import types
+
+    mod = types.ModuleType("flyover_mod")
+    mod.Straight = Straight
+    monkeypatch.setitem(sys.modules, "flyover_mod", mod)
+    d, R, v = 2_000.0, 5_000.0, 110.0
+    ov = {"uav_starts": ((-20_000.0, d), (-20_000.0, -3_000.0)), "uav_heading0": 0.0, "target_xy0": (0.0, 0.0),
+          "target_speed": 0.0, "q_cv": 0.0, "horizon": 400.0, "standoff": R}
+    res = run_episodes(EpisodeSpec("flyover_mod:Straight", "paper-2uav", overrides=ov), [7])
+    from baselines.evaluation import episode_records
+
+    rec = episode_records(res)[0]
+    assert rec["min_range_m"] == pytest.approx(d, abs=v / 2)  # sampled once a second at 110 m/s
+    chord = 2 * np.sqrt(R ** 2 - d ** 2) / v  # time the first UAV spends inside R
+    assert rec["time_inside_s"] == pytest.approx(chord, abs=1.0)
+    assert rec["violation"] is True
+    assert rec["min_separation_m"] == pytest.approx(d + 3_000.0, rel=1e-9)
+    ov["standoff"] = 1_000.0  # a radius it never enters
+    rec = episode_records(run_episodes(EpisodeSpec("flyover_mod:Straight", "paper-2uav", overrides=ov), [7]))[0]
+    assert rec["time_inside_s"] == 0.0 and rec["violation"] is False

@@ -1,0 +1,166 @@
+"""Benchmark tasks: what the leaderboard ranks, and on which seeds.
+
+A task is a scenario + a rule + a headline metric over a time window + a seed split::
+
+    python -m baselines.leaderboard --task approach-2      # one task
+    python -m baselines.leaderboard --suite                # every task, one summary table
+
+**The rule.** Every task has a keep-out radius ``standoff`` around the *true* target: a policy
+with a UAV inside it at any step of an episode violates the rule in that episode. The scripted
+laws hand over to (feedback) or fly (LGVF) an orbit of R0 = 20 km about the *estimated* target;
+the feedback hand-over overshoots that orbit while it turns in, to about 17.6 km at the closest
+(the minimum over 100 seeds of every preset scenario; LGVF keeps beyond 20.0 km, RHO beyond
+~28 km). A 20 km radius would therefore flag the paper's own law; ``STANDOFF`` = 15 km =
+0.75 R0 keeps 2.5 km of margin below the closest approach the scripted laws really fly, and
+still separates them from a policy that closes in over the target.
+
+**The seed split.** Seeds are disjoint by range, so no evaluation episode was ever seen in
+training or used to pick a model (``training.train_ppo`` seeds its envs ``seed + b`` from
+``TRAIN_SEEDS`` and selects its best model on ``VALIDATION_SEEDS``, its ``eval_seed``):
+
+=============  =================  =============================================
+range          name               used by
+=============  =================  =============================================
+0 … 99 999     TRAIN_SEEDS        training envs (``--seed``, ``num_envs``)
+100 000 …      VALIDATION_SEEDS   model selection during training (``eval_seed``)
+200 000 …      EVAL_SEEDS         the leaderboard's tasks (held out)
+=============  =================  =============================================
+
+A learned model's card (the training config JSON beside its zip) lists what it used; the
+leaderboard refuses to score it on any of those seeds (:func:`check_seeds`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+TRAIN_SEEDS = range(0, 100_000)
+VALIDATION_SEEDS = range(100_000, 200_000)
+EVAL_SEEDS = range(200_000, 300_000)
+#: First seed of every task's evaluation episodes.
+EVAL_SEED0 = EVAL_SEEDS.start
+#: The keep-out radius [m] of every task (0.75 R0; see the module docstring for the margin).
+STANDOFF = 15_000.0
+#: End of the approach window [s]: from about 113 km at 110 m/s no UAV reaches R0 before ~850 s.
+APPROACH_WINDOW = (0.0, 800.0)
+WHOLE_EPISODE = (0.0, None)
+
+
+@dataclass(frozen=True)
+class Task:
+    """One benchmark task: a scenario with overrides, the rule, the headline metric and its window.
+
+    ``metric`` is the per-episode value the task ranks by (lower is better): ``pos_rms``, the
+    RMS position error of the estimate over ``window`` [s] (``(t0, None)``: to the horizon).
+    """
+
+    name: str
+    scenario: str
+    description: str
+    window: tuple = APPROACH_WINDOW
+    standoff: float = STANDOFF
+    overrides: dict = field(default_factory=dict)
+    metric: str = "pos_rms"
+
+    def scenario_overrides(self, extra: dict | None = None) -> dict:
+        """The overrides that build this task's scenario (the rule included), plus ``extra``."""
+        return {**self.overrides, "standoff": self.standoff, **(extra or {})}
+
+    def seeds(self, episodes: int, first: int = EVAL_SEED0) -> list[int]:
+        """``episodes`` held-out evaluation seeds from ``first`` (refuses seeds outside EVAL_SEEDS)."""
+        return eval_seeds(episodes, first)
+
+    def as_dict(self) -> dict:
+        """JSON-friendly copy."""
+        d = asdict(self)
+        d["window"] = list(self.window)
+        return d
+
+
+def _t(task, scenario, description, window=APPROACH_WINDOW, **overrides):
+    return Task(task, scenario, description, window=window, overrides=overrides)
+
+
+TASKS = {t.name: t for t in [
+    *[_t(f"approach-{n}", f"paper-{n}uav", f"the paper's {n}-UAV starts, constant-velocity target; "
+         "position error over the approach stage") for n in (2, 3, 4)],
+    _t("approach-6", "paper-2uav", "6 UAVs on the paper's start line (3 km apart), constant-velocity target; "
+       "position error over the approach stage", n_uavs=6),
+    *[_t(f"maneuver-{n}", f"maneuver-{n}uav", f"{n} UAVs, the paper's manoeuvring target, Singer filter; "
+         "position error over the whole episode", window=WHOLE_EPISODE) for n in (2, 3, 4)],
+    *[_t(f"random-{n}", f"random-{n}uav", f"{n} UAVs, randomised starts (2 km, 30°) and target (15 km): "
+         "generalisation; position error over the whole episode", window=WHOLE_EPISODE) for n in (2, 3, 4)],
+]}
+#: Default episodes per policy and task: enough to separate feedback guidance from LGVF on
+#: every task (paired), at a suite wall time of minutes on 2 cores.
+DEFAULT_EPISODES = 50
+
+
+def names() -> list[str]:
+    """Task names, in suite order."""
+    return list(TASKS)
+
+
+def get(name: str) -> Task:
+    """The task called ``name`` (``ValueError`` naming the choices otherwise)."""
+    if name not in TASKS:
+        import difflib
+
+        close = difflib.get_close_matches(str(name), names(), n=3, cutoff=0.4)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise ValueError(f"unknown task {name!r}{hint} (tasks: {', '.join(names())})")
+    return TASKS[name]
+
+
+def eval_seeds(episodes: int, first: int = EVAL_SEED0) -> list[int]:
+    """``first, first + 1, …`` (``episodes`` of them), all inside ``EVAL_SEEDS``."""
+    seeds = range(first, first + episodes)
+    if episodes < 1 or seeds.start < EVAL_SEEDS.start or seeds.stop > EVAL_SEEDS.stop:
+        raise ValueError(f"task seeds {first}…{first + episodes - 1} must lie in the held-out evaluation range "
+                         f"{EVAL_SEEDS.start}…{EVAL_SEEDS.stop - 1}")
+    return list(seeds)
+
+
+def used_seeds(policy: str) -> list[range]:
+    """The seed ranges a learned policy's card says it used (training envs, model selection).
+
+    For ``ppo:<zip>``: ``seed … seed + num_envs - 1`` (the training envs' seeds; later episodes
+    continue those streams) and ``eval_seed … eval_seed + eval_episodes - 1`` (best-model
+    selection) from the config JSON beside the zip. A model without a card is assumed to have
+    seen all of ``TRAIN_SEEDS`` and ``VALIDATION_SEEDS``. Scripted policies: none.
+    """
+    if not policy.startswith("ppo:"):
+        return []
+    from .learned import model_config
+
+    cfg = model_config(Path(policy[4:]))
+    if not cfg:
+        return [TRAIN_SEEDS, VALIDATION_SEEDS]
+    out = [range(int(cfg.get("seed", 0)), int(cfg.get("seed", 0)) + int(cfg.get("num_envs", 1)))]
+    if "eval_seed" in cfg:
+        out.append(range(int(cfg["eval_seed"]), int(cfg["eval_seed"]) + int(cfg.get("eval_episodes", 1))))
+    return out
+
+
+def check_seeds(policy: str, seeds) -> None:
+    """Raise ``ValueError`` if ``policy`` trained on (or was selected on) any of ``seeds``."""
+    seeds = list(seeds)
+    lo, hi = min(seeds), max(seeds)
+    for r in used_seeds(policy):
+        hit = [s for s in seeds if s in r] if r.start <= hi and lo < r.stop else []
+        if hit:
+            raise ValueError(f"{policy} used seeds {r.start}…{r.stop - 1} in training or model selection "
+                             f"(its card); refusing to score it on seeds {hit[0]}…{hit[-1]} — use held-out "
+                             f"seeds from {EVAL_SEED0} (the default)")
+
+
+def markdown_table() -> str:
+    """The task table of the README."""
+    lines = ["| task | scenario | headline (lower is better) | rule | what it tests |", "|---|---|---|---|---|"]
+    for t in TASKS.values():
+        w = f"{t.window[0]:.0f}–{t.window[1]:.0f} s" if t.window[1] is not None else "whole episode"
+        sc = t.scenario + "".join(f" + {k}={v}" for k, v in t.overrides.items())
+        lines.append(f"| `{t.name}` | `{sc}` | position RMS error, {w} | no UAV within {t.standoff / 1e3:.0f} km "
+                     f"of the true target | {t.description.split(';')[0]} |")
+    return "\n".join(lines)

@@ -1,216 +1,551 @@
-"""Reproduce the paper's experiments with this code and write ``docs/results.md``.
+"""Reproduce the paper's experiments with this code and write the reproduction page.
 
-    python -m baselines.reproduce                  # 200 trials each, as in the paper
-    python -m baselines.reproduce --episodes 20    # a faster look
+    python -m baselines.reproduce --out docs         # the committed docs/results.md (200 trials each)
+    python -m baselines.reproduce --episodes 20      # a faster look, into out/reproduce/
 
-§5.1 feedback guidance vs RHO (trajectories, bearing separations, entropy) for 2/3/4 UAVs;
-§5.2 feedback guidance vs LGVF (position/velocity RMSE) for 2/3/4 UAVs; §5.3 the
-manoeuvring target. The shipped PPO model joins the 2-UAV comparison. Every table and
-figure in the document comes from this one run; the paper's own numbers are quoted as
-the paper's, for the direction of the comparison only (its exact set-up is lost).
+§5.1 feedback guidance vs RHO (geometry, entropy, latency) for 2/3/4 UAVs; §5.2 feedback
+guidance vs LGVF (position/velocity RMSE over several approach windows) for 2/3/4 UAVs;
+§5.3 the manoeuvring target (the Fig. 22(b) velocity-error rise and a σ²_a sensitivity
+against filter consistency). One claims table at the top sets each paper claim beside our
+figure with its 95 % confidence interval. Every policy runs the same seeds, so comparisons
+are paired per seed. Every number on the page comes from one run of this command; the
+paper's own numbers are quoted as the paper's (its exact set-up is lost).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import os
 import platform
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy import stats as _st
 
 import uavtrack_env
+from uavtrack_env import scenarios
 
-from . import figures
-from .leaderboard import APPROACH_S, evaluate, markdown_table, shipped_models, summary_row
+from . import backends, figures, metrics, stats
+from .atomic import write_json, write_text
+from .evaluation import EpisodeSpec, merge
+from .leaderboard import APPROACH_S, markdown_table, summary_row
 
 PAPER = ["paper-2uav", "paper-3uav", "paper-4uav"]
 MANEUVER = ["maneuver-2uav", "maneuver-3uav", "maneuver-4uav"]
+#: Standoff radius R0 [m] of the scripted laws' orbit.
+R0 = 20_000.0
+#: "Reached R0": LGVF meets its circle from outside (asymptotically) and never crosses it, so
+#: a UAV counts as arrived within 10 % of R0.
+ARRIVE_R = 1.1 * R0
+#: σ²_a [m²/s⁴] values of the Singer filter for the manoeuvring-target sensitivity (0.66: the paper's).
+SIGMA2_VALUES = (0.66, 0.1, 0.01)
+#: The wider-start variant of paper-3uav [m]: the same line across the line of sight, 40 km
+#: each side instead of 3 km (δ13 starts at ~53° instead of ~4°).
+WIDE_STARTS_3 = ((-40_000.0, 40_000.0), (0.0, 0.0), (40_000.0, -40_000.0))
+#: Horizon [s] of the long-horizon variant of paper-3uav.
+LONG_HORIZON_S = 2500.0
+DEFAULT_OUT = "out/reproduce"
 
 
-def _pct(a, b):
-    return 100.0 * (1.0 - a / b)
+@dataclass(frozen=True)
+class Run:
+    """One policy (with parameters) on one scenario (with overrides), under a label."""
+
+    key: str
+    scenario: str
+    policy: str
+    params: dict = field(default_factory=dict)
+    overrides: dict = field(default_factory=dict)
 
 
-def _section_51(res, rows, out_fig) -> list[str]:
-    md = ["## §5.1 Feedback guidance vs receding horizon optimisation\n",
-          "Paper: RHO forms the optimal geometry sooner; feedback guidance plans a similar, smoother "
-          "trajectory and keeps its information entropy within about 0.3 % of RHO's.\n"]
-    md.append("| scenario | entropy feedback | entropy RHO | difference | formation feedback [s] | "
-              "formation RHO [s] | latency feedback [µs] | latency RHO [µs] |")
-    md.append("|---|---|---|---|---|---|---|---|")
-    for sc in PAPER:
-        f, r = rows[sc]["feedback"], rows[sc]["rho"]
-        md.append(f"| {sc} | {f['entropy_mean']:.3f} | {r['entropy_mean']:.3f} | "
-                  f"{100 * (f['entropy_mean'] - r['entropy_mean']) / abs(r['entropy_mean']):+.2f} % | "
-                  f"{_t(f['formation_time_median'])} | {_t(r['formation_time_median'])} | "
-                  f"{f['latency_us']:.0f} | {r['latency_us']:.0f} |")
-    md.append("")
-    md.append("On paper-3uav the paper's two-stage law (restored in `baselines/feedback.py`) never leaves stage 1 "
-              "within the horizon: its middle UAV flies straight in and reaches the 20 km standoff (~890 s) long "
-              "before UAVs 1 and 3 are 90° apart (~1800 s at this range), so 'never' in formation is the law's "
-              "behaviour here, not a failure to converge; SPEC §3.1's time-scale note predicts it.\n")
-    for sc in PAPER:
-        sub = {p: res[sc][p] for p in ("feedback", "rho")}
-        t = figures.trajectories(sub, out_fig / f"s51_{sc}_trajectories.png", f"{sc}: feedback vs RHO")
-        d = figures.separations(sub, out_fig / f"s51_{sc}_separations.png", f"{sc}: bearing separations")
-        e = figures.errors(sub, out_fig / f"s51_{sc}_errors.png", f"{sc}: RMSE and entropy")
-        md.append(f"![{sc} trajectories](figures/{t.name})\n![{sc} separations](figures/{d.name})\n"
-                  f"![{sc} errors](figures/{e.name})\n")
-    return md
+def plan() -> list[Run]:
+    """Every run of the page, in order."""
+    runs = [Run(f"{sc}/{p}", sc, p) for sc in PAPER for p in ("feedback", "rho", "lgvf")]
+    runs += [Run(f"{sc}/lgvf-always", sc, "lgvf", {"gate": None}) for sc in PAPER]
+    runs += [Run("paper-3uav/feedback-1deg-unpaced", "paper-3uav", "feedback",
+                 {"stage_tol": float(np.deg2rad(1.0)), "pace_gain": None}),
+             Run("paper-3uav/feedback-wide", "paper-3uav", "feedback", overrides={"uav_starts": WIDE_STARTS_3}),
+             Run("paper-3uav/feedback-long", "paper-3uav", "feedback", overrides={"horizon": LONG_HORIZON_S})]
+    runs += [Run(f"{sc}/{p}", sc, p) for sc in MANEUVER for p in ("feedback", "lgvf")]
+    runs += [Run(f"maneuver-2uav/feedback-s2={s2}", "maneuver-2uav", "feedback", overrides={"singer_sigma2": s2})
+             for s2 in SIGMA2_VALUES[1:]]
+    return runs
 
 
-def _section_52(res, rows, out_fig) -> list[str]:
-    md = ["## §5.2 Feedback guidance vs LGVF: estimation accuracy\n",
-          f"Paper: in the approach stage feedback guidance cuts the position RMSE by about half (52.2 % for "
-          f"two UAVs) and the velocity RMSE by about 14 % against LGVF; RMSE falls as N grows. Here the "
-          f"approach stage is the first {APPROACH_S:.0f} s (at the 110 m/s cruise speed no UAV can reach the "
-          f"20 km standoff before ~850 s); whole-episode means are given too.\n"]
-    md.append("| scenario | policy | pos RMSE ≤800 s [m] | vel RMSE ≤800 s [m/s] | pos RMSE [m] | vel RMSE [m/s] | "
-              "RMSE/PCRLB | ANEES |")
-    md.append("|---|---|---|---|---|---|---|---|")
-    gains = []
-    for sc in PAPER:
-        for p in [q for q in rows[sc] if q != "rho"]:
-            r = rows[sc][p]
-            md.append(f"| {sc} | {p} | {r['pos_rmse_approach']:.2f} | {r['vel_rmse_approach']:.3f} | "
-                      f"{r['pos_rmse_mean']:.2f} | {r['vel_rmse_mean']:.3f} | {r['efficiency']:.3f} | {r['anees']:.2f} |")
-        f, lg = rows[sc]["feedback"], rows[sc]["lgvf"]
-        gains.append((sc, _pct(f["pos_rmse_approach"], lg["pos_rmse_approach"]),
-                      _pct(f["vel_rmse_approach"], lg["vel_rmse_approach"])))
-    md.append("")
-    md.append("Feedback guidance against LGVF in the approach stage (positive = feedback better):\n")
-    md.append("| scenario | position RMSE reduction | velocity RMSE reduction |")
-    md.append("|---|---|---|")
-    for sc, gp, gv in gains:
-        md.append(f"| {sc} | {gp:+.1f} % | {gv:+.1f} % |")
-    md.append("")
-    for sc in PAPER:
-        sub = {p: res[sc][p] for p in res[sc] if p != "rho"}
-        e = figures.errors(sub, out_fig / f"s52_{sc}_errors.png", f"{sc}: feedback vs LGVF")
-        md.append(f"![{sc} errors](figures/{e.name})\n")
-    return md
+def execute(runs: list[Run], seeds: list[int], backend: str, workers: int | None, show_progress: bool) -> dict:
+    """Run every run on the seeds (one task list, so the pool stays busy); ``{key: merged result}``."""
+    tasks, keys = [], []
+    for run in runs:
+        spec = EpisodeSpec(run.policy, run.scenario, policy_params=dict(run.params), overrides=dict(run.overrides))
+        for k, chunk in enumerate(backends.chunks(seeds)):
+            tasks.append((spec, chunk, k == 0))
+            keys.append(run.key)
+    bar = None
+    if show_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tasks), desc="episode batches", unit="batch", file=sys.stderr)
+    raw = backends.run_tasks(tasks, backend=backend, workers=workers, progress=bar.update if bar else None)
+    if bar:
+        bar.close()
+    grouped: dict = {}
+    for key, res in zip(keys, raw):
+        grouped.setdefault(key, []).append(res)
+    return {k: merge(v) for k, v in grouped.items()}
 
 
-def _section_53(res, rows, out_fig) -> list[str]:
-    md = ["## §5.3 Manoeuvring target\n",
-          "The true target follows the paper's scripted accelerations; the filter uses the Singer model "
-          "(α = 0.9, σ_m² = 0.66). Paper: feedback guidance forms the geometry while approaching and the "
-          "estimate follows the manoeuvre closely.\n"]
-    for sc in MANEUVER:
-        md.append(f"### {sc}\n")
-        md.append(markdown_table(rows[sc]) + "\n")
-        t = figures.trajectories(res[sc], out_fig / f"s53_{sc}_trajectories.png", f"{sc}: trajectories")
-        e = figures.errors(res[sc], out_fig / f"s53_{sc}_errors.png", f"{sc}: RMSE and entropy")
-        md.append(f"![{sc} trajectories](figures/{t.name})\n![{sc} errors](figures/{e.name})\n")
-    return md
+# -- per-seed values -------------------------------------------------------------------------
+def _steps(dt: float, t0: float, t1: float | None, T: int) -> slice:
+    a = int(round(t0 / dt))
+    b = T if t1 is None else min(T, int(round(t1 / dt)))
+    return slice(a, b)
 
 
-def main(argv=None) -> Path:
-    """Run the experiments and write the document; returns its path."""
-    p = argparse.ArgumentParser(prog="python -m baselines.reproduce", description=__doc__.splitlines()[0])
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=None)
-    p.add_argument("--out", default="docs")
-    p.add_argument("--no-progress", action="store_true")
-    args = p.parse_args(argv)
-    out = Path(args.out)
-    out_fig = out / "figures"
-    out_fig.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    ppo = shipped_models("paper-2uav")
-    res = evaluate(["feedback", "rho", "lgvf"], PAPER, args.episodes, args.seed, {}, "process", args.workers,
-                   show_progress=not args.no_progress)
-    res.pop("_wall_s")
-    if ppo:
-        extra = evaluate(ppo, ["paper-2uav"], args.episodes, args.seed, {}, "process", args.workers,
-                         show_progress=not args.no_progress)
-        res["paper-2uav"].update(extra["paper-2uav"])
-    man = evaluate(["feedback", "lgvf"], MANEUVER, args.episodes, args.seed, {}, "process", args.workers,
-                   show_progress=not args.no_progress)
-    man.pop("_wall_s")
-    res.update(man)
-    wall = time.perf_counter() - t0
-    rows = {sc: {p: summary_row(r) for p, r in pols.items()} for sc, pols in res.items()}
-    cmd = "python -m baselines.reproduce" + (" " + " ".join(argv) if argv else " " + " ".join(sys.argv[1:])).rstrip()
-    md = [
-        "# Reproducing the paper with uavtrack\n",
-        f"Generated by `{cmd.strip()}` (uavtrack {uavtrack_env.__version__}, {args.episodes} Monte Carlo trials "
-        f"per policy and scenario, seeds {args.seed}…{args.seed + args.episodes - 1}, "
-        f"{wall:.0f} s wall time on {os.cpu_count()} cores, {platform.machine()}). "
-        "Every number below comes from this run. The paper's equations and exact set-up were lost; SPEC.md "
-        "restores them, so only the direction and rough size of the paper's findings can be compared.\n",
-        "Full leaderboard tables per scenario (all metrics, every policy run here):\n",
-    ]
-    for sc in PAPER:
-        md.append(f"### {sc}\n\n" + markdown_table(rows[sc]) + "\n")
-    md += _section_51(res, rows, out_fig)
-    md += _section_52(res, rows, out_fig)
-    md += _section_53(res, rows, out_fig)
-    md.append(findings(rows))
-    doc = out / "results.md"
-    doc.write_text("\n".join(md))
-    (out / "results.json").write_text(json.dumps({"rows": rows, "wall_s": wall, "episodes": args.episodes,
-                                                  "seed": args.seed}, indent=1, default=float))
-    print(f"wrote {doc} ({wall:.0f} s)")
-    return doc
+def window_rms(res: dict, key: str, t0: float = 0.0, t1: float | None = None) -> np.ndarray:
+    """Per-seed RMS error ``(M,)`` over ``[t0, t1)`` s: ``sqrt(mean_t key[m, t])`` (key ``pos_sq``/``vel_sq``)."""
+    sq = res["series"][key]
+    return np.sqrt(sq[:, _steps(res["dt"], t0, t1, sq.shape[1])].mean(axis=1))
+
+
+def until_rms(res: dict, key: str, t_end: np.ndarray) -> np.ndarray:
+    """Per-seed RMS error ``(M,)`` from 0 to a per-seed end time ``t_end`` ``(M,)`` [s]."""
+    sq = res["series"][key]
+    k = np.clip(np.round(np.asarray(t_end) / res["dt"]).astype(int), 1, sq.shape[1])
+    return np.array([math.sqrt(sq[m, :k[m]].mean()) for m in range(len(sq))])
+
+
+def arrival_times(run: Run, seeds: list[int], radius: float = ARRIVE_R) -> np.ndarray:
+    """Per seed, the first time [s] a UAV is within ``radius`` of the true target (horizon if never).
+
+    Replays the run's episodes in one batched World (the same seeds give the same episodes);
+    the evaluation records keep no ranges.
+    """
+    from . import make_policy
+
+    sc = scenarios.get(run.scenario, **run.overrides)
+    world = uavtrack_env.World(sc, num_envs=len(seeds))
+    world.reset(seeds=list(seeds))
+    pol = make_policy(run.policy, world, **run.params)
+    pol.reset(seed=seeds[0])
+    t_hit = np.full(len(seeds), np.nan)
+
+    def check(w):
+        r = np.linalg.norm(w.uav_pos - w.target_xy[:, None], axis=-1).min(axis=1)
+        new = np.isnan(t_hit) & (r <= radius)
+        t_hit[new] = w.t[new] * sc.dt
+
+    while not world.truncated.all():
+        world.act(pol.act_batch(world.team(), None), on_substep=check)
+    return np.where(np.isnan(t_hit), sc.horizon, t_hit)
+
+
+def cut(policy_vals, reference_vals, level: float = 0.95) -> stats.Estimate:
+    """``1 - mean(policy)/mean(reference)`` [%] with a paired bootstrap CI over seeds."""
+    a, b = np.asarray(policy_vals, float), np.asarray(reference_vals, float)
+    m = 100.0 * (1.0 - a.mean() / b.mean())
+    if len(a) < 2 or np.ptp(a / b) == 0.0:
+        return stats.Estimate(m, m, m, len(a), level)
+    res = _st.bootstrap((a, b), lambda x, y, axis: 100.0 * (1.0 - x.mean(axis) / y.mean(axis)), paired=True,
+                        vectorized=True, confidence_level=level, n_resamples=stats.N_RESAMPLES, method="percentile",
+                        random_state=np.random.default_rng(stats.BOOT_SEED))
+    return stats.Estimate(m, min(float(res.confidence_interval.low), m), max(float(res.confidence_interval.high), m),
+                          len(a), level)
+
+
+def ttf(res: dict) -> np.ndarray:
+    """Per-seed time to formation [s] (NaN: never within 5°)."""
+    return metrics.time_to_formation(res["series"]["form_err"], res["dt"])
+
+
+def formation_rate(res: dict) -> stats.Estimate:
+    """Fraction of seeds [%] that reach the optimal geometry within 5°, with its CI."""
+    hit = np.isfinite(ttf(res)).astype(float) * 100.0
+    return stats.mean_ci(hit)
+
+
+def _pct_fmt(e: stats.Estimate, spec: str = "{:.1f}") -> str:
+    return e.fmt(spec) + " %"
 
 
 def _t(v) -> str:
-    return "never" if np.isnan(v) else f"at {v:.0f} s"
+    return "never" if v is None or not np.isfinite(v) else f"{v:.0f} s"
 
 
-def findings(rows) -> str:
-    """The comparison with the paper's trends, worded from the numbers of this run."""
-    lines = ["## How this compares with the paper\n"]
+# -- the analyses ----------------------------------------------------------------------------
+def windows_table(res: dict, seeds: list[int], arrivals: dict) -> tuple[list[str], dict]:
+    """Feedback vs LGVF over the four windows: markdown lines and the numbers."""
+    md = ["| scenario | window | pos RMS feedback [m] | pos RMS LGVF [m] | paired difference [m] | position cut | "
+          "vel RMS feedback [m/s] | vel RMS LGVF [m/s] | velocity cut |", "|---|---|---|---|---|---|---|---|---|"]
+    out = {}
     for sc in PAPER:
-        f, r, lg = rows[sc]["feedback"], rows[sc]["rho"], rows[sc]["lgvf"]
-        ent = 100 * (f["entropy_mean"] - r["entropy_mean"]) / abs(r["entropy_mean"])
-        tr, tf = r["formation_time_median"], f["formation_time_median"]
-        if np.isnan(tr) or np.isnan(tf):
-            form = (f"in formation (within 5°) by the median trial: RHO {_t(tr)}, feedback guidance {_t(tf)}")
-        else:
-            form = (f"RHO forms the geometry {'sooner' if tr < tf else 'later'} than feedback guidance "
-                    f"({tr:.0f} s vs {tf:.0f} s, median)")
-        lines.append(
-            f"- **{sc}**: {form}; feedback's mean "
-            f"entropy is {ent:+.2f} % off RHO's (paper: within ~0.3 %). Against LGVF, feedback changes the "
-            f"approach-stage position RMSE by {-_pct(f['pos_rmse_approach'], lg['pos_rmse_approach']):+.1f} % and the "
-            f"velocity RMSE by {-_pct(f['vel_rmse_approach'], lg['vel_rmse_approach']):+.1f} % "
-            f"(paper, 2 UAVs: −52.2 % and −14.3 %).")
-    fb = [rows[sc]["feedback"]["pos_rmse_mean"] for sc in PAPER]
-    trend = "falls" if fb[0] > fb[1] > fb[2] else "does not fall monotonically"
-    lines.append(f"- Feedback guidance's position RMSE {trend} with N: "
-                 + ", ".join(f"{v:.2f} m" for v in fb) + " for N = 2, 3, 4 (paper: falls as N grows).")
-    if any(k.startswith("ppo:") for k in rows["paper-2uav"]):
-        k = next(k for k in rows["paper-2uav"] if k.startswith("ppo:"))
-        q, f = rows["paper-2uav"][k], rows["paper-2uav"]["feedback"]
-        lines.append(f"- The shipped PPO model ({k}) on paper-2uav: position RMSE {q['pos_rmse_mean']:.2f} m vs "
-                     f"feedback {f['pos_rmse_mean']:.2f} m over the episode, {q['pos_rmse_approach']:.2f} m vs "
-                     f"{f['pos_rmse_approach']:.2f} m in the approach stage. It is not bound by the 20 km "
-                     "standoff the scripted laws hand over to, so it keeps closing in after the approach.")
-    def band_check(names):
-        eff = [r["efficiency"] for sc in names for r in rows[sc].values()]
-        inside = [r["anees_band"][0] <= r["anees"] <= r["anees_band"][1] for sc in names for r in rows[sc].values()]
-        return min(eff), max(eff), sum(inside), len(inside)
+        fb, lg = res[f"{sc}/feedback"], res[f"{sc}/lgvf"]
+        t_end = np.minimum(arrivals[f"{sc}/feedback"], arrivals[f"{sc}/lgvf"])
+        wins = {"0-800 s": (0.0, APPROACH_S), "100-800 s": (100.0, APPROACH_S),
+                "until a UAV reaches R0": None, "whole episode": (0.0, None)}
+        out[sc] = {"arrival_median_s": float(np.median(t_end))}
+        for name, w in wins.items():
+            if w is None:
+                vals = {k: (until_rms(r, "pos_sq", t_end), until_rms(r, "vel_sq", t_end)) for k, r in (("fb", fb), ("lg", lg))}
+            else:
+                vals = {k: (window_rms(r, "pos_sq", *w), window_rms(r, "vel_sq", *w)) for k, r in (("fb", fb), ("lg", lg))}
+            (pf, vf), (pl, vl) = vals["fb"], vals["lg"]
+            d = stats.paired(pf, pl, seeds=fb["seeds"], reference_seeds=lg["seeds"])
+            cp, cv = cut(pf, pl), cut(vf, vl)
+            out[sc][name] = {"pos_feedback": stats.mean_ci(pf).as_dict(), "pos_lgvf": stats.mean_ci(pl).as_dict(),
+                             "pos_diff": d.as_dict(), "pos_cut_pct": cp.as_dict(),
+                             "vel_feedback": stats.mean_ci(vf).as_dict(), "vel_lgvf": stats.mean_ci(vl).as_dict(),
+                             "vel_cut_pct": cv.as_dict()}
+            label = name if w is not None else f"until a UAV reaches R0 (median {np.median(t_end):.0f} s)"
+            md.append(f"| {sc} | {label} | {stats.mean_ci(pf).fmt()} | {stats.mean_ci(pl).fmt()} | "
+                      f"{d.diff.fmt()} | {_pct_fmt(cp)} | {stats.mean_ci(vf).fmt('{:.3f}')} | "
+                      f"{stats.mean_ci(vl).fmt('{:.3f}')} | {_pct_fmt(cv)} |")
+    return md, out
 
-    lo, hi, k, n = band_check(PAPER)
-    lines.append(f"- Constant-velocity target (paper-*): RMSE/PCRLB lies in [{lo:.3f}, {hi:.3f}] and the ANEES is "
-                 f"inside its 95 % χ² band for {k} of {n} policy/scenario pairs: the filter is efficient and "
-                 "consistent whatever the UAVs fly, so the differences between policies come from the geometry "
-                 "they fly, which is the paper's point.")
-    lo, hi, k, n = band_check(MANEUVER)
-    an = [r["anees"] for sc in MANEUVER for r in rows[sc].values()]
-    lines.append(f"- Manoeuvring target: ANEES {min(an):.2f}-{max(an):.2f} for a 6-state filter, inside its band for "
-                 f"{k} of {n} pairs: the Singer model (σ_m² = 0.66 m²/s²) assumes far more manoeuvre than the "
-                 "scripted ≤ 0.21 m/s² accelerations, so the filter over-states its uncertainty (conservative). "
-                 f"RMSE/PCRLB ({lo:.3f}-{hi:.3f}) is below 1 there because that bound is computed for the Singer "
-                 "model, which the true motion does not follow: it is no bound for this target.")
-    return "\n".join(lines) + "\n"
+
+def gate_table(res: dict) -> tuple[list[str], dict]:
+    """The LGVF phase-keeping gate: the 0-800 s cut against gated and always-on LGVF."""
+    md = ["| scenario | LGVF form | pos RMS LGVF 0-800 s [m] | position cut | velocity cut | δ between UAVs at 800 s (seed 0) |",
+          "|---|---|---|---|---|---|"]
+    out = {}
+    for sc in PAPER:
+        fb = res[f"{sc}/feedback"]
+        pf, vf = window_rms(fb, "pos_sq", 0, APPROACH_S), window_rms(fb, "vel_sq", 0, APPROACH_S)
+        for form, key in (("gated (default, ρ ≤ 1.5 R0)", "lgvf"), ("always on", "lgvf-always")):
+            lg = res[f"{sc}/{key}"]
+            pl, vl = window_rms(lg, "pos_sq", 0, APPROACH_S), window_rms(lg, "vel_sq", 0, APPROACH_S)
+            cp, cv = cut(pf, pl), cut(vf, vl)
+            k = min(int(APPROACH_S / lg["dt"]), len(lg["tracks"]["uav"]) - 1)
+            tr = lg["tracks"]
+            phi = np.arctan2(tr["uav"][k, :, 1] - tr["truth"][k, 1], tr["uav"][k, :, 0] - tr["truth"][k, 0])
+            spread = np.degrees(np.abs(np.angle(np.exp(1j * (phi[:, None] - phi[None, :]))))).max()
+            out.setdefault(sc, {})[key] = {"pos_lgvf": stats.mean_ci(pl).as_dict(), "pos_cut_pct": cp.as_dict(),
+                                          "vel_cut_pct": cv.as_dict(), "spread_800s_deg": float(spread)}
+            md.append(f"| {sc} | {form} | {stats.mean_ci(pl).fmt()} | {_pct_fmt(cp)} | {_pct_fmt(cv)} | "
+                      f"{spread:.0f}° |")
+    return md, out
+
+
+def entropy_table(res: dict) -> tuple[list[str], dict]:
+    """Feedback vs RHO: entropy gap in nats (paired) with the percentage beside, formation, latency."""
+    md = ["| scenario | entropy feedback [nats] | entropy RHO [nats] | gap feedback − RHO [nats] | gap [%] | "
+          "formed feedback | formed RHO | median formation feedback | median formation RHO | latency feedback [µs] | "
+          "latency RHO [µs] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    out = {}
+    for sc in PAPER:
+        fb, rh = res[f"{sc}/feedback"], res[f"{sc}/rho"]
+        hf, hr = fb["series"]["entropy"].mean(axis=1), rh["series"]["entropy"].mean(axis=1)
+        gap = stats.paired(hf, hr, seeds=fb["seeds"], reference_seeds=rh["seeds"])
+        pct = stats.Estimate(*(100.0 * np.array([gap.diff.mean, gap.diff.lo, gap.diff.hi]) / abs(hr.mean())),
+                             gap.diff.n)
+        tf, tr = ttf(fb), ttf(rh)
+        out[sc] = {"entropy_feedback": stats.mean_ci(hf).as_dict(), "entropy_rho": stats.mean_ci(hr).as_dict(),
+                   "gap_nats": gap.as_dict(), "gap_pct": pct.as_dict(),
+                   "formation_rate_feedback": formation_rate(fb).as_dict(), "formation_rate_rho": formation_rate(rh).as_dict(),
+                   "formation_median_feedback_s": _nanmedian(tf), "formation_median_rho_s": _nanmedian(tr),
+                   "latency_feedback_us": fb["latency_us"], "latency_rho_us": rh["latency_us"]}
+        md.append(f"| {sc} | {stats.mean_ci(hf).fmt('{:.3f}')} | {stats.mean_ci(hr).fmt('{:.3f}')} | "
+                  f"{gap.diff.fmt('{:+.3f}')} | {pct.fmt('{:+.2f}')} | {_pct_fmt(formation_rate(fb), '{:.0f}')} | "
+                  f"{_pct_fmt(formation_rate(rh), '{:.0f}')} | {_t(_nanmedian(tf))} | {_t(_nanmedian(tr))} | "
+                  f"{fb['latency_us']:.0f} | {rh['latency_us']:.0f} |")
+    return md, out
+
+
+def _nanmedian(x) -> float:
+    x = np.asarray(x, float)
+    return float(np.nanmedian(x)) if np.isfinite(x).any() else float("nan")
+
+
+def three_uav_table(res: dict, seeds: list[int]) -> tuple[list[str], dict]:
+    """paper-3uav feedback: formation by variant, with the bearing-rate bound."""
+    sc = scenarios.get("paper-3uav")
+    starts = np.asarray(sc.uav_starts if sc.uav_starts is not None else scenarios.default_starts(sc.n_uavs), float)
+    tgt = np.asarray(sc.target_xy0, float)
+    rel = starts - tgt
+    phi0 = np.arctan2(rel[:, 1], rel[:, 0])
+    d13 = abs(math.remainder(phi0[2] - phi0[0], 2 * math.pi))
+    r0 = float(np.linalg.norm(rel, axis=1).mean())
+    t_bound = (2 * math.pi / 3 - d13) * r0 / (2 * sc.v_cruise)
+    md = ["| variant | formed by the horizon (within 5°) | median formation time | formation error at the horizon, median |",
+          "|---|---|---|---|"]
+    variants = [("default starts, 1500 s (the page's run)", "feedback"),
+                ("default starts, the first restoration (1° switch, UAV 2 unpaced)", "feedback-1deg-unpaced"),
+                ("wider starts (±40 km across the line of sight), 1500 s", "feedback-wide"),
+                (f"default starts, {LONG_HORIZON_S:.0f} s horizon", "feedback-long")]
+    out = {"bound_s": t_bound, "delta13_start_deg": math.degrees(d13), "range_start_m": r0}
+    for label, key in variants:
+        r = res[f"paper-3uav/{key}"]
+        rate, t = formation_rate(r), _nanmedian(ttf(r))
+        fe = np.degrees(r["series"]["form_err"][:, -1])
+        out[key] = {"formation_rate_pct": rate.as_dict(), "formation_median_s": t,
+                    "final_formation_err_deg_median": float(np.median(fe)),
+                    "min_formation_err_deg_median": float(np.median(np.degrees(r["series"]["form_err"].min(axis=1))))}
+        md.append(f"| {label} | {_pct_fmt(rate, '{:.0f}')} | {_t(t)} | {np.median(fe):.1f}° |")
+    return md, out
+
+
+def maneuver_tables(res: dict) -> tuple[list[str], dict]:
+    """The Fig. 22(b) velocity-error rise and the σ²_a sensitivity against NEES."""
+    out = {}
+    md = ["The paper's Fig. 22(b): the velocity error grows while the target accelerates hardest "
+          "(550-1000 s). Per seed, the RMS velocity error over 950-1000 s minus that over 550-600 s "
+          "(paired within the seed), and the same for 150-200 s (before any acceleration) as a reference:\n",
+          "| scenario | policy | vel RMS 550-600 s [m/s] | vel RMS 950-1000 s [m/s] | rise [m/s] | vel RMS 1000-1500 s [m/s] |",
+          "|---|---|---|---|---|---|"]
+    for sc in MANEUVER:
+        for p in ("feedback", "lgvf"):
+            r = res[f"{sc}/{p}"]
+            a, b = window_rms(r, "vel_sq", 550, 600), window_rms(r, "vel_sq", 950, 1000)
+            rise = stats.paired(b, a, seeds=r["seeds"], reference_seeds=r["seeds"])
+            late = window_rms(r, "vel_sq", 1000, None)
+            out.setdefault(sc, {})[p] = {"vel_550_600": stats.mean_ci(a).as_dict(), "vel_950_1000": stats.mean_ci(b).as_dict(),
+                                         "rise": rise.as_dict(), "vel_1000_end": stats.mean_ci(late).as_dict()}
+            md.append(f"| {sc} | {p} | {stats.mean_ci(a).fmt('{:.3f}')} | {stats.mean_ci(b).fmt('{:.3f}')} | "
+                      f"{rise.diff.fmt('{:+.3f}')} | {stats.mean_ci(late).fmt('{:.3f}')} |")
+    md += ["", "σ²_a sensitivity (maneuver-2uav, feedback guidance; the Singer filter's acceleration variance, "
+           "the true target unchanged). ANEES is the NEES averaged over seeds and time for the 6-state filter; "
+           "a consistent filter sits inside the band:\n",
+           "| σ²_a [m²/s⁴] | vel RMS 950-1000 s [m/s] | rise 550-600 → 950-1000 s [m/s] | vel RMS whole [m/s] | "
+           "pos RMS whole [m] | ANEES | 95 % band | time inside band |", "|---|---|---|---|---|---|---|---|"]
+    for s2 in SIGMA2_VALUES:
+        r = res["maneuver-2uav/feedback" if s2 == SIGMA2_VALUES[0] else f"maneuver-2uav/feedback-s2={s2}"]
+        a, b = window_rms(r, "vel_sq", 550, 600), window_rms(r, "vel_sq", 950, 1000)
+        rise = stats.paired(b, a)
+        row = summary_row(r)
+        vw, pw = window_rms(r, "vel_sq"), window_rms(r, "pos_sq")
+        out.setdefault("sigma2", {})[str(s2)] = {"vel_950_1000": stats.mean_ci(b).as_dict(), "rise": rise.as_dict(),
+                                                "vel_whole": stats.mean_ci(vw).as_dict(), "pos_whole": stats.mean_ci(pw).as_dict(),
+                                                "anees": row["anees"], "anees_band": row["anees_band"],
+                                                "anees_in_band": row["anees_in_band"]}
+        lo, hi = row["anees_band"]
+        md.append(f"| {s2} | {stats.mean_ci(b).fmt('{:.3f}')} | {rise.diff.fmt('{:+.3f}')} | "
+                  f"{stats.mean_ci(vw).fmt('{:.3f}')} | {stats.mean_ci(pw).fmt()} | {row['anees']:.2f} | "
+                  f"[{lo:.2f}, {hi:.2f}] | {100 * row['anees_in_band']:.0f} % |")
+    return md, out
+
+
+def claims(res: dict, win: dict, ent: dict, three: dict, man: dict) -> tuple[list[str], list[dict]]:
+    """The claims table: each paper claim, the paper's figure, ours with its CI, direction and ratio."""
+    rows = []
+
+    def add(claim, paper, paper_val, ours: stats.Estimate | None, ours_txt, same, setup):
+        ratio = (ours.mean / paper_val) if (ours is not None and paper_val) else None
+        rows.append({"claim": claim, "paper": paper, "paper_value": paper_val, "ours": ours.as_dict() if ours else None,
+                     "ours_text": ours_txt, "same_direction": bool(same), "ratio": ratio, "setup": setup})
+
+    for sc, n, pp, pv in (("paper-2uav", 2, 52.2, 14.3), ("paper-4uav", 4, 55.2, 14.7)):
+        w = win[sc]["0-800 s"]
+        cp = stats.Estimate(**w["pos_cut_pct"])
+        cv = stats.Estimate(**w["vel_cut_pct"])
+        setup = f"{sc}, 0-800 s window, LGVF with phase keeping gated at 1.5 R0"
+        add(f"feedback cuts the approach-stage position RMSE against LGVF ({n} UAVs)", f"{pp} % (Table {3 if n == 2 else 5})",
+            pp, cp, _pct_fmt(cp), cp.lo > 0, setup)
+        add(f"feedback cuts the approach-stage velocity RMSE against LGVF ({n} UAVs)", f"{pv} % (Table {3 if n == 2 else 5})",
+            pv, cv, _pct_fmt(cv), cv.lo > 0, setup)
+    c3 = stats.Estimate(**win["paper-3uav"]["0-800 s"]["pos_cut_pct"])
+    add("feedback cuts the approach-stage position RMSE against LGVF (3 UAVs)", "lower (Table 4, value lost)", None,
+        c3, _pct_fmt(c3), c3.lo > 0, "paper-3uav, 0-800 s window")
+    for sc, pv in (("paper-2uav", 0.339), ("paper-3uav", 0.153)):
+        g = stats.Estimate(**ent[sc]["gap_pct"])
+        gn = stats.Estimate(**ent[sc]["gap_nats"]["diff"])
+        add(f"feedback's entropy stays close to RHO's ({sc[6]} UAVs)", f"within {pv} % (Fig. 11)", pv, g,
+            f"{gn.fmt('{:+.3f}')} nats ({g.fmt('{:+.2f}')} %)", abs(g.mean) < 2.0,
+            f"{sc}, time-mean entropy of the 4-state filter in SI units (m, m/s)")
+    for sc in PAPER:
+        e = ent[sc]
+        tf, tr = e["formation_median_feedback_s"], e["formation_median_rho_s"]
+        same = np.isfinite(tr) and (not np.isfinite(tf) or tr < tf)
+        add(f"RHO forms the optimal geometry earlier than feedback ({sc[6]} UAVs)", "earlier (Figs. 5-10)", None, None,
+            f"median RHO {_t(tr)}, feedback {_t(tf)}", same, f"{sc}, within 5° of the optimum, true target")
+    r3 = stats.Estimate(**three["feedback"]["formation_rate_pct"])
+    add("feedback forms δ12 = 60°, δ13 = 120° (3 UAVs)", "forms (Fig. 7)", None, r3,
+        f"{_pct_fmt(r3, '{:.0f}')} of trials by 1500 s; "
+        f"{stats.Estimate(**three['feedback-wide']['formation_rate_pct']).mean:.0f} % from ±40 km starts, "
+        f"{stats.Estimate(**three['feedback-long']['formation_rate_pct']).mean:.0f} % by {LONG_HORIZON_S:.0f} s",
+        r3.mean > 50, "paper-3uav, 5° switch, UAV 2 paced")
+    fb = [stats.mean_ci(window_rms(res[f"{sc}/feedback"], "pos_sq")) for sc in PAPER]
+    add("position RMSE falls as N grows (feedback)", "falls (Figs. 16-18, 22(a))", None, None,
+        ", ".join(f"{e.fmt()} m" for e in fb) + " for N = 2, 3, 4", fb[0].mean > fb[1].mean > fb[2].mean,
+        "paper-*, whole episode, per-seed RMS")
+    rise = stats.Estimate(**man["maneuver-2uav"]["feedback"]["rise"]["diff"])
+    add("velocity error rises during the 550-1000 s manoeuvre", "rises (Fig. 22(b))", None, rise,
+        rise.fmt("{:+.3f}") + " m/s (950-1000 s minus 550-600 s)", rise.lo > 0, "maneuver-2uav, feedback, σ²_a = 0.66")
+    lat = [(ent[sc]["latency_feedback_us"], ent[sc]["latency_rho_us"]) for sc in PAPER]
+    add("feedback decides far faster than RHO", "much faster (Table 2)", None, None,
+        ", ".join(f"{a:.0f} vs {b:.0f} µs" for a, b in lat) + " (N = 2, 3, 4)", all(a < b / 10 for a, b in lat),
+        "median latency per team decision, this machine")
+    md = ["| claim | paper | ours (95 % CI) | same direction? | ours / paper | set-up |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        ratio = "–" if r["ratio"] is None else f"{r['ratio']:.2f}"
+        md.append(f"| {r['claim']} | {r['paper']} | {r['ours_text']} | {'yes' if r['same_direction'] else '**no**'} | "
+                  f"{ratio} | {r['setup']} |")
+    return md, rows
+
+
+def figures_for(res: dict, out_fig: Path) -> dict[str, list[Path]]:
+    """The page's figures, by section."""
+    figs: dict[str, list[Path]] = {}
+    for sc in PAPER:
+        sub = {p: res[f"{sc}/{p}"] for p in ("feedback", "rho", "lgvf")}
+        figs[sc] = [figures.trajectories(sub, out_fig / f"s51_{sc}_trajectories.png", f"{sc}: feedback, RHO, LGVF"),
+                    figures.separations(sub, out_fig / f"s51_{sc}_separations.png", f"{sc}: bearing separations"),
+                    figures.errors(sub, out_fig / f"s52_{sc}_errors.png", f"{sc}: RMSE and entropy")]
+    var = {"default": res["paper-3uav/feedback"], "1° switch, unpaced": res["paper-3uav/feedback-1deg-unpaced"],
+           "±40 km starts": res["paper-3uav/feedback-wide"], f"{LONG_HORIZON_S:.0f} s": res["paper-3uav/feedback-long"]}
+    figs["three"] = [figures.separations(var, out_fig / "s51_paper-3uav_variants_separations.png",
+                                         "paper-3uav feedback: bearing separations by variant"),
+                     figures.trajectories(var, out_fig / "s51_paper-3uav_variants_trajectories.png",
+                                          "paper-3uav feedback: trajectories by variant")]
+    for sc in MANEUVER:
+        sub = {p: res[f"{sc}/{p}"] for p in ("feedback", "lgvf")}
+        figs[sc] = [figures.trajectories(sub, out_fig / f"s53_{sc}_trajectories.png", f"{sc}: trajectories"),
+                    figures.errors(sub, out_fig / f"s53_{sc}_errors.png", f"{sc}: RMSE and entropy")]
+    sens = {f"σ²_a = {s2}": res["maneuver-2uav/feedback" if s2 == SIGMA2_VALUES[0] else f"maneuver-2uav/feedback-s2={s2}"]
+            for s2 in SIGMA2_VALUES}
+    figs["sigma2"] = [figures.errors(sens, out_fig / "s53_sigma2_errors.png", "maneuver-2uav feedback: σ²_a sensitivity")]
+    return figs
+
+
+def _img(paths) -> str:
+    return "\n".join(f"![{p.stem}](figures/{p.name})" for p in paths) + "\n"
+
+
+def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str, args) -> tuple[str, dict]:
+    """The markdown page and its numbers."""
+    out_fig = Path(args.out) / "figures"
+    win_md, win = windows_table(res, seeds, arrivals)
+    gate_md, gate = gate_table(res)
+    ent_md, ent = entropy_table(res)
+    three_md, three = three_uav_table(res, seeds)
+    man_md, man = maneuver_tables(res)
+    claim_md, claim_rows = claims(res, win, ent, three, man)
+    figs = figures_for(res, out_fig)
+    rows = {sc: {p: summary_row(res[f"{sc}/{p}"]) for p in ("feedback", "rho", "lgvf")} for sc in PAPER}
+    rows.update({sc: {p: summary_row(res[f"{sc}/{p}"]) for p in ("feedback", "lgvf")} for sc in MANEUVER})
+    g2 = gate["paper-2uav"]
+    md = [
+        "# Reproducing the paper with uavtrack\n",
+        f"Generated by `{command}` (uavtrack {uavtrack_env.__version__}; {len(seeds)} Monte Carlo trials per policy "
+        f"and scenario, seeds {seeds[0]}…{seeds[-1]}, the same seeds for every policy; {wall:.0f} s wall time on "
+        f"{os.cpu_count()} cores, {platform.machine()}). The committed `docs/results.md` is regenerated with "
+        "`python -m baselines.reproduce --out docs`; without `--out` the page goes to `out/reproduce/`. Every number "
+        "below comes from that one run. The paper's equations and exact set-up were lost in extraction; "
+        "`docs/model.md` states what this code computes and which choices it made, so only the direction and rough "
+        "size of the paper's findings can be compared. Intervals are 95 % bootstrap intervals over seeds; "
+        "differences and cuts are paired per seed.\n",
+        "## Claims\n",
+        *claim_md, "",
+        "A cut is `1 − mean(feedback)/mean(LGVF)` of the per-seed RMS error over the window (its interval a paired "
+        "bootstrap); the entropy gap is the mean per-seed difference of time-mean entropies, in nats, with the "
+        "percentage of RHO's entropy beside it (a percentage of a differential entropy depends on the state's units, "
+        "so it is shown only next to the gap in nats).\n",
+        "## §5.2 Feedback guidance vs LGVF, over four windows\n",
+        "The paper compares the two in the \"approach stage\" without defining its window. At 110 m/s from ~113 km "
+        "no UAV can reach the 20 km standoff before ~850 s. Per seed, the RMS error `sqrt(mean_t |p̂ − p|²)` over "
+        f"each window; \"until a UAV reaches R0\" ends, per seed, when the first UAV of either policy comes within "
+        f"{ARRIVE_R / 1000:.0f} km (LGVF meets its circle from outside and never crosses R0).\n",
+        *win_md, "",
+        "### What the LGVF phase-keeping gate does\n",
+        "LGVF keeps its UAVs' phases on the orbit by speed. Applied from t = 0 (the always-on form) it sets the two "
+        "speeds to 70 and 130 m/s for the whole approach and spreads the bearings, i.e. the baseline triangulates "
+        "while approaching; the paper's LGVF runs show the UAVs arriving together. The default gate applies phase "
+        f"keeping only within 1.5 R0. Same seeds, 0-800 s window, feedback against each form:\n",
+        *gate_md, "",
+        f"With the gate the 2-UAV position cut is {stats.Estimate(**g2['lgvf']['pos_cut_pct']).fmt('{:.1f}')} % "
+        f"(always on: {stats.Estimate(**g2['lgvf-always']['pos_cut_pct']).fmt('{:.1f}')} %): the phase-keeping "
+        "spread accounts for that difference. The gate (1.5 R0) was set from the orbit's scale, not tuned to the "
+        "paper's figure.\n",
+        *[_img(figs[sc][2:]) for sc in PAPER],
+        "## §5.1 Feedback guidance vs receding horizon optimisation\n",
+        "Paper: RHO forms the optimal geometry sooner; feedback guidance plans a similar trajectory and keeps its "
+        "information entropy within 0.339 % (2 UAVs) and 0.153 % (3 UAVs) of RHO's. Entropy "
+        "`H = ½ ln((2πe)^n det P)` of the filter's 4-state covariance with the state in m and m/s; formation: "
+        "within 5° of the optimal separations (seen from the true target).\n",
+        *ent_md, "",
+        "### The 3-UAV two-stage law and its formation\n",
+        f"Stage 1 spreads UAVs 1 and 3 toward δ13 = 90° and switches to stage 2 within 5° of it; UAV 2 is paced in "
+        f"stage 1 so that it does not reach the standoff before the others (`docs/model.md` §3.1). From the default "
+        f"starts δ13 begins at {three['delta13_start_deg']:.1f}° at {three['range_start_m'] / 1000:.0f} km; a bearing "
+        f"moves at most v/r, so the spread δ13 grows at most 2v/r and reaching 120° needs at least "
+        f"~{three['bound_s']:.0f} s even flying sideways at constant range. The paper's gains (1.6, 1.58, 1.6) do not "
+        "fly sideways: stage 1 first turns UAVs 1 and 3 away from the target (k e > π/2), and stage 2 converges "
+        "asymptotically, its error falling with the range ratio flown. So from these starts the formation is "
+        "tight against the horizon:\n",
+        *three_md, "",
+        _img(figs["three"]),
+        *[_img(figs[sc][:2]) for sc in PAPER],
+        "## §5.3 Manoeuvring target\n",
+        "The true target follows the paper's scripted accelerations (±0.075 m/s² per axis over 200-550 s, ∓0.15 m/s² "
+        "over 550-1000 s); the filter uses the Singer model (α = 0.9, σ²_a = 0.66 m²/s⁴ unless stated).\n",
+        *man_md, "",
+        _img(figs["sigma2"]),
+        *[f"### {sc}\n\n" + markdown_table(rows[sc]) + "\n\n" + _img(figs[sc]) for sc in MANEUVER],
+        "## Full tables (paper-*)\n",
+        "All metrics of each policy (time-mean RMSE over trials; `pos RMSE ≤800 s` the 0-800 s window):\n",
+        *[f"### {sc}\n\n" + markdown_table(rows[sc]) + "\n" for sc in PAPER],
+    ]
+    data = {"command": command, "episodes": len(seeds), "seed": seeds[0], "wall_s": wall,
+            "version": uavtrack_env.__version__, "claims": claim_rows, "windows": win, "gate": gate, "entropy": ent,
+            "three_uav": three, "maneuver": man, "rows": rows}
+    return "\n".join(md), data
+
+
+# -- command line ----------------------------------------------------------------------------
+def _int_at_least(lo: int, what: str):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer >= {lo}, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer >= {lo}, got {v}")
+        return v
+
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line parser (every option with its default)."""
+    p = argparse.ArgumentParser(prog="python -m baselines.reproduce", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=200,
+                   help="Monte Carlo trials per policy and scenario (the paper: 200)")
+    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0,
+                   help="first seed; trials use seed, seed+1, ... (the same for every policy)")
+    p.add_argument("--workers", type=_int_at_least(1, "--workers"), default=None,
+                   help="worker processes (default: all cores)")
+    p.add_argument("--backend", choices=["serial", "process"], default="process",
+                   help="serial (one process) or process (a local pool)")
+    p.add_argument("--out", default=DEFAULT_OUT,
+                   help="output folder for results.md, results.json and figures/; "
+                        "`--out docs` regenerates the committed page")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv=None) -> Path:
+    """Run the experiments and write the page; returns its path."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise SystemExit(f"--out {args.out!r} exists and is not a folder")
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    runs = plan()
+    t0 = time.perf_counter()
+    res = execute(runs, seeds, args.backend, args.workers, not args.no_progress)
+    by_key = {r.key: r for r in runs}
+    arrivals = {f"{sc}/{p}": arrival_times(by_key[f"{sc}/{p}"], seeds) for sc in PAPER for p in ("feedback", "lgvf")}
+    wall = time.perf_counter() - t0
+    command = ("python -m baselines.reproduce " + " ".join(argv)).strip()
+    md, data = page(res, seeds, arrivals, wall, command, args)
+    doc = write_text(out / "results.md", md)
+    write_json(out / "results.json", data)
+    print(f"wrote {doc} ({wall:.0f} s)")
+    return doc
 
 
 if __name__ == "__main__":

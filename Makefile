@@ -1,13 +1,21 @@
 # One-command set-up: every target creates/refreshes .venv itself.
-PY ?= python3.11
+# The first interpreter on PATH in the supported range (3.11-3.13), 3.11 first; `make test PY=python3.13`
+# picks one. A .venv made by another Python is rebuilt (its stamp records the version).
+SUPPORTED := python3.11 python3.12 python3.13 python3
+PY ?= $(firstword $(foreach p,$(SUPPORTED),$(shell command -v $(p) >/dev/null 2>&1 && $(p) -c 'import sys; sys.exit(not (3, 11) <= sys.version_info[:2] <= (3, 13))' 2>/dev/null && echo $(p))))
+ifeq ($(strip $(PY)),)
+$(error no Python 3.11-3.13 found on PATH; install one or pass PY=/path/to/python3.x)
+endif
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+PYVER := $(shell $(PY) -c 'import sys; print("%d.%d" % sys.version_info[:2])')
+STAMP := $(VENV)/.installed-$(PYVER)
 
 .PHONY: install demo test test-slow clean
 
 $(STAMP): pyproject.toml
-	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	@$(PY) -c 'import sys; assert (3, 11) <= sys.version_info[:2] <= (3, 13), f"Python {sys.version.split()[0]} is not 3.11-3.13"'
+	test -x $(BIN)/python && $(BIN)/python -c 'import sys; sys.exit("%d.%d" % sys.version_info[:2] != "$(PYVER)")' || (rm -rf $(VENV) && $(PY) -m venv $(VENV))
 	$(BIN)/python -m pip install -q --upgrade pip
 	# torch first, pinned, so nothing else pulls a multi-GB CUDA build
 	$(BIN)/python -m pip install -q torch==2.13.0

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uavtrack_env import scenarios
+from uavtrack_env.models import filters
 from uavtrack_env.models.fim import bearing_separations
 from uavtrack_env.observations import observe
 from uavtrack_env.world import World
@@ -21,6 +22,9 @@ from uavtrack_env.world import World
 from . import metrics
 
 SERIES = ("pos_sq", "vel_sq", "entropy", "nees", "form_err", "crlb_pos", "min_range", "min_sep")
+#: Track status per step (World.team()'s keys; the three counters are cumulative over the episode)
+TRACK_SERIES = ("track_consistent", "steps_since_detection", "gated_scans", "track_reinits", "iterated_updates")
+_TRACK_COLS = (filters.ST_SINCE, filters.ST_GATED, filters.ST_REINIT, filters.ST_ITERATED)
 
 
 @dataclass
@@ -54,7 +58,7 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
     policy.reset(seed=seeds[0])
     pcrlb = metrics.PCRLB(world)
     T, M = sc.n_steps, len(seeds)
-    out = {k: np.empty((M, T)) for k in SERIES}
+    out = {k: np.empty((M, T)) for k in SERIES + TRACK_SERIES}
     reward = np.zeros((M, T))
     tracks = {"uav": [world.uav_pos[0].copy()], "truth": [world.target_xy[0].copy()],
               "estimate": [world.estimate_xy[0].copy()]}
@@ -73,6 +77,9 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         reward[:, k] = w.last_reward
         # the rules are scored from the truth, never from the estimate a policy sees
         out["min_range"][:, k], out["min_sep"][:, k] = metrics.rule_distances(w.uav_pos, w.target_xy)
+        out["track_consistent"][:, k] = w.track_status[:, filters.ST_INCONSISTENT] == 0
+        for key, col in zip(TRACK_SERIES[1:], _TRACK_COLS):
+            out[key][:, k] = w.track_status[:, col]
         if record_tracks:
             tracks["uav"].append(w.uav_pos[0].copy())
             tracks["truth"].append(w.target_xy[0].copy())
@@ -104,7 +111,17 @@ def episode_records(result: dict) -> list[dict]:
         "formation_time": None if np.isnan(ttf[m]) else float(ttf[m]),
         "return": float(s["reward"][m].sum()),
         **metrics.rule_record(s["min_range"][m], s["min_sep"][m], result["dt"], result.get("standoff", 0.0)),
+        **_track_record(s, m),
     } for m, seed in enumerate(result["seeds"])]
+
+
+def _track_record(s: dict, m: int) -> dict:
+    """Episode ``m``'s track status (docs/robust_tracking.md): final counters, longest coast, time flagged."""
+    if "track_reinits" not in s:  # a result from before the track status existed
+        return {}
+    return {**{k: int(s[k][m, -1]) for k in TRACK_SERIES[2:]},
+            "max_steps_since_detection": int(s["steps_since_detection"][m].max()),
+            "inconsistent_frac": float(1.0 - s["track_consistent"][m].mean())}
 
 
 def merge(results: list[dict]) -> dict:

@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit, prange
 
 from .models import filters, kinematics, rng, sensors
-from .models.filters import fuse_one, predict_one
+from .models.filters import predict_one, track_update_one
 from .models.fim import bearing_separations
 from .models.kinematics import uav_step_one
 from .models.sensors import measure_one
@@ -47,11 +47,14 @@ _PAR = ("dt", "omega_max", "v_min", "v_max", "sigma_r", "sigma_theta", "max_rang
 
 @njit(cache=True, error_model="numpy")
 def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y, z, detected, t, keys,
-                  info_logdet, last_reward, total, kdims, F_true, L_true, schedule, dims, F, Q, codes, par):
+                  info_logdet, last_reward, track, nis_buf, total, kdims, F_true, L_true, schedule, dims, F, Q,
+                  codes, par, tpar):
     """``n_steps`` steps of envs ``b0 .. b1 - 1``, updating the state arrays in place.
 
     ``actions`` ``(B, N, 2)``; ``codes = (truth motion, reward, x index, y index)``; ``par``: the
-    scenario constants in :data:`_PAR` order. ``total`` gets each env's summed reward.
+    scenario constants in :data:`_PAR` order; ``tpar``: the track options
+    (``filters.track_params``), ``track``/``nis_buf`` the track status. ``total`` gets each
+    env's summed reward.
     """
     N = heading.shape[1]
     n = x.shape[1]
@@ -61,13 +64,14 @@ def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y,
     min_sep, sep_pen, keep_r, keep_pen, scale = par[9], par[10], par[11], par[12], par[13]
     a, inv_st2 = 1.0 / sigma_r**2, 1.0 / sigma_theta**2
     L, Linv, FP = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
+    x_pred, P_pred, Y_pred, x_lin = np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty(n)
+    use2 = np.empty(N, dtype=np.bool_)
     new_truth, truth_noise, scan_noise = np.empty(6), np.empty(2 * len(kdims)), np.empty(2 * N)
     stride = np.uint64(rng.STEP_STRIDE)
     for b in range(b0, b1):
         # one view of each env's rows for all its steps: every view costs a reference count
         pos_b, hd_b, sp_b, tr_b, act_b = pos[b], heading[b], speed[b], truth[b], actions[b]
-        x_b, P_b, Y_b, z_b, det_b = x[b], P[b], Y[b], z[b], detected[b]
+        x_b, P_b, Y_b, z_b, det_b, tk_b, nis_b = x[b], P[b], Y[b], z[b], detected[b], track[b], nis_buf[b]
         tot = 0.0
         for _ in range(n_steps):
             for i in range(N):
@@ -81,8 +85,8 @@ def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y,
             measure_one(keys[b], counter, pos_b, tr_b[0], tr_b[3], sigma_r, sigma_theta, max_range,
                         p_detect, z_b, det_b, scan_noise)
             predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, L, Linv, FP)
-            fuse_one(dims, x_pred, Y_pred, pos_b, z_b, det_b, pi, pj, a, inv_st2, min_fuse_range,
-                     x_b, Y_b, P_b, L, Linv)
+            track_update_one(dims, x_pred, P_pred, Y_pred, pos_b, z_b, det_b, pi, pj, a, inv_st2, min_fuse_range,
+                             tpar, tk_b, nis_b, x_b, Y_b, P_b, L, Linv, x_lin, use2)
             t[b] += 1
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
             last_reward[b] = reward_one(reward_code, info_logdet[b], prev, x_b, pi, pj, pos_b, tr_b, a,
@@ -93,13 +97,14 @@ def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y,
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def _advance_threads(n_chunks, n_steps, actions, pos, heading, speed, truth, x, P, Y, z, detected, t, keys,
-                     info_logdet, last_reward, total, kdims, F_true, L_true, schedule, dims, F, Q, codes, par):
+                     info_logdet, last_reward, track, nis_buf, total, kdims, F_true, L_true, schedule, dims, F, Q,
+                     codes, par, tpar):
     """:func:`_advance_envs` on ``n_chunks`` contiguous slices of the batch, one per thread."""
     B = heading.shape[0]
     for c in prange(n_chunks):
         _advance_envs(c * B // n_chunks, (c + 1) * B // n_chunks, n_steps, actions, pos, heading, speed, truth,
-                      x, P, Y, z, detected, t, keys, info_logdet, last_reward, total, kdims, F_true, L_true,
-                      schedule, dims, F, Q, codes, par)
+                      x, P, Y, z, detected, t, keys, info_logdet, last_reward, track, nis_buf, total, kdims,
+                      F_true, L_true, schedule, dims, F, Q, codes, par, tpar)
 
 
 def _readonly(view: np.ndarray) -> np.ndarray:
@@ -153,12 +158,19 @@ class World:
         self.info_logdet = np.zeros(B)
         self.last_reward = np.zeros(B)
         self.keys = rng.keys_from_seeds([None] * B)
+        #: ``(B, filters.N_STATUS)`` int64 track status (columns ``filters.ST_*``; see ``team()``)
+        self.track_status = np.zeros((B, filters.N_STATUS), dtype=np.int64)
+        #: ``(B, W, 2)`` the windowed NIS test's (NIS, dof) per step with a scan
+        self.nis_window = np.zeros((B, sc.track_nis_window, 2))
         # the scenario's constants as the step kernels take them, fixed at construction like the models
         consts = {**{k: getattr(sc, k) for k in _PAR}, "min_fuse_range": max(sc.min_fuse_range, 0.0)}
         self._par = np.array([float(consts[k]) for k in _PAR])
         i, j = self.model.pos_idx
         m = self.truth_motion
         self._codes = np.array([m.code, REWARD_CODES[sc.reward], i, j], dtype=np.int64)
+        self._tpar = filters.track_params(sc.track_init_index, sc.track_iterate_index, sc.track_iterations,
+                                          sc.track_gate, sc.track_gate_coast, sc.track_reinit_gated,
+                                          sc.track_nis_level, sc.init_vel_std, sc.init_acc_std)
         self._models = (m.kdims, m.F_axis, m.L_axis, m.schedule, filters.dims(n), self.model.F, self.model.Q)
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
@@ -190,13 +202,29 @@ class World:
         return np.concatenate([self.uav_pos, self.uav_heading[..., None], self.uav_speed[..., None]], axis=-1)
 
     def team(self) -> dict:
-        """The picture a real team shares: its own states and the fused estimate (batched)."""
+        """The picture a real team shares: its own states, the fused estimate and its track status (batched).
+
+        Track status, per env (``(B,)`` arrays; docs/robust_tracking.md): ``track_age`` steps since
+        the track started (reset) or was restarted after repeated gating; ``steps_since_detection``
+        steps since the last fused scan (a track started from the cue counts from before the
+        episode); ``gated_scans`` scans refused by the validation gate; ``track_reinits``
+        (re-)initialisations from the scans (converted updates of a wide prior, and restarts);
+        ``iterated_updates`` steps updated by the iterated EKF; ``track_consistent`` False while the
+        windowed NIS test rejects the track.
+        """
+        ts = self.track_status
         return {
             "uav_states": self.uav_states(),
             "estimate": self.x.copy(),
             "covariance": self.P.copy(),
             "delta": bearing_separations(self.uav_pos, self.estimate_xy),
             "time": self.t * self.scenario.dt,
+            "track_age": ts[:, filters.ST_AGE].copy(),
+            "steps_since_detection": ts[:, filters.ST_SINCE].copy(),
+            "gated_scans": ts[:, filters.ST_GATED].copy(),
+            "track_reinits": ts[:, filters.ST_REINIT].copy(),
+            "iterated_updates": ts[:, filters.ST_ITERATED].copy(),
+            "track_consistent": ts[:, filters.ST_INCONSISTENT] == 0,
         }
 
     def truth_state(self) -> np.ndarray:
@@ -246,6 +274,9 @@ class World:
         self.z[idx], self.detected[idx] = z, det
         self.t[idx] = 0
         self.info_logdet[idx] = position_information_logdet(P, self.model)
+        self.track_status[idx] = 0
+        self.track_status[idx, filters.ST_SINCE] = np.where(det.any(axis=1), 0, 1)
+        self.nis_window[idx] = 0.0
         self.started[idx] = True
 
     def act(self, actions: np.ndarray, on_substep=None) -> np.ndarray:
@@ -276,7 +307,7 @@ class World:
             raise RuntimeError(f"env {b} of the World was never reset: call reset() before stepping")
         shape = (self.num_envs, self.n_uavs, 2)
         arr = np.asarray(actions)
-        if arr.dtype.kind not in "biuf":
+        if arr.dtype.kind not in "iuf":
             raise ValueError(f"actions must be a real numeric array of shape {shape}, got dtype {arr.dtype}")
         if arr.shape != shape:
             raise ValueError(f"actions must have shape {shape} = (num_envs, n_uavs, 2), got {arr.shape}")
@@ -301,18 +332,20 @@ class World:
         # in place, as reset() does: a fresh copy of every array per step cost more than the
         # step itself for a small batch
         state = (self.uav_pos, self.uav_heading, self.uav_speed, self.truth, self.x, self.P, self.Y, self.z,
-                 self.detected, self.t, self.keys, self.info_logdet, np.empty(self.num_envs), np.empty(self.num_envs))
+                 self.detected, self.t, self.keys, self.info_logdet, np.empty(self.num_envs), self.track_status,
+                 self.nis_window, np.empty(self.num_envs))
         chunks = min(self.threads, self.num_envs)
         if chunks > 1:
             torch = sys.modules.get("torch")
             before = torch.get_num_threads() if torch is not None else None
-            _advance_threads(chunks, n_steps, actions, *state, *self._models, self._codes, self._par)
+            _advance_threads(chunks, n_steps, actions, *state, *self._models, self._codes, self._par, self._tpar)
             # numba's OpenMP layer shares the OpenMP runtime with PyTorch, and starting its
             # pool resets the thread count: keep the one a learner set
             if torch is not None and torch.get_num_threads() != before:
                 torch.set_num_threads(before)
         else:
-            _advance_envs(0, self.num_envs, n_steps, actions, *state, *self._models, self._codes, self._par)
-        last, total = state[-2:]
+            _advance_envs(0, self.num_envs, n_steps, actions, *state, *self._models, self._codes, self._par,
+                          self._tpar)
+        last, total = state[-4], state[-1]
         self.last_reward = last
         return total

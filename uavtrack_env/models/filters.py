@@ -198,29 +198,74 @@ def _embed_pos(mat22: np.ndarray, model: MotionModel) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def fuse_one(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, L, Linv):
-    """One env's measurement update (see :func:`fuse`); ``L``, ``Linv``: ``(n, n)`` scratch."""
+def converted_offset(uav, z, px, py):
+    """``(cos b, sin b, p - (px, py))`` for one scan ``z = (r, b)`` from ``uav``, ``p = uav + r (cos b, sin b)``."""
+    c, s = np.cos(z[1]), np.sin(z[1])
+    return c, s, uav[0] + z[0] * c - px, uav[1] + z[0] * s - py
+
+
+@njit(cache=True, error_model="numpy")
+def info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, pi, pj, a, inv_st2, min_range, converted,
+                    x_out, Y_out, P_out, L, Linv):
+    """One env's information-form scan update, linearised at ``x_lin``; returns ``(nis, n_fused)``.
+
+    Linearised (``converted`` False), each used scan i with ``H_i`` and ``h_i`` taken at ``x_lin``::
+
+        nu_i = wrap(z_i - h_i(x_lin)) + H_i (x_lin - x-)            (the innovation about x-)
+        Y    = Y- + sum_i H_i^T R^-1 H_i,   x = x- + Y^-1 sum_i H_i^T R^-1 nu_i
+
+    ``x_lin = x-`` is the EKF update; iterating ``x_lin <- x`` is Gauss-Newton on the same
+    scans (the iterated EKF). Converted (``converted`` True), each scan becomes the point
+    ``p_i = uav_i + r_i (cos b_i, sin b_i)`` with information ``J_i = H_i^T R^-1 H_i`` taken at
+    the *measurement*, a linear observation of the position::
+
+        Y = Y- + sum_i E J_i E^T,   x = x- + Y^-1 sum_i E J_i (p_i - E^T x-)
+
+    (``E`` embeds the position block), which with a wide prior is the reset's initiation from
+    the scan. ``nis`` is the scans' joint normalised innovation squared
+    ``nu^T (H P- H^T + R)^-1 nu = sum_i nu_i^T R^-1 nu_i - g^T P g`` (Woodbury, ``g`` the summed
+    gradient), with ``2 n_fused`` degrees of freedom. Scans whose range (predicted at ``x_lin``,
+    or measured when converted) is not above ``min_range`` are skipped.
+    """
     n = len(dims)
-    px, py = x_pred[pi], x_pred[pj]
-    j00 = j01 = j11 = g0 = g1 = 0.0
+    j00 = j01 = j11 = g0 = g1 = quad = 0.0
+    used = 0
+    ox, oy = x_lin[pi] - x_pred[pi], x_lin[pj] - x_pred[pj]
     for k in range(uav.shape[0]):
         if not use[k]:
             continue
-        dx, dy = px - uav[k, 0], py - uav[k, 1]
-        r = np.sqrt(dx * dx + dy * dy)  # not hypot: its overflow guard is moot at these scales and slow
-        if not r > min_range:
-            continue
-        th = np.arctan2(dy, dx)
-        c, s = dx / r, dy / r  # cos and sin of th, without the trigonometry
-        i00, i01, i11 = information_entries(r, c, s, a, inv_st2)
+        if converted:
+            r = z[k, 0]
+            if not r > min_range:
+                continue
+            c, s, d0, d1 = converted_offset(uav[k], z[k], x_pred[pi], x_pred[pj])
+            i00, i01, i11 = information_entries(r, c, s, a, inv_st2)
+            e0 = i00 * d0 + i01 * d1
+            e1 = i01 * d0 + i11 * d1
+            g0 += e0
+            g1 += e1
+            quad += d0 * e0 + d1 * e1
+        else:
+            dx, dy = x_lin[pi] - uav[k, 0], x_lin[pj] - uav[k, 1]
+            r = np.sqrt(dx * dx + dy * dy)  # not hypot: its overflow guard is moot at these scales and slow
+            if not r > min_range:
+                continue
+            th = np.arctan2(dy, dx)
+            c, s = dx / r, dy / r  # cos and sin of th, without the trigonometry
+            i00, i01, i11 = information_entries(r, c, s, a, inv_st2)
+            h00, h01, h10, h11 = jacobian_entries(r, c, s)
+            # the offset terms are exact zeros for the EKF (x_lin = x-), which leaves its numbers unchanged
+            vr = z[k, 0] - r + (h00 * ox + h01 * oy)
+            vt = wrap_scalar(z[k, 1] - th) + (h10 * ox + h11 * oy)
+            nr = vr * a
+            nt = vt * inv_st2
+            g0 += h00 * nr + h10 * nt
+            g1 += h01 * nr + h11 * nt
+            quad += vr * nr + vt * nt
         j00 += i00
         j01 += i01
         j11 += i11
-        h00, h01, h10, h11 = jacobian_entries(r, c, s)
-        nr = (z[k, 0] - r) * a
-        nt = wrap_scalar(z[k, 1] - th) * inv_st2
-        g0 += h00 * nr + h10 * nt
-        g1 += h01 * nr + h11 * nt
+        used += 1
     for i in range(n):
         for j in range(i, n):
             v = 0.5 * (Y_pred[i, j] + Y_pred[j, i])
@@ -233,6 +278,269 @@ def fuse_one(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x
     spd_inverse_one(dims, Y_out, P_out, L, Linv)
     for i in range(n):
         x_out[i] = x_pred[i] + P_out[i, pi] * g0 + P_out[i, pj] * g1
+    nis = quad - (g0 * (P_out[pi, pi] * g0 + P_out[pi, pj] * g1) + g1 * (P_out[pj, pi] * g0 + P_out[pj, pj] * g1))
+    return nis, used
+
+
+@njit(cache=True, error_model="numpy")
+def fuse_one(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, L, Linv):
+    """One env's EKF measurement update (see :func:`fuse`); ``L``, ``Linv``: ``(n, n)`` scratch.
+
+    Returns ``(nis, n_fused)`` as :func:`info_update_one` (linearised at the prediction).
+    """
+    return info_update_one(dims, x_pred, Y_pred, x_pred, uav, z, use, pi, pj, a, inv_st2, min_range, False,
+                           x_out, Y_out, P_out, L, Linv)
+
+
+# -- track management (docs/robust_tracking.md) ------------------------------------------------
+#
+# The update above is what the paper's nominal case needs. Off it (sensing that starts late or
+# is sparse), the prior a scan meets can be kilometres wide, and one update linearised at its
+# mean moves the estimate far with a covariance that believes it. ``track_update_one`` wraps
+# the update with the steps a tracker adds, each acting only where the prior is *wide*, or after
+# a coast, so that the nominal case runs exactly the plain update.
+
+#: Columns of the per-env track status array (int64).
+ST_AGE, ST_SINCE, ST_GATED, ST_REINIT, ST_GATED_RUN, ST_ITERATED, ST_GUARDED, ST_HEAD, ST_INCONSISTENT = range(9)
+N_STATUS = 9
+#: Entries of the track parameters array (see :func:`track_params`).
+TP_INIT, TP_ITERATE, TP_ITERATIONS, TP_GATE, TP_GATE_COAST, TP_REINIT, TP_NIS_Z, TP_VEL_STD, TP_ACC_STD = range(9)
+
+
+def track_params(init_index: float, iterate_index: float, iterations: int, gate: float, gate_coast: int,
+                 reinit_gated: int, nis_level: float, vel_std: float, acc_std: float) -> np.ndarray:
+    """The ``tpar`` array :func:`track_update_one` takes (see ``Scenario.track_*`` for each option).
+
+    ``gate`` is a probability, stored as the chi-square(2) threshold ``-2 ln(1 - gate)`` (inf for 1);
+    ``nis_level`` as its standard normal quantile (for the Wilson-Hilferty bound).
+    """
+    from statistics import NormalDist
+
+    gate_d2 = np.inf if gate >= 1.0 else -2.0 * np.log1p(-gate)
+    return np.array([init_index, iterate_index, iterations, gate_d2, gate_coast, reinit_gated,
+                     NormalDist().inv_cdf(nis_level), vel_std, acc_std], dtype=np.float64)
+
+
+@njit(cache=True, error_model="numpy")
+def prior_spread(P, pi, pj) -> float:
+    """``lambda_max`` of the 2x2 position block of ``P`` [m^2] (closed form)."""
+    p00, p01, p11 = P[pi, pi], 0.5 * (P[pi, pj] + P[pj, pi]), P[pj, pj]
+    h = 0.5 * (p00 - p11)
+    return 0.5 * (p00 + p11) + np.sqrt(h * h + p01 * p01)
+
+
+@njit(cache=True, error_model="numpy")
+def nonlinearity_index(lam, r, sigma_r, min_range) -> float:
+    """``eta = lambda_max(P-_pos) / (r sigma_r)``: twice the range curvature over the prior, in sigma_r.
+
+    A range ``r(p)`` bends by ``|d_perp|^2 / (2 r)`` over an offset ``d``, so over the prior's
+    spread the linearised range errs by about ``eta / 2`` standard deviations of the scan.
+    ``r`` is the measured range, floored at ``min_range`` and ``sigma_r``.
+    """
+    return lam / (max(r, min_range, sigma_r) * sigma_r)
+
+
+@njit(cache=True, error_model="numpy")
+def gate_distance(P, pi, pj, d0, d1, r, c, s, a, inv_st2) -> float:
+    """One scan's ``d^2 = delta^T (P_pos + J^-1)^-1 delta`` for a Cartesian innovation ``delta``.
+
+    ``J^-1 = sigma_r^2 u u^T + (r sigma_theta)^2 n n^T`` is the scan's own position covariance
+    (``u = (c, s)`` the line of sight, ``n`` its normal). For a linearised scan, ``delta = nu_r u +
+    r nu_theta n`` is its polar innovation mapped through ``H^-1``, and ``d^2`` equals
+    ``nu^T (H P H^T + R)^-1 nu``; for a converted scan ``delta = p_i - x-_pos``. A consistent
+    filter gives ``d^2 ~ chi-square(2)``.
+    """
+    vr, vt = 1.0 / a, r * r / inv_st2
+    s00 = P[pi, pi] + vr * c * c + vt * s * s
+    s01 = 0.5 * (P[pi, pj] + P[pj, pi]) + (vr - vt) * c * s
+    s11 = P[pj, pj] + vr * s * s + vt * c * c
+    det = s00 * s11 - s01 * s01
+    return (s11 * d0 * d0 - 2.0 * s01 * d0 * d1 + s00 * d1 * d1) / det
+
+
+@njit(cache=True, error_model="numpy")
+def chi2_upper(dof, zq) -> float:
+    """Wilson-Hilferty ``chi-square_dof`` quantile at the normal quantile ``zq`` (within ~1 % for dof >= 2)."""
+    h = 2.0 / (9.0 * dof)
+    v = 1.0 - h + zq * np.sqrt(h)
+    return dof * v * v * v
+
+
+@njit(cache=True, error_model="numpy")
+def track_update_one(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, tpar,
+                     status, nis_buf, x_out, Y_out, P_out, L, Linv, x_lin, use2):
+    """One env's scan update with track management, and its track status; returns ``n_fused``.
+
+    Per step, with ``lambda = lambda_max(P-_pos)`` and each detecting scan's
+    ``eta_i = lambda / (r_i sigma_r)`` (:func:`nonlinearity_index`), ``eta = max_i eta_i``:
+
+    1. *Guard.* Nothing below acts unless ``eta > tpar[TP_ITERATE]`` or the track has coasted
+       ``>= tpar[TP_GATE_COAST]`` steps since its last fused scan; otherwise this is exactly
+       :func:`fuse_one` (the paper's update). After a coast alone, steps 2 and 4 act and the
+       update is the single EKF pass.
+    2. *Validation gate.* Scan i with ``d_i^2 > -2 ln(1 - P_gate)`` (:func:`gate_distance`,
+       innovation about the prior) is counted as gated and not fused.
+    3. *Update.* ``eta > tpar[TP_INIT]``: the converted-measurement update (initiation from the
+       scans, :func:`info_update_one` with ``converted``); else ``tpar[TP_ITERATIONS]``
+       Gauss-Newton passes ``x_lin <- x`` of the linearised update (the iterated EKF; stops when a
+       pass moves the position by under 1 mm); one pass is the EKF.
+    4. *Re-initialisation.* After ``tpar[TP_REINIT]`` consecutive steps in which every detecting
+       scan was gated, the track restarts from this step's scans as a reset does: position
+       ``(sum J_i)^-1 sum J_i p_i`` with information ``sum J_i``, velocity ``N(0, vel_std^2 I)``
+       (Singer acceleration ``N(0, acc_std^2 I)``).
+
+    Status (``status`` row, columns ``ST_*``): steps since (re)start, steps since a fused scan,
+    gated scans, (re)initialisations (converted updates plus restarts), iterated updates,
+    guarded steps, and the windowed NIS test: ``nis_buf`` ``(W, 2)`` keeps (NIS, dof) of the
+    last W steps with a scan (gated scans enter with their ``d_i^2``); the track is flagged
+    inconsistent while their sum exceeds the chi-square(sum dof) quantile at the normal quantile
+    ``tpar[TP_NIS_Z]`` (:func:`chi2_upper`).
+
+    ``x_lin`` ``(n,)`` and ``use2`` ``(N,)`` bool are scratch; ``x_pred``/``Y_pred`` may be
+    overwritten (by a restart).
+    """
+    n = len(dims)
+    N = uav.shape[0]
+    sigma_r = 1.0 / np.sqrt(a)
+    lam = prior_spread(P_pred, pi, pj)
+    eta = 0.0
+    n_det = 0
+    for k in range(N):
+        if use[k]:
+            n_det += 1
+            eta = max(eta, nonlinearity_index(lam, z[k, 0], sigma_r, min_range))
+    status[ST_AGE] += 1
+    guarded = n_det > 0 and (eta > tpar[TP_ITERATE] or status[ST_SINCE] + 1 >= tpar[TP_GATE_COAST])
+    extra_nis = 0.0
+    n_gated = 0
+    if not guarded:
+        nis, used = fuse_one(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range,
+                             x_out, Y_out, P_out, L, Linv)
+    else:
+        status[ST_GUARDED] += 1
+        converted = eta > tpar[TP_INIT]
+        n_tested = 0
+        for k in range(N):
+            use2[k] = use[k]
+            if not use[k]:
+                continue
+            if converted:
+                r = z[k, 0]
+                if not r > min_range:
+                    continue
+                c, s, d0, d1 = converted_offset(uav[k], z[k], x_pred[pi], x_pred[pj])
+            else:
+                dx, dy = x_pred[pi] - uav[k, 0], x_pred[pj] - uav[k, 1]
+                r = np.sqrt(dx * dx + dy * dy)
+                if not r > min_range:
+                    continue
+                c, s = dx / r, dy / r
+                vr, vt = z[k, 0] - r, r * wrap_scalar(z[k, 1] - np.arctan2(dy, dx))
+                d0, d1 = vr * c - vt * s, vr * s + vt * c
+            n_tested += 1
+            d2 = gate_distance(P_pred, pi, pj, d0, d1, r, c, s, a, inv_st2)
+            if not d2 <= tpar[TP_GATE]:
+                use2[k] = False
+                n_gated += 1
+                extra_nis += d2 if np.isfinite(d2) else 1e300
+        status[ST_GATED] += n_gated
+        restart = False
+        if n_tested > 0 and n_gated == n_tested:
+            status[ST_GATED_RUN] += 1
+            if status[ST_GATED_RUN] >= tpar[TP_REINIT]:
+                restart = True
+        elif n_tested > 0:
+            status[ST_GATED_RUN] = 0
+        if restart:
+            for k in range(N):
+                if use[k] and z[k, 0] > min_range:
+                    break
+            else:
+                restart = False  # no scan to restart from (all inside min_range): coast instead
+        if restart:
+            # the prior is discarded: position from the scans alone, motion from the reset's prior
+            order = pj - pi
+            for i in range(n):
+                x_pred[i] = 0.0
+                for j in range(n):
+                    Y_pred[i, j] = 0.0
+            for q in (pi + 1, pj + 1):
+                Y_pred[q, q] = 1.0 / tpar[TP_VEL_STD] ** 2
+            if order == 3:
+                for q in (pi + 2, pj + 2):
+                    Y_pred[q, q] = 1.0 / tpar[TP_ACC_STD] ** 2
+            nis, used = info_update_one(dims, x_pred, Y_pred, x_pred, uav, z, use, pi, pj, a, inv_st2,
+                                        min_range, True, x_out, Y_out, P_out, L, Linv)
+            status[ST_REINIT] += 1
+            status[ST_AGE] = 0
+            status[ST_GATED_RUN] = 0
+            status[ST_HEAD] = 0
+            for w in range(nis_buf.shape[0]):
+                nis_buf[w, 0] = nis_buf[w, 1] = 0.0
+            # a restart's "innovation" is against no prior: it says nothing about consistency
+            nis, extra_nis, n_gated = 0.0, 0.0, 0
+        elif converted:
+            nis, used = info_update_one(dims, x_pred, Y_pred, x_pred, uav, z, use2, pi, pj, a, inv_st2,
+                                        min_range, True, x_out, Y_out, P_out, L, Linv)
+            if used > 0:
+                status[ST_REINIT] += 1
+        else:
+            for i in range(n):
+                x_lin[i] = x_pred[i]
+            # after a mere coast the prior is narrow and the iterations would not move the estimate
+            passes = int(tpar[TP_ITERATIONS]) if eta > tpar[TP_ITERATE] else 1
+            nis, used = 0.0, 0
+            for it in range(passes):
+                nis, used = info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use2, pi, pj, a, inv_st2,
+                                            min_range, False, x_out, Y_out, P_out, L, Linv)
+                dx, dy = x_out[pi] - x_lin[pi], x_out[pj] - x_lin[pj]
+                for i in range(n):
+                    x_lin[i] = x_out[i]
+                if used == 0 or dx * dx + dy * dy < 1e-6:
+                    break
+            if passes > 1 and used > 0:
+                status[ST_ITERATED] += 1
+    status[ST_SINCE] = 0 if used > 0 else status[ST_SINCE] + 1
+    if used + n_gated > 0:
+        W = nis_buf.shape[0]
+        h = status[ST_HEAD]
+        nis_buf[h, 0] = nis + extra_nis
+        nis_buf[h, 1] = 2.0 * (used + n_gated)
+        status[ST_HEAD] = (h + 1) % W
+        tot = dof = 0.0
+        for w in range(W):
+            tot += nis_buf[w, 0]
+            dof += nis_buf[w, 1]
+        status[ST_INCONSISTENT] = 1 if tot > chi2_upper(dof, tpar[TP_NIS_Z]) else 0
+    return used
+
+
+@njit(cache=True, error_model="numpy")
+def _track_update_batch(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, tpar,
+                        status, nis_buf, x_out, Y_out, P_out):
+    n = len(dims)
+    L, Linv, x_lin = np.zeros((n, n)), np.zeros((n, n)), np.empty(n)
+    use2 = np.empty(uav.shape[1], dtype=np.bool_)
+    for b in range(x_pred.shape[0]):
+        track_update_one(dims, x_pred[b], P_pred[b], Y_pred[b], uav[b], z[b], use[b], pi, pj, a, inv_st2,
+                         min_range, tpar, status[b], nis_buf[b], x_out[b], Y_out[b], P_out[b], L, Linv, x_lin, use2)
+
+
+def track_update(x_pred: np.ndarray, P_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarray,
+                 use: np.ndarray, model: MotionModel, sigma_r: float, sigma_theta: float, min_fuse_range: float,
+                 tpar: np.ndarray, status: np.ndarray, nis_buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Batched :func:`track_update_one`: ``(x, Y, P)`` after the update; ``status`` ``(B, N_STATUS)``
+    int64 and ``nis_buf`` ``(B, W, 2)`` are updated in place (the prior arrays are not touched)."""
+    i, j = model.pos_idx
+    x_pred = np.array(x_pred, dtype=np.float64)
+    Y_pred = np.array(Y_pred, dtype=np.float64)
+    P_pred = np.ascontiguousarray(P_pred, dtype=np.float64)
+    x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
+    _track_update_batch(dims(model.dim), x_pred, P_pred, Y_pred, np.ascontiguousarray(uav_xy, dtype=np.float64),
+                        np.ascontiguousarray(z, dtype=np.float64), np.ascontiguousarray(use, dtype=np.bool_),
+                        i, j, 1.0 / sigma_r**2, 1.0 / sigma_theta**2, max(min_fuse_range, 0.0),
+                        np.ascontiguousarray(tpar, dtype=np.float64), status, nis_buf, x, Y, P)
+    return x, Y, P
 
 
 @njit(cache=True, error_model="numpy")

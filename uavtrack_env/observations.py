@@ -34,7 +34,8 @@ symmetrically and ignores absent ones.
 Global state for a centralised critic (``5 N + 5`` entries in [-1, 1]): per UAV its
 position relative to the estimated target / 200 km (2), sin/cos heading (2), speed as
 above (1); then the estimate's velocity / v_max (2), its position uncertainty as above,
-the time fraction, and the number of UAVs detecting the target / N.
+the time fraction, and the number of UAVs detecting the target / N. (It is not padded:
+its length still follows N, so a centralised critic is for one team size.)
 """
 
 from __future__ import annotations

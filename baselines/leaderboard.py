@@ -483,7 +483,8 @@ def _csv(summaries: dict) -> str:
 
 def write_outputs(results: dict, out: Path, args_dict: dict, units: list[Unit] | None = None,
                   reference: str | None = DEFAULT_REFERENCE, allow_violations: bool = False,
-                  replay: list[str] | None = None, wall: float | None = None, partial: bool = False):
+                  replay: list[str] | None = None, wall: float | None = None, partial: bool = False,
+                  write_figures: bool = True):
     """Write md/csv/json/figures (and replays) atomically; returns ``(summaries, figure paths)``."""
     from . import replay as replays
 
@@ -523,11 +524,13 @@ def write_outputs(results: dict, out: Path, args_dict: dict, units: list[Unit] |
         md.append("All metrics (time-mean RMSE over the episode, the same episodes):\n")
         md.append(markdown_table(rows, order) + "\n")
         with_tracks = {p: pols[p] for p in order if "tracks" in pols[p]}
-        paths = figures.all_figures(with_tracks, out / "figures", u.key, dt=sc.dt) if with_tracks else []
-        per_seed = {p: headline_values(pols[p], u.window) for p in order}
-        paths.append(figures.distribution(per_seed, out / "figures" / f"{u.key}_distribution.png",
-                                          f"{u.key}: per-seed position RMS error ({w})",
-                                          marked={p for p in order if rows[p]["violations"]}))
+        paths = []
+        if write_figures:
+            paths = figures.all_figures(with_tracks, out / "figures", u.key, dt=sc.dt) if with_tracks else []
+            per_seed = {p: headline_values(pols[p], u.window) for p in order}
+            paths.append(figures.distribution(per_seed, out / "figures" / f"{u.key}_distribution.png",
+                                              f"{u.key}: per-seed position RMS error ({w})",
+                                              marked={p for p in order if rows[p]["violations"]}))
         for p in (order if replay == [] else [q for q in (replay or []) if q in with_tracks]):
             if p in with_tracks:
                 path = out / "replays" / f"{u.key}_{_file_safe(p)}.gif"
@@ -609,12 +612,13 @@ def build_parser() -> argparse.ArgumentParser:
     what = p.add_argument_group("what to run (default: --scenarios' default list)")
     what.add_argument("--task", nargs="+", metavar="NAME", default=None,
                       help=f"benchmark tasks to run (choices: {', '.join(tasks.names())}); default: none")
-    what.add_argument("--suite", action="store_true", help="run every task and write a policies x tasks summary")
+    what.add_argument("--suite", action="store_true", help="run every task and write a policies x tasks summary (default: off)")
     what.add_argument("--scenarios", nargs="+", default=None,
                       help=f"bare scenarios instead of tasks (default: {' '.join(DEFAULT_SCENARIOS)}); "
                            f"the standoff rule applies ({tasks.STANDOFF / 1e3:.0f} km) unless --set standoff=0")
     what.add_argument("--quick", action="store_true",
-                      help="the demo: task approach-2 with 10 episodes (unless --task/--scenarios/--episodes say otherwise)")
+                      help="the demo: task approach-2 with 10 episodes, unless --task/--scenarios/--episodes say "
+                           "otherwise (default: off)")
     p.add_argument("--policies", nargs="+", default=None, metavar="SPEC",
                    help="registry names, ppo:<model.zip>, rllib:<checkpoint>, module:Class, each optionally with "
                         "parameters as name[key=value,...] (JSON values), e.g. 'feedback[k=[2.0,2.0]]' "
@@ -644,6 +648,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", nargs="*", metavar="KEY=VALUE",
                    help="scenario field overrides for every task, e.g. horizon=300 (default: none)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: a bar on stderr)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (default: write them)")
     return p
 
 
@@ -715,7 +720,7 @@ def main(argv=None) -> dict:
                                            keep_partial=True)
         summaries, figs = write_outputs(results, out, args_dict, units, reference=args.reference,
                                         allow_violations=args.allow_violations, replay=args.replay, wall=wall,
-                                        partial=partial)
+                                        partial=partial, write_figures=not args.no_figures)
     for u in units:
         if u.key in summaries:
             rows = summaries[u.key]
@@ -724,7 +729,10 @@ def main(argv=None) -> dict:
     if len(units) > 1 and summaries:
         print("\n## Summary\n\n" + suite_table(summaries, units))
     print(f"\ntables: {out / 'leaderboard.md'}  csv: {out / 'leaderboard.csv'}  json: {out / 'leaderboard.json'}")
-    print(f"figures: {out / 'figures'}/" + (f"  replays: {out / 'replays'}/" if args.replay is not None else ""))
+    if not args.no_figures:
+        print(f"figures: {out / 'figures'}/")
+    if args.replay is not None:
+        print(f"replays: {out / 'replays'}/")
     if partial:
         print("interrupted: the files above hold PARTIAL results (only finished episode batches)", file=sys.stderr)
         raise SystemExit(130)

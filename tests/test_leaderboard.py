@@ -1,37 +1,50 @@
-"""The leaderboard end to end: files, tables, seeds, backends."""
+"""The leaderboard end to end: files, tables, seeds, rules, bad input, interruption, the README's commands."""
 
 from __future__ import annotations
 
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from baselines import backends, leaderboard
+from baselines import backends, leaderboard, tasks
 from baselines.evaluation import EpisodeSpec
 
 ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "baselines" / "models" / "ppo_paper-2uav.zip"
 POLICIES = ["feedback", "lgvf", "pursuit", "random", "rho", "ppo:ppo_paper-2uav"]  # + the shipped model
+ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+
+def _cli(*args, timeout=600):
+    cmd = [sys.executable, "-m", "baselines.leaderboard", *args]
+    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout, env=ENV)
 
 
 def _run(out, *extra):
-    cmd = [sys.executable, "-m", "baselines.leaderboard", "--quick", "--episodes", "3", "--set", "horizon=120",
-           "--out", str(out), "--no-progress", *extra]
-    return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600,
-                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    return _cli("--quick", "--episodes", "3", "--set", "horizon=120", "--out", str(out), "--no-progress", *extra)
 
 
 @pytest.fixture(scope="module")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("lb")
-    r = _run(out, "--workers", "2")
+    r = _run(out, "--workers", "2", "--replay", "feedback")
     assert r.returncode == 0, r.stderr
     return out, r
+
+
+def _strict(path):
+    def no_constant(name):
+        raise AssertionError(f"{path} holds the non-JSON token {name}")
+
+    return json.loads(Path(path).read_text(), parse_constant=no_constant)
 
 
 def test_quick_leaderboard_writes_everything(quick):
@@ -40,16 +53,76 @@ def test_quick_leaderboard_writes_everything(quick):
     for p in POLICIES:
         assert f"| {p} |" in md, p
         assert f"| {p} |" in r.stdout, p
-    assert "**" in md  # best values in bold
+    assert "## approach-2" in md and "95 % CI" in md and "Δ vs feedback" in md
     rows = list(csv.DictReader(open(out / "leaderboard.csv")))
     assert {row["policy"] for row in rows} == set(POLICIES)
-    rec = json.loads((out / "leaderboard.json").read_text())
-    assert rec["version"] and rec["config"]["episodes"] == 3
-    assert rec["scenarios"]["paper-2uav"]["horizon"] == 120
-    eps = rec["episodes"]["paper-2uav"]["feedback"]
-    assert [e["seed"] for e in eps] == [0, 1, 2]
-    for f in ("trajectories", "separations", "errors"):
-        assert (out / "figures" / f"paper-2uav_{f}.png").stat().st_size > 10_000
+    assert all(float(row["headline_lo"]) <= float(row["headline_mean"]) <= float(row["headline_hi"]) for row in rows)
+    rec = _strict(out / "leaderboard.json")
+    assert rec["version"] and rec["config"]["episodes"] == 3 and rec["partial"] is False
+    assert rec["scenarios"]["approach-2"]["horizon"] == 120
+    assert rec["scenarios"]["approach-2"]["standoff"] == tasks.STANDOFF
+    eps = rec["episodes"]["approach-2"]["feedback"]
+    assert [e["seed"] for e in eps] == [200_000, 200_001, 200_002]  # held-out seeds by default
+    head = rec["summary"]["approach-2"]["feedback"]
+    assert head["headline_mean"] == pytest.approx(np.mean([e["headline"] for e in eps]))
+    for f in ("trajectories", "separations", "errors", "distribution"):
+        assert (out / "figures" / f"approach-2_{f}.png").stat().st_size > 10_000
+    assert (out / "replays" / "approach-2_feedback.gif").stat().st_size > 5_000
+    assert "replays/approach-2_feedback.gif" in md
+    assert not (out / ".lock").exists()
+    assert not [p for p in out.rglob("*") if ".tmp-" in p.name]
+
+
+def _check(schema, value, where="$", root=None):
+    """A small validator for the JSON Schema subset docs/leaderboard.schema.json uses (jsonschema is not a
+    dependency): type, const, enum, required, properties, additionalProperties, items, min/max, $ref."""
+    root = root or schema
+    if "$ref" in schema:
+        ref = root
+        for part in schema["$ref"].lstrip("#/").split("/"):
+            ref = ref[part]
+        return _check(ref, value, where, root)
+    types = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
+    if "type" in schema:
+        allowed = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
+        ok = any((t == "number" and isinstance(value, (int, float)) and not isinstance(value, bool))
+                 or (t == "integer" and isinstance(value, int) and not isinstance(value, bool))
+                 or (t in types and isinstance(value, types[t])) for t in allowed)
+        assert ok, f"{where}: {value!r} is not {allowed}"
+    if "const" in schema:
+        assert value == schema["const"], where
+    if "enum" in schema:
+        assert value in schema["enum"], where
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        assert value >= schema.get("minimum", -np.inf) and value <= schema.get("maximum", np.inf), where
+    if isinstance(value, dict):
+        for k in schema.get("required", []):
+            assert k in value, f"{where}: missing {k!r}"
+        props = schema.get("properties", {})
+        for k, v in value.items():
+            if k in props:
+                _check(props[k], v, f"{where}.{k}", root)
+            elif isinstance(schema.get("additionalProperties"), dict):
+                _check(schema["additionalProperties"], v, f"{where}.{k}", root)
+    if isinstance(value, list):
+        assert len(value) >= schema.get("minItems", 0) and len(value) <= schema.get("maxItems", 1 << 30), where
+        if "items" in schema:
+            for i, v in enumerate(value):
+                _check(schema["items"], v, f"{where}[{i}]", root)
+
+
+def test_json_matches_its_schema(quick):
+    schema = json.loads((ROOT / "docs" / "leaderboard.schema.json").read_text())
+    rec = _strict(quick[0] / "leaderboard.json")
+    _check(schema, rec)
+    broken = json.loads(json.dumps(rec))
+    broken["summary"]["approach-2"]["feedback"]["violations"] = "none"
+    with pytest.raises(AssertionError, match="violations"):
+        _check(schema, broken)
+    del broken["episodes"]["approach-2"]["lgvf"][0]["min_range_m"]
+    broken["summary"]["approach-2"]["feedback"]["violations"] = 0
+    with pytest.raises(AssertionError, match="min_range_m"):
+        _check(schema, broken)
 
 
 def _numbers(rec):
@@ -64,23 +137,72 @@ def test_same_command_same_numbers(quick, tmp_path):
     out, _ = quick
     r = _run(tmp_path, "--workers", "1", "--backend", "serial")
     assert r.returncode == 0, r.stderr
-    a = json.loads((out / "leaderboard.json").read_text())
-    b = json.loads((tmp_path / "leaderboard.json").read_text())
-    assert _numbers(a) == _numbers(b)
+    assert _numbers(_strict(out / "leaderboard.json")) == _numbers(_strict(tmp_path / "leaderboard.json"))
 
 
 def test_chunks_do_not_depend_on_workers():
     spec = EpisodeSpec("random", "paper-2uav", overrides={"horizon": 20})
     seeds = list(range(30))
-    tasks = [(spec, c, False) for c in backends.chunks(seeds, 7)]
-    serial = backends.run_tasks(tasks, backend="serial")
-    pooled = backends.run_tasks(tasks, backend="process", workers=2)
+    tasks_ = [(spec, c, False) for c in backends.chunks(seeds, 7)]
+    serial = backends.run_tasks(tasks_, backend="serial")
+    pooled = backends.run_tasks(tasks_, backend="process", workers=2)
     for s, p in zip(serial, pooled):
         assert s["seeds"] == p["seeds"]
         for k in s["series"]:
             np.testing.assert_array_equal(s["series"][k], p["series"][k])
 
 
+# -- ranking --------------------------------------------------------------------------------------
+def test_ties_share_a_rank_and_violators_are_unranked():
+    rng = np.random.default_rng(0)
+    seeds = list(range(40))
+    base = 8.0 + rng.normal(0, 1.0, 40)
+    per_seed = {"a": (seeds, base), "b": (seeds, base + rng.normal(0, 0.05, 40)),  # a ~ b: not distinguishable
+                "c": (seeds, base + 2.0), "d": (seeds, base + 2.0 + 0.5 + rng.normal(0, 0.01, 40)),
+                "v": (seeds, base - 3.0)}
+    r = leaderboard.rank_policies(per_seed, {"v": 4})
+    assert r["v"] == {"rank": None, "tied": False, "excluded": True, "order": 4}
+    first, second = sorted(["a", "b"], key=lambda p: per_seed[p][1].mean())
+    assert r[first]["rank"] == 1 and r[second] == {"rank": 1, "tied": True, "excluded": False, "order": 1}
+    assert r["c"]["rank"] == 3 and not r["c"]["tied"] and r["d"]["rank"] == 4
+    allowed = leaderboard.rank_policies(per_seed, {"v": 4}, allow_violations=True)
+    assert allowed["v"]["rank"] == 1 and not allowed["v"]["excluded"]
+    assert leaderboard.rank_text({"rank": 1, "tied": True}) == "=1" and leaderboard.rank_text({"excluded": True}) == "✗"
+
+
+def test_pairs_on_the_seeds_both_ran():
+    per_seed = {"a": ([1, 2, 3], np.array([1.0, 2.0, 3.0])), "b": ([3, 2, 9], np.array([4.0, 2.5, 0.0]))}
+    d = leaderboard.compare(per_seed, "a", "b")  # seeds 2 and 3: differences -0.5 and -1
+    assert d.diff.mean == pytest.approx(-0.75) and d.diff.n == 2 and d.p_improve == 1.0
+
+
+# -- policy specs ---------------------------------------------------------------------------------
+def test_policy_parameters_and_labels(tmp_path):
+    assert leaderboard.split_params("feedback[k=[2.0,2.0],handover=false]") == \
+        ("feedback", {"k": [2.0, 2.0], "handover": False})
+    assert leaderboard.split_params("mypkg.mod:MyPolicy") == ("mypkg.mod:MyPolicy", {})
+    assert leaderboard.split_params("ppo:runs/a/best.zip[deterministic=false]") == \
+        ("ppo:runs/a/best.zip", {"deterministic": False})
+    for bad in ("feedback[k]", "feedback[k=1", "[k=1]"):
+        with pytest.raises(ValueError, match="parameter|name\\[key=value|policy name"):
+            leaderboard.split_params(bad)
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+        shutil.copy(SHIPPED, tmp_path / d / "m.zip")
+        shutil.copy(SHIPPED.with_suffix(".json"), tmp_path / d / "m.json")
+    specs = [f"ppo:{tmp_path / 'a' / 'm.zip'}", f"ppo:{tmp_path / 'b' / 'm.zip'}", "lgvf", "lgvf[v_d=80.0]"]
+    labels = leaderboard.unique_labels(specs)
+    assert list(labels.values()) == ["ppo:a/m", "ppo:b/m", "lgvf", "lgvf[v_d=80.0]"]
+    out = tmp_path / "out"
+    rows = leaderboard.main(["--scenarios", "paper-2uav", "--policies", *specs, "--episodes", "2", "--set",
+                             "horizon=40", "--out", str(out), "--no-progress", "--backend", "serial",
+                             "--no-figures"])["paper-2uav"]
+    assert set(rows) == set(labels.values())  # both models kept, both LGVF variants kept
+    assert rows["ppo:a/m"]["headline_mean"] == rows["ppo:b/m"]["headline_mean"]  # same weights
+    assert rows["lgvf"]["headline_mean"] != rows["lgvf[v_d=80.0]"]["headline_mean"]
+
+
+# -- bad input fails early ------------------------------------------------------------------------
 def test_bad_arguments_fail_clearly(tmp_path):
     with pytest.raises(ValueError, match="unknown scenario"):
         leaderboard.main(["--scenarios", "paper-9uav", "--out", str(tmp_path)])
@@ -89,3 +211,165 @@ def test_bad_arguments_fail_clearly(tmp_path):
     with pytest.raises(ValueError, match="unknown policy"):
         leaderboard.main(["--policies", "nosuch", "--episodes", "1", "--set", "horizon=5", "--out", str(tmp_path),
                           "--workers", "1", "--no-progress"])
+    with pytest.raises(ValueError, match="unknown task"):
+        leaderboard.main(["--task", "approach-9", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="held-out evaluation range"):
+        leaderboard.main(["--task", "approach-2", "--seed", "0", "--out", str(tmp_path)])
+    assert not (tmp_path / "leaderboard.md").exists()
+
+
+@pytest.mark.parametrize("args, msg", [
+    (["--episodes", "0"], "--episodes must be >= 1, got 0"),
+    (["--episodes", "-3"], "--episodes must be >= 1, got -3"),
+    (["--episodes", "ten"], "--episodes must be an integer, got 'ten'"),
+    (["--seed", "-1"], "--seed must be >= 0, got -1"),
+    (["--workers", "0"], "--workers must be >= 1, got 0"),
+])
+def test_cli_numbers_are_validated(args, msg, capsys, tmp_path):
+    with pytest.raises(SystemExit) as e:
+        leaderboard.main([*args, "--out", str(tmp_path)])
+    assert e.value.code == 2 and msg in capsys.readouterr().err
+
+
+def test_set_values_are_checked_for_every_task_before_any_work(monkeypatch, tmp_path):
+    def no_work(*a, **k):
+        raise AssertionError("work started before --set was validated")
+
+    monkeypatch.setattr(leaderboard, "run_units", no_work)
+    with pytest.raises(ValueError, match="sigma_r=-1"):
+        leaderboard.main(["--suite", "--set", "sigma_r=-1", "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="standoff"):
+        leaderboard.main(["--task", "approach-2", "--set", "standoff=-5", "--out", str(tmp_path)])
+
+
+def test_a_named_policy_that_cannot_run_is_refused_before_any_work(monkeypatch, tmp_path):
+    monkeypatch.setattr(leaderboard, "run_units", lambda *a, **k: pytest.fail("work started"))
+    with pytest.raises(ValueError, match="cannot run scenario 'paper-3uav'"):
+        leaderboard.main(["--scenarios", "paper-3uav", "--policies", "feedback", f"ppo:{SHIPPED}",
+                          "--out", str(tmp_path)])
+    with pytest.raises(ValueError, match="refusing to score it on seeds 0…9"):
+        leaderboard.main(["--scenarios", "paper-2uav", "--policies", f"ppo:{SHIPPED}", "--seed", "0",
+                          "--episodes", "10", "--out", str(tmp_path)])
+
+
+def _policy_module(tmp_path, monkeypatch, body):
+    mod = tmp_path / "lbtest_policies.py"
+    mod.write_text(textwrap.dedent(body))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    sys.modules.pop("lbtest_policies", None)
+
+
+def test_nan_policy_fails_clearly_and_nothing_is_ranked(tmp_path, monkeypatch):
+    _policy_module(tmp_path, monkeypatch, """
+        import numpy as np
+        from baselines.policy import Policy
+
+        class NaNPolicy(Policy):
+            def decide(self, team, obs):
+                return np.full(team["uav_states"].shape[:2] + (2,), np.nan)
+    """)
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match="(?i)nan|finite"):
+        leaderboard.main(["--scenarios", "paper-2uav", "--policies", "feedback", "lbtest_policies:NaNPolicy",
+                          "--episodes", "2", "--set", "horizon=20", "--backend", "serial", "--no-progress",
+                          "--out", str(out)])
+    assert not (out / "leaderboard.md").exists() and not (out / "leaderboard.json").exists()
+    assert not (out / ".lock").exists()
+
+
+def test_ctrl_c_writes_partial_results_marked_partial(tmp_path, monkeypatch):
+    calls = []
+
+    def progress(total, show):
+        def update(n):
+            calls.append(n)
+            if len(calls) == 2:
+                raise KeyboardInterrupt
+
+        return update, lambda: None
+
+    monkeypatch.setattr(leaderboard, "_progress", progress)
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as e:  # 30 episodes = 2 chunks per policy: 2 of 4 batches finish
+        leaderboard.main(["--task", "approach-2", "--policies", "feedback", "pursuit", "--episodes", "30",
+                          "--set", "horizon=20", "--backend", "serial", "--out", str(out)])
+    assert e.value.code == 130
+    assert "PARTIAL RESULTS" in (out / "leaderboard.md").read_text()
+    rec = _strict(out / "leaderboard.json")
+    assert rec["partial"] is True
+    assert [len(v) for v in rec["episodes"]["approach-2"].values()] == [30]  # feedback's two chunks
+    assert not (out / ".lock").exists()
+
+
+def test_a_second_run_into_the_same_out_is_refused_and_a_stale_lock_taken_over(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (out / ".lock").write_text(str(sleeper.pid))
+        with pytest.raises(SystemExit, match=f"another leaderboard run \\(pid {sleeper.pid}\\)"):
+            leaderboard.main(["--task", "approach-2", "--policies", "feedback", "--episodes", "1",
+                              "--set", "horizon=5", "--backend", "serial", "--no-progress", "--out", str(out)])
+    finally:
+        sleeper.kill()
+        sleeper.wait()
+    assert (out / ".lock").read_text() == str(sleeper.pid)  # the refused run left the lock alone
+    leaderboard.main(["--task", "approach-2", "--policies", "feedback", "--episodes", "1", "--set", "horizon=5",
+                      "--backend", "serial", "--no-progress", "--out", str(out)])  # its pid is gone now: stale
+    assert (out / "leaderboard.md").exists() and not (out / ".lock").exists()
+
+
+def test_help_describes_every_option_and_its_default():
+    parser = leaderboard.build_parser()
+    for action in parser._actions:
+        if action.dest == "help":
+            continue
+        assert action.help and "default" in action.help, action.option_strings
+    text = parser.format_help()
+    assert "200000" in text and "approach-2" in text
+
+
+# -- the README's commands, small -----------------------------------------------------------------
+def test_readme_full_run_skips_the_two_uav_model_on_other_scenarios(tmp_path):
+    """`python -m baselines.leaderboard --episodes 200` crashed at ~28 % on paper-3uav."""
+    r = _cli("--episodes", "2", "--set", "horizon=30", "--scenarios", "paper-2uav", "paper-3uav", "--out",
+             str(tmp_path / "all"), "--no-progress", "--workers", "1", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    assert "note: skipping ppo:ppo_paper-2uav on paper-3uav" in r.stderr
+    md = (tmp_path / "all" / "leaderboard.md").read_text()
+    assert "`ppo:ppo_paper-2uav` skipped on paper-3uav" in md
+    rec = _strict(tmp_path / "all" / "leaderboard.json")
+    assert "ppo:ppo_paper-2uav" in rec["summary"]["paper-2uav"] and "ppo:ppo_paper-2uav" not in rec["summary"]["paper-3uav"]
+
+
+def test_readme_custom_policy_and_suite_commands(tmp_path, monkeypatch):
+    _policy_module(tmp_path, monkeypatch, """
+        from baselines.policy import Policy
+
+        class MyPolicy(Policy):
+            def decide(self, team, obs):
+                return self.command(team, team["uav_states"][..., 2])
+    """)
+    env = {**ENV, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ENV.get('PYTHONPATH', '')}"}
+    cmd = [sys.executable, "-m", "baselines.leaderboard", "--scenarios", "paper-4uav", "--policies", "feedback",
+           "rho", "lbtest_policies:MyPolicy", "--episodes", "2", "--set", "horizon=20", "sigma_theta=0.005",
+           "p_detect=0.9", "--out", str(tmp_path / "mine"), "--no-progress", "--workers", "1", "--no-figures"]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "| lbtest_policies:MyPolicy |" in r.stdout
+    r = _cli("--suite", "--policies", "feedback", "lgvf", "--episodes", "2", "--set", "horizon=20", "--out",
+             str(tmp_path / "suite"), "--no-progress", "--workers", "1", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    md = (tmp_path / "suite" / "leaderboard.md").read_text()
+    assert "## Summary (policies × tasks)" in md and "## Summary" in r.stdout
+    assert all(f"## {t}" in md for t in tasks.names())
+
+
+@pytest.mark.slow
+def test_demo_flags_the_ppo_models_standoff_violations(tmp_path):
+    """`make demo` at full horizon: the PPO model closes in over the target and is marked."""
+    r = _cli("--quick", "--episodes", "4", "--out", str(tmp_path), "--no-progress", "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    row = _strict(tmp_path / "leaderboard.json")["summary"]["approach-2"]["ppo:ppo_paper-2uav"]
+    assert row["violations"] == 4 and row["excluded"] and row["rank"] is None and row["min_range_min_m"] < 5_000
+    assert "| ✗ | ppo:ppo_paper-2uav |" in r.stdout

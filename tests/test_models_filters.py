@@ -396,3 +396,211 @@ def test_long_run_with_overflight_stays_spd_and_finite(name, guard):
     assert min_r < 20.0 and close > 100  # the overflight really happened, many times
     assert np.median(err) < 50.0  # and the filter still tracks afterwards
     assert time.perf_counter() - t0 < 30.0
+
+
+# --------------------------------------------------------------------------- track management
+# (docs/robust_tracking.md) each step against an independent textbook form
+
+SR, ST = 10.0, np.deg2rad(0.1)
+
+
+def _wide_problem(model, seed=0, spread=3000.0, n_uavs=2):
+    """A prior ``spread`` wide (and that far off) at ~20 km from the UAVs, with their exact-ish scans."""
+    g = np.random.default_rng(seed)
+    n = model.dim
+    i, j = model.pos_idx
+    truth = np.zeros(n)
+    truth[i], truth[j] = 20_000.0, 5_000.0
+    A = g.normal(size=(n, n))
+    P = A @ A.T + np.eye(n)
+    P[[i, j], [i, j]] += spread**2
+    x = truth + np.linalg.cholesky(P) @ g.normal(size=n)
+    uav = np.stack([g.uniform(-3000, 3000, n_uavs), g.uniform(-3000, 3000, n_uavs)], axis=1)
+    d = truth[[i, j]] - uav
+    z = np.stack([np.hypot(d[:, 0], d[:, 1]) + SR * g.normal(size=n_uavs),
+                  np.arctan2(d[:, 1], d[:, 0]) + ST * g.normal(size=n_uavs)], axis=1)
+    return x, P, uav, z
+
+
+def _info_update(model, x, P, uav, z, x_lin=None, converted=False):
+    n = model.dim
+    i, j = model.pos_idx
+    Y = np.linalg.inv(P)
+    out = [np.empty(n), np.empty((n, n)), np.empty((n, n))]
+    nis, used = filters.info_update_one(filters.dims(n), x, Y, x if x_lin is None else x_lin, uav, z,
+                                        np.ones(len(uav), bool), i, j, 1 / SR**2, 1 / ST**2, 0.0, converted,
+                                        *out, np.zeros((n, n)), np.zeros((n, n)))
+    return (*out, nis, used)
+
+
+@pytest.mark.parametrize("model", [cv_model(1.0, 0.01), singer_model(1.0, 0.9, 0.66)])
+def test_converted_update_is_the_kalman_update_of_the_converted_points(model):
+    x, P, uav, z = _wide_problem(model)
+    xo, Yo, Po, nis, used = _info_update(model, x, P, uav, z, converted=True)
+    # oracle: each scan as the Cartesian point p = uav + r (cos b, sin b) with covariance G R G^T
+    # (G the polar-to-Cartesian Jacobian at the measurement), fused by the covariance-form Kalman update
+    i, j = model.pos_idx
+    H = np.zeros((2 * len(uav), model.dim))
+    pts, Rs = [], []
+    for k, ((ux, uy), (r, b)) in enumerate(zip(uav, z)):
+        H[2 * k, i] = H[2 * k + 1, j] = 1.0
+        pts += [ux + r * np.cos(b), uy + r * np.sin(b)]
+        G = np.array([[np.cos(b), -r * np.sin(b)], [np.sin(b), r * np.cos(b)]])
+        Rs.append(G @ np.diag([SR**2, ST**2]) @ G.T)
+    R = np.zeros((2 * len(uav),) * 2)
+    for k, Rk in enumerate(Rs):
+        R[2 * k:2 * k + 2, 2 * k:2 * k + 2] = Rk
+    S = H @ P @ H.T + R
+    K = P @ H.T @ np.linalg.inv(S)
+    nu = np.array(pts) - H @ x
+    np.testing.assert_allclose(xo, x + K @ nu, rtol=0, atol=1e-6)
+    IKH = np.eye(model.dim) - K @ H
+    np.testing.assert_allclose(Po, IKH @ P @ IKH.T + K @ R @ K.T, rtol=1e-6, atol=1e-9)  # Joseph form
+    assert used == len(uav)
+    np.testing.assert_allclose(nis, nu @ np.linalg.solve(S, nu), rtol=1e-7)
+
+
+@pytest.mark.parametrize("model", [cv_model(1.0, 0.01), singer_model(1.0, 0.9, 0.66)])
+def test_linearised_update_nis_is_the_stacked_innovation_test(model):
+    x, P, uav, z = _wide_problem(model, seed=3, spread=200.0, n_uavs=3)
+    xo, Yo, Po, nis, used = _info_update(model, x, P, uav, z)
+    i, j = model.pos_idx
+    H = np.zeros((2 * len(uav), model.dim))
+    nu = []
+    for k, (u, (r, b)) in enumerate(zip(uav, z)):
+        H[2 * k:2 * k + 2, [i, j]] = _H_pos(x[[i, j]], u)
+        h = _h(x[[i, j]], u)
+        nu += [r - h[0], _wrap(b - h[1])]
+    nu = np.array(nu)
+    S = H @ P @ H.T + np.kron(np.eye(len(uav)), np.diag([SR**2, ST**2]))
+    np.testing.assert_allclose(nis, nu @ np.linalg.solve(S, nu), rtol=1e-6)
+    np.testing.assert_allclose(xo, x + P @ H.T @ np.linalg.solve(S, nu), atol=1e-6)
+
+
+def test_iterated_update_converges_to_the_map_estimate():
+    from scipy.optimize import least_squares
+
+    model = cv_model(1.0, 0.01)
+    x, P, uav, z = _wide_problem(model, seed=5, spread=3000.0)
+    i, j = model.pos_idx
+    Linv = np.linalg.cholesky(np.linalg.inv(P)).T  # ||Linv (s - x)||^2 = (s - x)^T P^-1 (s - x)
+
+    def residual(s):
+        res = [Linv @ (s - x)]
+        for u, (r, b) in zip(uav, z):
+            h = _h(s[[i, j]], u)
+            res.append([(r - h[0]) / SR, _wrap(b - h[1]) / ST])
+        return np.concatenate(res)
+
+    map_est = least_squares(residual, x, xtol=1e-14, ftol=1e-14, gtol=1e-14).x
+    x_lin = x.copy()
+    for _ in range(20):  # Gauss-Newton passes of the iterated update, as the kernel runs them
+        xo, Yo, Po, nis, used = _info_update(model, x, P, uav, z, x_lin=x_lin)
+        x_lin = xo
+    np.testing.assert_allclose(xo, map_est, atol=1e-5)
+    ekf = _info_update(model, x, P, uav, z)[0]
+    # the prior is wide enough here that the single update is measurably off the MAP point
+    assert np.hypot(*(ekf - map_est)[[i, j]]) > 10 * np.hypot(*(xo - map_est)[[i, j]]) + 1.0
+
+
+def test_gate_distance_is_the_polar_innovation_test():
+    g = np.random.default_rng(2)
+    model = cv_model(1.0, 0.01)
+    i, j = model.pos_idx
+    for _ in range(20):
+        A = g.normal(size=(4, 4)) * g.uniform(1, 500)
+        P = A @ A.T + np.eye(4)
+        x = g.normal(size=4) * 1e4
+        u = g.normal(size=2) * 1e4
+        r0, th0 = _h(x[[i, j]], u)
+        nu = np.array([g.normal() * 30, g.normal() * 1e-3])
+        H = _H_pos(x[[i, j]], u)
+        S = H @ P[np.ix_([i, j], [i, j])] @ H.T + np.diag([SR**2, ST**2])
+        c, s = np.cos(th0), np.sin(th0)
+        d0, d1 = nu[0] * c - r0 * nu[1] * s, nu[0] * s + r0 * nu[1] * c  # H^-1 nu
+        d2 = filters.gate_distance(P, i, j, d0, d1, r0, c, s, 1 / SR**2, 1 / ST**2)
+        np.testing.assert_allclose(d2, nu @ np.linalg.solve(S, nu), rtol=1e-8)
+
+
+def test_chi2_upper_and_prior_spread():
+    from scipy import stats
+    from statistics import NormalDist
+
+    for level in (0.99, 0.999):
+        zq = NormalDist().inv_cdf(level)
+        for dof in (2, 4, 8, 40, 160):
+            tol = 0.03 if dof < 20 else 0.005
+            assert abs(filters.chi2_upper(float(dof), zq) / stats.chi2.ppf(level, dof) - 1) < tol
+    g = np.random.default_rng(0)
+    for _ in range(10):
+        A = g.normal(size=(6, 6))
+        P = A @ A.T
+        assert np.isclose(filters.prior_spread(P, 0, 3), np.linalg.eigvalsh(P[np.ix_([0, 3], [0, 3])])[-1])
+    assert filters.track_params(10, 1, 5, 0.999, 10, 3, 0.999, 15, 1)[filters.TP_GATE] == pytest.approx(
+        stats.chi2.ppf(0.999, 2))
+
+
+def _tpar(sc=None):
+    sc = scenarios.get("paper-2uav") if sc is None else sc
+    return filters.track_params(sc.track_init_index, sc.track_iterate_index, sc.track_iterations, sc.track_gate,
+                                sc.track_gate_coast, sc.track_reinit_gated, sc.track_nis_level, sc.init_vel_std,
+                                sc.init_acc_std)
+
+
+def _track_update(model, x, P, uav, z, status=None, use=None):
+    B = 1
+    status = np.zeros((B, filters.N_STATUS), np.int64) if status is None else status
+    nis_buf = np.zeros((B, 20, 2))
+    use = np.ones((B, len(uav)), bool) if use is None else use
+    Y = np.linalg.inv(P)[None]
+    out = filters.track_update(x[None], P[None], Y, uav[None], z[None], use, model, SR, ST, 0.0, _tpar(),
+                               status, nis_buf)
+    return out, status, nis_buf
+
+
+def test_track_update_is_the_plain_fuse_for_a_narrow_prior():
+    model = cv_model(1.0, 0.01)
+    x, P, uav, z = _wide_problem(model, seed=1, spread=50.0)
+    (xo, Yo, Po), status, _ = _track_update(model, x, P, uav, z)
+    xf, Yf, Pf = filters.fuse(x[None], np.linalg.inv(P)[None], uav[None], z[None], np.ones((1, 2), bool), model,
+                              SR, ST)
+    assert np.array_equal(xo, xf) and np.array_equal(Yo, Yf) and np.array_equal(Po, Pf)
+    assert status[0, filters.ST_GUARDED] == 0 and status[0, filters.ST_SINCE] == 0
+
+
+def test_track_update_modes_by_nonlinearity_index():
+    model = cv_model(1.0, 0.01)
+    # ~3 km wide at ~20 km: eta ~ 45 > 10, the converted update
+    x, P, uav, z = _wide_problem(model, seed=0, spread=3000.0)
+    (xo, _, Po), status, _ = _track_update(model, x, P, uav, z)
+    np.testing.assert_array_equal(xo[0], _info_update(model, x, P, uav, z, converted=True)[0])
+    assert status[0, filters.ST_REINIT] == 1 and status[0, filters.ST_ITERATED] == 0
+    # ~700 m wide: 1 < eta < 10, the iterated update
+    x, P, uav, z = _wide_problem(model, seed=0, spread=700.0)
+    lam = np.linalg.eigvalsh(P[np.ix_([0, 2], [0, 2])])[-1]
+    assert 1 < lam / (z[:, 0].min() * SR) < 10
+    (xo, _, _), status, _ = _track_update(model, x, P, uav, z)
+    assert status[0, filters.ST_ITERATED] == 1 and status[0, filters.ST_REINIT] == 0
+    assert not np.array_equal(xo[0], _info_update(model, x, P, uav, z)[0])
+
+
+def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
+    model = cv_model(1.0, 0.01)
+    x, P, uav, z = _wide_problem(model, seed=4, spread=1000.0)
+    x = x.copy()
+    x[0] += 15_000.0  # 15 sigma off: every scan is gated
+    status = np.zeros((1, filters.N_STATUS), np.int64)
+    (xo, Yo, Po), status, nis_buf = _track_update(model, x, P, uav, z, status=status)
+    assert status[0, filters.ST_GATED] == 2 and status[0, filters.ST_GATED_RUN] == 1
+    xp, _, _ = filters.fuse(x[None], np.linalg.inv(P)[None], uav[None], z[None], np.zeros((1, 2), bool), model,
+                            SR, ST)
+    np.testing.assert_array_equal(xo, xp)  # nothing fused: the prediction
+    assert status[0, filters.ST_INCONSISTENT] == 1 and status[0, filters.ST_SINCE] == 1
+    status[0, filters.ST_GATED_RUN] = 2  # the third gated step in a row restarts the track
+    (xo, Yo, Po), status, _ = _track_update(model, x, P, uav, z, status=status)
+    xi, Yi, Pi = filters.initialise(uav[None], z[None], np.ones((1, 2), bool), model, SR, ST, 15.0, 1.0,
+                                    np.zeros((1, 2)), 1.0)
+    np.testing.assert_allclose(xo, xi, atol=1e-6)
+    np.testing.assert_allclose(Yo, Yi, rtol=1e-9)
+    assert status[0, filters.ST_REINIT] == 1 and status[0, filters.ST_AGE] == 0
+    assert status[0, filters.ST_INCONSISTENT] == 0

@@ -360,7 +360,11 @@ def gate_distance(P, pi, pj, d0, d1, r, c, s, a, inv_st2) -> float:
 
 @njit(cache=True, error_model="numpy")
 def chi2_upper(dof, zq) -> float:
-    """Wilson-Hilferty ``chi-square_dof`` quantile at the normal quantile ``zq`` (within ~1 % for dof >= 2)."""
+    """Wilson-Hilferty ``chi-square_dof`` quantile at the normal quantile ``zq``.
+
+    Within 3 % of the exact quantile at the 99.9 % level for dof >= 2, within 0.5 % from dof 20
+    (the windowed test's usual range).
+    """
     h = 2.0 / (9.0 * dof)
     v = 1.0 - h + zq * np.sqrt(h)
     return dof * v * v * v

@@ -116,7 +116,7 @@ def episode_records(result: dict) -> list[dict]:
 
 
 def _track_record(s: dict, m: int) -> dict:
-    """Episode ``m``'s track status (docs/robust_tracking.md): final counters, longest coast, time flagged."""
+    """Episode ``m``'s track status (docs/model.md §6.6): final counters, longest coast, time flagged."""
     if "track_reinits" not in s:  # a result from before the track status existed
         return {}
     return {**{k: int(s[k][m, -1]) for k in TRACK_SERIES[2:]},

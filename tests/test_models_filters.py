@@ -399,7 +399,7 @@ def test_long_run_with_overflight_stays_spd_and_finite(name, guard):
 
 
 # --------------------------------------------------------------------------- track management
-# (docs/robust_tracking.md) each step against an independent textbook form
+# (docs/model.md §6) each step against an independent textbook form
 
 SR, ST = 10.0, np.deg2rad(0.1)
 

@@ -1,4 +1,4 @@
-"""Track management (docs/robust_tracking.md): nominal numbers unchanged, sparse sensing consistent.
+"""Track management (docs/model.md §6): nominal numbers unchanged, sparse sensing consistent.
 
 Three kinds of check:
 

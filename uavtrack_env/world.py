@@ -6,7 +6,7 @@ One step, for every env at once (no Python loop over envs):
 
 A decision runs as one compiled kernel, ``_advance_envs``, that calls each model's own
 per-env function (``kinematics.uav_step_one``, ``targets.truth_step_one``,
-``sensors.measure_one``, ``filters.predict_one``/``fuse_one``, ``rewards.reward_one``) for
+``sensors.measure_one``, ``filters.predict_one``/``track_update_one``, ``rewards.reward_one``) for
 all ``action_repeat`` steps; the batched numpy functions of those modules loop over the same
 per-env functions, so there is one implementation of each model. One call per decision is
 what makes a lone env and a small batch fast: the per-call overhead of a dozen numpy calls
@@ -120,7 +120,8 @@ class World:
         uav_pos ``(B, N, 2)``, uav_heading ``(B, N)``, uav_speed ``(B, N)``;
         truth ``(B, 6)`` as ``[x, vx, ax, y, vy, ay]``;
         x ``(B, n)``, P and Y ``(B, n, n)``: the fused estimate, covariance, information;
-        t ``(B,)`` steps taken this episode; z ``(B, N, 2)`` and detected ``(B, N)``: last scan.
+        t ``(B,)`` steps taken this episode; z ``(B, N, 2)`` and detected ``(B, N)``: last scan;
+        track_status ``(B, filters.N_STATUS)`` and nis_window ``(B, W, 2)``: the track status.
 
     Steps and resets update these arrays in place: copy what you keep (``team()``,
     ``truth_state()`` and the env faces' observations and infos are copies already).
@@ -175,6 +176,7 @@ class World:
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
         self.started = np.zeros(B, dtype=bool)
+        self._all_started = False
 
     # -- views -----------------------------------------------------------------
     @property
@@ -204,7 +206,7 @@ class World:
     def team(self) -> dict:
         """The picture a real team shares: its own states, the fused estimate and its track status (batched).
 
-        Track status, per env (``(B,)`` arrays; docs/robust_tracking.md): ``track_age`` steps since
+        Track status, per env (``(B,)`` arrays; docs/model.md §6.6): ``track_age`` steps since
         the track started (reset) or was restarted after repeated gating; ``steps_since_detection``
         steps since the last fused scan (a track started from the cue counts from before the
         episode); ``gated_scans`` scans refused by the validation gate; ``track_reinits``
@@ -302,10 +304,15 @@ class World:
         The batched path (policies, the leaderboard) gets the same checks as the env faces:
         a NaN would otherwise fly the UAVs to NaN positions and score as a number.
         """
+        shape = (self.num_envs, self.n_uavs, 2)
+        # the common case costs one isfinite pass: it runs on every decision of every face
+        if (self._all_started and type(actions) is np.ndarray and actions.dtype == np.float64
+                and actions.shape == shape and actions.flags.c_contiguous and np.isfinite(actions).all()):
+            return actions
         if not self.started.all():
             b = int(np.flatnonzero(~self.started)[0])
             raise RuntimeError(f"env {b} of the World was never reset: call reset() before stepping")
-        shape = (self.num_envs, self.n_uavs, 2)
+        self._all_started = True
         arr = np.asarray(actions)
         if arr.dtype.kind not in "iuf":
             raise ValueError(f"actions must be a real numeric array of shape {shape}, got dtype {arr.dtype}")

@@ -10,6 +10,11 @@ Fusion is the plain sum over UAVs. The state is kept as ``(x, P, Y)``: the updat
 solves ``Y x = y`` as ``x = x- + P sum_i H_i^T R^-1 nu_i`` (the same thing, with the
 already factored ``P``). Inverses go through a Cholesky factor, so ``P`` and ``Y``
 come out symmetric positive definite by construction.
+
+The World's step runs this update through :func:`track_update_one` (docs/model.md §6), which
+adds, only where the prior is wide compared with the scan or after a coast, a validation gate,
+initiation from the scans (a converted-measurement update), an iterated update and a restart
+after repeated gating, and keeps each env's track status.
 """
 
 from __future__ import annotations
@@ -292,7 +297,7 @@ def fuse_one(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x
                            x_out, Y_out, P_out, L, Linv)
 
 
-# -- track management (docs/robust_tracking.md) ------------------------------------------------
+# -- track management (docs/model.md §6) ---------------------------------------------------------
 #
 # The update above is what the paper's nominal case needs. Off it (sensing that starts late or
 # is sparse), the prior a scan meets can be kilometres wide, and one update linearised at its

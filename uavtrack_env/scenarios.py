@@ -106,7 +106,7 @@ class Scenario:
     init_acc_std: float = 1.0
     cue_std: float = 5_000.0
     min_fuse_range: float = 100.0
-    # track management (docs/robust_tracking.md): each step acts only where the prior is wide,
+    # track management (docs/model.md §6): each step acts only where the prior is wide,
     # eta = lambda_max(P_pos) / (range * sigma_r) above track_iterate_index, or after a coast
     track_init_index: float = 10.0  # eta above this: initiate from the scans (converted update); inf = never
     track_iterate_index: float = 1.0  # eta above this: gate and iterate the update; inf = never

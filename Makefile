@@ -25,7 +25,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python -m baselines.leaderboard --quick --out out/demo
+	$(BIN)/python -m baselines.leaderboard --quick --replay feedback ppo:ppo_paper-2uav --out out/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q

@@ -71,6 +71,10 @@ def test_quick_leaderboard_writes_everything(quick):
     assert "replays/approach-2_feedback.gif" in md
     assert not (out / ".lock").exists()
     assert not [p for p in out.rglob("*") if ".tmp-" in p.name]
+    umask = os.umask(0)
+    os.umask(umask)
+    for f in ("leaderboard.md", "leaderboard.json", "figures/approach-2_errors.png", "replays/approach-2_feedback.gif"):
+        assert (out / f).stat().st_mode & 0o777 == 0o666 & ~umask, f  # atomic writes keep the usual mode
 
 
 def _check(schema, value, where="$", root=None):

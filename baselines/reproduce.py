@@ -186,7 +186,9 @@ def windows_table(res: dict, seeds: list[int], arrivals: dict) -> tuple[list[str
         t_end = np.minimum(arrivals[f"{sc}/feedback"], arrivals[f"{sc}/lgvf"])
         wins = {"0-800 s": (0.0, APPROACH_S), "100-800 s": (100.0, APPROACH_S),
                 "until a UAV reaches R0": None, "whole episode": (0.0, None)}
-        out[sc] = {"arrival_median_s": float(np.median(t_end))}
+        head = {k: stats.mean_ci(window_rms(r, "pos_sq", 0.0, 100.0)) for k, r in (("feedback", fb), ("lgvf", lg))}
+        out[sc] = {"arrival_median_s": float(np.median(t_end)),
+                   "pos_0_100": {k: e.as_dict() for k, e in head.items()}}
         for name, w in wins.items():
             if w is None:
                 vals = {k: (until_rms(r, "pos_sq", t_end), until_rms(r, "vel_sq", t_end)) for k, r in (("fb", fb), ("lg", lg))}
@@ -203,6 +205,15 @@ def windows_table(res: dict, seeds: list[int], arrivals: dict) -> tuple[list[str
             md.append(f"| {sc} | {label} | {stats.mean_ci(pf).fmt()} | {stats.mean_ci(pl).fmt()} | "
                       f"{d.diff.fmt()} | {_pct_fmt(cp)} | {stats.mean_ci(vf).fmt('{:.3f}')} | "
                       f"{stats.mean_ci(vl).fmt('{:.3f}')} | {_pct_fmt(cv)} |")
+    md.append("")
+    f2, l2 = (stats.Estimate(**out["paper-2uav"]["pos_0_100"][k]) for k in ("feedback", "lgvf"))
+    c0, c1 = (stats.Estimate(**out["paper-2uav"][w]["pos_cut_pct"]) for w in ("0-800 s", "100-800 s"))
+    md.append(f"What the window does: over the first 100 s both policies have large errors "
+              f"(paper-2uav: feedback {f2.fmt()} m, LGVF {l2.fmt()} m, several times their later level): the "
+              "filter's start-up from the first scan at ~113 km, while the flown geometries have barely begun to "
+              "differ. Those squared errors weigh heavily in a "
+              f"0-800 s mean and pull the cut to {c0.fmt('{:.1f}')} %; without them (100-800 s) it is "
+              f"{c1.fmt('{:.1f}')} %. The paper's window is unknown, so both are in the claims table.\n")
     return md, out
 
 
@@ -287,43 +298,64 @@ def three_uav_table(res: dict, seeds: list[int]) -> tuple[list[str], dict]:
     return md, out
 
 
+#: Windows [s] of the Fig. 22(b) check: before the 550 s change, the rise after it, the rest of
+#: the manoeuvre, and after it ends.
+FIG22_WINDOWS = {"pre": (500.0, 550.0), "after_change": (650.0, 750.0), "manoeuvre": (550.0, 1000.0),
+                 "after_end": (1000.0, None)}
+
+
+def fig22_values(r: dict) -> dict:
+    """Per-seed RMS velocity errors over :data:`FIG22_WINDOWS` and the two paired differences.
+
+    ``rise``: (650-750 s) − (500-550 s), the error after the 550 s change against just before it;
+    ``excess``: (550-1000 s) − (1000-1500 s), the error during the manoeuvre against after it.
+    """
+    v = {k: window_rms(r, "vel_sq", *w) for k, w in FIG22_WINDOWS.items()}
+    v["rise"] = stats.paired(v["after_change"], v["pre"], higher_better=True)
+    v["excess"] = stats.paired(v["manoeuvre"], v["after_end"], higher_better=True)
+    return v
+
+
 def maneuver_tables(res: dict) -> tuple[list[str], dict]:
-    """The Fig. 22(b) velocity-error rise and the σ²_a sensitivity against NEES."""
+    """The Fig. 22(b) velocity-error check and the σ²_a sensitivity against NEES."""
     out = {}
-    md = ["The paper's Fig. 22(b): the velocity error grows while the target accelerates hardest "
-          "(550-1000 s). Per seed, the RMS velocity error over 950-1000 s minus that over 550-600 s "
-          "(paired within the seed), and the same for 150-200 s (before any acceleration) as a reference:\n",
-          "| scenario | policy | vel RMS 550-600 s [m/s] | vel RMS 950-1000 s [m/s] | rise [m/s] | vel RMS 1000-1500 s [m/s] |",
-          "|---|---|---|---|---|---|"]
+    md = ["The paper's Fig. 22(b): the velocity error grows over 550-1000 s, when the acceleration "
+          "switches from (+0.075, −0.075) to (−0.15, +0.15) m/s². Per seed, the RMS velocity error over "
+          "windows around that change; *rise* = (650-750 s) − (500-550 s), the error after the change "
+          "against just before it; *excess* = (550-1000 s) − (1000-1500 s), the error during the manoeuvre "
+          "against after it (both paired within each seed; positive = the shape of Fig. 22(b)):\n",
+          "| scenario | policy | vel RMS 500-550 s [m/s] | 650-750 s | 550-1000 s | 1000-1500 s | rise [m/s] | "
+          "excess [m/s] |", "|---|---|---|---|---|---|---|---|"]
     for sc in MANEUVER:
         for p in ("feedback", "lgvf"):
-            r = res[f"{sc}/{p}"]
-            a, b = window_rms(r, "vel_sq", 550, 600), window_rms(r, "vel_sq", 950, 1000)
-            rise = stats.paired(b, a, seeds=r["seeds"], reference_seeds=r["seeds"])
-            late = window_rms(r, "vel_sq", 1000, None)
-            out.setdefault(sc, {})[p] = {"vel_550_600": stats.mean_ci(a).as_dict(), "vel_950_1000": stats.mean_ci(b).as_dict(),
-                                         "rise": rise.as_dict(), "vel_1000_end": stats.mean_ci(late).as_dict()}
-            md.append(f"| {sc} | {p} | {stats.mean_ci(a).fmt('{:.3f}')} | {stats.mean_ci(b).fmt('{:.3f}')} | "
-                      f"{rise.diff.fmt('{:+.3f}')} | {stats.mean_ci(late).fmt('{:.3f}')} |")
+            v = fig22_values(res[f"{sc}/{p}"])
+            out.setdefault(sc, {})[p] = {k: (v[k].as_dict() if k in ("rise", "excess") else stats.mean_ci(v[k]).as_dict())
+                                         for k in v}
+            md.append(f"| {sc} | {p} | " + " | ".join(stats.mean_ci(v[k]).fmt("{:.3f}") for k in FIG22_WINDOWS)
+                      + f" | {v['rise'].diff.fmt('{:+.3f}')} | {v['excess'].diff.fmt('{:+.3f}')} |")
     md += ["", "σ²_a sensitivity (maneuver-2uav, feedback guidance; the Singer filter's acceleration variance, "
-           "the true target unchanged). ANEES is the NEES averaged over seeds and time for the 6-state filter; "
-           "a consistent filter sits inside the band:\n",
-           "| σ²_a [m²/s⁴] | vel RMS 950-1000 s [m/s] | rise 550-600 → 950-1000 s [m/s] | vel RMS whole [m/s] | "
-           "pos RMS whole [m] | ANEES | 95 % band | time inside band |", "|---|---|---|---|---|---|---|---|"]
+           "the true target unchanged). A smaller σ²_a trusts the motion model more: the error away from the "
+           "manoeuvre falls and the manoeuvre shows more clearly in it, but the filter lags the acceleration "
+           "changes. ANEES is the NEES averaged over seeds and time for the 6-state filter; a consistent "
+           "filter sits inside the band (below it the filter over-states its uncertainty, above it it is "
+           "over-confident):\n",
+           "| σ²_a [m²/s⁴] | rise [m/s] | excess [m/s] | vel RMS 1000-1500 s [m/s] | vel RMS whole [m/s] | "
+           "pos RMS whole [m] | ANEES | 95 % band | time inside band |", "|---|---|---|---|---|---|---|---|---|"]
     for s2 in SIGMA2_VALUES:
         r = res["maneuver-2uav/feedback" if s2 == SIGMA2_VALUES[0] else f"maneuver-2uav/feedback-s2={s2}"]
-        a, b = window_rms(r, "vel_sq", 550, 600), window_rms(r, "vel_sq", 950, 1000)
-        rise = stats.paired(b, a)
+        v = fig22_values(r)
         row = summary_row(r)
         vw, pw = window_rms(r, "vel_sq"), window_rms(r, "pos_sq")
-        out.setdefault("sigma2", {})[str(s2)] = {"vel_950_1000": stats.mean_ci(b).as_dict(), "rise": rise.as_dict(),
+        out.setdefault("sigma2", {})[str(s2)] = {"rise": v["rise"].as_dict(), "excess": v["excess"].as_dict(),
+                                                "vel_after_end": stats.mean_ci(v["after_end"]).as_dict(),
                                                 "vel_whole": stats.mean_ci(vw).as_dict(), "pos_whole": stats.mean_ci(pw).as_dict(),
                                                 "anees": row["anees"], "anees_band": row["anees_band"],
                                                 "anees_in_band": row["anees_in_band"]}
         lo, hi = row["anees_band"]
-        md.append(f"| {s2} | {stats.mean_ci(b).fmt('{:.3f}')} | {rise.diff.fmt('{:+.3f}')} | "
-                  f"{stats.mean_ci(vw).fmt('{:.3f}')} | {stats.mean_ci(pw).fmt()} | {row['anees']:.2f} | "
-                  f"[{lo:.2f}, {hi:.2f}] | {100 * row['anees_in_band']:.0f} % |")
+        md.append(f"| {s2} | {v['rise'].diff.fmt('{:+.3f}')} | {v['excess'].diff.fmt('{:+.3f}')} | "
+                  f"{stats.mean_ci(v['after_end']).fmt('{:.3f}')} | {stats.mean_ci(vw).fmt('{:.3f}')} | "
+                  f"{stats.mean_ci(pw).fmt()} | {row['anees']:.2f} | [{lo:.2f}, {hi:.2f}] | "
+                  f"{100 * row['anees_in_band']:.0f} % |")
     return md, out
 
 
@@ -345,6 +377,11 @@ def claims(res: dict, win: dict, ent: dict, three: dict, man: dict) -> tuple[lis
             pp, cp, _pct_fmt(cp), cp.lo > 0, setup)
         add(f"feedback cuts the approach-stage velocity RMSE against LGVF ({n} UAVs)", f"{pv} % (Table {3 if n == 2 else 5})",
             pv, cv, _pct_fmt(cv), cv.lo > 0, setup)
+        w = win[sc]["100-800 s"]
+        cp, cv = stats.Estimate(**w["pos_cut_pct"]), stats.Estimate(**w["vel_cut_pct"])
+        setup = setup.replace("0-800 s window", "100-800 s window (without the filter's start-up)")
+        add(f"… the same, position ({n} UAVs, 100-800 s)", f"{pp} %", pp, cp, _pct_fmt(cp), cp.lo > 0, setup)
+        add(f"… the same, velocity ({n} UAVs, 100-800 s)", f"{pv} %", pv, cv, _pct_fmt(cv), cv.lo > 0, setup)
     c3 = stats.Estimate(**win["paper-3uav"]["0-800 s"]["pos_cut_pct"])
     add("feedback cuts the approach-stage position RMSE against LGVF (3 UAVs)", "lower (Table 4, value lost)", None,
         c3, _pct_fmt(c3), c3.lo > 0, "paper-3uav, 0-800 s window")
@@ -371,12 +408,14 @@ def claims(res: dict, win: dict, ent: dict, three: dict, man: dict) -> tuple[lis
         ", ".join(f"{e.fmt()} m" for e in fb) + " for N = 2, 3, 4", fb[0].mean > fb[1].mean > fb[2].mean,
         "paper-*, whole episode, per-seed RMS")
     rise = stats.Estimate(**man["maneuver-2uav"]["feedback"]["rise"]["diff"])
+    excess = stats.Estimate(**man["maneuver-2uav"]["feedback"]["excess"]["diff"])
     add("velocity error rises during the 550-1000 s manoeuvre", "rises (Fig. 22(b))", None, rise,
-        rise.fmt("{:+.3f}") + " m/s (950-1000 s minus 550-600 s)", rise.lo > 0, "maneuver-2uav, feedback, σ²_a = 0.66")
+        f"rise {rise.fmt('{:+.3f}')} m/s (650-750 s against 500-550 s); excess {excess.fmt('{:+.3f}')} m/s "
+        "(550-1000 s against 1000-1500 s)", rise.lo > 0 and excess.lo > 0, "maneuver-2uav, feedback, σ²_a = 0.66")
     lat = [(ent[sc]["latency_feedback_us"], ent[sc]["latency_rho_us"]) for sc in PAPER]
     add("feedback decides far faster than RHO", "much faster (Table 2)", None, None,
         ", ".join(f"{a:.0f} vs {b:.0f} µs" for a, b in lat) + " (N = 2, 3, 4)", all(a < b / 10 for a, b in lat),
-        "median latency per team decision, this machine")
+        "median latency per team decision, on this (shared) machine")
     md = ["| claim | paper | ours (95 % CI) | same direction? | ours / paper | set-up |", "|---|---|---|---|---|---|"]
     for r in rows:
         ratio = "–" if r["ratio"] is None else f"{r['ratio']:.2f}"

@@ -17,6 +17,7 @@ Three kinds of check:
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,6 +119,30 @@ def test_nominal_policies_never_trigger_track_management(name, policy, seeds):
     assert eta < 0.2 * w.scenario.track_iterate_index, eta
     w_off, xs_off, _ = _policy_run(name, policy, seeds, **OFF)
     assert np.array_equal(xs, xs_off)  # bit for bit the filter with every step switched off
+
+
+_SHIPPED = Path(__file__).resolve().parents[1] / "baselines" / "models" / "ppo_paper-2uav.zip"
+
+
+@pytest.mark.skipif(not _SHIPPED.exists(), reason="the shipped model is not in this checkout")
+def test_shipped_model_never_triggers_track_management():
+    from baselines import make_policy
+    from uavtrack_env.observations import observe
+
+    def run(**over):
+        w = World(scenarios.get("paper-2uav", **over), num_envs=2)
+        w.reset(seeds=[0, 1])
+        pol = make_policy(f"ppo:{_SHIPPED}", w)
+        pol.reset(seed=0)
+        xs = []
+        while not w.truncated.all():
+            w.act(pol.act_batch(w.team(), observe(w) if pol.uses_observations else None),
+                  on_substep=lambda w: xs.append(np.concatenate([w.x.ravel(), w.P.ravel()])))
+        return w, np.array(xs)
+
+    w, xs = run()
+    assert (w.track_status[:, filters.ST_GUARDED] == 0).all()
+    assert np.array_equal(xs, run(**OFF)[1])
 
 
 @pytest.mark.slow

@@ -112,7 +112,7 @@ class Scenario:
     track_iterate_index: float = 1.0  # eta above this: gate and iterate the update; inf = never
     track_iterations: int = 5  # Gauss-Newton passes of the iterated update (1 = the single update)
     track_gate: float = 0.999  # chi-square(2) validation gate probability (1 = no gate)
-    track_gate_coast: int = 10  # also gate after this many steps without a fused scan
+    track_gate_coast: int = 10  # also gate from this step on since the last fused scan
     track_reinit_gated: int = 3  # restart the track after this many consecutive all-gated steps
     track_nis_window: int = 20  # steps with scans in the windowed NIS consistency test
     track_nis_level: float = 0.999  # its one-sided chi-square level

@@ -383,8 +383,8 @@ def track_update_one(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_s
     Per step, with ``lambda = lambda_max(P-_pos)`` and each detecting scan's
     ``eta_i = lambda / (r_i sigma_r)`` (:func:`nonlinearity_index`), ``eta = max_i eta_i``:
 
-    1. *Guard.* Nothing below acts unless ``eta > tpar[TP_ITERATE]`` or the track has coasted
-       ``>= tpar[TP_GATE_COAST]`` steps since its last fused scan; otherwise this is exactly
+    1. *Guard.* Nothing below acts unless ``eta > tpar[TP_ITERATE]`` or this step is the
+       ``tpar[TP_GATE_COAST]``-th or later since the last fused scan; otherwise this is exactly
        :func:`fuse_one` (the paper's update). After a coast alone, steps 2 and 4 act and the
        update is the single EKF pass.
     2. *Validation gate.* Scan i with ``d_i^2 > -2 ln(1 - P_gate)`` (:func:`gate_distance`,

@@ -654,6 +654,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def plan(args) -> tuple[list[Unit], list[int], dict]:
     """Units, seeds and args record from parsed ``args``; every check runs here, before any work."""
+    _LOADED.clear()  # a model file may have changed since an earlier run in this process
     overrides = scenarios.parse_overrides(args.set)
     if args.task or args.suite:
         if args.scenarios:

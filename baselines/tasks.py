@@ -9,10 +9,11 @@ A task is a scenario + a rule + a headline metric over a time window + a seed sp
 with a UAV inside it at any step of an episode violates the rule in that episode. The scripted
 laws hand over to (feedback) or fly (LGVF) an orbit of R0 = 20 km about the *estimated* target;
 the feedback hand-over overshoots that orbit while it turns in, to about 17.6 km at the closest
-(the minimum over 100 seeds of every preset scenario; LGVF keeps beyond 20.0 km, RHO beyond
-~28 km). A 20 km radius would therefore flag the paper's own law; ``STANDOFF`` = 15 km =
-0.75 R0 keeps 2.5 km of margin below the closest approach the scripted laws really fly, and
-still separates them from a policy that closes in over the target.
+(the minimum over 100 seeds of every preset scenario; LGVF keeps beyond 20.0 km). A 20 km
+radius would therefore flag the paper's own law; ``STANDOFF`` = 15 km = 0.75 R0 keeps 2.5 km of
+margin below the closest approach those laws really fly, and still separates them from a policy
+that closes in over the target. RHO has no standoff term: it keeps the rule on most paper
+starts but not always (and rarely from random starts), and is scored like everyone else.
 
 **The seed split.** Seeds are disjoint by range, so no evaluation episode was ever seen in
 training or used to pick a model (``training.train_ppo`` seeds its envs ``seed + b`` from

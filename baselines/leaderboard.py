@@ -67,7 +67,15 @@ COLUMNS = [
 def shipped_models(scenario: str | None = None) -> list[str]:
     """``ppo:<zip>`` specs of the models shipped in ``baselines/models`` (for ``scenario`` if given)."""
     zips = sorted(MODELS_DIR.glob("*.zip")) if MODELS_DIR.exists() else []
-    return [f"ppo:{z}" for z in zips if scenario is None or scenario in z.stem]
+    return [f"ppo:{_short_path(z)}" for z in zips if scenario is None or scenario in z.stem]
+
+
+def _short_path(path: Path) -> str:
+    # relative to the working directory when under it: no home paths in the records
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
 
 
 def policy_label(spec: str) -> str:

@@ -14,7 +14,10 @@ from baselines.simple import Pursuit, RandomPolicy
 from uavtrack_env.fim import bearing_separations
 
 SCRIPTED = ["feedback", "lgvf", "pursuit", "random"]
-TEAM_KEYS = {"uav_states", "estimate", "covariance", "delta", "time"}
+TEAM_KEYS = {"uav_states", "estimate", "covariance", "delta", "time",
+             # the track status (docs/model.md §6.6)
+             "track_age", "steps_since_detection", "gated_scans", "track_reinits", "iterated_updates",
+             "track_consistent"}
 
 
 def test_registry_resolves_to_these_classes():

@@ -174,9 +174,11 @@ class Scenario:
         return self.target_speed * np.array([math.cos(self.target_heading), math.sin(self.target_heading)])
 
     def to_dict(self) -> dict:
-        """A JSON-friendly copy of every field."""
+        """A JSON-friendly copy of every field (``inf``, meaning "off", as ``None``)."""
         d = asdict(self)
-        d["max_range"] = None if math.isinf(self.max_range) else self.max_range
+        for name in _MAY_BE_INF:
+            if math.isinf(d[name]):
+                d[name] = None
         return d
 
     # -- checks --------------------------------------------------------------

@@ -86,7 +86,7 @@ def shrink(cmd: str, scratch: Path) -> list[str] | None:
         rest = _set(rest, "--episodes", "2")
         rest = _set(rest, "--out", str(scratch / "out" / f"lb{len(list(scratch.glob('out/lb*')))}"))
         rest = _short_horizon(rest) + ["--backend", "serial", "--no-progress"]
-        if "--scenarios" not in rest:  # every default scenario is too slow here: one of them
+        if not {"--scenarios", "--task", "--suite"} & set(rest):  # every default scenario is too slow here: one
             rest += ["--scenarios", "paper-2uav"]
     elif module == "baselines.reproduce":
         return None  # tests/test_reproduce.py::test_readme_command_end_to_end runs it at 2 episodes

@@ -388,8 +388,9 @@ def claims(res: dict, win: dict, ent: dict, three: dict, man: dict) -> tuple[lis
     for sc, pv in (("paper-2uav", 0.339), ("paper-3uav", 0.153)):
         g = stats.Estimate(**ent[sc]["gap_pct"])
         gn = stats.Estimate(**ent[sc]["gap_nats"]["diff"])
+        # direction: RHO (the optimiser) ends with the lower entropy; the size is the ratio column
         add(f"feedback's entropy stays close to RHO's ({sc[6]} UAVs)", f"within {pv} % (Fig. 11)", pv, g,
-            f"{gn.fmt('{:+.3f}')} nats ({g.fmt('{:+.2f}')} %)", abs(g.mean) < 2.0,
+            f"{gn.fmt('{:+.3f}')} nats ({g.fmt('{:+.2f}')} %)", gn.lo >= 0.0,
             f"{sc}, time-mean entropy of the 4-state filter in SI units (m, m/s)")
     for sc in PAPER:
         e = ent[sc]

@@ -77,55 +77,27 @@ def test_quick_leaderboard_writes_everything(quick):
         assert (out / f).stat().st_mode & 0o777 == 0o666 & ~umask, f  # atomic writes keep the usual mode
 
 
-def _check(schema, value, where="$", root=None):
-    """A small validator for the JSON Schema subset docs/leaderboard.schema.json uses (jsonschema is not a
-    dependency): type, const, enum, required, properties, additionalProperties, items, min/max, $ref."""
-    root = root or schema
-    if "$ref" in schema:
-        ref = root
-        for part in schema["$ref"].lstrip("#/").split("/"):
-            ref = ref[part]
-        return _check(ref, value, where, root)
-    types = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
-    if "type" in schema:
-        allowed = schema["type"] if isinstance(schema["type"], list) else [schema["type"]]
-        ok = any((t == "number" and isinstance(value, (int, float)) and not isinstance(value, bool))
-                 or (t == "integer" and isinstance(value, int) and not isinstance(value, bool))
-                 or (t in types and isinstance(value, types[t])) for t in allowed)
-        assert ok, f"{where}: {value!r} is not {allowed}"
-    if "const" in schema:
-        assert value == schema["const"], where
-    if "enum" in schema:
-        assert value in schema["enum"], where
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        assert value >= schema.get("minimum", -np.inf) and value <= schema.get("maximum", np.inf), where
-    if isinstance(value, dict):
-        for k in schema.get("required", []):
-            assert k in value, f"{where}: missing {k!r}"
-        props = schema.get("properties", {})
-        for k, v in value.items():
-            if k in props:
-                _check(props[k], v, f"{where}.{k}", root)
-            elif isinstance(schema.get("additionalProperties"), dict):
-                _check(schema["additionalProperties"], v, f"{where}.{k}", root)
-    if isinstance(value, list):
-        assert len(value) >= schema.get("minItems", 0) and len(value) <= schema.get("maxItems", 1 << 30), where
-        if "items" in schema:
-            for i, v in enumerate(value):
-                _check(schema["items"], v, f"{where}[{i}]", root)
+def _check(schema, value):
+    """Validate against the schema with jsonschema (an independent implementation of the standard)."""
+    import jsonschema
+
+    jsonschema.validators.validator_for(schema).check_schema(schema)
+    jsonschema.validate(value, schema)
 
 
 def test_json_matches_its_schema(quick):
+    import jsonschema
+
     schema = json.loads((ROOT / "docs" / "leaderboard.schema.json").read_text())
     rec = _strict(quick[0] / "leaderboard.json")
     _check(schema, rec)
     broken = json.loads(json.dumps(rec))
     broken["summary"]["approach-2"]["feedback"]["violations"] = "none"
-    with pytest.raises(AssertionError, match="violations"):
+    with pytest.raises(jsonschema.ValidationError, match="none"):
         _check(schema, broken)
     del broken["episodes"]["approach-2"]["lgvf"][0]["min_range_m"]
     broken["summary"]["approach-2"]["feedback"]["violations"] = 0
-    with pytest.raises(AssertionError, match="min_range_m"):
+    with pytest.raises(jsonschema.ValidationError, match="min_range_m"):
         _check(schema, broken)
 
 

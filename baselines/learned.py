@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from uavtrack_env.observations import obs_dim, pad_observations
+
 from .policy import Policy
 
 #: Policy classes a zip may name, by the class name printed in its (unpickled) description.
@@ -34,7 +36,7 @@ POLICY_CLASSES = {
 }
 #: Features extractors a model's config JSON may name (``features_extractor`` key): a zip that
 #: needs one stores it pickled inside ``policy_kwargs``, which is rebuilt from the config instead.
-FEATURES_EXTRACTORS: dict[str, str] = {}
+FEATURES_EXTRACTORS: dict[str, str] = {"partner_set": "training.extractor:PartnerSetExtractor"}
 #: Pickled entries that only matter while a run is in memory: ``None`` lets SB3 rebuild them.
 _RUNTIME_ONLY = ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
                  "ep_success_buffer")
@@ -158,6 +160,10 @@ class PPOPolicy(Policy):
         decision_interval: simulation steps per decision; default from the saved config,
             divided by the scenario's own ``action_repeat``.
         deterministic: use the mean action (default) or sample.
+
+    A model trained on the padded observation (``max_partners = K`` in its config) flies any
+    team of ``N <= K + 1`` UAVs: it takes the padded layout as given or pads the unpadded one
+    (``observations.pad_observations``), so the env needs no ``max_partners`` of its own.
     """
 
     name = "ppo"
@@ -177,11 +183,18 @@ class PPOPolicy(Policy):
         self.interval = int(decision_interval)
         self.deterministic = deterministic
         expected = self.sb3.observation_space.shape
-        from uavtrack_env.observations import obs_dim
-
-        if expected != (obs_dim(scenario.n_uavs),):
+        #: partner slots of the model's padded observation (None: the unpadded layout of one N), from
+        #: its config, else its extractor, else the scenario's own layout
+        self.max_partners = ((model_config(path).get("max_partners") if path else None)
+                             or getattr(self.sb3.policy.features_extractor, "max_partners", None)
+                             or getattr(scenario, "max_partners", None))
+        N = scenario.n_uavs
+        if self.max_partners is not None and N - 1 > self.max_partners:
+            raise ValueError(f"model has max_partners={self.max_partners} partner slots: it flies teams of up to "
+                             f"{self.max_partners + 1} UAVs, but scenario {scenario.name!r} has {N} UAVs")
+        if expected != (obs_dim(N, self.max_partners),):
             raise ValueError(f"model expects observations of shape {expected}, but scenario "
-                             f"{scenario.name!r} with {scenario.n_uavs} UAVs gives ({obs_dim(scenario.n_uavs)},)")
+                             f"{scenario.name!r} with {N} UAVs gives ({obs_dim(N, self.max_partners)},)")
         self._last = None
         self._calls = 0
 
@@ -195,7 +208,12 @@ class PPOPolicy(Policy):
         if obs is None:
             raise ValueError("PPOPolicy needs the observations (policy.uses_observations is True)")
         if self._last is None or self._last.shape[0] != obs.shape[0] or self._calls % self.interval == 0:
+            if self.max_partners is not None and obs.shape[-1] == obs_dim(obs.shape[-2]):
+                obs = pad_observations(obs, self.max_partners)
             B, N, d = obs.shape
+            if (d,) != self.sb3.observation_space.shape:
+                raise ValueError(f"observations of shape {obs.shape} for a model that expects "
+                                 f"{self.sb3.observation_space.shape} per UAV")
             act, _ = self.sb3.predict(obs.reshape(B * N, d), deterministic=self.deterministic)
             self._last = np.asarray(act, dtype=np.float64).reshape(B, N, 2)
         else:

@@ -41,10 +41,10 @@ class TrackingMetrics(BaseCallback):
         self._err, self._logdet = [], []
 
     def _on_step(self) -> bool:
-        w = self.venv.world
-        d = w.estimate_xy - w.target_xy
+        worlds = getattr(self.venv, "worlds", None) or [self.venv.world]  # a mixed-N env has several
+        d = np.concatenate([w.estimate_xy - w.target_xy for w in worlds])
         self._err.append(float(np.mean(np.hypot(d[:, 0], d[:, 1]))))
-        self._logdet.append(float(np.mean(w.info_logdet)))
+        self._logdet.append(float(np.mean(np.concatenate([w.info_logdet for w in worlds]))))
         return True
 
     def _on_rollout_end(self) -> None:

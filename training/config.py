@@ -8,6 +8,7 @@ config is built (also from the command line), before any env or learner exists.
 from __future__ import annotations
 
 import argparse
+import json
 import copy
 import math
 from dataclasses import asdict, dataclass, field, fields
@@ -123,6 +124,14 @@ class TrainConfig(RunConfig):
     resume: bool = opt(False, "continue from the newest loadable checkpoint in --out")
     env_threads: int = opt(1, "threads of the env's step (same numbers for any value; on 2 cores 1 is fastest)")
     progress: bool = opt(True, "show a progress bar")
+    scenario_mix: str = opt("", "train on several scenarios side by side, 'name[:weight],...' (e.g. "
+                            "random-2uav,random-3uav,random-4uav): num_envs split by weight, replaces --scenario")
+    max_partners: int = opt(0, "padded observation with this many partner slots: one model for any "
+                            "N <= max_partners + 1 (0: the unpadded layout; a mix defaults to its largest N - 1)")
+    features_extractor: str = opt("", "'' (SB3's MLP on the flat observation) or 'partner_set' "
+                                  "(training.extractor, partner-order invariant; needs max_partners)")
+    features_extractor_kwargs: dict = opt({}, "extractor options as JSON, e.g. '{\"hidden\": 64}' "
+                                          "(max_partners is filled in)")
 
     def __post_init__(self):
         self._check(positive_int=("total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs",
@@ -135,9 +144,44 @@ class TrainConfig(RunConfig):
         if self.batch_size < 2:
             raise ValueError(f"batch_size must be >= 2 (advantages are normalised per minibatch), got {self.batch_size}")
         self._check_run()
+        self._check_padded()
         if self.eval_seed < self.seed + self.num_envs and self.eval_seed + self.eval_episodes > self.seed:
             raise ValueError(f"evaluation seeds {self.eval_seed}..{self.eval_seed + self.eval_episodes - 1} overlap "
                              f"the training seeds {self.seed}..{self.seed + self.num_envs - 1}")
+
+    def mix(self) -> dict:
+        """``{scenario: num_envs}`` of ``scenario_mix`` (``num_envs`` split by weight)."""
+        from uavtrack_env.mixed import parse_mix, split_envs
+
+        entries = parse_mix(self.scenario_mix)
+        return dict(zip([n for n, _ in entries], split_envs([w for _, w in entries], self.num_envs)))
+
+    def _check_padded(self) -> None:
+        self._check(nonneg_int=("max_partners",))
+        if self.scenario_mix:
+            mixed = [scenarios.get(name, **self.scenario_overrides()) for name in self.mix()]
+            if self.max_partners == 0:
+                self.max_partners = max(sc.n_uavs for sc in mixed) - 1
+        else:
+            mixed = [scenarios.get(self.scenario, **self.scenario_overrides())]
+        if self.max_partners:
+            for sc in [*mixed, scenarios.get(self.eval_scenario, **self.overrides)]:
+                scenarios.get(sc, max_partners=self.max_partners)  # names a team too large for the slots
+        if self.features_extractor not in ("", "partner_set"):
+            raise ValueError(f"features_extractor must be '' or 'partner_set', got {self.features_extractor!r}")
+        if not isinstance(self.features_extractor_kwargs, dict):
+            raise ValueError(f"features_extractor_kwargs must be a dict, got {self.features_extractor_kwargs!r}")
+        if self.features_extractor == "partner_set":
+            if not self.max_partners:
+                raise ValueError("features_extractor='partner_set' needs max_partners >= 1 (or a scenario_mix)")
+            kw = {"max_partners": self.max_partners, "hidden": 32, **self.features_extractor_kwargs}
+            unknown = set(kw) - {"max_partners", "hidden"}
+            if unknown or kw["max_partners"] != self.max_partners:
+                raise ValueError(f"features_extractor_kwargs={self.features_extractor_kwargs!r}: partner_set takes "
+                                 f"'hidden' (and max_partners = {self.max_partners}), got {sorted(unknown) or kw}")
+            self.features_extractor_kwargs = kw
+        elif self.features_extractor_kwargs:
+            raise ValueError(f"features_extractor_kwargs={self.features_extractor_kwargs!r} without a features_extractor")
 
 
 def config_from_args(cls, argv, prog: str, description: str):
@@ -157,6 +201,8 @@ def config_from_args(cls, argv, prog: str, description: str):
                            help=help_text)
         elif isinstance(default, list):
             p.add_argument(opt_name, dest=f.name, type=int, nargs="+", default=default, help=help_text)
+        elif isinstance(default, dict):
+            p.add_argument(opt_name, dest=f.name, type=json.loads, default=default, help=help_text)
         else:
             p.add_argument(opt_name, dest=f.name, type=type(default), default=default, help=help_text)
     p.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],

@@ -13,12 +13,29 @@ Every file is written atomically; ``--resume`` continues from the newest checkpo
 loads (a checkpoint cut short by a crash is skipped). Checkpoints are loaded without
 unpickling the zip (``baselines.learned.load_ppo``); the ``vecnormalize_*.pkl`` beside them
 is a pickle, so resume only from run directories you trust.
+
+**One network for any team size.** ``--scenario-mix random-2uav,random-3uav,random-4uav`` trains
+on the three team sizes side by side (``uavtrack_env.mixed``; ``num_envs`` split by weight),
+``--max-partners K`` pads the observation to K partner slots (a mix defaults to its largest
+N - 1) and ``--features-extractor partner_set`` pools them without regard to their order
+(``training.extractor``). ``ppo:<zip>`` then flies the model on any team of N <= K + 1 UAVs.
+
+**Within the rules.** The benchmark's tasks forbid any UAV inside ``baselines.tasks.STANDOFF``
+(15 km) of the true target. Train with ``--set keepout_radius=16000`` (the rule plus a margin): a
+reward penalty of ``keepout_penalty`` per UAV and step inside it. A penalty rather than a hard
+constraint because the rule is about the true target, which the team never observes: a shield
+projecting the turn command could only act on the estimate and would need a margin for its
+error anyway, while the penalty uses the truth only in the training reward, keeps the action
+space and the policy unchanged, and lets the policy learn its own margin from what it sees.
+Zero violations is therefore a measured property (the leaderboard's rule metrics), not a
+guarantee.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -28,7 +45,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 import uavtrack_env
 
-from baselines.learned import load_ppo
+from baselines.learned import load_ppo, policy_kwargs_from_config
 
 from .callbacks import EvalAndCheckpoint, TrackingMetrics, latest_checkpoint, save_model
 from .config import TrainConfig
@@ -36,8 +53,13 @@ from .config import TrainConfig
 
 def make_env(cfg: TrainConfig):
     """The training VecEnv (monitored; rewards normalised if configured)."""
-    base = uavtrack_env.vector_env(cfg.num_envs, cfg.scenario, seed=cfg.seed, threads=cfg.env_threads,
-                                  **cfg.scenario_overrides())
+    if cfg.scenario_mix:
+        base = uavtrack_env.mixed_vector_env(cfg.mix(), seed=cfg.seed, max_partners=cfg.max_partners,
+                                             threads=cfg.env_threads, **cfg.scenario_overrides())
+    else:
+        padded = {"max_partners": cfg.max_partners} if cfg.max_partners else {}
+        base = uavtrack_env.vector_env(cfg.num_envs, cfg.scenario, seed=cfg.seed, threads=cfg.env_threads,
+                                      **cfg.scenario_overrides(), **padded)
     env = VecMonitor(base)
     if cfg.normalize_reward:
         env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
@@ -50,7 +72,8 @@ def make_model(cfg: TrainConfig, env, out: Path) -> PPO:
         "MlpPolicy", env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
         n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
         ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, seed=cfg.seed,
-        policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init},
+        # the loader's own recipe, so a saved model is rebuilt exactly as it was built
+        policy_kwargs=policy_kwargs_from_config(asdict(cfg)),
         tensorboard_log=str(out / "tb"), device="cpu", verbose=0,
     )
 

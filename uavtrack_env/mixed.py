@@ -74,8 +74,9 @@ class MixedVecEnv(VecEnv):
     """Worlds of different team sizes as one SB3 VecEnv with the padded observation.
 
     Args:
-        mix: ``{scenario: num_envs}`` or ``[(scenario, num_envs), ...]``; a scenario is a preset
-            name or a ``Scenario``. Each entry becomes one World.
+        mix: ``{name: num_envs}`` or ``[(scenario, num_envs), ...]``; a scenario is a preset
+            name or a ``Scenario`` (pairs for those: a Scenario is not hashable). Each entry
+            becomes one World.
         seed: if given, env ``b`` of the whole mix is seeded ``seed + b`` at the first reset.
         max_partners: partner slots of the padded observation; default the largest ``N - 1``
             of the mix.

@@ -109,6 +109,10 @@ def test_mixed_config_checks():
     cfg = TrainConfig.from_args(["--scenario-mix", "random-2uav,random-4uav:2", "--features-extractor",
                                  "partner_set", "--no-progress"])
     assert cfg.max_partners == 3 and cfg.features_extractor_kwargs == {"max_partners": 3, "hidden": 32}
+    assert cfg.mix() == {"random-2uav": 6, "random-4uav": 10}
+    cfg = TrainConfig.from_args(["--scenario", "paper-3uav", "--max-partners", "4", "--features-extractor",
+                                 "partner_set", "--features-extractor-kwargs", '{"hidden": 8}'])
+    assert cfg.features_extractor_kwargs == {"max_partners": 4, "hidden": 8} and not cfg.scenario_mix
     for kw, match in [({"features_extractor": "attention"}, "features_extractor"),
                       ({"features_extractor": "partner_set"}, "needs max_partners"),
                       ({"scenario_mix": "random-2uav,random-4uav", "max_partners": 2}, "max_partners=2"),

@@ -1,4 +1,4 @@
-"""Feedback guidance for the approaching stage (SPEC §3.1, paper §4).
+"""Feedback guidance for the approaching stage (docs/model.md §3.1, paper §4).
 
 Notation (all from the *estimated* target): ``φ_i`` bearing of UAV i seen from the target,
 ``θ_i = φ_i + π`` its line of sight, ``r_i`` its range. A heading ``ψ_i = θ_i + β_i`` gives
@@ -8,7 +8,7 @@ Notation (all from the *estimated* target): ``φ_i`` bearing of UAV i seen from 
 so a UAV closes in while ``|β_i| < π/2`` and the sign of ``β_i`` moves its bearing.
 
 Every law here has one shape. It defines errors ``e = c - A φ`` (locally linear in the
-bearings: signed, wrapped angle differences) whose zero is the optimal geometry of SPEC §2,
+bearings: signed, wrapped angle differences) whose zero is the optimal geometry of docs/model.md §2,
 hands each UAV the combination ``x = Aᵀ e`` and steers ``β_i = -clip(k_i x_i, ±β_max)``.
 Then, for ``V = |e|²/2``,
 
@@ -42,7 +42,7 @@ from .policy import Policy
 
 HALF_PI = 0.5 * np.pi
 
-#: The paper's gains (SPEC §3.1) by number of UAVs.
+#: The paper's gains (docs/model.md §3.1) by number of UAVs.
 PAPER_GAINS = {2: (1.5, 1.5), 3: (1.6, 1.58, 1.6), 4: (1.6, 1.6, 1.6, 1.6)}
 #: Gain of the general-N law **(chosen)**: the paper's 2-UAV gain.
 GENERAL_GAIN = 1.5
@@ -183,14 +183,14 @@ def _paper_errors(phi, n: int, stage2=False, aim: float = HALF_PI) -> tuple[np.n
 
 
 def bearings_and_ranges(uav_xy, target_xy) -> tuple[np.ndarray, np.ndarray]:
-    """Bearings ``φ_i`` of the UAVs from the target and ranges ``r_i``, each ``(B, N)`` (SPEC §3)."""
+    """Bearings ``φ_i`` of the UAVs from the target and ranges ``r_i``, each ``(B, N)`` (docs/model.md §3)."""
     d = np.asarray(uav_xy, dtype=np.float64)[..., :2] - np.asarray(target_xy, dtype=np.float64)[..., None, :]
     phi, rho = _bearing_rows(d.reshape(-1, 2))
     return phi.reshape(d.shape[:-1]), rho.reshape(d.shape[:-1])
 
 
 def errors_two(phi) -> tuple[np.ndarray, np.ndarray]:
-    """Two UAVs, Eq. (21) (SPEC §3.1): ``e = π/2 - δ12`` ``(B, 1)`` and ``x = s (-e, e)`` ``(B, 2)``.
+    """Two UAVs, Eq. (21) (docs/model.md §3.1): ``e = π/2 - δ12`` ``(B, 1)`` and ``x = s (-e, e)`` ``(B, 2)``.
 
     ``s = sign(wrap(φ_2 - φ_1))``, so ``β = -k x`` is ``ψ_1 = θ_1 + s k_1 e``,
     ``ψ_2 = θ_2 - s k_2 e``.
@@ -199,7 +199,7 @@ def errors_two(phi) -> tuple[np.ndarray, np.ndarray]:
 
 
 def errors_three(phi, stage2, aim: float = HALF_PI) -> tuple[np.ndarray, np.ndarray]:
-    """Three UAVs, two stages, Eqs. (26)-(27) (SPEC §3.1); ``stage2`` ``(B,)`` bool.
+    """Three UAVs, two stages, Eqs. (26)-(27) (docs/model.md §3.1); ``stage2`` ``(B,)`` bool.
 
     Stage 1: the 2-UAV law on UAVs 1 and 3, ``e = aim - δ13`` (``aim`` = π/2 by default),
     UAV 2 flies at the target (``x_2 = 0``; :class:`FeedbackGuidance` paces its speed).
@@ -226,14 +226,14 @@ def errors_four(phi) -> tuple[np.ndarray, np.ndarray]:
 
 
 def slot_offsets(n: int, layout: str = "fan") -> np.ndarray:
-    """Sorted slot offsets ``(n,)`` of the optimal placement about its centre (SPEC §2, ``optimal_bearings``)."""
+    """Sorted slot offsets ``(n,)`` of the optimal placement about its centre (docs/model.md §2, ``optimal_bearings``)."""
     if n == 1:
         return np.zeros(1)
     return np.sort(optimal_bearings(n, layout, 0.0))
 
 
 def errors_general(phi, layout: str = "fan") -> tuple[np.ndarray, np.ndarray]:
-    """General N (SPEC §3.1): slot errors ``e_i = wrap(φ*_i - φ_i)``; ``x = e``; both ``(B, N)``.
+    """General N (docs/model.md §3.1): slot errors ``e_i = wrap(φ*_i - φ_i)``; ``x = e``; both ``(B, N)``.
 
     Slots ``φ*_i = φ_c + o_(rank i)``, ``o`` the sorted offsets of ``optimal_bearings(N, layout)``,
     ranks by angular order about the centre. The centre is the circular mean of the bearings
@@ -252,12 +252,12 @@ def errors_general(phi, layout: str = "fan") -> tuple[np.ndarray, np.ndarray]:
 
 
 def heading_offsets(x, k, beta_max: float = BETA_MAX) -> np.ndarray:
-    """``β_i = -clip(k_i x_i, -β_max, β_max)`` ``(B, N)`` (SPEC §3.1): the heading is ``θ_i + β_i``."""
+    """``β_i = -clip(k_i x_i, -β_max, β_max)`` ``(B, N)`` (docs/model.md §3.1): the heading is ``θ_i + β_i``."""
     return _offset_uf(np.asarray(k) * x, beta_max)
 
 
 def lyapunov_rate(x, k, speed, r, beta_max: float = BETA_MAX) -> np.ndarray:
-    """Continuous-time ``V̇ = -Σ_i x_i v_i sin(clip(k_i x_i, ±β_max)) / r_i`` ``(B,)`` (SPEC §3.1)."""
+    """Continuous-time ``V̇ = -Σ_i x_i v_i sin(clip(k_i x_i, ±β_max)) / r_i`` ``(B,)`` (docs/model.md §3.1)."""
     return -(x * speed * np.sin(np.clip(np.asarray(k) * x, -beta_max, beta_max)) / r).sum(axis=-1)
 
 
@@ -312,11 +312,11 @@ _NO_STAGE, _NO_HANDED, _NO_X = np.zeros(0, np.bool_), np.zeros((0, 0), np.bool_)
 
 
 class FeedbackGuidance(Policy):
-    """The paper's feedback guidance laws and the general-N law (SPEC §3.1, paper §4).
+    """The paper's feedback guidance laws and the general-N law (docs/model.md §3.1, paper §4).
 
     Heading ``ψ_i = θ_i + β_i`` with ``β_i = -clip(k_i x_i, ±β_max)`` (see the module
     docstring), speed ``v_cruise``; inside the standoff radius a UAV hands over to the
-    LGVF orbit of SPEC §3.2 (``baselines.lgvf.lgvf_heading``) and stays there for the episode.
+    LGVF orbit of docs/model.md §3.2 (``baselines.lgvf.lgvf_heading``) and stays there for the episode.
 
     Args:
         k: gains, a number or one per UAV; ``None``: the paper's gains (2: (1.5, 1.5),
@@ -431,7 +431,7 @@ class FeedbackGuidance(Policy):
         return self._latched(self._stage2, now, np.asarray(team["time"]) <= 0)
 
     def lyapunov(self, team: dict) -> np.ndarray:
-        """``V = |e|²/2`` ``(B,)`` of the active law and stage (SPEC §3.1)."""
+        """``V = |e|²/2`` ``(B,)`` of the active law and stage (docs/model.md §3.1)."""
         phi, _ = bearings_and_ranges(team["uav_states"], self.estimate_xy(team))
         st = self.stage2(team, phi) if (self.law == "paper" and self.n == 3) else None
         e, _ = self.errors(phi, st)
@@ -475,7 +475,7 @@ class FeedbackGuidance(Policy):
         return heading, speed, any_handed
 
     def decide(self, team: dict, obs) -> np.ndarray:
-        """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (SPEC §1.1)."""
+        """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (docs/model.md §1.1)."""
         heading, speed, any_handed = self._guide(team)
         # with no UAV on the orbit (or paced) every speed is v_cruise: command()'s default is the same fraction
         return self.command(team, heading, speed if any_handed else None)

@@ -1,4 +1,4 @@
-"""Lyapunov guidance vector field (LGVF) standoff tracking with phase keeping (SPEC §3.2).
+"""Lyapunov guidance vector field (LGVF) standoff tracking with phase keeping (docs/model.md §3.2).
 
 Paper §5.2, after Frew, Lawrence and Morris (2008). With the relative position
 ``(x, y) = p_i - p̂_t``, ``ρ = |(x, y)|``, standoff radius ``R0`` and desired speed ``v_d``:
@@ -72,7 +72,7 @@ def _heading_rows(rel, vel, r0, v_d, direction):
 
 
 def lgvf_field(rel_xy, standoff: float = 20_000.0, v_d: float = 110.0, direction: int = 1) -> np.ndarray:
-    """LGVF velocity ``(..., 2)`` at relative positions ``rel_xy = p_i - p̂_t`` ``(..., 2)`` (SPEC §3.2).
+    """LGVF velocity ``(..., 2)`` at relative positions ``rel_xy = p_i - p̂_t`` ``(..., 2)`` (docs/model.md §3.2).
 
         v = -v_d / (ρ (ρ² + R0²)) [x (ρ² - R0²) + d y 2ρR0,  y (ρ² - R0²) - d x 2ρR0]
 
@@ -116,7 +116,7 @@ def _phase_error_rows(phi, separation, direction, err):
 
 
 def phase_errors(phi, separation: float = np.pi / 2, direction: int = 1) -> np.ndarray:
-    """Phase error ``e_i`` [rad] of each UAV on the orbit, ``(..., N)`` from phases ``(..., N)`` (SPEC §3.2).
+    """Phase error ``e_i`` [rad] of each UAV on the orbit, ``(..., N)`` from phases ``(..., N)`` (docs/model.md §3.2).
 
     Phases are the bearings ``φ_i`` of the UAVs seen from the target. Sorted along the
     direction of circulation, UAV i has a gap ``g_i`` to the UAV ahead and a desired gap
@@ -135,7 +135,7 @@ def phase_errors(phi, separation: float = np.pi / 2, direction: int = 1) -> np.n
 
 
 def lgvf_heading(rel_xy, target_vel, standoff: float, v_d: float, direction: int = 1) -> np.ndarray:
-    """Heading command ``(...)`` of the moving-target LGVF: ``atan2`` of ``v_field + v̂_t`` (SPEC §3.2).
+    """Heading command ``(...)`` of the moving-target LGVF: ``atan2`` of ``v_field + v̂_t`` (docs/model.md §3.2).
 
     ``rel_xy`` ``(B, N, 2)``, ``target_vel`` ``(B, 2)`` (the estimated target velocity).
     """
@@ -151,7 +151,7 @@ def lgvf_heading(rel_xy, target_vel, standoff: float, v_d: float, direction: int
 
 
 class LGVF(Policy):
-    """LGVF standoff tracking with speed-based phase keeping (SPEC §3.2, paper §5.2).
+    """LGVF standoff tracking with speed-based phase keeping (docs/model.md §3.2, paper §5.2).
 
     Heading: the direction of ``lgvf_field(p_i - p̂_t) + v̂_t``; speed inside the gate
     ``ρ_i <= gate R0``: ``clip(v_d + k_v R0 e_i, v_min, v_max)`` with ``e_i`` from

@@ -1,4 +1,4 @@
-"""Tracking metrics of SPEC §4, on batched per-step arrays.
+"""Tracking metrics of docs/model.md §4, on batched per-step arrays.
 
 Per step and trial: squared position/velocity errors, the filter's entropy
 ``H = ½ ln((2πe)^n det P)``, the NEES ``eᵀ P⁻¹ e``, the true bearing separations and the
@@ -50,7 +50,7 @@ def _sorted_separations(phi: np.ndarray) -> np.ndarray:
 def target_separations(n: int) -> np.ndarray:
     """Sorted pairwise separations (i < j) of the optimal layouts for n UAVs, ``(L, n(n-1)/2)``.
 
-    Every layout here maximises det J_N at equal ranges (SPEC §2): the paper's (the paired
+    Every layout here maximises det J_N at equal ranges (docs/model.md §2): the paper's (the paired
     layout for N = 4, the fan otherwise), the fan, and for N >= 3 the regular polygon that
     the LGVF orbit keeps (phases 2π/N apart). A team in any of them is "in formation".
     """

@@ -91,7 +91,7 @@ class Policy:
     def command(self, team: dict, heading_cmd: np.ndarray, speed_cmd=None) -> np.ndarray:
         """Heading ``(B, N)`` [rad] and speed ``(B, N)`` [m/s] commands -> ``(B, N, 2)`` actions.
 
-        The heading becomes a turn rate through the limit of SPEC §1.1; speed defaults
+        The heading becomes a turn rate through the limit of docs/model.md §1.1; speed defaults
         to cruise.
         """
         sc = self.scenario

@@ -1,4 +1,4 @@
-"""Receding horizon optimisation, RHO (SPEC §3.3, paper §5.1 Eq. (33)).
+"""Receding horizon optimisation, RHO (docs/model.md §3.3, paper §5.1 Eq. (33)).
 
 Every re-plan solves, for all envs of the batch at once,
 
@@ -6,9 +6,9 @@ Every re-plan solves, for all envs of the batch at once,
     P_{j+1} = (  (F_m P_j F_m^T + Q_m)^-1 + E J_N(p_{j+1}, F_m^{j+1} x0) E^T  )^-1,   P_0 = team covariance
     u in [-1, 1]^{N x Np}:  turn-rate fractions, each held for m steps of Ts, speed = v_cruise
 
-with ``E`` the ``n x 2`` selector of the position states and ``J_N`` the position FIM of SPEC §2.
+with ``E`` the ``n x 2`` selector of the position states and ``J_N`` the position FIM of docs/model.md §2.
 The UAV path is integrated at Ts resolution with the simulator's own explicit-Euler step
-(SPEC §1.1), so the planned points are the points the simulator will fly.
+(docs/model.md §1.1), so the planned points are the points the simulator will fly.
 
 Solver: bounded quasi-Newton (scipy L-BFGS-B) on the exact analytic gradient, one stacked
 problem over all envs that re-plan (the objective is a sum over envs). Each env starts from
@@ -17,7 +17,7 @@ guidance's controls rolled out over the horizon, ...) and keeps the start wherev
 solver did not improve on it, so a plan is never worse than its warm start.
 
 Beyond the paper: the information alone is myopic. At 100 km the range scans carry some
-400 times the information of the bearing scans (SPEC §2, R ~ 17), so once the bearings are
+400 times the information of the bearing scans (docs/model.md §2, R ~ 17), so once the bearings are
 spread, flying *away* for 90 s costs about 0.01 nats, while turning back costs more (the turn
 moves the bearings): from a formed geometry and a plan that flies away, the solver keeps
 flying away, which is the divergence of the paper's Fig. 12. The objective therefore carries
@@ -50,12 +50,12 @@ WARM_STARTS = ("shift", "feedback", "pursuit", "straight")
 
 
 class RecedingHorizon(Policy):
-    """RHO of SPEC §3.3: maximise the predicted position information over ``Np`` steps of ``m Ts``.
+    """RHO of docs/model.md §3.3: maximise the predicted position information over ``Np`` steps of ``m Ts``.
 
     Args:
         scenario, model: as for every :class:`Policy` (the filter's MotionModel gives F, Q).
         horizon_steps: ``Np``, planning steps (paper: 9).
-        step_multiple: ``m``, simulator steps per planning step (SPEC §3.3, chosen: 10).
+        step_multiple: ``m``, simulator steps per planning step (docs/model.md §3.3, chosen: 10).
         replan_every: simulator steps between re-plans; in between the plan is flown
             (step ``e`` after a plan applies ``u[:, e // m]``). 1 = re-plan every decision.
         tol: solver tolerance in nats of the summed log det per env (mean over the envs of a
@@ -65,7 +65,7 @@ class RecedingHorizon(Policy):
         min_range: range clamp [m] of the planner's sensor information (default: the
             scenario's ``min_fuse_range``, at least 1 m): the filter fuses nothing closer.
         closing_weight: weight of the range-opening penalty (module notes) **(chosen)** 1.0
-            per unit ``(-cos beta)^2`` and planning point; 0 = SPEC §3.3's objective alone.
+            per unit ``(-cos beta)^2`` and planning point; 0 = docs/model.md §3.3's objective alone.
         warm_starts: candidates tried per env, the best kept: ``"shift"`` (previous plan
             shifted to now), ``"feedback"`` (FeedbackGuidance rolled out over the horizon;
             ``"pursuit"`` stands in when it is not importable), ``"pursuit"``, ``"straight"``
@@ -132,7 +132,7 @@ class RecedingHorizon(Policy):
         self._plan_step = None   # (B,) simulator step at which each plan starts
 
     def reset(self, seed: int | None = None) -> None:
-        """Start a new episode: forget the plans (SPEC §3.3)."""
+        """Start a new episode: forget the plans (docs/model.md §3.3)."""
         super().reset(seed)
         self._clear()
         if self._fb is not None:
@@ -177,7 +177,7 @@ class RecedingHorizon(Policy):
 
     # -- planning -------------------------------------------------------------------
     def plan(self, team: dict, prev=None) -> np.ndarray:
-        """Solve Eq. (33) of SPEC §3.3 for every env of ``team``; returns ``u`` ``(B, N, Np)``.
+        """Solve Eq. (33) of docs/model.md §3.3 for every env of ``team``; returns ``u`` ``(B, N, Np)``.
 
         ``prev``: ``(u_prev (B, N, Np), age (B,) steps since it was made, valid (B,) bool)``
         for the shifted warm start. Records the solve in :attr:`last_solve`.
@@ -238,7 +238,7 @@ class RecedingHorizon(Policy):
 
         New segment j gets the mean turn of the old plan over its m steps (the old plan's last
         segment held beyond its end), so the headings at the new planning points are the
-        old plan's headings exactly (SPEC §3.3, warm start).
+        old plan's headings exactly (docs/model.md §3.3, warm start).
         """
         m, Np = self.m, self.Np
         fine = np.repeat(u_prev, m, axis=-1)
@@ -249,7 +249,7 @@ class RecedingHorizon(Policy):
 
     # -- the objective -------------------------------------------------------------------
     def context(self, team: dict) -> dict:
-        """What one solve needs from the team picture (SPEC §3.3): UAV starts ``pos0 (B, N, 2)``,
+        """What one solve needs from the team picture (docs/model.md §3.3): UAV starts ``pos0 (B, N, 2)``,
         ``psi0 (B, N)``, estimate ``x0`` and covariance ``P0``, the predicted target
         ``target (B, Np, 2)`` = position of ``F_m^j x0`` (j = 1..Np), and ``time``."""
         s = np.asarray(team["uav_states"], dtype=float)
@@ -262,7 +262,7 @@ class RecedingHorizon(Policy):
     def path(self, u: np.ndarray, pos0: np.ndarray, psi0: np.ndarray):
         """UAV positions at the planning points, ``(B, N, Np, 2)``, for plans ``u (B, N, Np)``.
 
-        SPEC §1.1 at Ts resolution: ``p_{k+1} = p_k + Ts v [cos psi_k, sin psi_k]``,
+        docs/model.md §1.1 at Ts resolution: ``p_{k+1} = p_k + Ts v [cos psi_k, sin psi_k]``,
         ``psi_{k+1} = psi_k + Ts omega_max u_{k // m}``. Also returns the step headings ``psi_k``.
         """
         us = np.repeat(u, self.m, axis=-1)
@@ -276,7 +276,7 @@ class RecedingHorizon(Policy):
         """Planning objective per env and, if asked, its exact gradient ``df/du``.
 
         ``f(u) = sum_j -log det E^T P_j E - closing_weight sum_{i,j} max(0, -cos beta_ij)^2``:
-        the information of SPEC §3.3 less the range-opening penalty (``beta_ij``: heading of
+        the information of docs/model.md §3.3 less the range-opening penalty (``beta_ij``: heading of
         UAV i relative to its line of sight to the predicted target at planning point j).
         Returns ``(f (B,), g (B, N, Np) or None)``; ``parts``, if given, receives ``info`` and
         ``penalty`` ``(B,)``. The update uses the covariance form
@@ -382,7 +382,7 @@ class RecedingHorizon(Policy):
         """Plan ``(B, N, Np)`` that flies ``heading_cmd(pos, psi, target, j) -> (B, N)`` over the horizon.
 
         Segment j turns toward the command issued at planning point j at the rate that
-        reaches it in m steps (saturated at omega_max): SPEC §1.1 with a step of m Ts.
+        reaches it in m steps (saturated at omega_max): docs/model.md §1.1 with a step of m Ts.
         """
         pos, psi = ctx["pos0"].copy(), ctx["psi0"].copy()
         tgt0 = ctx["x0"][:, self._pi]
@@ -417,12 +417,12 @@ class RecedingHorizon(Policy):
         return self._fb
 
     def _feedback_guess(self, fb, team: dict, ctx: dict) -> np.ndarray:
-        """Feedback guidance (SPEC §3.1) rolled out over the horizon on predicted team pictures.
+        """Feedback guidance (docs/model.md §3.1) rolled out over the horizon on predicted team pictures.
 
         Picture j: the UAVs where the rollout has flown them, the estimate ``F_m^j x0``, the
         current covariance, the time ``t + j m Ts``. The turn fraction the guidance returns
         for its step of m Ts is the one that, held for a planning step, reaches its heading
-        command at the turn-rate limit (SPEC §1.1).
+        command at the turn-rate limit (docs/model.md §1.1).
         """
         fb = copy.copy(fb)
         pos, psi = ctx["pos0"].copy(), ctx["psi0"].copy()

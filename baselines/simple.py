@@ -1,4 +1,4 @@
-"""Reference policies at the bottom of the leaderboard (SPEC §3.4): pursuit and random."""
+"""Reference policies at the bottom of the leaderboard (docs/model.md §3.4): pursuit and random."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from .policy import Policy
 
 
 class Pursuit(Policy):
-    """Fly straight at the estimated target at cruise speed (SPEC §3.4).
+    """Fly straight at the estimated target at cruise speed (docs/model.md §3.4).
 
     ``ψ_i = atan2(ŷ_t - y_i, x̂_t - x_i)``, ``v_i = v_cruise``: every UAV keeps its initial
     bearing, so the team never triangulates; the floor a cooperative law must beat.
@@ -23,12 +23,12 @@ class Pursuit(Policy):
         return heading, np.full(heading.shape, self.scenario.v_cruise)
 
     def decide(self, team: dict, obs) -> np.ndarray:
-        """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (SPEC §1.1)."""
+        """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (docs/model.md §1.1)."""
         return self.command(team, *self.guidance(team))
 
 
 class RandomPolicy(Policy):
-    """Uniform actions in [-1, 1]² per UAV (SPEC §3.4), drawn from the generator ``reset(seed)`` seeds."""
+    """Uniform actions in [-1, 1]² per UAV (docs/model.md §3.4), drawn from the generator ``reset(seed)`` seeds."""
 
     name = "random"
 

@@ -1,11 +1,11 @@
-"""Feedback guidance (SPEC §3.1): the paper's theorems, numerically, and its optimal geometries.
+"""Feedback guidance (docs/model.md §3.1): the paper's theorems, numerically, and its optimal geometries.
 
 Lyapunov checks use a perfect picture (the team's estimate is the true, stationary target)
 so that what is tested is the law, not the filter. Two forms:
 
 * continuous time, at sampled states: ``V̇ = Σ_i ∂V/∂φ_i φ̇_i`` with ``φ̇_i = -v sin β_i / r_i``
   and ``β_i`` read from the policy's heading command, ``∂V/∂φ_i`` by finite differences of
-  V written here from SPEC §3.1 (independently of ``baselines.feedback``);
+  V written here from docs/model.md §3.1 (independently of ``baselines.feedback``);
 * a discrete run through the simulator's integrator (``kinematics.step``) with
   ``omega_max = π rad/s``: with dt = 1 s any heading command is then reached in one step,
   so the run flies the law itself rather than the 3°/s turn-rate limit (which would leave
@@ -59,7 +59,7 @@ def _place(phi, r):
     return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
 
 
-# -- V written from SPEC §3.1, independently of the implementation -------------------
+# -- V written from docs/model.md §3.1, independently of the implementation -------------------
 def v_two(phi):
     d = np.abs(wrap_angle(phi[:, 1] - phi[:, 0]))
     return 0.5 * (HALF_PI - d) ** 2
@@ -151,7 +151,7 @@ def test_vdot_nonpositive_and_ranges_close_at_sampled_states(case):
         grad[:, i] = (vfun(up) - vfun(dn)) / (2 * h)
     vdot = (grad * phidot).sum(axis=1)
     V = vfun(phi)
-    assert np.allclose(pol.lyapunov(team), V, atol=1e-9), "policy's V differs from SPEC's"
+    assert np.allclose(pol.lyapunov(team), V, atol=1e-9), "policy's V differs from the reference's"
     assert (vdot <= 1e-12).all(), f"V increases: max V-dot {vdot.max():.3g}"
     assert (vdot[V > 1e-6] < 0).all(), "V-dot must be strictly negative away from the optimum"
     _, x = pol.errors(phi)
@@ -245,7 +245,7 @@ def test_theorem_1_small_gains_never_open_the_range():
 
 
 def test_theorems_with_independent_V_in_a_discrete_run():
-    """The discrete-run checks again with V from SPEC (not the policy) for the paper laws."""
+    """The discrete-run checks again with V from docs/model.md §3.1 (not the policy) for the paper laws."""
     rng = np.random.default_rng(5)
     for n, vfun in [(2, lambda p, s: v_two(p)), (3, v_three), (4, lambda p, s: v_four(p))]:
         pol = _policy(n)

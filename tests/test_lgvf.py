@@ -1,4 +1,4 @@
-"""LGVF standoff tracking with phase keeping (SPEC §3.2)."""
+"""LGVF standoff tracking with phase keeping (docs/model.md §3.2)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ DEG = np.pi / 180
 
 
 def _spec_field(x, y, r0, vd):
-    # SPEC §3.2 written out literally
+    # docs/model.md §3.2 written out literally
     rho = np.hypot(x, y)
     c = -vd / (rho * (rho**2 + r0**2))
     return c * (x * (rho**2 - r0**2) + y * 2 * rho * r0), c * (y * (rho**2 - r0**2) - x * 2 * rho * r0)
@@ -129,7 +129,7 @@ def test_converges_to_the_circle_and_holds_the_phase_separation(n):
     the R0 circle and the phase gaps are π/2 (N = 2) or 2π/N (N >= 3), held for 200 s.
 
     The orbit settles ~165 m outside R0 (0.8 %): the simulator flies each step along the
-    previous heading (SPEC §1.1's explicit Euler, one step of turn lag at 0.0055 rad/s), and
+    previous heading (docs/model.md §1.1's explicit Euler, one step of turn lag at 0.0055 rad/s), and
     the field's inward component balances that lag at (ρ - R0)/R0 ≈ 1.5 v dt / R0.
     """
     sc = ue.Scenario(n_uavs=n, uav_starts=_line_starts(n, 30_000.0), target_xy0=(0.0, 0.0),

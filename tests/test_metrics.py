@@ -1,4 +1,4 @@
-"""SPEC §4 metrics against hand-computed values and closed forms."""
+"""docs/model.md §4 metrics against hand-computed values and closed forms."""
 
 from __future__ import annotations
 
@@ -46,7 +46,7 @@ def test_formation_error_and_time():
     # paper's 4-UAV layout: two pairs 90 deg apart
     four = delta(np.radians([-45.0, 45.0, -45.0, 45.0]))
     assert metrics.formation_error(four) == pytest.approx(0.0, abs=1e-12)
-    # the LGVF orbit's regular polygon is optimal too (SPEC §2), the 2-UAV line at 180 deg is not
+    # the LGVF orbit's regular polygon is optimal too (docs/model.md §2), the 2-UAV line at 180 deg is not
     tri = delta(np.radians([0.0, 120.0, 240.0]))
     assert metrics.formation_error(tri) == pytest.approx(0.0, abs=1e-12)
     assert np.degrees(metrics.formation_error(delta(np.radians([0.0, 180.0])))) == pytest.approx(90.0)

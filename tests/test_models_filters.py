@@ -1,4 +1,4 @@
-"""The extended information filter (SPEC §1.4) against independent oracles.
+"""The extended information filter (docs/model.md §1.4) against independent oracles.
 
 Main oracle: filterpy's ``ExtendedKalmanFilter`` replaying the very scans a World
 episode produced, one UAV at a time (sequential updates), with F and Q built
@@ -6,7 +6,7 @@ independently (hand-built F; filterpy's ``Q_discrete_white_noise``; a Van Loan
 ``expm`` for Singer) and the measurement function and Jacobian written out here.
 
 Why the tolerance can be tight: the EIF linearises every UAV's scan at the *predicted*
-state ``x-`` (SPEC §1.4: ``nu_i = wrap(z_i - h(x-))``, ``H_i`` at ``x-``) and sums the
+state ``x-`` (docs/model.md §1.4: ``nu_i = wrap(z_i - h(x-))``, ``H_i`` at ``x-``) and sums the
 information. The Kalman form that is algebraically identical to that sum is a
 sequential update of the measurement model linearised at ``x-``:
 ``h_i(x) ~ h_i(x-) + H_i (x - x-)``. So the oracle hands filterpy exactly that linear

@@ -1,4 +1,4 @@
-"""Fisher information and the optimal geometry (SPEC §2) against independent oracles.
+"""Fisher information and the optimal geometry (docs/model.md §2) against independent oracles.
 
 The oracle FIM is built in this file from the range/bearing Jacobian written out by
 hand (``dr/dp = (dx, dy)/r``, ``dtheta/dp = (-dy, dx)/r^2``) and ``R = diag(sr^2, st^2)``;

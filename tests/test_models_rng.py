@@ -6,7 +6,7 @@ plain moment checks. Every random check uses fixed keys, so the tests are determ
 the tolerances are several standard errors wide so a correct generator passes for
 essentially any key, while a biased or correlated one fails by a wide margin.
 
-Kinematics oracles: the SPEC §1.1 equations written out by hand in the tests.
+Kinematics oracles: the docs/model.md §1.1 equations written out by hand in the tests.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Range/bearing sensors (SPEC §1.3): geometry by hand, noise statistics over many envs.
+"""Range/bearing sensors (docs/model.md §1.3): geometry by hand, noise statistics over many envs.
 
 Every random check uses fixed keys (deterministic); tolerances are 6 standard errors.
 """

@@ -1,4 +1,4 @@
-"""Target motion models (SPEC §1.2) against independent oracles.
+"""Target motion models (docs/model.md §1.2) against independent oracles.
 
 - CV: filterpy's ``Q_discrete_white_noise`` and a hand-built F.
 - Singer: a numerical Van Loan discretisation of the continuous model
@@ -186,7 +186,7 @@ def _maneuver_closed_form(t, p0, v0, schedule):
 
 
 def test_paper_maneuver_closed_form_values():
-    # the numbers worked out by hand from SPEC §1.2 (start (80 km, 80 km), v0 = (20, 0))
+    # the numbers worked out by hand from docs/model.md §1.2 (start (80 km, 80 km), v0 = (20, 0))
     sched = scenarios.PAPER_MANEUVER
     for t, p_ref, v_ref in [
         (200.0, (84_000.0, 80_000.0), (20.0, 0.0)),

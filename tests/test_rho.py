@@ -1,4 +1,4 @@
-"""RHO (SPEC §3.3): objective and gradient, warm starts, robustness to bad starts, env faces."""
+"""RHO (docs/model.md §3.3): objective and gradient, warm starts, robustness to bad starts, env faces."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ def test_path_matches_the_simulator_kinematics():
 
 @pytest.mark.parametrize("name", ["paper-2uav", "maneuver-2uav"])
 def test_information_part_matches_the_information_form(name):
-    # oracle: SPEC §3.3 literally, Y_{j+1} = (F Y_j^-1 F^T + Q)^-1 + E J_N E^T with explicit inverses
+    # oracle: docs/model.md §3.3 literally, Y_{j+1} = (F Y_j^-1 F^T + Q)^-1 + E J_N E^T with explicit inverses
     sc, w = _world(name, B=2, steps=40)
     pol = RecedingHorizon(sc, w.model, closing_weight=0.0)
     team = w.team()
@@ -297,7 +297,7 @@ def test_runs_through_the_pettingzoo_adapter(name):
 
 @pytest.mark.slow
 def test_decision_latency_budget():
-    # SPEC §3.3 / the benchmark's target: <= 20 ms per team decision at N = 4, Np = 9, m = 10
+    # docs/model.md §3.3 / the benchmark's target: <= 20 ms per team decision at N = 4, Np = 9, m = 10
     sc, w = _world("paper-4uav", B=1, steps=0)
     pol = RecedingHorizon(sc, w.model)
     for _ in range(300):

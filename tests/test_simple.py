@@ -1,4 +1,4 @@
-"""Pursuit and random references (SPEC §3.4); what every scripted policy shares: the PettingZoo
+"""Pursuit and random references (docs/model.md §3.4); what every scripted policy shares: the PettingZoo
 adapter on every preset, decision latency, and never reading the truth."""
 
 from __future__ import annotations

@@ -7,7 +7,7 @@
     venv = uavtrack_env.vector_env(4096, threads=2)        # the same numbers, on 2 cores
     venv = uavtrack_env.mixed_vector_env({"random-2uav": 8, "random-4uav": 8})  # N = 2 and 4, one VecEnv
 
-All three run the same batched core (``World``); see SPEC.md for the models.
+All three run the same batched core (``World``); see docs/model.md for the models.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Public Fisher-information helpers (SPEC §2); see ``uavtrack_env.models.fim``."""
+"""Public Fisher-information helpers (docs/model.md §2); see ``uavtrack_env.models.fim``."""
 
 from .models.fim import (bearing_separations, bearings_from_target, det_fim_closed_form,  # noqa: F401
                          geometry_residual, optimal_bearings, position_fim)

@@ -5,7 +5,7 @@
   Summed over an episode it telescopes to the total information gathered, so it does not
   reward oscillating; it is negative on a step where prediction loses more than the scans add.
 - ``fim_logdet``: ``log det J_N`` of the instantaneous position FIM at the UAVs' positions
-  and the *estimated* target position: the paper's objective (SPEC §2).
+  and the *estimated* target position: the paper's objective (docs/model.md §2).
 - ``neg_position_error``: minus the estimate's position error in km. It uses the true
   target, so it is for ablations only: a deployed team cannot compute it.
 

@@ -1,4 +1,4 @@
-"""Scenarios: plain dataclasses describing one tracking problem (SPEC §5).
+"""Scenarios: plain dataclasses describing one tracking problem (docs/model.md §5).
 
 Copy one and change it::
 
@@ -23,7 +23,7 @@ from .models.sensors import MAX_UAVS
 
 DEG = math.pi / 180.0
 
-#: Scripted acceleration of the paper's manoeuvring target (SPEC §1.2): (t0, t1, ax, ay).
+#: Scripted acceleration of the paper's manoeuvring target (docs/model.md §1.2): (t0, t1, ax, ay).
 PAPER_MANEUVER = ((200.0, 550.0, 0.075, -0.075), (550.0, 1000.0, -0.15, 0.15))
 
 REWARDS = ("info_gain", "fim_logdet", "neg_position_error")
@@ -32,7 +32,7 @@ FILTERS = ("cv", "singer")
 
 
 def default_starts(n: int) -> tuple[tuple[float, float], ...]:
-    """UAV starts of SPEC §5: a line through the origin perpendicular to the line of sight.
+    """UAV starts of docs/model.md §5: a line through the origin perpendicular to the line of sight.
 
     N = 2 at (-2000, 2000) and (2000, -2000); otherwise 3000 m apart along (1, -1),
     centred on the origin (N = 3, 4 match the paper's table).

@@ -1,4 +1,4 @@
-"""Batched extended information filter fusing every UAV's scan (SPEC §1.4, paper §2.5).
+"""Batched extended information filter fusing every UAV's scan (docs/model.md §1.4, paper §2.5).
 
 Information matrix ``Y = P^-1`` and information state ``y = Y x``:
 
@@ -565,7 +565,7 @@ def _fuse_batch(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range
 def fuse(x_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarray,
          use: np.ndarray, model: MotionModel, sigma_r: float, sigma_theta: float,
          min_fuse_range: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Measurement update fusing all UAVs' scans in information form (SPEC §1.4).
+    """Measurement update fusing all UAVs' scans in information form (docs/model.md §1.4).
 
     Per env, every used scan i adds ``H_i^T R^-1 H_i`` to the position block of ``Y-`` and
     ``H_i^T R^-1 nu_i`` to the gradient ``g`` (``H_i`` at the predicted target, bearing
@@ -594,7 +594,7 @@ def fuse(x_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarr
 def initialise(uav_xy: np.ndarray, z: np.ndarray, use: np.ndarray, model: MotionModel,
                sigma_r: float, sigma_theta: float, vel_std: float, acc_std: float,
                fallback_xy: np.ndarray, fallback_std: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First estimate from the first scan (SPEC §1.4, chosen).
+    """First estimate from the first scan (docs/model.md §1.4, chosen).
 
     Each detecting UAV's scan converts to a Cartesian point ``p_i`` with information
     ``J_i = H_i^T R^-1 H_i`` (evaluated at the measurement). The fused position is

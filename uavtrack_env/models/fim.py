@@ -1,4 +1,4 @@
-"""Fisher information of a UAV team's range/bearing scans and its optimal geometry (SPEC §2).
+"""Fisher information of a UAV team's range/bearing scans and its optimal geometry (docs/model.md §2).
 
 The instantaneous position FIM of N UAVs is ``J_N = sum_i H_i^T R^-1 H_i``. With
 ``a = 1/sigma_r^2`` and ``b_i = 1/(sigma_theta r_i)^2``:
@@ -49,7 +49,7 @@ def bearing_separations(uav_xy, target_xy):
 
 
 def det_fim_closed_form(uav_xy, target_xy, sigma_r: float = 10.0, sigma_theta: float = np.deg2rad(0.1)):
-    """``det J_N`` by the closed form of SPEC §2 (``(...)``)."""
+    """``det J_N`` by the closed form of docs/model.md §2 (``(...)``)."""
     uav_xy, target_xy = _as_xy(uav_xy, target_xy)
     r, _ = range_bearing(uav_xy, target_xy)
     n = r.shape[-1]

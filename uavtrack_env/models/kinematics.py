@@ -1,4 +1,4 @@
-"""UAV point-mass kinematics at constant altitude (SPEC §1.1, paper §2.2).
+"""UAV point-mass kinematics at constant altitude (docs/model.md §1.1, paper §2.2).
 
 Every function works on arrays with any leading batch shape, typically ``(B, N)``
 for B environments of N UAVs.
@@ -79,7 +79,7 @@ def fraction_from_speed(speed, v_min: float, v_max: float):
 def turn_fraction_for_heading(psi_cmd, psi, dt: float, omega_max: float):
     """Turn-rate fraction that steers heading ``psi`` toward ``psi_cmd`` in one step.
 
-    ``omega = clip(wrap(psi_cmd - psi) / dt, -omega_max, omega_max)`` (SPEC §1.1),
+    ``omega = clip(wrap(psi_cmd - psi) / dt, -omega_max, omega_max)`` (docs/model.md §1.1),
     returned as ``omega / omega_max`` in [-1, 1].
     """
     return clip(wrap_angle(np.asarray(psi_cmd) - psi) / (dt * omega_max), -1.0, 1.0)
@@ -110,7 +110,7 @@ def step(pos, heading, turn_frac, speed_frac, dt: float, omega_max: float,
     Returns:
         ``(pos, heading, speed)``: the speed flown this step from the speed
         command, the position after flying it along the old heading (explicit
-        Euler, as in SPEC §1.1), and the heading after the turn.
+        Euler, as in docs/model.md §1.1), and the heading after the turn.
     """
     heading = np.asarray(heading, dtype=np.float64)
     shape = heading.shape

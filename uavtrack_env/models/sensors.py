@@ -1,4 +1,4 @@
-"""Range/bearing sensors on every UAV (SPEC §1.3, paper §2.4).
+"""Range/bearing sensors on every UAV (docs/model.md §1.3, paper §2.4).
 
     z_i = [r_i, theta_i] + v_i,   r_i = |p_t - p_i|,
     theta_i = atan2(y_t - y_i, x_t - x_i),   v_i ~ N(0, diag(sigma_r^2, sigma_theta^2))

@@ -1,4 +1,4 @@
-"""Target motion: the filter's models (CV, Singer) and the true motion (SPEC §1.2).
+"""Target motion: the filter's models (CV, Singer) and the true motion (docs/model.md §1.2).
 
 State ordering follows ``filterpy.common.Q_discrete_white_noise(order_by_dim=True)``:
 ``[x, vx, y, vy]`` for CV and ``[x, vx, ax, y, vy, ay]`` for Singer.
@@ -80,7 +80,7 @@ def cv_axis(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
 def singer_axis(dt: float, alpha: float, sigma2: float) -> tuple[np.ndarray, np.ndarray]:
     """Per-axis Singer ``(F, Q)`` (Singer 1970), states ``[p, v, a]``.
 
-    ``Q = 2 alpha sigma2 q`` with the closed-form ``q_ij`` of SPEC §1.2.
+    ``Q = 2 alpha sigma2 q`` with the closed-form ``q_ij`` of docs/model.md §1.2.
     """
     if alpha <= 0:
         raise ValueError(f"Singer manoeuvre rate alpha must be > 0, got {alpha!r}")
@@ -108,7 +108,7 @@ def singer_axis(dt: float, alpha: float, sigma2: float) -> tuple[np.ndarray, np.
 
 
 def _singer_series(x: float, T: float):
-    """Singer ``F[0, 2]``, ``F[1, 2]`` and ``q_ij`` (SPEC §1.2) by Taylor series in ``x = alpha T``.
+    """Singer ``F[0, 2]``, ``F[1, 2]`` and ``q_ij`` (docs/model.md §1.2) by Taylor series in ``x = alpha T``.
 
     For ``x < 1``. Each ``q_ij = T^k B(x) / (2 x^k)`` with ``B`` a combination of ``1, x^m,
     e^{-x}, e^{-2x}, x e^{-x}`` whose coefficients below ``x^k`` vanish; the series keeps

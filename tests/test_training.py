@@ -166,3 +166,17 @@ def test_resume_below_steps_done_is_not_an_error(trained, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "nothing to train" in r.stderr
     assert (run / "final_model.zip").exists()
+
+
+def test_learning_curve_from_the_run_logs(trained, tmp_path):
+    from training.curves import eval_curve, plot
+
+    out, _ = trained
+    steps, rmse = eval_curve(out)
+    assert list(steps) == [128, 256]
+    best = json.loads((out / "best.json").read_text())
+    assert np.isclose(rmse.min(), best["pos_rmse_mean"], rtol=1e-6)  # TensorBoard stores float32
+    fig = plot([out], tmp_path / "curve.png", level_values={"feedback": 10.0})
+    assert fig.stat().st_size > 5_000
+    with pytest.raises(ValueError, match="no eval"):
+        eval_curve(tmp_path)

@@ -1,0 +1,93 @@
+"""Learning curves of training runs, drawn against the scripted policies' levels.
+
+    python -m training.curves runs/a runs/b --out curve.png
+
+Reads each run's held-out evaluations (``eval/pos_rmse_mean`` in its TensorBoard log, written
+by ``training.callbacks.EvalAndCheckpoint``) and draws them against timesteps, with horizontal
+lines at the level feedback guidance, RHO and LGVF reach on the *same* evaluation scenario and
+seeds (taken from the first run's config), so a curve crossing a line means what it says.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+#: Scripted policies whose levels are drawn, with their line styles.
+LEVELS = {"feedback": "-", "rho": "--", "lgvf": ":"}
+
+
+def eval_curve(run: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """``(timesteps, eval RMSE)`` of a run directory (every TensorBoard log under ``run/tb``)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    points: dict[int, float] = {}
+    for d in sorted({p.parent for p in Path(run, "tb").rglob("events.out.tfevents.*")}):
+        acc = EventAccumulator(str(d), size_guidance={"scalars": 0})
+        acc.Reload()
+        if "eval/pos_rmse_mean" in acc.Tags().get("scalars", []):
+            points.update({e.step: e.value for e in acc.Scalars("eval/pos_rmse_mean")})  # a resume repeats steps
+    if not points:
+        raise ValueError(f"{run}: no eval/pos_rmse_mean in its TensorBoard logs (was eval_every 0?)")
+    steps = np.array(sorted(points))
+    return steps, np.array([points[s] for s in steps])
+
+
+def levels(cfg: dict, policies=tuple(LEVELS)) -> dict[str, float]:
+    """Each scripted policy's eval RMSE on the run's evaluation scenario and seeds."""
+    from baselines import metrics
+    from baselines.evaluation import EpisodeSpec, run_episodes
+
+    seeds = range(cfg["eval_seed"], cfg["eval_seed"] + cfg["eval_episodes"])
+    out = {}
+    for pol in policies:
+        res = run_episodes(EpisodeSpec(pol, cfg["eval_scenario"], overrides=dict(cfg.get("overrides", {}))), seeds,
+                           record_tracks=False)
+        out[pol] = float(metrics.summarise(res["series"], res["dt"], res["n_state"])["pos_rmse_mean"])
+    return out
+
+
+def plot(runs, out: str | Path, level_values: dict[str, float] | None = None, title: str = "") -> Path:
+    """Draw the runs' curves (and levels) into ``out`` (written atomically)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from baselines.atomic import save_with
+
+    cfg = json.loads(Path(runs[0], "config.json").read_text())
+    level_values = levels(cfg) if level_values is None else level_values
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+    for run in runs:
+        t, y = eval_curve(run)
+        ax.plot(t / 1e6, y, "o-", ms=3, lw=1.2, label=Path(run).name)
+    for pol, v in level_values.items():
+        ax.axhline(v, color="k", ls=LEVELS.get(pol, "-."), lw=0.9, label=f"{pol} ({v:.2f} m)")
+    ax.set_xlabel("timesteps [millions]")
+    ax.set_ylabel("eval position RMSE [m]")
+    ax.set_title(title or f"{cfg['eval_scenario']}, seeds {cfg['eval_seed']}…{cfg['eval_seed'] + cfg['eval_episodes'] - 1}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_with(out, fig.savefig)
+    plt.close(fig)
+    return Path(out)
+
+
+def main(argv=None) -> None:
+    """Command-line entry point."""
+    p = argparse.ArgumentParser(prog="python -m training.curves", description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("runs", nargs="+", help="training output directories (each with config.json and tb/)")
+    p.add_argument("--out", default="curve.png", help="the figure to write")
+    p.add_argument("--title", default="", help="figure title (default: the evaluation scenario and seeds)")
+    a = p.parse_args(argv)
+    print(plot(a.runs, a.out, title=a.title))
+
+
+if __name__ == "__main__":
+    main()

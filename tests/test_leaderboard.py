@@ -19,7 +19,7 @@ from baselines.evaluation import EpisodeSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "baselines" / "models" / "ppo_paper-2uav.zip"
-POLICIES = ["feedback", "lgvf", "pursuit", "random", "rho", "ppo:ppo_paper-2uav"]  # + the shipped model
+POLICIES = ["feedback", "lgvf", "pursuit", "random", "rho", "ppo:ppo_paper-2uav", "ppo:ppo_general"]  # + the shipped models
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
 

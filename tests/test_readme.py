@@ -93,6 +93,10 @@ def shrink(cmd: str, scratch: Path) -> list[str] | None:
     elif module == "training.train_ppo":
         rest = _set(rest, "--total-timesteps", "256" if "--resume" not in rest else "384")
         rest = _short_horizon(rest + TINY_TRAIN)
+        if "--scenario-mix" in rest:  # one env per scenario of the mix at least (the last value wins)
+            rest += ["--num-envs", str(len(rest[rest.index("--scenario-mix") + 1].split(",")))]
+    elif module == "training.curves":
+        rest = _set(rest, "--out", str(scratch / "curve.png"))
     else:
         raise AssertionError(f"README command without a shrink rule: {cmd}")
     return [sys.executable, "-m", module, *rest]

@@ -599,14 +599,15 @@ closest two UAVs came to each other (reported, not a rule).
 
 
 # -- command line --------------------------------------------------------------------------
-def _int_at_least(lo: int, what: str):
+def int_at_least(lo: int, what: str):
+    """An argparse type: an integer >= ``lo``, or a usage error naming ``what`` and the value."""
     def parse(text: str) -> int:
         try:
             v = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"{what} must be an integer >= {lo}, got {text!r}") from None
         if v < lo:
-            raise argparse.ArgumentTypeError(f"{what} must be >= {lo}, got {v}")
+            raise argparse.ArgumentTypeError(f"{what} must be an integer >= {lo}, got {v}")
         return v
 
     return parse
@@ -632,10 +633,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "parameters as name[key=value,...] (JSON values), e.g. 'feedback[k=[2.0,2.0]]' "
                         "(default: every registered policy + the shipped models; ones that cannot run a task "
                         "are skipped with a note, named ones are refused)")
-    p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None,
+    p.add_argument("--episodes", type=int_at_least(1, "--episodes"), default=None,
                    help=f"episodes per policy and task (default: {tasks.DEFAULT_EPISODES} for tasks, "
                         "200 for --scenarios, 10 with --quick)")
-    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=tasks.EVAL_SEED0,
+    p.add_argument("--seed", type=int_at_least(0, "--seed"), default=tasks.EVAL_SEED0,
                    help="first seed; episodes use seed, seed+1, ... (default: %(default)s, the held-out range; "
                         "tasks accept only seeds in it)")
     p.add_argument("--reference", default=DEFAULT_REFERENCE,
@@ -645,7 +646,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--replay", nargs="*", metavar="LABEL", default=None,
                    help="write an animated GIF of each named policy's first episode per task "
                         "(no label: every policy; default: no replays)")
-    p.add_argument("--workers", type=_int_at_least(1, "--workers"), default=None,
+    p.add_argument("--workers", type=int_at_least(1, "--workers"), default=None,
                    help="worker processes (default: all cores)")
     p.add_argument("--backend", default="process", choices=list(backends.BACKENDS),
                    help="serial (one process), process (a local pool) or ray (pip install .[ray]) (default: %(default)s)")

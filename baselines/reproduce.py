@@ -32,7 +32,7 @@ from uavtrack_env import scenarios
 from . import backends, figures, metrics, stats
 from .atomic import write_json, write_text
 from .evaluation import EpisodeSpec, merge
-from .leaderboard import APPROACH_S, markdown_table, summary_row
+from .leaderboard import APPROACH_S, int_at_least, markdown_table, summary_row
 
 PAPER = ["paper-2uav", "paper-3uav", "paper-4uav"]
 MANEUVER = ["maneuver-2uav", "maneuver-3uav", "maneuver-4uav"]
@@ -534,28 +534,15 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
 
 
 # -- command line ----------------------------------------------------------------------------
-def _int_at_least(lo: int, what: str):
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be an integer >= {lo}, got {text!r}") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"{what} must be an integer >= {lo}, got {v}")
-        return v
-
-    return parse
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser (every option with its default)."""
     p = argparse.ArgumentParser(prog="python -m baselines.reproduce", description=__doc__.splitlines()[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=200,
+    p.add_argument("--episodes", type=int_at_least(1, "--episodes"), default=200,
                    help="Monte Carlo trials per policy and scenario (the paper: 200)")
-    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0,
+    p.add_argument("--seed", type=int_at_least(0, "--seed"), default=0,
                    help="first seed; trials use seed, seed+1, ... (the same for every policy)")
-    p.add_argument("--workers", type=_int_at_least(1, "--workers"), default=None,
+    p.add_argument("--workers", type=int_at_least(1, "--workers"), default=None,
                    help="worker processes (default: all cores)")
     p.add_argument("--backend", choices=["serial", "process"], default="process",
                    help="serial (one process) or process (a local pool)")

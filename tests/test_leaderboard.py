@@ -195,11 +195,11 @@ def test_bad_arguments_fail_clearly(tmp_path):
 
 
 @pytest.mark.parametrize("args, msg", [
-    (["--episodes", "0"], "--episodes must be >= 1, got 0"),
-    (["--episodes", "-3"], "--episodes must be >= 1, got -3"),
-    (["--episodes", "ten"], "--episodes must be an integer, got 'ten'"),
-    (["--seed", "-1"], "--seed must be >= 0, got -1"),
-    (["--workers", "0"], "--workers must be >= 1, got 0"),
+    (["--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
+    (["--episodes", "-3"], "--episodes must be an integer >= 1, got -3"),
+    (["--episodes", "ten"], "--episodes must be an integer >= 1, got 'ten'"),
+    (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+    (["--workers", "0"], "--workers must be an integer >= 1, got 0"),
 ])
 def test_cli_numbers_are_validated(args, msg, capsys, tmp_path):
     with pytest.raises(SystemExit) as e:

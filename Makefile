@@ -11,7 +11,7 @@ BIN := $(VENV)/bin
 PYVER := $(shell $(PY) -c 'import sys; print("%d.%d" % sys.version_info[:2])')
 STAMP := $(VENV)/.installed-$(PYVER)
 
-.PHONY: install demo test test-slow clean
+.PHONY: install demo test test-slow lint clean
 
 $(STAMP): pyproject.toml
 	@$(PY) -c 'import sys; assert (3, 11) <= sys.version_info[:2] <= (3, 13), f"Python {sys.version.split()[0]} is not 3.11-3.13"'
@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	# torch first, pinned, so nothing else pulls a multi-GB CUDA build
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e ".[test,train]"
+	$(BIN)/python -m pip install -q -e ".[test,train,lint]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -29,6 +29,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q
+
+# ruff (pinned in the lint extra, configured in pyproject.toml): lint, and the format checked, not applied
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m slow

@@ -43,8 +43,10 @@ def policy_class(name: str) -> type:
     elif ":" in name and not name.startswith(("ppo:", "rllib:")):
         mod, cls = name.split(":", 1)
     else:
-        raise ValueError(f"unknown policy {name!r}; registered: {', '.join(names())}, "
-                         "or ppo:<model.zip>, rllib:<checkpoint>, or module:Class")
+        raise ValueError(
+            f"unknown policy {name!r}; registered: {', '.join(names())}, "
+            "or ppo:<model.zip>, rllib:<checkpoint>, or module:Class"
+        )
     try:
         obj = getattr(importlib.import_module(mod), cls)
     except ImportError as e:

@@ -42,7 +42,7 @@ class Interrupted(KeyboardInterrupt):
 def chunks(seeds, size: int = CHUNK) -> list[list[int]]:
     """Split seeds into consecutive chunks of ``size``."""
     seeds = list(seeds)
-    return [seeds[i:i + size] for i in range(0, len(seeds), size)]
+    return [seeds[i : i + size] for i in range(0, len(seeds), size)]
 
 
 def _task(args):
@@ -50,8 +50,13 @@ def _task(args):
     return run_episodes(spec, seeds, record_tracks=first)
 
 
-def run_tasks(tasks: list[tuple[EpisodeSpec, list[int], bool]], backend: str = "process",
-              workers: int | None = None, progress=None, address: str | None = None) -> list[dict]:
+def run_tasks(
+    tasks: list[tuple[EpisodeSpec, list[int], bool]],
+    backend: str = "process",
+    workers: int | None = None,
+    progress=None,
+    address: str | None = None,
+) -> list[dict]:
     """Run ``(spec, seeds, record_tracks)`` tasks; results come back in task order.
 
     ``progress(n_done)`` is called as tasks finish (e.g. a tqdm update). ``address`` is for
@@ -123,8 +128,9 @@ def _import_ray():
     try:
         import ray
     except ImportError as e:
-        raise ImportError("the ray backend needs Ray: pip install 'uavtrack[ray]' "
-                          "(or pip install -e '.[ray]' in a checkout)") from e
+        raise ImportError(
+            "the ray backend needs Ray: pip install 'uavtrack[ray]' (or pip install -e '.[ray]' in a checkout)"
+        ) from e
     return ray
 
 
@@ -169,8 +175,9 @@ def _local_only(on: bool) -> None:
         ray_constants.ENABLE_RAY_CLUSTER = _ENV_SET.pop("_cluster_flag")
 
 
-def ray_init(address: str | None = None, num_cpus: int | None = None, temp_dir: str | None = None,
-             **kwargs) -> str | None:
+def ray_init(
+    address: str | None = None, num_cpus: int | None = None, temp_dir: str | None = None, **kwargs
+) -> str | None:
     """Start (``address=None``) or join a Ray instance quietly, without touching ``$HOME``.
 
     Returns the session directory it created (remove it after ``ray.shutdown()``), or None
@@ -181,16 +188,18 @@ def ray_init(address: str | None = None, num_cpus: int | None = None, temp_dir: 
     ray = _import_ray()
     if "RAY_USAGE_STATS_ENABLED" not in os.environ:
         _set_env("RAY_USAGE_STATS_ENABLED", "0")
-    opts = dict(include_dashboard=False, log_to_driver=False, configure_logging=True,
-                logging_level="warning")
+    opts = dict(include_dashboard=False, log_to_driver=False, configure_logging=True, logging_level="warning")
     opts.update(kwargs)
     if address is None:
         temp_dir = temp_dir or os.path.join(tempfile.gettempdir(), f"ray_uavtrack_{os.getpid()}")
         os.makedirs(temp_dir, exist_ok=True)
         # a new local cluster turns token auth on and would save a fresh token in
         # ~/.ray/auth_token; give it a per-session token in the environment instead
-        if not (os.environ.get("RAY_AUTH_TOKEN") or os.environ.get("RAY_AUTH_TOKEN_PATH")
-                or os.path.exists(os.path.expanduser("~/.ray/auth_token"))):
+        if not (
+            os.environ.get("RAY_AUTH_TOKEN")
+            or os.environ.get("RAY_AUTH_TOKEN_PATH")
+            or os.path.exists(os.path.expanduser("~/.ray/auth_token"))
+        ):
             _set_env("RAY_AUTH_TOKEN", secrets.token_hex(32))
         # Ray turns token auth on itself (and refreshes its config); only its notice is muted
         logging.getLogger("ray._private.authentication.authentication_token_setup").setLevel(logging.ERROR)

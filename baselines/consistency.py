@@ -35,8 +35,9 @@ CONDITIONS = {
 }
 
 
-def run_consistency(policy: str, scenario: str = "paper-2uav", seeds=range(32), burn_in: float = 50.0,
-                    **overrides) -> dict:
+def run_consistency(
+    policy: str, scenario: str = "paper-2uav", seeds=range(32), burn_in: float = 50.0, **overrides
+) -> dict:
     """Fly one episode per seed; return NEES and final-error statistics (plain floats and lists).
 
     Keys: ``nees_mean`` (NEES averaged over seeds and over the steps after ``burn_in`` seconds),
@@ -76,22 +77,29 @@ def run_consistency(policy: str, scenario: str = "paper-2uav", seeds=range(32), 
     final = np.hypot(err[:, i], err[:, j])
     claimed = 3.0 * np.sqrt(world.P[:, i, i] + world.P[:, j, j])
     team = world.team()
-    track = {k: np.asarray(team[k]).tolist() for k in ("gated_scans", "track_reinits", "iterated_updates")
-             if k in team}
+    track = {k: np.asarray(team[k]).tolist() for k in ("gated_scans", "track_reinits", "iterated_updates") if k in team}
     return {
-        "policy": policy, "scenario": scenario, "overrides": overrides, "seeds": seeds,
+        "policy": policy,
+        "scenario": scenario,
+        "overrides": overrides,
+        "seeds": seeds,
         "nees_mean": float(sums.sum() / (count[0] * len(seeds))),
         "nees_band": list(metrics.nees_band(len(seeds), world.model.dim)),
-        "final_err": final.tolist(), "claimed_3sigma": claimed.tolist(),
-        "err_ratio": (final / claimed).tolist(), "track": track, "wall_s": wall,
+        "final_err": final.tolist(),
+        "claimed_3sigma": claimed.tolist(),
+        "err_ratio": (final / claimed).tolist(),
+        "track": track,
+        "wall_s": wall,
     }
 
 
 def table_row(label: str, res: dict) -> str:
     """One markdown row: policy, condition, mean NEES, final error median / worst, worst error ratio."""
     e = np.asarray(res["final_err"])
-    return (f"| {res['policy']} | {label} | {res['nees_mean']:.3g} | {np.median(e):.3g} m | {e.max():.3g} m "
-            f"| {max(res['err_ratio']):.2g} |")
+    return (
+        f"| {res['policy']} | {label} | {res['nees_mean']:.3g} | {np.median(e):.3g} m | {e.max():.3g} m "
+        f"| {max(res['err_ratio']):.2g} |"
+    )
 
 
 def main(argv=None) -> int:

@@ -60,8 +60,11 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
     T, M = sc.n_steps, len(seeds)
     out = {k: np.empty((M, T)) for k in SERIES + TRACK_SERIES}
     reward = np.zeros((M, T))
-    tracks = {"uav": [world.uav_pos[0].copy()], "truth": [world.target_xy[0].copy()],
-              "estimate": [world.estimate_xy[0].copy()]}
+    tracks = {
+        "uav": [world.uav_pos[0].copy()],
+        "truth": [world.target_xy[0].copy()],
+        "estimate": [world.estimate_xy[0].copy()],
+    }
     pi, vi = list(world.model.pos_idx), list(world.model.vel_idx)
     tracks["cov"] = [world.P[0][np.ix_(pi, pi)].copy()]  # position block, for the replay's 3-sigma ellipse
 
@@ -91,8 +94,15 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         obs = observe(world) if policy.uses_observations else None
         world.act(policy.act_batch(world.team(), obs), on_substep=record)
     wall = time.perf_counter() - t0
-    result = {"series": {**out, "reward": reward}, "seeds": seeds, "latency_us": policy.median_latency_us(),
-              "wall_s": wall, "n_state": world.model.dim, "dt": sc.dt, "standoff": float(sc.standoff)}
+    result = {
+        "series": {**out, "reward": reward},
+        "seeds": seeds,
+        "latency_us": policy.median_latency_us(),
+        "wall_s": wall,
+        "n_state": world.model.dim,
+        "dt": sc.dt,
+        "standoff": float(sc.standoff),
+    }
     if record_tracks:
         result["tracks"] = {k: np.asarray(v) for k, v in tracks.items()}
     return result
@@ -102,26 +112,31 @@ def episode_records(result: dict) -> list[dict]:
     """Per-episode scalar records (one dict per seed) for the JSON output."""
     s = result["series"]
     ttf = metrics.time_to_formation(s["form_err"], result["dt"])
-    return [{
-        "seed": seed,
-        "pos_rms": float(np.sqrt(s["pos_sq"][m].mean())),
-        "vel_rms": float(np.sqrt(s["vel_sq"][m].mean())),
-        "entropy_mean": float(s["entropy"][m].mean()),
-        "nees_mean": float(s["nees"][m].mean()),
-        "formation_time": None if np.isnan(ttf[m]) else float(ttf[m]),
-        "return": float(s["reward"][m].sum()),
-        **metrics.rule_record(s["min_range"][m], s["min_sep"][m], result["dt"], result.get("standoff", 0.0)),
-        **_track_record(s, m),
-    } for m, seed in enumerate(result["seeds"])]
+    return [
+        {
+            "seed": seed,
+            "pos_rms": float(np.sqrt(s["pos_sq"][m].mean())),
+            "vel_rms": float(np.sqrt(s["vel_sq"][m].mean())),
+            "entropy_mean": float(s["entropy"][m].mean()),
+            "nees_mean": float(s["nees"][m].mean()),
+            "formation_time": None if np.isnan(ttf[m]) else float(ttf[m]),
+            "return": float(s["reward"][m].sum()),
+            **metrics.rule_record(s["min_range"][m], s["min_sep"][m], result["dt"], result.get("standoff", 0.0)),
+            **_track_record(s, m),
+        }
+        for m, seed in enumerate(result["seeds"])
+    ]
 
 
 def _track_record(s: dict, m: int) -> dict:
     """Episode ``m``'s track status (docs/model.md §6.6): final counters, longest coast, time flagged."""
     if "track_reinits" not in s:  # a result from before the track status existed
         return {}
-    return {**{k: int(s[k][m, -1]) for k in TRACK_SERIES[2:]},
-            "max_steps_since_detection": int(s["steps_since_detection"][m].max()),
-            "inconsistent_frac": float(1.0 - s["track_consistent"][m].mean())}
+    return {
+        **{k: int(s[k][m, -1]) for k in TRACK_SERIES[2:]},
+        "max_steps_since_detection": int(s["steps_since_detection"][m].max()),
+        "inconsistent_frac": float(1.0 - s["track_consistent"][m].mean()),
+    }
 
 
 def merge(results: list[dict]) -> dict:

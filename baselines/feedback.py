@@ -262,9 +262,30 @@ def lyapunov_rate(x, k, speed, r, beta_max: float = BETA_MAX) -> np.ndarray:
 
 
 @njit(cache=True)
-def _guide_kernel(states, est, ix, iy, ivx, ivy, k, paper, x_general, stage_held, stage_threshold,
-                  beta_max, handover, handed_held, time, standoff, kv_r0, v_cruise, v_min, v_max, pace_gain,
-                  stage1_aim):
+def _guide_kernel(
+    states,
+    est,
+    ix,
+    iy,
+    ivx,
+    ivy,
+    k,
+    paper,
+    x_general,
+    stage_held,
+    stage_threshold,
+    beta_max,
+    handover,
+    handed_held,
+    time,
+    standoff,
+    kv_r0,
+    v_cruise,
+    v_min,
+    v_max,
+    pace_gain,
+    stage1_aim,
+):
     # FeedbackGuidance.guidance for B envs in one call; an empty held latch starts afresh.
     # Returns heading, speed, the new stage and hand-over latches and whether any UAV is handed.
     B, N = states.shape[0], states.shape[1]
@@ -290,8 +311,9 @@ def _guide_kernel(states, est, ix, iy, ivx, ivy, k, paper, x_general, stage_held
             beta[i] = _offset_nb(k[i] * x[i], beta_max)
             speed[b, i] = v_cruise
         if paper and N == 3 and not st and pace_gain >= 0.0:
-            beta[1], speed[b, 1] = _pace_middle(phi[0], phi[1], phi[2], rho[0], rho[1], rho[2], beta[0], beta[2],
-                                                v_cruise, v_min, v_max, pace_gain)
+            beta[1], speed[b, 1] = _pace_middle(
+                phi[0], phi[1], phi[2], rho[0], rho[1], rho[2], beta[0], beta[2], v_cruise, v_min, v_max, pace_gain
+            )
             if speed[b, 1] != v_cruise:
                 any_handed = True  # not every speed is v_cruise
         for i in range(N):
@@ -302,8 +324,9 @@ def _guide_kernel(states, est, ix, iy, ivx, ivy, k, paper, x_general, stage_held
                 handed[b, i] = h
                 if h:
                     any_handed = True
-                    heading[b, i] = heading_scalar(states[b, i, 0] - tx, states[b, i, 1] - ty,
-                                                   est[b, ivx], est[b, ivy], standoff, v_cruise, 1.0)
+                    heading[b, i] = heading_scalar(
+                        states[b, i, 0] - tx, states[b, i, 1] - ty, est[b, ivx], est[b, ivy], standoff, v_cruise, 1.0
+                    )
                     speed[b, i] = clip_scalar(v_cruise + kv_r0 * x[i], v_min, v_max)
     return heading, speed, stage, handed, any_handed
 
@@ -351,10 +374,21 @@ class FeedbackGuidance(Policy):
 
     name = "feedback"
 
-    def __init__(self, scenario, model, k=None, law: str = "auto", layout: str = "fan",
-                 handover: bool = True, standoff: float = 20_000.0, beta_max: float = BETA_MAX,
-                 handover_k_v: float = 0.005, stage_tol: float = np.deg2rad(5.0),
-                 pace_gain: float | None = 0.01, stage_aim: float = 0.0):
+    def __init__(
+        self,
+        scenario,
+        model,
+        k=None,
+        law: str = "auto",
+        layout: str = "fan",
+        handover: bool = True,
+        standoff: float = 20_000.0,
+        beta_max: float = BETA_MAX,
+        handover_k_v: float = 0.005,
+        stage_tol: float = np.deg2rad(5.0),
+        pace_gain: float | None = 0.01,
+        stage_aim: float = 0.0,
+    ):
         super().__init__(scenario, model)
         n = self.n
         if law not in ("auto", "paper", "general"):
@@ -369,7 +403,11 @@ class FeedbackGuidance(Policy):
         self.layout = layout
         if k is None:
             k = PAPER_GAINS[n] if self.law == "paper" else GENERAL_GAIN
-        k = np.broadcast_to(np.asarray(k, dtype=np.float64), (n,)) if np.ndim(k) == 0 else np.asarray(k, dtype=np.float64)
+        k = (
+            np.broadcast_to(np.asarray(k, dtype=np.float64), (n,))
+            if np.ndim(k) == 0
+            else np.asarray(k, dtype=np.float64)
+        )
         if k.shape != (n,) or not (np.isfinite(k).all() and (k > 0).all()):
             raise ValueError(f"k must be a positive gain or {n} positive gains, got {k!r}")
         self.k = k.copy()
@@ -390,8 +428,8 @@ class FeedbackGuidance(Policy):
         if not 0.0 <= stage_aim < HALF_PI:
             raise ValueError(f"stage_aim must lie in [0, pi/2) rad, got {stage_aim!r}")
         self.stage_aim = float(stage_aim)
-        self._stage2 = None   # (B,) 3-UAV law: stage 2 reached
-        self._handed = None   # (B, N) UAV handed over to the orbit
+        self._stage2 = None  # (B,) 3-UAV law: stage 2 reached
+        self._handed = None  # (B, N) UAV handed over to the orbit
 
     def reset(self, seed: int | None = None) -> None:
         """New episode: clears the 3-UAV stage and the hand-over latches."""
@@ -447,8 +485,10 @@ class FeedbackGuidance(Policy):
         sc = self.scenario
         s, est = np.asarray(team["uav_states"]), np.asarray(team["estimate"])
         if s.ndim != 3 or s.shape[1] != self.n or s.shape[2] < 3 or est.ndim != 2 or len(est) != len(s):
-            raise ValueError(f"team picture for {self.n} UAVs wants uav_states (B, {self.n}, 4) and "
-                             f"estimate (B, n), got {s.shape} and {est.shape}")
+            raise ValueError(
+                f"team picture for {self.n} UAVs wants uav_states (B, {self.n}, 4) and "
+                f"estimate (B, n), got {s.shape} and {est.shape}"
+            )
         B = s.shape[0]
         t = np.asarray(team["time"])
         if t.shape != (B,):
@@ -464,10 +504,29 @@ class FeedbackGuidance(Policy):
             held = _NO_HANDED
         (i, j), (vi, vj) = self.model.pos_idx, self.model.vel_idx
         heading, speed, stage, handed, any_handed = _guide_kernel(
-            s, est, i, j, vi, vj, self.k, self.law == "paper", x_general, st, HALF_PI - self.stage_tol,
-            self.beta_max, self.handover, held, t, self.standoff, self.handover_k_v * self.standoff,
-            float(sc.v_cruise), float(sc.v_min), float(sc.v_max), -1.0 if self.pace_gain is None else self.pace_gain,
-            HALF_PI + self.stage_aim)
+            s,
+            est,
+            i,
+            j,
+            vi,
+            vj,
+            self.k,
+            self.law == "paper",
+            x_general,
+            st,
+            HALF_PI - self.stage_tol,
+            self.beta_max,
+            self.handover,
+            held,
+            t,
+            self.standoff,
+            self.handover_k_v * self.standoff,
+            float(sc.v_cruise),
+            float(sc.v_min),
+            float(sc.v_max),
+            -1.0 if self.pace_gain is None else self.pace_gain,
+            HALF_PI + self.stage_aim,
+        )
         if paper3:
             self._stage2 = stage
         if self.handover:
@@ -481,5 +540,15 @@ class FeedbackGuidance(Policy):
         return self.command(team, heading, speed if any_handed else None)
 
 
-__all__ = ["FeedbackGuidance", "bearings_and_ranges", "errors_two", "errors_three", "errors_four",
-           "errors_general", "heading_offsets", "lyapunov_rate", "slot_offsets", "PAPER_GAINS"]
+__all__ = [
+    "FeedbackGuidance",
+    "bearings_and_ranges",
+    "errors_two",
+    "errors_three",
+    "errors_four",
+    "errors_general",
+    "heading_offsets",
+    "lyapunov_rate",
+    "slot_offsets",
+    "PAPER_GAINS",
+]

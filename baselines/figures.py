@@ -45,8 +45,7 @@ def trajectories(results: dict, path: Path, title: str, los_every: int = 150) ->
         for i in range(uav.shape[1]):
             (line,) = ax.plot(uav[:, i, 0], uav[:, i, 1], lw=1.1, label=f"UAV {i + 1}")
             for k in range(0, len(uav), los_every):
-                ax.plot([uav[k, i, 0], truth[k, 0]], [uav[k, i, 1], truth[k, 1]], ":", lw=0.5,
-                        color=line.get_color())
+                ax.plot([uav[k, i, 0], truth[k, 0]], [uav[k, i, 1], truth[k, 1]], ":", lw=0.5, color=line.get_color())
         ax.plot(truth[:, 0], truth[:, 1], "k-", lw=1.5, label="target")
         ax.plot(tr["estimate"][:, 0] / 1e3, tr["estimate"][:, 1] / 1e3, "r--", lw=0.8, label="estimate")
         ax.set_title(name)
@@ -54,7 +53,7 @@ def trajectories(results: dict, path: Path, title: str, los_every: int = 150) ->
         ax.set_ylabel("y [km]")
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(names):]:
+    for ax in list(axes.flat)[len(names) :]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=7)
     return _finish(plt, fig, path, title)
@@ -99,8 +98,9 @@ def errors(results: dict, path: Path, title: str, dt: float = 1.0) -> Path:
     return _finish(plt, fig, path, title)
 
 
-def distribution(per_seed: dict, path: Path, title: str, ylabel: str = "position RMS error [m]",
-                 marked: set | None = None) -> Path:
+def distribution(
+    per_seed: dict, path: Path, title: str, ylabel: str = "position RMS error [m]", marked: set | None = None
+) -> Path:
     """Box plot of each policy's per-seed values (every seed a dot); ``marked`` policies in red (rule violations)."""
     plt = _plt()
     names = list(per_seed)
@@ -110,8 +110,14 @@ def distribution(per_seed: dict, path: Path, title: str, ylabel: str = "position
     ax.boxplot(data, showfliers=False, widths=0.55)
     jitter = np.random.default_rng(0)  # fixed: the figure regenerates identically
     for i, (n, v) in enumerate(zip(names, data), 1):
-        ax.plot(i + jitter.uniform(-0.15, 0.15, len(v)), v, ".", ms=3, alpha=0.6,
-                color="tab:red" if n in marked else "tab:blue")
+        ax.plot(
+            i + jitter.uniform(-0.15, 0.15, len(v)),
+            v,
+            ".",
+            ms=3,
+            alpha=0.6,
+            color="tab:red" if n in marked else "tab:blue",
+        )
     ax.set_xticks(range(1, len(names) + 1))
     ax.set_xticklabels([n + (" ✗" if n in marked else "") for n in names], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel(ylabel)
@@ -124,7 +130,11 @@ def all_figures(results: dict, out: Path, scenario: str, dt: float = 1.0) -> lis
     """Write the three figures of one scenario into ``out``; returns their paths."""
     out.mkdir(parents=True, exist_ok=True)
     return [
-        trajectories(results, out / f"{scenario}_trajectories.png", f"{scenario}: trajectories (seed {results[next(iter(results))]['seeds'][0]})"),
+        trajectories(
+            results,
+            out / f"{scenario}_trajectories.png",
+            f"{scenario}: trajectories (seed {results[next(iter(results))]['seeds'][0]})",
+        ),
         separations(results, out / f"{scenario}_separations.png", f"{scenario}: bearing separations", dt),
         errors(results, out / f"{scenario}_errors.png", f"{scenario}: Monte Carlo errors", dt),
     ]

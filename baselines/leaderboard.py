@@ -34,7 +34,8 @@ import numpy as np
 import uavtrack_env
 from uavtrack_env import scenarios
 
-from . import backends, figures, metrics, names as policy_names, stats, tasks
+from . import backends, figures, metrics, stats, tasks
+from . import names as policy_names
 from .atomic import write_json, write_text
 from .evaluation import EpisodeSpec, episode_records, merge
 
@@ -85,7 +86,7 @@ def policy_label(spec: str) -> str:
     if name.startswith(("ppo:", "rllib:")):
         kind, path = name.split(":", 1)
         short = f"{kind}:{Path(path).stem}"
-    return short + spec[len(name):]
+    return short + spec[len(name) :]
 
 
 def _split_top(text: str) -> list[str]:
@@ -121,7 +122,7 @@ def split_params(spec: str) -> tuple[str, dict]:
         if "[" in spec or "]" in spec:
             raise ValueError(f"policy {spec!r}: parameters are written name[key=value,...]")
         return spec, {}
-    name, inner = spec[:spec.index("[")], spec[spec.index("[") + 1:-1]
+    name, inner = spec[: spec.index("[")], spec[spec.index("[") + 1 : -1]
     if not name:
         raise ValueError(f"policy {spec!r}: a policy name must come before [parameters]")
     params = {}
@@ -149,8 +150,8 @@ def unique_labels(specs: list[str]) -> dict[str, str]:
             if labels[s] in dup and name.startswith(("ppo:", "rllib:")):
                 kind, path = name.split(":", 1)
                 p = Path(path)
-                tail = "/".join((p.parent.parts[-(depth - 1):] if depth > 1 else ()) + (p.stem,))
-                labels[s] = f"{kind}:{tail}" + s[len(name):]
+                tail = "/".join((p.parent.parts[-(depth - 1) :] if depth > 1 else ()) + (p.stem,))
+                labels[s] = f"{kind}:{tail}" + s[len(name) :]
     seen: dict[str, int] = {}
     for s in specs:  # still equal (same folders): number them, keep both rows
         seen[labels[s]] = seen.get(labels[s], 0) + 1
@@ -210,8 +211,15 @@ def _progress(total: int, show: bool):
     return bar.update, bar.close
 
 
-def run_units(units: list[Unit], seeds: list[int], backend: str, workers: int | None, show_progress: bool = True,
-              address: str | None = None, keep_partial: bool = False) -> tuple[dict, float, bool]:
+def run_units(
+    units: list[Unit],
+    seeds: list[int],
+    backend: str,
+    workers: int | None,
+    show_progress: bool = True,
+    address: str | None = None,
+    keep_partial: bool = False,
+) -> tuple[dict, float, bool]:
     """Run every unit's policies on ``seeds``; returns ``({key: {label: merged}}, wall_s, partial)``.
 
     With ``keep_partial``, Ctrl-C returns what finished (``partial=True``; a policy keeps the
@@ -244,12 +252,23 @@ def run_units(units: list[Unit], seeds: list[int], backend: str, workers: int | 
     return out, time.perf_counter() - t0, partial
 
 
-def evaluate(policies, scenario_names, episodes: int, seed: int, overrides: dict, backend: str,
-             workers: int | None, show_progress: bool = True, address: str | None = None) -> dict:
+def evaluate(
+    policies,
+    scenario_names,
+    episodes: int,
+    seed: int,
+    overrides: dict,
+    backend: str,
+    workers: int | None,
+    show_progress: bool = True,
+    address: str | None = None,
+) -> dict:
     """Run every policy on every scenario; returns ``{scenario: {label: merged result}, "_wall_s": s}``."""
     labels = unique_labels(list(dict.fromkeys(policies)))
-    units = [Unit(sc, sc, dict(overrides), tasks.WHOLE_EPISODE, policies={v: k for k, v in labels.items()})
-             for sc in scenario_names]
+    units = [
+        Unit(sc, sc, dict(overrides), tasks.WHOLE_EPISODE, policies={v: k for k, v in labels.items()})
+        for sc in scenario_names
+    ]
     out, wall, _ = run_units(units, list(range(seed, seed + episodes)), backend, workers, show_progress, address)
     out["_wall_s"] = wall
     return out
@@ -280,12 +299,17 @@ def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE) -> dict:
         recs = episode_records(res)
         inside = stats.mean_ci([r["time_inside_s"] for r in recs])
         seps = [r["min_separation_m"] for r in recs if r["min_separation_m"] is not None]
-        s.update(standoff_m=res.get("standoff", 0.0), violations=int(sum(r["violation"] for r in recs)),
-                 violation_rate=float(np.mean([r["violation"] for r in recs])),
-                 min_range_min_m=float(min(r["min_range_m"] for r in recs)),
-                 min_range_mean_m=float(np.mean([r["min_range_m"] for r in recs])),
-                 time_inside_mean_s=inside.mean, time_inside_lo=inside.lo, time_inside_hi=inside.hi,
-                 min_separation_min_m=float(min(seps)) if seps else None)
+        s.update(
+            standoff_m=res.get("standoff", 0.0),
+            violations=int(sum(r["violation"] for r in recs)),
+            violation_rate=float(np.mean([r["violation"] for r in recs])),
+            min_range_min_m=float(min(r["min_range_m"] for r in recs)),
+            min_range_mean_m=float(np.mean([r["min_range_m"] for r in recs])),
+            time_inside_mean_s=inside.mean,
+            time_inside_lo=inside.lo,
+            time_inside_hi=inside.hi,
+            min_separation_min_m=float(min(seps)) if seps else None,
+        )
     return s
 
 
@@ -343,8 +367,13 @@ def unit_summary(unit: Unit, results: dict, reference: str | None, allow_violati
         row["reference"] = ref
         if ref is not None and p != ref:
             d = compare(per_seed, p, ref)
-            row.update(vs_ref_diff=d.diff.mean, vs_ref_lo=d.diff.lo, vs_ref_hi=d.diff.hi,
-                       vs_ref_p_improve=d.p_improve, vs_ref_distinguishable=d.distinguishable)
+            row.update(
+                vs_ref_diff=d.diff.mean,
+                vs_ref_lo=d.diff.lo,
+                vs_ref_hi=d.diff.hi,
+                vs_ref_p_improve=d.p_improve,
+                vs_ref_distinguishable=d.distinguishable,
+            )
     return rows, sorted(rows, key=lambda p: ranks[p]["order"])
 
 
@@ -354,8 +383,9 @@ def _fmt(v, fmt):
 
 
 def _est(row, key, spec="{:.2f}"):
-    return stats.Estimate(row[f"{key}_mean" if f"{key}_mean" in row else key], row[f"{key}_lo"], row[f"{key}_hi"],
-                          0).fmt(spec)
+    return stats.Estimate(
+        row[f"{key}_mean" if f"{key}_mean" in row else key], row[f"{key}_lo"], row[f"{key}_hi"], 0
+    ).fmt(spec)
 
 
 def rank_text(row: dict) -> str:
@@ -383,11 +413,17 @@ def ranked_table(rows: dict, order: list, headline: str = "pos error [m]") -> st
                 cells += ["(reference)", "–"]
             else:
                 mark = "" if r.get("vs_ref_distinguishable") else " ~"
-                cells += [stats.Estimate(r["vs_ref_diff"], r["vs_ref_lo"], r["vs_ref_hi"], 0).fmt("{:+.2f}") + mark,
-                          _fmt(r["vs_ref_p_improve"], "{:.0%}")]
+                cells += [
+                    stats.Estimate(r["vs_ref_diff"], r["vs_ref_lo"], r["vs_ref_hi"], 0).fmt("{:+.2f}") + mark,
+                    _fmt(r["vs_ref_p_improve"], "{:.0%}"),
+                ]
         v = f"{r['violations']}/{r['headline_n']}"
-        cells += [f"**{v} ✗**" if r["violations"] else v, _fmt(r["min_range_min_m"] / 1e3, "{:.1f}"),
-                  _fmt(r["time_inside_mean_s"], "{:.0f}"), _fmt(r["min_separation_min_m"], "{:.0f}")]
+        cells += [
+            f"**{v} ✗**" if r["violations"] else v,
+            _fmt(r["min_range_min_m"] / 1e3, "{:.1f}"),
+            _fmt(r["time_inside_mean_s"], "{:.0f}"),
+            _fmt(r["min_separation_min_m"], "{:.0f}"),
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -452,8 +488,10 @@ def out_lock(out: Path):
             except (OSError, ValueError):
                 pid = 0
             if pid and pid != os.getpid() and _alive(pid):
-                raise SystemExit(f"another leaderboard run (pid {pid}) is writing into {out}; wait for it or "
-                                 f"use another --out (remove {lock} if that process is not a leaderboard)")
+                raise SystemExit(
+                    f"another leaderboard run (pid {pid}) is writing into {out}; wait for it or "
+                    f"use another --out (remove {lock} if that process is not a leaderboard)"
+                ) from None
             print(f"note: taking over the stale lock {lock} (pid {pid} is gone)", file=sys.stderr)
             lock.unlink(missing_ok=True)
             continue
@@ -489,10 +527,18 @@ def _csv(summaries: dict) -> str:
     return buf.getvalue()
 
 
-def write_outputs(results: dict, out: Path, args_dict: dict, units: list[Unit] | None = None,
-                  reference: str | None = DEFAULT_REFERENCE, allow_violations: bool = False,
-                  replay: list[str] | None = None, wall: float | None = None, partial: bool = False,
-                  write_figures: bool = True):
+def write_outputs(
+    results: dict,
+    out: Path,
+    args_dict: dict,
+    units: list[Unit] | None = None,
+    reference: str | None = DEFAULT_REFERENCE,
+    allow_violations: bool = False,
+    replay: list[str] | None = None,
+    wall: float | None = None,
+    partial: bool = False,
+    write_figures: bool = True,
+):
     """Write md/csv/json/figures (and replays) atomically; returns ``(summaries, figure paths)``."""
     from . import replay as replays
 
@@ -500,17 +546,23 @@ def write_outputs(results: dict, out: Path, args_dict: dict, units: list[Unit] |
     if wall is None:
         wall = results.pop("_wall_s", float("nan"))
     if units is None:
-        units = [Unit(k, k, dict(args_dict.get("overrides", {})), tasks.WHOLE_EPISODE,
-                      policies={p: p for p in pols}) for k, pols in results.items()]
+        units = [
+            Unit(k, k, dict(args_dict.get("overrides", {})), tasks.WHOLE_EPISODE, policies={p: p for p in pols})
+            for k, pols in results.items()
+        ]
     summaries, orders, md, figs = {}, {}, [], []
     seeds = args_dict["seeds"]
     md.append("# uavtrack leaderboard\n")
     if partial:
-        md.append("> **PARTIAL RESULTS: the run was interrupted.** Only the episode batches that finished "
-                  "are included; policies may have fewer episodes than asked (see n), and comparisons use "
-                  "the seeds both policies finished.\n")
-    md.append(f"{len(seeds)} episodes per policy and task, held-out seeds {seeds[0]}…{seeds[-1]}; "
-              f"uavtrack {uavtrack_env.__version__}. Regenerate: `{args_dict['command']}`\n")
+        md.append(
+            "> **PARTIAL RESULTS: the run was interrupted.** Only the episode batches that finished "
+            "are included; policies may have fewer episodes than asked (see n), and comparisons use "
+            "the seeds both policies finished.\n"
+        )
+    md.append(
+        f"{len(seeds)} episodes per policy and task, held-out seeds {seeds[0]}…{seeds[-1]}; "
+        f"uavtrack {uavtrack_env.__version__}. Regenerate: `{args_dict['command']}`\n"
+    )
     md.append(READING)
     for u in units:
         pols = results.get(u.key, {})
@@ -526,8 +578,7 @@ def write_outputs(results: dict, out: Path, args_dict: dict, units: list[Unit] |
         w = f"{u.window[0]:.0f}–{u.window[1]:.0f} s" if u.window[1] is not None else "the whole episode"
         rule = f"no UAV within {sc.standoff / 1e3:.0f} km of the true target" if sc.standoff > 0 else "none"
         md.append(f"## {u.key}\n")
-        md.append(f"Scenario `{sc.name}` ({sc.n_uavs} UAVs); headline: position RMS error over {w}; "
-                  f"rule: {rule}.\n")
+        md.append(f"Scenario `{sc.name}` ({sc.n_uavs} UAVs); headline: position RMS error over {w}; rule: {rule}.\n")
         md.append(ranked_table(rows, order) + "\n")
         md.append("All metrics (time-mean RMSE over the episode, the same episodes):\n")
         md.append(markdown_table(rows, order) + "\n")
@@ -536,20 +587,30 @@ def write_outputs(results: dict, out: Path, args_dict: dict, units: list[Unit] |
         if write_figures:
             paths = figures.all_figures(with_tracks, out / "figures", u.key, dt=sc.dt) if with_tracks else []
             per_seed = {p: headline_values(pols[p], u.window) for p in order}
-            paths.append(figures.distribution(per_seed, out / "figures" / f"{u.key}_distribution.png",
-                                              f"{u.key}: per-seed position RMS error ({w})",
-                                              marked={p for p in order if rows[p]["violations"]}))
-        for p in (order if replay == [] else [q for q in (replay or []) if q in with_tracks]):
+            paths.append(
+                figures.distribution(
+                    per_seed,
+                    out / "figures" / f"{u.key}_distribution.png",
+                    f"{u.key}: per-seed position RMS error ({w})",
+                    marked={p for p in order if rows[p]["violations"]},
+                )
+            )
+        for p in order if replay == [] else [q for q in (replay or []) if q in with_tracks]:
             if p in with_tracks:
                 path = out / "replays" / f"{u.key}_{_file_safe(p)}.gif"
-                paths.append(replays.write_gif(with_tracks[p]["tracks"], path, title=f"{p} on {u.key}",
-                                               dt=sc.dt, standoff=sc.standoff))
+                paths.append(
+                    replays.write_gif(
+                        with_tracks[p]["tracks"], path, title=f"{p} on {u.key}", dt=sc.dt, standoff=sc.standoff
+                    )
+                )
         figs += paths
         md.append("\n".join(f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in paths) + "\n")
     if len(units) > 1 and summaries:
         md.insert(3, "## Summary (policies × tasks)\n\n" + suite_table(summaries, units) + "\n")
-    md.append(f"Wall time: {wall:.1f} s on {platform.processor() or platform.machine()}, "
-              f"{args_dict['workers'] or 'all'} workers ({args_dict['backend']} backend).\n")
+    md.append(
+        f"Wall time: {wall:.1f} s on {platform.processor() or platform.machine()}, "
+        f"{args_dict['workers'] or 'all'} workers ({args_dict['backend']} backend).\n"
+    )
     write_text(out / "leaderboard.md", "\n".join(md))
     write_text(out / "leaderboard.csv", _csv(summaries))
     record = {
@@ -560,14 +621,25 @@ def write_outputs(results: dict, out: Path, args_dict: dict, units: list[Unit] |
         "config": args_dict,
         "partial": partial,
         "wall_s": wall,
-        "seed_split": {"train": [tasks.TRAIN_SEEDS.start, tasks.TRAIN_SEEDS.stop - 1],
-                       "validation": [tasks.VALIDATION_SEEDS.start, tasks.VALIDATION_SEEDS.stop - 1],
-                       "evaluation": [tasks.EVAL_SEEDS.start, tasks.EVAL_SEEDS.stop - 1]},
-        "tasks": {u.key: {"task": u.task.as_dict() if u.task else None, "scenario_name": u.scenario,
-                          "window": list(u.window), "metric": "pos_rms", "seeds": seeds,
-                          "reference": next((r["reference"] for r in summaries.get(u.key, {}).values()), None),
-                          "ranking": orders.get(u.key, []), "policies": u.policies, "skipped": u.skipped}
-                  for u in units},
+        "seed_split": {
+            "train": [tasks.TRAIN_SEEDS.start, tasks.TRAIN_SEEDS.stop - 1],
+            "validation": [tasks.VALIDATION_SEEDS.start, tasks.VALIDATION_SEEDS.stop - 1],
+            "evaluation": [tasks.EVAL_SEEDS.start, tasks.EVAL_SEEDS.stop - 1],
+        },
+        "tasks": {
+            u.key: {
+                "task": u.task.as_dict() if u.task else None,
+                "scenario_name": u.scenario,
+                "window": list(u.window),
+                "metric": "pos_rms",
+                "seeds": seeds,
+                "reference": next((r["reference"] for r in summaries.get(u.key, {}).values()), None),
+                "ranking": orders.get(u.key, []),
+                "policies": u.policies,
+                "skipped": u.skipped,
+            }
+            for u in units
+        },
         "scenarios": {u.key: u.build().to_dict() for u in units},
         "summary": summaries,
         "episodes": {u.key: {p: _records(r, u.window) for p, r in results.get(u.key, {}).items()} for u in units},
@@ -601,6 +673,7 @@ closest two UAVs came to each other (reported, not a rule).
 # -- command line --------------------------------------------------------------------------
 def int_at_least(lo: int, what: str):
     """An argparse type: an integer >= ``lo``, or a usage error naming ``what`` and the value."""
+
     def parse(text: str) -> int:
         try:
             v = int(text)
@@ -615,47 +688,100 @@ def int_at_least(lo: int, what: str):
 
 def build_parser() -> argparse.ArgumentParser:
     """The command-line options, each with its default."""
-    p = argparse.ArgumentParser(prog="uavtrack-leaderboard", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter,
-                                epilog="Tasks: " + ", ".join(tasks.names()) + ". See README.md, section Leaderboard.")
+    p = argparse.ArgumentParser(
+        prog="uavtrack-leaderboard",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="Tasks: " + ", ".join(tasks.names()) + ". See README.md, section Leaderboard.",
+    )
     what = p.add_argument_group("what to run (default: --scenarios' default list)")
-    what.add_argument("--task", nargs="+", metavar="NAME", default=None,
-                      help=f"benchmark tasks to run (choices: {', '.join(tasks.names())}); default: none")
-    what.add_argument("--suite", action="store_true", help="run every task and write a policies x tasks summary (default: off)")
-    what.add_argument("--scenarios", nargs="+", default=None,
-                      help=f"bare scenarios instead of tasks (default: {' '.join(DEFAULT_SCENARIOS)}); "
-                           f"the standoff rule applies ({tasks.STANDOFF / 1e3:.0f} km) unless --set standoff=0")
-    what.add_argument("--quick", action="store_true",
-                      help="the demo: task approach-2 with 10 episodes, unless --task/--scenarios/--episodes say "
-                           "otherwise (default: off)")
-    p.add_argument("--policies", nargs="+", default=None, metavar="SPEC",
-                   help="registry names, ppo:<model.zip>, rllib:<checkpoint>, module:Class, each optionally with "
-                        "parameters as name[key=value,...] (JSON values), e.g. 'feedback[k=[2.0,2.0]]' "
-                        "(default: every registered policy + the shipped models; ones that cannot run a task "
-                        "are skipped with a note, named ones are refused)")
-    p.add_argument("--episodes", type=int_at_least(1, "--episodes"), default=None,
-                   help=f"episodes per policy and task (default: {tasks.DEFAULT_EPISODES} for tasks, "
-                        "200 for --scenarios, 10 with --quick)")
-    p.add_argument("--seed", type=int_at_least(0, "--seed"), default=tasks.EVAL_SEED0,
-                   help="first seed; episodes use seed, seed+1, ... (default: %(default)s, the held-out range; "
-                        "tasks accept only seeds in it)")
-    p.add_argument("--reference", default=DEFAULT_REFERENCE,
-                   help="policy label the paired differences are taken against (default: %(default)s)")
-    p.add_argument("--allow-violations", action="store_true",
-                   help="rank policies that break the standoff rule too (default: they are marked and unranked)")
-    p.add_argument("--replay", nargs="*", metavar="LABEL", default=None,
-                   help="write an animated GIF of each named policy's first episode per task "
-                        "(no label: every policy; default: no replays)")
-    p.add_argument("--workers", type=int_at_least(1, "--workers"), default=None,
-                   help="worker processes (default: all cores)")
-    p.add_argument("--backend", default="process", choices=list(backends.BACKENDS),
-                   help="serial (one process), process (a local pool) or ray (pip install .[ray]) (default: %(default)s)")
-    p.add_argument("--address", default=None,
-                   help="ray backend: a running cluster, 'auto' or 'ray://host:10001' "
-                        "(default: start a local Ray with --workers CPUs)")
+    what.add_argument(
+        "--task",
+        nargs="+",
+        metavar="NAME",
+        default=None,
+        help=f"benchmark tasks to run (choices: {', '.join(tasks.names())}); default: none",
+    )
+    what.add_argument(
+        "--suite", action="store_true", help="run every task and write a policies x tasks summary (default: off)"
+    )
+    what.add_argument(
+        "--scenarios",
+        nargs="+",
+        default=None,
+        help=f"bare scenarios instead of tasks (default: {' '.join(DEFAULT_SCENARIOS)}); "
+        f"the standoff rule applies ({tasks.STANDOFF / 1e3:.0f} km) unless --set standoff=0",
+    )
+    what.add_argument(
+        "--quick",
+        action="store_true",
+        help="the demo: task approach-2 with 10 episodes, unless --task/--scenarios/--episodes say "
+        "otherwise (default: off)",
+    )
+    p.add_argument(
+        "--policies",
+        nargs="+",
+        default=None,
+        metavar="SPEC",
+        help="registry names, ppo:<model.zip>, rllib:<checkpoint>, module:Class, each optionally with "
+        "parameters as name[key=value,...] (JSON values), e.g. 'feedback[k=[2.0,2.0]]' "
+        "(default: every registered policy + the shipped models; ones that cannot run a task "
+        "are skipped with a note, named ones are refused)",
+    )
+    p.add_argument(
+        "--episodes",
+        type=int_at_least(1, "--episodes"),
+        default=None,
+        help=f"episodes per policy and task (default: {tasks.DEFAULT_EPISODES} for tasks, "
+        "200 for --scenarios, 10 with --quick)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int_at_least(0, "--seed"),
+        default=tasks.EVAL_SEED0,
+        help="first seed; episodes use seed, seed+1, ... (default: %(default)s, the held-out range; "
+        "tasks accept only seeds in it)",
+    )
+    p.add_argument(
+        "--reference",
+        default=DEFAULT_REFERENCE,
+        help="policy label the paired differences are taken against (default: %(default)s)",
+    )
+    p.add_argument(
+        "--allow-violations",
+        action="store_true",
+        help="rank policies that break the standoff rule too (default: they are marked and unranked)",
+    )
+    p.add_argument(
+        "--replay",
+        nargs="*",
+        metavar="LABEL",
+        default=None,
+        help="write an animated GIF of each named policy's first episode per task "
+        "(no label: every policy; default: no replays)",
+    )
+    p.add_argument(
+        "--workers", type=int_at_least(1, "--workers"), default=None, help="worker processes (default: all cores)"
+    )
+    p.add_argument(
+        "--backend",
+        default="process",
+        choices=list(backends.BACKENDS),
+        help="serial (one process), process (a local pool) or ray (pip install .[ray]) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="ray backend: a running cluster, 'auto' or 'ray://host:10001' "
+        "(default: start a local Ray with --workers CPUs)",
+    )
     p.add_argument("--out", default="out/leaderboard", help="output folder (default: %(default)s)")
-    p.add_argument("--set", nargs="*", metavar="KEY=VALUE",
-                   help="scenario field overrides for every task, e.g. horizon=300 (default: none)")
+    p.add_argument(
+        "--set",
+        nargs="*",
+        metavar="KEY=VALUE",
+        help="scenario field overrides for every task, e.g. horizon=300 (default: none)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: a bar on stderr)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (default: write them)")
     return p
@@ -719,23 +845,50 @@ def main(argv=None) -> dict:
     if not any(u.policies for u in units):
         raise ValueError("no policy can run the chosen tasks")
     command = "python -m baselines.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])
-    args_dict = {"tasks": [u.key for u in units], "scenarios": [u.scenario for u in units], **info,
-                 "episodes": len(seeds), "seed": seeds[0], "seeds": seeds, "workers": args.workers,
-                 "backend": args.backend, "reference": args.reference, "allow_violations": args.allow_violations,
-                 "quick": args.quick, "command": command.strip()}
+    args_dict = {
+        "tasks": [u.key for u in units],
+        "scenarios": [u.scenario for u in units],
+        **info,
+        "episodes": len(seeds),
+        "seed": seeds[0],
+        "seeds": seeds,
+        "workers": args.workers,
+        "backend": args.backend,
+        "reference": args.reference,
+        "allow_violations": args.allow_violations,
+        "quick": args.quick,
+        "command": command.strip(),
+    }
     out = Path(args.out)
     with out_lock(out):
-        results, wall, partial = run_units(units, seeds, args.backend, args.workers,
-                                           show_progress=not args.no_progress, address=args.address,
-                                           keep_partial=True)
-        summaries, figs = write_outputs(results, out, args_dict, units, reference=args.reference,
-                                        allow_violations=args.allow_violations, replay=args.replay, wall=wall,
-                                        partial=partial, write_figures=not args.no_figures)
+        results, wall, partial = run_units(
+            units,
+            seeds,
+            args.backend,
+            args.workers,
+            show_progress=not args.no_progress,
+            address=args.address,
+            keep_partial=True,
+        )
+        summaries, figs = write_outputs(
+            results,
+            out,
+            args_dict,
+            units,
+            reference=args.reference,
+            allow_violations=args.allow_violations,
+            replay=args.replay,
+            wall=wall,
+            partial=partial,
+            write_figures=not args.no_figures,
+        )
     for u in units:
         if u.key in summaries:
             rows = summaries[u.key]
             order = sorted(rows, key=lambda p: rows[p]["order"])
-            print(f"\n## {u.key} ({len(seeds)} episodes{', PARTIAL' if partial else ''})\n\n" + ranked_table(rows, order))
+            print(
+                f"\n## {u.key} ({len(seeds)} episodes{', PARTIAL' if partial else ''})\n\n" + ranked_table(rows, order)
+            )
     if len(units) > 1 and summaries:
         print("\n## Summary\n\n" + suite_table(summaries, units))
     print(f"\ntables: {out / 'leaderboard.md'}  csv: {out / 'leaderboard.csv'}  json: {out / 'leaderboard.json'}")

@@ -28,13 +28,11 @@ def module_dir(path: str | Path, module_id: str = MODULE_ID) -> Path:
     p = Path(path)
     if (p / "checkpoint").is_dir() and not (p / "learner_group").is_dir():
         p = p / "checkpoint"  # a run directory
-    cands = [p / "learner_group" / "learner" / "rl_module" / module_id, p / "rl_module" / module_id,
-             p / module_id, p]
+    cands = [p / "learner_group" / "learner" / "rl_module" / module_id, p / "rl_module" / module_id, p / module_id, p]
     for c in cands:
         if (c / "class_and_ctor_args.pkl").exists() and not (c / module_id).is_dir():
             return c
-    raise ValueError(f"no RLlib module {module_id!r} found in checkpoint {str(path)!r} "
-                     f"(expected {cands[0]})")
+    raise ValueError(f"no RLlib module {module_id!r} found in checkpoint {str(path)!r} (expected {cands[0]})")
 
 
 def checkpoint_config(path: str | Path) -> dict:
@@ -71,8 +69,15 @@ class RLlibPolicy(Policy):
     name = "rllib"
     uses_observations = True
 
-    def __init__(self, scenario, model, path: str | None = None, rl_module=None,
-                 decision_interval: int | None = None, deterministic: bool = True):
+    def __init__(
+        self,
+        scenario,
+        model,
+        path: str | None = None,
+        rl_module=None,
+        decision_interval: int | None = None,
+        deterministic: bool = True,
+    ):
         super().__init__(scenario, model)
         import torch
 
@@ -97,8 +102,10 @@ class RLlibPolicy(Policy):
         space = getattr(self.module, "observation_space", None)
         expected = tuple(space.shape) if space is not None else None
         if expected is not None and expected != (obs_dim(scenario.n_uavs),):
-            raise ValueError(f"RLlib module expects observations of shape {expected}, but scenario "
-                             f"{scenario.name!r} with {scenario.n_uavs} UAVs gives ({obs_dim(scenario.n_uavs)},)")
+            raise ValueError(
+                f"RLlib module expects observations of shape {expected}, but scenario "
+                f"{scenario.name!r} with {scenario.n_uavs} UAVs gives ({obs_dim(scenario.n_uavs)},)"
+            )
         self._dist_cls = self.module.get_inference_action_dist_cls()
         self._last = None
         self._calls = 0

@@ -146,8 +146,9 @@ def lgvf_heading(rel_xy, target_vel, standoff: float, v_d: float, direction: int
     if vel.shape != rel.shape:
         shape = np.broadcast_shapes(rel.shape, vel.shape)
         rel, vel = np.broadcast_to(rel, shape), np.broadcast_to(vel, shape)
-    return _heading_rows(rel.reshape(-1, 2), vel.reshape(-1, 2), float(standoff), float(v_d),
-                         float(direction)).reshape(rel.shape[:-1])
+    return _heading_rows(rel.reshape(-1, 2), vel.reshape(-1, 2), float(standoff), float(v_d), float(direction)).reshape(
+        rel.shape[:-1]
+    )
 
 
 class LGVF(Policy):
@@ -171,9 +172,17 @@ class LGVF(Policy):
 
     name = "lgvf"
 
-    def __init__(self, scenario, model, standoff: float = 20_000.0, v_d: float | None = None,
-                 k_v: float = 0.005, direction: int = 1, separation: float = np.pi / 2,
-                 gate: float | None = 1.5):
+    def __init__(
+        self,
+        scenario,
+        model,
+        standoff: float = 20_000.0,
+        v_d: float | None = None,
+        k_v: float = 0.005,
+        direction: int = 1,
+        separation: float = np.pi / 2,
+        gate: float | None = 1.5,
+    ):
         super().__init__(scenario, model)
         if not (np.isfinite(standoff) and standoff > 0):
             raise ValueError(f"standoff must be a positive distance [m], got {standoff!r}")

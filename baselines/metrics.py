@@ -102,8 +102,9 @@ class PCRLB:
         r, th = range_bearing(w.uav_pos, w.target_xy)
         z = np.stack([r, th], axis=-1)
         _, _, Y_pred = filters.predict(truth, self.P, w.model)
-        _, _, self.P = filters.fuse(truth, Y_pred, w.uav_pos, z, w.detected, w.model,
-                                    sc.sigma_r, sc.sigma_theta, sc.min_fuse_range)
+        _, _, self.P = filters.fuse(
+            truth, Y_pred, w.uav_pos, z, w.detected, w.model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range
+        )
         Pp = filters.position_block(self.P, w.model)
         return Pp[:, 0, 0] + Pp[:, 1, 1]
 
@@ -161,8 +162,12 @@ def rule_record(min_range: np.ndarray, min_sep: np.ndarray, dt: float, standoff:
     """
     inside = float(np.count_nonzero(np.asarray(min_range) < standoff) * dt) if standoff > 0 else 0.0
     sep = float(np.min(min_sep))
-    return {"min_range_m": float(np.min(min_range)), "min_separation_m": sep if math.isfinite(sep) else None,
-            "time_inside_s": inside, "violation": bool(inside > 0)}
+    return {
+        "min_range_m": float(np.min(min_range)),
+        "min_separation_m": sep if math.isfinite(sep) else None,
+        "time_inside_s": inside,
+        "violation": bool(inside > 0),
+    }
 
 
 def episode_rms(sq_err: np.ndarray, dt: float, window: tuple[float, float | None] = (0.0, None)) -> np.ndarray:

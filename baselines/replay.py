@@ -42,8 +42,16 @@ def ellipse_points(cov: np.ndarray, n_sigma: float = 3.0) -> np.ndarray:
     return (_CIRCLE * (n_sigma * np.sqrt(np.maximum(vals, 0.0)))) @ vecs.T
 
 
-def write_gif(tracks: dict, path: str | Path, title: str = "", dt: float = 1.0, standoff: float = 0.0,
-              frames: int = FRAMES, fps: int = FPS, dpi: int = 72) -> Path:
+def write_gif(
+    tracks: dict,
+    path: str | Path,
+    title: str = "",
+    dt: float = 1.0,
+    standoff: float = 0.0,
+    frames: int = FRAMES,
+    fps: int = FPS,
+    dpi: int = 72,
+) -> Path:
     """Write an animated GIF of one episode's ``tracks`` (as ``evaluation.run_episodes`` records them).
 
     ``tracks``: ``uav (T+1, N, 2)``, ``truth (T+1, 2)``, ``estimate (T+1, 2)`` and ``cov (T+1, 2, 2)``
@@ -140,6 +148,10 @@ def write_gif(tracks: dict, path: str | Path, title: str = "", dt: float = 1.0, 
     # one palette (from the last, fullest frame) for all: pillow then stores only what changed
     palette = images[-1].quantize(colors=48, method=Image.Quantize.MEDIANCUT)
     frames_p = [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
-    save_with(path, lambda tmp: frames_p[0].save(tmp, format="GIF", save_all=True, append_images=frames_p[1:],
-                                                  duration=int(round(1000 / fps)), loop=0))
+    save_with(
+        path,
+        lambda tmp: frames_p[0].save(
+            tmp, format="GIF", save_all=True, append_images=frames_p[1:], duration=int(round(1000 / fps)), loop=0
+        ),
+    )
     return Path(path)

@@ -66,13 +66,21 @@ def plan() -> list[Run]:
     """Every run of the page, in order."""
     runs = [Run(f"{sc}/{p}", sc, p) for sc in PAPER for p in ("feedback", "rho", "lgvf")]
     runs += [Run(f"{sc}/lgvf-always", sc, "lgvf", {"gate": None}) for sc in PAPER]
-    runs += [Run("paper-3uav/feedback-1deg-unpaced", "paper-3uav", "feedback",
-                 {"stage_tol": float(np.deg2rad(1.0)), "pace_gain": None}),
-             Run("paper-3uav/feedback-wide", "paper-3uav", "feedback", overrides={"uav_starts": WIDE_STARTS_3}),
-             Run("paper-3uav/feedback-long", "paper-3uav", "feedback", overrides={"horizon": LONG_HORIZON_S})]
+    runs += [
+        Run(
+            "paper-3uav/feedback-1deg-unpaced",
+            "paper-3uav",
+            "feedback",
+            {"stage_tol": float(np.deg2rad(1.0)), "pace_gain": None},
+        ),
+        Run("paper-3uav/feedback-wide", "paper-3uav", "feedback", overrides={"uav_starts": WIDE_STARTS_3}),
+        Run("paper-3uav/feedback-long", "paper-3uav", "feedback", overrides={"horizon": LONG_HORIZON_S}),
+    ]
     runs += [Run(f"{sc}/{p}", sc, p) for sc in MANEUVER for p in ("feedback", "lgvf")]
-    runs += [Run(f"maneuver-2uav/feedback-s2={s2}", "maneuver-2uav", "feedback", overrides={"singer_sigma2": s2})
-             for s2 in SIGMA2_VALUES[1:]]
+    runs += [
+        Run(f"maneuver-2uav/feedback-s2={s2}", "maneuver-2uav", "feedback", overrides={"singer_sigma2": s2})
+        for s2 in SIGMA2_VALUES[1:]
+    ]
     return runs
 
 
@@ -115,7 +123,7 @@ def until_rms(res: dict, key: str, t_end: np.ndarray) -> np.ndarray:
     """Per-seed RMS error ``(M,)`` from 0 to a per-seed end time ``t_end`` ``(M,)`` [s]."""
     sq = res["series"][key]
     k = np.clip(np.round(np.asarray(t_end) / res["dt"]).astype(int), 1, sq.shape[1])
-    return np.array([math.sqrt(sq[m, :k[m]].mean()) for m in range(len(sq))])
+    return np.array([math.sqrt(sq[m, : k[m]].mean()) for m in range(len(sq))])
 
 
 def arrival_times(run: Run, seeds: list[int], radius: float = ARRIVE_R) -> np.ndarray:
@@ -149,11 +157,19 @@ def cut(policy_vals, reference_vals, level: float = 0.95) -> stats.Estimate:
     m = 100.0 * (1.0 - a.mean() / b.mean())
     if len(a) < 2 or np.ptp(a / b) == 0.0:
         return stats.Estimate(m, m, m, len(a), level)
-    res = _st.bootstrap((a, b), lambda x, y, axis: 100.0 * (1.0 - x.mean(axis) / y.mean(axis)), paired=True,
-                        vectorized=True, confidence_level=level, n_resamples=stats.N_RESAMPLES, method="percentile",
-                        random_state=np.random.default_rng(stats.BOOT_SEED))
-    return stats.Estimate(m, min(float(res.confidence_interval.low), m), max(float(res.confidence_interval.high), m),
-                          len(a), level)
+    res = _st.bootstrap(
+        (a, b),
+        lambda x, y, axis: 100.0 * (1.0 - x.mean(axis) / y.mean(axis)),
+        paired=True,
+        vectorized=True,
+        confidence_level=level,
+        n_resamples=stats.N_RESAMPLES,
+        method="percentile",
+        random_state=np.random.default_rng(stats.BOOT_SEED),
+    )
+    return stats.Estimate(
+        m, min(float(res.confidence_interval.low), m), max(float(res.confidence_interval.high), m), len(a), level
+    )
 
 
 def ttf(res: dict) -> np.ndarray:
@@ -178,49 +194,71 @@ def _t(v) -> str:
 # -- the analyses ----------------------------------------------------------------------------
 def windows_table(res: dict, seeds: list[int], arrivals: dict) -> tuple[list[str], dict]:
     """Feedback vs LGVF over the four windows: markdown lines and the numbers."""
-    md = ["| scenario | window | pos RMS feedback [m] | pos RMS LGVF [m] | paired difference [m] | position cut | "
-          "vel RMS feedback [m/s] | vel RMS LGVF [m/s] | velocity cut |", "|---|---|---|---|---|---|---|---|---|"]
+    md = [
+        "| scenario | window | pos RMS feedback [m] | pos RMS LGVF [m] | paired difference [m] | position cut | "
+        "vel RMS feedback [m/s] | vel RMS LGVF [m/s] | velocity cut |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     out = {}
     for sc in PAPER:
         fb, lg = res[f"{sc}/feedback"], res[f"{sc}/lgvf"]
         t_end = np.minimum(arrivals[f"{sc}/feedback"], arrivals[f"{sc}/lgvf"])
-        wins = {"0-800 s": (0.0, APPROACH_S), "100-800 s": (100.0, APPROACH_S),
-                "until a UAV reaches R0": None, "whole episode": (0.0, None)}
+        wins = {
+            "0-800 s": (0.0, APPROACH_S),
+            "100-800 s": (100.0, APPROACH_S),
+            "until a UAV reaches R0": None,
+            "whole episode": (0.0, None),
+        }
         head = {k: stats.mean_ci(window_rms(r, "pos_sq", 0.0, 100.0)) for k, r in (("feedback", fb), ("lgvf", lg))}
-        out[sc] = {"arrival_median_s": float(np.median(t_end)),
-                   "pos_0_100": {k: e.as_dict() for k, e in head.items()}}
+        out[sc] = {"arrival_median_s": float(np.median(t_end)), "pos_0_100": {k: e.as_dict() for k, e in head.items()}}
         for name, w in wins.items():
             if w is None:
-                vals = {k: (until_rms(r, "pos_sq", t_end), until_rms(r, "vel_sq", t_end)) for k, r in (("fb", fb), ("lg", lg))}
+                vals = {
+                    k: (until_rms(r, "pos_sq", t_end), until_rms(r, "vel_sq", t_end))
+                    for k, r in (("fb", fb), ("lg", lg))
+                }
             else:
-                vals = {k: (window_rms(r, "pos_sq", *w), window_rms(r, "vel_sq", *w)) for k, r in (("fb", fb), ("lg", lg))}
+                vals = {
+                    k: (window_rms(r, "pos_sq", *w), window_rms(r, "vel_sq", *w)) for k, r in (("fb", fb), ("lg", lg))
+                }
             (pf, vf), (pl, vl) = vals["fb"], vals["lg"]
             d = stats.paired(pf, pl, seeds=fb["seeds"], reference_seeds=lg["seeds"])
             cp, cv = cut(pf, pl), cut(vf, vl)
-            out[sc][name] = {"pos_feedback": stats.mean_ci(pf).as_dict(), "pos_lgvf": stats.mean_ci(pl).as_dict(),
-                             "pos_diff": d.as_dict(), "pos_cut_pct": cp.as_dict(),
-                             "vel_feedback": stats.mean_ci(vf).as_dict(), "vel_lgvf": stats.mean_ci(vl).as_dict(),
-                             "vel_cut_pct": cv.as_dict()}
+            out[sc][name] = {
+                "pos_feedback": stats.mean_ci(pf).as_dict(),
+                "pos_lgvf": stats.mean_ci(pl).as_dict(),
+                "pos_diff": d.as_dict(),
+                "pos_cut_pct": cp.as_dict(),
+                "vel_feedback": stats.mean_ci(vf).as_dict(),
+                "vel_lgvf": stats.mean_ci(vl).as_dict(),
+                "vel_cut_pct": cv.as_dict(),
+            }
             label = name if w is not None else f"until a UAV reaches R0 (median {np.median(t_end):.0f} s)"
-            md.append(f"| {sc} | {label} | {stats.mean_ci(pf).fmt()} | {stats.mean_ci(pl).fmt()} | "
-                      f"{d.diff.fmt()} | {_pct_fmt(cp)} | {stats.mean_ci(vf).fmt('{:.3f}')} | "
-                      f"{stats.mean_ci(vl).fmt('{:.3f}')} | {_pct_fmt(cv)} |")
+            md.append(
+                f"| {sc} | {label} | {stats.mean_ci(pf).fmt()} | {stats.mean_ci(pl).fmt()} | "
+                f"{d.diff.fmt()} | {_pct_fmt(cp)} | {stats.mean_ci(vf).fmt('{:.3f}')} | "
+                f"{stats.mean_ci(vl).fmt('{:.3f}')} | {_pct_fmt(cv)} |"
+            )
     md.append("")
     f2, l2 = (stats.Estimate(**out["paper-2uav"]["pos_0_100"][k]) for k in ("feedback", "lgvf"))
     c0, c1 = (stats.Estimate(**out["paper-2uav"][w]["pos_cut_pct"]) for w in ("0-800 s", "100-800 s"))
-    md.append(f"What the window does: over the first 100 s both policies have large errors "
-              f"(paper-2uav: feedback {f2.fmt()} m, LGVF {l2.fmt()} m, several times their later level): the "
-              "filter's start-up from the first scan at ~113 km, while the flown geometries have barely begun to "
-              "differ. Those squared errors weigh heavily in a "
-              f"0-800 s mean and pull the cut to {c0.fmt('{:.1f}')} %; without them (100-800 s) it is "
-              f"{c1.fmt('{:.1f}')} %. The paper's window is unknown, so both are in the claims table.\n")
+    md.append(
+        f"What the window does: over the first 100 s both policies have large errors "
+        f"(paper-2uav: feedback {f2.fmt()} m, LGVF {l2.fmt()} m, several times their later level): the "
+        "filter's start-up from the first scan at ~113 km, while the flown geometries have barely begun to "
+        "differ. Those squared errors weigh heavily in a "
+        f"0-800 s mean and pull the cut to {c0.fmt('{:.1f}')} %; without them (100-800 s) it is "
+        f"{c1.fmt('{:.1f}')} %. The paper's window is unknown, so both are in the claims table.\n"
+    )
     return md, out
 
 
 def gate_table(res: dict) -> tuple[list[str], dict]:
     """The LGVF phase-keeping gate: the 0-800 s cut against gated and always-on LGVF."""
-    md = ["| scenario | LGVF form | pos RMS LGVF 0-800 s [m] | position cut | velocity cut | δ between UAVs at 800 s (seed 0) |",
-          "|---|---|---|---|---|---|"]
+    md = [
+        "| scenario | LGVF form | pos RMS LGVF 0-800 s [m] | position cut | velocity cut | δ between UAVs at 800 s (seed 0) |",
+        "|---|---|---|---|---|---|",
+    ]
     out = {}
     for sc in PAPER:
         fb = res[f"{sc}/feedback"]
@@ -233,35 +271,53 @@ def gate_table(res: dict) -> tuple[list[str], dict]:
             tr = lg["tracks"]
             phi = np.arctan2(tr["uav"][k, :, 1] - tr["truth"][k, 1], tr["uav"][k, :, 0] - tr["truth"][k, 0])
             spread = np.degrees(np.abs(np.angle(np.exp(1j * (phi[:, None] - phi[None, :]))))).max()
-            out.setdefault(sc, {})[key] = {"pos_lgvf": stats.mean_ci(pl).as_dict(), "pos_cut_pct": cp.as_dict(),
-                                          "vel_cut_pct": cv.as_dict(), "spread_800s_deg": float(spread)}
-            md.append(f"| {sc} | {form} | {stats.mean_ci(pl).fmt()} | {_pct_fmt(cp)} | {_pct_fmt(cv)} | "
-                      f"{spread:.0f}° |")
+            out.setdefault(sc, {})[key] = {
+                "pos_lgvf": stats.mean_ci(pl).as_dict(),
+                "pos_cut_pct": cp.as_dict(),
+                "vel_cut_pct": cv.as_dict(),
+                "spread_800s_deg": float(spread),
+            }
+            md.append(
+                f"| {sc} | {form} | {stats.mean_ci(pl).fmt()} | {_pct_fmt(cp)} | {_pct_fmt(cv)} | {spread:.0f}° |"
+            )
     return md, out
 
 
 def entropy_table(res: dict) -> tuple[list[str], dict]:
     """Feedback vs RHO: entropy gap in nats (paired) with the percentage beside, formation, latency."""
-    md = ["| scenario | entropy feedback [nats] | entropy RHO [nats] | gap feedback − RHO [nats] | gap [%] | "
-          "formed feedback | formed RHO | median formation feedback | median formation RHO | latency feedback [µs] | "
-          "latency RHO [µs] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    md = [
+        "| scenario | entropy feedback [nats] | entropy RHO [nats] | gap feedback − RHO [nats] | gap [%] | "
+        "formed feedback | formed RHO | median formation feedback | median formation RHO | latency feedback [µs] | "
+        "latency RHO [µs] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     out = {}
     for sc in PAPER:
         fb, rh = res[f"{sc}/feedback"], res[f"{sc}/rho"]
         hf, hr = fb["series"]["entropy"].mean(axis=1), rh["series"]["entropy"].mean(axis=1)
         gap = stats.paired(hf, hr, seeds=fb["seeds"], reference_seeds=rh["seeds"])
-        pct = stats.Estimate(*(100.0 * np.array([gap.diff.mean, gap.diff.lo, gap.diff.hi]) / abs(hr.mean())),
-                             gap.diff.n)
+        pct = stats.Estimate(
+            *(100.0 * np.array([gap.diff.mean, gap.diff.lo, gap.diff.hi]) / abs(hr.mean())), gap.diff.n
+        )
         tf, tr = ttf(fb), ttf(rh)
-        out[sc] = {"entropy_feedback": stats.mean_ci(hf).as_dict(), "entropy_rho": stats.mean_ci(hr).as_dict(),
-                   "gap_nats": gap.as_dict(), "gap_pct": pct.as_dict(),
-                   "formation_rate_feedback": formation_rate(fb).as_dict(), "formation_rate_rho": formation_rate(rh).as_dict(),
-                   "formation_median_feedback_s": _nanmedian(tf), "formation_median_rho_s": _nanmedian(tr),
-                   "latency_feedback_us": fb["latency_us"], "latency_rho_us": rh["latency_us"]}
-        md.append(f"| {sc} | {stats.mean_ci(hf).fmt('{:.3f}')} | {stats.mean_ci(hr).fmt('{:.3f}')} | "
-                  f"{gap.diff.fmt('{:+.3f}')} | {pct.fmt('{:+.2f}')} | {_pct_fmt(formation_rate(fb), '{:.0f}')} | "
-                  f"{_pct_fmt(formation_rate(rh), '{:.0f}')} | {_t(_nanmedian(tf))} | {_t(_nanmedian(tr))} | "
-                  f"{fb['latency_us']:.0f} | {rh['latency_us']:.0f} |")
+        out[sc] = {
+            "entropy_feedback": stats.mean_ci(hf).as_dict(),
+            "entropy_rho": stats.mean_ci(hr).as_dict(),
+            "gap_nats": gap.as_dict(),
+            "gap_pct": pct.as_dict(),
+            "formation_rate_feedback": formation_rate(fb).as_dict(),
+            "formation_rate_rho": formation_rate(rh).as_dict(),
+            "formation_median_feedback_s": _nanmedian(tf),
+            "formation_median_rho_s": _nanmedian(tr),
+            "latency_feedback_us": fb["latency_us"],
+            "latency_rho_us": rh["latency_us"],
+        }
+        md.append(
+            f"| {sc} | {stats.mean_ci(hf).fmt('{:.3f}')} | {stats.mean_ci(hr).fmt('{:.3f}')} | "
+            f"{gap.diff.fmt('{:+.3f}')} | {pct.fmt('{:+.2f}')} | {_pct_fmt(formation_rate(fb), '{:.0f}')} | "
+            f"{_pct_fmt(formation_rate(rh), '{:.0f}')} | {_t(_nanmedian(tf))} | {_t(_nanmedian(tr))} | "
+            f"{fb['latency_us']:.0f} | {rh['latency_us']:.0f} |"
+        )
     return md, out
 
 
@@ -280,28 +336,39 @@ def three_uav_table(res: dict, seeds: list[int]) -> tuple[list[str], dict]:
     d13 = abs(math.remainder(phi0[2] - phi0[0], 2 * math.pi))
     r0 = float(np.linalg.norm(rel, axis=1).mean())
     t_bound = (2 * math.pi / 3 - d13) * r0 / (2 * sc.v_cruise)
-    md = ["| variant | formed by the horizon (within 5°) | median formation time | formation error at the horizon, median |",
-          "|---|---|---|---|"]
-    variants = [("default starts, 1500 s (the page's run)", "feedback"),
-                ("default starts, the first restoration (1° switch, UAV 2 unpaced)", "feedback-1deg-unpaced"),
-                ("wider starts (±40 km across the line of sight), 1500 s", "feedback-wide"),
-                (f"default starts, {LONG_HORIZON_S:.0f} s horizon", "feedback-long")]
+    md = [
+        "| variant | formed by the horizon (within 5°) | median formation time | formation error at the horizon, median |",
+        "|---|---|---|---|",
+    ]
+    variants = [
+        ("default starts, 1500 s (the page's run)", "feedback"),
+        ("default starts, the first restoration (1° switch, UAV 2 unpaced)", "feedback-1deg-unpaced"),
+        ("wider starts (±40 km across the line of sight), 1500 s", "feedback-wide"),
+        (f"default starts, {LONG_HORIZON_S:.0f} s horizon", "feedback-long"),
+    ]
     out = {"bound_s": t_bound, "delta13_start_deg": math.degrees(d13), "range_start_m": r0}
     for label, key in variants:
         r = res[f"paper-3uav/{key}"]
         rate, t = formation_rate(r), _nanmedian(ttf(r))
         fe = np.degrees(r["series"]["form_err"][:, -1])
-        out[key] = {"formation_rate_pct": rate.as_dict(), "formation_median_s": t,
-                    "final_formation_err_deg_median": float(np.median(fe)),
-                    "min_formation_err_deg_median": float(np.median(np.degrees(r["series"]["form_err"].min(axis=1))))}
+        out[key] = {
+            "formation_rate_pct": rate.as_dict(),
+            "formation_median_s": t,
+            "final_formation_err_deg_median": float(np.median(fe)),
+            "min_formation_err_deg_median": float(np.median(np.degrees(r["series"]["form_err"].min(axis=1)))),
+        }
         md.append(f"| {label} | {_pct_fmt(rate, '{:.0f}')} | {_t(t)} | {np.median(fe):.1f}° |")
     return md, out
 
 
 #: Windows [s] of the Fig. 22(b) check: before the 550 s change, the rise after it, the rest of
 #: the manoeuvre, and after it ends.
-FIG22_WINDOWS = {"pre": (500.0, 550.0), "after_change": (650.0, 750.0), "manoeuvre": (550.0, 1000.0),
-                 "after_end": (1000.0, None)}
+FIG22_WINDOWS = {
+    "pre": (500.0, 550.0),
+    "after_change": (650.0, 750.0),
+    "manoeuvre": (550.0, 1000.0),
+    "after_end": (1000.0, None),
+}
 
 
 def fig22_values(r: dict) -> dict:
@@ -319,43 +386,61 @@ def fig22_values(r: dict) -> dict:
 def maneuver_tables(res: dict) -> tuple[list[str], dict]:
     """The Fig. 22(b) velocity-error check and the σ²_a sensitivity against NEES."""
     out = {}
-    md = ["The paper's Fig. 22(b): the velocity error grows over 550-1000 s, when the acceleration "
-          "switches from (+0.075, −0.075) to (−0.15, +0.15) m/s². Per seed, the RMS velocity error over "
-          "windows around that change; *rise* = (650-750 s) − (500-550 s), the error after the change "
-          "against just before it; *excess* = (550-1000 s) − (1000-1500 s), the error during the manoeuvre "
-          "against after it (both paired within each seed; positive = the shape of Fig. 22(b)):\n",
-          "| scenario | policy | vel RMS 500-550 s [m/s] | 650-750 s | 550-1000 s | 1000-1500 s | rise [m/s] | "
-          "excess [m/s] |", "|---|---|---|---|---|---|---|---|"]
+    md = [
+        "The paper's Fig. 22(b): the velocity error grows over 550-1000 s, when the acceleration "
+        "switches from (+0.075, −0.075) to (−0.15, +0.15) m/s². Per seed, the RMS velocity error over "
+        "windows around that change; *rise* = (650-750 s) − (500-550 s), the error after the change "
+        "against just before it; *excess* = (550-1000 s) − (1000-1500 s), the error during the manoeuvre "
+        "against after it (both paired within each seed; positive = the shape of Fig. 22(b)):\n",
+        "| scenario | policy | vel RMS 500-550 s [m/s] | 650-750 s | 550-1000 s | 1000-1500 s | rise [m/s] | "
+        "excess [m/s] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for sc in MANEUVER:
         for p in ("feedback", "lgvf"):
             v = fig22_values(res[f"{sc}/{p}"])
-            out.setdefault(sc, {})[p] = {k: (v[k].as_dict() if k in ("rise", "excess") else stats.mean_ci(v[k]).as_dict())
-                                         for k in v}
-            md.append(f"| {sc} | {p} | " + " | ".join(stats.mean_ci(v[k]).fmt("{:.3f}") for k in FIG22_WINDOWS)
-                      + f" | {v['rise'].diff.fmt('{:+.3f}')} | {v['excess'].diff.fmt('{:+.3f}')} |")
-    md += ["", "σ²_a sensitivity (maneuver-2uav, feedback guidance; the Singer filter's acceleration variance, "
-           "the true target unchanged). A smaller σ²_a trusts the motion model more: the error away from the "
-           "manoeuvre falls and the manoeuvre shows more clearly in it, but the filter lags the acceleration "
-           "changes. ANEES is the NEES averaged over seeds and time for the 6-state filter; a consistent "
-           "filter sits inside the band (below it the filter over-states its uncertainty, above it it is "
-           "over-confident):\n",
-           "| σ²_a [m²/s⁴] | rise [m/s] | excess [m/s] | vel RMS 1000-1500 s [m/s] | vel RMS whole [m/s] | "
-           "pos RMS whole [m] | ANEES | 95 % band | time inside band |", "|---|---|---|---|---|---|---|---|---|"]
+            out.setdefault(sc, {})[p] = {
+                k: (v[k].as_dict() if k in ("rise", "excess") else stats.mean_ci(v[k]).as_dict()) for k in v
+            }
+            md.append(
+                f"| {sc} | {p} | "
+                + " | ".join(stats.mean_ci(v[k]).fmt("{:.3f}") for k in FIG22_WINDOWS)
+                + f" | {v['rise'].diff.fmt('{:+.3f}')} | {v['excess'].diff.fmt('{:+.3f}')} |"
+            )
+    md += [
+        "",
+        "σ²_a sensitivity (maneuver-2uav, feedback guidance; the Singer filter's acceleration variance, "
+        "the true target unchanged). A smaller σ²_a trusts the motion model more: the error away from the "
+        "manoeuvre falls and the manoeuvre shows more clearly in it, but the filter lags the acceleration "
+        "changes. ANEES is the NEES averaged over seeds and time for the 6-state filter; a consistent "
+        "filter sits inside the band (below it the filter over-states its uncertainty, above it it is "
+        "over-confident):\n",
+        "| σ²_a [m²/s⁴] | rise [m/s] | excess [m/s] | vel RMS 1000-1500 s [m/s] | vel RMS whole [m/s] | "
+        "pos RMS whole [m] | ANEES | 95 % band | time inside band |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for s2 in SIGMA2_VALUES:
         r = res["maneuver-2uav/feedback" if s2 == SIGMA2_VALUES[0] else f"maneuver-2uav/feedback-s2={s2}"]
         v = fig22_values(r)
         row = summary_row(r)
         vw, pw = window_rms(r, "vel_sq"), window_rms(r, "pos_sq")
-        out.setdefault("sigma2", {})[str(s2)] = {"rise": v["rise"].as_dict(), "excess": v["excess"].as_dict(),
-                                                "vel_after_end": stats.mean_ci(v["after_end"]).as_dict(),
-                                                "vel_whole": stats.mean_ci(vw).as_dict(), "pos_whole": stats.mean_ci(pw).as_dict(),
-                                                "anees": row["anees"], "anees_band": row["anees_band"],
-                                                "anees_in_band": row["anees_in_band"]}
+        out.setdefault("sigma2", {})[str(s2)] = {
+            "rise": v["rise"].as_dict(),
+            "excess": v["excess"].as_dict(),
+            "vel_after_end": stats.mean_ci(v["after_end"]).as_dict(),
+            "vel_whole": stats.mean_ci(vw).as_dict(),
+            "pos_whole": stats.mean_ci(pw).as_dict(),
+            "anees": row["anees"],
+            "anees_band": row["anees_band"],
+            "anees_in_band": row["anees_in_band"],
+        }
         lo, hi = row["anees_band"]
-        md.append(f"| {s2} | {v['rise'].diff.fmt('{:+.3f}')} | {v['excess'].diff.fmt('{:+.3f}')} | "
-                  f"{stats.mean_ci(v['after_end']).fmt('{:.3f}')} | {stats.mean_ci(vw).fmt('{:.3f}')} | "
-                  f"{stats.mean_ci(pw).fmt()} | {row['anees']:.2f} | [{lo:.2f}, {hi:.2f}] | "
-                  f"{100 * row['anees_in_band']:.0f} % |")
+        md.append(
+            f"| {s2} | {v['rise'].diff.fmt('{:+.3f}')} | {v['excess'].diff.fmt('{:+.3f}')} | "
+            f"{stats.mean_ci(v['after_end']).fmt('{:.3f}')} | {stats.mean_ci(vw).fmt('{:.3f}')} | "
+            f"{stats.mean_ci(pw).fmt()} | {row['anees']:.2f} | [{lo:.2f}, {hi:.2f}] | "
+            f"{100 * row['anees_in_band']:.0f} % |"
+        )
     return md, out
 
 
@@ -365,63 +450,134 @@ def claims(res: dict, win: dict, ent: dict, three: dict, man: dict) -> tuple[lis
 
     def add(claim, paper, paper_val, ours: stats.Estimate | None, ours_txt, same, setup):
         ratio = (ours.mean / paper_val) if (ours is not None and paper_val) else None
-        rows.append({"claim": claim, "paper": paper, "paper_value": paper_val, "ours": ours.as_dict() if ours else None,
-                     "ours_text": ours_txt, "same_direction": bool(same), "ratio": ratio, "setup": setup})
+        rows.append(
+            {
+                "claim": claim,
+                "paper": paper,
+                "paper_value": paper_val,
+                "ours": ours.as_dict() if ours else None,
+                "ours_text": ours_txt,
+                "same_direction": bool(same),
+                "ratio": ratio,
+                "setup": setup,
+            }
+        )
 
     for sc, n, pp, pv in (("paper-2uav", 2, 52.2, 14.3), ("paper-4uav", 4, 55.2, 14.7)):
         w = win[sc]["0-800 s"]
         cp = stats.Estimate(**w["pos_cut_pct"])
         cv = stats.Estimate(**w["vel_cut_pct"])
         setup = f"{sc}, 0-800 s window, LGVF with phase keeping gated at 1.5 R0"
-        add(f"feedback cuts the approach-stage position RMSE against LGVF ({n} UAVs)", f"{pp} % (Table {3 if n == 2 else 5})",
-            pp, cp, _pct_fmt(cp), cp.lo > 0, setup)
-        add(f"feedback cuts the approach-stage velocity RMSE against LGVF ({n} UAVs)", f"{pv} % (Table {3 if n == 2 else 5})",
-            pv, cv, _pct_fmt(cv), cv.lo > 0, setup)
+        add(
+            f"feedback cuts the approach-stage position RMSE against LGVF ({n} UAVs)",
+            f"{pp} % (Table {3 if n == 2 else 5})",
+            pp,
+            cp,
+            _pct_fmt(cp),
+            cp.lo > 0,
+            setup,
+        )
+        add(
+            f"feedback cuts the approach-stage velocity RMSE against LGVF ({n} UAVs)",
+            f"{pv} % (Table {3 if n == 2 else 5})",
+            pv,
+            cv,
+            _pct_fmt(cv),
+            cv.lo > 0,
+            setup,
+        )
         w = win[sc]["100-800 s"]
         cp, cv = stats.Estimate(**w["pos_cut_pct"]), stats.Estimate(**w["vel_cut_pct"])
         setup = setup.replace("0-800 s window", "100-800 s window (without the filter's start-up)")
         add(f"… the same, position ({n} UAVs, 100-800 s)", f"{pp} %", pp, cp, _pct_fmt(cp), cp.lo > 0, setup)
         add(f"… the same, velocity ({n} UAVs, 100-800 s)", f"{pv} %", pv, cv, _pct_fmt(cv), cv.lo > 0, setup)
     c3 = stats.Estimate(**win["paper-3uav"]["0-800 s"]["pos_cut_pct"])
-    add("feedback cuts the approach-stage position RMSE against LGVF (3 UAVs)", "lower (Table 4, value lost)", None,
-        c3, _pct_fmt(c3), c3.lo > 0, "paper-3uav, 0-800 s window")
+    add(
+        "feedback cuts the approach-stage position RMSE against LGVF (3 UAVs)",
+        "lower (Table 4, value lost)",
+        None,
+        c3,
+        _pct_fmt(c3),
+        c3.lo > 0,
+        "paper-3uav, 0-800 s window",
+    )
     for sc, pv in (("paper-2uav", 0.339), ("paper-3uav", 0.153)):
         g = stats.Estimate(**ent[sc]["gap_pct"])
         gn = stats.Estimate(**ent[sc]["gap_nats"]["diff"])
         # direction: RHO (the optimiser) ends with the lower entropy; the size is the ratio column
-        add(f"feedback's entropy stays close to RHO's ({sc[6]} UAVs)", f"within {pv} % (Fig. 11)", pv, g,
-            f"{gn.fmt('{:+.3f}')} nats ({g.fmt('{:+.2f}')} %)", gn.lo >= 0.0,
-            f"{sc}, time-mean entropy of the 4-state filter in SI units (m, m/s)")
+        add(
+            f"feedback's entropy stays close to RHO's ({sc[6]} UAVs)",
+            f"within {pv} % (Fig. 11)",
+            pv,
+            g,
+            f"{gn.fmt('{:+.3f}')} nats ({g.fmt('{:+.2f}')} %)",
+            gn.lo >= 0.0,
+            f"{sc}, time-mean entropy of the 4-state filter in SI units (m, m/s)",
+        )
     for sc in PAPER:
         e = ent[sc]
         tf, tr = e["formation_median_feedback_s"], e["formation_median_rho_s"]
         same = np.isfinite(tr) and (not np.isfinite(tf) or tr < tf)
-        add(f"RHO forms the optimal geometry earlier than feedback ({sc[6]} UAVs)", "earlier (Figs. 5-10)", None, None,
-            f"median RHO {_t(tr)}, feedback {_t(tf)}", same, f"{sc}, within 5° of the optimum, true target")
+        add(
+            f"RHO forms the optimal geometry earlier than feedback ({sc[6]} UAVs)",
+            "earlier (Figs. 5-10)",
+            None,
+            None,
+            f"median RHO {_t(tr)}, feedback {_t(tf)}",
+            same,
+            f"{sc}, within 5° of the optimum, true target",
+        )
     r3 = stats.Estimate(**three["feedback"]["formation_rate_pct"])
-    add("feedback forms δ12 = 60°, δ13 = 120° (3 UAVs)", "forms (Fig. 7)", None, r3,
+    add(
+        "feedback forms δ12 = 60°, δ13 = 120° (3 UAVs)",
+        "forms (Fig. 7)",
+        None,
+        r3,
         f"{_pct_fmt(r3, '{:.0f}')} of trials by 1500 s; "
         f"{stats.Estimate(**three['feedback-wide']['formation_rate_pct']).mean:.0f} % from ±40 km starts, "
         f"{stats.Estimate(**three['feedback-long']['formation_rate_pct']).mean:.0f} % by {LONG_HORIZON_S:.0f} s",
-        r3.mean > 50, "paper-3uav, 5° switch, UAV 2 paced")
+        r3.mean > 50,
+        "paper-3uav, 5° switch, UAV 2 paced",
+    )
     fb = [stats.mean_ci(window_rms(res[f"{sc}/feedback"], "pos_sq")) for sc in PAPER]
-    add("position RMSE falls as N grows (feedback)", "falls (Figs. 16-18, 22(a))", None, None,
-        ", ".join(f"{e.fmt()} m" for e in fb) + " for N = 2, 3, 4", fb[0].mean > fb[1].mean > fb[2].mean,
-        "paper-*, whole episode, per-seed RMS")
+    add(
+        "position RMSE falls as N grows (feedback)",
+        "falls (Figs. 16-18, 22(a))",
+        None,
+        None,
+        ", ".join(f"{e.fmt()} m" for e in fb) + " for N = 2, 3, 4",
+        fb[0].mean > fb[1].mean > fb[2].mean,
+        "paper-*, whole episode, per-seed RMS",
+    )
     rise = stats.Estimate(**man["maneuver-2uav"]["feedback"]["rise"]["diff"])
     excess = stats.Estimate(**man["maneuver-2uav"]["feedback"]["excess"]["diff"])
-    add("velocity error rises during the 550-1000 s manoeuvre", "rises (Fig. 22(b))", None, rise,
+    add(
+        "velocity error rises during the 550-1000 s manoeuvre",
+        "rises (Fig. 22(b))",
+        None,
+        rise,
         f"rise {rise.fmt('{:+.3f}')} m/s (650-750 s against 500-550 s); excess {excess.fmt('{:+.3f}')} m/s "
-        "(550-1000 s against 1000-1500 s)", rise.lo > 0 and excess.lo > 0, "maneuver-2uav, feedback, σ²_a = 0.66")
+        "(550-1000 s against 1000-1500 s)",
+        rise.lo > 0 and excess.lo > 0,
+        "maneuver-2uav, feedback, σ²_a = 0.66",
+    )
     lat = [(ent[sc]["latency_feedback_us"], ent[sc]["latency_rho_us"]) for sc in PAPER]
-    add("feedback decides far faster than RHO", "much faster (Table 2)", None, None,
-        ", ".join(f"{a:.0f} vs {b:.0f} µs" for a, b in lat) + " (N = 2, 3, 4)", all(a < b / 10 for a, b in lat),
-        "median latency per team decision, on this (shared) machine")
+    add(
+        "feedback decides far faster than RHO",
+        "much faster (Table 2)",
+        None,
+        None,
+        ", ".join(f"{a:.0f} vs {b:.0f} µs" for a, b in lat) + " (N = 2, 3, 4)",
+        all(a < b / 10 for a, b in lat),
+        "median latency per team decision, on this (shared) machine",
+    )
     md = ["| claim | paper | ours (95 % CI) | same direction? | ours / paper | set-up |", "|---|---|---|---|---|---|"]
     for r in rows:
         ratio = "–" if r["ratio"] is None else f"{r['ratio']:.2f}"
-        md.append(f"| {r['claim']} | {r['paper']} | {r['ours_text']} | {'yes' if r['same_direction'] else '**no**'} | "
-                  f"{ratio} | {r['setup']} |")
+        md.append(
+            f"| {r['claim']} | {r['paper']} | {r['ours_text']} | {'yes' if r['same_direction'] else '**no**'} | "
+            f"{ratio} | {r['setup']} |"
+        )
     return md, rows
 
 
@@ -430,22 +586,40 @@ def figures_for(res: dict, out_fig: Path) -> dict[str, list[Path]]:
     figs: dict[str, list[Path]] = {}
     for sc in PAPER:
         sub = {p: res[f"{sc}/{p}"] for p in ("feedback", "rho", "lgvf")}
-        figs[sc] = [figures.trajectories(sub, out_fig / f"s51_{sc}_trajectories.png", f"{sc}: feedback, RHO, LGVF"),
-                    figures.separations(sub, out_fig / f"s51_{sc}_separations.png", f"{sc}: bearing separations"),
-                    figures.errors(sub, out_fig / f"s52_{sc}_errors.png", f"{sc}: RMSE and entropy")]
-    var = {"default": res["paper-3uav/feedback"], "1° switch, unpaced": res["paper-3uav/feedback-1deg-unpaced"],
-           "±40 km starts": res["paper-3uav/feedback-wide"], f"{LONG_HORIZON_S:.0f} s": res["paper-3uav/feedback-long"]}
-    figs["three"] = [figures.separations(var, out_fig / "s51_paper-3uav_variants_separations.png",
-                                         "paper-3uav feedback: bearing separations by variant"),
-                     figures.trajectories(var, out_fig / "s51_paper-3uav_variants_trajectories.png",
-                                          "paper-3uav feedback: trajectories by variant")]
+        figs[sc] = [
+            figures.trajectories(sub, out_fig / f"s51_{sc}_trajectories.png", f"{sc}: feedback, RHO, LGVF"),
+            figures.separations(sub, out_fig / f"s51_{sc}_separations.png", f"{sc}: bearing separations"),
+            figures.errors(sub, out_fig / f"s52_{sc}_errors.png", f"{sc}: RMSE and entropy"),
+        ]
+    var = {
+        "default": res["paper-3uav/feedback"],
+        "1° switch, unpaced": res["paper-3uav/feedback-1deg-unpaced"],
+        "±40 km starts": res["paper-3uav/feedback-wide"],
+        f"{LONG_HORIZON_S:.0f} s": res["paper-3uav/feedback-long"],
+    }
+    figs["three"] = [
+        figures.separations(
+            var,
+            out_fig / "s51_paper-3uav_variants_separations.png",
+            "paper-3uav feedback: bearing separations by variant",
+        ),
+        figures.trajectories(
+            var, out_fig / "s51_paper-3uav_variants_trajectories.png", "paper-3uav feedback: trajectories by variant"
+        ),
+    ]
     for sc in MANEUVER:
         sub = {p: res[f"{sc}/{p}"] for p in ("feedback", "lgvf")}
-        figs[sc] = [figures.trajectories(sub, out_fig / f"s53_{sc}_trajectories.png", f"{sc}: trajectories"),
-                    figures.errors(sub, out_fig / f"s53_{sc}_errors.png", f"{sc}: RMSE and entropy")]
-    sens = {f"σ²_a = {s2}": res["maneuver-2uav/feedback" if s2 == SIGMA2_VALUES[0] else f"maneuver-2uav/feedback-s2={s2}"]
-            for s2 in SIGMA2_VALUES}
-    figs["sigma2"] = [figures.errors(sens, out_fig / "s53_sigma2_errors.png", "maneuver-2uav feedback: σ²_a sensitivity")]
+        figs[sc] = [
+            figures.trajectories(sub, out_fig / f"s53_{sc}_trajectories.png", f"{sc}: trajectories"),
+            figures.errors(sub, out_fig / f"s53_{sc}_errors.png", f"{sc}: RMSE and entropy"),
+        ]
+    sens = {
+        f"σ²_a = {s2}": res["maneuver-2uav/feedback" if s2 == SIGMA2_VALUES[0] else f"maneuver-2uav/feedback-s2={s2}"]
+        for s2 in SIGMA2_VALUES
+    }
+    figs["sigma2"] = [
+        figures.errors(sens, out_fig / "s53_sigma2_errors.png", "maneuver-2uav feedback: σ²_a sensitivity")
+    ]
     return figs
 
 
@@ -477,23 +651,26 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
         "size of the paper's findings can be compared. Intervals are 95 % bootstrap intervals over seeds; "
         "differences and cuts are paired per seed.\n",
         "## Claims\n",
-        *claim_md, "",
+        *claim_md,
+        "",
         "A cut is `1 − mean(feedback)/mean(LGVF)` of the per-seed RMS error over the window (its interval a paired "
         "bootstrap); the entropy gap is the mean per-seed difference of time-mean entropies, in nats, with the "
         "percentage of RHO's entropy beside it (a percentage of a differential entropy depends on the state's units, "
         "so it is shown only next to the gap in nats).\n",
         "## §5.2 Feedback guidance vs LGVF, over four windows\n",
-        "The paper compares the two in the \"approach stage\" without defining its window. At 110 m/s from ~113 km "
+        'The paper compares the two in the "approach stage" without defining its window. At 110 m/s from ~113 km '
         "no UAV can reach the 20 km standoff before ~850 s. Per seed, the RMS error `sqrt(mean_t |p̂ − p|²)` over "
-        f"each window; \"until a UAV reaches R0\" ends, per seed, when the first UAV of either policy comes within "
+        f'each window; "until a UAV reaches R0" ends, per seed, when the first UAV of either policy comes within '
         f"{ARRIVE_R / 1000:.0f} km (LGVF meets its circle from outside and never crosses R0).\n",
-        *win_md, "",
+        *win_md,
+        "",
         "### What the LGVF phase-keeping gate does\n",
         "LGVF keeps its UAVs' phases on the orbit by speed. Applied from t = 0 (the always-on form) it sets the two "
         "speeds to 70 and 130 m/s for the whole approach and spreads the bearings, i.e. the baseline triangulates "
         "while approaching; the paper's LGVF runs show the UAVs arriving together. The default gate applies phase "
-        f"keeping only within 1.5 R0. Same seeds, 0-800 s window, feedback against each form:\n",
-        *gate_md, "",
+        "keeping only within 1.5 R0. Same seeds, 0-800 s window, feedback against each form:\n",
+        *gate_md,
+        "",
         f"With the gate the 2-UAV position cut is {stats.Estimate(**g2['lgvf']['pos_cut_pct']).fmt('{:.1f}')} % "
         f"(always on: {stats.Estimate(**g2['lgvf-always']['pos_cut_pct']).fmt('{:.1f}')} %): the phase-keeping "
         "spread accounts for that difference. The gate (1.5 R0) was set from the orbit's scale, not tuned to the "
@@ -504,7 +681,8 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
         "information entropy within 0.339 % (2 UAVs) and 0.153 % (3 UAVs) of RHO's. Entropy "
         "`H = ½ ln((2πe)^n det P)` of the filter's 4-state covariance with the state in m and m/s; formation: "
         "within 5° of the optimal separations (seen from the true target).\n",
-        *ent_md, "",
+        *ent_md,
+        "",
         "### The 3-UAV two-stage law and its formation\n",
         f"Stage 1 spreads UAVs 1 and 3 toward δ13 = 90° and switches to stage 2 within 5° of it; UAV 2 is paced in "
         f"stage 1 so that it does not reach the standoff before the others (`docs/model.md` §3.1). From the default "
@@ -514,41 +692,72 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
         "fly sideways: stage 1 first turns UAVs 1 and 3 away from the target (k e > π/2), and stage 2 converges "
         "asymptotically, its error falling with the range ratio flown. So from these starts the formation is "
         "tight against the horizon:\n",
-        *three_md, "",
+        *three_md,
+        "",
         _img(figs["three"]),
         *[_img(figs[sc][:2]) for sc in PAPER],
         "## §5.3 Manoeuvring target\n",
         "The true target follows the paper's scripted accelerations (±0.075 m/s² per axis over 200-550 s, ∓0.15 m/s² "
         "over 550-1000 s); the filter uses the Singer model (α = 0.9, σ²_a = 0.66 m²/s⁴ unless stated).\n",
-        *man_md, "",
+        *man_md,
+        "",
         _img(figs["sigma2"]),
         *[f"### {sc}\n\n" + markdown_table(rows[sc]) + "\n\n" + _img(figs[sc]) for sc in MANEUVER],
         "## Full tables (paper-*)\n",
         "All metrics of each policy (time-mean RMSE over trials; `pos RMSE ≤800 s` the 0-800 s window):\n",
         *[f"### {sc}\n\n" + markdown_table(rows[sc]) + "\n" for sc in PAPER],
     ]
-    data = {"command": command, "episodes": len(seeds), "seed": seeds[0], "wall_s": wall,
-            "version": uavtrack_env.__version__, "claims": claim_rows, "windows": win, "gate": gate, "entropy": ent,
-            "three_uav": three, "maneuver": man, "rows": rows}
+    data = {
+        "command": command,
+        "episodes": len(seeds),
+        "seed": seeds[0],
+        "wall_s": wall,
+        "version": uavtrack_env.__version__,
+        "claims": claim_rows,
+        "windows": win,
+        "gate": gate,
+        "entropy": ent,
+        "three_uav": three,
+        "maneuver": man,
+        "rows": rows,
+    }
     return "\n".join(md), data
 
 
 # -- command line ----------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The command-line parser (every option with its default)."""
-    p = argparse.ArgumentParser(prog="python -m baselines.reproduce", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--episodes", type=int_at_least(1, "--episodes"), default=200,
-                   help="Monte Carlo trials per policy and scenario (the paper: 200)")
-    p.add_argument("--seed", type=int_at_least(0, "--seed"), default=0,
-                   help="first seed; trials use seed, seed+1, ... (the same for every policy)")
-    p.add_argument("--workers", type=int_at_least(1, "--workers"), default=None,
-                   help="worker processes (default: all cores)")
-    p.add_argument("--backend", choices=["serial", "process"], default="process",
-                   help="serial (one process) or process (a local pool)")
-    p.add_argument("--out", default=DEFAULT_OUT,
-                   help="output folder for results.md, results.json and figures/; "
-                        "`--out docs` regenerates the committed page")
+    p = argparse.ArgumentParser(
+        prog="python -m baselines.reproduce",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--episodes",
+        type=int_at_least(1, "--episodes"),
+        default=200,
+        help="Monte Carlo trials per policy and scenario (the paper: 200)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int_at_least(0, "--seed"),
+        default=0,
+        help="first seed; trials use seed, seed+1, ... (the same for every policy)",
+    )
+    p.add_argument(
+        "--workers", type=int_at_least(1, "--workers"), default=None, help="worker processes (default: all cores)"
+    )
+    p.add_argument(
+        "--backend",
+        choices=["serial", "process"],
+        default="process",
+        help="serial (one process) or process (a local pool)",
+    )
+    p.add_argument(
+        "--out",
+        default=DEFAULT_OUT,
+        help="output folder for results.md, results.json and figures/; `--out docs` regenerates the committed page",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 

@@ -75,13 +75,27 @@ class RecedingHorizon(Policy):
 
     name = "rho"
 
-    def __init__(self, scenario, model, horizon_steps: int = 9, step_multiple: int = 10,
-                 replan_every: int = 1, tol: float = 1e-4, maxiter: int = 60,
-                 min_range: float | None = None, closing_weight: float = 1.0,
-                 warm_starts=("shift", "feedback"), feedback_params: dict | None = None):
+    def __init__(
+        self,
+        scenario,
+        model,
+        horizon_steps: int = 9,
+        step_multiple: int = 10,
+        replan_every: int = 1,
+        tol: float = 1e-4,
+        maxiter: int = 60,
+        min_range: float | None = None,
+        closing_weight: float = 1.0,
+        warm_starts=("shift", "feedback"),
+        feedback_params: dict | None = None,
+    ):
         super().__init__(scenario, model)
-        for name, v in (("horizon_steps", horizon_steps), ("step_multiple", step_multiple),
-                        ("replan_every", replan_every), ("maxiter", maxiter)):
+        for name, v in (
+            ("horizon_steps", horizon_steps),
+            ("step_multiple", step_multiple),
+            ("replan_every", replan_every),
+            ("maxiter", maxiter),
+        ):
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
         if not tol > 0:
@@ -108,8 +122,8 @@ class RecedingHorizon(Policy):
         self._a = 1.0 / sc.sigma_r**2
         self._c = 1.0 / sc.sigma_theta**2
         self._s0 = self.min_range**2
-        self._aw = sc.dt * sc.omega_max              # heading change of one step at full turn
-        self._dv = sc.dt * sc.v_cruise               # distance of one step
+        self._aw = sc.dt * sc.omega_max  # heading change of one step at full turn
+        self._dv = sc.dt * sc.v_cruise  # distance of one step
         M = self.Np * self.m
         k = np.arange(M)[:, None]
         # d psi_k / d u_j: how many steps of plan segment j lie before step k
@@ -128,8 +142,8 @@ class RecedingHorizon(Policy):
 
     # -- episode -------------------------------------------------------------------
     def _clear(self):
-        self._plan = None        # (B, N, Np) current plans
-        self._plan_step = None   # (B,) simulator step at which each plan starts
+        self._plan = None  # (B, N, Np) current plans
+        self._plan_step = None  # (B,) simulator step at which each plan starts
 
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode: forget the plans (docs/model.md §3.3)."""
@@ -216,10 +230,14 @@ class RecedingHorizon(Policy):
             # minimise the mean loss relative to the start: tol is then in nats per env
             return -float(np.sum(f - f0)) / B, -g.ravel() / B
 
-        res = minimize(fun, u0.ravel(), jac=True, method="L-BFGS-B",
-                       bounds=Bounds(-np.ones(u0.size), np.ones(u0.size)),
-                       options={"maxiter": self.maxiter, "maxfun": 2 * self.maxiter,
-                                "ftol": self.tol, "gtol": self.tol})
+        res = minimize(
+            fun,
+            u0.ravel(),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=Bounds(-np.ones(u0.size), np.ones(u0.size)),
+            options={"maxiter": self.maxiter, "maxfun": 2 * self.maxiter, "ftol": self.tol, "gtol": self.tol},
+        )
         u = np.clip(res.x.reshape(B, N, self.Np), -1.0, 1.0)
         if "x" in last and np.array_equal(last["x"], u.ravel()):
             f = last["f"]
@@ -228,9 +246,15 @@ class RecedingHorizon(Policy):
         # the stacked solve can trade one env against another: no env may end worse than it began
         worse = ~(f >= f0)
         u[worse], f = u0[worse], np.where(worse, f0, f)
-        self.last_solve = {"start": [names[i] for i in best], "f_start": f0, "f": f,
-                           "candidates": dict(zip(names, vals)), "nit": res.nit, "nfev": res.nfev,
-                           "message": res.message}
+        self.last_solve = {
+            "start": [names[i] for i in best],
+            "f_start": f0,
+            "f": f,
+            "candidates": dict(zip(names, vals)),
+            "nit": res.nit,
+            "nfev": res.nfev,
+            "message": res.message,
+        }
         return u
 
     def shift(self, u_prev: np.ndarray, age: np.ndarray) -> np.ndarray:
@@ -243,7 +267,7 @@ class RecedingHorizon(Policy):
         m, Np = self.m, self.Np
         fine = np.repeat(u_prev, m, axis=-1)
         fine = np.concatenate([fine, np.repeat(u_prev[..., -1:], Np * m, axis=-1)], axis=-1)
-        k = np.clip(age, 0, Np * m)[:, None] + np.arange(Np * m)[None]   # (B, M)
+        k = np.clip(age, 0, Np * m)[:, None] + np.arange(Np * m)[None]  # (B, M)
         taken = np.take_along_axis(fine, k[:, None, :], axis=-1)
         return taken.reshape(*u_prev.shape[:2], Np, m).mean(axis=-1)
 
@@ -255,9 +279,15 @@ class RecedingHorizon(Policy):
         s = np.asarray(team["uav_states"], dtype=float)
         x0 = np.asarray(team["estimate"], dtype=float)
         P0 = np.asarray(team["covariance"], dtype=float)
-        tgt = np.einsum("jkl,bl->bjk", self._Fpow, x0)[..., self._pi]     # (B, Np, 2)
-        return {"pos0": s[..., :2], "psi0": s[..., 2], "x0": x0, "P0": 0.5 * (P0 + np.swapaxes(P0, -1, -2)),
-                "target": tgt, "time": np.asarray(team["time"], dtype=float)}
+        tgt = np.einsum("jkl,bl->bjk", self._Fpow, x0)[..., self._pi]  # (B, Np, 2)
+        return {
+            "pos0": s[..., :2],
+            "psi0": s[..., 2],
+            "x0": x0,
+            "P0": 0.5 * (P0 + np.swapaxes(P0, -1, -2)),
+            "target": tgt,
+            "time": np.asarray(team["time"], dtype=float),
+        }
 
     def path(self, u: np.ndarray, pos0: np.ndarray, psi0: np.ndarray):
         """UAV positions at the planning points, ``(B, N, Np, 2)``, for plans ``u (B, N, Np)``.
@@ -267,9 +297,10 @@ class RecedingHorizon(Policy):
         """
         us = np.repeat(u, self.m, axis=-1)
         psi = psi0[..., None] + self._aw * np.concatenate(
-            [np.zeros(us.shape[:-1] + (1,)), np.cumsum(us[..., :-1], axis=-1)], axis=-1)
+            [np.zeros(us.shape[:-1] + (1,)), np.cumsum(us[..., :-1], axis=-1)], axis=-1
+        )
         steps = self._dv * np.stack([np.cos(psi), np.sin(psi)], axis=-1)
-        pts = pos0[..., None, :] + np.cumsum(steps, axis=-2)[..., self.m - 1::self.m, :]
+        pts = pos0[..., None, :] + np.cumsum(steps, axis=-2)[..., self.m - 1 :: self.m, :]
         return pts, psi
 
     def objective(self, u: np.ndarray, ctx: dict, grad: bool = False, parts: dict | None = None):
@@ -289,21 +320,21 @@ class RecedingHorizon(Policy):
         B, N, Np = u.shape
         F, FT, Q, o = self._F, self._F.T, self._Q, self.model.order
         pts, psi = self.path(u, ctx["pos0"], ctx["psi0"])
-        d = ctx["target"][:, None] - pts                        # (B, N, Np, 2) UAV -> target
+        d = ctx["target"][:, None] - pts  # (B, N, Np, 2) UAV -> target
         s = np.einsum("...k,...k->...", d, d)
         se = np.maximum(s, self._s0)
-        b = self._c / se                                        # bearing information (clamped range)
-        h = (self._a - b) / se                                  # J_i = b I + h d d^T
+        b = self._c / se  # bearing information (clamped range)
+        h = (self._a - b) / se  # J_i = b I + h d d^T
         J = (h[..., None, None] * d[..., :, None] * d[..., None, :]).sum(axis=1)
         J[..., 0, 0] += b.sum(axis=1)
-        J[..., 1, 1] += b.sum(axis=1)                           # (B, Np, 2, 2)
+        J[..., 1, 1] += b.sum(axis=1)  # (B, Np, 2, 2)
         I2 = self._eye2
         P = ctx["P0"]
         info = np.zeros(B)
         store = []
         for j in range(Np):
             M = F @ P @ FT + Q
-            K = M[..., ::o]                                     # M E, (B, n, 2): position = every o-th state
+            K = M[..., ::o]  # M E, (B, n, 2): position = every o-th state
             W = K[..., ::o, :]
             Jj = J[:, j]
             S = I2 + Jj @ W
@@ -317,7 +348,7 @@ class RecedingHorizon(Policy):
             info += np.log(detS / detW)
             store.append((KT, P))
         # range-opening penalty at the planning points (see the module notes)
-        psi_pt = psi[..., self.m - 1::self.m] + self._aw * u
+        psi_pt = psi[..., self.m - 1 :: self.m] + self._aw * u
         ch, sh = np.cos(psi_pt), np.sin(psi_pt)
         rho = np.sqrt(se)
         cb = (ch * d[..., 0] + sh * d[..., 1]) / rho
@@ -328,6 +359,7 @@ class RecedingHorizon(Policy):
             parts["info"], parts["penalty"] = info, pen
         if not grad:
             return f, None
+
         # reverse sweep, Pbar = df/dP_j; the direct term is d(-log det V)/dP = -E V^-1 E^T
         def add_direct(Pbar, Pj):
             V = Pj[..., ::o, ::o]
@@ -344,20 +376,21 @@ class RecedingHorizon(Policy):
             Jbar[:, j] = -np.swapaxes(PE, -1, -2) @ Pbar @ PE
             if j > 0:
                 A = eye.copy()
-                A[..., ::o] -= KT                               # A = P_j M_j^-1 = I - K T E^T
+                A[..., ::o] -= KT  # A = P_j M_j^-1 = I - K T E^T
                 Pbar = add_direct(FT @ (np.swapaxes(A, -1, -2) @ Pbar @ A) @ F, store[j - 1][1])
         Jbar = 0.5 * (Jbar + np.swapaxes(Jbar, -1, -2))
         # d tr(Jbar J_i) / d d_i for J_i = (c/se) I + (a/se - c/se^2) d d^T, se = max(|d|^2, r_min^2)
-        Jb = Jbar[:, None]                                      # (B, 1, Np, 2, 2)
+        Jb = Jbar[:, None]  # (B, 1, Np, 2, 2)
         tr = Jb[..., 0, 0] + Jb[..., 1, 1]
         Jd = (Jb @ d[..., None])[..., 0]
         q = np.einsum("...k,...k->...", d, Jd)
         dg_dse = (-(self._c * tr + self._a * q) / se**2 + 2.0 * self._c * q / se**3) * (s > self._s0)
         gp = -2.0 * (dg_dse[..., None] * d + h[..., None] * Jd)  # df/dp at the planning points
-        dcb = 2.0 * self.closing_weight * opening               # df/dcos(beta)
+        dcb = 2.0 * self.closing_weight * opening  # df/dcos(beta)
         dpsi_pt = dcb * (ch * d[..., 1] - sh * d[..., 0]) / rho
-        gp -= dcb[..., None] * (np.stack([ch, sh], axis=-1) / rho[..., None]
-                                - (cb * (s > self._s0) / rho**2)[..., None] * d)
+        gp -= dcb[..., None] * (
+            np.stack([ch, sh], axis=-1) / rho[..., None] - (cb * (s > self._s0) / rho**2)[..., None] * d
+        )
         # df/dpsi_k = Ts v sum_{points after step k} gp . (-sin, cos)
         G = np.repeat(np.cumsum(gp[..., ::-1, :], axis=-2)[..., ::-1, :], self.m, axis=-2)
         w = self._dv * (G[..., 1] * np.cos(psi) - G[..., 0] * np.sin(psi))
@@ -369,8 +402,9 @@ class RecedingHorizon(Policy):
         if name == "straight":
             return np.zeros((B, N, self.Np))
         if name == "pursuit":
-            return self.rollout(ctx, lambda pos, psi, tgt, j: np.arctan2(
-                tgt[:, None, 1] - pos[..., 1], tgt[:, None, 0] - pos[..., 0]))
+            return self.rollout(
+                ctx, lambda pos, psi, tgt, j: np.arctan2(tgt[:, None, 1] - pos[..., 1], tgt[:, None, 0] - pos[..., 0])
+            )
         if name == "feedback":
             fb = self._feedback()
             if fb is None:
@@ -392,7 +426,7 @@ class RecedingHorizon(Policy):
             tgt = tgt0 if j == 0 else ctx["target"][:, j - 1]
             cmd = heading_cmd(pos, psi, tgt, j)
             u[..., j] = np.clip(wrap_angle(cmd - psi) / (self.m * self._aw), -1.0, 1.0)
-            p, ps = self.path(u[..., j:j + 1], pos, psi)
+            p, ps = self.path(u[..., j : j + 1], pos, psi)
             pos = p[..., -1, :]
             psi = ps[..., -1] + self._aw * u[..., j]
         return u
@@ -442,7 +476,7 @@ class RecedingHorizon(Policy):
             }
             # decide(), not act_batch(): the rollouts are not decisions to time
             u[..., j] = np.clip(np.asarray(fb.decide(picture, None))[..., 0], -1.0, 1.0)
-            p, ps = self.path(u[..., j:j + 1], pos, psi)
+            p, ps = self.path(u[..., j : j + 1], pos, psi)
             pos = p[..., -1, :]
             psi = ps[..., -1] + self._aw * u[..., j]
         return u

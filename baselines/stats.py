@@ -64,8 +64,12 @@ class Paired:
 
     def as_dict(self) -> dict:
         """Plain dict (JSON-friendly)."""
-        return {"diff": self.diff.as_dict(), "p_improve": self.p_improve, "higher_better": self.higher_better,
-                "distinguishable": self.distinguishable}
+        return {
+            "diff": self.diff.as_dict(),
+            "p_improve": self.p_improve,
+            "higher_better": self.higher_better,
+            "distinguishable": self.distinguishable,
+        }
 
 
 def mean_ci(values, level: float = 0.95, n_resamples: int = N_RESAMPLES, seed: int = BOOT_SEED) -> Estimate:
@@ -84,18 +88,33 @@ def mean_ci(values, level: float = 0.95, n_resamples: int = N_RESAMPLES, seed: i
     m = float(x.mean())
     if n == 1 or np.ptp(x) == 0.0:
         return Estimate(m, m, m, n, level)
-    res = _st.bootstrap((x,), np.mean, confidence_level=level, n_resamples=n_resamples, method="BCa",
-                        random_state=np.random.default_rng(seed), vectorized=True)
+    res = _st.bootstrap(
+        (x,),
+        np.mean,
+        confidence_level=level,
+        n_resamples=n_resamples,
+        method="BCa",
+        random_state=np.random.default_rng(seed),
+        vectorized=True,
+    )
     lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
     if not (math.isfinite(lo) and math.isfinite(hi)):  # BCa undefined (e.g. a tiny sample): percentile
-        res = _st.bootstrap((x,), np.mean, confidence_level=level, n_resamples=n_resamples, method="percentile",
-                            random_state=np.random.default_rng(seed), vectorized=True)
+        res = _st.bootstrap(
+            (x,),
+            np.mean,
+            confidence_level=level,
+            n_resamples=n_resamples,
+            method="percentile",
+            random_state=np.random.default_rng(seed),
+            vectorized=True,
+        )
         lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
     return Estimate(m, min(lo, m), max(hi, m), n, level)
 
 
-def paired(values, reference, seeds=None, reference_seeds=None, higher_better: bool = False,
-           level: float = 0.95) -> Paired:
+def paired(
+    values, reference, seeds=None, reference_seeds=None, higher_better: bool = False, level: float = 0.95
+) -> Paired:
     """Paired comparison of per-seed ``values`` against ``reference`` (same seeds, same order).
 
     Pass ``seeds`` and ``reference_seeds`` to have the pairing checked: a comparison on

@@ -83,16 +83,45 @@ def _t(task, scenario, description, window=APPROACH_WINDOW, **overrides):
     return Task(task, scenario, description, window=window, overrides=overrides)
 
 
-TASKS = {t.name: t for t in [
-    *[_t(f"approach-{n}", f"paper-{n}uav", f"the paper's {n}-UAV starts, constant-velocity target; "
-         "position error over the approach stage") for n in (2, 3, 4)],
-    _t("approach-6", "paper-2uav", "6 UAVs on the paper's start line (3 km apart), constant-velocity target; "
-       "position error over the approach stage", n_uavs=6),
-    *[_t(f"maneuver-{n}", f"maneuver-{n}uav", f"{n} UAVs, the paper's manoeuvring target, Singer filter; "
-         "position error over the whole episode", window=WHOLE_EPISODE) for n in (2, 3, 4)],
-    *[_t(f"random-{n}", f"random-{n}uav", f"{n} UAVs, randomised starts (2 km, 30°) and target (15 km): "
-         "generalisation; position error over the whole episode", window=WHOLE_EPISODE) for n in (2, 3, 4)],
-]}
+TASKS = {
+    t.name: t
+    for t in [
+        *[
+            _t(
+                f"approach-{n}",
+                f"paper-{n}uav",
+                f"the paper's {n}-UAV starts, constant-velocity target; position error over the approach stage",
+            )
+            for n in (2, 3, 4)
+        ],
+        _t(
+            "approach-6",
+            "paper-2uav",
+            "6 UAVs on the paper's start line (3 km apart), constant-velocity target; "
+            "position error over the approach stage",
+            n_uavs=6,
+        ),
+        *[
+            _t(
+                f"maneuver-{n}",
+                f"maneuver-{n}uav",
+                f"{n} UAVs, the paper's manoeuvring target, Singer filter; position error over the whole episode",
+                window=WHOLE_EPISODE,
+            )
+            for n in (2, 3, 4)
+        ],
+        *[
+            _t(
+                f"random-{n}",
+                f"random-{n}uav",
+                f"{n} UAVs, randomised starts (2 km, 30°) and target (15 km): "
+                "generalisation; position error over the whole episode",
+                window=WHOLE_EPISODE,
+            )
+            for n in (2, 3, 4)
+        ],
+    ]
+}
 #: Default episodes per policy and task: enough to separate feedback guidance from LGVF on
 #: every task (paired), at a suite wall time of minutes on 2 cores.
 DEFAULT_EPISODES = 50
@@ -118,8 +147,10 @@ def eval_seeds(episodes: int, first: int = EVAL_SEED0) -> list[int]:
     """``first, first + 1, …`` (``episodes`` of them), all inside ``EVAL_SEEDS``."""
     seeds = range(first, first + episodes)
     if episodes < 1 or seeds.start < EVAL_SEEDS.start or seeds.stop > EVAL_SEEDS.stop:
-        raise ValueError(f"task seeds {first}…{first + episodes - 1} must lie in the held-out evaluation range "
-                         f"{EVAL_SEEDS.start}…{EVAL_SEEDS.stop - 1}")
+        raise ValueError(
+            f"task seeds {first}…{first + episodes - 1} must lie in the held-out evaluation range "
+            f"{EVAL_SEEDS.start}…{EVAL_SEEDS.stop - 1}"
+        )
     return list(seeds)
 
 
@@ -151,9 +182,11 @@ def check_seeds(policy: str, seeds) -> None:
     for r in used_seeds(policy):
         hit = [s for s in seeds if s in r] if r.start <= hi and lo < r.stop else []
         if hit:
-            raise ValueError(f"{policy} used seeds {r.start}…{r.stop - 1} in training or model selection "
-                             f"(its card); refusing to score it on seeds {hit[0]}…{hit[-1]} — use held-out "
-                             f"seeds from {EVAL_SEED0} (the default)")
+            raise ValueError(
+                f"{policy} used seeds {r.start}…{r.stop - 1} in training or model selection "
+                f"(its card); refusing to score it on seeds {hit[0]}…{hit[-1]} — use held-out "
+                f"seeds from {EVAL_SEED0} (the default)"
+            )
 
 
 def markdown_table() -> str:
@@ -162,6 +195,8 @@ def markdown_table() -> str:
     for t in TASKS.values():
         w = f"{t.window[0]:.0f}–{t.window[1]:.0f} s" if t.window[1] is not None else "whole episode"
         sc = t.scenario + "".join(f" + {k}={v}" for k, v in t.overrides.items())
-        lines.append(f"| `{t.name}` | `{sc}` | position RMS error, {w} | no UAV within {t.standoff / 1e3:.0f} km "
-                     f"of the true target | {t.description.split(';')[0]} |")
+        lines.append(
+            f"| `{t.name}` | `{sc}` | position RMS error, {w} | no UAV within {t.standoff / 1e3:.0f} km "
+            f"of the true target | {t.description.split(';')[0]} |"
+        )
     return "\n".join(lines)

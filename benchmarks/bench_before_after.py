@@ -82,12 +82,17 @@ print("RESULT " + json.dumps(out))
 
 def run_round(tree: Path, quick: bool) -> dict:
     """One round of every figure on ``tree`` in a fresh interpreter."""
-    p = subprocess.run([sys.executable, "-c", ROUND, str(tree), "1" if quick else "0"], capture_output=True,
-                       text=True, timeout=900, cwd=tree)
+    p = subprocess.run(
+        [sys.executable, "-c", ROUND, str(tree), "1" if quick else "0"],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=tree,
+    )
     line = next((ln for ln in p.stdout.splitlines() if ln.startswith("RESULT ")), None)
     if p.returncode or line is None:
         raise RuntimeError(f"round on {tree} failed:\n{p.stderr[-2000:]}")
-    return json.loads(line[len("RESULT "):])
+    return json.loads(line[len("RESULT ") :])
 
 
 def main(argv=None) -> dict:
@@ -96,22 +101,27 @@ def main(argv=None) -> dict:
     args = p.parse_args(argv)
     rounds = common.repeats(args)
     info = common.machine_info()
-    have = subprocess.run(["git", "cat-file", "-e", f"{args.baseline}^{{commit}}"], cwd=common.ROOT,
-                          capture_output=True).returncode == 0
+    have = (
+        subprocess.run(
+            ["git", "cat-file", "-e", f"{args.baseline}^{{commit}}"], cwd=common.ROOT, capture_output=True
+        ).returncode
+        == 0
+    )
     if not have:  # e.g. a shallow clone
         print(f"commit {args.baseline} is not in this clone (shallow?): before/after skipped")
         return {}
     with tempfile.TemporaryDirectory(prefix="uavtrack_before_") as tmp:
         old = Path(tmp) / "tree"
-        subprocess.run(["git", "worktree", "add", "--detach", "-q", str(old), args.baseline], cwd=common.ROOT,
-                       check=True)
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", "-q", str(old), args.baseline], cwd=common.ROOT, check=True
+        )
         try:
             trees = {"before": old, "after": common.ROOT}
             samples: dict[str, dict[str, list[float]]] = {"before": {}, "after": {}}
             for k in trees:  # warm-up: compiles (and caches) each tree's kernels
                 run_round(trees[k], quick=True)
             for r in range(rounds):
-                for k in (("before", "after") if r % 2 == 0 else ("after", "before")):
+                for k in ("before", "after") if r % 2 == 0 else ("after", "before"):
                     for fig, v in run_round(trees[k], args.quick).items():
                         samples[k].setdefault(fig, []).append(v)
                 print(f"  round {r + 1}/{rounds} done", flush=True)
@@ -121,12 +131,18 @@ def main(argv=None) -> dict:
     for fig in samples["after"]:
         b, a = common.summary(samples["before"][fig]), common.summary(samples["after"][fig])
         per_round = [y / x for x, y in zip(b["samples"], a["samples"])]
-        figures[fig] = {"before": b, "after": a, "change": common.summary(per_round),
-                        "higher_is_better": not fig.endswith("µs")}
+        figures[fig] = {
+            "before": b,
+            "after": a,
+            "change": common.summary(per_round),
+            "higher_is_better": not fig.endswith("µs"),
+        }
     out = {"name": NAME, "machine": info, "rounds": rounds, "baseline": args.baseline, "figures": figures}
     print(f"\nBefore ({args.baseline}) and after (this checkout), same run, {rounds} alternating rounds (medians)")
-    rows = [[fig, common.fmt(f["before"]["median"]), common.fmt(f["after"]["median"]),
-             f"{f['change']['median']:.2f}x"] for fig, f in figures.items()]
+    rows = [
+        [fig, common.fmt(f["before"]["median"]), common.fmt(f["after"]["median"]), f"{f['change']['median']:.2f}x"]
+        for fig, f in figures.items()
+    ]
     print(common.table(["figure", "before", "after", "after / before"], rows))
     path = common.write_json(NAME, out, args)
     print(f"wrote {path}")

@@ -19,7 +19,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
-
 import numpy as np  # noqa: E402
 
 NAME = "latency"
@@ -87,20 +86,43 @@ def main(argv=None) -> dict:
             all_lat += lat
             steps += n
         us = np.asarray(all_lat) * 1e6
-        r = {"policy": name, "scenario": scenario, "params": params, "episodes": n_ep, "steps": steps,
-             "decisions": len(all_lat), "median_us": float(np.median(per_ep)),
-             "per_episode_median_us": per_ep, "pooled_median_us": float(np.median(us)),
-             "p90_us": float(np.percentile(us, 90)), "max_us": float(us.max())}
+        r = {
+            "policy": name,
+            "scenario": scenario,
+            "params": params,
+            "episodes": n_ep,
+            "steps": steps,
+            "decisions": len(all_lat),
+            "median_us": float(np.median(per_ep)),
+            "per_episode_median_us": per_ep,
+            "pooled_median_us": float(np.median(us)),
+            "p90_us": float(np.percentile(us, 90)),
+            "max_us": float(us.max()),
+        }
         if goal is not None:
             r["target"] = common.target(r["median_us"], goal, higher_is_better=False, unit="µs")
         results[label] = r
         verdict = "-" if goal is None else ("met" if r["target"]["met"] else "MISSED")
-        rows.append([label, scenario, len(all_lat), common.fmt(r["median_us"], 1),
-                     f"{common.fmt(min(per_ep), 1)}-{common.fmt(max(per_ep), 1)}", common.fmt(r["p90_us"], 1),
-                     verdict + ("" if goal is None else f" (<= {goal:,.0f})")])
+        rows.append(
+            [
+                label,
+                scenario,
+                len(all_lat),
+                common.fmt(r["median_us"], 1),
+                f"{common.fmt(min(per_ep), 1)}-{common.fmt(max(per_ep), 1)}",
+                common.fmt(r["p90_us"], 1),
+                verdict + ("" if goal is None else f" (<= {goal:,.0f})"),
+            ]
+        )
         print(f"  {label}: {r['median_us']:.1f} µs median over {len(all_lat)} decisions", flush=True)
-    out = {"name": NAME, "machine": info, "episodes": n_ep, "max_steps": max_steps, "results": results,
-           "targets": {k: v["target"] for k, v in results.items() if "target" in v}}
+    out = {
+        "name": NAME,
+        "machine": info,
+        "episodes": n_ep,
+        "max_steps": max_steps,
+        "results": results,
+        "targets": {k: v["target"] for k, v in results.items() if "target" in v},
+    }
     print(f"\nFigure 4: decision latency per team decision, B = 1 ({n_ep} episode(s) each; µs)")
     print(common.table(["policy", "scenario", "decisions", "median", "episode range", "p90", "target"], rows))
     missed = [k for k, t in out["targets"].items() if not t["met"]]
@@ -108,8 +130,9 @@ def main(argv=None) -> dict:
         out["profiles"] = {}
         for label in missed:
             r = results[label]
-            _, _, rec, pol = episode(r["policy"], r["scenario"], r["params"], seed=0,
-                                     max_steps=200 if args.quick else 1500, record=True)
+            _, _, rec, pol = episode(
+                r["policy"], r["scenario"], r["params"], seed=0, max_steps=200 if args.quick else 1500, record=True
+            )
             reps = max(1, int(0.5 / max(1e-6, r["median_us"] * 1e-6 * len(rec))))  # >= ~0.5 s sampled
 
             def run(rec=rec, pol=pol, reps=reps):
@@ -118,7 +141,9 @@ def main(argv=None) -> dict:
                         pol.act_batch(team, o)
 
             slug = label.split()[0].lower() + "_" + r["scenario"]
-            prof = common.profile(run, interval=0.0002, text_path=common.results_dir(args) / f"{NAME}_{slug}_profile.txt")
+            prof = common.profile(
+                run, interval=0.0002, text_path=common.results_dir(args) / f"{NAME}_{slug}_profile.txt"
+            )
             prof["replayed_decisions"] = len(rec) * reps
             out["profiles"][label] = prof
             common.print_profile(prof, f"{label} act_batch (replayed team pictures)")

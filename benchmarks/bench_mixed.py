@@ -63,15 +63,31 @@ def ppo_rate(num_envs: int, n_steps: int, minibatches: int, n_epochs: int = 10) 
     base = uavtrack_env.mixed_vector_env(_split(num_envs), seed=0, action_repeat=10)
     env = VecNormalize(VecMonitor(base), norm_obs=False, norm_reward=True)
     rollout = n_steps * base.num_envs
-    model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=max(2, rollout // minibatches), n_epochs=n_epochs,
-                policy_kwargs=policy_kwargs(base.max_partners), seed=0, device="cpu", verbose=0)
+    model = PPO(
+        "MlpPolicy",
+        env,
+        n_steps=n_steps,
+        batch_size=max(2, rollout // minibatches),
+        n_epochs=n_epochs,
+        policy_kwargs=policy_kwargs(base.max_partners),
+        seed=0,
+        device="cpu",
+        verbose=0,
+    )
     model.learn(rollout)  # warm-up: compilation, first allocations
     clock = RolloutClock()
     t0 = time.perf_counter()
     model.learn(rollout, reset_num_timesteps=False, callback=clock)
     wall = time.perf_counter() - t0
-    return {"num_envs": num_envs, "slots": base.num_envs, "timesteps": rollout, "wall_s": wall,
-            "rollout_s": clock.rollout_s, "update_s": wall - clock.rollout_s, "timesteps_per_s": rollout / wall}
+    return {
+        "num_envs": num_envs,
+        "slots": base.num_envs,
+        "timesteps": rollout,
+        "wall_s": wall,
+        "rollout_s": clock.rollout_s,
+        "update_s": wall - clock.rollout_s,
+        "timesteps_per_s": rollout / wall,
+    }
 
 
 def main(argv=None) -> None:

@@ -16,7 +16,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
-
 import numpy as np  # noqa: E402
 
 NAME = "parallel"
@@ -81,22 +80,41 @@ def main(argv=None) -> dict:
         peer_note = f"mpe2 not installed ({e}); `make bench` installs it via the [bench] extra"
     res = common.interleaved(cases, rounds, warmup=1)
     ours_r = res["uavtrack"]
-    out = {"name": NAME, "machine": info, "rounds": rounds, "steps_per_round": steps,
-           "ours": {"env": f'uavtrack_env.parallel_env("{SCENARIO}")', "n_agents": ours_env.scenario.n_uavs,
-                    "action_repeat": ours_env.scenario.action_repeat, "eif_fusion_every_step": True,
-                    "env_steps_per_s": ours_r},
-           "targets": {"rate": common.target(ours_r["median"], GOAL_RATE, unit="env steps/s")}}
-    rows = [["uavtrack paper-4uav (N=4)", common.fmt(ours_r["median"]), common.fmt(ours_r["min"]),
-             common.fmt(ours_r["max"])]]
+    out = {
+        "name": NAME,
+        "machine": info,
+        "rounds": rounds,
+        "steps_per_round": steps,
+        "ours": {
+            "env": f'uavtrack_env.parallel_env("{SCENARIO}")',
+            "n_agents": ours_env.scenario.n_uavs,
+            "action_repeat": ours_env.scenario.action_repeat,
+            "eif_fusion_every_step": True,
+            "env_steps_per_s": ours_r,
+        },
+        "targets": {"rate": common.target(ours_r["median"], GOAL_RATE, unit="env steps/s")},
+    }
+    rows = [
+        [
+            "uavtrack paper-4uav (N=4)",
+            common.fmt(ours_r["median"]),
+            common.fmt(ours_r["min"]),
+            common.fmt(ours_r["max"]),
+        ]
+    ]
     if "mpe2" in res:
         pr = res["mpe2"]
         rt = common.ratio(ours_r, pr)
-        out["peer"] = {"env": "mpe2.simple_spread_v3.parallel_env(N=3, continuous_actions=True)",
-                       "n_agents": 3, "env_steps_per_s": pr}
+        out["peer"] = {
+            "env": "mpe2.simple_spread_v3.parallel_env(N=3, continuous_actions=True)",
+            "n_agents": 3,
+            "env_steps_per_s": pr,
+        }
         out["ratio"] = rt
         out["targets"]["ratio"] = common.target(rt["median"], GOAL_RATIO, unit="x MPE2")
-        rows.append(["mpe2 simple_spread_v3 (N=3)", common.fmt(pr["median"]), common.fmt(pr["min"]),
-                     common.fmt(pr["max"])])
+        rows.append(
+            ["mpe2 simple_spread_v3 (N=3)", common.fmt(pr["median"]), common.fmt(pr["min"]), common.fmt(pr["max"])]
+        )
     else:
         out["peer"] = {"skipped": peer_note}
     print(f"Figure 1: single-env PettingZoo step rate ({rounds} rounds x {steps} steps, median)")

@@ -101,11 +101,22 @@ class Learner:
         if cfg.normalize_reward:
             env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
         self.model = PPO(
-            "MlpPolicy", env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-            n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
-            ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, seed=cfg.seed if seed else None,
+            "MlpPolicy",
+            env,
+            learning_rate=cfg.learning_rate,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gamma=cfg.gamma,
+            gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range,
+            ent_coef=cfg.ent_coef,
+            vf_coef=cfg.vf_coef,
+            max_grad_norm=cfg.max_grad_norm,
+            seed=cfg.seed if seed else None,
             policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init},
-            device="cpu", verbose=0,
+            device="cpu",
+            verbose=0,
         )
         self.phases = _phase_callback()()
         self.callback = CallbackList([self.phases, *extra_callbacks])
@@ -118,15 +129,27 @@ class Learner:
         """One learn() of one rollout; returns (timesteps, seconds)."""
         env0, roll0, n0 = self.timed.step_s + self.timed.reset_s, self.phases.rollout_s, self.model.num_timesteps
         t0 = time.perf_counter()
-        self.model.learn(total_timesteps=self.rollout_size, callback=self.callback,
-                         reset_num_timesteps=self._first, progress_bar=False)
+        self.model.learn(
+            total_timesteps=self.rollout_size,
+            callback=self.callback,
+            reset_num_timesteps=self._first,
+            progress_bar=False,
+        )
         wall = time.perf_counter() - t0
         self._first = False
         ts = self.model.num_timesteps - n0
         env_s = self.timed.step_s + self.timed.reset_s - env0
         roll_s = self.phases.rollout_s - roll0
-        self.rounds.append({"timesteps": ts, "wall_s": wall, "env_s": env_s, "rollout_s": roll_s,
-                            "rollout_other_s": roll_s - env_s, "update_s": wall - roll_s})
+        self.rounds.append(
+            {
+                "timesteps": ts,
+                "wall_s": wall,
+                "env_s": env_s,
+                "rollout_s": roll_s,
+                "rollout_other_s": roll_s - env_s,
+                "update_s": wall - roll_s,
+            }
+        )
         return ts, wall
 
     def split(self, skip: int = 1) -> dict:
@@ -187,46 +210,105 @@ def main(argv=None) -> dict:
         peer = None
         notes["mpe2"] = f"mpe2/supersuit not installed ({e}); `make bench` installs them via the [bench] extra"
     res = common.interleaved(cases, rounds, warmup=1)
-    hp = {k: getattr(cfg, k) for k in ("num_envs", "n_steps", "batch_size", "n_epochs", "learning_rate", "gamma",
-                                         "gae_lambda", "clip_range", "ent_coef", "vf_coef", "max_grad_norm",
-                                         "net_arch", "log_std_init", "normalize_reward")}
+    hp = {
+        k: getattr(cfg, k)
+        for k in (
+            "num_envs",
+            "n_steps",
+            "batch_size",
+            "n_epochs",
+            "learning_rate",
+            "gamma",
+            "gae_lambda",
+            "clip_range",
+            "ent_coef",
+            "vf_coef",
+            "max_grad_norm",
+            "net_arch",
+            "log_std_init",
+            "normalize_reward",
+        )
+    }
     osplit, osplit2 = ours.split(), ours2.split()
     env_desc = f"vector_env({cfg.num_envs}, {cfg.scenario!r}, action_repeat={cfg.action_repeat}, threads={{}})"
-    out = {"name": NAME, "machine": info, "rounds": rounds, "hyperparameters": hp, "notes": notes,
-           "ours": {"env": env_desc.format(cfg.env_threads), "env_threads": cfg.env_threads,
-                    "action_repeat": cfg.action_repeat, "n_uavs": ours.slots // cfg.num_envs,
-                    "slots": ours.slots, "rollout_timesteps": ours.rollout_size,
-                    "timesteps_per_s": res["uavtrack"], "split": osplit, "rounds_raw": list(ours.rounds)},
-           "ours_threads2": {"env": env_desc.format(2), "env_threads": 2, "timesteps_per_s": res["uavtrack_threads2"],
-                             "split": osplit2, "rounds_raw": list(ours2.rounds)},
-           "targets": {"env_share": common.target(osplit["env_share"], GOAL_ENV_SHARE, higher_is_better=False,
-                                                  unit="of wall time")}}
-    rows = [[f"uavtrack (random-2uav, 16x2 slots, env threads {k})", common.fmt(res[key]["median"]),
-             f"{100 * sp['env_share']:.1f} %", f"{sp['env_s']:.3f}", f"{sp['rollout_other_s']:.3f}",
-             f"{sp['update_s']:.3f}"]
-            for k, key, sp in ((cfg.env_threads, "uavtrack", osplit), (2, "uavtrack_threads2", osplit2))]
+    out = {
+        "name": NAME,
+        "machine": info,
+        "rounds": rounds,
+        "hyperparameters": hp,
+        "notes": notes,
+        "ours": {
+            "env": env_desc.format(cfg.env_threads),
+            "env_threads": cfg.env_threads,
+            "action_repeat": cfg.action_repeat,
+            "n_uavs": ours.slots // cfg.num_envs,
+            "slots": ours.slots,
+            "rollout_timesteps": ours.rollout_size,
+            "timesteps_per_s": res["uavtrack"],
+            "split": osplit,
+            "rounds_raw": list(ours.rounds),
+        },
+        "ours_threads2": {
+            "env": env_desc.format(2),
+            "env_threads": 2,
+            "timesteps_per_s": res["uavtrack_threads2"],
+            "split": osplit2,
+            "rounds_raw": list(ours2.rounds),
+        },
+        "targets": {
+            "env_share": common.target(osplit["env_share"], GOAL_ENV_SHARE, higher_is_better=False, unit="of wall time")
+        },
+    }
+    rows = [
+        [
+            f"uavtrack (random-2uav, 16x2 slots, env threads {k})",
+            common.fmt(res[key]["median"]),
+            f"{100 * sp['env_share']:.1f} %",
+            f"{sp['env_s']:.3f}",
+            f"{sp['rollout_other_s']:.3f}",
+            f"{sp['update_s']:.3f}",
+        ]
+        for k, key, sp in ((cfg.env_threads, "uavtrack", osplit), (2, "uavtrack_threads2", osplit2))
+    ]
     if peer is not None:
         psplit = peer.split()
         rt = common.ratio(res["uavtrack"], res["mpe2"])
-        out["peer"] = {"env": "mpe2 simple_spread_v3 (N=3, continuous) via SuperSuit concat_vec_envs_v1(16)",
-                       "slots": peer.slots, "rollout_timesteps": peer.rollout_size,
-                       "timesteps_per_s": res["mpe2"], "split": psplit, "rounds_raw": list(peer.rounds)}
+        out["peer"] = {
+            "env": "mpe2 simple_spread_v3 (N=3, continuous) via SuperSuit concat_vec_envs_v1(16)",
+            "slots": peer.slots,
+            "rollout_timesteps": peer.rollout_size,
+            "timesteps_per_s": res["mpe2"],
+            "split": psplit,
+            "rounds_raw": list(peer.rounds),
+        }
         out["ratio"] = rt
         out["targets"]["ratio"] = common.target(rt["median"], GOAL_RATIO, unit="x MPE2 PPO")
-        rows.append(["mpe2 simple_spread (16x3 slots)", common.fmt(res["mpe2"]["median"]),
-                     f"{100 * psplit['env_share']:.1f} %", f"{psplit['env_s']:.3f}",
-                     f"{psplit['rollout_other_s']:.3f}", f"{psplit['update_s']:.3f}"])
-    print(f"Figure 3: SB3 PPO training throughput ({rounds} rounds of 1 rollout + {cfg.n_epochs} epochs, "
-          f"after 1 warm-up; torch threads {torch.get_num_threads()})")
+        rows.append(
+            [
+                "mpe2 simple_spread (16x3 slots)",
+                common.fmt(res["mpe2"]["median"]),
+                f"{100 * psplit['env_share']:.1f} %",
+                f"{psplit['env_s']:.3f}",
+                f"{psplit['rollout_other_s']:.3f}",
+                f"{psplit['update_s']:.3f}",
+            ]
+        )
+    print(
+        f"Figure 3: SB3 PPO training throughput ({rounds} rounds of 1 rollout + {cfg.n_epochs} epochs, "
+        f"after 1 warm-up; torch threads {torch.get_num_threads()})"
+    )
     print(common.table(["learner", "timesteps/s", "env share", "env s", "rollout other s", "update s"], rows))
     if "ratio" in out:
         print(f"ratio uavtrack / mpe2: {out['ratio']['median']:.2f}x (target >= {GOAL_RATIO}x)")
-    print(f"env share {100 * osplit['env_share']:.1f} % (target < {100 * GOAL_ENV_SHARE:.0f} %): "
-          f"{'met' if out['targets']['env_share']['met'] else 'MISSED'}")
+    print(
+        f"env share {100 * osplit['env_share']:.1f} % (target < {100 * GOAL_ENV_SHARE:.0f} %): "
+        f"{'met' if out['targets']['env_share']['met'] else 'MISSED'}"
+    )
     missed = not all(t["met"] for t in out["targets"].values())
     if missed and not args.no_profile:
-        out["profile"] = common.profile(ours.round, text_path=common.results_dir(args) / f"{NAME}_profile.txt",
-                                        interval=0.001)
+        out["profile"] = common.profile(
+            ours.round, text_path=common.results_dir(args) / f"{NAME}_profile.txt", interval=0.001
+        )
         common.print_profile(out["profile"], "one uavtrack PPO round (rollout + update)")
     path = common.write_json(NAME, out, args)
     print(f"wrote {path}")

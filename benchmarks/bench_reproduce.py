@@ -72,15 +72,24 @@ def breakdown(episodes_per_batch: int, full_episodes: int, workers: int) -> dict
     for r in rows:
         r["share"] = r["batch_s"] / total
     rows.sort(key=lambda r: -r["batch_s"])
-    return {"rows": rows, "note": (f"one batch of {episodes_per_batch} episodes per (policy, scenario), serial, in "
-                                   f"process; the reproduction runs {full_episodes} episodes in batches of {CHUNK} "
-                                   f"over {workers} workers")}
+    return {
+        "rows": rows,
+        "note": (
+            f"one batch of {episodes_per_batch} episodes per (policy, scenario), serial, in "
+            f"process; the reproduction runs {full_episodes} episodes in batches of {CHUNK} "
+            f"over {workers} workers"
+        ),
+    }
 
 
 def main(argv=None) -> dict:
     p = common.parser(__doc__.splitlines()[0])
-    p.add_argument("--episodes", type=int, default=None,
-                   help=f"trials per policy and scenario (default: the reproduction's own, {FULL_EPISODES}; 2 with --quick)")
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help=f"trials per policy and scenario (default: the reproduction's own, {FULL_EPISODES}; 2 with --quick)",
+    )
     p.add_argument("--timeout", type=float, default=1800.0, help="kill the run after this many seconds")
     args = p.parse_args(argv)
     info = common.machine_info()
@@ -108,7 +117,9 @@ def main(argv=None) -> dict:
             tail = (proc.stdout + proc.stderr)[-2000:]
         except subprocess.TimeoutExpired as e:
             wall, rc, timed_out = time.perf_counter() - t0, None, True
-            tail = ((e.stdout or b"").decode(errors="replace") if isinstance(e.stdout, bytes) else (e.stdout or ""))[-2000:]
+            tail = ((e.stdout or b"").decode(errors="replace") if isinstance(e.stdout, bytes) else (e.stdout or ""))[
+                -2000:
+            ]
         inner = None
         rj = Path(tmp) / "results.json"
         if rj.exists():
@@ -118,8 +129,16 @@ def main(argv=None) -> dict:
                 inner = json.loads(rj.read_text()).get("wall_s")
             except ValueError:
                 pass
-    out.update({"wall_s": wall, "returncode": rc, "timed_out": timed_out, "reported_wall_s": inner,
-                "output_tail": tail, "loadavg_after_run": common.loadavg()})
+    out.update(
+        {
+            "wall_s": wall,
+            "returncode": rc,
+            "timed_out": timed_out,
+            "reported_wall_s": inner,
+            "output_tail": tail,
+            "loadavg_after_run": common.loadavg(),
+        }
+    )
     if timed_out:
         out["status"] = f"killed after {args.timeout:.0f} s"
     elif rc != 0:
@@ -132,8 +151,11 @@ def main(argv=None) -> dict:
         out["targets"]["wall"] = common.target(wall, GOAL_S, higher_is_better=False, unit="s")
         out["targets"]["wall"]["note"] = "lower bound: the run was killed"
     else:
-        out["target_note"] = (f"not assessed: only a run with the default {FULL_EPISODES} trials counts "
-                              f"(this one: {episodes})") if out["status"] == "ok" else "not assessed: the run failed"
+        out["target_note"] = (
+            (f"not assessed: only a run with the default {FULL_EPISODES} trials counts (this one: {episodes})")
+            if out["status"] == "ok"
+            else "not assessed: the run failed"
+        )
     print(f"\nFigure 5: `{shown}` wall time: {wall:.1f} s ({wall / 60:.1f} min) -- {out['status']}")
     if inner is not None:
         print(f"  (the reproduction's own clock, experiments only: {inner:.1f} s)")
@@ -157,8 +179,11 @@ def main(argv=None) -> dict:
         from baselines.evaluation import EpisodeSpec, run_episodes
 
         spec = EpisodeSpec(top["policy"], top["scenario"])
-        prof = common.profile(lambda: run_episodes(spec, list(range(5)), record_tracks=False), interval=0.001,
-                              text_path=common.results_dir(args) / f"{NAME}_profile.txt")
+        prof = common.profile(
+            lambda: run_episodes(spec, list(range(5)), record_tracks=False),
+            interval=0.001,
+            text_path=common.results_dir(args) / f"{NAME}_profile.txt",
+        )
         prof["what"] = f"{top['policy']} on {top['scenario']}, 5 episodes"
         out["profile"] = prof
         common.print_profile(prof, prof["what"])

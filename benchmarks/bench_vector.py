@@ -29,7 +29,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
-
 import numpy as np  # noqa: E402
 
 NAME = "vector"
@@ -39,12 +38,16 @@ SIZES = (1, 64, 1024, 4096)
 GOAL_AGENT_STEPS = 1_000_000.0  # agent steps/s at 4096 envs, N = 4
 THREADS_FROM = 64  # num_envs from which vector_env(threads=2) is timed too
 # steps per timed round (chosen for ~0.2-2 s per round on 2 cores)
-STEPS = {"uavtrack": {1: 2000, 64: 800, 1024: 100, 4096: 30},
-         "vmas": {1: 200, 64: 50, 1024: 10, 4096: 5},
-         "jaxmarl": {1: 10000, 64: 2000, 1024: 100, 4096: 50}}
-QUICK_STEPS = {"uavtrack": {1: 100, 64: 20, 1024: 3, 4096: 2},
-               "vmas": {1: 20, 64: 5, 1024: 2, 4096: 1},
-               "jaxmarl": {1: 100, 64: 50, 1024: 10, 4096: 5}}
+STEPS = {
+    "uavtrack": {1: 2000, 64: 800, 1024: 100, 4096: 30},
+    "vmas": {1: 200, 64: 50, 1024: 10, 4096: 5},
+    "jaxmarl": {1: 10000, 64: 2000, 1024: 100, 4096: 50},
+}
+QUICK_STEPS = {
+    "uavtrack": {1: 100, 64: 20, 1024: 3, 4096: 2},
+    "vmas": {1: 20, 64: 5, 1024: 2, 4096: 1},
+    "jaxmarl": {1: 100, 64: 50, 1024: 10, 4096: 5},
+}
 
 
 def make_ours(B: int, steps: int, seed: int = 0, threads: int = 1):
@@ -67,8 +70,7 @@ def make_vmas(B: int, steps: int, seed: int = 0):
     import torch
     import vmas
 
-    env = vmas.make_env("navigation", num_envs=B, device="cpu", continuous_actions=True,
-                        n_agents=N_AGENTS, seed=seed)
+    env = vmas.make_env("navigation", num_envs=B, device="cpu", continuous_actions=True, n_agents=N_AGENTS, seed=seed)
     env.reset()
     g = torch.Generator().manual_seed(seed)
     n = len(env.agents)
@@ -86,23 +88,34 @@ def make_vmas(B: int, steps: int, seed: int = 0):
 # -- JaxMARL in its own interpreter ------------------------------------------------------
 def find_jax_python(explicit: str | None) -> tuple[str | None, str]:
     """An interpreter with jaxmarl, and how it was found (or why none was)."""
-    cands = [(explicit, "--jax-python"), (os.environ.get("JAXMARL_PYTHON"), "$JAXMARL_PYTHON"),
-             (str(common.ROOT / ".venv" / "jax" / "bin" / "python"), ".venv/jax (made by make bench)")]
+    cands = [
+        (explicit, "--jax-python"),
+        (os.environ.get("JAXMARL_PYTHON"), "$JAXMARL_PYTHON"),
+        (str(common.ROOT / ".venv" / "jax" / "bin" / "python"), ".venv/jax (made by make bench)"),
+    ]
     for path, how in cands:
         if path and Path(path).exists():
             return path, how
     if importlib.util.find_spec("jaxmarl") is not None:
         return sys.executable, "this interpreter"
-    return None, ("no interpreter with jaxmarl: pass --jax-python, set $JAXMARL_PYTHON or create "
-                  ".venv/jax (`make bench` tries; see benchmarks/README.md)")
+    return None, (
+        "no interpreter with jaxmarl: pass --jax-python, set $JAXMARL_PYTHON or create "
+        ".venv/jax (`make bench` tries; see benchmarks/README.md)"
+    )
 
 
 class JaxWorker:
     def __init__(self, python: str):
         self.log = open(Path(tempfile.gettempdir()) / "uavtrack_jaxmarl_worker.log", "w")  # its stderr
         env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-        self.p = subprocess.Popen([python, str(common.HERE / "jaxmarl_worker.py")], stdin=subprocess.PIPE,
-                                  stdout=subprocess.PIPE, stderr=self.log, text=True, env=env)
+        self.p = subprocess.Popen(
+            [python, str(common.HERE / "jaxmarl_worker.py")],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=self.log,
+            text=True,
+            env=env,
+        )
 
     def call(self, **msg) -> dict:
         self.p.stdin.write(json.dumps(msg) + "\n")
@@ -135,8 +148,13 @@ def main(argv=None) -> dict:
     p = common.parser(__doc__.splitlines()[0])
     p.add_argument("--jax-python", default=None, help="an interpreter with jaxmarl installed")
     p.add_argument("--no-jax", action="store_true", help="skip JaxMARL")
-    p.add_argument("--torch-threads", type=int, default=1, help="torch.set_num_threads for VMAS (default 1: "
-                   "on 2 shared cores 2 threads run VMAS several times slower; 0 = torch's default)")
+    p.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch.set_num_threads for VMAS (default 1: "
+        "on 2 shared cores 2 threads run VMAS several times slower; 0 = torch's default)",
+    )
     p.add_argument("--sizes", type=int, nargs="+", default=list(SIZES))
     args = p.parse_args(argv)
     # 7 rounds: on this shared machine a round now and then runs at half speed, and the curve
@@ -151,6 +169,7 @@ def main(argv=None) -> dict:
     notes = {}
     try:
         import vmas  # noqa: F401
+
         have_vmas = True
     except ImportError as e:
         have_vmas = False
@@ -186,28 +205,56 @@ def main(argv=None) -> dict:
         if jax is not None:
             cases["jaxmarl"], agents["jaxmarl"] = jax.case(B, steps["jaxmarl"].get(B, 50)), 3
         res = common.interleaved(cases, rounds, warmup=1)
-        row = {k: {"env_steps_per_s": r, "n_agents": agents[k], "agent_steps_per_s": r["median"] * agents[k],
-                   "steps_per_round": steps.get(k, steps["uavtrack"]).get(B)} for k, r in res.items()}
+        row = {
+            k: {
+                "env_steps_per_s": r,
+                "n_agents": agents[k],
+                "agent_steps_per_s": r["median"] * agents[k],
+                "steps_per_round": steps.get(k, steps["uavtrack"]).get(B),
+            }
+            for k, r in res.items()
+        }
         if "vmas" in res:
             row["ratio_vs_vmas"] = common.ratio(res["uavtrack"], res["vmas"])
         if "jaxmarl" in res:  # agent steps: N = 4 vs 3 agents
             r = common.ratio(res["uavtrack"], res["jaxmarl"])
-            row["agent_ratio_vs_jaxmarl"] = {k: (v * N_AGENTS / 3 if k != "samples" else [x * N_AGENTS / 3 for x in v])
-                                             for k, v in r.items()}
+            row["agent_ratio_vs_jaxmarl"] = {
+                k: (v * N_AGENTS / 3 if k != "samples" else [x * N_AGENTS / 3 for x in v]) for k, v in r.items()
+            }
         results[B] = row
-        print(f"  num_envs {B}: " + ", ".join(f"{k} {common.fmt(v['agent_steps_per_s'])} agent steps/s"
-                                              for k, v in row.items() if "agent_steps_per_s" in v), flush=True)
+        print(
+            f"  num_envs {B}: "
+            + ", ".join(
+                f"{k} {common.fmt(v['agent_steps_per_s'])} agent steps/s"
+                for k, v in row.items()
+                if "agent_steps_per_s" in v
+            ),
+            flush=True,
+        )
     if jax is not None:
         jax.close()
     ours_curve = [results[B]["uavtrack"]["env_steps_per_s"]["median"] for B in sizes]
     rising = all(b > a for a, b in zip(ours_curve, ours_curve[1:]))
-    out = {"name": NAME, "machine": info, "rounds": rounds, "sizes": sizes, "results": results,
-           "notes": notes, "rising_to_largest": rising, "targets": {}}
+    out = {
+        "name": NAME,
+        "machine": info,
+        "rounds": rounds,
+        "sizes": sizes,
+        "results": results,
+        "notes": notes,
+        "rising_to_largest": rising,
+        "targets": {},
+    }
     if 4096 in results:
-        out["targets"]["agent_steps_4096"] = common.target(results[4096]["uavtrack"]["agent_steps_per_s"],
-                                                           GOAL_AGENT_STEPS, unit="agent steps/s")
-    out["targets"]["rising"] = {"goal": "rate rises with num_envs up to the largest", "value": rising,
-                                "met": rising, "curve_env_steps_per_s": ours_curve}
+        out["targets"]["agent_steps_4096"] = common.target(
+            results[4096]["uavtrack"]["agent_steps_per_s"], GOAL_AGENT_STEPS, unit="agent steps/s"
+        )
+    out["targets"]["rising"] = {
+        "goal": "rate rises with num_envs up to the largest",
+        "value": rising,
+        "met": rising,
+        "curve_env_steps_per_s": ours_curve,
+    }
     print(f"\nFigure 2: batched throughput ({rounds} rounds, median env steps/s; agent steps/s = x agents)")
     hdr = ["num_envs", "uavtrack env/s", "agent/s", "2 threads env/s"]
     if have_vmas:
@@ -217,14 +264,24 @@ def main(argv=None) -> dict:
     rows = []
     for B in sizes:
         r = results[B]
-        row = [B, common.fmt(r["uavtrack"]["env_steps_per_s"]["median"]), common.fmt(r["uavtrack"]["agent_steps_per_s"]),
-               common.fmt(r["uavtrack_threads2"]["env_steps_per_s"]["median"]) if "uavtrack_threads2" in r else "-"]
+        row = [
+            B,
+            common.fmt(r["uavtrack"]["env_steps_per_s"]["median"]),
+            common.fmt(r["uavtrack"]["agent_steps_per_s"]),
+            common.fmt(r["uavtrack_threads2"]["env_steps_per_s"]["median"]) if "uavtrack_threads2" in r else "-",
+        ]
         if have_vmas:
-            row += [common.fmt(r["vmas"]["env_steps_per_s"]["median"]), common.fmt(r["vmas"]["agent_steps_per_s"]),
-                    f"{r['ratio_vs_vmas']['median']:.2f}"]
+            row += [
+                common.fmt(r["vmas"]["env_steps_per_s"]["median"]),
+                common.fmt(r["vmas"]["agent_steps_per_s"]),
+                f"{r['ratio_vs_vmas']['median']:.2f}",
+            ]
         if jax is not None:
-            row += [common.fmt(r["jaxmarl"]["env_steps_per_s"]["median"]), common.fmt(r["jaxmarl"]["agent_steps_per_s"]),
-                    f"{r['agent_ratio_vs_jaxmarl']['median']:.2f}"]
+            row += [
+                common.fmt(r["jaxmarl"]["env_steps_per_s"]["median"]),
+                common.fmt(r["jaxmarl"]["agent_steps_per_s"]),
+                f"{r['agent_ratio_vs_jaxmarl']['median']:.2f}",
+            ]
         rows.append(row)
     print(common.table(hdr, rows))
     for k, v in notes.items():

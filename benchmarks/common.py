@@ -17,8 +17,8 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -29,21 +29,49 @@ if str(ROOT) not in sys.path:  # run as ``python benchmarks/bench_x.py`` from an
     sys.path.insert(0, str(ROOT))
 
 #: packages whose versions every result records (missing ones are recorded as None)
-PACKAGES = ("uavtrack", "numpy", "scipy", "torch", "gymnasium", "pettingzoo", "stable_baselines3",
-            "SuperSuit", "mpe2", "vmas", "pyinstrument", "jax", "jaxlib", "jaxmarl")
+PACKAGES = (
+    "uavtrack",
+    "numpy",
+    "scipy",
+    "torch",
+    "gymnasium",
+    "pettingzoo",
+    "stable_baselines3",
+    "SuperSuit",
+    "mpe2",
+    "vmas",
+    "pyinstrument",
+    "jax",
+    "jaxlib",
+    "jaxmarl",
+)
 
-THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-               "XLA_FLAGS", "VECLIB_MAXIMUM_THREADS")
+THREAD_VARS = (
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+    "XLA_FLAGS",
+    "VECLIB_MAXIMUM_THREADS",
+)
 
 
 def parser(description: str) -> argparse.ArgumentParser:
     """The options every benchmark script takes."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--quick", action="store_true", help="a fast smoke run (fewer, shorter repeats)")
-    p.add_argument("--repeats", type=int, default=None, help="timed rounds (default 5, 7 for the vector and PPO figures; 2 with --quick)")
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=None,
+        help="timed rounds (default 5, 7 for the vector and PPO figures; 2 with --quick)",
+    )
     p.add_argument("--no-profile", action="store_true", help="skip the pyinstrument profile of a missed target")
-    p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/<name>.json, "
-                   "benchmarks/results/quick/<name>.json with --quick)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="JSON path (default benchmarks/results/<name>.json, benchmarks/results/quick/<name>.json with --quick)",
+    )
     return p
 
 
@@ -116,8 +144,7 @@ def git_state() -> dict:
             return ""
 
     dirty = [line[3:] for line in git("status", "--porcelain", "--untracked-files=no").splitlines() if line.strip()]
-    return {"commit": git("rev-parse", "--short", "HEAD").strip() or None, "dirty": bool(dirty),
-            "modified": dirty[:20]}
+    return {"commit": git("rev-parse", "--short", "HEAD").strip() or None, "dirty": bool(dirty), "modified": dirty[:20]}
 
 
 def machine_info() -> dict:
@@ -139,8 +166,12 @@ def machine_info() -> dict:
 # -- timing ----------------------------------------------------------------------------
 def summary(values: list[float]) -> dict:
     """Median, min, max and the samples."""
-    return {"median": statistics.median(values), "min": min(values), "max": max(values),
-            "samples": [float(v) for v in values]}
+    return {
+        "median": statistics.median(values),
+        "min": min(values),
+        "max": max(values),
+        "samples": [float(v) for v in values],
+    }
 
 
 def timed(fn: Callable[[], object]) -> tuple[float, float]:
@@ -185,17 +216,21 @@ def interleaved(cases: dict[str, Callable[[], object]], rounds: int, warmup: int
 def ratio(ours: dict, peer: dict) -> dict:
     """Median of the per-round ratios ``ours / peer`` (rounds paired), with min and max."""
     rs = [a / b for a, b in zip(ours["samples"], peer["samples"]) if b > 0]
-    return summary(rs) if rs else {"median": float("nan"), "min": float("nan"), "max": float("nan"),
-                                   "samples": []}
+    return summary(rs) if rs else {"median": float("nan"), "min": float("nan"), "max": float("nan"), "samples": []}
 
 
 def target(value: float, goal: float, higher_is_better: bool = True, unit: str = "") -> dict:
     """Met or missed, and by how much (the factor still to gain, > 1 when missed)."""
     met = value >= goal if higher_is_better else value <= goal
     factor = (goal / value if higher_is_better else value / goal) if value > 0 else float("inf")
-    return {"goal": goal, "value": value, "met": bool(met), "unit": unit,
-            "higher_is_better": higher_is_better,
-            "shortfall_factor": None if met else factor}
+    return {
+        "goal": goal,
+        "value": value,
+        "met": bool(met),
+        "unit": unit,
+        "higher_is_better": higher_is_better,
+        "shortfall_factor": None if met else factor,
+    }
 
 
 # -- profiles --------------------------------------------------------------------------
@@ -221,8 +256,9 @@ def _package(path: str | None) -> str:
     return "python stdlib"
 
 
-def profile(fn: Callable[[], object], top: int = 10, interval: float = 0.0005,
-            text_path: Path | None = None) -> dict | None:
+def profile(
+    fn: Callable[[], object], top: int = 10, interval: float = 0.0005, text_path: Path | None = None
+) -> dict | None:
     """pyinstrument profile of ``fn()``: the top functions by self time, and the project
     functions by the time spent in them and in the library calls below them (numpy ...).
 
@@ -258,8 +294,13 @@ def profile(fn: Callable[[], object], top: int = 10, interval: float = 0.0005,
         here = key if _is_project(f.file_path) else proj_anc
         pk = _package(f.file_path)
         if pk == "<built-in>":  # C code: charge it to the package whose Python called it
-            pk = ("native" if parent_pkg == "<root>" else
-                  parent_pkg if parent_pkg.endswith("(native)") else f"{parent_pkg} (native)")
+            pk = (
+                "native"
+                if parent_pkg == "<root>"
+                else parent_pkg
+                if parent_pkg.endswith("(native)")
+                else f"{parent_pkg} (native)"
+            )
         if st > 0:
             self_t[key] = self_t.get(key, 0.0) + st
             pkg_t[pk] = pkg_t.get(pk, 0.0) + st
@@ -274,15 +315,22 @@ def profile(fn: Callable[[], object], top: int = 10, interval: float = 0.0005,
     walk(root, None, frozenset())
 
     def rank(d):
-        return [{"function": k, "seconds": round(v, 4), "percent": round(100 * v / total, 1)}
-                for k, v in sorted(d.items(), key=lambda kv: -kv[1])[:top]]
+        return [
+            {"function": k, "seconds": round(v, 4), "percent": round(100 * v / total, 1)}
+            for k, v in sorted(d.items(), key=lambda kv: -kv[1])[:top]
+        ]
 
     if text_path is not None:
         text_path.parent.mkdir(parents=True, exist_ok=True)
         text_path.write_text(prof.output_text(unicode=False, color=False))
-    return {"total_s": round(total, 4), "by_package": rank(pkg_t), "self": rank(self_t), "project": rank(proj_t),
-            "project_inclusive": rank(proj_incl),
-            "text": str(text_path.relative_to(ROOT)) if text_path is not None else None}
+    return {
+        "total_s": round(total, 4),
+        "by_package": rank(pkg_t),
+        "self": rank(self_t),
+        "project": rank(proj_t),
+        "project_inclusive": rank(proj_incl),
+        "text": str(text_path.relative_to(ROOT)) if text_path is not None else None,
+    }
 
 
 # -- output ----------------------------------------------------------------------------
@@ -322,8 +370,7 @@ def table(headers: list[str], rows: list[list]) -> str:
     """A plain fixed-width table for the console."""
     cells = [[str(c) for c in r] for r in rows]
     w = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h) for i, h in enumerate(headers)]
-    lines = ["  ".join(h.rjust(w[i]) for i, h in enumerate(headers)),
-             "  ".join("-" * x for x in w)]
+    lines = ["  ".join(h.rjust(w[i]) for i, h in enumerate(headers)), "  ".join("-" * x for x in w)]
     lines += ["  ".join(c.rjust(w[i]) for i, c in enumerate(r)) for r in cells]
     return "\n".join(lines)
 
@@ -332,7 +379,9 @@ def print_profile(prof: dict | None, what: str) -> None:
     if not prof:
         return
     print(f"\nprofile of {what} ({prof['total_s']:.2f} s sampled)")
-    print("  self time by package: " + ", ".join(f"{h['function']} {h['percent']:.0f}%" for h in prof["by_package"][:6]))
+    print(
+        "  self time by package: " + ", ".join(f"{h['function']} {h['percent']:.0f}%" for h in prof["by_package"][:6])
+    )
     print("  project functions, incl. the library calls below them:")
     for h in prof["project"][:8]:
         print(f"  {h['percent']:5.1f}%  {h['function']}")

@@ -39,7 +39,7 @@ def main() -> None:
         def rollout(key, state, acts):  # acts (K, A, B, adim)
             def body(carry, xs):
                 st, k = carry
-                a, = xs
+                (a,) = xs
                 k, sub = jax.random.split(k)
                 _, st, rew, _, _ = vstep(jax.random.split(sub, B), st, {ag: a[i] for i, ag in enumerate(agents)})
                 return (st, k), rew[agents[0]].sum()
@@ -55,8 +55,12 @@ def main() -> None:
         if msg["cmd"] == "quit":
             break
         if msg["cmd"] == "info":
-            reply = {"jax": jax.__version__, "jaxmarl": getattr(jaxmarl, "__version__", None),
-                     "devices": [str(d) for d in jax.devices()], "n_agents": len(agents)}
+            reply = {
+                "jax": jax.__version__,
+                "jaxmarl": getattr(jaxmarl, "__version__", None),
+                "devices": [str(d) for d in jax.devices()],
+                "n_agents": len(agents),
+            }
         else:
             B, K = int(msg["num_envs"]), int(msg["steps"])
             if B not in states:

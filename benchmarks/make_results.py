@@ -38,8 +38,10 @@ def run_all(names, quick: bool, extra: dict[str, list[str]]) -> dict:
     walls = {}
     for n in names:
         cmd = [sys.executable, str(common.HERE / f"bench_{n}.py")] + (["--quick"] if quick else []) + extra.get(n, [])
-        print(f"\n=== {TITLES[n]}: {' '.join(Path(c).name if i == 1 else c for i, c in enumerate(cmd[1:], 1))}",
-              flush=True)
+        print(
+            f"\n=== {TITLES[n]}: {' '.join(Path(c).name if i == 1 else c for i, c in enumerate(cmd[1:], 1))}",
+            flush=True,
+        )
         t0 = time.perf_counter()
         rc = subprocess.call(cmd, cwd=common.ROOT)
         walls[n] = {"wall_s": time.perf_counter() - t0, "returncode": rc}
@@ -69,10 +71,16 @@ def verdict(t: dict | None) -> str:
 def hot_spots(prof: dict | None, n: int = 8, title: str = "") -> list[str]:
     if not prof:
         return []
-    md = [f"Profile{(' of ' + title) if title else ''} (pyinstrument, {prof['total_s']:.2f} s sampled"
-          + (f"; full text: `{prof['text']}`" if prof.get("text") else "") + "):", ""]
-    md.append("- self time by package: " + ", ".join(f"{h['function']} {h['percent']:.0f} %"
-                                                    for h in prof.get("by_package", [])[:6]))
+    md = [
+        f"Profile{(' of ' + title) if title else ''} (pyinstrument, {prof['total_s']:.2f} s sampled"
+        + (f"; full text: `{prof['text']}`" if prof.get("text") else "")
+        + "):",
+        "",
+    ]
+    md.append(
+        "- self time by package: "
+        + ", ".join(f"{h['function']} {h['percent']:.0f} %" for h in prof.get("by_package", [])[:6])
+    )
     md += ["", "| project function (incl. the library calls below it) | share |", "|---|---|"]
     md += [f"| `{h['function']}` | {h['percent']:.1f} % |" for h in prof.get("project", [])[:n]]
     md += ["", "| hottest self time (any code) | share |", "|---|---|"]
@@ -82,8 +90,10 @@ def hot_spots(prof: dict | None, n: int = 8, title: str = "") -> list[str]:
 
 def machine_line(m: dict) -> str:
     th = m.get("threads", {})
-    return (f"load {m.get('loadavg_start')} -> {m.get('loadavg_end')}; torch threads: {th.get('torch_num_threads')}, "
-            f"OMP_NUM_THREADS={th.get('OMP_NUM_THREADS')}, OPENBLAS_NUM_THREADS={th.get('OPENBLAS_NUM_THREADS')}")
+    return (
+        f"load {m.get('loadavg_start')} -> {m.get('loadavg_end')}; torch threads: {th.get('torch_num_threads')}, "
+        f"OMP_NUM_THREADS={th.get('OMP_NUM_THREADS')}, OPENBLAS_NUM_THREADS={th.get('OPENBLAS_NUM_THREADS')}"
+    )
 
 
 def misses_explained(res: dict) -> list[str]:
@@ -97,23 +107,30 @@ def misses_explained(res: dict) -> list[str]:
         need = sb3_us / 9.0  # env / (env + sb3) < 10 %  <=>  env < sb3 / 9
         t2 = pp.get("ours_threads2", {}).get("split")
         rep, nu = pp["ours"].get("action_repeat", 10), pp["ours"].get("n_uavs", 2)
-        md += ["### Why the env share of PPO time misses 10 %", "",
-               f"Per SB3 timestep this run spent {env_us:.1f} µs in the env and {sb3_us:.1f} µs in SB3 itself "
-               f"(policy inference, buffer, wrappers and the update of a 64x64 MLP). Below 10 % the env would "
-               f"need <= {need:.1f} µs a timestep, {env_us / need:.2f}x less than now. One timestep is one UAV's "
-               f"decision, and a decision is {rep} simulated steps of its env (`action_repeat = {rep}`): per env and "
-               f"step, a full EIF predict and fusion (two Cholesky inversions of the 4x4 information and "
-               f"covariance), {4 + 2 * nu} Gaussian draws (Box-Muller: log, sqrt, sin, cos) and {2 * nu} "
-               f"arctangents; once per decision, the observations. At {1e3 * env_us * nu / rep:.0f} ns per env "
-               "and step that is about 20 math-library calls plus the small matrix algebra, in scalar per-env "
-               "kernels. The next factor would need the envs vectorised across SIMD lanes, or fewer simulated "
-               "steps per decision, which would change the reference set-up.", ""]
+        md += [
+            "### Why the env share of PPO time misses 10 %",
+            "",
+            f"Per SB3 timestep this run spent {env_us:.1f} µs in the env and {sb3_us:.1f} µs in SB3 itself "
+            f"(policy inference, buffer, wrappers and the update of a 64x64 MLP). Below 10 % the env would "
+            f"need <= {need:.1f} µs a timestep, {env_us / need:.2f}x less than now. One timestep is one UAV's "
+            f"decision, and a decision is {rep} simulated steps of its env (`action_repeat = {rep}`): per env and "
+            f"step, a full EIF predict and fusion (two Cholesky inversions of the 4x4 information and "
+            f"covariance), {4 + 2 * nu} Gaussian draws (Box-Muller: log, sqrt, sin, cos) and {2 * nu} "
+            f"arctangents; once per decision, the observations. At {1e3 * env_us * nu / rep:.0f} ns per env "
+            "and step that is about 20 math-library calls plus the small matrix algebra, in scalar per-env "
+            "kernels. The next factor would need the envs vectorised across SIMD lanes, or fewer simulated "
+            "steps per decision, which would change the reference set-up.",
+            "",
+        ]
         if t2:
             x = pp["ours_threads2"]["timesteps_per_s"]["median"] / pp["ours"]["timesteps_per_s"]["median"]
-            md += [f"With the env's step on both cores (`env_threads=2`, same run) the share is "
-                   f"{100 * t2['env_share']:.1f} % and PPO's throughput {x:.2f}x that with one env thread: "
-                   + ("the learner has no second core to spare here. " if x < 1.0 else "")
-                   + "The verdict is on the reference set-up (`TrainConfig` defaults, one env thread).", ""]
+            md += [
+                f"With the env's step on both cores (`env_threads=2`, same run) the share is "
+                f"{100 * t2['env_share']:.1f} % and PPO's throughput {x:.2f}x that with one env thread: "
+                + ("the learner has no second core to spare here. " if x < 1.0 else "")
+                + "The verdict is on the reference set-up (`TrainConfig` defaults, one env thread).",
+                "",
+            ]
     vv = res.get("vector")
     if vv and not vv["targets"]["rising"]["met"]:
         sizes = sorted(vv["results"], key=int)
@@ -121,18 +138,32 @@ def misses_explained(res: dict) -> list[str]:
         for b in sizes:
             r = vv["results"][b]["uavtrack"]["env_steps_per_s"]
             cells.append(f"{b}: {f0(r['median'])} ({f0(r['min'])}-{f0(r['max'])})")
-        t2 = [vv["results"][b]["uavtrack_threads2"]["env_steps_per_s"]["median"] for b in sizes
-              if "uavtrack_threads2" in vv["results"][b]]
+        t2 = [
+            vv["results"][b]["uavtrack_threads2"]["env_steps_per_s"]["median"]
+            for b in sizes
+            if "uavtrack_threads2" in vv["results"][b]
+        ]
         t2_rises = len(t2) > 1 and all(b > a for a, b in zip(t2, t2[1:]))
-        md += ["### Why the batch curve does not keep rising", "",
-               "Median env steps/s (range over the rounds) by num_envs: " + "; ".join(cells) + ". From 64 envs the "
-               "fixed cost of a step call is already amortised and the per-env cost (the kernels above) sets the "
-               "rate, so the curve is flat: where its medians differ by less than the round-to-round spread on "
-               "this shared machine, their order is noise."
-               + (" The 2-thread column, where the thread pool's launch cost still amortises with the batch, "
-                  "rises to the largest size." if t2_rises else ""), ""]
-    return (["## Misses: by how much, and why", "", "Profiles of the misses are in their sections above.", ""] + md
-            if md else [])
+        md += [
+            "### Why the batch curve does not keep rising",
+            "",
+            "Median env steps/s (range over the rounds) by num_envs: " + "; ".join(cells) + ". From 64 envs the "
+            "fixed cost of a step call is already amortised and the per-env cost (the kernels above) sets the "
+            "rate, so the curve is flat: where its medians differ by less than the round-to-round spread on "
+            "this shared machine, their order is noise."
+            + (
+                " The 2-thread column, where the thread pool's launch cost still amortises with the batch, "
+                "rises to the largest size."
+                if t2_rises
+                else ""
+            ),
+            "",
+        ]
+    return (
+        ["## Misses: by how much, and why", "", "Profiles of the misses are in their sections above.", ""] + md
+        if md
+        else []
+    )
 
 
 def before_after(res: dict) -> list[str]:
@@ -140,22 +171,34 @@ def before_after(res: dict) -> list[str]:
     ba = res.get("before_after")
     if not ba:
         return []
-    md = [f"## {TITLES['before_after']}", "",
-          f"`benchmarks/bench_before_after.py`: commit {ba['baseline']} (the last run of record before the work "
-          f"on the misses) checked out into a temporary worktree and timed against this checkout, "
-          f"{ba['rounds']} alternating rounds, each in a fresh interpreter. Medians; the change is the median "
-          "of the per-round ratios after / before.", "",
-          "| figure | before | after | after / before |", "|---|---|---|---|"]
+    md = [
+        f"## {TITLES['before_after']}",
+        "",
+        f"`benchmarks/bench_before_after.py`: commit {ba['baseline']} (the last run of record before the work "
+        f"on the misses) checked out into a temporary worktree and timed against this checkout, "
+        f"{ba['rounds']} alternating rounds, each in a fresh interpreter. Medians; the change is the median "
+        "of the per-round ratios after / before.",
+        "",
+        "| figure | before | after | after / before |",
+        "|---|---|---|---|",
+    ]
     for fig, f in ba["figures"].items():
         better = (f["change"]["median"] > 1) == f["higher_is_better"]
-        md.append(f"| {fig} | {f0(f['before']['median'])} | {f0(f['after']['median'])} | "
-                  f"{f['change']['median']:.2f}x ({'better' if better else 'worse'}) |")
-    md += ["", "What changed: a decision of the World (kinematics, target truth, scans, EIF predict + fusion, "
-           "reward, for all `action_repeat` steps) became one compiled numba call that runs each model's own "
-           "per-env function, with compile-time matrix sizes; the models' batched numpy functions loop those same "
-           "functions. Feedback guidance and the LGVF phase errors became compiled per-env laws. Large batches "
-           "gain least: there numpy's per-call overhead was already amortised.", "",
-           f"_{machine_line(ba['machine'])}_", ""]
+        md.append(
+            f"| {fig} | {f0(f['before']['median'])} | {f0(f['after']['median'])} | "
+            f"{f['change']['median']:.2f}x ({'better' if better else 'worse'}) |"
+        )
+    md += [
+        "",
+        "What changed: a decision of the World (kinematics, target truth, scans, EIF predict + fusion, "
+        "reward, for all `action_repeat` steps) became one compiled numba call that runs each model's own "
+        "per-env function, with compile-time matrix sizes; the models' batched numpy functions loop those same "
+        "functions. Feedback guidance and the LGVF phase errors became compiled per-env laws. Large batches "
+        "gain least: there numpy's per-call overhead was already amortised.",
+        "",
+        f"_{machine_line(ba['machine'])}_",
+        "",
+    ]
     return md
 
 
@@ -169,34 +212,51 @@ def render(res: dict, walls: dict, quick: bool) -> str:
     md = ["# Benchmarks", ""]
     if quick:
         md += ["> **Quick smoke run** (`--quick`): short rounds, not the figures of record.", ""]
-    md += [f"Generated by `make bench` (`python benchmarks/make_results.py{' --quick' if quick else ''}`) on "
-           f"{any_m.get('time_utc', '?')}; regenerate it with the same command. Every ratio compares figures "
-           "measured in the **same run**, in alternating rounds (ours, peer, peer, ours, ...) after a warm-up; "
-           "figures are medians over the rounds and a ratio is the median of the per-round ratios.", "",
-           f"- code: commit {any_m.get('git', {}).get('commit')}"
-           + (" plus uncommitted changes to " + ", ".join(f"`{x}`" for x in any_m["git"]["modified"])
-              if any_m.get("git", {}).get("dirty") else "") + " (untracked files not listed)",
-           f"- machine: {any_m.get('cpu_model')}, {any_m.get('cpu_count')} cores, Python {any_m.get('python')}, "
-           f"{any_m.get('platform')}",
-           "- versions: " + ", ".join(f"{k} {val}" for k, val in v.items() if val),
-           f"- numpy BLAS: {any_m.get('threads', {}).get('numpy_blas')}",
-           "- load average (1, 5, 15 min) at the start and end of each benchmark is listed with it: other "
-           "processes share these 2 cores, which is why every comparison is made within one run.", ""]
+    md += [
+        f"Generated by `make bench` (`python benchmarks/make_results.py{' --quick' if quick else ''}`) on "
+        f"{any_m.get('time_utc', '?')}; regenerate it with the same command. Every ratio compares figures "
+        "measured in the **same run**, in alternating rounds (ours, peer, peer, ours, ...) after a warm-up; "
+        "figures are medians over the rounds and a ratio is the median of the per-round ratios.",
+        "",
+        f"- code: commit {any_m.get('git', {}).get('commit')}"
+        + (
+            " plus uncommitted changes to " + ", ".join(f"`{x}`" for x in any_m["git"]["modified"])
+            if any_m.get("git", {}).get("dirty")
+            else ""
+        )
+        + " (untracked files not listed)",
+        f"- machine: {any_m.get('cpu_model')}, {any_m.get('cpu_count')} cores, Python {any_m.get('python')}, "
+        f"{any_m.get('platform')}",
+        "- versions: " + ", ".join(f"{k} {val}" for k, val in v.items() if val),
+        f"- numpy BLAS: {any_m.get('threads', {}).get('numpy_blas')}",
+        "- load average (1, 5, 15 min) at the start and end of each benchmark is listed with it: other "
+        "processes share these 2 cores, which is why every comparison is made within one run.",
+        "",
+    ]
     # summary
-    md += ["## Summary", "", "| figure | uavtrack | peer (same run) | ratio | target | result |", "|---|---|---|---|---|---|"]
+    md += [
+        "## Summary",
+        "",
+        "| figure | uavtrack | peer (same run) | ratio | target | result |",
+        "|---|---|---|---|---|---|",
+    ]
     p = res.get("parallel")
     if p:
         peer = p.get("peer", {})
         pr = peer.get("env_steps_per_s", {}).get("median")
-        md.append(f"| 1. step rate, parallel_env paper-4uav (N=4) | {f0(p['ours']['env_steps_per_s']['median'])} "
-                  f"env steps/s | MPE2 simple_spread: {f0(pr) if pr else peer.get('skipped', '-')} | "
-                  f"{p['ratio']['median']:.2f}x | >= 5,000 steps/s | {verdict(p['targets'].get('rate'))} |"
-                  if "ratio" in p else
-                  f"| 1. step rate | {f0(p['ours']['env_steps_per_s']['median'])} env steps/s | {peer.get('skipped')} "
-                  f"| - | >= 5,000 steps/s | {verdict(p['targets'].get('rate'))} |")
+        md.append(
+            f"| 1. step rate, parallel_env paper-4uav (N=4) | {f0(p['ours']['env_steps_per_s']['median'])} "
+            f"env steps/s | MPE2 simple_spread: {f0(pr) if pr else peer.get('skipped', '-')} | "
+            f"{p['ratio']['median']:.2f}x | >= 5,000 steps/s | {verdict(p['targets'].get('rate'))} |"
+            if "ratio" in p
+            else f"| 1. step rate | {f0(p['ours']['env_steps_per_s']['median'])} env steps/s | {peer.get('skipped')} "
+            f"| - | >= 5,000 steps/s | {verdict(p['targets'].get('rate'))} |"
+        )
         if "ratio" in p["targets"]:
-            md.append(f"| 1. step rate vs MPE2 | | | {p['ratio']['median']:.2f}x | >= 3.5x MPE2 | "
-                      f"{verdict(p['targets']['ratio'])} |")
+            md.append(
+                f"| 1. step rate vs MPE2 | | | {p['ratio']['median']:.2f}x | >= 3.5x MPE2 | "
+                f"{verdict(p['targets']['ratio'])} |"
+            )
     vv = res.get("vector")
     if vv:
         big = str(max(int(b) for b in vv["results"]))
@@ -207,26 +267,36 @@ def render(res: dict, walls: dict, quick: bool) -> str:
         if "jaxmarl" in r:
             peers.append(f"JaxMARL MPE spread (N=3): {f0(r['jaxmarl']['agent_steps_per_s'])}")
         ratio = (f"{r['ratio_vs_vmas']['median']:.2f}x VMAS" if "ratio_vs_vmas" in r else "-") + (
-            f", {r['agent_ratio_vs_jaxmarl']['median']:.2f}x JaxMARL" if "agent_ratio_vs_jaxmarl" in r else "")
-        md.append(f"| 2. batched, vector_env({big}) paper-4uav | {f0(r['uavtrack']['agent_steps_per_s'])} agent steps/s | "
-                  f"{'; '.join(peers) or '-'} | {ratio} | >= 1,000,000 agent steps/s | "
-                  f"{verdict(vv['targets'].get('agent_steps_4096'))} |")
-        md.append(f"| 2. batch curve rises to {big} | {' → '.join(f0(x) for x in vv['targets']['rising']['curve_env_steps_per_s'])} "
-                  f"env steps/s | | | rising | {'**met**' if vv['targets']['rising']['met'] else '**missed**'} |")
+            f", {r['agent_ratio_vs_jaxmarl']['median']:.2f}x JaxMARL" if "agent_ratio_vs_jaxmarl" in r else ""
+        )
+        md.append(
+            f"| 2. batched, vector_env({big}) paper-4uav | {f0(r['uavtrack']['agent_steps_per_s'])} agent steps/s | "
+            f"{'; '.join(peers) or '-'} | {ratio} | >= 1,000,000 agent steps/s | "
+            f"{verdict(vv['targets'].get('agent_steps_4096'))} |"
+        )
+        md.append(
+            f"| 2. batch curve rises to {big} | {' → '.join(f0(x) for x in vv['targets']['rising']['curve_env_steps_per_s'])} "
+            f"env steps/s | | | rising | {'**met**' if vv['targets']['rising']['met'] else '**missed**'} |"
+        )
     pp = res.get("ppo")
     if pp:
         peer = pp.get("peer", {})
         pr = peer.get("timesteps_per_s", {}).get("median")
-        md.append(f"| 3. SB3 PPO timesteps/s | {f0(pp['ours']['timesteps_per_s']['median'])} | "
-                  f"MPE2 simple_spread: {f0(pr) if pr else '-'} | "
-                  f"{pp['ratio']['median']:.2f}x | >= 1.5x MPE2 | {verdict(pp['targets'].get('ratio'))} |"
-                  if "ratio" in pp else f"| 3. SB3 PPO timesteps/s | {f0(pp['ours']['timesteps_per_s']['median'])} | - | - | "
-                  f">= 1.5x MPE2 | - |")
+        md.append(
+            f"| 3. SB3 PPO timesteps/s | {f0(pp['ours']['timesteps_per_s']['median'])} | "
+            f"MPE2 simple_spread: {f0(pr) if pr else '-'} | "
+            f"{pp['ratio']['median']:.2f}x | >= 1.5x MPE2 | {verdict(pp['targets'].get('ratio'))} |"
+            if "ratio" in pp
+            else f"| 3. SB3 PPO timesteps/s | {f0(pp['ours']['timesteps_per_s']['median'])} | - | - | "
+            f">= 1.5x MPE2 | - |"
+        )
         es = pp["ours"]["split"]["env_share"]
         pes = peer.get("split", {}).get("env_share")
-        md.append(f"| 3. env share of PPO wall time | {100 * es:.1f} % | "
-                  f"{'MPE2: %.1f %%' % (100 * pes) if pes is not None else '-'} | | < 10 % | "
-                  f"{verdict(pp['targets'].get('env_share'))} |")
+        md.append(
+            f"| 3. env share of PPO wall time | {100 * es:.1f} % | "
+            f"{'MPE2: %.1f %%' % (100 * pes) if pes is not None else '-'} | | < 10 % | "
+            f"{verdict(pp['targets'].get('env_share'))} |"
+        )
     lt = res.get("latency")
     if lt:
         for label, t in lt.get("targets", {}).items():
@@ -238,105 +308,153 @@ def render(res: dict, walls: dict, quick: bool) -> str:
             md.append("| 5. `python -m baselines.reproduce` | not available | | | <= 600 s | - |")
         else:
             t = rp["targets"].get("wall")
-            md.append(f"| 5. `{rp['command']}` | {rp['wall_s']:.0f} s ({rp['status']}) | | | <= 600 s | "
-                      f"{verdict(t) if t else rp.get('target_note', '-')} |")
+            md.append(
+                f"| 5. `{rp['command']}` | {rp['wall_s']:.0f} s ({rp['status']}) | | | <= 600 s | "
+                f"{verdict(t) if t else rp.get('target_note', '-')} |"
+            )
     md.append("")
     # sections
     if p:
-        md += [f"## {TITLES['parallel']}", "",
-               f"`{p['ours']['env']}` (N = 4, action_repeat = {p['ours']['action_repeat']}: a full EIF predict + "
-               f"fusion of all 4 scans every step) vs `{p.get('peer', {}).get('env', '-')}`, random actions sampled "
-               f"before the clock, no render, resets counted; {p['rounds']} rounds x {p['steps_per_round']} steps.", "",
-               "| env | env steps/s (median) | min | max |", "|---|---|---|---|",
-               f"| uavtrack paper-4uav | {f0(p['ours']['env_steps_per_s']['median'])} | "
-               f"{f0(p['ours']['env_steps_per_s']['min'])} | {f0(p['ours']['env_steps_per_s']['max'])} |"]
+        md += [
+            f"## {TITLES['parallel']}",
+            "",
+            f"`{p['ours']['env']}` (N = 4, action_repeat = {p['ours']['action_repeat']}: a full EIF predict + "
+            f"fusion of all 4 scans every step) vs `{p.get('peer', {}).get('env', '-')}`, random actions sampled "
+            f"before the clock, no render, resets counted; {p['rounds']} rounds x {p['steps_per_round']} steps.",
+            "",
+            "| env | env steps/s (median) | min | max |",
+            "|---|---|---|---|",
+            f"| uavtrack paper-4uav | {f0(p['ours']['env_steps_per_s']['median'])} | "
+            f"{f0(p['ours']['env_steps_per_s']['min'])} | {f0(p['ours']['env_steps_per_s']['max'])} |",
+        ]
         if "env_steps_per_s" in p.get("peer", {}):
             q = p["peer"]["env_steps_per_s"]
             md.append(f"| MPE2 simple_spread_v3 (N=3) | {f0(q['median'])} | {f0(q['min'])} | {f0(q['max'])} |")
-            md += ["", f"Ratio {p['ratio']['median']:.2f}x (per-round range {p['ratio']['min']:.2f}-{p['ratio']['max']:.2f}). "
-                   f"Target >= 5,000 env steps/s: {verdict(p['targets']['rate'])}; >= 3.5x MPE2: "
-                   f"{verdict(p['targets']['ratio'])}."]
+            md += [
+                "",
+                f"Ratio {p['ratio']['median']:.2f}x (per-round range {p['ratio']['min']:.2f}-{p['ratio']['max']:.2f}). "
+                f"Target >= 5,000 env steps/s: {verdict(p['targets']['rate'])}; >= 3.5x MPE2: "
+                f"{verdict(p['targets']['ratio'])}.",
+            ]
         md += ["", f"_{machine_line(p['machine'])}_", ""]
         md += hot_spots(p.get("profile"), title="parallel_env('paper-4uav').step")
     if vv:
-        md += [f"## {TITLES['vector']}", "",
-               "`vector_env(B, 'paper-4uav')` (N = 4, SB3 VecEnv, auto-reset at the horizon) vs VMAS `navigation` "
-               "(CPU, n_agents = 4, torch threads as below, no resets in the loop) and JaxMARL MPE simple_spread_v3 "
-               "(3 agents, continuous, `jax.vmap` + `lax.scan`, jit, auto-reset every 25 steps). Env steps/s are "
-               "medians; agent steps/s = env steps/s x agents.", ""]
-        hdr = ("| num_envs | uavtrack env/s | uavtrack agent/s | VMAS env/s | VMAS agent/s | x VMAS | JaxMARL env/s | "
-               "JaxMARL agent/s | x JaxMARL (agent) | uavtrack, 2 threads: env/s |")
+        md += [
+            f"## {TITLES['vector']}",
+            "",
+            "`vector_env(B, 'paper-4uav')` (N = 4, SB3 VecEnv, auto-reset at the horizon) vs VMAS `navigation` "
+            "(CPU, n_agents = 4, torch threads as below, no resets in the loop) and JaxMARL MPE simple_spread_v3 "
+            "(3 agents, continuous, `jax.vmap` + `lax.scan`, jit, auto-reset every 25 steps). Env steps/s are "
+            "medians; agent steps/s = env steps/s x agents.",
+            "",
+        ]
+        hdr = (
+            "| num_envs | uavtrack env/s | uavtrack agent/s | VMAS env/s | VMAS agent/s | x VMAS | JaxMARL env/s | "
+            "JaxMARL agent/s | x JaxMARL (agent) | uavtrack, 2 threads: env/s |"
+        )
         md += [hdr, "|---" * 10 + "|"]
         for b in sorted(vv["results"], key=int):
             r = vv["results"][b]
             cells = [b, f0(r["uavtrack"]["env_steps_per_s"]["median"]), f0(r["uavtrack"]["agent_steps_per_s"])]
             if "vmas" in r:
-                cells += [f0(r["vmas"]["env_steps_per_s"]["median"]), f0(r["vmas"]["agent_steps_per_s"]),
-                          f"{r['ratio_vs_vmas']['median']:.2f}"]
+                cells += [
+                    f0(r["vmas"]["env_steps_per_s"]["median"]),
+                    f0(r["vmas"]["agent_steps_per_s"]),
+                    f"{r['ratio_vs_vmas']['median']:.2f}",
+                ]
             else:
                 cells += ["-"] * 3
             if "jaxmarl" in r:
-                cells += [f0(r["jaxmarl"]["env_steps_per_s"]["median"]), f0(r["jaxmarl"]["agent_steps_per_s"]),
-                          f"{r['agent_ratio_vs_jaxmarl']['median']:.2f}"]
+                cells += [
+                    f0(r["jaxmarl"]["env_steps_per_s"]["median"]),
+                    f0(r["jaxmarl"]["agent_steps_per_s"]),
+                    f"{r['agent_ratio_vs_jaxmarl']['median']:.2f}",
+                ]
             else:
                 cells += ["-"] * 3
             t2 = r.get("uavtrack_threads2")
-            cells.append(f"{f0(t2['env_steps_per_s']['median'])} "
-                         f"({t2['env_steps_per_s']['median'] / r['uavtrack']['env_steps_per_s']['median']:.2f}x)"
-                         if t2 else "-")
+            cells.append(
+                f"{f0(t2['env_steps_per_s']['median'])} "
+                f"({t2['env_steps_per_s']['median'] / r['uavtrack']['env_steps_per_s']['median']:.2f}x)"
+                if t2
+                else "-"
+            )
             md.append("| " + " | ".join(str(c) for c in cells) + " |")
-        md += ["", "The comparisons use our single-threaded step (VMAS runs with torch threads 1); the last column "
-               "is `vector_env(B, threads=2)`, the same numbers bit for bit, on both cores.", ""]
+        md += [
+            "",
+            "The comparisons use our single-threaded step (VMAS runs with torch threads 1); the last column "
+            "is `vector_env(B, threads=2)`, the same numbers bit for bit, on both cores.",
+            "",
+        ]
         for k, note in vv.get("notes", {}).items():
             md.append(f"- **{k}**: {note}")
         jw = vv["machine"].get("jaxmarl_worker")
         if jw:
             py = jw["python"]
             if py.startswith(str(common.ROOT) + "/"):
-                py = py[len(str(common.ROOT)) + 1:]
-            md.append(f"- JaxMARL ran in its own interpreter (`{py}`, found by {jw['found_by']}; "
-                      f"jax {jw.get('jax')}, devices {jw.get('devices')}).")
+                py = py[len(str(common.ROOT)) + 1 :]
+            md.append(
+                f"- JaxMARL ran in its own interpreter (`{py}`, found by {jw['found_by']}; "
+                f"jax {jw.get('jax')}, devices {jw.get('devices')})."
+            )
         t = vv["targets"].get("agent_steps_4096")
         if t:
-            md.append(f"- Target >= 1,000,000 agent steps/s at 4096 envs: {verdict(t)}; curve rising to the largest "
-                      f"num_envs: {'**met**' if vv['targets']['rising']['met'] else '**missed**'}.")
+            md.append(
+                f"- Target >= 1,000,000 agent steps/s at 4096 envs: {verdict(t)}; curve rising to the largest "
+                f"num_envs: {'**met**' if vv['targets']['rising']['met'] else '**missed**'}."
+            )
         md += ["", f"_{machine_line(vv['machine'])}_", ""]
         md += hot_spots(vv.get("profile"), title=f"vector_env({vv.get('profile', {}).get('num_envs', '')}).step")
     if pp:
         hp = pp["hyperparameters"]
-        md += [f"## {TITLES['ppo']}", "",
-               f"SB3 PPO, the reference model's hyperparameters (`training.config.TrainConfig` defaults: "
-               f"{hp['num_envs']} envs, n_steps {hp['n_steps']}, batch {hp['batch_size']}, {hp['n_epochs']} epochs, "
-               f"net {hp['net_arch']}, reward-only VecNormalize), torch threads 1. Ours: `{pp['ours']['env']}` "
-               f"({pp['ours']['slots']} slots, {pp['ours']['rollout_timesteps']} timesteps a rollout; one SB3 timestep "
-               f"is one UAV decision = 10 simulation steps). Peer: {pp.get('peer', {}).get('env', '-')} "
-               f"({pp.get('peer', {}).get('slots', '-')} slots). One round = one rollout + its updates; "
-               f"{pp['rounds']} rounds after a warm-up. Split (median seconds per round): `step_wait` of the raw "
-               "VecEnv (a timing VecEnvWrapper), the rest of the rollout (policy inference, buffer, VecMonitor/"
-               "VecNormalize), and the PPO update.", "",
-               "| learner | timesteps/s | env (step_wait) s | rollout other s | update s | env share |",
-               "|---|---|---|---|---|---|"]
-        for key, lab in (("ours", "uavtrack"), ("ours_threads2", "uavtrack, env_threads=2 (not the reference)"),
-                         ("peer", "MPE2 simple_spread")):
+        md += [
+            f"## {TITLES['ppo']}",
+            "",
+            f"SB3 PPO, the reference model's hyperparameters (`training.config.TrainConfig` defaults: "
+            f"{hp['num_envs']} envs, n_steps {hp['n_steps']}, batch {hp['batch_size']}, {hp['n_epochs']} epochs, "
+            f"net {hp['net_arch']}, reward-only VecNormalize), torch threads 1. Ours: `{pp['ours']['env']}` "
+            f"({pp['ours']['slots']} slots, {pp['ours']['rollout_timesteps']} timesteps a rollout; one SB3 timestep "
+            f"is one UAV decision = 10 simulation steps). Peer: {pp.get('peer', {}).get('env', '-')} "
+            f"({pp.get('peer', {}).get('slots', '-')} slots). One round = one rollout + its updates; "
+            f"{pp['rounds']} rounds after a warm-up. Split (median seconds per round): `step_wait` of the raw "
+            "VecEnv (a timing VecEnvWrapper), the rest of the rollout (policy inference, buffer, VecMonitor/"
+            "VecNormalize), and the PPO update.",
+            "",
+            "| learner | timesteps/s | env (step_wait) s | rollout other s | update s | env share |",
+            "|---|---|---|---|---|---|",
+        ]
+        for key, lab in (
+            ("ours", "uavtrack"),
+            ("ours_threads2", "uavtrack, env_threads=2 (not the reference)"),
+            ("peer", "MPE2 simple_spread"),
+        ):
             if key in pp and "split" in pp[key]:
                 s = pp[key]["split"]
-                md.append(f"| {lab} | {f0(pp[key]['timesteps_per_s']['median'])} | {s['env_s']:.3f} | "
-                          f"{s['rollout_other_s']:.3f} | {s['update_s']:.3f} | {100 * s['env_share']:.1f} % |")
+                md.append(
+                    f"| {lab} | {f0(pp[key]['timesteps_per_s']['median'])} | {s['env_s']:.3f} | "
+                    f"{s['rollout_other_s']:.3f} | {s['update_s']:.3f} | {100 * s['env_share']:.1f} % |"
+                )
         md.append("")
         if "ratio" in pp:
-            md.append(f"Ratio {pp['ratio']['median']:.2f}x (per-round range {pp['ratio']['min']:.2f}-"
-                      f"{pp['ratio']['max']:.2f}); target >= 1.5x: {verdict(pp['targets']['ratio'])}. Env share "
-                      f"target < 10 %: {verdict(pp['targets']['env_share'])}.")
+            md.append(
+                f"Ratio {pp['ratio']['median']:.2f}x (per-round range {pp['ratio']['min']:.2f}-"
+                f"{pp['ratio']['max']:.2f}); target >= 1.5x: {verdict(pp['targets']['ratio'])}. Env share "
+                f"target < 10 %: {verdict(pp['targets']['env_share'])}."
+            )
         md += ["", f"_{machine_line(pp['machine'])}_", ""]
         md += hot_spots(pp.get("profile"), title="one uavtrack PPO round (rollout + update)")
     if lt:
-        md += [f"## {TITLES['latency']}", "",
-               "`baselines.make_policy(name, env)` and `policy.act_batch(team)` on the team picture "
-               "`env.world.team()` (B = 1), timed alone, along closed-loop episodes (the env is stepped with the "
-               f"policy's actions); held decisions (PPO's 10-step interval) are not counted. "
-               f"{lt['episodes']} episode(s) per policy; the figure is the median of the per-episode medians.", "",
-               "| policy | scenario | decisions | median µs | per-episode range µs | p90 µs | target |",
-               "|---|---|---|---|---|---|---|"]
+        md += [
+            f"## {TITLES['latency']}",
+            "",
+            "`baselines.make_policy(name, env)` and `policy.act_batch(team)` on the team picture "
+            "`env.world.team()` (B = 1), timed alone, along closed-loop episodes (the env is stepped with the "
+            f"policy's actions); held decisions (PPO's 10-step interval) are not counted. "
+            f"{lt['episodes']} episode(s) per policy; the figure is the median of the per-episode medians.",
+            "",
+            "| policy | scenario | decisions | median µs | per-episode range µs | p90 µs | target |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for label, r in lt["results"].items():
             if "skipped" in r:
                 md.append(f"| {label} | | | {r['skipped']} | | | |")
@@ -344,8 +462,10 @@ def render(res: dict, walls: dict, quick: bool) -> str:
             t = r.get("target")
             pe = r["per_episode_median_us"]
             tgt = f"<= {t['goal']:,.0f}: {verdict(t)}" if t else "-"
-            md.append(f"| {label} | {r['scenario']} | {r['decisions']} | {r['median_us']:,.1f} | "
-                      f"{min(pe):,.1f}-{max(pe):,.1f} | {r['p90_us']:,.1f} | {tgt} |")
+            md.append(
+                f"| {label} | {r['scenario']} | {r['decisions']} | {r['median_us']:,.1f} | "
+                f"{min(pe):,.1f}-{max(pe):,.1f} | {r['p90_us']:,.1f} | {tgt} |"
+            )
         md += ["", f"_{machine_line(lt['machine'])}_", ""]
         for label, prof in lt.get("profiles", {}).items():
             md += hot_spots(prof, title=f"{label} act_batch ({prof.get('replayed_decisions')} replayed decisions)")
@@ -354,21 +474,37 @@ def render(res: dict, walls: dict, quick: bool) -> str:
         if rp.get("status") == "not available":
             md += ["Not available: `baselines.reproduce` does not exist in this checkout.", ""]
         else:
-            md += [f"`{rp['command']}` run end to end in a subprocess (into a scratch folder), "
-                   f"{rp.get('episodes')} trials per policy and scenario: **{rp['wall_s']:.1f} s "
-                   f"({rp['wall_s'] / 60:.1f} min)**, {rp['status']}"
-                   + (f"; the reproduction's own clock (experiments only): {rp['reported_wall_s']:.1f} s"
-                      if rp.get("reported_wall_s") else "") + ".", ""]
+            md += [
+                f"`{rp['command']}` run end to end in a subprocess (into a scratch folder), "
+                f"{rp.get('episodes')} trials per policy and scenario: **{rp['wall_s']:.1f} s "
+                f"({rp['wall_s'] / 60:.1f} min)**, {rp['status']}"
+                + (
+                    f"; the reproduction's own clock (experiments only): {rp['reported_wall_s']:.1f} s"
+                    if rp.get("reported_wall_s")
+                    else ""
+                )
+                + ".",
+                "",
+            ]
             t = rp["targets"].get("wall")
-            md.append(f"Target <= 600 s on 2 cores: {verdict(t) if t else rp.get('target_note', '-')}"
-                      + (f" ({t['note']})" if t and t.get("note") else "") + ".")
+            md.append(
+                f"Target <= 600 s on 2 cores: {verdict(t) if t else rp.get('target_note', '-')}"
+                + (f" ({t['note']})" if t and t.get("note") else "")
+                + "."
+            )
             md += ["", f"_{machine_line(rp['machine'])}; load after the run {rp.get('loadavg_after_run')}_", ""]
             bd = rp.get("breakdown")
             if bd:
-                md += [f"Where the time goes ({bd['note']}):", "", "| policy | scenario | batch s | share |",
-                       "|---|---|---|---|"]
-                md += [f"| {r['policy']} | {r['scenario']} | {r['batch_s']:.1f} | {100 * r['share']:.1f} % |"
-                       for r in bd["rows"]]
+                md += [
+                    f"Where the time goes ({bd['note']}):",
+                    "",
+                    "| policy | scenario | batch s | share |",
+                    "|---|---|---|---|",
+                ]
+                md += [
+                    f"| {r['policy']} | {r['scenario']} | {r['batch_s']:.1f} | {100 * r['share']:.1f} % |"
+                    for r in bd["rows"]
+                ]
                 md.append("")
             md += hot_spots(rp.get("profile"), title=rp.get("profile", {}).get("what", ""))
     md += misses_explained(res)
@@ -383,17 +519,25 @@ def render(res: dict, walls: dict, quick: bool) -> str:
 
 def main(argv=None) -> Path:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="smoke run; writes benchmarks/results/quick/ (RESULTS.md and the JSON)")
+    ap.add_argument(
+        "--quick", action="store_true", help="smoke run; writes benchmarks/results/quick/ (RESULTS.md and the JSON)"
+    )
     ap.add_argument("--only", nargs="+", choices=BENCHES, default=None)
     ap.add_argument("--skip", nargs="+", choices=BENCHES, default=[])
     ap.add_argument("--render-only", action="store_true", help="only render the markdown from the JSON files")
     ap.add_argument("--jax-python", default=None, help="interpreter with jaxmarl (bench_vector.py --jax-python)")
-    ap.add_argument("--reproduce-episodes", type=int, default=None,
-                    help="trials for bench_reproduce.py (default: the reproduction's own 200)")
+    ap.add_argument(
+        "--reproduce-episodes",
+        type=int,
+        default=None,
+        help="trials for bench_reproduce.py (default: the reproduction's own 200)",
+    )
     args = ap.parse_args(argv)
     names = [n for n in (args.only or BENCHES) if n not in args.skip]
-    extra = {"vector": ["--jax-python", args.jax_python] if args.jax_python else [],
-             "reproduce": ["--episodes", str(args.reproduce_episodes)] if args.reproduce_episodes else []}
+    extra = {
+        "vector": ["--jax-python", args.jax_python] if args.jax_python else [],
+        "reproduce": ["--episodes", str(args.reproduce_episodes)] if args.reproduce_episodes else [],
+    }
     walls_path = (common.QUICK_RESULTS if args.quick else common.RESULTS) / "walls.json"
     walls = {}
     if not args.render_only:

@@ -99,18 +99,21 @@ def test_action_repeat_reward_is_sum_of_steps():
     np.testing.assert_array_equal(a.world.x, b.world.x)
 
 
-@pytest.mark.parametrize("bad, match", [
-    ({"uav_0": [np.nan, 0.0], "uav_1": [0, 0]}, "uav_0.*finite"),
-    ({"uav_0": [0.0, np.inf], "uav_1": [0, 0]}, "uav_0.*finite"),
-    ({"uav_0": [0.0, 0.0, 0.0], "uav_1": [0, 0]}, "uav_0.*shape"),
-    ({"uav_0": [0.0, 0.0], "uav_1": "fast"}, "uav_1"),
-    ({"uav_0": ["0.5", "0.1"], "uav_1": [0, 0]}, "uav_0.*real numeric"),
-    ({"uav_0": "0.5", "uav_1": [0, 0]}, "uav_0.*real numeric"),
-    ({"uav_0": [1 + 1j, 0.0], "uav_1": [0, 0]}, "uav_0.*real numeric"),
-    ({"uav_0": np.array([0.1, 0.2], dtype=object), "uav_1": [0, 0]}, "uav_0.*real numeric"),
-    ({"uav_0": [0.0, 0.0]}, "missing.*uav_1"),
-    ({"uav_0": [0.0, 0.0], "uav_1": [0, 0], "uav_7": [0, 0]}, "unknown.*uav_7"),
-])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ({"uav_0": [np.nan, 0.0], "uav_1": [0, 0]}, "uav_0.*finite"),
+        ({"uav_0": [0.0, np.inf], "uav_1": [0, 0]}, "uav_0.*finite"),
+        ({"uav_0": [0.0, 0.0, 0.0], "uav_1": [0, 0]}, "uav_0.*shape"),
+        ({"uav_0": [0.0, 0.0], "uav_1": "fast"}, "uav_1"),
+        ({"uav_0": ["0.5", "0.1"], "uav_1": [0, 0]}, "uav_0.*real numeric"),
+        ({"uav_0": "0.5", "uav_1": [0, 0]}, "uav_0.*real numeric"),
+        ({"uav_0": [1 + 1j, 0.0], "uav_1": [0, 0]}, "uav_0.*real numeric"),
+        ({"uav_0": np.array([0.1, 0.2], dtype=object), "uav_1": [0, 0]}, "uav_0.*real numeric"),
+        ({"uav_0": [0.0, 0.0]}, "missing.*uav_1"),
+        ({"uav_0": [0.0, 0.0], "uav_1": [0, 0], "uav_7": [0, 0]}, "unknown.*uav_7"),
+    ],
+)
 def test_bad_actions_raise_and_leave_state_unchanged(bad, match):
     env = uavtrack_env.parallel_env("paper-2uav")
     env.reset(seed=0)
@@ -171,18 +174,23 @@ def test_rewards_shared_and_meaningful(reward):
 
 def test_penalties():
     starts = ((0.0, 0.0), (50.0, 0.0))
-    env = uavtrack_env.parallel_env("paper-2uav", uav_starts=starts, min_separation=500.0,
-                                    separation_penalty=2.0, reward="fim_logdet")
+    env = uavtrack_env.parallel_env(
+        "paper-2uav", uav_starts=starts, min_separation=500.0, separation_penalty=2.0, reward="fim_logdet"
+    )
     ref = uavtrack_env.parallel_env("paper-2uav", uav_starts=starts, reward="fim_logdet")
     env.reset(seed=0)
     ref.reset(seed=0)
     act = {a: np.zeros(2) for a in env.agents}
     r, r0 = env.step(act)[1]["uav_0"], ref.step(act)[1]["uav_0"]
     assert r == pytest.approx(r0 - 2.0)
-    ko = uavtrack_env.parallel_env("paper-2uav", uav_starts=((80_000.0, 79_500.0), (0.0, 0.0)),
-                                   keepout_radius=1_000.0, keepout_penalty=3.0, reward="fim_logdet")
-    ko_ref = uavtrack_env.parallel_env("paper-2uav", uav_starts=((80_000.0, 79_500.0), (0.0, 0.0)),
-                                       reward="fim_logdet")
+    ko = uavtrack_env.parallel_env(
+        "paper-2uav",
+        uav_starts=((80_000.0, 79_500.0), (0.0, 0.0)),
+        keepout_radius=1_000.0,
+        keepout_penalty=3.0,
+        reward="fim_logdet",
+    )
+    ko_ref = uavtrack_env.parallel_env("paper-2uav", uav_starts=((80_000.0, 79_500.0), (0.0, 0.0)), reward="fim_logdet")
     ko.reset(seed=0)
     ko_ref.reset(seed=0)
     assert ko.step(act)[1]["uav_0"] == pytest.approx(ko_ref.step(act)[1]["uav_0"] - 3.0)

@@ -38,14 +38,16 @@ def test_vector_env_matches_parallel_env_for_same_seeds(name):
     for b in range(B):
         env = uavtrack_env.parallel_env(name, horizon=steps)
         obs, infos = env.reset(seed=seed + b)
-        np.testing.assert_allclose(np.stack([obs[a] for a in env.possible_agents]), vobs[0][b * N:(b + 1) * N],
-                                   atol=1e-6)
+        np.testing.assert_allclose(
+            np.stack([obs[a] for a in env.possible_agents]), vobs[0][b * N : (b + 1) * N], atol=1e-6
+        )
         for k in range(steps):
             act = {a: acts[k][b * N + i] for i, a in enumerate(env.possible_agents)}
             obs, rew, term, trunc, infos = env.step(act)
-            np.testing.assert_array_equal(np.stack([obs[a] for a in env.possible_agents]),
-                                          vobs[k + 1][b * N:(b + 1) * N])
-            np.testing.assert_array_equal(vrew[k][b * N:(b + 1) * N], np.float32(rew["uav_0"]))
+            np.testing.assert_array_equal(
+                np.stack([obs[a] for a in env.possible_agents]), vobs[k + 1][b * N : (b + 1) * N]
+            )
+            np.testing.assert_array_equal(vrew[k][b * N : (b + 1) * N], np.float32(rew["uav_0"]))
             if k < steps - 1:
                 np.testing.assert_array_equal(infos["uav_0"]["team"]["estimate"], vx[k][b])
                 np.testing.assert_array_equal(infos["uav_0"]["team"]["uav_states"], vst[k][b])
@@ -100,7 +102,7 @@ def test_auto_reset_continues_streams_like_parallel_reset():
         env.reset(seed=7 + b)
         env.reset()  # next episode of the same stream
         np.testing.assert_array_equal(env.world.uav_pos[0], after[b])
-        np.testing.assert_allclose(np.stack(list(env._observations().values())), obs[2 * b:2 * b + 2], atol=1e-6)
+        np.testing.assert_allclose(np.stack(list(env._observations().values())), obs[2 * b : 2 * b + 2], atol=1e-6)
 
 
 def test_vector_env_bad_actions():
@@ -131,8 +133,9 @@ def test_sb3_check_and_ppo_learns_a_step():
     from stable_baselines3.common.vec_env import VecMonitor
 
     venv = VecMonitor(uavtrack_env.vector_env(2, "paper-2uav", horizon=64, action_repeat=10))
-    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=3,
-                policy_kwargs={"net_arch": [16]}, device="cpu")
+    model = PPO(
+        "MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=3, policy_kwargs={"net_arch": [16]}, device="cpu"
+    )
     model.learn(total_timesteps=128)
     obs = venv.reset()
     act, _ = model.predict(obs, deterministic=True)

@@ -16,8 +16,7 @@ K = 3
 
 def _padded_obs():
     """Real padded observations of N = 2, 3, 4 teams (1, 2 and 3 present partners)."""
-    venv = uavtrack_env.mixed_vector_env({"random-2uav": 2, "random-3uav": 2, "maneuver-4uav": 2}, seed=3,
-                                         horizon=30)
+    venv = uavtrack_env.mixed_vector_env({"random-2uav": 2, "random-3uav": 2, "maneuver-4uav": 2}, seed=3, horizon=30)
     venv.reset()
     rng = np.random.default_rng(0)
     for _ in range(6):
@@ -35,22 +34,25 @@ def _permute(obs, rng):
     out = obs.copy()
     for m in range(len(obs)):
         perm = rng.permutation(K)
-        blocks = obs[m, 8:8 + 3 * K].reshape(K, 3)
-        out[m, 8:8 + 3 * K] = blocks[perm].ravel()
-        out[m, 8 + 3 * K:] = obs[m, 8 + 3 * K:][perm]
+        blocks = obs[m, 8 : 8 + 3 * K].reshape(K, 3)
+        out[m, 8 : 8 + 3 * K] = blocks[perm].ravel()
+        out[m, 8 + 3 * K :] = obs[m, 8 + 3 * K :][perm]
     return out
 
 
 def _oracle(ext, obs):
     """The docstring's formula, partner by partner, in float64."""
-    W = [(layer.weight.detach().double().numpy(), layer.bias.detach().double().numpy())
-         for layer in ext.partner if isinstance(layer, torch.nn.Linear)]
+    W = [
+        (layer.weight.detach().double().numpy(), layer.bias.detach().double().numpy())
+        for layer in ext.partner
+        if isinstance(layer, torch.nn.Linear)
+    ]
     rows = []
     for o in obs.astype(np.float64):
         hs = []
         for k in range(K):
             if o[8 + 3 * K + k] > 0.5:
-                h = o[8 + 3 * k:11 + 3 * k]
+                h = o[8 + 3 * k : 11 + 3 * k]
                 for w, b in W:
                     h = np.tanh(w @ h + b)
                 hs.append(h)
@@ -89,12 +91,12 @@ def test_partner_order_does_not_matter():
 def test_absent_slots_have_no_influence():
     obs = _padded_obs()
     ext = _extractor()
-    absent = np.repeat(obs[:, 8 + 3 * K:] < 0.5, 3, axis=1)
+    absent = np.repeat(obs[:, 8 + 3 * K :] < 0.5, 3, axis=1)
     assert absent.any()
     base = _features(ext, obs)
     for fill in (5.0, -1.0, np.nan, np.inf):
         garbage = obs.copy()
-        garbage[:, 8:8 + 3 * K][absent] = fill
+        garbage[:, 8 : 8 + 3 * K][absent] = fill
         np.testing.assert_array_equal(_features(ext, garbage), base)
     # and no NaN reaches the gradients either
     x = torch.as_tensor(garbage)
@@ -114,8 +116,16 @@ def test_ppo_policy_actions_ignore_partner_order_and_survive_save_load(tmp_path)
     from stable_baselines3 import PPO
 
     venv = uavtrack_env.mixed_vector_env({"random-2uav": 1, "random-4uav": 1}, seed=0, horizon=20)
-    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=24, n_epochs=1, seed=0, device="cpu",
-                policy_kwargs=policy_kwargs(K, hidden=8, net_arch=[16]))
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=8,
+        batch_size=24,
+        n_epochs=1,
+        seed=0,
+        device="cpu",
+        policy_kwargs=policy_kwargs(K, hidden=8, net_arch=[16]),
+    )
     model.learn(total_timesteps=48)
     obs = _padded_obs()
     act, _ = model.predict(obs, deterministic=True)

@@ -22,8 +22,7 @@ import pytest
 
 import uavtrack_env as ue
 from baselines import make_policy
-from baselines.feedback import (PAPER_GAINS, FeedbackGuidance, bearings_and_ranges, errors_general,
-                                lyapunov_rate)
+from baselines.feedback import PAPER_GAINS, FeedbackGuidance, bearings_and_ranges, errors_general, lyapunov_rate
 from uavtrack_env.fim import bearing_separations, geometry_residual, optimal_bearings
 from uavtrack_env.models import kinematics
 from uavtrack_env.models.kinematics import wrap_angle
@@ -50,9 +49,13 @@ def _policy(n, law="paper", **kw):
 def _team(pos, heading, t=0.0):
     """Team picture with the exact target (origin, at rest) as the estimate."""
     B, N = pos.shape[:2]
-    return {"uav_states": np.concatenate([pos, heading[..., None], np.full((B, N, 1), 110.0)], axis=-1),
-            "estimate": np.zeros((B, 4)), "covariance": np.tile(np.eye(4), (B, 1, 1)),
-            "delta": bearing_separations(pos, np.zeros((B, 2))), "time": np.full(B, float(t))}
+    return {
+        "uav_states": np.concatenate([pos, heading[..., None], np.full((B, N, 1), 110.0)], axis=-1),
+        "estimate": np.zeros((B, 4)),
+        "covariance": np.tile(np.eye(4), (B, 1, 1)),
+        "delta": bearing_separations(pos, np.zeros((B, 2))),
+        "time": np.full(B, float(t)),
+    }
 
 
 def _place(phi, r):
@@ -121,8 +124,11 @@ def _sample(case, B, rng):
     return phi, lambda p: v_general(p, layout)
 
 
-CASES = [("paper", 2, "fan"), ("paper", 3, "fan"), ("paper", 4, "fan")] + \
-        [("general", n, "fan") for n in range(2, 7)] + [("general", 4, "paired"), ("general", 6, "paired")]
+CASES = (
+    [("paper", 2, "fan"), ("paper", 3, "fan"), ("paper", 4, "fan")]
+    + [("general", n, "fan") for n in range(2, 7)]
+    + [("general", 4, "paired"), ("general", 6, "paired")]
+)
 IDS = [f"{law}-{n}{'-paired' if layout == 'paired' else ''}" for law, n, layout in CASES]
 
 
@@ -204,8 +210,7 @@ def _run(pol, pos, steps, vfun=None):
         rs.append(r)
         kx.append(pol.k * np.abs(pol.errors(phi, stages[-1] if stages else None)[1]))
         a = pol.act_batch(team)
-        pos, heading, _ = kinematics.step(pos, heading, a[..., 0], a[..., 1], sc.dt, sc.omega_max,
-                                          sc.v_min, sc.v_max)
+        pos, heading, _ = kinematics.step(pos, heading, a[..., 0], a[..., 1], sc.dt, sc.omega_max, sc.v_min, sc.v_max)
     st = np.array(stages) if stages else None
     return np.array(Vs), np.array(rs), np.array(kx), st
 
@@ -266,8 +271,9 @@ def _line_starts(n, dist, spacing=3_000.0):
 
 
 def _world_run(n, steps, law="auto", layout="fan", handover=True, stop_range=None, dist=25_000.0, B=2):
-    sc = _scenario(n, uav_starts=_line_starts(n, dist), horizon=float(steps), uav_heading0=np.pi / 4,
-                   start_jitter_xy=1_000.0)
+    sc = _scenario(
+        n, uav_starts=_line_starts(n, dist), horizon=float(steps), uav_heading0=np.pi / 4, start_jitter_xy=1_000.0
+    )
     w = ue.World(sc, B)
     w.reset(seeds=list(range(B)))
     pol = FeedbackGuidance(sc, w.model, law=law, layout=layout, handover=handover)
@@ -283,8 +289,11 @@ def _check_optimal(n, law, layout, w):
     d = bearing_separations(w.uav_pos, w.target_xy) / DEG
     phi, _ = bearings_and_ranges(w.uav_pos, w.target_xy)
     if law != "general":
-        want = {2: [(0, 1, 90)], 3: [(0, 1, 60), (0, 2, 120), (1, 2, 60)],
-                4: [(0, 1, 90), (0, 2, 0), (1, 3, 0), (0, 3, 90), (1, 2, 90)]}[n]
+        want = {
+            2: [(0, 1, 90)],
+            3: [(0, 1, 60), (0, 2, 120), (1, 2, 60)],
+            4: [(0, 1, 90), (0, 2, 0), (1, 3, 0), (0, 3, 90), (1, 2, 90)],
+        }[n]
         for i, j, ang in want:
             assert np.abs(d[:, i, j] - ang).max() < 2.0, f"delta_{i + 1}{j + 1} = {d[:, i, j]} deg, want {ang}"
     # |sum exp(2j phi)| / N <= 0.035 is within ~2 deg of an equal-range optimum
@@ -294,9 +303,17 @@ def _check_optimal(n, law, layout, w):
         assert np.abs(e).max() < 2 * DEG
 
 
-GEOMETRY = [(2, "paper", "fan"), (3, "paper", "fan"), (4, "paper", "fan"),
-            (2, "general", "fan"), (3, "general", "fan"), (4, "general", "fan"),
-            (5, "general", "fan"), (6, "general", "fan"), (4, "general", "paired")]
+GEOMETRY = [
+    (2, "paper", "fan"),
+    (3, "paper", "fan"),
+    (4, "paper", "fan"),
+    (2, "general", "fan"),
+    (3, "general", "fan"),
+    (4, "general", "fan"),
+    (5, "general", "fan"),
+    (6, "general", "fan"),
+    (4, "general", "paired"),
+]
 
 
 @pytest.mark.parametrize("n,law,layout", GEOMETRY, ids=[f"{law}-{n}-{lay}" for n, law, lay in GEOMETRY])
@@ -362,8 +379,14 @@ def test_paper_gains_and_parameter_checks():
     five = FeedbackGuidance(_scenario(5), cv_model(1.0, 0.0))
     assert five.law == "general" and np.allclose(five.k, 1.5)
     m = cv_model(1.0, 0.0)
-    for bad in [dict(k=(1.0, 1.0)), dict(k=-1.0), dict(law="nope"), dict(beta_max=np.pi),
-                dict(layout="paired", law="general"), dict(standoff=0.0)]:
+    for bad in [
+        dict(k=(1.0, 1.0)),
+        dict(k=-1.0),
+        dict(law="nope"),
+        dict(beta_max=np.pi),
+        dict(layout="paired", law="general"),
+        dict(standoff=0.0),
+    ]:
         with pytest.raises(ValueError):
             FeedbackGuidance(sc, m, **bad)
     with pytest.raises(ValueError):

@@ -19,7 +19,15 @@ from baselines.evaluation import EpisodeSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "baselines" / "models" / "ppo_paper-2uav.zip"
-POLICIES = ["feedback", "lgvf", "pursuit", "random", "rho", "ppo:ppo_paper-2uav", "ppo:ppo_general"]  # + the shipped models
+POLICIES = [
+    "feedback",
+    "lgvf",
+    "pursuit",
+    "random",
+    "rho",
+    "ppo:ppo_paper-2uav",
+    "ppo:ppo_general",
+]  # + the shipped models
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
 
@@ -133,9 +141,13 @@ def test_ties_share_a_rank_and_violators_are_unranked():
     rng = np.random.default_rng(0)
     seeds = list(range(40))
     base = 8.0 + rng.normal(0, 1.0, 40)
-    per_seed = {"a": (seeds, base), "b": (seeds, base + rng.normal(0, 0.05, 40)),  # a ~ b: not distinguishable
-                "c": (seeds, base + 2.0), "d": (seeds, base + 2.0 + 0.5 + rng.normal(0, 0.01, 40)),
-                "v": (seeds, base - 3.0)}
+    per_seed = {
+        "a": (seeds, base),
+        "b": (seeds, base + rng.normal(0, 0.05, 40)),  # a ~ b: not distinguishable
+        "c": (seeds, base + 2.0),
+        "d": (seeds, base + 2.0 + 0.5 + rng.normal(0, 0.01, 40)),
+        "v": (seeds, base - 3.0),
+    }
     r = leaderboard.rank_policies(per_seed, {"v": 4})
     assert r["v"] == {"rank": None, "tied": False, "excluded": True, "order": 4}
     first, second = sorted(["a", "b"], key=lambda p: per_seed[p][1].mean())
@@ -154,11 +166,15 @@ def test_pairs_on_the_seeds_both_ran():
 
 # -- policy specs ---------------------------------------------------------------------------------
 def test_policy_parameters_and_labels(tmp_path):
-    assert leaderboard.split_params("feedback[k=[2.0,2.0],handover=false]") == \
-        ("feedback", {"k": [2.0, 2.0], "handover": False})
+    assert leaderboard.split_params("feedback[k=[2.0,2.0],handover=false]") == (
+        "feedback",
+        {"k": [2.0, 2.0], "handover": False},
+    )
     assert leaderboard.split_params("mypkg.mod:MyPolicy") == ("mypkg.mod:MyPolicy", {})
-    assert leaderboard.split_params("ppo:runs/a/best.zip[deterministic=false]") == \
-        ("ppo:runs/a/best.zip", {"deterministic": False})
+    assert leaderboard.split_params("ppo:runs/a/best.zip[deterministic=false]") == (
+        "ppo:runs/a/best.zip",
+        {"deterministic": False},
+    )
     for bad in ("feedback[k]", "feedback[k=1", "[k=1]"):
         with pytest.raises(ValueError, match="parameter|name\\[key=value|policy name"):
             leaderboard.split_params(bad)
@@ -170,9 +186,24 @@ def test_policy_parameters_and_labels(tmp_path):
     labels = leaderboard.unique_labels(specs)
     assert list(labels.values()) == ["ppo:a/m", "ppo:b/m", "lgvf", "lgvf[v_d=80.0]"]
     out = tmp_path / "out"
-    rows = leaderboard.main(["--scenarios", "paper-2uav", "--policies", *specs, "--episodes", "2", "--set",
-                             "horizon=40", "--out", str(out), "--no-progress", "--backend", "serial",
-                             "--no-figures"])["paper-2uav"]
+    rows = leaderboard.main(
+        [
+            "--scenarios",
+            "paper-2uav",
+            "--policies",
+            *specs,
+            "--episodes",
+            "2",
+            "--set",
+            "horizon=40",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--backend",
+            "serial",
+            "--no-figures",
+        ]
+    )["paper-2uav"]
     assert set(rows) == set(labels.values())  # both models kept, both LGVF variants kept
     assert rows["ppo:a/m"]["headline_mean"] == rows["ppo:b/m"]["headline_mean"]  # same weights
     assert rows["lgvf"]["headline_mean"] != rows["lgvf[v_d=80.0]"]["headline_mean"]
@@ -185,8 +216,21 @@ def test_bad_arguments_fail_clearly(tmp_path):
     with pytest.raises(ValueError, match="did you mean.*sigma_r"):
         leaderboard.main(["--set", "sigma_rr=3", "--out", str(tmp_path)])
     with pytest.raises(ValueError, match="unknown policy"):
-        leaderboard.main(["--policies", "nosuch", "--episodes", "1", "--set", "horizon=5", "--out", str(tmp_path),
-                          "--workers", "1", "--no-progress"])
+        leaderboard.main(
+            [
+                "--policies",
+                "nosuch",
+                "--episodes",
+                "1",
+                "--set",
+                "horizon=5",
+                "--out",
+                str(tmp_path),
+                "--workers",
+                "1",
+                "--no-progress",
+            ]
+        )
     with pytest.raises(ValueError, match="unknown task"):
         leaderboard.main(["--task", "approach-9", "--out", str(tmp_path)])
     with pytest.raises(ValueError, match="held-out evaluation range"):
@@ -194,13 +238,16 @@ def test_bad_arguments_fail_clearly(tmp_path):
     assert not (tmp_path / "leaderboard.md").exists()
 
 
-@pytest.mark.parametrize("args, msg", [
-    (["--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
-    (["--episodes", "-3"], "--episodes must be an integer >= 1, got -3"),
-    (["--episodes", "ten"], "--episodes must be an integer >= 1, got 'ten'"),
-    (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
-    (["--workers", "0"], "--workers must be an integer >= 1, got 0"),
-])
+@pytest.mark.parametrize(
+    "args, msg",
+    [
+        (["--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
+        (["--episodes", "-3"], "--episodes must be an integer >= 1, got -3"),
+        (["--episodes", "ten"], "--episodes must be an integer >= 1, got 'ten'"),
+        (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+        (["--workers", "0"], "--workers must be an integer >= 1, got 0"),
+    ],
+)
 def test_cli_numbers_are_validated(args, msg, capsys, tmp_path):
     with pytest.raises(SystemExit) as e:
         leaderboard.main([*args, "--out", str(tmp_path)])
@@ -221,11 +268,24 @@ def test_set_values_are_checked_for_every_task_before_any_work(monkeypatch, tmp_
 def test_a_named_policy_that_cannot_run_is_refused_before_any_work(monkeypatch, tmp_path):
     monkeypatch.setattr(leaderboard, "run_units", lambda *a, **k: pytest.fail("work started"))
     with pytest.raises(ValueError, match="cannot run scenario 'paper-3uav'"):
-        leaderboard.main(["--scenarios", "paper-3uav", "--policies", "feedback", f"ppo:{SHIPPED}",
-                          "--out", str(tmp_path)])
+        leaderboard.main(
+            ["--scenarios", "paper-3uav", "--policies", "feedback", f"ppo:{SHIPPED}", "--out", str(tmp_path)]
+        )
     with pytest.raises(ValueError, match="refusing to score it on seeds 0…9"):
-        leaderboard.main(["--scenarios", "paper-2uav", "--policies", f"ppo:{SHIPPED}", "--seed", "0",
-                          "--episodes", "10", "--out", str(tmp_path)])
+        leaderboard.main(
+            [
+                "--scenarios",
+                "paper-2uav",
+                "--policies",
+                f"ppo:{SHIPPED}",
+                "--seed",
+                "0",
+                "--episodes",
+                "10",
+                "--out",
+                str(tmp_path),
+            ]
+        )
 
 
 def _policy_module(tmp_path, monkeypatch, body):
@@ -236,19 +296,38 @@ def _policy_module(tmp_path, monkeypatch, body):
 
 
 def test_nan_policy_fails_clearly_and_nothing_is_ranked(tmp_path, monkeypatch):
-    _policy_module(tmp_path, monkeypatch, """
+    _policy_module(
+        tmp_path,
+        monkeypatch,
+        """
         import numpy as np
         from baselines.policy import Policy
 
         class NaNPolicy(Policy):
             def decide(self, team, obs):
                 return np.full(team["uav_states"].shape[:2] + (2,), np.nan)
-    """)
+    """,
+    )
     out = tmp_path / "out"
     with pytest.raises(ValueError, match="(?i)nan|finite"):
-        leaderboard.main(["--scenarios", "paper-2uav", "--policies", "feedback", "lbtest_policies:NaNPolicy",
-                          "--episodes", "2", "--set", "horizon=20", "--backend", "serial", "--no-progress",
-                          "--out", str(out)])
+        leaderboard.main(
+            [
+                "--scenarios",
+                "paper-2uav",
+                "--policies",
+                "feedback",
+                "lbtest_policies:NaNPolicy",
+                "--episodes",
+                "2",
+                "--set",
+                "horizon=20",
+                "--backend",
+                "serial",
+                "--no-progress",
+                "--out",
+                str(out),
+            ]
+        )
     assert not (out / "leaderboard.md").exists() and not (out / "leaderboard.json").exists()
     assert not (out / ".lock").exists()
 
@@ -267,8 +346,23 @@ def test_ctrl_c_writes_partial_results_marked_partial(tmp_path, monkeypatch):
     monkeypatch.setattr(leaderboard, "_progress", progress)
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as e:  # 30 episodes = 2 chunks per policy: 2 of 4 batches finish
-        leaderboard.main(["--task", "approach-2", "--policies", "feedback", "pursuit", "--episodes", "30",
-                          "--set", "horizon=20", "--backend", "serial", "--out", str(out)])
+        leaderboard.main(
+            [
+                "--task",
+                "approach-2",
+                "--policies",
+                "feedback",
+                "pursuit",
+                "--episodes",
+                "30",
+                "--set",
+                "horizon=20",
+                "--backend",
+                "serial",
+                "--out",
+                str(out),
+            ]
+        )
     assert e.value.code == 130
     assert "PARTIAL RESULTS" in (out / "leaderboard.md").read_text()
     rec = _strict(out / "leaderboard.json")
@@ -284,14 +378,44 @@ def test_a_second_run_into_the_same_out_is_refused_and_a_stale_lock_taken_over(t
     try:
         (out / ".lock").write_text(str(sleeper.pid))
         with pytest.raises(SystemExit, match=f"another leaderboard run \\(pid {sleeper.pid}\\)"):
-            leaderboard.main(["--task", "approach-2", "--policies", "feedback", "--episodes", "1",
-                              "--set", "horizon=5", "--backend", "serial", "--no-progress", "--out", str(out)])
+            leaderboard.main(
+                [
+                    "--task",
+                    "approach-2",
+                    "--policies",
+                    "feedback",
+                    "--episodes",
+                    "1",
+                    "--set",
+                    "horizon=5",
+                    "--backend",
+                    "serial",
+                    "--no-progress",
+                    "--out",
+                    str(out),
+                ]
+            )
     finally:
         sleeper.kill()
         sleeper.wait()
     assert (out / ".lock").read_text() == str(sleeper.pid)  # the refused run left the lock alone
-    leaderboard.main(["--task", "approach-2", "--policies", "feedback", "--episodes", "1", "--set", "horizon=5",
-                      "--backend", "serial", "--no-progress", "--out", str(out)])  # its pid is gone now: stale
+    leaderboard.main(
+        [
+            "--task",
+            "approach-2",
+            "--policies",
+            "feedback",
+            "--episodes",
+            "1",
+            "--set",
+            "horizon=5",
+            "--backend",
+            "serial",
+            "--no-progress",
+            "--out",
+            str(out),
+        ]
+    )  # its pid is gone now: stale
     assert (out / "leaderboard.md").exists() and not (out / ".lock").exists()
 
 
@@ -308,33 +432,87 @@ def test_help_describes_every_option_and_its_default():
 # -- the README's commands, small -----------------------------------------------------------------
 def test_readme_full_run_skips_the_two_uav_model_on_other_scenarios(tmp_path):
     """`python -m baselines.leaderboard --episodes 200` crashed at ~28 % on paper-3uav."""
-    r = _cli("--episodes", "2", "--set", "horizon=30", "--scenarios", "paper-2uav", "paper-3uav", "--out",
-             str(tmp_path / "all"), "--no-progress", "--workers", "1", "--no-figures")
+    r = _cli(
+        "--episodes",
+        "2",
+        "--set",
+        "horizon=30",
+        "--scenarios",
+        "paper-2uav",
+        "paper-3uav",
+        "--out",
+        str(tmp_path / "all"),
+        "--no-progress",
+        "--workers",
+        "1",
+        "--no-figures",
+    )
     assert r.returncode == 0, r.stderr
     assert "note: skipping ppo:ppo_paper-2uav on paper-3uav" in r.stderr
     md = (tmp_path / "all" / "leaderboard.md").read_text()
     assert "`ppo:ppo_paper-2uav` skipped on paper-3uav" in md
     rec = _strict(tmp_path / "all" / "leaderboard.json")
-    assert "ppo:ppo_paper-2uav" in rec["summary"]["paper-2uav"] and "ppo:ppo_paper-2uav" not in rec["summary"]["paper-3uav"]
+    assert (
+        "ppo:ppo_paper-2uav" in rec["summary"]["paper-2uav"]
+        and "ppo:ppo_paper-2uav" not in rec["summary"]["paper-3uav"]
+    )
 
 
 def test_readme_custom_policy_and_suite_commands(tmp_path, monkeypatch):
-    _policy_module(tmp_path, monkeypatch, """
+    _policy_module(
+        tmp_path,
+        monkeypatch,
+        """
         from baselines.policy import Policy
 
         class MyPolicy(Policy):
             def decide(self, team, obs):
                 return self.command(team, team["uav_states"][..., 2])
-    """)
+    """,
+    )
     env = {**ENV, "PYTHONPATH": f"{tmp_path}{os.pathsep}{ENV.get('PYTHONPATH', '')}"}
-    cmd = [sys.executable, "-m", "baselines.leaderboard", "--scenarios", "paper-4uav", "--policies", "feedback",
-           "rho", "lbtest_policies:MyPolicy", "--episodes", "2", "--set", "horizon=20", "sigma_theta=0.005",
-           "p_detect=0.9", "--out", str(tmp_path / "mine"), "--no-progress", "--workers", "1", "--no-figures"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "baselines.leaderboard",
+        "--scenarios",
+        "paper-4uav",
+        "--policies",
+        "feedback",
+        "rho",
+        "lbtest_policies:MyPolicy",
+        "--episodes",
+        "2",
+        "--set",
+        "horizon=20",
+        "sigma_theta=0.005",
+        "p_detect=0.9",
+        "--out",
+        str(tmp_path / "mine"),
+        "--no-progress",
+        "--workers",
+        "1",
+        "--no-figures",
+    ]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
     assert r.returncode == 0, r.stderr
     assert "| lbtest_policies:MyPolicy |" in r.stdout
-    r = _cli("--suite", "--policies", "feedback", "lgvf", "--episodes", "2", "--set", "horizon=20", "--out",
-             str(tmp_path / "suite"), "--no-progress", "--workers", "1", "--no-figures")
+    r = _cli(
+        "--suite",
+        "--policies",
+        "feedback",
+        "lgvf",
+        "--episodes",
+        "2",
+        "--set",
+        "horizon=20",
+        "--out",
+        str(tmp_path / "suite"),
+        "--no-progress",
+        "--workers",
+        "1",
+        "--no-figures",
+    )
     assert r.returncode == 0, r.stderr
     md = (tmp_path / "suite" / "leaderboard.md").read_text()
     assert "## Summary (policies × tasks)" in md and "## Summary" in r.stdout

@@ -101,8 +101,12 @@ def test_phase_keeping_acts_only_inside_the_gate():
     est = np.zeros((1, 4))
     # UAV 0 at 25 km (inside 30 km), UAV 1 at 40 km (outside), 10° apart: both far off π/2
     pos = np.array([[[25_000.0, 0.0], [40_000.0 * np.cos(0.17), 40_000.0 * np.sin(0.17)]]])
-    team = {"uav_states": np.concatenate([pos, np.zeros((1, 2, 1)), np.full((1, 2, 1), 110.0)], -1),
-            "estimate": est, "covariance": np.eye(4)[None], "time": np.array([10.0])}
+    team = {
+        "uav_states": np.concatenate([pos, np.zeros((1, 2, 1)), np.full((1, 2, 1), 110.0)], -1),
+        "estimate": est,
+        "covariance": np.eye(4)[None],
+        "time": np.array([10.0]),
+    }
     e = phase_errors(np.arctan2(pos[..., 1], pos[..., 0]))
     rule = np.clip(110.0 + 0.005 * R0 * e, 70.0, 130.0)
     assert abs(e).min() > 0.3 and not np.allclose(rule, 110.0)
@@ -132,9 +136,17 @@ def test_converges_to_the_circle_and_holds_the_phase_separation(n):
     previous heading (docs/model.md §1.1's explicit Euler, one step of turn lag at 0.0055 rad/s), and
     the field's inward component balances that lag at (ρ - R0)/R0 ≈ 1.5 v dt / R0.
     """
-    sc = ue.Scenario(n_uavs=n, uav_starts=_line_starts(n, 30_000.0), target_xy0=(0.0, 0.0),
-                     target_speed=0.0, q_cv=0.0, horizon=2200.0, uav_heading0=np.pi / 4,
-                     start_jitter_xy=3_000.0, start_jitter_heading=0.5)
+    sc = ue.Scenario(
+        n_uavs=n,
+        uav_starts=_line_starts(n, 30_000.0),
+        target_xy0=(0.0, 0.0),
+        target_speed=0.0,
+        q_cv=0.0,
+        horizon=2200.0,
+        uav_heading0=np.pi / 4,
+        start_jitter_xy=3_000.0,
+        start_jitter_heading=0.5,
+    )
     w = ue.World(sc, 3)
     w.reset(seeds=[0, 1, 2])
     pol = LGVF(sc, w.model)
@@ -165,6 +177,8 @@ def test_moving_target_orbit_on_paper_2uav():
         if t >= sc.n_steps - 200:
             d = w.uav_pos - w.target_xy[:, None]
             assert np.abs(np.linalg.norm(d, axis=-1) - R0).max() < 0.05 * R0
-            gap = np.abs(np.angle(np.exp(1j * (np.arctan2(d[:, 1, 1], d[:, 1, 0]) - np.arctan2(d[:, 0, 1], d[:, 0, 0])))))
+            gap = np.abs(
+                np.angle(np.exp(1j * (np.arctan2(d[:, 1, 1], d[:, 1, 0]) - np.arctan2(d[:, 0, 1], d[:, 0, 0]))))
+            )
             assert np.abs(gap / DEG - 90.0).max() < 5.0
     assert pol.median_latency_us() > 0

@@ -65,8 +65,9 @@ class Hover(Policy):
 def test_pcrlb_matches_batch_fisher_information(monkeypatch):
     """Stationary UAVs, a deterministic CV target (Q = 0): the PCRLB recursion must equal the
     batch Fisher information of a linear regression, J_k = F^-kT J_0 F^-k + sum_j F^-(k-j)T M_j F^-(k-j)."""
-    sc = scenarios.get("paper-2uav", v_min=0.0, v_cruise=0.0, v_max=1.0, q_cv=0.0, horizon=40,
-                       target_xy0=(30_000.0, 20_000.0))
+    sc = scenarios.get(
+        "paper-2uav", v_min=0.0, v_cruise=0.0, v_max=1.0, q_cv=0.0, horizon=40, target_xy0=(30_000.0, 20_000.0)
+    )
     w = World(sc, 1)
     w.reset(seeds=[0])
     bound = metrics.PCRLB(w)
@@ -101,8 +102,9 @@ def test_run_episodes_series_consistent_with_world(monkeypatch):
     mod = types.ModuleType("hover_mod")
     mod.Hover = Hover
     monkeypatch.setitem(sys.modules, "hover_mod", mod)
-    spec = EpisodeSpec("hover_mod:Hover", "paper-2uav",
-                       overrides={"v_min": 0.0, "v_cruise": 0.0, "v_max": 1.0, "horizon": 30})
+    spec = EpisodeSpec(
+        "hover_mod:Hover", "paper-2uav", overrides={"v_min": 0.0, "v_cruise": 0.0, "v_max": 1.0, "horizon": 30}
+    )
     res = run_episodes(spec, [3, 4])
     s = res["series"]
     assert s["pos_sq"].shape == (2, 30)
@@ -155,14 +157,21 @@ def test_violation_metrics_on_a_scripted_fly_over(monkeypatch):
     mod.Straight = Straight
     monkeypatch.setitem(sys.modules, "flyover_mod", mod)
     d, R, v = 2_000.0, 5_000.0, 110.0
-    ov = {"uav_starts": ((-20_000.0, d), (-20_000.0, -3_000.0)), "uav_heading0": 0.0, "target_xy0": (0.0, 0.0),
-          "target_speed": 0.0, "q_cv": 0.0, "horizon": 400.0, "standoff": R}
+    ov = {
+        "uav_starts": ((-20_000.0, d), (-20_000.0, -3_000.0)),
+        "uav_heading0": 0.0,
+        "target_xy0": (0.0, 0.0),
+        "target_speed": 0.0,
+        "q_cv": 0.0,
+        "horizon": 400.0,
+        "standoff": R,
+    }
     res = run_episodes(EpisodeSpec("flyover_mod:Straight", "paper-2uav", overrides=ov), [7])
     from baselines.evaluation import episode_records
 
     rec = episode_records(res)[0]
     assert rec["min_range_m"] == pytest.approx(d, abs=v / 2)  # sampled once a second at 110 m/s
-    chord = 2 * np.sqrt(R ** 2 - d ** 2) / v  # time the first UAV spends inside R
+    chord = 2 * np.sqrt(R**2 - d**2) / v  # time the first UAV spends inside R
     assert rec["time_inside_s"] == pytest.approx(chord, abs=1.0)
     assert rec["violation"] is True
     assert rec["min_separation_m"] == pytest.approx(d + 3_000.0, rel=1e-9)

@@ -11,8 +11,11 @@ from uavtrack_env import scenarios
 from uavtrack_env.mixed import MixedVecEnv, parse_mix, split_envs
 
 # different team sizes, truth models and horizons: each World truncates on its own clock
-MIX = [(scenarios.get("random-2uav", horizon=12), 2), (scenarios.get("maneuver-4uav", horizon=18), 1),
-       (scenarios.get("paper-3uav", horizon=15), 2)]
+MIX = [
+    (scenarios.get("random-2uav", horizon=12), 2),
+    (scenarios.get("maneuver-4uav", horizon=18), 1),
+    (scenarios.get("paper-3uav", horizon=15), 2),
+]
 SEED = 40
 
 
@@ -81,8 +84,9 @@ def test_sb3_learns_on_the_mixed_env():
     from stable_baselines3.common.vec_env import VecMonitor
 
     venv = VecMonitor(uavtrack_env.mixed_vector_env({"random-2uav": 1, "random-3uav": 1}, seed=0, horizon=20))
-    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=20, n_epochs=1, policy_kwargs={"net_arch": [8]},
-                seed=0, device="cpu")
+    model = PPO(
+        "MlpPolicy", venv, n_steps=8, batch_size=20, n_epochs=1, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu"
+    )
     before = np.concatenate([p.detach().numpy().ravel() for p in model.policy.parameters()])
     model.learn(total_timesteps=3 * 5 * 8)
     after = np.concatenate([p.detach().numpy().ravel() for p in model.policy.parameters()])
@@ -98,7 +102,7 @@ def test_seed_none_mix_mapping_and_views():
     assert venv.slot_uav.tolist() == [0, 1, 0, 1, 0, 1, 2, 3]
     assert len(venv.seed(7)) == venv.num_envs and venv.seed(7)[4:] == [9] * 4
     obs = venv.reset()
-    assert venv.observation_space.contains(obs[0]) and obs[:, 8 + 15:].sum(axis=1).tolist() == [1] * 4 + [3] * 4
+    assert venv.observation_space.contains(obs[0]) and obs[:, 8 + 15 :].sum(axis=1).tolist() == [1] * 4 + [3] * 4
     assert [t["uav_states"].shape for t in venv.team()] == [(2, 2, 4), (1, 4, 4)]
     assert [t["target"].shape for t in venv.truth()] == [(2, 4), (1, 4)]
     assert venv.env_of(2) == (1, 0) and venv.get_attr("max_partners", [0, 3]) == [5, 5]
@@ -133,8 +137,13 @@ def test_parse_mix_and_split_envs():
     assert split_envs([1, 1, 1], 48) == [16, 16, 16]
     assert split_envs([1, 2], 10) == [4, 6] and sum(split_envs([1, 1, 1], 10)) == 10
     assert split_envs([100, 1], 2) == [1, 1]  # every scenario keeps at least one env
-    for text, match in [("", "non-empty"), ("random-9uav", "unknown scenario"), ("paper-2uav:x", "number"),
-                        ("paper-2uav:0", "positive"), ("paper-2uav,paper-2uav", "twice")]:
+    for text, match in [
+        ("", "non-empty"),
+        ("random-9uav", "unknown scenario"),
+        ("paper-2uav:x", "number"),
+        ("paper-2uav:0", "positive"),
+        ("paper-2uav,paper-2uav", "twice"),
+    ]:
         with pytest.raises(ValueError, match=match):
             parse_mix(text)
     with pytest.raises(ValueError, match="num_envs=1"):

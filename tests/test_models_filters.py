@@ -26,7 +26,7 @@ import pytest
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import ExtendedKalmanFilter
 from mpmath import mp
-from scipy.linalg import expm, invhilbert, hilbert
+from scipy.linalg import expm, hilbert, invhilbert
 
 from uavtrack_env import scenarios
 from uavtrack_env.models import filters
@@ -245,8 +245,9 @@ def test_initialise_is_information_weighted_fusion(model):
     use[2, :2] = False
     use[3] = False  # no scan at all: the external cue
     cue = g.uniform(-1e5, 1e5, (B, 2))
-    x, Y, P = filters.initialise(uav, z, use, model, sr, st, vel_std=15.0, acc_std=1.0,
-                                 fallback_xy=cue, fallback_std=5000.0)
+    x, Y, P = filters.initialise(
+        uav, z, use, model, sr, st, vel_std=15.0, acc_std=1.0, fallback_xy=cue, fallback_std=5000.0
+    )
     n = model.dim
     ix, iy = model.pos_idx
     vx, vy = model.vel_idx
@@ -284,8 +285,18 @@ def test_world_reset_initialises_from_first_scan():
     sc = scenarios.get("paper-3uav")
     w = World(sc, 2)
     w.reset(seeds=[1, 2])
-    x, Y, P = filters.initialise(w.uav_pos, w.z, w.detected, w.model, sc.sigma_r, sc.sigma_theta,
-                                 sc.init_vel_std, sc.init_acc_std, w.target_xy, sc.cue_std)
+    x, Y, P = filters.initialise(
+        w.uav_pos,
+        w.z,
+        w.detected,
+        w.model,
+        sc.sigma_r,
+        sc.sigma_theta,
+        sc.init_vel_std,
+        sc.init_acc_std,
+        w.target_xy,
+        sc.cue_std,
+    )
     np.testing.assert_array_equal(w.x, x)
     np.testing.assert_array_equal(w.Y, Y)
     err = np.hypot(*(w.estimate_xy - w.target_xy).T)
@@ -354,8 +365,13 @@ def test_spd_inverse_batched_scaled_and_repairs_rounding():
 
 # --------------------------------------------------------------------------- long run
 def _long_run(name, min_fuse_range, B, episodes, steps):
-    sc = scenarios.get(name, uav_starts=((66_000.0, 66_000.0), (-2000.0, 2000.0)), start_jitter_xy=500.0,
-                       min_fuse_range=min_fuse_range, horizon=float(steps))
+    sc = scenarios.get(
+        name,
+        uav_starts=((66_000.0, 66_000.0), (-2000.0, 2000.0)),
+        start_jitter_xy=500.0,
+        min_fuse_range=min_fuse_range,
+        horizon=float(steps),
+    )
     w = World(sc, B)
     w.reset(seeds=list(range(B)))
     g = np.random.default_rng(1)
@@ -367,16 +383,18 @@ def _long_run(name, min_fuse_range, B, episodes, steps):
             d = w.target_xy - w.uav_pos[:, 0]
             turn = np.empty((B, 2))
             # UAV 1 flies straight at the target, passes over it, turns back, repeatedly
-            turn[:, 0] = turn_fraction_for_heading(np.arctan2(d[:, 1], d[:, 0]), w.uav_heading[:, 0],
-                                                   sc.dt, sc.omega_max)
+            turn[:, 0] = turn_fraction_for_heading(
+                np.arctan2(d[:, 1], d[:, 0]), w.uav_heading[:, 0], sc.dt, sc.omega_max
+            )
             turn[:, 1] = g.uniform(-1, 1, B)
             r = w.step(turn, np.zeros((B, 2)))
             total += B
             rr = np.hypot(*(w.target_xy - w.uav_pos[:, 0]).T)
             min_r = min(min_r, rr.min())
             fused_close += int((rr < 100.0).sum())
-            if not (np.isfinite(w.x).all() and np.isfinite(w.P).all() and np.isfinite(w.Y).all()
-                    and np.isfinite(r).all()):
+            if not (
+                np.isfinite(w.x).all() and np.isfinite(w.P).all() and np.isfinite(w.Y).all() and np.isfinite(r).all()
+            ):
                 n_bad += 1
             assert np.array_equal(w.Y, np.swapaxes(w.Y, 1, 2))
             assert np.array_equal(w.P, np.swapaxes(w.P, 1, 2))
@@ -417,8 +435,13 @@ def _wide_problem(model, seed=0, spread=3000.0, n_uavs=2):
     x = truth + np.linalg.cholesky(P) @ g.normal(size=n)
     uav = np.stack([g.uniform(-3000, 3000, n_uavs), g.uniform(-3000, 3000, n_uavs)], axis=1)
     d = truth[[i, j]] - uav
-    z = np.stack([np.hypot(d[:, 0], d[:, 1]) + SR * g.normal(size=n_uavs),
-                  np.arctan2(d[:, 1], d[:, 0]) + ST * g.normal(size=n_uavs)], axis=1)
+    z = np.stack(
+        [
+            np.hypot(d[:, 0], d[:, 1]) + SR * g.normal(size=n_uavs),
+            np.arctan2(d[:, 1], d[:, 0]) + ST * g.normal(size=n_uavs),
+        ],
+        axis=1,
+    )
     return x, P, uav, z
 
 
@@ -427,9 +450,24 @@ def _info_update(model, x, P, uav, z, x_lin=None, converted=False):
     i, j = model.pos_idx
     Y = np.linalg.inv(P)
     out = [np.empty(n), np.empty((n, n)), np.empty((n, n))]
-    nis, used = filters.info_update_one(filters.dims(n), x, Y, x if x_lin is None else x_lin, uav, z,
-                                        np.ones(len(uav), bool), i, j, 1 / SR**2, 1 / ST**2, 0.0, converted,
-                                        *out, np.zeros((n, n)), np.zeros((n, n)))
+    nis, used = filters.info_update_one(
+        filters.dims(n),
+        x,
+        Y,
+        x if x_lin is None else x_lin,
+        uav,
+        z,
+        np.ones(len(uav), bool),
+        i,
+        j,
+        1 / SR**2,
+        1 / ST**2,
+        0.0,
+        converted,
+        *out,
+        np.zeros((n, n)),
+        np.zeros((n, n)),
+    )
     return (*out, nis, used)
 
 
@@ -449,7 +487,7 @@ def test_converted_update_is_the_kalman_update_of_the_converted_points(model):
         Rs.append(G @ np.diag([SR**2, ST**2]) @ G.T)
     R = np.zeros((2 * len(uav),) * 2)
     for k, Rk in enumerate(Rs):
-        R[2 * k:2 * k + 2, 2 * k:2 * k + 2] = Rk
+        R[2 * k : 2 * k + 2, 2 * k : 2 * k + 2] = Rk
     S = H @ P @ H.T + R
     K = P @ H.T @ np.linalg.inv(S)
     nu = np.array(pts) - H @ x
@@ -468,7 +506,7 @@ def test_linearised_update_nis_is_the_stacked_innovation_test(model):
     H = np.zeros((2 * len(uav), model.dim))
     nu = []
     for k, (u, (r, b)) in enumerate(zip(uav, z)):
-        H[2 * k:2 * k + 2, [i, j]] = _H_pos(x[[i, j]], u)
+        H[2 * k : 2 * k + 2, [i, j]] = _H_pos(x[[i, j]], u)
         h = _h(x[[i, j]], u)
         nu += [r - h[0], _wrap(b - h[1])]
     nu = np.array(nu)
@@ -523,8 +561,9 @@ def test_gate_distance_is_the_polar_innovation_test():
 
 
 def test_chi2_upper_and_prior_spread():
-    from scipy import stats
     from statistics import NormalDist
+
+    from scipy import stats
 
     for level in (0.99, 0.999):
         zq = NormalDist().inv_cdf(level)
@@ -537,14 +576,23 @@ def test_chi2_upper_and_prior_spread():
         P = A @ A.T
         assert np.isclose(filters.prior_spread(P, 0, 3), np.linalg.eigvalsh(P[np.ix_([0, 3], [0, 3])])[-1])
     assert filters.track_params(10, 1, 5, 0.999, 10, 3, 0.999, 15, 1)[filters.TP_GATE] == pytest.approx(
-        stats.chi2.ppf(0.999, 2))
+        stats.chi2.ppf(0.999, 2)
+    )
 
 
 def _tpar(sc=None):
     sc = scenarios.get("paper-2uav") if sc is None else sc
-    return filters.track_params(sc.track_init_index, sc.track_iterate_index, sc.track_iterations, sc.track_gate,
-                                sc.track_gate_coast, sc.track_reinit_gated, sc.track_nis_level, sc.init_vel_std,
-                                sc.init_acc_std)
+    return filters.track_params(
+        sc.track_init_index,
+        sc.track_iterate_index,
+        sc.track_iterations,
+        sc.track_gate,
+        sc.track_gate_coast,
+        sc.track_reinit_gated,
+        sc.track_nis_level,
+        sc.init_vel_std,
+        sc.init_acc_std,
+    )
 
 
 def _track_update(model, x, P, uav, z, status=None, use=None):
@@ -553,8 +601,9 @@ def _track_update(model, x, P, uav, z, status=None, use=None):
     nis_buf = np.zeros((B, 20, 2))
     use = np.ones((B, len(uav)), bool) if use is None else use
     Y = np.linalg.inv(P)[None]
-    out = filters.track_update(x[None], P[None], Y, uav[None], z[None], use, model, SR, ST, 0.0, _tpar(),
-                               status, nis_buf)
+    out = filters.track_update(
+        x[None], P[None], Y, uav[None], z[None], use, model, SR, ST, 0.0, _tpar(), status, nis_buf
+    )
     return out, status, nis_buf
 
 
@@ -562,8 +611,7 @@ def test_track_update_is_the_plain_fuse_for_a_narrow_prior():
     model = cv_model(1.0, 0.01)
     x, P, uav, z = _wide_problem(model, seed=1, spread=50.0)
     (xo, Yo, Po), status, _ = _track_update(model, x, P, uav, z)
-    xf, Yf, Pf = filters.fuse(x[None], np.linalg.inv(P)[None], uav[None], z[None], np.ones((1, 2), bool), model,
-                              SR, ST)
+    xf, Yf, Pf = filters.fuse(x[None], np.linalg.inv(P)[None], uav[None], z[None], np.ones((1, 2), bool), model, SR, ST)
     assert np.array_equal(xo, xf) and np.array_equal(Yo, Yf) and np.array_equal(Po, Pf)
     assert status[0, filters.ST_GUARDED] == 0 and status[0, filters.ST_SINCE] == 0
 
@@ -592,14 +640,14 @@ def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
     status = np.zeros((1, filters.N_STATUS), np.int64)
     (xo, Yo, Po), status, nis_buf = _track_update(model, x, P, uav, z, status=status)
     assert status[0, filters.ST_GATED] == 2 and status[0, filters.ST_GATED_RUN] == 1
-    xp, _, _ = filters.fuse(x[None], np.linalg.inv(P)[None], uav[None], z[None], np.zeros((1, 2), bool), model,
-                            SR, ST)
+    xp, _, _ = filters.fuse(x[None], np.linalg.inv(P)[None], uav[None], z[None], np.zeros((1, 2), bool), model, SR, ST)
     np.testing.assert_array_equal(xo, xp)  # nothing fused: the prediction
     assert status[0, filters.ST_INCONSISTENT] == 1 and status[0, filters.ST_SINCE] == 1
     status[0, filters.ST_GATED_RUN] = 2  # the third gated step in a row restarts the track
     (xo, Yo, Po), status, _ = _track_update(model, x, P, uav, z, status=status)
-    xi, Yi, Pi = filters.initialise(uav[None], z[None], np.ones((1, 2), bool), model, SR, ST, 15.0, 1.0,
-                                    np.zeros((1, 2)), 1.0)
+    xi, Yi, Pi = filters.initialise(
+        uav[None], z[None], np.ones((1, 2), bool), model, SR, ST, 15.0, 1.0, np.zeros((1, 2)), 1.0
+    )
     np.testing.assert_allclose(xo, xi, atol=1e-6)
     np.testing.assert_allclose(Yo, Yi, rtol=1e-9)
     assert status[0, filters.ST_REINIT] == 1 and status[0, filters.ST_AGE] == 0

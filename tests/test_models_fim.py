@@ -32,9 +32,11 @@ def _hand_fim(uav_xy, target_xy, sr=SR, st=ST):
 
 def _numeric_jacobian(uav_xy, target_xy, h=1e-3):
     """Central differences of (r, theta) w.r.t. the target position, (N, 2, 2)."""
+
     def meas(t):
         d = t - uav_xy
         return np.stack([np.hypot(d[:, 0], d[:, 1]), np.arctan2(d[:, 1], d[:, 0])], axis=-1)
+
     cols = []
     for k in range(2):
         e = np.zeros(2)
@@ -196,26 +198,43 @@ def test_geometry_matters_only_when_rhat_is_not_one():
     r = sr / st
     tgt = np.zeros(2)
     g = np.random.default_rng(6)
-    dets = [fim.det_fim_closed_form(_ring(tgt, np.full(3, r), g.uniform(-np.pi, np.pi, 3)), tgt, sr, st)
-            for _ in range(20)]
+    dets = [
+        fim.det_fim_closed_form(_ring(tgt, np.full(3, r), g.uniform(-np.pi, np.pi, 3)), tgt, sr, st) for _ in range(20)
+    ]
     np.testing.assert_allclose(dets, (3 / sr**2) ** 2, rtol=1e-9)
 
 
 # --------------------------------------------------------------------------- bad input
-@pytest.mark.parametrize("args", [
-    (0,), (-2,), (2.5,), ("3",), (None,), (3, "ring"), (2, "paired"), (5, "paired"), (3, "paired"),
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        (0,),
+        (-2,),
+        (2.5,),
+        ("3",),
+        (None,),
+        (3, "ring"),
+        (2, "paired"),
+        (5, "paired"),
+        (3, "paired"),
+    ],
+)
 def test_optimal_bearings_rejects_bad_input(args):
     with pytest.raises(ValueError):
         fim.optimal_bearings(*args)
 
 
-@pytest.mark.parametrize("func", [fim.position_fim, fim.det_fim_closed_form, fim.bearing_separations,
-                                  fim.bearings_from_target])
+@pytest.mark.parametrize(
+    "func", [fim.position_fim, fim.det_fim_closed_form, fim.bearing_separations, fim.bearings_from_target]
+)
 def test_fim_functions_reject_bad_shapes(func):
     good_uav, good_tgt = np.zeros((3, 2)) + [[1, 0], [0, 1], [1, 1]], np.zeros(2)
     func(good_uav, good_tgt)  # fine
-    for uav, tgt in [(np.zeros(2), good_tgt), (np.zeros((3, 3)), good_tgt), (good_uav, np.zeros(3)),
-                     (good_uav, np.zeros((1, 2, 1)))]:
+    for uav, tgt in [
+        (np.zeros(2), good_tgt),
+        (np.zeros((3, 3)), good_tgt),
+        (good_uav, np.zeros(3)),
+        (good_uav, np.zeros((1, 2, 1))),
+    ]:
         with pytest.raises(ValueError):
             func(uav, tgt)

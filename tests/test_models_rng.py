@@ -174,16 +174,19 @@ def test_batch_row_equals_single_env():
     counter = np.array([0, 4096, 123, 4096 * 999], dtype=np.uint64)
     U, Z = rng.uniform(keys, counter, 9), rng.normal(keys, counter, 9)
     for b in range(4):
-        np.testing.assert_array_equal(U[b], rng.uniform(keys[b:b + 1], counter[b:b + 1], 9)[0])
-        np.testing.assert_array_equal(Z[b], rng.normal(keys[b:b + 1], counter[b:b + 1], 9)[0])
+        np.testing.assert_array_equal(U[b], rng.uniform(keys[b : b + 1], counter[b : b + 1], 9)[0])
+        np.testing.assert_array_equal(Z[b], rng.normal(keys[b : b + 1], counter[b : b + 1], 9)[0])
     assert not np.array_equal(U[0], U[1])
 
 
-@pytest.mark.parametrize("name,over", [
-    ("random-2uav", {"p_detect": 0.8}),
-    ("maneuver-3uav", {}),
-    ("random-3uav", {"target_truth": "singer", "filter_model": "singer", "p_detect": 0.9}),
-])
+@pytest.mark.parametrize(
+    "name,over",
+    [
+        ("random-2uav", {"p_detect": 0.8}),
+        ("maneuver-3uav", {}),
+        ("random-3uav", {"target_truth": "singer", "filter_model": "singer", "p_detect": 0.9}),
+    ],
+)
 def test_world_env_in_batch_replays_alone(name, over):
     sc = scenarios.get(name, **over)
     seeds = [101, 202, 303, 404]
@@ -208,14 +211,16 @@ def test_world_env_in_batch_replays_alone(name, over):
 # --------------------------------------------------------------------------- kinematics
 def test_wrap_angle_range_and_congruence():
     g = np.random.default_rng(3)
-    a = np.concatenate([
-        g.uniform(-1e4, 1e4, 100_000),
-        np.arange(-41, 42) * np.pi,  # odd and even multiples of pi
-        # one ulp either side of odd multiples of pi
-        np.nextafter(np.arange(-41, 42, 2) * np.pi, np.inf),
-        np.nextafter(np.arange(-41, 42, 2) * np.pi, -np.inf),
-        [0.0, -0.0, 1e-300, -1e-300, np.pi, -np.pi],
-    ])
+    a = np.concatenate(
+        [
+            g.uniform(-1e4, 1e4, 100_000),
+            np.arange(-41, 42) * np.pi,  # odd and even multiples of pi
+            # one ulp either side of odd multiples of pi
+            np.nextafter(np.arange(-41, 42, 2) * np.pi, np.inf),
+            np.nextafter(np.arange(-41, 42, 2) * np.pi, -np.inf),
+            [0.0, -0.0, 1e-300, -1e-300, np.pi, -np.pi],
+        ]
+    )
     w = kinematics.wrap_angle(a)
     assert np.all(w > -np.pi) and np.all(w <= np.pi)
     k = (a - w) / (2 * np.pi)

@@ -68,8 +68,7 @@ def test_detection_probability_and_max_range():
     uav = np.zeros((B, N, 2))
     uav[:, 1] = [70_000.0, 80_000.0]  # UAV 2 within 10 km
     tgt = np.tile([[80_000.0, 80_000.0]], (B, 1))
-    z, det = sensors.measure(keys, np.zeros(B, dtype=np.uint64), uav, tgt, SR, ST,
-                             max_range=50_000.0, p_detect=0.7)
+    z, det = sensors.measure(keys, np.zeros(B, dtype=np.uint64), uav, tgt, SR, ST, max_range=50_000.0, p_detect=0.7)
     assert not det[:, 0].any()  # 113 km is beyond the 50 km range
     p = det[:, 1].mean()
     assert abs(p - 0.7) < 6 * math.sqrt(0.7 * 0.3 / B)

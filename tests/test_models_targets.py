@@ -24,7 +24,13 @@ from scipy.linalg import expm
 from uavtrack_env import scenarios
 from uavtrack_env.models import rng
 from uavtrack_env.models.targets import (
-    TrueMotion, cv_axis, cv_model, psd_sqrt, singer_axis, singer_model, truth_in_model_order,
+    TrueMotion,
+    cv_axis,
+    cv_model,
+    psd_sqrt,
+    singer_axis,
+    singer_model,
+    truth_in_model_order,
 )
 from uavtrack_env.world import World
 
@@ -82,8 +88,10 @@ def _singer_mp(alpha, sigma2, T):
         q33 = (1 - E**2) / (2 * a)
         q = [[q11, q12, q13], [q12, q22, q23], [q13, q23, q33]]
         F = [[1, T, (a * T - 1 + E) / a**2], [0, 1, (1 - E) / a], [0, 0, E]]
-        return (np.array([[float(v) for v in row] for row in F]),
-                np.array([[float(2 * a * s2 * v) for v in row] for row in q]))
+        return (
+            np.array([[float(v) for v in row] for row in F]),
+            np.array([[float(2 * a * s2 * v) for v in row] for row in q]),
+        )
 
 
 # Van Loan is accurate where alpha * dt is moderate (it forms e^{+alpha dt})
@@ -105,10 +113,22 @@ def test_singer_matches_van_loan(alpha, dt):
 
 # The whole range, including alpha * dt down to 1e-7 (a slow manoeuvre, Singer's
 # alpha = 1/60 at dt = 0.1) where the float64 closed form cancels catastrophically.
-@pytest.mark.parametrize("alpha,dt", [
-    (0.9, 1.0), (1 / 60, 0.1), (1 / 60, 1.0), (0.01, 0.1), (1e-3, 0.1), (1e-6, 0.1),
-    (0.5, 1.999), (0.5, 2.001), (3.0, 5.0), (10.0, 2.0), (0.2, 0.05),
-])
+@pytest.mark.parametrize(
+    "alpha,dt",
+    [
+        (0.9, 1.0),
+        (1 / 60, 0.1),
+        (1 / 60, 1.0),
+        (0.01, 0.1),
+        (1e-3, 0.1),
+        (1e-6, 0.1),
+        (0.5, 1.999),
+        (0.5, 2.001),
+        (3.0, 5.0),
+        (10.0, 2.0),
+        (0.2, 0.05),
+    ],
+)
 def test_singer_matches_high_precision_closed_form(alpha, dt):
     F, Q = singer_axis(dt, alpha, 0.66)
     F_ref, Q_ref = _singer_mp(alpha, 0.66, dt)
@@ -248,9 +268,14 @@ def _increments(kind, B=200_000, dt=1.0, **kw):
     return tm.step(s0, np.zeros(B), keys, counter), tm
 
 
-@pytest.mark.parametrize("kind,kw,dt", [
-    ("cv", dict(q=0.01), 1.0), ("cv", dict(q=2.0), 0.5), ("singer", dict(alpha=0.9, sigma2=0.66), 1.0),
-])
+@pytest.mark.parametrize(
+    "kind,kw,dt",
+    [
+        ("cv", dict(q=0.01), 1.0),
+        ("cv", dict(q=2.0), 0.5),
+        ("singer", dict(alpha=0.9, sigma2=0.66), 1.0),
+    ],
+)
 def test_truth_noise_has_covariance_Q(kind, kw, dt):
     B = 200_000
     w, tm = _increments(kind, B, dt, **kw)  # from the zero state, one step is pure noise

@@ -26,7 +26,8 @@ def _oracle(world, K):
     out[..., 1], out[..., 2] = np.sin(beta), np.cos(beta)
     out[..., 3] = np.clip(np.log10(np.maximum(r, 1.0) / 1000.0) / 3.0, -1, 1)
     rel = vel[:, None, :] - world.uav_speed[..., None] * np.stack(
-        [np.cos(world.uav_heading), np.sin(world.uav_heading)], axis=-1)
+        [np.cos(world.uav_heading), np.sin(world.uav_heading)], axis=-1
+    )
     out[..., 4] = np.clip((rel[..., 0] * np.cos(los) + rel[..., 1] * np.sin(los)) / (2 * sc.v_max), -1, 1)
     out[..., 5] = np.clip((-rel[..., 0] * np.sin(los) + rel[..., 1] * np.cos(los)) / (2 * sc.v_max), -1, 1)
     i, j = world.model.pos_idx
@@ -53,8 +54,9 @@ def _stepped_world(name, B=3, steps=25, **overrides):
     return w
 
 
-@pytest.mark.parametrize("name,K", [("paper-2uav", 1), ("paper-2uav", 3), ("random-3uav", 5),
-                                    ("maneuver-4uav", 3), ("maneuver-4uav", 7)])
+@pytest.mark.parametrize(
+    "name,K", [("paper-2uav", 1), ("paper-2uav", 3), ("random-3uav", 5), ("maneuver-4uav", 3), ("maneuver-4uav", 7)]
+)
 def test_padded_matches_oracle_and_default_prefix(name, K):
     w = _stepped_world(name)
     N = w.n_uavs
@@ -64,11 +66,11 @@ def test_padded_matches_oracle_and_default_prefix(name, K):
     # the default layout is the padded one's prefix, bit for bit, and unpadded is unchanged
     default = observe(w)
     assert default.shape == (3, N, obs_dim(N)) == (3, N, 8 + 3 * (N - 1))
-    np.testing.assert_array_equal(pad[..., :obs_dim(N)], default)
-    np.testing.assert_allclose(default, _oracle(w, N - 1)[..., :obs_dim(N)], atol=2e-6)
+    np.testing.assert_array_equal(pad[..., : obs_dim(N)], default)
+    np.testing.assert_allclose(default, _oracle(w, N - 1)[..., : obs_dim(N)], atol=2e-6)
     # absent slots are exactly zero, the mask is 1 for the N - 1 real partners only
-    np.testing.assert_array_equal(pad[..., obs_dim(N):8 + 3 * K], 0.0)
-    mask = pad[..., 8 + 3 * K:]
+    np.testing.assert_array_equal(pad[..., obs_dim(N) : 8 + 3 * K], 0.0)
+    mask = pad[..., 8 + 3 * K :]
     np.testing.assert_array_equal(mask, np.broadcast_to((np.arange(K) < N - 1).astype(np.float32), mask.shape))
     # pad_observations turns the default layout into the same numbers
     np.testing.assert_array_equal(pad_observations(default, K), pad)
@@ -86,8 +88,10 @@ def test_scenario_field_drives_both_faces_and_buffers_are_refilled():
     venv = uavtrack_env.vector_env(2, "paper-3uav", seed=3, max_partners=4, horizon=20)
     assert venv.observation_space.shape == (24,)
     vobs = venv.reset()
-    np.testing.assert_array_equal(vobs.reshape(2, 3, -1), pad_observations(
-        uavtrack_env.vector_env(2, "paper-3uav", seed=3, horizon=20).reset().reshape(2, 3, -1), 4))
+    np.testing.assert_array_equal(
+        vobs.reshape(2, 3, -1),
+        pad_observations(uavtrack_env.vector_env(2, "paper-3uav", seed=3, horizon=20).reset().reshape(2, 3, -1), 4),
+    )
     # out=: the caller's buffer is overwritten everywhere, stale padding included
     w = _stepped_world("paper-2uav", B=2, steps=3)
     buf = np.full((2, 2, 8 + 4 * 3), 7.0, dtype=np.float32)
@@ -101,8 +105,16 @@ def test_single_uav_and_no_partner_slots():
     assert observe(w, 2).shape == (3, 1, 16) and not observe(w, 2)[..., 8:].any()
 
 
-@pytest.mark.parametrize("value,match", [(0, r"max_partners=0.*\[n_uavs - 1 = 1"), (-1, "max_partners"),
-                                         (2.0, "max_partners"), (True, "max_partners"), ("3", "max_partners")])
+@pytest.mark.parametrize(
+    "value,match",
+    [
+        (0, r"max_partners=0.*\[n_uavs - 1 = 1"),
+        (-1, "max_partners"),
+        (2.0, "max_partners"),
+        (True, "max_partners"),
+        ("3", "max_partners"),
+    ],
+)
 def test_bad_max_partners_raise(value, match):
     with pytest.raises(ValueError, match=match):
         scenarios.get("paper-2uav", max_partners=value)

@@ -24,8 +24,11 @@ import pytest
 if os.environ.get("UAVTRACK_REQUIRE_RAY"):
     import ray
 else:
-    ray = pytest.importorskip("ray", reason="the ray extra is not installed (pip install -e '.[ray]'; "
-                                            "make test-ray runs these tests in their own venv)")
+    ray = pytest.importorskip(
+        "ray",
+        reason="the ray extra is not installed (pip install -e '.[ray]'; "
+        "make test-ray runs these tests in their own venv)",
+    )
 
 from baselines import backends  # noqa: E402
 from baselines.evaluation import EpisodeSpec  # noqa: E402
@@ -77,8 +80,10 @@ def test_ray_records_equal_process_records(local_ray):
 
 
 def test_task_errors_propagate(local_ray):
-    bad = [(EpisodeSpec("random", "paper-2uav", overrides={"horizon": 5}), [0], False),
-           (EpisodeSpec("no-such-policy", "paper-2uav", overrides={"horizon": 5}), [1], False)]
+    bad = [
+        (EpisodeSpec("random", "paper-2uav", overrides={"horizon": 5}), [0], False),
+        (EpisodeSpec("no-such-policy", "paper-2uav", overrides={"horizon": 5}), [1], False),
+    ]
     with pytest.raises(ValueError, match="unknown policy"):
         backends.run_tasks(bad, backend="ray")
 
@@ -110,8 +115,25 @@ def _ray_processes(marker: str) -> list[int]:
 
 
 def _leaderboard(out: Path, home: Path, *extra):
-    cmd = [sys.executable, "-m", "baselines.leaderboard", "--quick", "--episodes", "30", "--set", "horizon=60",
-           "--policies", "feedback", "pursuit", "--out", str(out), "--no-progress", "--workers", "2", *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "baselines.leaderboard",
+        "--quick",
+        "--episodes",
+        "30",
+        "--set",
+        "horizon=60",
+        "--policies",
+        "feedback",
+        "pursuit",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--workers",
+        "2",
+        *extra,
+    ]
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, env=_env(home))
 
 
@@ -125,8 +147,13 @@ def test_leaderboard_backend_ray_same_numbers_and_clean(tmp_path):
     b = json.loads((tmp_path / "process" / "leaderboard.json").read_text())
     assert a["config"]["backend"] == "ray"
     assert a["episodes"] == b["episodes"]  # every per-episode record, every seed
-    strip = lambda rec: {sc: {pol: {k: v for k, v in row.items() if k != "latency_us"} for pol, row in rows.items()}
-                         for sc, rows in rec["summary"].items()}
+
+    def strip(rec):
+        return {
+            sc: {pol: {k: v for k, v in row.items() if k != "latency_us"} for pol, row in rows.items()}
+            for sc, rows in rec["summary"].items()
+        }
+
     assert strip(a) == strip(b)
     assert "ray backend" in (tmp_path / "ray" / "leaderboard.md").read_text()
     # nothing in $HOME (no ~/.ray, no ~/ray_results), no session dir or process left
@@ -159,8 +186,14 @@ _SCRIPT = textwrap.dedent("""
 def _spawn(tmp_path, mode):
     script = tmp_path / "run_ray.py"
     script.write_text(_SCRIPT)
-    return subprocess.Popen([sys.executable, str(script), mode], cwd=ROOT, env=_env(tmp_path / "home"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, str(script), mode],
+        cwd=ROOT,
+        env=_env(tmp_path / "home"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _wait_gone(marker: str, timeout: float = 20.0) -> list[int]:

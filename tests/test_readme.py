@@ -15,13 +15,28 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 SHORT = "horizon=60"  # every scenario's horizon in the shrunk commands [s]
-TINY_TRAIN = ["--num-envs", "2", "--n-steps", "32", "--batch-size", "64", "--n-epochs", "1", "--net-arch", "8",
-              "--eval-episodes", "2", "--eval-every", "128", "--checkpoint-every", "128", "--no-progress"]
+TINY_TRAIN = [
+    "--num-envs",
+    "2",
+    "--n-steps",
+    "32",
+    "--batch-size",
+    "64",
+    "--n-epochs",
+    "1",
+    "--net-arch",
+    "8",
+    "--eval-episodes",
+    "2",
+    "--eval-every",
+    "128",
+    "--checkpoint-every",
+    "128",
+    "--no-progress",
+]
 
 MY_POLICY = '''
 import numpy as np
@@ -61,14 +76,14 @@ def _set(args: list[str], key: str, value: str) -> list[str]:
     """``args`` with ``key value`` (replacing an existing value)."""
     if key in args:
         i = args.index(key)
-        return args[:i + 1] + [value] + args[i + 2:]
+        return args[: i + 1] + [value] + args[i + 2 :]
     return args + [key, value]
 
 
 def _short_horizon(args: list[str]) -> list[str]:
     if "--set" in args:
         i = args.index("--set")
-        return args[:i + 1] + [SHORT] + args[i + 1:]
+        return args[: i + 1] + [SHORT] + args[i + 1 :]
     return args + ["--set", SHORT]
 
 

@@ -12,14 +12,17 @@ import pytest
 from baselines import reproduce
 
 
-@pytest.mark.parametrize("argv,needle", [
-    (["--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
-    (["--episodes", "-5"], "--episodes must be an integer >= 1, got -5"),
-    (["--episodes", "2.5"], "--episodes must be an integer >= 1, got '2.5'"),
-    (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
-    (["--workers", "0"], "--workers must be an integer >= 1, got 0"),
-    (["--backend", "gpu"], "invalid choice: 'gpu'"),
-])
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["--episodes", "0"], "--episodes must be an integer >= 1, got 0"),
+        (["--episodes", "-5"], "--episodes must be an integer >= 1, got -5"),
+        (["--episodes", "2.5"], "--episodes must be an integer >= 1, got '2.5'"),
+        (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+        (["--workers", "0"], "--workers must be an integer >= 1, got 0"),
+        (["--backend", "gpu"], "invalid choice: 'gpu'"),
+    ],
+)
 def test_bad_numbers_fail_before_any_work(argv, needle, monkeypatch, capsys, tmp_path):
     def no_work(*a, **k):
         raise AssertionError("work started on bad input")
@@ -36,8 +39,13 @@ def test_help_gives_every_option_with_its_default(capsys):
     with pytest.raises(SystemExit):
         reproduce.main(["--help"])
     text = " ".join(capsys.readouterr().out.split())
-    for opt, default in [("--episodes", "200"), ("--seed", "0"), ("--workers", "None"),
-                         ("--backend", "process"), ("--out", "out/reproduce")]:
+    for opt, default in [
+        ("--episodes", "200"),
+        ("--seed", "0"),
+        ("--workers", "None"),
+        ("--backend", "process"),
+        ("--out", "out/reproduce"),
+    ]:
         assert opt in text and f"(default: {default})" in text, opt
     assert "--out docs" in text
     # the committed page is written only when asked for
@@ -94,11 +102,24 @@ def _check_page(out):
     assert len(rows) >= 12
     for row in rows:
         assert len(row.strip("|").split(" | ")) == 6, row
-    for needle in ("52.2 %", "55.2 %", "0-800 s", "100-800 s", "until a UAV reaches R0", "whole episode",
-                   "nats", "σ²_a", "ANEES", "60°", "--out docs"):
+    for needle in (
+        "52.2 %",
+        "55.2 %",
+        "0-800 s",
+        "100-800 s",
+        "until a UAV reaches R0",
+        "whole episode",
+        "nats",
+        "σ²_a",
+        "ANEES",
+        "60°",
+        "--out docs",
+    ):
         assert needle in page, needle
-    data = json.loads((out / "results.json").read_text(),
-                      parse_constant=lambda c: pytest.fail(f"non-JSON constant {c} in results.json"))
+    data = json.loads(
+        (out / "results.json").read_text(),
+        parse_constant=lambda c: pytest.fail(f"non-JSON constant {c} in results.json"),
+    )
     assert len(data["claims"]) == len(rows) and data["episodes"] == 2
     for name in [ln.split("](figures/", 1)[1].rstrip(")") for ln in page.splitlines() if "](figures/" in ln]:
         assert (out / "figures" / name).stat().st_size > 0, name

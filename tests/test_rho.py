@@ -29,8 +29,9 @@ def _world(name, B=2, steps=50, seeds=None, **overrides):
 def _flee(policy, team):
     """A deliberately bad warm start: every UAV turns to fly straight away from the estimate."""
     ctx = policy.context(team)
-    return policy.rollout(ctx, lambda pos, psi, tgt, j: np.arctan2(pos[..., 1] - tgt[:, None, 1],
-                                                                   pos[..., 0] - tgt[:, None, 0]))
+    return policy.rollout(
+        ctx, lambda pos, psi, tgt, j: np.arctan2(pos[..., 1] - tgt[:, None, 1], pos[..., 0] - tgt[:, None, 0])
+    )
 
 
 def _ranges(w):
@@ -79,8 +80,9 @@ def test_information_part_matches_the_information_form(name):
     np.testing.assert_allclose(f, ref, rtol=1e-9, atol=1e-7)
 
 
-@pytest.mark.parametrize("name,steps", [("paper-2uav", 60), ("paper-4uav", 60), ("maneuver-2uav", 60),
-                                        ("paper-4uav", 900)])
+@pytest.mark.parametrize(
+    "name,steps", [("paper-2uav", 60), ("paper-4uav", 60), ("maneuver-2uav", 60), ("paper-4uav", 900)]
+)
 def test_gradient_matches_central_differences(name, steps):
     # steps=900 with 45 degree headings brings the UAVs within a few km, where the range
     # penalty and the 1/r^2 bearing information are active
@@ -108,8 +110,8 @@ def test_no_nan_when_a_uav_sits_on_the_estimate():
     team = w.team()
     est = team["estimate"][0, list(w.model.pos_idx)]
     states = team["uav_states"].copy()
-    states[0, 0, :2] = est                      # on the estimate
-    states[0, 1, :2] = est + [30.0, -20.0]      # inside the range clamp
+    states[0, 0, :2] = est  # on the estimate
+    states[0, 1, :2] = est + [30.0, -20.0]  # inside the range clamp
     team["uav_states"] = states
     ctx = pol.context(team)
     for u in (np.zeros((1, 2, pol.Np)), np.random.default_rng(3).uniform(-1, 1, (1, 2, pol.Np))):
@@ -141,8 +143,12 @@ def test_no_nan_when_a_uav_sits_on_the_estimate():
 def test_plan_is_never_worse_than_its_warm_starts():
     sc, w = _world("paper-3uav", B=4, steps=30)
     rng = np.random.default_rng(11)
-    guesses = [lambda p, t: rng.uniform(-1, 1, (4, 3, p.Np)), _flee,
-               lambda p, t: np.ones((4, 3, p.Np)), lambda p, t: -np.ones((4, 3, p.Np))]
+    guesses = [
+        lambda p, t: rng.uniform(-1, 1, (4, 3, p.Np)),
+        _flee,
+        lambda p, t: np.ones((4, 3, p.Np)),
+        lambda p, t: -np.ones((4, 3, p.Np)),
+    ]
     pol = RecedingHorizon(sc, w.model, warm_starts=("feedback", "pursuit", "straight", *guesses), maxiter=5)
     team = w.team()
     ctx = pol.context(team)
@@ -175,7 +181,7 @@ def test_shift_keeps_the_old_headings_at_the_new_planning_points():
         # heading change accumulated by the old plan between now and each new planning point
         old = np.repeat(u[b], pol.m, axis=-1)
         old = np.concatenate([old, np.repeat(u[b, :, -1:], pol.Np * pol.m, axis=-1)], axis=-1)
-        want = np.cumsum(old[:, e:e + pol.Np * pol.m], axis=-1)[:, pol.m - 1::pol.m]
+        want = np.cumsum(old[:, e : e + pol.Np * pol.m], axis=-1)[:, pol.m - 1 :: pol.m]
         np.testing.assert_allclose(np.cumsum(s[b] * pol.m, axis=-1), want, atol=1e-12)
 
 
@@ -207,7 +213,7 @@ def test_replan_interval_and_plan_following():
         if len(acts) == 15:
             assert len(pol.plan_latency_s) == 1
         w.act(a)
-    assert len(pol.plan_latency_s) == 2       # at steps 0 and 15
+    assert len(pol.plan_latency_s) == 2  # at steps 0 and 15
     for k in range(15):
         np.testing.assert_allclose(acts[k][0, :, 0], plan[0, :, k // 10])
     speed = kinematics.speed_from_fraction(acts[3][0, :, 1], sc.v_min, sc.v_max)
@@ -232,8 +238,16 @@ def test_batched_envs_reset_independently():
 def test_parameter_validation():
     sc = scenarios.get("paper-2uav")
     model = World(sc).model
-    for bad in ({"horizon_steps": 0}, {"step_multiple": 1.5}, {"replan_every": 0}, {"tol": 0.0},
-                {"maxiter": -1}, {"closing_weight": -1.0}, {"warm_starts": ("nope",)}, {"min_range": -5.0}):
+    for bad in (
+        {"horizon_steps": 0},
+        {"step_multiple": 1.5},
+        {"replan_every": 0},
+        {"tol": 0.0},
+        {"maxiter": -1},
+        {"closing_weight": -1.0},
+        {"warm_starts": ("nope",)},
+        {"min_range": -5.0},
+    ):
         with pytest.raises(ValueError):
             RecedingHorizon(sc, model, **bad)
 

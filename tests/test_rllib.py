@@ -21,8 +21,11 @@ import pytest
 if os.environ.get("UAVTRACK_REQUIRE_RAY"):
     import ray.rllib  # noqa: F401
 else:
-    pytest.importorskip("ray.rllib", reason="the rllib extra is not installed (pip install -e '.[rllib]'; "
-                                            "make test-ray runs these tests in their own venv)")
+    pytest.importorskip(
+        "ray.rllib",
+        reason="the rllib extra is not installed (pip install -e '.[rllib]'; "
+        "make test-ray runs these tests in their own venv)",
+    )
 
 import baselines  # noqa: E402
 import uavtrack_env  # noqa: E402
@@ -31,16 +34,41 @@ from baselines.evaluation import EpisodeSpec  # noqa: E402
 from uavtrack_env.observations import observe  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["--train-batch-size", "200", "--minibatch-size", "100", "--num-epochs", "1", "--net-arch", "8",
-        "--num-envs-per-env-runner", "2", "--eval-episodes", "2", "--num-cpus", "2", "--set", "horizon=200"]
+TINY = [
+    "--train-batch-size",
+    "200",
+    "--minibatch-size",
+    "100",
+    "--num-epochs",
+    "1",
+    "--net-arch",
+    "8",
+    "--num-envs-per-env-runner",
+    "2",
+    "--eval-episodes",
+    "2",
+    "--num-cpus",
+    "2",
+    "--set",
+    "horizon=200",
+]
 
 
 def _train(out: Path, iterations: int, *extra):
     home = out.parent / "home"
     home.mkdir(exist_ok=True)
     env = {**os.environ, "HOME": str(home), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "training.train_rllib", "--out", str(out), "--iterations", str(iterations),
-           *TINY, *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "training.train_rllib",
+        "--out",
+        str(out),
+        "--iterations",
+        str(iterations),
+        *TINY,
+        *extra,
+    ]
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
 
 
@@ -117,7 +145,7 @@ def test_policy_batched_deterministic_and_held(trained):
     a = pol.act_batch(team, obs)
     assert a.shape == (3, 2, 2) and np.all(np.abs(a) <= 1)
     # one forward pass for all B * N rows == row by row, and repeatable
-    rows = np.concatenate([pol.actions(obs.reshape(6, -1)[i:i + 1]) for i in range(6)]).reshape(3, 2, 2)
+    rows = np.concatenate([pol.actions(obs.reshape(6, -1)[i : i + 1]) for i in range(6)]).reshape(3, 2, 2)
     np.testing.assert_allclose(np.clip(rows, -1, 1), a, rtol=1e-6, atol=1e-7)
     pol.reset(0)
     np.testing.assert_array_equal(pol.act_batch(team, obs), a)
@@ -141,11 +169,32 @@ def test_checkpoint_on_the_leaderboard(trained, tmp_path):
     for s, p in zip(serial, pooled):
         for k in s["series"]:
             np.testing.assert_array_equal(s["series"][k], p["series"][k])
-    cmd = [sys.executable, "-m", "baselines.leaderboard", "--quick", "--episodes", "3", "--set", "horizon=100",
-           "--policies", "feedback", f"rllib:{out}", "--out", str(tmp_path / "lb"), "--no-progress",
-           "--workers", "2"]
-    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
-                       env={**os.environ, "HOME": str(tmp_path), "OMP_NUM_THREADS": "1"})
+    cmd = [
+        sys.executable,
+        "-m",
+        "baselines.leaderboard",
+        "--quick",
+        "--episodes",
+        "3",
+        "--set",
+        "horizon=100",
+        "--policies",
+        "feedback",
+        f"rllib:{out}",
+        "--out",
+        str(tmp_path / "lb"),
+        "--no-progress",
+        "--workers",
+        "2",
+    ]
+    r = subprocess.run(
+        cmd,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "HOME": str(tmp_path), "OMP_NUM_THREADS": "1"},
+    )
     assert r.returncode == 0, r.stderr[-4000:]
     assert f"| rllib:{out.name} |" in (tmp_path / "lb" / "leaderboard.md").read_text()
     rec = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())

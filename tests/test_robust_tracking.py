@@ -55,20 +55,34 @@ def _scripted_run(name, seeds, **over):
 
 # recorded with the filter of commit d799fa1 (before track management), seeds 0, 1, 2
 _BEFORE = {
-    "paper-2uav": ([27.457869644313806, 30.65470564353289, 28.16700276332241],
-                   [82182.00847912706, 83852.14321736083, 79555.84439288746]),
-    "paper-3uav": ([9.406779232375277, 11.658069233751707, 13.227469621248623],
-                   [82170.40887371144, 83854.16694699394, 79559.04310787121]),
-    "paper-4uav": ([7.855045599705577, 8.880606402202053, 7.659548651267848],
-                   [82172.29582668484, 83854.0772869796, 79562.25538323172]),
-    "maneuver-2uav": ([44.30001697150867, 46.77489318066055, 48.84157183568252],
-                      [90612.12452590931, 90595.80466675958, 90577.0742673095]),
-    "maneuver-3uav": ([15.554082610845096, 16.693717454907624, 16.980605053176767],
-                      [90594.64561943448, 90593.6972060359, 90589.40778947243]),
-    "maneuver-4uav": ([11.504445339827408, 12.793763543434446, 12.809355059308318],
-                      [90599.08414228776, 90596.02131102448, 90591.70467625235]),
-    "random-2uav": ([27.02642558534947, 28.02646612388869, 21.31008405430827],
-                    [90097.2815818404, 81392.79676076132, 79181.18262006015]),
+    "paper-2uav": (
+        [27.457869644313806, 30.65470564353289, 28.16700276332241],
+        [82182.00847912706, 83852.14321736083, 79555.84439288746],
+    ),
+    "paper-3uav": (
+        [9.406779232375277, 11.658069233751707, 13.227469621248623],
+        [82170.40887371144, 83854.16694699394, 79559.04310787121],
+    ),
+    "paper-4uav": (
+        [7.855045599705577, 8.880606402202053, 7.659548651267848],
+        [82172.29582668484, 83854.0772869796, 79562.25538323172],
+    ),
+    "maneuver-2uav": (
+        [44.30001697150867, 46.77489318066055, 48.84157183568252],
+        [90612.12452590931, 90595.80466675958, 90577.0742673095],
+    ),
+    "maneuver-3uav": (
+        [15.554082610845096, 16.693717454907624, 16.980605053176767],
+        [90594.64561943448, 90593.6972060359, 90589.40778947243],
+    ),
+    "maneuver-4uav": (
+        [11.504445339827408, 12.793763543434446, 12.809355059308318],
+        [90599.08414228776, 90596.02131102448, 90591.70467625235],
+    ),
+    "random-2uav": (
+        [27.02642558534947, 28.02646612388869, 21.31008405430827],
+        [90097.2815818404, 81392.79676076132, 79181.18262006015],
+    ),
 }
 
 
@@ -106,10 +120,16 @@ def _policy_run(name, policy, seeds, **over):
     return w, np.array(xs), eta[0]
 
 
-@pytest.mark.parametrize("name,policy,seeds", [
-    ("paper-2uav", "feedback", (0, 1, 2, 3)), ("paper-2uav", "lgvf", (0, 1, 2, 3)),
-    ("maneuver-3uav", "feedback", (0, 1)), ("maneuver-3uav", "lgvf", (0, 1)), ("paper-4uav", "lgvf", (5,)),
-])
+@pytest.mark.parametrize(
+    "name,policy,seeds",
+    [
+        ("paper-2uav", "feedback", (0, 1, 2, 3)),
+        ("paper-2uav", "lgvf", (0, 1, 2, 3)),
+        ("maneuver-3uav", "feedback", (0, 1)),
+        ("maneuver-3uav", "lgvf", (0, 1)),
+        ("paper-4uav", "lgvf", (5,)),
+    ],
+)
 def test_nominal_policies_never_trigger_track_management(name, policy, seeds):
     w, xs, eta = _policy_run(name, policy, seeds)
     ts = w.track_status
@@ -136,8 +156,10 @@ def test_shipped_model_never_triggers_track_management():
         pol.reset(seed=0)
         xs = []
         while not w.truncated.all():
-            w.act(pol.act_batch(w.team(), observe(w) if pol.uses_observations else None),
-                  on_substep=lambda w: xs.append(np.concatenate([w.x.ravel(), w.P.ravel()])))
+            w.act(
+                pol.act_batch(w.team(), observe(w) if pol.uses_observations else None),
+                on_substep=lambda w: xs.append(np.concatenate([w.x.ravel(), w.P.ravel()])),
+            )
         return w, np.array(xs)
 
     w, xs = run()
@@ -159,14 +181,21 @@ def test_nominal_policies_never_trigger_track_management_many_seeds(name, policy
 def _check(res, must_pass=True):
     lo, hi = res["nees_band"]
     ok = res["nees_mean"] <= hi and max(res["err_ratio"]) <= 10.0
-    label = f"{res['policy']} {res['overrides']}: NEES {res['nees_mean']:.3g} (band {lo:.3g}-{hi:.3g}), " \
-            f"worst error / claimed 3-sigma {max(res['err_ratio']):.3g}"
+    label = (
+        f"{res['policy']} {res['overrides']}: NEES {res['nees_mean']:.3g} (band {lo:.3g}-{hi:.3g}), "
+        f"worst error / claimed 3-sigma {max(res['err_ratio']):.3g}"
+    )
     assert ok == must_pass, label
 
 
-@pytest.mark.parametrize("policy,over", [
-    ("lgvf", {"max_range": 20_000.0}), ("feedback", {"max_range": 20_000.0}), ("feedback", {"max_range": 50_000.0}),
-])
+@pytest.mark.parametrize(
+    "policy,over",
+    [
+        ("lgvf", {"max_range": 20_000.0}),
+        ("feedback", {"max_range": 20_000.0}),
+        ("feedback", {"max_range": 50_000.0}),
+    ],
+)
 def test_sparse_sensing_consistent_and_old_filter_not(policy, over):
     # 8 seeds over the whole 1500 s: the first detection comes late (~850 s at 20 km)
     _check(run_consistency(policy, "paper-2uav", range(8), **over))
@@ -182,8 +211,14 @@ def test_rare_detections_long_horizon_consistent_and_old_filter_not():
 
 def _overflight_nees(p_detect, max_range, B=16, steps=800):
     """UAV 0 flies at the target, passes over it and turns back; UAV 1 wanders. Mean NEES, band, worst ratio."""
-    sc = scenarios.get("paper-2uav", uav_starts=((66_000.0, 66_000.0), (-2000.0, 2000.0)), start_jitter_xy=500.0,
-                       horizon=float(steps), p_detect=p_detect, max_range=max_range)
+    sc = scenarios.get(
+        "paper-2uav",
+        uav_starts=((66_000.0, 66_000.0), (-2000.0, 2000.0)),
+        start_jitter_xy=500.0,
+        horizon=float(steps),
+        p_detect=p_detect,
+        max_range=max_range,
+    )
     w = World(sc, B)
     w.reset(seeds=list(range(B)))
     g = np.random.default_rng(3)
@@ -215,8 +250,10 @@ def test_overflight_with_sparse_sensing_consistent(p_detect, max_range):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("over", [{"max_range": 150_000.0}, {"max_range": 50_000.0}, {"max_range": 20_000.0},
-                                  {"p_detect": 0.5}, {"p_detect": 0.1}])
+@pytest.mark.parametrize(
+    "over",
+    [{"max_range": 150_000.0}, {"max_range": 50_000.0}, {"max_range": 20_000.0}, {"p_detect": 0.5}, {"p_detect": 0.1}],
+)
 @pytest.mark.parametrize("policy", ["feedback", "lgvf", "pursuit"])
 def test_sensing_ladder_consistent(policy, over):
     _check(run_consistency(policy, "paper-2uav", range(32), **over))
@@ -263,8 +300,11 @@ def test_team_and_infos_report_track_status():
 
 
 def _sparse_world(B, threads=1, seeds=None):
-    w = World(scenarios.get("paper-2uav", **_SPARSE, uav_starts=((60_000.0, 60_000.0), (0.0, 0.0))),
-              num_envs=B, threads=threads)
+    w = World(
+        scenarios.get("paper-2uav", **_SPARSE, uav_starts=((60_000.0, 60_000.0), (0.0, 0.0))),
+        num_envs=B,
+        threads=threads,
+    )
     w.reset(seeds=list(range(B)) if seeds is None else seeds)
     return w
 
@@ -313,7 +353,7 @@ def test_corrupted_wide_track_is_gated_flagged_and_restarted():
     team, K = w.team(), w.scenario.track_reinit_gated
     assert team["gated_scans"][1] == 2 * K  # both UAVs' scans, until the restart
     assert team["track_reinits"][1] == 1 and team["track_age"][1] == 30 - K
-    assert not any(flags[:K - 1]) and all(flags[K - 1:])  # flagged while gated; the restart clears the window
+    assert not any(flags[: K - 1]) and all(flags[K - 1 :])  # flagged while gated; the restart clears the window
     assert np.hypot(*(w.estimate_xy[1] - w.target_xy[1])) < 100.0
     # env 0 untouched: the plain filter
     assert team["gated_scans"][0] == 0 and team["track_reinits"][0] == 0
@@ -339,11 +379,21 @@ def test_episode_records_carry_track_status():
     assert res["series"]["steps_since_detection"].shape == (2, 900)
 
 
-@pytest.mark.parametrize("field,value", [
-    ("track_init_index", 0.0), ("track_iterate_index", float("nan")), ("track_iterations", 0),
-    ("track_gate", 0.0), ("track_gate", 1.5), ("track_gate_coast", 1.5), ("track_reinit_gated", 0),
-    ("track_nis_window", 0), ("track_nis_level", 1.0), ("track_iterations", True),
-])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("track_init_index", 0.0),
+        ("track_iterate_index", float("nan")),
+        ("track_iterations", 0),
+        ("track_gate", 0.0),
+        ("track_gate", 1.5),
+        ("track_gate_coast", 1.5),
+        ("track_reinit_gated", 0),
+        ("track_nis_window", 0),
+        ("track_nis_level", 1.0),
+        ("track_iterations", True),
+    ],
+)
 def test_bad_track_options_raise(field, value):
     with pytest.raises(ValueError, match=field):
         scenarios.get("paper-2uav", **{field: value})

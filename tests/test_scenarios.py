@@ -42,12 +42,29 @@ def test_unknown_names_suggest_close_matches():
         uavtrack_env.parallel_env("paper-2uav", sigma_thet=1.0)
 
 
-@pytest.mark.parametrize("field, value", [
-    ("n_uavs", 0), ("n_uavs", 2.5), ("sigma_r", 0.0), ("sigma_r", -1.0), ("sigma_theta", float("nan")),
-    ("dt", 0.0), ("horizon", 0.1), ("v_min", 120.0), ("p_detect", 0.0), ("p_detect", 1.5),
-    ("action_repeat", 0), ("target_truth", "zigzag"), ("filter_model", "imm"), ("reward", "fun"),
-    ("max_range", -5.0), ("q_cv", -0.1), ("uav_starts", ((0, 0),)), ("target_xy0", (1.0, float("inf"))),
-])
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("n_uavs", 0),
+        ("n_uavs", 2.5),
+        ("sigma_r", 0.0),
+        ("sigma_r", -1.0),
+        ("sigma_theta", float("nan")),
+        ("dt", 0.0),
+        ("horizon", 0.1),
+        ("v_min", 120.0),
+        ("p_detect", 0.0),
+        ("p_detect", 1.5),
+        ("action_repeat", 0),
+        ("target_truth", "zigzag"),
+        ("filter_model", "imm"),
+        ("reward", "fun"),
+        ("max_range", -5.0),
+        ("q_cv", -0.1),
+        ("uav_starts", ((0, 0),)),
+        ("target_xy0", (1.0, float("inf"))),
+    ],
+)
 def test_impossible_values_raise_naming_field(field, value):
     with pytest.raises(ValueError, match=field):
         scenarios.get("paper-2uav", **{field: value})
@@ -93,30 +110,59 @@ def test_random_detection_rate():
 
 
 # -- hardening: wrong types, overflowing magnitudes, horizons off the step grid -----------
-@pytest.mark.parametrize("field_name,value", [
-    ("p_detect", "0.5"), ("reward_scale", "x"), ("sigma_r", None), ("n_uavs", True), ("action_repeat", 2.0),
-    ("target_xy0", "ab"), ("target_xy0", 5), ("uav_starts", ((0, 0), (1, "a"))), ("target_v0", (1.0, True)),
-    ("maneuver_schedule", (("a", 1, 2, 3),)), ("extra", []), ("name", 3),
-])
+@pytest.mark.parametrize(
+    "field_name,value",
+    [
+        ("p_detect", "0.5"),
+        ("reward_scale", "x"),
+        ("sigma_r", None),
+        ("n_uavs", True),
+        ("action_repeat", 2.0),
+        ("target_xy0", "ab"),
+        ("target_xy0", 5),
+        ("uav_starts", ((0, 0), (1, "a"))),
+        ("target_v0", (1.0, True)),
+        ("maneuver_schedule", (("a", 1, 2, 3),)),
+        ("extra", []),
+        ("name", 3),
+    ],
+)
 def test_wrong_types_are_value_errors_naming_the_field(field_name, value):
     with pytest.raises(ValueError, match=f"{field_name}="):
         replace(scenarios.get("paper-2uav"), **{field_name: value})
 
 
-@pytest.mark.parametrize("field_name,value", [
-    ("sigma_r", 1e-200), ("sigma_theta", 1e-300), ("cue_std", math.inf), ("cue_std", 1e300), ("q_cv", 1e300),
-    ("init_vel_std", math.inf), ("singer_sigma2", 1e300), ("reward_scale", math.inf), ("dt", 1e-12),
-])
+@pytest.mark.parametrize(
+    "field_name,value",
+    [
+        ("sigma_r", 1e-200),
+        ("sigma_theta", 1e-300),
+        ("cue_std", math.inf),
+        ("cue_std", 1e300),
+        ("q_cv", 1e300),
+        ("init_vel_std", math.inf),
+        ("singer_sigma2", 1e300),
+        ("reward_scale", math.inf),
+        ("dt", 1e-12),
+    ],
+)
 def test_magnitudes_that_overflow_the_filter_are_refused(field_name, value):
     with pytest.raises(ValueError, match=field_name):
         scenarios.get("paper-2uav", **{field_name: value})
 
 
-@pytest.mark.parametrize("kw", [
-    dict(sigma_r=1e-6, sigma_theta=1e-9), dict(sigma_r=1e9, sigma_theta=math.pi), dict(cue_std=1e9, p_detect=0.01),
-    dict(q_cv=1e6), dict(init_vel_std=1e6, init_acc_std=1e6, filter_model="singer"),
-    dict(singer_alpha=1e3, singer_sigma2=1e6, filter_model="singer"), dict(dt=1e3, horizon=1e4, q_cv=1e6),
-])
+@pytest.mark.parametrize(
+    "kw",
+    [
+        dict(sigma_r=1e-6, sigma_theta=1e-9),
+        dict(sigma_r=1e9, sigma_theta=math.pi),
+        dict(cue_std=1e9, p_detect=0.01),
+        dict(q_cv=1e6),
+        dict(init_vel_std=1e6, init_acc_std=1e6, filter_model="singer"),
+        dict(singer_alpha=1e3, singer_sigma2=1e6, filter_model="singer"),
+        dict(dt=1e3, horizon=1e4, q_cv=1e6),
+    ],
+)
 def test_the_bounds_themselves_reset_and_step_finite(kw):
     # the limits are the promise that nothing inside them overflows
     from uavtrack_env import World

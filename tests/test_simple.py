@@ -14,10 +14,20 @@ from baselines.simple import Pursuit, RandomPolicy
 from uavtrack_env.fim import bearing_separations
 
 SCRIPTED = ["feedback", "lgvf", "pursuit", "random"]
-TEAM_KEYS = {"uav_states", "estimate", "covariance", "delta", "time",
-             # the track status (docs/model.md §6.6)
-             "track_age", "steps_since_detection", "gated_scans", "track_reinits", "iterated_updates",
-             "track_consistent"}
+TEAM_KEYS = {
+    "uav_states",
+    "estimate",
+    "covariance",
+    "delta",
+    "time",
+    # the track status (docs/model.md §6.6)
+    "track_age",
+    "steps_since_detection",
+    "gated_scans",
+    "track_reinits",
+    "iterated_updates",
+    "track_consistent",
+}
 
 
 def test_registry_resolves_to_these_classes():
@@ -100,14 +110,18 @@ def test_scripted_policies_never_read_the_truth(scenario):
             a_ref = p_ref.act(o_ref, i_ref)
             saved = bad.world.truth.copy()
             bad.world.truth[:] = rng.normal(0, 1e6, saved.shape)
-            garbage = {ag: {"team": info["team"], "truth": {"target": np.full(6, np.nan)}} for ag, info in i_bad.items()}
+            garbage = {
+                ag: {"team": info["team"], "truth": {"target": np.full(6, np.nan)}} for ag, info in i_bad.items()
+            }
             team = {k: np.asarray(v)[None] for k, v in i_bad["uav_0"]["team"].items()}
             a_bad = p_bad.act(o_bad, garbage)
             bad.world.truth[:] = saved
             for ag in a_ref:
                 assert np.array_equal(a_ref[ag], a_bad[ag]), (name, ag)
             if name != "random":  # stateless draw order aside, the team dict alone decides
-                assert np.array_equal(p_bad.act_batch(team, None)[0].astype(np.float32),
-                                      np.stack([a_bad[ag] for ag in sorted(a_bad, key=lambda s: int(s.split('_')[1]))]))
+                assert np.array_equal(
+                    p_bad.act_batch(team, None)[0].astype(np.float32),
+                    np.stack([a_bad[ag] for ag in sorted(a_bad, key=lambda s: int(s.split("_")[1]))]),
+                )
             o_ref, _, _, _, i_ref = ref.step(a_ref)
             o_bad, _, _, _, i_bad = bad.step(a_bad)

@@ -61,8 +61,9 @@ def test_scripted_laws_keep_the_keep_out_radius(task):
     """The rule is set below what feedback and LGVF really fly (feedback turns in to ~17.6 km)."""
     t = tasks.get(task)
     for pol in ("feedback", "lgvf"):
-        res = run_episodes(EpisodeSpec(pol, t.scenario, overrides=t.scenario_overrides()), tasks.eval_seeds(3),
-                           record_tracks=False)
+        res = run_episodes(
+            EpisodeSpec(pol, t.scenario, overrides=t.scenario_overrides()), tasks.eval_seeds(3), record_tracks=False
+        )
         recs = episode_records(res)
         assert not any(r["violation"] for r in recs), (pol, recs)
         assert min(r["min_range_m"] for r in recs) > tasks.STANDOFF + 2_000.0

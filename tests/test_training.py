@@ -12,14 +12,38 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = ["--num-envs", "2", "--n-steps", "32", "--batch-size", "64", "--n-epochs", "1", "--net-arch", "8",
-        "--eval-episodes", "2", "--no-progress", "--set", "horizon=200"]
+TINY = [
+    "--num-envs",
+    "2",
+    "--n-steps",
+    "32",
+    "--batch-size",
+    "64",
+    "--n-epochs",
+    "1",
+    "--net-arch",
+    "8",
+    "--eval-episodes",
+    "2",
+    "--no-progress",
+    "--set",
+    "horizon=200",
+]
 
 
 def _train(out, steps, *extra):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "training.train_ppo", "--out", str(out), "--total-timesteps", str(steps),
-           *TINY, *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "training.train_ppo",
+        "--out",
+        str(out),
+        "--total-timesteps",
+        str(steps),
+        *TINY,
+        *extra,
+    ]
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
 
 
@@ -76,9 +100,24 @@ def test_model_ranks_on_leaderboard(trained, tmp_path):
     out, _ = trained
     from baselines import leaderboard
 
-    summary = leaderboard.main(["--policies", f"ppo:{out / 'final_model.zip'}", "pursuit", "--episodes", "2",
-                                "--set", "horizon=60", "--scenarios", "paper-2uav", "--out", str(tmp_path),
-                                "--workers", "1", "--no-progress"])
+    summary = leaderboard.main(
+        [
+            "--policies",
+            f"ppo:{out / 'final_model.zip'}",
+            "pursuit",
+            "--episodes",
+            "2",
+            "--set",
+            "horizon=60",
+            "--scenarios",
+            "paper-2uav",
+            "--out",
+            str(tmp_path),
+            "--workers",
+            "1",
+            "--no-progress",
+        ]
+    )
     rows = summary["paper-2uav"]
     assert set(rows) == {"ppo:final_model", "pursuit"}
     assert np.isfinite(rows["ppo:final_model"]["pos_rmse_mean"])
@@ -95,11 +134,18 @@ def test_bad_config_raises():
 
 
 # -- hardening: bad options, resume edge cases, crash-safe checkpoints ----------------------
-@pytest.mark.parametrize("flag,value,match", [
-    ("--checkpoint-every", "-1", "checkpoint_every"), ("--eval-every", "-5", "eval_every"),
-    ("--total-timesteps", "0", "total_timesteps"), ("--learning-rate", "nan", "learning_rate"),
-    ("--batch-size", "1", "batch_size"), ("--net-arch", "0", "net_arch"), ("--gamma", "1.5", "gamma"),
-])
+@pytest.mark.parametrize(
+    "flag,value,match",
+    [
+        ("--checkpoint-every", "-1", "checkpoint_every"),
+        ("--eval-every", "-5", "eval_every"),
+        ("--total-timesteps", "0", "total_timesteps"),
+        ("--learning-rate", "nan", "learning_rate"),
+        ("--batch-size", "1", "batch_size"),
+        ("--net-arch", "0", "net_arch"),
+        ("--gamma", "1.5", "gamma"),
+    ],
+)
 def test_cli_refuses_bad_numbers_before_any_work(tmp_path, flag, value, match):
     r = _train(tmp_path / "run", 64, flag, value)
     assert r.returncode == 2 and match in r.stderr
@@ -124,8 +170,9 @@ def test_help_describes_every_option():
 
     from training.config import TrainConfig
 
-    r = subprocess.run([sys.executable, "-m", "training.train_ppo", "--help"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "training.train_ppo", "--help"], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
     assert r.returncode == 0
     assert all(f.metadata.get("help") for f in fields(TrainConfig))
     assert "timesteps between held-out evaluations (0: never)" in " ".join(r.stdout.split())

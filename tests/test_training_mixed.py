@@ -12,9 +12,21 @@ import uavtrack_env
 from uavtrack_env.observations import observe, pad_observations
 
 # tiny on purpose: N = 2 and 3 side by side, 3 partner slots, 20-decision episodes
-TINY = dict(scenario_mix="random-2uav,random-3uav", max_partners=3, features_extractor="partner_set",
-            num_envs=4, n_steps=16, batch_size=80, n_epochs=2, net_arch=[16], total_timesteps=3 * 320,
-            eval_every=0, checkpoint_every=0, progress=False, overrides={"horizon": 200.0})
+TINY = dict(
+    scenario_mix="random-2uav,random-3uav",
+    max_partners=3,
+    features_extractor="partner_set",
+    num_envs=4,
+    n_steps=16,
+    batch_size=80,
+    n_epochs=2,
+    net_arch=[16],
+    total_timesteps=3 * 320,
+    eval_every=0,
+    checkpoint_every=0,
+    progress=False,
+    overrides={"horizon": 200.0},
+)
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +78,9 @@ def test_ppo_policy_flies_any_team_size(trained, n_uavs):
     padded_env = uavtrack_env.parallel_env(f"paper-{n_uavs}uav", horizon=60, max_partners=3)
     o, _ = padded_env.reset(seed=5)
     raw, _ = env.reset(seed=5)
-    np.testing.assert_array_equal(np.stack(list(o.values())), pad_observations(np.stack(list(raw.values()))[None], 3)[0])
+    np.testing.assert_array_equal(
+        np.stack(list(o.values())), pad_observations(np.stack(list(raw.values()))[None], 3)[0]
+    )
     policy.reset()
     a_raw = policy.act_batch(env.world.team(), observe(env.world))
     policy.reset()
@@ -106,20 +120,40 @@ def test_team_too_large_for_the_model_is_refused(trained):
 def test_mixed_config_checks():
     from training.config import TrainConfig
 
-    cfg = TrainConfig.from_args(["--scenario-mix", "random-2uav,random-4uav:2", "--features-extractor",
-                                 "partner_set", "--no-progress"])
+    cfg = TrainConfig.from_args(
+        ["--scenario-mix", "random-2uav,random-4uav:2", "--features-extractor", "partner_set", "--no-progress"]
+    )
     assert cfg.max_partners == 3 and cfg.features_extractor_kwargs == {"max_partners": 3, "hidden": 32}
     assert cfg.mix() == {"random-2uav": 6, "random-4uav": 10}
-    cfg = TrainConfig.from_args(["--scenario", "paper-3uav", "--max-partners", "4", "--features-extractor",
-                                 "partner_set", "--features-extractor-kwargs", '{"hidden": 8}'])
+    cfg = TrainConfig.from_args(
+        [
+            "--scenario",
+            "paper-3uav",
+            "--max-partners",
+            "4",
+            "--features-extractor",
+            "partner_set",
+            "--features-extractor-kwargs",
+            '{"hidden": 8}',
+        ]
+    )
     assert cfg.features_extractor_kwargs == {"max_partners": 4, "hidden": 8} and not cfg.scenario_mix
-    for kw, match in [({"features_extractor": "attention"}, "features_extractor"),
-                      ({"features_extractor": "partner_set"}, "needs max_partners"),
-                      ({"scenario_mix": "random-2uav,random-4uav", "max_partners": 2}, "max_partners=2"),
-                      ({"scenario": "paper-4uav", "eval_scenario": "paper-4uav", "max_partners": 1}, "max_partners=1"),
-                      ({"scenario_mix": "random-2uav", "max_partners": 1, "features_extractor": "partner_set",
-                        "features_extractor_kwargs": {"width": 3}}, "width"),
-                      ({"scenario_mix": "random-9uav"}, "unknown scenario"),
-                      ({"scenario_mix": "random-2uav,random-3uav", "num_envs": 1}, "num_envs=1")]:
+    for kw, match in [
+        ({"features_extractor": "attention"}, "features_extractor"),
+        ({"features_extractor": "partner_set"}, "needs max_partners"),
+        ({"scenario_mix": "random-2uav,random-4uav", "max_partners": 2}, "max_partners=2"),
+        ({"scenario": "paper-4uav", "eval_scenario": "paper-4uav", "max_partners": 1}, "max_partners=1"),
+        (
+            {
+                "scenario_mix": "random-2uav",
+                "max_partners": 1,
+                "features_extractor": "partner_set",
+                "features_extractor_kwargs": {"width": 3},
+            },
+            "width",
+        ),
+        ({"scenario_mix": "random-9uav"}, "unknown scenario"),
+        ({"scenario_mix": "random-2uav,random-3uav", "num_envs": 1}, "num_envs=1"),
+    ]:
         with pytest.raises(ValueError, match=match):
             TrainConfig(**kw)

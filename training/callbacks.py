@@ -94,8 +94,14 @@ class EvalAndCheckpoint(BaseCallback):
         if self.cfg.eval_every and n >= self._next_eval:
             self._next_eval += self.cfg.eval_every
             s = self.evaluate()
-            for k in ("pos_rmse_mean", "vel_rmse_mean", "entropy_mean", "efficiency", "return_mean",
-                      "final_formation_err_deg"):
+            for k in (
+                "pos_rmse_mean",
+                "vel_rmse_mean",
+                "entropy_mean",
+                "efficiency",
+                "return_mean",
+                "final_formation_err_deg",
+            ):
                 self.logger.record(f"eval/{k}", s[k])
             if s["pos_rmse_mean"] < self.best:
                 self.best = s["pos_rmse_mean"]
@@ -150,8 +156,9 @@ def latest_checkpoint(out: Path) -> tuple[Path, Path | None] | None:
     A checkpoint that does not load (a zero-byte or truncated zip from a killed save, or a
     file that is not a model) is skipped with a warning, and the next older one is tried.
     """
-    zips = sorted((p for p in (Path(out) / "checkpoints").glob("ppo_*_steps.zip") if _steps(p) >= 0),
-                  key=_steps, reverse=True)
+    zips = sorted(
+        (p for p in (Path(out) / "checkpoints").glob("ppo_*_steps.zip") if _steps(p) >= 0), key=_steps, reverse=True
+    )
     for z in zips:
         why = _loadable(z)
         if why is not None:

@@ -8,8 +8,8 @@ config is built (also from the command line), before any env or learner exists.
 from __future__ import annotations
 
 import argparse
-import json
 import copy
+import json
 import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -62,11 +62,13 @@ class CommandLineConfig:
 
     def _check(self, positive_int=(), nonneg_int=(), positive=(), nonneg=(), finite=()) -> None:
         """``ValueError`` naming the first field outside its range (types included)."""
-        for names, ok, what in ((positive_int, lambda v: _is_int(v) and v >= 1, "a positive integer"),
-                                (nonneg_int, lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
-                                (positive, lambda v: _is_real(v) and v > 0, "a finite number > 0"),
-                                (nonneg, lambda v: _is_real(v) and v >= 0, "a finite number >= 0"),
-                                (finite, _is_real, "a finite number")):
+        for names, ok, what in (
+            (positive_int, lambda v: _is_int(v) and v >= 1, "a positive integer"),
+            (nonneg_int, lambda v: _is_int(v) and v >= 0, "an integer >= 0"),
+            (positive, lambda v: _is_real(v) and v > 0, "a finite number > 0"),
+            (nonneg, lambda v: _is_real(v) and v >= 0, "a finite number >= 0"),
+            (finite, _is_real, "a finite number"),
+        ):
             for name in names:
                 v = getattr(self, name)
                 if not ok(v):
@@ -91,7 +93,9 @@ class RunConfig(CommandLineConfig):
         self._check(positive_int=("action_repeat", "torch_threads"), nonneg_int=("seed",))
         if not (_is_real(self.gamma) and 0 < self.gamma <= 1):
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
-        if not (isinstance(self.net_arch, list) and self.net_arch and all(_is_int(k) and k >= 1 for k in self.net_arch)):
+        if not (
+            isinstance(self.net_arch, list) and self.net_arch and all(_is_int(k) and k >= 1 for k in self.net_arch)
+        ):
             raise ValueError(f"net_arch must be a non-empty list of positive layer sizes, got {self.net_arch!r}")
         self._check_scenarios()
 
@@ -124,30 +128,54 @@ class TrainConfig(RunConfig):
     resume: bool = opt(False, "continue from the newest loadable checkpoint in --out")
     env_threads: int = opt(1, "threads of the env's step (same numbers for any value; on 2 cores 1 is fastest)")
     progress: bool = opt(True, "show a progress bar")
-    scenario_mix: str = opt("", "train on several scenarios side by side, 'name[:weight],...' (e.g. "
-                            "random-2uav,random-3uav,random-4uav): num_envs split by weight, replaces --scenario")
-    max_partners: int = opt(0, "padded observation with this many partner slots: one model for any "
-                            "N <= max_partners + 1 (0: the unpadded layout; a mix defaults to its largest N - 1)")
-    features_extractor: str = opt("", "'' (SB3's MLP on the flat observation) or 'partner_set' "
-                                  "(training.extractor, partner-order invariant; needs max_partners)")
-    features_extractor_kwargs: dict = opt({}, "extractor options as JSON, e.g. '{\"hidden\": 64}' "
-                                          "(max_partners is filled in)")
+    scenario_mix: str = opt(
+        "",
+        "train on several scenarios side by side, 'name[:weight],...' (e.g. "
+        "random-2uav,random-3uav,random-4uav): num_envs split by weight, replaces --scenario",
+    )
+    max_partners: int = opt(
+        0,
+        "padded observation with this many partner slots: one model for any "
+        "N <= max_partners + 1 (0: the unpadded layout; a mix defaults to its largest N - 1)",
+    )
+    features_extractor: str = opt(
+        "",
+        "'' (SB3's MLP on the flat observation) or 'partner_set' "
+        "(training.extractor, partner-order invariant; needs max_partners)",
+    )
+    features_extractor_kwargs: dict = opt(
+        {}, "extractor options as JSON, e.g. '{\"hidden\": 64}' (max_partners is filled in)"
+    )
 
     def __post_init__(self):
-        self._check(positive_int=("total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs",
-                                  "eval_episodes", "env_threads"),
-                    nonneg_int=("eval_every", "eval_seed", "checkpoint_every"),
-                    positive=("learning_rate", "clip_range", "max_grad_norm"),
-                    nonneg=("ent_coef", "vf_coef"), finite=("log_std_init",))
+        self._check(
+            positive_int=(
+                "total_timesteps",
+                "num_envs",
+                "n_steps",
+                "batch_size",
+                "n_epochs",
+                "eval_episodes",
+                "env_threads",
+            ),
+            nonneg_int=("eval_every", "eval_seed", "checkpoint_every"),
+            positive=("learning_rate", "clip_range", "max_grad_norm"),
+            nonneg=("ent_coef", "vf_coef"),
+            finite=("log_std_init",),
+        )
         if not (_is_real(self.gae_lambda) and 0 <= self.gae_lambda <= 1):
             raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
         if self.batch_size < 2:
-            raise ValueError(f"batch_size must be >= 2 (advantages are normalised per minibatch), got {self.batch_size}")
+            raise ValueError(
+                f"batch_size must be >= 2 (advantages are normalised per minibatch), got {self.batch_size}"
+            )
         self._check_run()
         self._check_padded()
         if self.eval_seed < self.seed + self.num_envs and self.eval_seed + self.eval_episodes > self.seed:
-            raise ValueError(f"evaluation seeds {self.eval_seed}..{self.eval_seed + self.eval_episodes - 1} overlap "
-                             f"the training seeds {self.seed}..{self.seed + self.num_envs - 1}")
+            raise ValueError(
+                f"evaluation seeds {self.eval_seed}..{self.eval_seed + self.eval_episodes - 1} overlap "
+                f"the training seeds {self.seed}..{self.seed + self.num_envs - 1}"
+            )
 
     def mix(self) -> dict:
         """``{scenario: num_envs}`` of ``scenario_mix`` (``num_envs`` split by weight)."""
@@ -177,19 +205,24 @@ class TrainConfig(RunConfig):
             kw = {"max_partners": self.max_partners, "hidden": 32, **self.features_extractor_kwargs}
             unknown = set(kw) - {"max_partners", "hidden"}
             if unknown or kw["max_partners"] != self.max_partners:
-                raise ValueError(f"features_extractor_kwargs={self.features_extractor_kwargs!r}: partner_set takes "
-                                 f"'hidden' (and max_partners = {self.max_partners}), got {sorted(unknown) or kw}")
+                raise ValueError(
+                    f"features_extractor_kwargs={self.features_extractor_kwargs!r}: partner_set takes "
+                    f"'hidden' (and max_partners = {self.max_partners}), got {sorted(unknown) or kw}"
+                )
             self.features_extractor_kwargs = kw
         elif self.features_extractor_kwargs:
-            raise ValueError(f"features_extractor_kwargs={self.features_extractor_kwargs!r} without a features_extractor")
+            raise ValueError(
+                f"features_extractor_kwargs={self.features_extractor_kwargs!r} without a features_extractor"
+            )
 
 
 def config_from_args(cls, argv, prog: str, description: str):
     """A config dataclass from the command line: one ``--field-name`` option per field
     (booleans as ``--x/--no-x``, lists as several values), ``--set key=value`` for its
     ``overrides`` (scenario fields). A value the config refuses is a usage error."""
-    p = argparse.ArgumentParser(prog=prog, description=description,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     for f in fields(cls):
         if f.name == "overrides":
             continue
@@ -197,16 +230,22 @@ def config_from_args(cls, argv, prog: str, description: str):
         opt_name = "--" + f.name.rstrip("_").replace("_", "-")
         help_text = f.metadata.get("help", "")
         if isinstance(default, bool):
-            p.add_argument(opt_name, dest=f.name, action=argparse.BooleanOptionalAction, default=default,
-                           help=help_text)
+            p.add_argument(
+                opt_name, dest=f.name, action=argparse.BooleanOptionalAction, default=default, help=help_text
+            )
         elif isinstance(default, list):
             p.add_argument(opt_name, dest=f.name, type=int, nargs="+", default=default, help=help_text)
         elif isinstance(default, dict):
             p.add_argument(opt_name, dest=f.name, type=json.loads, default=default, help=help_text)
         else:
             p.add_argument(opt_name, dest=f.name, type=type(default), default=default, help=help_text)
-    p.add_argument("--set", nargs="*", metavar="KEY=VALUE", default=[],
-                   help="scenario field overrides for training and evaluation, e.g. --set p_detect=0.9")
+    p.add_argument(
+        "--set",
+        nargs="*",
+        metavar="KEY=VALUE",
+        default=[],
+        help="scenario field overrides for training and evaluation, e.g. --set p_detect=0.9",
+    )
     a = vars(p.parse_args(argv))
     try:
         overrides = scenarios.parse_overrides(a.pop("set"))

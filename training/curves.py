@@ -44,8 +44,9 @@ def levels(cfg: dict, policies=tuple(LEVELS)) -> dict[str, float]:
     seeds = range(cfg["eval_seed"], cfg["eval_seed"] + cfg["eval_episodes"])
     out = {}
     for pol in policies:
-        res = run_episodes(EpisodeSpec(pol, cfg["eval_scenario"], overrides=dict(cfg.get("overrides", {}))), seeds,
-                           record_tracks=False)
+        res = run_episodes(
+            EpisodeSpec(pol, cfg["eval_scenario"], overrides=dict(cfg.get("overrides", {}))), seeds, record_tracks=False
+        )
         out[pol] = float(metrics.summarise(res["series"], res["dt"], res["n_state"])["pos_rmse_mean"])
     return out
 
@@ -69,7 +70,9 @@ def plot(runs, out: str | Path, level_values: dict[str, float] | None = None, ti
         ax.axhline(v, color="k", ls=LEVELS.get(pol, "-."), lw=0.9, label=f"{pol} ({v:.2f} m)")
     ax.set_xlabel("timesteps [millions]")
     ax.set_ylabel("eval position RMSE [m]")
-    ax.set_title(title or f"{cfg['eval_scenario']}, seeds {cfg['eval_seed']}…{cfg['eval_seed'] + cfg['eval_episodes'] - 1}")
+    ax.set_title(
+        title or f"{cfg['eval_scenario']}, seeds {cfg['eval_seed']}…{cfg['eval_seed'] + cfg['eval_episodes'] - 1}"
+    )
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -80,8 +83,11 @@ def plot(runs, out: str | Path, level_values: dict[str, float] | None = None, ti
 
 def main(argv=None) -> None:
     """Command-line entry point."""
-    p = argparse.ArgumentParser(prog="python -m training.curves", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m training.curves",
+        description=__doc__.splitlines()[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("runs", nargs="+", help="training output directories (each with config.json and tb/)")
     p.add_argument("--out", default="curve.png", help="the figure to write")
     p.add_argument("--title", default="", help="figure title (default: the evaluation scenario and seeds)")

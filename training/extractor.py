@@ -49,9 +49,11 @@ class PartnerSetExtractor(BaseFeaturesExtractor):
             raise ValueError(f"hidden={hidden!r} must be a positive integer")
         expected = (obs_dim(1, max_partners),)
         if tuple(observation_space.shape) != expected:
-            raise ValueError(f"observation space of shape {tuple(observation_space.shape)} is not the padded "
-                             f"layout with max_partners={max_partners} (expected {expected}); build the env "
-                             f"with max_partners={max_partners}")
+            raise ValueError(
+                f"observation space of shape {tuple(observation_space.shape)} is not the padded "
+                f"layout with max_partners={max_partners} (expected {expected}); build the env "
+                f"with max_partners={max_partners}"
+            )
         super().__init__(observation_space, OWN_DIM + 2 * hidden + 1)
         self.max_partners = max_partners
         self.partner = nn.Sequential(nn.Linear(PARTNER_DIM, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh())
@@ -60,8 +62,8 @@ class PartnerSetExtractor(BaseFeaturesExtractor):
         """``(M, 8 + 4K)`` observations -> ``(M, features_dim)`` features."""
         K = self.max_partners
         own = obs[:, :OWN_DIM]
-        blocks = obs[:, OWN_DIM:OWN_DIM + PARTNER_DIM * K].reshape(-1, K, PARTNER_DIM)
-        present = (obs[:, OWN_DIM + PARTNER_DIM * K:] > 0.5).unsqueeze(-1)  # (M, K, 1)
+        blocks = obs[:, OWN_DIM : OWN_DIM + PARTNER_DIM * K].reshape(-1, K, PARTNER_DIM)
+        present = (obs[:, OWN_DIM + PARTNER_DIM * K :] > 0.5).unsqueeze(-1)  # (M, K, 1)
         # absent slots are replaced before the encoder too: a NaN there must not reach the gradients
         h = self.partner(torch.where(present, blocks, torch.zeros_like(blocks)))
         count = present.sum(dim=1).to(obs.dtype)  # (M, 1)
@@ -73,6 +75,9 @@ class PartnerSetExtractor(BaseFeaturesExtractor):
 
 def policy_kwargs(max_partners: int, hidden: int = 32, net_arch=(64, 64), **extra) -> dict:
     """SB3 ``policy_kwargs`` for a PPO ``MlpPolicy`` on the padded layout with this extractor."""
-    return {"features_extractor_class": PartnerSetExtractor,
-            "features_extractor_kwargs": {"max_partners": int(max_partners), "hidden": int(hidden)},
-            "net_arch": list(net_arch), **extra}
+    return {
+        "features_extractor_class": PartnerSetExtractor,
+        "features_extractor_kwargs": {"max_partners": int(max_partners), "hidden": int(hidden)},
+        "net_arch": list(net_arch),
+        **extra,
+    }

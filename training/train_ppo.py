@@ -44,7 +44,6 @@ from stable_baselines3.common.callbacks import CallbackList
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 import uavtrack_env
-
 from baselines.learned import load_ppo, policy_kwargs_from_config
 
 from .callbacks import EvalAndCheckpoint, TrackingMetrics, latest_checkpoint, save_model
@@ -54,12 +53,14 @@ from .config import TrainConfig
 def make_env(cfg: TrainConfig):
     """The training VecEnv (monitored; rewards normalised if configured)."""
     if cfg.scenario_mix:
-        base = uavtrack_env.mixed_vector_env(cfg.mix(), seed=cfg.seed, max_partners=cfg.max_partners,
-                                             threads=cfg.env_threads, **cfg.scenario_overrides())
+        base = uavtrack_env.mixed_vector_env(
+            cfg.mix(), seed=cfg.seed, max_partners=cfg.max_partners, threads=cfg.env_threads, **cfg.scenario_overrides()
+        )
     else:
         padded = {"max_partners": cfg.max_partners} if cfg.max_partners else {}
-        base = uavtrack_env.vector_env(cfg.num_envs, cfg.scenario, seed=cfg.seed, threads=cfg.env_threads,
-                                      **cfg.scenario_overrides(), **padded)
+        base = uavtrack_env.vector_env(
+            cfg.num_envs, cfg.scenario, seed=cfg.seed, threads=cfg.env_threads, **cfg.scenario_overrides(), **padded
+        )
     env = VecMonitor(base)
     if cfg.normalize_reward:
         env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
@@ -69,12 +70,24 @@ def make_env(cfg: TrainConfig):
 def make_model(cfg: TrainConfig, env, out: Path) -> PPO:
     """A fresh PPO learner with the configured hyperparameters."""
     return PPO(
-        "MlpPolicy", env, learning_rate=cfg.learning_rate, n_steps=cfg.n_steps, batch_size=cfg.batch_size,
-        n_epochs=cfg.n_epochs, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip_range,
-        ent_coef=cfg.ent_coef, vf_coef=cfg.vf_coef, max_grad_norm=cfg.max_grad_norm, seed=cfg.seed,
+        "MlpPolicy",
+        env,
+        learning_rate=cfg.learning_rate,
+        n_steps=cfg.n_steps,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        gamma=cfg.gamma,
+        gae_lambda=cfg.gae_lambda,
+        clip_range=cfg.clip_range,
+        ent_coef=cfg.ent_coef,
+        vf_coef=cfg.vf_coef,
+        max_grad_norm=cfg.max_grad_norm,
+        seed=cfg.seed,
         # the loader's own recipe, so a saved model is rebuilt exactly as it was built
         policy_kwargs=policy_kwargs_from_config(asdict(cfg)),
-        tensorboard_log=str(out / "tb"), device="cpu", verbose=0,
+        tensorboard_log=str(out / "tb"),
+        device="cpu",
+        verbose=0,
     )
 
 
@@ -92,8 +105,7 @@ def train(cfg: TrainConfig) -> Path:
         if norm_path is not None and isinstance(env, VecNormalize):
             env = VecNormalize.load(str(norm_path), env.venv)
         elif isinstance(env, VecNormalize):
-            print(f"--resume: no reward normaliser saved with {zip_path.name}; its statistics restart",
-                  file=sys.stderr)
+            print(f"--resume: no reward normaliser saved with {zip_path.name}; its statistics restart", file=sys.stderr)
         model = load_ppo(zip_path, env=env, tensorboard_log=str(out / "tb"))
         print(f"resuming from {zip_path} at {model.num_timesteps} timesteps", file=sys.stderr)
     else:
@@ -104,18 +116,28 @@ def train(cfg: TrainConfig) -> Path:
     remaining = cfg.total_timesteps - model.num_timesteps
     t0 = time.perf_counter()
     if remaining > 0:
-        model.learn(total_timesteps=remaining, callback=CallbackList([TrackingMetrics(base), evalcb]),
-                    reset_num_timesteps=ckpt is None, progress_bar=cfg.progress, tb_log_name="PPO")
+        model.learn(
+            total_timesteps=remaining,
+            callback=CallbackList([TrackingMetrics(base), evalcb]),
+            reset_num_timesteps=ckpt is None,
+            progress_bar=cfg.progress,
+            tb_log_name="PPO",
+        )
         evalcb.checkpoint()
     else:
-        print(f"the model is already at {model.num_timesteps} timesteps >= --total-timesteps "
-              f"{cfg.total_timesteps}: nothing to train", file=sys.stderr)
+        print(
+            f"the model is already at {model.num_timesteps} timesteps >= --total-timesteps "
+            f"{cfg.total_timesteps}: nothing to train",
+            file=sys.stderr,
+        )
     wall = time.perf_counter() - t0
     final = save_model(model, cfg, out / "final_model.zip")
     if not (out / "best_model.zip").exists():
         save_model(model, cfg, out / "best_model.zip")
-    print(f"trained to {model.num_timesteps} timesteps in {wall:.0f} s "
-          f"({max(remaining, 0) / max(wall, 1e-9):.0f} timesteps/s); model: {final}")
+    print(
+        f"trained to {model.num_timesteps} timesteps in {wall:.0f} s "
+        f"({max(remaining, 0) / max(wall, 1e-9):.0f} timesteps/s); model: {final}"
+    )
     return final
 
 

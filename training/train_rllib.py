@@ -66,10 +66,19 @@ class RLlibConfig(RunConfig):
     num_cpus: int = opt(0, "CPUs of a local Ray (0: all cores)")
 
     def __post_init__(self):
-        self._check(positive_int=("iterations", "train_batch_size", "minibatch_size", "num_epochs",
-                                  "num_envs_per_env_runner", "checkpoint_every"),
-                    nonneg_int=("num_env_runners", "num_learners", "eval_episodes", "num_cpus"),
-                    positive=("lr", "clip_param", "grad_clip"), nonneg=("entropy_coeff", "vf_loss_coeff"))
+        self._check(
+            positive_int=(
+                "iterations",
+                "train_batch_size",
+                "minibatch_size",
+                "num_epochs",
+                "num_envs_per_env_runner",
+                "checkpoint_every",
+            ),
+            nonneg_int=("num_env_runners", "num_learners", "eval_episodes", "num_cpus"),
+            positive=("lr", "clip_param", "grad_clip"),
+            nonneg=("entropy_coeff", "vf_loss_coeff"),
+        )
         if not (isinstance(self.lambda_, (int, float)) and 0 <= self.lambda_ <= 1):
             raise ValueError(f"lambda_ must be in [0, 1], got {self.lambda_!r}")
         self._check_run()
@@ -77,7 +86,6 @@ class RLlibConfig(RunConfig):
     def env_config(self) -> dict:
         """RLlib's ``env_config``: the scenario and its overrides for every env runner."""
         return {"scenario": self.scenario, "overrides": self.scenario_overrides()}
-
 
 
 def make_env(env_config: dict):
@@ -102,17 +110,37 @@ def build_config(cfg: RLlibConfig):
         PPOConfig()
         .api_stack(enable_rl_module_and_learner=True, enable_env_runner_and_connector_v2=True)
         .environment(ENV_NAME, env_config=cfg.env_config())
-        .env_runners(num_env_runners=cfg.num_env_runners, num_envs_per_env_runner=cfg.num_envs_per_env_runner,
-                     num_cpus_per_env_runner=1, rollout_fragment_length="auto")
+        .env_runners(
+            num_env_runners=cfg.num_env_runners,
+            num_envs_per_env_runner=cfg.num_envs_per_env_runner,
+            num_cpus_per_env_runner=1,
+            rollout_fragment_length="auto",
+        )
         .learners(num_learners=cfg.num_learners)
         .multi_agent(policies={MODULE_ID}, policy_mapping_fn=lambda agent_id, episode, **kw: MODULE_ID)
-        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={MODULE_ID: RLModuleSpec(
-            model_config=DefaultModelConfig(fcnet_hiddens=list(cfg.net_arch), fcnet_activation="tanh",
-                                            vf_share_layers=False))}))
-        .training(train_batch_size_per_learner=cfg.train_batch_size, minibatch_size=cfg.minibatch_size,
-                  num_epochs=cfg.num_epochs, lr=cfg.lr, gamma=cfg.gamma, lambda_=cfg.lambda_,
-                  clip_param=cfg.clip_param, entropy_coeff=cfg.entropy_coeff, vf_loss_coeff=cfg.vf_loss_coeff,
-                  grad_clip=cfg.grad_clip)
+        .rl_module(
+            rl_module_spec=MultiRLModuleSpec(
+                rl_module_specs={
+                    MODULE_ID: RLModuleSpec(
+                        model_config=DefaultModelConfig(
+                            fcnet_hiddens=list(cfg.net_arch), fcnet_activation="tanh", vf_share_layers=False
+                        )
+                    )
+                }
+            )
+        )
+        .training(
+            train_batch_size_per_learner=cfg.train_batch_size,
+            minibatch_size=cfg.minibatch_size,
+            num_epochs=cfg.num_epochs,
+            lr=cfg.lr,
+            gamma=cfg.gamma,
+            lambda_=cfg.lambda_,
+            clip_param=cfg.clip_param,
+            entropy_coeff=cfg.entropy_coeff,
+            vf_loss_coeff=cfg.vf_loss_coeff,
+            grad_clip=cfg.grad_clip,
+        )
         .debugging(seed=cfg.seed, log_level="ERROR")
         .reporting(metrics_num_episodes_for_smoothing=20)
     )
@@ -196,8 +224,11 @@ def train(cfg: RLlibConfig) -> Path:
             }
             log.write(json.dumps(row, default=float) + "\n")
             log.flush()
-            print(f"iter {it:4d}  env steps {int(row['env_steps']):>8}  return {row['episode_return_mean']:8.3f}  "
-                  f"{row['time_s']:.1f} s", flush=True)
+            print(
+                f"iter {it:4d}  env steps {int(row['env_steps']):>8}  return {row['episode_return_mean']:8.3f}  "
+                f"{row['time_s']:.1f} s",
+                flush=True,
+            )
             if it % cfg.checkpoint_every == 0 and it < cfg.iterations:
                 save_checkpoint(algo, cfg, out / "checkpoints" / f"iter_{it:04d}", it)
         log.close()
@@ -208,8 +239,10 @@ def train(cfg: RLlibConfig) -> Path:
             shutil.copytree(final, out / "checkpoints" / f"iter_{last:04d}", dirs_exist_ok=True)
         n_it = len(it_times)
         if n_it:
-            print(f"trained {n_it} iterations in {wall:.0f} s ({wall / n_it:.2f} s/iteration, "
-                  f"{n_it * cfg.train_batch_size / max(wall, 1e-9):.0f} env steps/s); checkpoint: {final}")
+            print(
+                f"trained {n_it} iterations in {wall:.0f} s ({wall / n_it:.2f} s/iteration, "
+                f"{n_it * cfg.train_batch_size / max(wall, 1e-9):.0f} env steps/s); checkpoint: {final}"
+            )
         ok = True
     except KeyboardInterrupt:
         print("interrupted: shutting Ray down", file=sys.stderr)
@@ -233,11 +266,16 @@ def evaluate(checkpoint: Path, cfg: RLlibConfig) -> dict:
     from baselines.evaluation import EpisodeSpec, run_episodes
 
     seeds = list(range(100_000, 100_000 + cfg.eval_episodes))
-    res = run_episodes(EpisodeSpec(f"rllib:{checkpoint}", cfg.eval_scenario, overrides=dict(cfg.overrides)),
-                       seeds, record_tracks=False)
+    res = run_episodes(
+        EpisodeSpec(f"rllib:{checkpoint}", cfg.eval_scenario, overrides=dict(cfg.overrides)), seeds, record_tracks=False
+    )
     pos_rmse = float(metrics.rmse(res["series"]["pos_sq"]).mean())
-    row = {"scenario": cfg.eval_scenario, "episodes": len(seeds), "pos_rmse_mean": pos_rmse,
-           "return_mean": float(res["series"]["reward"].sum(axis=1).mean())}
+    row = {
+        "scenario": cfg.eval_scenario,
+        "episodes": len(seeds),
+        "pos_rmse_mean": pos_rmse,
+        "return_mean": float(res["series"]["reward"].sum(axis=1).mean()),
+    }
     write_json(Path(cfg.out) / "eval.json", row)
     print(f"eval on {cfg.eval_scenario} ({len(seeds)} episodes): pos RMSE {pos_rmse:.2f} m")
     return row

@@ -19,12 +19,24 @@ from .world import World
 
 __version__ = "0.1.0"
 
-__all__ = ["parallel_env", "env", "raw_env", "vector_env", "mixed_vector_env", "Scenario", "World",
-           "UavTrackParallelEnv", "scenarios", "fim", "__version__"]
+__all__ = [
+    "parallel_env",
+    "env",
+    "raw_env",
+    "vector_env",
+    "mixed_vector_env",
+    "Scenario",
+    "World",
+    "UavTrackParallelEnv",
+    "scenarios",
+    "fim",
+    "__version__",
+]
 
 
-def parallel_env(scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None,
-                 **overrides) -> UavTrackParallelEnv:
+def parallel_env(
+    scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides
+) -> UavTrackParallelEnv:
     """The PettingZoo ParallelEnv for ``scenario`` (a preset name or a Scenario).
 
     ``max_cycles``: decisions per episode, PettingZoo's usual option (sets the horizon).
@@ -46,8 +58,15 @@ def env(scenario="paper-2uav", render_mode: str | None = None, max_cycles: int |
     return OrderEnforcingWrapper(raw_env(scenario, render_mode=render_mode, max_cycles=max_cycles, **overrides))
 
 
-def vector_env(num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, threads: int = 1,
-               render_mode: str | None = None, max_cycles: int | None = None, **overrides):
+def vector_env(
+    num_envs: int = 1,
+    scenario="paper-2uav",
+    seed: int | None = None,
+    threads: int = 1,
+    render_mode: str | None = None,
+    max_cycles: int | None = None,
+    **overrides,
+):
     """The SB3 VecEnv: ``num_envs`` envs x N UAV slots sharing one policy.
 
     ``threads``: CPU threads a step may use; the numbers are the same for any value.
@@ -55,12 +74,12 @@ def vector_env(num_envs: int = 1, scenario="paper-2uav", seed: int | None = None
     """
     from .vector import UavTrackVecEnv
 
-    return UavTrackVecEnv(num_envs, scenario, seed=seed, threads=threads, render_mode=render_mode,
-                          max_cycles=max_cycles, **overrides)
+    return UavTrackVecEnv(
+        num_envs, scenario, seed=seed, threads=threads, render_mode=render_mode, max_cycles=max_cycles, **overrides
+    )
 
 
-def mixed_vector_env(mix, seed: int | None = None, max_partners: int | None = None, threads: int = 1,
-                     **overrides):
+def mixed_vector_env(mix, seed: int | None = None, max_partners: int | None = None, threads: int = 1, **overrides):
     """One SB3 VecEnv over several team sizes: ``mix`` is ``{scenario: num_envs}``.
 
     Every slot gets the padded observation with ``max_partners`` partner slots (default: the

@@ -44,8 +44,10 @@ def check_action_batch(actions, num_envs: int, agents: list[str]) -> np.ndarray:
     except (TypeError, ValueError):
         raw = None
     if raw is None or raw.dtype.kind not in "iuf":
-        raise ValueError(f"actions must be a real numeric array of shape ({num_envs * n}, 2), "
-                         f"got dtype {getattr(raw, 'dtype', type(actions).__name__)}")
+        raise ValueError(
+            f"actions must be a real numeric array of shape ({num_envs * n}, 2), "
+            f"got dtype {getattr(raw, 'dtype', type(actions).__name__)}"
+        )
     a = raw.astype(np.float64)
     if a.shape != (num_envs * n, ACTION_DIM):
         raise ValueError(f"actions must have shape ({num_envs * n}, 2) = (num_envs * n_uavs, 2), got {a.shape}")
@@ -54,6 +56,7 @@ def check_action_batch(actions, num_envs: int, agents: list[str]) -> np.ndarray:
     bad = ~np.isfinite(a).all(axis=1)
     if bad.any():
         slot = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"action for env {slot // n}, {agents[slot % n]} (slot {slot}) must be finite, "
-                         f"got {a[slot].tolist()}")
+        raise ValueError(
+            f"action for env {slot // n}, {agents[slot % n]} (slot {slot}) must be finite, got {a[slot].tolist()}"
+        )
     return a.reshape(num_envs, n, ACTION_DIM)

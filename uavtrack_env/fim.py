@@ -1,7 +1,19 @@
 """Public Fisher-information helpers (docs/model.md §2); see ``uavtrack_env.models.fim``."""
 
-from .models.fim import (bearing_separations, bearings_from_target, det_fim_closed_form,  # noqa: F401
-                         geometry_residual, optimal_bearings, position_fim)
+from .models.fim import (  # noqa: F401
+    bearing_separations,
+    bearings_from_target,
+    det_fim_closed_form,
+    geometry_residual,
+    optimal_bearings,
+    position_fim,
+)
 
-__all__ = ["position_fim", "det_fim_closed_form", "optimal_bearings", "bearing_separations",
-           "bearings_from_target", "geometry_residual"]
+__all__ = [
+    "position_fim",
+    "det_fim_closed_form",
+    "optimal_bearings",
+    "bearing_separations",
+    "bearings_from_target",
+    "geometry_residual",
+]

@@ -18,7 +18,8 @@ samples (a 2/3/4 mix is 2/9, 3/9, 4/9 of the slots); weight the env counts to ch
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -66,7 +67,7 @@ def split_envs(weights: Sequence[float], total: int) -> list[int]:
     share = (total - len(w)) * w / w.sum()
     counts = np.floor(share).astype(int)
     order = np.argsort(-(share - counts), kind="stable")
-    counts[order[:total - len(w) - counts.sum()]] += 1
+    counts[order[: total - len(w) - counts.sum()]] += 1
     return [int(c) + 1 for c in counts]
 
 
@@ -86,8 +87,7 @@ class MixedVecEnv(VecEnv):
 
     render_mode = None
 
-    def __init__(self, mix, seed: int | None = None, max_partners: int | None = None, threads: int = 1,
-                 **overrides):
+    def __init__(self, mix, seed: int | None = None, max_partners: int | None = None, threads: int = 1, **overrides):
         entries = list(mix.items()) if isinstance(mix, Mapping) else list(mix)
         if not entries:
             raise ValueError("mix must name at least one scenario")
@@ -106,8 +106,9 @@ class MixedVecEnv(VecEnv):
         self._slot0 = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         self._env0 = np.concatenate([[0], np.cumsum([w.num_envs for w in self.worlds])]).astype(int)
         #: per slot: the env of the mix it belongs to and its UAV index in that env
-        self.slot_env = np.concatenate([e0 + np.repeat(np.arange(w.num_envs), w.n_uavs)
-                                        for e0, w in zip(self._env0, self.worlds)])
+        self.slot_env = np.concatenate(
+            [e0 + np.repeat(np.arange(w.num_envs), w.n_uavs) for e0, w in zip(self._env0, self.worlds)]
+        )
         self.slot_uav = np.concatenate([np.tile(np.arange(w.n_uavs), w.num_envs) for w in self.worlds])
         dim = obs_dim(max(w.n_uavs for w in self.worlds), self.max_partners)
         super().__init__(int(self._slot0[-1]), spaces.Box(-1.0, 1.0, (dim,), np.float32), action_space())
@@ -128,7 +129,7 @@ class MixedVecEnv(VecEnv):
     def reset(self) -> np.ndarray:
         """Reset every env; returns ``(num_envs, obs_dim)`` padded observations."""
         for k, w in enumerate(self.worlds):
-            seeds = None if self._world_seeds is None else self._world_seeds[self._env0[k]:self._env0[k + 1]]
+            seeds = None if self._world_seeds is None else self._world_seeds[self._env0[k] : self._env0[k + 1]]
             w.reset(seeds=seeds)
             self._observe(k)
         self._world_seeds = None
@@ -160,7 +161,7 @@ class MixedVecEnv(VecEnv):
         obs = self._obs.copy()
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for k, done in finished:
-            for slot in np.flatnonzero(dones[self._slot0[k]:self._slot0[k + 1]]) + self._slot0[k]:
+            for slot in np.flatnonzero(dones[self._slot0[k] : self._slot0[k + 1]]) + self._slot0[k]:
                 infos[slot] = {"terminal_observation": obs[slot], "TimeLimit.truncated": True}
             self.worlds[k].reset(mask=done)
             self._observe(k)
@@ -178,13 +179,15 @@ class MixedVecEnv(VecEnv):
         bad = ~np.isfinite(a).all(axis=1)
         if bad.any():
             slot = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"action for env {self.slot_env[slot]}, uav_{self.slot_uav[slot]} (slot {slot}) "
-                             f"must be finite, got {a[slot].tolist()}")
+            raise ValueError(
+                f"action for env {self.slot_env[slot]}, uav_{self.slot_uav[slot]} (slot {slot}) "
+                f"must be finite, got {a[slot].tolist()}"
+            )
         return a
 
     def _observe(self, k: int) -> None:
         w = self.worlds[k]
-        view = self._obs[self._slot0[k]:self._slot0[k + 1]].reshape(w.num_envs, w.n_uavs, -1)
+        view = self._obs[self._slot0[k] : self._slot0[k + 1]].reshape(w.num_envs, w.n_uavs, -1)
         observe(w, self.max_partners, out=view)
 
     def close(self) -> None:

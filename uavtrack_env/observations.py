@@ -59,8 +59,9 @@ def check_max_partners(n_uavs: int, max_partners) -> None:
     if not isinstance(max_partners, (int, np.integer)) or isinstance(max_partners, bool) or max_partners < 0:
         raise ValueError(f"max_partners={max_partners!r} must be None or an integer >= 0")
     if max_partners < n_uavs - 1:
-        raise ValueError(f"max_partners={max_partners!r} is too small for {n_uavs} UAVs "
-                         f"(each has {n_uavs - 1} partners)")
+        raise ValueError(
+            f"max_partners={max_partners!r} is too small for {n_uavs} UAVs (each has {n_uavs - 1} partners)"
+        )
 
 
 def obs_dim(n_uavs: int, max_partners: int | None = None) -> int:
@@ -159,9 +160,21 @@ def observe(world, max_partners: int | None = None, out: np.ndarray | None = Non
         raise ValueError(f"out must be a float32 array of shape {(B, N, dim)}, got {out.dtype} {out.shape}")
     padded = max_partners is not None
     m = world.model
-    _observe_batch(world.uav_pos, world.uav_heading, world.uav_speed, world.x,
-                   np.array(m.pos_idx + m.vel_idx, dtype=np.int64), world.info_logdet, world.t, float(sc.n_steps),
-                   float(sc.v_min), float(sc.v_max), int(max_partners) if padded else N - 1, padded, out)
+    _observe_batch(
+        world.uav_pos,
+        world.uav_heading,
+        world.uav_speed,
+        world.x,
+        np.array(m.pos_idx + m.vel_idx, dtype=np.int64),
+        world.info_logdet,
+        world.t,
+        float(sc.n_steps),
+        float(sc.v_min),
+        float(sc.v_max),
+        int(max_partners) if padded else N - 1,
+        padded,
+        out,
+    )
     return out
 
 
@@ -176,13 +189,15 @@ def pad_observations(obs: np.ndarray, max_partners: int) -> np.ndarray:
         raise ValueError(f"observations must be (..., N, obs_dim), got shape {obs.shape}")
     N, d = obs.shape[-2:]
     if d != obs_dim(N):
-        raise ValueError(f"observations of shape {obs.shape} are not the unpadded layout for {N} UAVs "
-                         f"(expected last dimension {obs_dim(N)})")
+        raise ValueError(
+            f"observations of shape {obs.shape} are not the unpadded layout for {N} UAVs "
+            f"(expected last dimension {obs_dim(N)})"
+        )
     check_max_partners(N, max_partners)
     K = int(max_partners)
     out = np.zeros(obs.shape[:-1] + (obs_dim(N, K),), dtype=np.float32)
     out[..., :d] = obs
-    out[..., OWN_DIM + PARTNER_DIM * K:OWN_DIM + PARTNER_DIM * K + N - 1] = 1.0
+    out[..., OWN_DIM + PARTNER_DIM * K : OWN_DIM + PARTNER_DIM * K + N - 1] = 1.0
     return out
 
 
@@ -191,17 +206,23 @@ def global_state(world) -> np.ndarray:
     sc = world.scenario
     B, N = world.num_envs, world.n_uavs
     rel = (world.uav_pos - world.estimate_xy[:, None, :]) / 200_000.0
-    per_uav = np.concatenate([
-        rel,
-        np.sin(world.uav_heading)[..., None],
-        np.cos(world.uav_heading)[..., None],
-        fraction_from_speed(world.uav_speed, sc.v_min, sc.v_max)[..., None],
-    ], axis=-1).reshape(B, 5 * N)
-    tail = np.stack([
-        world.estimate_vel[:, 0] / sc.v_max,
-        world.estimate_vel[:, 1] / sc.v_max,
-        _uncertainty(world),
-        world.t / sc.n_steps,
-        world.detected.sum(axis=1) / N,
-    ], axis=-1)
+    per_uav = np.concatenate(
+        [
+            rel,
+            np.sin(world.uav_heading)[..., None],
+            np.cos(world.uav_heading)[..., None],
+            fraction_from_speed(world.uav_speed, sc.v_min, sc.v_max)[..., None],
+        ],
+        axis=-1,
+    ).reshape(B, 5 * N)
+    tail = np.stack(
+        [
+            world.estimate_vel[:, 0] / sc.v_max,
+            world.estimate_vel[:, 1] / sc.v_max,
+            _uncertainty(world),
+            world.t / sc.n_steps,
+            world.detected.sum(axis=1) / N,
+        ],
+        axis=-1,
+    )
     return np.clip(np.concatenate([per_uav, tail], axis=1), -1.0, 1.0).astype(np.float32)

@@ -39,16 +39,22 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
             closest valid ones).
     """
 
-    metadata = {"name": "uavtrack_v0", "render_modes": ["human", "rgb_array"], "render_fps": 10,
-                "is_parallelizable": True}
+    metadata = {
+        "name": "uavtrack_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
 
-    def __init__(self, scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None,
-                 **overrides):
+    def __init__(
+        self, scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides
+    ):
         EzPickle.__init__(self, scenario, render_mode, max_cycles, **overrides)
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        self.scenario = _scenarios.with_max_cycles(_scenarios.get(scenario, **overrides), max_cycles,
-                                                   "horizon" in overrides)
+        self.scenario = _scenarios.with_max_cycles(
+            _scenarios.get(scenario, **overrides), max_cycles, "horizon" in overrides
+        )
         self.render_mode = render_mode
         self.world = World(self.scenario, num_envs=1)
         n = self.scenario.n_uavs
@@ -112,8 +118,12 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
             act = np.array([actions[a] for a in self.possible_agents])
         except (TypeError, ValueError):
             act = None
-        if (act is None or act.dtype.kind not in "iuf" or act.shape != (len(self.possible_agents), 2)
-                or not np.isfinite(act).all()):
+        if (
+            act is None
+            or act.dtype.kind not in "iuf"
+            or act.shape != (len(self.possible_agents), 2)
+            or not np.isfinite(act).all()
+        ):
             act = np.stack([check_action(a, actions[a]) for a in self.possible_agents])
         return act[None].astype(np.float64)
 
@@ -146,7 +156,10 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         """``rgb_array``: an ``(H, W, 3)`` uint8 picture; ``human``: draws in a window."""
         if self.render_mode is None:
             import warnings
-            warnings.warn("render() called without a render_mode; pass render_mode='rgb_array' or 'human'")
+
+            warnings.warn(
+                "render() called without a render_mode; pass render_mode='rgb_array' or 'human'", stacklevel=2
+            )
             return None
         self._require_reset("render")
         from .render import Renderer

@@ -30,12 +30,18 @@ def _warn_if_headless(plt) -> None:
     import warnings
 
     backend = plt.get_backend().lower()
-    no_display = sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    no_display = sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    )
     if (backend in _HEADLESS or no_display) and not _warned_headless:
         _warned_headless = True
-        warnings.warn(f"render_mode='human' but no window can open here (matplotlib backend {backend!r}"
-                      f"{', no DISPLAY' if no_display else ''}): nothing is shown; use render_mode='rgb_array' "
-                      "to get the pictures as arrays", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"render_mode='human' but no window can open here (matplotlib backend {backend!r}"
+            f"{', no DISPLAY' if no_display else ''}): nothing is shown; use render_mode='rgb_array' "
+            "to get the pictures as arrays",
+            RuntimeWarning,
+            stacklevel=3,
+        )
 
 
 class Renderer:
@@ -72,8 +78,7 @@ class Renderer:
             (line,) = ax.plot(uav[:, i, 0] * km, uav[:, i, 1] * km, lw=1.2, label=f"uav_{i}")
             p = world.uav_pos[0, i]
             ax.plot(p[0] * km, p[1] * km, "o", color=line.get_color(), ms=4)
-            ax.plot([p[0] * km, est_now[0] * km], [p[1] * km, est_now[1] * km], ":",
-                    color=line.get_color(), lw=0.8)
+            ax.plot([p[0] * km, est_now[0] * km], [p[1] * km, est_now[1] * km], ":", color=line.get_color(), lw=0.8)
         ax.plot(truth[:, 0] * km, truth[:, 1] * km, "k-", lw=1.5, label="target (true)")
         ax.plot(est[:, 0] * km, est[:, 1] * km, "r--", lw=1.0, label="target (estimate)")
         ell = ellipse_points(est_now, position_block(world.P[0], world.model))

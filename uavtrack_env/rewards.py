@@ -48,8 +48,23 @@ def position_information_logdet(P: np.ndarray, model) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def reward_one(code, info_logdet, prev_info_logdet, x, pi, pj, uav, truth, a, inv_st2,
-               min_separation, separation_penalty, keepout_radius, keepout_penalty, scale):
+def reward_one(
+    code,
+    info_logdet,
+    prev_info_logdet,
+    x,
+    pi,
+    pj,
+    uav,
+    truth,
+    a,
+    inv_st2,
+    min_separation,
+    separation_penalty,
+    keepout_radius,
+    keepout_penalty,
+    scale,
+):
     """One env's team reward for the step just taken (``code`` from :data:`REWARD_CODES`).
 
     ``info_logdet``/``prev_info_logdet``: position information after/before the step;

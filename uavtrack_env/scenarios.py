@@ -49,14 +49,29 @@ _MAY_BE_INF = ("max_range", "track_init_index", "track_iterate_index")
 #: (tests/test_scenarios.py resets and steps at both ends); every real sensor, target and
 #: prior lies well inside them.
 _BOUNDS = {
-    "dt": (1e-3, 1e3), "horizon": (1e-3, 1e8),
-    "sigma_r": (1e-6, 1e9), "sigma_theta": (1e-9, math.pi), "cue_std": (1e-6, 1e9),
-    "init_vel_std": (1e-6, 1e6), "init_acc_std": (1e-6, 1e6),
-    "q_cv": (0.0, 1e6), "singer_sigma2": (0.0, 1e6), "singer_alpha": (1e-6, 1e3),
-    "v_min": (0.0, 1e5), "v_max": (1e-6, 1e5), "v_cruise": (0.0, 1e5), "omega_max": (1e-9, 1e3),
-    "target_speed": (0.0, 1e5), "start_jitter_xy": (0.0, 1e9), "target_jitter_xy": (0.0, 1e9),
-    "reward_scale": (-1e12, 1e12), "separation_penalty": (0.0, 1e12), "keepout_penalty": (0.0, 1e12),
-    "min_separation": (0.0, 1e9), "keepout_radius": (0.0, 1e9), "min_fuse_range": (0.0, 1e9),
+    "dt": (1e-3, 1e3),
+    "horizon": (1e-3, 1e8),
+    "sigma_r": (1e-6, 1e9),
+    "sigma_theta": (1e-9, math.pi),
+    "cue_std": (1e-6, 1e9),
+    "init_vel_std": (1e-6, 1e6),
+    "init_acc_std": (1e-6, 1e6),
+    "q_cv": (0.0, 1e6),
+    "singer_sigma2": (0.0, 1e6),
+    "singer_alpha": (1e-6, 1e3),
+    "v_min": (0.0, 1e5),
+    "v_max": (1e-6, 1e5),
+    "v_cruise": (0.0, 1e5),
+    "omega_max": (1e-9, 1e3),
+    "target_speed": (0.0, 1e5),
+    "start_jitter_xy": (0.0, 1e9),
+    "target_jitter_xy": (0.0, 1e9),
+    "reward_scale": (-1e12, 1e12),
+    "separation_penalty": (0.0, 1e12),
+    "keepout_penalty": (0.0, 1e12),
+    "min_separation": (0.0, 1e9),
+    "keepout_radius": (0.0, 1e9),
+    "min_fuse_range": (0.0, 1e9),
 }
 
 
@@ -141,13 +156,16 @@ class Scenario:
             try:
                 if isinstance(v, (str, bytes)) or (not nested and any(isinstance(c, (str, bytes, bool)) for c in v)):
                     raise TypeError
-                if nested and any(isinstance(row, (str, bytes)) or any(isinstance(c, (str, bytes, bool)) for c in row)
-                                  for row in v):
+                if nested and any(
+                    isinstance(row, (str, bytes)) or any(isinstance(c, (str, bytes, bool)) for c in row) for row in v
+                ):
                     raise TypeError
                 return tuple(tuple(float(c) for c in row) for row in v) if nested else tuple(float(c) for c in v)
             except (TypeError, ValueError):
-                raise ValueError(f"scenario {self.name!r}: {name}={v!r} must be "
-                                 + ("a sequence of number sequences" if nested else "a sequence of numbers")) from None
+                raise ValueError(
+                    f"scenario {self.name!r}: {name}={v!r} must be "
+                    + ("a sequence of number sequences" if nested else "a sequence of numbers")
+                ) from None
 
         self.uav_starts = floats("uav_starts", True)
         self.target_xy0 = floats("target_xy0", False)
@@ -206,18 +224,50 @@ class Scenario:
                 bad(f.name, "must be finite" + (" or inf" if f.name in _MAY_BE_INF else ""))
         for name, (lo, hi) in _BOUNDS.items():
             if not lo <= getattr(self, name) <= hi:
-                bad(name, f"is outside [{lo:g}, {hi:g}] (beyond it the filter's 1/σ², σ² or q·dt³ "
-                          "leave float64's safe range)")
+                bad(
+                    name,
+                    f"is outside [{lo:g}, {hi:g}] (beyond it the filter's 1/σ², σ² or q·dt³ "
+                    "leave float64's safe range)",
+                )
 
-        if not isinstance(self.n_uavs, (int, np.integer)) or isinstance(self.n_uavs, bool) or not 1 <= self.n_uavs <= MAX_UAVS:
+        if (
+            not isinstance(self.n_uavs, (int, np.integer))
+            or isinstance(self.n_uavs, bool)
+            or not 1 <= self.n_uavs <= MAX_UAVS
+        ):
             bad("n_uavs", f"must be an integer in [1, {MAX_UAVS}]")
-        for name in ("dt", "horizon", "v_max", "omega_max", "sigma_r", "sigma_theta", "init_vel_std", "init_acc_std", "cue_std", "singer_alpha", "max_range"):
+        for name in (
+            "dt",
+            "horizon",
+            "v_max",
+            "omega_max",
+            "sigma_r",
+            "sigma_theta",
+            "init_vel_std",
+            "init_acc_std",
+            "cue_std",
+            "singer_alpha",
+            "max_range",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating, np.integer)) and v > 0 and not math.isnan(v)):
                 bad(name, "must be a positive number")
-        for name in ("v_min", "v_cruise", "q_cv", "singer_sigma2", "start_jitter_xy", "start_jitter_heading",
-                     "target_jitter_xy", "min_fuse_range", "min_separation", "separation_penalty",
-                     "keepout_radius", "keepout_penalty", "target_speed", "standoff"):
+        for name in (
+            "v_min",
+            "v_cruise",
+            "q_cv",
+            "singer_sigma2",
+            "start_jitter_xy",
+            "start_jitter_heading",
+            "target_jitter_xy",
+            "min_fuse_range",
+            "min_separation",
+            "separation_penalty",
+            "keepout_radius",
+            "keepout_penalty",
+            "target_speed",
+            "standoff",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v >= 0):
                 bad(name, "must be a finite number >= 0")
@@ -232,7 +282,11 @@ class Scenario:
             bad("horizon", f"must be a whole number of steps of dt={self.dt} (nearest: {self.n_steps * self.dt:g})")
         if not 0.0 < self.p_detect <= 1.0:
             bad("p_detect", "must lie in (0, 1]")
-        if not isinstance(self.action_repeat, (int, np.integer)) or isinstance(self.action_repeat, bool) or self.action_repeat < 1:
+        if (
+            not isinstance(self.action_repeat, (int, np.integer))
+            or isinstance(self.action_repeat, bool)
+            or self.action_repeat < 1
+        ):
             bad("action_repeat", "must be an integer >= 1")
         if self.target_truth not in TRUTHS:
             bad("target_truth", f"must be one of {TRUTHS}")
@@ -267,8 +321,9 @@ class Scenario:
         if not (isinstance(self.track_nis_level, (float, np.floating)) and 0.5 <= self.track_nis_level < 1.0):
             bad("track_nis_level", "must lie in [0.5, 1)")
         mp = self.max_partners
-        if mp is not None and (not isinstance(mp, (int, np.integer)) or isinstance(mp, bool)
-                               or not self.n_uavs - 1 <= mp < MAX_UAVS):
+        if mp is not None and (
+            not isinstance(mp, (int, np.integer)) or isinstance(mp, bool) or not self.n_uavs - 1 <= mp < MAX_UAVS
+        ):
             bad("max_partners", f"must be None or an integer in [n_uavs - 1 = {self.n_uavs - 1}, {MAX_UAVS - 1}]")
 
 
@@ -277,13 +332,19 @@ def _paper(n: int, **kw) -> Scenario:
 
 
 def _maneuver(n: int) -> Scenario:
-    return Scenario(name=f"maneuver-{n}uav", n_uavs=n, target_truth="maneuver", filter_model="singer",
-                    target_v0=(20.0, 0.0))
+    return Scenario(
+        name=f"maneuver-{n}uav", n_uavs=n, target_truth="maneuver", filter_model="singer", target_v0=(20.0, 0.0)
+    )
 
 
 def _random(n: int) -> Scenario:
-    return Scenario(name=f"random-{n}uav", n_uavs=n, start_jitter_xy=2_000.0,
-                    start_jitter_heading=30 * DEG, target_jitter_xy=15_000.0)
+    return Scenario(
+        name=f"random-{n}uav",
+        n_uavs=n,
+        start_jitter_xy=2_000.0,
+        start_jitter_heading=30 * DEG,
+        target_jitter_xy=15_000.0,
+    )
 
 
 _PRESETS = {

@@ -11,7 +11,8 @@ picture and the truth are batched arrays on ``team()`` and ``truth()``.
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -37,25 +38,37 @@ class UavTrackVecEnv(VecEnv):
         max_cycles: decisions per episode (PettingZoo's name); sets the horizon.
     """
 
-    def __init__(self, num_envs: int = 1, scenario="paper-2uav", seed: int | None = None, threads: int = 1,
-                 render_mode: str | None = None, max_cycles: int | None = None, **overrides):
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario="paper-2uav",
+        seed: int | None = None,
+        threads: int = 1,
+        render_mode: str | None = None,
+        max_cycles: int | None = None,
+        **overrides,
+    ):
         if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array' (SB3 shows that with render('human')), "
-                             f"got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be None or 'rgb_array' (SB3 shows that with render('human')), got {render_mode!r}"
+            )
         #: ``"rgb_array"``: ``render()`` draws env 0 (what SB3's ``VecVideoRecorder`` records)
         self.render_mode = render_mode
         self._history: dict[str, list] = {}
         self._renderer = None
-        self.scenario = _scenarios.with_max_cycles(_scenarios.get(scenario, **overrides), max_cycles,
-                                                   "horizon" in overrides)
+        self.scenario = _scenarios.with_max_cycles(
+            _scenarios.get(scenario, **overrides), max_cycles, "horizon" in overrides
+        )
         self.world = World(self.scenario, num_envs, threads=threads)
         self.n_worlds = int(num_envs)
         self.n_agents = self.scenario.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(self.n_agents)]
         self.state_space = spaces.Box(-1.0, 1.0, (state_dim(self.n_agents),), np.float32)
-        super().__init__(self.n_worlds * self.n_agents,
-                         spaces.Box(-1.0, 1.0, (obs_dim(self.n_agents, self.scenario.max_partners),), np.float32),
-                         action_space())
+        super().__init__(
+            self.n_worlds * self.n_agents,
+            spaces.Box(-1.0, 1.0, (obs_dim(self.n_agents, self.scenario.max_partners),), np.float32),
+            action_space(),
+        )
         self._world_seeds: list[int] | None = None
         self._actions: np.ndarray | None = None
         if seed is not None:

@@ -40,15 +40,57 @@ _RESET_SALT = 0x5EED
 
 
 #: Order of the scenario constants in the step kernels' ``par`` array.
-_PAR = ("dt", "omega_max", "v_min", "v_max", "sigma_r", "sigma_theta", "max_range", "p_detect",
-        "min_fuse_range", "min_separation", "separation_penalty", "keepout_radius", "keepout_penalty",
-        "reward_scale")
+_PAR = (
+    "dt",
+    "omega_max",
+    "v_min",
+    "v_max",
+    "sigma_r",
+    "sigma_theta",
+    "max_range",
+    "p_detect",
+    "min_fuse_range",
+    "min_separation",
+    "separation_penalty",
+    "keepout_radius",
+    "keepout_penalty",
+    "reward_scale",
+)
 
 
 @njit(cache=True, error_model="numpy")
-def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y, z, detected, t, keys,
-                  info_logdet, last_reward, track, nis_buf, total, kdims, F_true, L_true, schedule, dims, F, Q,
-                  codes, par, tpar):
+def _advance_envs(
+    b0,
+    b1,
+    n_steps,
+    actions,
+    pos,
+    heading,
+    speed,
+    truth,
+    x,
+    P,
+    Y,
+    z,
+    detected,
+    t,
+    keys,
+    info_logdet,
+    last_reward,
+    track,
+    nis_buf,
+    total,
+    kdims,
+    F_true,
+    L_true,
+    schedule,
+    dims,
+    F,
+    Q,
+    codes,
+    par,
+    tpar,
+):
     """``n_steps`` steps of envs ``b0 .. b1 - 1``, updating the state arrays in place.
 
     ``actions`` ``(B, N, 2)``; ``codes = (truth motion, reward, x index, y index)``; ``par``: the
@@ -76,35 +118,154 @@ def _advance_envs(b0, b1, n_steps, actions, pos, heading, speed, truth, x, P, Y,
         for _ in range(n_steps):
             for i in range(N):
                 pos_b[i, 0], pos_b[i, 1], hd_b[i], sp_b[i] = uav_step_one(
-                    pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], dt, omega_max, v_min, v_max)
+                    pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], dt, omega_max, v_min, v_max
+                )
             counter = np.uint64(t[b] + 1) * stride
-            truth_step_one(truth_code, kdims, F_true, L_true, schedule, dt, tr_b, t[b] * dt, keys[b], counter,
-                           new_truth, truth_noise)
+            truth_step_one(
+                truth_code,
+                kdims,
+                F_true,
+                L_true,
+                schedule,
+                dt,
+                tr_b,
+                t[b] * dt,
+                keys[b],
+                counter,
+                new_truth,
+                truth_noise,
+            )
             for q in range(6):
                 tr_b[q] = new_truth[q]
-            measure_one(keys[b], counter, pos_b, tr_b[0], tr_b[3], sigma_r, sigma_theta, max_range,
-                        p_detect, z_b, det_b, scan_noise)
+            measure_one(
+                keys[b],
+                counter,
+                pos_b,
+                tr_b[0],
+                tr_b[3],
+                sigma_r,
+                sigma_theta,
+                max_range,
+                p_detect,
+                z_b,
+                det_b,
+                scan_noise,
+            )
             predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, L, Linv, FP)
-            track_update_one(dims, x_pred, P_pred, Y_pred, pos_b, z_b, det_b, pi, pj, a, inv_st2, min_fuse_range,
-                             tpar, tk_b, nis_b, x_b, Y_b, P_b, L, Linv, x_lin, use2)
+            track_update_one(
+                dims,
+                x_pred,
+                P_pred,
+                Y_pred,
+                pos_b,
+                z_b,
+                det_b,
+                pi,
+                pj,
+                a,
+                inv_st2,
+                min_fuse_range,
+                tpar,
+                tk_b,
+                nis_b,
+                x_b,
+                Y_b,
+                P_b,
+                L,
+                Linv,
+                x_lin,
+                use2,
+            )
             t[b] += 1
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
-            last_reward[b] = reward_one(reward_code, info_logdet[b], prev, x_b, pi, pj, pos_b, tr_b, a,
-                                        inv_st2, min_sep, sep_pen, keep_r, keep_pen, scale)
+            last_reward[b] = reward_one(
+                reward_code,
+                info_logdet[b],
+                prev,
+                x_b,
+                pi,
+                pj,
+                pos_b,
+                tr_b,
+                a,
+                inv_st2,
+                min_sep,
+                sep_pen,
+                keep_r,
+                keep_pen,
+                scale,
+            )
             tot += last_reward[b]
         total[b] = tot
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def _advance_threads(n_chunks, n_steps, actions, pos, heading, speed, truth, x, P, Y, z, detected, t, keys,
-                     info_logdet, last_reward, track, nis_buf, total, kdims, F_true, L_true, schedule, dims, F, Q,
-                     codes, par, tpar):
+def _advance_threads(
+    n_chunks,
+    n_steps,
+    actions,
+    pos,
+    heading,
+    speed,
+    truth,
+    x,
+    P,
+    Y,
+    z,
+    detected,
+    t,
+    keys,
+    info_logdet,
+    last_reward,
+    track,
+    nis_buf,
+    total,
+    kdims,
+    F_true,
+    L_true,
+    schedule,
+    dims,
+    F,
+    Q,
+    codes,
+    par,
+    tpar,
+):
     """:func:`_advance_envs` on ``n_chunks`` contiguous slices of the batch, one per thread."""
     B = heading.shape[0]
     for c in prange(n_chunks):
-        _advance_envs(c * B // n_chunks, (c + 1) * B // n_chunks, n_steps, actions, pos, heading, speed, truth,
-                      x, P, Y, z, detected, t, keys, info_logdet, last_reward, track, nis_buf, total, kdims,
-                      F_true, L_true, schedule, dims, F, Q, codes, par, tpar)
+        _advance_envs(
+            c * B // n_chunks,
+            (c + 1) * B // n_chunks,
+            n_steps,
+            actions,
+            pos,
+            heading,
+            speed,
+            truth,
+            x,
+            P,
+            Y,
+            z,
+            detected,
+            t,
+            keys,
+            info_logdet,
+            last_reward,
+            track,
+            nis_buf,
+            total,
+            kdims,
+            F_true,
+            L_true,
+            schedule,
+            dims,
+            F,
+            Q,
+            codes,
+            par,
+            tpar,
+        )
 
 
 def _readonly(view: np.ndarray) -> np.ndarray:
@@ -143,8 +304,14 @@ class World:
             self.model = cv_model(sc.dt, sc.q_cv)
         else:
             self.model = singer_model(sc.dt, sc.singer_alpha, sc.singer_sigma2)
-        self.truth_motion = TrueMotion(sc.target_truth, sc.dt, q=sc.q_cv, alpha=sc.singer_alpha,
-                                       sigma2=sc.singer_sigma2, schedule=sc.maneuver_schedule)
+        self.truth_motion = TrueMotion(
+            sc.target_truth,
+            sc.dt,
+            q=sc.q_cv,
+            alpha=sc.singer_alpha,
+            sigma2=sc.singer_sigma2,
+            schedule=sc.maneuver_schedule,
+        )
         n = self.model.dim
         self.uav_pos = np.zeros((B, N, 2))
         self.uav_heading = np.zeros((B, N))
@@ -169,9 +336,17 @@ class World:
         i, j = self.model.pos_idx
         m = self.truth_motion
         self._codes = np.array([m.code, REWARD_CODES[sc.reward], i, j], dtype=np.int64)
-        self._tpar = filters.track_params(sc.track_init_index, sc.track_iterate_index, sc.track_iterations,
-                                          sc.track_gate, sc.track_gate_coast, sc.track_reinit_gated,
-                                          sc.track_nis_level, sc.init_vel_std, sc.init_acc_std)
+        self._tpar = filters.track_params(
+            sc.track_init_index,
+            sc.track_iterate_index,
+            sc.track_iterations,
+            sc.track_gate,
+            sc.track_gate_coast,
+            sc.track_reinit_gated,
+            sc.track_nis_level,
+            sc.init_vel_std,
+            sc.init_acc_std,
+        )
         self._models = (m.kdims, m.F_axis, m.L_axis, m.schedule, filters.dims(n), self.model.F, self.model.Q)
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
@@ -187,12 +362,12 @@ class World:
     @property
     def estimate_xy(self) -> np.ndarray:
         """``(B, 2)`` estimated target positions (a read-only view)."""
-        return _readonly(self.x[:, ::self.model.order])
+        return _readonly(self.x[:, :: self.model.order])
 
     @property
     def estimate_vel(self) -> np.ndarray:
         """``(B, 2)`` estimated target velocities (a read-only view)."""
-        return _readonly(self.x[:, 1::self.model.order])
+        return _readonly(self.x[:, 1 :: self.model.order])
 
     @property
     def truncated(self) -> np.ndarray:
@@ -256,10 +431,10 @@ class World:
         keys = self.keys[idx]
         B = len(idx)
         g = rng.normal(rng.derive_keys(keys, _RESET_SALT), np.zeros(B, dtype=np.uint64), 3 * N + 4)
-        pos = sc.starts[None] + sc.start_jitter_xy * g[:, :2 * N].reshape(B, N, 2)
-        heading = kinematics.wrap_angle(sc.uav_heading0 + sc.start_jitter_heading * g[:, 2 * N:3 * N])
+        pos = sc.starts[None] + sc.start_jitter_xy * g[:, : 2 * N].reshape(B, N, 2)
+        heading = kinematics.wrap_angle(sc.uav_heading0 + sc.start_jitter_heading * g[:, 2 * N : 3 * N])
         truth = np.zeros((B, 6))
-        txy = np.asarray(sc.target_xy0)[None] + sc.target_jitter_xy * g[:, 3 * N:3 * N + 2]
+        txy = np.asarray(sc.target_xy0)[None] + sc.target_jitter_xy * g[:, 3 * N : 3 * N + 2]
         v0 = sc.target_velocity0
         truth[:, 0], truth[:, 3] = txy[:, 0], txy[:, 1]
         truth[:, 1], truth[:, 4] = v0[0], v0[1]
@@ -268,9 +443,10 @@ class World:
             truth[:, 2], truth[:, 5] = acc[:, 0], acc[:, 1]
         counter = np.zeros(B, dtype=np.uint64)
         z, det = sensors.measure(keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect)
-        cue = txy + sc.cue_std * g[:, 3 * N + 2:3 * N + 4]
-        x, Y, P = filters.initialise(pos, z, det, self.model, sc.sigma_r, sc.sigma_theta,
-                                     sc.init_vel_std, sc.init_acc_std, cue, sc.cue_std)
+        cue = txy + sc.cue_std * g[:, 3 * N + 2 : 3 * N + 4]
+        x, Y, P = filters.initialise(
+            pos, z, det, self.model, sc.sigma_r, sc.sigma_theta, sc.init_vel_std, sc.init_acc_std, cue, sc.cue_std
+        )
         self.uav_pos[idx], self.uav_heading[idx], self.uav_speed[idx] = pos, heading, sc.v_cruise
         self.truth[idx], self.x[idx], self.Y[idx], self.P[idx] = truth, x, Y, P
         self.z[idx], self.detected[idx] = z, det
@@ -306,8 +482,14 @@ class World:
         """
         shape = (self.num_envs, self.n_uavs, 2)
         # the common case costs one isfinite pass: it runs on every decision of every face
-        if (self._all_started and type(actions) is np.ndarray and actions.dtype == np.float64
-                and actions.shape == shape and actions.flags.c_contiguous and np.isfinite(actions).all()):
+        if (
+            self._all_started
+            and type(actions) is np.ndarray
+            and actions.dtype == np.float64
+            and actions.shape == shape
+            and actions.flags.c_contiguous
+            and np.isfinite(actions).all()
+        ):
             return actions
         if not self.started.all():
             b = int(np.flatnonzero(~self.started)[0])
@@ -338,9 +520,24 @@ class World:
     def _advance(self, actions: np.ndarray, n_steps: int) -> np.ndarray:
         # in place, as reset() does: a fresh copy of every array per step cost more than the
         # step itself for a small batch
-        state = (self.uav_pos, self.uav_heading, self.uav_speed, self.truth, self.x, self.P, self.Y, self.z,
-                 self.detected, self.t, self.keys, self.info_logdet, np.empty(self.num_envs), self.track_status,
-                 self.nis_window, np.empty(self.num_envs))
+        state = (
+            self.uav_pos,
+            self.uav_heading,
+            self.uav_speed,
+            self.truth,
+            self.x,
+            self.P,
+            self.Y,
+            self.z,
+            self.detected,
+            self.t,
+            self.keys,
+            self.info_logdet,
+            np.empty(self.num_envs),
+            self.track_status,
+            self.nis_window,
+            np.empty(self.num_envs),
+        )
         chunks = min(self.threads, self.num_envs)
         if chunks > 1:
             torch = sys.modules.get("torch")
@@ -351,8 +548,7 @@ class World:
             if torch is not None and torch.get_num_threads() != before:
                 torch.set_num_threads(before)
         else:
-            _advance_envs(0, self.num_envs, n_steps, actions, *state, *self._models, self._codes, self._par,
-                          self._tpar)
+            _advance_envs(0, self.num_envs, n_steps, actions, *state, *self._models, self._codes, self._par, self._tpar)
         last, total = state[-4], state[-1]
         self.last_reward = last
         return total

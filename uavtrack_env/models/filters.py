@@ -210,8 +210,9 @@ def converted_offset(uav, z, px, py):
 
 
 @njit(cache=True, error_model="numpy")
-def info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, pi, pj, a, inv_st2, min_range, converted,
-                    x_out, Y_out, P_out, L, Linv):
+def info_update_one(
+    dims, x_pred, Y_pred, x_lin, uav, z, use, pi, pj, a, inv_st2, min_range, converted, x_out, Y_out, P_out, L, Linv
+):
     """One env's information-form scan update, linearised at ``x_lin``; returns ``(nis, n_fused)``.
 
     Linearised (``converted`` False), each used scan i with ``H_i`` and ``h_i`` taken at ``x_lin``::
@@ -293,8 +294,9 @@ def fuse_one(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x
 
     Returns ``(nis, n_fused)`` as :func:`info_update_one` (linearised at the prediction).
     """
-    return info_update_one(dims, x_pred, Y_pred, x_pred, uav, z, use, pi, pj, a, inv_st2, min_range, False,
-                           x_out, Y_out, P_out, L, Linv)
+    return info_update_one(
+        dims, x_pred, Y_pred, x_pred, uav, z, use, pi, pj, a, inv_st2, min_range, False, x_out, Y_out, P_out, L, Linv
+    )
 
 
 # -- track management (docs/model.md §6) ---------------------------------------------------------
@@ -312,8 +314,17 @@ N_STATUS = 9
 TP_INIT, TP_ITERATE, TP_ITERATIONS, TP_GATE, TP_GATE_COAST, TP_REINIT, TP_NIS_Z, TP_VEL_STD, TP_ACC_STD = range(9)
 
 
-def track_params(init_index: float, iterate_index: float, iterations: int, gate: float, gate_coast: int,
-                 reinit_gated: int, nis_level: float, vel_std: float, acc_std: float) -> np.ndarray:
+def track_params(
+    init_index: float,
+    iterate_index: float,
+    iterations: int,
+    gate: float,
+    gate_coast: int,
+    reinit_gated: int,
+    nis_level: float,
+    vel_std: float,
+    acc_std: float,
+) -> np.ndarray:
     """The ``tpar`` array :func:`track_update_one` takes (see ``Scenario.track_*`` for each option).
 
     ``gate`` is a probability, stored as the chi-square(2) threshold ``-2 ln(1 - gate)`` (inf for 1);
@@ -322,8 +333,20 @@ def track_params(init_index: float, iterate_index: float, iterations: int, gate:
     from statistics import NormalDist
 
     gate_d2 = np.inf if gate >= 1.0 else -2.0 * np.log1p(-gate)
-    return np.array([init_index, iterate_index, iterations, gate_d2, gate_coast, reinit_gated,
-                     NormalDist().inv_cdf(nis_level), vel_std, acc_std], dtype=np.float64)
+    return np.array(
+        [
+            init_index,
+            iterate_index,
+            iterations,
+            gate_d2,
+            gate_coast,
+            reinit_gated,
+            NormalDist().inv_cdf(nis_level),
+            vel_std,
+            acc_std,
+        ],
+        dtype=np.float64,
+    )
 
 
 @njit(cache=True, error_model="numpy")
@@ -376,8 +399,30 @@ def chi2_upper(dof, zq) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def track_update_one(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, tpar,
-                     status, nis_buf, x_out, Y_out, P_out, L, Linv, x_lin, use2):
+def track_update_one(
+    dims,
+    x_pred,
+    P_pred,
+    Y_pred,
+    uav,
+    z,
+    use,
+    pi,
+    pj,
+    a,
+    inv_st2,
+    min_range,
+    tpar,
+    status,
+    nis_buf,
+    x_out,
+    Y_out,
+    P_out,
+    L,
+    Linv,
+    x_lin,
+    use2,
+):
     """One env's scan update with track management, and its track status; returns ``n_fused``.
 
     Per step, with ``lambda = lambda_max(P-_pos)`` and each detecting scan's
@@ -423,8 +468,9 @@ def track_update_one(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_s
     extra_nis = 0.0
     n_gated = 0
     if not guarded:
-        nis, used = fuse_one(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range,
-                             x_out, Y_out, P_out, L, Linv)
+        nis, used = fuse_one(
+            dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, L, Linv
+        )
     else:
         status[ST_GUARDED] += 1
         converted = eta > tpar[TP_INIT]
@@ -478,8 +524,26 @@ def track_update_one(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_s
             if order == 3:
                 for q in (pi + 2, pj + 2):
                     Y_pred[q, q] = 1.0 / tpar[TP_ACC_STD] ** 2
-            nis, used = info_update_one(dims, x_pred, Y_pred, x_pred, uav, z, use, pi, pj, a, inv_st2,
-                                        min_range, True, x_out, Y_out, P_out, L, Linv)
+            nis, used = info_update_one(
+                dims,
+                x_pred,
+                Y_pred,
+                x_pred,
+                uav,
+                z,
+                use,
+                pi,
+                pj,
+                a,
+                inv_st2,
+                min_range,
+                True,
+                x_out,
+                Y_out,
+                P_out,
+                L,
+                Linv,
+            )
             status[ST_REINIT] += 1
             status[ST_AGE] = 0
             status[ST_GATED_RUN] = 0
@@ -489,8 +553,26 @@ def track_update_one(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_s
             # a restart's "innovation" is against no prior: it says nothing about consistency
             nis, extra_nis, n_gated = 0.0, 0.0, 0
         elif converted:
-            nis, used = info_update_one(dims, x_pred, Y_pred, x_pred, uav, z, use2, pi, pj, a, inv_st2,
-                                        min_range, True, x_out, Y_out, P_out, L, Linv)
+            nis, used = info_update_one(
+                dims,
+                x_pred,
+                Y_pred,
+                x_pred,
+                uav,
+                z,
+                use2,
+                pi,
+                pj,
+                a,
+                inv_st2,
+                min_range,
+                True,
+                x_out,
+                Y_out,
+                P_out,
+                L,
+                Linv,
+            )
             if used > 0:
                 status[ST_REINIT] += 1
         else:
@@ -500,8 +582,26 @@ def track_update_one(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_s
             passes = int(tpar[TP_ITERATIONS]) if eta > tpar[TP_ITERATE] else 1
             nis, used = 0.0, 0
             for it in range(passes):
-                nis, used = info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use2, pi, pj, a, inv_st2,
-                                            min_range, False, x_out, Y_out, P_out, L, Linv)
+                nis, used = info_update_one(
+                    dims,
+                    x_pred,
+                    Y_pred,
+                    x_lin,
+                    uav,
+                    z,
+                    use2,
+                    pi,
+                    pj,
+                    a,
+                    inv_st2,
+                    min_range,
+                    False,
+                    x_out,
+                    Y_out,
+                    P_out,
+                    L,
+                    Linv,
+                )
                 dx, dy = x_out[pi] - x_lin[pi], x_out[pj] - x_lin[pj]
                 for i in range(n):
                     x_lin[i] = x_out[i]
@@ -525,19 +625,54 @@ def track_update_one(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_s
 
 
 @njit(cache=True, error_model="numpy")
-def _track_update_batch(dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, tpar,
-                        status, nis_buf, x_out, Y_out, P_out):
+def _track_update_batch(
+    dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, tpar, status, nis_buf, x_out, Y_out, P_out
+):
     n = len(dims)
     L, Linv, x_lin = np.zeros((n, n)), np.zeros((n, n)), np.empty(n)
     use2 = np.empty(uav.shape[1], dtype=np.bool_)
     for b in range(x_pred.shape[0]):
-        track_update_one(dims, x_pred[b], P_pred[b], Y_pred[b], uav[b], z[b], use[b], pi, pj, a, inv_st2,
-                         min_range, tpar, status[b], nis_buf[b], x_out[b], Y_out[b], P_out[b], L, Linv, x_lin, use2)
+        track_update_one(
+            dims,
+            x_pred[b],
+            P_pred[b],
+            Y_pred[b],
+            uav[b],
+            z[b],
+            use[b],
+            pi,
+            pj,
+            a,
+            inv_st2,
+            min_range,
+            tpar,
+            status[b],
+            nis_buf[b],
+            x_out[b],
+            Y_out[b],
+            P_out[b],
+            L,
+            Linv,
+            x_lin,
+            use2,
+        )
 
 
-def track_update(x_pred: np.ndarray, P_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarray,
-                 use: np.ndarray, model: MotionModel, sigma_r: float, sigma_theta: float, min_fuse_range: float,
-                 tpar: np.ndarray, status: np.ndarray, nis_buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def track_update(
+    x_pred: np.ndarray,
+    P_pred: np.ndarray,
+    Y_pred: np.ndarray,
+    uav_xy: np.ndarray,
+    z: np.ndarray,
+    use: np.ndarray,
+    model: MotionModel,
+    sigma_r: float,
+    sigma_theta: float,
+    min_fuse_range: float,
+    tpar: np.ndarray,
+    status: np.ndarray,
+    nis_buf: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Batched :func:`track_update_one`: ``(x, Y, P)`` after the update; ``status`` ``(B, N_STATUS)``
     int64 and ``nis_buf`` ``(B, W, 2)`` are updated in place (the prior arrays are not touched)."""
     i, j = model.pos_idx
@@ -545,10 +680,26 @@ def track_update(x_pred: np.ndarray, P_pred: np.ndarray, Y_pred: np.ndarray, uav
     Y_pred = np.array(Y_pred, dtype=np.float64)
     P_pred = np.ascontiguousarray(P_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
-    _track_update_batch(dims(model.dim), x_pred, P_pred, Y_pred, np.ascontiguousarray(uav_xy, dtype=np.float64),
-                        np.ascontiguousarray(z, dtype=np.float64), np.ascontiguousarray(use, dtype=np.bool_),
-                        i, j, 1.0 / sigma_r**2, 1.0 / sigma_theta**2, max(min_fuse_range, 0.0),
-                        np.ascontiguousarray(tpar, dtype=np.float64), status, nis_buf, x, Y, P)
+    _track_update_batch(
+        dims(model.dim),
+        x_pred,
+        P_pred,
+        Y_pred,
+        np.ascontiguousarray(uav_xy, dtype=np.float64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(use, dtype=np.bool_),
+        i,
+        j,
+        1.0 / sigma_r**2,
+        1.0 / sigma_theta**2,
+        max(min_fuse_range, 0.0),
+        np.ascontiguousarray(tpar, dtype=np.float64),
+        status,
+        nis_buf,
+        x,
+        Y,
+        P,
+    )
     return x, Y, P
 
 
@@ -558,13 +709,37 @@ def _fuse_batch(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range
     L = np.zeros((n, n))
     Linv = np.zeros((n, n))
     for b in range(x_pred.shape[0]):
-        fuse_one(dims, x_pred[b], Y_pred[b], uav[b], z[b], use[b], pi, pj, a, inv_st2, min_range,
-                 x_out[b], Y_out[b], P_out[b], L, Linv)
+        fuse_one(
+            dims,
+            x_pred[b],
+            Y_pred[b],
+            uav[b],
+            z[b],
+            use[b],
+            pi,
+            pj,
+            a,
+            inv_st2,
+            min_range,
+            x_out[b],
+            Y_out[b],
+            P_out[b],
+            L,
+            Linv,
+        )
 
 
-def fuse(x_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarray,
-         use: np.ndarray, model: MotionModel, sigma_r: float, sigma_theta: float,
-         min_fuse_range: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fuse(
+    x_pred: np.ndarray,
+    Y_pred: np.ndarray,
+    uav_xy: np.ndarray,
+    z: np.ndarray,
+    use: np.ndarray,
+    model: MotionModel,
+    sigma_r: float,
+    sigma_theta: float,
+    min_fuse_range: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Measurement update fusing all UAVs' scans in information form (docs/model.md §1.4).
 
     Per env, every used scan i adds ``H_i^T R^-1 H_i`` to the position block of ``Y-`` and
@@ -585,15 +760,37 @@ def fuse(x_pred: np.ndarray, Y_pred: np.ndarray, uav_xy: np.ndarray, z: np.ndarr
     x_pred = np.ascontiguousarray(x_pred, dtype=np.float64)
     Y_pred = np.ascontiguousarray(Y_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
-    _fuse_batch(dims(model.dim), x_pred, Y_pred, np.ascontiguousarray(uav_xy, dtype=np.float64),
-                np.ascontiguousarray(z, dtype=np.float64), np.ascontiguousarray(use, dtype=np.bool_),
-                i, j, 1.0 / sigma_r**2, 1.0 / sigma_theta**2, max(min_fuse_range, 0.0), x, Y, P)
+    _fuse_batch(
+        dims(model.dim),
+        x_pred,
+        Y_pred,
+        np.ascontiguousarray(uav_xy, dtype=np.float64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(use, dtype=np.bool_),
+        i,
+        j,
+        1.0 / sigma_r**2,
+        1.0 / sigma_theta**2,
+        max(min_fuse_range, 0.0),
+        x,
+        Y,
+        P,
+    )
     return x, Y, P
 
 
-def initialise(uav_xy: np.ndarray, z: np.ndarray, use: np.ndarray, model: MotionModel,
-               sigma_r: float, sigma_theta: float, vel_std: float, acc_std: float,
-               fallback_xy: np.ndarray, fallback_std: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def initialise(
+    uav_xy: np.ndarray,
+    z: np.ndarray,
+    use: np.ndarray,
+    model: MotionModel,
+    sigma_r: float,
+    sigma_theta: float,
+    vel_std: float,
+    acc_std: float,
+    fallback_xy: np.ndarray,
+    fallback_std: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First estimate from the first scan (docs/model.md §1.4, chosen).
 
     Each detecting UAV's scan converts to a Cartesian point ``p_i`` with information

@@ -89,19 +89,23 @@ def turn_fraction_for_heading(psi_cmd, psi, dt: float, omega_max: float):
 def uav_step_one(x, y, psi, turn_frac, speed_frac, dt, omega_max, v_min, v_max):
     """One UAV, one step: ``(x, y, psi, speed)`` after it (the formula :func:`step` batches)."""
     speed = _speed(speed_frac, v_min, v_max)
-    return (x + dt * speed * np.cos(psi), y + dt * speed * np.sin(psi),
-            wrap_scalar(psi + dt * (clip_scalar(turn_frac, -1.0, 1.0) * omega_max)), speed)
+    return (
+        x + dt * speed * np.cos(psi),
+        y + dt * speed * np.sin(psi),
+        wrap_scalar(psi + dt * (clip_scalar(turn_frac, -1.0, 1.0) * omega_max)),
+        speed,
+    )
 
 
 @njit(cache=True, error_model="numpy")
 def _step_flat(pos, heading, turn, speed_frac, dt, omega_max, v_min, v_max, pos_out, heading_out, speed_out):
     for k in range(heading.shape[0]):
         pos_out[k, 0], pos_out[k, 1], heading_out[k], speed_out[k] = uav_step_one(
-            pos[k, 0], pos[k, 1], heading[k], turn[k], speed_frac[k], dt, omega_max, v_min, v_max)
+            pos[k, 0], pos[k, 1], heading[k], turn[k], speed_frac[k], dt, omega_max, v_min, v_max
+        )
 
 
-def step(pos, heading, turn_frac, speed_frac, dt: float, omega_max: float,
-         v_min: float, v_max: float):
+def step(pos, heading, turn_frac, speed_frac, dt: float, omega_max: float, v_min: float, v_max: float):
     """Advance UAVs one step of ``dt``.
 
     Args:
@@ -120,6 +124,17 @@ def step(pos, heading, turn_frac, speed_frac, dt: float, omega_max: float,
 
     pos_flat = np.ascontiguousarray(np.broadcast_to(np.asarray(pos, dtype=np.float64), shape + (2,))).reshape(-1, 2)
     pos_out, heading_out, speed_out = np.empty((heading.size, 2)), np.empty(heading.size), np.empty(heading.size)
-    _step_flat(pos_flat, flat(heading), flat(turn_frac), flat(speed_frac), float(dt), float(omega_max),
-               float(v_min), float(v_max), pos_out, heading_out, speed_out)
+    _step_flat(
+        pos_flat,
+        flat(heading),
+        flat(turn_frac),
+        flat(speed_frac),
+        float(dt),
+        float(omega_max),
+        float(v_min),
+        float(v_max),
+        pos_out,
+        heading_out,
+        speed_out,
+    )
     return pos_out.reshape(shape + (2,)), heading_out.reshape(shape), speed_out.reshape(shape)

@@ -61,8 +61,7 @@ def _jacobian_flat(r, th, out):
         out[k, 0, 0], out[k, 0, 1], out[k, 1, 0], out[k, 1, 1] = h
 
 
-def position_information(r: np.ndarray, theta: np.ndarray, sigma_r: float,
-                         sigma_theta: float) -> np.ndarray:
+def position_information(r: np.ndarray, theta: np.ndarray, sigma_r: float, sigma_theta: float) -> np.ndarray:
     """Per-UAV position information ``H^T R^-1 H`` as ``(..., N, 2, 2)``.
 
     With ``u = (cos theta, sin theta)`` and ``n = (-sin theta, cos theta)``, the
@@ -71,8 +70,13 @@ def position_information(r: np.ndarray, theta: np.ndarray, sigma_r: float,
     """
     r, theta = np.broadcast_arrays(np.asarray(r, dtype=np.float64), np.asarray(theta, dtype=np.float64))
     out = np.empty((r.size, 2, 2))
-    _information_flat(np.ascontiguousarray(r).reshape(-1), np.ascontiguousarray(theta).reshape(-1),
-                      1.0 / sigma_r**2, 1.0 / sigma_theta**2, out)
+    _information_flat(
+        np.ascontiguousarray(r).reshape(-1),
+        np.ascontiguousarray(theta).reshape(-1),
+        1.0 / sigma_r**2,
+        1.0 / sigma_theta**2,
+        out,
+    )
     return out.reshape(r.shape + (2, 2))
 
 
@@ -106,13 +110,32 @@ def measure_one(key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_de
 def _measure_batch(keys, counter, uav, target, sigma_r, sigma_theta, max_range, p_detect, z, detected):
     noise = np.empty(2 * uav.shape[1])
     for b in range(uav.shape[0]):
-        measure_one(keys[b], counter[b], uav[b], target[b, 0], target[b, 1], sigma_r, sigma_theta,
-                    max_range, p_detect, z[b], detected[b], noise)
+        measure_one(
+            keys[b],
+            counter[b],
+            uav[b],
+            target[b, 0],
+            target[b, 1],
+            sigma_r,
+            sigma_theta,
+            max_range,
+            p_detect,
+            z[b],
+            detected[b],
+            noise,
+        )
 
 
-def measure(keys: np.ndarray, counter: np.ndarray, uav_xy: np.ndarray, target_xy: np.ndarray,
-            sigma_r: float, sigma_theta: float, max_range: float = np.inf,
-            p_detect: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+def measure(
+    keys: np.ndarray,
+    counter: np.ndarray,
+    uav_xy: np.ndarray,
+    target_xy: np.ndarray,
+    sigma_r: float,
+    sigma_theta: float,
+    max_range: float = np.inf,
+    p_detect: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Noisy scans of the true target by every UAV.
 
     Returns:
@@ -124,8 +147,16 @@ def measure(keys: np.ndarray, counter: np.ndarray, uav_xy: np.ndarray, target_xy
     B, N = uav_xy.shape[:2]
     z = np.empty((B, N, 2))
     detected = np.empty((B, N), dtype=np.bool_)
-    _measure_batch(np.ascontiguousarray(keys, dtype=np.uint64),
-                   np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
-                   np.ascontiguousarray(uav_xy, dtype=np.float64), np.ascontiguousarray(target_xy, dtype=np.float64),
-                   float(sigma_r), float(sigma_theta), float(max_range), float(p_detect), z, detected)
+    _measure_batch(
+        np.ascontiguousarray(keys, dtype=np.uint64),
+        np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
+        np.ascontiguousarray(uav_xy, dtype=np.float64),
+        np.ascontiguousarray(target_xy, dtype=np.float64),
+        float(sigma_r),
+        float(sigma_theta),
+        float(max_range),
+        float(p_detect),
+        z,
+        detected,
+    )
     return z, detected

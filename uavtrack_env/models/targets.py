@@ -48,7 +48,7 @@ class MotionModel:
         """Indices of vx and vy in the state vector."""
         return (1, self.order + 1)
 
-    def power(self, m: int) -> "MotionModel":
+    def power(self, m: int) -> MotionModel:
         """The same model over ``m`` steps: ``F^m`` and ``sum_j F^j Q F^jT``."""
         F_m = np.eye(self.dim)
         Q_m = np.zeros((self.dim, self.dim))
@@ -86,11 +86,13 @@ def singer_axis(dt: float, alpha: float, sigma2: float) -> tuple[np.ndarray, np.
         raise ValueError(f"Singer manoeuvre rate alpha must be > 0, got {alpha!r}")
     a, T = alpha, dt
     E = np.exp(-a * T)
-    F = np.array([
-        [1.0, T, (a * T - 1.0 + E) / a**2],
-        [0.0, 1.0, (1.0 - E) / a],
-        [0.0, 0.0, E],
-    ])
+    F = np.array(
+        [
+            [1.0, T, (a * T - 1.0 + E) / a**2],
+            [0.0, 1.0, (1.0 - E) / a],
+            [0.0, 0.0, E],
+        ]
+    )
     if a * T < 1.0:
         # The closed form cancels catastrophically for small alpha*T (q11 ~ T^5/20 is a
         # difference of O(1) terms over alpha^5, F[0, 2] ~ T^2/2 one over alpha^2):
@@ -115,24 +117,25 @@ def _singer_series(x: float, T: float):
     the rest. Likewise ``F[0, 2] = T^2 (x - 1 + e^{-x}) / x^2``, ``F[1, 2] = T (1 - e^{-x}) / x``.
     """
     n = np.arange(1, 40)
-    inv_fact = np.cumprod(1.0 / n)                   # 1/n!
-    e1 = (-1.0) ** n * inv_fact                      # e^{-x}
+    inv_fact = np.cumprod(1.0 / n)  # 1/n!
+    e1 = (-1.0) ** n * inv_fact  # e^{-x}
     f02 = T**2 * np.sum(e1[1:] * x ** (n[1:] - 2))
     f12 = -T * np.sum(e1 * x ** (n - 1))
-    e2 = (-2.0) ** n * inv_fact                      # e^{-2x}
-    xe = np.concatenate([[1.0], e1[:-1]])            # x e^{-x}
+    e2 = (-2.0) ** n * inv_fact  # e^{-2x}
+    xe = np.concatenate([[1.0], e1[:-1]])  # x e^{-x}
     coef = {  # (k, coefficients of x^n, n >= 1)
-        "11": (5, -e2 - 4.0 * xe), "12": (4, e2 - 2.0 * e1 + 2.0 * xe),
-        "13": (3, -e2 - 2.0 * xe), "22": (3, 4.0 * e1 - e2),
-        "23": (2, e2 - 2.0 * e1), "33": (1, -e2),
+        "11": (5, -e2 - 4.0 * xe),
+        "12": (4, e2 - 2.0 * e1 + 2.0 * xe),
+        "13": (3, -e2 - 2.0 * xe),
+        "22": (3, 4.0 * e1 - e2),
+        "23": (2, e2 - 2.0 * e1),
+        "33": (1, -e2),
     }
     v = {}
     for key, (k, c) in coef.items():
-        m = n[k - 1:] - k
-        v[key] = 0.5 * T**k * np.sum(c[k - 1:] * x**m)
-    q = np.array([[v["11"], v["12"], v["13"]],
-                  [v["12"], v["22"], v["23"]],
-                  [v["13"], v["23"], v["33"]]])
+        m = n[k - 1 :] - k
+        v[key] = 0.5 * T**k * np.sum(c[k - 1 :] * x**m)
+    q = np.array([[v["11"], v["12"], v["13"]], [v["12"], v["22"], v["23"]], [v["13"], v["23"], v["33"]]])
     return f02, f12, q
 
 
@@ -229,8 +232,7 @@ class TrueMotion:
 
     STREAM = NOISE_STREAM
 
-    def __init__(self, kind: str, dt: float, *, q: float = 0.0, alpha: float = 1.0,
-                 sigma2: float = 0.0, schedule=()):
+    def __init__(self, kind: str, dt: float, *, q: float = 0.0, alpha: float = 1.0, sigma2: float = 0.0, schedule=()):
         self.kind, self.dt = kind, dt
         if kind == "cv":
             F, Q = cv_axis(dt, q)
@@ -259,8 +261,17 @@ class TrueMotion:
         truth = np.ascontiguousarray(truth, dtype=np.float64)
         B = len(truth)
         out = np.empty_like(truth)
-        _truth_step_batch(self.code, self.kdims, self.F_axis, self.L_axis, self.schedule, float(self.dt), truth,
-                          np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))),
-                          np.ascontiguousarray(keys, dtype=np.uint64),
-                          np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))), out)
+        _truth_step_batch(
+            self.code,
+            self.kdims,
+            self.F_axis,
+            self.L_axis,
+            self.schedule,
+            float(self.dt),
+            truth,
+            np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))),
+            np.ascontiguousarray(keys, dtype=np.uint64),
+            np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
+            out,
+        )
         return out

@@ -26,7 +26,8 @@ import pytest
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import ExtendedKalmanFilter
 from mpmath import mp
-from scipy.linalg import expm, hilbert, invhilbert
+from oracles import singer_van_loan
+from scipy.linalg import hilbert, invhilbert
 
 from uavtrack_env import scenarios
 from uavtrack_env.models import filters
@@ -59,15 +60,7 @@ def _oracle_F_Q(sc):
         F = np.kron(np.eye(2), F1)
         Q = Q_discrete_white_noise(dim=2, dt=dt, var=sc.q_cv, block_size=2, order_by_dim=True)
         return F, Q, (0, 2)
-    a, s2 = sc.singer_alpha, sc.singer_sigma2
-    A = np.array([[0, 1, 0], [0, 0, 1], [0, 0, -a]], dtype=float)
-    W = np.zeros((3, 3))
-    W[2, 2] = 2 * a * s2
-    M = np.zeros((6, 6))
-    M[:3, :3], M[:3, 3:], M[3:, 3:] = -A * dt, W * dt, A.T * dt
-    E = expm(M)
-    Phi = E[3:, 3:].T
-    Qa = Phi @ E[:3, 3:]
+    Phi, Qa = singer_van_loan(sc.singer_alpha, sc.singer_sigma2, dt)
     Qa = 0.5 * (Qa + Qa.T)
     return np.kron(np.eye(2), Phi), np.kron(np.eye(2), Qa), (0, 3)
 

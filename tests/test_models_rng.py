@@ -1,4 +1,4 @@
-"""Counter-based RNG and UAV kinematics against independent oracles.
+"""Counter-based RNG against independent oracles.
 
 RNG oracles: a pure-Python SplitMix64 written from the published algorithm (Steele,
 Lea, Flood 2014) with its well-known first outputs for seed 0, scipy's KS tests, and
@@ -6,7 +6,7 @@ plain moment checks. Every random check uses fixed keys, so the tests are determ
 the tolerances are several standard errors wide so a correct generator passes for
 essentially any key, while a biased or correlated one fails by a wide margin.
 
-Kinematics oracles: the docs/model.md §1.1 equations written out by hand in the tests.
+(The kinematics tests live in ``tests/test_models_kinematics.py``.)
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import pytest
 from scipy import stats
 
 from uavtrack_env import scenarios
-from uavtrack_env.models import kinematics, rng, sensors, targets
+from uavtrack_env.models import rng, sensors, targets
 from uavtrack_env.world import World
 
 MASK64 = (1 << 64) - 1
@@ -206,91 +206,3 @@ def test_world_env_in_batch_replays_alone(name, over):
             np.testing.assert_array_equal(getattr(batch, attr)[2], getattr(alone, attr)[0], err_msg=attr)
         np.testing.assert_array_equal(rb[2], ra[0])
     assert not np.array_equal(batch.z[1], batch.z[2])
-
-
-# --------------------------------------------------------------------------- kinematics
-def test_wrap_angle_range_and_congruence():
-    g = np.random.default_rng(3)
-    a = np.concatenate(
-        [
-            g.uniform(-1e4, 1e4, 100_000),
-            np.arange(-41, 42) * np.pi,  # odd and even multiples of pi
-            # one ulp either side of odd multiples of pi
-            np.nextafter(np.arange(-41, 42, 2) * np.pi, np.inf),
-            np.nextafter(np.arange(-41, 42, 2) * np.pi, -np.inf),
-            [0.0, -0.0, 1e-300, -1e-300, np.pi, -np.pi],
-        ]
-    )
-    w = kinematics.wrap_angle(a)
-    assert np.all(w > -np.pi) and np.all(w <= np.pi)
-    k = (a - w) / (2 * np.pi)
-    np.testing.assert_allclose(k, np.round(k), atol=1e-9)
-    assert kinematics.wrap_angle(np.pi) == np.pi
-    assert kinematics.wrap_angle(-np.pi) == np.pi
-    just_above = kinematics.wrap_angle(np.nextafter(np.pi, 4.0))  # was -pi before the fix
-    assert -np.pi < just_above <= np.pi and abs(abs(just_above) - np.pi) < 1e-15
-    inside = g.uniform(-3.14, 3.14, 1000)
-    np.testing.assert_allclose(kinematics.wrap_angle(inside), inside, atol=1e-15)
-    np.testing.assert_allclose(kinematics.wrap_angle(w), w, atol=1e-15)
-
-
-def _params():
-    return dict(dt=1.0, omega_max=np.deg2rad(3.0), v_min=70.0, v_max=130.0)
-
-
-def test_step_turn_rate_limit_speed_clip_and_euler_position():
-    p = _params()
-    g = np.random.default_rng(4)
-    B, N = 500, 3
-    pos = g.uniform(-1e5, 1e5, (B, N, 2))
-    psi = g.uniform(-np.pi, np.pi, (B, N))
-    turn = g.uniform(-5, 5, (B, N))
-    speed_cmd = g.uniform(-3, 3, (B, N))
-    new_pos, new_psi, v = kinematics.step(pos, psi, turn, speed_cmd, **p)
-    dpsi = kinematics.wrap_angle(new_psi - psi)
-    assert np.all(np.abs(dpsi) <= p["omega_max"] * p["dt"] + 1e-12)
-    np.testing.assert_allclose(dpsi, np.clip(turn, -1, 1) * p["omega_max"] * p["dt"], atol=1e-12)
-    assert np.all((v >= p["v_min"]) & (v <= p["v_max"]))
-    expected_v = np.where(speed_cmd >= 1, 130.0, np.where(speed_cmd <= -1, 70.0, 100.0 + 30.0 * speed_cmd))
-    np.testing.assert_allclose(v, expected_v, rtol=1e-14)
-    # explicit Euler along the old heading at the commanded speed
-    np.testing.assert_allclose(new_pos[..., 0], pos[..., 0] + v * np.cos(psi), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(new_pos[..., 1], pos[..., 1] + v * np.sin(psi), rtol=0, atol=1e-9)
-    assert np.all((new_psi > -np.pi) & (new_psi <= np.pi))
-
-
-def test_speed_fraction_round_trip():
-    f = np.linspace(-1, 1, 41)
-    v = kinematics.speed_from_fraction(f, 70.0, 130.0)
-    assert v[0] == 70.0 and v[-1] == 130.0 and v[20] == 100.0
-    np.testing.assert_allclose(kinematics.fraction_from_speed(v, 70.0, 130.0), f, atol=1e-14)
-    assert kinematics.fraction_from_speed(500.0, 70.0, 130.0) == 1.0
-    assert kinematics.fraction_from_speed(0.0, 70.0, 130.0) == -1.0
-
-
-def test_turn_fraction_reaches_heading_in_minimum_steps():
-    p = _params()
-    g = np.random.default_rng(5)
-    B = 2000
-    psi0 = g.uniform(-np.pi, np.pi, B)
-    delta = g.uniform(-np.pi + 1e-6, np.pi - 1e-6, B)  # the short way round, unambiguous
-    delta[:5] = [0.0, 1e-9, -1e-9, p["omega_max"], -2 * p["omega_max"]]  # exact multiples too
-    cmd = kinematics.wrap_angle(psi0 + delta)
-    min_steps = np.ceil(np.round(np.abs(delta) / (p["omega_max"] * p["dt"]), 9)).astype(int)
-    pos = np.zeros((B, 2))
-    psi = psi0.copy()
-    reached = np.where(np.abs(delta) < 1e-12, 0, -1)
-    err_prev = np.abs(delta)
-    for k in range(1, 62):  # 180 deg at 3 deg/s takes 60 steps
-        frac = kinematics.turn_fraction_for_heading(cmd, psi, p["dt"], p["omega_max"])
-        assert np.all(np.abs(frac) <= 1.0)
-        pos, psi, _ = kinematics.step(pos, psi, frac, np.zeros(B), **p)
-        err = np.abs(kinematics.wrap_angle(cmd - psi))
-        assert np.all(err <= err_prev + 1e-12)  # never overshoots, never turns the long way
-        err_prev = err
-        reached[(reached < 0) & (err < 1e-9)] = k
-    assert np.all(reached >= 0)
-    np.testing.assert_array_equal(reached, min_steps)
-    # once there, it holds the heading
-    frac = kinematics.turn_fraction_for_heading(cmd, psi, p["dt"], p["omega_max"])
-    assert np.abs(frac).max() < 1e-6

@@ -19,7 +19,7 @@ import mpmath
 import numpy as np
 import pytest
 from filterpy.common import Q_discrete_white_noise, van_loan_discretization
-from scipy.linalg import expm
+from oracles import singer_van_loan
 
 from uavtrack_env import scenarios
 from uavtrack_env.models import rng
@@ -64,15 +64,8 @@ def _van_loan_filterpy(alpha, sigma2, dt):
 
 
 def _van_loan_expm(alpha, sigma2, dt):
-    """Van Loan (1978) by hand: expm([[-A, W], [0, A^T]] dt) = [[., Phi^-1 Q], [0, Phi^T]]."""
-    A = np.array([[0, 1, 0], [0, 0, 1], [0, 0, -alpha]], dtype=float)
-    W = np.zeros((3, 3))
-    W[2, 2] = 2 * alpha * sigma2
-    M = np.zeros((6, 6))
-    M[:3, :3], M[:3, 3:], M[3:, 3:] = -A * dt, W * dt, A.T * dt
-    E = expm(M)
-    Phi = E[3:, 3:].T
-    return Phi, Phi @ E[:3, 3:]
+    """Van Loan (1978) by hand (the shared oracle)."""
+    return singer_van_loan(alpha, sigma2, dt)
 
 
 def _singer_mp(alpha, sigma2, T):

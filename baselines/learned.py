@@ -17,9 +17,10 @@ still trusted code: load only files you would run.
 **Fast deterministic path.** SB3's ``predict`` costs a few hundred µs per call on a handful of
 rows (tensor conversion, distribution objects, torch dispatch). For the deterministic action of
 the architectures uavtrack trains (a flatten or ``partner_set`` features extractor, a Linear /
-Tanh / ReLU policy MLP, a Gaussian mean head) :class:`NumpyActor` recomputes the same mean in
-float32 numba kernels from weights copied once; any other architecture, and sampling, still go through
-``predict``.
+Tanh / ReLU policy MLP, a Gaussian mean head) :class:`FastActor` recomputes the same mean in
+float32 numba kernels from weights copied once, equal to ``predict``'s up to float32 rounding
+(not bit for bit: the sums run in another order); any other architecture, and sampling, still
+go through ``predict``.
 """
 
 from __future__ import annotations
@@ -194,6 +195,25 @@ def _layer_table(seq):
     return (np.concatenate(params) if params else np.zeros(0, np.float32)), np.array(meta, np.int64).reshape(-1, 4)
 
 
+@njit(cache=True, inline="always")
+def _tanh(x):
+    """float32 tanh as the ratio of two polynomials (Eigen's and MLAS's fit; within ~5e-7 of
+    tanh): plain arithmetic, so a loop over it vectorises, where libm's ``tanhf`` is a scalar
+    call (three quarters of the forward's time at N = 4)."""
+    x = min(max(x, np.float32(-7.9053111)), np.float32(7.9053111))
+    x2 = x * x
+    p = x2 * np.float32(-2.76076847742355e-16) + np.float32(2.00018790482477e-13)
+    p = x2 * p + np.float32(-8.60467152213735e-11)
+    p = x2 * p + np.float32(5.12229709037114e-08)
+    p = x2 * p + np.float32(1.48572235717979e-05)
+    p = x2 * p + np.float32(6.37261928875436e-04)
+    p = x2 * p + np.float32(4.89352455891786e-03)
+    q = x2 * np.float32(1.19825839466702e-06) + np.float32(1.18534705686654e-04)
+    q = x2 * q + np.float32(2.26843463243900e-03)
+    q = x2 * q + np.float32(4.89352518554385e-03)
+    return x * p / q
+
+
 @njit(cache=True)
 def _dense_chain(x, params, meta):
     """``(M, n)`` float32 rows through the packed layers of :func:`_layer_table`."""
@@ -211,7 +231,7 @@ def _dense_chain(x, params, meta):
                     acc[j] += v * w[i, j]
             if act == 1:
                 for j in range(n_out):
-                    acc[j] = np.tanh(acc[j])
+                    acc[j] = _tanh(acc[j])
             elif act == 2:
                 for j in range(n_out):
                     acc[j] = max(acc[j], np.float32(0.0))
@@ -273,7 +293,7 @@ def _clipped(a, low, high):
     return a
 
 
-class NumpyActor:
+class FastActor:
     """The deterministic action of an SB3 ``ActorCriticPolicy`` without torch (numba kernels).
 
     ``features -> mlp_extractor.policy_net -> action_net`` in float32, then clipped to the Box
@@ -291,7 +311,7 @@ class NumpyActor:
         self.obs_dim = int(obs_dim_)
 
     @classmethod
-    def from_sb3(cls, policy) -> NumpyActor | None:
+    def from_sb3(cls, policy) -> FastActor | None:
         """The actor for an SB3 policy object, or ``None`` if its architecture is not one it knows."""
         from gymnasium import spaces
         from stable_baselines3.common.distributions import DiagGaussianDistribution
@@ -346,7 +366,7 @@ class PPOPolicy(Policy):
         decision_interval: simulation steps per decision; default from the saved config,
             divided by the scenario's own ``action_repeat``.
         deterministic: use the mean action (default) or sample.
-        fast: compute the mean action with :class:`NumpyActor` (default) when the model's
+        fast: compute the mean action with :class:`FastActor` (default) when the model's
             architecture allows; ``False`` always calls SB3's ``predict``.
 
     A model trained on the padded observation (``max_partners = K`` in its config) flies any
@@ -385,8 +405,8 @@ class PPOPolicy(Policy):
         if expected != (obs_dim(N, self.max_partners),):
             raise ValueError(f"model expects observations of shape {expected}, but scenario "
                              f"{scenario.name!r} with {N} UAVs gives ({obs_dim(N, self.max_partners)},)")
-        #: the numpy forward of the mean action (None: SB3's predict decides every time)
-        self.fast_actor = NumpyActor.from_sb3(self.sb3.policy) if fast else None
+        #: the numba forward of the mean action (None: SB3's predict decides every time)
+        self.fast_actor = FastActor.from_sb3(self.sb3.policy) if fast else None
         self._last = None
         self._calls = 0
 

@@ -5,8 +5,10 @@ picture ``env.world.team()`` (and the observations, for PPO) goes to
 ``policy.act_batch(team, obs)``, which is timed alone, and the env is stepped with the
 returned actions, so the decisions are those of a real closed-loop episode. Calls where a
 policy only repeats a held decision (PPO holds each for its 10-step decision interval)
-are not decisions and are not counted. Figure: the median over the episodes of each
-episode's median latency (5 episodes, seeds 0-4; the spread is the per-episode range).
+are not decisions and are not counted. PPO decides through its numba forward of the mean
+action; the "SB3 predict" rows time the same models through ``model.predict``
+(``fast=False``). Figure: the median over the episodes of each episode's median latency
+(5 episodes, seeds 0-4; the spread is the per-episode range).
 
     python benchmarks/bench_latency.py [--quick]
 """
@@ -23,6 +25,7 @@ import numpy as np  # noqa: E402
 
 NAME = "latency"
 PPO_MODEL = "baselines/models/ppo_paper-2uav.zip"
+GENERAL_MODEL = "baselines/models/ppo_general.zip"
 # (label, policy name, scenario, params, target in µs or None)
 CASES = [
     ("feedback N=4", "feedback", "paper-4uav", {}, 50.0),
@@ -31,7 +34,11 @@ CASES = [
     ("LGVF N=2", "lgvf", "paper-2uav", {}, None),
     ("RHO N=2, Np=9", "rho", "paper-2uav", {"horizon_steps": 9}, None),
     ("RHO N=4, Np=9", "rho", "paper-4uav", {"horizon_steps": 9}, 20_000.0),
-    ("PPO N=2", f"ppo:{PPO_MODEL}", "paper-2uav", {}, None),
+    ("PPO N=2", f"ppo:{PPO_MODEL}", "paper-2uav", {}, 50.0),
+    ("PPO N=2, SB3 predict", f"ppo:{PPO_MODEL}", "paper-2uav", {"fast": False}, None),
+    ("PPO general N=2", f"ppo:{GENERAL_MODEL}", "paper-2uav", {}, 50.0),
+    ("PPO general N=4", f"ppo:{GENERAL_MODEL}", "paper-4uav", {}, 50.0),
+    ("PPO general N=4, SB3 predict", f"ppo:{GENERAL_MODEL}", "paper-4uav", {"fast": False}, None),
 ]
 
 
@@ -74,8 +81,8 @@ def main(argv=None) -> dict:
     info = common.machine_info()
     results, rows = {}, []
     for label, name, scenario, params, goal in CASES:
-        if name.startswith("ppo:") and not (common.ROOT / PPO_MODEL).exists():
-            results[label] = {"skipped": f"{PPO_MODEL} not found"}
+        if name.startswith("ppo:") and not (common.ROOT / name[4:]).exists():
+            results[label] = {"skipped": f"{name[4:]} not found"}
             rows.append([label, scenario, "-", "-", "-", "-", "skipped"])
             continue
         episode(name, scenario, params, seed=10_000, max_steps=20)  # warm-up (imports, caches)

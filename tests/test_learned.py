@@ -109,7 +109,7 @@ def test_module_class_must_be_a_policy():
         policy_class("baselines.simple:Nope")
 
 
-# -- the fast deterministic path (NumpyActor) against SB3's own predict -------------------------
+# -- the fast deterministic path (FastActor) against SB3's own predict -------------------------
 
 GENERAL = SHIPPED.with_name("ppo_general.zip")
 
@@ -120,17 +120,17 @@ def _random_obs(width, K=None, rows=400, seed=0):
     x = rng.uniform(-1.5, 1.5, (rows, width)).astype(np.float32)
     if K:
         flags = rng.random((rows, K)) < 0.6
-        x[:, 8 + 3 * K:] = flags
-        x[:, 8:8 + 3 * K][np.repeat(~flags, 3, axis=1)] = np.nan  # absent slots must not be read
+        x[:, 8 + 3 * K :] = flags
+        x[:, 8 : 8 + 3 * K][np.repeat(~flags, 3, axis=1)] = np.nan  # absent slots must not be read
     return x
 
 
 @pytest.mark.parametrize("path, K", [(SHIPPED, None), (GENERAL, 5)])
 def test_fast_actor_matches_predict_on_shipped_models(path, K):
-    from baselines.learned import NumpyActor
+    from baselines.learned import FastActor
 
     sb3 = load_ppo(path)
-    actor = NumpyActor.from_sb3(sb3.policy)
+    actor = FastActor.from_sb3(sb3.policy)
     assert actor is not None and actor.partners == (K or 0)
     obs = _random_obs(sb3.observation_space.shape[0], K)
     ref = sb3.predict(obs, deterministic=True)[0]
@@ -148,8 +148,16 @@ def _tiny_partner_set_ppo(activation, net_arch, seed=0):
     from training.extractor import policy_kwargs
 
     venv = uavtrack_env.mixed_vector_env({"random-2uav": 1, "random-4uav": 1}, seed=0, horizon=20)
-    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=16, n_epochs=1, seed=seed, device="cpu",
-                policy_kwargs=policy_kwargs(3, hidden=8, net_arch=net_arch, activation_fn=activation))
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=8,
+        batch_size=16,
+        n_epochs=1,
+        seed=seed,
+        device="cpu",
+        policy_kwargs=policy_kwargs(3, hidden=8, net_arch=net_arch, activation_fn=activation),
+    )
     torch.manual_seed(seed)
     with torch.no_grad():  # far from the orthogonal init (tiny action head): clipping gets exercised
         for p in model.policy.parameters():
@@ -161,13 +169,13 @@ def _tiny_partner_set_ppo(activation, net_arch, seed=0):
 def test_fast_actor_matches_predict_on_fresh_partner_set_model(act_name, net_arch):
     import torch
 
-    from baselines.learned import NumpyActor
+    from baselines.learned import FastActor
 
     model = _tiny_partner_set_ppo(getattr(torch.nn, act_name), net_arch)
-    actor = NumpyActor.from_sb3(model.policy)
+    actor = FastActor.from_sb3(model.policy)
     assert actor is not None and actor.partners == 3
     obs = _random_obs(8 + 4 * 3, 3)
-    obs[:5, 8 + 3 * 3:] = 0.0  # lone UAVs: nothing to pool
+    obs[:5, 8 + 3 * 3 :] = 0.0  # lone UAVs: nothing to pool
     ref = model.predict(obs, deterministic=True)[0]
     np.testing.assert_allclose(actor(obs), ref, rtol=0, atol=1e-5)
     assert (np.abs(ref) == 1.0).any() and (np.abs(ref) < 1.0).any()  # both sides of the clip
@@ -177,15 +185,16 @@ def test_unknown_architecture_falls_back_to_predict():
     import torch
     from stable_baselines3 import PPO
 
-    from baselines.learned import NumpyActor, PPOPolicy
+    from baselines.learned import FastActor, PPOPolicy
 
     env = uavtrack_env.parallel_env("paper-2uav")
     venv = uavtrack_env.vector_env(1, "paper-2uav", seed=0)
-    unknown = [PPO("MlpPolicy", venv, n_steps=8, batch_size=16, use_sde=True, device="cpu"),  # state-dependent noise
-               PPO("MlpPolicy", venv, n_steps=8, batch_size=16, device="cpu",
-                   policy_kwargs={"activation_fn": torch.nn.ELU})]  # an activation it does not know
+    unknown = [
+        PPO("MlpPolicy", venv, n_steps=8, batch_size=16, use_sde=True, device="cpu"),  # state-dependent noise
+        PPO("MlpPolicy", venv, n_steps=8, batch_size=16, device="cpu", policy_kwargs={"activation_fn": torch.nn.ELU}),
+    ]  # an activation it does not know
     for sb3 in unknown:
-        assert NumpyActor.from_sb3(sb3.policy) is None
+        assert FastActor.from_sb3(sb3.policy) is None
         pol = PPOPolicy.from_env(env, sb3_model=sb3)
         assert pol.fast_actor is None
         obs, infos = env.reset(seed=0)
@@ -202,7 +211,9 @@ def test_sampling_and_fast_false_go_through_predict(monkeypatch):
     sb3 = load_ppo(SHIPPED)
     calls = []
     real = sb3.predict
-    monkeypatch.setattr(sb3, "predict", lambda o, deterministic: calls.append(deterministic) or real(o, deterministic=deterministic))
+    monkeypatch.setattr(
+        sb3, "predict", lambda o, deterministic: calls.append(deterministic) or real(o, deterministic=deterministic)
+    )
     obs, infos = env.reset(seed=0)
     for kwargs, expected in [({}, []), ({"deterministic": False}, [False]), ({"fast": False}, [True])]:
         calls.clear()
@@ -236,3 +247,37 @@ def test_closed_loop_episode_is_the_same_through_the_fast_path(path, scenario):
     # the numba kernels round differently from torch's matmul (float32), nothing more
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-5)
     assert np.abs(np.diff(slow, axis=0)).max() > 0.1  # the policy did steer during the episode
+
+
+def test_kernel_tanh_is_tanh_to_float32_rounding():
+    from numba import njit
+
+    from baselines.learned import _tanh
+
+    @njit
+    def each(a):
+        out = np.empty_like(a)
+        for i in range(a.size):
+            out[i] = _tanh(a[i])
+        return out
+
+    x = np.concatenate([np.linspace(-12, 12, 200_001), [0.0, 1e-30, -1e-8, np.inf, -np.inf]]).astype(np.float32)
+    got = each(x)
+    np.testing.assert_allclose(got, np.tanh(x.astype(np.float64)), rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(got, -each(-x))  # odd, bit for bit
+    assert np.abs(got).max() <= 1.0
+
+
+@pytest.mark.parametrize("path, scenario", [(SHIPPED, "paper-2uav"), (GENERAL, "paper-3uav")])
+def test_leaderboard_records_are_unchanged_by_the_fast_path(path, scenario):
+    from baselines.evaluation import EpisodeSpec, episode_records, run_episodes
+
+    def records(fast):
+        spec = EpisodeSpec(f"ppo:{path}", scenario, {"fast": fast}, {"horizon": 300.0})
+        return episode_records(run_episodes(spec, [5, 6, 7], record_tracks=False))  # B = 3 in one World
+
+    fast, slow = records(True), records(False)
+    for f, s in zip(fast, slow):
+        assert f["seed"] == s["seed"]
+        for key in ("pos_rms", "vel_rms", "return"):
+            assert f[key] == pytest.approx(s[key], rel=1e-5, abs=1e-6), key

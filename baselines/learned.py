@@ -47,8 +47,7 @@ POLICY_CLASSES = {
 #: needs one stores it pickled inside ``policy_kwargs``, which is rebuilt from the config instead.
 FEATURES_EXTRACTORS: dict[str, str] = {"partner_set": "training.extractor:PartnerSetExtractor"}
 #: Pickled entries that only matter while a run is in memory: ``None`` lets SB3 rebuild them.
-_RUNTIME_ONLY = ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer",
-                 "ep_success_buffer")
+_RUNTIME_ONLY = ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer", "ep_success_buffer")
 
 
 def _import(target: str):
@@ -99,8 +98,10 @@ def safe_custom_objects(path: str | Path) -> dict:
             name = re.search(r"<function (\w+)\.__init__", entry.get("__init__", ""))
             cls = name.group(1) if name else None
             if cls not in POLICY_CLASSES:
-                raise ValueError(f"model {path}: policy class {cls!r} is not one uavtrack loads without "
-                                 f"unpickling (known: {', '.join(POLICY_CLASSES)})")
+                raise ValueError(
+                    f"model {path}: policy class {cls!r} is not one uavtrack loads without "
+                    f"unpickling (known: {', '.join(POLICY_CLASSES)})"
+                )
             out[key] = _import(POLICY_CLASSES[cls])
         elif key in ("observation_space", "action_space"):
             out[key] = _box(entry, key, path)
@@ -117,8 +118,10 @@ def safe_custom_objects(path: str | Path) -> dict:
         elif key in _RUNTIME_ONLY:
             out[key] = None
         else:
-            raise ValueError(f"model {path}: entry {key!r} is pickled code that uavtrack will not run; "
-                             "load it with stable_baselines3's own PPO.load only if you trust the file")
+            raise ValueError(
+                f"model {path}: entry {key!r} is pickled code that uavtrack will not run; "
+                "load it with stable_baselines3's own PPO.load only if you trust the file"
+            )
     return out
 
 
@@ -132,8 +135,10 @@ def policy_kwargs_from_config(cfg: dict, path=None) -> dict:
     name = cfg.get("features_extractor")
     if name:
         if name not in FEATURES_EXTRACTORS:
-            raise ValueError(f"model {path}: features extractor {name!r} is unknown "
-                             f"(known: {', '.join(FEATURES_EXTRACTORS) or 'none'})")
+            raise ValueError(
+                f"model {path}: features extractor {name!r} is unknown "
+                f"(known: {', '.join(FEATURES_EXTRACTORS) or 'none'})"
+            )
         kw["features_extractor_class"] = _import(FEATURES_EXTRACTORS[name])
         kw["features_extractor_kwargs"] = dict(cfg.get("features_extractor_kwargs", {}))
     if not kw:
@@ -178,11 +183,18 @@ def _layer_table(seq):
     for m in seq:
         if type(m) is nn.Linear:
             w = m.weight.detach().cpu().numpy().astype(np.float32)
-            b = (m.bias.detach().cpu().numpy().astype(np.float32) if m.bias is not None
-                 else np.zeros(w.shape[0], np.float32))
+            b = (
+                m.bias.detach().cpu().numpy().astype(np.float32)
+                if m.bias is not None
+                else np.zeros(w.shape[0], np.float32)
+            )
             layers.append([w, b, 0])
-        elif (type(m).__module__.startswith("torch.nn") and type(m).__name__ in _ACTIVATIONS
-              and layers and layers[-1][2] == 0):
+        elif (
+            type(m).__module__.startswith("torch.nn")
+            and type(m).__name__ in _ACTIVATIONS
+            and layers
+            and layers[-1][2] == 0
+        ):
             layers[-1][2] = _ACTIVATIONS[type(m).__name__]
         else:
             return None
@@ -221,8 +233,8 @@ def _dense_chain(x, params, meta):
     for layer in range(meta.shape[0]):
         n_in, n_out, act, off = meta[layer, 0], meta[layer, 1], meta[layer, 2], meta[layer, 3]
         out = np.empty((h.shape[0], n_out), np.float32)
-        w = params[off:off + n_in * n_out].reshape(n_in, n_out)
-        b = params[off + n_in * n_out:off + n_in * n_out + n_out]
+        w = params[off : off + n_in * n_out].reshape(n_in, n_out)
+        b = params[off + n_in * n_out : off + n_in * n_out + n_out]
         for m in range(h.shape[0]):
             acc = b.copy()  # a local row: the loop over j vectorises (no aliasing with out)
             for i in range(n_in):
@@ -325,8 +337,12 @@ class FastActor:
         if type(policy.action_dist) is not DiagGaussianDistribution or type(policy.mlp_extractor) is not MlpExtractor:
             return None
         obs_space, act_space = policy.observation_space, policy.action_space
-        if not (type(obs_space) is spaces.Box and len(obs_space.shape) == 1 and type(act_space) is spaces.Box
-                and len(act_space.shape) == 1):
+        if not (
+            type(obs_space) is spaces.Box
+            and len(obs_space.shape) == 1
+            and type(act_space) is spaces.Box
+            and len(act_space.shape) == 1
+        ):
             return None
         if type(policy.action_net) is not nn.Linear:
             return None
@@ -337,8 +353,14 @@ class FastActor:
         if (type(fe).__module__, type(fe).__name__) == ("training.extractor", "PartnerSetExtractor"):
             K = getattr(fe, "max_partners", None)
             partner_table = _layer_table(getattr(fe, "partner", None))
-            if (not isinstance(K, int) or K < 1 or partner_table is None or len(partner_table[1]) == 0
-                    or obs_space.shape[0] != obs_dim(1, K) or partner_table[1][0, 0] != PARTNER_DIM):
+            if (
+                not isinstance(K, int)
+                or K < 1
+                or partner_table is None
+                or len(partner_table[1]) == 0
+                or obs_space.shape[0] != obs_dim(1, K)
+                or partner_table[1][0, 0] != PARTNER_DIM
+            ):
                 return None
         elif type(fe) is not FlattenExtractor:
             return None
@@ -377,8 +399,16 @@ class PPOPolicy(Policy):
     name = "ppo"
     uses_observations = True
 
-    def __init__(self, scenario, model, path: str | None = None, sb3_model=None,
-                 decision_interval: int | None = None, deterministic: bool = True, fast: bool = True):
+    def __init__(
+        self,
+        scenario,
+        model,
+        path: str | None = None,
+        sb3_model=None,
+        decision_interval: int | None = None,
+        deterministic: bool = True,
+        fast: bool = True,
+    ):
         super().__init__(scenario, model)
         if not isinstance(fast, bool):
             raise ValueError(f"fast={fast!r} must be True or False")
@@ -395,16 +425,22 @@ class PPOPolicy(Policy):
         expected = self.sb3.observation_space.shape
         #: partner slots of the model's padded observation (None: the unpadded layout of one N), from
         #: its config, else its extractor, else the scenario's own layout
-        self.max_partners = ((model_config(path).get("max_partners") if path else None)
-                             or getattr(self.sb3.policy.features_extractor, "max_partners", None)
-                             or getattr(scenario, "max_partners", None))
+        self.max_partners = (
+            (model_config(path).get("max_partners") if path else None)
+            or getattr(self.sb3.policy.features_extractor, "max_partners", None)
+            or getattr(scenario, "max_partners", None)
+        )
         N = scenario.n_uavs
         if self.max_partners is not None and N - 1 > self.max_partners:
-            raise ValueError(f"model has max_partners={self.max_partners} partner slots: it flies teams of up to "
-                             f"{self.max_partners + 1} UAVs, but scenario {scenario.name!r} has {N} UAVs")
+            raise ValueError(
+                f"model has max_partners={self.max_partners} partner slots: it flies teams of up to "
+                f"{self.max_partners + 1} UAVs, but scenario {scenario.name!r} has {N} UAVs"
+            )
         if expected != (obs_dim(N, self.max_partners),):
-            raise ValueError(f"model expects observations of shape {expected}, but scenario "
-                             f"{scenario.name!r} with {N} UAVs gives ({obs_dim(N, self.max_partners)},)")
+            raise ValueError(
+                f"model expects observations of shape {expected}, but scenario "
+                f"{scenario.name!r} with {N} UAVs gives ({obs_dim(N, self.max_partners)},)"
+            )
         #: the numba forward of the mean action (None: SB3's predict decides every time)
         self.fast_actor = FastActor.from_sb3(self.sb3.policy) if fast else None
         self._last = None
@@ -424,8 +460,10 @@ class PPOPolicy(Policy):
                 obs = pad_observations(obs, self.max_partners)
             B, N, d = obs.shape
             if (d,) != self.sb3.observation_space.shape:
-                raise ValueError(f"observations of shape {obs.shape} for a model that expects "
-                                 f"{self.sb3.observation_space.shape} per UAV")
+                raise ValueError(
+                    f"observations of shape {obs.shape} for a model that expects "
+                    f"{self.sb3.observation_space.shape} per UAV"
+                )
             if self.deterministic and self.fast_actor is not None:
                 act = self.fast_actor(obs.reshape(B * N, d))
             else:

@@ -227,6 +227,7 @@ def test_ctrl_c_shuts_ray_down(tmp_path):
     assert _ray_processes(session)  # Ray's processes are up
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode != 0 and "KeyboardInterrupt" in err
+    # backends.Interrupted is the KeyboardInterrupt that carries the finished results
+    assert proc.returncode != 0 and ("KeyboardInterrupt" in err or "backends.Interrupted" in err), err
     assert _wait_gone(session) == [], "Ray processes left after Ctrl-C"
     assert not os.path.exists(session)  # a Ctrl-C is no error: no logs kept

@@ -198,4 +198,5 @@ def test_checkpoint_on_the_leaderboard(trained, tmp_path):
     assert r.returncode == 0, r.stderr[-4000:]
     assert f"| rllib:{out.name} |" in (tmp_path / "lb" / "leaderboard.md").read_text()
     rec = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
-    assert [e["seed"] for e in rec["episodes"]["paper-2uav"][f"rllib:{out.name}"]] == [0, 1, 2]
+    # --quick is the approach-2 task, on the benchmark's held-out evaluation seeds
+    assert [e["seed"] for e in rec["episodes"]["approach-2"][f"rllib:{out.name}"]] == [200000, 200001, 200002]

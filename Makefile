@@ -46,7 +46,7 @@ JAX_VENV := $(VENV)/jax
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q torch==2.13.0 -e ".[bench]"
 	-test -x $(JAX_VENV)/bin/python || ($(PY) -m venv $(JAX_VENV) && timeout 600 $(JAX_VENV)/bin/python -m pip install -q "jaxmarl>=0.2") || (rm -rf $(JAX_VENV); echo "jaxmarl did not install: its figure is skipped")
-	$(BIN)/python benchmarks/make_results.py $(BENCH_ARGS)
+	UAVTRACK_BENCH_REQUIRE_PEERS=1 $(BIN)/python benchmarks/make_results.py $(BENCH_ARGS)
 
 # The scale-out extras (docs/scaling.md) in their own venv, since RLlib pins gymnasium to one
 # version: torch first (pinned, or pip may backtrack into a CUDA build), then .[test,rllib];

@@ -45,7 +45,7 @@ def make_ours(steps: int, seed: int = 0):
 
 
 def make_mpe2(steps: int, seed: int = 0):
-    from mpe2 import simple_spread_v3
+    simple_spread_v3 = common.simple_spread()  # v3 or v4, whichever mpe2 provides
 
     env = simple_spread_v3.parallel_env(N=3, continuous_actions=True)
     env.reset(seed=seed)
@@ -77,6 +77,8 @@ def main(argv=None) -> dict:
         _, mpe = make_mpe2(steps)
         cases["mpe2"] = mpe
     except ImportError as e:
+        if common.peers_required():
+            raise
         peer_note = f"mpe2 not installed ({e}); `make bench` installs it via the [bench] extra"
     res = common.interleaved(cases, rounds, warmup=1)
     ours_r = res["uavtrack"]

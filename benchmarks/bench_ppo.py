@@ -174,7 +174,8 @@ def make_ours(cfg):
 
 def make_mpe2(cfg):
     import supersuit as ss
-    from mpe2 import simple_spread_v3
+
+    simple_spread_v3 = common.simple_spread()  # v3 or v4, whichever mpe2 provides
 
     e = simple_spread_v3.parallel_env(N=3, continuous_actions=True, max_cycles=25)
     e = ss.pettingzoo_env_to_vec_env_v1(e)
@@ -207,6 +208,8 @@ def main(argv=None) -> dict:
         peer = make_mpe2(cfg)
         cases["mpe2"] = peer.round
     except ImportError as e:
+        if common.peers_required():
+            raise
         peer = None
         notes["mpe2"] = f"mpe2/supersuit not installed ({e}); `make bench` installs them via the [bench] extra"
     res = common.interleaved(cases, rounds, warmup=1)

@@ -172,6 +172,8 @@ def main(argv=None) -> dict:
 
         have_vmas = True
     except ImportError as e:
+        if common.peers_required():
+            raise
         have_vmas = False
         notes["vmas"] = f"vmas not installed ({e}); `make bench` installs it via the [bench] extra"
     jax = None

@@ -56,6 +56,34 @@ THREAD_VARS = (
 )
 
 
+#: Set by ``make bench``: a peer that does not import is an error there, not a skipped figure.
+REQUIRE_PEERS_VAR = "UAVTRACK_BENCH_REQUIRE_PEERS"
+
+
+def peers_required() -> bool:
+    """True when a missing peer must fail the benchmark (``make bench`` sets it)."""
+    return os.environ.get(REQUIRE_PEERS_VAR, "") not in ("", "0")
+
+
+def simple_spread():
+    """MPE2's ``simple_spread`` module under whichever versioned name the installed mpe2 has.
+
+    mpe2 1.2 renamed ``simple_spread_v3`` to ``simple_spread_v4``; the newest name wins. An mpe2
+    without either raises ``ImportError`` naming what it has.
+    """
+    import importlib.util
+
+    import mpe2
+
+    for name in ("simple_spread_v4", "simple_spread_v3"):
+        # find first, then import: an ImportError from inside the module (a missing dependency)
+        # must surface as itself, not as "no such name"
+        if importlib.util.find_spec(f"mpe2.{name}") is not None:
+            return importlib.import_module(f"mpe2.{name}")
+    have = sorted(n for n in dir(mpe2) if n.startswith("simple_spread"))
+    raise ImportError(f"mpe2 {getattr(mpe2, '__version__', '?')} has no simple_spread_v3/_v4 (it has {have})")
+
+
 def parser(description: str) -> argparse.ArgumentParser:
     """The options every benchmark script takes."""
     p = argparse.ArgumentParser(description=description)

@@ -72,6 +72,19 @@ class Paired:
         }
 
 
+def _interval(x: np.ndarray, level: float, n_resamples: int, seed: int, method: str) -> tuple[float, float]:
+    res = _st.bootstrap(
+        (x,),
+        np.mean,
+        confidence_level=level,
+        n_resamples=n_resamples,
+        method=method,
+        random_state=np.random.default_rng(seed),
+        vectorized=True,
+    )
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
 def mean_ci(values, level: float = 0.95, n_resamples: int = N_RESAMPLES, seed: int = BOOT_SEED) -> Estimate:
     """Mean of ``values`` with a bootstrap confidence interval (NaNs dropped).
 
@@ -88,27 +101,9 @@ def mean_ci(values, level: float = 0.95, n_resamples: int = N_RESAMPLES, seed: i
     m = float(x.mean())
     if n == 1 or np.ptp(x) == 0.0:
         return Estimate(m, m, m, n, level)
-    res = _st.bootstrap(
-        (x,),
-        np.mean,
-        confidence_level=level,
-        n_resamples=n_resamples,
-        method="BCa",
-        random_state=np.random.default_rng(seed),
-        vectorized=True,
-    )
-    lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+    lo, hi = _interval(x, level, n_resamples, seed, "BCa")
     if not (math.isfinite(lo) and math.isfinite(hi)):  # BCa undefined (e.g. a tiny sample): percentile
-        res = _st.bootstrap(
-            (x,),
-            np.mean,
-            confidence_level=level,
-            n_resamples=n_resamples,
-            method="percentile",
-            random_state=np.random.default_rng(seed),
-            vectorized=True,
-        )
-        lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+        lo, hi = _interval(x, level, n_resamples, seed, "percentile")
     return Estimate(m, min(lo, m), max(hi, m), n, level)
 
 

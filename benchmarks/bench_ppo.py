@@ -91,33 +91,17 @@ class Learner:
     """A PPO learner advanced one rollout + update per call, with its time split."""
 
     def __init__(self, label, raw_venv, cfg, extra_callbacks=(), seed=True):
-        from stable_baselines3 import PPO
         from stable_baselines3.common.callbacks import CallbackList
         from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+        from training.train_ppo import make_model
 
         self.label = label
         self.timed = _timing_wrapper()(raw_venv)
         env = VecMonitor(self.timed)
         if cfg.normalize_reward:
             env = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=cfg.gamma)
-        self.model = PPO(
-            "MlpPolicy",
-            env,
-            learning_rate=cfg.learning_rate,
-            n_steps=cfg.n_steps,
-            batch_size=cfg.batch_size,
-            n_epochs=cfg.n_epochs,
-            gamma=cfg.gamma,
-            gae_lambda=cfg.gae_lambda,
-            clip_range=cfg.clip_range,
-            ent_coef=cfg.ent_coef,
-            vf_coef=cfg.vf_coef,
-            max_grad_norm=cfg.max_grad_norm,
-            seed=cfg.seed if seed else None,
-            policy_kwargs={"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init},
-            device="cpu",
-            verbose=0,
-        )
+        self.model = make_model(cfg, env, None, seed=seed)  # the trainer's own learner
         self.phases = _phase_callback()()
         self.callback = CallbackList([self.phases, *extra_callbacks])
         self.slots = raw_venv.num_envs

@@ -575,17 +575,7 @@ def test_chi2_upper_and_prior_spread():
 
 def _tpar(sc=None):
     sc = scenarios.get("paper-2uav") if sc is None else sc
-    return filters.track_params(
-        sc.track_init_index,
-        sc.track_iterate_index,
-        sc.track_iterations,
-        sc.track_gate,
-        sc.track_gate_coast,
-        sc.track_reinit_gated,
-        sc.track_nis_level,
-        sc.init_vel_std,
-        sc.init_acc_std,
-    )
+    return sc.track_params()
 
 
 def _track_update(model, x, P, uav, z, status=None, use=None):

@@ -67,8 +67,12 @@ def make_env(cfg: TrainConfig):
     return base, env
 
 
-def make_model(cfg: TrainConfig, env, out: Path) -> PPO:
-    """A fresh PPO learner with the configured hyperparameters."""
+def make_model(cfg: TrainConfig, env, out: Path | None, seed: bool = True) -> PPO:
+    """A fresh PPO learner with the configured hyperparameters.
+
+    ``out``: TensorBoard logs go to ``out/tb`` (None: no logs); ``seed=False`` leaves the
+    learner unseeded (for envs that cannot be seeded, e.g. SuperSuit's).
+    """
     return PPO(
         "MlpPolicy",
         env,
@@ -82,10 +86,10 @@ def make_model(cfg: TrainConfig, env, out: Path) -> PPO:
         ent_coef=cfg.ent_coef,
         vf_coef=cfg.vf_coef,
         max_grad_norm=cfg.max_grad_norm,
-        seed=cfg.seed,
+        seed=cfg.seed if seed else None,
         # the loader's own recipe, so a saved model is rebuilt exactly as it was built
         policy_kwargs=policy_kwargs_from_config(asdict(cfg)),
-        tensorboard_log=str(out / "tb"),
+        tensorboard_log=None if out is None else str(out / "tb"),
         device="cpu",
         verbose=0,
     )

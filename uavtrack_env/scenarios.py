@@ -191,6 +191,22 @@ class Scenario:
             return np.asarray(self.target_v0)
         return self.target_speed * np.array([math.cos(self.target_heading), math.sin(self.target_heading)])
 
+    def track_params(self) -> np.ndarray:
+        """The track-management constants as the filter kernels take them (``filters.track_params``)."""
+        from .models import filters
+
+        return filters.track_params(
+            self.track_init_index,
+            self.track_iterate_index,
+            self.track_iterations,
+            self.track_gate,
+            self.track_gate_coast,
+            self.track_reinit_gated,
+            self.track_nis_level,
+            self.init_vel_std,
+            self.init_acc_std,
+        )
+
     def to_dict(self) -> dict:
         """A JSON-friendly copy of every field (``inf``, meaning "off", as ``None``)."""
         d = asdict(self)

@@ -336,17 +336,7 @@ class World:
         i, j = self.model.pos_idx
         m = self.truth_motion
         self._codes = np.array([m.code, REWARD_CODES[sc.reward], i, j], dtype=np.int64)
-        self._tpar = filters.track_params(
-            sc.track_init_index,
-            sc.track_iterate_index,
-            sc.track_iterations,
-            sc.track_gate,
-            sc.track_gate_coast,
-            sc.track_reinit_gated,
-            sc.track_nis_level,
-            sc.init_vel_std,
-            sc.init_acc_std,
-        )
+        self._tpar = sc.track_params()
         self._models = (m.kdims, m.F_axis, m.L_axis, m.schedule, filters.dims(n), self.model.F, self.model.Q)
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that

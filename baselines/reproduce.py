@@ -28,6 +28,7 @@ from scipy import stats as _st
 
 import uavtrack_env
 from uavtrack_env import scenarios
+from uavtrack_env.fim import bearings_from_target
 
 from . import backends, figures, metrics, stats
 from .atomic import write_json, write_text
@@ -269,7 +270,7 @@ def gate_table(res: dict) -> tuple[list[str], dict]:
             cp, cv = cut(pf, pl), cut(vf, vl)
             k = min(int(APPROACH_S / lg["dt"]), len(lg["tracks"]["uav"]) - 1)
             tr = lg["tracks"]
-            phi = np.arctan2(tr["uav"][k, :, 1] - tr["truth"][k, 1], tr["uav"][k, :, 0] - tr["truth"][k, 0])
+            phi = bearings_from_target(tr["uav"][k], tr["truth"][k])
             spread = np.degrees(np.abs(np.angle(np.exp(1j * (phi[:, None] - phi[None, :]))))).max()
             out.setdefault(sc, {})[key] = {
                 "pos_lgvf": stats.mean_ci(pl).as_dict(),
@@ -332,7 +333,7 @@ def three_uav_table(res: dict, seeds: list[int]) -> tuple[list[str], dict]:
     starts = np.asarray(sc.uav_starts if sc.uav_starts is not None else scenarios.default_starts(sc.n_uavs), float)
     tgt = np.asarray(sc.target_xy0, float)
     rel = starts - tgt
-    phi0 = np.arctan2(rel[:, 1], rel[:, 0])
+    phi0 = bearings_from_target(starts, tgt)
     d13 = abs(math.remainder(phi0[2] - phi0[0], 2 * math.pi))
     r0 = float(np.linalg.norm(rel, axis=1).mean())
     t_bound = (2 * math.pi / 3 - d13) * r0 / (2 * sc.v_cruise)

@@ -43,7 +43,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .models.kinematics import fraction_from_speed
+from .models.fim import bearing_from_target_scalar
+from .models.kinematics import clip_scalar, fraction_from_speed, fraction_from_speed_scalar
 
 LN10 = np.log(10.0)
 
@@ -92,7 +93,8 @@ def _uncertainty(world) -> np.ndarray:
 
 @njit(cache=True)
 def _clip1(v):
-    return min(1.0, max(-1.0, v))
+    # the kinematics clip at the observation's bounds (a NaN passes through, as in global_state)
+    return clip_scalar(v, -1.0, 1.0)
 
 
 @njit(cache=True)
@@ -101,7 +103,6 @@ def _observe_batch(uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, 
     # idx: where x, y, vx, vy sit in the filter state; slots: partner slots (N - 1 unpadded)
     B, N = heading.shape
     mask0 = 8 + 3 * slots
-    span = v_max - v_min
     r = np.empty(N)
     phi = np.empty(N)
     for b in range(B):
@@ -111,12 +112,12 @@ def _observe_batch(uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, 
         for i in range(N):
             dx, dy = uav[b, i, 0] - ex, uav[b, i, 1] - ey  # target -> UAV
             r[i] = np.hypot(dx, dy)
-            phi[i] = np.arctan2(dy, dx)
+            phi[i] = bearing_from_target_scalar(uav[b, i, 0], uav[b, i, 1], ex, ey)
         for i in range(N):
             los = phi[i] + np.pi
             beta = heading[b, i] - los
             o = out[b, i]
-            o[0] = _clip1(2.0 * (speed[b, i] - v_min) / span - 1.0) if span > 0 else 0.0
+            o[0] = fraction_from_speed_scalar(speed[b, i], v_min, v_max)
             o[1] = np.sin(beta)
             o[2] = np.cos(beta)
             o[3] = _clip1(np.log10(max(r[i], 1.0) / 1000.0) / 3.0)

@@ -13,6 +13,7 @@ target ``b_i << a`` and the ``sin^2`` terms dominate, so spreading the bearings
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from .kinematics import wrap_angle
 from .sensors import position_information, range_bearing
@@ -35,11 +36,21 @@ def position_fim(uav_xy, target_xy, sigma_r: float = 10.0, sigma_theta: float = 
     return position_information(r, th, sigma_r, sigma_theta).sum(axis=-3)
 
 
+def _bearing_from_target(ux, uy, tx, ty):
+    # written once for numpy arrays and, compiled, for the kernels' scalars; numpy's and
+    # numba's arctan2 may round differently, so each path keeps its own numbers
+    return np.arctan2(uy - ty, ux - tx)
+
+
+#: Scalar form for compiled kernels: ``bearing_from_target_scalar(ux, uy, tx, ty)`` is the
+#: bearing of a UAV at ``(ux, uy)`` seen from a target at ``(tx, ty)``, in (-pi, pi].
+bearing_from_target_scalar = njit(cache=True, error_model="numpy")(_bearing_from_target)
+
+
 def bearings_from_target(uav_xy, target_xy):
     """Bearing ``phi_i`` of each UAV seen from the target, ``(..., N)`` in (-pi, pi]."""
     uav_xy, target_xy = _as_xy(uav_xy, target_xy)
-    d = uav_xy - target_xy[..., None, :]
-    return np.arctan2(d[..., 1], d[..., 0])
+    return _bearing_from_target(uav_xy[..., 0], uav_xy[..., 1], target_xy[..., None, 0], target_xy[..., None, 1])
 
 
 def bearing_separations(uav_xy, target_xy):

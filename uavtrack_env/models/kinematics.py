@@ -69,11 +69,20 @@ def speed_from_fraction(frac, v_min: float, v_max: float):
     return _speed_ufunc(np.asarray(frac, dtype=np.float64), float(v_min), float(v_max))
 
 
-def fraction_from_speed(speed, v_min: float, v_max: float):
-    """Inverse of :func:`speed_from_fraction`, clipped to [-1, 1]."""
+@njit(cache=True, error_model="numpy")
+def fraction_from_speed_scalar(speed, v_min, v_max):
+    """Scalar :func:`fraction_from_speed` for compiled kernels (0 when ``v_max == v_min``)."""
     if v_max == v_min:
-        return np.zeros_like(np.asarray(speed, dtype=np.float64))
-    return clip(2.0 * (np.asarray(speed) - v_min) / (v_max - v_min) - 1.0, -1.0, 1.0)
+        return 0.0
+    return clip_scalar(2.0 * (speed - v_min) / (v_max - v_min) - 1.0, -1.0, 1.0)
+
+
+_fraction_ufunc = vectorize(["float64(float64, float64, float64)"], cache=True)(fraction_from_speed_scalar.py_func)
+
+
+def fraction_from_speed(speed, v_min: float, v_max: float):
+    """Inverse of :func:`speed_from_fraction`, clipped to [-1, 1] (0 everywhere when ``v_max == v_min``)."""
+    return _fraction_ufunc(np.asarray(speed, dtype=np.float64), float(v_min), float(v_max))
 
 
 def turn_fraction_for_heading(psi_cmd, psi, dt: float, omega_max: float):

@@ -16,10 +16,11 @@ from .kinematics import wrap_scalar
 
 #: Ranges below this [m] are clamped in Jacobians: the bearing derivative is 1/r.
 RANGE_EPS = 1e-6
-#: Offsets of the measurement-noise and detection draws inside a step's random block.
-NOISE_STREAM = 16
-DETECT_STREAM = 2048
-MAX_UAVS = (DETECT_STREAM - NOISE_STREAM) // 2
+#: Offsets of the measurement-noise and detection draws inside a step's random block, and
+#: the largest team they serve (aliases of the layout in ``models.rng``, which owns it).
+NOISE_STREAM = _rng.SCAN_STREAM
+DETECT_STREAM = _rng.DETECT_STREAM
+MAX_UAVS = _rng.MAX_UAVS
 
 
 def range_bearing(uav_xy: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -8,6 +8,7 @@ determinants come from ``numpy.linalg.det``; separations from dot products (``ar
 from __future__ import annotations
 
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -108,6 +109,22 @@ def test_bearing_separations_match_dot_products():
     np.testing.assert_allclose(D, ref, atol=1e-7)
     assert np.all((D >= 0) & (D <= np.pi))
     np.testing.assert_allclose(fim.bearings_from_target(uav, tgt), np.arctan2(d[:, 1], d[:, 0]), atol=1e-15)
+
+
+def test_bearing_from_target_scalar_is_the_array_formula():
+    # the compiled scalar form against math.atan2 on the UAV-minus-target offset
+    g = np.random.default_rng(7)
+    for n in (1, 4):
+        uav, tgt = _random_geometry(g, n)
+        phi = fim.bearings_from_target(uav, tgt)
+        for i in range(n):
+            ref = math.atan2(uav[i, 1] - tgt[1], uav[i, 0] - tgt[0])
+            got = fim.bearing_from_target_scalar(uav[i, 0], uav[i, 1], tgt[0], tgt[1])
+            assert got == pytest.approx(ref, abs=1e-15) and phi[i] == pytest.approx(ref, abs=1e-15)
+    # on the cut: a UAV straight along -x from the target is at +pi
+    assert fim.bearing_from_target_scalar(-5.0, 0.0, 0.0, 0.0) == math.pi
+    assert fim.bearings_from_target(np.array([[-5.0, 0.0]]), np.zeros(2))[0] == math.pi
+    assert fim.bearing_from_target_scalar(0.0, 3.0, 0.0, 1.0) == math.pi / 2
 
 
 def test_geometry_residual_identity():

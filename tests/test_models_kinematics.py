@@ -94,3 +94,33 @@ def test_turn_fraction_reaches_heading_in_minimum_steps():
     # once there, it holds the heading
     frac = kinematics.turn_fraction_for_heading(cmd, psi, p["dt"], p["omega_max"])
     assert np.abs(frac).max() < 1e-6
+
+
+def test_clip_scalar_is_np_clip():
+    g = np.random.default_rng(6)
+    vals = np.concatenate([g.uniform(-3, 3, 500), [np.nan, np.inf, -np.inf, -0.0, 0.0, -1.0, 1.0]])
+    got = np.array([kinematics.clip_scalar(v, -1.0, 1.0) for v in vals])
+    ref = np.clip(vals, -1.0, 1.0)
+    np.testing.assert_array_equal(got, ref)  # NaN passes through, as with np.clip
+    assert np.signbit(kinematics.clip_scalar(-0.0, -1.0, 1.0))
+    np.testing.assert_array_equal(kinematics.clip(vals, -1.0, 1.0), ref)
+
+
+def test_fraction_from_speed_scalar_and_array_forms_agree_with_the_formula():
+    g = np.random.default_rng(7)
+    speeds = np.concatenate([g.uniform(0.0, 200.0, 300), [70.0, 130.0, 100.0, 69.999, 130.001, np.inf, -np.inf]])
+    arr = kinematics.fraction_from_speed(speeds, 70.0, 130.0)
+    for v, a in zip(speeds, arr):
+        hand = min(1.0, max(-1.0, 2.0 * (v - 70.0) / 60.0 - 1.0))
+        assert kinematics.fraction_from_speed_scalar(v, 70.0, 130.0) == a == hand
+    # any batch shape, and a Python scalar in, a scalar out
+    np.testing.assert_array_equal(
+        kinematics.fraction_from_speed(speeds[:12].reshape(3, 4), 70.0, 130.0), arr[:12].reshape(3, 4)
+    )
+    assert kinematics.fraction_from_speed(115.0, 70.0, 130.0) == 0.5
+    # a fixed speed maps to 0 whatever is flown (NaN included); NaN otherwise passes through
+    np.testing.assert_array_equal(kinematics.fraction_from_speed([50.0, 100.0, np.nan], 100.0, 100.0), 0.0)
+    assert kinematics.fraction_from_speed_scalar(np.nan, 100.0, 100.0) == 0.0
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(kinematics.fraction_from_speed(np.nan, 70.0, 130.0))
+    assert np.isnan(kinematics.fraction_from_speed_scalar(np.nan, 70.0, 130.0))

@@ -169,6 +169,106 @@ def test_step_streams_do_not_overlap():
     assert sensors.DETECT_STREAM + sensors.MAX_UAVS <= rng.STEP_STRIDE
 
 
+# --------------------------------------------------------------------------- stream layout
+def _draw_indices(offset: int, size: int, step: int) -> set[int]:
+    """Draw indices of a stream in a step's block, by the rule of ``rng.uniform``: ``counter + k + 1``."""
+    return {step * rng.STEP_STRIDE + offset + k + 1 for k in range(size)}
+
+
+def test_stream_table_is_the_layout_the_modules_use():
+    assert rng.STREAMS == {"truth": (0, 16), "scan": (16, 2 * 1016), "detect": (2048, 1016)}
+    assert (rng.TRUTH_STREAM, rng.SCAN_STREAM, rng.DETECT_STREAM) == (0, 16, 2048)
+    assert (sensors.NOISE_STREAM, sensors.DETECT_STREAM, sensors.MAX_UAVS) == (16, 2048, rng.MAX_UAVS)
+    assert rng.MAX_UAVS == 1016 and rng.STEP_STRIDE == 4096 and rng.RESET_SALT == 0x5EED
+    assert targets.TrueMotion.STREAM == rng.TRUTH_STREAM
+    assert 2 * 3 <= rng.STREAMS["truth"][1]  # two axes of the largest (Singer) state
+    rng.check_streams(rng.STREAMS)
+    # by brute force: no draw index is used twice within a step or across consecutive steps
+    seen: set[int] = set()
+    for step in range(3):
+        for offset, size in rng.STREAMS.values():
+            idx = _draw_indices(offset, size, step)
+            assert not idx & seen
+            seen |= idx
+        assert max(seen) <= (step + 1) * rng.STEP_STRIDE
+
+
+def test_kernels_draw_their_streams_at_the_table_offsets():
+    # the scan noise and the detections of sensors.measure are the table's streams, number for number
+    B, N, sr, st, p = 64, 5, 10.0, 0.01, 0.6
+    keys = rng.keys_from_seeds(range(B))
+    counter = np.arange(B, dtype=np.uint64) * np.uint64(rng.STEP_STRIDE)
+    g = np.random.default_rng(8)
+    uav, tgt = g.uniform(-1e4, 1e4, (B, N, 2)), g.uniform(-1e4, 1e4, (B, 2))
+    z, det = sensors.measure(keys, counter, uav, tgt, sr, st, p_detect=p)
+    noise = rng.normal(keys, counter + np.uint64(rng.SCAN_STREAM), 2 * N)
+    d = tgt[:, None, :] - uav
+    r = np.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+    np.testing.assert_array_equal(z[..., 0], r + sr * noise[:, 0::2])
+    bearing_err = np.angle(np.exp(1j * (z[..., 1] - np.arctan2(d[..., 1], d[..., 0]))))
+    np.testing.assert_allclose(bearing_err, st * noise[:, 1::2], rtol=0, atol=1e-12)
+    u = rng.uniform(keys, counter + np.uint64(rng.DETECT_STREAM), N)
+    np.testing.assert_array_equal(det, u < p)
+
+
+def test_check_streams_rejects_bad_layouts():
+    rng.check_streams({"a": (0, 16), "b": (16, 4), "c": (100, 3996)})  # touching and filling is fine
+    bad = [
+        ({"truth": (0, 20), "scan": (16, 8)}, r"'truth' \[0, 20\) and 'scan' \[16, \.\.\.\) overlap"),
+        ({"scan": (16, 2034), "detect": (2048, 4)}, "overlap"),  # listed in either order
+        ({"detect": (2048, 8), "scan": (2050, 2)}, "overlap"),
+        ({"a": (4000, 97)}, "ends at draw 4097, past the step stride 4096"),
+        ({"a": (-1, 4)}, "offset -1"),
+        ({"a": (0, 0)}, "size 0"),
+        ({"a": (0.0, 4)}, "pair of ints"),
+        ({"a": (0, 4, 1)}, "pair of ints"),
+    ]
+    for table, match in bad:
+        with pytest.raises(ValueError, match=match):
+            rng.check_streams(table)
+    with pytest.raises(ValueError, match="past the step stride 64"):
+        rng.check_streams(rng.STREAMS, stride=64)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 7, rng.MAX_UAVS])
+def test_reset_layout_tiles_the_reset_block(n):
+    lay = rng.reset_layout(n)
+    assert list(lay) == ["start_xy", "start_heading", "target_xy", "cue_xy"]
+    sizes = {"start_xy": 2 * n, "start_heading": n, "target_xy": 2, "cue_xy": 2}
+    start = 0
+    for name, sl in lay.items():  # in order, back to back, each its own size
+        assert (sl.start, sl.stop, sl.step) == (start, start + sizes[name], None)
+        start = sl.stop
+    assert rng.reset_draws(n) == start == 3 * n + 4
+
+
+@pytest.mark.parametrize("n", [0, -1, rng.MAX_UAVS + 1, 2.0, True, "3", None])
+def test_reset_layout_rejects_bad_team_sizes(n):
+    with pytest.raises(ValueError, match="n_uavs"):
+        rng.reset_layout(n)
+    with pytest.raises(ValueError, match="n_uavs"):
+        rng.reset_draws(n)
+
+
+def test_world_reset_draws_follow_the_reset_layout():
+    # the World's start positions, headings and true target come from the reset block as laid out
+    sc = scenarios.get("random-3uav")
+    N, B = sc.n_uavs, 4
+    assert sc.start_jitter_xy > 0 and sc.start_jitter_heading > 0 and sc.target_jitter_xy > 0
+    w = World(sc, B)
+    w.reset(seeds=[5, 6, 7, 8])
+    g = rng.normal(
+        rng.derive_keys(rng.keys_from_seeds([5, 6, 7, 8]), rng.RESET_SALT), np.zeros(B, np.uint64), 3 * N + 4
+    )
+    lay = rng.reset_layout(N)
+    pos = np.asarray(sc.starts)[None] + sc.start_jitter_xy * g[:, lay["start_xy"]].reshape(B, N, 2)
+    np.testing.assert_allclose(w.uav_pos, pos, rtol=0, atol=1e-9)
+    heading = np.asarray(sc.uav_heading0) + sc.start_jitter_heading * g[:, lay["start_heading"]]
+    np.testing.assert_allclose(np.angle(np.exp(1j * (w.uav_heading - heading))), 0.0, atol=1e-12)
+    txy = np.asarray(sc.target_xy0)[None] + sc.target_jitter_xy * g[:, lay["target_xy"]]
+    np.testing.assert_allclose(w.target_xy, txy, rtol=0, atol=1e-9)
+
+
 def test_batch_row_equals_single_env():
     keys = rng.keys_from_seeds([10, 11, 12, 13])
     counter = np.array([0, 4096, 123, 4096 * 999], dtype=np.uint64)

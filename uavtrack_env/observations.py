@@ -10,10 +10,13 @@ Per-agent observation (float32, every entry in [-1, 1]; N UAVs, ``3 (N - 1) + 8`
 | 4, 5             | target velocity relative to the UAV     | radial, cross-LOS, / (2 v_max)            |
 | 6                | position uncertainty of the estimate    | log10(sqrt(sqrt(det P_pos)) / 1 m) / 4    |
 | 7                | time fraction                           | t / horizon, in [0, 1]                    |
-| 8 + 3k, +1, +2   | k-th partner (UAV i+1+k mod N): sin, cos of the signed bearing separation phi_j - phi_i; range ratio log(r_j / r_i) / 5, clipped |
+| 8 + 3k, +1, +2   | k-th partner (UAV i+1+k mod N): sin, cos of the signed bearing separation phi_j - phi_i; range ratio log(r_j / r_i) / 5, clipped, ranges floored at 1 m |
 
-``phi`` are bearings seen from the estimated target; the separation is signed (sin and
-cos) so a shared policy can tell its partners apart by side. Partners are listed in
+``phi`` are bearings seen from the estimated target and ``r`` ranges to it; the LOS of
+entries 1-2 and 4-5 points from the UAV to the estimate (``theta = phi + pi``). Entry 0
+clips at the ends of [v_min, v_max] (0 when they are equal), entries 3-7 and the range
+ratios clip to [-1, 1]; sines and cosines need no clip. The separation is signed (sin
+and cos) so a shared policy can tell its partners apart by side. Partners are listed in
 cyclic index order, so "partner 0" is always the same neighbour.
 
 **Padded layout** (``max_partners = K``, a Scenario field; ``None``, the default, keeps the

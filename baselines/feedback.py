@@ -36,6 +36,7 @@ from numba import njit, vectorize
 
 from uavtrack_env.models.fim import optimal_bearings
 from uavtrack_env.models.kinematics import clip_scalar, wrap_angle, wrap_scalar
+from uavtrack_env.team import TeamPicture
 
 from .lgvf import heading_scalar
 from .policy import Policy
@@ -461,36 +462,36 @@ class FeedbackGuidance(Policy):
         fresh = fresh.reshape(fresh.shape + (1,) * (now.ndim - fresh.ndim))
         return _latch_uf(latch, now, fresh)
 
-    def stage2(self, team: dict, phi=None) -> np.ndarray:
+    def stage2(self, team: TeamPicture, phi=None) -> np.ndarray:
         """``(B,)`` whether the 3-UAV law is in stage 2 for this picture (does not update the latch)."""
         if phi is None:
-            phi, _ = bearings_and_ranges(team["uav_states"], self.estimate_xy(team))
+            phi, _ = bearings_and_ranges(team.uav_states, self.estimate_xy(team))
         now = _stage2_now_uf(phi[..., 0], phi[..., 2], HALF_PI - self.stage_tol)
-        return self._latched(self._stage2, now, np.asarray(team["time"]) <= 0)
+        return self._latched(self._stage2, now, np.asarray(team.time) <= 0)
 
-    def lyapunov(self, team: dict) -> np.ndarray:
+    def lyapunov(self, team: TeamPicture) -> np.ndarray:
         """``V = |e|²/2`` ``(B,)`` of the active law and stage (docs/model.md §3.1)."""
-        phi, _ = bearings_and_ranges(team["uav_states"], self.estimate_xy(team))
+        phi, _ = bearings_and_ranges(team.uav_states, self.estimate_xy(team))
         st = self.stage2(team, phi) if (self.law == "paper" and self.n == 3) else None
         e, _ = self.errors(phi, st)
         return 0.5 * (e**2).sum(axis=-1)
 
-    def guidance(self, team: dict) -> tuple[np.ndarray, np.ndarray]:
+    def guidance(self, team: TeamPicture) -> tuple[np.ndarray, np.ndarray]:
         """Heading ``(B, N)`` [rad] and speed ``(B, N)`` [m/s] commands; updates the latches."""
         heading, speed, _ = self._guide(team)
         return heading, speed
 
-    def _guide(self, team: dict):
+    def _guide(self, team: TeamPicture):
         # guidance() and whether any UAV flies the orbit (else every speed is v_cruise)
         sc = self.scenario
-        s, est = np.asarray(team["uav_states"]), np.asarray(team["estimate"])
+        s, est = np.asarray(team.uav_states), np.asarray(team.estimate)
         if s.ndim != 3 or s.shape[1] != self.n or s.shape[2] < 3 or est.ndim != 2 or len(est) != len(s):
             raise ValueError(
                 f"team picture for {self.n} UAVs wants uav_states (B, {self.n}, 4) and "
                 f"estimate (B, n), got {s.shape} and {est.shape}"
             )
         B = s.shape[0]
-        t = np.asarray(team["time"])
+        t = np.asarray(team.time)
         if t.shape != (B,):
             t = np.broadcast_to(t.reshape(-1) if t.size == B else t, (B,))
         # the general law sorts its slots in numpy; the kernel then steers with its x
@@ -533,7 +534,7 @@ class FeedbackGuidance(Policy):
             self._handed = handed
         return heading, speed, any_handed
 
-    def decide(self, team: dict, obs) -> np.ndarray:
+    def decide(self, team: TeamPicture, obs) -> np.ndarray:
         """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (docs/model.md §1.1)."""
         heading, speed, any_handed = self._guide(team)
         # with no UAV on the orbit (or paced) every speed is v_cruise: command()'s default is the same fraction

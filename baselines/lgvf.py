@@ -29,6 +29,8 @@ import math
 import numpy as np
 from numba import njit
 
+from uavtrack_env.team import TeamPicture
+
 from .policy import Policy
 
 _TWO_PI = 2.0 * np.pi
@@ -201,10 +203,10 @@ class LGVF(Policy):
         self.standoff, self.k_v = float(standoff), float(k_v)
         self.direction, self.separation = int(direction), float(separation)
 
-    def guidance(self, team: dict) -> tuple[np.ndarray, np.ndarray]:
+    def guidance(self, team: TeamPicture) -> tuple[np.ndarray, np.ndarray]:
         """Heading ``(B, N)`` [rad] and speed ``(B, N)`` [m/s] commands from the team picture."""
         sc = self.scenario
-        rel = team["uav_states"][..., :2] - self.estimate_xy(team)[:, None, :]
+        rel = team.uav_states[..., :2] - self.estimate_xy(team)[:, None, :]
         heading = lgvf_heading(rel, self.estimate_vel(team), self.standoff, self.v_d, self.direction)
         phi = np.arctan2(rel[..., 1], rel[..., 0])
         err = phase_errors(phi, self.separation, self.direction)
@@ -214,7 +216,7 @@ class LGVF(Policy):
             speed = np.where(outside, np.clip(self.v_d, sc.v_min, sc.v_max), speed)
         return heading, speed
 
-    def decide(self, team: dict, obs) -> np.ndarray:
+    def decide(self, team: TeamPicture, obs) -> np.ndarray:
         """``(B, N, 2)`` actions: the LGVF heading and the phase-keeping speed."""
         return self.command(team, *self.guidance(team))
 

@@ -1,10 +1,11 @@
 """The one interface every policy implements, scripted or learned.
 
-A policy decides for a whole batch of envs at once from the *team picture* (the batched
-dict of ``World.team()``: ``uav_states (B, N, 4)`` as [x, y, heading, speed],
-``estimate (B, n)``, ``covariance (B, n, n)``, ``delta (B, N, N)``, ``time (B,)``) and,
-for learned policies, the observations ``(B, N, obs_dim)``. It returns actions
-``(B, N, 2)`` in [-1, 1]. Scripted policies never read the truth.
+A policy decides for a whole batch of envs at once from the *team picture*
+(``uavtrack_env.team.TeamPicture``, what ``World.team()`` gives: ``uav_states (B, N, 4)`` as
+[x, y, heading, speed], ``estimate (B, n)``, ``covariance (B, n, n)``, ``delta (B, N, N)``,
+``time (B,)`` and the track status) and, for learned policies, the observations
+``(B, N, obs_dim)``. It returns actions ``(B, N, 2)`` in [-1, 1]. Scripted policies never read
+the truth. Here ``B`` counts envs, ``N`` UAVs and ``n`` the filter's states.
 
     policy = baselines.make_policy("feedback", env)
     policy.reset(seed)
@@ -15,10 +16,12 @@ for learned policies, the observations ``(B, N, obs_dim)``. It returns actions
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 
 import numpy as np
 
 from uavtrack_env.models.kinematics import clip, fraction_from_speed, turn_fraction_for_heading
+from uavtrack_env.team import TeamPicture
 
 
 class Policy:
@@ -38,9 +41,15 @@ class Policy:
     def __init__(self, scenario, model):
         self.scenario = scenario
         self.model = model
-        self.n = scenario.n_uavs
+        #: N, the UAVs of the team
+        self.n_uavs = scenario.n_uavs
         self._latency_s: list[float] = []
         self.rng = np.random.default_rng()
+
+    @property
+    def n(self) -> int:
+        """The UAV count N (the older name of :attr:`n_uavs`)."""
+        return self.n_uavs
 
     @classmethod
     def from_env(cls, env, **params):
@@ -52,23 +61,29 @@ class Policy:
         """Start a new episode (clears any plan; reseeds stochastic policies)."""
         self.rng = np.random.default_rng(seed)
 
-    def decide(self, team: dict, obs: np.ndarray | None) -> np.ndarray:
+    def decide(self, team: TeamPicture, obs: np.ndarray | None) -> np.ndarray:
         """``(B, N, 2)`` actions from the batched team picture (and observations)."""
         raise NotImplementedError
 
-    def act_batch(self, team: dict, obs: np.ndarray | None = None) -> np.ndarray:
-        """Timed :meth:`decide`; one latency sample per call (one team decision per env)."""
+    def act_batch(self, team: TeamPicture | Mapping, obs: np.ndarray | None = None) -> np.ndarray:
+        """Timed :meth:`decide`; one latency sample per call (one team decision per env).
+
+        ``team`` is a :class:`~uavtrack_env.team.TeamPicture`; a dict with its field names (the
+        picture's older form) is converted first, so ``decide`` always gets the dataclass.
+        """
+        if not isinstance(team, TeamPicture):
+            team = TeamPicture.from_mapping(team)
         self.held = False
         t0 = time.perf_counter()
         a = self.decide(team, obs)
         if not self.held:  # a call that only repeats a held decision is not a decision
-            self._latency_s.append((time.perf_counter() - t0) / team["uav_states"].shape[0])
+            self._latency_s.append((time.perf_counter() - t0) / team.uav_states.shape[0])
         return clip(a, -1.0, 1.0)
 
     def act(self, observations: dict, infos: dict) -> dict:
         """PettingZoo adapter: per-agent dicts in, per-agent actions out (B = 1)."""
         agents = list(observations)
-        team = {k: np.asarray(v)[None] for k, v in infos[agents[0]]["team"].items()}
+        team = TeamPicture.from_mapping({k: np.asarray(v)[None] for k, v in infos[agents[0]]["team"].items()})
         obs = np.stack([observations[a] for a in agents])[None]
         a = self.act_batch(team, obs)[0].astype(np.float32)
         return {agent: a[int(agent.split("_")[1])] for agent in agents}
@@ -78,24 +93,24 @@ class Policy:
         return float(np.median(self._latency_s) * 1e6) if self._latency_s else float("nan")
 
     # -- helpers for scripted policies ------------------------------------------------
-    def estimate_xy(self, team: dict) -> np.ndarray:
+    def estimate_xy(self, team: TeamPicture) -> np.ndarray:
         """``(B, 2)`` estimated target position."""
         i, j = self.model.pos_idx
-        return team["estimate"][:, [i, j]]
+        return team.estimate[:, [i, j]]
 
-    def estimate_vel(self, team: dict) -> np.ndarray:
+    def estimate_vel(self, team: TeamPicture) -> np.ndarray:
         """``(B, 2)`` estimated target velocity."""
         i, j = self.model.vel_idx
-        return team["estimate"][:, [i, j]]
+        return team.estimate[:, [i, j]]
 
-    def command(self, team: dict, heading_cmd: np.ndarray, speed_cmd=None) -> np.ndarray:
+    def command(self, team: TeamPicture, heading_cmd: np.ndarray, speed_cmd=None) -> np.ndarray:
         """Heading ``(B, N)`` [rad] and speed ``(B, N)`` [m/s] commands -> ``(B, N, 2)`` actions.
 
         The heading becomes a turn rate through the limit of docs/model.md §1.1; speed defaults
         to cruise.
         """
         sc = self.scenario
-        turn = turn_fraction_for_heading(heading_cmd, team["uav_states"][..., 2], sc.dt, sc.omega_max)
+        turn = turn_fraction_for_heading(heading_cmd, team.uav_states[..., 2], sc.dt, sc.omega_max)
         if speed_cmd is None:
             frac = self._cruise_fraction(sc)
         else:

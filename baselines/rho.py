@@ -42,6 +42,7 @@ from scipy.optimize import Bounds, minimize
 
 from uavtrack_env.models.fim import bearing_separations
 from uavtrack_env.models.kinematics import fraction_from_speed, wrap_angle
+from uavtrack_env.team import TeamPicture
 
 from .policy import Policy
 
@@ -157,13 +158,13 @@ class RecedingHorizon(Policy):
         return float(np.median(self.plan_latency_s) * 1e6) if self.plan_latency_s else float("nan")
 
     # -- decisions -------------------------------------------------------------------
-    def decide(self, team: dict, obs=None) -> np.ndarray:
+    def decide(self, team: TeamPicture, obs=None) -> np.ndarray:
         """Fly the plan; re-plan the envs whose plan is ``replan_every`` steps old (or missing)."""
-        B, N = team["uav_states"].shape[:2]
+        B, N = team.uav_states.shape[:2]
         if "feedback" in self.warm_starts and self._feedback() is not None:
             # the guidance latches (3-UAV stage, hand-over) follow the real team, not the rollouts
             self._fb.decide(team, None)
-        step = np.rint(np.asarray(team["time"], dtype=float) / self.scenario.dt).astype(np.int64)
+        step = np.rint(np.asarray(team.time, dtype=float) / self.scenario.dt).astype(np.int64)
         if self._plan is None or self._plan.shape[0] != B:
             self._plan = np.zeros((B, N, self.Np))
             self._plan_step = np.full(B, np.iinfo(np.int64).min // 2)
@@ -177,7 +178,7 @@ class RecedingHorizon(Policy):
         if todo.any():
             t0 = time.perf_counter()
             idx = np.flatnonzero(todo)
-            sub = {k: np.asarray(v)[idx] for k, v in team.items()}
+            sub = team.take(idx)
             prev = None
             valid = ~fresh[idx] & (age[idx] < self.Np * self.m)
             if valid.any():
@@ -190,7 +191,7 @@ class RecedingHorizon(Policy):
         return np.stack([turn, np.full_like(turn, self._speed_frac)], axis=-1)
 
     # -- planning -------------------------------------------------------------------
-    def plan(self, team: dict, prev=None) -> np.ndarray:
+    def plan(self, team: TeamPicture, prev=None) -> np.ndarray:
         """Solve Eq. (33) of docs/model.md §3.3 for every env of ``team``; returns ``u`` ``(B, N, Np)``.
 
         ``prev``: ``(u_prev (B, N, Np), age (B,) steps since it was made, valid (B,) bool)``
@@ -272,13 +273,13 @@ class RecedingHorizon(Policy):
         return taken.reshape(*u_prev.shape[:2], Np, m).mean(axis=-1)
 
     # -- the objective -------------------------------------------------------------------
-    def context(self, team: dict) -> dict:
+    def context(self, team: TeamPicture) -> dict:
         """What one solve needs from the team picture (docs/model.md §3.3): UAV starts ``pos0 (B, N, 2)``,
         ``psi0 (B, N)``, estimate ``x0`` and covariance ``P0``, the predicted target
         ``target (B, Np, 2)`` = position of ``F_m^j x0`` (j = 1..Np), and ``time``."""
-        s = np.asarray(team["uav_states"], dtype=float)
-        x0 = np.asarray(team["estimate"], dtype=float)
-        P0 = np.asarray(team["covariance"], dtype=float)
+        s = np.asarray(team.uav_states, dtype=float)
+        x0 = np.asarray(team.estimate, dtype=float)
+        P0 = np.asarray(team.covariance, dtype=float)
         tgt = np.einsum("jkl,bl->bjk", self._Fpow, x0)[..., self._pi]  # (B, Np, 2)
         return {
             "pos0": s[..., :2],
@@ -286,7 +287,7 @@ class RecedingHorizon(Policy):
             "x0": x0,
             "P0": 0.5 * (P0 + np.swapaxes(P0, -1, -2)),
             "target": tgt,
-            "time": np.asarray(team["time"], dtype=float),
+            "time": np.asarray(team.time, dtype=float),
         }
 
     def path(self, u: np.ndarray, pos0: np.ndarray, psi0: np.ndarray):
@@ -397,7 +398,7 @@ class RecedingHorizon(Policy):
         return f, w @ self._C + dpsi_pt @ self._C_pt
 
     # -- warm starts ------------------------------------------------------------------
-    def _named_guess(self, name: str, team: dict, ctx: dict):
+    def _named_guess(self, name: str, team: TeamPicture, ctx: dict):
         B, N = ctx["pos0"].shape[:2]
         if name == "straight":
             return np.zeros((B, N, self.Np))
@@ -450,7 +451,7 @@ class RecedingHorizon(Policy):
             self._fb = cls(coarse, self.model_m, **self.feedback_params)
         return self._fb
 
-    def _feedback_guess(self, fb, team: dict, ctx: dict) -> np.ndarray:
+    def _feedback_guess(self, fb, team: TeamPicture, ctx: dict) -> np.ndarray:
         """Feedback guidance (docs/model.md §3.1) rolled out over the horizon on predicted team pictures.
 
         Picture j: the UAVs where the rollout has flown them, the estimate ``F_m^j x0``, the
@@ -467,13 +468,15 @@ class RecedingHorizon(Policy):
         for j in range(self.Np):
             if j > 0:
                 x = x @ self._F.T
-            picture = {
-                "uav_states": np.concatenate([pos, psi[..., None], speed], axis=-1),
-                "estimate": x,
-                "covariance": ctx["P0"],
-                "delta": bearing_separations(pos, x[:, self._pi]),
-                "time": ctx["time"] + j * self.m * self.scenario.dt,
-            }
+            # the real picture's track status rides along: the guidance does not read it
+            picture = replace(
+                team,
+                uav_states=np.concatenate([pos, psi[..., None], speed], axis=-1),
+                estimate=x,
+                covariance=ctx["P0"],
+                delta=bearing_separations(pos, x[:, self._pi]),
+                time=ctx["time"] + j * self.m * self.scenario.dt,
+            )
             # decide(), not act_batch(): the rollouts are not decisions to time
             u[..., j] = np.clip(np.asarray(fb.decide(picture, None))[..., 0], -1.0, 1.0)
             p, ps = self.path(u[..., j : j + 1], pos, psi)

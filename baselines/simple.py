@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from uavtrack_env.team import TeamPicture
+
 from .policy import Policy
 
 
@@ -16,13 +18,13 @@ class Pursuit(Policy):
 
     name = "pursuit"
 
-    def guidance(self, team: dict) -> tuple[np.ndarray, np.ndarray]:
+    def guidance(self, team: TeamPicture) -> tuple[np.ndarray, np.ndarray]:
         """Heading ``(B, N)`` [rad] at the estimate and cruise speed ``(B, N)`` [m/s]."""
-        d = self.estimate_xy(team)[:, None, :] - team["uav_states"][..., :2]
+        d = self.estimate_xy(team)[:, None, :] - team.uav_states[..., :2]
         heading = np.arctan2(d[..., 1], d[..., 0])
         return heading, np.full(heading.shape, self.scenario.v_cruise)
 
-    def decide(self, team: dict, obs) -> np.ndarray:
+    def decide(self, team: TeamPicture, obs) -> np.ndarray:
         """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (docs/model.md §1.1)."""
         return self.command(team, *self.guidance(team))
 
@@ -32,9 +34,9 @@ class RandomPolicy(Policy):
 
     name = "random"
 
-    def decide(self, team: dict, obs) -> np.ndarray:
+    def decide(self, team: TeamPicture, obs) -> np.ndarray:
         """``(B, N, 2)`` i.i.d. uniform actions (turn-rate and speed fractions)."""
-        B, N = team["uav_states"].shape[:2]
+        B, N = team.uav_states.shape[:2]
         return self.rng.uniform(-1.0, 1.0, size=(B, N, 2))
 
 

@@ -17,6 +17,8 @@ so that what is tested is the law, not the filter. Two forms:
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -27,6 +29,7 @@ from uavtrack_env.fim import bearing_separations, geometry_residual, optimal_bea
 from uavtrack_env.models import kinematics
 from uavtrack_env.models.kinematics import wrap_angle
 from uavtrack_env.models.targets import cv_model
+from uavtrack_env.team import TeamPicture
 
 HALF_PI = np.pi / 2
 DEG = np.pi / 180
@@ -49,13 +52,13 @@ def _policy(n, law="paper", **kw):
 def _team(pos, heading, t=0.0):
     """Team picture with the exact target (origin, at rest) as the estimate."""
     B, N = pos.shape[:2]
-    return {
-        "uav_states": np.concatenate([pos, heading[..., None], np.full((B, N, 1), 110.0)], axis=-1),
-        "estimate": np.zeros((B, 4)),
-        "covariance": np.tile(np.eye(4), (B, 1, 1)),
-        "delta": bearing_separations(pos, np.zeros((B, 2))),
-        "time": np.full(B, float(t)),
-    }
+    return TeamPicture.build(
+        uav_states=np.concatenate([pos, heading[..., None], np.full((B, N, 1), 110.0)], axis=-1),
+        estimate=np.zeros((B, 4)),
+        covariance=np.tile(np.eye(4), (B, 1, 1)),
+        delta=bearing_separations(pos, np.zeros((B, 2))),
+        time=np.full(B, float(t)),
+    )
 
 
 def _place(phi, r):
@@ -352,19 +355,18 @@ def test_handover_flies_the_lgvf_orbit_and_latches():
     pol.reset()
     assert pol._handed is None and pol._stage2 is None
     # a new episode (time 0) also starts the latches afresh, even without reset()
-    team = w.team()
-    team["time"] = np.zeros(1)
-    team["uav_states"][..., :2] = np.array(_line_starts(2, 90_000.0))[None]
-    pol.guidance(w.team())
+    team = replace(TeamPicture.of(w), time=np.zeros(1))
+    team.uav_states[..., :2] = np.array(_line_starts(2, 90_000.0))[None]
+    pol.guidance(TeamPicture.of(w))
     pol.guidance(team)
     assert not pol._handed.any()
     # in a batch (VecEnv auto-reset) only the env at time 0 starts afresh
-    both = {k: np.concatenate([v, v]) for k, v in team.items()}
-    far = both["uav_states"].copy()
-    both["uav_states"][..., :2] = w.estimate_xy[:, None] + np.array([[15_000.0, 0.0], [0.0, 15_000.0]])
-    both["time"] = np.array([3.0, 3.0])
+    both = team.take(np.array([0, 0]))
+    far = both.uav_states.copy()
+    both.uav_states[..., :2] = w.estimate_xy[:, None] + np.array([[15_000.0, 0.0], [0.0, 15_000.0]])
+    both = replace(both, time=np.array([3.0, 3.0]))
     pol.guidance(both)  # both envs: both UAVs inside R0
-    both["uav_states"], both["time"] = far, np.array([0.0, 5.0])
+    both = replace(both, uav_states=far, time=np.array([0.0, 5.0]))
     pol.guidance(both)
     assert pol._handed.tolist() == [[False, False], [True, True]]
 
@@ -440,7 +442,7 @@ def test_guidance_kernel_agrees_with_the_public_laws_and_rejects_bad_shapes():
         pol = _policy(n, law)
         phi = rng.uniform(-np.pi, np.pi, (40, n))
         team = _team(_place(phi, rng.uniform(25_000, 90_000, (40, n))), np.zeros((40, n)))
-        phi, _ = bearings_and_ranges(team["uav_states"], np.zeros((40, 2)))
+        phi, _ = bearings_and_ranges(team.uav_states, np.zeros((40, 2)))
         psi, _ = pol.guidance(team)
         _, x = pol.errors(phi, pol.stage2(team, phi) if n == 3 else None)
         assert np.allclose(psi, wrap_angle(phi + np.pi + heading_offsets(x, pol.k, pol.beta_max)), rtol=0, atol=1e-14)

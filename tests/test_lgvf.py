@@ -8,6 +8,8 @@ import pytest
 import uavtrack_env as ue
 from baselines import make_policy
 from baselines.lgvf import LGVF, lgvf_field, lgvf_heading, phase_errors
+from uavtrack_env.fim import bearing_separations
+from uavtrack_env.team import TeamPicture
 
 R0 = 20_000.0
 DEG = np.pi / 180
@@ -78,9 +80,9 @@ def test_speed_command_is_vd_plus_kv_r0_error_clipped():
     env = ue.parallel_env("paper-3uav")
     pol = make_policy("lgvf", env, k_v=0.002, gate=None)  # always-on phase keeping
     _, infos = env.reset(seed=0)
-    team = {k: np.asarray(v)[None] for k, v in infos["uav_0"]["team"].items()}
+    team = TeamPicture.from_mapping({k: np.asarray(v)[None] for k, v in infos["uav_0"]["team"].items()})
     _, speed = pol.guidance(team)
-    xy = team["uav_states"][..., :2] - pol.estimate_xy(team)[:, None]
+    xy = team.uav_states[..., :2] - pol.estimate_xy(team)[:, None]
     e = phase_errors(np.arctan2(xy[..., 1], xy[..., 0]))
     assert np.allclose(speed, np.clip(110.0 + 0.002 * R0 * e, 70.0, 130.0))
     with pytest.raises(ValueError):
@@ -101,12 +103,13 @@ def test_phase_keeping_acts_only_inside_the_gate():
     est = np.zeros((1, 4))
     # UAV 0 at 25 km (inside 30 km), UAV 1 at 40 km (outside), 10° apart: both far off π/2
     pos = np.array([[[25_000.0, 0.0], [40_000.0 * np.cos(0.17), 40_000.0 * np.sin(0.17)]]])
-    team = {
-        "uav_states": np.concatenate([pos, np.zeros((1, 2, 1)), np.full((1, 2, 1), 110.0)], -1),
-        "estimate": est,
-        "covariance": np.eye(4)[None],
-        "time": np.array([10.0]),
-    }
+    team = TeamPicture.build(
+        uav_states=np.concatenate([pos, np.zeros((1, 2, 1)), np.full((1, 2, 1), 110.0)], -1),
+        estimate=est,
+        covariance=np.eye(4)[None],
+        delta=bearing_separations(pos, est[:, ::2]),
+        time=np.array([10.0]),
+    )
     e = phase_errors(np.arctan2(pos[..., 1], pos[..., 0]))
     rule = np.clip(110.0 + 0.005 * R0 * e, 70.0, 130.0)
     assert abs(e).min() > 0.3 and not np.allclose(rule, 110.0)
@@ -116,7 +119,7 @@ def test_phase_keeping_acts_only_inside_the_gate():
     assert np.isclose(v_gated[0, 0], rule[0, 0]) and v_gated[0, 1] == 110.0
     # at the paper's starts (~113 km) the gated law flies both UAVs at v_d
     _, infos = env.reset(seed=0)
-    team0 = {k: np.asarray(v)[None] for k, v in infos["uav_0"]["team"].items()}
+    team0 = TeamPicture.from_mapping({k: np.asarray(v)[None] for k, v in infos["uav_0"]["team"].items()})
     assert np.all(gated.guidance(team0)[1] == 110.0)
     assert not np.allclose(always.guidance(team0)[1], 110.0)
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from baselines import policy_class
 from baselines.rho import RecedingHorizon
 from uavtrack_env import scenarios
 from uavtrack_env.models import filters, kinematics, sensors
+from uavtrack_env.team import TeamPicture
 from uavtrack_env.world import World
 
 HAS_FEEDBACK = importlib.util.find_spec("baselines.feedback") is not None
@@ -58,7 +60,7 @@ def test_information_part_matches_the_information_form(name):
     # oracle: docs/model.md §3.3 literally, Y_{j+1} = (F Y_j^-1 F^T + Q)^-1 + E J_N E^T with explicit inverses
     sc, w = _world(name, B=2, steps=40)
     pol = RecedingHorizon(sc, w.model, closing_weight=0.0)
-    team = w.team()
+    team = TeamPicture.of(w)
     ctx = pol.context(team)
     u = np.random.default_rng(1).uniform(-1, 1, (2, sc.n_uavs, pol.Np))
     parts = {}
@@ -67,8 +69,8 @@ def test_information_part_matches_the_information_form(name):
     pts, _ = pol.path(u, ctx["pos0"], ctx["psi0"])
     Fm, Qm = w.model.power(pol.m).F, w.model.power(pol.m).Q
     i, j = w.model.pos_idx
-    Y = filters.spd_inverse(team["covariance"])
-    x = team["estimate"].copy()
+    Y = filters.spd_inverse(team.covariance)
+    x = team.estimate.copy()
     ref = np.zeros(2)
     for step in range(pol.Np):
         x = x @ Fm.T
@@ -88,7 +90,7 @@ def test_gradient_matches_central_differences(name, steps):
     # penalty and the 1/r^2 bearing information are active
     sc, w = _world(name, B=2, steps=steps)
     pol = RecedingHorizon(sc, w.model)
-    ctx = pol.context(w.team())
+    ctx = pol.context(TeamPicture.of(w))
     rng = np.random.default_rng(7)
     eps = 1e-6
     for _ in range(3):
@@ -107,12 +109,12 @@ def test_gradient_matches_central_differences(name, steps):
 def test_no_nan_when_a_uav_sits_on_the_estimate():
     sc, w = _world("paper-2uav", B=1, steps=5)
     pol = RecedingHorizon(sc, w.model)
-    team = w.team()
-    est = team["estimate"][0, list(w.model.pos_idx)]
-    states = team["uav_states"].copy()
+    team = TeamPicture.of(w)
+    est = team.estimate[0, list(w.model.pos_idx)]
+    states = team.uav_states.copy()
     states[0, 0, :2] = est  # on the estimate
     states[0, 1, :2] = est + [30.0, -20.0]  # inside the range clamp
-    team["uav_states"] = states
+    team = replace(team, uav_states=states)
     ctx = pol.context(team)
     for u in (np.zeros((1, 2, pol.Np)), np.random.default_rng(3).uniform(-1, 1, (1, 2, pol.Np))):
         f, g = pol.objective(u, ctx, grad=True)
@@ -150,7 +152,7 @@ def test_plan_is_never_worse_than_its_warm_starts():
         lambda p, t: -np.ones((4, 3, p.Np)),
     ]
     pol = RecedingHorizon(sc, w.model, warm_starts=("feedback", "pursuit", "straight", *guesses), maxiter=5)
-    team = w.team()
+    team = TeamPicture.of(w)
     ctx = pol.context(team)
     u = pol.plan(team)
     f = pol.objective(u, ctx)[0]
@@ -160,7 +162,7 @@ def test_plan_is_never_worse_than_its_warm_starts():
     # and over an episode, with the shifted plan among the starts
     pol = RecedingHorizon(sc, w.model, replan_every=5)
     for _ in range(60):
-        team = w.team()
+        team = TeamPicture.of(w)
         w.act(pol.act_batch(team))
         if pol.last_solve:
             cand = np.max(np.stack(list(pol.last_solve["candidates"].values())), axis=0)
@@ -193,11 +195,11 @@ def test_feedback_warm_start_is_used_and_leaves_its_latches_alone():
     assert "feedback" in pol.last_solve["candidates"]
     ref = policy_class("feedback")(sc, w.model)
     for _ in range(200):
-        team = w.team()
+        team = TeamPicture.of(w)
         ref.act_batch(team)
         w.act(pol.act_batch(team))
     # the shadow guidance saw the same real pictures as a plain FeedbackGuidance: same stage latch
-    np.testing.assert_array_equal(pol._fb.stage2(w.team()), ref.stage2(w.team()))
+    np.testing.assert_array_equal(pol._fb.stage2(TeamPicture.of(w)), ref.stage2(TeamPicture.of(w)))
     assert np.isfinite(pol.last_solve["candidates"]["feedback"]).all()
 
 

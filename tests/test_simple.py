@@ -12,6 +12,7 @@ from baselines.feedback import FeedbackGuidance
 from baselines.lgvf import LGVF
 from baselines.simple import Pursuit, RandomPolicy
 from uavtrack_env.fim import bearing_separations
+from uavtrack_env.team import TeamPicture
 
 SCRIPTED = ["feedback", "lgvf", "pursuit", "random"]
 TEAM_KEYS = {
@@ -42,7 +43,7 @@ def test_pursuit_flies_at_the_estimate_at_cruise_speed():
     w = ue.World(sc, 4)
     w.reset(seeds=[0, 1, 2, 3])
     pol = Pursuit(sc, w.model)
-    team = w.team()
+    team = TeamPicture.of(w)
     psi, v = pol.guidance(team)
     d = w.estimate_xy[:, None] - w.uav_pos
     assert np.allclose(psi, np.arctan2(d[..., 1], d[..., 0])) and np.allclose(v, 110.0)

@@ -2,7 +2,7 @@
 
     venv = uavtrack_env.mixed_vector_env({"random-2uav": 8, "random-3uav": 8, "random-4uav": 8}, seed=0)
 
-Each entry of the mix is one World (its own scenario and ``num_envs``); every World uses the
+Each entry of the mix is one World (its own scenario and ``n_envs``); every World uses the
 same padded observation (``max_partners`` slots, default: the largest team's ``N - 1``), so one
 shared network sees one observation space. Slots are laid out World after World, env after
 env, UAV after UAV: env ``b`` (counted across the whole mix) owns the next ``N_b`` slots.
@@ -23,12 +23,12 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from . import scenarios as _scenarios
-from .actions import ACTION_DIM, action_space
+from .actions import ACTION_DIM
 from .observations import obs_dim, observe
-from .vector import UavTrackVecEnv
+from .team import TeamPicture
+from .vector import SlotVecEnv
 from .world import World
 
 
@@ -71,11 +71,11 @@ def split_envs(weights: Sequence[float], total: int) -> list[int]:
     return [int(c) + 1 for c in counts]
 
 
-class MixedVecEnv(VecEnv):
+class MixedVecEnv(SlotVecEnv):
     """Worlds of different team sizes as one SB3 VecEnv with the padded observation.
 
     Args:
-        mix: ``{name: num_envs}`` or ``[(scenario, num_envs), ...]``; a scenario is a preset
+        mix: ``{name: n_envs}`` or ``[(scenario, n_envs), ...]``; a scenario is a preset
             name or a ``Scenario`` (pairs for those: a Scenario is not hashable). Each entry
             becomes one World.
         seed: if given, env ``b`` of the whole mix is seeded ``seed + b`` at the first reset.
@@ -83,6 +83,8 @@ class MixedVecEnv(VecEnv):
             of the mix.
         threads: CPU threads each World's step may use (the same numbers for any value).
         **overrides: Scenario fields applied to every scenario of the mix.
+
+    ``n_envs`` counts the envs of the whole mix, ``n_slots`` (SB3's ``num_envs``) their UAVs.
     """
 
     render_mode = None
@@ -93,52 +95,32 @@ class MixedVecEnv(VecEnv):
             raise ValueError("mix must name at least one scenario")
         for e in entries:
             if not (isinstance(e, (tuple, list)) and len(e) == 2):
-                raise ValueError(f"mix entries must be (scenario, num_envs) pairs, got {e!r}")
+                raise ValueError(f"mix entries must be (scenario, n_envs) pairs, got {e!r}")
         base = [_scenarios.get(sc, **overrides) for sc, _ in entries]
         if max_partners is None:
             max_partners = max(sc.n_uavs for sc in base) - 1
         # Scenario validation names a max_partners too small for one of the teams
         self.scenarios = [_scenarios.get(sc, max_partners=max_partners) for sc in base]
         self.max_partners = int(max_partners)
-        self.worlds = [World(sc, n, threads=threads) for sc, (_, n) in zip(self.scenarios, entries)]
-        self.n_worlds = sum(w.num_envs for w in self.worlds)  # envs of the mix, as vector_env names them
-        sizes = [w.num_envs * w.n_uavs for w in self.worlds]
-        self._slot0 = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
-        self._env0 = np.concatenate([[0], np.cumsum([w.num_envs for w in self.worlds])]).astype(int)
-        #: per slot: the env of the mix it belongs to and its UAV index in that env
-        self.slot_env = np.concatenate(
-            [e0 + np.repeat(np.arange(w.num_envs), w.n_uavs) for e0, w in zip(self._env0, self.worlds)]
-        )
-        self.slot_uav = np.concatenate([np.tile(np.arange(w.n_uavs), w.num_envs) for w in self.worlds])
-        dim = obs_dim(max(w.n_uavs for w in self.worlds), self.max_partners)
-        super().__init__(int(self._slot0[-1]), spaces.Box(-1.0, 1.0, (dim,), np.float32), action_space())
-        self._obs = np.empty((self.num_envs, dim), dtype=np.float32)
-        self._world_seeds: list[int] | None = None
-        self._actions: np.ndarray | None = None
+        worlds = [World(sc, n, threads=threads) for sc, (_, n) in zip(self.scenarios, entries)]
+        dim = obs_dim(max(w.n_uavs for w in worlds), self.max_partners)
+        self._init_slots(worlds, spaces.Box(-1.0, 1.0, (dim,), np.float32))
+        # slot offset of each World: World k owns slots _slot0[k]:_slot0[k + 1]
+        self._slot0 = np.concatenate([[0], np.cumsum([w.num_envs * w.n_uavs for w in self.worlds])]).astype(int)
+        self._obs = np.empty((self.n_slots, dim), dtype=np.float32)
         if seed is not None:
             self.seed(seed)
 
     # -- SB3 API --------------------------------------------------------------------
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        """Seed env ``b`` of the mix with ``seed + b`` at the next reset (its slots share it)."""
-        if seed is None:
-            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
-        self._world_seeds = [int(seed) + b for b in range(self.n_worlds)]
-        return [self._world_seeds[b] for b in self.slot_env]
-
     def reset(self) -> np.ndarray:
-        """Reset every env; returns ``(num_envs, obs_dim)`` padded observations."""
-        for k, w in enumerate(self.worlds):
-            seeds = None if self._world_seeds is None else self._world_seeds[self._env0[k] : self._env0[k + 1]]
-            w.reset(seeds=seeds)
+        """Reset every env; returns ``(n_slots, obs_dim)`` padded observations."""
+        self._reset_worlds()
+        for k in range(len(self.worlds)):
             self._observe(k)
-        self._world_seeds = None
-        self._reset_seeds()
-        self._reset_options()
         return self._obs.copy()
 
     def step_async(self, actions: np.ndarray) -> None:
-        """Store ``(num_envs, 2)`` actions, one per slot (validated here, so a bad batch changes nothing)."""
+        """Store ``(n_slots, 2)`` actions, one per slot (validated here, so a bad batch changes nothing)."""
         self._actions = self._check_actions(actions)
 
     def step_wait(self):
@@ -146,8 +128,8 @@ class MixedVecEnv(VecEnv):
         if self._actions is None:
             raise RuntimeError("step_wait() called without step_async()")
         actions, self._actions = self._actions, None
-        rewards = np.empty(self.num_envs, dtype=np.float32)
-        dones = np.zeros(self.num_envs, dtype=bool)
+        rewards = np.empty(self.n_slots, dtype=np.float32)
+        dones = np.zeros(self.n_slots, dtype=bool)
         finished = []
         for k, w in enumerate(self.worlds):
             s0, s1 = self._slot0[k], self._slot0[k + 1]
@@ -159,10 +141,11 @@ class MixedVecEnv(VecEnv):
             if done.any():
                 finished.append((k, done.copy()))
         obs = self._obs.copy()
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        infos: list[dict[str, Any]] = [{} for _ in range(self.n_slots)]
         for k, done in finished:
-            for slot in np.flatnonzero(dones[self._slot0[k] : self._slot0[k + 1]]) + self._slot0[k]:
-                infos[slot] = {"terminal_observation": obs[slot], "TimeLimit.truncated": True}
+            self._mark_truncated(
+                infos, obs, np.flatnonzero(dones[self._slot0[k] : self._slot0[k + 1]]) + self._slot0[k]
+            )
             self.worlds[k].reset(mask=done)
             self._observe(k)
         if finished:
@@ -173,9 +156,9 @@ class MixedVecEnv(VecEnv):
         try:
             a = np.asarray(actions, dtype=np.float64)
         except (TypeError, ValueError):
-            raise ValueError(f"actions must be a numeric array of shape ({self.num_envs}, 2)") from None
-        if a.shape != (self.num_envs, ACTION_DIM):
-            raise ValueError(f"actions must have shape ({self.num_envs}, 2) = (slots, 2), got {a.shape}")
+            raise ValueError(f"actions must be a numeric array of shape ({self.n_slots}, 2)") from None
+        if a.shape != (self.n_slots, ACTION_DIM):
+            raise ValueError(f"actions must have shape ({self.n_slots}, 2) = (slots, 2), got {a.shape}")
         bad = ~np.isfinite(a).all(axis=1)
         if bad.any():
             slot = int(np.flatnonzero(bad)[0])
@@ -193,24 +176,18 @@ class MixedVecEnv(VecEnv):
     def close(self) -> None:
         """Nothing to release."""
 
-    # the SB3 plumbing of one batched env is vector_env's (slots share one object)
-    get_attr = UavTrackVecEnv.get_attr
-    set_attr = UavTrackVecEnv.set_attr
-    env_method = UavTrackVecEnv.env_method
-    env_is_wrapped = UavTrackVecEnv.env_is_wrapped
-
     # -- batched views -----------------------------------------------------------------
     def env_of(self, b: int) -> tuple[int, int]:
         """``(world index, env index in that World)`` of env ``b`` of the mix."""
-        if not 0 <= b < self.n_worlds:
-            raise ValueError(f"env index {b!r} outside [0, {self.n_worlds})")
+        if not 0 <= b < self.n_envs:
+            raise ValueError(f"env index {b!r} outside [0, {self.n_envs})")
         k = int(np.searchsorted(self._env0, b, side="right") - 1)
         return k, int(b - self._env0[k])
 
-    def team(self) -> list[dict]:
+    def team(self) -> list[TeamPicture]:
         """The team picture of each World (see ``World.team``), in mix order."""
-        return [w.team() for w in self.worlds]
+        return [TeamPicture.of(w) for w in self.worlds]
 
     def truth(self) -> list[dict]:
-        """``{"target": (num_envs_k, n)}`` true target states of each World, for evaluation only."""
+        """``{"target": (n_envs_k, n)}`` true target states of each World, for evaluation only."""
         return [{"target": w.truth_state()} for w in self.worlds]

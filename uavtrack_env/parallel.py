@@ -15,16 +15,28 @@ from pettingzoo import ParallelEnv
 from . import scenarios as _scenarios
 from .actions import action_space, check_action
 from .observations import global_state, obs_dim, observe, state_dim
+from .team import TeamPicture
 from .world import World
 
 
 def team_infos(world, b: int = 0) -> dict:
-    """``{"team": ..., "truth": ...}`` for env ``b`` of a World (unbatched arrays)."""
-    team = world.team()
+    """``{"team": ..., "truth": ...}`` for env ``b`` of a World (unbatched arrays).
+
+    ``"team"`` is env ``b``'s ``TeamPicture`` as a plain dict (field name -> array), the form
+    PettingZoo infos take; ``TeamPicture.from_mapping`` turns a batched one back into the dataclass.
+    """
     return {
-        "team": {k: v[b] for k, v in team.items()},
+        "team": TeamPicture.of(world).env(b),
         "truth": {"target": world.truth_state()[b]},
     }
+
+
+def record_env0(history: dict, world) -> None:
+    """Append env 0's UAV, true-target and estimate positions to a render ``history`` (if started)."""
+    if history:
+        history["uav"].append(world.uav_pos[0].copy())
+        history["truth"].append(world.target_xy[0].copy())
+        history["estimate"].append(world.estimate_xy[0].copy())
 
 
 class UavTrackParallelEnv(ParallelEnv, EzPickle):
@@ -146,10 +158,7 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         return {a: info for a in self.possible_agents}
 
     def _record(self, world) -> None:
-        if self._history:
-            self._history["uav"].append(world.uav_pos[0].copy())
-            self._history["truth"].append(world.target_xy[0].copy())
-            self._history["estimate"].append(world.estimate_xy[0].copy())
+        record_env0(self._history, world)
 
     # -- rendering ----------------------------------------------------------------
     def render(self):

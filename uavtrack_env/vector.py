@@ -1,9 +1,13 @@
-"""The Stable-Baselines3 VecEnv face: one World with B = num_envs, parameter sharing.
+"""The Stable-Baselines3 VecEnv face: one World of ``n_envs`` envs, parameter sharing.
 
 Every (env, UAV) pair is one slot: slot ``b * N + i`` is UAV ``i`` of env ``b``, so one
 shared policy network drives all UAVs (decentralised execution). Each slot gets the
 team reward of its env. Envs truncate together at the horizon and auto-reset, with
 ``terminal_observation`` and ``TimeLimit.truncated`` in that step's infos.
+
+Two counts, two names: ``n_envs`` is B, the envs (independent tracking problems), and
+``n_slots`` is B·N, the rows SB3 sees. SB3's own attribute ``num_envs`` is the slot count, as
+SB3 needs it; the ``num_envs=`` keyword of ``vector_env(...)`` is the older name of ``n_envs``.
 
 The per-slot info dicts stay light (SB3 wants one dict per slot per step); the team
 picture and the truth are batched arrays on ``team()`` and ``truth()``.
@@ -21,14 +25,100 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from . import scenarios as _scenarios
 from .actions import action_space, check_action_batch
 from .observations import global_state, obs_dim, observe, state_dim
+from .parallel import record_env0
+from .team import TeamPicture
 from .world import World
 
 
-class UavTrackVecEnv(VecEnv):
-    """``num_envs`` tracking problems stepped as one batch; ``num_envs * N`` SB3 slots.
+def resolve_n_envs(n_envs: int | None, num_envs: int | None, default: int = 1) -> int:
+    """The env count from ``n_envs`` or its older keyword ``num_envs`` (give at most one)."""
+    if n_envs is not None and num_envs is not None:
+        raise ValueError(f"give n_envs or its older name num_envs, not both (got {n_envs!r} and {num_envs!r})")
+    if n_envs is None:
+        return default if num_envs is None else num_envs
+    return n_envs
+
+
+class SlotVecEnv(VecEnv):
+    """What the batched SB3 faces share: Worlds whose (env, UAV) pairs are the slots.
+
+    A subclass builds its Worlds and calls :meth:`_init_slots`. Envs are counted across the
+    Worlds (``n_envs`` of them; env ``b`` of the batch); slots run World after World, env after
+    env, UAV after UAV (``n_slots`` of them, SB3's ``num_envs``). With a seed, env ``b`` starts
+    its next episode from ``seed + b``, whichever World holds it.
+    """
+
+    worlds: list[World]
+
+    def _init_slots(self, worlds: list[World], observation_space: spaces.Box) -> None:
+        self.worlds = list(worlds)
+        # env offset of each World: World k holds envs _env0[k]:_env0[k + 1] of the batch
+        self._env0 = np.concatenate([[0], np.cumsum([w.num_envs for w in self.worlds])]).astype(int)
+        #: B, the envs of the batch
+        self.n_envs = int(self._env0[-1])
+        #: per slot: the env of the batch it belongs to and its UAV index in that env
+        self.slot_env = np.concatenate(
+            [e0 + np.repeat(np.arange(w.num_envs), w.n_uavs) for e0, w in zip(self._env0, self.worlds)]
+        )
+        self.slot_uav = np.concatenate([np.tile(np.arange(w.n_uavs), w.num_envs) for w in self.worlds])
+        super().__init__(len(self.slot_env), observation_space, action_space())
+        self._env_seeds: list[int] | None = None
+        self._actions: np.ndarray | None = None
+
+    @property
+    def n_slots(self) -> int:
+        """The slots, one per (env, UAV) pair: what SB3 counts as ``num_envs``."""
+        return self.num_envs
+
+    @property
+    def n_worlds(self) -> int:
+        """The older name of :attr:`n_envs` (it counts envs, not ``World`` objects)."""
+        return self.n_envs
+
+    # -- SB3 API --------------------------------------------------------------------
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed env ``b`` with ``seed + b`` at the next reset; returns each slot's seed (its env's)."""
+        if seed is None:
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+        self._env_seeds = [int(seed) + b for b in range(self.n_envs)]
+        return [self._env_seeds[b] for b in self.slot_env]
+
+    def _reset_worlds(self) -> None:
+        # new episodes in every World; the seeds of seed() serve one reset only
+        seeds, self._env_seeds = self._env_seeds, None
+        for k, w in enumerate(self.worlds):
+            w.reset(seeds=None if seeds is None else seeds[self._env0[k] : self._env0[k + 1]])
+        self._reset_seeds()
+        self._reset_options()
+
+    @staticmethod
+    def _mark_truncated(infos: list[dict[str, Any]], obs: np.ndarray, slots) -> None:
+        # SB3's auto-reset convention: the finished episode's last observation rides in the infos
+        for slot in slots:
+            infos[slot] = {"terminal_observation": obs[slot], "TimeLimit.truncated": True}
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        """The attribute of this (single, batched) env, once per selected slot."""
+        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        """Set an attribute on the batched env (slots share it)."""
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        """Call a method of the batched env once per selected slot."""
+        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        """No slot is wrapped by a gymnasium wrapper."""
+        return [False for _ in self._get_indices(indices)]
+
+
+class UavTrackVecEnv(SlotVecEnv):
+    """``n_envs`` tracking problems stepped as one batch; ``n_slots = n_envs * N`` SB3 slots.
 
     Args:
-        num_envs: number of independent environments (B).
+        n_envs: number of independent environments (B); ``num_envs=`` is its older keyword.
         scenario: preset name or ``Scenario``; ``**overrides`` change its fields.
         seed: if given, env ``b`` is seeded ``seed + b`` at the first reset, which makes
             its trajectory identical to ``parallel_env(...).reset(seed=seed + b)``.
@@ -40,14 +130,17 @@ class UavTrackVecEnv(VecEnv):
 
     def __init__(
         self,
-        num_envs: int = 1,
+        n_envs: int | None = None,
         scenario="paper-2uav",
         seed: int | None = None,
         threads: int = 1,
         render_mode: str | None = None,
         max_cycles: int | None = None,
+        *,
+        num_envs: int | None = None,
         **overrides,
     ):
+        n_envs = resolve_n_envs(n_envs, num_envs)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(
                 f"render_mode must be None or 'rgb_array' (SB3 shows that with render('human')), got {render_mode!r}"
@@ -59,43 +152,28 @@ class UavTrackVecEnv(VecEnv):
         self.scenario = _scenarios.with_max_cycles(
             _scenarios.get(scenario, **overrides), max_cycles, "horizon" in overrides
         )
-        self.world = World(self.scenario, num_envs, threads=threads)
-        self.n_worlds = int(num_envs)
+        self.world = World(self.scenario, n_envs, threads=threads)
+        #: N, the UAVs of each env (PettingZoo's word)
         self.n_agents = self.scenario.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(self.n_agents)]
         self.state_space = spaces.Box(-1.0, 1.0, (state_dim(self.n_agents),), np.float32)
-        super().__init__(
-            self.n_worlds * self.n_agents,
-            spaces.Box(-1.0, 1.0, (obs_dim(self.n_agents, self.scenario.max_partners),), np.float32),
-            action_space(),
-        )
-        self._world_seeds: list[int] | None = None
-        self._actions: np.ndarray | None = None
+        obs_space = spaces.Box(-1.0, 1.0, (obs_dim(self.n_agents, self.scenario.max_partners),), np.float32)
+        self._init_slots([self.world], obs_space)
         if seed is not None:
             self.seed(seed)
 
     # -- SB3 API --------------------------------------------------------------------
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:
-        """Seed env ``b`` with ``seed + b`` at the next reset (all UAV slots of an env share it)."""
-        if seed is None:
-            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
-        self._world_seeds = [int(seed) + b for b in range(self.n_worlds)]
-        return [s for s in self._world_seeds for _ in range(self.n_agents)]
-
     def reset(self) -> np.ndarray:
-        """Reset every env; returns ``(num_envs * N, obs_dim)`` observations."""
-        self.world.reset(seeds=self._world_seeds)
-        self._world_seeds = None
-        self._reset_seeds()
-        self._reset_options()
+        """Reset every env; returns ``(n_slots, obs_dim)`` observations."""
+        self._reset_worlds()
         self._start_history()
         return self._flat_obs()
 
     def step_async(self, actions: np.ndarray) -> None:
-        """Store ``(num_envs * N, 2)`` actions (validated here, so a bad batch changes nothing)."""
+        """Store ``(n_slots, 2)`` actions (validated here, so a bad batch changes nothing)."""
         if not self.world.started.all():
             raise RuntimeError("step() called before reset(): call reset() first")
-        self._actions = check_action_batch(actions, self.n_worlds, self.possible_agents)
+        self._actions = check_action_batch(actions, self.n_envs, self.possible_agents)
 
     def step_wait(self):
         """Step all envs; returns ``(obs, rewards, dones, infos)`` with auto-reset."""
@@ -107,10 +185,9 @@ class UavTrackVecEnv(VecEnv):
         done = self.world.truncated
         dones = np.repeat(done, self.n_agents)
         obs = self._flat_obs()
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        infos: list[dict[str, Any]] = [{} for _ in range(self.n_slots)]
         if done.any():
-            for slot in np.flatnonzero(dones):
-                infos[slot] = {"terminal_observation": obs[slot], "TimeLimit.truncated": True}
+            self._mark_truncated(infos, obs, np.flatnonzero(dones))
             self.world.reset(mask=done)
             if done[0]:
                 self._start_history()
@@ -124,10 +201,7 @@ class UavTrackVecEnv(VecEnv):
             self._record(self.world)
 
     def _record(self, world) -> None:
-        if self._history:
-            self._history["uav"].append(world.uav_pos[0].copy())
-            self._history["truth"].append(world.target_xy[0].copy())
-            self._history["estimate"].append(world.estimate_xy[0].copy())
+        record_env0(self._history, world)
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         """One picture, of env 0 (its tracks since its last reset), as ``render()`` tiles it."""
@@ -150,34 +224,18 @@ class UavTrackVecEnv(VecEnv):
             self._renderer.close()
             self._renderer = None
 
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        """The attribute of this (single, batched) env, once per selected slot."""
-        return [getattr(self, attr_name) for _ in self._get_indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        """Set an attribute on the batched env (slots share it)."""
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        """Call a method of the batched env once per selected slot."""
-        return [getattr(self, method_name)(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
-        """No slot is wrapped by a gymnasium wrapper."""
-        return [False for _ in self._get_indices(indices)]
-
     # -- batched views -----------------------------------------------------------------
-    def team(self) -> dict:
+    def team(self) -> TeamPicture:
         """The team picture of every env as batched arrays (see ``World.team``)."""
-        return self.world.team()
+        return TeamPicture.of(self.world)
 
     def truth(self) -> dict:
-        """``{"target": (num_envs, n)}`` true target states, for evaluation only."""
+        """``{"target": (n_envs, n)}`` true target states, for evaluation only."""
         return {"target": self.world.truth_state()}
 
     def state(self) -> np.ndarray:
-        """``(num_envs, state_dim)`` global states for centralised critics."""
+        """``(n_envs, state_dim)`` global states for centralised critics."""
         return global_state(self.world)
 
     def _flat_obs(self) -> np.ndarray:
-        return observe(self.world).reshape(self.num_envs, -1)
+        return observe(self.world).reshape(self.n_slots, -1)

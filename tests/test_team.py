@@ -1,0 +1,111 @@
+"""The typed team picture: built from a World's public arrays, dict-style access kept for old code."""
+
+from __future__ import annotations
+
+from dataclasses import FrozenInstanceError, replace
+
+import numpy as np
+import pytest
+
+import uavtrack_env as ue
+from baselines import make_policy
+from uavtrack_env.models import filters
+from uavtrack_env.team import TeamPicture
+
+
+def _world(name="paper-3uav", B=3, steps=30):
+    w = ue.World(ue.scenarios.get(name), B)
+    w.reset(seeds=list(range(B)))
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        w.act(rng.uniform(-1, 1, (B, w.n_uavs, 2)))
+    return w
+
+
+def test_picture_is_built_from_the_world_arrays():
+    w = _world()
+    p = TeamPicture.of(w)
+    # oracle: the World's own arrays, read field by field
+    np.testing.assert_array_equal(p.uav_states[..., :2], w.uav_pos)
+    np.testing.assert_array_equal(p.uav_states[..., 2], w.uav_heading)
+    np.testing.assert_array_equal(p.uav_states[..., 3], w.uav_speed)
+    np.testing.assert_array_equal(p.estimate, w.x)
+    np.testing.assert_array_equal(p.covariance, w.P)
+    np.testing.assert_array_equal(p.time, w.t * w.scenario.dt)
+    for name, col in [
+        ("track_age", filters.ST_AGE),
+        ("steps_since_detection", filters.ST_SINCE),
+        ("gated_scans", filters.ST_GATED),
+        ("track_reinits", filters.ST_REINIT),
+        ("iterated_updates", filters.ST_ITERATED),
+    ]:
+        np.testing.assert_array_equal(getattr(p, name), w.track_status[:, col])
+    np.testing.assert_array_equal(p.track_consistent, w.track_status[:, filters.ST_INCONSISTENT] == 0)
+    assert p.track_consistent.dtype == bool
+    # delta: the angle at the estimated target between each pair of UAVs, from plain trigonometry
+    ex, ey = w.estimate_xy[:, 0], w.estimate_xy[:, 1]
+    phi = np.arctan2(w.uav_pos[..., 1] - ey[:, None], w.uav_pos[..., 0] - ex[:, None])
+    d = np.abs(np.angle(np.exp(1j * (phi[:, :, None] - phi[:, None, :]))))
+    np.testing.assert_allclose(p.delta, d, atol=1e-12)
+    # copies: changing the picture never changes the World
+    p.estimate[:] = 0.0
+    p.covariance[:] = 0.0
+    assert np.abs(w.x).sum() > 0 and np.abs(w.P).sum() > 0
+
+
+def test_picture_equals_the_world_team_dict_and_keeps_dict_access():
+    w = _world("maneuver-2uav", B=2)
+    old, p = w.team(), TeamPicture.of(w)
+    assert list(p.keys()) == list(old.keys()) == list(TeamPicture.FIELDS)
+    for k in old:
+        assert p[k] is getattr(p, k) and k in p
+        assert np.asarray(p[k]).dtype == np.asarray(old[k]).dtype
+        np.testing.assert_array_equal(p[k], old[k])
+    assert dict(p).keys() == old.keys() and list(p) == list(old)
+    with pytest.raises(KeyError):
+        p["x"]
+    with pytest.raises(KeyError):
+        p[0]
+    assert "x" not in p and 0 not in p
+    with pytest.raises(FrozenInstanceError):
+        p.time = np.zeros(2)
+    assert TeamPicture.from_mapping(p) is p
+    back = TeamPicture.from_mapping({**old, "extra": 1})
+    for k in old:
+        np.testing.assert_array_equal(back[k], old[k])
+    with pytest.raises(ValueError, match="'delta', 'time'"):
+        TeamPicture.from_mapping({k: v for k, v in old.items() if k not in ("delta", "time")})
+    with pytest.raises(ValueError, match="TeamPicture or a mapping"):
+        TeamPicture.from_mapping([1, 2])
+
+
+def test_take_env_and_build():
+    w = _world("paper-2uav", B=4)
+    p = TeamPicture.of(w)
+    sub = p.take(np.array([3, 1]))
+    for k in p.keys():
+        np.testing.assert_array_equal(sub[k], np.asarray(p[k])[[3, 1]])
+    one = p.env(2)
+    assert isinstance(one, dict) and list(one) == list(p.keys())
+    np.testing.assert_array_equal(one["uav_states"], p.uav_states[2])
+    assert one["time"] == p.time[2]
+    made = TeamPicture.build(p.uav_states, p.estimate, p.covariance, p.delta, p.time, gated_scans=np.full(4, 7))
+    assert made.gated_scans.tolist() == [7] * 4 and made.track_reinits.tolist() == [0] * 4
+    assert made.track_consistent.dtype == bool and made.track_consistent.all()
+    with pytest.raises(ValueError, match="unknown track-status field"):
+        TeamPicture.build(p.uav_states, p.estimate, p.covariance, p.delta, p.time, gated=np.zeros(4))
+
+
+def test_policies_take_the_picture_or_the_old_dict_alike():
+    w = _world("paper-3uav", B=2, steps=10)
+    for name in ("feedback", "lgvf", "pursuit"):
+        a = make_policy(name, w).act_batch(TeamPicture.of(w))
+        b = make_policy(name, w).act_batch(dict(TeamPicture.of(w)))
+        np.testing.assert_array_equal(a, b)
+    # a picture derived with dataclasses.replace steers by its own fields
+    p = TeamPicture.of(w)
+    est = p.estimate.copy()
+    est[:, w.model.pos_idx[0]] += 5_000.0
+    moved = replace(p, estimate=est)
+    pol = make_policy("pursuit", w)
+    assert not np.array_equal(pol.guidance(moved)[0], pol.guidance(p)[0])

@@ -30,8 +30,8 @@ def test_vector_env_matches_parallel_env_for_same_seeds(name):
             obs = np.stack([i["terminal_observation"] for i in infos])
             assert all(i["TimeLimit.truncated"] for i in infos)
         else:
-            vx.append(venv.team()["estimate"].copy())
-            vst.append(venv.team()["uav_states"].copy())
+            vx.append(venv.team().estimate.copy())
+            vst.append(venv.team().uav_states.copy())
             assert not dones.any()
         vobs.append(obs)
         vrew.append(rew)
@@ -122,10 +122,29 @@ def test_team_and_truth_are_batched():
     venv = uavtrack_env.vector_env(5, "maneuver-3uav", seed=0)
     venv.reset()
     team, truth = venv.team(), venv.truth()
-    assert team["uav_states"].shape == (5, 3, 4)
-    assert team["estimate"].shape == (5, 6) and team["covariance"].shape == (5, 6, 6)
-    assert team["delta"].shape == (5, 3, 3) and truth["target"].shape == (5, 6)
+    assert team.uav_states.shape == (5, 3, 4)
+    assert team.estimate.shape == (5, 6) and team.covariance.shape == (5, 6, 6)
+    assert team.delta.shape == (5, 3, 3) and truth["target"].shape == (5, 6)
     assert venv.state().shape == (5,) + venv.state_space.shape
+
+
+def test_env_and_slot_counts_have_their_own_names():
+    """n_envs is B (the envs), n_slots is B*N (SB3's num_envs); num_envs= is the older keyword."""
+    venv = uavtrack_env.vector_env(5, "paper-3uav")
+    assert (venv.n_envs, venv.n_slots, venv.num_envs, venv.n_worlds) == (5, 15, 15, 5)
+    assert venv.reset().shape == (15, venv.observation_space.shape[0])
+    for kw in ({"n_envs": 4}, {"num_envs": 4}):
+        v = uavtrack_env.vector_env(scenario="paper-2uav", **kw)
+        assert (v.n_envs, v.num_envs) == (4, 8)
+    assert uavtrack_env.vector_env().n_envs == 1
+    assert uavtrack_env.vector_env(np.int64(2)).n_slots == 4
+    with pytest.raises(ValueError, match="not both"):
+        uavtrack_env.vector_env(2, num_envs=2)
+    for bad in (0, -1, 2.0, True, "2"):
+        with pytest.raises(ValueError, match=f"n_envs must be a positive integer, got {bad!r}"):
+            uavtrack_env.vector_env(bad)
+    with pytest.raises(ValueError, match="num_envs must be a positive integer, got 0"):
+        uavtrack_env.vector_env(num_envs=0)
 
 
 def test_sb3_check_and_ppo_learns_a_step():

@@ -37,9 +37,10 @@ def test_each_env_replays_a_lone_parallel_env_bit_for_bit():
     venv = MixedVecEnv(MIX, seed=SEED)
     assert venv.max_partners == 3 and venv.observation_space.shape == (8 + 4 * 3,)
     assert venv.n_worlds == 5 and venv.num_envs == 2 * 2 + 4 + 2 * 3
+    assert venv.n_envs == 5 and venv.n_slots == venv.num_envs  # the envs of the mix, and SB3's slots
     steps = 11  # inside every World's first episode
     acts, obs, rews, _, _ = _rollout(venv, steps)
-    for b in range(venv.n_worlds):
+    for b in range(venv.n_envs):
         k, _ = venv.env_of(b)
         slots = np.flatnonzero(venv.slot_env == b)
         env = uavtrack_env.parallel_env(MIX[k][0], max_partners=3)
@@ -103,7 +104,7 @@ def test_seed_none_mix_mapping_and_views():
     assert len(venv.seed(7)) == venv.num_envs and venv.seed(7)[4:] == [9] * 4
     obs = venv.reset()
     assert venv.observation_space.contains(obs[0]) and obs[:, 8 + 15 :].sum(axis=1).tolist() == [1] * 4 + [3] * 4
-    assert [t["uav_states"].shape for t in venv.team()] == [(2, 2, 4), (1, 4, 4)]
+    assert [t.uav_states.shape for t in venv.team()] == [(2, 2, 4), (1, 4, 4)]
     assert [t["target"].shape for t in venv.truth()] == [(2, 4), (1, 4)]
     assert venv.env_of(2) == (1, 0) and venv.get_attr("max_partners", [0, 3]) == [5, 5]
     venv.close()

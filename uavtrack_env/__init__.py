@@ -3,7 +3,7 @@
     import uavtrack_env
     env = uavtrack_env.parallel_env("paper-3uav")          # PettingZoo ParallelEnv
     aec = uavtrack_env.env("paper-3uav")                   # PettingZoo AEC env
-    venv = uavtrack_env.vector_env(64, "paper-3uav")       # SB3 VecEnv, 64 envs x 3 UAVs
+    venv = uavtrack_env.vector_env(64, "paper-3uav")       # SB3 VecEnv, n_envs = 64 envs x 3 UAVs = 192 slots
     venv = uavtrack_env.vector_env(4096, threads=2)        # the same numbers, on 2 cores
     venv = uavtrack_env.mixed_vector_env({"random-2uav": 8, "random-4uav": 8})  # N = 2 and 4, one VecEnv
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 from . import fim, scenarios
 from .parallel import UavTrackParallelEnv
 from .scenarios import Scenario
+from .team import TeamPicture
 from .world import World
 
 __version__ = "0.1.0"
@@ -26,6 +27,7 @@ __all__ = [
     "vector_env",
     "mixed_vector_env",
     "Scenario",
+    "TeamPicture",
     "World",
     "UavTrackParallelEnv",
     "scenarios",
@@ -59,28 +61,39 @@ def env(scenario="paper-2uav", render_mode: str | None = None, max_cycles: int |
 
 
 def vector_env(
-    num_envs: int = 1,
+    n_envs: int | None = None,
     scenario="paper-2uav",
     seed: int | None = None,
     threads: int = 1,
     render_mode: str | None = None,
     max_cycles: int | None = None,
+    *,
+    num_envs: int | None = None,
     **overrides,
 ):
-    """The SB3 VecEnv: ``num_envs`` envs x N UAV slots sharing one policy.
+    """The SB3 VecEnv: ``n_envs`` envs (B, default 1) x N UAVs = ``n_slots`` slots sharing one policy.
 
+    ``num_envs=`` is the older keyword for ``n_envs`` (give one of them). On the returned object
+    ``num_envs`` is SB3's count, the slots (B·N); ``n_envs`` and ``n_slots`` name both counts.
     ``threads``: CPU threads a step may use; the numbers are the same for any value.
     ``render_mode="rgb_array"``: ``render()`` draws env 0 (for SB3's ``VecVideoRecorder``).
     """
     from .vector import UavTrackVecEnv
 
     return UavTrackVecEnv(
-        num_envs, scenario, seed=seed, threads=threads, render_mode=render_mode, max_cycles=max_cycles, **overrides
+        n_envs,
+        scenario,
+        seed=seed,
+        threads=threads,
+        render_mode=render_mode,
+        max_cycles=max_cycles,
+        num_envs=num_envs,
+        **overrides,
     )
 
 
 def mixed_vector_env(mix, seed: int | None = None, max_partners: int | None = None, threads: int = 1, **overrides):
-    """One SB3 VecEnv over several team sizes: ``mix`` is ``{scenario: num_envs}``.
+    """One SB3 VecEnv over several team sizes: ``mix`` is ``{scenario: n_envs}``.
 
     Every slot gets the padded observation with ``max_partners`` partner slots (default: the
     largest team's ``N - 1``); see ``uavtrack_env.mixed``.

@@ -34,9 +34,12 @@ def resolve_n_envs(n_envs: int | None, num_envs: int | None, default: int = 1) -
     """The env count from ``n_envs`` or its older keyword ``num_envs`` (give at most one)."""
     if n_envs is not None and num_envs is not None:
         raise ValueError(f"give n_envs or its older name num_envs, not both (got {n_envs!r} and {num_envs!r})")
-    if n_envs is None:
-        return default if num_envs is None else num_envs
-    return n_envs
+    name, value = ("num_envs", num_envs) if n_envs is None and num_envs is not None else ("n_envs", n_envs)
+    if value is None:
+        return default
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
 
 
 class SlotVecEnv(VecEnv):

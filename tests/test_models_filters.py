@@ -440,7 +440,6 @@ def _wide_problem(model, seed=0, spread=3000.0, n_uavs=2):
 
 def _info_update(model, x, P, uav, z, x_lin=None, converted=False):
     n = model.dim
-    i, j = model.pos_idx
     Y = np.linalg.inv(P)
     out = [np.empty(n), np.empty((n, n)), np.empty((n, n))]
     nis, used = filters.info_update_one(
@@ -451,15 +450,10 @@ def _info_update(model, x, P, uav, z, x_lin=None, converted=False):
         uav,
         z,
         np.ones(len(uav), bool),
-        i,
-        j,
-        1 / SR**2,
-        1 / ST**2,
-        0.0,
+        filters.scan_model(model, SR, ST, 0.0),
         converted,
         *out,
-        np.zeros((n, n)),
-        np.zeros((n, n)),
+        filters.filter_scratch(n, len(uav)),
     )
     return (*out, nis, used)
 

@@ -12,24 +12,92 @@
 Penalties (off by default): ``separation_penalty`` for each UAV pair closer than
 ``min_separation``, ``keepout_penalty`` for each UAV inside ``keepout_radius`` of the true
 target. Everything is multiplied by ``reward_scale``.
+
+The rewards are the entries of :data:`REWARD_TABLE`: a new one is one ``REWARD_TABLE.register``
+call (docs/contributing.md, "Adding a variant"); ``Scenario.reward`` accepts it at once.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 from .models.sensors import information_entries
+from .variants import VariantTable, function_caster
 
-#: ``Scenario.reward`` -> the code compiled kernels branch on.
-REWARD_CODES = {"info_gain": 0, "fim_logdet": 1, "neg_position_error": 2}
+#: The numba signature of every reward entry: ``(x, P, pi, pj, info_logdet, prev_info_logdet,
+#: uav, truth, detected, a, inv_st2) -> float`` for one env after a step. ``x`` ``(n,)`` and ``P``
+#: ``(n, n)`` the fused estimate and covariance (``pi``, ``pj`` the indices of its position),
+#: ``info_logdet``/``prev_info_logdet`` the position information after/before the step,
+#: ``uav`` ``(N, 2)`` positions, ``truth`` ``(6,)`` the true ``[x, vx, ax, y, vy, ay]``,
+#: ``detected`` ``(N,)`` this step's detections, ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``.
+REWARD_SIGNATURE = types.float64(
+    types.float64[::1],
+    types.float64[:, ::1],
+    types.int64,
+    types.int64,
+    types.float64,
+    types.float64,
+    types.float64[:, ::1],
+    types.float64[::1],
+    types.boolean[::1],
+    types.float64,
+    types.float64,
+)
+
+#: The team rewards: ``Scenario.reward`` names an entry (docs/contributing.md, "Adding a variant").
+REWARD_TABLE = VariantTable("reward", "reward", REWARD_SIGNATURE)
+_as_reward = function_caster(REWARD_SIGNATURE)
+
+
+@REWARD_TABLE.register("info_gain", doc="step change of log det of the position information (default)", builtin=True)
+def info_gain(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+    """The step's gain in ``log det (P_pos)^-1``."""
+    return info_logdet - prev_info_logdet
+
+
+@REWARD_TABLE.register(
+    "fim_logdet", doc="log det of the team's position FIM at the estimated target (the paper's objective)", builtin=True
+)
+def fim_logdet(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+    """``log det J_N`` of the instantaneous position FIM at the UAVs and the estimate (docs/model.md §2)."""
+    j00 = j01 = j11 = 0.0
+    for k in range(uav.shape[0]):
+        dx, dy = x[pi] - uav[k, 0], x[pj] - uav[k, 1]
+        th = np.arctan2(dy, dx)
+        i00, i01, i11 = information_entries(np.hypot(dx, dy), np.cos(th), np.sin(th), a, inv_st2)
+        j00 += i00
+        j01 += i01
+        j11 += i11
+    return np.log(max(j00 * j11 - j01 * j01, 0.0))
+
+
+@REWARD_TABLE.register(
+    "neg_position_error", doc="minus the estimate's position error in km (uses the truth: ablations only)", builtin=True
+)
+def neg_position_error(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+    """Minus the distance from the estimate to the true target, in km."""
+    return -np.hypot(x[pi] - truth[0], x[pj] - truth[3]) / 1000.0
+
+
+def __getattr__(name):
+    # REWARD_CODES is read from the table when asked for, so entries registered later appear in it
+    if name == "REWARD_CODES":
+        return REWARD_TABLE.codes
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @njit(cache=True, error_model="numpy")
 def info_logdet_one(P, pi, pj):
     """``log det (P_pos)^-1`` of one covariance (``-log`` of the position block's determinant)."""
+    return -position_logdet_one(P, pi, pj)
+
+
+@njit(cache=True, error_model="numpy")
+def position_logdet_one(P, pi, pj):
+    """``log det P_pos`` of one covariance's position block (``-inf`` where it is singular)."""
     d = P[pi, pi] * P[pj, pj] - P[pi, pj] * P[pj, pi]
-    return -np.log(max(d, 0.0))
+    return np.log(max(d, 0.0))
 
 
 @njit(cache=True, error_model="numpy")
@@ -48,44 +116,11 @@ def position_information_logdet(P: np.ndarray, model) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def reward_one(
-    code,
-    info_logdet,
-    prev_info_logdet,
-    x,
-    pi,
-    pj,
-    uav,
-    truth,
-    a,
-    inv_st2,
-    min_separation,
-    separation_penalty,
-    keepout_radius,
-    keepout_penalty,
-    scale,
-):
-    """One env's team reward for the step just taken (``code`` from :data:`REWARD_CODES`).
-
-    ``info_logdet``/``prev_info_logdet``: position information after/before the step;
-    ``x`` the estimate, ``uav`` ``(N, 2)`` positions, ``truth`` ``(6,)`` the true target;
-    ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``.
-    """
+def penalised_one(r, uav, truth, min_separation, separation_penalty, keepout_radius, keepout_penalty):
+    """``r`` minus the rule penalties of one env: ``separation_penalty`` per UAV pair closer than
+    ``min_separation``, then ``keepout_penalty`` per UAV inside ``keepout_radius`` of the true
+    target (each off when its distance is 0)."""
     n = uav.shape[0]
-    if code == 0:
-        r = info_logdet - prev_info_logdet
-    elif code == 1:
-        j00 = j01 = j11 = 0.0
-        for k in range(n):
-            dx, dy = x[pi] - uav[k, 0], x[pj] - uav[k, 1]
-            th = np.arctan2(dy, dx)
-            i00, i01, i11 = information_entries(np.hypot(dx, dy), np.cos(th), np.sin(th), a, inv_st2)
-            j00 += i00
-            j01 += i01
-            j11 += i11
-        r = np.log(max(j00 * j11 - j01 * j01, 0.0))
-    else:
-        r = -np.hypot(x[pi] - truth[0], x[pj] - truth[3]) / 1000.0
     if min_separation > 0 and n > 1:
         close = 0
         for i in range(n):
@@ -99,4 +134,18 @@ def reward_one(
             if np.hypot(uav[i, 0] - truth[0], uav[i, 1] - truth[3]) < keepout_radius:
                 inside += 1
         r = r - keepout_penalty * inside
-    return scale * r
+    return r
+
+
+@njit(cache=True, error_model="numpy")
+def reward_one(addresses, code, x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, c):
+    """One env's team reward for the step just taken: entry ``code`` of :data:`REWARD_TABLE`
+    (``addresses`` its ``REWARD_TABLE.addresses()``), minus the penalties, times the scale.
+
+    ``c``: the step constants (``world.StepConstants``: ``a``, ``inv_st2``, the penalties and
+    ``reward_scale``).
+    """
+    reward = _as_reward(addresses[code, 0], addresses[code, 1])
+    r = reward(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, c.a, c.inv_st2)
+    r = penalised_one(r, uav, truth, c.min_separation, c.separation_penalty, c.keepout_radius, c.keepout_penalty)
+    return c.reward_scale * r

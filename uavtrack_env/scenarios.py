@@ -20,15 +20,22 @@ from dataclasses import asdict, dataclass, field, fields, replace
 import numpy as np
 
 from .models.sensors import MAX_UAVS
+from .models.targets import FILTER_TABLE, TRUTH_TABLE
+from .rewards import REWARD_TABLE
 
 DEG = math.pi / 180.0
 
 #: Scripted acceleration of the paper's manoeuvring target (docs/model.md §1.2): (t0, t1, ax, ay).
 PAPER_MANEUVER = ((200.0, 550.0, 0.075, -0.075), (550.0, 1000.0, -0.15, 0.15))
 
-REWARDS = ("info_gain", "fim_logdet", "neg_position_error")
-TRUTHS = ("cv", "singer", "maneuver")
-FILTERS = ("cv", "singer")
+
+def __getattr__(name):
+    # the valid names come from the variant tables when asked for, so a variant registered later
+    # (rewards.REWARD_TABLE, targets.TRUTH_TABLE, targets.FILTER_TABLE) is accepted at once
+    tables = {"REWARDS": REWARD_TABLE, "TRUTHS": TRUTH_TABLE, "FILTERS": FILTER_TABLE}
+    if name in tables:
+        return tables[name].names
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def default_starts(n: int) -> tuple[tuple[float, float], ...]:
@@ -304,12 +311,9 @@ class Scenario:
             or self.action_repeat < 1
         ):
             bad("action_repeat", "must be an integer >= 1")
-        if self.target_truth not in TRUTHS:
-            bad("target_truth", f"must be one of {TRUTHS}")
-        if self.filter_model not in FILTERS:
-            bad("filter_model", f"must be one of {FILTERS}")
-        if self.reward not in REWARDS:
-            bad("reward", f"must be one of {REWARDS}")
+        for table in (TRUTH_TABLE, FILTER_TABLE, REWARD_TABLE):
+            if getattr(self, table.field) not in table:
+                bad(table.field, f"must be one of {table.names}")
         if not math.isfinite(self.reward_scale):
             bad("reward_scale", "must be finite")
         starts = self.starts

@@ -23,249 +23,162 @@ seed and step, so env ``b`` of a batch replays exactly what a single env seeded 
 from __future__ import annotations
 
 import sys
+from operator import attrgetter
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
 from .models import filters, kinematics, rng, sensors
-from .models.filters import predict_one, track_update_one
+from .models.filters import ScanModel, filter_scratch, predict_one, track_update_one
 from .models.fim import bearing_separations
 from .models.kinematics import uav_step_one
 from .models.sensors import measure_one
-from .models.targets import TrueMotion, cv_model, singer_model, truth_in_model_order, truth_step_one
-from .rewards import REWARD_CODES, info_logdet_one, position_information_logdet, reward_one
+from .models.targets import TrueMotion, as_truth_step, filter_model, motion_params, truth_in_model_order
+from .rewards import REWARD_TABLE, info_logdet_one, position_information_logdet, reward_one
 from .scenarios import Scenario
 
 _RESET_SALT = 0x5EED
 
 
-#: Order of the scenario constants in the step kernels' ``par`` array.
-_PAR = (
-    "dt",
-    "omega_max",
-    "v_min",
-    "v_max",
-    "sigma_r",
-    "sigma_theta",
-    "max_range",
-    "p_detect",
-    "min_fuse_range",
-    "min_separation",
-    "separation_penalty",
-    "keepout_radius",
-    "keepout_penalty",
-    "reward_scale",
-)
+class WorldState(NamedTuple):
+    """The arrays a step updates in place, as the step kernel takes them (see :class:`World`)."""
+
+    uav_pos: np.ndarray
+    uav_heading: np.ndarray
+    uav_speed: np.ndarray
+    truth: np.ndarray
+    x: np.ndarray
+    P: np.ndarray
+    Y: np.ndarray
+    z: np.ndarray
+    detected: np.ndarray
+    t: np.ndarray
+    keys: np.ndarray
+    info_logdet: np.ndarray
+    track_status: np.ndarray
+    nis_window: np.ndarray
+
+
+class StepConstants(NamedTuple):
+    """A scenario's constants as the step kernel takes them, fixed when the World is built.
+
+    ``a = 1/sigma_r^2`` and ``inv_st2 = 1/sigma_theta^2``: the scans' information weights;
+    ``pi``, ``pj``: the indices of x and y in the filter state. (Flat, not nested: numba's
+    threaded loop cannot pass a record inside a record.)
+    """
+
+    dt: float
+    omega_max: float
+    v_min: float
+    v_max: float
+    sigma_r: float
+    sigma_theta: float
+    max_range: float
+    p_detect: float
+    min_separation: float
+    separation_penalty: float
+    keepout_radius: float
+    keepout_penalty: float
+    reward_scale: float
+    a: float
+    inv_st2: float
+    min_fuse_range: float
+    pi: int
+    pj: int
+    reward_code: int
+    truth_code: int
+
+
+class StepModels(NamedTuple):
+    """The models a step runs: filter ``(F, Q)``, the true motion's per-axis ``(F_true, L_true,
+    schedule)``, the track options ``tpar`` (``filters.track_params``), and the reward and
+    true-motion tables' entry points (``VariantTable.addresses``, as the World took them).
+
+    The filter's size token ``dims`` (``filters.dims``) travels beside the record: numba's
+    threaded loop cannot pass a tuple inside a record.
+    """
+
+    F: np.ndarray
+    Q: np.ndarray
+    F_true: np.ndarray
+    L_true: np.ndarray
+    schedule: np.ndarray
+    tpar: np.ndarray
+    rewards: np.ndarray
+    truths: np.ndarray
+
+
+@njit(cache=True)
+def _inverse_square(v):
+    # compiled, so the weights round exactly as the kernels always computed them
+    return 1.0 / v**2
 
 
 @njit(cache=True, error_model="numpy")
-def _advance_envs(
-    b0,
-    b1,
-    n_steps,
-    actions,
-    pos,
-    heading,
-    speed,
-    truth,
-    x,
-    P,
-    Y,
-    z,
-    detected,
-    t,
-    keys,
-    info_logdet,
-    last_reward,
-    track,
-    nis_buf,
-    total,
-    kdims,
-    F_true,
-    L_true,
-    schedule,
-    dims,
-    F,
-    Q,
-    codes,
-    par,
-    tpar,
-):
+def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, models, dims):
     """``n_steps`` steps of envs ``b0 .. b1 - 1``, updating the state arrays in place.
 
-    ``actions`` ``(B, N, 2)``; ``codes = (truth motion, reward, x index, y index)``; ``par``: the
-    scenario constants in :data:`_PAR` order; ``tpar``: the track options
-    (``filters.track_params``), ``track``/``nis_buf`` the track status. ``total`` gets each
-    env's summed reward.
+    ``actions`` ``(B, N, 2)``; ``state``, ``consts``, ``models``: plain tuples in the field order
+    of :class:`WorldState`, :class:`StepConstants`, :class:`StepModels` (rebuilt as those records
+    here: numba types a plain tuple in C, a named one in Python at ~10 us a call); ``dims``: the
+    filter's size token. ``last_reward`` gets each env's reward of the last step, ``total`` the
+    sum over the steps.
     """
-    N = heading.shape[1]
-    n = x.shape[1]
-    truth_code, reward_code, pi, pj = codes[0], codes[1], codes[2], codes[3]
-    dt, omega_max, v_min, v_max = par[0], par[1], par[2], par[3]
-    sigma_r, sigma_theta, max_range, p_detect, min_fuse_range = par[4], par[5], par[6], par[7], par[8]
-    min_sep, sep_pen, keep_r, keep_pen, scale = par[9], par[10], par[11], par[12], par[13]
-    a, inv_st2 = 1.0 / sigma_r**2, 1.0 / sigma_theta**2
-    L, Linv, FP = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    x_pred, P_pred, Y_pred, x_lin = np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty(n)
-    use2 = np.empty(N, dtype=np.bool_)
-    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(2 * len(kdims)), np.empty(2 * N)
+    s, c, m = WorldState(*state), StepConstants(*consts), StepModels(*models)
+    N = s.uav_heading.shape[1]
+    n = s.x.shape[1]
+    pi, pj = c.pi, c.pj
+    sm = ScanModel(pi, pj, c.a, c.inv_st2, c.min_fuse_range)
+    scratch = filter_scratch(n, N)
+    x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
+    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(2 * m.F_true.shape[0]), np.empty(2 * N)
     stride = np.uint64(rng.STEP_STRIDE)
+    truth_step = as_truth_step(m.truths[c.truth_code, 0], m.truths[c.truth_code, 1])
     for b in range(b0, b1):
         # one view of each env's rows for all its steps: every view costs a reference count
-        pos_b, hd_b, sp_b, tr_b, act_b = pos[b], heading[b], speed[b], truth[b], actions[b]
-        x_b, P_b, Y_b, z_b, det_b, tk_b, nis_b = x[b], P[b], Y[b], z[b], detected[b], track[b], nis_buf[b]
+        pos_b, hd_b, sp_b, tr_b, act_b = s.uav_pos[b], s.uav_heading[b], s.uav_speed[b], s.truth[b], actions[b]
+        x_b, P_b, Y_b, z_b, det_b = s.x[b], s.P[b], s.Y[b], s.z[b], s.detected[b]
+        tk_b, nis_b = s.track_status[b], s.nis_window[b]
+        t, key = s.t, s.keys[b]
         tot = 0.0
         for _ in range(n_steps):
             for i in range(N):
                 pos_b[i, 0], pos_b[i, 1], hd_b[i], sp_b[i] = uav_step_one(
-                    pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], dt, omega_max, v_min, v_max
+                    pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], c.dt, c.omega_max, c.v_min, c.v_max
                 )
             counter = np.uint64(t[b] + 1) * stride
-            truth_step_one(
-                truth_code,
-                kdims,
-                F_true,
-                L_true,
-                schedule,
-                dt,
-                tr_b,
-                t[b] * dt,
-                keys[b],
-                counter,
-                new_truth,
-                truth_noise,
-            )
+            truth_step(m.F_true, m.L_true, m.schedule, c.dt, tr_b, t[b] * c.dt, key, counter, new_truth, truth_noise)
             for q in range(6):
                 tr_b[q] = new_truth[q]
             measure_one(
-                keys[b],
-                counter,
-                pos_b,
-                tr_b[0],
-                tr_b[3],
-                sigma_r,
-                sigma_theta,
-                max_range,
-                p_detect,
-                z_b,
-                det_b,
+                key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, z_b, det_b,
                 scan_noise,
-            )
-            predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, L, Linv, FP)
+            )  # fmt: skip
+            predict_one(dims, x_b, P_b, m.F, m.Q, x_pred, P_pred, Y_pred, scratch)
             track_update_one(
-                dims,
-                x_pred,
-                P_pred,
-                Y_pred,
-                pos_b,
-                z_b,
-                det_b,
-                pi,
-                pj,
-                a,
-                inv_st2,
-                min_fuse_range,
-                tpar,
-                tk_b,
-                nis_b,
-                x_b,
-                Y_b,
-                P_b,
-                L,
-                Linv,
-                x_lin,
-                use2,
+                dims, x_pred, P_pred, Y_pred, pos_b, z_b, det_b, sm, m.tpar, tk_b, nis_b, x_b, Y_b, P_b, scratch
             )
             t[b] += 1
-            prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
+            prev, s.info_logdet[b] = s.info_logdet[b], info_logdet_one(P_b, pi, pj)
             last_reward[b] = reward_one(
-                reward_code,
-                info_logdet[b],
-                prev,
-                x_b,
-                pi,
-                pj,
-                pos_b,
-                tr_b,
-                a,
-                inv_st2,
-                min_sep,
-                sep_pen,
-                keep_r,
-                keep_pen,
-                scale,
+                m.rewards, c.reward_code, x_b, P_b, pi, pj, s.info_logdet[b], prev, pos_b, tr_b, det_b, c
             )
             tot += last_reward[b]
         total[b] = tot
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def _advance_threads(
-    n_chunks,
-    n_steps,
-    actions,
-    pos,
-    heading,
-    speed,
-    truth,
-    x,
-    P,
-    Y,
-    z,
-    detected,
-    t,
-    keys,
-    info_logdet,
-    last_reward,
-    track,
-    nis_buf,
-    total,
-    kdims,
-    F_true,
-    L_true,
-    schedule,
-    dims,
-    F,
-    Q,
-    codes,
-    par,
-    tpar,
-):
+def _advance_threads(n_chunks, n_steps, actions, state, last_reward, total, consts, models, dims):
     """:func:`_advance_envs` on ``n_chunks`` contiguous slices of the batch, one per thread."""
-    B = heading.shape[0]
-    for c in prange(n_chunks):
-        _advance_envs(
-            c * B // n_chunks,
-            (c + 1) * B // n_chunks,
-            n_steps,
-            actions,
-            pos,
-            heading,
-            speed,
-            truth,
-            x,
-            P,
-            Y,
-            z,
-            detected,
-            t,
-            keys,
-            info_logdet,
-            last_reward,
-            track,
-            nis_buf,
-            total,
-            kdims,
-            F_true,
-            L_true,
-            schedule,
-            dims,
-            F,
-            Q,
-            codes,
-            par,
-            tpar,
-        )
+    B = actions.shape[0]
+    for k in prange(n_chunks):
+        b0, b1 = k * B // n_chunks, (k + 1) * B // n_chunks
+        _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, models, dims)
+
+
+#: ``_state_arrays(world)``: the World's :class:`WorldState` arrays as a plain tuple (one C call)
+_state_arrays = attrgetter(*WorldState._fields)
 
 
 def _readonly(view: np.ndarray) -> np.ndarray:
@@ -275,7 +188,7 @@ def _readonly(view: np.ndarray) -> np.ndarray:
 
 
 class World:
-    """Batched state of ``num_envs`` copies of one scenario.
+    """Batched state of ``n_envs`` copies of one scenario.
 
     Arrays (B envs, N UAVs, n filter states):
         uav_pos ``(B, N, 2)``, uav_heading ``(B, N)``, uav_speed ``(B, N)``;
@@ -292,27 +205,20 @@ class World:
     """
 
     def __init__(self, scenario: Scenario, num_envs: int = 1, threads: int = 1):
-        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1:
             raise ValueError(f"threads must be a positive integer, got {threads!r}")
         #: CPU threads a step may use (envs split into that many slices); any value gives the same numbers
         self.threads = int(threads)
         sc = self.scenario = scenario
-        B, N = self.num_envs, self.n_uavs = int(num_envs), sc.n_uavs
-        if sc.filter_model == "cv":
-            self.model = cv_model(sc.dt, sc.q_cv)
-        else:
-            self.model = singer_model(sc.dt, sc.singer_alpha, sc.singer_sigma2)
-        self.truth_motion = TrueMotion(
-            sc.target_truth,
-            sc.dt,
-            q=sc.q_cv,
-            alpha=sc.singer_alpha,
-            sigma2=sc.singer_sigma2,
-            schedule=sc.maneuver_schedule,
-        )
-        n = self.model.dim
+        #: B, the number of envs; N, the UAVs per env
+        B, N = self.n_envs, self.n_uavs = int(num_envs), sc.n_uavs
+        #: the filter's motion model (the scenario's ``filter_model`` entry of ``targets.FILTER_TABLE``)
+        self.motion_model = filter_model(sc)
+        #: the true target motion (the scenario's ``target_truth`` entry of ``targets.TRUTH_TABLE``)
+        self.truth_motion = TrueMotion(sc.target_truth, sc.dt, **motion_params(sc))
+        n = self.motion_model.dim
         self.uav_pos = np.zeros((B, N, 2))
         self.uav_heading = np.zeros((B, N))
         self.uav_speed = np.zeros((B, N))
@@ -330,18 +236,47 @@ class World:
         self.track_status = np.zeros((B, filters.N_STATUS), dtype=np.int64)
         #: ``(B, W, 2)`` the windowed NIS test's (NIS, dof) per step with a scan
         self.nis_window = np.zeros((B, sc.track_nis_window, 2))
-        # the scenario's constants as the step kernels take them, fixed at construction like the models
-        consts = {**{k: getattr(sc, k) for k in _PAR}, "min_fuse_range": max(sc.min_fuse_range, 0.0)}
-        self._par = np.array([float(consts[k]) for k in _PAR])
-        i, j = self.model.pos_idx
-        m = self.truth_motion
-        self._codes = np.array([m.code, REWARD_CODES[sc.reward], i, j], dtype=np.int64)
-        self._tpar = sc.track_params()
-        self._models = (m.kdims, m.F_axis, m.L_axis, m.schedule, filters.dims(n), self.model.F, self.model.Q)
+        # what the step kernel takes, fixed at construction like the models (a snapshot of the tables)
+        self._reward_table = REWARD_TABLE.addresses()  # held: the kernel calls into these entries
+        a, inv_st2 = _inverse_square(float(sc.sigma_r)), _inverse_square(float(sc.sigma_theta))
+        i, j = self.motion_model.pos_idx
+        tm = self.truth_motion
+        self._consts = StepConstants(
+            **{f: float(getattr(sc, f)) for f in StepConstants._fields[:13]},
+            a=a,
+            inv_st2=inv_st2,
+            min_fuse_range=max(float(sc.min_fuse_range), 0.0),
+            pi=int(i),
+            pj=int(j),
+            reward_code=REWARD_TABLE[sc.reward].code,
+            truth_code=tm.code,
+        )
+        self._models = StepModels(
+            self.motion_model.F,
+            self.motion_model.Q,
+            tm.F_axis,
+            tm.L_axis,
+            tm.schedule,
+            sc.track_params(),
+            self._reward_table.addresses,
+            tm.table.addresses,
+        )
+        self._dims = filters.dims(n)
+        self._const_args, self._model_args = tuple(self._consts), tuple(self._models)
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
         self.started = np.zeros(B, dtype=bool)
         self._all_started = False
+
+    @property
+    def num_envs(self) -> int:
+        """B, the number of envs (the older name of :attr:`n_envs`)."""
+        return self.n_envs
+
+    @property
+    def model(self):
+        """The filter's motion model (the older name of :attr:`motion_model`)."""
+        return self.motion_model
 
     # -- views -----------------------------------------------------------------
     @property
@@ -352,12 +287,12 @@ class World:
     @property
     def estimate_xy(self) -> np.ndarray:
         """``(B, 2)`` estimated target positions (a read-only view)."""
-        return _readonly(self.x[:, :: self.model.order])
+        return _readonly(self.x[:, :: self.motion_model.order])
 
     @property
     def estimate_vel(self) -> np.ndarray:
         """``(B, 2)`` estimated target velocities (a read-only view)."""
-        return _readonly(self.x[:, 1 :: self.model.order])
+        return _readonly(self.x[:, 1 :: self.motion_model.order])
 
     @property
     def truncated(self) -> np.ndarray:
@@ -396,7 +331,7 @@ class World:
 
     def truth_state(self) -> np.ndarray:
         """``(B, n)`` true target states in the filter's ordering (a copy; evaluation only)."""
-        return truth_in_model_order(self.truth, self.model).copy()
+        return truth_in_model_order(self.truth, self.motion_model).copy()
 
     # -- dynamics ----------------------------------------------------------------
     def reset(self, seeds=None, mask=None) -> None:
@@ -407,7 +342,7 @@ class World:
         env never seeded).
         """
         sc, N = self.scenario, self.n_uavs
-        idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        idx = np.arange(self.n_envs) if mask is None else np.flatnonzero(mask)
         if len(idx) == 0:
             return
         if seeds is not None:
@@ -435,13 +370,22 @@ class World:
         z, det = sensors.measure(keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect)
         cue = txy + sc.cue_std * g[:, 3 * N + 2 : 3 * N + 4]
         x, Y, P = filters.initialise(
-            pos, z, det, self.model, sc.sigma_r, sc.sigma_theta, sc.init_vel_std, sc.init_acc_std, cue, sc.cue_std
+            pos,
+            z,
+            det,
+            self.motion_model,
+            sc.sigma_r,
+            sc.sigma_theta,
+            sc.init_vel_std,
+            sc.init_acc_std,
+            cue,
+            sc.cue_std,
         )
         self.uav_pos[idx], self.uav_heading[idx], self.uav_speed[idx] = pos, heading, sc.v_cruise
         self.truth[idx], self.x[idx], self.Y[idx], self.P[idx] = truth, x, Y, P
         self.z[idx], self.detected[idx] = z, det
         self.t[idx] = 0
-        self.info_logdet[idx] = position_information_logdet(P, self.model)
+        self.info_logdet[idx] = position_information_logdet(P, self.motion_model)
         self.track_status[idx] = 0
         self.track_status[idx, filters.ST_SINCE] = np.where(det.any(axis=1), 0, 1)
         self.nis_window[idx] = 0.0
@@ -458,7 +402,7 @@ class World:
         n = max(1, min(self.scenario.action_repeat, remaining))
         if on_substep is None:
             return self._advance(actions, n)
-        total = np.zeros(self.num_envs)
+        total = np.zeros(self.n_envs)
         for _ in range(n):
             total += self._advance(actions, 1)
             on_substep(self)
@@ -470,7 +414,7 @@ class World:
         The batched path (policies, the leaderboard) gets the same checks as the env faces:
         a NaN would otherwise fly the UAVs to NaN positions and score as a number.
         """
-        shape = (self.num_envs, self.n_uavs, 2)
+        shape = (self.n_envs, self.n_uavs, 2)
         # the common case costs one isfinite pass: it runs on every decision of every face
         if (
             self._all_started
@@ -503,42 +447,30 @@ class World:
         ``turn_frac``, ``speed_frac``: ``(B, N)`` commands in [-1, 1] (clipped), as fractions
         of ``omega_max`` and of the speed range. NaN, inf and non-numeric input raise.
         """
-        shape = (self.num_envs, self.n_uavs)
+        shape = (self.n_envs, self.n_uavs)
         actions = np.stack([np.broadcast_to(turn_frac, shape), np.broadcast_to(speed_frac, shape)], axis=-1)
         return self._advance(self._check_actions(actions), 1)
 
     def _advance(self, actions: np.ndarray, n_steps: int) -> np.ndarray:
         # in place, as reset() does: a fresh copy of every array per step cost more than the
-        # step itself for a small batch
-        state = (
-            self.uav_pos,
-            self.uav_heading,
-            self.uav_speed,
-            self.truth,
-            self.x,
-            self.P,
-            self.Y,
-            self.z,
-            self.detected,
-            self.t,
-            self.keys,
-            self.info_logdet,
-            np.empty(self.num_envs),
-            self.track_status,
-            self.nis_window,
-            np.empty(self.num_envs),
-        )
-        chunks = min(self.threads, self.num_envs)
+        # step itself for a small batch. The tuple is rebuilt per call so that an array
+        # replaced by assignment (``world.P = ...``) is still the one stepped.
+        state = _state_arrays(self)
+        last, total = np.empty(self.n_envs), np.empty(self.n_envs)
+        chunks = min(self.threads, self.n_envs)
         if chunks > 1:
             torch = sys.modules.get("torch")
             before = torch.get_num_threads() if torch is not None else None
-            _advance_threads(chunks, n_steps, actions, *state, *self._models, self._codes, self._par, self._tpar)
+            _advance_threads(
+                chunks, n_steps, actions, state, last, total, self._const_args, self._model_args, self._dims
+            )
             # numba's OpenMP layer shares the OpenMP runtime with PyTorch, and starting its
             # pool resets the thread count: keep the one a learner set
             if torch is not None and torch.get_num_threads() != before:
                 torch.set_num_threads(before)
         else:
-            _advance_envs(0, self.num_envs, n_steps, actions, *state, *self._models, self._codes, self._par, self._tpar)
-        last, total = state[-4], state[-1]
+            _advance_envs(
+                0, self.n_envs, n_steps, actions, state, last, total, self._const_args, self._model_args, self._dims
+            )
         self.last_reward = last
         return total

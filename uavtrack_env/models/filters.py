@@ -19,6 +19,8 @@ after repeated gating, and keeps each env's track status.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -44,6 +46,47 @@ def _swap(A: np.ndarray) -> np.ndarray:
 def dims(n: int) -> tuple:
     """The size token the kernels take for n x n matrices: ``tuple(range(n))``."""
     return tuple(range(int(n)))
+
+
+class ScanModel(NamedTuple):
+    """The measurement constants every update takes (one record instead of five arguments).
+
+    ``pi``, ``pj``: indices of x and y in the state; ``a = 1/sigma_r^2``,
+    ``inv_st2 = 1/sigma_theta^2`` (the scan's information weights); ``min_range``: scans from a
+    UAV closer than this to the target are not fused (the zero-range guard).
+    """
+
+    pi: int
+    pj: int
+    a: float
+    inv_st2: float
+    min_range: float
+
+
+class FilterScratch(NamedTuple):
+    """Work arrays of one env's filter step, allocated once per kernel call (:func:`filter_scratch`).
+
+    ``L``, ``Linv``, ``FP``: ``(n, n)``; ``x_lin``: ``(n,)`` the iterated update's linearisation
+    point; ``use2``: ``(N,)`` bool, the scans that pass the gate.
+    """
+
+    L: np.ndarray
+    Linv: np.ndarray
+    FP: np.ndarray
+    x_lin: np.ndarray
+    use2: np.ndarray
+
+
+def scan_model(model: MotionModel, sigma_r: float, sigma_theta: float, min_fuse_range: float) -> ScanModel:
+    """The :class:`ScanModel` of a motion model and sensor (``min_fuse_range`` floored at 0)."""
+    i, j = model.pos_idx
+    return ScanModel(int(i), int(j), 1.0 / sigma_r**2, 1.0 / sigma_theta**2, max(float(min_fuse_range), 0.0))
+
+
+@njit(cache=True)
+def filter_scratch(n, n_uavs):
+    """A :class:`FilterScratch` for ``n`` states and ``n_uavs`` scans."""
+    return FilterScratch(np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n)), np.empty(n), np.empty(n_uavs, np.bool_))
 
 
 @njit(cache=True, error_model="numpy")
@@ -120,9 +163,10 @@ def _spd_inverse_batch(dims, A, out):
 
 
 @njit(cache=True, error_model="numpy")
-def predict_one(dims, x, P, F, Q, x_out, P_out, Y_out, L, Linv, FP):
-    """One env's time update into ``(x_out, P_out, Y_out)``; ``L``, ``Linv``, ``FP``: ``(n, n)`` scratch."""
+def predict_one(dims, x, P, F, Q, x_out, P_out, Y_out, scratch):
+    """One env's time update into ``(x_out, P_out, Y_out)`` (``scratch``: a :class:`FilterScratch`)."""
     n = len(dims)
+    FP = scratch.FP
     for i in range(n):
         v = 0.0
         for k in range(n):
@@ -140,17 +184,14 @@ def predict_one(dims, x, P, F, Q, x_out, P_out, Y_out, L, Linv, FP):
                 v += FP[i, k] * F[j, k]
             P_out[i, j] = v
             P_out[j, i] = v
-    spd_inverse_one(dims, P_out, Y_out, L, Linv)
+    spd_inverse_one(dims, P_out, Y_out, scratch.L, scratch.Linv)
 
 
 @njit(cache=True, error_model="numpy")
 def _predict_batch(dims, x, P, F, Q, x_out, P_out, Y_out):
-    n = len(dims)
-    L = np.zeros((n, n))
-    Linv = np.zeros((n, n))
-    FP = np.zeros((n, n))
+    scratch = filter_scratch(len(dims), 0)
     for b in range(x.shape[0]):
-        predict_one(dims, x[b], P[b], F, Q, x_out[b], P_out[b], Y_out[b], L, Linv, FP)
+        predict_one(dims, x[b], P[b], F, Q, x_out[b], P_out[b], Y_out[b], scratch)
 
 
 def spd_inverse(A: np.ndarray) -> np.ndarray:
@@ -210,10 +251,30 @@ def converted_offset(uav, z, px, py):
 
 
 @njit(cache=True, error_model="numpy")
-def info_update_one(
-    dims, x_pred, Y_pred, x_lin, uav, z, use, pi, pj, a, inv_st2, min_range, converted, x_out, Y_out, P_out, L, Linv
-):
+def cartesian_innovation(uav, z, px, py, converted):
+    """``(r, cos, sin, d0, d1)`` of one scan ``z = (r, b)`` from ``uav`` against the target at ``(px, py)``.
+
+    Converted: ``r`` the measured range and ``d = p - (px, py)`` the converted point's offset
+    (:func:`converted_offset`). Linearised: ``r`` the predicted range, and ``d`` the range and
+    bearing innovation turned into metres along and across the line of sight,
+    ``d = nu_r u + r wrap(nu_b) n``. (The caller skips scans with ``r`` not above its
+    ``min_range``, so a zero range's NaN is never used.)
+    """
+    if converted:
+        c, s, d0, d1 = converted_offset(uav, z, px, py)
+        return z[0], c, s, d0, d1
+    dx, dy = px - uav[0], py - uav[1]
+    r = np.sqrt(dx * dx + dy * dy)
+    c, s = dx / r, dy / r
+    vr, vt = z[0] - r, r * wrap_scalar(z[1] - np.arctan2(dy, dx))
+    return r, c, s, vr * c - vt * s, vr * s + vt * c
+
+
+@njit(cache=True, error_model="numpy")
+def info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, converted, x_out, Y_out, P_out, scratch):
     """One env's information-form scan update, linearised at ``x_lin``; returns ``(nis, n_fused)``.
+
+    ``sm``: the :class:`ScanModel`; ``scratch``: a :class:`FilterScratch` (``L``, ``Linv`` used).
 
     Linearised (``converted`` False), each used scan i with ``H_i`` and ``h_i`` taken at ``x_lin``::
 
@@ -234,6 +295,7 @@ def info_update_one(
     or measured when converted) is not above ``min_range`` are skipped.
     """
     n = len(dims)
+    pi, pj, a, inv_st2, min_range = sm.pi, sm.pj, sm.a, sm.inv_st2, sm.min_range
     j00 = j01 = j11 = g0 = g1 = quad = 0.0
     used = 0
     ox, oy = x_lin[pi] - x_pred[pi], x_lin[pj] - x_pred[pj]
@@ -281,7 +343,7 @@ def info_update_one(
     Y_out[pj, pj] += j11
     Y_out[pi, pj] += j01
     Y_out[pj, pi] += j01
-    spd_inverse_one(dims, Y_out, P_out, L, Linv)
+    spd_inverse_one(dims, Y_out, P_out, scratch.L, scratch.Linv)
     for i in range(n):
         x_out[i] = x_pred[i] + P_out[i, pi] * g0 + P_out[i, pj] * g1
     nis = quad - (g0 * (P_out[pi, pi] * g0 + P_out[pi, pj] * g1) + g1 * (P_out[pj, pi] * g0 + P_out[pj, pj] * g1))
@@ -289,14 +351,10 @@ def info_update_one(
 
 
 @njit(cache=True, error_model="numpy")
-def fuse_one(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, L, Linv):
-    """One env's EKF measurement update (see :func:`fuse`); ``L``, ``Linv``: ``(n, n)`` scratch.
-
-    Returns ``(nis, n_fused)`` as :func:`info_update_one` (linearised at the prediction).
-    """
-    return info_update_one(
-        dims, x_pred, Y_pred, x_pred, uav, z, use, pi, pj, a, inv_st2, min_range, False, x_out, Y_out, P_out, L, Linv
-    )
+def fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch):
+    """One env's EKF measurement update (see :func:`fuse`): :func:`info_update_one` linearised at
+    the prediction; returns ``(nis, n_fused)``."""
+    return info_update_one(dims, x_pred, Y_pred, x_pred, uav, z, use, sm, False, x_out, Y_out, P_out, scratch)
 
 
 # -- track management (docs/model.md §6) ---------------------------------------------------------
@@ -400,28 +458,7 @@ def chi2_upper(dof, zq) -> float:
 
 @njit(cache=True, error_model="numpy")
 def track_update_one(
-    dims,
-    x_pred,
-    P_pred,
-    Y_pred,
-    uav,
-    z,
-    use,
-    pi,
-    pj,
-    a,
-    inv_st2,
-    min_range,
-    tpar,
-    status,
-    nis_buf,
-    x_out,
-    Y_out,
-    P_out,
-    L,
-    Linv,
-    x_lin,
-    use2,
+    dims, x_pred, P_pred, Y_pred, uav, z, use, sm, tpar, status, nis_buf, x_out, Y_out, P_out, scratch
 ):
     """One env's scan update with track management, and its track status; returns ``n_fused``.
 
@@ -450,11 +487,13 @@ def track_update_one(
     inconsistent while their sum exceeds the chi-square(sum dof) quantile at the normal quantile
     ``tpar[TP_NIS_Z]`` (:func:`chi2_upper`).
 
-    ``x_lin`` ``(n,)`` and ``use2`` ``(N,)`` bool are scratch; ``x_pred``/``Y_pred`` may be
-    overwritten (by a restart).
+    ``sm``: the :class:`ScanModel`; ``scratch``: a :class:`FilterScratch`; ``x_pred``/``Y_pred``
+    may be overwritten (by a restart).
     """
     n = len(dims)
     N = uav.shape[0]
+    pi, pj, a, inv_st2, min_range = sm.pi, sm.pj, sm.a, sm.inv_st2, sm.min_range
+    x_lin, use2 = scratch.x_lin, scratch.use2
     sigma_r = 1.0 / np.sqrt(a)
     lam = prior_spread(P_pred, pi, pj)
     eta = 0.0
@@ -468,9 +507,7 @@ def track_update_one(
     extra_nis = 0.0
     n_gated = 0
     if not guarded:
-        nis, used = fuse_one(
-            dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out, L, Linv
-        )
+        nis, used = fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch)
     else:
         status[ST_GUARDED] += 1
         converted = eta > tpar[TP_INIT]
@@ -479,19 +516,9 @@ def track_update_one(
             use2[k] = use[k]
             if not use[k]:
                 continue
-            if converted:
-                r = z[k, 0]
-                if not r > min_range:
-                    continue
-                c, s, d0, d1 = converted_offset(uav[k], z[k], x_pred[pi], x_pred[pj])
-            else:
-                dx, dy = x_pred[pi] - uav[k, 0], x_pred[pj] - uav[k, 1]
-                r = np.sqrt(dx * dx + dy * dy)
-                if not r > min_range:
-                    continue
-                c, s = dx / r, dy / r
-                vr, vt = z[k, 0] - r, r * wrap_scalar(z[k, 1] - np.arctan2(dy, dx))
-                d0, d1 = vr * c - vt * s, vr * s + vt * c
+            r, c, s, d0, d1 = cartesian_innovation(uav[k], z[k], x_pred[pi], x_pred[pj], converted)
+            if not r > min_range:
+                continue
             n_tested += 1
             d2 = gate_distance(P_pred, pi, pj, d0, d1, r, c, s, a, inv_st2)
             if not d2 <= tpar[TP_GATE]:
@@ -514,35 +541,17 @@ def track_update_one(
                 restart = False  # no scan to restart from (all inside min_range): coast instead
         if restart:
             # the prior is discarded: position from the scans alone, motion from the reset's prior
-            order = pj - pi
             for i in range(n):
                 x_pred[i] = 0.0
                 for j in range(n):
                     Y_pred[i, j] = 0.0
-            for q in (pi + 1, pj + 1):
-                Y_pred[q, q] = 1.0 / tpar[TP_VEL_STD] ** 2
-            if order == 3:
-                for q in (pi + 2, pj + 2):
-                    Y_pred[q, q] = 1.0 / tpar[TP_ACC_STD] ** 2
+            # the state's order per axis (2: [p, v], 3: [p, v, a]) is the distance between x and y
+            for d in range(1, pj - pi):
+                std = tpar[TP_VEL_STD] if d == 1 else tpar[TP_ACC_STD]
+                for q in (pi + d, pj + d):
+                    Y_pred[q, q] = 1.0 / std**2
             nis, used = info_update_one(
-                dims,
-                x_pred,
-                Y_pred,
-                x_pred,
-                uav,
-                z,
-                use,
-                pi,
-                pj,
-                a,
-                inv_st2,
-                min_range,
-                True,
-                x_out,
-                Y_out,
-                P_out,
-                L,
-                Linv,
+                dims, x_pred, Y_pred, x_pred, uav, z, use, sm, True, x_out, Y_out, P_out, scratch
             )
             status[ST_REINIT] += 1
             status[ST_AGE] = 0
@@ -554,24 +563,7 @@ def track_update_one(
             nis, extra_nis, n_gated = 0.0, 0.0, 0
         elif converted:
             nis, used = info_update_one(
-                dims,
-                x_pred,
-                Y_pred,
-                x_pred,
-                uav,
-                z,
-                use2,
-                pi,
-                pj,
-                a,
-                inv_st2,
-                min_range,
-                True,
-                x_out,
-                Y_out,
-                P_out,
-                L,
-                Linv,
+                dims, x_pred, Y_pred, x_pred, uav, z, use2, sm, True, x_out, Y_out, P_out, scratch
             )
             if used > 0:
                 status[ST_REINIT] += 1
@@ -583,24 +575,7 @@ def track_update_one(
             nis, used = 0.0, 0
             for it in range(passes):
                 nis, used = info_update_one(
-                    dims,
-                    x_pred,
-                    Y_pred,
-                    x_lin,
-                    uav,
-                    z,
-                    use2,
-                    pi,
-                    pj,
-                    a,
-                    inv_st2,
-                    min_range,
-                    False,
-                    x_out,
-                    Y_out,
-                    P_out,
-                    L,
-                    Linv,
+                    dims, x_pred, Y_pred, x_lin, uav, z, use2, sm, False, x_out, Y_out, P_out, scratch
                 )
                 dx, dy = x_out[pi] - x_lin[pi], x_out[pj] - x_lin[pj]
                 for i in range(n):
@@ -625,37 +600,13 @@ def track_update_one(
 
 
 @njit(cache=True, error_model="numpy")
-def _track_update_batch(
-    dims, x_pred, P_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, tpar, status, nis_buf, x_out, Y_out, P_out
-):
-    n = len(dims)
-    L, Linv, x_lin = np.zeros((n, n)), np.zeros((n, n)), np.empty(n)
-    use2 = np.empty(uav.shape[1], dtype=np.bool_)
+def _track_update_batch(dims, x_pred, P_pred, Y_pred, uav, z, use, sm, tpar, status, nis_buf, x_out, Y_out, P_out):
+    scratch = filter_scratch(len(dims), uav.shape[1])
     for b in range(x_pred.shape[0]):
         track_update_one(
-            dims,
-            x_pred[b],
-            P_pred[b],
-            Y_pred[b],
-            uav[b],
-            z[b],
-            use[b],
-            pi,
-            pj,
-            a,
-            inv_st2,
-            min_range,
-            tpar,
-            status[b],
-            nis_buf[b],
-            x_out[b],
-            Y_out[b],
-            P_out[b],
-            L,
-            Linv,
-            x_lin,
-            use2,
-        )
+            dims, x_pred[b], P_pred[b], Y_pred[b], uav[b], z[b], use[b], sm, tpar, status[b], nis_buf[b],
+            x_out[b], Y_out[b], P_out[b], scratch,
+        )  # fmt: skip
 
 
 def track_update(
@@ -675,7 +626,6 @@ def track_update(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Batched :func:`track_update_one`: ``(x, Y, P)`` after the update; ``status`` ``(B, N_STATUS)``
     int64 and ``nis_buf`` ``(B, W, 2)`` are updated in place (the prior arrays are not touched)."""
-    i, j = model.pos_idx
     x_pred = np.array(x_pred, dtype=np.float64)
     Y_pred = np.array(Y_pred, dtype=np.float64)
     P_pred = np.ascontiguousarray(P_pred, dtype=np.float64)
@@ -688,11 +638,7 @@ def track_update(
         np.ascontiguousarray(uav_xy, dtype=np.float64),
         np.ascontiguousarray(z, dtype=np.float64),
         np.ascontiguousarray(use, dtype=np.bool_),
-        i,
-        j,
-        1.0 / sigma_r**2,
-        1.0 / sigma_theta**2,
-        max(min_fuse_range, 0.0),
+        scan_model(model, sigma_r, sigma_theta, min_fuse_range),
         np.ascontiguousarray(tpar, dtype=np.float64),
         status,
         nis_buf,
@@ -704,29 +650,10 @@ def track_update(
 
 
 @njit(cache=True, error_model="numpy")
-def _fuse_batch(dims, x_pred, Y_pred, uav, z, use, pi, pj, a, inv_st2, min_range, x_out, Y_out, P_out):
-    n = len(dims)
-    L = np.zeros((n, n))
-    Linv = np.zeros((n, n))
+def _fuse_batch(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out):
+    scratch = filter_scratch(len(dims), 0)
     for b in range(x_pred.shape[0]):
-        fuse_one(
-            dims,
-            x_pred[b],
-            Y_pred[b],
-            uav[b],
-            z[b],
-            use[b],
-            pi,
-            pj,
-            a,
-            inv_st2,
-            min_range,
-            x_out[b],
-            Y_out[b],
-            P_out[b],
-            L,
-            Linv,
-        )
+        fuse_one(dims, x_pred[b], Y_pred[b], uav[b], z[b], use[b], sm, x_out[b], Y_out[b], P_out[b], scratch)
 
 
 def fuse(
@@ -756,7 +683,6 @@ def fuse(
     Returns:
         ``(x, Y, P)`` after the update.
     """
-    i, j = model.pos_idx
     x_pred = np.ascontiguousarray(x_pred, dtype=np.float64)
     Y_pred = np.ascontiguousarray(Y_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
@@ -767,11 +693,7 @@ def fuse(
         np.ascontiguousarray(uav_xy, dtype=np.float64),
         np.ascontiguousarray(z, dtype=np.float64),
         np.ascontiguousarray(use, dtype=np.bool_),
-        i,
-        j,
-        1.0 / sigma_r**2,
-        1.0 / sigma_theta**2,
-        max(min_fuse_range, 0.0),
+        scan_model(model, sigma_r, sigma_theta, min_fuse_range),
         x,
         Y,
         P,
@@ -819,8 +741,7 @@ def initialise(
     x = np.zeros((B, n))
     x[:, i], x[:, j] = pos[:, 0], pos[:, 1]
     Y = _embed_pos(J, model)
-    vi, vj = model.vel_idx
-    Y[:, vi, vi] = Y[:, vj, vj] = 1.0 / vel_std**2
-    if model.order == 3:
-        Y[:, 2, 2] = Y[:, 5, 5] = 1.0 / acc_std**2
+    for d in range(1, model.order):  # velocity, then (Singer) acceleration
+        std = vel_std if d == 1 else acc_std
+        Y[:, i + d, i + d] = Y[:, j + d, j + d] = 1.0 / std**2
     return x, Y, spd_inverse(Y)

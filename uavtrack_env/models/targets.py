@@ -13,8 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
+from ..variants import VariantTable, function_caster
 from . import rng as _rng
 
 
@@ -164,8 +165,6 @@ def truth_in_model_order(truth: np.ndarray, model: MotionModel) -> np.ndarray:
     return truth[..., [0, 1, 3, 4]]
 
 
-#: ``TrueMotion.code``: how compiled kernels tell the true motions apart.
-TRUTH_CODES = {"cv": 0, "singer": 1, "maneuver": 2}
 #: Offset of the process-noise draws inside one step's block of random numbers.
 NOISE_STREAM = 0
 
@@ -181,25 +180,28 @@ def scheduled_acceleration(schedule, t):
     return ax, ay
 
 
-@njit(cache=True, error_model="numpy")
-def truth_step_one(code, kdims, F, L, schedule, dt, truth, t, key, counter, out, z):
-    """Advance one env's true state ``truth`` ``(6,)`` from time ``t`` into ``out``.
+#: The numba signature of every true-motion entry: ``(F, L, schedule, dt, truth, t, key, counter,
+#: out, z) -> None`` advances one env's true state ``truth`` ``(6,)`` (``[x, vx, ax, y, vy, ay]``)
+#: from time ``t`` into ``out``. ``F``, ``L`` ``(k, k)`` and ``schedule`` ``(rows, 4)`` are what the
+#: entry's builder returned; ``key``, ``counter`` the env's random stream at this step (draw with
+#: ``rng.normal_into(key, counter + NOISE_STREAM, z)``: at most 16 draws); ``z`` ``(2 k,)`` scratch.
+TRUTH_SIGNATURE = types.void(
+    types.float64[:, ::1],
+    types.float64[:, ::1],
+    types.float64[:, ::1],
+    types.float64,
+    types.float64[::1],
+    types.float64,
+    types.uint64,
+    types.uint64,
+    types.float64[::1],
+    types.float64[::1],
+)
 
-    ``code`` from :data:`TRUTH_CODES`; ``F``, ``L``: per-axis transition and noise factor
-    (``k x k``, k = 2 or 3, ``kdims = tuple(range(k))`` so the loops compile unrolled);
-    ``z``: ``(2 k,)`` scratch for the normals drawn at ``counter``.
-    """
-    if code == 2:
-        ax, ay = scheduled_acceleration(schedule, t)
-        nx, ny = scheduled_acceleration(schedule, t + dt)  # the state's acceleration at t + dt, as at reset
-        out[0] = truth[0] + dt * truth[1] + 0.5 * dt * dt * ax
-        out[1] = truth[1] + dt * ax
-        out[2] = nx
-        out[3] = truth[3] + dt * truth[4] + 0.5 * dt * dt * ay
-        out[4] = truth[4] + dt * ay
-        out[5] = ny
-        return
-    k = len(kdims)
+
+def _linear_gaussian_step(F, L, schedule, dt, truth, t, key, counter, out, z):
+    # per axis x+ = F x + L w, w ~ N(0, I): the model's own process noise (F, L per axis, k x k)
+    k = F.shape[0]
     _rng.normal_into(key, counter + np.uint64(NOISE_STREAM), z)
     for axis in range(2):
         base = 3 * axis
@@ -215,15 +217,114 @@ def truth_step_one(code, kdims, F, L, schedule, dt, truth, t, key, counter, out,
             out[base + 2] = 0.0
 
 
+def _scheduled_step(F, L, schedule, dt, truth, t, key, counter, out, z):
+    # exact integration of the piecewise-constant scripted acceleration over [t, t + dt)
+    ax, ay = scheduled_acceleration(schedule, t)
+    nx, ny = scheduled_acceleration(schedule, t + dt)  # the state's acceleration at t + dt, as at reset
+    out[0] = truth[0] + dt * truth[1] + 0.5 * dt * dt * ax
+    out[1] = truth[1] + dt * ax
+    out[2] = nx
+    out[3] = truth[3] + dt * truth[4] + 0.5 * dt * dt * ay
+    out[4] = truth[4] + dt * ay
+    out[5] = ny
+
+
+linear_gaussian_step = njit(TRUTH_SIGNATURE, cache=True, error_model="numpy")(_linear_gaussian_step)
+scheduled_step = njit(TRUTH_SIGNATURE, cache=True, error_model="numpy")(_scheduled_step)
+linear_gaussian_step.__doc__ = "True step of a linear-Gaussian model (CV, Singer): ``x+ = F x + L w`` per axis."
+scheduled_step.__doc__ = "True step of a deterministic acceleration schedule, integrated exactly over the step."
+
+_NO_SCHEDULE = np.zeros((0, 4))
+
+
+def _cv_truth(dt, *, q, alpha, sigma2, schedule):
+    F, Q = cv_axis(dt, q)
+    return F, psd_sqrt(Q), _NO_SCHEDULE
+
+
+def _singer_truth(dt, *, q, alpha, sigma2, schedule):
+    F, Q = singer_axis(dt, alpha, sigma2)
+    return F, psd_sqrt(Q), _NO_SCHEDULE
+
+
+def _maneuver_truth(dt, *, q, alpha, sigma2, schedule):
+    rows = np.asarray(schedule, dtype=np.float64).reshape(-1, 4)
+    return np.zeros((3, 3)), np.zeros((3, 3)), rows
+
+
+#: The true target motions: ``Scenario.target_truth`` names an entry. An entry's ``build(dt, *, q,
+#: alpha, sigma2, schedule)`` (the scenario's ``q_cv``, ``singer_alpha``, ``singer_sigma2``,
+#: ``maneuver_schedule``) returns ``(F, L, schedule)`` for its kernel (:data:`TRUTH_SIGNATURE`).
+TRUTH_TABLE = VariantTable("true motion", "target_truth", TRUTH_SIGNATURE)
+as_truth_step = function_caster(TRUTH_SIGNATURE)
+TRUTH_TABLE.register(
+    "cv", linear_gaussian_step, doc="constant velocity with white-noise acceleration", build=_cv_truth, builtin=True
+)
+TRUTH_TABLE.register(
+    "singer",
+    linear_gaussian_step,
+    doc="Singer manoeuvring target (correlated acceleration)",
+    build=_singer_truth,
+    builtin=True,
+)
+TRUTH_TABLE.register(
+    "maneuver",
+    scheduled_step,
+    doc="scripted piecewise-constant acceleration (the paper's manoeuvre)",
+    build=_maneuver_truth,
+    builtin=True,
+)
+
+
+def _cv_filter(dt, *, q, alpha, sigma2, schedule):
+    return cv_model(dt, q)
+
+
+def _singer_filter(dt, *, q, alpha, sigma2, schedule):
+    return singer_model(dt, alpha, sigma2)
+
+
+#: The filter's motion models: ``Scenario.filter_model`` names an entry, whose ``build(dt, *, q,
+#: alpha, sigma2, schedule)`` returns a :class:`MotionModel` of order 2 (``[p, v]`` per axis) or 3
+#: (``[p, v, a]``); the filter is generic over its ``F`` and ``Q``.
+FILTER_TABLE = VariantTable("filter model", "filter_model")
+FILTER_TABLE.register("cv", doc="constant velocity, state [x, vx, y, vy]", build=_cv_filter, builtin=True)
+FILTER_TABLE.register("singer", doc="Singer, state [x, vx, ax, y, vy, ay]", build=_singer_filter, builtin=True)
+
+
+def __getattr__(name):
+    # read from the table when asked for, so entries registered later appear
+    if name == "TRUTH_CODES":
+        return TRUTH_TABLE.codes
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def motion_params(scenario) -> dict:
+    """The keyword arguments the motion tables' builders take, read from a scenario."""
+    return dict(
+        q=scenario.q_cv, alpha=scenario.singer_alpha, sigma2=scenario.singer_sigma2, schedule=scenario.maneuver_schedule
+    )
+
+
+def filter_model(scenario) -> MotionModel:
+    """The filter's motion model of a scenario (its ``filter_model`` entry, built)."""
+    m = FILTER_TABLE[scenario.filter_model].build(scenario.dt, **motion_params(scenario))
+    if not isinstance(m, MotionModel) or m.order not in (2, 3):
+        raise ValueError(f"filter model {scenario.filter_model!r} must build a MotionModel of order 2 or 3, got {m!r}")
+    return m
+
+
 @njit(cache=True, error_model="numpy")
-def _truth_step_batch(code, kdims, F, L, schedule, dt, truth, t, keys, counter, out):
-    z = np.empty(2 * len(kdims))
+def _truth_step_batch(addresses, code, F, L, schedule, dt, truth, t, keys, counter, out):
+    z = np.empty(2 * F.shape[0])
+    step = as_truth_step(addresses[code, 0], addresses[code, 1])
     for b in range(truth.shape[0]):
-        truth_step_one(code, kdims, F, L, schedule, dt, truth[b], t[b], keys[b], counter[b], out[b], z)
+        step(F, L, schedule, dt, truth[b], t[b], keys[b], counter[b], out[b], z)
 
 
 class TrueMotion:
-    """The true target motion, batched: ``"cv"``, ``"singer"`` or ``"maneuver"``.
+    """The true target motion, batched: an entry of :data:`TRUTH_TABLE` (``"cv"``, ``"singer"``,
+    ``"maneuver"`` built in).
 
     ``cv`` and ``singer`` sample the model's own process noise (paper §5.1-5.2);
     ``maneuver`` is the deterministic acceleration schedule of paper §5.3, given as
@@ -233,24 +334,20 @@ class TrueMotion:
     STREAM = NOISE_STREAM
 
     def __init__(self, kind: str, dt: float, *, q: float = 0.0, alpha: float = 1.0, sigma2: float = 0.0, schedule=()):
+        if kind not in TRUTH_TABLE:
+            raise ValueError(f"unknown true target motion {kind!r}; use one of {TRUTH_TABLE.names}")
         self.kind, self.dt = kind, dt
-        if kind == "cv":
-            F, Q = cv_axis(dt, q)
-        elif kind == "singer":
-            F, Q = singer_axis(dt, alpha, sigma2)
-        elif kind == "maneuver":
-            F, Q = None, None
-            self.schedule = np.asarray(schedule, dtype=np.float64).reshape(-1, 4)
-        else:
-            raise ValueError(f"unknown true target motion {kind!r}; use 'cv', 'singer' or 'maneuver'")
-        if F is not None:
-            self.F_axis, self.L_axis = F, psd_sqrt(Q)
-            self.order = F.shape[0]
-            self.schedule = np.zeros((0, 4))
-        else:
-            self.F_axis = self.L_axis = np.zeros((3, 3))
-        self.code = TRUTH_CODES[kind]
-        self.kdims = tuple(range(self.F_axis.shape[0]))  # the kernels' size token (filters.dims)
+        entry = TRUTH_TABLE[kind]
+        F, L, sched = entry.build(dt, q=q, alpha=alpha, sigma2=sigma2, schedule=schedule)
+        self.F_axis = np.ascontiguousarray(F, dtype=np.float64)
+        self.L_axis = np.ascontiguousarray(L, dtype=np.float64)
+        self.schedule = np.ascontiguousarray(np.asarray(sched, dtype=np.float64).reshape(-1, 4))
+        k = self.F_axis.shape[0]
+        if self.F_axis.shape != (k, k) or self.L_axis.shape != (k, k) or k not in (2, 3):
+            raise ValueError(f"true motion {kind!r} must build 2x2 or 3x3 per-axis F and L, got {F.shape}, {L.shape}")
+        self.order = k
+        #: the entry's code and the table's entry points as this object was built (a snapshot)
+        self.code, self.table = entry.code, TRUTH_TABLE.addresses()
 
     def acceleration(self, t: np.ndarray) -> np.ndarray:
         """``(B, 2)`` scripted acceleration at times ``t`` (zero outside the schedule)."""
@@ -262,8 +359,8 @@ class TrueMotion:
         B = len(truth)
         out = np.empty_like(truth)
         _truth_step_batch(
+            self.table.addresses,
             self.code,
-            self.kdims,
             self.F_axis,
             self.L_axis,
             self.schedule,

@@ -1,0 +1,178 @@
+"""Variant tables (uavtrack_env/variants.py): a reward, a true motion and a filter model added from
+outside the package, each with one ``register`` call, run in the compiled World."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from numba import njit, types
+
+from uavtrack_env import scenarios
+from uavtrack_env.models import targets
+from uavtrack_env.models.targets import FILTER_TABLE, TRUTH_TABLE, cv_model
+from uavtrack_env.rewards import REWARD_TABLE
+from uavtrack_env.variants import VariantTable
+from uavtrack_env.world import World
+
+
+def _detections(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+    n = 0
+    for k in range(detected.shape[0]):
+        if detected[k]:
+            n += 1
+    return float(n)
+
+
+def _turn_build(dt, *, q, alpha, sigma2, schedule):
+    # the turn rate travels in the parameter rows the kernel receives as ``schedule``
+    return np.zeros((2, 2)), np.zeros((2, 2)), np.array([[OMEGA, 0.0, 0.0, 0.0]])
+
+
+OMEGA = 0.01  # rad/s
+
+
+def _turn_step(F, L, schedule, dt, truth, t, key, counter, out, z):
+    # exact coordinated turn at rate w: the velocity rotates by w dt, the position follows the arc
+    w = schedule[0, 0]
+    c, s = np.cos(w * dt), np.sin(w * dt)
+    vx, vy = truth[1], truth[4]
+    out[0] = truth[0] + (s * vx - (1.0 - c) * vy) / w
+    out[3] = truth[3] + ((1.0 - c) * vx + s * vy) / w
+    out[1] = c * vx - s * vy
+    out[4] = s * vx + c * vy
+    out[2] = out[5] = 0.0
+
+
+def _fast_cv(dt, *, q, alpha, sigma2, schedule):
+    return cv_model(dt, 25.0 * q)
+
+
+@pytest.fixture
+def user_variants():
+    """Register one variant of each kind, as a user's module would, and remove them afterwards."""
+    REWARD_TABLE.register("detections", _detections, doc="number of UAVs that detected the target")
+    TRUTH_TABLE.register("turn", _turn_step, doc="coordinated turn at 0.01 rad/s", build=_turn_build)
+    FILTER_TABLE.register("cv_fast", doc="CV with 25x the process noise", build=_fast_cv)
+    yield
+    REWARD_TABLE.unregister("detections")
+    TRUTH_TABLE.unregister("turn")
+    FILTER_TABLE.unregister("cv_fast")
+
+
+def _run(sc, B=3, decisions=40, seed=7):
+    w = World(sc, B)
+    w.reset(seeds=[seed + b for b in range(B)])
+    g = np.random.default_rng(0)
+    out = []
+    for _ in range(decisions):
+        turn, speed = g.uniform(-1, 1, (2, 1, sc.n_uavs))  # the same commands for every env
+        w.step(np.repeat(turn, B, axis=0), np.repeat(speed, B, axis=0))
+        out.append((w.last_reward.copy(), w.detected.copy(), w.truth.copy(), w.x.copy()))
+    return w, out
+
+
+def test_names_and_codes_come_from_the_tables(user_variants):
+    assert scenarios.REWARDS == REWARD_TABLE.names and scenarios.REWARDS[-1] == "detections"
+    assert scenarios.TRUTHS == TRUTH_TABLE.names and "turn" in scenarios.TRUTHS
+    assert scenarios.FILTERS == FILTER_TABLE.names and "cv_fast" in scenarios.FILTERS
+    assert targets.TRUTH_CODES["turn"] == len(TRUTH_TABLE) - 1
+    # the built-in codes never move
+    assert REWARD_TABLE.codes["info_gain"] == 0 and TRUTH_TABLE.codes["cv"] == 0
+
+
+def test_a_reward_added_from_outside_runs_in_the_compiled_step(user_variants):
+    sc = replace(scenarios.get("paper-3uav"), reward="detections", p_detect=0.6, reward_scale=0.5)
+    _, out = _run(sc)
+    n_det = np.array([d.sum(axis=1) for _, d, _, _ in out])  # (decisions, B): the last step's scans
+    rewards = np.array([r for r, _, _, _ in out])
+    np.testing.assert_array_equal(rewards, 0.5 * n_det)
+    assert 0 < n_det.mean() < 3  # p_detect 0.6: both detections and misses were exercised
+
+
+def test_a_true_motion_added_from_outside_turns_the_target(user_variants):
+    sc = replace(scenarios.get("paper-2uav"), target_truth="turn")
+    w, out = _run(sc, decisions=60)
+    truth = np.array([tr for _, _, tr, _ in out])  # (decisions, B, 6)
+    v0 = np.asarray(sc.target_velocity0)
+    speed = np.hypot(truth[..., 1], truth[..., 4])
+    np.testing.assert_allclose(speed, np.linalg.norm(v0), rtol=1e-12)
+    # on a circle of radius |v|/w about a fixed centre: centre = p + (-vy, vx)/w
+    cx = truth[..., 0] - truth[..., 4] / OMEGA
+    cy = truth[..., 3] + truth[..., 1] / OMEGA
+    np.testing.assert_allclose(cx - cx[:1], 0.0, atol=1e-6)
+    np.testing.assert_allclose(cy - cy[:1], 0.0, atol=1e-6)
+    turned = np.arctan2(truth[-1, 0, 4], truth[-1, 0, 1]) - np.arctan2(v0[1], v0[0])
+    t_end = w.t[0] * sc.dt
+    assert turned == pytest.approx(OMEGA * t_end, rel=1e-9)
+
+
+def test_a_user_variant_replays_bit_for_bit_alone_and_in_a_batch(user_variants):
+    sc = replace(scenarios.get("paper-2uav"), target_truth="turn", reward="detections", filter_model="cv_fast")
+    _, batch = _run(sc, B=3, seed=11)
+    _, alone = _run(sc, B=1, seed=12)
+    for (r3, d3, t3, x3), (r1, d1, t1, x1) in zip(batch, alone):
+        assert r3[1] == r1[0] and (d3[1] == d1[0]).all()
+        assert (t3[1] == t1[0]).all() and (x3[1] == x1[0]).all()
+
+
+def test_a_filter_model_added_from_outside_is_what_the_world_filters_with(user_variants):
+    sc = replace(scenarios.get("paper-2uav"), filter_model="cv_fast")
+    w = World(sc)
+    np.testing.assert_array_equal(w.motion_model.Q, 25.0 * cv_model(sc.dt, sc.q_cv).Q)
+    np.testing.assert_array_equal(w.motion_model.F, cv_model(sc.dt, sc.q_cv).F)
+
+
+def test_user_variants_leave_the_built_in_numbers_alone(user_variants):
+    sc = scenarios.get("paper-2uav")
+    _, with_user = _run(sc)
+    REWARD_TABLE.unregister("detections")
+    try:
+        _, without = _run(sc)
+    finally:
+        REWARD_TABLE.register("detections", _detections, doc="number of UAVs that detected the target")
+    for a, b in zip(with_user, without):
+        for u, v in zip(a, b):
+            np.testing.assert_array_equal(u, v)
+
+
+def test_a_world_keeps_the_table_it_was_built_with(user_variants):
+    sc = replace(scenarios.get("paper-2uav"), reward="detections")
+    w = World(sc)
+    w.reset(seeds=[3])
+    REWARD_TABLE.unregister("detections")
+    try:
+        w.step(np.zeros((1, 2)), np.zeros((1, 2)))
+        assert w.last_reward[0] == w.detected.sum()
+        with pytest.raises(ValueError, match="reward"):
+            replace(sc)  # the scenario no longer validates
+    finally:
+        REWARD_TABLE.register("detections", _detections, doc="number of UAVs that detected the target")
+
+
+def test_unknown_names_and_bad_entries_are_refused_early(user_variants):
+    with pytest.raises(ValueError, match="target_truth.*'trun'.*did you mean 'turn'"):
+        TRUTH_TABLE["trun"]
+    with pytest.raises(ValueError, match="reward=.*must be one of"):
+        replace(scenarios.get("paper-2uav"), reward="detection")
+    with pytest.raises(ValueError, match="already registered"):
+        REWARD_TABLE.register("detections", _detections, doc="again")
+    with pytest.raises(ValueError, match="built in"):
+        REWARD_TABLE.unregister("info_gain")
+    with pytest.raises(ValueError, match="needs a one-line doc"):
+        REWARD_TABLE.register("x", _detections, doc="")
+    other = njit(types.float64(types.float64))(lambda v: v)
+    with pytest.raises(ValueError, match="compiled for"):
+        REWARD_TABLE.register("wrong_signature", other, doc="a scalar function")
+    with pytest.raises(ValueError, match="no compiled function"):
+        FILTER_TABLE.register("with_kernel", _detections, doc="filters have none", build=_fast_cv)
+    assert "wrong_signature" not in REWARD_TABLE and "x" not in REWARD_TABLE
+
+
+def test_a_table_snapshot_holds_the_entries_it_points_into():
+    t = VariantTable("demo", "demo", types.float64(types.float64))
+    t.register("double", lambda v: 2.0 * v, doc="twice")
+    snap = t.addresses()
+    assert snap.addresses.shape == (1, 2) and not snap.addresses.flags.writeable
+    assert (snap.addresses > 0).all() and snap.keep[0](3.0) == 6.0

@@ -1,0 +1,232 @@
+"""Variant tables: one place that owns each named variant of a model (docs/contributing.md).
+
+A *variant* is one interchangeable piece of the simulator that a scenario names by a string:
+a team reward (``Scenario.reward``), a true target motion (``Scenario.target_truth``), a filter
+motion model (``Scenario.filter_model``). Each kind has one :class:`VariantTable`; an entry
+owns the name, its documentation, its compiled per-env function (for the kinds the step kernel
+calls) and whatever Python-side builder it needs. The scenario's list of valid names, the
+integer code the kernel branches on and the kernel's function table are all read from the
+table, so adding a variant is one ``register`` call, from inside the package or outside it::
+
+    from uavtrack_env.rewards import REWARD_TABLE
+
+    @REWARD_TABLE.register("detections", doc="number of UAVs that detected the target")
+    def detections(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+        return float(detected.sum())
+
+How the kernel calls an entry: every entry of a table is compiled for the table's one numba
+signature, and the step kernel receives the table's compiled entry points as an ``(entries, 2)``
+int64 array of addresses (:meth:`VariantTable.addresses`) plus the selected entry's code; inside
+the kernel :func:`function_caster`'s intrinsic turns a row back into a first-class function
+(``numba.types.FunctionType``) and calls it. Why addresses and not the functions themselves:
+numba types a tuple of functions in Python on every call (35-270 us measured, against a 12 us
+decision), while an int64 array goes through its C fast path; and the kernel's type does not
+depend on the table at all, so its on-disk cache serves every table and an entry defined in a
+user's module runs at compiled speed with no kernel recompile. The call is indirect (not
+inlined), which costs nanoseconds against a step of microseconds.
+
+A World takes a snapshot of the table (codes and functions) when it is built, so registering or
+removing entries later never changes a World that exists. Worker processes (the leaderboard's
+pool) import the package afresh: register user variants in a module those workers import.
+"""
+
+from __future__ import annotations
+
+import difflib
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.core.errors import NumbaExperimentalFeatureWarning
+from numba.extending import intrinsic
+
+# The call goes through numba's "first-class function" type, in numba since 0.49 and still
+# labelled experimental (it warns when a kernel using it compiles).
+warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning, message=".*[Ff]irst-class function")
+
+
+def function_caster(signature):
+    """A compiled ``as_function(jit_addr, c_addr)`` that turns a row of
+    :meth:`VariantTable.addresses` into a callable of type ``FunctionType(signature)``.
+
+    The row holds the entry's numba entry point (called with numba's calling convention, so an
+    exception in the entry propagates) and its C wrapper, the two addresses numba itself stores
+    when it passes a compiled function as an argument. The entries stay alive because the table
+    (and every World's snapshot of it, :class:`TableSnapshot`) holds them.
+    """
+    fn_type = types.FunctionType(signature)
+
+    @intrinsic
+    def as_function(typingctx, jit_addr, c_addr):
+        def codegen(context, builder, sig, args):
+            f = cgutils.create_struct_proxy(fn_type)(context, builder)
+            vp = context.get_value_type(types.voidptr)
+            f.jit_addr = builder.inttoptr(args[0], vp)
+            f.c_addr = builder.inttoptr(args[1], vp)
+            f.py_addr = ir.Constant(vp, None)
+            return f._getvalue()
+
+        return fn_type(types.int64, types.int64), codegen
+
+    return as_function
+
+
+@dataclass(frozen=True)
+class TableSnapshot:
+    """A table's entry points as a World (or a ``TrueMotion``) took them: ``addresses``
+    ``(entries, 2)`` int64 for the kernel, ``keep`` the compiled entries they point into (held so
+    that removing an entry from the table later cannot free code a World still calls)."""
+
+    addresses: np.ndarray
+    keep: tuple
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One entry of a :class:`VariantTable`.
+
+    Attributes:
+        name: what a scenario writes (``Scenario.reward = name``).
+        code: the entry's index in its table: the number the compiled kernel branches on.
+        doc: one line for ``--help`` texts and docs.
+        kernel: the compiled per-env function (``None`` for kinds the kernel does not call).
+        build: the Python-side builder (``None`` where the kind needs none).
+        builtin: True for the package's own entries, which cannot be removed.
+    """
+
+    name: str
+    code: int
+    doc: str
+    kernel: Any = None
+    build: Callable | None = None
+    builtin: bool = False
+
+
+@dataclass
+class VariantTable:
+    """The named variants of one kind (``"reward"``, ``"true motion"``, ``"filter model"``).
+
+    ``signature``: the numba signature every entry's kernel is compiled for (``None`` for kinds
+    with no compiled function); ``field``: the ``Scenario`` field that names an entry, for error
+    messages.
+    """
+
+    kind: str
+    field: str
+    signature: Any = None
+    _entries: dict[str, Variant] = field(default_factory=dict, repr=False)
+
+    def register(self, name: str, kernel=None, *, doc: str, build: Callable | None = None, builtin: bool = False):
+        """Add the variant ``name``; usable as a decorator on the kernel's Python function.
+
+        ``kernel``: a plain Python function with the table's signature (it is compiled here with
+        ``njit(signature, cache=True, error_model="numpy")``), or an already compiled numba
+        function whose one signature is the table's. Returns the compiled function.
+        ``build``: the entry's Python-side builder (see the table's owner for its arguments).
+        Raises ``ValueError`` for a taken or empty name, a missing or extra kernel, or a kernel
+        compiled for another signature.
+        """
+        if not isinstance(name, str) or not name.strip() or name != name.strip():
+            raise ValueError(f"a {self.kind} variant needs a non-empty name without edge spaces, got {name!r}")
+        if name in self._entries:
+            raise ValueError(f"{self.kind} variant {name!r} is already registered")
+        if not isinstance(doc, str) or not doc.strip():
+            raise ValueError(f"{self.kind} variant {name!r} needs a one-line doc")
+
+        def add(fn):
+            compiled = self._compile(name, fn)
+            self._entries[name] = Variant(name, len(self._entries), doc, compiled, build, builtin)
+            return compiled
+
+        if self.signature is None:
+            if kernel is not None:
+                raise ValueError(f"{self.kind} variants have no compiled function; got one for {name!r}")
+            add(None)
+            return None
+        return add if kernel is None else add(kernel)
+
+    def _compile(self, name: str, fn):
+        if self.signature is None:
+            return None
+        if fn is None or not callable(fn):
+            raise ValueError(f"{self.kind} variant {name!r} needs a function with signature {self.signature}")
+        if hasattr(fn, "py_func"):  # a numba dispatcher: it must be compiled for exactly our signature
+            sigs = [tuple(s) for s in fn.signatures]
+            if sigs != [tuple(self.signature.args)]:
+                raise ValueError(
+                    f"{self.kind} variant {name!r} is compiled for {fn.signatures}, not {self.signature}; "
+                    "pass the plain Python function and the table compiles it"
+                )
+            return fn
+        return njit(self.signature, cache=True, error_model="numpy")(fn)
+
+    def unregister(self, name: str) -> None:
+        """Remove a variant that was not built in (tests and notebooks); Worlds built already keep it.
+
+        The codes of the entries after it move down by one, which is safe because each World
+        reads codes and functions once, when it is built.
+        """
+        entry = self[name]
+        if entry.builtin:
+            raise ValueError(f"{self.kind} variant {name!r} is built in and cannot be removed")
+        del self._entries[name]
+        for k, (n, e) in enumerate(list(self._entries.items())):
+            if e.code != k:
+                self._entries[n] = Variant(e.name, k, e.doc, e.kernel, e.build, e.builtin)
+
+    def __getitem__(self, name: str) -> Variant:
+        try:
+            return self._entries[name]
+        except (KeyError, TypeError):
+            raise ValueError(self.unknown(name)) from None
+
+    def __contains__(self, name) -> bool:
+        return isinstance(name, str) and name in self._entries
+
+    def __iter__(self):
+        return iter(self._entries.values())
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def unknown(self, name) -> str:
+        """The error message for a name that is not in the table (with the closest match)."""
+        close = difflib.get_close_matches(str(name), self.names, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        return f"{self.field} must be one of {self.names}, got {name!r}{hint}"
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The registered names, in code order."""
+        return tuple(self._entries)
+
+    @property
+    def codes(self) -> dict[str, int]:
+        """``name -> code`` (a copy)."""
+        return {n: e.code for n, e in self._entries.items()}
+
+    def kernels(self) -> tuple:
+        """The compiled functions in code order."""
+        return tuple(e.kernel for e in self._entries.values())
+
+    def addresses(self) -> TableSnapshot:
+        """The compiled entry points in code order, as the step kernel takes them (row = code)."""
+        if self.signature is None:
+            raise ValueError(f"{self.kind} variants have no compiled functions")
+        fns = self.kernels()
+        out = np.empty((len(fns), 2), dtype=np.int64)
+        for k, fn in enumerate(fns):
+            cres = fn.overloads[tuple(self.signature.args)]
+            out[k, 0] = cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
+            out[k, 1] = cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
+        out.flags.writeable = False  # a wrong address is a crash, not an error
+        return TableSnapshot(out, fns)
+
+    def describe(self) -> str:
+        """``name: doc`` lines, one per entry (for ``--help`` texts and docs)."""
+        return "\n".join(f"{e.name}: {e.doc}" for e in self._entries.values())

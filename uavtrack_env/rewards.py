@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, types
 
+from .models.filters import position_logdet_one
 from .models.sensors import information_entries
 from .variants import VariantTable, function_caster
 
@@ -91,13 +92,6 @@ def __getattr__(name):
 def info_logdet_one(P, pi, pj):
     """``log det (P_pos)^-1`` of one covariance (``-log`` of the position block's determinant)."""
     return -position_logdet_one(P, pi, pj)
-
-
-@njit(cache=True, error_model="numpy")
-def position_logdet_one(P, pi, pj):
-    """``log det P_pos`` of one covariance's position block (``-inf`` where it is singular)."""
-    d = P[pi, pi] * P[pj, pj] - P[pi, pj] * P[pj, pi]
-    return np.log(max(d, 0.0))
 
 
 @njit(cache=True, error_model="numpy")

@@ -31,12 +31,12 @@ from numba import njit, prange
 
 from .models import filters, kinematics, rng, sensors
 from .models.filters import ScanModel, filter_scratch, predict_one, track_update_one
-from .models.fim import bearing_separations
 from .models.kinematics import uav_step_one
 from .models.sensors import measure_one
 from .models.targets import TrueMotion, as_truth_step, filter_model, motion_params, truth_in_model_order
 from .rewards import REWARD_TABLE, info_logdet_one, position_information_logdet, reward_one
 from .scenarios import Scenario
+from .team import TeamPicture
 
 _RESET_SALT = 0x5EED
 
@@ -303,31 +303,10 @@ class World:
         """``(B, N, 4)`` as ``[x, y, heading, speed]``."""
         return np.concatenate([self.uav_pos, self.uav_heading[..., None], self.uav_speed[..., None]], axis=-1)
 
-    def team(self) -> dict:
-        """The picture a real team shares: its own states, the fused estimate and its track status (batched).
-
-        Track status, per env (``(B,)`` arrays; docs/model.md §6.6): ``track_age`` steps since
-        the track started (reset) or was restarted after repeated gating; ``steps_since_detection``
-        steps since the last fused scan (a track started from the cue counts from before the
-        episode); ``gated_scans`` scans refused by the validation gate; ``track_reinits``
-        (re-)initialisations from the scans (converted updates of a wide prior, and restarts);
-        ``iterated_updates`` steps updated by the iterated EKF; ``track_consistent`` False while the
-        windowed NIS test rejects the track.
-        """
-        ts = self.track_status
-        return {
-            "uav_states": self.uav_states(),
-            "estimate": self.x.copy(),
-            "covariance": self.P.copy(),
-            "delta": bearing_separations(self.uav_pos, self.estimate_xy),
-            "time": self.t * self.scenario.dt,
-            "track_age": ts[:, filters.ST_AGE].copy(),
-            "steps_since_detection": ts[:, filters.ST_SINCE].copy(),
-            "gated_scans": ts[:, filters.ST_GATED].copy(),
-            "track_reinits": ts[:, filters.ST_REINIT].copy(),
-            "iterated_updates": ts[:, filters.ST_ITERATED].copy(),
-            "track_consistent": ts[:, filters.ST_INCONSISTENT] == 0,
-        }
+    def team(self) -> TeamPicture:
+        """The picture a real team shares: its own states, the fused estimate and its track status
+        (batched; a :class:`~uavtrack_env.team.TeamPicture` of copies, fields documented there)."""
+        return TeamPicture.of(self)
 
     def truth_state(self) -> np.ndarray:
         """``(B, n)`` true target states in the filter's ordering (a copy; evaluation only)."""

@@ -208,11 +208,26 @@ def spd_inverse(A: np.ndarray) -> np.ndarray:
     return out.reshape(A.shape)
 
 
+@njit(cache=True, error_model="numpy")
+def position_logdet_one(P, pi, pj):
+    """``log det`` of the 2x2 block ``(pi, pj)`` of one matrix (``-inf`` where it is singular)."""
+    d = P[pi, pi] * P[pj, pj] - P[pi, pj] * P[pj, pi]
+    return np.log(max(d, 0.0))
+
+
+@njit(cache=True, error_model="numpy")
+def _logdet_2x2_batch(M, out):
+    for b in range(M.shape[0]):
+        out[b] = position_logdet_one(M[b], 0, 1)
+
+
 def logdet_2x2(M: np.ndarray) -> np.ndarray:
-    """``log det`` of ``(..., 2, 2)`` matrices (``-inf`` where singular)."""
-    d = M[..., 0, 0] * M[..., 1, 1] - M[..., 0, 1] * M[..., 1, 0]
-    with np.errstate(divide="ignore"):
-        return np.log(np.maximum(d, 0.0))
+    """``log det`` of ``(..., 2, 2)`` matrices (``-inf`` where singular): :func:`position_logdet_one`."""
+    M = np.asarray(M, dtype=np.float64)
+    flat = np.ascontiguousarray(M.reshape((-1, 2, 2)))
+    out = np.empty(len(flat))
+    _logdet_2x2_batch(flat, out)
+    return out.reshape(M.shape[:-2])[()]  # [()]: a scalar for one matrix, as numpy's own log gives
 
 
 def position_block(P: np.ndarray, model: MotionModel) -> np.ndarray:

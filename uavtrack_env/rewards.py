@@ -24,6 +24,7 @@ from numba import njit, types
 
 from .models.filters import position_logdet_one
 from .models.sensors import information_entries
+from .models.targets import MotionModel
 from .variants import VariantTable, function_caster
 
 #: The numba signature of every reward entry: ``(x, P, pi, pj, info_logdet, prev_info_logdet,
@@ -100,7 +101,7 @@ def _info_logdet_batch(P, pi, pj, out):
         out[b] = info_logdet_one(P[b], pi, pj)
 
 
-def position_information_logdet(P: np.ndarray, model) -> np.ndarray:
+def position_information_logdet(P: np.ndarray, model: MotionModel) -> np.ndarray:
     """``log det (P_pos)^-1`` per env ``(B,)``: the position information of the estimate."""
     P = np.ascontiguousarray(P, dtype=np.float64)
     out = np.empty(len(P))

@@ -43,6 +43,7 @@ from llvmlite import ir
 from numba import njit, types
 from numba.core import cgutils
 from numba.core.errors import NumbaExperimentalFeatureWarning
+from numba.core.typing.templates import Signature
 from numba.extending import intrinsic
 
 # The call goes through numba's "first-class function" type, in numba since 0.49 and still
@@ -50,7 +51,7 @@ from numba.extending import intrinsic
 warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning, message=".*[Ff]irst-class function")
 
 
-def function_caster(signature):
+def function_caster(signature: Signature) -> Callable:
     """A compiled ``as_function(jit_addr, c_addr)`` that turns a row of
     :meth:`VariantTable.addresses` into a callable of type ``FunctionType(signature)``.
 
@@ -121,7 +122,15 @@ class VariantTable:
     signature: Any = None
     _entries: dict[str, Variant] = field(default_factory=dict, repr=False)
 
-    def register(self, name: str, kernel=None, *, doc: str, build: Callable | None = None, builtin: bool = False):
+    def register(
+        self,
+        name: str,
+        kernel: Callable | None = None,
+        *,
+        doc: str,
+        build: Callable | None = None,
+        builtin: bool = False,
+    ) -> Callable:
         """Add the variant ``name``; usable as a decorator on the kernel's Python function.
 
         ``kernel``: a plain Python function with the table's signature (it is compiled here with

@@ -23,6 +23,7 @@ seed and step, so env ``b`` of a batch replays exactly what a single env seeded 
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable, Sequence
 from operator import attrgetter
 from typing import NamedTuple
 
@@ -33,7 +34,7 @@ from .models import filters, kinematics, rng, sensors
 from .models.filters import ScanModel, filter_scratch, predict_one, track_update_one
 from .models.kinematics import uav_step_one
 from .models.sensors import measure_one
-from .models.targets import TrueMotion, as_truth_step, filter_model, motion_params, truth_in_model_order
+from .models.targets import MotionModel, TrueMotion, as_truth_step, filter_model, motion_params, truth_in_model_order
 from .rewards import REWARD_TABLE, info_logdet_one, position_information_logdet, reward_one
 from .scenarios import Scenario
 from .team import TeamPicture
@@ -274,7 +275,7 @@ class World:
         return self.n_envs
 
     @property
-    def model(self):
+    def model(self) -> MotionModel:
         """The filter's motion model (the older name of :attr:`motion_model`)."""
         return self.motion_model
 
@@ -313,7 +314,7 @@ class World:
         return truth_in_model_order(self.truth, self.motion_model).copy()
 
     # -- dynamics ----------------------------------------------------------------
-    def reset(self, seeds=None, mask=None) -> None:
+    def reset(self, seeds: Sequence[int | None] | None = None, mask: np.ndarray | None = None) -> None:
         """Start new episodes in the envs selected by ``mask`` (all by default).
 
         ``seeds``: one int (or None) per selected env, fixing its stream; ``None`` as a
@@ -370,7 +371,7 @@ class World:
         self.nis_window[idx] = 0.0
         self.started[idx] = True
 
-    def act(self, actions: np.ndarray, on_substep=None) -> np.ndarray:
+    def act(self, actions: np.ndarray, on_substep: Callable[[World], None] | None = None) -> np.ndarray:
         """Apply one decision ``(B, N, 2)`` for ``action_repeat`` steps (fewer at the horizon).
 
         Returns the team reward summed over the steps taken. ``on_substep(world)`` is called

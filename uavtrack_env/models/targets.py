@@ -11,12 +11,16 @@ metrics with :func:`truth_in_model_order`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit, types
 
 from ..variants import VariantTable, function_caster
 from . import rng as _rng
+
+if TYPE_CHECKING:
+    from ..scenarios import Scenario
 
 
 @dataclass(frozen=True)
@@ -299,14 +303,14 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def motion_params(scenario) -> dict:
+def motion_params(scenario: Scenario) -> dict:
     """The keyword arguments the motion tables' builders take, read from a scenario."""
     return dict(
         q=scenario.q_cv, alpha=scenario.singer_alpha, sigma2=scenario.singer_sigma2, schedule=scenario.maneuver_schedule
     )
 
 
-def filter_model(scenario) -> MotionModel:
+def filter_model(scenario: Scenario) -> MotionModel:
     """The filter's motion model of a scenario (its ``filter_model`` entry, built)."""
     m = FILTER_TABLE[scenario.filter_model].build(scenario.dt, **motion_params(scenario))
     if not isinstance(m, MotionModel) or m.order not in (2, 3):

@@ -39,8 +39,6 @@ from .rewards import REWARD_TABLE, info_logdet_one, position_information_logdet,
 from .scenarios import Scenario
 from .team import TeamPicture
 
-_RESET_SALT = 0x5EED
-
 
 class WorldState(NamedTuple):
     """The arrays a step updates in place, as the step kernel takes them (see :class:`World`)."""
@@ -335,11 +333,13 @@ class World:
             self.keys[idx] = rng.derive_keys(self.keys[idx], self.episode[idx])
         keys = self.keys[idx]
         B = len(idx)
-        g = rng.normal(rng.derive_keys(keys, _RESET_SALT), np.zeros(B, dtype=np.uint64), 3 * N + 4)
-        pos = sc.starts[None] + sc.start_jitter_xy * g[:, : 2 * N].reshape(B, N, 2)
-        heading = kinematics.wrap_angle(sc.uav_heading0 + sc.start_jitter_heading * g[:, 2 * N : 3 * N])
+        # one block of normals from a second key (rng.reset_layout says which draw is which)
+        g = rng.normal(rng.derive_keys(keys, rng.RESET_SALT), np.zeros(B, dtype=np.uint64), rng.reset_draws(N))
+        part = rng.reset_layout(N)
+        pos = sc.starts[None] + sc.start_jitter_xy * g[:, part["start_xy"]].reshape(B, N, 2)
+        heading = kinematics.wrap_angle(sc.uav_heading0 + sc.start_jitter_heading * g[:, part["start_heading"]])
         truth = np.zeros((B, 6))
-        txy = np.asarray(sc.target_xy0)[None] + sc.target_jitter_xy * g[:, 3 * N : 3 * N + 2]
+        txy = np.asarray(sc.target_xy0)[None] + sc.target_jitter_xy * g[:, part["target_xy"]]
         v0 = sc.target_velocity0
         truth[:, 0], truth[:, 3] = txy[:, 0], txy[:, 1]
         truth[:, 1], truth[:, 4] = v0[0], v0[1]
@@ -348,7 +348,7 @@ class World:
             truth[:, 2], truth[:, 5] = acc[:, 0], acc[:, 1]
         counter = np.zeros(B, dtype=np.uint64)
         z, det = sensors.measure(keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect)
-        cue = txy + sc.cue_std * g[:, 3 * N + 2 : 3 * N + 4]
+        cue = txy + sc.cue_std * g[:, part["cue_xy"]]
         x, Y, P = filters.initialise(
             pos,
             z,

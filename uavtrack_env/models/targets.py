@@ -170,7 +170,7 @@ def truth_in_model_order(truth: np.ndarray, model: MotionModel) -> np.ndarray:
 
 
 #: Offset of the process-noise draws inside one step's block of random numbers.
-NOISE_STREAM = 0
+NOISE_STREAM = _rng.TRUTH_STREAM
 
 
 @njit(cache=True, error_model="numpy")

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
-from gymnasium import spaces
 
-import uavtrack_env
-from training.extractor import PartnerSetExtractor, policy_kwargs
+torch = pytest.importorskip("torch")  # the extractor is a torch module (tests/conftest.py)
+
+from gymnasium import spaces  # noqa: E402
+
+import uavtrack_env  # noqa: E402
+from training.extractor import PartnerSetExtractor, policy_kwargs  # noqa: E402
 
 K = 3
 

@@ -250,16 +250,30 @@ def test_closed_loop_episode_is_the_same_through_the_fast_path(path, scenario):
 
 
 def test_kernel_tanh_is_tanh_to_float32_rounding():
-    from numba import njit
+    """The fast path's tanh (a rational fit inside its kernel), seen through the public
+    :class:`FastActor` of a one-unit network whose weights pass ``x`` through unchanged."""
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from baselines.learned import _tanh
+    from baselines.learned import FastActor
 
-    @njit
+    policy = ActorCriticPolicy(
+        spaces.Box(-np.inf, np.inf, (1,), np.float32),
+        spaces.Box(-2.0, 2.0, (1,), np.float32),  # wider than tanh's range: the clip never acts
+        lambda _: 0.0,
+        net_arch=dict(pi=[1], vf=[1]),
+        activation_fn=torch.nn.Tanh,
+    )
+    with torch.no_grad():  # tanh(1 * x + 0), then 1 * that + 0: float32-exact around the tanh
+        for layer in (policy.mlp_extractor.policy_net[0], policy.action_net):
+            layer.weight.fill_(1.0)
+            layer.bias.zero_()
+    actor = FastActor.from_sb3(policy)
+    assert actor is not None
+
     def each(a):
-        out = np.empty_like(a)
-        for i in range(a.size):
-            out[i] = _tanh(a[i])
-        return out
+        return actor(a[:, None])[:, 0]
 
     x = np.concatenate([np.linspace(-12, 12, 200_001), [0.0, 1e-30, -1e-8, np.inf, -np.inf]]).astype(np.float32)
     got = each(x)

@@ -6,9 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import uavtrack_env
-from uavtrack_env import scenarios
-from uavtrack_env.mixed import MixedVecEnv, parse_mix, split_envs
+pytest.importorskip("stable_baselines3")  # MixedVecEnv is an SB3 VecEnv (tests/conftest.py)
+
+import uavtrack_env  # noqa: E402
+from uavtrack_env import scenarios  # noqa: E402
+from uavtrack_env.mixed import MixedVecEnv, parse_mix, split_envs  # noqa: E402
 
 # different team sizes, truth models and horizons: each World truncates on its own clock
 MIX = [

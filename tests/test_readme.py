@@ -15,31 +15,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+from tiny import PPO_FLAGS, skip_without_training_stack
+
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 SHORT = "horizon=60"  # every scenario's horizon in the shrunk commands [s]
-TINY_TRAIN = [
-    "--num-envs",
-    "2",
-    "--n-steps",
-    "32",
-    "--batch-size",
-    "64",
-    "--n-epochs",
-    "1",
-    "--net-arch",
-    "8",
-    "--eval-episodes",
-    "2",
-    "--eval-every",
-    "128",
-    "--checkpoint-every",
-    "128",
-    "--no-progress",
-]
+# a checkpoint and an evaluation inside the tiny run: the README resumes from one and plots the other
+TINY_TRAIN = [*PPO_FLAGS, "--eval-every", "128", "--checkpoint-every", "128"]
 
 MY_POLICY = '''
-import numpy as np
 from baselines import Policy
 
 
@@ -47,10 +31,8 @@ class MyPolicy(Policy):
     """Flies straight at cruise speed (the README's user policy)."""
 
     def decide(self, team, obs):
-        B = team["uav_states"].shape[0]
-        out = np.zeros((B, self.n, 2))
-        out[..., 1] = self._cruise_fraction(self.scenario)
-        return out
+        # the present heading as the command: no turn; no speed command: cruise
+        return self.command(team, team["uav_states"][..., 2])
 '''
 
 
@@ -125,6 +107,7 @@ def test_readme_lists_the_commands_we_expect():
 
 
 def test_readme_shell_commands_run(tmp_path):
+    skip_without_training_stack()  # the README trains, and flies ppo: models
     (tmp_path / "mypkg").mkdir()
     (tmp_path / "mypkg" / "__init__.py").write_text("")
     (tmp_path / "mypkg" / "mod.py").write_text(MY_POLICY)
@@ -145,6 +128,7 @@ def test_readme_shell_commands_run(tmp_path):
 
 
 def test_readme_python_snippets_run(tmp_path, monkeypatch):
+    skip_without_training_stack()
     monkeypatch.chdir(tmp_path)
     import matplotlib
 

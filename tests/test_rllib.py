@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny import RLLIB_FLAGS
 
 if os.environ.get("UAVTRACK_REQUIRE_RAY"):
     import ray.rllib  # noqa: F401
@@ -34,24 +35,6 @@ from baselines.evaluation import EpisodeSpec  # noqa: E402
 from uavtrack_env.observations import observe  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    "--train-batch-size",
-    "200",
-    "--minibatch-size",
-    "100",
-    "--num-epochs",
-    "1",
-    "--net-arch",
-    "8",
-    "--num-envs-per-env-runner",
-    "2",
-    "--eval-episodes",
-    "2",
-    "--num-cpus",
-    "2",
-    "--set",
-    "horizon=200",
-]
 
 
 def _train(out: Path, iterations: int, *extra):
@@ -66,7 +49,7 @@ def _train(out: Path, iterations: int, *extra):
         str(out),
         "--iterations",
         str(iterations),
-        *TINY,
+        *RLLIB_FLAGS,
         *extra,
     ]
     return subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)

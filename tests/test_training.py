@@ -10,28 +10,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny import PPO_FLAGS, skip_without_training_stack
 
 ROOT = Path(__file__).resolve().parents[1]
-TINY = [
-    "--num-envs",
-    "2",
-    "--n-steps",
-    "32",
-    "--batch-size",
-    "64",
-    "--n-epochs",
-    "1",
-    "--net-arch",
-    "8",
-    "--eval-episodes",
-    "2",
-    "--no-progress",
-    "--set",
-    "horizon=200",
-]
+TINY = [*PPO_FLAGS, "--set", "horizon=200"]
 
 
 def _train(out, steps, *extra):
+    skip_without_training_stack()
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [
         sys.executable,
@@ -170,6 +156,7 @@ def test_help_describes_every_option():
 
     from training.config import TrainConfig
 
+    skip_without_training_stack()
     r = subprocess.run(
         [sys.executable, "-m", "training.train_ppo", "--help"], cwd=ROOT, capture_output=True, text=True, timeout=120
     )

@@ -7,26 +7,10 @@ import json
 
 import numpy as np
 import pytest
+from tiny import PPO_MIXED
 
 import uavtrack_env
 from uavtrack_env.observations import observe, pad_observations
-
-# tiny on purpose: N = 2 and 3 side by side, 3 partner slots, 20-decision episodes
-TINY = dict(
-    scenario_mix="random-2uav,random-3uav",
-    max_partners=3,
-    features_extractor="partner_set",
-    num_envs=4,
-    n_steps=16,
-    batch_size=80,
-    n_epochs=2,
-    net_arch=[16],
-    total_timesteps=3 * 320,
-    eval_every=0,
-    checkpoint_every=0,
-    progress=False,
-    overrides={"horizon": 200.0},
-)
 
 
 @pytest.fixture(scope="module")
@@ -35,7 +19,7 @@ def trained(tmp_path_factory):
     from training.train_ppo import train
 
     out = tmp_path_factory.mktemp("mixed")
-    cfg = TrainConfig(out=str(out), **TINY)
+    cfg = TrainConfig(out=str(out), **PPO_MIXED)
     return cfg, train(cfg)
 
 

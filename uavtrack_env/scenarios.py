@@ -38,12 +38,13 @@ def __getattr__(name):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def default_starts(n: int) -> tuple[tuple[float, float], ...]:
+def default_starts(n_uavs: int) -> tuple[tuple[float, float], ...]:
     """UAV starts of docs/model.md §5: a line through the origin perpendicular to the line of sight.
 
     N = 2 at (-2000, 2000) and (2000, -2000); otherwise 3000 m apart along (1, -1),
     centred on the origin (N = 3, 4 match the paper's table).
     """
+    n = n_uavs
     step = 4000.0 if n == 2 else 3000.0
     return tuple(((i - (n - 1) / 2.0) * step, -(i - (n - 1) / 2.0) * step) for i in range(n))
 

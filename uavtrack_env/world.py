@@ -5,10 +5,13 @@ One step, for every env at once (no Python loop over envs):
     kinematics -> target truth -> sensors -> EIF predict + fuse -> reward
 
 A decision runs as one compiled kernel, ``_advance_envs``, that calls each model's own
-per-env function (``kinematics.uav_step_one``, ``targets.truth_step_one``,
-``sensors.measure_one``, ``filters.predict_one``/``track_update_one``, ``rewards.reward_one``) for
-all ``action_repeat`` steps; the batched numpy functions of those modules loop over the same
-per-env functions, so there is one implementation of each model. One call per decision is
+per-env function (``kinematics.uav_step_one``, the scenario's ``targets.TRUTH_TABLE`` entry,
+``sensors.measure_one``, ``filters.predict_one``/``track_update_one``, ``rewards.reward_one``
+with the scenario's ``rewards.REWARD_TABLE`` entry) for all ``action_repeat`` steps; the batched
+numpy functions of those modules loop over the same per-env functions, so there is one
+implementation of each model. The kernel takes three records, built here and nowhere else:
+:class:`WorldState` (the arrays it updates), :class:`StepConstants` (the scenario's numbers) and
+:class:`StepModels` (matrices, track options, the variant tables' entry points). One call per decision is
 what makes a lone env and a small batch fast: the per-call overhead of a dozen numpy calls
 per step, not the arithmetic, dominated there. With ``threads > 1`` the batch is split into
 slices run by ``_advance_threads`` on numba's thread pool; each env is still stepped alone

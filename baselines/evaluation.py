@@ -9,6 +9,7 @@ backends return identical records for the same seeds.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,7 +66,7 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         "truth": [world.target_xy[0].copy()],
         "estimate": [world.estimate_xy[0].copy()],
     }
-    pi, vi = list(world.model.pos_idx), list(world.model.vel_idx)
+    pi, vi = list(world.motion_model.pos_idx), list(world.motion_model.vel_idx)
     tracks["cov"] = [world.P[0][np.ix_(pi, pi)].copy()]  # position block, for the replay's 3-sigma ellipse
 
     def record(w):
@@ -99,7 +100,7 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         "seeds": seeds,
         "latency_us": policy.median_latency_us(),
         "wall_s": wall,
-        "n_state": world.model.dim,
+        "n_state": world.motion_model.dim,
         "dt": sc.dt,
         "standoff": float(sc.standoff),
     }
@@ -137,6 +138,33 @@ def _track_record(s: dict, m: int) -> dict:
         "max_steps_since_detection": int(s["steps_since_detection"][m].max()),
         "inconsistent_frac": float(1.0 - s["track_consistent"][m].mean()),
     }
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation(Mapping):
+    """A leaderboard run: the merged results of each table, the run's wall time, and whether it finished.
+
+    ``results[key][label]`` is the :func:`merge` of policy ``label``'s chunks on table ``key``
+    (a task or a bare scenario). The object reads as that mapping too (``ev[key]``,
+    ``ev.items()``, ``key in ev``), as the plain dict it replaces did; the wall time is a field,
+    never one of the keys.
+    """
+
+    #: ``{key: {label: merged result}}``
+    results: dict[str, dict[str, dict]]
+    #: wall time of the whole run [s]
+    wall_s: float
+    #: True when Ctrl-C stopped the run: some policies hold fewer seeds than asked
+    partial: bool = False
+
+    def __getitem__(self, key: str) -> dict[str, dict]:
+        return self.results[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.results)
+
+    def __len__(self) -> int:
+        return len(self.results)
 
 
 def merge(results: list[dict]) -> dict:

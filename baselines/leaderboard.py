@@ -26,6 +26,7 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,7 +38,7 @@ from uavtrack_env import scenarios
 from . import backends, figures, metrics, stats, tasks
 from . import names as policy_names
 from .atomic import write_json, write_text
-from .evaluation import EpisodeSpec, episode_records, merge
+from .evaluation import EpisodeSpec, Evaluation, episode_records, merge
 
 MODELS_DIR = Path(__file__).parent / "models"
 RMSE_TIMES = (300, 600, 900, 1200, 1500)
@@ -201,7 +202,7 @@ class Unit:
         return scenarios.get(self.scenario, **self.overrides)
 
 
-def _progress(total: int, show: bool):
+def _progress(total: int, show: bool) -> tuple[Callable[[int], object] | None, Callable[[], None]]:
     """A progress callback and its closer (tqdm on stderr, or nothing)."""
     if not show:
         return None, lambda: None
@@ -219,8 +220,8 @@ def run_units(
     show_progress: bool = True,
     address: str | None = None,
     keep_partial: bool = False,
-) -> tuple[dict, float, bool]:
-    """Run every unit's policies on ``seeds``; returns ``({key: {label: merged}}, wall_s, partial)``.
+) -> Evaluation:
+    """Run every unit's policies on ``seeds``; the results are ``{unit key: {label: merged}}``.
 
     With ``keep_partial``, Ctrl-C returns what finished (``partial=True``; a policy keeps the
     seed chunks it finished) instead of raising.
@@ -249,7 +250,7 @@ def run_units(
         if res is not None:
             grouped[key].setdefault(label, []).append(res)
     out = {key: {label: merge(rs) for label, rs in pols.items()} for key, pols in grouped.items()}
-    return out, time.perf_counter() - t0, partial
+    return Evaluation(out, time.perf_counter() - t0, partial)
 
 
 def evaluate(
@@ -262,16 +263,14 @@ def evaluate(
     workers: int | None,
     show_progress: bool = True,
     address: str | None = None,
-) -> dict:
-    """Run every policy on every scenario; returns ``{scenario: {label: merged result}, "_wall_s": s}``."""
+) -> Evaluation:
+    """Run every policy on every scenario; ``result[scenario][label]`` is a merged result, ``result.wall_s`` the time."""
     labels = unique_labels(list(dict.fromkeys(policies)))
     units = [
         Unit(sc, sc, dict(overrides), tasks.WHOLE_EPISODE, policies={v: k for k, v in labels.items()})
         for sc in scenario_names
     ]
-    out, wall, _ = run_units(units, list(range(seed, seed + episodes)), backend, workers, show_progress, address)
-    out["_wall_s"] = wall
-    return out
+    return run_units(units, list(range(seed, seed + episodes)), backend, workers, show_progress, address)
 
 
 # -- statistics ----------------------------------------------------------------------------
@@ -528,7 +527,7 @@ def _csv(summaries: dict) -> str:
 
 
 def write_outputs(
-    results: dict,
+    results: Evaluation | Mapping[str, dict],
     out: Path,
     args_dict: dict,
     units: list[Unit] | None = None,
@@ -536,15 +535,21 @@ def write_outputs(
     allow_violations: bool = False,
     replay: list[str] | None = None,
     wall: float | None = None,
-    partial: bool = False,
+    partial: bool | None = None,
     write_figures: bool = True,
-):
-    """Write md/csv/json/figures (and replays) atomically; returns ``(summaries, figure paths)``."""
+) -> tuple[dict, list[Path]]:
+    """Write md/csv/json/figures (and replays) atomically; returns ``(summaries, figure paths)``.
+
+    ``results``: an :class:`Evaluation` (its wall time and partial flag are the defaults of
+    ``wall`` and ``partial``) or a plain ``{key: {label: merged result}}`` (wall time unknown).
+    """
     from . import replay as replays
 
     out.mkdir(parents=True, exist_ok=True)
     if wall is None:
-        wall = results.pop("_wall_s", float("nan"))
+        wall = results.wall_s if isinstance(results, Evaluation) else float("nan")
+    if partial is None:
+        partial = results.partial if isinstance(results, Evaluation) else False
     if units is None:
         units = [
             Unit(k, k, dict(args_dict.get("overrides", {})), tasks.WHOLE_EPISODE, policies={p: p for p in pols})
@@ -861,7 +866,7 @@ def main(argv=None) -> dict:
     }
     out = Path(args.out)
     with out_lock(out):
-        results, wall, partial = run_units(
+        results = run_units(
             units,
             seeds,
             args.backend,
@@ -878,10 +883,9 @@ def main(argv=None) -> dict:
             reference=args.reference,
             allow_violations=args.allow_violations,
             replay=args.replay,
-            wall=wall,
-            partial=partial,
             write_figures=not args.no_figures,
         )
+    partial = results.partial
     for u in units:
         if u.key in summaries:
             rows = summaries[u.key]

@@ -527,3 +527,27 @@ def test_demo_flags_the_ppo_models_standoff_violations(tmp_path):
     row = _strict(tmp_path / "leaderboard.json")["summary"]["approach-2"]["ppo:ppo_paper-2uav"]
     assert row["violations"] == 4 and row["excluded"] and row["rank"] is None and row["min_range_min_m"] < 5_000
     assert "| ✗ | ppo:ppo_paper-2uav |" in r.stdout
+
+
+def test_evaluate_returns_records_and_the_wall_time_as_a_field(tmp_path):
+    from baselines.evaluation import Evaluation
+
+    ev = leaderboard.evaluate(
+        ["pursuit", "feedback"], ["paper-2uav"], 2, 7, {"horizon": 20.0}, "serial", None, show_progress=False
+    )
+    assert isinstance(ev, Evaluation) and not ev.partial
+    assert isinstance(ev.wall_s, float) and ev.wall_s > 0
+    # the scenario map holds scenarios only: no wall time among its keys
+    assert list(ev) == ["paper-2uav"] and "_wall_s" not in ev and len(ev) == 1
+    assert ev["paper-2uav"] is ev.results["paper-2uav"] and set(ev["paper-2uav"]) == {"pursuit", "feedback"}
+    assert ev["paper-2uav"]["pursuit"]["seeds"] == [7, 8]
+    args = {"seeds": [7, 8], "command": "test", "workers": None, "backend": "serial", "overrides": {"horizon": 20.0}}
+    leaderboard.write_outputs(ev, tmp_path, args, reference="feedback", write_figures=False)
+    rec = _strict(tmp_path / "leaderboard.json")
+    assert rec["wall_s"] == ev.wall_s and rec["partial"] is False
+    assert list(rec["episodes"]["paper-2uav"]) == ["pursuit", "feedback"]
+    # a plain mapping of the same results writes the same tables, the wall time unknown
+    leaderboard.write_outputs(dict(ev), tmp_path / "plain", args, reference="feedback", write_figures=False)
+    plain = _strict(tmp_path / "plain" / "leaderboard.json")
+    assert plain["summary"] == rec["summary"] and plain["episodes"] == rec["episodes"]
+    assert plain["wall_s"] is None  # NaN, written as JSON's missing number

@@ -117,10 +117,10 @@ def _pace_middle(phi1, phi2, phi3, r1, r2, r3, beta1, beta3, v_cruise, v_min, v_
 @njit(cache=True)
 def _paper_law(p, stage2, e, x, aim):
     # the paper's law for len(p) = 2, 3, 4 UAVs into e and x
-    n = p.shape[0]
-    if n == 2:
+    N = p.shape[0]
+    if N == 2:
         e[0], x[0], x[1] = _law_two(p[0], p[1])
-    elif n == 3:
+    elif N == 3:
         e[0], e[1], x[0], x[1], x[2] = _law_three(p[0], p[1], p[2], stage2, aim)
     else:
         e[0], e[1], e[2], x[0], x[1], x[2], x[3] = _law_four(p[0], p[1], p[2], p[3])
@@ -128,8 +128,8 @@ def _paper_law(p, stage2, e, x, aim):
 
 @njit(cache=True)
 def _paper_rows(phi, stage2, aim):
-    n = phi.shape[1]
-    e = np.empty((phi.shape[0], n - 1))
+    N = phi.shape[1]
+    e = np.empty((phi.shape[0], N - 1))
     x = np.empty(phi.shape)
     for m in range(phi.shape[0]):
         _paper_law(phi[m], stage2[m], e[m], x[m], aim)
@@ -168,19 +168,19 @@ _latch_nb = njit(cache=True)(_latch)
 _latch_uf = vectorize(["boolean(boolean, boolean, boolean)"], cache=True)(_latch)
 
 
-def _rows(phi, n: int) -> np.ndarray:
+def _rows(phi, N: int) -> np.ndarray:
     phi = np.asarray(phi, dtype=np.float64)
-    if phi.ndim == 0 or phi.shape[-1] != n:
-        raise ValueError(f"this law takes the bearings of {n} UAVs, shape (..., {n}); got shape {phi.shape}")
-    return phi.reshape(-1, n)
+    if phi.ndim == 0 or phi.shape[-1] != N:
+        raise ValueError(f"this law takes the bearings of {N} UAVs, shape (..., {N}); got shape {phi.shape}")
+    return phi.reshape(-1, N)
 
 
-def _paper_errors(phi, n: int, stage2=False, aim: float = HALF_PI) -> tuple[np.ndarray, np.ndarray]:
-    rows = _rows(phi, n)
+def _paper_errors(phi, N: int, stage2=False, aim: float = HALF_PI) -> tuple[np.ndarray, np.ndarray]:
+    rows = _rows(phi, N)
     lead = np.shape(phi)[:-1]
     st = np.broadcast_to(np.asarray(stage2, dtype=bool), lead).reshape(-1)
     e, x = _paper_rows(rows, st, float(aim))
-    return e.reshape(lead + (e.shape[-1],)), x.reshape(lead + (n,))
+    return e.reshape(lead + (e.shape[-1],)), x.reshape(lead + (N,))
 
 
 def bearings_and_ranges(uav_xy, target_xy) -> tuple[np.ndarray, np.ndarray]:
@@ -226,11 +226,11 @@ def errors_four(phi) -> tuple[np.ndarray, np.ndarray]:
     return _paper_errors(phi, 4)
 
 
-def slot_offsets(n: int, layout: str = "fan") -> np.ndarray:
-    """Sorted slot offsets ``(n,)`` of the optimal placement about its centre (docs/model.md §2, ``optimal_bearings``)."""
-    if n == 1:
+def slot_offsets(n_uavs: int, layout: str = "fan") -> np.ndarray:
+    """Sorted slot offsets ``(n_uavs,)`` of the optimal placement about its centre (docs/model.md §2, ``optimal_bearings``)."""
+    if n_uavs == 1:
         return np.zeros(1)
-    return np.sort(optimal_bearings(n, layout, 0.0))
+    return np.sort(optimal_bearings(n_uavs, layout, 0.0))
 
 
 def errors_general(phi, layout: str = "fan") -> tuple[np.ndarray, np.ndarray]:
@@ -243,12 +243,12 @@ def errors_general(phi, layout: str = "fan") -> tuple[np.ndarray, np.ndarray]:
     exactly; the plain circular mean only approximates that.
     """
     phi = np.asarray(phi, dtype=np.float64)
-    n = phi.shape[-1]
+    N = phi.shape[-1]
     c0 = np.angle(np.exp(1j * phi).sum(axis=-1))
     dev = wrap_angle(phi - c0[..., None])
     dev = dev - dev.mean(axis=-1, keepdims=True)
     rank = np.argsort(np.argsort(dev, axis=-1, kind="stable"), axis=-1)
-    e = wrap_angle(slot_offsets(n, layout)[rank] - dev)
+    e = wrap_angle(slot_offsets(N, layout)[rank] - dev)
     return e, e
 
 
@@ -391,26 +391,26 @@ class FeedbackGuidance(Policy):
         stage_aim: float = 0.0,
     ):
         super().__init__(scenario, model)
-        n = self.n
+        N = self.n_uavs
         if law not in ("auto", "paper", "general"):
             raise ValueError(f"law must be 'auto', 'paper' or 'general', got {law!r}")
-        if law == "paper" and n not in PAPER_GAINS:
-            raise ValueError(f"the paper's laws exist for 2, 3 or 4 UAVs, not {n}; use law='general'")
-        self.law = ("paper" if n in PAPER_GAINS else "general") if law == "auto" else law
+        if law == "paper" and N not in PAPER_GAINS:
+            raise ValueError(f"the paper's laws exist for 2, 3 or 4 UAVs, not {N}; use law='general'")
+        self.law = ("paper" if N in PAPER_GAINS else "general") if law == "auto" else law
         if layout not in ("fan", "paired"):
             raise ValueError(f"layout must be 'fan' or 'paired', got {layout!r}")
-        if self.law == "general" and n > 1:
-            optimal_bearings(n, layout)  # raises for a layout this N cannot take
+        if self.law == "general" and N > 1:
+            optimal_bearings(N, layout)  # raises for a layout this N cannot take
         self.layout = layout
         if k is None:
-            k = PAPER_GAINS[n] if self.law == "paper" else GENERAL_GAIN
+            k = PAPER_GAINS[N] if self.law == "paper" else GENERAL_GAIN
         k = (
-            np.broadcast_to(np.asarray(k, dtype=np.float64), (n,))
+            np.broadcast_to(np.asarray(k, dtype=np.float64), (N,))
             if np.ndim(k) == 0
             else np.asarray(k, dtype=np.float64)
         )
-        if k.shape != (n,) or not (np.isfinite(k).all() and (k > 0).all()):
-            raise ValueError(f"k must be a positive gain or {n} positive gains, got {k!r}")
+        if k.shape != (N,) or not (np.isfinite(k).all() and (k > 0).all()):
+            raise ValueError(f"k must be a positive gain or {N} positive gains, got {k!r}")
         self.k = k.copy()
         if not 0.0 < beta_max < np.pi:
             raise ValueError(f"beta_max must lie in (0, pi) rad, got {beta_max!r}")
@@ -444,12 +444,12 @@ class FeedbackGuidance(Policy):
         ``stage2`` ``(B,)`` selects the 3-UAV stage (default: stage 2 where
         ``δ13 >= π/2 - stage_tol``, without the latch).
         """
-        n = phi.shape[-1]
+        N = phi.shape[-1]
         if self.law == "general":
             return errors_general(phi, self.layout)
-        if n == 2:
+        if N == 2:
             return errors_two(phi)
-        if n == 3:
+        if N == 3:
             if stage2 is None:
                 stage2 = _stage2_now_uf(phi[..., 0], phi[..., 2], HALF_PI - self.stage_tol)
             return errors_three(phi, stage2, HALF_PI + self.stage_aim)
@@ -472,7 +472,7 @@ class FeedbackGuidance(Policy):
     def lyapunov(self, team: TeamPicture) -> np.ndarray:
         """``V = |e|²/2`` ``(B,)`` of the active law and stage (docs/model.md §3.1)."""
         phi, _ = bearings_and_ranges(team.uav_states, self.estimate_xy(team))
-        st = self.stage2(team, phi) if (self.law == "paper" and self.n == 3) else None
+        st = self.stage2(team, phi) if (self.law == "paper" and self.n_uavs == 3) else None
         e, _ = self.errors(phi, st)
         return 0.5 * (e**2).sum(axis=-1)
 
@@ -485,9 +485,9 @@ class FeedbackGuidance(Policy):
         # guidance() and whether any UAV flies the orbit (else every speed is v_cruise)
         sc = self.scenario
         s, est = np.asarray(team.uav_states), np.asarray(team.estimate)
-        if s.ndim != 3 or s.shape[1] != self.n or s.shape[2] < 3 or est.ndim != 2 or len(est) != len(s):
+        if s.ndim != 3 or s.shape[1] != self.n_uavs or s.shape[2] < 3 or est.ndim != 2 or len(est) != len(s):
             raise ValueError(
-                f"team picture for {self.n} UAVs wants uav_states (B, {self.n}, 4) and "
+                f"team picture for {self.n_uavs} UAVs wants uav_states (B, {self.n_uavs}, 4) and "
                 f"estimate (B, n), got {s.shape} and {est.shape}"
             )
         B = s.shape[0]
@@ -498,12 +498,12 @@ class FeedbackGuidance(Policy):
         x_general = _NO_X
         if self.law == "general":
             x_general = self.errors(bearings_and_ranges(s, self.estimate_xy(team))[0])[1]
-        paper3 = self.law == "paper" and self.n == 3
+        paper3 = self.law == "paper" and self.n_uavs == 3
         st = self._stage2 if paper3 and self._stage2 is not None and self._stage2.shape == (B,) else _NO_STAGE
         held = self._handed
-        if not (self.handover and held is not None and held.shape == (B, self.n)):
+        if not (self.handover and held is not None and held.shape == (B, self.n_uavs)):
             held = _NO_HANDED
-        (i, j), (vi, vj) = self.model.pos_idx, self.model.vel_idx
+        (i, j), (vi, vj) = self.motion_model.pos_idx, self.motion_model.vel_idx
         heading, speed, stage, handed, any_handed = _guide_kernel(
             s,
             est,

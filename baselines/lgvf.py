@@ -91,23 +91,23 @@ def lgvf_field(rel_xy, standoff: float = 20_000.0, v_d: float = 110.0, direction
 @njit(cache=True)
 def _phase_error_row(phi, separation, direction, err):
     # one team's phase errors (see phase_errors); a stable sort keeps tied UAVs in index order
-    n = phi.shape[0]
-    if n < 2:
+    N = phi.shape[0]
+    if N < 2:
         err[:] = 0.0
         return
     p = np.mod(direction * phi, _TWO_PI)
     order = np.argsort(p, kind="mergesort")
-    excess = np.empty(n)
-    for k in range(n):
-        nxt = p[order[(k + 1) % n]] + (_TWO_PI if k == n - 1 else 0.0)
+    excess = np.empty(N)
+    for k in range(N):
+        nxt = p[order[(k + 1) % N]] + (_TWO_PI if k == N - 1 else 0.0)
         gap = nxt - p[order[k]]
-        if n == 2:
+        if N == 2:
             small_first = (p[order[1]] - p[order[0]]) <= np.pi
             want = separation if (k == 0) == small_first else _TWO_PI - separation
         else:
-            want = _TWO_PI / n
+            want = _TWO_PI / N
         excess[k] = gap - want
-    for k in range(n):
+    for k in range(N):
         err[order[k]] = 0.5 * (excess[k] - excess[k - 1])  # k - 1 = -1 wraps to the last, as np.roll
 
 

@@ -42,21 +42,21 @@ def rmse(sq_err: np.ndarray) -> np.ndarray:
 
 
 def _sorted_separations(phi: np.ndarray) -> np.ndarray:
-    n = len(phi)
+    N = len(phi)
     d = bearing_separations(np.stack([np.cos(phi), np.sin(phi)], axis=-1), np.zeros(2))
-    return np.sort(d[np.triu_indices(n, 1)])
+    return np.sort(d[np.triu_indices(N, 1)])
 
 
-def target_separations(n: int) -> np.ndarray:
-    """Sorted pairwise separations (i < j) of the optimal layouts for n UAVs, ``(L, n(n-1)/2)``.
+def target_separations(n_uavs: int) -> np.ndarray:
+    """Sorted pairwise separations (i < j) of the optimal layouts for N = ``n_uavs`` UAVs, ``(L, N(N-1)/2)``.
 
     Every layout here maximises det J_N at equal ranges (docs/model.md §2): the paper's (the paired
     layout for N = 4, the fan otherwise), the fan, and for N >= 3 the regular polygon that
     the LGVF orbit keeps (phases 2π/N apart). A team in any of them is "in formation".
     """
-    layouts = [optimal_bearings(n, "paired" if n == 4 else "fan"), optimal_bearings(n, "fan")]
-    if n >= 3:
-        layouts.append(2.0 * np.pi * np.arange(n) / n)
+    layouts = [optimal_bearings(n_uavs, "paired" if n_uavs == 4 else "fan"), optimal_bearings(n_uavs, "fan")]
+    if n_uavs >= 3:
+        layouts.append(2.0 * np.pi * np.arange(n_uavs) / n_uavs)
     return np.unique(np.stack([_sorted_separations(p) for p in layouts]).round(12), axis=0)
 
 
@@ -66,12 +66,12 @@ def formation_error(delta: np.ndarray) -> np.ndarray:
     ``min`` over the layouts of :func:`target_separations` of ``max_ij |δ_ij - δ*_ij|``,
     with labels matched by sorting the separations.
     """
-    n = delta.shape[-1]
-    if n < 2:
+    N = delta.shape[-1]
+    if N < 2:
         return np.zeros(delta.shape[:-2])
-    iu = np.triu_indices(n, 1)
+    iu = np.triu_indices(N, 1)
     d = np.sort(delta[..., iu[0], iu[1]], axis=-1)[..., None, :]
-    return np.abs(d - target_separations(n)).max(axis=-1).min(axis=-1)
+    return np.abs(d - target_separations(N)).max(axis=-1).min(axis=-1)
 
 
 def time_to_formation(form_err: np.ndarray, dt: float, tol: float = np.deg2rad(5.0)) -> np.ndarray:
@@ -101,11 +101,11 @@ class PCRLB:
         truth = w.truth_state()
         r, th = range_bearing(w.uav_pos, w.target_xy)
         z = np.stack([r, th], axis=-1)
-        _, _, Y_pred = filters.predict(truth, self.P, w.model)
+        _, _, Y_pred = filters.predict(truth, self.P, w.motion_model)
         _, _, self.P = filters.fuse(
-            truth, Y_pred, w.uav_pos, z, w.detected, w.model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range
+            truth, Y_pred, w.uav_pos, z, w.detected, w.motion_model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range
         )
-        Pp = filters.position_block(self.P, w.model)
+        Pp = filters.position_block(self.P, w.motion_model)
         return Pp[:, 0, 0] + Pp[:, 1, 1]
 
 
@@ -146,10 +146,10 @@ def rule_distances(uav_pos: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarr
     """
     uav_pos = np.asarray(uav_pos, dtype=np.float64)
     rng = np.sqrt(((uav_pos - np.asarray(target_xy, dtype=np.float64)[:, None, :]) ** 2).sum(axis=-1))
-    n = uav_pos.shape[1]
-    if n < 2:
+    N = uav_pos.shape[1]
+    if N < 2:
         return rng.min(axis=1), np.full(uav_pos.shape[0], np.inf)
-    i, j = np.triu_indices(n, 1)
+    i, j = np.triu_indices(N, 1)
     sep = np.sqrt(((uav_pos[:, i] - uav_pos[:, j]) ** 2).sum(axis=-1))
     return rng.min(axis=1), sep.min(axis=1)
 

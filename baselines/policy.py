@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
+from typing import Self
 
 import numpy as np
 
@@ -40,7 +41,8 @@ class Policy:
 
     def __init__(self, scenario, model):
         self.scenario = scenario
-        self.model = model
+        #: the filter's MotionModel: the state ordering of ``estimate``
+        self.motion_model = model
         #: N, the UAVs of the team
         self.n_uavs = scenario.n_uavs
         self._latency_s: list[float] = []
@@ -51,10 +53,20 @@ class Policy:
         """The UAV count N (the older name of :attr:`n_uavs`)."""
         return self.n_uavs
 
+    @property
+    def model(self):
+        """The filter's MotionModel (the older name of :attr:`motion_model`)."""
+        return self.motion_model
+
+    @model.setter
+    def model(self, value) -> None:
+        self.motion_model = value
+
     @classmethod
-    def from_env(cls, env, **params):
+    def from_env(cls, env, **params) -> Self:
         """Build for a ParallelEnv, a VecEnv or a World (anything with ``.scenario`` and a model)."""
-        model = env.world.model if hasattr(env, "world") else env.model
+        src = env.world if hasattr(env, "world") else env
+        model = src.motion_model if hasattr(src, "motion_model") else src.model
         return cls(env.scenario, model, **params)
 
     def reset(self, seed: int | None = None) -> None:
@@ -95,12 +107,12 @@ class Policy:
     # -- helpers for scripted policies ------------------------------------------------
     def estimate_xy(self, team: TeamPicture) -> np.ndarray:
         """``(B, 2)`` estimated target position."""
-        i, j = self.model.pos_idx
+        i, j = self.motion_model.pos_idx
         return team.estimate[:, [i, j]]
 
     def estimate_vel(self, team: TeamPicture) -> np.ndarray:
         """``(B, 2)`` estimated target velocity."""
-        i, j = self.model.vel_idx
+        i, j = self.motion_model.vel_idx
         return team.estimate[:, [i, j]]
 
     def command(self, team: TeamPicture, heading_cmd: np.ndarray, speed_cmd=None) -> np.ndarray:

@@ -290,7 +290,7 @@ class RecedingHorizon(Policy):
             "time": np.asarray(team.time, dtype=float),
         }
 
-    def path(self, u: np.ndarray, pos0: np.ndarray, psi0: np.ndarray):
+    def path(self, u: np.ndarray, pos0: np.ndarray, psi0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """UAV positions at the planning points, ``(B, N, Np, 2)``, for plans ``u (B, N, Np)``.
 
         docs/model.md §1.1 at Ts resolution: ``p_{k+1} = p_k + Ts v [cos psi_k, sin psi_k]``,
@@ -304,7 +304,9 @@ class RecedingHorizon(Policy):
         pts = pos0[..., None, :] + np.cumsum(steps, axis=-2)[..., self.m - 1 :: self.m, :]
         return pts, psi
 
-    def objective(self, u: np.ndarray, ctx: dict, grad: bool = False, parts: dict | None = None):
+    def objective(
+        self, u: np.ndarray, ctx: dict, grad: bool = False, parts: dict | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """Planning objective per env and, if asked, its exact gradient ``df/du``.
 
         ``f(u) = sum_j -log det E^T P_j E - closing_weight sum_{i,j} max(0, -cos beta_ij)^2``:
@@ -319,7 +321,7 @@ class RecedingHorizon(Policy):
         """
         u = np.asarray(u, dtype=float)
         B, N, Np = u.shape
-        F, FT, Q, o = self._F, self._F.T, self._Q, self.model.order
+        F, FT, Q, o = self._F, self._F.T, self._Q, self.motion_model.order
         pts, psi = self.path(u, ctx["pos0"], ctx["psi0"])
         d = ctx["target"][:, None] - pts  # (B, N, Np, 2) UAV -> target
         s = np.einsum("...k,...k->...", d, d)

@@ -106,7 +106,7 @@ class MixedVecEnv(SlotVecEnv):
         dim = obs_dim(max(w.n_uavs for w in worlds), self.max_partners)
         self._init_slots(worlds, spaces.Box(-1.0, 1.0, (dim,), np.float32))
         # slot offset of each World: World k owns slots _slot0[k]:_slot0[k + 1]
-        self._slot0 = np.concatenate([[0], np.cumsum([w.num_envs * w.n_uavs for w in self.worlds])]).astype(int)
+        self._slot0 = np.concatenate([[0], np.cumsum([w.n_envs * w.n_uavs for w in self.worlds])]).astype(int)
         self._obs = np.empty((self.n_slots, dim), dtype=np.float32)
         if seed is not None:
             self.seed(seed)
@@ -133,7 +133,7 @@ class MixedVecEnv(SlotVecEnv):
         finished = []
         for k, w in enumerate(self.worlds):
             s0, s1 = self._slot0[k], self._slot0[k + 1]
-            reward = w.act(actions[s0:s1].reshape(w.num_envs, w.n_uavs, ACTION_DIM))
+            reward = w.act(actions[s0:s1].reshape(w.n_envs, w.n_uavs, ACTION_DIM))
             rewards[s0:s1] = np.repeat(reward.astype(np.float32), w.n_uavs)
             done = w.truncated
             dones[s0:s1] = np.repeat(done, w.n_uavs)
@@ -170,7 +170,7 @@ class MixedVecEnv(SlotVecEnv):
 
     def _observe(self, k: int) -> None:
         w = self.worlds[k]
-        view = self._obs[self._slot0[k] : self._slot0[k + 1]].reshape(w.num_envs, w.n_uavs, -1)
+        view = self._obs[self._slot0[k] : self._slot0[k + 1]].reshape(w.n_envs, w.n_uavs, -1)
         observe(w, self.max_partners, out=view)
 
     def close(self) -> None:

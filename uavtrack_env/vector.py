@@ -56,14 +56,14 @@ class SlotVecEnv(VecEnv):
     def _init_slots(self, worlds: list[World], observation_space: spaces.Box) -> None:
         self.worlds = list(worlds)
         # env offset of each World: World k holds envs _env0[k]:_env0[k + 1] of the batch
-        self._env0 = np.concatenate([[0], np.cumsum([w.num_envs for w in self.worlds])]).astype(int)
+        self._env0 = np.concatenate([[0], np.cumsum([w.n_envs for w in self.worlds])]).astype(int)
         #: B, the envs of the batch
         self.n_envs = int(self._env0[-1])
         #: per slot: the env of the batch it belongs to and its UAV index in that env
         self.slot_env = np.concatenate(
-            [e0 + np.repeat(np.arange(w.num_envs), w.n_uavs) for e0, w in zip(self._env0, self.worlds)]
+            [e0 + np.repeat(np.arange(w.n_envs), w.n_uavs) for e0, w in zip(self._env0, self.worlds)]
         )
-        self.slot_uav = np.concatenate([np.tile(np.arange(w.n_uavs), w.num_envs) for w in self.worlds])
+        self.slot_uav = np.concatenate([np.tile(np.arange(w.n_uavs), w.n_envs) for w in self.worlds])
         super().__init__(len(self.slot_env), observation_space, action_space())
         self._env_seeds: list[int] | None = None
         self._actions: np.ndarray | None = None

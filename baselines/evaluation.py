@@ -23,7 +23,7 @@ from uavtrack_env.world import World
 from . import metrics
 
 SERIES = ("pos_sq", "vel_sq", "entropy", "nees", "form_err", "crlb_pos", "min_range", "min_sep")
-#: Track status per step (World.team()'s keys; the three counters are cumulative over the episode)
+#: Track status per step (TeamPicture's fields of the same names; the three counters are cumulative over the episode)
 TRACK_SERIES = ("track_consistent", "steps_since_detection", "gated_scans", "track_reinits", "iterated_updates")
 _TRACK_COLS = (filters.ST_SINCE, filters.ST_GATED, filters.ST_REINIT, filters.ST_ITERATED)
 

@@ -185,7 +185,7 @@ class MixedVecEnv(SlotVecEnv):
         return k, int(b - self._env0[k])
 
     def team(self) -> list[TeamPicture]:
-        """The team picture of each World (see ``World.team``), in mix order."""
+        """The team picture of each World (a ``TeamPicture`` each; see ``World.team``), in mix order."""
         return [TeamPicture.of(w) for w in self.worlds]
 
     def truth(self) -> list[dict]:

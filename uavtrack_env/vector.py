@@ -229,7 +229,7 @@ class UavTrackVecEnv(SlotVecEnv):
 
     # -- batched views -----------------------------------------------------------------
     def team(self) -> TeamPicture:
-        """The team picture of every env as batched arrays (see ``World.team``)."""
+        """The team picture of every env as batched arrays (a ``TeamPicture``; see ``World.team``)."""
         return TeamPicture.of(self.world)
 
     def truth(self) -> dict:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny import skip_without_training_stack
 
 from baselines import backends, leaderboard, tasks
 from baselines.evaluation import EpisodeSpec
@@ -56,6 +57,7 @@ def _strict(path):
 
 
 def test_quick_leaderboard_writes_everything(quick):
+    skip_without_training_stack()  # the quick board flies the shipped ppo: model
     out, r = quick
     md = (out / "leaderboard.md").read_text()
     for p in POLICIES:
@@ -166,6 +168,7 @@ def test_pairs_on_the_seeds_both_ran():
 
 # -- policy specs ---------------------------------------------------------------------------------
 def test_policy_parameters_and_labels(tmp_path):
+    skip_without_training_stack()  # ppo: labels
     assert leaderboard.split_params("feedback[k=[2.0,2.0],handover=false]") == (
         "feedback",
         {"k": [2.0, 2.0], "handover": False},
@@ -266,6 +269,7 @@ def test_set_values_are_checked_for_every_task_before_any_work(monkeypatch, tmp_
 
 
 def test_a_named_policy_that_cannot_run_is_refused_before_any_work(monkeypatch, tmp_path):
+    skip_without_training_stack()  # the refusals are the shipped ppo: model's
     monkeypatch.setattr(leaderboard, "run_units", lambda *a, **k: pytest.fail("work started"))
     with pytest.raises(ValueError, match="cannot run scenario 'paper-3uav'"):
         leaderboard.main(
@@ -432,6 +436,7 @@ def test_help_describes_every_option_and_its_default():
 # -- the README's commands, small -----------------------------------------------------------------
 def test_readme_full_run_skips_the_two_uav_model_on_other_scenarios(tmp_path):
     """`python -m baselines.leaderboard --episodes 200` crashed at ~28 % on paper-3uav."""
+    skip_without_training_stack()
     r = _cli(
         "--episodes",
         "2",

@@ -1,10 +1,15 @@
 # One-command set-up: every target creates/refreshes .venv itself.
-# The first interpreter on PATH in the supported range (3.11-3.13), 3.11 first; `make test PY=python3.13`
-# picks one. A .venv made by another Python is rebuilt (its stamp records the version).
-SUPPORTED := python3.11 python3.12 python3.13 python3
-PY ?= $(firstword $(foreach p,$(SUPPORTED),$(shell command -v $(p) >/dev/null 2>&1 && $(p) -c 'import sys; sys.exit(not (3, 11) <= sys.version_info[:2] <= (3, 13))' 2>/dev/null && echo $(p))))
+# Supported: Python 3.11, 3.12 and 3.13. .venv gets the first interpreter in that range among
+# CANDIDATES, 3.11 first (the only one with a CPU build of torch on this machine's disk);
+# `make test PY=python3.13` picks one. A .venv made by another Python is rebuilt (its stamp
+# records the version). CANDIDATES: the names on PATH, then pyenv's own installs, whose
+# python3.x shims on PATH run only the versions pyenv has selected.
+PYENV_ROOT ?= $(HOME)/.pyenv
+CANDIDATES := python3.11 python3.12 python3.13 python3 $(sort $(wildcard $(PYENV_ROOT)/versions/3.1[1-3]*/bin/python3))
+in_range = $(shell command -v $(1) >/dev/null 2>&1 && $(1) -c 'import sys; sys.exit(not (3, 11) <= sys.version_info[:2] <= (3, 13))' 2>/dev/null && echo $(1))
+PY ?= $(firstword $(foreach p,$(CANDIDATES),$(call in_range,$(p))))
 ifeq ($(strip $(PY)),)
-$(error no Python 3.11-3.13 found on PATH; install one or pass PY=/path/to/python3.x)
+$(error no Python 3.11-3.13 found on PATH or in $(PYENV_ROOT); install one or pass PY=/path/to/python3.x)
 endif
 VENV := .venv
 BIN := $(VENV)/bin
@@ -37,6 +42,34 @@ lint: $(STAMP)
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -q -m slow
+
+# The suite on the newest supported Python among CANDIDATES (PY_NEWEST=/path/to/python3.x picks
+# one), in its own venv .venv/newest: the package and its dependencies but torch and
+# Stable-Baselines3, for which this machine has no CPU build beyond 3.11 (PyPI's would be a
+# multi-GB CUDA one); the tests that need them are skipped, saying so (tests/conftest.py).
+# Where the newest found is .venv's own version there is nothing more to run: `make test` did.
+PY_NEWEST ?= $(shell for p in $(CANDIDATES); do $$p -c 'import sys; v = sys.version_info; (3, 11) <= v[:2] <= (3, 13) and print("%d.%d.%d" % v[:3], sys.executable)' 2>/dev/null; done | sort -V | tail -n 1 | cut -d" " -f2)
+NEW_VENV := $(VENV)/newest
+NEW_BIN := $(NEW_VENV)/bin
+# pyproject's dependencies and test extra, less what needs torch
+NO_TORCH_DEPS = $(NEW_BIN)/python -c 'import re, tomllib; p = tomllib.load(open("pyproject.toml", "rb"))["project"]; print(*(r for r in p["dependencies"] + p["optional-dependencies"]["test"] if re.split("[^A-Za-z0-9._-]", r)[0].lower() not in ("torch", "stable-baselines3")))'
+
+.PHONY: test-newest
+test-newest:
+	@test -n "$(PY_NEWEST)" || { echo "test-newest: no Python 3.11-3.13 found"; exit 1; }
+	@ver=$$($(PY_NEWEST) -c 'import sys; print("%d.%d" % sys.version_info[:2])'); \
+	if [ "$$ver" = "$(PYVER)" ]; then echo "test-newest: the newest supported Python found is $$ver, the one make test used"; exit 0; fi; \
+	stamp=$(NEW_VENV)/.installed-$$ver; \
+	if [ ! -f $$stamp ] || [ pyproject.toml -nt $$stamp ]; then \
+		echo "test-newest: building $(NEW_VENV) with $(PY_NEWEST) (Python $$ver, without torch)"; \
+		rm -rf $(NEW_VENV) && $(PY_NEWEST) -m venv $(NEW_VENV) \
+		&& $(NEW_BIN)/python -m pip install -q --upgrade pip \
+		&& $(NEW_BIN)/python -m pip install -q $$($(NO_TORCH_DEPS)) \
+		&& $(NEW_BIN)/python -m pip install -q --no-deps -e . \
+		&& touch $$stamp || exit 1; \
+	fi; \
+	echo "test-newest: the suite on Python $$ver ($(PY_NEWEST)), what needs torch skipped"; \
+	$(NEW_BIN)/python -m pytest -n 2 -q
 
 .PHONY: bench
 BENCH_ARGS ?=

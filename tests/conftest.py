@@ -24,11 +24,15 @@ from tiny import MISSING
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
     outcome = yield
-    if not MISSING or call.excinfo is None or not call.excinfo.errisinstance(ModuleNotFoundError):
+    if not MISSING or call.excinfo is None:
         return
-    name = (call.excinfo.value.name or "").split(".")[0]
-    if name in MISSING:
-        report = outcome.get_result()
-        report.outcome = "skipped"
-        path, line, _ = item.location
-        report.longrepr = (path, (line or 0) + 1, f"Skipped: needs {name} (not installed in this venv)")
+    report = outcome.get_result()
+    path, line, _ = item.location
+    where = (path, (line or 0) + 1)
+    if call.excinfo.errisinstance(ModuleNotFoundError):
+        name = (call.excinfo.value.name or "").split(".")[0]
+        if name in MISSING:
+            report.outcome = "skipped"
+            report.longrepr = (*where, f"Skipped: needs {name} (not installed in this venv)")
+    elif report.skipped and isinstance(report.longrepr, tuple) and report.longrepr[0].endswith("tiny.py"):
+        report.longrepr = (*where, report.longrepr[2])  # the test that skipped, not the helper's line

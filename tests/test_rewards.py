@@ -35,7 +35,7 @@ def _world(name: str = "random-3uav", envs: int = B, seed: int = 0, **overrides)
 
 def _step(w: World, rng: np.random.Generator) -> np.ndarray:
     """One random step of every env; returns the reward (and checks it is what ``last_reward`` holds)."""
-    shape = (w.num_envs, w.n_uavs)
+    shape = (w.n_envs, w.n_uavs)
     r = w.step(rng.uniform(-1, 1, shape), rng.uniform(-1, 1, shape)).copy()
     np.testing.assert_array_equal(r, w.last_reward)
     return r
@@ -112,7 +112,7 @@ def test_position_information_logdet_functions_match_numpy():
     for _ in range(5):
         _step(w, np.random.default_rng(5))
     oracle = _oracle_info_logdet(w.P, "singer")
-    np.testing.assert_allclose(position_information_logdet(w.P, w.model), oracle, rtol=1e-12)
+    np.testing.assert_allclose(position_information_logdet(w.P, w.motion_model), oracle, rtol=1e-12)
     for b in range(B):
         assert info_logdet_one(w.P[b], 0, 3) == pytest.approx(oracle[b], rel=1e-12)
 
@@ -137,7 +137,7 @@ def _same_steps(worlds: list[World], steps: int = 3) -> list[np.ndarray]:
     out = [[] for _ in worlds]
     for _ in range(steps):
         for k, w in enumerate(worlds):
-            zeros = np.zeros((w.num_envs, w.n_uavs))
+            zeros = np.zeros((w.n_envs, w.n_uavs))
             out[k].append(w.step(zeros, zeros).copy())
     return [np.array(r) for r in out]
 

@@ -53,15 +53,21 @@ def test_picture_is_built_from_the_world_arrays():
     assert np.abs(w.x).sum() > 0 and np.abs(w.P).sum() > 0
 
 
-def test_picture_equals_the_world_team_dict_and_keeps_dict_access():
+def test_world_team_is_the_picture_and_dict_access_still_works():
     w = _world("maneuver-2uav", B=2)
-    old, p = w.team(), TeamPicture.of(w)
-    assert list(p.keys()) == list(old.keys()) == list(TeamPicture.FIELDS)
+    p = TeamPicture.of(w)
+    team = w.team()
+    assert isinstance(team, TeamPicture) and team is not p
+    for k in TeamPicture.FIELDS:
+        np.testing.assert_array_equal(getattr(team, k), getattr(p, k))
+        assert getattr(team, k).dtype == getattr(p, k).dtype
+    # the old dict's ways of reading: by key, membership, keys/items/get, dict(...) and iteration
+    old = dict(p)
+    assert list(old) == list(p.keys()) == list(p) == list(TeamPicture.FIELDS)
+    assert [k for k, _ in p.items()] == list(old) and all(v is old[k] for k, v in p.items())
     for k in old:
-        assert p[k] is getattr(p, k) and k in p
-        assert np.asarray(p[k]).dtype == np.asarray(old[k]).dtype
-        np.testing.assert_array_equal(p[k], old[k])
-    assert dict(p).keys() == old.keys() and list(p) == list(old)
+        assert p[k] is getattr(p, k) is p.get(k) and k in p
+    assert p.get("x") is None and p.get("x", 3) == 3
     with pytest.raises(KeyError):
         p["x"]
     with pytest.raises(KeyError):
@@ -71,8 +77,7 @@ def test_picture_equals_the_world_team_dict_and_keeps_dict_access():
         p.time = np.zeros(2)
     assert TeamPicture.from_mapping(p) is p
     back = TeamPicture.from_mapping({**old, "extra": 1})
-    for k in old:
-        np.testing.assert_array_equal(back[k], old[k])
+    assert isinstance(back, TeamPicture) and all(back[k] is old[k] for k in old)
     with pytest.raises(ValueError, match="'delta', 'time'"):
         TeamPicture.from_mapping({k: v for k, v in old.items() if k not in ("delta", "time")})
     with pytest.raises(ValueError, match="TeamPicture or a mapping"):

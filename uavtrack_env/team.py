@@ -25,8 +25,8 @@ class TeamPicture:
     """The team's own states, the fused target estimate and its track status, per env.
 
     Attribute access (``picture.uav_states``) is the typed way to read it. For code written
-    against the old dict, ``picture["uav_states"]``, ``"uav_states" in picture``, ``keys()`` and
-    ``dict(picture)`` work too (an unknown name raises ``KeyError``). The picture is frozen (its
+    against the old dict, ``picture["uav_states"]``, ``"uav_states" in picture``, ``keys()``,
+    ``items()``, ``get()`` and ``dict(picture)`` work too (an unknown name raises ``KeyError``). The picture is frozen (its
     fields cannot be rebound); derive a changed one with ``dataclasses.replace``. The arrays are
     the picture's own copies, so changing one never changes the World.
     """
@@ -137,6 +137,14 @@ class TeamPicture:
     def keys(self) -> tuple[str, ...]:
         """The field names (so ``dict(picture)`` and ``for k in picture.keys()`` work as on the dict)."""
         return self.FIELDS
+
+    def items(self) -> list[tuple[str, np.ndarray]]:
+        """``(name, array)`` per field, as the dict's ``items()`` gave them."""
+        return [(k, getattr(self, k)) for k in self.FIELDS]
+
+    def get(self, key: str, default=None):
+        """The field ``key``, or ``default`` for a name that is not a field (as ``dict.get``)."""
+        return getattr(self, key) if key in self else default
 
     def __iter__(self) -> Iterator[str]:
         return iter(self.FIELDS)

@@ -65,6 +65,8 @@ class WorldState(NamedTuple):
 class StepConstants(NamedTuple):
     """A scenario's constants as the step kernel takes them, fixed when the World is built.
 
+    Each field is the ``Scenario`` field of the same name, except the derived ones below.
+
     ``a = 1/sigma_r^2`` and ``inv_st2 = 1/sigma_theta^2``: the scans' information weights;
     ``pi``, ``pj``: the indices of x and y in the filter state. (Flat, not nested: numba's
     threaded loop cannot pass a record inside a record.)
@@ -243,8 +245,7 @@ class World:
         a, inv_st2 = _inverse_square(float(sc.sigma_r)), _inverse_square(float(sc.sigma_theta))
         i, j = self.motion_model.pos_idx
         tm = self.truth_motion
-        self._consts = StepConstants(
-            **{f: float(getattr(sc, f)) for f in StepConstants._fields[:13]},
+        derived = dict(
             a=a,
             inv_st2=inv_st2,
             min_fuse_range=max(float(sc.min_fuse_range), 0.0),
@@ -252,6 +253,10 @@ class World:
             pj=int(j),
             reward_code=REWARD_TABLE[sc.reward].code,
             truth_code=tm.code,
+        )
+        # every other field is the scenario's field of that name: a new constant is one field there
+        self._consts = StepConstants(
+            **{f: derived[f] if f in derived else float(getattr(sc, f)) for f in StepConstants._fields}
         )
         self._models = StepModels(
             self.motion_model.F,

@@ -34,7 +34,7 @@ import math
 import numpy as np
 from numba import njit, vectorize
 
-from uavtrack_env.models.fim import optimal_bearings
+from uavtrack_env.models.fim import bearing_from_target_scalar, optimal_bearings
 from uavtrack_env.models.kinematics import clip_scalar, wrap_angle, wrap_scalar
 from uavtrack_env.team import TeamPicture
 
@@ -65,8 +65,9 @@ def _sign(a):
 
 @njit(cache=True)
 def _bearing_range(dx, dy):
-    # bearing from the target and range of the offset (dx, dy) = p_i - p̂_t
-    return math.atan2(dy, dx), math.hypot(dx, dy)
+    # bearing from the target and range of the offset (dx, dy) = p_i - p̂_t; the bearing is the
+    # one formula (models.fim), with the target at the origin (x - 0.0 is exactly x)
+    return bearing_from_target_scalar(dx, dy, 0.0, 0.0), math.hypot(dx, dy)
 
 
 @njit(cache=True)

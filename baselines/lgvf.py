@@ -29,6 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
+from uavtrack_env.models.fim import bearings_from_target
 from uavtrack_env.team import TeamPicture
 
 from .policy import Policy
@@ -208,7 +209,7 @@ class LGVF(Policy):
         sc = self.scenario
         rel = team.uav_states[..., :2] - self.estimate_xy(team)[:, None, :]
         heading = lgvf_heading(rel, self.estimate_vel(team), self.standoff, self.v_d, self.direction)
-        phi = np.arctan2(rel[..., 1], rel[..., 0])
+        phi = bearings_from_target(team.uav_states[..., :2], self.estimate_xy(team))
         err = phase_errors(phi, self.separation, self.direction)
         speed = np.clip(self.v_d + self.k_v * self.standoff * err, sc.v_min, sc.v_max)
         if np.isfinite(self.gate):

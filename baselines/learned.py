@@ -35,6 +35,7 @@ import numpy as np
 from numba import njit
 
 from uavtrack_env.observations import OWN_DIM, PARTNER_DIM, obs_dim, pad_observations
+from uavtrack_env.team import TeamPicture
 
 from .policy import Policy
 
@@ -451,7 +452,7 @@ class PPOPolicy(Policy):
         super().reset(seed)
         self._last, self._calls = None, 0
 
-    def decide(self, team: dict, obs: np.ndarray | None) -> np.ndarray:
+    def decide(self, team: TeamPicture, obs: np.ndarray | None) -> np.ndarray:
         """Re-decide every ``decision_interval`` calls, hold the action in between."""
         if obs is None:
             raise ValueError("PPOPolicy needs the observations (policy.uses_observations is True)")

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from uavtrack_env.team import TeamPicture
+
 from .policy import Policy
 
 MODULE_ID = "shared"
@@ -131,7 +133,7 @@ class RLlibPolicy(Policy):
                 act = dist.sample()
         return act.cpu().numpy().astype(np.float64)
 
-    def decide(self, team: dict, obs: np.ndarray | None) -> np.ndarray:
+    def decide(self, team: TeamPicture, obs: np.ndarray | None) -> np.ndarray:
         """Re-decide every ``decision_interval`` calls, hold the action in between."""
         if obs is None:
             raise ValueError("RLlibPolicy needs the observations (policy.uses_observations is True)")

@@ -16,12 +16,14 @@ def _tasks(n, horizon=40):
     return [(spec, [i, i + 100], False) for i in range(n)]
 
 
-def _interrupt_after(n):
+def _interrupt_after(n, when=None):
     calls = []
 
     def progress(k):
         calls.append(k)
         if len(calls) >= n:
+            if when is not None:
+                when.append(time.perf_counter())
             raise KeyboardInterrupt  # what Ctrl-C does inside the progress bar's update
 
     return progress
@@ -29,16 +31,17 @@ def _interrupt_after(n):
 
 def test_process_backend_interrupt_keeps_finished_and_stops_workers():
     tasks = _tasks(2) + _tasks(10, horizon=30_000)  # the long ones would take minutes together
-    t0 = time.perf_counter()
+    interrupted = []
     with pytest.raises(backends.Interrupted) as info:
-        backends.run_tasks(tasks, backend="process", workers=2, progress=_interrupt_after(1))
-    wall = time.perf_counter() - t0
+        backends.run_tasks(tasks, backend="process", workers=2, progress=_interrupt_after(1, interrupted))
+    # from Ctrl-C to the return: the workers' start-up (and a cold numba cache) comes before it
+    wall = time.perf_counter() - interrupted[0]
     res = info.value.results
     assert len(res) == len(tasks) and isinstance(info.value, KeyboardInterrupt)
     done = [r for r in res if r is not None]
     assert 1 <= len(done) < len(tasks)
     assert all(r["seeds"] == t[1] for r, t in zip(res, tasks) if r is not None)
-    assert wall < 30.0, wall  # not the long tasks' run time (each ~20 s of stepping here)
+    assert wall < 10.0, wall  # not the long tasks' run time (each ~20 s of stepping here)
     time.sleep(0.2)
     assert not [p for p in mp.active_children() if p.is_alive()]  # the pool's workers are gone
 

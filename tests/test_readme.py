@@ -133,11 +133,22 @@ def test_readme_python_snippets_run(tmp_path, monkeypatch):
     import matplotlib
 
     matplotlib.use("Agg")
+    from uavtrack_env.models.targets import FILTER_TABLE, TRUTH_TABLE
+    from uavtrack_env.rewards import REWARD_TABLE
+
+    tables = (REWARD_TABLE, TRUTH_TABLE, FILTER_TABLE)
+    before = [t.names for t in tables]
     snippets = _blocks("python")
-    assert len(snippets) >= 4
-    for code in snippets:
-        code = code.replace("total_timesteps=300_000", "total_timesteps=2_000")
-        exec(compile(code, "README.md", "exec"), {"__name__": "__readme__"})
+    assert len(snippets) >= 5
+    try:
+        for code in snippets:
+            code = code.replace("total_timesteps=300_000", "total_timesteps=2_000")
+            exec(compile(code, "README.md", "exec"), {"__name__": "__readme__"})
+        assert REWARD_TABLE.names[-1] == "detections"  # the README's variant registered and ran
+    finally:  # the tables are process-wide: leave them as the other tests expect
+        for t, names in zip(tables, before):
+            for name in set(t.names) - set(names):
+                t.unregister(name)
     assert (tmp_path / "ppo_plain.zip").exists() and (tmp_path / "feedback_paper-3uav.png").exists()
     # the README's plain-SB3 model then runs as ppo:<zip>, with its decision interval
     import uavtrack_env

@@ -134,7 +134,8 @@ class VariantTable:
         """Add the variant ``name``; usable as a decorator on the kernel's Python function.
 
         ``kernel``: a plain Python function with the table's signature (it is compiled here with
-        ``njit(signature, cache=True, error_model="numpy")``), or an already compiled numba
+        ``njit(signature, cache=True, error_model="numpy")``; without the on-disk cache where the
+        function has no source file, as in a notebook), or an already compiled numba
         function whose one signature is the table's. Returns the compiled function.
         ``build``: the entry's Python-side builder (see the table's owner for its arguments).
         Raises ``ValueError`` for a taken or empty name, a missing or extra kernel, or a kernel
@@ -172,7 +173,12 @@ class VariantTable:
                     "pass the plain Python function and the table compiles it"
                 )
             return fn
-        return njit(self.signature, cache=True, error_model="numpy")(fn)
+        try:
+            return njit(self.signature, cache=True, error_model="numpy")(fn)
+        except RuntimeError as e:  # defined in a notebook, a REPL or ``python -c``: no file to cache beside
+            if "no locator available" not in str(e):
+                raise
+            return njit(self.signature, error_model="numpy")(fn)
 
     def unregister(self, name: str) -> None:
         """Remove a variant that was not built in (tests and notebooks); Worlds built already keep it.

@@ -21,7 +21,7 @@ configuration takes the reference's number of minibatches per epoch (6: 10,800 /
    update rather than mid-rollout (``train_ppo``'s schedule) credits each configuration with the
    experience its evaluated weights learned from, so large rollouts are not charged a partial one.
 
-    python benchmarks/bench_ppo_scaling.py                    # full run (about 70 min on 2 cores)
+    python benchmarks/bench_ppo_scaling.py                    # full run (up to ~75 min on 2 cores)
     python benchmarks/bench_ppo_scaling.py --quick            # smoke run (< 2 min)
     python benchmarks/bench_ppo_scaling.py --configs ref e256 --seeds 0 100 --budget-s 1200
 """

@@ -24,6 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
 BENCHES = ["parallel", "vector", "ppo", "latency", "reproduce", "before_after"]
+#: rendered when their JSON exists, run only when named (``--only ppo_scaling``: up to ~75 min)
+OPTIONAL = ["ppo_scaling"]
 TITLES = {
     "parallel": "1. Single-env PettingZoo step rate",
     "vector": "2. Batched throughput",
@@ -31,6 +33,7 @@ TITLES = {
     "latency": "4. Policy decision latency",
     "reproduce": "5. Paper reproduction wall time",
     "before_after": "Before and after the compiled step, in the same run",
+    "ppo_scaling": "6. PPO batch geometry: throughput and time to level",
 }
 
 
@@ -197,6 +200,46 @@ def before_after(res: dict) -> list[str]:
         "gain least: there numpy's per-call overhead was already amortised.",
         "",
         f"_{machine_line(ba['machine'])}_",
+        "",
+    ]
+    return md
+
+
+def ppo_scaling(res: dict) -> list[str]:
+    """The batch-geometry section: throughput and training time to feedback's eval RMSE."""
+    ps = res.get("ppo_scaling")
+    if not ps:
+        return []
+    import bench_ppo_scaling as bps
+
+    lv = ps["level"]
+    lo, hi = lv["eval_seeds"]
+    md = [
+        f"## {TITLES['ppo_scaling']}",
+        "",
+        f"`benchmarks/bench_ppo_scaling.py`: the shipped general model's training config (`{ps['reference']}`: "
+        "N = 2, 3, 4 mixed, padded observation, partner-set extractor, keep-out penalty) with only `num_envs`, "
+        "`n_steps` and `batch_size` changed; the minibatch grows with the rollout, so every configuration takes "
+        f"the same number of SGD steps per epoch. Throughput: {ps['rounds']} interleaved rounds of one rollout + "
+        "update after a warm-up, median [min-max], env share = the raw env's `step_wait` / wall. Time to level: "
+        f"trained from scratch (seeds {', '.join(map(str, ps['seeds']))}), evaluated after the first update past "
+        f"every {ps['eval_every']:,} timesteps with the trainer's held-out evaluation ({lv['eval_scenario']}, seeds "
+        f"{lo}-{hi}, overrides {lv['overrides']}), until the eval RMSE <= {lv['policy']}'s on the same seeds "
+        f"({lv['feedback_pos_rmse_mean']:.2f} m"
+        + (f"; target {lv['target_m']:.2f} m" if lv["target_m"] != lv["feedback_pos_rmse_mean"] else "")
+        + f") or {ps['budget_s']:.0f} s of training. **Time to level is training time only (rollouts + "
+        "updates); the evaluations are timed apart** (last column). One seed per configuration says little: "
+        "of the general model's three training seeds, one never reached feedback's level within 4 M timesteps.",
+        "",
+        "| " + " | ".join(bps.HEADERS) + " |",
+        "|" + "---|" * len(bps.HEADERS),
+    ]
+    md += ["| " + " | ".join(row) + " |" for row in bps.table_rows(ps)]
+    md += [
+        "",
+        f"Fastest to the level (median training seconds over the seeds): **{ps['fastest_to_level'] or 'none reached'}**.",
+        "",
+        f"_{machine_line(ps['machine'])}_",
         "",
     ]
     return md
@@ -507,6 +550,7 @@ def render(res: dict, walls: dict, quick: bool) -> str:
                 ]
                 md.append("")
             md += hot_spots(rp.get("profile"), title=rp.get("profile", {}).get("what", ""))
+    md += ppo_scaling(res)
     md += misses_explained(res)
     md += before_after(res)
     if walls:
@@ -522,7 +566,7 @@ def main(argv=None) -> Path:
     ap.add_argument(
         "--quick", action="store_true", help="smoke run; writes benchmarks/results/quick/ (RESULTS.md and the JSON)"
     )
-    ap.add_argument("--only", nargs="+", choices=BENCHES, default=None)
+    ap.add_argument("--only", nargs="+", choices=BENCHES + OPTIONAL, default=None)
     ap.add_argument("--skip", nargs="+", choices=BENCHES, default=[])
     ap.add_argument("--render-only", action="store_true", help="only render the markdown from the JSON files")
     ap.add_argument("--jax-python", default=None, help="interpreter with jaxmarl (bench_vector.py --jax-python)")
@@ -552,7 +596,7 @@ def main(argv=None) -> Path:
         walls = json.loads(walls_path.read_text())
     res = {}
     rdir = common.QUICK_RESULTS if args.quick else common.RESULTS
-    for n in BENCHES:
+    for n in BENCHES + OPTIONAL:
         f = rdir / f"{n}.json"
         res[n] = json.loads(f.read_text()) if f.exists() else None
     out = common.QUICK_RESULTS / "RESULTS.md" if args.quick else common.HERE / "RESULTS.md"

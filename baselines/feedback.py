@@ -438,6 +438,21 @@ class FeedbackGuidance(Policy):
         super().reset(seed)
         self._stage2 = self._handed = None
 
+    @property
+    def handed(self) -> np.ndarray | None:
+        """``(B, N)`` bool, a copy: which UAVs of each env have handed over to the LGVF orbit
+        this episode (latched until time 0 or :meth:`reset`); ``None`` before the first
+        decision after :meth:`reset` and without ``handover``."""
+        return None if self._handed is None else self._handed.copy()
+
+    @property
+    def stage2_latch(self) -> np.ndarray | None:
+        """``(B,)`` bool, a copy: whether the 3-UAV paper law has latched stage 2 in each env this
+        episode (as of the last decision); ``None`` before the first decision after :meth:`reset`
+        and for other laws.
+        :meth:`stage2` gives the stage a new picture would be steered in."""
+        return None if self._stage2 is None else self._stage2.copy()
+
     # -- the law -------------------------------------------------------------------
     def errors(self, phi, stage2=None) -> tuple[np.ndarray, np.ndarray]:
         """``(e, x)`` of the active law at bearings ``phi`` ``(B, N)``; ``V = |e|²/2``.

@@ -153,6 +153,26 @@ class RecedingHorizon(Policy):
         if self._fb is not None:
             self._fb.reset(seed)
 
+    @property
+    def current_plan(self) -> np.ndarray | None:
+        """``(B, N, Np)``, a copy: the turn-rate fractions each env is flying (segment ``j`` held
+        for ``m`` steps from :attr:`plan_step`); ``None`` before the first decision after :meth:`reset`."""
+        return None if self._plan is None else self._plan.copy()
+
+    @property
+    def plan_step(self) -> np.ndarray | None:
+        """``(B,)`` int, a copy: the simulator step at which each env's :attr:`current_plan` was
+        made; ``None`` before the first decision after :meth:`reset`."""
+        return None if self._plan_step is None else self._plan_step.copy()
+
+    @property
+    def feedback_guidance(self):
+        """The FeedbackGuidance behind the ``"feedback"`` warm start (its scenario's dt is ``m Ts``),
+        which sees every real team picture; ``None`` until the first decision that uses it, or
+        when ``baselines.feedback`` is not importable. For inspection (e.g. its ``stage2``): its
+        decisions would move the latches this policy relies on."""
+        return self._fb
+
     def median_plan_latency_us(self) -> float:
         """Median wall time of one re-plan per env [µs] (equals the decision latency at replan_every = 1)."""
         return float(np.median(self.plan_latency_s) * 1e6) if self.plan_latency_s else float("nan")

@@ -100,9 +100,9 @@ def test_auto_reset_continues_streams_like_parallel_reset():
     for b in range(2):
         env = uavtrack_env.parallel_env("random-2uav", horizon=5)
         env.reset(seed=7 + b)
-        env.reset()  # next episode of the same stream
+        first, _ = env.reset()  # next episode of the same stream
         np.testing.assert_array_equal(env.world.uav_pos[0], after[b])
-        np.testing.assert_allclose(np.stack(list(env._observations().values())), obs[2 * b : 2 * b + 2], atol=1e-6)
+        np.testing.assert_allclose(np.stack(list(first.values())), obs[2 * b : 2 * b + 2], atol=1e-6)
 
 
 def test_vector_env_bad_actions():

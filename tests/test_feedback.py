@@ -349,17 +349,17 @@ def test_two_uav_law_forms_90_deg_without_handover(law, dist, stop):
 # -- hand-over, latches, parameters ----------------------------------------------------
 def test_handover_flies_the_lgvf_orbit_and_latches():
     w, pol = _world_run(2, 600, dist=21_000.0, B=1)
-    assert pol._handed.all()
+    assert pol.handed.all()
     rho = np.linalg.norm(w.uav_pos - w.target_xy[:, None], axis=-1)
     assert np.abs(rho - 20_000).max() < 1_000
     pol.reset()
-    assert pol._handed is None and pol._stage2 is None
+    assert pol.handed is None and pol.stage2_latch is None
     # a new episode (time 0) also starts the latches afresh, even without reset()
     team = replace(TeamPicture.of(w), time=np.zeros(1))
     team.uav_states[..., :2] = np.array(_line_starts(2, 90_000.0))[None]
     pol.guidance(TeamPicture.of(w))
     pol.guidance(team)
-    assert not pol._handed.any()
+    assert not pol.handed.any()
     # in a batch (VecEnv auto-reset) only the env at time 0 starts afresh
     both = team.take(np.array([0, 0]))
     far = both.uav_states.copy()
@@ -368,7 +368,7 @@ def test_handover_flies_the_lgvf_orbit_and_latches():
     pol.guidance(both)  # both envs: both UAVs inside R0
     both = replace(both, uav_states=far, time=np.array([0.0, 5.0]))
     pol.guidance(both)
-    assert pol._handed.tolist() == [[False, False], [True, True]]
+    assert pol.handed.tolist() == [[False, False], [True, True]]
 
 
 def test_paper_gains_and_parameter_checks():
@@ -502,7 +502,7 @@ def _paper3_run(steps, seeds=(0, 1, 2, 3), **kw):
         w.act(pol.act_batch(w.team()))
         r = np.linalg.norm(w.uav_pos - w.target_xy[:, None], axis=-1)
         lead.append(0.5 * (r[:, 0] + r[:, 2]) - r[:, 1])
-        stage.append(pol._stage2.copy())
+        stage.append(pol.stage2_latch)
     return np.array(lead), np.array(stage)
 
 

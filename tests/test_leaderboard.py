@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -424,12 +425,22 @@ def test_a_second_run_into_the_same_out_is_refused_and_a_stale_lock_taken_over(t
 
 
 def test_help_describes_every_option_and_its_default():
-    parser = leaderboard.build_parser()
-    for action in parser._actions:
-        if action.dest == "help":
-            continue
-        assert action.help and "default" in action.help, action.option_strings
-    text = parser.format_help()
+    text = leaderboard.build_parser().format_help()
+    usage, _, body = text.partition("\n\n")
+    # the --help text, option by option: an entry opens at column 2, its help wraps deeper
+    entries, current = {}, None
+    for line in body.splitlines():
+        opened = re.match(r"  (?:-\w, )?(--[\w-]+)", line)
+        if opened:
+            current = opened.group(1)
+            entries[current] = line
+        elif current and line.startswith("    "):
+            entries[current] += " " + line.strip()
+        else:
+            current = None
+    assert set(re.findall(r"--[\w-]+", usage)) == set(entries) - {"--help"}  # every option has an entry
+    for option, entry in entries.items():
+        assert option == "--help" or "default" in entry, entry
     assert "200000" in text and "approach-2" in text
 
 

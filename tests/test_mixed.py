@@ -61,8 +61,8 @@ def test_worlds_truncate_and_reset_on_their_own_like_vector_env():
     venv = MixedVecEnv(MIX, seed=SEED)
     acts, obs, rews, dones, infos = _rollout(venv, steps)
     for k, (sc, n) in enumerate(MIX):
-        lone = uavtrack_env.vector_env(n, sc, seed=SEED + venv._env0[k], max_partners=3)
-        s0, s1 = venv._slot0[k], venv._slot0[k + 1]
+        lone = uavtrack_env.vector_env(n, sc, seed=SEED + venv.env_offsets[k], max_partners=3)
+        s0, s1 = venv.slot_offsets[k], venv.slot_offsets[k + 1]
         np.testing.assert_array_equal(lone.reset(), obs[0][s0:s1])
         n_done = 0
         for t in range(steps):

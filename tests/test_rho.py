@@ -199,7 +199,7 @@ def test_feedback_warm_start_is_used_and_leaves_its_latches_alone():
         ref.act_batch(team)
         w.act(pol.act_batch(team))
     # the shadow guidance saw the same real pictures as a plain FeedbackGuidance: same stage latch
-    np.testing.assert_array_equal(pol._fb.stage2(TeamPicture.of(w)), ref.stage2(TeamPicture.of(w)))
+    np.testing.assert_array_equal(pol.feedback_guidance.stage2(TeamPicture.of(w)), ref.stage2(TeamPicture.of(w)))
     assert np.isfinite(pol.last_solve["candidates"]["feedback"]).all()
 
 
@@ -211,7 +211,7 @@ def test_replan_interval_and_plan_following():
         a = pol.act_batch(w.team())
         acts.append(a)
         if len(acts) == 1:
-            plan = pol._plan.copy()
+            plan = pol.current_plan
         if len(acts) == 15:
             assert len(pol.plan_latency_s) == 1
         w.act(a)
@@ -234,7 +234,7 @@ def test_batched_envs_reset_independently():
     w.reset(seeds=[9], mask=np.array([False, True, False]))
     a = pol.act_batch(w.team())
     assert a.shape == (3, 2, 2) and np.isfinite(a).all()
-    np.testing.assert_array_equal(pol._plan_step, [20, 0, 20])
+    np.testing.assert_array_equal(pol.plan_step, [20, 0, 20])
 
 
 def test_parameter_validation():

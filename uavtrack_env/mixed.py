@@ -84,7 +84,9 @@ class MixedVecEnv(SlotVecEnv):
         threads: CPU threads each World's step may use (the same numbers for any value).
         **overrides: Scenario fields applied to every scenario of the mix.
 
-    ``n_envs`` counts the envs of the whole mix, ``n_slots`` (SB3's ``num_envs``) their UAVs.
+    ``n_envs`` counts the envs of the whole mix, ``n_slots`` (SB3's ``num_envs``) their UAVs;
+    ``worlds[k]`` holds envs ``env_offsets[k]:env_offsets[k + 1]`` and slots
+    ``slot_offsets[k]:slot_offsets[k + 1]``.
     """
 
     render_mode = None
@@ -105,8 +107,6 @@ class MixedVecEnv(SlotVecEnv):
         worlds = [World(sc, n, threads=threads) for sc, (_, n) in zip(self.scenarios, entries)]
         dim = obs_dim(max(w.n_uavs for w in worlds), self.max_partners)
         self._init_slots(worlds, spaces.Box(-1.0, 1.0, (dim,), np.float32))
-        # slot offset of each World: World k owns slots _slot0[k]:_slot0[k + 1]
-        self._slot0 = np.concatenate([[0], np.cumsum([w.n_envs * w.n_uavs for w in self.worlds])]).astype(int)
         self._obs = np.empty((self.n_slots, dim), dtype=np.float32)
         if seed is not None:
             self.seed(seed)

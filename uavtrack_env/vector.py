@@ -55,8 +55,10 @@ class SlotVecEnv(VecEnv):
 
     def _init_slots(self, worlds: list[World], observation_space: spaces.Box) -> None:
         self.worlds = list(worlds)
-        # env offset of each World: World k holds envs _env0[k]:_env0[k + 1] of the batch
+        # World k holds envs _env0[k]:_env0[k + 1] of the batch and slots _slot0[k]:_slot0[k + 1]
         self._env0 = np.concatenate([[0], np.cumsum([w.n_envs for w in self.worlds])]).astype(int)
+        self._slot0 = np.concatenate([[0], np.cumsum([w.n_envs * w.n_uavs for w in self.worlds])]).astype(int)
+        self._env0.flags.writeable = self._slot0.flags.writeable = False
         #: B, the envs of the batch
         self.n_envs = int(self._env0[-1])
         #: per slot: the env of the batch it belongs to and its UAV index in that env
@@ -72,6 +74,18 @@ class SlotVecEnv(VecEnv):
     def n_slots(self) -> int:
         """The slots, one per (env, UAV) pair: what SB3 counts as ``num_envs``."""
         return self.num_envs
+
+    @property
+    def env_offsets(self) -> np.ndarray:
+        """``(len(worlds) + 1,)`` int, read-only: World ``k`` holds envs ``env_offsets[k]:env_offsets[k + 1]``
+        of the batch (so with a seed, its first env starts from ``seed + env_offsets[k]``)."""
+        return self._env0
+
+    @property
+    def slot_offsets(self) -> np.ndarray:
+        """``(len(worlds) + 1,)`` int, read-only: World ``k`` owns slots ``slot_offsets[k]:slot_offsets[k + 1]``
+        (its ``n_envs * N`` rows of the observation, action, reward and done arrays)."""
+        return self._slot0
 
     @property
     def n_worlds(self) -> int:

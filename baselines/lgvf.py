@@ -29,7 +29,6 @@ import math
 import numpy as np
 from numba import njit
 
-from uavtrack_env.models.fim import bearings_from_target
 from uavtrack_env.team import TeamPicture
 
 from .policy import Policy
@@ -209,7 +208,9 @@ class LGVF(Policy):
         sc = self.scenario
         rel = team.uav_states[..., :2] - self.estimate_xy(team)[:, None, :]
         heading = lgvf_heading(rel, self.estimate_vel(team), self.standoff, self.v_d, self.direction)
-        phi = bearings_from_target(team.uav_states[..., :2], self.estimate_xy(team))
+        # the bearing seen from the target (models.fim.bearings_from_target) of the offsets already
+        # formed: the checked function would re-form them, +2 us a decision (~60 % of LGVF's)
+        phi = np.arctan2(rel[..., 1], rel[..., 0])
         err = phase_errors(phi, self.separation, self.direction)
         speed = np.clip(self.v_d + self.k_v * self.standoff * err, sc.v_min, sc.v_max)
         if np.isfinite(self.gate):

@@ -114,3 +114,20 @@ def test_policies_take_the_picture_or_the_old_dict_alike():
     moved = replace(p, estimate=est)
     pol = make_policy("pursuit", w)
     assert not np.array_equal(pol.guidance(moved)[0], pol.guidance(p)[0])
+
+
+def test_of_fills_exactly_the_declared_fields():
+    """``of`` bypasses the dataclass __init__ for speed: it must still set every field, and only those."""
+    import dataclasses
+
+    from uavtrack_env import scenarios
+    from uavtrack_env.world import World
+
+    w = World(scenarios.get("paper-3uav"), 2)
+    w.reset(seeds=[1, 2])
+    pic = TeamPicture.of(w)
+    names = [f.name for f in dataclasses.fields(TeamPicture)]
+    assert list(vars(pic)) == names
+    rebuilt = TeamPicture(**{k: getattr(pic, k) for k in names})  # through the real __init__
+    for k in names:
+        assert (getattr(rebuilt, k) == getattr(pic, k)).all()

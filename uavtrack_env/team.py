@@ -67,7 +67,10 @@ class TeamPicture:
     def of(cls, world) -> TeamPicture:
         """The picture of every env of ``world`` (copies of its public arrays; docs/model.md §6.6)."""
         ts = world.track_status
-        return cls(
+        pic = object.__new__(cls)
+        # filled without the frozen dataclass's __init__ (one object.__setattr__ a field, ~3 us of a
+        # B = 1 decision): this runs every decision of every face, and the fields are exactly these
+        pic.__dict__.update(
             uav_states=world.uav_states(),
             estimate=world.x.copy(),
             covariance=world.P.copy(),
@@ -80,6 +83,7 @@ class TeamPicture:
             iterated_updates=ts[:, filters.ST_ITERATED].copy(),
             track_consistent=ts[:, filters.ST_INCONSISTENT] == 0,
         )
+        return pic
 
     @classmethod
     def build(cls, uav_states, estimate, covariance, delta, time, **track) -> TeamPicture:

@@ -139,12 +139,16 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
     new_truth, truth_noise, scan_noise = np.empty(6), np.empty(2 * m.F_true.shape[0]), np.empty(2 * N)
     stride = np.uint64(rng.STEP_STRIDE)
     truth_step = as_truth_step(m.truths[c.truth_code, 0], m.truths[c.truth_code, 1])
+    # the arrays taken out of the records once: a field read inside the loops costs a reference
+    # count each time (measured ~2 ns a read; ~5 % of a step with the reads in the loops)
+    F, Q, F_true, L_true, schedule, tpar, rewards = m.F, m.Q, m.F_true, m.L_true, m.schedule, m.tpar, m.rewards
+    t, info_logdet = s.t, s.info_logdet
     for b in range(b0, b1):
         # one view of each env's rows for all its steps: every view costs a reference count
         pos_b, hd_b, sp_b, tr_b, act_b = s.uav_pos[b], s.uav_heading[b], s.uav_speed[b], s.truth[b], actions[b]
         x_b, P_b, Y_b, z_b, det_b = s.x[b], s.P[b], s.Y[b], s.z[b], s.detected[b]
         tk_b, nis_b = s.track_status[b], s.nis_window[b]
-        t, key = s.t, s.keys[b]
+        key = s.keys[b]
         tot = 0.0
         for _ in range(n_steps):
             for i in range(N):
@@ -152,21 +156,21 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
                     pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], c.dt, c.omega_max, c.v_min, c.v_max
                 )
             counter = np.uint64(t[b] + 1) * stride
-            truth_step(m.F_true, m.L_true, m.schedule, c.dt, tr_b, t[b] * c.dt, key, counter, new_truth, truth_noise)
+            truth_step(F_true, L_true, schedule, c.dt, tr_b, t[b] * c.dt, key, counter, new_truth, truth_noise)
             for q in range(6):
                 tr_b[q] = new_truth[q]
             measure_one(
                 key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, z_b, det_b,
                 scan_noise,
             )  # fmt: skip
-            predict_one(dims, x_b, P_b, m.F, m.Q, x_pred, P_pred, Y_pred, scratch)
+            predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, scratch)
             track_update_one(
-                dims, x_pred, P_pred, Y_pred, pos_b, z_b, det_b, sm, m.tpar, tk_b, nis_b, x_b, Y_b, P_b, scratch
+                dims, x_pred, P_pred, Y_pred, pos_b, z_b, det_b, sm, tpar, tk_b, nis_b, x_b, Y_b, P_b, scratch
             )
             t[b] += 1
-            prev, s.info_logdet[b] = s.info_logdet[b], info_logdet_one(P_b, pi, pj)
+            prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
             last_reward[b] = reward_one(
-                m.rewards, c.reward_code, x_b, P_b, pi, pj, s.info_logdet[b], prev, pos_b, tr_b, det_b, c
+                rewards, c.reward_code, x_b, P_b, pi, pj, info_logdet[b], prev, pos_b, tr_b, det_b, c
             )
             tot += last_reward[b]
         total[b] = tot

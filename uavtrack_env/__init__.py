@@ -12,11 +12,20 @@ All three run the same batched core (``World``); see docs/model.md for the model
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from . import fim, scenarios
 from .parallel import UavTrackParallelEnv
 from .scenarios import Scenario
 from .team import TeamPicture
 from .world import World
+
+if TYPE_CHECKING:  # the SB3 and AEC faces import their libraries only when asked for
+    from pettingzoo.utils.wrappers import OrderEnforcingWrapper
+
+    from .aec import CheckedParallelToAEC
+    from .mixed import MixedVecEnv
+    from .vector import UavTrackVecEnv
 
 __version__ = "0.1.0"
 
@@ -37,7 +46,7 @@ __all__ = [
 
 
 def parallel_env(
-    scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides
+    scenario: str | Scenario = "paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides
 ) -> UavTrackParallelEnv:
     """The PettingZoo ParallelEnv for ``scenario`` (a preset name or a Scenario).
 
@@ -46,14 +55,18 @@ def parallel_env(
     return UavTrackParallelEnv(scenario, render_mode=render_mode, max_cycles=max_cycles, **overrides)
 
 
-def raw_env(scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides):
+def raw_env(
+    scenario: str | Scenario = "paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides
+) -> CheckedParallelToAEC:
     """The AEC env without PettingZoo's order-enforcing wrapper (each action checked on its turn)."""
     from .aec import CheckedParallelToAEC
 
     return CheckedParallelToAEC(parallel_env(scenario, render_mode=render_mode, max_cycles=max_cycles, **overrides))
 
 
-def env(scenario="paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides):
+def env(
+    scenario: str | Scenario = "paper-2uav", render_mode: str | None = None, max_cycles: int | None = None, **overrides
+) -> OrderEnforcingWrapper:
     """The PettingZoo AEC env (agents act in turn; the step happens when all have acted)."""
     from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
@@ -62,7 +75,7 @@ def env(scenario="paper-2uav", render_mode: str | None = None, max_cycles: int |
 
 def vector_env(
     n_envs: int | None = None,
-    scenario="paper-2uav",
+    scenario: str | Scenario = "paper-2uav",
     seed: int | None = None,
     threads: int = 1,
     render_mode: str | None = None,
@@ -70,7 +83,7 @@ def vector_env(
     *,
     num_envs: int | None = None,
     **overrides,
-):
+) -> UavTrackVecEnv:
     """The SB3 VecEnv: ``n_envs`` envs (B, default 1) x N UAVs = ``n_slots`` slots sharing one policy.
 
     ``num_envs=`` is the older keyword for ``n_envs`` (give one of them). On the returned object
@@ -92,7 +105,13 @@ def vector_env(
     )
 
 
-def mixed_vector_env(mix, seed: int | None = None, max_partners: int | None = None, threads: int = 1, **overrides):
+def mixed_vector_env(
+    mix: dict[str | Scenario, int],
+    seed: int | None = None,
+    max_partners: int | None = None,
+    threads: int = 1,
+    **overrides,
+) -> MixedVecEnv:
     """One SB3 VecEnv over several team sizes: ``mix`` is ``{scenario: n_envs}``.
 
     Every slot gets the padded observation with ``max_partners`` partner slots (default: the

@@ -18,7 +18,7 @@ from .actions import check_action
 class CheckedParallelToAEC(parallel_to_aec_wrapper):
     """``parallel_to_aec_wrapper`` that validates each live agent's action before buffering it."""
 
-    def step(self, action):
+    def step(self, action) -> None:
         """Buffer the current agent's action (checked here; ``ValueError`` leaves the turn unchanged)."""
         agent = self.agent_selection
         if not (self.terminations[agent] or self.truncations[agent]):

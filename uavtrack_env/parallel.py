@@ -89,7 +89,7 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         return self._act_space
 
     # -- episode ------------------------------------------------------------------
-    def reset(self, seed: int | None = None, options: dict | None = None):
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Start an episode; ``seed`` fixes every random draw of it."""
         self.world.reset(seeds=None if seed is None else [seed])
         self.agents = list(self.possible_agents)
@@ -97,7 +97,7 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         self._record(self.world)
         return self._observations(), self._infos()
 
-    def step(self, actions: dict):
+    def step(self, actions: dict) -> tuple[dict, dict, dict, dict, dict]:
         """Apply one action per live agent (clipped to [-1, 1]); see ``actions.check_action``."""
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset() first")
@@ -161,7 +161,7 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         record_env0(self._history, world)
 
     # -- rendering ----------------------------------------------------------------
-    def render(self):
+    def render(self) -> np.ndarray | None:
         """``rgb_array``: an ``(H, W, 3)`` uint8 picture; ``human``: draws in a window."""
         if self.render_mode is None:
             import warnings
@@ -177,7 +177,7 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
             self._renderer = Renderer(self.scenario, human=self.render_mode == "human")
         return self._renderer.draw(self._history, self.world)
 
-    def close(self):
+    def close(self) -> None:
         """Close the render window, if any."""
         if self._renderer is not None:
             self._renderer.close()

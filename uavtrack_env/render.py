@@ -63,7 +63,7 @@ class Renderer:
             plt.ion()
             plt.show(block=False)
 
-    def draw(self, history: dict, world):
+    def draw(self, history: dict, world) -> np.ndarray | None:
         """Redraw; returns the RGB array (``rgb_array``) or None (``human``)."""
         ax = self.ax
         ax.clear()
@@ -96,6 +96,6 @@ class Renderer:
         buf = np.asarray(self.fig.canvas.buffer_rgba())
         return buf[..., :3].copy()
 
-    def close(self):
+    def close(self) -> None:
         """Release the figure."""
         self.plt.close(self.fig)

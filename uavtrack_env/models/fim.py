@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from .kinematics import wrap_angle
 from .sensors import position_information, range_bearing
@@ -29,7 +30,9 @@ def _as_xy(uav_xy, target_xy):
     return uav_xy, target_xy
 
 
-def position_fim(uav_xy, target_xy, sigma_r: float = 10.0, sigma_theta: float = np.deg2rad(0.1)):
+def position_fim(
+    uav_xy: ArrayLike, target_xy: ArrayLike, sigma_r: float = 10.0, sigma_theta: float = np.deg2rad(0.1)
+) -> np.ndarray:
     """Position Fisher information ``(..., 2, 2)`` of UAVs ``(..., N, 2)`` on a target ``(..., 2)``."""
     uav_xy, target_xy = _as_xy(uav_xy, target_xy)
     r, th = range_bearing(uav_xy, target_xy)
@@ -47,19 +50,21 @@ def _bearing_from_target(ux, uy, tx, ty):
 bearing_from_target_scalar = njit(cache=True, error_model="numpy")(_bearing_from_target)
 
 
-def bearings_from_target(uav_xy, target_xy):
+def bearings_from_target(uav_xy: ArrayLike, target_xy: ArrayLike) -> np.ndarray:
     """Bearing ``phi_i`` of each UAV seen from the target, ``(..., N)`` in (-pi, pi]."""
     uav_xy, target_xy = _as_xy(uav_xy, target_xy)
     return _bearing_from_target(uav_xy[..., 0], uav_xy[..., 1], target_xy[..., None, 0], target_xy[..., None, 1])
 
 
-def bearing_separations(uav_xy, target_xy):
+def bearing_separations(uav_xy: ArrayLike, target_xy: ArrayLike) -> np.ndarray:
     """Angles ``delta_ij`` in [0, pi] at the target between UAVs i and j, ``(..., N, N)``."""
     phi = bearings_from_target(uav_xy, target_xy)
     return np.abs(wrap_angle(phi[..., :, None] - phi[..., None, :]))
 
 
-def det_fim_closed_form(uav_xy, target_xy, sigma_r: float = 10.0, sigma_theta: float = np.deg2rad(0.1)):
+def det_fim_closed_form(
+    uav_xy: ArrayLike, target_xy: ArrayLike, sigma_r: float = 10.0, sigma_theta: float = np.deg2rad(0.1)
+) -> np.ndarray:
     """``det J_N`` by the closed form of docs/model.md §2 (``(...)``)."""
     uav_xy, target_xy = _as_xy(uav_xy, target_xy)
     r, _ = range_bearing(uav_xy, target_xy)
@@ -71,7 +76,7 @@ def det_fim_closed_form(uav_xy, target_xy, sigma_r: float = 10.0, sigma_theta: f
     return n * a * b.sum(axis=-1) + 0.5 * pair.sum(axis=(-1, -2))
 
 
-def geometry_residual(phi):
+def geometry_residual(phi: ArrayLike) -> np.ndarray:
     """``|sum_i exp(2j phi_i)| / N`` in [0, 1]: zero exactly at the equal-range optima.
 
     ``sum_{i<j} sin^2(phi_i - phi_j) = (N^2 - |sum_i e^{2j phi_i}|^2) / 4``.

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, vectorize
+from numpy.typing import ArrayLike
 
 
 def _wrap(a):
@@ -36,12 +37,12 @@ wrap_scalar = njit(cache=True)(_wrap)
 _wrap_ufunc = vectorize(["float64(float64)"], cache=True)(_wrap)
 
 
-def wrap_angle(a):
+def wrap_angle(a: ArrayLike) -> np.ndarray:
     """Wrap angles to (-pi, pi] (elementwise; one compiled formula shared with the kernels)."""
     return _wrap_ufunc(np.asarray(a, dtype=np.float64))
 
 
-def clip(a, lo: float, hi: float):
+def clip(a: ArrayLike, lo: float, hi: float) -> np.ndarray:
     """``np.clip`` for hot paths: the same values (NaN propagates) with far less call overhead."""
     return np.minimum(np.maximum(a, lo), hi)
 
@@ -64,7 +65,7 @@ def _speed(frac, v_min, v_max):
 _speed_ufunc = vectorize(["float64(float64, float64, float64)"], cache=True)(_speed)
 
 
-def speed_from_fraction(frac, v_min: float, v_max: float):
+def speed_from_fraction(frac: ArrayLike, v_min: float, v_max: float) -> np.ndarray:
     """Map a speed fraction in [-1, 1] onto [v_min, v_max] (-1 -> v_min, +1 -> v_max)."""
     return _speed_ufunc(np.asarray(frac, dtype=np.float64), float(v_min), float(v_max))
 
@@ -80,12 +81,12 @@ def fraction_from_speed_scalar(speed, v_min, v_max):
 _fraction_ufunc = vectorize(["float64(float64, float64, float64)"], cache=True)(fraction_from_speed_scalar.py_func)
 
 
-def fraction_from_speed(speed, v_min: float, v_max: float):
+def fraction_from_speed(speed: ArrayLike, v_min: float, v_max: float) -> np.ndarray:
     """Inverse of :func:`speed_from_fraction`, clipped to [-1, 1] (0 everywhere when ``v_max == v_min``)."""
     return _fraction_ufunc(np.asarray(speed, dtype=np.float64), float(v_min), float(v_max))
 
 
-def turn_fraction_for_heading(psi_cmd, psi, dt: float, omega_max: float):
+def turn_fraction_for_heading(psi_cmd: ArrayLike, psi: ArrayLike, dt: float, omega_max: float) -> np.ndarray:
     """Turn-rate fraction that steers heading ``psi`` toward ``psi_cmd`` in one step.
 
     ``omega = clip(wrap(psi_cmd - psi) / dt, -omega_max, omega_max)`` (docs/model.md §1.1),
@@ -114,7 +115,16 @@ def _step_flat(pos, heading, turn, speed_frac, dt, omega_max, v_min, v_max, pos_
         )
 
 
-def step(pos, heading, turn_frac, speed_frac, dt: float, omega_max: float, v_min: float, v_max: float):
+def step(
+    pos: ArrayLike,
+    heading: ArrayLike,
+    turn_frac: ArrayLike,
+    speed_frac: ArrayLike,
+    dt: float,
+    omega_max: float,
+    v_min: float,
+    v_max: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Advance UAVs one step of ``dt``.
 
     Args:

@@ -13,8 +13,15 @@ loads a Stable-Baselines3 model; ``rllib:<checkpoint>`` an RLlib checkpoint of
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 
-from .policy import Policy
+import uavtrack_env
+from uavtrack_env.numba_cache import refresh as _refresh_numba_cache
+
+# the guidance kernels inline uavtrack_env's compiled helpers: a change there also drops these
+_refresh_numba_cache(Path(__file__).resolve().parent, Path(uavtrack_env.__file__).resolve().parent)
+
+from .policy import Policy  # noqa: E402
 
 # name -> (module, class), imported on first use so that e.g. torch loads only for RHO/PPO
 REGISTRY = {

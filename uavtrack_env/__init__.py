@@ -12,13 +12,19 @@ All three run the same batched core (``World``); see docs/model.md for the model
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING
 
-from . import fim, scenarios
-from .parallel import UavTrackParallelEnv
-from .scenarios import Scenario
-from .team import TeamPicture
-from .world import World
+from .numba_cache import refresh as _refresh_numba_cache
+
+# before any compiled function is loaded: a cache compiled from other sources is dropped
+_refresh_numba_cache(Path(__file__).resolve().parent)
+
+from . import fim, scenarios  # noqa: E402
+from .parallel import UavTrackParallelEnv  # noqa: E402
+from .scenarios import Scenario  # noqa: E402
+from .team import TeamPicture  # noqa: E402
+from .world import World  # noqa: E402
 
 if TYPE_CHECKING:  # the SB3 and AEC faces import their libraries only when asked for
     from pettingzoo.utils.wrappers import OrderEnforcingWrapper

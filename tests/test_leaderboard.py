@@ -379,48 +379,18 @@ def test_ctrl_c_writes_partial_results_marked_partial(tmp_path, monkeypatch):
 def test_a_second_run_into_the_same_out_is_refused_and_a_stale_lock_taken_over(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
+    argv = ["--task", "approach-2", "--policies", "feedback", "--episodes", "1", "--set", "horizon=5"]
+    argv += ["--backend", "serial", "--no-progress", "--out", str(out)]
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     try:
         (out / ".lock").write_text(str(sleeper.pid))
         with pytest.raises(SystemExit, match=f"another leaderboard run \\(pid {sleeper.pid}\\)"):
-            leaderboard.main(
-                [
-                    "--task",
-                    "approach-2",
-                    "--policies",
-                    "feedback",
-                    "--episodes",
-                    "1",
-                    "--set",
-                    "horizon=5",
-                    "--backend",
-                    "serial",
-                    "--no-progress",
-                    "--out",
-                    str(out),
-                ]
-            )
+            leaderboard.main(argv)
     finally:
         sleeper.kill()
         sleeper.wait()
     assert (out / ".lock").read_text() == str(sleeper.pid)  # the refused run left the lock alone
-    leaderboard.main(
-        [
-            "--task",
-            "approach-2",
-            "--policies",
-            "feedback",
-            "--episodes",
-            "1",
-            "--set",
-            "horizon=5",
-            "--backend",
-            "serial",
-            "--no-progress",
-            "--out",
-            str(out),
-        ]
-    )  # its pid is gone now: stale
+    leaderboard.main(argv)  # its pid is gone now: stale
     assert (out / "leaderboard.md").exists() and not (out / ".lock").exists()
 
 

@@ -259,10 +259,10 @@ class World:
             truth_code=tm.code,
         )
         # every other field is the scenario's field of that name: a new constant is one field there
-        self._consts = StepConstants(
+        consts = StepConstants(
             **{f: derived[f] if f in derived else float(getattr(sc, f)) for f in StepConstants._fields}
         )
-        self._models = StepModels(
+        models = StepModels(
             self.motion_model.F,
             self.motion_model.Q,
             tm.F_axis,
@@ -272,8 +272,8 @@ class World:
             self._reward_table.addresses,
             tm.table.addresses,
         )
-        self._dims = filters.dims(n)
-        self._const_args, self._model_args = tuple(self._consts), tuple(self._models)
+        # (consts, models, dims) as the kernels take them: the records as plain tuples
+        self._kernel_args = (tuple(consts), tuple(models), filters.dims(n))
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
         self.started = np.zeros(B, dtype=bool)
@@ -453,16 +453,12 @@ class World:
         if chunks > 1:
             torch = sys.modules.get("torch")
             before = torch.get_num_threads() if torch is not None else None
-            _advance_threads(
-                chunks, n_steps, actions, state, last, total, self._const_args, self._model_args, self._dims
-            )
+            _advance_threads(chunks, n_steps, actions, state, last, total, *self._kernel_args)
             # numba's OpenMP layer shares the OpenMP runtime with PyTorch, and starting its
             # pool resets the thread count: keep the one a learner set
             if torch is not None and torch.get_num_threads() != before:
                 torch.set_num_threads(before)
         else:
-            _advance_envs(
-                0, self.n_envs, n_steps, actions, state, last, total, self._const_args, self._model_args, self._dims
-            )
+            _advance_envs(0, self.n_envs, n_steps, actions, state, last, total, *self._kernel_args)
         self.last_reward = last
         return total

@@ -629,6 +629,16 @@ def _track_update_batch(dims, x_pred, P_pred, Y_pred, uav, z, use, sm, tpar, sta
         )  # fmt: skip
 
 
+def _scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range) -> tuple:
+    # the batched updates' scan inputs, as their kernels take them: (uav, z, use, ScanModel)
+    return (
+        np.ascontiguousarray(uav_xy, dtype=np.float64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        np.ascontiguousarray(use, dtype=np.bool_),
+        scan_model(model, sigma_r, sigma_theta, min_fuse_range),
+    )
+
+
 def track_update(
     x_pred: np.ndarray,
     P_pred: np.ndarray,
@@ -655,10 +665,7 @@ def track_update(
         x_pred,
         P_pred,
         Y_pred,
-        np.ascontiguousarray(uav_xy, dtype=np.float64),
-        np.ascontiguousarray(z, dtype=np.float64),
-        np.ascontiguousarray(use, dtype=np.bool_),
-        scan_model(model, sigma_r, sigma_theta, min_fuse_range),
+        *_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range),
         np.ascontiguousarray(tpar, dtype=np.float64),
         status,
         nis_buf,
@@ -710,10 +717,7 @@ def fuse(
         dims(model.dim),
         x_pred,
         Y_pred,
-        np.ascontiguousarray(uav_xy, dtype=np.float64),
-        np.ascontiguousarray(z, dtype=np.float64),
-        np.ascontiguousarray(use, dtype=np.bool_),
-        scan_model(model, sigma_r, sigma_theta, min_fuse_range),
+        *_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range),
         x,
         Y,
         P,

@@ -3,7 +3,8 @@
 Every ``Scenario.reward`` value is checked on batched Worlds (several envs, random actions, the
 constant-velocity and the Singer filter model): ``fim_logdet`` against the closed-form
 determinant of docs/model.md §2, ``info_gain`` against numpy's log-determinant of the position
-block of the covariance, ``neg_position_error`` against the true target. The penalties are
+block of the covariance, ``neg_position_error`` against the true target,
+``neg_position_variance`` against the trace of the covariance's position block. The penalties are
 checked on geometries whose counts are known by construction, and ``reward_scale`` on all of
 it. The tests go through the World's public arrays only, so they hold however the reward
 kernel is organised inside.
@@ -19,7 +20,7 @@ from uavtrack_env.models.fim import det_fim_closed_form, position_fim
 from uavtrack_env.rewards import info_logdet_one, position_information_logdet
 from uavtrack_env.world import World
 
-REWARDS = ("info_gain", "fim_logdet", "neg_position_error")
+REWARDS = ("info_gain", "fim_logdet", "neg_position_error", "neg_position_variance")
 # the position entries of the filter state, written out here rather than read from the model:
 # [x, vx, y, vy] (cv) and [x, vx, ax, y, vy, ay] (singer)
 POS = {"cv": [0, 2], "singer": [0, 3]}
@@ -104,6 +105,16 @@ def test_neg_position_error_is_minus_the_estimate_error_in_km(filter_model):
         r = _step(w, rng)
         err = w.estimate_xy - w.target_xy
         np.testing.assert_allclose(r, -np.hypot(err[:, 0], err[:, 1]) / 1000.0, rtol=1e-12)
+    assert (r < 0).all()
+
+
+@pytest.mark.parametrize("filter_model", FILTERS)
+def test_neg_position_variance_is_minus_the_position_trace_in_10m_squared(filter_model):
+    w = _world(reward="neg_position_variance", filter_model=filter_model)
+    rng, idx = np.random.default_rng(6), POS[filter_model]
+    for _ in range(30):
+        r = _step(w, rng)
+        np.testing.assert_allclose(r, -(w.P[:, idx[0], idx[0]] + w.P[:, idx[1], idx[1]]) / 100.0, rtol=1e-12)
     assert (r < 0).all()
 
 

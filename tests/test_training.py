@@ -176,6 +176,32 @@ def test_checkpoints_only_between_rollouts(tmp_path):
     assert not list((tmp_path / "run").rglob("*.tmp*")) and not list((tmp_path / "run").rglob(".*.zip"))
 
 
+def test_resume_with_other_options_is_refused_naming_them(trained, tmp_path):
+    import shutil
+
+    out, _ = trained
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    before = sorted(p.name for p in run.rglob("*"))
+    r = _train(run, 384, "--resume", "--reward", "fim_logdet", "--gamma", "0.95", "--eval-every", "0")
+    assert r.returncode != 0
+    assert "reward, gamma" in r.stderr and "--reward info_gain --gamma 0.99" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert sorted(p.name for p in run.rglob("*")) == before  # refused before any work
+
+
+def test_resume_may_change_length_and_intervals(trained, tmp_path):
+    from training.config import TrainConfig
+
+    out, _ = trained
+    cfg = json.loads((out / "config.json").read_text())
+    cfg.update(total_timesteps=10**6, eval_every=0, checkpoint_every=7, torch_threads=2, out="elsewhere")
+    TrainConfig(**cfg).check_resume(out / "config.json")  # no error
+    cfg["overrides"] = {"p_detect": 0.5}
+    with pytest.raises(ValueError, match=r"overrides.*add: --set horizon=200"):
+        TrainConfig(**cfg).check_resume(out / "config.json")
+
+
 def test_resume_skips_a_checkpoint_cut_short(trained, tmp_path):
     import shutil
 

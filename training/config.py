@@ -37,6 +37,32 @@ class CommandLineConfig:
 
     PROG = ""
     DESCRIPTION = ""
+    #: Fields a ``--resume`` may change: how long and how it runs, not what it trains.
+    RESUME_FREE: tuple = ("resume", "out", "progress")
+
+    def check_resume(self, saved_path: Path) -> None:
+        """``ValueError`` naming every field that differs from the run saved at ``saved_path``.
+
+        A resumed run must train what it started training: a different scenario, reward or
+        network would either fail deep inside the learner (a shape mismatch) or, worse, quietly
+        continue another experiment under the old name. Only :attr:`RESUME_FREE` may change.
+        A missing file (nothing saved yet) passes.
+        """
+        saved_path = Path(saved_path)
+        if not saved_path.exists():
+            return
+        saved = json.loads(saved_path.read_text())
+        mine = asdict(self)
+        differ = [
+            k for k in mine if k not in self.RESUME_FREE and k in saved and _jsonable(mine[k]) != _jsonable(saved[k])
+        ]
+        if differ:
+            args = " ".join(_as_option(k, saved[k]) for k in differ)
+            raise ValueError(
+                f"--resume of {saved_path.parent}: the run was started with different "
+                f"{', '.join(differ)} ({'; '.join(f'{k}: saved {saved[k]!r}, given {mine[k]!r}' for k in differ)}). "
+                f"Resume it with the options it was started with, e.g. add: {args}"
+            )
 
     def save(self, path: Path) -> None:
         """Write the config as JSON (atomically: a crash never leaves half a config)."""
@@ -106,6 +132,14 @@ class TrainConfig(RunConfig):
 
     PROG = "python -m training.train_ppo"
     DESCRIPTION = "Train a shared-parameter PPO policy on uavtrack_env.vector_env with Stable-Baselines3."
+    RESUME_FREE = (
+        *CommandLineConfig.RESUME_FREE,
+        "total_timesteps",
+        "torch_threads",
+        "env_threads",
+        "eval_every",
+        "checkpoint_every",
+    )
 
     total_timesteps: int = opt(1_000_000, "SB3 timesteps in total (decisions x UAV slots), counting resumed ones")
     num_envs: int = opt(16, "batched envs; SB3 slots = num_envs x n_uavs")
@@ -214,6 +248,25 @@ class TrainConfig(RunConfig):
             raise ValueError(
                 f"features_extractor_kwargs={self.features_extractor_kwargs!r} without a features_extractor"
             )
+
+
+def _jsonable(v):
+    # compare as saved: tuples and lists, int and float alike after a JSON round trip
+    return json.loads(json.dumps(v))
+
+
+def _as_option(name: str, value) -> str:
+    """The command-line option that sets field ``name`` to ``value``."""
+    if name == "overrides":
+        return "--set " + " ".join(f"{k}={v}" for k, v in value.items()) if value else "(no --set)"
+    opt_name = "--" + name.rstrip("_").replace("_", "-")
+    if isinstance(value, bool):
+        return opt_name if value else "--no-" + opt_name[2:]
+    if isinstance(value, list):
+        return f"{opt_name} {' '.join(map(str, value))}"
+    if isinstance(value, dict):
+        return f"{opt_name} '{json.dumps(value)}'"
+    return f"{opt_name} {value}"
 
 
 def config_from_args(cls, argv, prog: str, description: str):

@@ -1,7 +1,7 @@
 """Train one PPO network shared by every UAV (decentralised execution) with Stable-Baselines3.
 
     python -m training.train_ppo --total-timesteps 1000000 --out runs/ppo
-    python -m training.train_ppo --out runs/ppo --resume          # continue the same run
+    python -m training.train_ppo --total-timesteps 2000000 --out runs/ppo --resume  # continue the same run
     tensorboard --logdir runs/ppo/tb
 
 The env is ``uavtrack_env.vector_env``: ``num_envs`` batched envs, one SB3 slot per
@@ -10,7 +10,9 @@ Outputs in ``--out``: ``final_model.zip``, ``best_model.zip`` (best held-out pos
 ``checkpoints/``, ``tb/`` and each model's config as ``<model>.json``.
 
 Every file is written atomically; ``--resume`` continues from the newest checkpoint that
-loads (a checkpoint cut short by a crash is skipped). Checkpoints are loaded without
+loads (a checkpoint cut short by a crash is skipped), and refuses, naming the options, a
+command line that differs from the run's saved ``config.json`` in anything but its length,
+threads, evaluation/checkpoint interval or progress bar. Checkpoints are loaded without
 unpickling the zip (``baselines.learned.load_ppo``); the ``vecnormalize_*.pkl`` beside them
 is a pickle, so resume only from run directories you trust.
 
@@ -99,6 +101,8 @@ def train(cfg: TrainConfig) -> Path:
     """Run (or resume) training; returns the path of the final model."""
     torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.out)
+    if cfg.resume:
+        cfg.check_resume(out / "config.json")
     out.mkdir(parents=True, exist_ok=True)
     base, env = make_env(cfg)
     ckpt = latest_checkpoint(out) if cfg.resume else None
@@ -147,7 +151,13 @@ def train(cfg: TrainConfig) -> Path:
 
 def main(argv=None) -> None:
     """Command-line entry point (``uavtrack-train``)."""
-    train(TrainConfig.from_args(argv))
+    cfg = TrainConfig.from_args(argv)
+    if cfg.resume:
+        try:  # before any env or learner exists, and without a traceback
+            cfg.check_resume(Path(cfg.out) / "config.json")
+        except ValueError as e:
+            raise SystemExit(f"train_ppo: {e}") from None
+    train(cfg)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,18 @@ class RLlibConfig(RunConfig):
 
     PROG = "python -m training.train_rllib"
     DESCRIPTION = "Train a shared-parameter PPO module on uavtrack_env.parallel_env with RLlib."
+    RESUME_FREE = (
+        *RunConfig.RESUME_FREE,
+        "iterations",
+        "torch_threads",
+        "num_env_runners",
+        "num_envs_per_env_runner",
+        "num_learners",
+        "checkpoint_every",
+        "eval_episodes",
+        "address",
+        "num_cpus",
+    )
 
     iterations: int = opt(100, "RLlib training iterations (each: sample, then SGD)")
     train_batch_size: int = opt(3000, "env steps per iteration (x n_uavs agent steps)")
@@ -186,6 +198,8 @@ def train(cfg: RLlibConfig) -> Path:
 
     torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.out)
+    if cfg.resume:
+        cfg.check_resume(out / "config.json")
     out.mkdir(parents=True, exist_ok=True)
     _keep_results_under(out / "ray_results")
     final = out / "checkpoint"

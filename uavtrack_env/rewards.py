@@ -6,6 +6,9 @@
   reward oscillating; it is negative on a step where prediction loses more than the scans add.
 - ``fim_logdet``: ``log det J_N`` of the instantaneous position FIM at the UAVs' positions
   and the *estimated* target position: the paper's objective (docs/model.md §2).
+- ``neg_position_variance``: minus ``trace P_pos`` of the fused estimate, in (10 m)^2: the
+  filter's expected squared position error, so its sum over a window is minus the expected
+  mean-square error that the benchmark's RMS headline takes the root of.
 - ``neg_position_error``: minus the estimate's position error in km. It uses the true
   target, so it is for ablations only: a deployed team cannot compute it.
 
@@ -80,6 +83,22 @@ def fim_logdet(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected
 def neg_position_error(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
     """Minus the distance from the estimate to the true target, in km."""
     return -np.hypot(x[pi] - truth[0], x[pj] - truth[3]) / 1000.0
+
+
+@REWARD_TABLE.register(
+    "neg_position_variance",
+    doc="minus the filter's position variance trace(P_pos), in (10 m)^2: the expected squared error",
+    builtin=True,
+)
+def neg_position_variance(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+    """Minus ``trace P_pos / (10 m)^2``: the filter's own expected squared position error.
+
+    Summed over a window it is minus the window's expected mean-square error, the quantity the
+    benchmark's RMS headline takes the root of, so it weighs a metre of error the same at every
+    range (``info_gain`` weighs a *relative* change the same). It reads only the filter, so a
+    deployed team can compute it.
+    """
+    return -(P[pi, pi] + P[pj, pj]) / 100.0
 
 
 def __getattr__(name):

@@ -8,6 +8,10 @@ Ray cluster starts); it decides for all ``B * N`` UAVs of a batch in one forward
 the deterministic (mean) action. The decision interval (the training ``action_repeat``)
 comes from the ``uavtrack_config.json`` saved in the checkpoint; the policy holds each
 decision that many simulation steps itself, so it runs on any scenario at ``action_repeat = 1``.
+
+A module trained on the padded observation (``max_partners = K`` in that config, e.g. a
+``--scenario-mix`` run, whose module RLlib names ``default_policy``) flies any team of
+``N <= K + 1`` UAVs: the policy pads the env's observation itself.
 """
 
 from __future__ import annotations
@@ -17,24 +21,35 @@ from pathlib import Path
 
 import numpy as np
 
+from uavtrack_env.observations import obs_dim, pad_observations
 from uavtrack_env.team import TeamPicture
 
 from .policy import Policy
 
 MODULE_ID = "shared"
+#: module ids a checkpoint may hold, searched in this order (``default_policy``: RLlib's single-agent id)
+MODULE_IDS = (MODULE_ID, "default_policy")
 CONFIG_NAME = "uavtrack_config.json"
 
 
-def module_dir(path: str | Path, module_id: str = MODULE_ID) -> Path:
-    """The RLModule directory inside an algorithm checkpoint (or ``path`` if it is one)."""
+def module_dir(path: str | Path, module_id: str | None = None) -> Path:
+    """The RLModule directory inside an algorithm checkpoint (or ``path`` if it is one);
+    ``module_id`` None tries :data:`MODULE_IDS`."""
     p = Path(path)
     if (p / "checkpoint").is_dir() and not (p / "learner_group").is_dir():
         p = p / "checkpoint"  # a run directory
-    cands = [p / "learner_group" / "learner" / "rl_module" / module_id, p / "rl_module" / module_id, p / module_id, p]
-    for c in cands:
-        if (c / "class_and_ctor_args.pkl").exists() and not (c / module_id).is_dir():
-            return c
-    raise ValueError(f"no RLlib module {module_id!r} found in checkpoint {str(path)!r} (expected {cands[0]})")
+    ids = MODULE_IDS if module_id is None else (module_id,)
+    for mid in ids:
+        cands = [p / "learner_group" / "learner" / "rl_module" / mid, p / "rl_module" / mid, p / mid]
+        for c in cands:
+            if (c / "class_and_ctor_args.pkl").exists() and not (c / mid).is_dir():
+                return c
+    if (p / "class_and_ctor_args.pkl").exists() and not any((p / mid).is_dir() for mid in ids):
+        return p
+    raise ValueError(
+        f"no RLlib module {' or '.join(map(repr, ids))} found in checkpoint {str(path)!r} "
+        f"(expected {p / 'learner_group' / 'learner' / 'rl_module' / ids[0]})"
+    )
 
 
 def checkpoint_config(path: str | Path) -> dict:
@@ -94,19 +109,26 @@ class RLlibPolicy(Policy):
         if hasattr(self.module, "eval"):
             self.module.eval()
         self._torch = torch
+        saved = checkpoint_config(path) if path else {}
         if decision_interval is None:
-            trained = int(checkpoint_config(path).get("action_repeat", 1)) if path else 1
+            trained = int(saved.get("action_repeat", 1))
             decision_interval = max(1, trained // scenario.action_repeat)
         self.interval = int(decision_interval)
         self.deterministic = deterministic
-        from uavtrack_env.observations import obs_dim
-
+        N = scenario.n_uavs
+        #: partner slots of the module's padded observation (None: the unpadded layout of one N)
+        self.max_partners = saved.get("max_partners") or getattr(scenario, "max_partners", None)
+        if self.max_partners is not None and N - 1 > self.max_partners:
+            raise ValueError(
+                f"RLlib module has max_partners={self.max_partners} partner slots: it flies teams of up to "
+                f"{self.max_partners + 1} UAVs, but scenario {scenario.name!r} has {N} UAVs"
+            )
         space = getattr(self.module, "observation_space", None)
         expected = tuple(space.shape) if space is not None else None
-        if expected is not None and expected != (obs_dim(scenario.n_uavs),):
+        if expected is not None and expected != (obs_dim(N, self.max_partners),):
             raise ValueError(
                 f"RLlib module expects observations of shape {expected}, but scenario "
-                f"{scenario.name!r} with {scenario.n_uavs} UAVs gives ({obs_dim(scenario.n_uavs)},)"
+                f"{scenario.name!r} with {N} UAVs gives ({obs_dim(N, self.max_partners)},)"
             )
         self._dist_cls = self.module.get_inference_action_dist_cls()
         self._last = None
@@ -138,6 +160,8 @@ class RLlibPolicy(Policy):
         if obs is None:
             raise ValueError("RLlibPolicy needs the observations (policy.uses_observations is True)")
         if self._last is None or self._last.shape[0] != obs.shape[0] or self._calls % self.interval == 0:
+            if self.max_partners is not None and obs.shape[-1] == obs_dim(obs.shape[-2]):
+                obs = pad_observations(obs, self.max_partners)  # the env's own layout: pad it here
             B, N, d = obs.shape
             self._last = self.actions(obs.reshape(B * N, d)).reshape(B, N, 2)
         else:

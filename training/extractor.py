@@ -19,6 +19,9 @@ UAV (bearing separation and range ratio seen from the target), the teams are a h
 UAVs, and the pooled form costs one small matrix product per decision. Attention over
 partners would have to earn its cost in RMSE, which has not been measured.
 
+The computation itself lives in ``training.partner_set`` (plain torch, no SB3), which the RLlib
+module (``training.rllib_module``) runs too.
+
     policy_kwargs = {"features_extractor_class": PartnerSetExtractor,
                      "features_extractor_kwargs": {"max_partners": 3}, "net_arch": [64, 64]}
 """
@@ -28,9 +31,8 @@ from __future__ import annotations
 import gymnasium as gym
 import torch
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-from torch import nn
 
-from uavtrack_env.observations import OWN_DIM, PARTNER_DIM, obs_dim
+from .partner_set import check_padded_shape, check_partner_set, features_dim, partner_encoder, pool_partners
 
 
 class PartnerSetExtractor(BaseFeaturesExtractor):
@@ -43,34 +45,17 @@ class PartnerSetExtractor(BaseFeaturesExtractor):
     """
 
     def __init__(self, observation_space: gym.spaces.Box, max_partners: int, hidden: int = 32):
-        if not isinstance(max_partners, int) or isinstance(max_partners, bool) or max_partners < 1:
-            raise ValueError(f"max_partners={max_partners!r} must be an integer >= 1")
-        if not isinstance(hidden, int) or isinstance(hidden, bool) or hidden < 1:
-            raise ValueError(f"hidden={hidden!r} must be a positive integer")
-        expected = (obs_dim(1, max_partners),)
-        if tuple(observation_space.shape) != expected:
-            raise ValueError(
-                f"observation space of shape {tuple(observation_space.shape)} is not the padded "
-                f"layout with max_partners={max_partners} (expected {expected}); build the env "
-                f"with max_partners={max_partners}"
-            )
-        super().__init__(observation_space, OWN_DIM + 2 * hidden + 1)
+        check_partner_set(max_partners, hidden)
+        check_padded_shape(observation_space.shape, max_partners)
+        super().__init__(observation_space, features_dim(hidden))
         self.max_partners = max_partners
-        self.partner = nn.Sequential(nn.Linear(PARTNER_DIM, hidden), nn.Tanh(), nn.Linear(hidden, hidden), nn.Tanh())
+        # the attribute name fixes the state_dict keys (features_extractor.partner.*) that saved
+        # models and baselines.learned.FastActor read: keep it
+        self.partner = partner_encoder(hidden)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """``(M, 8 + 4K)`` observations -> ``(M, features_dim)`` features."""
-        K = self.max_partners
-        own = obs[:, :OWN_DIM]
-        blocks = obs[:, OWN_DIM : OWN_DIM + PARTNER_DIM * K].reshape(-1, K, PARTNER_DIM)
-        present = (obs[:, OWN_DIM + PARTNER_DIM * K :] > 0.5).unsqueeze(-1)  # (M, K, 1)
-        # absent slots are replaced before the encoder too: a NaN there must not reach the gradients
-        h = self.partner(torch.where(present, blocks, torch.zeros_like(blocks)))
-        count = present.sum(dim=1).to(obs.dtype)  # (M, 1)
-        mean = torch.where(present, h, torch.zeros_like(h)).sum(dim=1) / count.clamp(min=1.0)
-        mx = torch.where(present, h, torch.full_like(h, -torch.inf)).amax(dim=1)
-        mx = torch.where(count > 0, mx, torch.zeros_like(mx))  # a lone UAV: no partner to pool
-        return torch.cat([own, mean, mx, count / K], dim=1)
+        return pool_partners(obs, self.max_partners, self.partner)
 
 
 def policy_kwargs(max_partners: int, hidden: int = 32, net_arch=(64, 64), **extra) -> dict:

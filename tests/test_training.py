@@ -36,7 +36,7 @@ def _train(out, steps, *extra):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("ppo")
-    r = _train(out, 256, "--checkpoint-every", "128", "--eval-every", "128")
+    r = _train(out, 256, "--checkpoint-every", "128", "--eval-every", "128", "--eval-also", "maneuver-2uav")
     assert r.returncode == 0, r.stderr
     return out, r
 
@@ -240,3 +240,20 @@ def test_learning_curve_from_the_run_logs(trained, tmp_path):
     assert fig.stat().st_size > 5_000
     with pytest.raises(ValueError, match="no eval"):
         eval_curve(tmp_path)
+
+
+def test_eval_also_logs_a_curve_per_scenario_and_selects_on_eval_scenario(trained):
+    from training.config import TrainConfig
+    from training.curves import eval_curve
+
+    out, r = trained
+    steps, rmse = eval_curve(out, "maneuver-2uav")
+    assert list(steps) == [128, 256] and np.isfinite(rmse).all()
+    assert not np.allclose(rmse, eval_curve(out)[1])  # another scenario, not a copy of the main curve
+    assert "maneuver-2uav" in r.stdout
+    best = json.loads((out / "best.json").read_text())
+    assert np.isclose(eval_curve(out)[1].min(), best["pos_rmse_mean"], rtol=1e-6)
+    with pytest.raises(ValueError, match="no_such_scenario"):
+        TrainConfig(eval_also="paper-3uav,no_such_scenario")
+    with pytest.raises(ValueError, match=r"paper-4uav.*max_partners=1"):  # 1 partner slot cannot fly 4 UAVs
+        TrainConfig(max_partners=1, eval_also="paper-4uav")

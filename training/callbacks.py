@@ -54,6 +54,11 @@ class TrackingMetrics(BaseCallback):
         self._err, self._logdet = [], []
 
 
+def eval_tag(scenario: str) -> str:
+    """The TensorBoard section of an ``eval_also`` scenario's evaluations (``eval_<name>``)."""
+    return f"eval_{scenario}"
+
+
 class EvalAndCheckpoint(BaseCallback):
     """Every ``eval_every`` steps: evaluate on held-out seeds, keep the best; every
     ``checkpoint_every`` steps: save model, reward normaliser and step count."""
@@ -81,11 +86,14 @@ class EvalAndCheckpoint(BaseCallback):
         """Save the model zip with its config JSON beside it (what ``ppo:<zip>`` reads)."""
         return save_model(self.model, self.cfg, path)
 
-    def evaluate(self) -> dict:
-        """Leaderboard metrics of the current model on ``eval_episodes`` held-out seeds."""
-        path = self.save_model(self.out / "eval_current.zip")
+    def evaluate(self, scenario: str | None = None, save: bool = True) -> dict:
+        """Leaderboard metrics of the current model on ``eval_episodes`` held-out seeds of
+        ``scenario`` (default ``eval_scenario``); ``save=False`` reuses ``eval_current.zip``."""
+        path = self.out / "eval_current.zip"
+        if save:
+            self.save_model(path)
         seeds = range(self.cfg.eval_seed, self.cfg.eval_seed + self.cfg.eval_episodes)
-        spec = EpisodeSpec(f"ppo:{path}", self.cfg.eval_scenario, overrides=dict(self.cfg.overrides))
+        spec = EpisodeSpec(f"ppo:{path}", scenario or self.cfg.eval_scenario, overrides=dict(self.cfg.overrides))
         res = run_episodes(spec, seeds, record_tracks=False)
         return metrics.summarise(res["series"], res["dt"], res["n_state"])
 
@@ -108,8 +116,13 @@ class EvalAndCheckpoint(BaseCallback):
                 self.cfg.save(self.out / "best_model.json")
                 write_bytes(self.out / "best_model.zip", (self.out / "eval_current.zip").read_bytes())
                 write_json(self.out / "best.json", {**s, "timesteps": n})
+            also = {}
+            for name in self.cfg.eval_scenarios()[1:]:
+                also[name] = self.evaluate(name, save=False)["pos_rmse_mean"]
+                self.logger.record(f"{eval_tag(name)}/pos_rmse_mean", also[name])
             if self.verbose:
-                print(f"[eval @ {n}] pos RMSE {s['pos_rmse_mean']:.2f} m (best {self.best:.2f})")
+                extra = "".join(f", {k} {v:.2f} m" for k, v in also.items())
+                print(f"[eval @ {n}] pos RMSE {s['pos_rmse_mean']:.2f} m (best {self.best:.2f}){extra}")
         if self.cfg.checkpoint_every and n >= self._next_ckpt:
             while self._next_ckpt <= n:
                 self._next_ckpt += self.cfg.checkpoint_every

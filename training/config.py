@@ -139,6 +139,7 @@ class TrainConfig(RunConfig):
         "env_threads",
         "eval_every",
         "checkpoint_every",
+        "eval_also",
     )
 
     total_timesteps: int = opt(1_000_000, "SB3 timesteps in total (decisions x UAV slots), counting resumed ones")
@@ -180,6 +181,11 @@ class TrainConfig(RunConfig):
     features_extractor_kwargs: dict = opt(
         {}, "extractor options as JSON, e.g. '{\"hidden\": 64}' (max_partners is filled in)"
     )
+    eval_also: str = opt(
+        "",
+        "more held-out scenarios evaluated with eval_scenario, comma-separated (e.g. paper-2uav,paper-4uav): "
+        "logged as eval_<name>/pos_rmse_mean on the same seeds; the best model is still chosen on eval_scenario",
+    )
 
     def __post_init__(self):
         self._check(
@@ -211,6 +217,18 @@ class TrainConfig(RunConfig):
                 f"the training seeds {self.seed}..{self.seed + self.num_envs - 1}"
             )
 
+    def eval_scenarios(self) -> list[str]:
+        """``eval_scenario`` and then ``eval_also``'s scenarios, each once."""
+        if not isinstance(self.eval_also, str):
+            raise ValueError(f"eval_also must be a comma-separated string of scenario names, got {self.eval_also!r}")
+        names = [self.eval_scenario]
+        for n in (n.strip() for n in self.eval_also.split(",")):
+            if n and n not in names:
+                names.append(n)
+        for n in names[1:]:
+            scenarios.get(n, **self.overrides)  # an unknown name or a bad override fails here, before training
+        return names
+
     def mix(self) -> dict:
         """``{scenario: num_envs}`` of ``scenario_mix`` (``num_envs`` split by weight)."""
         from uavtrack_env.mixed import parse_mix, split_envs
@@ -226,8 +244,9 @@ class TrainConfig(RunConfig):
                 self.max_partners = max(sc.n_uavs for sc in mixed) - 1
         else:
             mixed = [scenarios.get(self.scenario, **self.scenario_overrides())]
+        evals = [scenarios.get(n, **self.overrides) for n in self.eval_scenarios()]
         if self.max_partners:
-            for sc in [*mixed, scenarios.get(self.eval_scenario, **self.overrides)]:
+            for sc in [*mixed, *evals]:
                 scenarios.get(sc, max_partners=self.max_partners)  # names a team too large for the slots
         if self.features_extractor not in ("", "partner_set"):
             raise ValueError(f"features_extractor must be '' or 'partner_set', got {self.features_extractor!r}")

@@ -20,24 +20,34 @@ import numpy as np
 LEVELS = {"feedback": "-", "rho": "--", "lgvf": ":"}
 
 
-def eval_curve(run: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """``(timesteps, eval RMSE)`` of a run directory (every TensorBoard log under ``run/tb``)."""
+def _tag(run: str | Path, scenario: str | None) -> str:
+    """The TensorBoard tag of ``scenario``'s evaluations in ``run`` (None: its ``eval_scenario``)."""
+    if scenario is None or scenario == json.loads(Path(run, "config.json").read_text())["eval_scenario"]:
+        return "eval/pos_rmse_mean"
+    return f"eval_{scenario}/pos_rmse_mean"  # training.callbacks.eval_tag, without importing SB3
+
+
+def eval_curve(run: str | Path, scenario: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(timesteps, eval RMSE)`` of a run directory (every TensorBoard log under ``run/tb``), on
+    its ``eval_scenario`` or on one of its ``eval_also`` scenarios."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+    tag = _tag(run, scenario)
     points: dict[int, float] = {}
     for d in sorted({p.parent for p in Path(run, "tb").rglob("events.out.tfevents.*")}):
         acc = EventAccumulator(str(d), size_guidance={"scalars": 0})
         acc.Reload()
-        if "eval/pos_rmse_mean" in acc.Tags().get("scalars", []):
-            points.update({e.step: e.value for e in acc.Scalars("eval/pos_rmse_mean")})  # a resume repeats steps
+        if tag in acc.Tags().get("scalars", []):
+            points.update({e.step: e.value for e in acc.Scalars(tag)})  # a resume repeats steps
     if not points:
-        raise ValueError(f"{run}: no eval/pos_rmse_mean in its TensorBoard logs (was eval_every 0?)")
+        raise ValueError(f"{run}: no {tag} in its TensorBoard logs (was eval_every 0, or the scenario not evaluated?)")
     steps = np.array(sorted(points))
     return steps, np.array([points[s] for s in steps])
 
 
-def levels(cfg: dict, policies=tuple(LEVELS)) -> dict[str, float]:
-    """Each scripted policy's eval RMSE on the run's evaluation scenario and seeds."""
+def levels(cfg: dict, policies=tuple(LEVELS), scenario: str | None = None) -> dict[str, float]:
+    """Each scripted policy's eval RMSE on the run's evaluation seeds of ``scenario`` (default:
+    its evaluation scenario)."""
     from baselines import metrics
     from baselines.evaluation import EpisodeSpec, run_episodes
 
@@ -45,14 +55,19 @@ def levels(cfg: dict, policies=tuple(LEVELS)) -> dict[str, float]:
     out = {}
     for pol in policies:
         res = run_episodes(
-            EpisodeSpec(pol, cfg["eval_scenario"], overrides=dict(cfg.get("overrides", {}))), seeds, record_tracks=False
+            EpisodeSpec(pol, scenario or cfg["eval_scenario"], overrides=dict(cfg.get("overrides", {}))),
+            seeds,
+            record_tracks=False,
         )
         out[pol] = float(metrics.summarise(res["series"], res["dt"], res["n_state"])["pos_rmse_mean"])
     return out
 
 
-def plot(runs, out: str | Path, level_values: dict[str, float] | None = None, title: str = "") -> Path:
-    """Draw the runs' curves (and levels) into ``out`` (written atomically)."""
+def plot(
+    runs, out: str | Path, level_values: dict[str, float] | None = None, title: str = "", scenario: str | None = None
+) -> Path:
+    """Draw the runs' curves (and levels) on ``scenario`` (default: the first run's evaluation
+    scenario) into ``out`` (written atomically)."""
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -61,18 +76,17 @@ def plot(runs, out: str | Path, level_values: dict[str, float] | None = None, ti
     from baselines.atomic import save_with
 
     cfg = json.loads(Path(runs[0], "config.json").read_text())
-    level_values = levels(cfg) if level_values is None else level_values
+    scenario = scenario or cfg["eval_scenario"]
+    level_values = levels(cfg, scenario=scenario) if level_values is None else level_values
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
     for run in runs:
-        t, y = eval_curve(run)
+        t, y = eval_curve(run, scenario)
         ax.plot(t / 1e6, y, "o-", ms=3, lw=1.2, label=Path(run).name)
     for pol, v in level_values.items():
         ax.axhline(v, color="k", ls=LEVELS.get(pol, "-."), lw=0.9, label=f"{pol} ({v:.2f} m)")
     ax.set_xlabel("timesteps [millions]")
     ax.set_ylabel("eval position RMSE [m]")
-    ax.set_title(
-        title or f"{cfg['eval_scenario']}, seeds {cfg['eval_seed']}…{cfg['eval_seed'] + cfg['eval_episodes'] - 1}"
-    )
+    ax.set_title(title or f"{scenario}, seeds {cfg['eval_seed']}…{cfg['eval_seed'] + cfg['eval_episodes'] - 1}")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -91,8 +105,9 @@ def main(argv=None) -> None:
     p.add_argument("runs", nargs="+", help="training output directories (each with config.json and tb/)")
     p.add_argument("--out", default="curve.png", help="the figure to write")
     p.add_argument("--title", default="", help="figure title (default: the evaluation scenario and seeds)")
+    p.add_argument("--scenario", default=None, help="an eval_also scenario of the runs (default: their eval_scenario)")
     a = p.parse_args(argv)
-    print(plot(a.runs, a.out, title=a.title))
+    print(plot(a.runs, a.out, title=a.title, scenario=a.scenario))
 
 
 if __name__ == "__main__":

@@ -12,10 +12,29 @@ on RLlib's new API stack: every agent ``uav_i`` maps to the one RLModule ``share
 samples ``train_batch_size`` env steps (``n_uavs`` agent steps each) and runs
 ``num_epochs`` passes of minibatch SGD over them.
 
+**One network for any team size** (the SB3 trainer's general-model options, same names):
+
+    python -m training.train_rllib --scenario-mix random-2uav,random-3uav,random-4uav \
+        --max-partners 5 --features-extractor partner_set --num-envs-per-env-runner 24 \
+        --train-batch-size 10800 --minibatch-size 1800 --normalize-reward --vf-clip-param 0 \
+        --kl-coeff 0 --iterations 93 --eval-every 23 --out runs/rllib_general
+
+``--scenario-mix`` hands RLlib the batched core instead of B = 1 envs: the UAV slots of a
+``mixed_vector_env`` as one gymnasium vector env (``training.rllib_env``; single-agent, each
+slot an "env" of the one module ``default_policy``), so a batch step samples every slot at once
+and one agent step is one RLlib env step. ``--features-extractor partner_set`` trains
+``training.rllib_module.PartnerSetModule``, SB3's ``MlpPolicy`` with the partner-set extractor
+layer for layer. ``--normalize-reward``, ``--vf-clip-param 0`` and ``--kl-coeff 0`` bring the
+update to SB3's recipe (reward scaled by the return's running deviation, no clip of the value
+error, no KL term); the defaults keep RLlib's own. What still differs: RLlib standardises the
+advantages over the whole batch (SB3: per minibatch) and its Adam has eps 1e-8 (SB3: 1e-5).
+
 Outputs in ``--out``: ``checkpoint/`` (the last iteration), ``checkpoints/iter_NNNN/``,
-``progress.jsonl`` (one line per iteration), ``config.json``; every checkpoint directory
-also holds ``uavtrack_config.json``, which ``baselines.learned_rllib.RLlibPolicy`` reads for
-the decision interval (``action_repeat``). Ray's session files go to a short temporary
+``progress.jsonl`` (one line per iteration), ``evals.jsonl`` (``--eval-every``), ``config.json``;
+every checkpoint directory also holds ``uavtrack_config.json``, which
+``baselines.learned_rllib.RLlibPolicy`` reads for the decision interval (``action_repeat``) and
+the padded layout (``max_partners``), and, with ``--normalize-reward``, ``reward_scale.json``
+(the normaliser's statistics, which ``--resume`` restores). Ray's session files go to a short temporary
 directory and its trial logs under ``--out``, never into ``$HOME``; Ray is shut down on
 errors and on Ctrl-C.
 """
@@ -26,7 +45,7 @@ import json
 import shutil
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from baselines.atomic import write_json
@@ -126,8 +145,10 @@ class RLlibConfig(RunConfig):
         if not (isinstance(self.lambda_, (int, float)) and 0 <= self.lambda_ <= 1):
             raise ValueError(f"lambda_ must be in [0, 1], got {self.lambda_!r}")
         self._check_run()
-        # the SB3 trainer's checks of the mix, the padded layout and the extractor, on these fields
-        TrainConfig._check_padded(self)
+        # the SB3 trainer's checks of the mix, the padded layout and the extractor, and its defaults
+        # (max_partners of a mix, the extractor's kwargs), through a TrainConfig of the same fields
+        sb3 = self.as_train_config()
+        self.max_partners, self.features_extractor_kwargs = sb3.max_partners, sb3.features_extractor_kwargs
         if self.normalize_reward and not self.scenario_mix:
             raise ValueError("normalize_reward needs a scenario_mix (the batched vector env normalises the rewards)")
         if self.scenario_mix:
@@ -139,14 +160,21 @@ class RLlibConfig(RunConfig):
                     f"{max(1, round(self.train_batch_size / slots)) * slots}"
                 )
 
-    @property
-    def num_envs(self) -> int:
-        """The batched envs of a mix per env runner (what ``TrainConfig.mix`` splits)."""
-        return self.num_envs_per_env_runner
+    def as_train_config(self) -> TrainConfig:
+        """The SB3 ``TrainConfig`` with this run's task, network and mix fields (the rest its
+        defaults), ``num_envs`` one env runner's: it checks them as the SB3 trainer does."""
+        shared = {f.name for f in fields(RunConfig)} | {
+            "scenario_mix",
+            "max_partners",
+            "features_extractor",
+            "features_extractor_kwargs",
+            "log_std_init",
+        }
+        return TrainConfig(**{k: getattr(self, k) for k in shared}, num_envs=self.num_envs_per_env_runner)
 
     def mix(self) -> dict:
         """``{scenario: n_envs}`` of ``scenario_mix`` for one env runner."""
-        return TrainConfig.mix(self)
+        return self.as_train_config().mix()
 
     def n_slots(self) -> int:
         """UAV slots of one env runner's mix: RLlib's envs per env runner."""

@@ -324,6 +324,17 @@ def test_slot_vector_env_replays_each_env_bit_for_bit():
         assert len(episodes) >= 2
 
 
+def test_slot_vector_env_seeds_env_runners_apart():
+    """RLlib resets runner w with seed + w: its envs start where the previous runner's end."""
+    from training.rllib_env import SlotVectorEnv
+
+    mix = _mix()
+    for w in (0, 1, 2):
+        obs, _ = SlotVectorEnv(mix, max_partners=3, rllib_seed=7).reset(seed=7 + w)
+        ref = uavtrack_env.mixed_vector_env(mix, seed=7 + 3 * w, max_partners=3).reset()  # 3 envs a runner
+        np.testing.assert_array_equal(obs, ref)
+
+
 def test_slot_vector_env_reward_scale_is_sb3s_vecnormalize():
     """``normalize_reward`` gives the rewards SB3's VecNormalize(norm_reward) gives on the same
     steps (one horizon, so the two envs stay in step)."""

@@ -78,9 +78,13 @@ class SlotVectorEnv(gym.vector.VectorEnv):
         normalize_reward: scale rewards by the running return deviation (SB3's VecNormalize).
         gamma: discount of that running return.
         clip_reward: clip of the scaled reward.
+        rllib_seed: the training config's seed. RLlib resets env runner ``w`` with ``seed=rllib_seed
+            + w``; env ``b`` of that runner then starts from ``rllib_seed + w * n_envs + b``, so no
+            two runners share an episode (runner 0, the driver, gets ``seed + b`` as in SB3).
         **overrides: Scenario fields for every scenario of the mix.
 
-    ``num_envs`` is the slot count. ``reset(seed=s)`` seeds env ``b`` of the mix ``s + b``.
+    ``num_envs`` is the slot count. Without ``rllib_seed``, ``reset(seed=s)`` seeds env ``b`` of the
+    mix ``s + b``.
     """
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.NEXT_STEP}
@@ -92,9 +96,11 @@ class SlotVectorEnv(gym.vector.VectorEnv):
         normalize_reward: bool = False,
         gamma: float = 0.99,
         clip_reward: float = 10.0,
+        rllib_seed: int | None = None,
         **overrides,
     ):
         self.base = uavtrack_env.mixed_vector_env(mix, max_partners=max_partners, **overrides)
+        self.rllib_seed = rllib_seed
         self.worlds = self.base.worlds
         self.max_partners = self.base.max_partners
         self.num_envs = self.base.n_slots
@@ -109,9 +115,12 @@ class SlotVectorEnv(gym.vector.VectorEnv):
         self._returns = np.zeros(self.num_envs)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        """New episodes everywhere; ``seed`` seeds env ``b`` with ``seed + b``."""
+        """New episodes everywhere; ``seed`` seeds env ``b`` with ``seed + b`` (see ``rllib_seed``)."""
         if seed is not None:
-            self.base.seed(int(seed))
+            seed = int(seed)
+            if self.rllib_seed is not None:
+                seed = self.rllib_seed + (seed - self.rllib_seed) * self.base.n_envs
+            self.base.seed(seed)
         self._obs[:] = self.base.reset()
         self._pending[:] = False
         self._returns[:] = 0.0

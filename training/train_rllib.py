@@ -201,6 +201,7 @@ class RLlibConfig(RunConfig):
                 "max_partners": self.max_partners,
                 "normalize_reward": self.normalize_reward,
                 "gamma": self.gamma,
+                "seed": self.seed,
                 "overrides": self.scenario_overrides(),
             }
         padded = {"max_partners": self.max_partners} if self.max_partners else {}
@@ -219,6 +220,7 @@ def make_env(env_config: dict):
             max_partners=env_config["max_partners"],
             normalize_reward=env_config["normalize_reward"],
             gamma=env_config["gamma"],
+            rllib_seed=env_config["seed"],
             **env_config["overrides"],
         )
         if env_config.get("num_envs", env.num_envs) != env.num_envs:

@@ -97,3 +97,36 @@ class PartnerSetModule(TorchRLModule, ValueFunctionAPI):
         """``(M,)`` state values (from the training forward's features when given)."""
         feats = self.features(batch[Columns.OBS]) if embeddings is None else embeddings
         return self.value_net(self.vf_net(feats)).squeeze(-1)
+
+
+def sb3_style_learner():
+    """RLlib's PPO torch Learner with SB3's two remaining habits (``--sb3-update``): advantages
+    standardised per minibatch (RLlib: once over the whole batch) and Adam with ``eps=1e-5``
+    (RLlib: torch's 1e-8). A function, so that RLlib's learner classes load only when asked."""
+    from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
+    from ray.rllib.evaluation.postprocessing import Postprocessing
+
+    class SB3StylePPOLearner(PPOTorchLearner):
+        """PPO with SB3's per-minibatch advantage standardisation and Adam eps."""
+
+        def configure_optimizers_for_module(self, module_id, config=None):
+            """One Adam (eps 1e-5) over the module's parameters, at the configured lr."""
+            params = self.get_parameters(self._module[module_id])
+            self.register_optimizer(
+                module_id=module_id,
+                optimizer=torch.optim.Adam(params, eps=1e-5),
+                params=params,
+                lr_or_lr_schedule=config.lr,
+            )
+
+        def compute_loss_for_module(self, *, module_id, config, batch, fwd_out):
+            """The PPO loss on this minibatch's advantages standardised over its valid rows."""
+            adv = batch[Postprocessing.ADVANTAGES]
+            valid = batch[Columns.LOSS_MASK] if Columns.LOSS_MASK in batch else torch.ones_like(adv, dtype=torch.bool)
+            a = adv[valid]
+            # SB3: (adv - mean) / (std + 1e-8), torch's unbiased std
+            std_adv = (adv - a.mean()) / (a.std() + 1e-8) if a.numel() > 1 else adv
+            batch = {**batch, Postprocessing.ADVANTAGES: std_adv}
+            return super().compute_loss_for_module(module_id=module_id, config=config, batch=batch, fwd_out=fwd_out)
+
+    return SB3StylePPOLearner

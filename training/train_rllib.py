@@ -125,6 +125,9 @@ class RLlibConfig(RunConfig):
     )
     vf_clip_param: float = opt(10.0, "clip of the squared value error (RLlib's vf_clip_param; 0: none, as SB3)")
     kl_coeff: float = opt(0.2, "initial coefficient of RLlib's KL penalty (0: no KL term, as SB3)")
+    sb3_update: bool = opt(
+        False, "SB3's last two update habits: advantages standardised per minibatch, Adam eps 1e-5 (partner_set only)"
+    )
     eval_every: int = opt(0, "iterations between held-out evaluations into evals.jsonl (0: only the final one)")
 
     def __post_init__(self):
@@ -149,6 +152,8 @@ class RLlibConfig(RunConfig):
         # (max_partners of a mix, the extractor's kwargs), through a TrainConfig of the same fields
         sb3 = self.as_train_config()
         self.max_partners, self.features_extractor_kwargs = sb3.max_partners, sb3.features_extractor_kwargs
+        if self.sb3_update and not self.features_extractor:
+            raise ValueError("sb3_update needs features_extractor='partner_set' (the SB3-style module)")
         if self.normalize_reward and not self.scenario_mix:
             raise ValueError("normalize_reward needs a scenario_mix (the batched vector env normalises the rewards)")
         if self.scenario_mix:
@@ -264,6 +269,10 @@ def build_config(cfg: RLlibConfig):
         .environment(ENV_NAME, env_config=cfg.env_config())
         .learners(num_learners=cfg.num_learners)
     )
+    if cfg.sb3_update:
+        from .rllib_module import sb3_style_learner
+
+        config = config.training(learner_class=sb3_style_learner())
     if cfg.scenario_mix:
         config = config.env_runners(
             num_env_runners=cfg.num_env_runners,

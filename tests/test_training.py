@@ -253,6 +253,8 @@ def test_eval_also_logs_a_curve_per_scenario_and_selects_on_eval_scenario(traine
     assert "maneuver-2uav" in r.stdout
     best = json.loads((out / "best.json").read_text())
     assert np.isclose(eval_curve(out)[1].min(), best["pos_rmse_mean"], rtol=1e-6)
+    with pytest.raises(ValueError, match="no eval_maneuver-3uav"):
+        eval_curve(out, "maneuver-3uav")  # a scenario the run never evaluated
     with pytest.raises(ValueError, match="no_such_scenario"):
         TrainConfig(eval_also="paper-3uav,no_such_scenario")
     with pytest.raises(ValueError, match=r"paper-4uav.*max_partners=1"):  # 1 partner slot cannot fly 4 UAVs

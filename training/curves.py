@@ -22,7 +22,12 @@ LEVELS = {"feedback": "-", "rho": "--", "lgvf": ":"}
 
 def _tag(run: str | Path, scenario: str | None) -> str:
     """The TensorBoard tag of ``scenario``'s evaluations in ``run`` (None: its ``eval_scenario``)."""
-    if scenario is None or scenario == json.loads(Path(run, "config.json").read_text())["eval_scenario"]:
+    if scenario is None:
+        return "eval/pos_rmse_mean"
+    cfg_path = Path(run, "config.json")
+    if not cfg_path.is_file():
+        raise ValueError(f"{run}: not a training run directory (no config.json)")
+    if scenario == json.loads(cfg_path.read_text())["eval_scenario"]:
         return "eval/pos_rmse_mean"
     return f"eval_{scenario}/pos_rmse_mean"  # training.callbacks.eval_tag, without importing SB3
 
@@ -107,7 +112,13 @@ def main(argv=None) -> None:
     p.add_argument("--title", default="", help="figure title (default: the evaluation scenario and seeds)")
     p.add_argument("--scenario", default=None, help="an eval_also scenario of the runs (default: their eval_scenario)")
     a = p.parse_args(argv)
-    print(plot(a.runs, a.out, title=a.title, scenario=a.scenario))
+    for run in a.runs:  # before any policy runs for the levels
+        if not Path(run, "config.json").is_file():
+            p.error(f"{run}: not a training run directory (no config.json)")
+    try:
+        print(plot(a.runs, a.out, title=a.title, scenario=a.scenario))
+    except ValueError as e:
+        p.error(str(e))
 
 
 if __name__ == "__main__":

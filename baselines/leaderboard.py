@@ -838,12 +838,23 @@ def plan(args) -> tuple[list[Unit], list[int], dict]:
     return units, seeds, {"policies": specs, "labels": labels, "overrides": overrides}
 
 
-def main(argv=None) -> dict:
-    """Command-line entry point (``uavtrack-leaderboard``); returns ``{task: {policy: summary}}``."""
-    args = build_parser().parse_args(argv)
+def main(argv=None, exit_on_bad_input: bool = False) -> dict:
+    """Command-line entry point (``uavtrack-leaderboard``); returns ``{task: {policy: summary}}``.
+
+    Bad input (an unknown scenario, a policy that cannot run, a seed a model trained on) raises
+    ``ValueError`` before any episode runs; ``exit_on_bad_input`` turns that into a usage error
+    (exit status 2, the message, no traceback), as the console script does.
+    """
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.address is not None and args.backend != "ray":
         raise SystemExit("--address needs --backend ray")
-    units, seeds, info = plan(args)
+    try:
+        units, seeds, info = plan(args)
+    except ValueError as e:
+        if exit_on_bad_input:
+            parser.error(str(e))
+        raise
     for u in units:
         for p, why in u.skipped.items():
             print(f"note: skipping {p} on {u.key}: {why}", file=sys.stderr)
@@ -907,8 +918,9 @@ def main(argv=None) -> dict:
 
 
 def cli() -> None:
-    """Console-script entry point: like ``main`` but returns nothing, so the exit status is 0."""
-    main()
+    """Console-script entry point: like ``main`` but returns nothing, so the exit status is 0,
+    and bad input is a usage error (status 2) rather than a traceback."""
+    main(exit_on_bad_input=True)
 
 
 if __name__ == "__main__":

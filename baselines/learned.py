@@ -147,20 +147,39 @@ def policy_kwargs_from_config(cfg: dict, path=None) -> dict:
     return kw
 
 
+#: Where the shipped models live: ``ppo:<name>`` finds ``<name>.zip`` here when no such file is local.
+SHIPPED_MODELS = Path(__file__).parent / "models"
+
+
+def resolve_model(path: str | Path) -> Path:
+    """The model zip ``path`` names: the file itself, else ``path`` + ``.zip``, else (for a bare
+    name such as ``ppo_general``) the shipped model of that name; unchanged if none exists.
+
+    A file under the working directory always wins over a shipped model of the same name.
+    """
+    p = Path(path)
+    candidates = [p, p.with_name(p.name + ".zip")] if p.name else [p]
+    if len(p.parts) == 1:
+        candidates += [SHIPPED_MODELS / p.name, SHIPPED_MODELS / (p.name + ".zip")]
+    return next((c for c in candidates if c.is_file()), p)
+
+
 def load_ppo(path: str | Path, env=None, **kwargs):
-    """``stable_baselines3.PPO.load`` without unpickling anything from the zip (see the module doc)."""
+    """``stable_baselines3.PPO.load`` without unpickling anything from the zip (see the module doc);
+    ``path`` as :func:`resolve_model` reads it."""
+    path = resolve_model(path)
+    if not path.is_file():
+        shipped = ", ".join(sorted(z.stem for z in SHIPPED_MODELS.glob("*.zip")))
+        raise ValueError(f"PPO model file not found: {str(path)!r} (shipped models, by name: {shipped})")
     from stable_baselines3 import PPO
 
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"PPO model file not found: {str(path)!r}")
     custom = {**safe_custom_objects(path), **kwargs.pop("custom_objects", {})}
     return PPO.load(path, env=env, device=kwargs.pop("device", "cpu"), custom_objects=custom, **kwargs)
 
 
 def model_config(path: str | Path) -> dict:
     """The training config saved beside a model zip (``{}`` if there is none)."""
-    p = Path(path)
+    p = resolve_model(path)
     for cand in (p.with_suffix(".json"), p.parent / "config.json"):
         if cand.exists():
             return json.loads(cand.read_text())

@@ -269,6 +269,27 @@ def test_set_values_are_checked_for_every_task_before_any_work(monkeypatch, tmp_
         leaderboard.main(["--task", "approach-2", "--set", "standoff=-5", "--out", str(tmp_path)])
 
 
+def test_the_command_line_turns_bad_input_into_a_usage_error(tmp_path):
+    skip_without_training_stack()  # the refusal is ppo:'s
+    r = _cli("--task", "approach-2", "--policies", "feedback", "ppo:no_such_model", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "no_such_model" in r.stderr and "shipped models, by name: ppo_general, ppo_paper-2uav" in r.stderr
+    assert not (tmp_path / "o").exists()  # refused before anything was written
+
+
+def test_shipped_models_are_found_by_name(tmp_path, monkeypatch):
+    skip_without_training_stack()
+    from baselines.learned import SHIPPED_MODELS, model_config, resolve_model
+
+    assert resolve_model("ppo_general") == SHIPPED_MODELS / "ppo_general.zip"
+    assert resolve_model("ppo_general.zip") == SHIPPED_MODELS / "ppo_general.zip"
+    assert model_config("ppo_general")["max_partners"] == 5  # the card: the seed check reads it
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "ppo_general.zip").write_bytes(b"mine")
+    assert resolve_model("ppo_general") == Path("ppo_general.zip")  # a local file wins
+    assert resolve_model("elsewhere/ppo_general") == Path("elsewhere/ppo_general")  # a path is not a name
+
+
 def test_a_named_policy_that_cannot_run_is_refused_before_any_work(monkeypatch, tmp_path):
     skip_without_training_stack()  # the refusals are the shipped ppo: model's
     monkeypatch.setattr(leaderboard, "run_units", lambda *a, **k: pytest.fail("work started"))
@@ -537,3 +558,41 @@ def test_evaluate_returns_records_and_the_wall_time_as_a_field(tmp_path):
     plain = _strict(tmp_path / "plain" / "leaderboard.json")
     assert plain["summary"] == rec["summary"] and plain["episodes"] == rec["episodes"]
     assert plain["wall_s"] is None  # NaN, written as JSON's missing number
+
+
+@pytest.mark.slow
+def test_general_model_keeps_its_card_claims_on_ten_held_out_seeds(tmp_path):
+    """The shipped ppo_general against RHO and feedback, paired on the first 10 evaluation seeds
+    (its card: 50 seeds, 7 tasks): below RHO on approach-2/4, below feedback on maneuver-4, and
+    never inside the standoff radius."""
+    from baselines import stats
+
+    r = _cli(
+        "--task",
+        "approach-2",
+        "approach-4",
+        "maneuver-4",
+        "--policies",
+        "feedback",
+        "rho",
+        "ppo:ppo_general",
+        "--episodes",
+        "10",
+        "--out",
+        str(tmp_path),
+        "--no-progress",
+        "--workers",
+        "2",
+        "--no-figures",
+    )
+    assert r.returncode == 0, r.stderr
+    episodes = _strict(tmp_path / "leaderboard.json")["episodes"]
+
+    def headline(task, policy):
+        return [e["seed"] for e in episodes[task][policy]], [e["headline"] for e in episodes[task][policy]]
+
+    for task, ref in (("approach-2", "rho"), ("approach-4", "rho"), ("maneuver-4", "feedback")):
+        (seeds, mine), (ref_seeds, theirs) = headline(task, "ppo:ppo_general"), headline(task, ref)
+        diff = stats.paired(mine, theirs, seeds=seeds, reference_seeds=ref_seeds).diff
+        assert diff.hi < 0, (task, ref, diff)
+        assert not any(e["violation"] for e in episodes[task]["ppo:ppo_general"])

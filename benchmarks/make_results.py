@@ -214,11 +214,13 @@ def ppo_scaling(res: dict) -> list[str]:
 
     lv = ps["level"]
     lo, hi = lv["eval_seeds"]
+    reward = next(iter(ps["configs"].values()))["config"].get("reward", "?")
     md = [
         f"## {TITLES['ppo_scaling']}",
         "",
-        f"`benchmarks/bench_ppo_scaling.py`: the shipped general model's training config (`{ps['reference']}`: "
-        "N = 2, 3, 4 mixed, padded observation, partner-set extractor, keep-out penalty) with only `num_envs`, "
+        f"`benchmarks/bench_ppo_scaling.py`: the shipped general model's training config (`{ps['reference']}` "
+        f"at the time of the run: N = 2, 3, 4 mixed, padded observation, partner-set extractor, reward `{reward}`, "
+        "keep-out penalty) with only `num_envs`, "
         "`n_steps` and `batch_size` changed; the minibatch grows with the rollout, so every configuration takes "
         f"the same number of SGD steps per epoch. Throughput: {ps['rounds']} interleaved rounds of one rollout + "
         "update after a warm-up, median [min-max], env share = the raw env's `step_wait` / wall. Time to level: "
@@ -228,8 +230,8 @@ def ppo_scaling(res: dict) -> list[str]:
         f"({lv['feedback_pos_rmse_mean']:.2f} m"
         + (f"; target {lv['target_m']:.2f} m" if lv["target_m"] != lv["feedback_pos_rmse_mean"] else "")
         + f") or {ps['budget_s']:.0f} s of training. **Time to level is training time only (rollouts + "
-        "updates); the evaluations are timed apart** (last column). One seed per configuration says little: "
-        "of the general model's three training seeds, one never reached feedback's level within 4 M timesteps.",
+        "updates); the evaluations are timed apart** (last column). Training seeds differ a lot in when they "
+        "first cross the level (the model card's learning curve), so read the per-seed rows, not one.",
         "",
         "| " + " | ".join(bps.HEADERS) + " |",
         "|" + "---|" * len(bps.HEADERS),
@@ -242,6 +244,20 @@ def ppo_scaling(res: dict) -> list[str]:
         f"_{machine_line(ps['machine'])}_",
         "",
     ]
+    for old in ps.get("earlier", []):  # benchmarks/results/ppo_scaling_*.json
+        cfg = next(iter(old["configs"].values()))["config"]
+        md += [
+            f"### Earlier run: reward `{cfg.get('reward', '?')}`, overrides {cfg.get('overrides')}, seeds "
+            f"{', '.join(map(str, old['seeds']))}, {old['budget_s']:.0f} s per configuration, level "
+            f"{old['level']['target_m']:.2f} m",
+            "",
+            "| " + " | ".join(bps.HEADERS) + " |",
+            "|" + "---|" * len(bps.HEADERS),
+            *("| " + " | ".join(row) + " |" for row in bps.table_rows(old)),
+            "",
+            f"_{machine_line(old['machine'])}_",
+            "",
+        ]
     return md
 
 
@@ -599,6 +615,8 @@ def main(argv=None) -> Path:
     for n in BENCHES + OPTIONAL:
         f = rdir / f"{n}.json"
         res[n] = json.loads(f.read_text()) if f.exists() else None
+    if res.get("ppo_scaling"):  # runs of earlier reference configs, rendered below the current one
+        res["ppo_scaling"]["earlier"] = [json.loads(f.read_text()) for f in sorted(rdir.glob("ppo_scaling_*.json"))]
     out = common.QUICK_RESULTS / "RESULTS.md" if args.quick else common.HERE / "RESULTS.md"
     out.write_text(render(res, walls, args.quick))
     print(f"wrote {out}")

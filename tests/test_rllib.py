@@ -234,6 +234,7 @@ RLLIB_MIXED = [
         ({"kl_coeff": float("nan")}, "kl_coeff must be a finite number >= 0"),
         ({"log_std_init": float("inf")}, "log_std_init must be a finite number"),
         ({"eval_every": -2}, "eval_every must be an integer >= 0"),
+        ({"sb3_update": True}, "sb3_update needs features_extractor='partner_set'"),
     ],
 )
 def test_config_refuses_bad_mix_fields(bad, match):
@@ -523,3 +524,67 @@ def test_mixed_resume_restores_the_reward_scale(trained_mixed, tmp_path):
     assert after["count"] == pytest.approx(before["count"] + 120)  # continued, not restarted at 1e-4
     r = _train(run, 4, *RLLIB_MIXED, "--resume", "--max-partners", "4")
     assert r.returncode != 0 and "max_partners" in r.stderr
+
+
+def _learner(learner_class=None):
+    """A PPO Learner of the partner-set module, built in this process (no Ray)."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    from training.rllib_module import PartnerSetModule
+
+    obs_space, act_space = spaces.Box(-1, 1, (8 + 4 * 3,), np.float32), spaces.Box(-1, 1, (2,), np.float32)
+    model = {"max_partners": 3, "hidden": 4, "net_arch": [8], "features_extractor": "partner_set"}
+    config = (
+        PPOConfig()
+        .environment(observation_space=obs_space, action_space=act_space)
+        .rl_module(rl_module_spec=RLModuleSpec(module_class=PartnerSetModule, model_config=model))
+        .training(use_kl_loss=False, vf_clip_param=float("inf"))
+    )
+    if learner_class is not None:
+        config = config.training(learner_class=learner_class)
+    spaces_ = {"__env__": (obs_space, act_space), "default_policy": (obs_space, act_space)}
+    return config.build_learner(env=None, spaces=spaces_), config
+
+
+def test_sb3_update_standardises_advantages_per_minibatch_with_adams_eps():
+    """``--sb3-update``'s loss on raw advantages is RLlib's loss on the advantages standardised
+    over the minibatch's valid rows (SB3's formula); its Adam has SB3's eps."""
+    import torch
+    from ray.rllib.core import Columns
+    from ray.rllib.evaluation.postprocessing import Postprocessing
+
+    from training.rllib_module import sb3_style_learner
+
+    sb3_like, config = _learner(sb3_style_learner())
+    plain, _ = _learner()
+    assert [o.defaults["eps"] for o in sb3_like._named_optimizers.values()] == [1e-5]
+    assert [o.defaults["eps"] for o in plain._named_optimizers.values()] == [1e-8]
+    module = sb3_like.module["default_policy"]
+    plain.module["default_policy"].load_state_dict(module.state_dict())
+    rng = np.random.default_rng(4)
+    M = 40
+    obs = torch.as_tensor(_padded_obs(3)[np.arange(M) % 7])
+    with torch.no_grad():
+        dist_in = module.forward_inference({Columns.OBS: obs})[Columns.ACTION_DIST_INPUTS]
+    mask = torch.as_tensor(rng.uniform(size=M) > 0.2)
+    adv = torch.as_tensor(rng.normal(3.0, 5.0, M), dtype=torch.float32)
+    batch = {
+        Columns.OBS: obs,
+        Columns.ACTIONS: torch.as_tensor(rng.uniform(-1, 1, (M, 2)), dtype=torch.float32),
+        Columns.ACTION_DIST_INPUTS: dist_in,
+        Columns.ACTION_LOGP: torch.as_tensor(rng.normal(-1.0, 0.3, M), dtype=torch.float32),
+        Columns.LOSS_MASK: mask,
+        Postprocessing.ADVANTAGES: adv,
+        Postprocessing.VALUE_TARGETS: torch.as_tensor(rng.normal(0, 2, M), dtype=torch.float32),
+    }
+
+    def loss(learner, b):
+        fwd = learner.module["default_policy"].forward_train(b)
+        out = learner.compute_loss_for_module(module_id="default_policy", config=config, batch=b, fwd_out=fwd)
+        return out.detach().item()
+
+    a = adv[mask]
+    standardised = {**batch, Postprocessing.ADVANTAGES: (adv - a.mean()) / (a.std() + 1e-8)}
+    assert loss(sb3_like, batch) == pytest.approx(loss(plain, standardised), rel=1e-5)
+    assert abs(loss(plain, batch) - loss(plain, standardised)) > 1e-3  # raw advantages give another loss

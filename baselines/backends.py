@@ -18,8 +18,10 @@ import multiprocessing as mp
 import os
 import secrets
 import shutil
+import signal
 import sys
 import tempfile
+import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 from .evaluation import EpisodeSpec, run_episodes
@@ -244,6 +246,35 @@ def ray_shutdown(session_dir: str | None, keep: bool = False) -> None:
         shutil.rmtree(session_dir, ignore_errors=True)
 
 
+class _CtrlC:
+    """Within the block, Ctrl-C (SIGINT) only sets :attr:`hit`; the caller raises at a point of
+    its choosing. Ray runs Python callbacks from C code, and a ``KeyboardInterrupt`` raised inside
+    one is printed as "ignored" and lost, so a Ctrl-C that arrives at such a moment left the
+    driver running to the end. A flag cannot be lost. Outside the main thread (where no handler
+    can be set) the block changes nothing."""
+
+    def __init__(self):
+        self.hit = False
+        self._previous = None
+
+    def _handler(self, signum, frame):
+        self.hit = True
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+        return False
+
+
+#: Seconds ``ray.wait`` may block before the driver looks at a pending Ctrl-C.
+_WAIT_S = 0.2
+
+
 def run_tasks_ray(tasks, workers: int | None = None, progress=None, address: str | None = None) -> list[dict]:
     """The ``ray`` backend: one Ray task per ``(spec, seeds, record_tracks)`` chunk.
 
@@ -264,12 +295,15 @@ def run_tasks_ray(tasks, workers: int | None = None, progress=None, address: str
         refs = [remote.remote(t) for t in tasks]
         index = {ref: i for i, ref in enumerate(refs)}
         pending = list(refs)
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            for ref in done:
-                results[index[ref]] = _writable(ray.get(ref))
-                if progress:
-                    progress(1)
+        with _CtrlC() as ctrl_c:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1, timeout=_WAIT_S)
+                for ref in done:
+                    results[index[ref]] = _writable(ray.get(ref))
+                    if progress:
+                        progress(1)
+                if ctrl_c.hit:
+                    raise KeyboardInterrupt
         ok = True
         return results
     except KeyboardInterrupt:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import time
 
 import pytest
@@ -59,3 +60,26 @@ def test_worker_errors_propagate_and_workers_are_validated():
     for w in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="workers must be an integer"):
             backends.run_tasks(_tasks(1), workers=w)
+
+
+def test_ctrl_c_during_the_ray_wait_loop_is_a_flag_not_an_exception():
+    """``backends._CtrlC``: inside, SIGINT sets ``hit`` (it cannot be lost inside a callback);
+    outside, the previous handler is back; off the main thread it changes nothing."""
+    import signal
+    import threading
+
+    before = signal.getsignal(signal.SIGINT)
+    with backends._CtrlC() as ctrl_c:
+        assert not ctrl_c.hit
+        os.kill(os.getpid(), signal.SIGINT)  # no KeyboardInterrupt here
+        for _ in range(100):  # Python runs the handler at its next check, at once in practice
+            if ctrl_c.hit:
+                break
+            time.sleep(0.01)
+        assert ctrl_c.hit
+    assert signal.getsignal(signal.SIGINT) is before
+    seen = []
+    t = threading.Thread(target=lambda: seen.append(backends._CtrlC().__enter__()._previous))
+    t.start()
+    t.join()
+    assert seen == [None] and signal.getsignal(signal.SIGINT) is before

@@ -400,7 +400,67 @@ class FastActor:
         return _clipped(_dense_chain(x, *self.table), self.low, self.high)
 
 
-class PPOPolicy(Policy):
+class LearnedPolicy(Policy):
+    """What every trained network flown as a team policy shares (:class:`PPOPolicy`,
+    ``learned_rllib.RLlibPolicy``): the decision interval from the training config, the
+    observation layout checked against the network's input before any episode, and
+    :meth:`decide`, which pads the env's own layout when the network reads the padded one and
+    holds each decision for the interval. A subclass loads its network, calls
+    :meth:`_set_layout` and implements :meth:`forward`.
+    """
+
+    uses_observations = True
+    #: how error messages name the network
+    network = "model"
+
+    def _set_layout(self, scenario, trained_action_repeat: int, decision_interval, max_partners, expected) -> None:
+        """Set the interval (default: the trained one over the scenario's ``action_repeat``) and
+        the partner slots; ``ValueError`` if the team or the network's input ``expected`` does
+        not fit them."""
+        if decision_interval is None:
+            decision_interval = max(1, int(trained_action_repeat) // scenario.action_repeat)
+        self.interval = int(decision_interval)
+        #: partner slots of the network's padded observation (None: the unpadded layout of one N)
+        self.max_partners = max_partners
+        N = scenario.n_uavs
+        if max_partners is not None and N - 1 > max_partners:
+            raise ValueError(
+                f"{self.network} has max_partners={max_partners} partner slots: it flies teams of up to "
+                f"{max_partners + 1} UAVs, but scenario {scenario.name!r} has {N} UAVs"
+            )
+        if expected is not None and tuple(expected) != (obs_dim(N, max_partners),):
+            raise ValueError(
+                f"{self.network} expects observations of shape {tuple(expected)}, but scenario "
+                f"{scenario.name!r} with {N} UAVs gives ({obs_dim(N, max_partners)},)"
+            )
+        self._last = None
+        self._calls = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        """Forget the held action."""
+        super().reset(seed)
+        self._last, self._calls = None, 0
+
+    def forward(self, obs: np.ndarray) -> np.ndarray:
+        """``(M, obs_dim)`` observations in the network's layout -> ``(M, 2)`` actions."""
+        raise NotImplementedError
+
+    def decide(self, team: TeamPicture, obs: np.ndarray | None) -> np.ndarray:
+        """Re-decide every ``decision_interval`` calls, hold the action in between."""
+        if obs is None:
+            raise ValueError(f"{type(self).__name__} needs the observations (policy.uses_observations is True)")
+        if self._last is None or self._last.shape[0] != obs.shape[0] or self._calls % self.interval == 0:
+            if self.max_partners is not None and obs.shape[-1] == obs_dim(obs.shape[-2]):
+                obs = pad_observations(obs, self.max_partners)  # the env's own layout: pad it here
+            B, N, d = obs.shape
+            self._last = np.asarray(self.forward(obs.reshape(B * N, d)), dtype=np.float64).reshape(B, N, 2)
+        else:
+            self.held = True
+        self._calls += 1
+        return self._last
+
+
+class PPOPolicy(LearnedPolicy):
     """A Stable-Baselines3 PPO model as a team policy (decentralised: one call per UAV).
 
     Args:
@@ -417,7 +477,6 @@ class PPOPolicy(Policy):
     """
 
     name = "ppo"
-    uses_observations = True
 
     def __init__(
         self,
@@ -437,59 +496,26 @@ class PPOPolicy(Policy):
                 raise ValueError("PPOPolicy needs a model path (ppo:<model.zip>) or sb3_model")
             sb3_model = load_ppo(path)
         self.sb3 = sb3_model
-        if decision_interval is None:
-            trained = int(model_config(path).get("action_repeat", 1)) if path else 1
-            decision_interval = max(1, trained // scenario.action_repeat)
-        self.interval = int(decision_interval)
         self.deterministic = deterministic
-        expected = self.sb3.observation_space.shape
-        #: partner slots of the model's padded observation (None: the unpadded layout of one N), from
-        #: its config, else its extractor, else the scenario's own layout
-        self.max_partners = (
-            (model_config(path).get("max_partners") if path else None)
+        saved = model_config(path) if path else {}
+        # partner slots from the config, else the extractor, else the scenario's own layout
+        max_partners = (
+            saved.get("max_partners")
             or getattr(self.sb3.policy.features_extractor, "max_partners", None)
             or getattr(scenario, "max_partners", None)
         )
-        N = scenario.n_uavs
-        if self.max_partners is not None and N - 1 > self.max_partners:
-            raise ValueError(
-                f"model has max_partners={self.max_partners} partner slots: it flies teams of up to "
-                f"{self.max_partners + 1} UAVs, but scenario {scenario.name!r} has {N} UAVs"
-            )
-        if expected != (obs_dim(N, self.max_partners),):
-            raise ValueError(
-                f"model expects observations of shape {expected}, but scenario "
-                f"{scenario.name!r} with {N} UAVs gives ({obs_dim(N, self.max_partners)},)"
-            )
+        self._set_layout(
+            scenario, saved.get("action_repeat", 1), decision_interval, max_partners, self.sb3.observation_space.shape
+        )
         #: the numba forward of the mean action (None: SB3's predict decides every time)
         self.fast_actor = FastActor.from_sb3(self.sb3.policy) if fast else None
-        self._last = None
-        self._calls = 0
 
-    def reset(self, seed: int | None = None) -> None:
-        """Forget the held action."""
-        super().reset(seed)
-        self._last, self._calls = None, 0
-
-    def decide(self, team: TeamPicture, obs: np.ndarray | None) -> np.ndarray:
-        """Re-decide every ``decision_interval`` calls, hold the action in between."""
-        if obs is None:
-            raise ValueError("PPOPolicy needs the observations (policy.uses_observations is True)")
-        if self._last is None or self._last.shape[0] != obs.shape[0] or self._calls % self.interval == 0:
-            if self.max_partners is not None and obs.shape[-1] == obs_dim(obs.shape[-2]):
-                obs = pad_observations(obs, self.max_partners)
-            B, N, d = obs.shape
-            if (d,) != self.sb3.observation_space.shape:
-                raise ValueError(
-                    f"observations of shape {obs.shape} for a model that expects "
-                    f"{self.sb3.observation_space.shape} per UAV"
-                )
-            if self.deterministic and self.fast_actor is not None:
-                act = self.fast_actor(obs.reshape(B * N, d))
-            else:
-                act, _ = self.sb3.predict(obs.reshape(B * N, d), deterministic=self.deterministic)
-            self._last = np.asarray(act, dtype=np.float64).reshape(B, N, 2)
-        else:
-            self.held = True
-        self._calls += 1
-        return self._last
+    def forward(self, obs: np.ndarray) -> np.ndarray:
+        """The mean action through :class:`FastActor` where it applies, else SB3's ``predict``."""
+        if (obs.shape[-1],) != self.sb3.observation_space.shape:
+            raise ValueError(
+                f"observations of shape {obs.shape} for a model that expects {self.sb3.observation_space.shape} per UAV"
+            )
+        if self.deterministic and self.fast_actor is not None:
+            return self.fast_actor(obs)
+        return self.sb3.predict(obs, deterministic=self.deterministic)[0]

@@ -21,10 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uavtrack_env.observations import obs_dim, pad_observations
-from uavtrack_env.team import TeamPicture
-
-from .policy import Policy
+from .learned import LearnedPolicy
 
 MODULE_ID = "shared"
 #: module ids a checkpoint may hold, searched in this order (``default_policy``: RLlib's single-agent id)
@@ -72,7 +69,7 @@ def check_checkpoint(path: str | Path) -> None:
     module_dir(path)
 
 
-class RLlibPolicy(Policy):
+class RLlibPolicy(LearnedPolicy):
     """An RLlib RLModule (new API stack) as a team policy (decentralised: one row per UAV).
 
     Args:
@@ -84,7 +81,7 @@ class RLlibPolicy(Policy):
     """
 
     name = "rllib"
-    uses_observations = True
+    network = "RLlib module"
 
     def __init__(
         self,
@@ -109,35 +106,21 @@ class RLlibPolicy(Policy):
         if hasattr(self.module, "eval"):
             self.module.eval()
         self._torch = torch
-        saved = checkpoint_config(path) if path else {}
-        if decision_interval is None:
-            trained = int(saved.get("action_repeat", 1))
-            decision_interval = max(1, trained // scenario.action_repeat)
-        self.interval = int(decision_interval)
         self.deterministic = deterministic
-        N = scenario.n_uavs
-        #: partner slots of the module's padded observation (None: the unpadded layout of one N)
-        self.max_partners = saved.get("max_partners") or getattr(scenario, "max_partners", None)
-        if self.max_partners is not None and N - 1 > self.max_partners:
-            raise ValueError(
-                f"RLlib module has max_partners={self.max_partners} partner slots: it flies teams of up to "
-                f"{self.max_partners + 1} UAVs, but scenario {scenario.name!r} has {N} UAVs"
-            )
+        saved = checkpoint_config(path) if path else {}
         space = getattr(self.module, "observation_space", None)
-        expected = tuple(space.shape) if space is not None else None
-        if expected is not None and expected != (obs_dim(N, self.max_partners),):
-            raise ValueError(
-                f"RLlib module expects observations of shape {expected}, but scenario "
-                f"{scenario.name!r} with {N} UAVs gives ({obs_dim(N, self.max_partners)},)"
-            )
+        self._set_layout(
+            scenario,
+            saved.get("action_repeat", 1),
+            decision_interval,
+            saved.get("max_partners") or getattr(scenario, "max_partners", None),
+            None if space is None else space.shape,
+        )
         self._dist_cls = self.module.get_inference_action_dist_cls()
-        self._last = None
-        self._calls = 0
 
     def reset(self, seed: int | None = None) -> None:
         """Forget the held action; reseed sampling."""
         super().reset(seed)
-        self._last, self._calls = None, 0
         if seed is not None and not self.deterministic:
             self._torch.manual_seed(int(seed))
 
@@ -155,16 +138,6 @@ class RLlibPolicy(Policy):
                 act = dist.sample()
         return act.cpu().numpy().astype(np.float64)
 
-    def decide(self, team: TeamPicture, obs: np.ndarray | None) -> np.ndarray:
-        """Re-decide every ``decision_interval`` calls, hold the action in between."""
-        if obs is None:
-            raise ValueError("RLlibPolicy needs the observations (policy.uses_observations is True)")
-        if self._last is None or self._last.shape[0] != obs.shape[0] or self._calls % self.interval == 0:
-            if self.max_partners is not None and obs.shape[-1] == obs_dim(obs.shape[-2]):
-                obs = pad_observations(obs, self.max_partners)  # the env's own layout: pad it here
-            B, N, d = obs.shape
-            self._last = self.actions(obs.reshape(B * N, d)).reshape(B, N, 2)
-        else:
-            self.held = True
-        self._calls += 1
-        return self._last
+    def forward(self, obs: np.ndarray) -> np.ndarray:
+        """The module's action for ``(M, obs_dim)`` observations (:meth:`actions`)."""
+        return self.actions(obs)

@@ -65,19 +65,11 @@ def reference_config(**changes):
     return TrainConfig(**fields)
 
 
-def slots_of(cfg) -> int:
-    """SB3 slots (env x UAV) of a configuration's training env."""
-    from uavtrack_env import scenarios
-
-    mix = cfg.mix() if cfg.scenario_mix else {cfg.scenario: cfg.num_envs}
-    return sum(n * scenarios.get(name, **cfg.scenario_overrides()).n_uavs for name, n in mix.items())
-
-
 def variant(ref, num_envs: int, n_steps: int):
     """``ref`` with another rollout geometry and its minibatches per epoch kept."""
-    minibatches = math.ceil(ref.n_steps * slots_of(ref) / ref.batch_size)
+    minibatches = math.ceil(ref.n_steps * ref.n_slots() / ref.batch_size)
     cfg = replace(ref, num_envs=num_envs, n_steps=n_steps)
-    return replace(cfg, batch_size=max(2, math.ceil(n_steps * slots_of(cfg) / minibatches)))
+    return replace(cfg, batch_size=max(2, math.ceil(n_steps * cfg.n_slots() / minibatches)))
 
 
 def level_watch():
@@ -284,7 +276,7 @@ def main(argv=None) -> dict:
         "eval_every": ref.eval_every,
         "seeds": args.seeds,
         "configs": {
-            n: {"config": asdict(c), "slots": slots_of(c), "rollout_timesteps": c.n_steps * slots_of(c)}
+            n: {"config": asdict(c), "slots": c.n_slots(), "rollout_timesteps": c.n_steps * c.n_slots()}
             for n, c in cfgs.items()
         },
     }

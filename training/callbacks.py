@@ -23,6 +23,8 @@ from baselines.atomic import save_with, write_bytes, write_json
 from baselines.evaluation import EpisodeSpec, run_episodes
 from baselines.learned import safe_custom_objects
 
+from .curves import eval_tag
+
 
 def save_model(model, cfg, path: Path) -> Path:
     """Save an SB3 model zip atomically, with its config JSON beside it (what ``ppo:<zip>`` reads)."""
@@ -52,11 +54,6 @@ class TrackingMetrics(BaseCallback):
             self.logger.record("tracking/position_error_m", float(np.mean(self._err)))
             self.logger.record("tracking/info_logdet", float(np.mean(self._logdet)))
         self._err, self._logdet = [], []
-
-
-def eval_tag(scenario: str) -> str:
-    """The TensorBoard section of an ``eval_also`` scenario's evaluations (``eval_<name>``)."""
-    return f"eval_{scenario}"
 
 
 class EvalAndCheckpoint(BaseCallback):
@@ -119,7 +116,7 @@ class EvalAndCheckpoint(BaseCallback):
             also = {}
             for name in self.cfg.eval_scenarios()[1:]:
                 also[name] = self.evaluate(name, save=False)["pos_rmse_mean"]
-                self.logger.record(f"{eval_tag(name)}/pos_rmse_mean", also[name])
+                self.logger.record(eval_tag(name), also[name])
             if self.verbose:
                 extra = "".join(f", {k} {v:.2f} m" for k, v in also.items())
                 print(f"[eval @ {n}] pos RMSE {s['pos_rmse_mean']:.2f} m (best {self.best:.2f}){extra}")

@@ -229,6 +229,12 @@ class TrainConfig(RunConfig):
             scenarios.get(n, **self.overrides)  # an unknown name or a bad override fails here, before training
         return names
 
+    def n_slots(self) -> int:
+        """SB3 slots (env x UAV) of the training env: ``num_envs`` split over the mix, or of one scenario."""
+        envs = self.mix() if self.scenario_mix else {self.scenario: self.num_envs}
+        over = self.scenario_overrides()
+        return sum(n * scenarios.get(name, **over).n_uavs for name, n in envs.items())
+
     def mix(self) -> dict:
         """``{scenario: num_envs}`` of ``scenario_mix`` (``num_envs`` split by weight)."""
         from uavtrack_env.mixed import parse_mix, split_envs
@@ -274,11 +280,16 @@ def _jsonable(v):
     return json.loads(json.dumps(v))
 
 
+def _option_name(field_name: str) -> str:
+    """The command-line option of a config field (``lambda_`` -> ``--lambda``)."""
+    return "--" + field_name.rstrip("_").replace("_", "-")
+
+
 def _as_option(name: str, value) -> str:
     """The command-line option that sets field ``name`` to ``value``."""
     if name == "overrides":
         return "--set " + " ".join(f"{k}={v}" for k, v in value.items()) if value else "(no --set)"
-    opt_name = "--" + name.rstrip("_").replace("_", "-")
+    opt_name = _option_name(name)
     if isinstance(value, bool):
         return opt_name if value else "--no-" + opt_name[2:]
     if isinstance(value, list):
@@ -299,7 +310,7 @@ def config_from_args(cls, argv, prog: str, description: str):
         if f.name == "overrides":
             continue
         default = f.default if not callable(f.default_factory) else f.default_factory()
-        opt_name = "--" + f.name.rstrip("_").replace("_", "-")
+        opt_name = _option_name(f.name)
         help_text = f.metadata.get("help", "")
         if isinstance(default, bool):
             p.add_argument(

@@ -20,6 +20,11 @@ import numpy as np
 LEVELS = {"feedback": "-", "rho": "--", "lgvf": ":"}
 
 
+def eval_tag(scenario: str) -> str:
+    """The TensorBoard tag of an ``eval_also`` scenario's evaluation RMSE (``eval_<name>/...``)."""
+    return f"eval_{scenario}/pos_rmse_mean"
+
+
 def _tag(run: str | Path, scenario: str | None) -> str:
     """The TensorBoard tag of ``scenario``'s evaluations in ``run`` (None: its ``eval_scenario``)."""
     if scenario is None:
@@ -29,7 +34,7 @@ def _tag(run: str | Path, scenario: str | None) -> str:
         raise ValueError(f"{run}: not a training run directory (no config.json)")
     if scenario == json.loads(cfg_path.read_text())["eval_scenario"]:
         return "eval/pos_rmse_mean"
-    return f"eval_{scenario}/pos_rmse_mean"  # training.callbacks.eval_tag, without importing SB3
+    return eval_tag(scenario)
 
 
 def eval_curve(run: str | Path, scenario: str | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -183,10 +183,7 @@ class RLlibConfig(RunConfig):
 
     def n_slots(self) -> int:
         """UAV slots of one env runner's mix: RLlib's envs per env runner."""
-        from uavtrack_env import scenarios
-
-        over = self.scenario_overrides()
-        return sum(n * scenarios.get(name, **over).n_uavs for name, n in self.mix().items())
+        return self.as_train_config().n_slots()
 
     def model_config(self) -> dict:
         """``model_config`` of ``training.rllib_module.PartnerSetModule``."""

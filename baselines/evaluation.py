@@ -109,6 +109,13 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
     return result
 
 
+def summarise_episodes(spec: EpisodeSpec, seeds) -> dict:
+    """:func:`run_episodes` (no tracks) reduced to ``metrics.summarise``'s scalars: the held-out
+    evaluation the trainers log and draw their scripted levels with."""
+    res = run_episodes(spec, seeds, record_tracks=False)
+    return metrics.summarise(res["series"], res["dt"], res["n_state"])
+
+
 def episode_records(result: dict) -> list[dict]:
     """Per-episode scalar records (one dict per seed) for the JSON output."""
     s = result["series"]

@@ -18,9 +18,8 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from baselines import metrics
 from baselines.atomic import save_with, write_bytes, write_json
-from baselines.evaluation import EpisodeSpec, run_episodes
+from baselines.evaluation import EpisodeSpec, summarise_episodes
 from baselines.learned import safe_custom_objects
 
 from .curves import eval_tag
@@ -91,8 +90,7 @@ class EvalAndCheckpoint(BaseCallback):
             self.save_model(path)
         seeds = range(self.cfg.eval_seed, self.cfg.eval_seed + self.cfg.eval_episodes)
         spec = EpisodeSpec(f"ppo:{path}", scenario or self.cfg.eval_scenario, overrides=dict(self.cfg.overrides))
-        res = run_episodes(spec, seeds, record_tracks=False)
-        return metrics.summarise(res["series"], res["dt"], res["n_state"])
+        return summarise_episodes(spec, seeds)
 
     def _on_step(self) -> bool:
         n = self.model.num_timesteps

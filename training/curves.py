@@ -58,18 +58,14 @@ def eval_curve(run: str | Path, scenario: str | None = None) -> tuple[np.ndarray
 def levels(cfg: dict, policies=tuple(LEVELS), scenario: str | None = None) -> dict[str, float]:
     """Each scripted policy's eval RMSE on the run's evaluation seeds of ``scenario`` (default:
     its evaluation scenario)."""
-    from baselines import metrics
-    from baselines.evaluation import EpisodeSpec, run_episodes
+    from baselines.evaluation import EpisodeSpec, summarise_episodes
 
     seeds = range(cfg["eval_seed"], cfg["eval_seed"] + cfg["eval_episodes"])
+    over = dict(cfg.get("overrides", {}))
     out = {}
     for pol in policies:
-        res = run_episodes(
-            EpisodeSpec(pol, scenario or cfg["eval_scenario"], overrides=dict(cfg.get("overrides", {}))),
-            seeds,
-            record_tracks=False,
-        )
-        out[pol] = float(metrics.summarise(res["series"], res["dt"], res["n_state"])["pos_rmse_mean"])
+        spec = EpisodeSpec(pol, scenario or cfg["eval_scenario"], overrides=over)
+        out[pol] = float(summarise_episodes(spec, seeds)["pos_rmse_mean"])
     return out
 
 

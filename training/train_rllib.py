@@ -484,19 +484,16 @@ def evaluate(checkpoint: Path, cfg: RLlibConfig, write: bool = True) -> dict:
     """Position RMSE of the checkpoint on ``eval_scenario`` (eval seeds 100000…), with the
     metric ``training.callbacks`` logs for SB3 (``metrics.summarise``'s ``pos_rmse_mean``);
     ``write``: also into ``--out/eval.json``."""
-    from baselines import metrics
-    from baselines.evaluation import EpisodeSpec, run_episodes
+    from baselines.evaluation import EpisodeSpec, summarise_episodes
 
     seeds = list(range(100_000, 100_000 + cfg.eval_episodes))
-    res = run_episodes(
-        EpisodeSpec(f"rllib:{checkpoint}", cfg.eval_scenario, overrides=dict(cfg.overrides)), seeds, record_tracks=False
-    )
-    pos_rmse = float(metrics.summarise(res["series"], res["dt"], res["n_state"])["pos_rmse_mean"])
+    s = summarise_episodes(EpisodeSpec(f"rllib:{checkpoint}", cfg.eval_scenario, overrides=dict(cfg.overrides)), seeds)
+    pos_rmse = float(s["pos_rmse_mean"])
     row = {
         "scenario": cfg.eval_scenario,
         "episodes": len(seeds),
         "pos_rmse_mean": pos_rmse,
-        "return_mean": float(res["series"]["reward"].sum(axis=1).mean()),
+        "return_mean": s["return_mean"],
     }
     if write:
         write_json(Path(cfg.out) / "eval.json", row)

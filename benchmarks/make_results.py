@@ -233,12 +233,7 @@ def ppo_scaling(res: dict) -> list[str]:
         "updates); the evaluations are timed apart** (last column). Training seeds differ a lot in when they "
         "first cross the level (the model card's learning curve), so read the per-seed rows, not one.",
         "",
-        "| " + " | ".join(bps.HEADERS) + " |",
-        "|" + "---|" * len(bps.HEADERS),
-    ]
-    md += ["| " + " | ".join(row) + " |" for row in bps.table_rows(ps)]
-    md += [
-        "",
+        *_scaling_table(ps, bps),
         f"Fastest to the level (median training seconds over the seeds): **{ps['fastest_to_level'] or 'none reached'}**.",
         "",
         f"_{machine_line(ps['machine'])}_",
@@ -251,14 +246,21 @@ def ppo_scaling(res: dict) -> list[str]:
             f"{', '.join(map(str, old['seeds']))}, {old['budget_s']:.0f} s per configuration, level "
             f"{old['level']['target_m']:.2f} m",
             "",
-            "| " + " | ".join(bps.HEADERS) + " |",
-            "|" + "---|" * len(bps.HEADERS),
-            *("| " + " | ".join(row) + " |" for row in bps.table_rows(old)),
-            "",
+            *_scaling_table(old, bps),
             f"_{machine_line(old['machine'])}_",
             "",
         ]
     return md
+
+
+def _scaling_table(run: dict, bps) -> list[str]:
+    """One batch-geometry run's table (``bench_ppo_scaling``'s columns), then a blank line."""
+    return [
+        "| " + " | ".join(bps.HEADERS) + " |",
+        "|" + "---|" * len(bps.HEADERS),
+        *("| " + " | ".join(row) + " |" for row in bps.table_rows(run)),
+        "",
+    ]
 
 
 def render(res: dict, walls: dict, quick: bool) -> str:

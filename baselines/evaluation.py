@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from uavtrack_env import scenarios
+from uavtrack_env import rules, scenarios
 from uavtrack_env.models import filters
 from uavtrack_env.models.fim import bearing_separations
 from uavtrack_env.observations import observe
@@ -22,7 +22,18 @@ from uavtrack_env.world import World
 
 from . import metrics
 
-SERIES = ("pos_sq", "vel_sq", "entropy", "nees", "form_err", "crlb_pos", "min_range", "min_sep")
+SERIES = (
+    "pos_sq",
+    "vel_sq",
+    "entropy",
+    "nees",
+    "form_err",
+    "crlb_pos",
+    "min_range",
+    "min_sep",
+    "max_range",
+    "corridor_excess",
+)
 #: Track status per step (TeamPicture's fields of the same names; the three counters are cumulative over the episode)
 TRACK_SERIES = ("track_consistent", "steps_since_detection", "gated_scans", "track_reinits", "iterated_updates")
 _TRACK_COLS = (filters.ST_SINCE, filters.ST_GATED, filters.ST_REINIT, filters.ST_ITERATED)
@@ -58,6 +69,7 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
     policy = make_policy(spec.policy, world, **spec.policy_params)
     policy.reset(seed=seeds[0])
     pcrlb = metrics.PCRLB(world)
+    start_range = world.start_range.copy()
     T, M = sc.n_steps, len(seeds)
     out = {k: np.empty((M, T)) for k in SERIES + TRACK_SERIES}
     reward = np.zeros((M, T))
@@ -80,7 +92,10 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         out["crlb_pos"][:, k] = pcrlb.step()
         reward[:, k] = w.last_reward
         # the rules are scored from the truth, never from the estimate a policy sees
-        out["min_range"][:, k], out["min_sep"][:, k] = metrics.rule_distances(w.uav_pos, w.target_xy)
+        rng = rules.ranges(w.uav_pos, w.target_xy)
+        out["min_range"][:, k], out["max_range"][:, k] = rng.min(axis=1), rng.max(axis=1)
+        out["min_sep"][:, k] = metrics.min_separation(w.uav_pos)
+        out["corridor_excess"][:, k] = (rng - rules.corridor(start_range, w.t[:, None] * sc.dt, sc)).max(axis=1)
         out["track_consistent"][:, k] = w.track_status[:, filters.ST_INCONSISTENT] == 0
         for key, col in zip(TRACK_SERIES[1:], _TRACK_COLS):
             out[key][:, k] = w.track_status[:, col]
@@ -103,6 +118,7 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         "n_state": world.motion_model.dim,
         "dt": sc.dt,
         "standoff": float(sc.standoff),
+        "arrival_radius": float(sc.arrival_radius),
     }
     if record_tracks:
         result["tracks"] = {k: np.asarray(v) for k, v in tracks.items()}
@@ -110,14 +126,20 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
 
 
 def summarise_episodes(spec: EpisodeSpec, seeds) -> dict:
-    """:func:`run_episodes` (no tracks) reduced to ``metrics.summarise``'s scalars: the held-out
-    evaluation the trainers log and draw their scripted levels with."""
+    """:func:`run_episodes` (no tracks) reduced to ``metrics.summarise``'s scalars plus
+    ``violation_rate`` (the share of episodes breaking a rule of the scenario): the held-out
+    evaluation the trainers log, select by and draw their scripted levels with."""
     res = run_episodes(spec, seeds, record_tracks=False)
-    return metrics.summarise(res["series"], res["dt"], res["n_state"])
+    recs = episode_records(res)
+    return {
+        **metrics.summarise(res["series"], res["dt"], res["n_state"]),
+        "violation_rate": float(np.mean([r["violation"] for r in recs])),
+    }
 
 
-def episode_records(result: dict) -> list[dict]:
-    """Per-episode scalar records (one dict per seed) for the JSON output."""
+def episode_records(result: dict, window: tuple = (0.0, None)) -> list[dict]:
+    """Per-episode scalar records (one dict per seed) for the JSON output; ``window`` is the
+    headline's (its end places ``far_range_window_m``)."""
     s = result["series"]
     ttf = metrics.time_to_formation(s["form_err"], result["dt"])
     return [
@@ -129,7 +151,16 @@ def episode_records(result: dict) -> list[dict]:
             "nees_mean": float(s["nees"][m].mean()),
             "formation_time": None if np.isnan(ttf[m]) else float(ttf[m]),
             "return": float(s["reward"][m].sum()),
-            **metrics.rule_record(s["min_range"][m], s["min_sep"][m], result["dt"], result.get("standoff", 0.0)),
+            **metrics.rule_record(
+                s["min_range"][m],
+                s["min_sep"][m],
+                result["dt"],
+                result.get("standoff", 0.0),
+                s["max_range"][m] if "max_range" in s else None,
+                s["corridor_excess"][m] if "corridor_excess" in s else None,
+                result.get("arrival_radius", 0.0),
+                window[1],
+            ),
             **_track_record(s, m),
         }
         for m, seed in enumerate(result["seeds"])
@@ -185,6 +216,7 @@ def merge(results: list[dict]) -> dict:
         "n_state": first["n_state"],
         "dt": first["dt"],
         "standoff": first.get("standoff", 0.0),
+        "arrival_radius": first.get("arrival_radius", 0.0),
     }
     if "tracks" in first:
         merged["tracks"] = first["tracks"]

@@ -295,13 +295,14 @@ def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE) -> dict:
     if "min_range" in res["series"]:
         head = stats.mean_ci(headline_values(res, window))
         s.update(headline_mean=head.mean, headline_lo=head.lo, headline_hi=head.hi, headline_n=head.n)
-        recs = episode_records(res)
+        recs = episode_records(res, window)
         inside = stats.mean_ci([r["time_inside_s"] for r in recs])
         seps = [r["min_separation_m"] for r in recs if r["min_separation_m"] is not None]
         s.update(
             standoff_m=res.get("standoff", 0.0),
             violations=int(sum(r["violation"] for r in recs)),
             violation_rate=float(np.mean([r["violation"] for r in recs])),
+            standoff_violations=int(sum(r["standoff_violation"] for r in recs)),
             min_range_min_m=float(min(r["min_range_m"] for r in recs)),
             min_range_mean_m=float(np.mean([r["min_range_m"] for r in recs])),
             time_inside_mean_s=inside.mean,
@@ -309,6 +310,17 @@ def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE) -> dict:
             time_inside_hi=inside.hi,
             min_separation_min_m=float(min(seps)) if seps else None,
         )
+        if "arrival_violation" in recs[0]:
+            arrived = [r["arrival_time_s"] for r in recs if r["arrival_time_s"] is not None]
+            s.update(
+                arrival_radius_m=res.get("arrival_radius", 0.0),
+                arrival_violations=int(sum(r["arrival_violation"] for r in recs)),
+                arrival_rate=len(arrived) / len(recs),
+                arrival_time_median_s=float(np.median(arrived)) if arrived else None,
+                far_range_window_max_m=float(max(r["far_range_window_m"] for r in recs)),
+                far_range_end_max_m=float(max(r["far_range_end_m"] for r in recs)),
+                time_outside_mean_s=float(np.mean([r["time_outside_s"] for r in recs])),
+            )
     return s
 
 
@@ -396,13 +408,31 @@ def rank_text(row: dict) -> str:
     return f"={row['rank']}" if row.get("tied") else str(row["rank"])
 
 
+def _km(v):
+    return None if v is None else v / 1e3
+
+
+def violation_text(row: dict) -> str:
+    """``k/n`` episodes breaking a rule, with which (``2/50 ✗ (keep-out 2, arrival 0)``), bold when any."""
+    v, n = row["violations"], row["headline_n"]
+    if not v:
+        return f"0/{n}"
+    return f"**{v}/{n} ✗** (keep-out {row.get('standoff_violations', v)}, arrival {row.get('arrival_violations', 0)})"
+
+
 def ranked_table(rows: dict, order: list, headline: str = "pos error [m]") -> str:
     """The ranked table: headline with CI, paired difference to the reference, the rules."""
     ref = next((r.get("reference") for r in rows.values() if r.get("reference")), None)
     head = ["rank", "policy", f"{headline} (95 % CI)"]
     if ref:
         head += [f"Δ vs {ref} (95 % CI)", f"P(better than {ref})"]
-    head += ["standoff violations", "closest range [km]", "time inside [s]", "min UAV sep. [m]"]
+    head += [
+        "violations (keep-out / arrival)",
+        "closest range [km]",
+        "farthest at window end / horizon [km]",
+        "arrived / time [s]",
+        "min UAV sep. [m]",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for p in order:
         r = rows[p]
@@ -416,11 +446,11 @@ def ranked_table(rows: dict, order: list, headline: str = "pos error [m]") -> st
                     stats.Estimate(r["vs_ref_diff"], r["vs_ref_lo"], r["vs_ref_hi"], 0).fmt("{:+.2f}") + mark,
                     _fmt(r["vs_ref_p_improve"], "{:.0%}"),
                 ]
-        v = f"{r['violations']}/{r['headline_n']}"
         cells += [
-            f"**{v} ✗**" if r["violations"] else v,
+            violation_text(r),
             _fmt(r["min_range_min_m"] / 1e3, "{:.1f}"),
-            _fmt(r["time_inside_mean_s"], "{:.0f}"),
+            f"{_fmt(_km(r.get('far_range_window_max_m')), '{:.1f}')} / {_fmt(_km(r.get('far_range_end_max_m')), '{:.1f}')}",
+            f"{_fmt(r.get('arrival_rate'), '{:.0%}')} / {_fmt(r.get('arrival_time_median_s'), '{:.0f}')}",
             _fmt(r["min_separation_min_m"], "{:.0f}"),
         ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -464,7 +494,9 @@ def suite_table(summaries: dict, units: list[Unit]) -> str:
                 cells.append("– (skipped)" if p in u.skipped else "–")
                 continue
             txt = f"{_est(r, 'headline')} ({rank_text(r)})"
-            cells.append(f"{txt} {r['violations']}/{r['headline_n']} viol." if r["violations"] else txt)
+            if r["violations"]:
+                txt += f" {r['violations']}/{r['headline_n']} viol. (k-o {r.get('standoff_violations', r['violations'])}, arr. {r.get('arrival_violations', 0)})"
+            cells.append(txt)
         lines.append(f"| {p} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -515,8 +547,30 @@ def _alive(pid: int) -> bool:
     return True
 
 
+#: CSV column order: identity, the headline with its interval, the rules, then the rest (alphabetical)
+CSV_FIRST = (
+    ("rank", "tied", "excluded", "reference"),
+    ("headline_mean", "headline_lo", "headline_hi", "headline_n", "vs_ref_diff", "vs_ref_lo", "vs_ref_hi"),
+    (
+        "violations",
+        "violation_rate",
+        "standoff_violations",
+        "arrival_violations",
+        "standoff_m",
+        "min_range_min_m",
+        "arrival_radius_m",
+        "arrival_rate",
+        "arrival_time_median_s",
+        "far_range_window_max_m",
+        "far_range_end_max_m",
+    ),
+)
+
+
 def _csv(summaries: dict) -> str:
-    keys = sorted({k for rows in summaries.values() for r in rows.values() for k in r if k != "anees_band"})
+    present = {k for rows in summaries.values() for r in rows.values() for k in r if k != "anees_band"}
+    first = [k for group in CSV_FIRST for k in group if k in present]
+    keys = first + sorted(present - set(first))
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(["task", "policy"] + keys)
@@ -569,6 +623,8 @@ def write_outputs(
         f"uavtrack {uavtrack_env.__version__}. Regenerate: `{args_dict['command']}`\n"
     )
     md.append(READING)
+    if len(seeds) < MIN_EPISODES_FOR_CI:
+        md.append(small_sample_note(len(seeds)) + "\n")
     for u in units:
         pols = results.get(u.key, {})
         for p, why in u.skipped.items():
@@ -581,11 +637,11 @@ def write_outputs(
         summaries[u.key], orders[u.key] = rows, order
         sc = u.build()
         w = f"{u.window[0]:.0f}–{u.window[1]:.0f} s" if u.window[1] is not None else "the whole episode"
-        rule = f"no UAV within {sc.standoff / 1e3:.0f} km of the true target" if sc.standoff > 0 else "none"
+        rule = rules_text(sc)
         md.append(f"## {u.key}\n")
         md.append(f"Scenario `{sc.name}` ({sc.n_uavs} UAVs); headline: position RMS error over {w}; rule: {rule}.\n")
         md.append(ranked_table(rows, order) + "\n")
-        md.append("All metrics (time-mean RMSE over the episode, the same episodes):\n")
+        md.append(ALL_METRICS_NOTE)
         md.append(markdown_table(rows, order) + "\n")
         with_tracks = {p: pols[p] for p in order if "tracks" in pols[p]}
         paths = []
@@ -663,15 +719,51 @@ def _file_safe(label: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
 
 
+#: Below this many episodes a bootstrap interval over seeds is too rough to trust: the run says so
+MIN_EPISODES_FOR_CI = 20
+
+
+def small_sample_note(n: int) -> str:
+    """The warning printed and written when the intervals come from fewer than ``MIN_EPISODES_FOR_CI`` episodes."""
+    return (
+        f"> **Warning: {n} episodes per policy.** A 95 % bootstrap interval over fewer than "
+        f"{MIN_EPISODES_FOR_CI} seeds understates its own uncertainty; read the intervals and ranks "
+        "as a smoke test, not a result (`--episodes 50` or more for a result)."
+    )
+
+
+def rules_text(sc) -> str:
+    """The rules of a scenario in words (the md header of a table)."""
+    parts = []
+    if sc.standoff > 0:
+        parts.append(f"no UAV within {sc.standoff / 1e3:.0f} km of the true target")
+    if sc.arrival_radius > 0:
+        parts.append(
+            f"every UAV inside its arrival corridor, max({sc.arrival_radius / 1e3:.0f} km, "
+            f"{1 + sc.arrival_slack:.2f} r(0) - {sc.arrival_closing:.2f} v (t - {sc.arrival_grace:.0f} s)+)"
+        )
+    return "; ".join(parts) or "none"
+
+
+ALL_METRICS_NOTE = """All metrics, the same episodes. They aggregate differently from the headline: *pos/vel RMSE*
+is the RMS over seeds at each step, then its mean over the whole episode (the headline is each
+seed's RMS over the task's window, then the mean over seeds); *pos ≤800 s* the same over 0-800 s.
+"""
+
 READING = """How to read a table: *pos error* is each episode's RMS position error of the fused estimate over
 the task's window, averaged over the seeds, with its 95 % bootstrap interval over seeds. Every policy
 runs the same seeds, so *Δ vs reference* is the mean per-seed difference (negative: better) with its
 interval, and *P(better)* the share of seeds on which the policy beat the reference; `~` marks a
 difference whose interval includes 0 (not distinguishable at these episodes). *rank* `=k` shares rank
-k: its paired interval against the policy above includes 0. *standoff violations* counts episodes
-with some UAV inside the keep-out radius of the true target (`✗`: excluded from the ranking unless
-`--allow-violations`); *closest range* is the closest any UAV came to the target, *min UAV sep.* the
-closest two UAVs came to each other (reported, not a rule).
+k: its paired interval against the policy above includes 0. *violations* counts episodes that
+broke a rule, and which: *keep-out*, some UAV inside the keep-out radius of the true target;
+*arrival*, some UAV outside its closing corridor (docs/model.md §4.4: it may open its range by the
+slack, must then close at the stated share of the cruise speed, down to the arrival radius). `✗`:
+excluded from the ranking unless `--allow-violations`. *closest range* is the closest any UAV
+came to the target, *farthest* the farthest UAV's range at the end of the headline window and at
+the horizon (the worst episode), *arrived* the share of episodes in which every UAV got inside the
+arrival radius and the median time it took, *min UAV sep.* the closest two UAVs came to each
+other (reported, not a rule).
 """
 
 
@@ -715,7 +807,8 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=None,
         help=f"bare scenarios instead of tasks (default: {' '.join(DEFAULT_SCENARIOS)}); "
-        f"the standoff rule applies ({tasks.STANDOFF / 1e3:.0f} km) unless --set standoff=0",
+        f"both rules apply (the {tasks.STANDOFF / 1e3:.0f} km keep-out radius unless --set standoff=0, the "
+        "arrival corridor unless --set arrival_radius=0)",
     )
     what.add_argument(
         "--quick",
@@ -755,7 +848,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--allow-violations",
         action="store_true",
-        help="rank policies that break the standoff rule too (default: they are marked and unranked)",
+        help="rank policies that break a rule (keep-out or arrival) too (default: they are marked and unranked)",
     )
     p.add_argument(
         "--replay",
@@ -804,7 +897,7 @@ def plan(args) -> tuple[list[Unit], list[int], dict]:
         episodes = args.episodes or (10 if args.quick else tasks.DEFAULT_EPISODES)
         seeds = tasks.eval_seeds(episodes, args.seed)
     elif args.scenarios or not args.quick:
-        ov = {"standoff": tasks.STANDOFF, **overrides}
+        ov = {**tasks.RULE_OVERRIDES, **overrides}
         units = [Unit(s, s, dict(ov), tasks.WHOLE_EPISODE) for s in (args.scenarios or DEFAULT_SCENARIOS)]
         episodes = args.episodes or (10 if args.quick else 200)
         seeds = list(range(args.seed, args.seed + episodes))
@@ -858,6 +951,8 @@ def main(argv=None, exit_on_bad_input: bool = False) -> dict:
     for u in units:
         for p, why in u.skipped.items():
             print(f"note: skipping {p} on {u.key}: {why}", file=sys.stderr)
+    if len(seeds) < MIN_EPISODES_FOR_CI:
+        print(small_sample_note(len(seeds)).lstrip("> ").replace("**", ""), file=sys.stderr)
     if not any(u.policies for u in units):
         raise ValueError("no policy can run the chosen tasks")
     command = "python -m baselines.leaderboard " + " ".join(argv if argv is not None else sys.argv[1:])

@@ -28,6 +28,7 @@ from __future__ import annotations
 import importlib
 import json
 import re
+import warnings
 import zipfile
 from pathlib import Path
 
@@ -498,6 +499,14 @@ class PPOPolicy(LearnedPolicy):
         self.sb3 = sb3_model
         self.deterministic = deterministic
         saved = model_config(path) if path else {}
+        if path and not saved and decision_interval is None:
+            warnings.warn(
+                f"model {path} has no training config beside it ({Path(path).with_suffix('.json').name} or "
+                "config.json): assuming it decides every simulation step (action_repeat 1); if it was "
+                f"trained otherwise, give ppo:{path}[decision_interval=N]",
+                UserWarning,
+                stacklevel=2,
+            )
         # partner slots from the config, else the extractor, else the scenario's own layout
         max_partners = (
             saved.get("max_partners")

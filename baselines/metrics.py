@@ -13,6 +13,7 @@ import math
 import numpy as np
 from scipy import stats
 
+from uavtrack_env import rules
 from uavtrack_env.models import filters
 from uavtrack_env.models.fim import bearing_separations, optimal_bearings
 from uavtrack_env.models.sensors import range_bearing
@@ -138,36 +139,79 @@ def summarise(series: dict, dt: float, n_state: int) -> dict:
 
 
 # -- the rules, scored from the truth ----------------------------------------------------
+def min_separation(uav_pos: np.ndarray) -> np.ndarray:
+    """Per env the closest UAV-UAV distance [m], ``(B, N, 2)`` -> ``(B,)``; ``inf`` for a single UAV."""
+    uav_pos = np.asarray(uav_pos, dtype=np.float64)
+    N = uav_pos.shape[1]
+    if N < 2:
+        return np.full(uav_pos.shape[0], np.inf)
+    i, j = np.triu_indices(N, 1)
+    return np.sqrt(((uav_pos[:, i] - uav_pos[:, j]) ** 2).sum(axis=-1)).min(axis=1)
+
+
 def rule_distances(uav_pos: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per env: the closest UAV's range to the *true* target and the closest UAV-UAV distance.
 
     ``uav_pos (B, N, 2)``, ``target_xy (B, 2)`` -> two ``(B,)`` arrays [m]; the separation is
     ``inf`` for a single UAV (no pair can collide).
     """
-    uav_pos = np.asarray(uav_pos, dtype=np.float64)
-    rng = np.sqrt(((uav_pos - np.asarray(target_xy, dtype=np.float64)[:, None, :]) ** 2).sum(axis=-1))
-    N = uav_pos.shape[1]
-    if N < 2:
-        return rng.min(axis=1), np.full(uav_pos.shape[0], np.inf)
-    i, j = np.triu_indices(N, 1)
-    sep = np.sqrt(((uav_pos[:, i] - uav_pos[:, j]) ** 2).sum(axis=-1))
-    return rng.min(axis=1), sep.min(axis=1)
+    return rules.ranges(uav_pos, target_xy).min(axis=1), min_separation(uav_pos)
 
 
-def rule_record(min_range: np.ndarray, min_sep: np.ndarray, dt: float, standoff: float) -> dict:
-    """One episode's rule metrics from its per-step ``min_range`` and ``min_sep`` series ``(T,)``.
+def rule_record(
+    min_range: np.ndarray,
+    min_sep: np.ndarray,
+    dt: float,
+    standoff: float,
+    max_range: np.ndarray | None = None,
+    corridor_excess: np.ndarray | None = None,
+    arrival_radius: float = 0.0,
+    window_end: float | None = None,
+) -> dict:
+    """One episode's rule metrics from its per-step series ``(T,)`` (step ``k`` at time ``(k + 1) dt``).
 
-    ``time_inside_s``: time with some UAV strictly inside the ``standoff`` keep-out radius
-    (0 when there is no rule, ``standoff = 0``); ``violation``: that time is positive.
+    The keep-out rule: ``time_inside_s``, time with some UAV strictly inside the ``standoff``
+    radius (0 when there is no rule, ``standoff = 0``); ``standoff_violation``: that time is positive.
+
+    The arrival rule (docs/model.md §4.4), from ``max_range`` (the farthest UAV's range to the
+    true target) and ``corridor_excess`` (``max_i r_i(t) - c_i(t)``, positive outside the
+    corridor): ``arrival_time_s``, the first time every UAV is inside ``arrival_radius``
+    (``None`` if never); ``far_range_window_m`` and ``far_range_end_m``, the farthest UAV's
+    range at ``window_end`` [s] (the headline window's end; ``None``: the horizon) and at the
+    horizon; ``time_outside_s``, time with some UAV outside its corridor; ``arrival_violation``:
+    that time is positive (never without a rule, ``arrival_radius = 0``).
+
+    ``violation``: either rule broken.
     """
     inside = float(np.count_nonzero(np.asarray(min_range) < standoff) * dt) if standoff > 0 else 0.0
     sep = float(np.min(min_sep))
-    return {
+    rec = {
         "min_range_m": float(np.min(min_range)),
         "min_separation_m": sep if math.isfinite(sep) else None,
         "time_inside_s": inside,
-        "violation": bool(inside > 0),
+        "standoff_violation": bool(inside > 0),
     }
+    arrival_violation = False
+    if max_range is not None:
+        far = np.asarray(max_range)
+        T = len(far)
+        k_end = T - 1 if window_end is None else min(T, max(1, int(round(window_end / dt)))) - 1
+        hit = np.flatnonzero(far <= arrival_radius) if arrival_radius > 0 else np.zeros(0, dtype=int)
+        outside = (
+            float(np.count_nonzero(np.asarray(corridor_excess) > 0) * dt)
+            if arrival_radius > 0 and corridor_excess is not None
+            else 0.0
+        )
+        arrival_violation = outside > 0
+        rec.update(
+            arrival_time_s=float((hit[0] + 1) * dt) if len(hit) else None,
+            far_range_window_m=float(far[k_end]),
+            far_range_end_m=float(far[-1]),
+            time_outside_s=outside,
+            arrival_violation=bool(arrival_violation),
+        )
+    rec["violation"] = bool(rec["standoff_violation"] or arrival_violation)
+    return rec
 
 
 def episode_rms(sq_err: np.ndarray, dt: float, window: tuple[float, float | None] = (0.0, None)) -> np.ndarray:

@@ -5,7 +5,7 @@ A task is a scenario + a rule + a headline metric over a time window + a seed sp
     python -m baselines.leaderboard --task approach-2      # one task
     python -m baselines.leaderboard --suite                # every task, one summary table
 
-**The rule.** Every task has a keep-out radius ``standoff`` around the *true* target: a policy
+**The keep-out rule.** Every task has a keep-out radius ``standoff`` around the *true* target: a policy
 with a UAV inside it at any step of an episode violates the rule in that episode. The scripted
 laws hand over to (feedback) or fly (LGVF) an orbit of R0 = 20 km about the *estimated* target;
 the feedback hand-over overshoots that orbit while it turns in, to about 17.6 km at the closest
@@ -14,6 +14,28 @@ radius would therefore flag the paper's own law; ``STANDOFF`` = 15 km = 0.75 R0 
 margin below the closest approach those laws really fly, and still separates them from a policy
 that closes in over the target. RHO has no standoff term: it keeps the rule on most paper
 starts but not always (and rarely from random starts), and is scored like everyone else.
+
+**The arrival rule.** The paper's problem is the *approaching* stage, so a task is also broken by
+not approaching: UAV ``i``, which started ``r_i(0)`` from the true target, must stay inside the
+closing corridor ``c_i(t) = max(R_a, (1 + s) r_i(0) - kappa v (t - t_g)^+)`` (``uavtrack_env.rules``,
+docs/model.md §4.4) at every step. Its numbers come from what the paper's laws fly, measured on
+128 seeds (1000-1127, training range) of every task with ``benchmarks/arrival_margins.py``:
+
+- ``s`` = ``ARRIVAL_SLACK`` = 0.35: feedback guidance's triangulating stage opens a UAV's range
+  to at most 1.24 r_i(0) (random-3, ~500 s; 1.10 on approach-3, 1.14 on maneuver-3); LGVF never
+  opens it. 0.11 r_i(0) (12 km from the paper's starts) of margin.
+- ``t_g`` = ``ARRIVAL_GRACE`` = 400 s and ``kappa`` = ``ARRIVAL_CLOSING`` = 0.5: with that grace the
+  fastest closing the laws' worst episode admits is 0.66 v (feedback guidance, random-3), so the
+  corridor closes at 0.5 v: 24 % slower than the slowest law's envelope. From the paper's starts
+  (113 km) it stands at 131 km at 800 s and 92 km at 1500 s.
+- ``R_a`` = ``ARRIVAL_RADIUS`` = 35 km: the floor of the corridor and the radius of the
+  ``arrival_time`` metric; LGVF's orbit about the manoeuvring target ends 30.0 km out at the
+  farthest, feedback guidance's hand-over orbit at most 25 km.
+
+A single rule for every task rather than one per task: the corridor bounds how far behind the
+slowest of the paper's laws anyone may fall, not how a team should approach. It does not demand
+arrival inside the horizon from 113 km (its deadline there is ~2500 s); it forbids retreating and
+loitering: a team that flies away, or holds its range through the window, leaves it.
 
 **The seed split.** Seeds are disjoint by range, so no evaluation episode was ever seen in
 training or used to pick a model (``training.train_ppo`` seeds its envs ``seed + b`` from
@@ -43,6 +65,20 @@ EVAL_SEEDS = range(200_000, 300_000)
 EVAL_SEED0 = EVAL_SEEDS.start
 #: The keep-out radius [m] of every task (0.75 R0; see the module docstring for the margin).
 STANDOFF = 15_000.0
+#: The arrival rule (see the module docstring): floor/arrival radius [m], slack (fraction of the
+#: start range), grace [s] and closing speed (fraction of the cruise speed) of the corridor.
+ARRIVAL_RADIUS = 35_000.0
+ARRIVAL_SLACK = 0.35
+ARRIVAL_GRACE = 400.0
+ARRIVAL_CLOSING = 0.5
+#: Both rules as scenario fields: what every task adds to its scenario, and what the trainers score by
+RULE_OVERRIDES = {
+    "standoff": STANDOFF,
+    "arrival_radius": ARRIVAL_RADIUS,
+    "arrival_slack": ARRIVAL_SLACK,
+    "arrival_grace": ARRIVAL_GRACE,
+    "arrival_closing": ARRIVAL_CLOSING,
+}
 #: End of the approach window [s]: from about 113 km at 110 m/s no UAV reaches R0 before ~850 s.
 APPROACH_WINDOW = (0.0, 800.0)
 WHOLE_EPISODE = (0.0, None)
@@ -65,8 +101,8 @@ class Task:
     metric: str = "pos_rms"
 
     def scenario_overrides(self, extra: dict | None = None) -> dict:
-        """The overrides that build this task's scenario (the rule included), plus ``extra``."""
-        return {**self.overrides, "standoff": self.standoff, **(extra or {})}
+        """The overrides that build this task's scenario (both rules included), plus ``extra``."""
+        return {**self.overrides, **RULE_OVERRIDES, "standoff": self.standoff, **(extra or {})}
 
     def seeds(self, episodes: int, first: int = EVAL_SEED0) -> list[int]:
         """``episodes`` held-out evaluation seeds from ``first`` (refuses seeds outside EVAL_SEEDS)."""
@@ -191,12 +227,12 @@ def check_seeds(policy: str, seeds) -> None:
 
 def markdown_table() -> str:
     """The task table of the README."""
-    lines = ["| task | scenario | headline (lower is better) | rule | what it tests |", "|---|---|---|---|---|"]
+    lines = ["| task | scenario | headline (lower is better) | rules | what it tests |", "|---|---|---|---|---|"]
     for t in TASKS.values():
         w = f"{t.window[0]:.0f}–{t.window[1]:.0f} s" if t.window[1] is not None else "whole episode"
         sc = t.scenario + "".join(f" + {k}={v}" for k, v in t.overrides.items())
         lines.append(
             f"| `{t.name}` | `{sc}` | position RMS error, {w} | no UAV within {t.standoff / 1e3:.0f} km "
-            f"of the true target | {t.description.split(';')[0]} |"
+            f"of the true target; every UAV inside its arrival corridor | {t.description.split(';')[0]} |"
         )
     return "\n".join(lines)

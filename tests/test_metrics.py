@@ -136,8 +136,43 @@ def test_rule_distances_brute_force():
         assert sep[b] == pytest.approx(min(np.linalg.norm(uav[b, i] - uav[b, j]) for i in range(3) for j in range(i)))
     assert np.isinf(metrics.rule_distances(uav[:, :1], tgt)[1]).all()
     rec = metrics.rule_record(np.array([9.0, 4.0, 6.0, 3.0]), np.array([7.0, 5.0, 8.0, 9.0]), 2.0, 5.0)
-    assert rec == {"min_range_m": 3.0, "min_separation_m": 5.0, "time_inside_s": 4.0, "violation": True}
+    assert rec == {
+        "min_range_m": 3.0,
+        "min_separation_m": 5.0,
+        "time_inside_s": 4.0,
+        "standoff_violation": True,
+        "violation": True,
+    }
     assert metrics.rule_record(np.array([1.0]), np.array([np.inf]), 1.0, 0.0)["violation"] is False
+
+
+def test_arrival_record_by_hand():
+    """Arrival time, the farthest UAV at the window's end and at the horizon, time outside the corridor."""
+    far = np.array([50.0, 40.0, 30.0, 20.0, 25.0])  # steps at t = 2, 4, 6, 8, 10 s
+    excess = np.array([-1.0, 2.0, 3.0, -4.0, -5.0])
+    rec = metrics.rule_record(np.full(5, 100.0), np.full(5, np.inf), 2.0, 10.0, far, excess, 30.0, 4.0)
+    assert rec["arrival_time_s"] == 6.0 and rec["far_range_window_m"] == 40.0 and rec["far_range_end_m"] == 25.0
+    assert rec["time_outside_s"] == 4.0 and rec["arrival_violation"] and rec["violation"]
+    assert not rec["standoff_violation"]
+    never = metrics.rule_record(np.full(5, 100.0), np.full(5, np.inf), 2.0, 10.0, far + 100, -np.ones(5), 30.0)
+    assert never["arrival_time_s"] is None and not never["violation"] and never["far_range_window_m"] == 125.0
+    # no rule (radius 0): never a violation, whatever the excess
+    off = metrics.rule_record(np.full(5, 100.0), np.full(5, np.inf), 2.0, 0.0, far, excess, 0.0)
+    assert not off["arrival_violation"] and off["time_outside_s"] == 0.0 and off["arrival_time_s"] is None
+
+
+def test_corridor_by_hand_and_compiled_twin():
+    from uavtrack_env import rules, scenarios
+
+    sc = scenarios.get("paper-2uav", arrival_radius=35e3, arrival_slack=0.35, arrival_grace=400.0, arrival_closing=0.5)
+    r0 = np.array([100e3, 113e3])
+    # before the grace ends: (1 + s) r0; then closing at 0.5 * 110 m/s; never below the radius
+    np.testing.assert_allclose(rules.corridor(r0, 300.0, sc), 1.35 * r0)
+    np.testing.assert_allclose(rules.corridor(r0, 1400.0, sc), 1.35 * r0 - 55.0 * 1000.0)
+    np.testing.assert_allclose(rules.corridor(r0, 1e5, sc), [35e3, 35e3])
+    for t in (0.0, 399.0, 800.0, 1500.0, 5000.0):
+        for r in r0:
+            assert rules.corridor_one(r, t, 35e3, 0.35, 400.0, 0.5, 110.0) == rules.corridor(r, t, sc)
 
 
 def test_episode_rms_window():

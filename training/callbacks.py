@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from baselines import tasks
 from baselines.atomic import save_with, write_bytes, write_json
 from baselines.evaluation import EpisodeSpec, summarise_episodes
 from baselines.learned import safe_custom_objects
@@ -55,6 +56,12 @@ class TrackingMetrics(BaseCallback):
         self._err, self._logdet = [], []
 
 
+def _selection_key(summary: dict) -> tuple[float, float]:
+    """Model selection order: the share of episodes breaking a rule, then the position RMSE
+    (a ``best.json`` written before the arrival rule has no violation share: counted as 0)."""
+    return (float(summary.get("violation_rate", 0.0)), float(summary["pos_rmse_mean"]))
+
+
 class EvalAndCheckpoint(BaseCallback):
     """Every ``eval_every`` steps: evaluate on held-out seeds, keep the best; every
     ``checkpoint_every`` steps: save model, reward normaliser and step count."""
@@ -65,7 +72,7 @@ class EvalAndCheckpoint(BaseCallback):
         self.ckpt_dir = out / "checkpoints"
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         best = out / "best.json"
-        self.best = json.loads(best.read_text())["pos_rmse_mean"] if best.exists() else np.inf
+        self.best = _selection_key(json.loads(best.read_text())) if best.exists() else (np.inf, np.inf)
         self._next_eval = cfg.eval_every
         self._next_ckpt = cfg.checkpoint_every
         self._ckpt_due = False
@@ -84,12 +91,15 @@ class EvalAndCheckpoint(BaseCallback):
 
     def evaluate(self, scenario: str | None = None, save: bool = True) -> dict:
         """Leaderboard metrics of the current model on ``eval_episodes`` held-out seeds of
-        ``scenario`` (default ``eval_scenario``); ``save=False`` reuses ``eval_current.zip``."""
+        ``scenario`` (default ``eval_scenario``); ``save=False`` reuses ``eval_current.zip``.
+        Scored under the benchmark's rules (``tasks.RULE_OVERRIDES``, whatever the training's
+        own penalties were): ``violation_rate`` is the share of episodes that broke one."""
         path = self.out / "eval_current.zip"
         if save:
             self.save_model(path)
         seeds = range(self.cfg.eval_seed, self.cfg.eval_seed + self.cfg.eval_episodes)
-        spec = EpisodeSpec(f"ppo:{path}", scenario or self.cfg.eval_scenario, overrides=dict(self.cfg.overrides))
+        overrides = {**self.cfg.overrides, **tasks.RULE_OVERRIDES}
+        spec = EpisodeSpec(f"ppo:{path}", scenario or self.cfg.eval_scenario, overrides=overrides)
         return summarise_episodes(spec, seeds)
 
     def _on_step(self) -> bool:
@@ -104,10 +114,12 @@ class EvalAndCheckpoint(BaseCallback):
                 "efficiency",
                 "return_mean",
                 "final_formation_err_deg",
+                "violation_rate",
             ):
                 self.logger.record(f"eval/{k}", s[k])
-            if s["pos_rmse_mean"] < self.best:
-                self.best = s["pos_rmse_mean"]
+            # a model that breaks a rule never displaces one that keeps them (fewer violations first)
+            if _selection_key(s) < self.best:
+                self.best = _selection_key(s)
                 self.cfg.save(self.out / "best_model.json")
                 write_bytes(self.out / "best_model.zip", (self.out / "eval_current.zip").read_bytes())
                 write_json(self.out / "best.json", {**s, "timesteps": n})
@@ -117,7 +129,10 @@ class EvalAndCheckpoint(BaseCallback):
                 self.logger.record(eval_tag(name), also[name])
             if self.verbose:
                 extra = "".join(f", {k} {v:.2f} m" for k, v in also.items())
-                print(f"[eval @ {n}] pos RMSE {s['pos_rmse_mean']:.2f} m (best {self.best:.2f}){extra}")
+                print(
+                    f"[eval @ {n}] pos RMSE {s['pos_rmse_mean']:.2f} m, {s['violation_rate']:.0%} of episodes "
+                    f"break a rule (best {self.best[1]:.2f} m at {self.best[0]:.0%}){extra}"
+                )
         if self.cfg.checkpoint_every and n >= self._next_ckpt:
             while self._next_ckpt <= n:
                 self._next_ckpt += self.cfg.checkpoint_every

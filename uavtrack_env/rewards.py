@@ -14,7 +14,8 @@
 
 Penalties (off by default): ``separation_penalty`` for each UAV pair closer than
 ``min_separation``, ``keepout_penalty`` for each UAV inside ``keepout_radius`` of the true
-target. Everything is multiplied by ``reward_scale``.
+target, ``arrival_penalty`` for each UAV outside its arrival corridor (``rules.py``; a training
+signal for the approach rule). Everything is multiplied by ``reward_scale``.
 
 The rewards are the entries of :data:`REWARD_TABLE`: a new one is one ``REWARD_TABLE.register``
 call (docs/contributing.md, "Adding a variant"); ``Scenario.reward`` accepts it at once.
@@ -28,6 +29,7 @@ from numba import njit, types
 from .models.filters import position_logdet_one
 from .models.sensors import information_entries
 from .models.targets import MotionModel
+from .rules import corridor_one
 from .variants import VariantTable, function_caster
 
 #: The numba signature of every reward entry: ``(x, P, pi, pj, info_logdet, prev_info_logdet,
@@ -152,14 +154,33 @@ def penalised_one(r, uav, truth, min_separation, separation_penalty, keepout_rad
 
 
 @njit(cache=True, error_model="numpy")
-def reward_one(addresses, code, x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, c):
+def arrival_penalised_one(r, uav, truth, start_range, time, c):
+    """``r`` minus ``arrival_penalty`` per UAV outside its arrival corridor (``rules.corridor_one``)
+    at ``time`` [s]; off unless both ``arrival_radius`` and ``arrival_penalty`` are positive."""
+    if c.arrival_radius > 0 and c.arrival_penalty > 0:
+        outside = 0
+        for i in range(uav.shape[0]):
+            lim = corridor_one(
+                start_range[i], time, c.arrival_radius, c.arrival_slack, c.arrival_grace, c.arrival_closing, c.v_cruise
+            )
+            if np.hypot(uav[i, 0] - truth[0], uav[i, 1] - truth[3]) > lim:
+                outside += 1
+        r = r - c.arrival_penalty * outside
+    return r
+
+
+@njit(cache=True, error_model="numpy")
+def reward_one(
+    addresses, code, x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, c, start_range, time
+):
     """One env's team reward for the step just taken: entry ``code`` of :data:`REWARD_TABLE`
     (``addresses`` its ``REWARD_TABLE.addresses()``), minus the penalties, times the scale.
 
     ``c``: the step constants (``world.StepConstants``: ``a``, ``inv_st2``, the penalties and
-    ``reward_scale``).
+    ``reward_scale``); ``start_range`` ``(N,)`` and ``time`` [s] place the arrival corridor.
     """
     reward = _as_reward(addresses[code, 0], addresses[code, 1])
     r = reward(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, c.a, c.inv_st2)
     r = penalised_one(r, uav, truth, c.min_separation, c.separation_penalty, c.keepout_radius, c.keepout_penalty)
+    r = arrival_penalised_one(r, uav, truth, start_range, time, c)
     return c.reward_scale * r

@@ -79,6 +79,11 @@ _BOUNDS = {
     "keepout_penalty": (0.0, 1e12),
     "min_separation": (0.0, 1e9),
     "keepout_radius": (0.0, 1e9),
+    "arrival_radius": (0.0, 1e9),
+    "arrival_slack": (0.0, 10.0),
+    "arrival_grace": (0.0, 1e8),
+    "arrival_closing": (0.0, 1.0),
+    "arrival_penalty": (0.0, 1e12),
     "min_fuse_range": (0.0, 1e9),
 }
 
@@ -149,6 +154,16 @@ class Scenario:
     # the rule a benchmark task scores from the truth (never read by the simulator or the reward):
     # no UAV closer to the true target than ``standoff`` [m]; 0 = no rule (baselines.tasks sets it)
     standoff: float = 0.0
+    # the arrival rule (docs/model.md §4.4; baselines.tasks sets it): UAV i must stay inside the
+    # closing corridor c_i(t) = max(arrival_radius, (1 + arrival_slack) r_i(0)
+    # - arrival_closing * v_cruise * max(0, t - arrival_grace)) about the true target, r_i(0) its
+    # range at reset; arrival_radius = 0 = no rule. ``arrival_penalty`` (reward per UAV-second
+    # outside the corridor, 0 = off) is the one part the reward reads: a training signal
+    arrival_radius: float = 0.0
+    arrival_slack: float = 0.35
+    arrival_grace: float = 400.0
+    arrival_closing: float = 0.5
+    arrival_penalty: float = 0.0
     # decisions
     action_repeat: int = 1
     # observation layout: None = partner blocks follow N; K = K padded partner slots + a presence

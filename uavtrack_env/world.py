@@ -33,6 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from . import rules
 from .models import filters, kinematics, rng, sensors
 from .models.filters import ScanModel, filter_scratch, predict_one, track_update_one
 from .models.kinematics import uav_step_one
@@ -60,6 +61,7 @@ class WorldState(NamedTuple):
     info_logdet: np.ndarray
     track_status: np.ndarray
     nis_window: np.ndarray
+    start_range: np.ndarray
 
 
 class StepConstants(NamedTuple):
@@ -84,6 +86,12 @@ class StepConstants(NamedTuple):
     separation_penalty: float
     keepout_radius: float
     keepout_penalty: float
+    v_cruise: float
+    arrival_radius: float
+    arrival_slack: float
+    arrival_grace: float
+    arrival_closing: float
+    arrival_penalty: float
     reward_scale: float
     a: float
     inv_st2: float
@@ -147,7 +155,7 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
         # one view of each env's rows for all its steps: every view costs a reference count
         pos_b, hd_b, sp_b, tr_b, act_b = s.uav_pos[b], s.uav_heading[b], s.uav_speed[b], s.truth[b], actions[b]
         x_b, P_b, Y_b, z_b, det_b = s.x[b], s.P[b], s.Y[b], s.z[b], s.detected[b]
-        tk_b, nis_b = s.track_status[b], s.nis_window[b]
+        tk_b, nis_b, r0_b = s.track_status[b], s.nis_window[b], s.start_range[b]
         key = s.keys[b]
         tot = 0.0
         for _ in range(n_steps):
@@ -170,7 +178,7 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
             t[b] += 1
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
             last_reward[b] = reward_one(
-                rewards, c.reward_code, x_b, P_b, pi, pj, info_logdet[b], prev, pos_b, tr_b, det_b, c
+                rewards, c.reward_code, x_b, P_b, pi, pj, info_logdet[b], prev, pos_b, tr_b, det_b, c, r0_b, t[b] * c.dt
             )
             tot += last_reward[b]
         total[b] = tot
@@ -244,6 +252,8 @@ class World:
         self.track_status = np.zeros((B, filters.N_STATUS), dtype=np.int64)
         #: ``(B, W, 2)`` the windowed NIS test's (NIS, dof) per step with a scan
         self.nis_window = np.zeros((B, sc.track_nis_window, 2))
+        #: ``(B, N)`` each UAV's range to the true target at reset: the arrival corridor's start (rules.py)
+        self.start_range = np.zeros((B, N))
         # what the step kernel takes, fixed at construction like the models (a snapshot of the tables)
         self._reward_table = REWARD_TABLE.addresses()  # held: the kernel calls into these entries
         a, inv_st2 = _inverse_square(float(sc.sigma_r)), _inverse_square(float(sc.sigma_theta))
@@ -381,6 +391,7 @@ class World:
         self.track_status[idx] = 0
         self.track_status[idx, filters.ST_SINCE] = np.where(det.any(axis=1), 0, 1)
         self.nis_window[idx] = 0.0
+        self.start_range[idx] = rules.ranges(pos, txy)
         self.started[idx] = True
 
     def act(self, actions: np.ndarray, on_substep: Callable[[World], None] | None = None) -> np.ndarray:

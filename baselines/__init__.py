@@ -2,7 +2,7 @@
 
     policy = baselines.make_policy("feedback", env, k=(1.5, 1.5))
 
-Registry names: ``feedback``, ``rho``, ``lgvf``, ``pursuit``, ``random``; ``ppo:<model.zip>``
+Registry names: ``feedback``, ``rho``, ``lgvf``, ``pursuit``, ``offset_pursuit``, ``random``; ``ppo:<model.zip>``
 loads a Stable-Baselines3 model; ``rllib:<checkpoint>`` an RLlib checkpoint of
 ``training.train_rllib`` (``pip install .[rllib]``); ``module:Class`` loads any user Policy subclass.
 
@@ -29,6 +29,7 @@ REGISTRY = {
     "rho": ("baselines.rho", "RecedingHorizon"),
     "lgvf": ("baselines.lgvf", "LGVF"),
     "pursuit": ("baselines.simple", "Pursuit"),
+    "offset_pursuit": ("baselines.simple", "OffsetPursuit"),
     "random": ("baselines.simple", "RandomPolicy"),
 }
 

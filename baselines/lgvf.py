@@ -153,6 +153,45 @@ def lgvf_heading(rel_xy, target_vel, standoff: float, v_d: float, direction: int
     )
 
 
+class HandOver:
+    """The hand-over to the LGVF orbit (docs/model.md §3.1): a UAV that has come inside ``standoff``
+    of the estimate flies the orbit (moving-target field at cruise speed, no phase keeping) for
+    the rest of its episode. The latch a planner or heuristic keeps beside its own law
+    (``baselines.rho``, ``baselines.simple.OffsetPursuit``; feedback guidance has its own, with
+    phase keeping, inside its compiled kernel)."""
+
+    def __init__(self, standoff: float = 20_000.0):
+        if not (np.isfinite(standoff) and standoff > 0):
+            raise ValueError(f"standoff must be a positive distance [m], got {standoff!r}")
+        self.standoff = float(standoff)
+        self.handed: np.ndarray | None = None  # (B, N), latched for the episode
+
+    def reset(self) -> None:
+        """Forget the latch (a new episode)."""
+        self.handed = None
+
+    def update(self, policy: Policy, team: TeamPicture) -> np.ndarray:
+        """``(B, N)`` bool: the UAVs on the orbit after this picture (an env at time 0 starts afresh)."""
+        rel = team.uav_states[..., :2] - policy.estimate_xy(team)[:, None, :]
+        now = np.hypot(rel[..., 0], rel[..., 1]) < self.standoff
+        if self.handed is None or self.handed.shape != now.shape:
+            self.handed = now
+        else:
+            fresh = np.asarray(team.time).reshape(-1) <= 0.0
+            self.handed = np.where(fresh[:, None], now, self.handed | now)
+        return self.handed
+
+    def apply(self, policy: Policy, team: TeamPicture, actions: np.ndarray) -> np.ndarray:
+        """``actions`` ``(B, N, 2)`` with the rows of the UAVs handed over at the last :meth:`update`
+        replaced by the orbit's (in place)."""
+        handed = self.handed if self.handed is not None else self.update(policy, team)
+        if handed.any():
+            rel = team.uav_states[..., :2] - policy.estimate_xy(team)[:, None, :]
+            heading = lgvf_heading(rel, policy.estimate_vel(team), self.standoff, policy.scenario.v_cruise)
+            actions[handed] = policy.command(team, heading)[handed]
+        return actions
+
+
 class LGVF(Policy):
     """LGVF standoff tracking with speed-based phase keeping (docs/model.md §3.2, paper §5.2).
 
@@ -223,4 +262,4 @@ class LGVF(Policy):
         return self.command(team, *self.guidance(team))
 
 
-__all__ = ["LGVF", "lgvf_field", "lgvf_heading", "phase_errors", "field_scalar", "heading_scalar"]
+__all__ = ["HandOver", "LGVF", "lgvf_field", "lgvf_heading", "phase_errors", "field_scalar", "heading_scalar"]

@@ -20,11 +20,26 @@ Beyond the paper: the information alone is myopic. At 100 km the range scans car
 400 times the information of the bearing scans (docs/model.md §2, R ~ 17), so once the bearings are
 spread, flying *away* for 90 s costs about 0.01 nats, while turning back costs more (the turn
 moves the bearings): from a formed geometry and a plan that flies away, the solver keeps
-flying away, which is the divergence of the paper's Fig. 12. The objective therefore carries
-a range-opening penalty ``closing_weight * sum_{i,j} max(0, -cos beta_ij)^2`` (``beta_ij``:
-heading of UAV i relative to its line of sight to the predicted target at planning point j,
-so ``-cos beta`` is the opening range rate over the speed). Closing and tangential flight
-(the triangulating turn) cost nothing; ``closing_weight = 0`` is the bare objective.
+flying away, which is the divergence of the paper's Fig. 12. Nor does a 90 s horizon see what
+closing in buys over the next 1000 s (the bearing information grows as 1/r^2), so a planner free
+to fly across the line of sight triangulates first and arrives late or never. The objective
+therefore carries a **closing cone**: ``closing_weight * sum_{i,j} max(0, closing_cos - cos beta_ij)^2``
+(``beta_ij``: heading of UAV i relative to its line of sight to the predicted target at planning
+point j, so ``cos beta`` is the closing range rate over the speed). Inside the cone,
+``|beta| <= acos(closing_cos)``, only the information decides; outside it the penalty grows
+quadratically. ``closing_cos`` = 0.5 (60 degrees) **(chosen)** from the arrival rule
+(docs/model.md §4.4): a team inside the cone closes at half its speed or faster, which is what the
+corridor asks after its grace, so RHO keeps the rule by construction rather than by tuning;
+and a 60-degree offset still spreads the bearings about as fast as flying across the line of sight
+(the closing raises the bearing rate v sin beta / r: two UAVs reach 90 degrees from 113 km in ~750 s
+at 60 degrees, ~810 s at 90). ``closing_cos = 0`` is the earlier range-opening penalty
+(tangential flight free), ``closing_weight = 0`` the bare objective.
+
+**Hand-over.** Like feedback guidance (docs/model.md §3.1), a UAV inside ``standoff`` (R0 = 20 km) of
+the estimate hands over to the LGVF orbit (docs/model.md §3.2) and flies it for the rest of the
+episode; an env whose UAVs have all handed over stops planning. The planner is for the approach,
+the stage the paper poses it for; without the hand-over (``handover=False``) it plans on inside
+R0, where nothing in its objective keeps it off the target.
 
 Inside the standoff the paper is silent; the planner keeps planning. The bearing
 information grows as 1/r^2, so in the planner the range is clamped at ``min_range``:
@@ -44,6 +59,7 @@ from uavtrack_env.models.fim import bearing_separations
 from uavtrack_env.models.kinematics import fraction_from_speed, wrap_angle
 from uavtrack_env.team import TeamPicture
 
+from .lgvf import HandOver
 from .policy import Policy
 
 #: Warm starts understood by name (a callable ``f(policy, team) -> (B, N, Np)`` works too).
@@ -65,8 +81,13 @@ class RecedingHorizon(Policy):
         maxiter: iteration cap of one solve.
         min_range: range clamp [m] of the planner's sensor information (default: the
             scenario's ``min_fuse_range``, at least 1 m): the filter fuses nothing closer.
-        closing_weight: weight of the range-opening penalty (module notes) **(chosen)** 1.0
-            per unit ``(-cos beta)^2`` and planning point; 0 = docs/model.md §3.3's objective alone.
+        closing_weight: weight of the closing cone (module notes) **(chosen)** 1.0 per unit
+            ``(closing_cos - cos beta)^2`` and planning point; 0 = docs/model.md §3.3's objective alone.
+        closing_cos: the cone's edge, ``cos`` of the largest heading offset from the line of sight
+            that costs nothing **(chosen)** 0.5 (60 degrees, the arrival rule's closing fraction);
+            0 = only an opening range costs (the planner before the arrival rule).
+        handover: hand each UAV over to the LGVF orbit inside ``standoff`` of the estimate (module notes).
+        standoff: the hand-over radius R0 [m], also the orbit's radius (default 20 km, feedback's).
         warm_starts: candidates tried per env, the best kept: ``"shift"`` (previous plan
             shifted to now), ``"feedback"`` (FeedbackGuidance rolled out over the horizon;
             ``"pursuit"`` stands in when it is not importable), ``"pursuit"``, ``"straight"``
@@ -87,6 +108,9 @@ class RecedingHorizon(Policy):
         maxiter: int = 60,
         min_range: float | None = None,
         closing_weight: float = 1.0,
+        closing_cos: float = 0.5,
+        handover: bool = True,
+        standoff: float = 20_000.0,
         warm_starts=("shift", "feedback"),
         feedback_params: dict | None = None,
     ):
@@ -110,6 +134,13 @@ class RecedingHorizon(Policy):
         if not closing_weight >= 0:
             raise ValueError(f"closing_weight must be >= 0, got {closing_weight!r}")
         self.closing_weight = float(closing_weight)
+        if not -1.0 <= closing_cos <= 1.0:
+            raise ValueError(f"closing_cos must lie in [-1, 1], got {closing_cos!r}")
+        self.closing_cos = float(closing_cos)
+        if not isinstance(handover, (bool, np.bool_)):
+            raise ValueError(f"handover must be true or false, got {handover!r}")
+        #: the hand-over latch to the LGVF orbit (None without ``handover``)
+        self._orbit = HandOver(standoff) if handover else None
         self.warm_starts = tuple(warm_starts)
         self.min_range = float(min_range if min_range is not None else max(sc.min_fuse_range, 1.0))
         if not self.min_range > 0:
@@ -145,6 +176,8 @@ class RecedingHorizon(Policy):
     def _clear(self):
         self._plan = None  # (B, N, Np) current plans
         self._plan_step = None  # (B,) simulator step at which each plan starts
+        if getattr(self, "_orbit", None) is not None:
+            self._orbit.reset()
 
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode: forget the plans (docs/model.md §3.3)."""
@@ -164,6 +197,13 @@ class RecedingHorizon(Policy):
         """``(B,)`` int, a copy: the simulator step at which each env's :attr:`current_plan` was
         made; ``None`` before the first decision after :meth:`reset`."""
         return None if self._plan_step is None else self._plan_step.copy()
+
+    @property
+    def handed(self) -> np.ndarray | None:
+        """``(B, N)`` bool, a copy: which UAVs have handed over to the LGVF orbit this episode;
+        ``None`` before the first decision after :meth:`reset` or without ``handover``."""
+        handed = None if self._orbit is None else self._orbit.handed
+        return None if handed is None else handed.copy()
 
     @property
     def feedback_guidance(self):
@@ -195,6 +235,9 @@ class RecedingHorizon(Policy):
         # a reset env's clock runs backwards; its old plan means nothing
         fresh |= age < 0
         todo = fresh | (age >= self.replan_every)
+        handed = self._orbit.update(self, team) if self._orbit is not None else None
+        if handed is not None:
+            todo &= ~handed.all(axis=1)  # nothing left to plan
         if todo.any():
             t0 = time.perf_counter()
             idx = np.flatnonzero(todo)
@@ -208,7 +251,10 @@ class RecedingHorizon(Policy):
             self.plan_latency_s.append((time.perf_counter() - t0) / len(idx))
         seg = np.clip((step - self._plan_step) // self.m, 0, self.Np - 1)
         turn = self._plan[np.arange(B), :, seg]
-        return np.stack([turn, np.full_like(turn, self._speed_frac)], axis=-1)
+        act = np.stack([turn, np.full_like(turn, self._speed_frac)], axis=-1)
+        if handed is not None and handed.any():
+            act = self._orbit.apply(self, team, act)
+        return act
 
     # -- planning -------------------------------------------------------------------
     def plan(self, team: TeamPicture, prev=None) -> np.ndarray:
@@ -329,8 +375,8 @@ class RecedingHorizon(Policy):
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """Planning objective per env and, if asked, its exact gradient ``df/du``.
 
-        ``f(u) = sum_j -log det E^T P_j E - closing_weight sum_{i,j} max(0, -cos beta_ij)^2``:
-        the information of docs/model.md §3.3 less the range-opening penalty (``beta_ij``: heading of
+        ``f(u) = sum_j -log det E^T P_j E - closing_weight sum_{i,j} max(0, closing_cos - cos beta_ij)^2``:
+        the information of docs/model.md §3.3 less the closing cone (``beta_ij``: heading of
         UAV i relative to its line of sight to the predicted target at planning point j).
         Returns ``(f (B,), g (B, N, Np) or None)``; ``parts``, if given, receives ``info`` and
         ``penalty`` ``(B,)``. The update uses the covariance form
@@ -370,12 +416,12 @@ class RecedingHorizon(Policy):
             P = M - KT @ np.swapaxes(K, -1, -2)
             info += np.log(detS / detW)
             store.append((KT, P))
-        # range-opening penalty at the planning points (see the module notes)
+        # the closing cone at the planning points (see the module notes)
         psi_pt = psi[..., self.m - 1 :: self.m] + self._aw * u
         ch, sh = np.cos(psi_pt), np.sin(psi_pt)
         rho = np.sqrt(se)
         cb = (ch * d[..., 0] + sh * d[..., 1]) / rho
-        opening = np.maximum(-cb, 0.0)
+        opening = np.maximum(self.closing_cos - cb, 0.0)
         pen = self.closing_weight * (opening**2).sum(axis=(1, 2))
         f = info - pen
         if parts is not None:

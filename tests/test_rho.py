@@ -247,6 +247,9 @@ def test_parameter_validation():
         {"tol": 0.0},
         {"maxiter": -1},
         {"closing_weight": -1.0},
+        {"closing_cos": 1.5},
+        {"handover": "yes"},
+        {"standoff": -1.0},
         {"warm_starts": ("nope",)},
         {"min_range": -5.0},
     ):
@@ -290,6 +293,47 @@ def test_information_alone_is_myopic():
     pol = RecedingHorizon(sc, w.model, replan_every=10, closing_weight=0.0, warm_starts=("shift", _flee))
     r0, r1, _ = _episode(pol, w)
     assert (r1 > r0 + 30_000.0).all(), (r0, r1)
+
+
+def test_approaches_inside_its_closing_cone_and_forms_the_geometry_before_feedback():
+    """From the paper's starts every UAV closes at about half its speed (the cone's edge, cos 60
+    degrees) or faster while the bearings spread to 90 degrees sooner than feedback guidance
+    spreads them (the paper's §5.1 claim)."""
+    from baselines.feedback import FeedbackGuidance
+    from baselines.metrics import formation_error, time_to_formation
+    from uavtrack_env.models.fim import bearing_separations
+
+    times = {}
+    for cls in (RecedingHorizon, FeedbackGuidance):
+        sc, w = _world("paper-2uav", B=2, steps=0, seeds=[1000, 1001], horizon=1200.0)
+        pol = cls(sc, w.model)
+        r0 = _ranges(w).copy()
+        err = []
+        for k in range(sc.n_steps):
+            w.act(pol.act_batch(w.team()))
+            err.append(formation_error(bearing_separations(w.uav_pos, w.target_xy)))
+            if k + 1 == 800 and cls is RecedingHorizon:
+                # the cone is a penalty, not a wall: the slowest UAV here averages 0.44 v
+                assert (_ranges(w) < r0 - 0.4 * sc.v_cruise * 800.0).all(), (r0, _ranges(w))
+        times[cls.__name__] = np.nan_to_num(time_to_formation(np.stack(err, axis=-1), sc.dt), nan=np.inf)
+    assert (times["RecedingHorizon"] < times["FeedbackGuidance"] - 100.0).all(), times
+
+
+def test_hands_over_to_the_orbit_and_stops_planning():
+    """Inside R0 = 20 km of the estimate a UAV flies the LGVF orbit for the rest of the episode
+    (it never enters the 15 km keep-out radius), and an env whose UAVs all handed over plans no more."""
+    starts = ((60_000.0, 60_000.0), (100_000.0, 60_000.0))  # 28 km from the target
+    sc, w = _world("paper-2uav", B=1, steps=0, uav_starts=starts, horizon=900.0)
+    pol = RecedingHorizon(sc, w.model, replan_every=10)
+    closest = np.inf
+    for _ in range(sc.n_steps):
+        w.act(pol.act_batch(w.team()))
+        closest = min(closest, _ranges(w).min())
+    assert pol.handed.all() and closest > 17_000.0, (pol.handed, closest)
+    assert abs(_ranges(w) - 20_000.0).max() < 1_500.0, _ranges(w)
+    assert len(pol.plan_latency_s) < sc.n_steps / 10 - 20  # planning stopped once both were on the orbit
+    off = RecedingHorizon(sc, w.model, handover=False)
+    assert off.handed is None
 
 
 @pytest.mark.parametrize("name", ["paper-2uav", "paper-3uav", "paper-4uav", "maneuver-2uav"])

@@ -10,11 +10,11 @@ import uavtrack_env as ue
 from baselines import make_policy, policy_class
 from baselines.feedback import FeedbackGuidance
 from baselines.lgvf import LGVF
-from baselines.simple import Pursuit, RandomPolicy
+from baselines.simple import OffsetPursuit, Pursuit, RandomPolicy
 from uavtrack_env.fim import bearing_separations
 from uavtrack_env.team import TeamPicture
 
-SCRIPTED = ["feedback", "lgvf", "pursuit", "random"]
+SCRIPTED = ["feedback", "lgvf", "pursuit", "offset_pursuit", "random"]
 TEAM_KEYS = {
     "uav_states",
     "estimate",
@@ -36,6 +36,38 @@ def test_registry_resolves_to_these_classes():
     assert policy_class("lgvf") is LGVF
     assert policy_class("pursuit") is Pursuit
     assert policy_class("random") is RandomPolicy
+    assert policy_class("offset_pursuit") is OffsetPursuit
+
+
+def test_offset_pursuit_fans_out_by_bearing_and_hands_over():
+    """Three UAVs: the outer ones (by bearing from the estimate) turn 45 degrees outward from the
+    line of sight, the middle one flies at the estimate; inside 20 km every UAV flies the orbit."""
+    from uavtrack_env.world import World
+
+    sc = ue.scenarios.get("paper-3uav")
+    w = World(sc, num_envs=1)
+    w.reset(seeds=[0])
+    pol = OffsetPursuit(sc, w.model)
+    team = w.team()
+    d = team.uav_states[0, :, :2] - pol.estimate_xy(team)[0]
+    theta = np.arctan2(d[:, 1], d[:, 0])
+    order = np.argsort(theta)  # no wrap here: the bearings lie within a few degrees
+    a = pol.decide(team, None)
+    # the turn command saturates toward each heading; its sign says which way each UAV turns
+    want = theta + np.pi - np.radians([-45.0, 0.0, 45.0])[np.argsort(order)]
+    turn_sign = np.sign(np.angle(np.exp(1j * (want - team.uav_states[0, :, 2]))))
+    assert np.array_equal(np.sign(a[0, :, 0]), turn_sign), (a, want)
+    with pytest.raises(ValueError, match="offset_deg"):
+        OffsetPursuit(sc, w.model, offset_deg=90)
+    near = ue.scenarios.get("paper-3uav", uav_starts=((50e3, 80e3), (80e3, 50e3), (110e3, 80e3)), horizon=900.0)
+    w = World(near, num_envs=1)
+    w.reset(seeds=[0])
+    pol = OffsetPursuit(near, w.model)
+    closest = np.inf
+    while not w.truncated.all():
+        w.act(pol.act_batch(w.team()))
+        closest = min(closest, np.hypot(*(w.uav_pos[0] - w.target_xy[0]).T).min())
+    assert pol.orbit.handed.all() and closest > 15_000.0, closest
 
 
 def test_pursuit_flies_at_the_estimate_at_cruise_speed():

@@ -29,6 +29,7 @@ SERIES = (
     "nees",
     "form_err",
     "crlb_pos",
+    "crlb_opt",
     "min_range",
     "min_sep",
     "max_range",
@@ -68,7 +69,7 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
     world.reset(seeds=seeds)
     policy = make_policy(spec.policy, world, **spec.policy_params)
     policy.reset(seed=seeds[0])
-    pcrlb = metrics.PCRLB(world)
+    pcrlb, anchor = metrics.PCRLB(world), metrics.PCRLB(world)
     start_range = world.start_range.copy()
     T, M = sc.n_steps, len(seeds)
     out = {k: np.empty((M, T)) for k in SERIES + TRACK_SERIES}
@@ -90,6 +91,7 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         out["nees"][:, k] = metrics.nees(err, w.P)
         out["form_err"][:, k] = metrics.formation_error(bearing_separations(w.uav_pos, w.target_xy))
         out["crlb_pos"][:, k] = pcrlb.step()
+        out["crlb_opt"][:, k] = anchor.step(metrics.optimal_geometry_positions(w.uav_pos, w.target_xy))
         reward[:, k] = w.last_reward
         # the rules are scored from the truth, never from the estimate a policy sees
         rng = rules.ranges(w.uav_pos, w.target_xy)
@@ -151,6 +153,7 @@ def episode_records(result: dict, window: tuple = (0.0, None)) -> list[dict]:
             "nees_mean": float(s["nees"][m].mean()),
             "formation_time": None if np.isnan(ttf[m]) else float(ttf[m]),
             "return": float(s["reward"][m].sum()),
+            **_bound_record(s, m, result["dt"], window),
             **metrics.rule_record(
                 s["min_range"][m],
                 s["min_sep"][m],
@@ -165,6 +168,15 @@ def episode_records(result: dict, window: tuple = (0.0, None)) -> list[dict]:
         }
         for m, seed in enumerate(result["seeds"])
     ]
+
+
+def _bound_record(s: dict, m: int, dt: float, window: tuple) -> dict:
+    """Episode ``m``'s bounds as RMS over ``window``: the PCRLB of its flown trajectory and the
+    optimal-geometry anchor at its ranges (``metrics.optimal_geometry_positions``)."""
+    out = {"pcrlb_rms": float(metrics.episode_rms(s["crlb_pos"][m : m + 1], dt, window)[0])}
+    if "crlb_opt" in s:
+        out["geometry_bound_rms"] = float(metrics.episode_rms(s["crlb_opt"][m : m + 1], dt, window)[0])
+    return out
 
 
 def _track_record(s: dict, m: int) -> dict:

@@ -59,6 +59,9 @@ COLUMNS = [
     ("formation_time_median", "formation [s]", "{:.0f}", True),
     ("final_formation_err_deg", "final δ err [°]", "{:.1f}", True),
     ("efficiency", "RMSE/PCRLB", "{:.3f}", None),
+    ("pcrlb_rms_mean", "PCRLB, window [m]", "{:.2f}", None),
+    ("geometry_bound_rms_mean", "best-geometry bound [m]", "{:.2f}", None),
+    ("gap_closed", "gap closed vs LGVF", "{:.0%}", None),
     ("anees", "ANEES", "{:.2f}", None),
     ("latency_us", "latency [µs]", "{:.0f}", True),
     ("return_mean", "return", "{:.2f}", False),
@@ -197,6 +200,11 @@ class Unit:
     policies: dict = field(default_factory=dict)  # label -> spec
     skipped: dict = field(default_factory=dict)  # label -> why
 
+    @property
+    def metric(self) -> str:
+        """The headline metric (``metrics.episode_headlines``): the task's, ``pos_rms`` for a bare scenario."""
+        return self.task.metric if self.task is not None else "pos_rms"
+
     def build(self):
         """The scenario object (validates the overrides)."""
         return scenarios.get(self.scenario, **self.overrides)
@@ -274,12 +282,14 @@ def evaluate(
 
 
 # -- statistics ----------------------------------------------------------------------------
-def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE) -> dict:
+def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE, metric: str = "pos_rms") -> dict:
     """The scalar metrics of one policy on one scenario (``window``: the headline's, in s).
 
     Besides the time-mean RMSE columns: ``headline_*`` (mean and 95 % CI over seeds of the
-    per-episode position RMS error over ``window``) and the rule columns (violations, closest
-    UAV-target range, time inside the keep-out radius, closest UAV-UAV separation).
+    per-episode ``metric`` over ``window``, ``metrics.episode_headlines``), ``window_rms_*``
+    (the same for the position RMS error, the earlier headline) and the rule columns
+    (violations, closest UAV-target range, time inside the keep-out radius, closest UAV-UAV
+    separation, arrival).
     """
     s = metrics.summarise(res["series"], res["dt"], res["n_state"])
     s["latency_us"] = res["latency_us"]
@@ -293,8 +303,10 @@ def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE) -> dict:
         if 0 <= k < T:
             s[f"pos_rmse_t{t}"] = float(pos_rmse[k])
     if "min_range" in res["series"]:
-        head = stats.mean_ci(headline_values(res, window))
+        head = stats.mean_ci(headline_values(res, window, metric))
         s.update(headline_mean=head.mean, headline_lo=head.lo, headline_hi=head.hi, headline_n=head.n)
+        rms = head if metric == "pos_rms" else stats.mean_ci(headline_values(res, window, "pos_rms"))
+        s.update(window_rms_mean=rms.mean, window_rms_lo=rms.lo, window_rms_hi=rms.hi)
         recs = episode_records(res, window)
         inside = stats.mean_ci([r["time_inside_s"] for r in recs])
         seps = [r["min_separation_m"] for r in recs if r["min_separation_m"] is not None]
@@ -310,6 +322,8 @@ def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE) -> dict:
             time_inside_hi=inside.hi,
             min_separation_min_m=float(min(seps)) if seps else None,
         )
+        bounds = {k: [r[k] for r in recs] for k in ("pcrlb_rms", "geometry_bound_rms") if k in recs[0]}
+        s.update({f"{k}_mean": float(np.mean(v)) for k, v in bounds.items()})
         if "arrival_violation" in recs[0]:
             arrived = [r["arrival_time_s"] for r in recs if r["arrival_time_s"] is not None]
             s.update(
@@ -324,9 +338,12 @@ def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE) -> dict:
     return s
 
 
-def headline_values(res: dict, window: tuple) -> np.ndarray:
-    """Per-seed headline values: each episode's position RMS error over ``window`` [m]."""
-    return metrics.episode_rms(res["series"]["pos_sq"], res["dt"], tuple(window))
+def headline_values(res: dict, window: tuple, metric: str = "pos_rms") -> np.ndarray:
+    """Per-seed headline values: each episode's ``metric`` over ``window`` (``metrics.episode_headlines``;
+    ``pos_rms``, the position RMS error [m], by default)."""
+    if metric == "pos_rms":
+        return metrics.episode_rms(res["series"]["pos_sq"], res["dt"], tuple(window))
+    return metrics.episode_headlines(res["series"]["pos_sq"], res["dt"], tuple(window))[metric]
 
 
 def _common(a_seeds, a_vals, b_seeds, b_vals):
@@ -369,13 +386,18 @@ def rank_policies(per_seed: dict, violations: dict | None = None, allow_violatio
 
 def unit_summary(unit: Unit, results: dict, reference: str | None, allow_violations: bool) -> tuple[dict, list]:
     """``({label: row}, display order)`` of one unit: metrics, CIs, paired diffs, ranks."""
-    rows = {p: summary_row(r, unit.window) for p, r in results.items()}
-    per_seed = {p: (r["seeds"], headline_values(r, unit.window)) for p, r in results.items()}
+    rows = {p: summary_row(r, unit.window, unit.metric) for p, r in results.items()}
+    per_seed = {p: (r["seeds"], headline_values(r, unit.window, unit.metric)) for p, r in results.items()}
     ranks = rank_policies(per_seed, {p: rows[p]["violations"] for p in rows}, allow_violations)
     ref = reference if reference in results else None
+    anchor = rows.get("lgvf")
     for p, row in rows.items():
         row.update(ranks[p])
         row["reference"] = ref
+        if anchor is not None and "geometry_bound_rms_mean" in row:
+            # the share of the gap between LGVF and the best geometry at this policy's ranges it closes
+            gap = anchor["window_rms_mean"] - row["geometry_bound_rms_mean"]
+            row["gap_closed"] = float((anchor["window_rms_mean"] - row["window_rms_mean"]) / gap) if gap > 0 else None
         if ref is not None and p != ref:
             d = compare(per_seed, p, ref)
             row.update(
@@ -647,7 +669,7 @@ def write_outputs(
         paths = []
         if write_figures:
             paths = figures.all_figures(with_tracks, out / "figures", u.key, dt=sc.dt) if with_tracks else []
-            per_seed = {p: headline_values(pols[p], u.window) for p in order}
+            per_seed = {p: headline_values(pols[p], u.window, u.metric) for p in order}
             paths.append(
                 figures.distribution(
                     per_seed,
@@ -692,7 +714,7 @@ def write_outputs(
                 "task": u.task.as_dict() if u.task else None,
                 "scenario_name": u.scenario,
                 "window": list(u.window),
-                "metric": "pos_rms",
+                "metric": u.metric,
                 "seeds": seeds,
                 "reference": next((r["reference"] for r in summaries.get(u.key, {}).values()), None),
                 "ranking": orders.get(u.key, []),
@@ -703,16 +725,18 @@ def write_outputs(
         },
         "scenarios": {u.key: u.build().to_dict() for u in units},
         "summary": summaries,
-        "episodes": {u.key: {p: _records(r, u.window) for p, r in results.get(u.key, {}).items()} for u in units},
+        "episodes": {
+            u.key: {p: _records(r, u.window, u.metric) for p, r in results.get(u.key, {}).items()} for u in units
+        },
     }
     write_json(out / "leaderboard.json", record)
     return summaries, figs
 
 
-def _records(res: dict, window: tuple) -> list[dict]:
+def _records(res: dict, window: tuple, metric: str = "pos_rms") -> list[dict]:
     # per-episode records with the headline value the CIs and pairings were computed from
-    head = headline_values(res, window)
-    return [{**rec, "headline": float(h)} for rec, h in zip(episode_records(res), head)]
+    head = headline_values(res, window, metric)
+    return [{**rec, "headline": float(h)} for rec, h in zip(episode_records(res, window), head)]
 
 
 def _file_safe(label: str) -> str:
@@ -748,6 +772,10 @@ def rules_text(sc) -> str:
 ALL_METRICS_NOTE = """All metrics, the same episodes. They aggregate differently from the headline: *pos/vel RMSE*
 is the RMS over seeds at each step, then its mean over the whole episode (the headline is each
 seed's RMS over the task's window, then the mean over seeds); *pos ≤800 s* the same over 0-800 s.
+*PCRLB* and *best-geometry bound* are per-seed RMS over the task's window, then the mean, as the
+headline: the posterior Cramér-Rao bound of the flown trajectory, and of the same ranges flown in
+the optimal fan of docs/model.md §2 (an anchor: what geometry alone could still buy at those
+ranges). *gap closed* is the share of the gap between LGVF's error and that anchor the policy closes.
 """
 
 READING = """How to read a table: *pos error* is each episode's RMS position error of the fused estimate over

@@ -96,25 +96,50 @@ class PCRLB:
         self.world = world
         self.P = world.P.copy()  # the prior information of the filter's first scan
 
-    def step(self) -> np.ndarray:
-        """Advance after ``world.step``; returns ``tr`` of the position block of the bound."""
+    def step(self, uav_pos: np.ndarray | None = None) -> np.ndarray:
+        """Advance after ``world.step``; returns ``tr`` of the position block of the bound.
+
+        ``uav_pos`` ``(B, N, 2)``: scan from there instead of the flown positions (the
+        optimal-geometry anchor, :func:`optimal_geometry_positions`)."""
         w, sc = self.world, self.world.scenario
+        pos = w.uav_pos if uav_pos is None else uav_pos
         truth = w.truth_state()
-        r, th = range_bearing(w.uav_pos, w.target_xy)
+        r, th = range_bearing(pos, w.target_xy)
         z = np.stack([r, th], axis=-1)
         _, _, Y_pred = filters.predict(truth, self.P, w.motion_model)
         _, _, self.P = filters.fuse(
-            truth, Y_pred, w.uav_pos, z, w.detected, w.motion_model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range
+            truth, Y_pred, pos, z, w.detected, w.motion_model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range
         )
         Pp = filters.position_block(self.P, w.motion_model)
         return Pp[:, 0, 0] + Pp[:, 1, 1]
+
+
+def optimal_geometry_positions(uav_pos: np.ndarray, target_xy: np.ndarray) -> np.ndarray:
+    """The team moved onto the optimal fan of docs/model.md §2 at the ranges it flies, ``(B, N, 2)``.
+
+    Each UAV keeps its range to the *true* target; the bearings become the fan
+    ``φ_c + (k − (N − 1)/2) π/N`` about the team's circular mean bearing ``φ_c``, UAV of bearing
+    rank ``k`` in slot ``k``. At equal ranges the fan maximises ``det J_N``; the PCRLB of these
+    scans is the anchor "the best geometry at the ranges flown" beside the flown trajectory's
+    bound (at unequal ranges the fan is near-optimal, not proven optimal: an anchor, not a bound
+    on every geometry).
+    """
+    d = np.asarray(uav_pos, dtype=np.float64) - np.asarray(target_xy, dtype=np.float64)[:, None, :]
+    r = np.hypot(d[..., 0], d[..., 1])
+    phi = np.arctan2(d[..., 1], d[..., 0])
+    N = phi.shape[1]
+    centre = np.angle(np.exp(1j * phi).sum(axis=1))
+    rank = np.argsort(np.argsort(np.angle(np.exp(1j * (phi - centre[:, None]))), axis=1), axis=1)
+    fan = centre[:, None] + (rank - (N - 1) / 2.0) * np.pi / N
+    return np.asarray(target_xy)[:, None, :] + r[..., None] * np.stack([np.cos(fan), np.sin(fan)], axis=-1)
 
 
 def summarise(series: dict, dt: float, n_state: int) -> dict:
     """Aggregate per-trial series ``(M, T)`` into the leaderboard's scalar metrics.
 
     ``series`` keys: ``pos_sq``, ``vel_sq``, ``entropy``, ``nees``, ``form_err``, ``crlb_pos``
-    (trace of the bound's position block), ``reward``.
+    (trace of the bound's position block), ``reward``; ``crlb_opt`` (the optimal-geometry
+    anchor's, optional) adds ``geometry_bound_rmse_mean``.
     """
     M = series["pos_sq"].shape[0]
     pos_rmse, vel_rmse = rmse(series["pos_sq"]), rmse(series["vel_sq"])
@@ -135,6 +160,12 @@ def summarise(series: dict, dt: float, n_state: int) -> dict:
         "formation_rate": float(np.isfinite(ttf).mean()),
         "final_formation_err_deg": float(np.degrees(np.median(series["form_err"][:, -1]))),
         "return_mean": float(series["reward"].sum(axis=1).mean()),
+        "pcrlb_rmse_mean": float(bound.mean()),
+        **(
+            {"geometry_bound_rmse_mean": float(np.sqrt(np.mean(series["crlb_opt"], axis=0)).mean())}
+            if "crlb_opt" in series
+            else {}
+        ),
     }
 
 
@@ -212,6 +243,51 @@ def rule_record(
         )
     rec["violation"] = bool(rec["standoff_violation"] or arrival_violation)
     return rec
+
+
+#: The filter's start-up excluded by the ``*_after`` headlines [s]: the first scans from ~113 km
+#: leave some 35 m of error for every policy, and it has settled by about 100 s.
+STARTUP_S = 100.0
+#: The stated accuracy of the ``t_acc`` headline [m].
+ACCURACY_M = 10.0
+#: The candidate headlines of :func:`episode_headlines`, simplest first (``baselines.headline_study``)
+HEADLINES = ("pos_rms", "pos_mean", "pos_log", "pos_rms_after", "pos_mean_after", "pos_log_after", "t_acc")
+
+
+def _window_mask(T: int, dt: float, window) -> np.ndarray:
+    t = (np.arange(T) + 1) * dt
+    t1 = window[1] if window[1] is not None else np.inf
+    return (t > window[0]) & (t <= t1)
+
+
+def episode_headlines(pos_sq: np.ndarray, dt: float, window) -> dict[str, np.ndarray]:
+    """Per-episode values ``(M,)`` of every candidate headline (:data:`HEADLINES`) from squared
+    position errors ``(M, T)`` over ``window`` [s] (step ``k`` at time ``(k + 1) dt``).
+
+    ``pos_rms``: RMS error; ``pos_mean``: mean error; ``pos_log``: geometric mean error (the mean
+    log error, exponentiated); each also ``_after`` the filter's start-up (the window from
+    :data:`STARTUP_S`); ``t_acc``: the first time [s] the error's RMS over the next 60 s is below
+    :data:`ACCURACY_M` (the window's end when it never is). Lower is better for all of them.
+    """
+    pos_sq = np.asarray(pos_sq, dtype=np.float64)
+    T = pos_sq.shape[1]
+    err = np.sqrt(pos_sq)
+    out = {}
+    for tag, w in (("", tuple(window)), ("_after", (max(window[0], STARTUP_S), window[1]))):
+        m = _window_mask(T, dt, w)
+        if not m.any():
+            raise ValueError(f"window {w!r} holds no step of an episode of {T} steps of dt={dt}")
+        out[f"pos_rms{tag}"] = np.sqrt(pos_sq[:, m].mean(axis=1))
+        out[f"pos_mean{tag}"] = err[:, m].mean(axis=1)
+        out[f"pos_log{tag}"] = np.exp(np.log(np.maximum(err[:, m], 1e-9)).mean(axis=1))
+    k = max(1, int(round(60.0 / dt)))
+    csum = np.cumsum(np.pad(pos_sq, ((0, 0), (1, 0))), axis=1)
+    run = np.sqrt((csum[:, k:] - csum[:, :-k]) / k)  # RMS over the 60 s from each step
+    t = (np.arange(run.shape[1]) + 1) * dt
+    below = (run < ACCURACY_M) & _window_mask(T, dt, window)[: run.shape[1]]
+    end = window[1] if window[1] is not None else T * dt
+    out["t_acc"] = np.where(below.any(axis=1), t[np.argmax(below, axis=1)], end)
+    return out
 
 
 def episode_rms(sq_err: np.ndarray, dt: float, window: tuple[float, float | None] = (0.0, None)) -> np.ndarray:

@@ -12,8 +12,9 @@ the feedback hand-over overshoots that orbit while it turns in, to about 17.6 km
 (the minimum over 100 seeds of every preset scenario; LGVF keeps beyond 20.0 km). A 20 km
 radius would therefore flag the paper's own law; ``STANDOFF`` = 15 km = 0.75 R0 keeps 2.5 km of
 margin below the closest approach those laws really fly, and still separates them from a policy
-that closes in over the target. RHO has no standoff term: it keeps the rule on most paper
-starts but not always (and rarely from random starts), and is scored like everyone else.
+that closes in over the target. RHO, like feedback guidance, hands over to the orbit inside R0
+(before it did not, and broke the rule on most ``approach-6`` episodes); every policy is scored
+alike.
 
 **The arrival rule.** The paper's problem is the *approaching* stage, so a task is also broken by
 not approaching: UAV ``i``, which started ``r_i(0)`` from the true target, must stay inside the

@@ -213,3 +213,39 @@ def test_violation_metrics_on_a_scripted_fly_over(monkeypatch):
     ov["standoff"] = 1_000.0  # a radius it never enters
     rec = episode_records(run_episodes(EpisodeSpec("flyover_mod:Straight", "paper-2uav", overrides=ov), [7]))[0]
     assert rec["time_inside_s"] == 0.0 and rec["violation"] is False
+
+
+def test_episode_headlines_by_hand():
+    """Every candidate headline on a two-episode series worked out by hand (dt = 50 s, so the
+    start-up cut at 100 s drops the first two steps)."""
+    err = np.array([[40.0, 30.0, 9.0, 9.0, 9.0, 9.0], [20.0, 20.0, 20.0, 20.0, 20.0, 20.0]])
+    h = metrics.episode_headlines(err**2, 50.0, (0.0, 300.0))
+    np.testing.assert_allclose(h["pos_rms"], np.sqrt((err**2).mean(axis=1)))
+    np.testing.assert_allclose(h["pos_mean"], err.mean(axis=1))
+    np.testing.assert_allclose(h["pos_log"], np.exp(np.log(err).mean(axis=1)))
+    np.testing.assert_allclose(h["pos_rms_after"], [9.0, 20.0])
+    np.testing.assert_allclose(h["pos_log_after"], [9.0, 20.0])
+    # t_acc: the 60 s running RMS (two steps of 50 s) first below 10 m over steps at 150 and 200 s;
+    # the second episode never gets there: the window's end
+    np.testing.assert_allclose(h["t_acc"], [150.0, 300.0])
+    assert set(h) == set(metrics.HEADLINES)
+    with pytest.raises(ValueError, match="holds no step"):
+        metrics.episode_headlines(err**2, 50.0, (400.0, None))
+
+
+def test_optimal_geometry_positions_keep_ranges_and_form_the_fan():
+    from uavtrack_env.models.fim import bearing_separations
+
+    rng = np.random.default_rng(3)
+    tgt = rng.normal(size=(4, 2)) * 1e3
+    uav = tgt[:, None, :] + rng.uniform(20e3, 120e3, size=(4, 3, 1)) * np.stack(
+        [np.cos(a := rng.uniform(0, 1, size=(4, 3))), np.sin(a)], axis=-1
+    )
+    opt = metrics.optimal_geometry_positions(uav, tgt)
+    np.testing.assert_allclose(np.hypot(*(opt - tgt[:, None]).T), np.hypot(*(uav - tgt[:, None]).T))
+    sep = bearing_separations(opt, tgt)
+    iu = np.triu_indices(3, 1)
+    np.testing.assert_allclose(np.sort(sep[:, iu[0], iu[1]], axis=1), [[np.pi / 3, np.pi / 3, 2 * np.pi / 3]] * 4)
+    # the bearing order is kept: the UAV with the lowest bearing stays lowest
+    phi = lambda p: np.arctan2(*(p - tgt[:, None]).transpose(2, 0, 1)[::-1])  # noqa: E731
+    assert (np.argsort(phi(opt), axis=1) == np.argsort(phi(uav), axis=1)).all()

@@ -94,6 +94,12 @@ def shrink(cmd: str, scratch: Path) -> list[str] | None:
             rest += ["--num-envs", str(len(rest[rest.index("--scenario-mix") + 1].split(",")))]
     elif module == "training.curves":
         rest = _set(rest, "--out", str(scratch / "curve.png"))
+    elif module == "baselines.rule_study":
+        rest = _set(_set(rest, "--episodes", "2"), "--out", str(scratch / "rule_study.json"))
+    elif module == "baselines.headline_study":
+        rest = _set(
+            _set(_set(rest, "--episodes", "3"), "--out", str(scratch / "headline.json")), "--task", "approach-2"
+        )
     else:
         raise AssertionError(f"README command without a shrink rule: {cmd}")
     return [sys.executable, "-m", module, *rest]

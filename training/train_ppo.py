@@ -23,8 +23,13 @@ N - 1) and ``--features-extractor partner_set`` pools them without regard to the
 (``training.extractor``). ``ppo:<zip>`` then flies the model on any team of N <= K + 1 UAVs.
 
 **Within the rules.** The benchmark's tasks forbid any UAV inside ``baselines.tasks.STANDOFF``
-(15 km) of the true target. Train with ``--set keepout_radius=16000`` (the rule plus a margin): a
-reward penalty of ``keepout_penalty`` per UAV and step inside it. A penalty rather than a hard
+(15 km) of the true target, and any UAV outside its arrival corridor (docs/model.md §4.4). Train
+with ``--set keepout_radius=16000`` (the rule plus a margin): a reward penalty of
+``keepout_penalty`` per UAV and step inside it; and with ``--set arrival_radius=30000
+arrival_slack=0.25 arrival_grace=300 arrival_closing=0.6 arrival_penalty=5`` (a corridor tighter
+than the scored one, as the shipped ``ppo_general`` was): ``arrival_penalty`` per UAV and step
+outside it. The held-out evaluation that picks ``best_model.zip`` scores both rules as the
+leaderboard does and never prefers a model that breaks one. A penalty rather than a hard
 constraint because the rule is about the true target, which the team never observes: a shield
 projecting the turn command could only act on the estimate and would need a margin for its
 error anyway, while the penalty uses the truth only in the training reward, keeps the action

@@ -394,6 +394,7 @@ def unit_summary(unit: Unit, results: dict, reference: str | None, allow_violati
     for p, row in rows.items():
         row.update(ranks[p])
         row["reference"] = ref
+        row["metric"] = unit.metric
         if anchor is not None and "geometry_bound_rms_mean" in row:
             # the share of the gap between LGVF and the best geometry at this policy's ranges it closes
             gap = anchor["window_rms_mean"] - row["geometry_bound_rms_mean"]
@@ -442,12 +443,18 @@ def violation_text(row: dict) -> str:
     return f"**{v}/{n} ✗** (keep-out {row.get('standoff_violations', v)}, arrival {row.get('arrival_violations', 0)})"
 
 
-def ranked_table(rows: dict, order: list, headline: str = "pos error [m]") -> str:
-    """The ranked table: headline with CI, paired difference to the reference, the rules."""
+def ranked_table(rows: dict, order: list, headline: str | None = None) -> str:
+    """The ranked table: headline with CI, paired difference to the reference, the earlier RMS
+    headline where the task ranks by another, the rules."""
     ref = next((r.get("reference") for r in rows.values() if r.get("reference")), None)
+    metric = next((r.get("metric") for r in rows.values() if r.get("metric")), "pos_rms")
+    headline = headline or tasks.HEADLINE_LABELS[metric]
+    rms_col = metric != "pos_rms" and all("window_rms_mean" in r for r in rows.values())
     head = ["rank", "policy", f"{headline} (95 % CI)"]
     if ref:
         head += [f"Δ vs {ref} (95 % CI)", f"P(better than {ref})"]
+    if rms_col:
+        head += ["pos RMS error [m] (95 % CI)"]
     head += [
         "violations (keep-out / arrival)",
         "closest range [km]",
@@ -468,6 +475,8 @@ def ranked_table(rows: dict, order: list, headline: str = "pos error [m]") -> st
                     stats.Estimate(r["vs_ref_diff"], r["vs_ref_lo"], r["vs_ref_hi"], 0).fmt("{:+.2f}") + mark,
                     _fmt(r["vs_ref_p_improve"], "{:.0%}"),
                 ]
+        if rms_col:
+            cells.append(_est(r, "window_rms"))
         cells += [
             violation_text(r),
             _fmt(r["min_range_min_m"] / 1e3, "{:.1f}"),
@@ -505,7 +514,8 @@ def markdown_table(rows: dict, order: list | None = None) -> str:
 
 
 def suite_table(summaries: dict, units: list[Unit]) -> str:
-    """Policies × tasks: headline mean [95 % CI] (rank), ✗ for rule violations, – where skipped."""
+    """Policies × tasks: headline mean [95 % CI] (rank), ✗ for rule violations, – where skipped
+    (the headline is each task's ``metric``, ``tasks.HEADLINE_LABELS``)."""
     pols = list(dict.fromkeys(p for u in units for p in list(u.policies) + list(u.skipped)))
     lines = ["| policy | " + " | ".join(u.key for u in units) + " |", "|---|" + "---|" * len(units)]
     for p in pols:
@@ -661,7 +671,8 @@ def write_outputs(
         w = f"{u.window[0]:.0f}–{u.window[1]:.0f} s" if u.window[1] is not None else "the whole episode"
         rule = rules_text(sc)
         md.append(f"## {u.key}\n")
-        md.append(f"Scenario `{sc.name}` ({sc.n_uavs} UAVs); headline: position RMS error over {w}; rule: {rule}.\n")
+        label = tasks.HEADLINE_LABELS[u.metric].split(" [")[0]
+        md.append(f"Scenario `{sc.name}` ({sc.n_uavs} UAVs); headline: {label} over {w}; rules: {rule}.\n")
         md.append(ranked_table(rows, order) + "\n")
         md.append(ALL_METRICS_NOTE)
         md.append(markdown_table(rows, order) + "\n")
@@ -674,7 +685,7 @@ def write_outputs(
                 figures.distribution(
                     per_seed,
                     out / "figures" / f"{u.key}_distribution.png",
-                    f"{u.key}: per-seed position RMS error ({w})",
+                    f"{u.key}: per-seed {label} ({w})",
                     marked={p for p in order if rows[p]["violations"]},
                 )
             )
@@ -778,8 +789,10 @@ the optimal fan of docs/model.md §2 (an anchor: what geometry alone could still
 ranges). *gap closed* is the share of the gap between LGVF's error and that anchor the policy closes.
 """
 
-READING = """How to read a table: *pos error* is each episode's RMS position error of the fused estimate over
-the task's window, averaged over the seeds, with its 95 % bootstrap interval over seeds. Every policy
+READING = """How to read a table: the headline (*mean pos error*) is each episode's mean position error of
+the fused estimate over the task's window, averaged over the seeds, with its 95 % bootstrap
+interval over seeds (chosen for separating methods, `baselines/headline_study.py`; the earlier
+headline, each episode's RMS error over the window, is the *pos RMS error* column). Every policy
 runs the same seeds, so *Δ vs reference* is the mean per-seed difference (negative: better) with its
 interval, and *P(better)* the share of seeds on which the policy beat the reference; `~` marks a
 difference whose interval includes 0 (not distinguishable at these episodes). *rank* `=k` shares rank

@@ -80,6 +80,23 @@ RULE_OVERRIDES = {
     "arrival_grace": ARRIVAL_GRACE,
     "arrival_closing": ARRIVAL_CLOSING,
 }
+#: The headline every task ranks by: the mean position error over the window. Chosen by the
+#: criterion of ``baselines.headline_study`` (written before the runs; docs/headline_study.json):
+#: the median over tasks of the median standardised paired effect between the paper's laws was
+#: 4.62 for the mean error, 4.12 for the RMS (the earlier headline, which squares the ~35 m of
+#: filter start-up every policy shares), 4.76 for the RMS after a 100 s start-up cut, and the
+#: simpler candidate within 10 % of the best wins. The RMS stays in every table as a column.
+HEADLINE = "pos_mean"
+#: How each headline reads in a table header
+HEADLINE_LABELS = {
+    "pos_rms": "pos RMS error [m]",
+    "pos_mean": "mean pos error [m]",
+    "pos_log": "geometric-mean pos error [m]",
+    "pos_rms_after": "pos RMS error after 100 s [m]",
+    "pos_mean_after": "mean pos error after 100 s [m]",
+    "pos_log_after": "geometric-mean pos error after 100 s [m]",
+    "t_acc": "time to 10 m [s]",
+}
 #: End of the approach window [s]: from about 113 km at 110 m/s no UAV reaches R0 before ~850 s.
 APPROACH_WINDOW = (0.0, 800.0)
 WHOLE_EPISODE = (0.0, None)
@@ -89,8 +106,10 @@ WHOLE_EPISODE = (0.0, None)
 class Task:
     """One benchmark task: a scenario with overrides, the rule, the headline metric and its window.
 
-    ``metric`` is the per-episode value the task ranks by (lower is better): ``pos_rms``, the
-    RMS position error of the estimate over ``window`` [s] (``(t0, None)``: to the horizon).
+    ``metric`` is the per-episode value the task ranks by (lower is better), one of
+    ``metrics.HEADLINES`` over ``window`` [s] (``(t0, None)``: to the horizon): ``pos_mean``, the
+    mean position error of the estimate, chosen by ``baselines.headline_study`` (see
+    :data:`HEADLINE`); the earlier ``pos_rms`` stays beside it in every table.
     """
 
     name: str
@@ -99,7 +118,7 @@ class Task:
     window: tuple = APPROACH_WINDOW
     standoff: float = STANDOFF
     overrides: dict = field(default_factory=dict)
-    metric: str = "pos_rms"
+    metric: str = HEADLINE
 
     def scenario_overrides(self, extra: dict | None = None) -> dict:
         """The overrides that build this task's scenario (both rules included), plus ``extra``."""
@@ -233,7 +252,7 @@ def markdown_table() -> str:
         w = f"{t.window[0]:.0f}–{t.window[1]:.0f} s" if t.window[1] is not None else "whole episode"
         sc = t.scenario + "".join(f" + {k}={v}" for k, v in t.overrides.items())
         lines.append(
-            f"| `{t.name}` | `{sc}` | position RMS error, {w} | no UAV within {t.standoff / 1e3:.0f} km "
+            f"| `{t.name}` | `{sc}` | {HEADLINE_LABELS[t.metric].split(' [')[0]}, {w} | no UAV within {t.standoff / 1e3:.0f} km "
             f"of the true target; every UAV inside its arrival corridor | {t.description.split(';')[0]} |"
         )
     return "\n".join(lines)

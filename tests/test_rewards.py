@@ -183,6 +183,28 @@ def test_keepout_is_measured_from_the_true_target():
     np.testing.assert_allclose(r_pen, r_base - 1.0, rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.parametrize("reward", REWARDS)
+def test_arrival_penalty_is_per_km_outside_the_corridor(reward):
+    """A corridor closing at the full cruise speed from the start (no slack, no grace): a UAV
+    flying across the line of sight falls behind it and pays ``arrival_penalty`` per km outside;
+    a UAV inside the floor radius pays nothing."""
+    from uavtrack_env import rules
+
+    starts = ((80_000.0, 50_000.0), (80_000.0, 75_000.0))  # 30 km and 5 km from the target
+    kw = dict(uav_starts=starts, reward=reward, horizon=5.0, uav_heading0=0.0)
+    rule = dict(arrival_radius=10_000.0, arrival_slack=0.0, arrival_grace=0.0, arrival_closing=1.0)
+    base, pen = _world("paper-2uav", envs=2, **kw), _world("paper-2uav", envs=2, **kw, **rule, arrival_penalty=0.5)
+    off = _world("paper-2uav", envs=2, **kw, **rule)  # the rule without a penalty: the reward is untouched
+    r_base, r_pen, r_off = _same_steps([base, pen, off])
+    # after the steps taken: c = max(10 km, r(0) - 110 m/s * t); the far UAV flew east, across its line of sight
+    c = rules.corridor(pen.start_range, pen.t[:, None] * pen.scenario.dt, pen.scenario)
+    excess = np.maximum(np.linalg.norm(pen.uav_pos - pen.target_xy[:, None], axis=-1) - c, 0.0).sum(axis=1)
+    assert (c[:, 1] == 10_000.0).all() and (excess > 300.0).all()
+    np.testing.assert_allclose(r_pen[-1], r_base[-1] - 0.5 * excess / 1e3, rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(r_off, r_base)
+    np.testing.assert_array_equal(pen.P, base.P)
+
+
 def test_separation_penalty_needs_two_uavs():
     kw = dict(n_uavs=1, uav_starts=((0.0, 0.0),), reward="fim_logdet", horizon=5.0)
     base, pen = _world("paper-2uav", envs=1, **kw), _world("paper-2uav", envs=1, **kw, min_separation=1e6)

@@ -14,8 +14,8 @@
 
 Penalties (off by default): ``separation_penalty`` for each UAV pair closer than
 ``min_separation``, ``keepout_penalty`` for each UAV inside ``keepout_radius`` of the true
-target, ``arrival_penalty`` for each UAV outside its arrival corridor (``rules.py``; a training
-signal for the approach rule). Everything is multiplied by ``reward_scale``.
+target, ``arrival_penalty`` per UAV and km outside its arrival corridor (``rules.py``; a
+training signal for the approach rule). Everything is multiplied by ``reward_scale``.
 
 The rewards are the entries of :data:`REWARD_TABLE`: a new one is one ``REWARD_TABLE.register``
 call (docs/contributing.md, "Adding a variant"); ``Scenario.reward`` accepts it at once.
@@ -155,17 +155,20 @@ def penalised_one(r, uav, truth, min_separation, separation_penalty, keepout_rad
 
 @njit(cache=True, error_model="numpy")
 def arrival_penalised_one(r, uav, truth, start_range, time, c):
-    """``r`` minus ``arrival_penalty`` per UAV outside its arrival corridor (``rules.corridor_one``)
-    at ``time`` [s]; off unless both ``arrival_radius`` and ``arrival_penalty`` are positive."""
+    """``r`` minus ``arrival_penalty`` per UAV and km outside its arrival corridor
+    (``rules.corridor_one``) at ``time`` [s]: zero on the corridor's edge and growing with the
+    distance beyond it, so a policy near the edge is not kicked by a step. Off unless both
+    ``arrival_radius`` and ``arrival_penalty`` are positive."""
     if c.arrival_radius > 0 and c.arrival_penalty > 0:
-        outside = 0
+        excess = 0.0
         for i in range(uav.shape[0]):
             lim = corridor_one(
                 start_range[i], time, c.arrival_radius, c.arrival_slack, c.arrival_grace, c.arrival_closing, c.v_cruise
             )
-            if np.hypot(uav[i, 0] - truth[0], uav[i, 1] - truth[3]) > lim:
-                outside += 1
-        r = r - c.arrival_penalty * outside
+            out = np.hypot(uav[i, 0] - truth[0], uav[i, 1] - truth[3]) - lim
+            if out > 0:
+                excess += out
+        r = r - c.arrival_penalty * excess * 1e-3
     return r
 
 

@@ -9,7 +9,7 @@ UAV ``i`` of a team that started at range ``r_i(0)`` from the *true* target keep
 corridor starts to close (``arrival_grace``), ``kappa`` the fraction of the cruise speed ``v`` it
 then closes at (``arrival_closing``). ``baselines.tasks`` argues the numbers from what the
 paper's laws fly. The evaluation scores the rule; the reward reads it only through
-``arrival_penalty``, a training signal.
+``arrival_penalty`` (per UAV, step and km outside the corridor), a training signal.
 """
 
 from __future__ import annotations

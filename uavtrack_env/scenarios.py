@@ -157,8 +157,8 @@ class Scenario:
     # the arrival rule (docs/model.md §4.4; baselines.tasks sets it): UAV i must stay inside the
     # closing corridor c_i(t) = max(arrival_radius, (1 + arrival_slack) r_i(0)
     # - arrival_closing * v_cruise * max(0, t - arrival_grace)) about the true target, r_i(0) its
-    # range at reset; arrival_radius = 0 = no rule. ``arrival_penalty`` (reward per UAV-second
-    # outside the corridor, 0 = off) is the one part the reward reads: a training signal
+    # range at reset; arrival_radius = 0 = no rule. ``arrival_penalty`` (reward per UAV, step and
+    # km outside the corridor, 0 = off) is the one part the reward reads: a training signal
     arrival_radius: float = 0.0
     arrival_slack: float = 0.35
     arrival_grace: float = 400.0

@@ -343,7 +343,7 @@ def headline_values(res: dict, window: tuple, metric: str = "pos_rms") -> np.nda
     ``pos_rms``, the position RMS error [m], by default)."""
     if metric == "pos_rms":
         return metrics.episode_rms(res["series"]["pos_sq"], res["dt"], tuple(window))
-    return metrics.episode_headlines(res["series"]["pos_sq"], res["dt"], tuple(window))[metric]
+    return metrics.episode_headlines(res["series"]["pos_sq"], res["dt"], tuple(window), (metric,))[metric]
 
 
 def _common(a_seeds, a_vals, b_seeds, b_vals):

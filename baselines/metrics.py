@@ -260,33 +260,44 @@ def _window_mask(T: int, dt: float, window) -> np.ndarray:
     return (t > window[0]) & (t <= t1)
 
 
-def episode_headlines(pos_sq: np.ndarray, dt: float, window) -> dict[str, np.ndarray]:
-    """Per-episode values ``(M,)`` of every candidate headline (:data:`HEADLINES`) from squared
-    position errors ``(M, T)`` over ``window`` [s] (step ``k`` at time ``(k + 1) dt``).
+def episode_headlines(pos_sq: np.ndarray, dt: float, window, names=HEADLINES) -> dict[str, np.ndarray]:
+    """Per-episode values ``(M,)`` of the candidate headlines ``names`` (default: every one of
+    :data:`HEADLINES`) from squared position errors ``(M, T)`` over ``window`` [s] (step ``k``
+    at time ``(k + 1) dt``).
 
     ``pos_rms``: RMS error; ``pos_mean``: mean error; ``pos_log``: geometric mean error (the mean
     log error, exponentiated); each also ``_after`` the filter's start-up (the window from
     :data:`STARTUP_S`); ``t_acc``: the first time [s] the error's RMS over the next 60 s is below
     :data:`ACCURACY_M` (the window's end when it never is). Lower is better for all of them.
     """
+    unknown = set(names) - set(HEADLINES)
+    if unknown:
+        raise ValueError(f"unknown headline {sorted(unknown)[0]!r}; choose from {', '.join(HEADLINES)}")
     pos_sq = np.asarray(pos_sq, dtype=np.float64)
     T = pos_sq.shape[1]
-    err = np.sqrt(pos_sq)
     out = {}
-    for tag, w in (("", tuple(window)), ("_after", (max(window[0], STARTUP_S), window[1]))):
+    for name in names:
+        if name == "t_acc":
+            k = max(1, int(round(60.0 / dt)))
+            csum = np.cumsum(np.pad(pos_sq, ((0, 0), (1, 0))), axis=1)
+            run = np.sqrt((csum[:, k:] - csum[:, :-k]) / k)  # RMS over the 60 s from each step
+            t = (np.arange(run.shape[1]) + 1) * dt
+            below = (run < ACCURACY_M) & _window_mask(T, dt, window)[: run.shape[1]]
+            end = window[1] if window[1] is not None else T * dt
+            out[name] = np.where(below.any(axis=1), t[np.argmax(below, axis=1)], end)
+            continue
+        kind, _, after = name.partition("_after")
+        w = (max(window[0], STARTUP_S), window[1]) if name.endswith("_after") else tuple(window)
         m = _window_mask(T, dt, w)
         if not m.any():
-            raise ValueError(f"window {w!r} holds no step of an episode of {T} steps of dt={dt}")
-        out[f"pos_rms{tag}"] = np.sqrt(pos_sq[:, m].mean(axis=1))
-        out[f"pos_mean{tag}"] = err[:, m].mean(axis=1)
-        out[f"pos_log{tag}"] = np.exp(np.log(np.maximum(err[:, m], 1e-9)).mean(axis=1))
-    k = max(1, int(round(60.0 / dt)))
-    csum = np.cumsum(np.pad(pos_sq, ((0, 0), (1, 0))), axis=1)
-    run = np.sqrt((csum[:, k:] - csum[:, :-k]) / k)  # RMS over the 60 s from each step
-    t = (np.arange(run.shape[1]) + 1) * dt
-    below = (run < ACCURACY_M) & _window_mask(T, dt, window)[: run.shape[1]]
-    end = window[1] if window[1] is not None else T * dt
-    out["t_acc"] = np.where(below.any(axis=1), t[np.argmax(below, axis=1)], end)
+            raise ValueError(f"headline {name}: window {w!r} holds no step of an episode of {T} steps of dt={dt}")
+        sq = pos_sq[:, m]
+        if kind == "pos_rms":
+            out[name] = np.sqrt(sq.mean(axis=1))
+        elif kind == "pos_mean":
+            out[name] = np.sqrt(sq).mean(axis=1)
+        else:
+            out[name] = np.exp(0.5 * np.log(np.maximum(sq, 1e-18)).mean(axis=1))
     return out
 
 

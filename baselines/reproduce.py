@@ -63,6 +63,20 @@ class Run:
     overrides: dict = field(default_factory=dict)
 
 
+#: What changed in the claims since the previous committed run, and why (kept with the page)
+CHANGES = (
+    "**What changed since the previous run (commit f1bde3b).** The RHO rows come from a reworked planner "
+    "(docs/model.md §3.3): its range-opening penalty became a closing cone (headings within 60° of the line "
+    "of sight cost nothing, `closing_cos = 0.5`) and, like feedback guidance, it hands over to the LGVF orbit "
+    "inside R0 = 20 km. The approach is now part of every benchmark task (the arrival rule, docs/model.md "
+    "§4.4): with the old penalty RHO's farthest UAV was still ~110 km out at 800 s and ~35-46 km at "
+    "1500 s, and it entered the 15 km keep-out radius on most 6-UAV episodes. The previous run gave RHO "
+    "formation medians of 743, 1252 and 840 s (N = 2, 3, 4) and entropy gaps feedback − RHO of +0.041 and "
+    "+0.107 nats (N = 2, 3); the claims' directions are unchanged unless the table says otherwise. "
+    "Feedback guidance and LGVF did not change.\n"
+)
+
+
 def plan() -> list[Run]:
     """Every run of the page, in order."""
     runs = [Run(f"{sc}/{p}", sc, p) for sc in PAPER for p in ("feedback", "rho", "lgvf")]
@@ -658,6 +672,7 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
         "bootstrap); the entropy gap is the mean per-seed difference of time-mean entropies, in nats, with the "
         "percentage of RHO's entropy beside it (a percentage of a differential entropy depends on the state's units, "
         "so it is shown only next to the gap in nats).\n",
+        CHANGES,
         "## §5.2 Feedback guidance vs LGVF, over four windows\n",
         'The paper compares the two in the "approach stage" without defining its window. At 110 m/s from ~113 km '
         "no UAV can reach the 20 km standoff before ~850 s. Per seed, the RMS error `sqrt(mean_t |p̂ − p|²)` over "

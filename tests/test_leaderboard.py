@@ -25,6 +25,7 @@ POLICIES = [
     "feedback",
     "lgvf",
     "pursuit",
+    "offset_pursuit",
     "random",
     "rho",
     "ppo:ppo_paper-2uav",

@@ -295,3 +295,16 @@ def test_leaderboard_records_are_unchanged_by_the_fast_path(path, scenario):
         assert f["seed"] == s["seed"]
         for key in ("pos_rms", "vel_rms", "return"):
             assert f[key] == pytest.approx(s[key], rel=1e-5, abs=1e-6), key
+
+
+def test_a_zip_without_its_config_warns_with_the_interval_it_assumes(tmp_path):
+    """No training config beside the zip: the policy still runs, and says that it assumed one
+    decision per simulation step and how to give the right interval."""
+    bare = tmp_path / "nocard.zip"
+    shutil.copy(SHIPPED, bare)
+    env = uavtrack_env.parallel_env("paper-2uav")
+    with pytest.warns(UserWarning, match=r"no training config.*action_repeat 1.*decision_interval=N"):
+        pol = make_policy(f"ppo:{bare}", env)
+    assert pol.interval == 1
+    with_card = make_policy(f"ppo:{SHIPPED}", env)
+    assert with_card.interval == json.loads(SHIPPED.with_suffix(".json").read_text())["action_repeat"]

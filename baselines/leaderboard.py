@@ -536,47 +536,42 @@ def suite_table(summaries: dict, units: list[Unit]) -> str:
 # -- outputs -------------------------------------------------------------------------------
 @contextlib.contextmanager
 def out_lock(out: Path):
-    """Hold ``out/.lock`` (this pid) while a run writes into ``out``; refuse a folder another live run holds.
+    """Hold ``out/.lock`` while a run writes into ``out``; refuse a folder another live run holds.
 
-    A lock left by a process that no longer exists (a crash, ``kill -9``) is taken over.
+    The lock is ``fcntl.flock`` on a file that is never removed: the kernel gives it to one
+    holder at a time and frees it when that process ends, however it ends (a crash or
+    ``kill -9`` leaves nothing stale to take over), and no path is unlinked that another run may
+    have just opened. The holder's pid is written into the file after it holds the lock, for the
+    refusal's message only. (flock is advisory and local: an ``--out`` on a network file system
+    may not see another machine's lock.)
     """
+    import fcntl
+
     out.mkdir(parents=True, exist_ok=True)
     lock = out / LOCK_NAME
-    for _ in range(2):
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except IsADirectoryError:
+        raise SystemExit(f"{lock} is a directory, not a lock file: remove it or use another --out") from None
+    except OSError as e:
+        raise SystemExit(f"cannot open the lock file {lock}: {e.strerror}") from None
+    try:
         try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            try:
-                pid = int(lock.read_text().strip() or 0)
-            except (OSError, ValueError):
-                pid = 0
-            if pid and pid != os.getpid() and _alive(pid):
-                raise SystemExit(
-                    f"another leaderboard run (pid {pid}) is writing into {out}; wait for it or "
-                    f"use another --out (remove {lock} if that process is not a leaderboard)"
-                ) from None
-            print(f"note: taking over the stale lock {lock} (pid {pid} is gone)", file=sys.stderr)
-            lock.unlink(missing_ok=True)
-            continue
-        with os.fdopen(fd, "w") as f:
-            f.write(str(os.getpid()))
-        break
-    try:
-        yield lock
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            raise SystemExit(
+                f"another leaderboard run (pid {holder}) is writing into {out}; wait for it or use another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        try:
+            yield lock
+        finally:
+            os.ftruncate(fd, 0)  # released: no pid to name
+            fcntl.flock(fd, fcntl.LOCK_UN)
     finally:
-        with contextlib.suppress(OSError, ValueError):
-            if int(lock.read_text().strip()) == os.getpid():
-                lock.unlink()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # exists, someone else's
-        return True
-    return True
+        os.close(fd)
 
 
 #: CSV column order: identity, the headline with its interval, the rules, then the rest (alphabetical)

@@ -10,6 +10,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +82,7 @@ def test_quick_leaderboard_writes_everything(quick):
         assert (out / "figures" / f"approach-2_{f}.png").stat().st_size > 10_000
     assert (out / "replays" / "approach-2_feedback.gif").stat().st_size > 5_000
     assert "replays/approach-2_feedback.gif" in md
-    assert not (out / ".lock").exists()
+    assert (out / ".lock").read_text() == ""  # released
     assert not [p for p in out.rglob("*") if ".tmp-" in p.name]
     umask = os.umask(0)
     os.umask(umask)
@@ -356,7 +357,7 @@ def test_nan_policy_fails_clearly_and_nothing_is_ranked(tmp_path, monkeypatch):
             ]
         )
     assert not (out / "leaderboard.md").exists() and not (out / "leaderboard.json").exists()
-    assert not (out / ".lock").exists()
+    assert (out / ".lock").read_text() == ""  # released
 
 
 def test_ctrl_c_writes_partial_results_marked_partial(tmp_path, monkeypatch):
@@ -395,25 +396,76 @@ def test_ctrl_c_writes_partial_results_marked_partial(tmp_path, monkeypatch):
     rec = _strict(out / "leaderboard.json")
     assert rec["partial"] is True
     assert [len(v) for v in rec["episodes"]["approach-2"].values()] == [30]  # feedback's two chunks
-    assert not (out / ".lock").exists()
+    assert (out / ".lock").read_text() == ""  # released
 
 
-def test_a_second_run_into_the_same_out_is_refused_and_a_stale_lock_taken_over(tmp_path):
+def test_a_second_run_into_the_same_out_is_refused_and_a_dead_holder_frees_it(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     argv = ["--task", "approach-2", "--policies", "feedback", "--episodes", "1", "--set", "horizon=5"]
     argv += ["--backend", "serial", "--no-progress", "--out", str(out)]
-    sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    # another process holds the lock (as a live run does), then dies without a word (kill -9)
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time; from pathlib import Path; from baselines import leaderboard\n"
+            "with leaderboard.out_lock(Path(sys.argv[1])):\n    print('held', flush=True); time.sleep(60)",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
     try:
-        (out / ".lock").write_text(str(sleeper.pid))
-        with pytest.raises(SystemExit, match=f"another leaderboard run \\(pid {sleeper.pid}\\)"):
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(SystemExit, match=f"another leaderboard run \\(pid {holder.pid}\\)"):
             leaderboard.main(argv)
     finally:
-        sleeper.kill()
-        sleeper.wait()
-    assert (out / ".lock").read_text() == str(sleeper.pid)  # the refused run left the lock alone
-    leaderboard.main(argv)  # its pid is gone now: stale
-    assert (out / "leaderboard.md").exists() and not (out / ".lock").exists()
+        holder.kill()
+        holder.wait()
+    leaderboard.main(argv)  # the kernel freed the dead holder's lock: nothing stale to take over
+    assert (out / "leaderboard.md").exists() and (out / ".lock").read_text() == ""
+
+
+def test_the_output_lock_admits_one_holder_in_every_race(tmp_path):
+    """Four contenders start together, 100 times: exactly one holds the lock at a time, and each
+    round has one winner (the others are refused, never let in beside it)."""
+    import threading
+
+    for trial in range(100):
+        out = tmp_path / f"o{trial % 3}"  # reused folders: a lock file left by the last round
+        inside, most, wins = [0], [0], []
+        gate = threading.Barrier(4)
+        guard = threading.Lock()
+
+        def contend():
+            gate.wait()
+            try:
+                with leaderboard.out_lock(out):
+                    with guard:
+                        inside[0] += 1
+                        most[0] = max(most[0], inside[0])
+                    wins.append(1)
+                    time.sleep(0.002)
+                    with guard:
+                        inside[0] -= 1
+            except SystemExit as e:
+                assert "another leaderboard run" in str(e)
+
+        threads = [threading.Thread(target=contend) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert most[0] == 1 and len(wins) >= 1, (trial, most, wins)
+
+
+def test_a_lock_path_that_is_a_directory_is_a_clear_refusal(tmp_path):
+    (tmp_path / ".lock").mkdir()
+    with pytest.raises(SystemExit, match="is a directory, not a lock file"):
+        with leaderboard.out_lock(tmp_path):
+            pass
 
 
 def test_help_describes_every_option_and_its_default():

@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 
 from .evaluation import EpisodeSpec, run_episodes
 
@@ -39,6 +40,29 @@ class Interrupted(KeyboardInterrupt):
     def __init__(self, results: list):
         super().__init__(f"interrupted after {sum(r is not None for r in results)} of {len(results)} tasks")
         self.results = results
+
+
+class WorkerLost(Interrupted):
+    """A pool worker died mid-run (killed, out of memory): like :class:`Interrupted`, ``results``
+    holds what finished before it, ``None`` elsewhere; the other workers were stopped."""
+
+    def __init__(self, results: list, why: str):
+        KeyboardInterrupt.__init__(
+            self, f"a worker process died ({why}) after {sum(r is not None for r in results)} of {len(results)} tasks"
+        )
+        self.results = results
+
+
+def _watch_parent(parent: int) -> None:
+    """Pool initializer: end this worker when its parent is gone (``kill -9`` of the run leaves no
+    orphans behind holding memory); the parent's death re-parents the worker, changing its ppid."""
+
+    def watch():
+        while os.getppid() == parent:
+            threading.Event().wait(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="uavtrack-parent-watch", daemon=True).start()
 
 
 def chunks(seeds, size: int = CHUNK) -> list[list[int]]:
@@ -90,7 +114,9 @@ def run_tasks(
     try:
         ctx = mp.get_context("spawn")
         results: list[dict | None] = [None] * len(tasks)
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx)
+        pool = ProcessPoolExecutor(
+            max_workers=min(workers, len(tasks)), mp_context=ctx, initializer=_watch_parent, initargs=(os.getpid(),)
+        )
         try:
             futures = {pool.submit(_task, t): i for i, t in enumerate(tasks)}
             for f in as_completed(futures):
@@ -98,11 +124,17 @@ def run_tasks(
                 if progress:
                     progress(1)
         except BaseException as e:
-            # Ctrl-C or a failing task: drop the queue and stop the workers now, instead of
-            # waiting for every queued task (the pool's own exit would)
+            # Ctrl-C, a failing task or a dead worker: drop the queue and stop the workers now,
+            # instead of waiting for every queued task (the pool's own exit would)
             _stop_pool(pool)
             if isinstance(e, KeyboardInterrupt):
                 raise Interrupted(results) from None
+            if isinstance(e, BrokenProcessPool):
+                # what finished before the worker died is kept (the futures that completed)
+                for f, i in futures.items():
+                    if results[i] is None and f.done() and not f.cancelled() and f.exception() is None:
+                        results[i] = f.result()
+                raise WorkerLost(results, str(e) or "the pool broke") from None
             raise
         pool.shutdown(wait=True)
         return results

@@ -204,8 +204,10 @@ class Evaluation(Mapping):
     results: dict[str, dict[str, dict]]
     #: wall time of the whole run [s]
     wall_s: float
-    #: True when Ctrl-C stopped the run: some policies hold fewer seeds than asked
+    #: True when Ctrl-C or a dead worker stopped the run: some policies hold fewer seeds than asked
     partial: bool = False
+    #: what stopped a partial run: "Ctrl-C" or the lost worker's message ("" when it finished)
+    why: str = ""
 
     def __getitem__(self, key: str) -> dict[str, dict]:
         return self.results[key]

@@ -244,13 +244,13 @@ def run_units(
                 keys.append((u.key, label))
     update, close = _progress(len(jobs), show_progress)
     t0 = time.perf_counter()
-    partial = False
+    partial, why = False, ""
     try:
         raw = backends.run_tasks(jobs, backend=backend, workers=workers, progress=update, address=address)
     except backends.Interrupted as e:
         if not keep_partial:
             raise
-        raw, partial = e.results, True
+        raw, partial, why = e.results, True, str(e) if isinstance(e, backends.WorkerLost) else "Ctrl-C"
     finally:
         close()
     grouped: dict = {u.key: {} for u in units}
@@ -258,7 +258,7 @@ def run_units(
         if res is not None:
             grouped[key].setdefault(label, []).append(res)
     out = {key: {label: merge(rs) for label, rs in pols.items()} for key, pols in grouped.items()}
-    return Evaluation(out, time.perf_counter() - t0, partial)
+    return Evaluation(out, time.perf_counter() - t0, partial, why)
 
 
 def evaluate(
@@ -631,6 +631,7 @@ def write_outputs(
         wall = results.wall_s if isinstance(results, Evaluation) else float("nan")
     if partial is None:
         partial = results.partial if isinstance(results, Evaluation) else False
+    why = results.why if isinstance(results, Evaluation) else ""
     if units is None:
         units = [
             Unit(k, k, dict(args_dict.get("overrides", {})), tasks.WHOLE_EPISODE, policies={p: p for p in pols})
@@ -641,7 +642,7 @@ def write_outputs(
     md.append("# uavtrack leaderboard\n")
     if partial:
         md.append(
-            "> **PARTIAL RESULTS: the run was interrupted.** Only the episode batches that finished "
+            f"> **PARTIAL RESULTS: the run was interrupted{' (' + why + ')' if why else ''}.** Only the episode batches that finished "
             "are included; policies may have fewer episodes than asked (see n), and comparisons use "
             "the seeds both policies finished.\n"
         )
@@ -709,6 +710,7 @@ def write_outputs(
         "numpy": np.__version__,
         "config": args_dict,
         "partial": partial,
+        "partial_why": why,
         "wall_s": wall,
         "seed_split": {
             "train": [tasks.TRAIN_SEEDS.start, tasks.TRAIN_SEEDS.stop - 1],
@@ -1043,8 +1045,9 @@ def main(argv=None, exit_on_bad_input: bool = False) -> dict:
     if args.replay is not None:
         print(f"replays: {out / 'replays'}/")
     if partial:
-        print("interrupted: the files above hold PARTIAL results (only finished episode batches)", file=sys.stderr)
-        raise SystemExit(130)
+        print(f"{results.why}: the files above hold PARTIAL results (only finished episode batches)", file=sys.stderr)
+        # 130, Ctrl-C's conventional status; a lost worker is a failure of the run
+        raise SystemExit(130 if results.why == "Ctrl-C" else 1)
     return summaries
 
 

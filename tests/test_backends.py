@@ -83,3 +83,87 @@ def test_ctrl_c_during_the_ray_wait_loop_is_a_flag_not_an_exception():
     t.start()
     t.join()
     assert seen == [None] and signal.getsignal(signal.SIGINT) is before
+
+
+def _children(pid: int) -> list[int]:
+    """Live processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = open(f"/proc/{d}/stat").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+def test_a_killed_worker_keeps_what_finished():
+    """kill -9 of one pool worker: the finished tasks come back in ``WorkerLost`` (an
+    ``Interrupted``), the other worker is stopped, no traceback of BrokenProcessPool."""
+    import signal
+
+    tasks = _tasks(2) + _tasks(6, horizon=30_000)
+    killed = []
+
+    def progress(k):
+        if not killed:  # the first short task finished: kill a worker busy with a long one
+            victim = next(p for p in mp.active_children() if p.is_alive())
+            os.kill(victim.pid, signal.SIGKILL)
+            killed.append(victim.pid)
+
+    with pytest.raises(backends.WorkerLost, match="a worker process died") as info:
+        backends.run_tasks(tasks, backend="process", workers=2, progress=progress)
+    res = info.value.results
+    assert isinstance(info.value, backends.Interrupted) and killed
+    assert 1 <= sum(r is not None for r in res) < len(tasks)
+    assert all(r["seeds"] == t[1] for r, t in zip(res, tasks) if r is not None)
+    time.sleep(0.2)
+    assert not [p for p in mp.active_children() if p.is_alive()]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+def test_workers_exit_when_the_run_is_killed(tmp_path):
+    """kill -9 of the process that owns the pool: its workers notice the new parent and exit
+    within a second or two, instead of running on under PID 1."""
+    import signal
+    import subprocess
+    import sys
+
+    script = (
+        "from baselines import backends\n"
+        "from baselines.evaluation import EpisodeSpec\n"
+        "spec = EpisodeSpec('random', 'paper-2uav', overrides={'horizon': 30000})\n"
+        "backends.run_tasks([(spec, [i], False) for i in range(4)], backend='process', workers=2)\n"
+    )
+    run = subprocess.Popen([sys.executable, "-c", script], cwd=os.path.dirname(os.path.dirname(__file__)))
+    try:
+        workers = []
+        for _ in range(200):  # wait for the two spawned workers (and the resource tracker)
+            workers = [p for p in _children(run.pid) if "spawn_main" in open(f"/proc/{p}/cmdline").read()]
+            if len(workers) >= 2:
+                break
+            time.sleep(0.1)
+        assert len(workers) >= 2, workers
+        time.sleep(1.0)  # the workers are stepping episodes
+        os.kill(run.pid, signal.SIGKILL)
+        run.wait()
+        deadline = time.time() + 10.0
+        while time.time() < deadline and any(_alive(p) for p in workers):
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in workers), [p for p in workers if _alive(p)]
+    finally:
+        run.kill()
+        for p in workers:
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)

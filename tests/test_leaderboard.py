@@ -399,6 +399,28 @@ def test_ctrl_c_writes_partial_results_marked_partial(tmp_path, monkeypatch):
     assert (out / ".lock").read_text() == ""  # released
 
 
+def test_a_lost_worker_writes_what_finished_marked_partial_and_fails(tmp_path, monkeypatch):
+    """The pool reports a dead worker (``backends.WorkerLost``, tested against a real kill -9 in
+    test_backends): the finished batches are written, marked PARTIAL with the reason, exit 1."""
+    real = backends.run_tasks
+
+    def lose_the_second(jobs, **kw):
+        done = real(jobs[:1], backend="serial")
+        raise backends.WorkerLost(done + [None] * (len(jobs) - 1), "SIGKILL")
+
+    monkeypatch.setattr(backends, "run_tasks", lose_the_second)
+    out = tmp_path / "out"
+    argv = ["--task", "approach-2", "--policies", "feedback", "pursuit", "--episodes", "30"]
+    with pytest.raises(SystemExit) as e:
+        leaderboard.main(argv + ["--set", "horizon=20", "--no-progress", "--out", str(out)])
+    assert e.value.code == 1
+    md = (out / "leaderboard.md").read_text()
+    assert "PARTIAL RESULTS" in md and "a worker process died (SIGKILL)" in md
+    rec = _strict(out / "leaderboard.json")
+    assert rec["partial"] is True and rec["partial_why"].startswith("a worker process died")
+    assert [len(v) for v in rec["episodes"]["approach-2"].values()] == [25]  # feedback's first chunk
+
+
 def test_a_second_run_into_the_same_out_is_refused_and_a_dead_holder_frees_it(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

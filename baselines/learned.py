@@ -26,7 +26,9 @@ go through ``predict``.
 from __future__ import annotations
 
 import importlib
+import io
 import json
+import pickle
 import re
 import warnings
 import zipfile
@@ -48,6 +50,15 @@ POLICY_CLASSES = {
 #: Features extractors a model's config JSON may name (``features_extractor`` key): a zip that
 #: needs one stores it pickled inside ``policy_kwargs``, which is rebuilt from the config instead.
 FEATURES_EXTRACTORS: dict[str, str] = {"partner_set": "training.extractor:PartnerSetExtractor"}
+#: Size bounds checked before anything is built (a model of ours is ~300 KB, its largest layer 64
+#: wide): a larger file, a zip entry that inflates beyond its bound, a declared space or layer
+#: beyond these is refused with the bound in the message, so a crafted file cannot make the
+#: loader allocate gigabytes first.
+MAX_MODEL_BYTES = 64 * 2**20
+MAX_ENTRY_BYTES = 64 * 2**20
+MAX_SPACE_SIZE = 10_000
+MAX_LAYER_WIDTH = 4096
+MAX_LAYERS = 16
 #: Pickled entries that only matter while a run is in memory: ``None`` lets SB3 rebuild them.
 _RUNTIME_ONLY = ("_last_obs", "_last_episode_starts", "_last_original_obs", "ep_info_buffer", "ep_success_buffer")
 
@@ -63,7 +74,13 @@ def _box(entry: dict, key: str, path):
     if "gymnasium.spaces.box.Box" not in entry.get(":type:", ""):
         raise ValueError(f"model {path}: {key} is a {entry.get(':type:')}, only Box spaces load without unpickling")
     shape = entry.get("_shape")
-    shape = tuple(int(k) for k in (json.loads(shape) if isinstance(shape, str) else shape))
+    try:
+        shape = tuple(int(k) for k in (json.loads(shape) if isinstance(shape, str) else shape))
+    except (TypeError, ValueError, json.JSONDecodeError):
+        raise ValueError(f"model {path}: {key} has no readable shape ({shape!r})") from None
+    size = int(np.prod(shape, dtype=np.float64)) if shape else 1
+    if not shape or min(shape) < 1 or size > MAX_SPACE_SIZE:
+        raise ValueError(f"model {path}: {key} declares shape {shape}, outside 1..{MAX_SPACE_SIZE} entries")
     # every uavtrack space is a Box on [-1, 1]; the weights fix the shape, not the bounds
     return spaces.Box(-1.0, 1.0, shape, np.dtype(entry.get("dtype", "float32")).type)
 
@@ -79,20 +96,56 @@ def _schedule(entry: dict, fallback, key: str, path):
     raise ValueError(f"model {path}: {key} is not a constant schedule and its config gives no value")
 
 
-def safe_custom_objects(path: str | Path) -> dict:
+def read_model_bytes(path: str | Path) -> bytes:
+    """The model file's bytes, read once (every later step reads this buffer, so a file swapped
+    under the loader cannot reach it), after the size bounds: the file, and each entry's inflated
+    size as its zip header declares it (``zipfile`` never inflates past that)."""
+    path = Path(path)
+    size = path.stat().st_size
+    if size > MAX_MODEL_BYTES:
+        raise ValueError(f"model {path}: {size} bytes, more than the {MAX_MODEL_BYTES}-byte bound of a model file")
+    with open(path, "rb") as f:
+        data = f.read(MAX_MODEL_BYTES + 1)
+    if len(data) > MAX_MODEL_BYTES:
+        raise ValueError(f"model {path}: more than the {MAX_MODEL_BYTES}-byte bound of a model file")
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            infos = z.infolist()
+    except zipfile.BadZipFile as e:
+        raise ValueError(f"{path} is not a Stable-Baselines3 model zip ({e})") from None
+    for info in infos:
+        if info.file_size > MAX_ENTRY_BYTES:
+            raise ValueError(
+                f"model {path}: entry {info.filename!r} inflates to {info.file_size} bytes, more than the "
+                f"{MAX_ENTRY_BYTES}-byte bound of an entry"
+            )
+    if sum(i.file_size for i in infos) > 4 * MAX_ENTRY_BYTES:
+        raise ValueError(f"model {path}: its entries inflate to more than {4 * MAX_ENTRY_BYTES} bytes together")
+    return data
+
+
+def safe_custom_objects(path: str | Path, data: bytes | None = None) -> dict:
     """SB3 ``custom_objects`` replacing every pickled entry of the zip at ``path``.
 
-    Raises ``ValueError`` for a file that is not an SB3 zip, for an unknown policy class or
-    features extractor, and for any other pickled entry (it would run code to load it).
+    ``data``: the file's bytes as :func:`read_model_bytes` returned them (read here if not given).
+    Raises ``ValueError`` for a file that is not an SB3 zip or breaks a size bound, for an
+    unknown policy class or features extractor, and for any other pickled entry (it would run
+    code to load it).
     """
     path = Path(path)
+    data = read_model_bytes(path) if data is None else data
     try:
-        with zipfile.ZipFile(path) as z:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
             data = json.loads(z.read("data"))
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path} is not a Stable-Baselines3 model zip ({e})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path} is not a Stable-Baselines3 model zip (its data is not a mapping)")
     cfg = model_config(path)
     out: dict = {}
+    plain = data.get("policy_kwargs")
+    if isinstance(plain, dict) and ":serialized:" not in plain and "net_arch" in plain:
+        check_net_arch(plain["net_arch"], path)  # plain JSON, built as written: bound it too
     for key, entry in data.items():
         if not (isinstance(entry, dict) and ":serialized:" in entry):
             continue
@@ -127,11 +180,28 @@ def safe_custom_objects(path: str | Path) -> dict:
     return out
 
 
+def check_net_arch(arch, path=None):
+    """``arch`` (a list of widths, or SB3's ``{"pi": [...], "vf": [...]}``) if every layer is within
+    the bounds (:data:`MAX_LAYERS` layers of 1..:data:`MAX_LAYER_WIDTH` units), else ``ValueError``."""
+    lists = list(arch.values()) if isinstance(arch, dict) and set(arch) <= {"pi", "vf"} else [arch]
+    for widths in lists:
+        if (
+            not isinstance(widths, list)
+            or len(widths) > MAX_LAYERS
+            or not all(isinstance(w, int) and not isinstance(w, bool) and 1 <= w <= MAX_LAYER_WIDTH for w in widths)
+        ):
+            raise ValueError(
+                f"model {path}: net_arch {str(arch)[:80]} must be at most {MAX_LAYERS} layers of "
+                f"1..{MAX_LAYER_WIDTH} units"
+            )
+    return arch
+
+
 def policy_kwargs_from_config(cfg: dict, path=None) -> dict:
     """``policy_kwargs`` from a training config (``net_arch``, ``log_std_init``, ``features_extractor``)."""
     kw: dict = {}
     if "net_arch" in cfg:
-        kw["net_arch"] = list(cfg["net_arch"])
+        kw["net_arch"] = list(check_net_arch(cfg["net_arch"], path))
     if "log_std_init" in cfg:
         kw["log_std_init"] = float(cfg["log_std_init"])
     name = cfg.get("features_extractor")
@@ -142,7 +212,14 @@ def policy_kwargs_from_config(cfg: dict, path=None) -> dict:
                 f"(known: {', '.join(FEATURES_EXTRACTORS) or 'none'})"
             )
         kw["features_extractor_class"] = _import(FEATURES_EXTRACTORS[name])
-        kw["features_extractor_kwargs"] = dict(cfg.get("features_extractor_kwargs", {}))
+        fx = cfg.get("features_extractor_kwargs", {})
+        if not isinstance(fx, dict) or not all(
+            isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_LAYER_WIDTH for v in fx.values()
+        ):
+            raise ValueError(
+                f"model {path}: features_extractor_kwargs {str(fx)[:80]} must be integers in 1..{MAX_LAYER_WIDTH}"
+            )
+        kw["features_extractor_kwargs"] = dict(fx)
     if not kw:
         raise ValueError(f"model {path}: its policy_kwargs are pickled and no config JSON beside it rebuilds them")
     return kw
@@ -174,8 +251,12 @@ def load_ppo(path: str | Path, env=None, **kwargs):
         raise ValueError(f"PPO model file not found: {str(path)!r} (shipped models, by name: {shipped})")
     from stable_baselines3 import PPO
 
-    custom = {**safe_custom_objects(path), **kwargs.pop("custom_objects", {})}
-    return PPO.load(path, env=env, device=kwargs.pop("device", "cpu"), custom_objects=custom, **kwargs)
+    data = read_model_bytes(path)  # once: the checks and the load see the same bytes
+    custom = {**safe_custom_objects(path, data), **kwargs.pop("custom_objects", {})}
+    try:
+        return PPO.load(io.BytesIO(data), env=env, device=kwargs.pop("device", "cpu"), custom_objects=custom, **kwargs)
+    except (pickle.UnpicklingError, KeyError, EOFError, RuntimeError, zipfile.BadZipFile, MemoryError) as e:
+        raise ValueError(f"model {path} does not load: {type(e).__name__}: {str(e)[:200]}") from None
 
 
 def model_config(path: str | Path) -> dict:

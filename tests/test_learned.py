@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import base64
 import json
+import os
 import shutil
+import subprocess
+import sys
 import zipfile
 from pathlib import Path
 
@@ -16,7 +19,8 @@ import uavtrack_env
 from baselines import make_policy, policy_class
 from baselines.learned import load_ppo, safe_custom_objects
 
-SHIPPED = Path(__file__).resolve().parents[1] / "baselines" / "models" / "ppo_paper-2uav.zip"
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "baselines" / "models" / "ppo_paper-2uav.zip"
 
 
 class _Payload:
@@ -308,3 +312,83 @@ def test_a_zip_without_its_config_warns_with_the_interval_it_assumes(tmp_path):
     assert pol.interval == 1
     with_card = make_policy(f"ppo:{SHIPPED}", env)
     assert with_card.interval == json.loads(SHIPPED.with_suffix(".json").read_text())["action_repeat"]
+
+
+def test_a_zip_swapped_under_the_loader_never_runs_its_payload(tmp_path):
+    """A second thread swaps the model file between the shipped zip and a crafted one as fast as
+    it can while the loader loads it 40 times: the bytes are read once, so every load is either
+    the benign model or a clear refusal, and the payload never runs."""
+    import threading
+
+    crafted, marker = _craft(tmp_path, "lr_schedule")
+    crafted_data = crafted.read_bytes()
+    benign = SHIPPED.read_bytes()
+    target = tmp_path / "swapped.zip"
+    target.write_bytes(benign)
+    shutil.copy(SHIPPED.with_suffix(".json"), target.with_suffix(".json"))
+    stop = threading.Event()
+
+    def swap():
+        tmp = tmp_path / "swap.tmp"
+        while not stop.is_set():
+            for blob in (crafted_data, benign):
+                tmp.write_bytes(blob)
+                os.replace(tmp, target)
+
+    t = threading.Thread(target=swap, daemon=True)
+    t.start()
+    loaded = refused = 0
+    try:
+        for _ in range(40):
+            try:
+                load_ppo(target)
+                loaded += 1
+            except ValueError:
+                refused += 1
+    finally:
+        stop.set()
+        t.join()
+    assert not marker.exists()
+    assert loaded + refused == 40
+
+
+def _bounded(code: str, limit_bytes: int = 1_500 * 2**20) -> subprocess.CompletedProcess:
+    """Run ``code`` in a subprocess whose address space is capped (a regression fails, not the machine)."""
+    pre = f"import resource; resource.setrlimit(resource.RLIMIT_AS, ({limit_bytes}, {limit_bytes}))\n"
+    return subprocess.run([sys.executable, "-c", pre + code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+
+
+def test_size_bounds_refuse_before_building(tmp_path):
+    """A zip entry that inflates to 1 GiB, a declared observation space of 3e9 entries, and a layer of
+    4e8 units in the zip's plain-JSON policy_kwargs: each a clear refusal naming its bound, inside a 1.5 GB cap."""
+    src = zipfile.ZipFile(SHIPPED)
+    bomb = tmp_path / "bomb.zip"
+    with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED) as z:
+        for name in src.namelist():
+            z.writestr(name, src.read(name))
+        z.writestr("padding", b"\0" * 2**30)  # ~1 MB compressed
+    shutil.copy(SHIPPED.with_suffix(".json"), bomb.with_suffix(".json"))
+    data = json.loads(src.read("data"))
+    data["observation_space"]["_shape"] = [3_000_000_000]
+    wide_obs = tmp_path / "wide_obs.zip"
+    with zipfile.ZipFile(wide_obs, "w") as z:
+        for name in src.namelist():
+            z.writestr(name, json.dumps(data) if name == "data" else src.read(name))
+    shutil.copy(SHIPPED.with_suffix(".json"), wide_obs.with_suffix(".json"))
+    data = json.loads(src.read("data"))
+    data["policy_kwargs"]["net_arch"] = [400_000_000]  # the zip's own policy_kwargs, plain JSON
+    wide_net = tmp_path / "wide_net.zip"
+    with zipfile.ZipFile(wide_net, "w") as z:
+        for name in src.namelist():
+            z.writestr(name, json.dumps(data) if name == "data" else src.read(name))
+    shutil.copy(SHIPPED.with_suffix(".json"), wide_net.with_suffix(".json"))
+    for path, bound in (
+        (bomb, "bound of an entry"),
+        (wide_obs, "outside 1..10000 entries"),
+        (wide_net, "at most 16 layers"),
+    ):
+        r = _bounded(
+            "from baselines.learned import load_ppo\n"
+            f"try:\n    load_ppo({str(path)!r})\nexcept ValueError as e:\n    print('REFUSED', e)\n"
+        )
+        assert r.returncode == 0 and "REFUSED" in r.stdout and bound in r.stdout, (path, r.stdout, r.stderr[-2000:])

@@ -38,7 +38,7 @@ from uavtrack_env import scenarios
 from . import backends, figures, metrics, stats, tasks
 from . import names as policy_names
 from .atomic import write_json, write_text
-from .evaluation import EpisodeSpec, Evaluation, episode_records, merge
+from .evaluation import SERIES, TRACK_SERIES, EpisodeSpec, Evaluation, episode_records, merge
 
 MODELS_DIR = Path(__file__).parent / "models"
 RMSE_TIMES = (300, 600, 900, 1200, 1500)
@@ -923,6 +923,31 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: Bytes one evaluated episode keeps per step until the outputs are written (its per-step series)
+BYTES_PER_STEP = 8 * (len(SERIES) + len(TRACK_SERIES) + 1)
+
+
+def memory_budget() -> int:
+    """Half this machine's physical memory [bytes]: what a leaderboard run may hold in results."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 2
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
+
+
+def check_memory(episodes: int, n_steps: list[int], n_policies: int) -> None:
+    """Refuse, before any work, a run whose per-step results would not fit :func:`memory_budget`."""
+    need = episodes * sum(n_steps) * n_policies * BYTES_PER_STEP
+    budget = memory_budget()
+    if need > budget:
+        per = sum(n_steps) * n_policies * BYTES_PER_STEP
+        raise ValueError(
+            f"--episodes {episodes}: {n_policies} policies x {sum(n_steps)} steps of tables keep "
+            f"{BYTES_PER_STEP} B a step and episode, {need / 2**30:.1f} GiB in all, more than half this machine's "
+            f"memory ({budget / 2**30:.1f} GiB); at most {max(budget // per, 1)} episodes here"
+        )
+
+
 def plan(args) -> tuple[list[Unit], list[int], dict]:
     """Units, seeds and args record from parsed ``args``; every check runs here, before any work."""
     _LOADED.clear()  # a model file may have changed since an earlier run in this process
@@ -933,19 +958,23 @@ def plan(args) -> tuple[list[Unit], list[int], dict]:
         chosen = [tasks.get(t) for t in (tasks.names() if args.suite else args.task)]
         units = [Unit(t.name, t.scenario, t.scenario_overrides(overrides), t.window, task=t) for t in chosen]
         episodes = args.episodes or (10 if args.quick else tasks.DEFAULT_EPISODES)
-        seeds = tasks.eval_seeds(episodes, args.seed)
     elif args.scenarios or not args.quick:
         ov = {**tasks.RULE_OVERRIDES, **overrides}
         units = [Unit(s, s, dict(ov), tasks.WHOLE_EPISODE) for s in (args.scenarios or DEFAULT_SCENARIOS)]
         episodes = args.episodes or (10 if args.quick else 200)
-        seeds = list(range(args.seed, args.seed + episodes))
     else:  # --quick alone: the demo task
         t = tasks.get("approach-2")
         units = [Unit(t.name, t.scenario, t.scenario_overrides(overrides), t.window, task=t)]
-        seeds = tasks.eval_seeds(args.episodes or 10, args.seed)
+        episodes = args.episodes or 10
     built = {u.key: u.build() for u in units}  # unknown scenarios, bad --set values: fail now
     explicit = args.policies is not None
     specs = list(dict.fromkeys(args.policies or (policy_names() + shipped_models())))
+    check_memory(episodes, [sc.n_steps for sc in built.values()], len(specs))
+    seeds = (
+        tasks.eval_seeds(episodes, args.seed)
+        if units[0].task is not None
+        else list(range(args.seed, args.seed + episodes))
+    )
     for s in specs:
         split_params(s)
     labels = unique_labels(specs)

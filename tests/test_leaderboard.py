@@ -671,3 +671,17 @@ def test_general_model_keeps_its_card_claims_on_ten_held_out_seeds(tmp_path):
         diff = stats.paired(mine, theirs, seeds=seeds, reference_seeds=ref_seeds).diff
         assert diff.hi < 0, (task, ref, diff)
         assert not any(e["violation"] for e in episodes[task]["ppo:ppo_general"])
+
+
+def test_episodes_beyond_memory_are_refused_before_any_work():
+    """--episodes 1e9 once built a billion-seed list and every table's series: now a usage error
+    naming the memory it would need, checked inside a 2 GB address-space cap."""
+    pre = "import resource; resource.setrlimit(resource.RLIMIT_AS, (2 * 2**30, 2 * 2**30))\n"
+    code = (
+        pre
+        + "from baselines import leaderboard\nleaderboard.main(['--episodes', '1000000000', '--no-progress'], exit_on_bad_input=True)\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert r.returncode == 2 and "more than half this machine's memory" in r.stderr and "at most" in r.stderr, r.stderr[
+        -1500:
+    ]

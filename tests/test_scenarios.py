@@ -178,3 +178,21 @@ def test_horizon_must_be_whole_steps():
     with pytest.raises(ValueError, match="whole number of steps"):
         scenarios.get("paper-2uav", horizon=1500.5)
     assert scenarios.get("paper-2uav", dt=0.1, horizon=1.0).n_steps == 10
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ({"target_xy0": [1e308, 0.0]}, "target_xy0"),
+        ({"uav_starts": [[1e200, 0.0], [0.0, 0.0]]}, "uav_starts"),
+        ({"target_v0": [1e300, 0.0]}, "target_v0"),
+        ({"maneuver_schedule": [[0.0, 10.0, 1e300, 0.0]]}, "maneuver_schedule"),
+        ({"horizon": 1e8, "dt": 0.001}, "horizon"),
+        ({"track_nis_window": 100_000_000}, "track_nis_window"),
+    ],
+)
+def test_sizes_and_vector_fields_are_bounded_before_any_work(override, field):
+    """Values every step would turn into inf/NaN, and sizes that would allocate gigabytes, are
+    refused when the scenario is built, naming the field and its bound."""
+    with pytest.raises(ValueError, match=f"{field}=.*(must|gives)"):
+        scenarios.get("paper-2uav", **override)

@@ -51,6 +51,14 @@ def default_starts(n_uavs: int) -> tuple[tuple[float, float], ...]:
 
 #: Float fields that may be ``inf`` (switching something off); every other one must be finite.
 _MAY_BE_INF = ("max_range", "track_init_index", "track_iterate_index")
+#: Steps in one episode at most (see ``validate``: the evaluation records every step)
+MAX_STEPS = 1_000_000
+#: The windowed NIS test's length at most [steps] (it is allocated per env)
+MAX_NIS_WINDOW = 10_000
+#: |x|, |y| of any start [m]: 1e8 m, far beyond any sensor, keeps squared ranges inside float64's exact integers
+MAX_POSITION = 1e8
+#: |a| per axis of a scripted manoeuvre [m/s²] (100 g)
+MAX_ACCELERATION = 1e3
 
 #: Magnitude limits. Their squares and inverse squares (the filter's information 1/σ², its
 #: covariance σ², q·dt³) stay far inside float64, so a reset never overflows to inf or NaN
@@ -317,6 +325,18 @@ class Scenario:
             bad("v_cruise", f"must lie in [v_min={self.v_min}, v_max={self.v_max}]")
         if self.n_steps < 1:
             bad("horizon", f"must cover at least one step of dt={self.dt}")
+        if self.n_steps > MAX_STEPS:
+            bad(
+                "horizon",
+                f"gives {self.n_steps} steps of dt={self.dt}, more than {MAX_STEPS}: an evaluated episode "
+                f"records ~140 B a step, so that bounds one episode to ~{MAX_STEPS * 140 / 2**20:.0f} MiB",
+            )
+        if self.track_nis_window > MAX_NIS_WINDOW:
+            bad(
+                "track_nis_window",
+                f"must be at most {MAX_NIS_WINDOW} steps: every env keeps 16 B a step of it "
+                f"({MAX_NIS_WINDOW * 16 * 4096 / 2**20:.0f} MiB for 4096 envs at the bound)",
+            )
         if abs(self.horizon / self.dt - self.n_steps) > 1e-9 * max(1, self.n_steps):
             bad("horizon", f"must be a whole number of steps of dt={self.dt} (nearest: {self.n_steps * self.dt:g})")
         if not 0.0 < self.p_detect <= 1.0:
@@ -335,13 +355,22 @@ class Scenario:
         starts = self.starts
         if starts.shape != (self.n_uavs, 2) or not np.isfinite(starts).all():
             bad("uav_starts", f"must be {self.n_uavs} finite (x, y) pairs")
+        # vector fields carry bounds like the scalars: beyond them every step is inf or NaN
+        if np.abs(starts).max() > MAX_POSITION:
+            bad("uav_starts", f"must lie within {MAX_POSITION:g} m of the origin")
         if len(self.target_xy0) != 2 or not np.isfinite(self.target_xy0).all():
             bad("target_xy0", "must be a finite (x, y) pair")
+        if np.abs(self.target_xy0).max() > MAX_POSITION:
+            bad("target_xy0", f"must lie within {MAX_POSITION:g} m of the origin")
         if self.target_v0 is not None and (len(self.target_v0) != 2 or not np.isfinite(self.target_v0).all()):
             bad("target_v0", "must be a finite (vx, vy) pair or None")
+        if self.target_v0 is not None and np.abs(self.target_v0).max() > _BOUNDS["target_speed"][1]:
+            bad("target_v0", f"components must be at most {_BOUNDS['target_speed'][1]:g} m/s, as target_speed")
         for row in self.maneuver_schedule:
             if len(row) != 4 or not np.isfinite(row).all() or row[1] < row[0]:
                 bad("maneuver_schedule", "rows must be finite (t0, t1, ax, ay) with t1 >= t0")
+            if max(abs(row[2]), abs(row[3])) > MAX_ACCELERATION:
+                bad("maneuver_schedule", f"accelerations must be at most {MAX_ACCELERATION:g} m/s² per axis")
         if not math.isfinite(self.uav_heading0):
             bad("uav_heading0", "must be finite")
         for name in ("track_init_index", "track_iterate_index"):

@@ -62,6 +62,9 @@ from uavtrack_env.team import TeamPicture
 from .lgvf import HandOver
 from .policy import Policy
 
+#: Bounds of one plan: planning steps, and simulator steps (Np * m) it spans
+MAX_HORIZON_STEPS = 200
+MAX_PLAN_STEPS = 20_000
 #: Warm starts understood by name (a callable ``f(policy, team) -> (B, N, Np)`` works too).
 WARM_STARTS = ("shift", "feedback", "pursuit", "straight")
 
@@ -123,6 +126,12 @@ class RecedingHorizon(Policy):
         ):
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if horizon_steps > MAX_HORIZON_STEPS or horizon_steps * step_multiple > MAX_PLAN_STEPS:
+            raise ValueError(
+                f"horizon_steps={horizon_steps} x step_multiple={step_multiple}: at most {MAX_HORIZON_STEPS} "
+                f"planning steps and {MAX_PLAN_STEPS} simulator steps a plan (the solve holds arrays of that "
+                "length per env and UAV, and the look-ahead already spans the approach)"
+            )
         if not tol > 0:
             raise ValueError(f"tol must be > 0, got {tol!r}")
         for w in warm_starts:

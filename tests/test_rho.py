@@ -252,6 +252,8 @@ def test_parameter_validation():
         {"standoff": -1.0},
         {"warm_starts": ("nope",)},
         {"min_range": -5.0},
+        {"horizon_steps": 100_000},
+        {"horizon_steps": 100, "step_multiple": 1000},
     ):
         with pytest.raises(ValueError):
             RecedingHorizon(sc, model, **bad)

@@ -185,6 +185,8 @@ def check_policy(spec: str, scenario) -> None:
         raise ValueError(f"policy {spec!r} cannot run scenario {scenario.name!r}: {e}") from e
     if not isinstance(pol, Policy):
         raise ValueError(f"policy {spec!r} is a {type(pol).__name__}, not a baselines.Policy subclass")
+    if type(pol).decide is Policy.decide:
+        raise ValueError(f"policy {spec!r} ({type(pol).__name__}) does not implement decide(team, obs)")
 
 
 # -- what runs -----------------------------------------------------------------------------
@@ -665,6 +667,9 @@ def write_outputs(
         summaries[u.key], orders[u.key] = rows, order
         sc = u.build()
         w = f"{u.window[0]:.0f}–{u.window[1]:.0f} s" if u.window[1] is not None else "the whole episode"
+        if u.window[1] is not None and sc.horizon < u.window[1]:
+            # a --set horizon shorter than the task's window: say what the numbers cover
+            w = f"{u.window[0]:.0f}–{sc.horizon:g} s (the task's {w} window, cut at a {sc.horizon:g} s horizon)"
         rule = rules_text(sc)
         md.append(f"## {u.key}\n")
         label = tasks.HEADLINE_LABELS[u.metric].split(" [")[0]
@@ -1037,7 +1042,21 @@ def main(argv=None, exit_on_bad_input: bool = False) -> dict:
         "quick": args.quick,
         "command": command.strip(),
     }
+    if not str(args.out).strip():
+        raise SystemExit("--out must name a folder (an empty --out would write into the current directory)")
+    if args.backend == "ray":
+        try:
+            backends._import_ray()  # fails now, before any work, where Ray is not installed
+        except ImportError as e:
+            raise SystemExit(str(e)) from None
     out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise SystemExit(f"--out {out}: cannot write there ({e.strerror})") from None
     with out_lock(out):
         results = run_units(
             units,

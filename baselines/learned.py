@@ -573,6 +573,12 @@ class PPOPolicy(LearnedPolicy):
         super().__init__(scenario, model)
         if not isinstance(fast, bool):
             raise ValueError(f"fast={fast!r} must be True or False")
+        if not isinstance(deterministic, bool):
+            raise ValueError(f"deterministic={deterministic!r} must be true or false")
+        if decision_interval is not None and (
+            isinstance(decision_interval, bool) or not isinstance(decision_interval, int) or decision_interval < 1
+        ):
+            raise ValueError(f"decision_interval={decision_interval!r} must be an integer >= 1 (simulation steps)")
         if sb3_model is None:
             if path is None:
                 raise ValueError("PPOPolicy needs a model path (ppo:<model.zip>) or sb3_model")

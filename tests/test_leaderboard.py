@@ -685,3 +685,35 @@ def test_episodes_beyond_memory_are_refused_before_any_work():
     assert r.returncode == 2 and "more than half this machine's memory" in r.stderr and "at most" in r.stderr, r.stderr[
         -1500:
     ]
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--set", "name=5"], "'name' is the preset's own name"),
+        (["--policies", "ppo:ppo_paper-2uav[decision_interval=0]"], "decision_interval=0 must be an integer >= 1"),
+        (["--policies", "ppo:ppo_paper-2uav[decision_interval=-3]"], "decision_interval=-3 must be an integer >= 1"),
+        (["--policies", "ppo:ppo_paper-2uav[deterministic=maybe]"], "deterministic='maybe' must be true or false"),
+        (["--policies", "baselines.policy:Policy"], "does not implement decide"),
+        (["--out", ""], "--out must name a folder"),
+        (["--out", "/proc/uavtrack-cannot-write"], "cannot write there"),
+    ],
+)
+def test_bad_input_is_refused_before_any_episode_runs(tmp_path, monkeypatch, capsys, extra, message):
+    """Each was a traceback mid-run (or, for --out '', outputs in the current directory)."""
+    monkeypatch.chdir(tmp_path)
+    ran = []
+    monkeypatch.setattr(backends, "run_tasks", lambda *a, **k: ran.append(1))
+    argv = ["--task", "approach-2", "--episodes", "2", "--no-progress", "--policies", "feedback"]
+    with pytest.raises(SystemExit) as e:
+        leaderboard.main(argv + extra, exit_on_bad_input=True)
+    assert e.value.code != 0 and not ran
+    assert message in str(e.value.code) + capsys.readouterr().err
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_a_horizon_shorter_than_the_window_is_said_in_the_table(tmp_path):
+    out = tmp_path / "out"
+    argv = ["--task", "approach-2", "--policies", "feedback", "--episodes", "1", "--set", "horizon=100"]
+    leaderboard.main(argv + ["--backend", "serial", "--no-progress", "--no-figures", "--out", str(out)])
+    assert "0–100 s (the task's 0–800 s window, cut at a 100 s horizon)" in (out / "leaderboard.md").read_text()

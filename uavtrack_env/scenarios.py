@@ -428,6 +428,8 @@ def check_overrides(keys) -> None:
     """Raise ``ValueError`` for override keys that are not Scenario fields, with close matches."""
     valid = [f.name for f in fields(Scenario)]
     for k in keys:
+        if k == "name":
+            raise ValueError("'name' is the preset's own name, not an override (pick the scenario by name instead)")
         if k not in valid:
             close = difflib.get_close_matches(k, valid, n=3, cutoff=0.5)
             hint = f"; did you mean {', '.join(close)}?" if close else f"; valid fields: {', '.join(valid)}"

@@ -280,3 +280,29 @@ def test_human_mode_without_display_warns_once(monkeypatch):
             env.step({a: np.zeros(2) for a in env.agents})
             env.close()
     assert sum("no window can open" in str(w.message) for w in caught) == 1
+
+
+def test_deepcopy_and_pickle_mid_episode_continue_the_episode_bit_for_bit():
+    """A copy (copy.deepcopy) or a pickle round trip of an env in flight continues its episode:
+    the same actions give the same observations, rewards and infos as the original."""
+    import copy
+    import pickle
+
+    env = uavtrack_env.parallel_env("paper-3uav")
+    env.reset(seed=7)
+    for k in range(5):
+        env.step({a: np.array([0.1 * k, -0.3], np.float32) for a in env.agents})
+    copies = [copy.deepcopy(env), pickle.loads(pickle.dumps(env))]
+    act = {a: np.array([0.4, 0.2], np.float32) for a in env.possible_agents}
+    for _ in range(3):
+        ref = env.step(act)
+        for c in copies:
+            got = c.step(act)
+            for a in env.possible_agents:
+                np.testing.assert_array_equal(got[0][a], ref[0][a])
+                assert got[1][a] == ref[1][a]
+                np.testing.assert_array_equal(got[4][a]["team"]["covariance"], ref[4][a]["team"]["covariance"])
+    assert all(c.agents == env.agents for c in copies)
+    fresh = pickle.loads(pickle.dumps(uavtrack_env.parallel_env("paper-2uav")))  # never reset: still not
+    with pytest.raises(RuntimeError, match="call reset"):
+        fresh.step({a: np.zeros(2, np.float32) for a in fresh.possible_agents})

@@ -80,6 +80,24 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         self._history: dict[str, list] = {}
         self._renderer = None
 
+    # -- copies: deepcopy and pickle keep an episode in flight --------------------------------
+    def __getstate__(self) -> dict:
+        """The constructor's arguments (EzPickle) plus the episode in flight (``World.snapshot``),
+        so a copy or an unpickled env continues the episode bit for bit instead of starting un-reset."""
+        return {
+            "ezpickle": EzPickle.__getstate__(self),
+            "world": self.world.snapshot(),
+            "agents": list(self.agents),
+            "history": {k: [a.copy() for a in v] for k, v in self._history.items()},
+        }
+
+    def __setstate__(self, state: dict) -> None:
+        """Rebuild from the constructor's arguments, then load the episode (see ``__getstate__``)."""
+        EzPickle.__setstate__(self, state["ezpickle"])
+        self.world.restore(state["world"])
+        self.agents = list(state["agents"])
+        self._history = {k: list(v) for k, v in state["history"].items()}
+
     def observation_space(self, agent: str) -> spaces.Box:
         """The observation space of ``agent`` (the same Box for every UAV)."""
         return self._obs_space

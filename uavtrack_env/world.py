@@ -299,6 +299,24 @@ class World:
         """The filter's motion model (the older name of :attr:`motion_model`)."""
         return self.motion_model
 
+    #: What an episode in flight is: the kernel's state arrays and the episode bookkeeping
+    #: (everything else is rebuilt from the scenario; the tables' entry points are per process)
+    EPISODE_ARRAYS = (*WorldState._fields, "last_reward", "episode", "started")
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Copies of the arrays that make the episodes in flight (:data:`EPISODE_ARRAYS`): with
+        :meth:`restore` on a World of the same scenario and size, the next steps are bit-identical."""
+        return {k: getattr(self, k).copy() for k in self.EPISODE_ARRAYS}
+
+    def restore(self, snap: dict[str, np.ndarray]) -> None:
+        """Load a :meth:`snapshot` (of a World of the same scenario and number of envs) in place."""
+        for k in self.EPISODE_ARRAYS:
+            dst, src = getattr(self, k), np.asarray(snap[k])
+            if src.shape != dst.shape or src.dtype != dst.dtype:
+                raise ValueError(f"snapshot's {k} is {src.dtype}{src.shape}, this World's {dst.dtype}{dst.shape}")
+            dst[...] = src
+        self._all_started = bool(self.started.all())
+
     # -- views -----------------------------------------------------------------
     @property
     def target_xy(self) -> np.ndarray:

@@ -216,6 +216,30 @@ def test_resume_skips_a_checkpoint_cut_short(trained, tmp_path):
     assert "at 256 timesteps" in r.stderr
 
 
+@pytest.mark.parametrize("key, value", [("n_epochs", 10_000_000), ("gamma", 5.0), ("learning_rate", float("nan"))])
+def test_resume_skips_a_checkpoint_whose_hyperparameters_are_not_the_runs(trained, tmp_path, key, value):
+    """A checkpoint carrying other hyperparameters than config.json (n_epochs = 1e7 hung the
+    resume; gamma = 5 was trained with) is skipped, naming the value, for the next older one."""
+    import shutil
+    import zipfile
+
+    out, _ = trained
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    good = run / "checkpoints" / "ppo_256_steps.zip"
+    bad = run / "checkpoints" / "ppo_512_steps.zip"
+    src = zipfile.ZipFile(good)
+    data = json.loads(src.read("data"))
+    data[key] = value
+    with zipfile.ZipFile(bad, "w") as z:
+        for name in src.namelist():
+            z.writestr(name, json.dumps(data) if name == "data" else src.read(name))
+    r = _train(run, 384, "--resume", "--checkpoint-every", "128", "--eval-every", "0")
+    assert r.returncode == 0, r.stderr
+    assert "skipping ppo_512_steps.zip" in r.stderr and f"its {key}=" in r.stderr
+    assert "at 256 timesteps" in r.stderr
+
+
 def test_resume_below_steps_done_is_not_an_error(trained, tmp_path):
     import shutil
 

@@ -153,16 +153,41 @@ class EvalAndCheckpoint(BaseCallback):
         return self.save_model(self.ckpt_dir / f"ppo_{n}_steps.zip")
 
 
-def _loadable(path: Path) -> str | None:
-    """None if ``path`` is a complete SB3 zip uavtrack loads; otherwise why not."""
+#: Hyperparameters a checkpoint zip carries (plain JSON in its ``data``) that must equal the run's
+#: config: PPO.load restores them from the zip, so a crafted or foreign checkpoint would otherwise
+#: continue with its own (n_epochs = 1e7 hangs the resume; gamma = 5 trains nonsense)
+CHECKED_HYPERPARAMETERS = (
+    "gamma",
+    "gae_lambda",
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "ent_coef",
+    "vf_coef",
+    "max_grad_norm",
+    "learning_rate",
+)
+
+
+def _loadable(path: Path, cfg=None) -> str | None:
+    """None if ``path`` is a complete SB3 zip uavtrack loads (and, given the run's ``cfg``, one
+    whose hyperparameters are the run's); otherwise why not."""
     try:
         with zipfile.ZipFile(path) as z:
             bad = z.testzip()
+            data = json.loads(z.read("data")) if bad is None else None
         if bad is not None:
             return f"corrupt member {bad}"
         safe_custom_objects(path)
-    except (OSError, zipfile.BadZipFile, ValueError) as e:
+    except (OSError, zipfile.BadZipFile, ValueError, KeyError, UnicodeDecodeError) as e:
         return str(e)
+    if cfg is not None:
+        for key in CHECKED_HYPERPARAMETERS:
+            want, got = getattr(cfg, key), data.get(key)
+            if isinstance(got, dict) or got is None:
+                return f"its {key} is not stored as a plain number ({str(got)[:60]})"
+            if not (isinstance(got, (int, float)) and not isinstance(got, bool) and float(got) == float(want)):
+                return f"its {key}={got!r} is not the run's {key}={want!r} (config.json)"
     return None
 
 
@@ -173,17 +198,21 @@ def _steps(p: Path) -> int:
         return -1
 
 
-def latest_checkpoint(out: Path) -> tuple[Path, Path | None] | None:
+def latest_checkpoint(out: Path, cfg=None, exclude=()) -> tuple[Path, Path | None] | None:
     """The newest *loadable* checkpoint zip in ``out/checkpoints`` and its normaliser, if any.
 
     A checkpoint that does not load (a zero-byte or truncated zip from a killed save, or a
-    file that is not a model) is skipped with a warning, and the next older one is tried.
+    file that is not a model), or, given the run's ``cfg``, one whose hyperparameters differ from
+    it (``CHECKED_HYPERPARAMETERS``), is skipped with a warning, and the next older one is tried;
+    ``exclude``: checkpoints already found not to load.
     """
     zips = sorted(
         (p for p in (Path(out) / "checkpoints").glob("ppo_*_steps.zip") if _steps(p) >= 0), key=_steps, reverse=True
     )
     for z in zips:
-        why = _loadable(z)
+        if z in exclude:
+            continue
+        why = _loadable(z, cfg)
         if why is not None:
             warnings.warn(f"skipping checkpoint {z} that does not load: {why}", stacklevel=2)
             print(f"--resume: skipping {z.name} (does not load: {why})", file=sys.stderr)

@@ -110,18 +110,27 @@ def train(cfg: TrainConfig) -> Path:
         cfg.check_resume(out / "config.json")
     out.mkdir(parents=True, exist_ok=True)
     base, env = make_env(cfg)
-    ckpt = latest_checkpoint(out) if cfg.resume else None
-    if cfg.resume and ckpt is None:
-        print(f"--resume: no checkpoint in {out / 'checkpoints'}; starting fresh", file=sys.stderr)
-    if ckpt is not None:
+    model, ckpt, refused = None, None, set()
+    while cfg.resume and model is None:
+        ckpt = latest_checkpoint(out, cfg, refused)
+        if ckpt is None:
+            print(f"--resume: no loadable checkpoint in {out / 'checkpoints'}; starting fresh", file=sys.stderr)
+            break
         zip_path, norm_path = ckpt
+        venv = env
         if norm_path is not None and isinstance(env, VecNormalize):
-            env = VecNormalize.load(str(norm_path), env.venv)
+            venv = VecNormalize.load(str(norm_path), env.venv)
         elif isinstance(env, VecNormalize):
             print(f"--resume: no reward normaliser saved with {zip_path.name}; its statistics restart", file=sys.stderr)
-        model = load_ppo(zip_path, env=env, tensorboard_log=str(out / "tb"))
+        try:
+            model = load_ppo(zip_path, env=venv, tensorboard_log=str(out / "tb"))
+        except ValueError as e:  # passed the checks but does not load: the next older one
+            print(f"--resume: skipping {zip_path.name} ({e})", file=sys.stderr)
+            refused.add(zip_path)
+            continue
+        env = venv
         print(f"resuming from {zip_path} at {model.num_timesteps} timesteps", file=sys.stderr)
-    else:
+    if model is None:
         model = make_model(cfg, env, out)
     cfg.save(out / "config.json")
     evalcb = EvalAndCheckpoint(cfg, out, env if isinstance(env, VecNormalize) else None)

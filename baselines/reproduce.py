@@ -70,10 +70,12 @@ CHANGES = (
     "of sight cost nothing, `closing_cos = 0.5`) and, like feedback guidance, it hands over to the LGVF orbit "
     "inside R0 = 20 km. The approach is now part of every benchmark task (the arrival rule, docs/model.md "
     "§4.4): with the old penalty RHO's farthest UAV was still ~110 km out at 800 s and ~35-46 km at "
-    "1500 s, and it entered the 15 km keep-out radius on most 6-UAV episodes. The previous run gave RHO "
-    "formation medians of 743, 1252 and 840 s (N = 2, 3, 4) and entropy gaps feedback − RHO of +0.041 and "
-    "+0.107 nats (N = 2, 3); the claims' directions are unchanged unless the table says otherwise. "
-    "Feedback guidance and LGVF did not change.\n"
+    "1500 s, and it entered the 15 km keep-out radius on most 6-UAV episodes. Against the previous run: "
+    "RHO's formation medians 721, 1071 and 824 s (were 743, 1252 and 840 s; N = 2, 3, 4), so the closing "
+    "cone did not cost it the earlier geometry; the entropy gaps feedback − RHO +0.041 and +0.114 nats (were "
+    "+0.041 and +0.107; N = 2, 3). Every claim keeps its direction. Feedback guidance and LGVF did not "
+    "change; their rows are the same to the last digit. Latencies depend on the machine's load (this run "
+    "shared 2 cores with two PPO trainings).\n"
 )
 
 

@@ -637,19 +637,18 @@ def test_evaluate_returns_records_and_the_wall_time_as_a_field(tmp_path):
 
 @pytest.mark.slow
 def test_general_model_keeps_its_card_claims_on_ten_held_out_seeds(tmp_path):
-    """The shipped ppo_general against RHO and feedback, paired on the first 10 evaluation seeds
-    (its card: 50 seeds, 7 tasks): below RHO on approach-2/4, below feedback on maneuver-4, and
-    never inside the standoff radius."""
+    """The shipped ppo_general against feedback guidance, paired on the first 10 evaluation seeds
+    (its card: 50 seeds, 10 tasks): below feedback on approach-2, approach-3 and maneuver-3, and
+    no episode breaking either rule there."""
     from baselines import stats
 
     r = _cli(
         "--task",
         "approach-2",
-        "approach-4",
-        "maneuver-4",
+        "approach-3",
+        "maneuver-3",
         "--policies",
         "feedback",
-        "rho",
         "ppo:ppo_general",
         "--episodes",
         "10",
@@ -666,10 +665,10 @@ def test_general_model_keeps_its_card_claims_on_ten_held_out_seeds(tmp_path):
     def headline(task, policy):
         return [e["seed"] for e in episodes[task][policy]], [e["headline"] for e in episodes[task][policy]]
 
-    for task, ref in (("approach-2", "rho"), ("approach-4", "rho"), ("maneuver-4", "feedback")):
-        (seeds, mine), (ref_seeds, theirs) = headline(task, "ppo:ppo_general"), headline(task, ref)
+    for task in ("approach-2", "approach-3", "maneuver-3"):
+        (seeds, mine), (ref_seeds, theirs) = headline(task, "ppo:ppo_general"), headline(task, "feedback")
         diff = stats.paired(mine, theirs, seeds=seeds, reference_seeds=ref_seeds).diff
-        assert diff.hi < 0, (task, ref, diff)
+        assert diff.hi < 0, (task, diff)
         assert not any(e["violation"] for e in episodes[task]["ppo:ppo_general"])
 
 

@@ -700,6 +700,8 @@ def test_episodes_beyond_memory_are_refused_before_any_work():
 )
 def test_bad_input_is_refused_before_any_episode_runs(tmp_path, monkeypatch, capsys, extra, message):
     """Each was a traceback mid-run (or, for --out '', outputs in the current directory)."""
+    if any(a.startswith("ppo:") for a in extra):
+        pytest.importorskip("stable_baselines3")  # the ppo: checks need the model to load
     monkeypatch.chdir(tmp_path)
     ran = []
     monkeypatch.setattr(backends, "run_tasks", lambda *a, **k: ran.append(1))

@@ -361,6 +361,7 @@ def _bounded(code: str, limit_bytes: int = 1_500 * 2**20) -> subprocess.Complete
 def test_size_bounds_refuse_before_building(tmp_path):
     """A zip entry that inflates to 1 GiB, a declared observation space of 3e9 entries, and a layer of
     4e8 units in the zip's plain-JSON policy_kwargs: each a clear refusal naming its bound, inside a 1.5 GB cap."""
+    pytest.importorskip("stable_baselines3")  # the subprocess loads through SB3
     src = zipfile.ZipFile(SHIPPED)
     bomb = tmp_path / "bomb.zip"
     with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED) as z:

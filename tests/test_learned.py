@@ -304,6 +304,7 @@ def test_leaderboard_records_are_unchanged_by_the_fast_path(path, scenario):
 def test_a_zip_without_its_config_warns_with_the_interval_it_assumes(tmp_path):
     """No training config beside the zip: the policy still runs, and says that it assumed one
     decision per simulation step and how to give the right interval."""
+    pytest.importorskip("stable_baselines3")  # inside pytest.warns a missing module would read as "did not warn"
     bare = tmp_path / "nocard.zip"
     shutil.copy(SHIPPED, bare)
     env = uavtrack_env.parallel_env("paper-2uav")

@@ -117,6 +117,11 @@ def test_bad_config_raises():
         TrainConfig(overrides={"sigma_rr": 1.0})
     with pytest.raises(ValueError, match="num_envs"):
         TrainConfig(num_envs=0)
+    # sizes and values that failed late (a multi-GB buffer, a NaN crash) are refused up front
+    with pytest.raises(ValueError, match=r"n_steps=1000000000 x 32 slots .* more than 10000000"):
+        TrainConfig(n_steps=1_000_000_000)
+    with pytest.raises(ValueError, match=r"log_std_init must lie in \[-10, 5\]"):
+        TrainConfig(log_std_init=1e300)
 
 
 # -- hardening: bad options, resume edge cases, crash-safe checkpoints ----------------------

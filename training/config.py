@@ -16,6 +16,9 @@ from pathlib import Path
 
 from uavtrack_env import scenarios
 
+#: Transitions in one rollout at most (n_steps x SB3 slots), checked before the env is built
+MAX_ROLLOUT = 10_000_000
+
 
 def opt(default, help: str):
     """A config field with its command-line help text."""
@@ -209,8 +212,20 @@ class TrainConfig(RunConfig):
             raise ValueError(
                 f"batch_size must be >= 2 (advantages are normalised per minibatch), got {self.batch_size}"
             )
+        if not -10.0 <= self.log_std_init <= 5.0:
+            raise ValueError(
+                f"log_std_init must lie in [-10, 5] (an action std of e^-10 to e^5 on actions in [-1, 1]), "
+                f"got {self.log_std_init!r}"
+            )
         self._check_run()
         self._check_padded()
+        rollout = self.n_steps * self.n_slots()
+        if rollout > MAX_ROLLOUT:
+            raise ValueError(
+                f"n_steps={self.n_steps} x {self.n_slots()} slots = {rollout} transitions a rollout, more than "
+                f"{MAX_ROLLOUT}: SB3's buffer keeps ~150 B each (observation, action, value, advantage), "
+                f"~{MAX_ROLLOUT * 150 / 2**30:.1f} GiB at the bound"
+            )
         if self.eval_seed < self.seed + self.num_envs and self.eval_seed + self.eval_episodes > self.seed:
             raise ValueError(
                 f"evaluation seeds {self.eval_seed}..{self.eval_seed + self.eval_episodes - 1} overlap "

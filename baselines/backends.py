@@ -37,8 +37,8 @@ class Interrupted(KeyboardInterrupt):
     """Ctrl-C during :func:`run_tasks`: ``results`` holds the finished tasks' results (task order),
     ``None`` where a task had not finished. Queued tasks were cancelled and the workers stopped."""
 
-    def __init__(self, results: list):
-        super().__init__(f"interrupted after {sum(r is not None for r in results)} of {len(results)} tasks")
+    def __init__(self, results: list, what: str = "interrupted"):
+        super().__init__(f"{what} after {sum(r is not None for r in results)} of {len(results)} tasks")
         self.results = results
 
 
@@ -47,10 +47,7 @@ class WorkerLost(Interrupted):
     holds what finished before it, ``None`` elsewhere; the other workers were stopped."""
 
     def __init__(self, results: list, why: str):
-        KeyboardInterrupt.__init__(
-            self, f"a worker process died ({why}) after {sum(r is not None for r in results)} of {len(results)} tasks"
-        )
-        self.results = results
+        super().__init__(results, f"a worker process died ({why})")
 
 
 def _watch_parent(parent: int) -> None:

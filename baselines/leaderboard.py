@@ -343,8 +343,6 @@ def summary_row(res: dict, window: tuple = tasks.WHOLE_EPISODE, metric: str = "p
 def headline_values(res: dict, window: tuple, metric: str = "pos_rms") -> np.ndarray:
     """Per-seed headline values: each episode's ``metric`` over ``window`` (``metrics.episode_headlines``;
     ``pos_rms``, the position RMS error [m], by default)."""
-    if metric == "pos_rms":
-        return metrics.episode_rms(res["series"]["pos_sq"], res["dt"], tuple(window))
     return metrics.episode_headlines(res["series"]["pos_sq"], res["dt"], tuple(window), (metric,))[metric]
 
 
@@ -784,7 +782,7 @@ def rules_text(sc) -> str:
 
 ALL_METRICS_NOTE = """All metrics, the same episodes. They aggregate differently from the headline: *pos/vel RMSE*
 is the RMS over seeds at each step, then its mean over the whole episode (the headline is each
-seed's RMS over the task's window, then the mean over seeds); *pos ≤800 s* the same over 0-800 s.
+seed's value over the task's window, then the mean over seeds); *pos ≤800 s* the same over 0-800 s.
 *PCRLB* and *best-geometry bound* are per-seed RMS over the task's window, then the mean, as the
 headline: the posterior Cramér-Rao bound of the flown trajectory, and of the same ranges flown in
 the optimal fan of docs/model.md §2 (an anchor: what geometry alone could still buy at those

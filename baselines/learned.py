@@ -133,9 +133,9 @@ def safe_custom_objects(path: str | Path, data: bytes | None = None) -> dict:
     code to load it).
     """
     path = Path(path)
-    data = read_model_bytes(path) if data is None else data
+    blob = read_model_bytes(path) if data is None else data
     try:
-        with zipfile.ZipFile(io.BytesIO(data)) as z:
+        with zipfile.ZipFile(io.BytesIO(blob)) as z:
             data = json.loads(z.read("data"))
     except (zipfile.BadZipFile, KeyError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"{path} is not a Stable-Baselines3 model zip ({e})") from None

@@ -184,8 +184,8 @@ class HandOver:
     def apply(self, policy: Policy, team: TeamPicture, actions: np.ndarray) -> np.ndarray:
         """``actions`` ``(B, N, 2)`` with the rows of the UAVs handed over at the last :meth:`update`
         replaced by the orbit's (in place)."""
-        handed = self.handed if self.handed is not None else self.update(policy, team)
-        if handed.any():
+        handed = self.handed
+        if handed is not None and handed.any():
             rel = team.uav_states[..., :2] - policy.estimate_xy(team)[:, None, :]
             heading = lgvf_heading(rel, policy.estimate_vel(team), self.standoff, policy.scenario.v_cruise)
             actions[handed] = policy.command(team, heading)[handed]

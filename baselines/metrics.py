@@ -293,7 +293,7 @@ def episode_headlines(pos_sq: np.ndarray, dt: float, window, names=HEADLINES) ->
             raise ValueError(f"headline {name}: window {w!r} holds no step of an episode of {T} steps of dt={dt}")
         sq = pos_sq[:, m]
         if kind == "pos_rms":
-            out[name] = np.sqrt(sq.mean(axis=1))
+            out[name] = episode_rms(pos_sq, dt, w)
         elif kind == "pos_mean":
             out[name] = np.sqrt(sq).mean(axis=1)
         else:
@@ -309,9 +309,7 @@ def episode_rms(sq_err: np.ndarray, dt: float, window: tuple[float, float | None
     """
     sq_err = np.asarray(sq_err)
     T = sq_err.shape[-1]
-    t = (np.arange(T) + 1) * dt
-    t0, t1 = window
-    sel = (t > t0) & (t <= (t1 if t1 is not None else math.inf))
+    sel = _window_mask(T, dt, window)
     if not sel.any():
         raise ValueError(f"window {window!r} holds no step of an episode of {T} steps of dt={dt}")
     return np.sqrt(sq_err[..., sel].mean(axis=-1))

@@ -41,8 +41,8 @@ episode; an env whose UAVs have all handed over stops planning. The planner is f
 the stage the paper poses it for; without the hand-over (``handover=False``) it plans on inside
 R0, where nothing in its objective keeps it off the target.
 
-Inside the standoff the paper is silent; the planner keeps planning. The bearing
-information grows as 1/r^2, so in the planner the range is clamped at ``min_range``:
+With ``handover=False`` the planner keeps planning inside the standoff, where the paper is
+silent. The bearing information grows as 1/r^2, so in the planner the range is clamped at ``min_range``:
 the objective and its gradient stay finite even when a UAV passes over the estimate.
 """
 

@@ -629,3 +629,68 @@ def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
     np.testing.assert_allclose(Yo, Yi, rtol=1e-9)
     assert status[0, filters.ST_REINIT] == 1 and status[0, filters.ST_AGE] == 0
     assert status[0, filters.ST_INCONSISTENT] == 0
+
+
+# --------------------------------------------------------------------------- large bearing noise
+def _circle_intersection(c0, r0, c1, r1, near):
+    """The intersection of two circles nearer to ``near`` (closed form): the exact range-only fix."""
+    d = np.hypot(*(c1 - c0))
+    a = (r0**2 - r1**2 + d**2) / (2 * d)
+    h = np.sqrt(r0**2 - a**2)
+    u = (c1 - c0) / d
+    m = c0 + a * u
+    cands = [m + h * np.array([-u[1], u[0]]), m - h * np.array([-u[1], u[0]])]
+    return min(cands, key=lambda p: np.hypot(*(p - near)))
+
+
+def test_curvature_index_is_the_arc_departure_from_its_tangent_in_range_sigmas():
+    r, sr, st = 100_000.0, 10.0, np.deg2rad(5.0)
+    # a point one cross-range sigma along the tangent lies this far outside the range circle
+    c = r * st
+    departure = np.hypot(r, c) - r
+    kappa = filters.curvature_index(r, 1 / sr**2, 1 / st**2)
+    assert kappa == pytest.approx(r * st**2 / sr)
+    assert departure / sr == pytest.approx(kappa / 2, rel=st**2)  # to second order in sigma_theta
+
+
+def test_bearing_index_exceeds_the_range_index_only_close_in():
+    lam, sr, st = 1e4, 10.0, np.deg2rad(0.1)
+    for r in (500.0, 2_000.0, 20_000.0, 100_000.0):
+        ratio = filters.bearing_nonlinearity_index(lam, r, st, 0.0) / filters.nonlinearity_index(lam, r, sr, 0.0)
+        assert ratio == pytest.approx(sr / (r * st))
+        assert (ratio > 1) == (r < sr / st)
+
+
+@pytest.mark.parametrize("deg", [5.0, 10.0, 30.0])
+def test_first_estimate_with_large_bearing_noise_is_the_range_arcs_intersection(deg):
+    # two UAVs 3 degrees apart seen from a target 112 km out; exact ranges, bearings off by ~1 sigma
+    model = cv_model(1.0, 0.01)
+    st = np.deg2rad(deg)
+    target = np.array([0.0, 0.0])
+    uav = np.array([[112_000.0, 0.0], [112_000.0 * np.cos(0.052), 112_000.0 * np.sin(0.052)]])
+    d = target - uav
+    z = np.stack([np.hypot(d[:, 0], d[:, 1]), np.arctan2(d[:, 1], d[:, 0]) + np.array([1.0, -0.8]) * st], axis=1)
+    args = (uav[None], z[None], np.ones((1, 2), bool), model, SR, st, 15.0, 1.0, np.zeros((1, 2)), 1.0)
+    x_old, _, P_old = filters.initialise(*args)  # the closed form: tangents at the measured points
+    x, Y, P = filters.initialise(*args, iterate_index=1.0)
+    exact = _circle_intersection(uav[0], z[0, 0], uav[1], z[1, 0], near=x[0, [0, 2]])
+    err_old = np.hypot(*(x_old[0, [0, 2]] - target))
+    claimed_old = np.sqrt(np.linalg.eigvalsh(P_old[0][np.ix_([0, 2], [0, 2])])[-1])
+    assert err_old > 10 * claimed_old  # what the issue saw: km off with a claimed spread of ~100 m
+    # refined: the range arcs' crossing to well under the ranges' own sigma (the bearings barely pull)
+    np.testing.assert_allclose(x[0, [0, 2]], exact, atol=0.5 * SR * (1 + deg / 10))
+    np.testing.assert_allclose(P[0], np.linalg.inv(Y[0]), rtol=1e-9, atol=1e-9)
+    err = np.hypot(*(x[0, [0, 2]] - target))
+    assert err < 3 * np.sqrt(np.linalg.eigvalsh(P[0][np.ix_([0, 2], [0, 2])])[-1])
+
+
+def test_first_estimate_unchanged_for_the_paper_sensor():
+    sc = scenarios.get("paper-3uav")
+    w = World(sc, num_envs=4)
+    w.reset(seeds=[0, 1, 2, 3])
+    args = (w.uav_pos, w.z, w.detected, w.motion_model, sc.sigma_r, sc.sigma_theta, sc.init_vel_std, sc.init_acc_std)
+    cue = np.zeros((4, 2))
+    plain = filters.initialise(*args, cue, sc.cue_std)
+    guarded = filters.initialise(*args, cue, sc.cue_std, iterate_index=sc.track_iterate_index)
+    for a, b in zip(plain, guarded):
+        np.testing.assert_array_equal(a, b)

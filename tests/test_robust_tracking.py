@@ -274,6 +274,25 @@ def test_done_when_targets_32_seeds(policy, over):
     _check(run_consistency(policy, "paper-2uav", range(32), **over))
 
 
+# --------------------------------------------------------------------------- large bearing noise
+@pytest.mark.parametrize("policy", ["feedback", "pursuit"])
+@pytest.mark.parametrize("deg", [5.0, 10.0])
+def test_large_bearing_noise_consistent_and_old_filter_not(policy, deg):
+    # the ladder (16 seeds): the tangent-at-the-measurement first fix was km off with a
+    # claimed ~100 m; refined on the range arcs (filters.initialise, docs/model.md §6) NEES is in band
+    over = {"sigma_theta": math.radians(deg), "horizon": 600.0}
+    _check(run_consistency(policy, "paper-2uav", range(16), **over))
+    _check(run_consistency(policy, "paper-2uav", range(16), **over, **OFF), must_pass=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", ["feedback", "pursuit", "lgvf", "rho"])
+@pytest.mark.parametrize("deg", [2.0, 5.0, 10.0])
+@pytest.mark.parametrize("name", ["paper-2uav", "paper-4uav", "maneuver-3uav"])
+def test_large_bearing_noise_ladder_consistent(name, policy, deg):
+    _check(run_consistency(policy, name, range(32), sigma_theta=math.radians(deg)))
+
+
 # --------------------------------------------------------------------------- track status
 _SPARSE = {"max_range": 30_000.0, "p_detect": 0.3, "horizon": 900.0}
 

@@ -400,6 +400,9 @@ class World:
             sc.init_acc_std,
             cue,
             sc.cue_std,
+            iterate_index=sc.track_iterate_index,
+            iterations=sc.track_iterations,
+            min_fuse_range=sc.min_fuse_range,
         )
         self.uav_pos[idx], self.uav_heading[idx], self.uav_speed[idx] = pos, heading, sc.v_cruise
         self.truth[idx], self.x[idx], self.Y[idx], self.P[idx] = truth, x, Y, P

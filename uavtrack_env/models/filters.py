@@ -447,6 +447,70 @@ def nonlinearity_index(lam, r, sigma_r, min_range) -> float:
 
 
 @njit(cache=True, error_model="numpy")
+def bearing_nonlinearity_index(lam, r, sigma_theta, min_range) -> float:
+    """``eta_b = lambda_max(P-_pos) / (r^2 sigma_theta)``: the bearing's curvature over the prior, in sigma_theta.
+
+    The bearing of a point offset by ``d`` from the linearisation point departs from its
+    tangent-plane value by about ``|d|^2 / r^2`` radians, so over the prior's spread the
+    linearised bearing errs by about ``eta_b`` standard deviations. It exceeds the range term
+    :func:`nonlinearity_index` only inside ``r < sigma_r / sigma_theta`` (5.7 km for the
+    paper's sensor): close in, where a wide prior bends the bearing before the range.
+    ``r`` is floored as there.
+    """
+    rr = max(r, min_range, 1e-9)
+    return lam / (rr * rr * sigma_theta)
+
+
+@njit(cache=True, error_model="numpy")
+def curvature_index(r, a, inv_st2) -> float:
+    """``kappa = r sigma_theta^2 / sigma_r``: a scan's own bearing spread against its range accuracy.
+
+    A scan places the target on an arc of radius ``r`` about ``r sigma_theta`` wide; over one
+    cross-range sigma the arc leaves its tangent by ``r sigma_theta^2 / 2``, ``kappa / 2``
+    standard deviations of the range. The converted update (and the first estimate) use the
+    tangent at the measured point, so above ``kappa ~ 1`` they misplace the intersection of
+    several scans by far more than the information they claim (docs/model.md §6). ``a = 1/sigma_r^2``,
+    ``inv_st2 = 1/sigma_theta^2`` as in :class:`ScanModel`.
+    """
+    return r * np.sqrt(a) / inv_st2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def refine_one(dims, x_pred, Y_pred, x_start, uav, z, use, sm, passes, x_out, Y_out, P_out, scratch):
+    """Gauss-Newton passes of the linearised update from ``x_start``; returns ``(nis, n_fused)``.
+
+    Each pass is :func:`info_update_one` linearised at ``x_lin`` (against the prior
+    ``x_pred``, ``Y_pred``), then ``x_lin <- x``; it stops after ``passes`` or once a pass moves
+    the position by under 1 mm. ``x_start = x_pred`` with one pass is the EKF update; from the
+    converted update's result it corrects the tangent-at-the-measurement error
+    (:func:`curvature_index`). ``x_start`` may alias ``x_out``.
+    """
+    pi, pj = sm.pi, sm.pj
+    x_lin = scratch.x_lin
+    for i in range(len(dims)):
+        x_lin[i] = x_start[i]
+    nis, used = 0.0, 0
+    for it in range(passes):
+        nis, used = info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, False, x_out, Y_out, P_out, scratch)
+        dx, dy = x_out[pi] - x_lin[pi], x_out[pj] - x_lin[pj]
+        for i in range(len(dims)):
+            x_lin[i] = x_out[i]
+        if used == 0 or dx * dx + dy * dy < 1e-6:
+            break
+    return nis, used
+
+
+@njit(cache=True, error_model="numpy")
+def max_curvature_index(z, use, sm) -> float:
+    """The largest :func:`curvature_index` over one env's used scans above ``min_range`` (0 if none)."""
+    kappa = 0.0
+    for k in range(z.shape[0]):
+        if use[k] and z[k, 0] > sm.min_range:
+            kappa = max(kappa, curvature_index(z[k, 0], sm.a, sm.inv_st2))
+    return kappa
+
+
+@njit(cache=True, error_model="numpy")
 def gate_distance(P, pi, pj, d0, d1, r, c, s, a, inv_st2) -> float:
     """One scan's ``d^2 = delta^T (P_pos + J^-1)^-1 delta`` for a Cartesian innovation ``delta``.
 
@@ -482,8 +546,10 @@ def track_update_one(
 ):
     """One env's scan update with track management, and its track status; returns ``n_fused``.
 
-    Per step, with ``lambda = lambda_max(P-_pos)`` and each detecting scan's
-    ``eta_i = lambda / (r_i sigma_r)`` (:func:`nonlinearity_index`), ``eta = max_i eta_i``:
+    Per step, with ``lambda = lambda_max(P-_pos)`` and each detecting scan's range and bearing
+    indices ``eta_i = lambda / (r_i sigma_r)`` (:func:`nonlinearity_index`) and
+    ``lambda / (r_i^2 sigma_theta)`` (:func:`bearing_nonlinearity_index`), ``eta`` the largest
+    of them:
 
     1. *Guard.* Nothing below acts unless ``eta > tpar[TP_ITERATE]`` or this step is the
        ``tpar[TP_GATE_COAST]``-th or later since the last fused scan; otherwise this is exactly
@@ -499,6 +565,11 @@ def track_update_one(
        scan was gated, the track restarts from this step's scans as a reset does: position
        ``(sum J_i)^-1 sum J_i p_i`` with information ``sum J_i``, velocity ``N(0, vel_std^2 I)``
        (Singer acceleration ``N(0, acc_std^2 I)``).
+    5. *Bent scans.* A converted update or a restart whose scans have a
+       :func:`curvature_index` above ``tpar[TP_ITERATE]`` (large bearing noise) starts
+       ``tpar[TP_ITERATIONS]`` Gauss-Newton passes (:func:`refine_one`) on the same scans and
+       prior, counted as iterated: the tangents at the measured points would otherwise fix
+       the position where no range arc passes, with a covariance that believes it.
 
     Status (``status`` row, columns ``ST_*``): steps since (re)start, steps since a fused scan,
     gated scans, (re)initialisations (converted updates plus restarts), iterated updates,
@@ -513,15 +584,19 @@ def track_update_one(
     n = len(dims)
     N = uav.shape[0]
     pi, pj, a, inv_st2, min_range = sm.pi, sm.pj, sm.a, sm.inv_st2, sm.min_range
-    x_lin, use2 = scratch.x_lin, scratch.use2
-    sigma_r = 1.0 / np.sqrt(a)
+    use2 = scratch.use2
+    sigma_r, sigma_theta = 1.0 / np.sqrt(a), 1.0 / np.sqrt(inv_st2)
     lam = prior_spread(P_pred, pi, pj)
     eta = 0.0
     n_det = 0
     for k in range(N):
         if use[k]:
             n_det += 1
-            eta = max(eta, nonlinearity_index(lam, z[k, 0], sigma_r, min_range))
+            eta = max(
+                eta,
+                nonlinearity_index(lam, z[k, 0], sigma_r, min_range),
+                bearing_nonlinearity_index(lam, z[k, 0], sigma_theta, min_range),
+            )
     status[ST_AGE] += 1
     guarded = n_det > 0 and (eta > tpar[TP_ITERATE] or status[ST_SINCE] + 1 >= tpar[TP_GATE_COAST])
     extra_nis = 0.0
@@ -573,6 +648,11 @@ def track_update_one(
             nis, used = info_update_one(
                 dims, x_pred, Y_pred, x_pred, uav, z, use, sm, True, x_out, Y_out, P_out, scratch
             )
+            if max_curvature_index(z, use, sm) > tpar[TP_ITERATE]:
+                refine_one(
+                    dims, x_pred, Y_pred, x_out, uav, z, use, sm, int(tpar[TP_ITERATIONS]), x_out, Y_out, P_out, scratch
+                )
+                status[ST_ITERATED] += 1
             status[ST_REINIT] += 1
             status[ST_AGE] = 0
             status[ST_GATED_RUN] = 0
@@ -587,21 +667,16 @@ def track_update_one(
             )
             if used > 0:
                 status[ST_REINIT] += 1
+                if max_curvature_index(z, use2, sm) > tpar[TP_ITERATE]:
+                    nis, used = refine_one(
+                        dims, x_pred, Y_pred, x_out, uav, z, use2, sm, int(tpar[TP_ITERATIONS]),
+                        x_out, Y_out, P_out, scratch,
+                    )  # fmt: skip
+                    status[ST_ITERATED] += 1
         else:
-            for i in range(n):
-                x_lin[i] = x_pred[i]
             # after a mere coast the prior is narrow and the iterations would not move the estimate
             passes = int(tpar[TP_ITERATIONS]) if eta > tpar[TP_ITERATE] else 1
-            nis, used = 0.0, 0
-            for it in range(passes):
-                nis, used = info_update_one(
-                    dims, x_pred, Y_pred, x_lin, uav, z, use2, sm, False, x_out, Y_out, P_out, scratch
-                )
-                dx, dy = x_out[pi] - x_lin[pi], x_out[pj] - x_lin[pj]
-                for i in range(n):
-                    x_lin[i] = x_out[i]
-                if used == 0 or dx * dx + dy * dy < 1e-6:
-                    break
+            nis, used = refine_one(dims, x_pred, Y_pred, x_pred, uav, z, use2, sm, passes, x_out, Y_out, P_out, scratch)
             if passes > 1 and used > 0:
                 status[ST_ITERATED] += 1
     status[ST_SINCE] = 0 if used > 0 else status[ST_SINCE] + 1
@@ -736,8 +811,12 @@ def initialise(
     acc_std: float,
     fallback_xy: np.ndarray,
     fallback_std: float,
+    *,
+    iterate_index: float = np.inf,
+    iterations: int = 5,
+    min_fuse_range: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """First estimate from the first scan (docs/model.md §1.4, chosen).
+    """First estimate from the first scan (docs/model.md §1.4, chosen; §6 for the refinement).
 
     Each detecting UAV's scan converts to a Cartesian point ``p_i`` with information
     ``J_i = H_i^T R^-1 H_i`` (evaluated at the measurement). The fused position is
@@ -745,6 +824,13 @@ def initialise(
     ``N(0, vel_std^2 I)`` and (Singer) acceleration ``N(0, acc_std^2 I)``. An env
     where no UAV detected the target starts from an external cue
     ``N(fallback_xy, fallback_std^2 I)`` instead.
+
+    Where a scan's :func:`curvature_index` exceeds ``iterate_index`` (large bearing noise:
+    the tangents at the measured points cross far from where the range arcs do), the fused
+    point only starts up to ``iterations`` Gauss-Newton passes on all the scans
+    (:func:`refine_one`, no position prior): the maximum-likelihood position, with the
+    information taken there. The default ``inf`` (and the paper's sensor, ``kappa ~ 0.03``)
+    leaves the closed form untouched.
 
     Returns ``(x, Y, P)``.
     """
@@ -768,4 +854,30 @@ def initialise(
     for d in range(1, model.order):  # velocity, then (Singer) acceleration
         std = vel_std if d == 1 else acc_std
         Y[:, i + d, i + d] = Y[:, j + d, j + d] = 1.0 / std**2
-    return x, Y, spd_inverse(Y)
+    P = spd_inverse(Y)
+    kappa = np.where(use & (z[..., 0] > min_fuse_range), np.abs(z[..., 0]) * sigma_theta**2 / sigma_r, 0.0)
+    bent = np.flatnonzero(kappa.max(axis=1) > iterate_index)
+    if bent.size:
+        Y0 = Y[bent].copy()
+        Y0[:, [i, j]] = 0.0
+        Y0[:, :, [i, j]] = 0.0  # the motion prior only: the scans alone place the target
+        xb, Yb, Pb = np.empty((bent.size, n)), np.empty_like(Y0), np.empty_like(Y0)
+        _refine_batch(
+            dims(n),
+            x[bent],
+            Y0,
+            *_scan_args(uav_xy[bent], z[bent], use[bent], model, sigma_r, sigma_theta, min_fuse_range),
+            int(iterations),
+            xb,
+            Yb,
+            Pb,
+        )
+        x[bent], Y[bent], P[bent] = xb, Yb, Pb
+    return x, Y, P
+
+
+@njit(cache=True, error_model="numpy")
+def _refine_batch(dims, x0, Y0, uav, z, use, sm, passes, x_out, Y_out, P_out):
+    scratch = filter_scratch(len(dims), uav.shape[1])
+    for b in range(x0.shape[0]):
+        refine_one(dims, x0[b], Y0[b], x0[b], uav[b], z[b], use[b], sm, passes, x_out[b], Y_out[b], P_out[b], scratch)

@@ -13,9 +13,11 @@ loads a Stable-Baselines3 model; ``rllib:<checkpoint>`` an RLlib checkpoint of
 from __future__ import annotations
 
 import importlib
+import traceback
 from pathlib import Path
 
 import uavtrack_env
+from uavtrack_env import plugins
 from uavtrack_env.numba_cache import refresh as _refresh_numba_cache
 
 # the guidance kernels inline uavtrack_env's compiled helpers: a change there also drops these
@@ -55,10 +57,14 @@ def policy_class(name: str) -> type:
             f"unknown policy {name!r}; registered: {', '.join(names())}, "
             "or ppo:<model.zip>, rllib:<checkpoint>, or module:Class"
         )
+    plugins.guard_cache(mod)  # a user's numba cache compiled from other sources goes first
     try:
         obj = getattr(importlib.import_module(mod), cls)
     except ImportError as e:
-        raise ValueError(f"policy {name!r}: cannot import module {mod!r} ({e})") from None
+        # the module itself missing is a one-liner; a failure inside it keeps its traceback
+        missing = e.name is not None and (mod == e.name or mod.startswith(e.name + "."))
+        why = str(e) if missing else "".join(traceback.format_exception(e)).rstrip()
+        raise ValueError(f"policy {name!r}: cannot import module {mod!r} ({why})") from None
     except AttributeError:
         raise ValueError(f"policy {name!r}: module {mod!r} has no attribute {cls!r}") from None
     if not (isinstance(obj, type) and issubclass(obj, Policy)):

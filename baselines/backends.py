@@ -25,6 +25,8 @@ import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 
+from uavtrack_env import plugins
+
 from .evaluation import EpisodeSpec, run_episodes
 
 #: Episodes per task: each task steps this many episodes as one batch.
@@ -62,6 +64,14 @@ def _watch_parent(parent: int) -> None:
     threading.Thread(target=watch, name="uavtrack-parent-watch", daemon=True).start()
 
 
+def _init_worker(parent: int, plugin_names: tuple[str, ...]) -> None:
+    """Pool initializer: watch the parent (:func:`_watch_parent`) and import the parent's plugins
+    before any task builds a scenario; an import failure reaches the parent with its traceback
+    from the first task (``plugins.check_worker``), not as a dead pool."""
+    _watch_parent(parent)
+    plugins.init_worker(plugin_names)
+
+
 def chunks(seeds, size: int = CHUNK) -> list[list[int]]:
     """Split seeds into consecutive chunks of ``size``."""
     seeds = list(seeds)
@@ -69,6 +79,7 @@ def chunks(seeds, size: int = CHUNK) -> list[list[int]]:
 
 
 def _task(args):
+    plugins.check_worker()
     spec, seeds, first = args
     return run_episodes(spec, seeds, record_tracks=first)
 
@@ -112,7 +123,10 @@ def run_tasks(
         ctx = mp.get_context("spawn")
         results: list[dict | None] = [None] * len(tasks)
         pool = ProcessPoolExecutor(
-            max_workers=min(workers, len(tasks)), mp_context=ctx, initializer=_watch_parent, initargs=(os.getpid(),)
+            max_workers=min(workers, len(tasks)),
+            mp_context=ctx,
+            initializer=_init_worker,
+            initargs=(os.getpid(), plugins.loaded()),
         )
         try:
             futures = {pool.submit(_task, t): i for i, t in enumerate(tasks)}
@@ -275,6 +289,12 @@ def ray_shutdown(session_dir: str | None, keep: bool = False) -> None:
         shutil.rmtree(session_dir, ignore_errors=True)
 
 
+def _ray_task(args, plugin_names: tuple[str, ...]):
+    """A Ray task: the parent's plugins first (once per worker process), then :func:`_task`."""
+    plugins.init_worker(plugin_names)
+    return _task(args)
+
+
 class _CtrlC:
     """Within the block, Ctrl-C (SIGINT) only sets :attr:`hit`; the caller raises at a point of
     its choosing. Ray runs Python callbacks from C code, and a ``KeyboardInterrupt`` raised inside
@@ -320,8 +340,8 @@ def run_tasks_ray(tasks, workers: int | None = None, progress=None, address: str
     refs: list = []
     results: list[dict | None] = [None] * len(tasks)
     try:
-        remote = ray.remote(num_cpus=1, max_retries=0)(_task)
-        refs = [remote.remote(t) for t in tasks]
+        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
+        refs = [remote.remote(t, plugins.loaded()) for t in tasks]
         index = {ref: i for i, ref in enumerate(refs)}
         pending = list(refs)
         with _CtrlC() as ctrl_c:

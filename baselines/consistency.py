@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from uavtrack_env import scenarios
+from uavtrack_env import plugins, scenarios
 from uavtrack_env.observations import observe
 from uavtrack_env.world import World
 
@@ -112,7 +112,8 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon", type=float, default=None, help="seconds (default: the scenario's)")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="extra scenario overrides")
     ap.add_argument("--json", default=None, help="write the raw results here")
-    args = ap.parse_args(argv)
+    plugins.add_plugin_argument(ap)
+    args = plugins.parse_args(ap, argv)
     extra = scenarios.parse_overrides(args.set)
     if args.horizon is not None:
         extra["horizon"] = args.horizon

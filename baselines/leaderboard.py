@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 import uavtrack_env
-from uavtrack_env import scenarios
+from uavtrack_env import plugins, scenarios
 
 from . import backends, figures, metrics, stats, tasks
 from . import names as policy_names
@@ -923,6 +923,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar (default: a bar on stderr)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures (default: write them)")
+    plugins.add_plugin_argument(p)
     return p
 
 
@@ -1009,7 +1010,7 @@ def main(argv=None, exit_on_bad_input: bool = False) -> dict:
     (exit status 2, the message, no traceback), as the console script does.
     """
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = plugins.parse_args(parser, argv)  # before any scenario or policy is built
     if args.address is not None and args.backend != "ray":
         raise SystemExit("--address needs --backend ray")
     try:

@@ -27,7 +27,7 @@ import numpy as np
 from scipy import stats as _st
 
 import uavtrack_env
-from uavtrack_env import scenarios
+from uavtrack_env import plugins, scenarios
 from uavtrack_env.fim import bearings_from_target
 
 from . import backends, figures, metrics, stats
@@ -777,13 +777,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="output folder for results.md, results.json and figures/; `--out docs` regenerates the committed page",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    plugins.add_plugin_argument(p)
     return p
 
 
 def main(argv=None) -> Path:
     """Run the experiments and write the page; returns its path."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
+    args = plugins.parse_args(build_parser(), argv)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise SystemExit(f"--out {args.out!r} exists and is not a folder")

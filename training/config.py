@@ -14,7 +14,7 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-from uavtrack_env import scenarios
+from uavtrack_env import plugins, scenarios
 
 #: Transitions in one rollout at most (n_steps x SB3 slots), checked before the env is built
 MAX_ROLLOUT = 10_000_000
@@ -344,7 +344,9 @@ def config_from_args(cls, argv, prog: str, description: str):
         default=[],
         help="scenario field overrides for training and evaluation, e.g. --set p_detect=0.9",
     )
-    a = vars(p.parse_args(argv))
+    plugins.add_plugin_argument(p)
+    a = vars(plugins.parse_args(p, argv))  # the plugins' variants exist before the config is checked
+    a.pop("plugin")
     try:
         overrides = scenarios.parse_overrides(a.pop("set"))
         return cls(overrides=overrides, **a)

@@ -49,6 +49,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 from baselines.atomic import write_json
+from uavtrack_env import plugins
 
 from .config import RunConfig, TrainConfig, opt
 
@@ -213,7 +214,9 @@ class RLlibConfig(RunConfig):
 def make_env(env_config: dict):
     """The env factory registered with Ray Tune: a uavtrack ParallelEnv in RLlib's wrapper, or
     (``mix`` in the config) the batched slots as a ``training.rllib_env.SlotVectorEnv``, which
-    RLlib calls with ``num_envs``, the slot count it expects."""
+    RLlib calls with ``num_envs``, the slot count it expects. An env runner imports the driver's
+    plugins (``env_config["plugins"]``) first, so their variants can be named."""
+    plugins.load_plugins(env_config.get("plugins", ()), autoload=False)
     if "mix" in env_config:
         from .rllib_env import SlotVectorEnv
 
@@ -263,7 +266,7 @@ def build_config(cfg: RLlibConfig):
     config = (
         PPOConfig()
         .api_stack(enable_rl_module_and_learner=True, enable_env_runner_and_connector_v2=True)
-        .environment(ENV_NAME, env_config=cfg.env_config())
+        .environment(ENV_NAME, env_config={**cfg.env_config(), "plugins": plugins.loaded()})
         .learners(num_learners=cfg.num_learners)
     )
     if cfg.sb3_update:

@@ -33,22 +33,38 @@ pool) import the package afresh: register user variants in a module those worker
 from __future__ import annotations
 
 import difflib
-import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
 from numba.core import cgutils
-from numba.core.errors import NumbaExperimentalFeatureWarning
 from numba.core.typing.templates import Signature
 from numba.extending import intrinsic
 
-# The call goes through numba's "first-class function" type, in numba since 0.49 and still
-# labelled experimental (it warns when a kernel using it compiles).
-warnings.filterwarnings("ignore", category=NumbaExperimentalFeatureWarning, message=".*[Ff]irst-class function")
+from . import plugins
+
+#: The numba releases this mechanism was tested with (pyproject.toml pins the same range): it
+#: relies on numba internals, checked at import by :func:`self_test`.
+TESTED_NUMBA = ">=0.59,<0.69"
+#: The members of numba's first-class function struct that :func:`function_caster` fills (numba's
+#: ``FunctionModel``; ``jit_addr`` since numba 0.58).
+FUNCTION_STRUCT = ("c_addr", "py_addr", "jit_addr")
+
+
+class MechanismError(RuntimeError):
+    """The installed numba does not support the way the step kernel calls table entries."""
+
+
+def _mechanism_error(what: str) -> MechanismError:
+    return MechanismError(
+        f"uavtrack_env.variants: {what}. The variant tables call compiled entries through numba "
+        f"internals tested with numba {TESTED_NUMBA}; this is numba {numba.__version__}. "
+        f"Install a tested numba: pip install 'numba{TESTED_NUMBA}'"
+    )
 
 
 def function_caster(signature: Signature) -> Callable:
@@ -61,6 +77,7 @@ def function_caster(signature: Signature) -> Callable:
     (and every World's snapshot of it, :class:`TableSnapshot`) holds them.
     """
     fn_type = types.FunctionType(signature)
+    _check_function_struct(fn_type)
 
     @intrinsic
     def as_function(typingctx, jit_addr, c_addr):
@@ -75,6 +92,42 @@ def function_caster(signature: Signature) -> Callable:
         return fn_type(types.int64, types.int64), codegen
 
     return as_function
+
+
+def _check_function_struct(fn_type) -> None:
+    """``MechanismError`` unless numba's struct for ``fn_type`` has the void-pointer members
+    :func:`function_caster` fills: a renamed member would otherwise fail deep inside a compile."""
+    import numba.experimental.function_type  # noqa: F401  (registers the struct's data model)
+    from numba.core.datamodel import default_manager
+
+    try:
+        model = default_manager.lookup(fn_type)
+        found = {name: model.get_member_fe_type(name) for name in FUNCTION_STRUCT}
+    except Exception as e:
+        raise _mechanism_error(
+            f"numba's first-class function struct lacks the members {FUNCTION_STRUCT} ({e!r})"
+        ) from e
+    wrong = {n: t for n, t in found.items() if t != types.voidptr}
+    if wrong:
+        raise _mechanism_error(f"numba's first-class function struct members {wrong} are not void pointers")
+
+
+def entry_points(fn, signature) -> tuple[int, int]:
+    """The two addresses of compiled ``fn``'s ``signature`` overload that :func:`function_caster`
+    takes: its numba entry point and its C wrapper (``MechanismError`` where numba keeps them
+    under other names)."""
+    try:
+        cres = fn.overloads[tuple(signature.args)]
+        lib, desc = cres.library, cres.fndesc
+        out = (
+            lib.get_pointer_to_function(desc.llvm_func_name),
+            lib.get_pointer_to_function(desc.llvm_cfunc_wrapper_name),
+        )
+    except (AttributeError, KeyError, TypeError) as e:
+        raise _mechanism_error(f"cannot read a compiled function's entry points ({e!r})") from e
+    if not all(isinstance(a, int) and a > 0 for a in out):
+        raise _mechanism_error(f"a compiled function's entry points are {out}, not addresses")
+    return out
 
 
 @dataclass(frozen=True)
@@ -149,7 +202,7 @@ class VariantTable:
             raise ValueError(f"{self.kind} variant {name!r} needs a one-line doc")
 
         def add(fn):
-            compiled = self._compile(name, fn)
+            compiled = self._compile(name, fn, builtin)
             self._entries[name] = Variant(name, len(self._entries), doc, compiled, build, builtin)
             return compiled
 
@@ -160,7 +213,7 @@ class VariantTable:
             return None
         return add if kernel is None else add(kernel)
 
-    def _compile(self, name: str, fn):
+    def _compile(self, name: str, fn, builtin: bool = False):
         if self.signature is None:
             return None
         if fn is None or not callable(fn):
@@ -173,6 +226,10 @@ class VariantTable:
                     "pass the plain Python function and the table compiles it"
                 )
             return fn
+        if not builtin and getattr(fn, "__module__", None):
+            # a user's module: drop a numba cache compiled from other sources (or under another
+            # import name) before this compile loads it, as our own packages do at import
+            plugins.guard_cache(fn.__module__)
         try:
             return njit(self.signature, cache=True, error_model="numpy")(fn)
         except RuntimeError as e:  # defined in a notebook, a REPL or ``python -c``: no file to cache beside
@@ -236,12 +293,60 @@ class VariantTable:
         fns = self.kernels()
         out = np.empty((len(fns), 2), dtype=np.int64)
         for k, fn in enumerate(fns):
-            cres = fn.overloads[tuple(self.signature.args)]
-            out[k, 0] = cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
-            out[k, 1] = cres.library.get_pointer_to_function(cres.fndesc.llvm_cfunc_wrapper_name)
+            out[k] = entry_points(fn, self.signature)
         out.flags.writeable = False  # a wrong address is a crash, not an error
         return TableSnapshot(out, fns)
 
     def describe(self) -> str:
         """``name: doc`` lines, one per entry (for ``--help`` texts and docs)."""
         return "\n".join(f"{e.name}: {e.doc}" for e in self._entries.values())
+
+
+# -- the import-time self-test ---------------------------------------------------------------
+_PROBE_SIGNATURE = types.float64(types.float64)
+
+
+def _probe_twice(v):
+    if v < 0.0:
+        raise ValueError("negative")
+    return 2.0 * v
+
+
+def _probe_plus_one(v):
+    return v + 1.0
+
+
+_as_probe = function_caster(_PROBE_SIGNATURE)
+
+
+@njit(cache=True, error_model="numpy")
+def _probe_call(addresses, code, v):
+    return _as_probe(addresses[code, 0], addresses[code, 1])(v)
+
+
+def self_test() -> None:
+    """Check, at import, the numba internals the tables rely on, with a two-entry table called the
+    way the step kernel calls one: the function struct's members, the entry points, the selected
+    entry's result and an exception raised inside an entry. ``MechanismError`` naming the numba
+    version on any difference, instead of a compile error deep inside numba or a crash later."""
+    table = VariantTable("self-test entry", "self_test", _PROBE_SIGNATURE)
+    try:
+        table.register("twice", _probe_twice, doc="2 v", builtin=True)
+        table.register("plus_one", _probe_plus_one, doc="v + 1", builtin=True)
+        snap = table.addresses()
+        got = (_probe_call(snap.addresses, 0, 3.0), _probe_call(snap.addresses, 1, 3.0))
+    except MechanismError:
+        raise
+    except Exception as e:
+        raise _mechanism_error(f"a compiled call through a table entry fails ({type(e).__name__}: {e})") from e
+    if got != (6.0, 4.0):
+        raise _mechanism_error(f"entries 0 and 1 of a test table return {got} for 3.0, not (6.0, 4.0)")
+    try:
+        _probe_call(snap.addresses, 0, -1.0)
+    except ValueError:
+        pass
+    else:
+        raise _mechanism_error("an exception raised inside a table entry does not reach the caller")
+
+
+self_test()

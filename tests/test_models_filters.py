@@ -653,14 +653,6 @@ def test_curvature_index_is_the_arc_departure_from_its_tangent_in_range_sigmas()
     assert departure / sr == pytest.approx(kappa / 2, rel=st**2)  # to second order in sigma_theta
 
 
-def test_bearing_index_exceeds_the_range_index_only_close_in():
-    lam, sr, st = 1e4, 10.0, np.deg2rad(0.1)
-    for r in (500.0, 2_000.0, 20_000.0, 100_000.0):
-        ratio = filters.bearing_nonlinearity_index(lam, r, st, 0.0) / filters.nonlinearity_index(lam, r, sr, 0.0)
-        assert ratio == pytest.approx(sr / (r * st))
-        assert (ratio > 1) == (r < sr / st)
-
-
 @pytest.mark.parametrize("deg", [5.0, 10.0, 30.0])
 def test_first_estimate_with_large_bearing_noise_is_the_range_arcs_intersection(deg):
     # two UAVs 3 degrees apart seen from a target 112 km out; exact ranges, bearings off by ~1 sigma

@@ -447,21 +447,6 @@ def nonlinearity_index(lam, r, sigma_r, min_range) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def bearing_nonlinearity_index(lam, r, sigma_theta, min_range) -> float:
-    """``eta_b = lambda_max(P-_pos) / (r^2 sigma_theta)``: the bearing's curvature over the prior, in sigma_theta.
-
-    The bearing of a point offset by ``d`` from the linearisation point departs from its
-    tangent-plane value by about ``|d|^2 / r^2`` radians, so over the prior's spread the
-    linearised bearing errs by about ``eta_b`` standard deviations. It exceeds the range term
-    :func:`nonlinearity_index` only inside ``r < sigma_r / sigma_theta`` (5.7 km for the
-    paper's sensor): close in, where a wide prior bends the bearing before the range.
-    ``r`` is floored as there.
-    """
-    rr = max(r, min_range, 1e-9)
-    return lam / (rr * rr * sigma_theta)
-
-
-@njit(cache=True, error_model="numpy")
 def curvature_index(r, a, inv_st2) -> float:
     """``kappa = r sigma_theta^2 / sigma_r``: a scan's own bearing spread against its range accuracy.
 
@@ -546,10 +531,8 @@ def track_update_one(
 ):
     """One env's scan update with track management, and its track status; returns ``n_fused``.
 
-    Per step, with ``lambda = lambda_max(P-_pos)`` and each detecting scan's range and bearing
-    indices ``eta_i = lambda / (r_i sigma_r)`` (:func:`nonlinearity_index`) and
-    ``lambda / (r_i^2 sigma_theta)`` (:func:`bearing_nonlinearity_index`), ``eta`` the largest
-    of them:
+    Per step, with ``lambda = lambda_max(P-_pos)`` and each detecting scan's
+    ``eta_i = lambda / (r_i sigma_r)`` (:func:`nonlinearity_index`), ``eta = max_i eta_i``:
 
     1. *Guard.* Nothing below acts unless ``eta > tpar[TP_ITERATE]`` or this step is the
        ``tpar[TP_GATE_COAST]``-th or later since the last fused scan; otherwise this is exactly
@@ -585,18 +568,14 @@ def track_update_one(
     N = uav.shape[0]
     pi, pj, a, inv_st2, min_range = sm.pi, sm.pj, sm.a, sm.inv_st2, sm.min_range
     use2 = scratch.use2
-    sigma_r, sigma_theta = 1.0 / np.sqrt(a), 1.0 / np.sqrt(inv_st2)
+    sigma_r = 1.0 / np.sqrt(a)
     lam = prior_spread(P_pred, pi, pj)
     eta = 0.0
     n_det = 0
     for k in range(N):
         if use[k]:
             n_det += 1
-            eta = max(
-                eta,
-                nonlinearity_index(lam, z[k, 0], sigma_r, min_range),
-                bearing_nonlinearity_index(lam, z[k, 0], sigma_theta, min_range),
-            )
+            eta = max(eta, nonlinearity_index(lam, z[k, 0], sigma_r, min_range))
     status[ST_AGE] += 1
     guarded = n_det > 0 and (eta > tpar[TP_ITERATE] or status[ST_SINCE] + 1 >= tpar[TP_GATE_COAST])
     extra_nis = 0.0

@@ -306,3 +306,42 @@ def test_deepcopy_and_pickle_mid_episode_continue_the_episode_bit_for_bit():
     fresh = pickle.loads(pickle.dumps(uavtrack_env.parallel_env("paper-2uav")))  # never reset: still not
     with pytest.raises(RuntimeError, match="call reset"):
         fresh.step({a: np.zeros(2, np.float32) for a in fresh.possible_agents})
+
+
+def test_infos_kept_across_steps_do_not_change_and_read_late_are_the_step_s():
+    """Infos are built lazily, yet an info kept (read or not) is the picture of its own step:
+    oracle, the World's arrays copied right after that step."""
+    from uavtrack_env.models.fim import bearing_separations
+    from uavtrack_env.models.targets import truth_in_model_order
+
+    env = uavtrack_env.parallel_env("paper-4uav", horizon=40)
+    w = env.world
+
+    def snapshot():
+        return {
+            "uav_states": w.uav_states()[0].copy(),
+            "estimate": w.x[0].copy(),
+            "covariance": w.P[0].copy(),
+            "delta": bearing_separations(w.uav_pos, w.estimate_xy)[0],
+            "time": float(w.t[0] * env.scenario.dt),
+            "gated_scans": int(w.track_status[0, 2]),
+            "target": truth_in_model_order(w.truth, w.model)[0].copy(),
+        }
+
+    _, infos = env.reset(seed=4)
+    kept = [(infos, snapshot())]
+    rng = np.random.default_rng(4)
+    while env.agents:
+        _, _, _, _, infos = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+        if len(kept) % 3 == 0:
+            infos["uav_2"]["team"]["covariance"]  # some read at once, the rest only at the end
+        kept.append((infos, snapshot()))
+    assert len(kept) == 41 and kept[0][1]["time"] == 0.0 and kept[-1][1]["time"] == 40.0
+    for infos, ref in kept:
+        assert set(infos) == set(env.possible_agents)
+        assert len({id(i) for i in infos.values()}) == 1  # the team's one info, as before
+        team, truth = infos["uav_0"]["team"], infos["uav_0"]["truth"]
+        for k in ("uav_states", "estimate", "covariance", "delta"):
+            np.testing.assert_array_equal(team[k], ref[k])
+        assert team["time"] == ref["time"] and team["gated_scans"] == ref["gated_scans"]
+        np.testing.assert_array_equal(truth["target"], ref["target"])

@@ -131,3 +131,82 @@ def test_of_fills_exactly_the_declared_fields():
     rebuilt = TeamPicture(**{k: getattr(pic, k) for k in names})  # through the real __init__
     for k in names:
         assert (getattr(rebuilt, k) == getattr(pic, k)).all()
+
+
+def test_separations_are_fim_bearing_separations_bit_for_bit():
+    """The compiled delta is the numpy formula's numbers exactly, wraps near +-pi included."""
+    from uavtrack_env.models.fim import bearing_separations
+    from uavtrack_env.team import separations
+
+    rng = np.random.default_rng(3)
+    for B, N in ((1, 2), (1, 4), (5, 3), (64, 6)):
+        est = rng.uniform(-1e5, 1e5, (B, 2))
+        ang = rng.uniform(-np.pi, np.pi, (B, N))
+        ang[:, 0] = np.pi - 1e-12  # pairs straddling the cut at +-pi
+        if N > 1:
+            ang[:, 1] = -np.pi + 1e-12
+        r = rng.uniform(10.0, 1e5, (B, N))
+        uav = est[:, None, :] + r[..., None] * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+        got, ref = separations(uav, est), bearing_separations(uav, est)
+        assert got.shape == (B, N, N) and got.dtype == np.float64
+        np.testing.assert_array_equal(got, ref)
+    w = _world("paper-4uav", B=3, steps=20)
+    np.testing.assert_array_equal(TeamPicture.of(w).delta, bearing_separations(w.uav_pos, w.estimate_xy))
+
+
+def _oracle_env(w, b):
+    """Env b's picture read straight from the World's arrays (copies), the old dict's types."""
+    from uavtrack_env.models.fim import bearing_separations
+
+    st = w.track_status[b]
+    return {
+        "uav_states": np.column_stack([w.uav_pos[b], w.uav_heading[b], w.uav_speed[b]]),
+        "estimate": w.x[b].copy(),
+        "covariance": w.P[b].copy(),
+        "delta": bearing_separations(w.uav_pos, w.estimate_xy)[b],
+        "time": (w.t * w.scenario.dt)[b],
+        "track_age": st[filters.ST_AGE],
+        "steps_since_detection": st[filters.ST_SINCE],
+        "gated_scans": st[filters.ST_GATED],
+        "track_reinits": st[filters.ST_REINIT],
+        "iterated_updates": st[filters.ST_ITERATED],
+        "track_consistent": np.bool_(st[filters.ST_INCONSISTENT] == 0),
+    }
+
+
+@pytest.mark.parametrize("name", ["paper-3uav", "maneuver-2uav"])
+def test_team_info_is_the_env_picture_taken_when_built(name):
+    """TeamInfo.of(world, b): the values and types of the World's env b at that moment, bit for
+    bit, however late it is first read; reading, copying and comparing work as on the dict."""
+    import copy
+    import pickle
+
+    from uavtrack_env.team import TeamInfo
+
+    w = _world(name, B=3, steps=5)
+    rng = np.random.default_rng(1)
+    kept = []
+    for _ in range(12):
+        kept.append(([TeamInfo.of(w, b) for b in range(3)], [_oracle_env(w, b) for b in range(3)]))
+        kept[-1][0][0]["estimate"]  # one of them read now, the others only after the World moved on
+        w.act(rng.uniform(-1, 1, (3, w.n_uavs, 2)))
+    for infos, oracles in kept:
+        for info, ref in zip(infos, oracles):
+            assert list(info) == list(info.keys()) == list(TeamPicture.FIELDS) and len(info) == len(ref)
+            for k, v in ref.items():
+                assert type(info[k]) is type(v), k
+                np.testing.assert_array_equal(info[k], v)
+                assert np.asarray(info[k]).dtype == np.asarray(v).dtype, k
+    info, ref = kept[-1][0][1], kept[-1][1][1]
+    # what TeamPicture.of(...).env(b) gives, and back into a picture
+    env_dict = TeamPicture.of(w).env(1)
+    assert TeamInfo.of(w, 1) == env_dict and TeamInfo.of(w, 1) != kept[0][0][1]
+    back = TeamPicture.from_mapping({k: np.asarray(v)[None] for k, v in info.items()})
+    np.testing.assert_array_equal(back.covariance[0], ref["covariance"])
+    for c in (copy.deepcopy(info), pickle.loads(pickle.dumps(info))):
+        assert c == info and c is not info
+    assert dict(info).keys() == ref.keys() and info.get("x", 5) == 5 and "delta" in info and "x" not in info
+    info["note"] = 1  # a mutable mapping, as the dict was
+    assert info["note"] == 1 and "note" in list(info)
+    with pytest.raises(KeyError):
+        info["missing"]

@@ -145,41 +145,61 @@ def _observe_batch(uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, 
                     o[q] = 0.0
 
 
+class Observer:
+    """:func:`observe` for one World, with what depends only on its scenario worked out once.
+
+    The env faces observe every step; the per-call set-up (the layout's checks, the state
+    indices, the scenario's constants) cost as much as the compiled loop for a lone env.
+    ``observer(out=None)`` returns what ``observe(world, max_partners, out)`` would, reading the
+    World's arrays at the call (an array replaced by assignment is still the one read).
+    """
+
+    __slots__ = ("world", "shape", "_idx", "_consts")
+
+    def __init__(self, world, max_partners: int | None = None):
+        sc = world.scenario
+        N = world.n_uavs
+        if max_partners is None:
+            max_partners = getattr(sc, "max_partners", None)
+        #: the World observed
+        self.world = world
+        #: ``(B, N, obs_dim)``, the shape of what a call returns
+        self.shape = (world.num_envs, N, obs_dim(N, max_partners))
+        m = world.model
+        self._idx = np.array(m.pos_idx + m.vel_idx, dtype=np.int64)
+        padded = max_partners is not None
+        # n_steps, v_min, v_max, partner slots (N - 1 unpadded), padded
+        self._consts = (
+            float(sc.n_steps),
+            float(sc.v_min),
+            float(sc.v_max),
+            int(max_partners) if padded else N - 1,
+            padded,
+        )
+
+    def __call__(self, out: np.ndarray | None = None) -> np.ndarray:
+        """``(B, N, obs_dim)`` float32 observations, into ``out`` if given (same shape and dtype)."""
+        if out is None:
+            out = np.empty(self.shape, dtype=np.float32)
+        elif out.shape != self.shape or out.dtype != np.float32:
+            raise ValueError(f"out must be a float32 array of shape {self.shape}, got {out.dtype} {out.shape}")
+        w = self.world
+        _observe_batch(
+            w.uav_pos, w.uav_heading, w.uav_speed, w.x, self._idx, w.info_logdet, w.t, *self._consts, out
+        )  # fmt: skip
+        return out
+
+
 def observe(world, max_partners: int | None = None, out: np.ndarray | None = None) -> np.ndarray:
     """``(B, N, obs_dim)`` float32 observations of every agent in every env (tables above).
 
     ``max_partners``: the padded layout with that many partner slots; default: the
     scenario's ``max_partners`` (``None`` there: the unpadded layout). ``out``: an array of
     that shape and dtype to fill instead of a new one (the mixed-N env writes each World's
-    rows straight into its batch).
+    rows straight into its batch). A face that observes one World every step keeps an
+    :class:`Observer` instead.
     """
-    sc = world.scenario
-    B, N = world.num_envs, world.n_uavs
-    if max_partners is None:
-        max_partners = getattr(sc, "max_partners", None)
-    dim = obs_dim(N, max_partners)
-    if out is None:
-        out = np.empty((B, N, dim), dtype=np.float32)
-    elif out.shape != (B, N, dim) or out.dtype != np.float32:
-        raise ValueError(f"out must be a float32 array of shape {(B, N, dim)}, got {out.dtype} {out.shape}")
-    padded = max_partners is not None
-    m = world.model
-    _observe_batch(
-        world.uav_pos,
-        world.uav_heading,
-        world.uav_speed,
-        world.x,
-        np.array(m.pos_idx + m.vel_idx, dtype=np.int64),
-        world.info_logdet,
-        world.t,
-        float(sc.n_steps),
-        float(sc.v_min),
-        float(sc.v_max),
-        int(max_partners) if padded else N - 1,
-        padded,
-        out,
-    )
-    return out
+    return Observer(world, max_partners)(out)
 
 
 def pad_observations(obs: np.ndarray, max_partners: int) -> np.ndarray:

@@ -14,20 +14,24 @@ from pettingzoo import ParallelEnv
 
 from . import scenarios as _scenarios
 from .actions import action_space, check_action
-from .observations import global_state, obs_dim, observe, state_dim
-from .team import TeamPicture
+from .models.targets import truth_in_model_order
+from .observations import Observer, global_state, obs_dim, state_dim
+from .team import TeamInfo
 from .world import World
 
 
 def team_infos(world, b: int = 0) -> dict:
     """``{"team": ..., "truth": ...}`` for env ``b`` of a World (unbatched arrays).
 
-    ``"team"`` is env ``b``'s ``TeamPicture`` as a plain dict (field name -> array), the form
-    PettingZoo infos take; ``TeamPicture.from_mapping`` turns a batched one back into the dataclass.
+    ``"team"`` is env ``b``'s ``TeamPicture`` as a mapping field name -> array (a
+    ``team.TeamInfo``: copied now, its arrays made on first read; the values of
+    ``TeamPicture.of(world).env(b)``), the form PettingZoo infos take;
+    ``TeamPicture.from_mapping`` turns a batched one back into the dataclass. ``"truth"`` is
+    ``{"target": (n,)}``, the true state in the filter's ordering (a copy).
     """
     return {
-        "team": TeamPicture.of(world).env(b),
-        "truth": {"target": world.truth_state()[b]},
+        "team": TeamInfo.of(world, b),
+        "truth": {"target": np.array(truth_in_model_order(world.truth[b], world.motion_model))},
     }
 
 
@@ -69,8 +73,11 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         )
         self.render_mode = render_mode
         self.world = World(self.scenario, num_envs=1)
+        self._observe = Observer(self.world)
+        self._n_steps = self.scenario.n_steps
         n = self.scenario.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(n)]
+        self._agent_set = frozenset(self.possible_agents)
         self.agents: list[str] = []
         self._obs_space = spaces.Box(-1.0, 1.0, (obs_dim(n, self.scenario.max_partners),), np.float32)
         self._act_space = action_space()
@@ -121,21 +128,24 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict {{agent: action}}, got {type(actions).__name__}")
-        unknown = [k for k in actions if k not in self.agents]
-        if unknown:
-            raise ValueError(f"unknown agent key {unknown[0]!r} in actions; live agents: {self.agents}")
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"missing action for agent {missing[0]!r}; every live agent must act")
+        # agents never leave before the horizon, so the live ones are all of them: one set test
+        if actions.keys() != self._agent_set:
+            unknown = [k for k in actions if k not in self.agents]
+            if unknown:
+                raise ValueError(f"unknown agent key {unknown[0]!r} in actions; live agents: {self.agents}")
+            missing = [a for a in self.agents if a not in actions]
+            if missing:
+                raise ValueError(f"missing action for agent {missing[0]!r}; every live agent must act")
         act = self._action_array(actions)
         record = self._record if self.render_mode is not None else None
         reward = float(self.world.act(act, on_substep=record)[0])
-        truncated = bool(self.world.truncated[0])
+        truncated = int(self.world.t[0]) >= self._n_steps
         obs = self._observations()
         infos = self._infos()
-        rewards = {a: reward for a in self.agents}
-        terminations = {a: False for a in self.agents}
-        truncations = {a: truncated for a in self.agents}
+        agents = self.agents
+        rewards = dict.fromkeys(agents, reward)
+        terminations = dict.fromkeys(agents, False)
+        truncations = dict.fromkeys(agents, truncated)
         if truncated:
             self.agents = []
         if self.render_mode == "human":
@@ -168,12 +178,12 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
             raise RuntimeError(f"{what}() called before reset(): call reset() first")
 
     def _observations(self) -> dict:
-        obs = observe(self.world)[0]
-        return {a: obs[i] for i, a in enumerate(self.possible_agents)}
+        # rows of a fresh array each step: an observation kept across steps never changes
+        return dict(zip(self.possible_agents, self._observe()[0]))
 
     def _infos(self) -> dict:
-        info = team_infos(self.world)
-        return {a: info for a in self.possible_agents}
+        # one info for every agent (it is the team's), as before; see team_infos
+        return dict.fromkeys(self.possible_agents, team_infos(self.world))
 
     def _record(self, world) -> None:
         record_env0(self._history, world)

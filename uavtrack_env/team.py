@@ -10,14 +10,39 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, MutableMapping
 from dataclasses import dataclass, fields
 from typing import ClassVar
 
 import numpy as np
+from numba import njit
 
 from .models import filters
-from .models.fim import bearing_separations
+from .models.kinematics import wrap_scalar
+
+
+@njit(cache=True, error_model="numpy")
+def _abs_wrapped_differences(phi, out):
+    # |wrap(phi_i - phi_j)|: the formula of fim.bearing_separations after its arctan2, with the
+    # same compiled wrap its ufunc runs, so every entry is bit-identical (one call, no temporaries)
+    B, N = phi.shape
+    for b in range(B):
+        for i in range(N):
+            for j in range(N):
+                out[b, i, j] = abs(wrap_scalar(phi[b, i] - phi[b, j]))
+    return out
+
+
+def separations(uav_xy: np.ndarray, est_xy: np.ndarray) -> np.ndarray:
+    """``(B, N, N)`` angles ``delta_ij`` in [0, pi] at the estimates ``(B, 2)`` between the UAVs ``(B, N, 2)``.
+
+    The numbers of ``models.fim.bearing_separations`` bit for bit (a test compares them) at a
+    fraction of its call overhead: the bearings by numpy's ``arctan2`` on the same C-contiguous
+    ``(B, N)`` offsets (numpy's and numba's arctan2 may round differently), the rest compiled.
+    """
+    phi = np.arctan2(uav_xy[..., 1] - est_xy[:, None, 1], uav_xy[..., 0] - est_xy[:, None, 0])
+    B, N = phi.shape
+    return _abs_wrapped_differences(phi, np.empty((B, N, N)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,7 +91,8 @@ class TeamPicture:
     @classmethod
     def of(cls, world) -> TeamPicture:
         """The picture of every env of ``world`` (copies of its public arrays; docs/model.md §6.6)."""
-        ts = world.track_status
+        # one transposed copy of the status: its rows are the counters (views, not five copies)
+        ts = world.track_status.T.copy()
         pic = object.__new__(cls)
         # filled without the frozen dataclass's __init__ (one object.__setattr__ a field, ~3 us of a
         # B = 1 decision): this runs every decision of every face, and the fields are exactly these
@@ -74,14 +100,14 @@ class TeamPicture:
             uav_states=world.uav_states(),
             estimate=world.x.copy(),
             covariance=world.P.copy(),
-            delta=bearing_separations(world.uav_pos, world.estimate_xy),
+            delta=separations(world.uav_pos, world.estimate_xy),
             time=world.t * world.scenario.dt,
-            track_age=ts[:, filters.ST_AGE].copy(),
-            steps_since_detection=ts[:, filters.ST_SINCE].copy(),
-            gated_scans=ts[:, filters.ST_GATED].copy(),
-            track_reinits=ts[:, filters.ST_REINIT].copy(),
-            iterated_updates=ts[:, filters.ST_ITERATED].copy(),
-            track_consistent=ts[:, filters.ST_INCONSISTENT] == 0,
+            track_age=ts[filters.ST_AGE],
+            steps_since_detection=ts[filters.ST_SINCE],
+            gated_scans=ts[filters.ST_GATED],
+            track_reinits=ts[filters.ST_REINIT],
+            iterated_updates=ts[filters.ST_ITERATED],
+            track_consistent=ts[filters.ST_INCONSISTENT] == 0,
         )
         return pic
 
@@ -158,4 +184,116 @@ TeamPicture.FIELDS = tuple(f.name for f in fields(TeamPicture))
 TeamPicture.TRACK_FIELDS = TeamPicture.FIELDS[TeamPicture.FIELDS.index("track_age") :]
 assert TeamPicture.TRACK_FIELDS[-1] == "track_consistent"  # the one flag after the counters
 
-__all__ = ["TeamPicture"]
+
+@njit(cache=True)
+def _pack_env(b, uav_pos, heading, speed, x, P, status, t, f, i):
+    # env b's rows, copied bit for bit: f = [uav_states (N, 4), estimate (n), covariance (n, n)],
+    # i = [status row, t]
+    N, n = heading.shape[1], x.shape[1]
+    k = 0
+    for u in range(N):
+        f[k], f[k + 1], f[k + 2], f[k + 3] = uav_pos[b, u, 0], uav_pos[b, u, 1], heading[b, u], speed[b, u]
+        k += 4
+    for q in range(n):
+        f[k + q] = x[b, q]
+    k += n
+    for q in range(n):
+        for r in range(n):
+            f[k + q * n + r] = P[b, q, r]
+    for q in range(status.shape[1]):
+        i[q] = status[b, q]
+    i[status.shape[1]] = t[b]
+
+
+class TeamInfo(MutableMapping):
+    """Env ``b``'s team picture as the PettingZoo infos carry it: field name -> unbatched array,
+    the dict ``TeamPicture.of(world).env(b)`` gives, built only when first read.
+
+    Why lazy, and why this way: a step's infos are often never read (a learner reads the
+    observations), yet building the dict (a dozen arrays, and ``delta``'s trigonometry) cost
+    more than the step's simulation. :meth:`of` copies env ``b``'s rows into two small
+    buffers of its own, in one compiled call, at the moment the env hands the info out; the
+    arrays are made from those buffers on the first read (the first key access, iteration,
+    ``len``, comparison or copy). The World stepping on never changes an info already handed
+    out, whether or not it was read, because nothing in it points into the World.
+
+    Every value is the one ``TeamPicture.of(world).env(b)`` gives at that step, bit for bit and
+    of the same type (``uav_states``, ``estimate``, ``covariance`` and ``delta`` arrays; ``time``
+    a ``numpy.float64``; the counters ``numpy.int64``; ``track_consistent`` a ``numpy.bool_``).
+    It behaves as the plain dict did (keys in ``TeamPicture.FIELDS`` order, ``[]``, ``get``,
+    ``items``, ``dict(info)``, assignment), except that it is not a ``dict`` instance, and
+    ``==`` compares the arrays (exactly) and gives a bool, as
+    ``gymnasium.utils.env_checker.data_equivalence`` (PettingZoo's seed test) needs of a
+    mapping that is not a dict.
+    """
+
+    __slots__ = ("_f", "_i", "_n_uavs", "_dim", "_order", "_dt", "_data")
+
+    def __init__(self, f: np.ndarray, i: np.ndarray, n_uavs: int, dim: int, order: int, dt: float):
+        # f, i: the buffers of _pack_env; dim: the filter's state size n; order: states per axis
+        self._f, self._i, self._n_uavs, self._dim, self._order, self._dt = f, i, n_uavs, dim, order, dt
+        self._data: dict | None = None
+
+    @classmethod
+    def of(cls, world, b: int = 0) -> TeamInfo:
+        """Env ``b``'s picture of ``world`` now (copied at once; its arrays are made when first read)."""
+        N, n = world.n_uavs, world.x.shape[1]
+        f = np.empty(4 * N + n + n * n)
+        i = np.empty(world.track_status.shape[1] + 1, dtype=np.int64)
+        _pack_env(
+            b, world.uav_pos, world.uav_heading, world.uav_speed, world.x, world.P, world.track_status, world.t, f, i
+        )
+        return cls(f, i, N, n, world.motion_model.order, world.scenario.dt)
+
+    def _fields(self) -> dict:
+        d = self._data
+        if d is None:
+            N, n, f, st = self._n_uavs, self._dim, self._f, self._i
+            uav = f[: 4 * N].reshape(N, 4)
+            est = f[4 * N : 4 * N + n]
+            # the same formulas as TeamPicture.of on a batch of one, so the same bits
+            d = self._data = {
+                "uav_states": uav,
+                "estimate": est,
+                "covariance": f[4 * N + n :].reshape(n, n),
+                "delta": separations(uav[None, :, :2], est[None, :: self._order])[0],
+                "time": (st[-1:] * self._dt)[0],
+                "track_age": st[filters.ST_AGE],
+                "steps_since_detection": st[filters.ST_SINCE],
+                "gated_scans": st[filters.ST_GATED],
+                "track_reinits": st[filters.ST_REINIT],
+                "iterated_updates": st[filters.ST_ITERATED],
+                "track_consistent": st[filters.ST_INCONSISTENT] == 0,
+            }
+        return d
+
+    def __getitem__(self, key: str):
+        return self._fields()[key]
+
+    def __setitem__(self, key: str, value) -> None:
+        self._fields()[key] = value
+
+    def __delitem__(self, key: str) -> None:
+        del self._fields()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._fields())
+
+    def __len__(self) -> int:
+        return len(self._fields())
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Mapping):
+            return NotImplemented
+        mine = self._fields()
+        if list(mine) != list(other.keys()):
+            return False
+        return all(np.array_equal(v, other[k]) for k, v in mine.items())
+
+    __hash__ = None  # mutable, like the dict it stands for
+
+    def __repr__(self) -> str:
+        return f"TeamInfo({self._fields()!r})"
+
+
+__all__ = ["TeamInfo", "TeamPicture", "separations"]

@@ -97,5 +97,21 @@ $(RAY_STAMP): pyproject.toml
 test-ray: $(RAY_STAMP)
 	UAVTRACK_REQUIRE_RAY=1 OMP_NUM_THREADS=1 $(RAY_VENV)/bin/python -m pytest -q tests/test_ray_backend.py tests/test_rllib.py
 
+# The TorchRL faces (uavtrack_env.torchrl_face) in their own venv, so that .venv's torch stays
+# the only one `make test` sees: torch first (pinned, or pip may pull a CUDA build), then
+# .[test,marl]; runs their tests only (UAVTRACK_REQUIRE_MARL: fail, never skip)
+MARL_VENV := $(VENV)/marl
+MARL_STAMP := $(MARL_VENV)/.installed
+$(MARL_STAMP): pyproject.toml
+	test -x $(MARL_VENV)/bin/python || $(PY) -m venv $(MARL_VENV)
+	$(MARL_VENV)/bin/python -m pip install -q --upgrade pip
+	$(MARL_VENV)/bin/python -m pip install -q torch==2.13.0
+	$(MARL_VENV)/bin/python -m pip install -q torch==2.13.0 -e ".[test,marl]"
+	touch $(MARL_STAMP)
+
+.PHONY: test-marl
+test-marl: $(MARL_STAMP)
+	UAVTRACK_REQUIRE_MARL=1 OMP_NUM_THREADS=1 $(MARL_VENV)/bin/python -m pytest -q -p no:xdist tests/test_torchrl_env.py
+
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -6,6 +6,7 @@
     venv = uavtrack_env.vector_env(64, "paper-3uav")       # SB3 VecEnv, n_envs = 64 envs x 3 UAVs = 192 slots
     venv = uavtrack_env.vector_env(4096, threads=2)        # the same numbers, on 2 cores
     venv = uavtrack_env.mixed_vector_env({"random-2uav": 8, "random-4uav": 8})  # N = 2 and 4, one VecEnv
+    tenv = uavtrack_env.torchrl_env(64, "paper-3uav", seed=0)  # TorchRL EnvBase, batch (64,) (the [marl] extra)
 
 All three run the same batched core (``World``); see docs/model.md for the models.
 """
@@ -31,6 +32,7 @@ if TYPE_CHECKING:  # the SB3 and AEC faces import their libraries only when aske
 
     from .aec import CheckedParallelToAEC
     from .mixed import MixedVecEnv
+    from .torchrl_face import UavTrackTorchRLEnv
     from .vector import UavTrackVecEnv
 
 __version__ = "0.1.0"
@@ -41,6 +43,7 @@ __all__ = [
     "raw_env",
     "vector_env",
     "mixed_vector_env",
+    "torchrl_env",
     "Scenario",
     "TeamPicture",
     "World",
@@ -126,3 +129,27 @@ def mixed_vector_env(
     from .mixed import MixedVecEnv
 
     return MixedVecEnv(mix, seed=seed, max_partners=max_partners, threads=threads, **overrides)
+
+
+def torchrl_env(
+    n_envs: int | None = None,
+    scenario: str | Scenario = "paper-2uav",
+    seed: int | None = None,
+    threads: int = 1,
+    max_cycles: int | None = None,
+    *,
+    device="cpu",
+    infos: bool = True,
+    **overrides,
+) -> UavTrackTorchRLEnv:
+    """The TorchRL ``EnvBase``: ``n_envs`` envs as ``batch_size (n_envs,)``, the UAVs in one group ``"uav"``.
+
+    Env ``b`` seeded ``seed`` replays ``parallel_env(...).reset(seed=seed + b)``; the keys (observation,
+    reward, done, global ``"state"``, ``"info"``) are listed in ``uavtrack_env.torchrl_face``.
+    Needs the ``[marl]`` extra (torchrl), imported only here.
+    """
+    from .torchrl_face import UavTrackTorchRLEnv
+
+    return UavTrackTorchRLEnv(
+        n_envs, scenario, seed=seed, threads=threads, max_cycles=max_cycles, device=device, infos=infos, **overrides
+    )

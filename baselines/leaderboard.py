@@ -21,10 +21,14 @@ import argparse
 import contextlib
 import csv
 import io
+import json
 import math
 import os
 import platform
+import re
+import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -49,6 +53,10 @@ DEFAULT_SCENARIOS = ["paper-2uav", "paper-3uav", "paper-4uav", "maneuver-2uav", 
 DEFAULT_REFERENCE = "feedback"
 SCHEMA = "uavtrack-leaderboard/2"
 LOCK_NAME = ".lock"
+#: The tables of one output set, in the order they are moved into place (the json last).
+OUTPUT_TABLES = ("leaderboard.csv", "leaderboard.md", "leaderboard.json")
+#: Name prefix of the staging folder a set is written into before it is published.
+STAGING_PREFIX = ".staging-"
 
 # column key, header, format, lower-is-better (None: not ranked)
 COLUMNS = [
@@ -594,16 +602,16 @@ CSV_FIRST = (
 )
 
 
-def _csv(summaries: dict) -> str:
+def _csv(summaries: dict, run_id: str = "") -> str:
     present = {k for rows in summaries.values() for r in rows.values() for k in r if k != "anees_band"}
     first = [k for group in CSV_FIRST for k in group if k in present]
     keys = first + sorted(present - set(first))
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["task", "policy"] + keys)
+    w.writerow(["task", "policy"] + keys + ["run_id"])
     for key, rows in summaries.items():
         for p, r in rows.items():
-            w.writerow([key, p] + ["" if r.get(k) is None else r.get(k) for k in keys])
+            w.writerow([key, p] + ["" if r.get(k) is None else r.get(k) for k in keys] + [run_id])
     return buf.getvalue()
 
 
@@ -619,14 +627,85 @@ def write_outputs(
     partial: bool | None = None,
     write_figures: bool = True,
 ) -> tuple[dict, list[Path]]:
-    """Write md/csv/json/figures (and replays) atomically; returns ``(summaries, figure paths)``.
+    """Write md/csv/json/figures (and replays) as one set; returns ``(summaries, figure paths)``.
+
+    The whole set is first written into a private staging folder inside ``out`` (so a full
+    disk or an error fails before any file of ``out`` changes), then moved into place file by
+    file with ``os.replace``, the three tables last. Every table carries the same ``run_id``
+    (:func:`new_run_id`); :func:`read_outputs` refuses a folder whose tables disagree (what a
+    crash between two renames would leave).
 
     ``results``: an :class:`Evaluation` (its wall time and partial flag are the defaults of
     ``wall`` and ``partial``) or a plain ``{key: {label: merged result}}`` (wall time unknown).
     """
+    out.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
+    try:
+        summaries, staged = _stage_outputs(
+            results, stage, args_dict, units, reference, allow_violations, replay, wall, partial, write_figures
+        )
+        figs = _publish(stage, out, staged)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return summaries, figs
+
+
+def new_run_id() -> str:
+    """A fresh id for one output set: UTC time to the second and 8 random hex digits."""
+    import uuid
+
+    return time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + uuid.uuid4().hex[:8]
+
+
+def _publish(stage: Path, out: Path, figures_staged: list[Path]) -> list[Path]:
+    # figures and replays first, the tables last: until the json lands, readers see the old set
+    moved = []
+    for src in figures_staged:
+        dest = out / src.relative_to(stage)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src, dest)
+        moved.append(dest)
+    for name in OUTPUT_TABLES:
+        os.replace(stage / name, out / name)
+    return moved
+
+
+def read_outputs(out: str | os.PathLike) -> dict:
+    """Load ``out/leaderboard.json`` after checking that the md, csv and json are one run's set.
+
+    Raises ``ValueError`` naming each table's ``run_id`` where they differ or one is missing (a
+    set mixed by a crash while it was being moved into place, or files of an older version).
+    """
+    out = Path(out)
+    for name in OUTPUT_TABLES:
+        if not (out / name).is_file():
+            raise ValueError(f"{out / name} is missing: {out} does not hold a complete leaderboard output set")
+    md = re.search(r"run id `([^`]+)`", (out / "leaderboard.md").read_text(encoding="utf-8", errors="replace"))
+    with open(out / "leaderboard.csv", newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    try:
+        record = json.loads((out / "leaderboard.json").read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{out / 'leaderboard.json'} is not valid JSON: {e}") from None
+    csv_ids = {r.get("run_id") or None for r in rows}
+    ids = {
+        "leaderboard.md": md.group(1) if md else None,
+        "leaderboard.csv": csv_ids.pop() if len(csv_ids) == 1 else None,
+        "leaderboard.json": record.get("run_id") if isinstance(record, dict) else None,
+    }
+    if not rows:  # a run that ranked nothing: the csv is a bare header and cannot disagree
+        ids["leaderboard.csv"] = ids["leaderboard.json"]
+    if None in ids.values() or len(set(ids.values())) != 1:
+        listing = ", ".join(f"{k}: {v or 'no run id'}" for k, v in ids.items())
+        raise ValueError(f"{out} holds a mixed or unstamped output set ({listing}); rerun the leaderboard into it")
+    return record
+
+
+def _stage_outputs(results, out, args_dict, units, reference, allow_violations, replay, wall, partial, write_figures):
+    # everything write_outputs publishes, written into the staging folder ``out``
     from . import replay as replays
 
-    out.mkdir(parents=True, exist_ok=True)
+    run_id = new_run_id()
     if wall is None:
         wall = results.wall_s if isinstance(results, Evaluation) else float("nan")
     if partial is None:
@@ -648,7 +727,7 @@ def write_outputs(
         )
     md.append(
         f"{len(seeds)} episodes per policy and task, held-out seeds {seeds[0]}…{seeds[-1]}; "
-        f"uavtrack {uavtrack_env.__version__}. Regenerate: `{args_dict['command']}`\n"
+        f"uavtrack {uavtrack_env.__version__}; run id `{run_id}`. Regenerate: `{args_dict['command']}`\n"
     )
     md.append(READING)
     if len(seeds) < MIN_EPISODES_FOR_CI:
@@ -705,9 +784,10 @@ def write_outputs(
         f"{args_dict['workers'] or 'all'} workers ({args_dict['backend']} backend).\n"
     )
     write_text(out / "leaderboard.md", "\n".join(md))
-    write_text(out / "leaderboard.csv", _csv(summaries))
+    write_text(out / "leaderboard.csv", _csv(summaries, run_id))
     record = {
         "schema": SCHEMA,
+        "run_id": run_id,
         "version": uavtrack_env.__version__,
         "python": platform.python_version(),
         "numpy": np.__version__,

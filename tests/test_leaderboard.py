@@ -718,3 +718,68 @@ def test_a_horizon_shorter_than_the_window_is_said_in_the_table(tmp_path):
     argv = ["--task", "approach-2", "--policies", "feedback", "--episodes", "1", "--set", "horizon=100"]
     leaderboard.main(argv + ["--backend", "serial", "--no-progress", "--no-figures", "--out", str(out)])
     assert "0–100 s (the task's 0–800 s window, cut at a 100 s horizon)" in (out / "leaderboard.md").read_text()
+
+
+def _small_set(horizon=20.0, seeds=(7, 8)):
+    ev = leaderboard.evaluate(
+        ["pursuit", "feedback"], ["paper-2uav"], len(seeds), seeds[0], {"horizon": horizon}, "serial", None,
+        show_progress=False,
+    )  # fmt: skip
+    args = {"seeds": list(seeds), "command": "test", "workers": None, "backend": "serial", "overrides": {}}
+    return ev, args
+
+
+def test_output_set_is_stamped_and_read_back_as_one_run(tmp_path):
+    ev, args = _small_set()
+    leaderboard.write_outputs(ev, tmp_path, args, reference="feedback")
+    rec = leaderboard.read_outputs(tmp_path)
+    rid = rec["run_id"]
+    assert re.fullmatch(r"\d{8}T\d{6}Z-[0-9a-f]{8}", rid)
+    assert f"run id `{rid}`" in (tmp_path / "leaderboard.md").read_text()
+    with open(tmp_path / "leaderboard.csv", newline="") as f:
+        assert {r["run_id"] for r in csv.DictReader(f)} == {rid}
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(leaderboard.STAGING_PREFIX)]
+    assert (tmp_path / "figures" / "paper-2uav_distribution.png").is_file()
+    # a second run writes a new id into every table
+    leaderboard.write_outputs(ev, tmp_path, args, reference="feedback", write_figures=False)
+    assert leaderboard.read_outputs(tmp_path)["run_id"] != rid
+
+
+def test_a_failure_while_writing_leaves_the_old_set_whole(tmp_path, monkeypatch):
+    """The issue's full disk: the json's write fails after the md and csv are written; nothing of
+    the folder changes, and no staging folder is left behind."""
+    import errno
+
+    ev, args = _small_set()
+    leaderboard.write_outputs(ev, tmp_path, args, reference="feedback", write_figures=False)
+    before = {n: (tmp_path / n).read_bytes() for n in leaderboard.OUTPUT_TABLES}
+
+    def full_disk(path, record):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(leaderboard, "write_json", full_disk)
+    ev2, _ = _small_set(horizon=30.0)
+    with pytest.raises(OSError, match="No space"):
+        leaderboard.write_outputs(ev2, tmp_path, args, reference="feedback", write_figures=False)
+    assert {n: (tmp_path / n).read_bytes() for n in leaderboard.OUTPUT_TABLES} == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(leaderboard.STAGING_PREFIX)]
+    leaderboard.read_outputs(tmp_path)
+
+
+def test_a_mixed_or_unstamped_set_is_refused_by_name(tmp_path):
+    ev, args = _small_set()
+    leaderboard.write_outputs(ev, tmp_path / "a", args, reference="feedback", write_figures=False)
+    leaderboard.write_outputs(ev, tmp_path / "b", args, reference="feedback", write_figures=False)
+    # what a crash between two renames would leave: b's csv and md beside a's json
+    for name in ("leaderboard.csv", "leaderboard.md"):
+        (tmp_path / "a" / name).write_bytes((tmp_path / "b" / name).read_bytes())
+    with pytest.raises(ValueError, match=r"mixed or unstamped output set \(leaderboard.md: \d{8}T"):
+        leaderboard.read_outputs(tmp_path / "a")
+    rec = json.loads((tmp_path / "b" / "leaderboard.json").read_text())
+    del rec["run_id"]
+    (tmp_path / "b" / "leaderboard.json").write_text(json.dumps(rec))
+    with pytest.raises(ValueError, match="leaderboard.json: no run id"):
+        leaderboard.read_outputs(tmp_path / "b")
+    (tmp_path / "b" / "leaderboard.md").unlink()
+    with pytest.raises(ValueError, match="leaderboard.md is missing"):
+        leaderboard.read_outputs(tmp_path / "b")

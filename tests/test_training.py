@@ -122,6 +122,13 @@ def test_bad_config_raises():
         TrainConfig(n_steps=1_000_000_000)
     with pytest.raises(ValueError, match=r"log_std_init must lie in \[-10, 5\]"):
         TrainConfig(log_std_init=1e300)
+    # layer widths: a 4e8-wide layer would ask for tens of GB when the model is built
+    with pytest.raises(ValueError, match=r"net_arch must be a list of 1..16 layer sizes in 1..4096 .* \[400000000\]"):
+        TrainConfig(net_arch=[400_000_000])
+    bad_hidden = {"features_extractor": "partner_set", "max_partners": 3}
+    for hidden in ("x", 0, 10**6, 2.5):
+        with pytest.raises(ValueError, match=r"'hidden' must be an integer in 1..4096"):
+            TrainConfig(**bad_hidden, features_extractor_kwargs={"hidden": hidden})
 
 
 # -- hardening: bad options, resume edge cases, crash-safe checkpoints ----------------------
@@ -134,6 +141,7 @@ def test_bad_config_raises():
         ("--learning-rate", "nan", "learning_rate"),
         ("--batch-size", "1", "batch_size"),
         ("--net-arch", "0", "net_arch"),
+        ("--net-arch", "400000000", "net_arch"),
         ("--gamma", "1.5", "gamma"),
     ],
 )
@@ -141,6 +149,13 @@ def test_cli_refuses_bad_numbers_before_any_work(tmp_path, flag, value, match):
     r = _train(tmp_path / "run", 64, flag, value)
     assert r.returncode == 2 and match in r.stderr
     assert not (tmp_path / "run").exists()  # refused before any output
+
+
+def test_cli_refuses_a_bad_extractor_width_before_the_env_is_built(tmp_path):
+    args = ("--features-extractor", "partner_set", "--max-partners", "3", "--features-extractor-kwargs")
+    r = _train(tmp_path / "run", 64, *args, '{"hidden":"x"}')
+    assert r.returncode == 2 and "'hidden' must be an integer in 1..4096, got 'x'" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "run").exists()
 
 
 def test_config_types_and_seed_overlap():

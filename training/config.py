@@ -122,10 +122,17 @@ class RunConfig(CommandLineConfig):
         self._check(positive_int=("action_repeat", "torch_threads"), nonneg_int=("seed",))
         if not (_is_real(self.gamma) and 0 < self.gamma <= 1):
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma!r}")
+        from baselines.learned import MAX_LAYER_WIDTH, MAX_LAYERS  # the bounds a saved model is loaded under
+
         if not (
-            isinstance(self.net_arch, list) and self.net_arch and all(_is_int(k) and k >= 1 for k in self.net_arch)
+            isinstance(self.net_arch, list)
+            and 1 <= len(self.net_arch) <= MAX_LAYERS
+            and all(_is_int(k) and 1 <= k <= MAX_LAYER_WIDTH for k in self.net_arch)
         ):
-            raise ValueError(f"net_arch must be a non-empty list of positive layer sizes, got {self.net_arch!r}")
+            raise ValueError(
+                f"net_arch must be a list of 1..{MAX_LAYERS} layer sizes in 1..{MAX_LAYER_WIDTH} (the bounds a "
+                f"saved model is loaded under), got {self.net_arch!r}"
+            )
         self._check_scenarios()
 
 
@@ -282,6 +289,13 @@ class TrainConfig(RunConfig):
                 raise ValueError(
                     f"features_extractor_kwargs={self.features_extractor_kwargs!r}: partner_set takes "
                     f"'hidden' (and max_partners = {self.max_partners}), got {sorted(unknown) or kw}"
+                )
+            from baselines.learned import MAX_LAYER_WIDTH
+
+            if not (_is_int(kw["hidden"]) and 1 <= kw["hidden"] <= MAX_LAYER_WIDTH):
+                raise ValueError(
+                    f"features_extractor_kwargs={self.features_extractor_kwargs!r}: 'hidden' must be an integer "
+                    f"in 1..{MAX_LAYER_WIDTH}, got {kw['hidden']!r}"
                 )
             self.features_extractor_kwargs = kw
         elif self.features_extractor_kwargs:

@@ -9,8 +9,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -20,63 +22,23 @@ from tiny import PPO_FLAGS, skip_without_training_stack
 from uavtrack_env import plugins
 
 ROOT = Path(__file__).resolve().parents[1]
+DOC = ROOT / "docs" / "contributing.md"
 PKG = "uavplug_demo"
-
-# The plugin: its own pyproject.toml (the entry point a user declares), a reward, a coordinated-turn
-# truth and a policy, in a package the tests put on PYTHONPATH.
-PYPROJECT = f"""
-[project]
-name = "uavplug-demo"
-version = "0.1"
-dependencies = ["uavtrack"]
-
-[project.entry-points."uavtrack.plugins"]
-demo = "{PKG}"
-"""
-INIT = '''
-"""A uavtrack plugin: importing it registers its variants; its policies run as module:Class."""
-from . import policies, variants  # noqa: F401
-'''
-VARIANTS = """
-import numpy as np
-from uavtrack_env.models.targets import TRUTH_TABLE
-from uavtrack_env.rewards import REWARD_TABLE
-
-OMEGA = 0.01  # rad/s
+REWARD, TRUTH, POLICY = "demo_neg_range_km", "demo_turn", f"{PKG}.policies:Circle"
 
 
-@REWARD_TABLE.register("demo_target_x_km", doc="the true target's x in km (a plugin's reward)")
-def target_x_km(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
-    return truth[0] / 1000.0
+def _doc_files() -> dict[str, str]:
+    """The worked plugin of docs/contributing.md: ``{path: text}`` of its fenced blocks that start
+    with a ``# <path>`` line (the test runs the docs' files, so the docs cannot drift)."""
+    section = DOC.read_text().split("### A worked example, outside the tree", 1)[1]
+    files = {}
+    for body in re.findall(r"```(?:python|toml)\n(.*?)```", section, re.S):
+        first, _, rest = body.partition("\n")
+        if re.fullmatch(r"# [\w./-]+\.(py|toml)", first):
+            files[first[2:]] = rest
+    return files
 
 
-def turn_build(dt, *, q, alpha, sigma2, schedule):
-    return np.zeros((2, 2)), np.zeros((2, 2)), np.array([[OMEGA, 0.0, 0.0, 0.0]])
-
-
-@TRUTH_TABLE.register("demo_turn", doc="coordinated turn at 0.01 rad/s (a plugin's truth)", build=turn_build)
-def turn_step(F, L, schedule, dt, truth, t, key, counter, out, z):
-    # on the circle about the centre p + (-vy, vx) / w, the heading advanced by w dt
-    w = schedule[0, 0]
-    cx, cy = truth[0] - truth[4] / w, truth[3] + truth[1] / w
-    speed, heading = np.hypot(truth[1], truth[4]), np.arctan2(truth[4], truth[1]) + w * dt
-    out[1], out[4] = speed * np.cos(heading), speed * np.sin(heading)
-    out[0], out[3] = cx + out[4] / w, cy - out[1] / w
-    out[2] = out[5] = 0.0
-"""
-POLICIES = '''
-import numpy as np
-from baselines.policy import Policy
-
-
-class HardLeft(Policy):
-    """Every UAV turns left at the full rate and cruises (action [1, 0])."""
-
-    def decide(self, team, obs):
-        out = np.zeros((team.estimate.shape[0], self.n, 2))
-        out[..., 0] = 1.0
-        return out
-'''
 # a plugin that imports in the parent and fails in every spawned worker
 FAILING = """
 import multiprocessing
@@ -87,14 +49,17 @@ if multiprocessing.parent_process() is not None:
 
 
 def _write_package(root: Path) -> Path:
-    pkg = root / PKG
-    pkg.mkdir(parents=True)
-    (root / "pyproject.toml").write_text(PYPROJECT)
-    (pkg / "__init__.py").write_text(INIT)
-    (pkg / "variants.py").write_text(VARIANTS)
-    (pkg / "policies.py").write_text(POLICIES)
+    for path, text in _doc_files().items():
+        (root / path).parent.mkdir(parents=True, exist_ok=True)
+        (root / path).write_text(text)
     (root / "uavplug_fail.py").write_text(FAILING)
     return root
+
+
+def test_the_docs_hold_the_whole_plugin():
+    assert set(_doc_files()) == {"pyproject.toml", f"{PKG}/__init__.py", f"{PKG}/variants.py", f"{PKG}/policies.py"}
+    entry = tomllib.loads(_doc_files()["pyproject.toml"])["project"]["entry-points"][plugins.ENTRY_POINT_GROUP]
+    assert entry == {"demo": PKG}
 
 
 @pytest.fixture(scope="module")
@@ -124,14 +89,14 @@ def _leaderboard(plugin_root, out, backend, *extra):
             "--scenarios",
             "paper-2uav",
             "--policies",
-            f"{PKG}.policies:HardLeft",
+            POLICY,
             "pursuit",
             "--episodes",
             "2",
             "--set",
             "horizon=60",
-            "target_truth=demo_turn",
-            "reward=demo_target_x_km",
+            f"target_truth={TRUTH}",
+            f"reward={REWARD}",
             "--backend",
             backend,
             "--workers",
@@ -151,9 +116,9 @@ def test_the_leaderboard_runs_a_plugin_policy_truth_and_reward(plugin_root, tmp_
     r = _leaderboard(plugin_root, tmp_path, backend)
     assert r.returncode == 0, r.stderr
     board = json.loads((tmp_path / "leaderboard.json").read_text())
-    assert board["config"]["overrides"] == {"horizon": 60, "target_truth": "demo_turn", "reward": "demo_target_x_km"}
+    assert board["config"]["overrides"] == {"horizon": 60, "target_truth": TRUTH, "reward": REWARD}
     text = (tmp_path / "leaderboard.md").read_text()
-    assert "HardLeft" in text and "pursuit" in text
+    assert POLICY in text and "pursuit" in text
 
 
 def test_a_plugin_that_fails_in_a_worker_shows_the_workers_traceback(plugin_root, tmp_path):
@@ -170,41 +135,46 @@ def test_train_ppo_trains_on_a_plugin_reward_and_truth(plugin_root, tmp_path):
     skip_without_training_stack()
     out = tmp_path / "run"
     r = _run(
-        ["-m", "training.train_ppo", "--plugin", PKG, "--reward", "demo_target_x_km", *PPO_FLAGS]
+        ["-m", "training.train_ppo", "--plugin", PKG, "--reward", REWARD, *PPO_FLAGS]
         + ["--total-timesteps", "256", "--eval-every", "0", "--checkpoint-every", "0", "--out", str(out)]
-        + ["--set", "target_truth=demo_turn", "horizon=200"],
+        + ["--set", f"target_truth={TRUTH}", "horizon=200"],
         _env(plugin_root),
     )
     assert r.returncode == 0, r.stderr
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["reward"] == "demo_target_x_km" and cfg["overrides"]["target_truth"] == "demo_turn"
+    assert cfg["reward"] == REWARD and cfg["overrides"]["target_truth"] == TRUTH
     assert (out / "final_model.zip").stat().st_size > 0
-    # the same command without --plugin is refused as a usage error, naming the value
-    bad = _run(["-m", "training.train_ppo", "--reward", "demo_target_x_km", "--out", str(tmp_path / "x")], _env())
-    assert bad.returncode == 2 and "demo_target_x_km" in bad.stderr
+
+
+def test_without_the_plugin_its_names_are_a_usage_error(capsys):
+    from training.config import TrainConfig
+
+    with pytest.raises(SystemExit) as e:
+        TrainConfig.from_args(["--reward", REWARD])
+    assert e.value.code == 2 and f"reward={REWARD!r} must be one of" in capsys.readouterr().err
 
 
 # parallel_env in a user's script, the plugin found through an installed entry point: a dist-info
 # folder on sys.path, as pip would leave it, and no --plugin anywhere
 PARALLEL = """
-import json, sys
-import numpy as np
+import json
 import uavtrack_env, baselines
 from uavtrack_env import plugins
 
 print(json.dumps({"loaded": plugins.load_plugins(), "dt": uavtrack_env.scenarios.get("paper-2uav").dt}))
 env = uavtrack_env.parallel_env(
-    "paper-2uav", target_truth="demo_turn", reward="demo_target_x_km", reward_scale=1.0, action_repeat=1
+    "paper-2uav", target_truth="demo_turn", reward="demo_neg_range_km", reward_scale=1.0, action_repeat=1
 )
 obs, infos = env.reset(seed=3)
-policy = baselines.make_policy("uavplug_demo.policies:HardLeft", env)
+policy = baselines.make_policy("uavplug_demo.policies:Circle", env)
 policy.reset(seed=3)
 rows = []
 for _ in range(40):
     actions = policy.act(obs, infos)
     obs, rewards, term, trunc, infos = env.step(actions)
     truth = infos["uav_0"]["truth"]["target"]  # [x, vx, y, vy]: the CV filter's order
-    rows.append([rewards["uav_0"], *map(float, truth), *map(float, actions["uav_0"])])
+    uav = infos["uav_0"]["team"]["uav_states"][:, :2]
+    rows.append([rewards["uav_0"], *map(float, truth), *map(float, actions["uav_0"]), *map(float, uav.ravel())])
 print(json.dumps(rows))
 """
 
@@ -223,15 +193,18 @@ def test_an_entry_point_plugin_loads_by_itself_in_parallel_env(plugin_root, tmp_
     head, rows = (json.loads(line) for line in r.stdout.strip().splitlines()[-2:])
     assert head["loaded"] == [PKG]
     rows = np.array(rows)
-    reward, x, vx, y, vy, action = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5:]
-    # the plugin's reward is the true target's x in km (no penalties are on in paper-2uav)
-    assert (reward == x / 1000.0).all()
-    # its truth turns at 0.01 rad/s: constant speed, a fixed centre (p + (-vy, vx) / w)
+    reward, x, vx, y, vy = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4]
+    action, uav = rows[:, 5:7], rows[:, 7:].reshape(len(rows), -1, 2)
+    # the plugin's reward: minus the mean UAV-target range in km (no penalties are on in paper-2uav)
+    ranges = np.hypot(uav[..., 0] - x[:, None], uav[..., 1] - y[:, None])
+    np.testing.assert_allclose(reward, -ranges.mean(axis=1) / 1000.0, rtol=1e-12)
+    # its truth turns at 0.01 rad/s: constant speed, the heading advancing w dt a step, about a
+    # fixed centre (p + (-vy, vx) / w)
     speed = np.hypot(vx, vy)
     assert abs(speed - speed[0]).max() < 1e-9 * speed[0]
+    np.testing.assert_allclose(np.diff(np.unwrap(np.arctan2(vy, vx))), 0.01 * head["dt"], rtol=1e-9)
     cx, cy = x - vy / 0.01, y + vx / 0.01
     assert abs(cx - cx[0]).max() < 1e-6 and abs(cy - cy[0]).max() < 1e-6
-    np.testing.assert_allclose(np.diff(np.unwrap(np.arctan2(vy, vx))), 0.01 * head["dt"], rtol=1e-9)
     assert (action == [1.0, 0.0]).all()  # the plugin's policy flew
 
 

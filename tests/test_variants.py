@@ -1,15 +1,25 @@
 """Variant tables (uavtrack_env/variants.py): a reward, a true motion and a filter model added from
-outside the package, each with one ``register`` call, run in the compiled World."""
+outside the package, each with one ``register`` call, run in the compiled World; the numba
+internals the tables rely on are checked at import and fail loudly, naming the numba version."""
 
 from __future__ import annotations
 
+import re
+import tomllib
+import warnings
 from dataclasses import replace
+from pathlib import Path
 
+import numba
 import numpy as np
 import pytest
 from numba import njit, types
+from numba.core.errors import NumbaExperimentalFeatureWarning
+from packaging.requirements import Requirement
+from packaging.specifiers import SpecifierSet
+from packaging.version import Version
 
-from uavtrack_env import scenarios
+from uavtrack_env import scenarios, variants
 from uavtrack_env.models import targets
 from uavtrack_env.models.targets import FILTER_TABLE, TRUTH_TABLE, cv_model
 from uavtrack_env.rewards import REWARD_TABLE
@@ -176,3 +186,49 @@ def test_a_table_snapshot_holds_the_entries_it_points_into():
     snap = t.addresses()
     assert snap.addresses.shape == (1, 2) and not snap.addresses.flags.writeable
     assert (snap.addresses > 0).all() and snap.keep[0](3.0) == 6.0
+
+
+# -- the mechanism fails loudly ---------------------------------------------------------------
+def test_the_import_time_self_test_passes_on_this_numba():
+    variants.self_test()  # MechanismError otherwise; it also ran at import
+
+
+def test_a_renamed_function_struct_member_fails_at_once_naming_the_numba_version(monkeypatch):
+    monkeypatch.setattr(variants, "FUNCTION_STRUCT", (*variants.FUNCTION_STRUCT, "renamed_addr"))
+    msg = rf"renamed_addr.*numba {re.escape(numba.__version__)}.*pip install 'numba>=0\.61,<0\.69'"
+    with pytest.raises(variants.MechanismError, match=msg):
+        variants.function_caster(types.float64(types.float64))
+
+
+def test_entry_points_of_an_uncompiled_or_other_signature_function_fail_clearly():
+    sig = types.float64(types.float64)
+    with pytest.raises(variants.MechanismError, match="entry points.*numba"):
+        variants.entry_points(lambda v: v, sig)
+    other = njit(types.float64(types.int64))(lambda v: 1.0 * v)
+    with pytest.raises(variants.MechanismError, match="entry points"):
+        variants.entry_points(other, sig)
+    jit_addr, c_addr = variants.entry_points(njit(sig)(lambda v: v), sig)
+    assert jit_addr > 0 and c_addr > 0 and jit_addr != c_addr
+
+
+def test_no_warning_is_filtered_for_the_process_and_none_arises_where_an_entry_is_called():
+    assert not any(issubclass(f[2], NumbaExperimentalFeatureWarning) for f in warnings.filters)
+    sig = types.float64(types.float64)
+    table = VariantTable("demo", "demo", sig)
+    table.register("triple", lambda v: 3.0 * v, doc="three times")
+    cast = variants.function_caster(sig)
+
+    def call(addresses, code, v):  # the kernels' pattern (rewards.reward_one)
+        return cast(addresses[code, 0], addresses[code, 1])(v)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert njit(call)(table.addresses().addresses, 0, 2.0) == 6.0  # compiled here, uncached
+    assert not [w for w in caught if issubclass(w.category, NumbaExperimentalFeatureWarning)]
+
+
+def test_pyproject_pins_numba_to_the_tested_range_and_this_numba_is_in_it():
+    deps = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]
+    pins = [d for d in deps["dependencies"] if Requirement(d).name == "numba"]
+    assert pins == [f"numba{variants.TESTED_NUMBA}"]
+    assert Version(numba.__version__) in SpecifierSet(variants.TESTED_NUMBA)

@@ -25,9 +25,21 @@ depend on the table at all, so its on-disk cache serves every table and an entry
 user's module runs at compiled speed with no kernel recompile. The call is indirect (not
 inlined), which costs nanoseconds against a step of microseconds.
 
+Failing loudly: the mechanism uses numba internals (the member names of numba's first-class
+function struct, ``CompileResult.library.get_pointer_to_function`` and the ``fndesc`` symbol
+names), so :func:`self_test` runs at import and calls a two-entry table the way the kernel does;
+any difference is a :class:`MechanismError` naming the installed numba and :data:`TESTED_NUMBA`,
+the range ``pyproject.toml`` pins, instead of a compile error deep inside numba or a crash.
+numba labels the first-class function type experimental and warns when it unifies function
+types (a tuple of functions, a variable bound to two of them); no kernel here does that (a cold
+compile of every kernel warns nothing), so no warning is filtered.
+
 A World takes a snapshot of the table (codes and functions) when it is built, so registering or
 removing entries later never changes a World that exists. Worker processes (the leaderboard's
-pool) import the package afresh: register user variants in a module those workers import.
+pool, Ray) import the package afresh: register user variants in a plugin
+(``uavtrack_env.plugins``), which every worker imports before it builds a scenario. A user's
+entry is compiled with numba's disk cache; ``register`` first drops that cache where it was
+compiled from other sources or under another import name (``plugins.guard_cache``).
 """
 
 from __future__ import annotations
@@ -47,11 +59,13 @@ from numba.extending import intrinsic
 
 from . import plugins
 
-#: The numba releases this mechanism was tested with (pyproject.toml pins the same range): it
-#: relies on numba internals, checked at import by :func:`self_test`.
-TESTED_NUMBA = ">=0.59,<0.69"
+#: The numba releases this mechanism was tested with (pyproject.toml pins the same range: 0.61.2
+#: and 0.68.1 pass the variant and reward tests; 0.59 and 0.60 name the struct's members ``addr``
+#: and ``pyaddr`` and have no ``jit_addr``). It relies on numba internals, checked at import by
+#: :func:`self_test`.
+TESTED_NUMBA = ">=0.61,<0.69"
 #: The members of numba's first-class function struct that :func:`function_caster` fills (numba's
-#: ``FunctionModel``; ``jit_addr`` since numba 0.58).
+#: ``FunctionModel``; ``jit_addr``, the entry point that propagates exceptions, since numba 0.61).
 FUNCTION_STRUCT = ("c_addr", "py_addr", "jit_addr")
 
 

@@ -35,9 +35,10 @@ laid out once, here:
 
 The offsets are frozen, not tidy: moving one changes every trajectory, every seeded
 test and every published result. The compiled kernels read these constants when
-numba compiles them, and numba's cache does not notice a change in another module:
-after editing a value here, clear that cache (the package's ``__pycache__``
-folders, or ``NUMBA_CACHE_DIR``).
+numba compiles them, and numba's own cache does not notice a change in another
+module; the package's import-time check (``uavtrack_env/numba_cache.py``) does: an
+edit here drops the package's numba cache, so it costs one recompile. Only a cache
+kept elsewhere (``NUMBA_CACHE_DIR``) is left to you to clear.
 """
 
 from __future__ import annotations

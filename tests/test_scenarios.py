@@ -27,10 +27,18 @@ def test_presets_match_spec():
     np.testing.assert_allclose(m.target_velocity0, [20.0, 0.0])
 
 
-def test_get_returns_independent_copies():
+def test_a_scenario_is_frozen_and_replace_makes_a_validated_copy():
+    import dataclasses
+
     a = scenarios.get("paper-2uav")
-    a.sigma_r = 99.0
-    assert scenarios.get("paper-2uav").sigma_r == 10.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.sigma_r = 99.0
+    b = dataclasses.replace(a, sigma_r=99.0)
+    assert b.sigma_r == 99.0 and a.sigma_r == 10.0 and scenarios.get("paper-2uav").sigma_r == 10.0
+    with pytest.raises(ValueError, match="sigma_r=-1"):
+        dataclasses.replace(a, sigma_r=-1.0)
+    # the normalised sequences are tuples: nothing inside can be changed in place either
+    assert isinstance(b.target_xy0, tuple) and all(isinstance(row, tuple) for row in b.maneuver_schedule)
 
 
 def test_unknown_names_suggest_close_matches():

@@ -96,7 +96,7 @@ _BOUNDS = {
 }
 
 
-@dataclass
+@dataclass(frozen=True)
 class Scenario:
     """One cooperative tracking problem. Units: m, s, rad.
 
@@ -198,10 +198,12 @@ class Scenario:
                     + ("a sequence of number sequences" if nested else "a sequence of numbers")
                 ) from None
 
-        self.uav_starts = floats("uav_starts", True)
-        self.target_xy0 = floats("target_xy0", False)
-        self.target_v0 = floats("target_v0", False)
-        self.maneuver_schedule = floats("maneuver_schedule", True)
+        # frozen: a World and every policy read one Scenario, so no field may change under them
+        # (dataclasses.replace makes a changed copy, validated again); the normalised sequences
+        # are set once here, before anyone holds the object
+        for name, nested in (("uav_starts", True), ("target_xy0", False), ("target_v0", False)):
+            object.__setattr__(self, name, floats(name, nested))
+        object.__setattr__(self, "maneuver_schedule", floats("maneuver_schedule", True))
         self.validate()
 
     # -- derived -------------------------------------------------------------

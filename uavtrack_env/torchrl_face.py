@@ -274,7 +274,8 @@ class UavTrackTorchRLEnv(EnvBase):
             "truncated": done.clone(),
         }
         if self.with_infos:
-            out["info"] = TensorDict.from_dict(_as_tensors(self._info_arrays()), batch_size=(B,))
+            # nested dicts of tensors: TensorDict nests them itself (from_dict costs ~10x more per step)
+            out["info"] = _as_tensors(self._info_arrays())
         return TensorDict(out, batch_size=(B,), device=dev)
 
     def _info_arrays(self) -> dict:

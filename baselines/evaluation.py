@@ -17,6 +17,7 @@ import numpy as np
 from uavtrack_env import rules, scenarios
 from uavtrack_env.models import filters
 from uavtrack_env.models.fim import bearing_separations
+from uavtrack_env.models.targets import truth_in_model_order
 from uavtrack_env.observations import observe
 from uavtrack_env.world import World
 
@@ -54,6 +55,11 @@ class EpisodeSpec:
         return scenarios.get(self.scenario, **self.overrides)
 
 
+#: Steps recorded between two reductions of the recorded states to the series: bounds the
+#: memory of the state copies (about 0.3 kB per env and step) whatever the episode length
+RECORD_BLOCK = 256
+
+
 def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
     """Run one episode per seed; returns per-step series ``(M, T)`` and per-episode records.
 
@@ -69,51 +75,15 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
     world.reset(seeds=seeds)
     policy = make_policy(spec.policy, world, **spec.policy_params)
     policy.reset(seed=seeds[0])
-    pcrlb, anchor = metrics.PCRLB(world), metrics.PCRLB(world)
-    start_range = world.start_range.copy()
-    T, M = sc.n_steps, len(seeds)
-    out = {k: np.empty((M, T)) for k in SERIES + TRACK_SERIES}
-    reward = np.zeros((M, T))
-    tracks = {
-        "uav": [world.uav_pos[0].copy()],
-        "truth": [world.target_xy[0].copy()],
-        "estimate": [world.estimate_xy[0].copy()],
-    }
-    pi, vi = list(world.motion_model.pos_idx), list(world.motion_model.vel_idx)
-    tracks["cov"] = [world.P[0][np.ix_(pi, pi)].copy()]  # position block, for the replay's 3-sigma ellipse
-
-    def record(w):
-        k = int(w.t[0]) - 1
-        err = w.x - w.truth_state()
-        out["pos_sq"][:, k] = (err[:, pi] ** 2).sum(axis=1)
-        out["vel_sq"][:, k] = (err[:, vi] ** 2).sum(axis=1)
-        out["entropy"][:, k] = metrics.entropy(w.P)
-        out["nees"][:, k] = metrics.nees(err, w.P)
-        out["form_err"][:, k] = metrics.formation_error(bearing_separations(w.uav_pos, w.target_xy))
-        out["crlb_pos"][:, k] = pcrlb.step()
-        out["crlb_opt"][:, k] = anchor.step(metrics.optimal_geometry_positions(w.uav_pos, w.target_xy))
-        reward[:, k] = w.last_reward
-        # the rules are scored from the truth, never from the estimate a policy sees
-        rng = rules.ranges(w.uav_pos, w.target_xy)
-        out["min_range"][:, k], out["max_range"][:, k] = rng.min(axis=1), rng.max(axis=1)
-        out["min_sep"][:, k] = metrics.min_separation(w.uav_pos)
-        out["corridor_excess"][:, k] = (rng - rules.corridor(start_range, w.t[:, None] * sc.dt, sc)).max(axis=1)
-        out["track_consistent"][:, k] = w.track_status[:, filters.ST_INCONSISTENT] == 0
-        for key, col in zip(TRACK_SERIES[1:], _TRACK_COLS):
-            out[key][:, k] = w.track_status[:, col]
-        if record_tracks:
-            tracks["uav"].append(w.uav_pos[0].copy())
-            tracks["truth"].append(w.target_xy[0].copy())
-            tracks["estimate"].append(w.estimate_xy[0].copy())
-            tracks["cov"].append(w.P[0][np.ix_(pi, pi)].copy())
-
+    recorder = _Recorder(world, record_tracks)
     t0 = time.perf_counter()
     while not world.truncated.all():
         obs = observe(world) if policy.uses_observations else None
-        world.act(policy.act_batch(world.team(), obs), on_substep=record)
+        world.act(policy.act_batch(world.team(), obs), on_substep=recorder.record)
+    recorder.flush()
     wall = time.perf_counter() - t0
     result = {
-        "series": {**out, "reward": reward},
+        "series": recorder.series,
         "seeds": seeds,
         "latency_us": policy.median_latency_us(),
         "wall_s": wall,
@@ -123,8 +93,119 @@ def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
         "arrival_radius": float(sc.arrival_radius),
     }
     if record_tracks:
-        result["tracks"] = {k: np.asarray(v) for k, v in tracks.items()}
+        result["tracks"] = recorder.tracks()
     return result
+
+
+class _Recorder:
+    """The per-step series of :func:`run_episodes`, from copies of the World's state.
+
+    Each step only copies the state arrays (a few µs); every :data:`RECORD_BLOCK` steps, and at
+    the end, the copies are reduced to the series with one vectorised call per metric over
+    all the block's steps and envs at once, and the two bounds advance in one compiled loop
+    (``metrics.PCRLB.advance``). Every metric is a per-env, per-step function of the state, so
+    the numbers equal a step-by-step evaluation bit for bit.
+    """
+
+    def __init__(self, world: World, record_tracks: bool):
+        w, sc = world, world.scenario
+        self.world, self.sc = w, sc
+        M, T, N, n = w.n_envs, sc.n_steps, w.n_uavs, w.motion_model.dim
+        self.series = {k: np.empty((M, T)) for k in SERIES + TRACK_SERIES + ("reward",)}
+        self.pcrlb, self.anchor = metrics.PCRLB(w), metrics.PCRLB(w)
+        self.start_range = w.start_range.copy()
+        S = min(RECORD_BLOCK, T)
+        self.buf = {
+            "x": np.empty((S, M, n)),
+            "P": np.empty((S, M, n, n)),
+            "truth": np.empty((S, M) + w.truth.shape[1:]),
+            "uav": np.empty((S, M, N, 2)),
+            "detected": np.empty((S, M, N), dtype=np.bool_),
+            "reward": np.empty((S, M)),
+            "status": np.empty((S, M) + w.track_status.shape[1:], dtype=w.track_status.dtype),
+            "t": np.empty((S, M), dtype=w.t.dtype),
+        }
+        self.fill, self.k0 = 0, 0
+        self.record_tracks = record_tracks
+        pi = list(w.motion_model.pos_idx)
+        self._track_parts = []
+        if record_tracks:
+            # the start of the replay, before the first step
+            self._track_parts.append(
+                (w.uav_pos[:1].copy(), w.target_xy[:1].copy(), w.estimate_xy[:1].copy(), w.P[:1][:, pi][:, :, pi])
+            )
+
+    def record(self, w: World) -> None:
+        """``on_substep`` of ``World.act``: copy the state after one step."""
+        i, b = self.fill, self.buf
+        if i == 0:
+            self.k0 = int(w.t[0]) - 1
+        b["x"][i] = w.x
+        b["P"][i] = w.P
+        b["truth"][i] = w.truth
+        b["uav"][i] = w.uav_pos
+        b["detected"][i] = w.detected
+        b["reward"][i] = w.last_reward
+        b["status"][i] = w.track_status
+        b["t"][i] = w.t
+        self.fill = i + 1
+        if self.fill == len(b["x"]):
+            self.flush()
+
+    def flush(self) -> None:
+        """Reduce the copied steps to their columns of the series."""
+        S = self.fill
+        if S == 0:
+            return
+        self.fill = 0
+        w, sc, out = self.world, self.sc, self.series
+        model = w.motion_model
+        M = w.n_envs
+        b = {k: v[:S] for k, v in self.buf.items()}
+        flat = {k: v.reshape((S * M,) + v.shape[2:]) for k, v in b.items()}
+        pi, vi = list(model.pos_idx), list(model.vel_idx)
+        truth_m = truth_in_model_order(flat["truth"], model)
+        target_xy = flat["truth"][:, ::3]
+        uav = flat["uav"]
+        err = flat["x"] - truth_m
+        ks = slice(self.k0, self.k0 + S)
+
+        def put(key, values):
+            out[key][:, ks] = np.asarray(values).reshape(S, M).T
+
+        put("pos_sq", (err[:, pi] ** 2).sum(axis=1))
+        put("vel_sq", (err[:, vi] ** 2).sum(axis=1))
+        put("entropy", metrics.entropy(flat["P"]))
+        put("nees", metrics.nees(err, flat["P"]))
+        put("form_err", metrics.formation_error(bearing_separations(uav, target_xy)))
+        truth_steps = truth_m.reshape(S, M, -1)
+        out["crlb_pos"][:, ks] = self.pcrlb.advance(truth_steps, b["uav"], b["detected"]).T
+        anchor_pos = metrics.optimal_geometry_positions(uav, target_xy).reshape(b["uav"].shape)
+        out["crlb_opt"][:, ks] = self.anchor.advance(truth_steps, anchor_pos, b["detected"]).T
+        out["reward"][:, ks] = b["reward"].T
+        # the rules are scored from the truth, never from the estimate a policy sees
+        rng = rules.ranges(uav, target_xy)
+        put("min_range", rng.min(axis=1))
+        put("max_range", rng.max(axis=1))
+        put("min_sep", metrics.min_separation(uav))
+        start = np.tile(self.start_range, (S, 1))
+        put("corridor_excess", (rng - rules.corridor(start, flat["t"][:, None] * sc.dt, sc)).max(axis=1))
+        status = flat["status"]
+        put("track_consistent", status[:, filters.ST_INCONSISTENT] == 0)
+        for key, col in zip(TRACK_SERIES[1:], _TRACK_COLS):
+            put(key, status[:, col])
+        if self.record_tracks:
+            P0 = b["P"][:, 0]
+            self._track_parts.append(
+                (b["uav"][:, 0].copy(), b["truth"][:, 0, ::3].copy(), b["x"][:, 0, :: model.order].copy(),
+                 P0[:, pi][:, :, pi])
+            )  # fmt: skip
+
+    def tracks(self) -> dict:
+        """The first episode's replay: UAV positions ``(T+1, N, 2)``, true and estimated target
+        ``(T+1, 2)`` and the estimate's position covariance ``(T+1, 2, 2)``."""
+        parts = list(zip(*self._track_parts))
+        return {k: np.concatenate(p) for k, p in zip(("uav", "truth", "estimate", "cov"), parts)}
 
 
 def summarise_episodes(spec: EpisodeSpec, seeds) -> dict:

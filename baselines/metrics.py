@@ -9,14 +9,15 @@ time to formation, PCRLB efficiency, average NEES against its 95 % χ² band.
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import numpy as np
+from numba import njit
 from scipy import stats
 
 from uavtrack_env import rules
 from uavtrack_env.models import filters
 from uavtrack_env.models.fim import bearing_separations, optimal_bearings
-from uavtrack_env.models.sensors import range_bearing
 
 
 def entropy(P: np.ndarray) -> np.ndarray:
@@ -55,10 +56,18 @@ def target_separations(n_uavs: int) -> np.ndarray:
     layout for N = 4, the fan otherwise), the fan, and for N >= 3 the regular polygon that
     the LGVF orbit keeps (phases 2π/N apart). A team in any of them is "in formation".
     """
+    return _target_separations(int(n_uavs)).copy()
+
+
+@cache
+def _target_separations(n_uavs: int) -> np.ndarray:
+    # built once per team size: formation_error runs on every recorded step
     layouts = [optimal_bearings(n_uavs, "paired" if n_uavs == 4 else "fan"), optimal_bearings(n_uavs, "fan")]
     if n_uavs >= 3:
         layouts.append(2.0 * np.pi * np.arange(n_uavs) / n_uavs)
-    return np.unique(np.stack([_sorted_separations(p) for p in layouts]).round(12), axis=0)
+    out = np.unique(np.stack([_sorted_separations(p) for p in layouts]).round(12), axis=0)
+    out.setflags(write=False)
+    return out
 
 
 def formation_error(delta: np.ndarray) -> np.ndarray:
@@ -72,7 +81,7 @@ def formation_error(delta: np.ndarray) -> np.ndarray:
         return np.zeros(delta.shape[:-2])
     iu = np.triu_indices(N, 1)
     d = np.sort(delta[..., iu[0], iu[1]], axis=-1)[..., None, :]
-    return np.abs(d - target_separations(N)).max(axis=-1).min(axis=-1)
+    return np.abs(d - _target_separations(N)).max(axis=-1).min(axis=-1)
 
 
 def time_to_formation(form_err: np.ndarray, dt: float, tol: float = np.deg2rad(5.0)) -> np.ndarray:
@@ -88,30 +97,64 @@ class PCRLB:
 
     For linear-Gaussian motion and additive Gaussian sensor noise the recursion is the
     information filter's, with Jacobians at the *true* target:
-    ``J_{k+1} = (F J_k⁻¹ Fᵀ + Q)⁻¹ + Σ_i H_iᵀ R⁻¹ H_i(p_i, x_true)``. It reuses
-    ``filters.predict``/``filters.fuse`` linearised at the truth with noise-free scans.
+    ``J_{k+1} = (F J_k⁻¹ Fᵀ + Q)⁻¹ + Σ_i H_iᵀ R⁻¹ H_i(p_i, x_true)``. It reuses the filter's
+    per-env steps (``filters.predict_one``/``filters.fuse_one``) linearised at the truth with
+    noise-free scans, in one compiled loop over the steps and envs.
     """
 
     def __init__(self, world):
         self.world = world
         self.P = world.P.copy()  # the prior information of the filter's first scan
+        model, sc = world.motion_model, world.scenario
+        self._dims = filters.dims(model.dim)
+        self._sm = filters.scan_model(model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range)
 
     def step(self, uav_pos: np.ndarray | None = None) -> np.ndarray:
         """Advance after ``world.step``; returns ``tr`` of the position block of the bound.
 
         ``uav_pos`` ``(B, N, 2)``: scan from there instead of the flown positions (the
         optimal-geometry anchor, :func:`optimal_geometry_positions`)."""
-        w, sc = self.world, self.world.scenario
+        w = self.world
         pos = w.uav_pos if uav_pos is None else uav_pos
-        truth = w.truth_state()
-        r, th = range_bearing(pos, w.target_xy)
-        z = np.stack([r, th], axis=-1)
-        _, _, Y_pred = filters.predict(truth, self.P, w.motion_model)
-        _, _, self.P = filters.fuse(
-            truth, Y_pred, pos, z, w.detected, w.motion_model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range
-        )
-        Pp = filters.position_block(self.P, w.motion_model)
-        return Pp[:, 0, 0] + Pp[:, 1, 1]
+        return self.advance(w.truth_state()[None], np.asarray(pos)[None], w.detected[None])[0]
+
+    def advance(self, truth: np.ndarray, uav_pos: np.ndarray, detected: np.ndarray) -> np.ndarray:
+        """Advance ``S`` recorded steps at once; returns the traces ``(S, B)`` that :meth:`step` would.
+
+        ``truth`` ``(S, B, n)`` the true states in the filter's ordering, ``uav_pos``
+        ``(S, B, N, 2)`` where the scans are taken, ``detected`` ``(S, B, N)`` which scans count.
+        """
+        truth = np.ascontiguousarray(truth, dtype=np.float64)
+        uav_pos = np.ascontiguousarray(uav_pos, dtype=np.float64)
+        detected = np.ascontiguousarray(detected, dtype=np.bool_)
+        S, B = truth.shape[:2]
+        if uav_pos.shape[:2] != (S, B) or detected.shape != uav_pos.shape[:3] or self.P.shape[0] != B:
+            raise ValueError(
+                f"PCRLB.advance: truth {truth.shape}, uav_pos {uav_pos.shape} and detected {detected.shape} "
+                f"do not describe the same {S} steps of this bound's {self.P.shape[0]} envs"
+            )
+        w = self.world
+        P = np.ascontiguousarray(self.P, dtype=np.float64)
+        traces = np.empty((S, B))
+        _pcrlb_steps(self._dims, truth, uav_pos, detected, P, w.motion_model.F, w.motion_model.Q, self._sm, traces)
+        self.P = P
+        return traces
+
+
+@njit(cache=True, error_model="numpy")
+def _pcrlb_steps(dims, truth, uav, detected, P, F, Q, sm, traces):
+    # the filter's own per-env predict and EKF update, so the bound rounds as filters.predict /
+    # filters.fuse do; the scans only enter P through the geometry, so noise-free z = 0 will do
+    n = len(dims)
+    scratch = filters.filter_scratch(n, 0)
+    x_pred, x_out = np.empty(n), np.empty(n)
+    P_pred, Y_pred, Y_out = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    z = np.zeros((uav.shape[2], 2))
+    for s in range(truth.shape[0]):
+        for b in range(truth.shape[1]):
+            filters.predict_one(dims, truth[s, b], P[b], F, Q, x_pred, P_pred, Y_pred, scratch)
+            filters.fuse_one(dims, truth[s, b], Y_pred, uav[s, b], z, detected[s, b], sm, x_out, Y_out, P[b], scratch)
+            traces[s, b] = P[b, sm.pi, sm.pi] + P[b, sm.pj, sm.pj]
 
 
 def optimal_geometry_positions(uav_pos: np.ndarray, target_xy: np.ndarray) -> np.ndarray:

@@ -249,3 +249,78 @@ def test_optimal_geometry_positions_keep_ranges_and_form_the_fan():
     # the bearing order is kept: the UAV with the lowest bearing stays lowest
     phi = lambda p: np.arctan2(*(p - tgt[:, None]).transpose(2, 0, 1)[::-1])  # noqa: E731
     assert (np.argsort(phi(opt), axis=1) == np.argsort(phi(uav), axis=1)).all()
+
+
+def test_pcrlb_advance_over_recorded_steps_equals_stepping_it():
+    """``PCRLB.advance`` on S recorded steps gives, bit for bit, what S calls of ``step`` give
+    (the per-step form is the one the batch-Fisher test above checks), flown and anchored."""
+    sc = scenarios.get("maneuver-3uav", horizon=40)  # the 6-state filter
+    w = World(sc, 3)
+    w.reset(seeds=[1, 2, 3])
+    one, block = metrics.PCRLB(w), metrics.PCRLB(w)
+    rng = np.random.default_rng(0)
+    truth, uav, det, want = [], [], [], []
+    for _ in range(40):
+        w.step(rng.uniform(-1, 1, (3, 3)), np.zeros((3, 3)))
+        opt = metrics.optimal_geometry_positions(w.uav_pos, w.target_xy)
+        want.append(one.step(opt))
+        truth.append(w.truth_state())
+        uav.append(opt)
+        det.append(w.detected.copy())
+    got = np.concatenate(
+        [block.advance(np.stack(truth[a:b]), np.stack(uav[a:b]), np.stack(det[a:b])) for a, b in ((0, 13), (13, 40))]
+    )
+    assert np.array_equal(got, np.stack(want))
+    assert np.array_equal(block.P, one.P)
+    with pytest.raises(ValueError, match="same 2 steps"):
+        block.advance(np.stack(truth[:2]), np.stack(uav[:3]), np.stack(det[:2]))
+
+
+def test_run_episodes_every_step_equals_a_step_by_step_evaluation(monkeypatch):
+    """Every series of every step, against the metrics evaluated on the World after each step
+    (the recording copies the state and reduces it in blocks; a block of 7 steps, not dividing
+    the horizon, changes nothing)."""
+    import sys
+    import types
+
+    from baselines import evaluation
+    from uavtrack_env import rules
+    from uavtrack_env.models.fim import bearing_separations
+
+    mod = types.ModuleType("straight_mod")
+    mod.Straight = Straight
+    monkeypatch.setitem(sys.modules, "straight_mod", mod)
+    spec = EpisodeSpec("straight_mod:Straight", "paper-3uav", overrides={"horizon": 30, "p_detect": 0.7})
+    monkeypatch.setattr(evaluation, "RECORD_BLOCK", 7)
+    res = run_episodes(spec, [5, 6])
+    s = res["series"]
+    sc = spec.build_scenario()
+    w = World(sc, 2)
+    w.reset(seeds=[5, 6])
+    flown, anchor = metrics.PCRLB(w), metrics.PCRLB(w)
+    start = w.start_range.copy()
+    pol = Straight(sc, w.model)
+    for k in range(30):
+        w.act(pol.act_batch(w.team()))
+        err = w.x - w.truth_state()
+        r = rules.ranges(w.uav_pos, w.target_xy)
+        want = {
+            "pos_sq": err[:, 0] ** 2 + err[:, 2] ** 2,
+            "vel_sq": err[:, 1] ** 2 + err[:, 3] ** 2,
+            "entropy": metrics.entropy(w.P),
+            "nees": metrics.nees(err, w.P),
+            "form_err": metrics.formation_error(bearing_separations(w.uav_pos, w.target_xy)),
+            "crlb_pos": flown.step(),
+            "crlb_opt": anchor.step(metrics.optimal_geometry_positions(w.uav_pos, w.target_xy)),
+            "min_range": r.min(axis=1),
+            "max_range": r.max(axis=1),
+            "min_sep": metrics.min_separation(w.uav_pos),
+            "corridor_excess": (r - rules.corridor(start, (k + 1) * sc.dt, sc)).max(axis=1),
+            "reward": w.last_reward,
+            "steps_since_detection": w.track_status[:, 1],
+        }
+        for key, v in want.items():
+            assert np.array_equal(s[key][:, k], v), (key, k)
+    assert np.array_equal(res["tracks"]["uav"][-1], w.uav_pos[0])
+    assert np.array_equal(res["tracks"]["cov"][-1], w.P[0][np.ix_([0, 2], [0, 2])])
+    assert res["tracks"]["uav"].shape == (31, 3, 2) and res["tracks"]["estimate"].shape == (31, 2)

@@ -234,13 +234,17 @@ def test_the_plugin_option_parses_repeatedly_and_refuses_bad_names(capsys):
     assert e.value.code == 2 and "no_such_plugin_module" in capsys.readouterr().err
 
 
-def test_a_plugin_that_raises_on_import_is_a_plugin_error_with_its_cause(tmp_path, monkeypatch):
+@pytest.mark.parametrize("name", ["uavplug_raises", "uavplug_badpkg.sub"])
+def test_a_plugin_that_raises_on_import_is_a_plugin_error_with_its_cause(tmp_path, monkeypatch, name):
     (tmp_path / "uavplug_raises.py").write_text("raise KeyError('inside the plugin')\n")
+    (tmp_path / "uavplug_badpkg").mkdir()
+    (tmp_path / "uavplug_badpkg" / "__init__.py").write_text("raise KeyError('inside the package')\n")
+    (tmp_path / "uavplug_badpkg" / "sub.py").write_text("")
     monkeypatch.syspath_prepend(str(tmp_path))
-    with pytest.raises(plugins.PluginError, match="uavplug_raises.*KeyError") as e:
-        plugins.load_plugins(["uavplug_raises"], autoload=False)
+    with pytest.raises(plugins.PluginError, match=rf"{name}.*KeyError") as e:
+        plugins.load_plugins([name], autoload=False)
     assert isinstance(e.value.__cause__, KeyError)
-    assert "uavplug_raises" not in plugins.loaded()
+    assert name not in plugins.loaded()
 
 
 def test_a_stale_numba_cache_of_a_user_module_is_dropped(tmp_path):

@@ -142,7 +142,11 @@ def load_plugins(names: Iterable[str] = (), *, autoload: bool = True) -> tuple[s
         todo += entry_point_plugins()
     todo += names
     for name in todo:
-        if name not in _loaded and name not in sys.modules and _find(name) is None:
+        try:
+            missing = name not in _loaded and name not in sys.modules and _find(name) is None
+        except Exception:  # a parent package that raises while importing: reported below
+            missing = False
+        if missing:
             raise ValueError(
                 f"plugin {name!r}: no module of that name on sys.path (put its folder on PYTHONPATH; "
                 f"sys.path[0] is {sys.path[0]!r})"
@@ -152,8 +156,8 @@ def load_plugins(names: Iterable[str] = (), *, autoload: bool = True) -> tuple[s
     for name in todo:
         if name in _loaded:
             continue
-        guard_cache(name)
         try:
+            guard_cache(name)
             importlib.import_module(name)
         except Exception as e:
             how = "" if name in names else f" (an entry point; {DISABLE_AUTOLOAD_ENV}=1 skips those)"

@@ -94,6 +94,8 @@ def shrink(cmd: str, scratch: Path) -> list[str] | None:
             rest += ["--num-envs", str(len(rest[rest.index("--scenario-mix") + 1].split(",")))]
     elif module == "training.curves":
         rest = _set(rest, "--out", str(scratch / "curve.png"))
+    elif module == "uavtrack_env.settings":
+        pass  # a listing: runs as written
     elif module == "baselines.rule_study":
         rest = _set(_set(rest, "--episodes", "2"), "--out", str(scratch / "rule_study.json"))
     elif module == "baselines.headline_study":

@@ -394,6 +394,115 @@ class Scenario:
             bad("max_partners", f"must be None or an integer in [n_uavs - 1 = {self.n_uavs - 1}, {MAX_UAVS - 1}]")
 
 
+#: Per Scenario field: (unit, what it is). ``python -m uavtrack_env.settings`` lists them with
+#: each preset's default and the bounds ``Scenario.validate`` enforces; a test keeps this table
+#: and the dataclass in step (a new field without an entry fails it).
+FIELD_DOCS: dict[str, tuple[str, str]] = {
+    "name": ("", "label of the scenario (presets: paper-N, maneuver-N, random-N)"),
+    "n_uavs": ("", "UAVs in the team"),
+    "dt": ("s", "simulation step"),
+    "horizon": ("s", "episode length (a whole number of steps)"),
+    "uav_starts": ("m", "((x, y), ...) UAV start positions; None: a line through the origin across the line of sight"),
+    "uav_heading0": ("rad", "initial heading of every UAV (0 = +x, counter-clockwise)"),
+    "v_cruise": ("m/s", "speed at reset and the reference of the arrival rule's closing speed"),
+    "v_min": ("m/s", "lowest commanded speed"),
+    "v_max": ("m/s", "highest commanded speed"),
+    "omega_max": ("rad/s", "largest turn rate"),
+    "start_jitter_xy": ("m", "std of each UAV's start position (0: the deterministic starts)"),
+    "start_jitter_heading": ("rad", "std of each UAV's start heading"),
+    "target_jitter_xy": ("m", "std of the target's start position"),
+    "target_truth": ("", "true target motion: an entry of the truth table (see below)"),
+    "target_xy0": ("m", "(x, y) target start"),
+    "target_speed": ("m/s", "target speed (with target_heading; ignored when target_v0 is given)"),
+    "target_heading": ("rad", "target heading"),
+    "target_v0": ("m/s", "(vx, vy) target velocity; overrides speed and heading"),
+    "q_cv": ("m²/s³", "CV models' white-acceleration spectral density (the filter's and a cv truth's)"),
+    "filter_model": ("", "the filter's motion model: an entry of the filter table (see below)"),
+    "singer_alpha": ("1/s", "Singer model's manoeuvre rate (inverse time constant)"),
+    "singer_sigma2": ("m²/s⁴", "Singer model's acceleration variance"),
+    "maneuver_schedule": ("s, m/s²", "((t0, t1, ax, ay), ...) accelerations of the maneuver truth"),
+    "sigma_r": ("m", "range noise std"),
+    "sigma_theta": ("rad", "bearing noise std (the paper's 0.1° is 0.001745 rad)"),
+    "max_range": ("m", "detection range (inf: unlimited)"),
+    "p_detect": ("", "probability that a scan in range detects the target"),
+    "init_vel_std": ("m/s", "std of the first estimate's velocity"),
+    "init_acc_std": ("m/s²", "std of the first estimate's acceleration (Singer filter)"),
+    "cue_std": ("m", "std of the external cue a track starts from when no UAV detects at reset"),
+    "min_fuse_range": ("m", "scans from closer than this to the estimate are not fused (zero-range guard)"),
+    "track_init_index": ("", "nonlinearity index above which a scan re-initiates the track (inf: never)"),
+    "track_iterate_index": ("", "nonlinearity index above which the update is gated and iterated (inf: never)"),
+    "track_iterations": ("", "Gauss-Newton passes of the iterated update (1: the single update)"),
+    "track_gate": ("", "chi-square(2) validation gate probability (1: no gate)"),
+    "track_gate_coast": ("steps", "also gate from this many steps since the last fused scan"),
+    "track_reinit_gated": ("steps", "restart the track after this many consecutive all-gated steps"),
+    "track_nis_window": ("steps", "steps with scans in the windowed NIS consistency test"),
+    "track_nis_level": ("", "the windowed NIS test's one-sided chi-square level"),
+    "reward": ("", "the team reward: an entry of the reward table (see below)"),
+    "reward_scale": ("", "factor on the reward"),
+    "min_separation": ("m", "UAV pairs closer than this are penalised (0: off)"),
+    "separation_penalty": ("", "reward taken per UAV pair and step closer than min_separation"),
+    "keepout_radius": ("m", "UAVs closer than this to the true target are penalised (0: off)"),
+    "keepout_penalty": ("", "reward taken per UAV and step inside keepout_radius"),
+    "standoff": ("m", "rule: no UAV closer to the true target (0: no rule; tasks set it)"),
+    "arrival_radius": ("m", "rule: the closing corridor's final radius (0: no rule; tasks set it)"),
+    "arrival_slack": ("", "the corridor starts at (1 + slack) times each UAV's start range"),
+    "arrival_grace": ("s", "the corridor starts closing after this time"),
+    "arrival_closing": ("", "the corridor closes at this fraction of v_cruise"),
+    "arrival_penalty": ("1/km", "reward taken per UAV, step and km outside the arrival corridor (0: off)"),
+    "action_repeat": ("steps", "simulation steps per decision"),
+    "max_partners": ("", "padded partner slots of the observation (None: N - 1, no padding)"),
+    "extra": ("", "free-form notes, never read by the simulator"),
+}
+
+
+def numeric_bounds(name: str) -> tuple[float, float] | None:
+    """``(lo, hi)`` that ``Scenario.validate`` holds field ``name`` inside, or None if it has none."""
+    return _BOUNDS.get(name)
+
+
+def field_bounds(name: str) -> str:
+    """The values ``Scenario.validate`` accepts for field ``name``, in words (for listings)."""
+    if name in _BOUNDS:
+        lo, hi = _BOUNDS[name]
+        text = f"[{lo:g}, {hi:g}]"
+    elif name == "n_uavs":
+        text = f"integer in [1, {MAX_UAVS}]"
+    elif name == "p_detect":
+        text = "(0, 1]"
+    elif name == "track_gate":
+        text = "(0, 1]"
+    elif name == "track_nis_level":
+        text = "[0.5, 1)"
+    elif name in ("track_init_index", "track_iterate_index"):
+        text = "> 0 or inf"
+    elif name in ("track_iterations", "track_gate_coast", "track_reinit_gated", "action_repeat"):
+        text = "integer >= 1"
+    elif name == "track_nis_window":
+        text = f"integer in [1, {MAX_NIS_WINDOW}]"
+    elif name == "max_partners":
+        text = f"None or integer in [n_uavs - 1, {MAX_UAVS - 1}]"
+    elif name in ("uav_starts", "target_xy0"):
+        text = f"|x|, |y| <= {MAX_POSITION:g}"
+    elif name == "target_v0":
+        text = f"None or |v| <= {_BOUNDS['target_speed'][1]:g} per axis"
+    elif name == "maneuver_schedule":
+        text = f"rows with t1 >= t0, |a| <= {MAX_ACCELERATION:g} per axis"
+    elif name in ("target_truth", "filter_model", "reward"):
+        table = {"target_truth": TRUTH_TABLE, "filter_model": FILTER_TABLE, "reward": REWARD_TABLE}[name]
+        text = "one of " + ", ".join(table.names)
+    elif name == "max_range":
+        text = "> 0 or inf"
+    elif name in ("uav_heading0", "target_heading"):
+        text = "finite"
+    elif name in ("start_jitter_heading", "standoff"):
+        text = ">= 0, finite"
+    else:
+        text = "any"
+    if name == "horizon":
+        text += f", at most {MAX_STEPS} steps of dt"
+    return text
+
+
 def _paper(n: int, **kw) -> Scenario:
     return Scenario(name=f"paper-{n}uav", n_uavs=n, **kw)
 

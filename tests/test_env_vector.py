@@ -227,3 +227,40 @@ def test_render_rgb_array_for_sb3_video(tmp_path):
     assert venv.get_attr("render_mode") == ["rgb_array"] * venv.num_envs
     with pytest.raises(ValueError, match="render_mode"):
         uavtrack_env.vector_env(2, render_mode="human")
+
+
+def test_auto_threads_follow_the_batch_and_numba_and_change_no_number():
+    """threads=None: one thread for a small batch (numba's pool never started), at most numba's
+    thread count for a large one; the numbers are those of one thread, observations included."""
+    import os
+    import subprocess
+    import sys
+
+    import numba
+
+    from uavtrack_env.world import ENVS_PER_THREAD, World, auto_threads
+
+    sc = uavtrack_env.scenarios.get("random-3uav")
+    assert World(sc, 1, threads=None).threads == 1 and auto_threads(2 * ENVS_PER_THREAD - 1) == 1
+    big = 4096
+    assert World(sc, big, threads=None).threads == min(numba.get_num_threads(), big // ENVS_PER_THREAD)
+    # NUMBA_NUM_THREADS caps it (read when numba is imported, so in a fresh interpreter)
+    code = "from uavtrack_env import World, scenarios; print(World(scenarios.get('paper-2uav'), 4096, threads=None).threads)"
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split()[-1] == "1"
+    B, steps = 2 * ENVS_PER_THREAD + 3, 12
+    runs = []
+    for threads in (1, None, 3):
+        venv = uavtrack_env.vector_env(B, "random-3uav", seed=5, threads=threads, horizon=10)
+        assert venv.world.threads == (auto_threads(B) if threads is None else threads)
+        trace = [venv.reset()]
+        for k in range(steps):
+            obs, rew, dones, _ = venv.step(_actions(np.random.default_rng(k), B, venv.n_agents))
+            trace += [obs, rew, dones, venv.world.x.copy(), venv.world.P.copy()]
+        runs.append(trace)
+    assert any(d.any() for d in runs[0][3::5])  # an auto-reset inside the run
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other):
+            np.testing.assert_array_equal(a, b)

@@ -44,10 +44,11 @@ its length still follows N, so a centralised critic is for one team size.)
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from .models.fim import bearing_from_target_scalar
 from .models.kinematics import clip_scalar, fraction_from_speed, fraction_from_speed_scalar
+from .world import run_threaded
 
 LN10 = np.log(10.0)
 
@@ -101,14 +102,15 @@ def _clip1(v):
 
 
 @njit(cache=True)
-def _observe_batch(uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, v_max, slots, padded, out):
-    # one env and UAV at a time: a dozen scalars each, where numpy would make ~40 temporaries;
-    # idx: where x, y, vx, vy sit in the filter state; slots: partner slots (N - 1 unpadded)
-    B, N = heading.shape
+def _observe_batch(b0, b1, uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, v_max, slots, padded, out):
+    # envs b0 .. b1 - 1, one env and UAV at a time: a dozen scalars each, where numpy would make
+    # ~40 temporaries; idx: where x, y, vx, vy sit in the filter state; slots: partner slots
+    # (N - 1 unpadded)
+    N = heading.shape[1]
     mask0 = 8 + 3 * slots
     r = np.empty(N)
     phi = np.empty(N)
-    for b in range(B):
+    for b in range(b0, b1):
         ex, ey, evx, evy = x[b, idx[0]], x[b, idx[1]], x[b, idx[2]], x[b, idx[3]]
         unc = _uncertainty_scalar(info_logdet[b])
         tfrac = t[b] / n_steps
@@ -145,16 +147,29 @@ def _observe_batch(uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, 
                     o[q] = 0.0
 
 
+@njit(cache=True, parallel=True)
+def _observe_threads(n_chunks, uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, v_max, slots, padded, out):
+    # _observe_batch on n_chunks contiguous slices of the batch, one per thread: each env is
+    # still observed alone by the same code, so the thread count changes no number
+    B = heading.shape[0]
+    for k in prange(n_chunks):
+        _observe_batch(
+            k * B // n_chunks, (k + 1) * B // n_chunks, uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min,
+            v_max, slots, padded, out,
+        )  # fmt: skip
+
+
 class Observer:
     """:func:`observe` for one World, with what depends only on its scenario worked out once.
 
     The env faces observe every step; the per-call set-up (the layout's checks, the state
     indices, the scenario's constants) cost as much as the compiled loop for a lone env.
     ``observer(out=None)`` returns what ``observe(world, max_partners, out)`` would, reading the
-    World's arrays at the call (an array replaced by assignment is still the one read).
+    World's arrays at the call (an array replaced by assignment is still the one read). A World
+    with ``threads > 1`` is observed in as many slices, on numba's thread pool, as it steps.
     """
 
-    __slots__ = ("world", "shape", "_idx", "_consts")
+    __slots__ = ("world", "shape", "_idx", "_consts", "_chunks")
 
     def __init__(self, world, max_partners: int | None = None):
         sc = world.scenario
@@ -176,6 +191,7 @@ class Observer:
             int(max_partners) if padded else N - 1,
             padded,
         )
+        self._chunks = min(getattr(world, "threads", 1), world.num_envs)
 
     def __call__(self, out: np.ndarray | None = None) -> np.ndarray:
         """``(B, N, obs_dim)`` float32 observations, into ``out`` if given (same shape and dtype)."""
@@ -184,9 +200,11 @@ class Observer:
         elif out.shape != self.shape or out.dtype != np.float32:
             raise ValueError(f"out must be a float32 array of shape {self.shape}, got {out.dtype} {out.shape}")
         w = self.world
-        _observe_batch(
-            w.uav_pos, w.uav_heading, w.uav_speed, w.x, self._idx, w.info_logdet, w.t, *self._consts, out
-        )  # fmt: skip
+        args = (w.uav_pos, w.uav_heading, w.uav_speed, w.x, self._idx, w.info_logdet, w.t, *self._consts, out)
+        if self._chunks > 1:
+            run_threaded(_observe_threads, self._chunks, *args)
+        else:
+            _observe_batch(0, self.shape[0], *args)
         return out
 
 

@@ -15,7 +15,8 @@ implementation of each model. The kernel takes three records, built here and now
 what makes a lone env and a small batch fast: the per-call overhead of a dozen numpy calls
 per step, not the arithmetic, dominated there. With ``threads > 1`` the batch is split into
 slices run by ``_advance_threads`` on numba's thread pool; each env is still stepped alone
-by the same code, so the numbers do not depend on the thread count.
+by the same code, so the numbers do not depend on the thread count. ``threads=None`` picks
+the count from the batch size (:func:`auto_threads`).
 
 The World knows nothing of PettingZoo or SB3; the ParallelEnv (B = 1) and the VecEnv
 (B > 1) are two faces over it, and the scripted policies read its team picture.
@@ -193,6 +194,36 @@ def _advance_threads(n_chunks, n_steps, actions, state, last_reward, total, cons
         _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, models, dims)
 
 
+#: Envs per thread below which a step stays on one thread under ``threads=None``: numba's pool
+#: costs ~10 us a call to wake, a few envs' work (the step is ~1 us an env)
+ENVS_PER_THREAD = 64
+
+
+def auto_threads(n_envs: int) -> int:
+    """Threads a step of ``n_envs`` envs uses under ``threads=None``: one per :data:`ENVS_PER_THREAD`
+    envs, at most numba's thread count (``NUMBA_NUM_THREADS``, or ``numba.set_num_threads``);
+    1, numba's pool never started, for a batch smaller than two threads' share."""
+    if n_envs < 2 * ENVS_PER_THREAD:
+        return 1
+    import numba
+
+    return max(1, min(numba.get_num_threads(), n_envs // ENVS_PER_THREAD))
+
+
+def run_threaded(kernel, *args):
+    """``kernel(*args)``, a ``parallel=True`` kernel, keeping PyTorch's thread count as it was.
+
+    numba's OpenMP layer shares the OpenMP runtime with PyTorch, and starting its pool resets
+    the thread count: keep the one a learner set.
+    """
+    torch = sys.modules.get("torch")
+    before = torch.get_num_threads() if torch is not None else None
+    out = kernel(*args)
+    if torch is not None and torch.get_num_threads() != before:
+        torch.set_num_threads(before)
+    return out
+
+
 #: ``_state_arrays(world)``: the World's :class:`WorldState` arrays as a plain tuple (one C call)
 _state_arrays = attrgetter(*WorldState._fields)
 
@@ -216,17 +247,20 @@ class World:
     Steps and resets update these arrays in place: copy what you keep (``team()``,
     ``truth_state()`` and the env faces' observations and infos are copies already).
 
-    ``threads``: CPU threads a step may use (worth it from a few hundred envs; on 2 cores a
-    learner's own work suffers from a second busy thread, so training defaults to 1).
+    ``threads``: CPU threads a step (and ``observations.observe``) may use (worth it from a few
+    dozen envs; on 2 cores a learner's own work suffers from a second busy thread, so training
+    defaults to 1); ``None``: :func:`auto_threads` of the batch size.
     """
 
-    def __init__(self, scenario: Scenario, num_envs: int = 1, threads: int = 1):
+    def __init__(self, scenario: Scenario, num_envs: int = 1, threads: int | None = 1):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1:
-            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        if threads is not None and (
+            not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1
+        ):
+            raise ValueError(f"threads must be a positive integer, got {threads!r} (or None: from the batch size)")
         #: CPU threads a step may use (envs split into that many slices); any value gives the same numbers
-        self.threads = int(threads)
+        self.threads = auto_threads(int(num_envs)) if threads is None else int(threads)
         sc = self.scenario = scenario
         #: B, the number of envs; N, the UAVs per env
         B, N = self.n_envs, self.n_uavs = int(num_envs), sc.n_uavs
@@ -483,13 +517,7 @@ class World:
         last, total = np.empty(self.n_envs), np.empty(self.n_envs)
         chunks = min(self.threads, self.n_envs)
         if chunks > 1:
-            torch = sys.modules.get("torch")
-            before = torch.get_num_threads() if torch is not None else None
-            _advance_threads(chunks, n_steps, actions, state, last, total, *self._kernel_args)
-            # numba's OpenMP layer shares the OpenMP runtime with PyTorch, and starting its
-            # pool resets the thread count: keep the one a learner set
-            if torch is not None and torch.get_num_threads() != before:
-                torch.set_num_threads(before)
+            run_threaded(_advance_threads, chunks, n_steps, actions, state, last, total, *self._kernel_args)
         else:
             _advance_envs(0, self.n_envs, n_steps, actions, state, last, total, *self._kernel_args)
         self.last_reward = last

@@ -19,6 +19,16 @@ from .observations import Observer, global_state, obs_dim, state_dim
 from .team import TeamInfo
 from .world import World
 
+_TRUTH_INDEX: dict[int, np.ndarray] = {}
+
+
+def _truth_index(model) -> np.ndarray:
+    # where the filter's states sit in the true state (by states per axis): a take() per step
+    idx = _TRUTH_INDEX.get(model.order)
+    if idx is None:
+        idx = _TRUTH_INDEX[model.order] = truth_in_model_order(np.arange(6), model)
+    return idx
+
 
 def team_infos(world, b: int = 0) -> dict:
     """``{"team": ..., "truth": ...}`` for env ``b`` of a World (unbatched arrays).
@@ -31,7 +41,7 @@ def team_infos(world, b: int = 0) -> dict:
     """
     return {
         "team": TeamInfo.of(world, b),
-        "truth": {"target": np.array(truth_in_model_order(world.truth[b], world.motion_model))},
+        "truth": {"target": world.truth[b].take(_truth_index(world.motion_model))},
     }
 
 

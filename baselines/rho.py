@@ -51,8 +51,10 @@ from __future__ import annotations
 import copy
 import time
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
+import scipy
 from scipy.optimize import Bounds, minimize
 
 from uavtrack_env.models.fim import bearing_separations
@@ -306,14 +308,7 @@ class RecedingHorizon(Policy):
             # minimise the mean loss relative to the start: tol is then in nats per env
             return -float(np.sum(f - f0)) / B, -g.ravel() / B
 
-        res = minimize(
-            fun,
-            u0.ravel(),
-            jac=True,
-            method="L-BFGS-B",
-            bounds=Bounds(-np.ones(u0.size), np.ones(u0.size)),
-            options={"maxiter": self.maxiter, "maxfun": 2 * self.maxiter, "ftol": self.tol, "gtol": self.tol},
-        )
+        res = lbfgsb_unit_box(fun, u0.ravel(), self.maxiter, 2 * self.maxiter, self.tol, self.tol)
         u = np.clip(res.x.reshape(B, N, self.Np), -1.0, 1.0)
         if "x" in last and np.array_equal(last["x"], u.ravel()):
             f = last["f"]
@@ -560,3 +555,81 @@ class RecedingHorizon(Policy):
             pos = p[..., -1, :]
             psi = ps[..., -1] + self._aw * u[..., j]
         return u
+
+
+# -- the solver ---------------------------------------------------------------------------------
+def _scipy_version() -> tuple[int, int]:
+    major, minor = scipy.__version__.split(".")[:2]
+    return int(major), int("".join(c for c in minor if c.isdigit()) or 0)
+
+
+#: scipy releases whose ``_minimize_lbfgsb`` loop :func:`lbfgsb_unit_box` replays step for step
+#: (checked against ``minimize`` in tests/test_rho.py); any other scipy goes through ``minimize``
+DIRECT_LBFGSB = (1, 17) <= _scipy_version() < (1, 18)
+
+
+class Solve(NamedTuple):
+    """What :func:`lbfgsb_unit_box` found: ``x``, iterations ``nit``, evaluations ``nfev``, ``message``."""
+
+    x: np.ndarray
+    nit: int
+    nfev: int
+    message: str
+
+
+def lbfgsb_unit_box(fun, x0: np.ndarray, maxiter: int, maxfun: int, ftol: float, gtol: float) -> Solve:
+    """``minimize(fun, x0, jac=True, method="L-BFGS-B")`` on the box ``[-1, 1]^n``, same iterates.
+
+    On the scipy releases of :data:`DIRECT_LBFGSB` it drives scipy's own L-BFGS-B routine
+    (``_lbfgsb.setulb``) in the loop ``minimize`` runs, without its per-variable bound
+    conversions and wrappers: those cost more than the solver itself on the n = B N Np (~900)
+    variables of a stacked re-plan. Each point is evaluated once, as ``minimize``'s cache does,
+    so the iterates, ``nit``, ``nfev`` and the result are the same bit for bit.
+    """
+    if not DIRECT_LBFGSB:
+        n = x0.size
+        res = minimize(
+            fun,
+            x0,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=Bounds(-np.ones(n), np.ones(n)),
+            options={"maxiter": maxiter, "maxfun": maxfun, "ftol": ftol, "gtol": gtol},
+        )
+        return Solve(res.x, int(res.nit), int(res.nfev), str(res.message))
+    from scipy.optimize import _lbfgsb
+    from scipy.optimize._lbfgsb_py import status_messages, task_messages
+
+    m, maxls = 10, 20  # minimize's defaults (maxcor, maxls)
+    x = np.clip(np.asarray(x0, dtype=np.float64).ravel(), -1.0, 1.0)
+    n = x.size
+    x_seen = x.copy()
+    f_seen, g_seen = fun(x.copy())
+    nfev = 1
+    low, high = np.full(n, -1.0), np.full(n, 1.0)
+    nbd = np.full(n, 2, np.int32)  # both bounds
+    f, g = np.array(0.0), np.zeros(n)
+    wa = np.zeros(2 * m * n + 5 * n + 11 * m * m + 8 * m)
+    iwa = np.zeros(3 * n, np.int32)
+    task, ln_task = np.zeros(2, np.int32), np.zeros(2, np.int32)
+    lsave, isave, dsave = np.zeros(4, np.int32), np.zeros(44, np.int32), np.zeros(29)
+    factr = ftol / np.finfo(float).eps
+    nit = 0
+    while True:
+        g = g.astype(np.float64)
+        _lbfgsb.setulb(m, x, low, high, nbd, f, g, factr, gtol, wa, iwa, task, lsave, isave, dsave, maxls, ln_task)
+        if task[0] == 3:  # the routine asks for f and g at x
+            if not np.array_equal(x, x_seen):
+                x_seen = x.copy()
+                f_seen, g_seen = fun(x.copy())
+                nfev += 1
+            f, g = f_seen, np.atleast_1d(g_seen)
+        elif task[0] == 1:  # a new iterate
+            nit += 1
+            if nit >= maxiter:
+                task[0], task[1] = 5, 504
+            elif nfev > maxfun:
+                task[0], task[1] = 5, 502
+        else:
+            break
+    return Solve(x, nit, nfev, status_messages[task[0]] + ": " + task_messages[task[1]])

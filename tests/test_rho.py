@@ -365,3 +365,33 @@ def test_decision_latency_budget():
     for _ in range(300):
         w.act(pol.act_batch(w.team()))
     assert pol.median_latency_us() <= 20_000.0, pol.median_latency_us()
+
+
+@pytest.mark.parametrize("maxiter", [60, 3])
+def test_direct_solver_replays_scipy_minimize_bit_for_bit(monkeypatch, maxiter):
+    """``rho.lbfgsb_unit_box`` against scipy's own ``minimize(method="L-BFGS-B")`` on the box,
+    the oracle it replays: the same plans, iterations, evaluations and message, to the last bit
+    (``maxiter=3`` stops on the iteration cap)."""
+    import copy
+
+    from baselines import rho
+
+    if not rho.DIRECT_LBFGSB:
+        pytest.skip("this scipy goes through minimize itself")
+    sc, w = _world("paper-4uav", B=3, steps=40)
+    pol = RecedingHorizon(sc, w.model, maxiter=maxiter)
+    for _ in range(3):  # a previous plan, so the shifted warm start is among the candidates
+        w.act(pol.act_batch(TeamPicture.of(w)))
+    team = TeamPicture.of(w)
+    prev = (pol.current_plan, np.full(3, 1), np.ones(3, dtype=bool))
+    got = {}
+    for direct in (True, False):
+        monkeypatch.setattr(rho, "DIRECT_LBFGSB", direct)
+        p = copy.deepcopy(pol)
+        got[direct] = (p.plan(team, prev), p.last_solve)
+    (u1, s1), (u0, s0) = got[True], got[False]
+    assert np.array_equal(u1, u0)
+    assert (s1["nit"], s1["nfev"], s1["message"]) == (s0["nit"], s0["nfev"], s0["message"])
+    assert np.array_equal(s1["f"], s0["f"])
+    if maxiter == 3:
+        assert s1["nit"] == 3 and "ITERATIONS REACHED LIMIT" in s1["message"]

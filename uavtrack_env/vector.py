@@ -140,7 +140,8 @@ class UavTrackVecEnv(SlotVecEnv):
         seed: if given, env ``b`` is seeded ``seed + b`` at the first reset, which makes
             its trajectory identical to ``parallel_env(...).reset(seed=seed + b)``.
         threads: CPU threads a step may use (the envs are split into that many slices).
-            Every env is computed alone, so the numbers are identical for any value.
+            Every env is computed alone, so the numbers are identical for any value. ``None``
+            (the default): ``world.auto_threads(n_envs)``, one thread below 128 envs.
         render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns a picture of env 0).
         max_cycles: decisions per episode (PettingZoo's name); sets the horizon.
     """
@@ -150,7 +151,7 @@ class UavTrackVecEnv(SlotVecEnv):
         n_envs: int | None = None,
         scenario="paper-2uav",
         seed: int | None = None,
-        threads: int = 1,
+        threads: int | None = None,
         render_mode: str | None = None,
         max_cycles: int | None = None,
         *,

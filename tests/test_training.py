@@ -210,6 +210,35 @@ def test_resume_with_other_options_is_refused_naming_them(trained, tmp_path):
     assert sorted(p.name for p in run.rglob("*")) == before  # refused before any work
 
 
+def test_resume_reads_the_runs_own_config(trained, tmp_path):
+    """`--out RUN --resume` alone continues the run as saved (issue 26 item 5): none of the tiny
+    run's options repeated, its evaluation interval and extra evaluation kept; a changed
+    interval given on the command line holds."""
+    import shutil
+
+    from training.config import TrainConfig
+
+    out, _ = trained
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    saved = json.loads((run / "config.json").read_text())
+    cmd = [sys.executable, "-m", "training.train_ppo", "--out", str(run), "--resume", "--no-progress"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([*cmd, "--total-timesteps", "384"], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "resuming from" in r.stderr and "trained to 384 timesteps" in r.stdout
+    now = json.loads((run / "config.json").read_text())
+    free = ("total_timesteps", "progress", "out", "resume")
+    assert {k: v for k, v in now.items() if k not in free} == {k: v for k, v in saved.items() if k not in free}
+    assert now["eval_every"] == 128 and now["eval_also"] == saved["eval_also"] and now["n_steps"] == 32
+    # an interval given explicitly wins and is what the run keeps
+    cfg = TrainConfig.from_args(["--out", str(run), "--resume", "--eval-every", "256"])
+    assert cfg.eval_every == 256 and cfg.num_envs == saved["num_envs"] and cfg.overrides == saved["overrides"]
+    # an option that may not change is still refused, naming it
+    with pytest.raises(ValueError, match=r"different gamma \(gamma: saved 0.99, given 0.5\)"):
+        TrainConfig.from_args(["--out", str(run), "--resume", "--gamma", "0.5"]).check_resume(run / "config.json")
+
+
 def test_resume_may_change_length_and_intervals(trained, tmp_path):
     from training.config import TrainConfig
 

@@ -363,6 +363,37 @@ def config_from_args(cls, argv, prog: str, description: str):
     a.pop("plugin")
     try:
         overrides = scenarios.parse_overrides(a.pop("set"))
+        if a.get("resume"):
+            overrides = _resume_defaults(p, argv, a, overrides)
         return cls(overrides=overrides, **a)
     except ValueError as e:
         p.error(str(e))
+
+
+def _resume_defaults(parser: argparse.ArgumentParser, argv, parsed: dict, overrides: dict) -> dict:
+    """Fill ``parsed`` (in place) from the run's ``config.json`` for every option not given.
+
+    ``--out RUN --resume`` then continues the run as it was saved; an option given on the
+    command line wins (and ``check_resume`` refuses one that may not change). Returns the
+    scenario overrides: the saved ones unless ``--set`` was given.
+    """
+    saved_path = Path(parsed["out"]) / "config.json"
+    if not saved_path.exists():
+        return overrides
+    try:
+        saved = json.loads(saved_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"--resume: cannot read {saved_path} ({e})") from None
+    if not isinstance(saved, dict):
+        raise ValueError(f"--resume: {saved_path} does not hold a config object")
+    # which options the command line names: parse again with every default suppressed
+    quiet = copy.deepcopy(parser)
+    for action in quiet._actions:
+        action.default = argparse.SUPPRESS
+    given = set(vars(quiet.parse_known_args(argv)[0]))
+    for k, v in saved.items():
+        if k in parsed and k not in given and k not in ("resume", "out"):
+            parsed[k] = v
+    if "set" in given or "overrides" not in saved:
+        return overrides
+    return dict(saved["overrides"])

@@ -10,9 +10,10 @@ Outputs in ``--out``: ``final_model.zip``, ``best_model.zip`` (best held-out pos
 ``checkpoints/``, ``tb/`` and each model's config as ``<model>.json``.
 
 Every file is written atomically; ``--resume`` continues from the newest checkpoint that
-loads (a checkpoint cut short by a crash is skipped), and refuses, naming the options, a
-command line that differs from the run's saved ``config.json`` in anything but its length,
-threads, evaluation/checkpoint interval or progress bar. Checkpoints are loaded without
+loads (a checkpoint cut short by a crash is skipped), with every option not given on the
+command line read from the run's saved ``config.json`` (so ``--out RUN --resume`` alone
+continues it as it was), and refuses, naming the options, one given that differs from it in
+anything but its length, threads, evaluation/checkpoint interval or progress bar. Checkpoints are loaded without
 unpickling the zip (``baselines.learned.load_ppo``); the ``vecnormalize_*.pkl`` beside them
 is a pickle, so resume only from run directories you trust.
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import subprocess
@@ -51,6 +52,14 @@ def test_smoke_run_writes_model_checkpoints_logs(trained):
     best = json.loads((out / "best.json").read_text())
     assert best["trials"] == 2 and np.isfinite(best["pos_rmse_mean"])
     assert "timesteps/s" in r.stdout
+    # the CSV log: one row per rollout (2 envs x 2 UAVs x 32 steps = 128 timesteps), the held-out
+    # evaluation at 128 in the row after it was taken, the same value best.json holds
+    with open(out / "progress.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(float(row["time/total_timesteps"])) for row in rows] == [128, 256]
+    assert all(np.isfinite(float(row["train/value_loss"])) for row in rows if row["train/value_loss"])
+    evals = [float(row["eval/pos_rmse_mean"]) for row in rows if row.get("eval/pos_rmse_mean")]
+    assert evals and best["pos_rmse_mean"] in [pytest.approx(e) for e in evals]
 
 
 def test_resume_continues_step_count(trained, tmp_path):
@@ -231,6 +240,8 @@ def test_resume_reads_the_runs_own_config(trained, tmp_path):
     free = ("total_timesteps", "progress", "out", "resume")
     assert {k: v for k, v in now.items() if k not in free} == {k: v for k, v in saved.items() if k not in free}
     assert now["eval_every"] == 128 and now["eval_also"] == saved["eval_also"] and now["n_steps"] == 32
+    with open(run / "progress.csv", newline="") as f:  # the log goes on where the checkpoint was
+        assert [int(float(row["time/total_timesteps"])) for row in csv.DictReader(f)] == [128, 256, 384]
     # an interval given explicitly wins and is what the run keeps
     cfg = TrainConfig.from_args(["--out", str(run), "--resume", "--eval-every", "256"])
     assert cfg.eval_every == 256 and cfg.num_envs == saved["num_envs"] and cfg.overrides == saved["overrides"]

@@ -220,3 +220,73 @@ def latest_checkpoint(out: Path, cfg=None, exclude=()) -> tuple[Path, Path | Non
         norm = z.parent / f"vecnormalize_{_steps(z)}_steps.pkl"
         return z, (norm if norm.exists() else None)
     return None
+
+
+class CsvProgress(BaseCallback):
+    """Writes every logged value to ``progress.csv`` in the run folder, beside TensorBoard's log.
+
+    One row per SB3 log dump (one per rollout), one column per key (the union over the run; a
+    key missing from a row is empty), ``time/total_timesteps`` first. The file is rewritten
+    atomically at each dump (a few hundred rows at most for our budgets), so it is never half a
+    row; on ``--resume`` the rows up to the checkpoint's step count are kept and the rest (the
+    crashed part the checkpoint did not keep) are dropped, so the log's steps are the model's.
+    """
+
+    STEP_KEY = "time/total_timesteps"
+
+    def __init__(self, path: Path):
+        super().__init__()
+        self.path = Path(path)
+        self.rows: list[dict] = []
+
+    def _init_callback(self) -> None:
+        import csv
+
+        from stable_baselines3.common.logger import KVWriter
+
+        if self.path.exists():
+            with open(self.path, newline="", encoding="utf-8") as f:
+                kept = [r for r in csv.DictReader(f) if _as_steps(r.get(self.STEP_KEY)) <= self.model.num_timesteps]
+            self.rows = [{k: v for k, v in r.items() if v not in ("", None)} for r in kept]
+        owner = self
+
+        class _Writer(KVWriter):
+            def write(self, key_values, key_excluded, step=0):
+                row = {k: v for k, v in key_values.items() if not _excluded(key_excluded.get(k))}
+                row = {k: v for k, v in row.items() if isinstance(v, (int, float, np.integer, np.floating, str))}
+                owner.rows.append(row)
+                owner.flush()
+
+            def close(self):
+                pass
+
+        self.model.logger.output_formats.append(_Writer())
+        self.flush()
+
+    def flush(self) -> None:
+        """Rewrite ``progress.csv`` from the rows so far (atomically)."""
+        import csv
+        import io
+
+        keys = sorted({k for r in self.rows for k in r} - {self.STEP_KEY})
+        buf = io.StringIO()
+        w = csv.writer(buf)
+        w.writerow([self.STEP_KEY, *keys])
+        for r in self.rows:
+            w.writerow([r.get(self.STEP_KEY, ""), *(r.get(k, "") for k in keys)])
+        write_bytes(self.path, buf.getvalue().encode("utf-8"))
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def _as_steps(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("inf")  # a row without a step count is not known to be before the checkpoint
+
+
+def _excluded(formats) -> bool:
+    # SB3 marks a value meant only for some outputs (e.g. "tensorboard") with the formats it skips
+    return formats is not None and ("csv" in formats if isinstance(formats, tuple) else formats == "csv")

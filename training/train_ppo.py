@@ -7,7 +7,8 @@
 The env is ``uavtrack_env.vector_env``: ``num_envs`` batched envs, one SB3 slot per
 (env, UAV), so the rollout holds ``num_envs * n_uavs * n_steps`` transitions per update.
 Outputs in ``--out``: ``final_model.zip``, ``best_model.zip`` (best held-out position RMSE),
-``checkpoints/``, ``tb/`` and each model's config as ``<model>.json``.
+``checkpoints/``, ``tb/``, ``progress.csv`` (every logged value, one row per rollout: a log to open
+without TensorBoard) and each model's config as ``<model>.json``.
 
 Every file is written atomically; ``--resume`` continues from the newest checkpoint that
 loads (a checkpoint cut short by a crash is skipped), with every option not given on the
@@ -54,7 +55,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 import uavtrack_env
 from baselines.learned import load_ppo, policy_kwargs_from_config
 
-from .callbacks import EvalAndCheckpoint, TrackingMetrics, latest_checkpoint, save_model
+from .callbacks import CsvProgress, EvalAndCheckpoint, TrackingMetrics, latest_checkpoint, save_model
 from .config import TrainConfig
 
 
@@ -141,7 +142,7 @@ def train(cfg: TrainConfig) -> Path:
     if remaining > 0:
         model.learn(
             total_timesteps=remaining,
-            callback=CallbackList([TrackingMetrics(base), evalcb]),
+            callback=CallbackList([TrackingMetrics(base), evalcb, CsvProgress(out / "progress.csv")]),
             reset_num_timesteps=ckpt is None,
             progress_bar=cfg.progress,
             tb_log_name="PPO",

@@ -121,7 +121,10 @@ def _check_page(out):
         parse_constant=lambda c: pytest.fail(f"non-JSON constant {c} in results.json"),
     )
     assert len(data["claims"]) == len(rows) and data["episodes"] == 2
-    for name in [ln.split("](figures/", 1)[1].rstrip(")") for ln in page.splitlines() if "](figures/" in ln]:
+    shown = [ln.split("](figures/", 1)[1].rstrip(")") for ln in page.splitlines() if "](figures/" in ln]
+    # every figure written is on the page and every one on the page was written (none: a vacuous loop)
+    assert shown and sorted(shown) == sorted(f.name for f in (out / "figures").glob("*.png"))
+    for name in shown:
         assert (out / "figures" / name).stat().st_size > 0, name
     assert not [p for p in out.rglob("*") if ".tmp-" in p.name]
 

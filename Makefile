@@ -109,9 +109,21 @@ $(MARL_STAMP): pyproject.toml
 	$(MARL_VENV)/bin/python -m pip install -q torch==2.13.0 -e ".[test,marl]"
 	touch $(MARL_STAMP)
 
+# BenchMARL pins torchrl<0.12: the [benchmarl] extra gets a venv of its own, where the TorchRL
+# faces' tests run again (on that older torchrl) beside the BenchMARL ones (a tiny MAPPO run)
+BENCHMARL_VENV := $(VENV)/benchmarl
+BENCHMARL_STAMP := $(BENCHMARL_VENV)/.installed
+$(BENCHMARL_STAMP): pyproject.toml
+	test -x $(BENCHMARL_VENV)/bin/python || $(PY) -m venv $(BENCHMARL_VENV)
+	$(BENCHMARL_VENV)/bin/python -m pip install -q --upgrade pip
+	$(BENCHMARL_VENV)/bin/python -m pip install -q torch==2.13.0
+	$(BENCHMARL_VENV)/bin/python -m pip install -q torch==2.13.0 -e ".[test,benchmarl]"
+	touch $(BENCHMARL_STAMP)
+
 .PHONY: test-marl
-test-marl: $(MARL_STAMP)
+test-marl: $(MARL_STAMP) $(BENCHMARL_STAMP)
 	UAVTRACK_REQUIRE_MARL=1 OMP_NUM_THREADS=1 $(MARL_VENV)/bin/python -m pytest -q -p no:xdist tests/test_torchrl_env.py
+	UAVTRACK_REQUIRE_MARL=1 OMP_NUM_THREADS=1 $(BENCHMARL_VENV)/bin/python -m pytest -q -p no:xdist tests/test_torchrl_env.py tests/test_benchmarl.py
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

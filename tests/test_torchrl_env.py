@@ -10,6 +10,7 @@ and sets ``UAVTRACK_REQUIRE_MARL=1``, which turns the skip into a failure.
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from collections.abc import Mapping
@@ -115,6 +116,19 @@ def test_batched_env_passes_check_env_specs(name, overrides):
     lean = uavtrack_env.torchrl_env(2, name, infos=False, **overrides)
     check_env_specs(lean)
     assert "info" not in lean.observation_spec.keys()
+    # the per-env numbers only, flat: the same values as the full infos'
+    flat = uavtrack_env.torchrl_env(3, name, seed=0, infos="scalars", **overrides)
+    check_env_specs(flat)
+    full = uavtrack_env.torchrl_env(3, name, seed=0, **overrides)
+    act = TensorDict({"uav": {"action": torch.full((3, N, 2), 0.3)}}, batch_size=(3,))
+    flat.set_seed(0), full.set_seed(0)  # check_env_specs used the first seeds
+    flat.reset(), full.reset()
+    a, b = flat.step(act.clone())["next", "info"], full.step(act.clone())["next", "info"]
+    scalars = [f for f in TeamPicture.FIELDS if b["team", f].ndim == 1]
+    assert set(a.keys()) == {"position_error", *scalars} and "track_consistent" in scalars
+    assert torch.equal(a["position_error"], b["position_error"])
+    for f in scalars:
+        assert torch.equal(a[f], b["team", f]), f
 
 
 def _replay_parallel(name, seed, acts, horizon, episodes):
@@ -221,8 +235,9 @@ def test_batched_env_bad_input():
     for bad in (0, -2, 1.5, True):
         with pytest.raises(ValueError, match=f"n_envs must be a positive integer, got {bad!r}"):
             uavtrack_env.torchrl_env(bad)
-    with pytest.raises(ValueError, match="infos must be True or False, got 'yes'"):
-        uavtrack_env.torchrl_env(2, infos="yes")
+    for bad in ("yes", 1, None):
+        with pytest.raises(ValueError, match=re.escape(f"infos must be one of (True, 'scalars', False), got {bad!r}")):
+            uavtrack_env.torchrl_env(2, infos=bad)
     for bad in (-1, 2.5, "3", True):
         with pytest.raises(ValueError, match=f"seed must be a non-negative integer or None, got {bad!r}"):
             uavtrack_env.torchrl_env(2, seed=bad)

@@ -141,7 +141,7 @@ def torchrl_env(
     max_cycles: int | None = None,
     *,
     device="cpu",
-    infos: bool = True,
+    infos: bool | str = True,
     **overrides,
 ) -> UavTrackTorchRLEnv:
     """The TorchRL ``EnvBase``: ``n_envs`` envs as ``batch_size (n_envs,)``, the UAVs in one group ``"uav"``.

@@ -26,6 +26,9 @@ so both faces read the same keys):
 | ``("info", "truth", "target")`` | ``(B, n)`` float64 | the true target state (evaluation and logging only) |
 | ``("info", "position_error")`` | ``(B,)`` float64 | distance [m] from the fused estimate to the true target |
 
+(``infos="scalars"``: ``"info"`` holds ``position_error`` and the team picture's per-env numbers
+flat, ``("info", "track_age")`` and so on, what a logger averages; ``infos=False``: no ``"info"``.)
+
 Float32 rewards are the team reward rounded once (as the SB3 VecEnv's are); the observations,
 state and infos are the ParallelEnv's own numbers. Env ``b`` seeded ``s`` replays
 ``parallel_env(...).reset(seed=s + b)`` bit for bit, and a reset of done envs (TorchRL's
@@ -143,8 +146,11 @@ class UavTrackTorchRLEnv(EnvBase):
         threads: CPU threads a step may use; the numbers are the same for any value.
         max_cycles: decisions per episode (PettingZoo's name); sets the horizon.
         device: where the tensors are put (the World computes on the CPU).
-        infos: ``False`` leaves the ``"info"`` entries out (a learner that reads only the
-            observations, rewards and state skips their copies).
+        infos: ``True``: the ``"info"`` entries of the module docstring; ``"scalars"``: only the
+            per-env numbers, flat (``("info", "position_error")``, ``("info", "track_age")``, ...:
+            the team picture's ``(B,)`` fields; what a logger averages, as BenchMARL's does);
+            ``False``: none (a learner that reads only observations, rewards and state skips
+            their copies).
     """
 
     batch_locked = True
@@ -158,12 +164,12 @@ class UavTrackTorchRLEnv(EnvBase):
         max_cycles: int | None = None,
         *,
         device="cpu",
-        infos: bool = True,
+        infos: bool | str = True,
         **overrides,
     ):
         B = resolve_n_envs(n_envs, None)
-        if not isinstance(infos, bool):
-            raise ValueError(f"infos must be True or False, got {infos!r}")
+        if infos not in INFO_MODES or not isinstance(infos, (bool, str)):
+            raise ValueError(f"infos must be one of {INFO_MODES}, got {infos!r}")
         if seed is not None:
             _check_seed(seed)
         self.scenario = _scenarios.with_max_cycles(
@@ -196,14 +202,7 @@ class UavTrackTorchRLEnv(EnvBase):
         }
         if self.with_infos:
             # the shapes and dtypes of the placeholders a World holds before its first reset
-            info = self._info_arrays()
-            observation["info"] = Composite(
-                team=Composite({k: _leaf_spec(v, (B,), dev) for k, v in info["team"].items()}, shape=(B,)),
-                truth=Composite(target=_leaf_spec(info["truth"]["target"], (B,), dev), shape=(B,)),
-                position_error=_leaf_spec(info["position_error"], (B,), dev),
-                shape=(B,),
-                device=dev,
-            )
+            observation["info"] = _tree_spec(self._info_arrays(), B, dev)
         self.full_observation_spec = Composite(observation, shape=(B,), device=dev)
         act = Bounded(-1.0, 1.0, (B, N, 2), dtype=f32, device=dev)
         self.full_action_spec = Composite({GROUP: Composite(action=act, shape=(B, N))}, shape=(B,), device=dev)
@@ -274,7 +273,8 @@ class UavTrackTorchRLEnv(EnvBase):
             "truncated": done.clone(),
         }
         if self.with_infos:
-            # nested dicts of tensors: TensorDict nests them itself (from_dict costs ~10x more per step)
+            # nested dicts of tensors: TensorDict nests them itself (from_dict looks up an import
+            # spec per value, which doubled the whole step at B = 1)
             out["info"] = _as_tensors(self._info_arrays())
         return TensorDict(out, batch_size=(B,), device=dev)
 
@@ -284,6 +284,8 @@ class UavTrackTorchRLEnv(EnvBase):
         truth = self.world.truth_state()
         i, j = self.world.motion_model.pos_idx
         error = np.hypot(team.estimate[:, i] - truth[:, i], team.estimate[:, j] - truth[:, j])
+        if self.with_infos == "scalars":
+            return {"position_error": error, **{k: v for k, v in team.items() if np.ndim(v) == 1}}
         return {"team": dict(team.items()), "truth": {"target": truth}, "position_error": error}
 
     # -- batched views, as on the SB3 VecEnv ------------------------------------------------
@@ -297,6 +299,17 @@ class UavTrackTorchRLEnv(EnvBase):
 
 
 _FLAGS = ("done", "terminated", "truncated")
+#: the values of ``infos=``
+INFO_MODES = (True, "scalars", False)
+
+
+def _tree_spec(tree: dict, B: int, device) -> Composite:
+    # nested dicts of (B, ...) arrays -> the Composite of their shapes and dtypes
+    return Composite(
+        {k: _tree_spec(v, B, device) if isinstance(v, dict) else _leaf_spec(v, (B,), device) for k, v in tree.items()},
+        shape=(B,),
+        device=device,
+    )
 
 
 def _as_tensors(tree: dict) -> dict:

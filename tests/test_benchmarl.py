@@ -1,0 +1,135 @@
+"""Our tasks as a BenchMARL task family (``training.benchmarl_tasks``) and the one-command trainer
+(``training.benchmarl_train``): the configs cover every task, a task's env is the leaderboard's
+scenario (replayed against the ParallelEnv), MAPPO's critic reads the global state, and a tiny
+MAPPO run writes a checkpoint and its card.
+
+Skipped where BenchMARL is not installed (it pins torchrl<0.12, so it has a venv of its own,
+``.venv/benchmarl``); ``make test-marl`` sets ``UAVTRACK_REQUIRE_MARL=1`` there, which turns the
+skip into a failure.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+if os.environ.get("UAVTRACK_REQUIRE_MARL"):
+    import benchmarl
+else:
+    benchmarl = pytest.importorskip(
+        "benchmarl",
+        reason="BenchMARL is not installed (pip install -e '.[benchmarl]' in a venv of its own; "
+        "make test-marl runs these tests in .venv/benchmarl)",
+    )
+
+import torch  # noqa: E402
+
+import uavtrack_env  # noqa: E402
+from baselines import tasks  # noqa: E402
+from training import benchmarl_train  # noqa: E402
+from training.benchmarl_tasks import CONFIG_DIR, UavTrackTask, task_config  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning", "ignore::UserWarning")
+
+#: a run of two 80-frame iterations: 4 envs of 20-decision episodes, two 40-frame minibatches
+TINY = {
+    "max_n_frames": 160,
+    "on_policy_collected_frames_per_batch": 80,
+    "on_policy_n_envs_per_worker": 4,
+    "on_policy_minibatch_size": 40,
+    "on_policy_n_minibatch_iters": 2,
+    "evaluation_interval": 80,
+    "evaluation_episodes": 2,
+}
+
+
+def test_every_task_has_a_member_and_a_config():
+    assert UavTrackTask.task_names() == tasks.names()
+    assert sorted(p.stem for p in (CONFIG_DIR / "task").glob("*.yaml")) == sorted(
+        n.replace("-", "_") for n in tasks.names()
+    )
+    for name in tasks.names():
+        assert UavTrackTask.from_name(name).get_from_yaml().config == {"task": name, "overrides": {}}
+    with pytest.raises(ValueError, match="unknown task 'approach-9'"):
+        UavTrackTask.from_name("approach-9")
+    with pytest.raises(ValueError, match=r"unknown uavtrack task config key\(s\) \['horizon'\]"):
+        UavTrackTask.APPROACH_3.get_task({"task": "approach-3", "horizon": 20})
+    with pytest.raises(ValueError, match="task overrides must be a mapping"):
+        task_config("approach-3", [1])
+
+
+@pytest.mark.parametrize("name", ["approach-3", "maneuver-2"])
+def test_task_env_is_the_leaderboards_scenario(name):
+    """The env BenchMARL builds for a task is the leaderboard's scenario with both rules: env b
+    seeded s starts as parallel_env(task.scenario, **task.scenario_overrides()).reset(seed=s + b)."""
+    task = UavTrackTask.from_name(name).get_from_yaml()
+    env = task.get_env_fun(num_envs=2, continuous_actions=True, seed=7, device="cpu")()
+    td = env.reset()
+    spec = tasks.get(name)
+    for b in range(2):
+        ref = uavtrack_env.parallel_env(spec.scenario, **spec.scenario_overrides())
+        obs, _ = ref.reset(seed=7 + b)
+        np.testing.assert_array_equal(td["uav", "observation"][b].numpy(), np.stack(list(obs.values())))
+        np.testing.assert_array_equal(td["state"][b].numpy(), ref.state())
+    N = env.n_agents
+    assert task.group_map(env) == {"uav": [f"uav_{i}" for i in range(N)]}
+    assert task.observation_spec(env)["uav", "observation"].shape == (N, 3 * (N - 1) + 8)
+    assert task.state_spec(env)["state"].shape == (5 * N + 5,)
+    assert task.action_spec(env)["uav", "action"].shape == (N, 2)
+    assert task.max_steps(env) == 1500 and task.info_spec(env) is None
+    with pytest.raises(ValueError, match="continuous actions only"):
+        task.get_env_fun(num_envs=1, continuous_actions=False, seed=0, device="cpu")
+
+
+def test_mappo_critic_reads_the_global_state_ippo_the_observations(tmp_path):
+    sets = {**TINY, "evaluation": False}
+    mappo, _ = benchmarl_train.build("mappo", "approach-3", 0, sets, {"horizon": 20}, tmp_path)
+    assert mappo.losses["uav"].critic_network.in_keys == ["state"]
+    assert mappo.losses["uav"].actor_network.in_keys == [("uav", "observation")]
+    ippo, _ = benchmarl_train.build("ippo", "approach-3", 0, sets, {"horizon": 20}, tmp_path)
+    assert ippo.losses["uav"].critic_network.in_keys == [("uav", "observation")]
+
+
+def test_tiny_mappo_run_writes_checkpoint_and_card(tmp_path):
+    sets = {**TINY, "on_policy_n_envs_per_worker": 4}
+    card_path = benchmarl_train.train("mappo", "approach-3", 5, sets, {"horizon": 20}, tmp_path)
+    card = json.loads(Path(card_path).read_text())
+    assert (card["algorithm"], card["task"], card["seed"]) == ("mappo", "approach-3", 5)
+    assert card["task_config"] == {"task": "approach-3", "overrides": {"horizon": 20}}
+    assert card["frames"] == 160 and card["agent_steps"] == 160 * 3 and card["wall_s"] > 0
+    assert card["used_seeds"] == [[5, 8]]  # 4 training envs; the 2 evaluation envs start inside them
+    ckpt = Path(card["checkpoint"])
+    assert ckpt.name == "checkpoint_160.pt" and ckpt.parent.parent == Path(card["folder"])
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    assert state["state"]["total_frames"] == 160 and "loss_uav" in state
+    # BenchMARL's CSV logs hold the per-env infos the task hands it
+    scalars = next(Path(card["folder"]).glob("*/scalars"))
+    assert (scalars / "collection_info_position_error.csv").exists()
+
+
+def test_bad_input_is_refused_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match="unknown algorithm 'mapo'"):
+        benchmarl_train.build("mapo", "approach-3", out=tmp_path)
+    with pytest.raises(ValueError, match="qmix has discrete actions only"):
+        benchmarl_train.build("qmix", "approach-3", out=tmp_path)
+    for bad in (-1, 100_000, 1.5, True):
+        with pytest.raises(ValueError, match=f"seed must be an integer in the training range .*, got {bad!r}"):
+            benchmarl_train.build("mappo", "approach-3", bad, out=tmp_path)
+    with pytest.raises(ValueError, match=r"seeds 99999…100014 leave the training range"):
+        benchmarl_train.build("mappo", "approach-3", 99_999, out=tmp_path)
+    with pytest.raises(ValueError, match=r"--set: unknown BenchMARL experiment field\(s\) \['max_frames'\]"):
+        benchmarl_train.build("mappo", "approach-3", sets={"max_frames": 3}, out=tmp_path)
+    with pytest.raises(ValueError, match="unknown scenario field 'horizn'; did you mean horizon"):
+        benchmarl_train.build("mappo", "approach-3", task_sets={"horizn": 3}, out=tmp_path)
+    with pytest.raises(ValueError, match="--set takes key=value, got 'lr'"):
+        benchmarl_train.parse_sets(["lr"], "--set")
+    assert benchmarl_train.parse_sets(["lr=1e-4", "loggers=[csv]", "render=false"], "--set") == {
+        "lr": 1e-4,
+        "loggers": ["csv"],
+        "render": False,
+    }
+    assert not list(tmp_path.iterdir())  # nothing was written

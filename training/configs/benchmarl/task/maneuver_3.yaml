@@ -1,0 +1,4 @@
+# maneuver-3 (baselines.tasks): 3 UAVs, the paper's manoeuvring target, Singer filter; position error over the whole episode
+# The leaderboard's scenario and rules; `overrides` adds scenario fields on top (e.g. horizon: 200)
+task: maneuver-3
+overrides: {}

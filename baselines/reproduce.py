@@ -763,7 +763,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="first seed; trials use seed, seed+1, ... (the same for every policy)",
     )
     p.add_argument(
-        "--workers", type=int_at_least(1, "--workers"), default=None, help="worker processes (default: all cores)"
+        "--workers", type=int_at_least(1, "--workers"), default=None, help="worker processes (None: all cores)"
     )
     p.add_argument(
         "--backend",

@@ -110,8 +110,8 @@ def main(argv=None) -> None:
     )
     p.add_argument("runs", nargs="+", help="training output directories (each with config.json and tb/)")
     p.add_argument("--out", default="curve.png", help="the figure to write")
-    p.add_argument("--title", default="", help="figure title (default: the evaluation scenario and seeds)")
-    p.add_argument("--scenario", default=None, help="an eval_also scenario of the runs (default: their eval_scenario)")
+    p.add_argument("--title", default="", help="figure title (empty: the evaluation scenario and seeds)")
+    p.add_argument("--scenario", default=None, help="an eval_also scenario of the runs (None: their eval_scenario)")
     a = p.parse_args(argv)
     for run in a.runs:  # before any policy runs for the levels
         if not Path(run, "config.json").is_file():

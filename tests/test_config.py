@@ -268,10 +268,23 @@ def test_every_field_is_changed_by_the_round_trip_values():
     assert same == []
 
 
-def test_command_line_round_trip():
-    cfg = TrainConfig.from_args(_argv(CHANGED))
-    want = {**CHANGED, "features_extractor_kwargs": {"max_partners": 3, "hidden": 16}}
+def test_command_line_round_trip(tmp_path):
+    values = {**CHANGED, "out": str(tmp_path / "fresh")}  # --resume of a folder with no config.json yet
+    cfg = TrainConfig.from_args(_argv(values))
+    assert asdict(cfg) == {**values, "features_extractor_kwargs": {"max_partners": 3, "hidden": 16}}
+
+
+def test_resume_on_the_command_line_takes_the_saved_config_for_what_is_not_given(tmp_path):
+    """``--out RUN --resume`` reads RUN/config.json for every option not on the command line
+    (``--set`` included); a given option wins."""
+    run = tmp_path / "run"
+    saved = TrainConfig(**{**CHANGED, "out": str(run), "resume": False})
+    saved.save(run / "config.json")
+    cfg = TrainConfig.from_args(["--out", str(run), "--resume", "--total-timesteps", "9000"])
+    want = {**asdict(saved), "resume": True, "total_timesteps": 9000}
     assert asdict(cfg) == want
+    cfg = TrainConfig.from_args(["--out", str(run), "--resume", "--set", "p_detect=0.5"])
+    assert cfg.overrides == {"p_detect": 0.5} and cfg.gamma == 0.95
 
 
 def test_json_round_trip(tmp_path):

@@ -190,12 +190,13 @@ def test_command_maps_speeds_to_fractions():
 
 
 def test_registered_policies_share_the_contract():
-    """A registry policy is a Policy: its act_batch returns ``(B, N, 2)`` in [-1, 1] and times each call."""
+    """A registry policy is a Policy: its act_batch gives finite ``(B, N, 2)`` actions (the clip
+    to [-1, 1] is the base class's, tested above) and times each call."""
     w = _world("paper-3uav", B=3)
     for name in ("feedback", "pursuit", "random"):
         pol = make_policy(name, w)
         assert isinstance(pol, Policy) and pol.n_uavs == 3
         pol.reset(seed=0)
         a = pol.act_batch(w.team())
-        assert a.shape == (3, 3, 2) and np.abs(a).max() <= 1.0, name
+        assert a.shape == (3, 3, 2) and np.isfinite(a).all(), name
         assert pol.median_latency_us() > 0.0, name

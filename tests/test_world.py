@@ -15,7 +15,7 @@ import pytest
 
 from uavtrack_env import scenarios
 from uavtrack_env.team import TeamPicture
-from uavtrack_env.world import World
+from uavtrack_env.world import ENVS_PER_THREAD, World, auto_threads
 
 DEG = math.pi / 180.0
 STATE = ("uav_pos", "uav_heading", "uav_speed", "truth", "x", "P", "Y", "z", "detected", "t", "track_status")
@@ -243,6 +243,18 @@ def test_threads_give_the_same_numbers():
         np.testing.assert_array_equal(one.act(u), two.act(u))
     for k in STATE:
         np.testing.assert_array_equal(getattr(one, k), getattr(two, k), err_msg=k)
+
+
+def test_auto_threads_is_one_per_64_envs_capped_by_numba(monkeypatch):
+    """``threads=None``: 1 below two threads' share, else ``min(numba threads, B // 64)``."""
+    import numba
+
+    monkeypatch.setattr(numba, "get_num_threads", lambda: 4)
+    assert ENVS_PER_THREAD == 64
+    got = {B: auto_threads(B) for B in (1, 127, 128, 191, 192, 256, 10_000)}
+    assert got == {1: 1, 127: 1, 128: 2, 191: 2, 192: 3, 256: 4, 10_000: 4}
+    assert World(scenarios.get("paper-2uav", horizon=20.0), num_envs=200, threads=None).threads == 3
+    assert World(scenarios.get("paper-2uav", horizon=20.0), num_envs=200, threads=1).threads == 1
 
 
 # -- snapshots ------------------------------------------------------------------------------

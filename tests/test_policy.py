@@ -200,3 +200,33 @@ def test_registered_policies_share_the_contract():
         a = pol.act_batch(w.team())
         assert a.shape == (3, 3, 2) and np.isfinite(a).all(), name
         assert pol.median_latency_us() > 0.0, name
+
+
+@pytest.mark.parametrize(
+    "name,params,match",
+    [
+        ("offset_pursuit", {"offset_deg": 90.0}, r"offset_deg must be a number in \[0, 90\) degrees, got 90.0"),
+        ("offset_pursuit", {"offset_deg": True}, r"offset_deg must be a number in \[0, 90\) degrees, got True"),
+        ("feedback", {"k": -1.0}, r"k must be a positive gain or 2 positive gains, got .*-1\."),
+        ("feedback", {"law": "best"}, r"law must be 'auto', 'paper' or 'general', got 'best'"),
+        ("lgvf", {"standoff": 0.0}, r"standoff must be a positive distance \[m\], got 0.0"),
+        ("lgvf", {"k_v": float("nan")}, r"k_v must be a finite gain >= 0 \[1/s\], got nan"),
+        ("lgvf", {"direction": 2}, r"direction must be \+1 \(counter-clockwise\) or -1 \(clockwise\), got 2"),
+    ],
+)
+def test_bad_parameters_are_refused_naming_the_value(name, params, match):
+    """The contract for every policy: a bad parameter is a ValueError naming it, at construction."""
+    with pytest.raises(ValueError, match=match):
+        make_policy(name, _world(B=1), **params)
+
+
+def test_unknown_policies_are_refused_by_name():
+    w = _world(B=1)
+    with pytest.raises(ValueError, match=r"unknown policy 'nope'; registered: feedback, rho, lgvf, pursuit"):
+        make_policy("nope", w)
+    with pytest.raises(ValueError, match=r"module 'tests.test_policy' has no attribute 'Missing'"):
+        make_policy("tests.test_policy:Missing", w)
+    with pytest.raises(ValueError, match=r"policy 'math:pi' is 3.14159.*not a subclass of baselines.Policy"):
+        make_policy("math:pi", w)
+    pol = make_policy("tests.test_policy:Constant", w, value=0.5)  # a user's Policy by module:Class
+    np.testing.assert_array_equal(pol.act_batch(w.team()), np.full((1, 2, 2), 0.5))

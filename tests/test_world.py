@@ -245,16 +245,16 @@ def test_threads_give_the_same_numbers():
         np.testing.assert_array_equal(getattr(one, k), getattr(two, k), err_msg=k)
 
 
-def test_auto_threads_is_one_per_64_envs_capped_by_numba(monkeypatch):
-    """``threads=None``: 1 below two threads' share, else ``min(numba threads, B // 64)``."""
+def test_auto_threads_is_one_per_envs_per_thread_capped_by_numba(monkeypatch):
+    """``threads=None``: 1 below two threads' share, else ``min(numba threads, B // ENVS_PER_THREAD)``."""
     import numba
 
     monkeypatch.setattr(numba, "get_num_threads", lambda: 4)
-    assert ENVS_PER_THREAD == 64
-    got = {B: auto_threads(B) for B in (1, 127, 128, 191, 192, 256, 10_000)}
-    assert got == {1: 1, 127: 1, 128: 2, 191: 2, 192: 3, 256: 4, 10_000: 4}
-    assert World(scenarios.get("paper-2uav", horizon=20.0), num_envs=200, threads=None).threads == 3
-    assert World(scenarios.get("paper-2uav", horizon=20.0), num_envs=200, threads=1).threads == 1
+    E = ENVS_PER_THREAD
+    sizes = (1, 2 * E - 1, 2 * E, 3 * E - 1, 3 * E, 4 * E, 100 * E)
+    assert [auto_threads(B) for B in sizes] == [1, 1, 2, 2, 3, 4, 4]
+    assert World(scenarios.get("paper-2uav", horizon=20.0), num_envs=3 * E, threads=None).threads == 3
+    assert World(scenarios.get("paper-2uav", horizon=20.0), num_envs=3 * E, threads=1).threads == 1
 
 
 # -- snapshots ------------------------------------------------------------------------------

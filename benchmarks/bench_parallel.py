@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 NAME = "parallel"
 SCENARIO = "paper-4uav"
 GOAL_RATE = 5_000.0  # env steps/s
-GOAL_RATIO = 3.5  # x MPE2 in the same run
+GOAL_RATIO = 5.0  # x MPE2 in the same run (issue 24 target 1)
 
 
 def make_ours(steps: int, seed: int = 0):

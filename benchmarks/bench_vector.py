@@ -7,8 +7,10 @@ under random actions), and, where an interpreter with ``jaxmarl`` is found, JaxM
 simple_spread_v3 (3 agents, continuous actions) under ``jax.vmap`` + ``lax.scan``
 (jit-compiled; auto-resets every 25 steps as JaxMARL does). Random actions are sampled
 before the clock starts. Rounds alternate between the engines; medians over the rounds.
-Ours is single-threaded like VMAS (torch threads 1); from 64 envs ``vector_env(threads=2)``
-is timed too, as an extra column.
+Ours is ``vector_env(B)`` as a user gets it: its default ``threads=None`` runs one thread
+below 2048 envs and one per 1024 envs above, up to numba's thread count (2 here); where that
+is more than one, ``vector_env(B, threads=1)`` is timed too, as an extra column. VMAS runs
+on torch threads 1 (see ``--torch-threads``); JaxMARL on XLA's own CPU threads.
 
 JaxMARL pins conflict with this project's (it wants gymnasium < 1.4), so it is looked for,
 in order, at ``--jax-python``, ``$JAXMARL_PYTHON``, ``.venv/jax/bin/python`` and this
@@ -36,7 +38,7 @@ SCENARIO = "paper-4uav"
 N_AGENTS = 4
 SIZES = (1, 64, 1024, 4096)
 GOAL_AGENT_STEPS = 1_000_000.0  # agent steps/s at 4096 envs, N = 4
-THREADS_FROM = 64  # num_envs from which vector_env(threads=2) is timed too
+GOAL_JAX_RATIO = 2.0  # x JaxMARL's agent steps/s at 4096 envs, in the same run (issue 24)
 # steps per timed round (chosen for ~0.2-2 s per round on 2 cores)
 STEPS = {
     "uavtrack": {1: 2000, 64: 800, 1024: 100, 4096: 30},
@@ -50,7 +52,7 @@ QUICK_STEPS = {
 }
 
 
-def make_ours(B: int, steps: int, seed: int = 0, threads: int = 1):
+def make_ours(B: int, steps: int, seed: int = 0, threads: int | None = None):
     import uavtrack_env
 
     venv = uavtrack_env.vector_env(B, SCENARIO, seed=seed, threads=threads)
@@ -196,12 +198,14 @@ def main(argv=None) -> dict:
                 notes["jaxmarl"] = f"jaxmarl worker at {py} failed to start: {e}"
                 jax = None
     sizes, results = [int(b) for b in args.sizes], {}
+    from uavtrack_env.world import auto_threads
+
     for B in sizes:
         cases = {"uavtrack": make_ours(B, steps["uavtrack"].get(B, 10))}
         agents = {"uavtrack": N_AGENTS}
-        if B >= THREADS_FROM:  # the same env on 2 threads (an extra column; the comparisons use 1 thread)
-            cases["uavtrack_threads2"] = make_ours(B, steps["uavtrack"].get(B, 10), threads=2)
-            agents["uavtrack_threads2"] = N_AGENTS
+        if auto_threads(B) > 1:  # the same env on one thread (an extra column; the comparisons use the default)
+            cases["uavtrack_threads1"] = make_ours(B, steps["uavtrack"].get(B, 10), threads=1)
+            agents["uavtrack_threads1"] = N_AGENTS
         if have_vmas:
             cases["vmas"], agents["vmas"] = make_vmas(B, steps["vmas"].get(B, 5))
         if jax is not None:
@@ -216,13 +220,21 @@ def main(argv=None) -> dict:
             }
             for k, r in res.items()
         }
+        row["uavtrack"]["threads"] = auto_threads(B)
+        if "uavtrack_threads1" in res:
+            row["uavtrack_threads1"]["threads"] = 1
         if "vmas" in res:
             row["ratio_vs_vmas"] = common.ratio(res["uavtrack"], res["vmas"])
         if "jaxmarl" in res:  # agent steps: N = 4 vs 3 agents
-            r = common.ratio(res["uavtrack"], res["jaxmarl"])
-            row["agent_ratio_vs_jaxmarl"] = {
-                k: (v * N_AGENTS / 3 if k != "samples" else [x * N_AGENTS / 3 for x in v]) for k, v in r.items()
-            }
+            for ours, key in (
+                ("uavtrack", "agent_ratio_vs_jaxmarl"),
+                ("uavtrack_threads1", "agent_ratio_vs_jaxmarl_1thread"),
+            ):
+                if ours in res:
+                    r = common.ratio(res[ours], res["jaxmarl"])
+                    row[key] = {
+                        k: (v * N_AGENTS / 3 if k != "samples" else [x * N_AGENTS / 3 for x in v]) for k, v in r.items()
+                    }
         results[B] = row
         print(
             f"  num_envs {B}: "
@@ -251,6 +263,10 @@ def main(argv=None) -> dict:
         out["targets"]["agent_steps_4096"] = common.target(
             results[4096]["uavtrack"]["agent_steps_per_s"], GOAL_AGENT_STEPS, unit="agent steps/s"
         )
+        if "agent_ratio_vs_jaxmarl" in results[4096]:
+            out["targets"]["jaxmarl_ratio_4096"] = common.target(
+                results[4096]["agent_ratio_vs_jaxmarl"]["median"], GOAL_JAX_RATIO, unit="x JaxMARL agent steps/s"
+            )
     out["targets"]["rising"] = {
         "goal": "rate rises with num_envs up to the largest",
         "value": rising,
@@ -258,7 +274,7 @@ def main(argv=None) -> dict:
         "curve_env_steps_per_s": ours_curve,
     }
     print(f"\nFigure 2: batched throughput ({rounds} rounds, median env steps/s; agent steps/s = x agents)")
-    hdr = ["num_envs", "uavtrack env/s", "agent/s", "2 threads env/s"]
+    hdr = ["num_envs", "threads", "uavtrack env/s", "agent/s", "1 thread env/s"]
     if have_vmas:
         hdr += ["vmas env/s", "agent/s", "x vmas"]
     if jax is not None:
@@ -268,9 +284,10 @@ def main(argv=None) -> dict:
         r = results[B]
         row = [
             B,
+            r["uavtrack"]["threads"],
             common.fmt(r["uavtrack"]["env_steps_per_s"]["median"]),
             common.fmt(r["uavtrack"]["agent_steps_per_s"]),
-            common.fmt(r["uavtrack_threads2"]["env_steps_per_s"]["median"]) if "uavtrack_threads2" in r else "-",
+            common.fmt(r["uavtrack_threads1"]["env_steps_per_s"]["median"]) if "uavtrack_threads1" in r else "-",
         ]
         if have_vmas:
             row += [
@@ -291,6 +308,14 @@ def main(argv=None) -> dict:
     t = out["targets"].get("agent_steps_4096")
     if t:
         print(f"target >= {GOAL_AGENT_STEPS:,.0f} agent steps/s at 4096 envs: {'met' if t['met'] else 'MISSED'}")
+    t = out["targets"].get("jaxmarl_ratio_4096")
+    if t:
+        one = results[4096].get("agent_ratio_vs_jaxmarl_1thread")
+        extra = f"; 1 thread: {one['median']:.2f}x" if one else ""
+        print(
+            f"target >= {GOAL_JAX_RATIO:.1f}x JaxMARL agent steps/s at 4096 envs: {t['value']:.2f}x "
+            f"{'met' if t['met'] else 'MISSED'}{extra}"
+        )
     print(f"curve rising to {sizes[-1]}: {'yes' if rising else 'NO'}")
     missed = not all(t["met"] for t in out["targets"].values())
     if missed and not args.no_profile:

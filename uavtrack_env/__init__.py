@@ -98,8 +98,8 @@ def vector_env(
     ``num_envs=`` is the older keyword for ``n_envs`` (give one of them). On the returned object
     ``num_envs`` is SB3's count, the slots (B·N); ``n_envs`` and ``n_slots`` name both counts.
     ``threads``: CPU threads a step may use; the numbers are the same for any value. ``None``
-    (the default): one per 64 envs up to numba's thread count (``NUMBA_NUM_THREADS``), so a
-    small batch stays on one thread (``World``, ``world.auto_threads``); training passes 1.
+    (the default): one per 1024 envs up to numba's thread count (``NUMBA_NUM_THREADS``), so a
+    batch below 2048 envs stays on one thread (``world.auto_threads``); training passes 1.
     ``render_mode="rgb_array"``: ``render()`` draws env 0 (for SB3's ``VecVideoRecorder``).
     """
     from .vector import UavTrackVecEnv

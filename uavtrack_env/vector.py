@@ -141,7 +141,7 @@ class UavTrackVecEnv(SlotVecEnv):
             its trajectory identical to ``parallel_env(...).reset(seed=seed + b)``.
         threads: CPU threads a step may use (the envs are split into that many slices).
             Every env is computed alone, so the numbers are identical for any value. ``None``
-            (the default): ``world.auto_threads(n_envs)``, one thread below 128 envs.
+            (the default): ``world.auto_threads(n_envs)``, one thread below 2048 envs.
         render_mode: ``None`` or ``"rgb_array"`` (``render()`` returns a picture of env 0).
         max_cycles: decisions per episode (PettingZoo's name); sets the horizon.
     """

@@ -194,9 +194,11 @@ def _advance_threads(n_chunks, n_steps, actions, state, last_reward, total, cons
         _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, models, dims)
 
 
-#: Envs per thread below which a step stays on one thread under ``threads=None``: numba's pool
-#: costs ~10 us a call to wake, a few envs' work (the step is ~1 us an env)
-ENVS_PER_THREAD = 64
+#: Envs per thread under ``threads=None`` (fewer envs: one thread). A thread's slice must outlast
+#: an OS time slice (~4 ms; a step is ~1 us an env): on a shared machine a thread the OS takes
+#: away mid-step holds up the whole step, and with 2 threads on 2 busy cores 1024 envs ran at
+#: half the rate of 1 thread, 4096 at about the same (benchmarks/bench_vector.py, load ~7)
+ENVS_PER_THREAD = 1024
 
 
 def auto_threads(n_envs: int) -> int:
@@ -248,8 +250,9 @@ class World:
     ``truth_state()`` and the env faces' observations and infos are copies already).
 
     ``threads``: CPU threads a step (and ``observations.observe``) may use (worth it from a few
-    dozen envs; on 2 cores a learner's own work suffers from a second busy thread, so training
-    defaults to 1); ``None``: :func:`auto_threads` of the batch size.
+    dozen envs on idle cores, from thousands on busy ones; on 2 cores a learner's own work
+    suffers from a second busy thread, so training defaults to 1); ``None``:
+    :func:`auto_threads` of the batch size.
     """
 
     def __init__(self, scenario: Scenario, num_envs: int = 1, threads: int | None = 1):

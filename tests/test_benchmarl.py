@@ -109,6 +109,46 @@ def test_tiny_mappo_run_writes_checkpoint_and_card(tmp_path):
     # BenchMARL's CSV logs hold the per-env infos the task hands it
     scalars = next(Path(card["folder"]).glob("*/scalars"))
     assert (scalars / "collection_info_position_error.csv").exists()
+    _flies_on_the_leaderboards_route(card)
+
+
+def _flies_on_the_leaderboards_route(card):
+    """The run's policy.pt, flown by the leaderboard's evaluation as a module:Class policy, gives
+    the episodes that the same module gives stepping torchrl_env by hand (the oracle: another
+    face, and the policy called directly): UAV tracks bit for bit, rewards to float32."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from baselines.evaluation import EpisodeSpec, run_episodes
+    from training.benchmarl_policy import BenchMARLPolicy
+
+    spec = tasks.get("approach-3")
+    overrides = spec.scenario_overrides({"horizon": 20})
+    seeds = [tasks.EVAL_SEED0, tasks.EVAL_SEED0 + 1]
+    ep = EpisodeSpec("training.benchmarl_policy:BenchMARLPolicy", spec.scenario, {"path": card["folder"]}, overrides)
+    res = run_episodes(ep, seeds)
+    module = torch.load(card["policy"], weights_only=False)
+    env = uavtrack_env.torchrl_env(2, spec.scenario, seed=seeds[0], **overrides)
+    td = env.reset()
+    uav, rewards = [env.world.uav_pos[0].copy()], []
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(20):
+            act = module(TensorDict({"uav": {"observation": td["uav", "observation"]}}, batch_size=(2,)))
+            td["uav", "action"] = act["uav", "action"]
+            td = env.step(td)["next"]
+            uav.append(env.world.uav_pos[0].copy())
+            rewards.append(td["uav", "reward"][:, 0, 0].numpy())
+    np.testing.assert_array_equal(res["tracks"]["uav"], np.stack(uav))
+    np.testing.assert_array_equal(res["series"]["reward"].astype(np.float32), np.stack(rewards, axis=1))
+    # the policy refuses the seeds its run trained on, and a team of another size
+    pol = BenchMARLPolicy.from_env(uavtrack_env.parallel_env(spec.scenario, **overrides), path=card["checkpoint"])
+    with pytest.raises(ValueError, match=r"trained on seeds 5…8; refusing to score it on seed 6"):
+        pol.reset(6)
+    pol.reset(tasks.EVAL_SEED0)
+    with pytest.raises(ValueError, match="flies teams of 3 UAVs, but scenario 'paper-2uav' has 2"):
+        BenchMARLPolicy.from_env(uavtrack_env.parallel_env("paper-2uav"), path=card["folder"])
+    with pytest.raises(ValueError, match="no BenchMARL run of training.benchmarl_train at"):
+        BenchMARLPolicy.from_env(uavtrack_env.parallel_env("paper-3uav"), path=Path(card["folder"]).parent)
 
 
 def test_bad_input_is_refused_before_any_work(tmp_path):

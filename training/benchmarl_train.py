@@ -12,8 +12,10 @@ then ``--set``; the algorithm and the MLP actor and critic are BenchMARL's own Y
 MAPPO's and MASAC's critics read the global state the task provides.
 
 Outputs: BenchMARL's experiment folder under ``--out`` (``checkpoints/checkpoint_<frames>.pt``,
-``config.pkl``, the CSV logs) and, beside them, ``uavtrack_card.json``: algorithm, task, seed,
-the settings, the budget spent (frames, agent steps, wall time) and the seeds the run used.
+``config.pkl``, the CSV logs) and, beside them, ``policy.pt`` (the trained collection policy,
+what ``training.benchmarl_policy.BenchMARLPolicy`` flies on the leaderboard) and
+``uavtrack_card.json``: algorithm, task, seed, the settings, the budget spent (frames, agent
+steps, wall time) and the seeds the run used.
 """
 
 from __future__ import annotations
@@ -26,13 +28,11 @@ from pathlib import Path
 import yaml
 
 from baselines import tasks as _tasks
-from baselines.atomic import write_json
+from baselines.atomic import save_with, write_json
 from uavtrack_env import scenarios as _scenarios
 
+from .benchmarl_policy import CARD, POLICY, card_fields
 from .benchmarl_tasks import CONFIG_DIR, UavTrackTask
-
-#: the card's file name, in the experiment folder
-CARD = "uavtrack_card.json"
 
 
 def parse_sets(pairs: list[str] | None, what: str) -> dict:
@@ -121,6 +121,7 @@ def build(algorithm: str, task: str, seed: int = 0, sets=None, task_sets=None, o
         "used_seeds": seeds,
         "experiment_config": asdict(cfg),
         "n_uavs": len(task_cls.group_map(experiment.test_env)[next(iter(experiment.group_map))]),
+        **card_fields(experiment),
     }
     return experiment, card
 
@@ -132,12 +133,17 @@ def train(algorithm: str, task: str, seed: int = 0, sets=None, task_sets=None, o
     experiment.run()
     wall = time.perf_counter() - start
     folder = Path(experiment.folder_name)
+    import torch
+
+    # the collection policy as one module, for training.benchmarl_policy (no experiment rebuilt)
+    save_with(folder / POLICY, lambda tmp: torch.save(experiment.policy, tmp))
     ckpts = sorted((folder / "checkpoints").glob("checkpoint_*.pt"), key=lambda p: int(p.stem.split("_")[-1]))
     card.update(
         frames=int(experiment.total_frames),
         agent_steps=int(experiment.total_frames) * card["n_uavs"],
         wall_s=round(wall, 3),
         checkpoint=str(ckpts[-1]) if ckpts else None,
+        policy=str(folder / POLICY),
         folder=str(folder),
     )
     return write_json(folder / CARD, card)

@@ -39,7 +39,7 @@ import numpy as np
 import uavtrack_env
 from uavtrack_env import plugins, scenarios
 
-from . import backends, figures, metrics, stats, tasks
+from . import backends, figures, metrics, report, stats, tasks
 from . import names as policy_names
 from .atomic import write_json, write_text
 from .evaluation import SERIES, TRACK_SERIES, EpisodeSpec, Evaluation, episode_records, merge
@@ -249,7 +249,7 @@ def run_units(
         for label, spec in u.policies.items():
             name, params = split_params(spec)
             es = EpisodeSpec(name, u.scenario, policy_params=params, overrides=dict(u.overrides))
-            for k, chunk in enumerate(backends.chunks(seeds)):
+            for k, chunk in enumerate(backends.chunks(seeds, backends.chunk_size(name))):
                 jobs.append((es, chunk, k == 0))
                 keys.append((u.key, label))
     update, close = _progress(len(jobs), show_progress)
@@ -717,6 +717,7 @@ def _stage_outputs(results, out, args_dict, units, reference, allow_violations, 
             for k, pols in results.items()
         ]
     summaries, orders, md, figs = {}, {}, [], []
+    replays_html = {}
     seeds = args_dict["seeds"]
     md.append("# uavtrack leaderboard\n")
     if partial:
@@ -755,6 +756,9 @@ def _stage_outputs(results, out, args_dict, units, reference, allow_violations, 
         md.append(ALL_METRICS_NOTE)
         md.append(markdown_table(rows, order) + "\n")
         with_tracks = {p: pols[p] for p in order if "tracks" in pols[p]}
+        replays_html[u.key] = {
+            p: report.replay_data(with_tracks[p]["tracks"], dt=sc.dt, standoff=sc.standoff) for p in with_tracks
+        }
         paths = []
         if write_figures:
             paths = figures.all_figures(with_tracks, out / "figures", u.key, dt=sc.dt) if with_tracks else []
@@ -784,6 +788,8 @@ def _stage_outputs(results, out, args_dict, units, reference, allow_violations, 
         f"{args_dict['workers'] or 'all'} workers ({args_dict['backend']} backend).\n"
     )
     write_text(out / "leaderboard.md", "\n".join(md))
+    if write_figures:  # the page embeds the figures: without them it would say less than the md
+        figs.append(report.write_report(out / "leaderboard.html", "\n".join(md), out, replays_html, run_id))
     write_text(out / "leaderboard.csv", _csv(summaries, run_id))
     record = {
         "schema": SCHEMA,
@@ -1168,7 +1174,7 @@ def main(argv=None, exit_on_bad_input: bool = False) -> dict:
         print("\n## Summary\n\n" + suite_table(summaries, units))
     print(f"\ntables: {out / 'leaderboard.md'}  csv: {out / 'leaderboard.csv'}  json: {out / 'leaderboard.json'}")
     if not args.no_figures:
-        print(f"figures: {out / 'figures'}/")
+        print(f"figures: {out / 'figures'}/  page: {out / 'leaderboard.html'} (self-contained, with replay players)")
     if args.replay is not None:
         print(f"replays: {out / 'replays'}/")
     if partial:

@@ -127,3 +127,21 @@ test-marl: $(MARL_STAMP) $(BENCHMARL_STAMP)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
+
+# The documentation site (mkdocs.yml; MkDocs + Material + mkdocstrings, pinned) in its own venv:
+# the API pages are read from the sources by griffe, so the package itself is not installed
+# there. Strict: a broken link, a page missing from the nav or an unresolved reference fails.
+DOCS_VENV := $(VENV)/docs
+DOCS_STAMP := $(DOCS_VENV)/.installed
+$(DOCS_STAMP): pyproject.toml
+	test -x $(DOCS_VENV)/bin/python || $(PY) -m venv $(DOCS_VENV)
+	$(DOCS_VENV)/bin/python -m pip install -q --upgrade pip
+	$(DOCS_VENV)/bin/python -m pip install -q $$($(DOCS_VENV)/bin/python -c 'import tomllib; print(*tomllib.load(open("pyproject.toml", "rb"))["project"]["optional-dependencies"]["docs"])')
+	touch $(DOCS_STAMP)
+
+.PHONY: docs docs-serve
+docs: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(DOCS_VENV)/bin/mkdocs build --strict --site-dir site
+
+docs-serve: $(DOCS_STAMP)
+	NO_MKDOCS_2_WARNING=1 $(DOCS_VENV)/bin/mkdocs serve

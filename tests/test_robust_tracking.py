@@ -392,10 +392,14 @@ def test_corrupted_narrow_track_is_flagged_not_gated():
 def test_episode_records_carry_track_status():
     res = run_episodes(EpisodeSpec("pursuit", "paper-2uav", overrides=_SPARSE), [0, 1], record_tracks=False)
     recs = episode_records(res)
-    for r in recs:
-        assert r["track_reinits"] >= 1 and r["gated_scans"] >= 0 and r["iterated_updates"] >= 0
-        assert r["max_steps_since_detection"] > 10 and 0.0 <= r["inconsistent_frac"] <= 1.0
-    assert res["series"]["steps_since_detection"].shape == (2, 900)
+    s = res["series"]
+    assert s["steps_since_detection"].shape == (2, 900)
+    for b, r in enumerate(recs):
+        # the records are the series' final counters and their summaries, by hand
+        assert r["track_reinits"] == s["track_reinits"][b, -1] >= 1
+        assert r["gated_scans"] == s["gated_scans"][b, -1] and r["iterated_updates"] == s["iterated_updates"][b, -1]
+        assert r["max_steps_since_detection"] == s["steps_since_detection"][b].max() > 10
+        assert r["inconsistent_frac"] == pytest.approx(1.0 - s["track_consistent"][b].mean())
 
 
 @pytest.mark.parametrize(

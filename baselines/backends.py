@@ -31,6 +31,15 @@ from .evaluation import EpisodeSpec, run_episodes
 
 #: Episodes per task: each task steps this many episodes as one batch.
 CHUNK = 25
+#: Episodes per task for the policies of :data:`BATCH_FREE`: a larger batch shares each step's
+#: fixed cost (the team picture, the decision, the recording) among more episodes.
+LARGE_CHUNK = 100
+#: Policies whose numbers for an episode do not depend on the other episodes of its batch (each
+#: env decided on its own, as the replay tests check for the env faces), with any parameters,
+#: and every ``ppo:`` model (its numba forward runs row by row). Not here: ``rho`` (one stacked
+#: solve over the batch's envs), ``random`` (one generator per batch, seeded by its first seed)
+#: and any policy from outside the package; they keep :data:`CHUNK`.
+BATCH_FREE = ("feedback", "lgvf", "offset_pursuit", "pursuit")
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 BACKENDS = ("serial", "process", "ray")
 
@@ -70,6 +79,12 @@ def _init_worker(parent: int, plugin_names: tuple[str, ...]) -> None:
     from the first task (``plugins.check_worker``), not as a dead pool."""
     _watch_parent(parent)
     plugins.init_worker(plugin_names)
+
+
+def chunk_size(policy: str) -> int:
+    """Episodes per task for ``policy`` (its name, as ``split_params`` gives it): :data:`LARGE_CHUNK`
+    for the policies of :data:`BATCH_FREE` and ``ppo:`` models, :data:`CHUNK` for every other."""
+    return LARGE_CHUNK if policy in BATCH_FREE or policy.startswith("ppo:") else CHUNK
 
 
 def chunks(seeds, size: int = CHUNK) -> list[list[int]]:

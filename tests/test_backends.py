@@ -167,3 +167,28 @@ def test_workers_exit_when_the_run_is_killed(tmp_path):
         for p in workers:
             if _alive(p):
                 os.kill(p, signal.SIGKILL)
+
+
+@pytest.mark.parametrize("policy", [*backends.BATCH_FREE, "ppo:baselines/models/ppo_general.zip"])
+def test_batch_free_policies_give_the_same_numbers_in_any_batch(policy):
+    """What lets :func:`backends.chunk_size` give these policies larger batches: the seeds run
+    as one batch and as batches of one give the same series to the last bit (the lone-env runs
+    are the oracle)."""
+    import numpy as np
+
+    from baselines.evaluation import run_episodes
+
+    if policy.startswith("ppo:"):
+        pytest.importorskip("stable_baselines3")
+    assert backends.chunk_size(policy) == backends.LARGE_CHUNK
+    spec = EpisodeSpec(policy, "paper-3uav", overrides={"horizon": 60, "p_detect": 0.8})
+    batch = run_episodes(spec, [7, 8, 9], record_tracks=False)["series"]
+    alone = [run_episodes(spec, [s], record_tracks=False)["series"] for s in (7, 8, 9)]
+    for key, v in batch.items():
+        assert np.array_equal(v, np.concatenate([a[key] for a in alone])), key
+
+
+def test_batch_dependent_policies_keep_the_default_chunk():
+    assert backends.chunk_size("rho") == backends.chunk_size("random") == backends.CHUNK
+    assert backends.chunk_size("mypkg.mod:MyPolicy") == backends.CHUNK
+    assert [len(c) for c in backends.chunks(range(230), backends.chunk_size("lgvf"))] == [100, 100, 30]

@@ -373,13 +373,13 @@ def test_ctrl_c_writes_partial_results_marked_partial(tmp_path, monkeypatch):
 
     monkeypatch.setattr(leaderboard, "_progress", progress)
     out = tmp_path / "out"
-    with pytest.raises(SystemExit) as e:  # 30 episodes = 2 chunks per policy: 2 of 4 batches finish
+    with pytest.raises(SystemExit) as e:  # 30 episodes = random's 2 chunks, then pursuit's 1: 2 of 3 batches finish
         leaderboard.main(
             [
                 "--task",
                 "approach-2",
                 "--policies",
-                "feedback",
+                "random",
                 "pursuit",
                 "--episodes",
                 "30",
@@ -395,7 +395,7 @@ def test_ctrl_c_writes_partial_results_marked_partial(tmp_path, monkeypatch):
     assert "PARTIAL RESULTS" in (out / "leaderboard.md").read_text()
     rec = _strict(out / "leaderboard.json")
     assert rec["partial"] is True
-    assert [len(v) for v in rec["episodes"]["approach-2"].values()] == [30]  # feedback's two chunks
+    assert [len(v) for v in rec["episodes"]["approach-2"].values()] == [30]  # random's two chunks
     assert (out / ".lock").read_text() == ""  # released
 
 
@@ -410,7 +410,7 @@ def test_a_lost_worker_writes_what_finished_marked_partial_and_fails(tmp_path, m
 
     monkeypatch.setattr(backends, "run_tasks", lose_the_second)
     out = tmp_path / "out"
-    argv = ["--task", "approach-2", "--policies", "feedback", "pursuit", "--episodes", "30"]
+    argv = ["--task", "approach-2", "--policies", "random", "pursuit", "--episodes", "30"]
     with pytest.raises(SystemExit) as e:
         leaderboard.main(argv + ["--set", "horizon=20", "--no-progress", "--out", str(out)])
     assert e.value.code == 1
@@ -418,7 +418,7 @@ def test_a_lost_worker_writes_what_finished_marked_partial_and_fails(tmp_path, m
     assert "PARTIAL RESULTS" in md and "a worker process died (SIGKILL)" in md
     rec = _strict(out / "leaderboard.json")
     assert rec["partial"] is True and rec["partial_why"].startswith("a worker process died")
-    assert [len(v) for v in rec["episodes"]["approach-2"].values()] == [25]  # feedback's first chunk
+    assert [len(v) for v in rec["episodes"]["approach-2"].values()] == [25]  # random's first chunk
 
 
 def test_a_second_run_into_the_same_out_is_refused_and_a_dead_holder_frees_it(tmp_path):

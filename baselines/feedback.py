@@ -405,13 +405,17 @@ class FeedbackGuidance(Policy):
         self.layout = layout
         if k is None:
             k = PAPER_GAINS[N] if self.law == "paper" else GENERAL_GAIN
-        k = (
-            np.broadcast_to(np.asarray(k, dtype=np.float64), (N,))
-            if np.ndim(k) == 0
-            else np.asarray(k, dtype=np.float64)
-        )
+        given = k
+        try:
+            k = (
+                np.broadcast_to(np.asarray(k, dtype=np.float64), (N,))
+                if np.ndim(k) == 0
+                else np.asarray(k, dtype=np.float64)
+            )
+        except (TypeError, ValueError):
+            k = np.full(1, np.nan)  # not numbers: refused below, naming what was given
         if k.shape != (N,) or not (np.isfinite(k).all() and (k > 0).all()):
-            raise ValueError(f"k must be a positive gain or {N} positive gains, got {k!r}")
+            raise ValueError(f"k must be a positive gain or {N} positive gains, got {given!r}")
         self.k = k.copy()
         if not 0.0 < beta_max < np.pi:
             raise ValueError(f"beta_max must lie in (0, pi) rad, got {beta_max!r}")

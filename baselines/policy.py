@@ -75,7 +75,10 @@ class Policy:
 
     def decide(self, team: TeamPicture, obs: np.ndarray | None) -> np.ndarray:
         """``(B, N, 2)`` actions from the batched team picture (and observations)."""
-        raise NotImplementedError
+        raise NotImplementedError(
+            f"{type(self).__module__}.{type(self).__qualname__} does not define decide(team, obs): "
+            "a Policy subclass must (see baselines/policy.py)"
+        )
 
     def act_batch(self, team: TeamPicture | Mapping, obs: np.ndarray | None = None) -> np.ndarray:
         """Timed :meth:`decide`; one latency sample per call (one team decision per env).

@@ -67,7 +67,7 @@ def test_from_env_refuses_unknown_parameters():
 def test_a_policy_without_decide_fails_when_asked_to_act():
     w = _world()
     pol = NoDecide.from_env(w)
-    with pytest.raises(NotImplementedError):
+    with pytest.raises(NotImplementedError, match=r"does not define decide\(team, obs\)"):
         pol.act_batch(w.team())
     assert math.isnan(pol.median_latency_us())  # the failed call is no decision
 
@@ -207,7 +207,8 @@ def test_registered_policies_share_the_contract():
     [
         ("offset_pursuit", {"offset_deg": 90.0}, r"offset_deg must be a number in \[0, 90\) degrees, got 90.0"),
         ("offset_pursuit", {"offset_deg": True}, r"offset_deg must be a number in \[0, 90\) degrees, got True"),
-        ("feedback", {"k": -1.0}, r"k must be a positive gain or 2 positive gains, got .*-1\."),
+        ("feedback", {"k": -1.0}, r"k must be a positive gain or 2 positive gains, got -1\.0$"),
+        ("feedback", {"k": "x"}, r"k must be a positive gain or 2 positive gains, got 'x'$"),
         ("feedback", {"law": "best"}, r"law must be 'auto', 'paper' or 'general', got 'best'"),
         ("lgvf", {"standoff": 0.0}, r"standoff must be a positive distance \[m\], got 0.0"),
         ("lgvf", {"k_v": float("nan")}, r"k_v must be a finite gain >= 0 \[1/s\], got nan"),

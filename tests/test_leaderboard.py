@@ -361,17 +361,17 @@ def test_nan_policy_fails_clearly_and_nothing_is_ranked(tmp_path, monkeypatch):
 
 
 def test_ctrl_c_writes_partial_results_marked_partial(tmp_path, monkeypatch):
-    calls = []
+    # Ctrl-C lands while the third episode batch runs (the serial backend's own handling turns it
+    # into what finished)
+    real, calls = backends.run_episodes, []
 
-    def progress(total, show):
-        def update(n):
-            calls.append(n)
-            if len(calls) == 2:
-                raise KeyboardInterrupt
+    def interrupted_third(*args, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*args, **kw)
 
-        return update, lambda: None
-
-    monkeypatch.setattr(leaderboard, "_progress", progress)
+    monkeypatch.setattr(backends, "run_episodes", interrupted_third)
     out = tmp_path / "out"
     with pytest.raises(SystemExit) as e:  # 30 episodes = random's 2 chunks, then pursuit's 1: 2 of 3 batches finish
         leaderboard.main(

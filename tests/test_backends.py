@@ -135,15 +135,27 @@ def test_a_killed_worker_keeps_what_finished():
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
 def test_workers_exit_when_the_run_is_killed(tmp_path):
     """kill -9 of the process that owns the pool: its workers notice the new parent and exit
-    within a second or two, instead of running on under PID 1."""
+    (within a second or two once imported), instead of running their tasks on under PID 1."""
     import signal
     import subprocess
     import sys
 
+    # a policy that takes 20 ms a decision: a task runs ~10 min, so a worker that outlives its
+    # parent by the deadline below can only be one the watch did not stop (however slow the
+    # machine is to import, which delays the watch's start)
+    (tmp_path / "sleepy.py").write_text(
+        "import time\nimport numpy as np\nfrom baselines.policy import Policy\n"
+        "class Sleepy(Policy):\n"
+        "    def decide(self, team, obs):\n"
+        "        time.sleep(0.02)\n"
+        "        return np.zeros((len(team.estimate), self.n_uavs, 2))\n"
+    )
     script = (
+        "import sys\n"
+        f"sys.path.insert(0, {str(tmp_path)!r})\n"
         "from baselines import backends\n"
         "from baselines.evaluation import EpisodeSpec\n"
-        "spec = EpisodeSpec('random', 'paper-2uav', overrides={'horizon': 30000})\n"
+        "spec = EpisodeSpec('sleepy:Sleepy', 'paper-2uav', overrides={'horizon': 30000})\n"
         "backends.run_tasks([(spec, [i], False) for i in range(4)], backend='process', workers=2)\n"
     )
     run = subprocess.Popen([sys.executable, "-c", script], cwd=os.path.dirname(os.path.dirname(__file__)))
@@ -158,7 +170,7 @@ def test_workers_exit_when_the_run_is_killed(tmp_path):
         time.sleep(1.0)  # the workers are stepping episodes
         os.kill(run.pid, signal.SIGKILL)
         run.wait()
-        deadline = time.time() + 10.0
+        deadline = time.time() + 60.0
         while time.time() < deadline and any(_alive(p) for p in workers):
             time.sleep(0.1)
         assert not any(_alive(p) for p in workers), [p for p in workers if _alive(p)]

@@ -201,6 +201,8 @@ def test_team_info_is_the_env_picture_taken_when_built(name):
     # what TeamPicture.of(...).env(b) gives, and back into a picture
     env_dict = TeamPicture.of(w).env(1)
     assert TeamInfo.of(w, 1) == env_dict and TeamInfo.of(w, 1) != kept[0][0][1]
+    assert TeamInfo.of(w, 1) == dict(reversed(list(env_dict.items())))  # key order aside, as dicts
+    assert TeamInfo.of(w, 1) != {k: v for k, v in env_dict.items() if k != "delta"}
     back = TeamPicture.from_mapping({k: np.asarray(v)[None] for k, v in info.items()})
     np.testing.assert_array_equal(back.covariance[0], ref["covariance"])
     for c in (copy.deepcopy(info), pickle.loads(pickle.dumps(info))):

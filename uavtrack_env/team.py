@@ -286,7 +286,7 @@ class TeamInfo(MutableMapping):
         if not isinstance(other, Mapping):
             return NotImplemented
         mine = self._fields()
-        if list(mine) != list(other.keys()):
+        if mine.keys() != set(other.keys()):  # in any order, as dicts compare
             return False
         return all(np.array_equal(v, other[k]) for k, v in mine.items())
 

@@ -15,7 +15,15 @@ theme:
 nav:
   - Home: index.md
   - User guide:
+      - Installation and tests: guide/install.md
+      - Policies and the leaderboard: guide/policies-and-leaderboard.md
       - Tasks and rules: tasks.md
+      - Training: guide/training.md
+      - The environment: guide/environment.md
+      - Reproducing the paper: guide/reproduce.md
+      - Trust: guide/trust.md
+      - Speed and scaling out: guide/speed-and-scale.md
+      - Layout: guide/layout.md
       - The leaderboard's files: leaderboard.md
       - Track management under sparse sensing: robust_tracking.md
       - Scaling out: scaling.md

@@ -1,4 +1,5 @@
-"""Every command and snippet of the README runs, at a small size, so none can break unnoticed.
+"""Every command and snippet of the README and its user guides (docs/guide/) runs, at a small
+size, so none can break unnoticed.
 
 Python blocks run as written (only the training budget is shrunk). Shell blocks and inline
 ``python -m ...`` commands run in order in one scratch directory, each through a shrink rule
@@ -18,22 +19,25 @@ from pathlib import Path
 from tiny import PPO_FLAGS, skip_without_training_stack
 
 ROOT = Path(__file__).resolve().parents[1]
-README = (ROOT / "README.md").read_text()
+#: The README and the user guides it points to, in the order a reader runs them (training before
+#: the commands that fly its model)
+GUIDES = [
+    "training",
+    "policies-and-leaderboard",
+    "environment",
+    "reproduce",
+    "trust",
+    "speed-and-scale",
+    "layout",
+    "install",
+]
+README = "\n".join(
+    [(ROOT / "README.md").read_text()] + [(ROOT / "docs" / "guide" / f"{g}.md").read_text() for g in GUIDES]
+)
 SHORT = "horizon=60"  # every scenario's horizon in the shrunk commands [s]
 # a checkpoint and an evaluation inside the tiny run: the README resumes from one and plots the other
 TINY_TRAIN = [*PPO_FLAGS, "--eval-every", "128", "--checkpoint-every", "128"]
 
-MY_POLICY = '''
-from baselines import Policy
-
-
-class MyPolicy(Policy):
-    """Flies straight at cruise speed (the README's user policy)."""
-
-    def decide(self, team, obs):
-        # the present heading as the command: no turn; no speed command: cruise
-        return self.command(team, team["uav_states"][..., 2])
-'''
 
 
 def _blocks(lang: str) -> list[str]:
@@ -107,6 +111,10 @@ def shrink(cmd: str, scratch: Path) -> list[str] | None:
     return [sys.executable, "-m", module, *rest]
 
 
+def test_every_guide_is_run_here():
+    assert sorted(GUIDES) == sorted(p.stem for p in (ROOT / "docs" / "guide").glob("*.md"))
+
+
 def test_readme_lists_the_commands_we_expect():
     cmds = _shell_commands()
     assert any("baselines.leaderboard --quick" in c for c in cmds)
@@ -118,7 +126,8 @@ def test_readme_shell_commands_run(tmp_path):
     skip_without_training_stack()  # the README trains, and flies ppo: models
     (tmp_path / "mypkg").mkdir()
     (tmp_path / "mypkg" / "__init__.py").write_text("")
-    (tmp_path / "mypkg" / "mod.py").write_text(MY_POLICY)
+    # the README's own policy block, as a user would save it
+    (tmp_path / "mypkg" / "mod.py").write_text(next(b for b in _blocks("python") if b.startswith("# mypkg/mod.py")))
     (tmp_path / "baselines").symlink_to(ROOT / "baselines")  # README paths are relative to the checkout
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(tmp_path)}
     ran = 0

@@ -916,7 +916,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="uavtrack-leaderboard",
         description=__doc__.split("\n\n")[0],
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="Tasks: " + ", ".join(tasks.names()) + ". See README.md, section Leaderboard.",
+        epilog="Tasks: " + ", ".join(tasks.names()) + ". See docs/guide/policies-and-leaderboard.md and docs/tasks.md.",
     )
     what = p.add_argument_group("what to run (default: --scenarios' default list)")
     what.add_argument(

@@ -246,7 +246,7 @@ def check_seeds(policy: str, seeds) -> None:
 
 
 def markdown_table() -> str:
-    """The task table of the README."""
+    """The task table of the guides (docs/tasks.md, docs/guide/policies-and-leaderboard.md)."""
     lines = ["| task | scenario | headline (lower is better) | rules | what it tests |", "|---|---|---|---|---|"]
     for t in TASKS.values():
         w = f"{t.window[0]:.0f}–{t.window[1]:.0f} s" if t.window[1] is not None else "whole episode"

@@ -142,9 +142,9 @@ def misses_explained(res: dict) -> list[str]:
             r = vv["results"][b]["uavtrack"]["env_steps_per_s"]
             cells.append(f"{b}: {f0(r['median'])} ({f0(r['min'])}-{f0(r['max'])})")
         t2 = [
-            vv["results"][b]["uavtrack_threads2"]["env_steps_per_s"]["median"]
+            vv["results"][b]["uavtrack"]["env_steps_per_s"]["median"]
             for b in sizes
-            if "uavtrack_threads2" in vv["results"][b]
+            if vv["results"][b]["uavtrack"].get("threads", 1) > 1
         ]
         t2_rises = len(t2) > 1 and all(b > a for a, b in zip(t2, t2[1:]))
         md += [
@@ -155,8 +155,8 @@ def misses_explained(res: dict) -> list[str]:
             "rate, so the curve is flat: where its medians differ by less than the round-to-round spread on "
             "this shared machine, their order is noise."
             + (
-                " The 2-thread column, where the thread pool's launch cost still amortises with the batch, "
-                "rises to the largest size."
+                " Where the default runs on several threads (from 2048 envs), the thread pool's launch "
+                "cost still amortises with the batch and the curve rises to the largest size."
                 if t2_rises
                 else ""
             ),
@@ -411,7 +411,7 @@ def render(res: dict, walls: dict, quick: bool) -> str:
         ]
         hdr = (
             "| num_envs | uavtrack env/s | uavtrack agent/s | VMAS env/s | VMAS agent/s | x VMAS | JaxMARL env/s | "
-            "JaxMARL agent/s | x JaxMARL (agent) | uavtrack, 2 threads: env/s |"
+            "JaxMARL agent/s | x JaxMARL (agent) | uavtrack, 1 thread: env/s (x JaxMARL) |"
         )
         md += [hdr, "|---" * 10 + "|"]
         for b in sorted(vv["results"], key=int):
@@ -433,18 +433,19 @@ def render(res: dict, walls: dict, quick: bool) -> str:
                 ]
             else:
                 cells += ["-"] * 3
-            t2 = r.get("uavtrack_threads2")
+            t1 = r.get("uavtrack_threads1")
+            ratio1 = r.get("agent_ratio_vs_jaxmarl_1thread")
             cells.append(
-                f"{f0(t2['env_steps_per_s']['median'])} "
-                f"({t2['env_steps_per_s']['median'] / r['uavtrack']['env_steps_per_s']['median']:.2f}x)"
-                if t2
+                f"{f0(t1['env_steps_per_s']['median'])}" + (f" ({ratio1['median']:.2f}x)" if ratio1 else "")
+                if t1
                 else "-"
             )
             md.append("| " + " | ".join(str(c) for c in cells) + " |")
         md += [
             "",
-            "The comparisons use our single-threaded step (VMAS runs with torch threads 1); the last column "
-            "is `vector_env(B, threads=2)`, the same numbers bit for bit, on both cores.",
+            "The uavtrack columns are `vector_env(B)` as a user gets it: its default thread count (one thread "
+            "per 1024 envs, at most the cores: `world.auto_threads`), the same numbers bit for bit for any "
+            "count; the last column is `threads=1` where the default uses more (VMAS runs with torch threads 1).",
             "",
         ]
         for k, note in vv.get("notes", {}).items():

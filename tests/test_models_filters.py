@@ -619,7 +619,7 @@ def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
     assert status[0, filters.ST_GATED] == 2 and status[0, filters.ST_GATED_RUN] == 1
     xp, _, _ = filters.fuse(x[None], np.linalg.inv(P)[None], uav[None], z[None], np.zeros((1, 2), bool), model, SR, ST)
     np.testing.assert_array_equal(xo, xp)  # nothing fused: the prediction
-    assert status[0, filters.ST_INCONSISTENT] == 1 and status[0, filters.ST_SINCE] == 1
+    assert status[0, filters.ST_INCONSISTENT] == 20 and status[0, filters.ST_SINCE] == 1  # flagged: 20 passes to clear
     status[0, filters.ST_GATED_RUN] = 2  # the third gated step in a row restarts the track
     (xo, Yo, Po), status, _ = _track_update(model, x, P, uav, z, status=status)
     xi, Yi, Pi = filters.initialise(
@@ -629,6 +629,27 @@ def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
     np.testing.assert_allclose(Yo, Yi, rtol=1e-9)
     assert status[0, filters.ST_REINIT] == 1 and status[0, filters.ST_AGE] == 0
     assert status[0, filters.ST_INCONSISTENT] == 0
+
+
+def test_the_flag_clears_only_after_a_full_window_of_passing_tests():
+    """A window of W = 4 holds one failing NIS; the steps after it are consistent. The flag stays up
+    until the test has passed 4 times in a row after the failing entry left the window, not only
+    until the window's sum first drops below its quantile (which the 4th step's would)."""
+    model = cv_model(1.0, 0.01)
+    x, P, uav, z = _wide_problem(model, seed=1, spread=50.0)  # narrow: the plain update, NIS ~ chi2(4)
+    status = np.zeros((1, filters.N_STATUS), np.int64)
+    nis_buf = np.zeros((1, 4, 2))
+    nis_buf[0, 3] = (1e6, 2.0)  # an old failing entry, overwritten by the 4th step
+    flags, sums = [], []
+    for _ in range(8):
+        filters.track_update(
+            x[None], P[None], np.linalg.inv(P)[None], uav[None], z[None], np.ones((1, 2), bool), model, SR, ST,
+            0.0, _tpar(), status, nis_buf,
+        )  # fmt: skip
+        flags.append(int(status[0, filters.ST_INCONSISTENT]))
+        sums.append(nis_buf[0, :, 0].sum())
+    assert sums[3] < 50 < sums[2]  # the failing entry left the window at the 4th step
+    assert flags == [4, 4, 4, 3, 2, 1, 0, 0]
 
 
 # --------------------------------------------------------------------------- large bearing noise

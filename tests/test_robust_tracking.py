@@ -347,7 +347,7 @@ def test_track_status_replays_bit_for_bit_and_ignores_threads():
         assert np.array_equal(getattr(batch, name)[4], getattr(lone, name)[0]), name
 
 
-def _corrupt(offset, std):
+def _corrupt(offset, std, steps=30):
     """Two envs flown 20 s; env 1's estimate is then moved ``offset`` off with a ``std`` covariance."""
     sc = scenarios.get("paper-2uav", horizon=200.0)
     w = World(sc, num_envs=2)
@@ -360,7 +360,7 @@ def _corrupt(offset, std):
     w.P[1] = np.diag(np.where(np.isin(np.arange(w.model.dim), (i, j)), std**2, 1.0))
     w.Y[1] = np.linalg.inv(w.P[1])
     flags = []
-    for _ in range(30):
+    for _ in range(steps):
         w.step(np.zeros((2, 2)), np.zeros((2, 2)))
         flags.append(bool(w.team()["track_consistent"][1]))
     return w, flags
@@ -381,11 +381,13 @@ def test_corrupted_wide_track_is_gated_flagged_and_restarted():
 
 def test_corrupted_narrow_track_is_flagged_not_gated():
     # 5 km off while claiming 500 m: too narrow for the guard (eta ~ 0.2), so the update takes the
-    # scans in (and pulls the estimate back) but the windowed NIS test reports the jump
-    w, flags = _corrupt(5000.0, 500.0)
+    # scans in (and pulls the estimate back) but the windowed NIS test reports the jump: flagged
+    # while the jump's innovation is in the window (W steps), then for W passing tests after it
+    w, flags = _corrupt(5000.0, 500.0, steps=50)
     W = w.scenario.track_nis_window
     assert w.team()["gated_scans"][1] == 0
-    assert not flags[0] and not flags[W - 2] and flags[-1]  # inconsistent for the window's length
+    first = flags.index(True)  # the jump's innovations fail for a step or two while it is pulled back
+    assert 2 * W - 1 <= first <= 2 * W + 1 and all(flags[first:]), flags
     assert np.hypot(*(w.estimate_xy[1] - w.target_xy[1])) < 100.0
 
 

@@ -558,8 +558,11 @@ def track_update_one(
     gated scans, (re)initialisations (converted updates plus restarts), iterated updates,
     guarded steps, and the windowed NIS test: ``nis_buf`` ``(W, 2)`` keeps (NIS, dof) of the
     last W steps with a scan (gated scans enter with their ``d_i^2``); the track is flagged
-    inconsistent while their sum exceeds the chi-square(sum dof) quantile at the normal quantile
-    ``tpar[TP_NIS_Z]`` (:func:`chi2_upper`).
+    inconsistent when their sum exceeds the chi-square(sum dof) quantile at the normal quantile
+    ``tpar[TP_NIS_Z]`` (:func:`chi2_upper`), and stays flagged until the test has passed on W
+    steps with scans in a row (``status[ST_INCONSISTENT]`` counts the passes still needed; 0 is
+    consistent): the flag clears only on a window that holds none of the innovations that failed
+    it. A restart clears it.
 
     ``sm``: the :class:`ScanModel`; ``scratch``: a :class:`FilterScratch`; ``x_pred``/``Y_pred``
     may be overwritten (by a restart).
@@ -636,6 +639,7 @@ def track_update_one(
             status[ST_AGE] = 0
             status[ST_GATED_RUN] = 0
             status[ST_HEAD] = 0
+            status[ST_INCONSISTENT] = 0  # a new track: nothing of the old one's verdict carries over
             for w in range(nis_buf.shape[0]):
                 nis_buf[w, 0] = nis_buf[w, 1] = 0.0
             # a restart's "innovation" is against no prior: it says nothing about consistency
@@ -669,7 +673,10 @@ def track_update_one(
         for w in range(W):
             tot += nis_buf[w, 0]
             dof += nis_buf[w, 1]
-        status[ST_INCONSISTENT] = 1 if tot > chi2_upper(dof, tpar[TP_NIS_Z]) else 0
+        if tot > chi2_upper(dof, tpar[TP_NIS_Z]):
+            status[ST_INCONSISTENT] = W  # W passing tests in a row to clear: a window none of it failed
+        elif status[ST_INCONSISTENT] > 0:
+            status[ST_INCONSISTENT] -= 1
     return used
 
 

@@ -73,7 +73,8 @@ def add_plugin_argument(parser: argparse.ArgumentParser) -> None:
         metavar="MODULE",
         help="import MODULE (dotted name, importable from sys.path / PYTHONPATH) before anything is built, "
         "here and in every worker, so the variants and policies it registers can be named; repeatable. "
-        f"Installed '{ENTRY_POINT_GROUP}' entry points load without it (unless {DISABLE_AUTOLOAD_ENV}=1)",
+        f"Installed '{ENTRY_POINT_GROUP}' entry points load without it (unless {DISABLE_AUTOLOAD_ENV}=1) "
+        "(default: %(default)s)",
     )
 
 

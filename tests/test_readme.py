@@ -39,7 +39,6 @@ SHORT = "horizon=60"  # every scenario's horizon in the shrunk commands [s]
 TINY_TRAIN = [*PPO_FLAGS, "--eval-every", "128", "--checkpoint-every", "128"]
 
 
-
 def _blocks(lang: str) -> list[str]:
     return [body for tag, body in re.findall(r"```(\w*)\n(.*?)```", README, re.S) if tag == lang]
 

@@ -756,11 +756,11 @@ def _stage_outputs(results, out, args_dict, units, reference, allow_violations, 
         md.append(ALL_METRICS_NOTE)
         md.append(markdown_table(rows, order) + "\n")
         with_tracks = {p: pols[p] for p in order if "tracks" in pols[p]}
-        replays_html[u.key] = {
-            p: report.replay_data(with_tracks[p]["tracks"], dt=sc.dt, standoff=sc.standoff) for p in with_tracks
-        }
         paths = []
-        if write_figures:
+        if write_figures:  # the page is written with the figures: its replays only then
+            replays_html[u.key] = {
+                p: report.replay_data(with_tracks[p]["tracks"], dt=sc.dt, standoff=sc.standoff) for p in with_tracks
+            }
             paths = figures.all_figures(with_tracks, out / "figures", u.key, dt=sc.dt) if with_tracks else []
             per_seed = {p: headline_values(pols[p], u.window, u.metric) for p in order}
             paths.append(

@@ -63,6 +63,7 @@ from uavtrack_env.team import TeamPicture
 
 from .lgvf import HandOver
 from .policy import Policy
+from .rho_objective import objective_batch, path_batch
 
 #: Bounds of one plan: planning steps, and simulator steps (Np * m) it spans
 MAX_HORIZON_STEPS = 200
@@ -157,7 +158,6 @@ class RecedingHorizon(Policy):
         if not self.min_range > 0:
             raise ValueError(f"min_range must be > 0, got {min_range!r}")
         self.model_m = model.power(self.m)
-        n = model.dim
         self._F, self._Q = self.model_m.F, self.model_m.Q
         # F_m^j x0 for j = 1..Np gives the predicted target of every planning point
         self._Fpow = np.stack([np.linalg.matrix_power(self._F, j) for j in range(1, self.Np + 1)])
@@ -167,14 +167,6 @@ class RecedingHorizon(Policy):
         self._s0 = self.min_range**2
         self._aw = sc.dt * sc.omega_max  # heading change of one step at full turn
         self._dv = sc.dt * sc.v_cruise  # distance of one step
-        M = self.Np * self.m
-        k = np.arange(M)[:, None]
-        # d psi_k / d u_j: how many steps of plan segment j lie before step k
-        self._C = self._aw * np.clip(k - self.m * np.arange(self.Np)[None], 0, self.m).astype(float)
-        # d psi(point J) / d u_j: segments 0..J lie before planning point J + 1
-        self._C_pt = self._aw * self.m * np.tril(np.ones((self.Np, self.Np)))
-        self._eye_n = np.eye(n)
-        self._eye2 = np.eye(2)
         self._speed_frac = float(fraction_from_speed(sc.v_cruise, sc.v_min, sc.v_max))
         self.feedback_params = dict(feedback_params or {})
         self._fb = None
@@ -351,12 +343,13 @@ class RecedingHorizon(Policy):
         x0 = np.asarray(team.estimate, dtype=float)
         P0 = np.asarray(team.covariance, dtype=float)
         tgt = np.einsum("jkl,bl->bjk", self._Fpow, x0)[..., self._pi]  # (B, Np, 2)
+        # contiguous copies: the compiled objective reads them at every evaluation
         return {
-            "pos0": s[..., :2],
-            "psi0": s[..., 2],
+            "pos0": np.ascontiguousarray(s[..., :2]),
+            "psi0": np.ascontiguousarray(s[..., 2]),
             "x0": x0,
-            "P0": 0.5 * (P0 + np.swapaxes(P0, -1, -2)),
-            "target": tgt,
+            "P0": np.ascontiguousarray(0.5 * (P0 + np.swapaxes(P0, -1, -2))),
+            "target": np.ascontiguousarray(tgt),
             "time": np.asarray(team.time, dtype=float),
         }
 
@@ -365,13 +358,21 @@ class RecedingHorizon(Policy):
 
         docs/model.md §1.1 at Ts resolution: ``p_{k+1} = p_k + Ts v [cos psi_k, sin psi_k]``,
         ``psi_{k+1} = psi_k + Ts omega_max u_{k // m}``. Also returns the step headings ``psi_k``.
+        Any number of segments ``u (B, N, k)`` works (the rollouts fly one at a time).
         """
-        us = np.repeat(u, self.m, axis=-1)
-        psi = psi0[..., None] + self._aw * np.concatenate(
-            [np.zeros(us.shape[:-1] + (1,)), np.cumsum(us[..., :-1], axis=-1)], axis=-1
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        B, N, k = u.shape
+        pts, psi = np.empty((B, N, k, 2)), np.empty((B, N, k * self.m))
+        path_batch(
+            u,
+            np.ascontiguousarray(pos0, dtype=np.float64),
+            np.ascontiguousarray(psi0, dtype=np.float64),
+            self.m,
+            self._aw,
+            self._dv,
+            pts,
+            psi,
         )
-        steps = self._dv * np.stack([np.cos(psi), np.sin(psi)], axis=-1)
-        pts = pos0[..., None, :] + np.cumsum(steps, axis=-2)[..., self.m - 1 :: self.m, :]
         return pts, psi
 
     def objective(
@@ -387,87 +388,43 @@ class RecedingHorizon(Policy):
         ``P_{j+1} = M - K (I + J W)^-1 J K^T`` with ``M = F P_j F^T + Q``, ``K = M E``,
         ``W = E^T M E``, so only 2 x 2 systems are solved, and
         ``-log det E^T P_{j+1} E = log det (I + J W) - log det W``.
-        The gradient is the exact reverse-mode derivative of this recursion.
+        The gradient is the exact reverse-mode derivative of this recursion. Both are one call of the
+        compiled :func:`baselines.rho_objective.objective_batch` for all ``B`` envs.
         """
-        u = np.asarray(u, dtype=float)
-        B, N, Np = u.shape
-        F, FT, Q, o = self._F, self._F.T, self._Q, self.motion_model.order
-        pts, psi = self.path(u, ctx["pos0"], ctx["psi0"])
-        d = ctx["target"][:, None] - pts  # (B, N, Np, 2) UAV -> target
-        s = np.einsum("...k,...k->...", d, d)
-        se = np.maximum(s, self._s0)
-        b = self._c / se  # bearing information (clamped range)
-        h = (self._a - b) / se  # J_i = b I + h d d^T
-        J = (h[..., None, None] * d[..., :, None] * d[..., None, :]).sum(axis=1)
-        J[..., 0, 0] += b.sum(axis=1)
-        J[..., 1, 1] += b.sum(axis=1)  # (B, Np, 2, 2)
-        I2 = self._eye2
-        P = ctx["P0"]
-        info = np.zeros(B)
-        store = []
-        for j in range(Np):
-            M = F @ P @ FT + Q
-            K = M[..., ::o]  # M E, (B, n, 2): position = every o-th state
-            W = K[..., ::o, :]
-            Jj = J[:, j]
-            S = I2 + Jj @ W
-            detS = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-            detW = W[:, 0, 0] * W[:, 1, 1] - W[:, 0, 1] * W[:, 1, 0]
-            # 2 x 2 inverse by Cayley-Hamilton: S^-1 = (tr S I - S) / det S
-            T = ((S[:, 0, 0] + S[:, 1, 1])[:, None, None] * I2 - S) @ Jj / detS[:, None, None]
-            KT = K @ T
-            # symmetric up to rounding (T is); nine steps do not let the asymmetry grow
-            P = M - KT @ np.swapaxes(K, -1, -2)
-            info += np.log(detS / detW)
-            store.append((KT, P))
-        # the closing cone at the planning points (see the module notes)
-        psi_pt = psi[..., self.m - 1 :: self.m] + self._aw * u
-        ch, sh = np.cos(psi_pt), np.sin(psi_pt)
-        rho = np.sqrt(se)
-        cb = (ch * d[..., 0] + sh * d[..., 1]) / rho
-        opening = np.maximum(self.closing_cos - cb, 0.0)
-        pen = self.closing_weight * (opening**2).sum(axis=(1, 2))
-        f = info - pen
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        B, N = ctx["pos0"].shape[:2]
+        if u.shape != (B, N, self.Np):
+            raise ValueError(f"plans u of shape {u.shape} for this context want shape {(B, N, self.Np)}")
+        f, info, pen = np.empty(B), np.empty(B), np.empty(B)
+        g = np.empty((B, N, self.Np) if grad else (0, 0, 0))
+        c = {k: np.ascontiguousarray(ctx[k], dtype=np.float64) for k in ("pos0", "psi0", "target", "P0")}
+        objective_batch(
+            u,
+            c["pos0"],
+            c["psi0"],
+            c["target"],
+            c["P0"],
+            self._F,
+            self._Q,
+            self._pi[0],
+            self._pi[1],
+            self.m,
+            self._aw,
+            self._dv,
+            self._a,
+            self._c,
+            self._s0,
+            self.closing_weight,
+            self.closing_cos,
+            grad,
+            f,
+            info,
+            pen,
+            g,
+        )
         if parts is not None:
             parts["info"], parts["penalty"] = info, pen
-        if not grad:
-            return f, None
-
-        # reverse sweep, Pbar = df/dP_j; the direct term is d(-log det V)/dP = -E V^-1 E^T
-        def add_direct(Pbar, Pj):
-            V = Pj[..., ::o, ::o]
-            detV = V[:, 0, 0] * V[:, 1, 1] - V[:, 0, 1] * V[:, 1, 0]
-            Pbar[..., ::o, ::o] -= ((V[:, 0, 0] + V[:, 1, 1])[:, None, None] * I2 - V) / detV[:, None, None]
-            return Pbar
-
-        Jbar = np.empty((B, Np, 2, 2))
-        Pbar = add_direct(np.zeros_like(P), store[-1][1])
-        eye = np.broadcast_to(self._eye_n, P.shape)
-        for j in range(Np - 1, -1, -1):
-            KT, Pj = store[j]
-            PE = Pj[..., ::o]
-            Jbar[:, j] = -np.swapaxes(PE, -1, -2) @ Pbar @ PE
-            if j > 0:
-                A = eye.copy()
-                A[..., ::o] -= KT  # A = P_j M_j^-1 = I - K T E^T
-                Pbar = add_direct(FT @ (np.swapaxes(A, -1, -2) @ Pbar @ A) @ F, store[j - 1][1])
-        Jbar = 0.5 * (Jbar + np.swapaxes(Jbar, -1, -2))
-        # d tr(Jbar J_i) / d d_i for J_i = (c/se) I + (a/se - c/se^2) d d^T, se = max(|d|^2, r_min^2)
-        Jb = Jbar[:, None]  # (B, 1, Np, 2, 2)
-        tr = Jb[..., 0, 0] + Jb[..., 1, 1]
-        Jd = (Jb @ d[..., None])[..., 0]
-        q = np.einsum("...k,...k->...", d, Jd)
-        dg_dse = (-(self._c * tr + self._a * q) / se**2 + 2.0 * self._c * q / se**3) * (s > self._s0)
-        gp = -2.0 * (dg_dse[..., None] * d + h[..., None] * Jd)  # df/dp at the planning points
-        dcb = 2.0 * self.closing_weight * opening  # df/dcos(beta)
-        dpsi_pt = dcb * (ch * d[..., 1] - sh * d[..., 0]) / rho
-        gp -= dcb[..., None] * (
-            np.stack([ch, sh], axis=-1) / rho[..., None] - (cb * (s > self._s0) / rho**2)[..., None] * d
-        )
-        # df/dpsi_k = Ts v sum_{points after step k} gp . (-sin, cos)
-        G = np.repeat(np.cumsum(gp[..., ::-1, :], axis=-2)[..., ::-1, :], self.m, axis=-2)
-        w = self._dv * (G[..., 1] * np.cos(psi) - G[..., 0] * np.sin(psi))
-        return f, w @ self._C + dpsi_pt @ self._C_pt
+        return f, (g if grad else None)
 
     # -- warm starts ------------------------------------------------------------------
     def _named_guess(self, name: str, team: TeamPicture, ctx: dict):

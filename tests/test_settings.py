@@ -72,7 +72,8 @@ def test_command_lists_fields_tables_and_policies():
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].startswith("| field | default (paper-4uav) | unit | allowed | meaning |")
-    assert sum(line.startswith("| `") for line in lines) == len(NAMES)
+    first_table = lines[: lines.index("")]
+    assert sum(line.startswith("| `") for line in first_table) == len(NAMES)
     assert "| `n_uavs` | 4 |" in r.stdout
     assert "reward: info_gain, fim_logdet" in r.stdout and "policies: feedback, rho, lgvf" in r.stdout
     assert "tasks: approach-2" in r.stdout
@@ -80,3 +81,23 @@ def test_command_lists_fields_tables_and_policies():
         [sys.executable, "-m", "uavtrack_env.settings", "--preset", "nope"], cwd=ROOT, capture_output=True, text=True
     )
     assert bad.returncode == 2 and "'nope': not a preset" in bad.stderr
+
+
+def test_entry_parameters_are_listed_with_their_bounds_and_entry():
+    from uavtrack_env.rewards import REWARD_TABLE
+    from uavtrack_env.variants import Param
+
+    REWARD_TABLE.register(
+        "listed_demo",
+        lambda ctx, params: params[0],
+        doc="a constant",
+        params=(Param("level", 1.5, -2.0, 3.0, unit="m", help="the constant"),),
+    )
+    try:
+        assert ("reward.level", "1.5", "m", "[-2, 3]", "[listed_demo] the constant") in settings.param_rows()
+        text = settings.render("paper-2uav", markdown=True)
+        assert "| entry parameter | default | unit | allowed | meaning |" in text
+        assert "| `reward.level` | 1.5 | m | [-2, 3] | [listed_demo] the constant |" in text
+        assert "reward.level" in settings.render("paper-2uav")
+    finally:
+        REWARD_TABLE.unregister("listed_demo")

@@ -23,29 +23,25 @@ from uavtrack_env import scenarios, variants
 from uavtrack_env.models import targets
 from uavtrack_env.models.targets import FILTER_TABLE, TRUTH_TABLE, cv_model
 from uavtrack_env.rewards import REWARD_TABLE
-from uavtrack_env.variants import VariantTable
+from uavtrack_env.variants import Param, VariantTable
 from uavtrack_env.world import World
 
 
-def _detections(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+def _detections(ctx, params):
     n = 0
-    for k in range(detected.shape[0]):
-        if detected[k]:
+    for k in range(ctx.detected.shape[0]):
+        if ctx.detected[k]:
             n += 1
     return float(n)
 
 
-def _turn_build(dt, *, q, alpha, sigma2, schedule):
-    # the turn rate travels in the parameter rows the kernel receives as ``schedule``
-    return np.zeros((2, 2)), np.zeros((2, 2)), np.array([[OMEGA, 0.0, 0.0, 0.0]])
+OMEGA = 0.01  # rad/s: the turn's default rate
 
 
-OMEGA = 0.01  # rad/s
-
-
-def _turn_step(F, L, schedule, dt, truth, t, key, counter, out, z):
-    # exact coordinated turn at rate w: the velocity rotates by w dt, the position follows the arc
-    w = schedule[0, 0]
+def _turn_step(ctx, params, out, aux_out):
+    # exact coordinated turn at rate w (its parameter): the velocity rotates by w dt, the position
+    # follows the arc; aux[0] counts the steps (an extra state the entry keeps)
+    w, dt, truth = params[0], ctx.dt, ctx.truth
     c, s = np.cos(w * dt), np.sin(w * dt)
     vx, vy = truth[1], truth[4]
     out[0] = truth[0] + (s * vx - (1.0 - c) * vy) / w
@@ -53,6 +49,17 @@ def _turn_step(F, L, schedule, dt, truth, t, key, counter, out, z):
     out[1] = c * vx - s * vy
     out[4] = s * vx + c * vy
     out[2] = out[5] = 0.0
+    aux_out[0] = ctx.aux[0] + 1.0
+
+
+def _turn_init(truth, aux, *, motion, keys):
+    # start the turn from the scenario's position, heading north at the same speed; aux[0] = 100
+    speed = np.hypot(truth[:, 1], truth[:, 4])
+    truth[:, 1], truth[:, 4] = 0.0, speed
+    aux[:, 0] = 100.0
+
+
+TURN_PARAMS = (Param("omega", OMEGA, 1e-6, 1.0, unit="rad/s", help="turn rate"),)
 
 
 def _fast_cv(dt, *, q, alpha, sigma2, schedule):
@@ -63,7 +70,9 @@ def _fast_cv(dt, *, q, alpha, sigma2, schedule):
 def user_variants():
     """Register one variant of each kind, as a user's module would, and remove them afterwards."""
     REWARD_TABLE.register("detections", _detections, doc="number of UAVs that detected the target")
-    TRUTH_TABLE.register("turn", _turn_step, doc="coordinated turn at 0.01 rad/s", build=_turn_build)
+    TRUTH_TABLE.register(
+        "turn", _turn_step, doc="coordinated turn", params=TURN_PARAMS, init=_turn_init, aux_states=1, noise_draws=0
+    )
     FILTER_TABLE.register("cv_fast", doc="CV with 25x the process noise", build=_fast_cv)
     yield
     REWARD_TABLE.unregister("detections")
@@ -101,21 +110,78 @@ def test_a_reward_added_from_outside_runs_in_the_compiled_step(user_variants):
     assert 0 < n_det.mean() < 3  # p_detect 0.6: both detections and misses were exercised
 
 
-def test_a_true_motion_added_from_outside_turns_the_target(user_variants):
-    sc = replace(scenarios.get("paper-2uav"), target_truth="turn")
+@pytest.mark.parametrize("omega", [OMEGA, 0.02])
+def test_a_true_motion_added_from_outside_turns_the_target(user_variants, omega):
+    sc = scenarios.get("paper-2uav", target_truth="turn", **({} if omega == OMEGA else {"target_truth.omega": omega}))
+    assert sc.truth_params == ({} if omega == OMEGA else {"omega": omega})
     w, out = _run(sc, decisions=60)
     truth = np.array([tr for _, _, tr, _ in out])  # (decisions, B, 6)
-    v0 = np.asarray(sc.target_velocity0)
+    v0 = np.array([0.0, np.linalg.norm(sc.target_velocity0)])  # the entry's initial-state hook: north
     speed = np.hypot(truth[..., 1], truth[..., 4])
     np.testing.assert_allclose(speed, np.linalg.norm(v0), rtol=1e-12)
     # on a circle of radius |v|/w about a fixed centre: centre = p + (-vy, vx)/w
-    cx = truth[..., 0] - truth[..., 4] / OMEGA
-    cy = truth[..., 3] + truth[..., 1] / OMEGA
+    cx = truth[..., 0] - truth[..., 4] / omega
+    cy = truth[..., 3] + truth[..., 1] / omega
     np.testing.assert_allclose(cx - cx[:1], 0.0, atol=1e-6)
     np.testing.assert_allclose(cy - cy[:1], 0.0, atol=1e-6)
     turned = np.arctan2(truth[-1, 0, 4], truth[-1, 0, 1]) - np.arctan2(v0[1], v0[0])
     t_end = w.t[0] * sc.dt
-    assert turned == pytest.approx(OMEGA * t_end, rel=1e-9)
+    assert turned == pytest.approx(omega * t_end, rel=1e-9)
+    # the entry's own state: 100 at reset (its hook), one more per step
+    assert w.truth_aux.shape == (3, 1) and (w.truth_aux[:, 0] == 100.0 + w.t).all()
+    w.reset(seeds=[1, 2, 3])
+    assert (w.truth_aux[:, 0] == 100.0).all() and (w.truth[:, 1] == 0.0).all()
+
+
+def test_a_reward_parameter_is_declared_validated_and_read_by_the_entry():
+    def weighted(ctx, params):
+        return params[0] * ctx.time + params[1]
+
+    REWARD_TABLE.register(
+        "weighted_time",
+        weighted,
+        doc="weight * time + offset",
+        params=(Param("weight", 2.0, 0.0, 10.0, unit="1/s", help="per second"), Param("offset", 0.0, -5.0, 5.0)),
+    )
+    try:
+        rows = {r[0]: r for r in REWARD_TABLE.param_rows()}
+        assert rows["reward.weight"][1:4] == ("2", "1/s", "[0, 10]")
+        base = scenarios.get("paper-2uav", reward="weighted_time")
+        assert base.reward_params == {}
+        sc = scenarios.get(base, **{"reward.offset": -1.5})
+        assert sc.reward_params == {"offset": -1.5}
+        assert scenarios.get(sc, **{"reward.weight": 3}).reward_params == {"offset": -1.5, "weight": 3}
+        assert scenarios.get(sc, reward="info_gain").reward_params == {}  # another entry: its own defaults
+        for params, (wt, off) in (({}, (2.0, 0.0)), ({"offset": -1.5}, (2.0, -1.5)), ({"weight": 0.5}, (0.5, 0.0))):
+            w = World(replace(base, reward_params=params))
+            w.reset(seeds=[4])
+            for k in range(1, 4):
+                assert w.step(np.zeros((1, 2)), np.zeros((1, 2)))[0] == wt * k * base.dt + off
+        with pytest.raises(ValueError, match=r"reward\.weight=11.*outside \[0, 10\]"):
+            scenarios.get(base, **{"reward.weight": 11})
+        with pytest.raises(ValueError, match=r"reward\.weight='a'.*must be a number"):
+            scenarios.get(base, **{"reward.weight": "a"})
+        with pytest.raises(ValueError, match="has no parameter 'wieght'.*did you mean 'weight'"):
+            scenarios.get(base, **{"reward.wieght": 1})
+        with pytest.raises(ValueError, match="'info_gain' has no parameter 'weight'.*no parameters"):
+            scenarios.get("paper-2uav", **{"reward.weight": 1})
+        with pytest.raises(ValueError, match="dotted key.*starts with one of target_truth, reward"):
+            scenarios.get("paper-2uav", **{"rewrd.weight": 1})
+        assert scenarios.parse_overrides(["reward.weight=2"]) == {"reward.weight": 2}
+    finally:
+        REWARD_TABLE.unregister("weighted_time")
+
+
+def test_parameter_declarations_are_checked_when_registered():
+    with pytest.raises(ValueError, match="default=5.*lie in"):
+        Param("k", 5.0, 0.0, 1.0)
+    with pytest.raises(ValueError, match="identifier"):
+        Param("a b", 0.0)
+    with pytest.raises(ValueError, match="declares a parameter twice"):
+        REWARD_TABLE.register("twice", _detections, doc="d", params=(Param("k", 0.0), Param("k", 1.0)))
+    with pytest.raises(ValueError, match=r"unknown option\(s\) \['aux_states'\]"):
+        REWARD_TABLE.register("opt", _detections, doc="d", aux_states=1)
+    assert "twice" not in REWARD_TABLE and "opt" not in REWARD_TABLE
 
 
 def test_a_user_variant_replays_bit_for_bit_alone_and_in_a_batch(user_variants):

@@ -18,10 +18,14 @@ target, ``arrival_penalty`` per UAV and km outside its arrival corridor (``rules
 training signal for the approach rule). Everything is multiplied by ``reward_scale``.
 
 The rewards are the entries of :data:`REWARD_TABLE`: a new one is one ``REWARD_TABLE.register``
-call (docs/contributing.md, "Adding a variant"); ``Scenario.reward`` accepts it at once.
+call (docs/contributing.md, "Adding a variant"); ``Scenario.reward`` accepts it at once. Each
+entry reads one :class:`RewardContext` and its own parameter array (``variants.Param``
+declarations; set as ``--set reward.<name>=...`` or ``Scenario.reward_params``).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, types
@@ -32,25 +36,54 @@ from .models.targets import MotionModel
 from .rules import corridor_one
 from .variants import VariantTable, function_caster
 
-#: The numba signature of every reward entry: ``(x, P, pi, pj, info_logdet, prev_info_logdet,
-#: uav, truth, detected, a, inv_st2) -> float`` for one env after a step. ``x`` ``(n,)`` and ``P``
-#: ``(n, n)`` the fused estimate and covariance (``pi``, ``pj`` the indices of its position),
-#: ``info_logdet``/``prev_info_logdet`` the position information after/before the step,
-#: ``uav`` ``(N, 2)`` positions, ``truth`` ``(6,)`` the true ``[x, vx, ax, y, vy, ay]``,
-#: ``detected`` ``(N,)`` this step's detections, ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``.
-REWARD_SIGNATURE = types.float64(
-    types.float64[::1],
-    types.float64[:, ::1],
-    types.int64,
-    types.int64,
-    types.float64,
-    types.float64,
-    types.float64[:, ::1],
-    types.float64[::1],
-    types.boolean[::1],
-    types.float64,
-    types.float64,
+
+class RewardContext(NamedTuple):
+    """What a reward entry may read about one env after a step (the record the kernel passes).
+
+    ``x`` ``(n,)`` and ``P`` ``(n, n)``: the fused estimate and covariance (``pi``, ``pj`` the
+    indices of its position); ``info_logdet``, ``prev_info_logdet``: ``log det`` of the position
+    information after and before the step; ``uav`` ``(N, 2)``, ``heading`` ``(N,)``, ``speed``
+    ``(N,)``: the UAVs after the step; ``actions`` ``(N, 2)``: the decision flown (turn and speed
+    fractions); ``truth`` ``(6,)``: the true ``[x, vx, ax, y, vy, ay]``; ``truth_aux``: the true
+    motion's own extra states (``targets.TruthContext``); ``z`` ``(N, 2)`` and ``detected``
+    ``(N,)``: this step's scans; ``start_range`` ``(N,)``: each UAV's range at reset; ``time``
+    [s] after the step and ``dt``; ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``: the scans'
+    information weights. A reward that needs more adds a field here (and where the kernel builds
+    the record, :func:`reward_one`'s caller); no other entry changes.
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    pi: int
+    pj: int
+    info_logdet: float
+    prev_info_logdet: float
+    uav: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    actions: np.ndarray
+    truth: np.ndarray
+    truth_aux: np.ndarray
+    z: np.ndarray
+    detected: np.ndarray
+    start_range: np.ndarray
+    time: float
+    dt: float
+    a: float
+    inv_st2: float
+
+
+_F1, _F2 = types.float64[::1], types.float64[:, ::1]
+#: The record's numba type (field for field :class:`RewardContext`)
+REWARD_CONTEXT_TYPE = types.NamedTuple(
+    [_F1, _F2, types.int64, types.int64, types.float64, types.float64, _F2, _F1, _F1, _F2, _F1, _F1, _F2]
+    + [types.boolean[::1], _F1, types.float64, types.float64, types.float64, types.float64],
+    RewardContext,
 )
+#: The numba signature of every reward entry: ``(ctx, params) -> float``, ``ctx`` a
+#: :class:`RewardContext` and ``params`` ``(k,)`` the entry's parameter values (in the order of
+#: its ``variants.Param`` declarations). It returns the step's reward before penalties and scale.
+REWARD_SIGNATURE = types.float64(REWARD_CONTEXT_TYPE, _F1)
 
 #: The team rewards: ``Scenario.reward`` names an entry (docs/contributing.md, "Adding a variant").
 REWARD_TABLE = VariantTable("reward", "reward", REWARD_SIGNATURE)
@@ -58,21 +91,22 @@ _as_reward = function_caster(REWARD_SIGNATURE)
 
 
 @REWARD_TABLE.register("info_gain", doc="step change of log det of the position information (default)", builtin=True)
-def info_gain(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+def info_gain(ctx, params):
     """The step's gain in ``log det (P_pos)^-1``."""
-    return info_logdet - prev_info_logdet
+    return ctx.info_logdet - ctx.prev_info_logdet
 
 
 @REWARD_TABLE.register(
     "fim_logdet", doc="log det of the team's position FIM at the estimated target (the paper's objective)", builtin=True
 )
-def fim_logdet(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+def fim_logdet(ctx, params):
     """``log det J_N`` of the instantaneous position FIM at the UAVs and the estimate (docs/model.md §2)."""
+    x, uav = ctx.x, ctx.uav
     j00 = j01 = j11 = 0.0
     for k in range(uav.shape[0]):
-        dx, dy = x[pi] - uav[k, 0], x[pj] - uav[k, 1]
+        dx, dy = x[ctx.pi] - uav[k, 0], x[ctx.pj] - uav[k, 1]
         th = np.arctan2(dy, dx)
-        i00, i01, i11 = information_entries(np.hypot(dx, dy), np.cos(th), np.sin(th), a, inv_st2)
+        i00, i01, i11 = information_entries(np.hypot(dx, dy), np.cos(th), np.sin(th), ctx.a, ctx.inv_st2)
         j00 += i00
         j01 += i01
         j11 += i11
@@ -82,9 +116,9 @@ def fim_logdet(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected
 @REWARD_TABLE.register(
     "neg_position_error", doc="minus the estimate's position error in km (uses the truth: ablations only)", builtin=True
 )
-def neg_position_error(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+def neg_position_error(ctx, params):
     """Minus the distance from the estimate to the true target, in km."""
-    return -np.hypot(x[pi] - truth[0], x[pj] - truth[3]) / 1000.0
+    return -np.hypot(ctx.x[ctx.pi] - ctx.truth[0], ctx.x[ctx.pj] - ctx.truth[3]) / 1000.0
 
 
 @REWARD_TABLE.register(
@@ -92,7 +126,7 @@ def neg_position_error(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, 
     doc="minus the filter's position variance trace(P_pos), in (10 m)^2: the expected squared error",
     builtin=True,
 )
-def neg_position_variance(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
+def neg_position_variance(ctx, params):
     """Minus ``trace P_pos / (10 m)^2``: the filter's own expected squared position error.
 
     Summed over a window it is minus the window's expected mean-square error, the quantity the
@@ -100,7 +134,8 @@ def neg_position_variance(x, P, pi, pj, info_logdet, prev_info_logdet, uav, trut
     range (``info_gain`` weighs a *relative* change the same). It reads only the filter, so a
     deployed team can compute it.
     """
-    return -(P[pi, pi] + P[pj, pj]) / 100.0
+    P = ctx.P
+    return -(P[ctx.pi, ctx.pi] + P[ctx.pj, ctx.pj]) / 100.0
 
 
 def __getattr__(name):
@@ -173,17 +208,16 @@ def arrival_penalised_one(r, uav, truth, start_range, time, c):
 
 
 @njit(cache=True, error_model="numpy")
-def reward_one(
-    addresses, code, x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, c, start_range, time
-):
+def reward_one(addresses, code, params, ctx, c):
     """One env's team reward for the step just taken: entry ``code`` of :data:`REWARD_TABLE`
-    (``addresses`` its ``REWARD_TABLE.addresses()``), minus the penalties, times the scale.
+    (``addresses`` its ``REWARD_TABLE.addresses()``, ``params`` the entry's parameter array) on
+    the :class:`RewardContext` ``ctx``, minus the penalties, times the scale.
 
-    ``c``: the step constants (``world.StepConstants``: ``a``, ``inv_st2``, the penalties and
-    ``reward_scale``); ``start_range`` ``(N,)`` and ``time`` [s] place the arrival corridor.
+    ``c``: the step constants (``world.StepConstants``: the penalties and ``reward_scale``).
     """
     reward = _as_reward(addresses[code, 0], addresses[code, 1])
-    r = reward(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, c.a, c.inv_st2)
+    r = reward(ctx, params)
+    uav, truth = ctx.uav, ctx.truth
     r = penalised_one(r, uav, truth, c.min_separation, c.separation_penalty, c.keepout_radius, c.keepout_penalty)
-    r = arrival_penalised_one(r, uav, truth, start_range, time, c)
+    r = arrival_penalised_one(r, uav, truth, ctx.start_range, ctx.time, c)
     return c.reward_scale * r

@@ -15,6 +15,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
@@ -132,6 +133,7 @@ class Scenario:
     singer_alpha: float = 0.9
     singer_sigma2: float = 0.66
     maneuver_schedule: tuple = PAPER_MANEUVER
+    truth_params: dict = field(default_factory=dict)  # {name: value} of the target_truth entry's parameters
     # sensors
     sigma_r: float = 10.0
     sigma_theta: float = 0.1 * DEG
@@ -154,6 +156,7 @@ class Scenario:
     track_nis_level: float = 0.999  # its one-sided chi-square level
     # reward
     reward: str = "info_gain"
+    reward_params: dict = field(default_factory=dict)  # {name: value} of the reward entry's parameters
     reward_scale: float = 1.0
     min_separation: float = 0.0
     separation_penalty: float = 1.0
@@ -204,6 +207,11 @@ class Scenario:
         for name, nested in (("uav_starts", True), ("target_xy0", False), ("target_v0", False)):
             object.__setattr__(self, name, floats(name, nested))
         object.__setattr__(self, "maneuver_schedule", floats("maneuver_schedule", True))
+        for name in PARAM_FIELDS.values():
+            v = getattr(self, name)
+            if not isinstance(v, Mapping) or not all(isinstance(k, str) for k in v):
+                raise ValueError(f"scenario {self.name!r}: {name}={v!r} must be a dict of parameter names to numbers")
+            object.__setattr__(self, name, dict(sorted(v.items())))  # a copy: nobody else holds it
         self.validate()
 
     # -- derived -------------------------------------------------------------
@@ -352,6 +360,12 @@ class Scenario:
         for table in (TRUTH_TABLE, FILTER_TABLE, REWARD_TABLE):
             if getattr(self, table.field) not in table:
                 bad(table.field, f"must be one of {table.names}")
+        for table in PARAM_TABLES:
+            entry, pfield = table[getattr(self, table.field)], PARAM_FIELDS[table.field]
+            try:
+                entry.param_values(getattr(self, pfield), table.field)
+            except ValueError as e:
+                raise ValueError(f"scenario {self.name!r}: {pfield}: {e}") from None
         if not math.isfinite(self.reward_scale):
             bad("reward_scale", "must be finite")
         starts = self.starts
@@ -421,6 +435,7 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "singer_alpha": ("1/s", "Singer model's manoeuvre rate (inverse time constant)"),
     "singer_sigma2": ("m²/s⁴", "Singer model's acceleration variance"),
     "maneuver_schedule": ("s, m/s²", "((t0, t1, ax, ay), ...) accelerations of the maneuver truth"),
+    "truth_params": ("", "the true motion's own parameters, {name: value} (set one as --set target_truth.NAME=V)"),
     "sigma_r": ("m", "range noise std"),
     "sigma_theta": ("rad", "bearing noise std (the paper's 0.1° is 0.001745 rad)"),
     "max_range": ("m", "detection range (inf: unlimited)"),
@@ -438,6 +453,7 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "track_nis_window": ("steps", "steps with scans in the windowed NIS consistency test"),
     "track_nis_level": ("", "the windowed NIS test's one-sided chi-square level"),
     "reward": ("", "the team reward: an entry of the reward table (see below)"),
+    "reward_params": ("", "the reward's own parameters, {name: value} (set one as --set reward.NAME=V)"),
     "reward_scale": ("", "factor on the reward"),
     "min_separation": ("m", "UAV pairs closer than this are penalised (0: off)"),
     "separation_penalty": ("", "reward taken per UAV pair and step closer than min_separation"),
@@ -490,6 +506,8 @@ def field_bounds(name: str) -> str:
     elif name in ("target_truth", "filter_model", "reward"):
         table = {"target_truth": TRUTH_TABLE, "filter_model": FILTER_TABLE, "reward": REWARD_TABLE}[name]
         text = "one of " + ", ".join(table.names)
+    elif name in PARAM_FIELDS.values():
+        text = "the entry's parameters (listed below)"
     elif name == "max_range":
         text = "> 0 or inf"
     elif name in ("uav_heading0", "target_heading"):
@@ -523,6 +541,12 @@ def _random(n: int) -> Scenario:
     )
 
 
+#: The variant tables whose entries declare parameters, and the Scenario field holding the values
+#: by table field (``reward`` -> ``reward_params``; the override ``reward.weight`` sets one)
+PARAM_FIELDS = {"target_truth": "truth_params", "reward": "reward_params"}
+PARAM_TABLES = (TRUTH_TABLE, REWARD_TABLE)
+
+
 _PRESETS = {
     **{f"paper-{n}uav": (lambda n=n: _paper(n)) for n in (2, 3, 4)},
     **{f"maneuver-{n}uav": (lambda n=n: _maneuver(n)) for n in (2, 3, 4)},
@@ -536,9 +560,20 @@ def names() -> list[str]:
 
 
 def check_overrides(keys) -> None:
-    """Raise ``ValueError`` for override keys that are not Scenario fields, with close matches."""
+    """Raise ``ValueError`` for override keys that are not Scenario fields (or ``<field>.<param>``
+    keys of a variant table: ``reward.weight``), with close matches."""
     valid = [f.name for f in fields(Scenario)]
     for k in keys:
+        if isinstance(k, str) and "." in k:
+            prefix, _, param = k.partition(".")
+            if prefix not in PARAM_FIELDS:
+                raise ValueError(
+                    f"override {k!r}: a dotted key sets an entry's parameter and starts with one of "
+                    f"{', '.join(PARAM_FIELDS)} (e.g. reward.weight=2)"
+                )
+            if not param.isidentifier():
+                raise ValueError(f"override {k!r}: {param!r} is not a parameter name")
+            continue
         if k == "name":
             raise ValueError("'name' is the preset's own name, not an override (pick the scenario by name instead)")
         if k not in valid:
@@ -588,4 +623,25 @@ def get(name: str | Scenario = "paper-2uav", **overrides) -> Scenario:
         hint = f"; did you mean {', '.join(close)}?" if close else ""
         raise ValueError(f"unknown scenario {name!r}{hint} (presets: {', '.join(names())})")
     check_overrides(overrides)
-    return replace(base, **overrides)
+    return replace(base, **entry_param_overrides(base, overrides))
+
+
+def entry_param_overrides(base: Scenario, overrides: dict) -> dict:
+    """``overrides`` with its dotted ``<field>.<param>`` keys (``reward.weight=2``) folded into the
+    params fields (``reward_params``). They go over a ``reward_params`` given as a whole, else
+    over ``base``'s values where the entry stays the same; an override that changes the entry
+    (``reward=...``) drops ``base``'s values, which belong to the old entry."""
+    out = {k: v for k, v in overrides.items() if "." not in k}
+    for table_field, pfield in PARAM_FIELDS.items():
+        if table_field in out and out[table_field] != getattr(base, table_field) and pfield not in out:
+            out[pfield] = {}
+        dotted = {
+            k.partition(".")[2]: v for k, v in overrides.items() if "." in k and k.partition(".")[0] == table_field
+        }
+        if not dotted:
+            continue
+        start = out.get(pfield, getattr(base, pfield))
+        if not isinstance(start, Mapping):
+            raise ValueError(f"{pfield}={start!r} must be a dict of parameter names to numbers")
+        out[pfield] = {**start, **dotted}
+    return out

@@ -5,9 +5,11 @@
     python -m uavtrack_env.settings --markdown         # the same as a markdown table
 
 Each field is a ``--set NAME=VALUE`` of the leaderboard, ``--override`` of training and a
-keyword of ``parallel_env(...)``; below the fields come the variant tables' entries (truths,
-filter models, rewards), the registered policies and the benchmark tasks, including those a
-``--plugin`` module or an installed ``uavtrack.plugins`` entry point adds.
+keyword of ``parallel_env(...)``; below the fields come the parameters the variant tables'
+entries declare (``--set reward.NAME=VALUE``, ``--set target_truth.NAME=VALUE``: they apply when
+that entry is selected), the entries (truths, filter models, rewards), the registered policies
+and the benchmark tasks, including those a ``--plugin`` module or an installed
+``uavtrack.plugins`` entry point adds.
 """
 
 from __future__ import annotations
@@ -44,6 +46,23 @@ def field_rows(preset: str = "paper-2uav") -> list[tuple[str, str, str, str, str
     return rows
 
 
+def param_rows() -> list[tuple[str, str, str, str, str]]:
+    """``(field.name, default, unit, allowed, meaning)`` per parameter an entry of a variant table
+    declares (``meaning`` starts with the entry's name in brackets)."""
+    return [row for table in scenarios.PARAM_TABLES for row in table.param_rows()]
+
+
+def _table(head, rows, markdown: bool) -> list[str]:
+    if markdown:
+        return [
+            "| " + " | ".join(head) + " |",
+            "|" + "---|" * len(head),
+            *("| " + " | ".join(f"`{r[0]}`" if i == 0 else r[i] for i in range(5)) + " |" for r in rows),
+        ]
+    w = [max(len(r[i]) for r in [head, *rows]) for i in range(4)]
+    return ["  ".join(c.ljust(w[i]) for i, c in enumerate(r[:4])) + "  " + r[4] for r in [head, *rows]]
+
+
 def registered() -> dict[str, list[str]]:
     """The names each table and registry accepts now (built-ins plus anything plugins added)."""
     out = {
@@ -65,17 +84,12 @@ def registered() -> dict[str, list[str]]:
 
 def render(preset: str = "paper-2uav", markdown: bool = False) -> str:
     """The listing as plain text or a markdown table."""
-    rows = field_rows(preset)
-    head = ("field", f"default ({preset})", "unit", "allowed", "meaning")
-    lines = []
-    if markdown:
-        lines.append("| " + " | ".join(head) + " |")
-        lines.append("|" + "---|" * len(head))
-        lines += ["| " + " | ".join(f"`{r[0]}`" if i == 0 else r[i] for i in range(5)) + " |" for r in rows]
-    else:
-        w = [max(len(r[i]) for r in [head, *rows]) for i in range(4)]
-        lines += ["  ".join(c.ljust(w[i]) for i, c in enumerate(r[:4])) + "  " + r[4] for r in [head, *rows]]
+    lines = _table(("field", f"default ({preset})", "unit", "allowed", "meaning"), field_rows(preset), markdown)
     lines.append("")
+    params = param_rows()
+    if params:
+        lines += _table(("entry parameter", "default", "unit", "allowed", "meaning"), params, markdown)
+        lines.append("")
     for key, names in registered().items():
         lines.append(f"{key}: {', '.join(names)}")
     return "\n".join(lines)

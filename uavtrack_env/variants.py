@@ -10,9 +10,25 @@ table, so adding a variant is one ``register`` call, from inside the package or 
 
     from uavtrack_env.rewards import REWARD_TABLE
 
-    @REWARD_TABLE.register("detections", doc="number of UAVs that detected the target")
-    def detections(x, P, pi, pj, info_logdet, prev_info_logdet, uav, truth, detected, a, inv_st2):
-        return float(detected.sum())
+    from uavtrack_env.variants import Param
+
+    @REWARD_TABLE.register(
+        "detections",
+        doc="number of UAVs that detected the target, times a weight",
+        params=(Param("weight", 1.0, 0.0, 1e6, help="reward per detection"),),
+    )
+    def detections(ctx, params):
+        return params[0] * float(ctx.detected.sum())
+
+What an entry sees: one record of what it may read (``rewards.RewardContext``,
+``targets.TruthContext``: states, actions, time, per-UAV values) and its own ``float64``
+parameter array, in the order of its :class:`Param` declarations. A new entry that needs more
+touches only itself; a value the record lacks is one field there. Parameters are never module
+globals: numba's disk cache would freeze a global's value into the compiled entry. A scenario
+sets them by name (``Scenario.reward_params``, or ``--set reward.weight=2`` and
+``parallel_env(..., **{"reward.weight": 2})``, which ``scenarios.get`` turns into that field),
+validated against the declaration like a ``Scenario`` field; an unset parameter takes its
+default.
 
 How the kernel calls an entry: every entry of a table is compiled for the table's one numba
 signature, and the step kernel receives the table's compiled entry points as an ``(entries, 2)``
@@ -45,8 +61,9 @@ compiled from other sources or under another import name (``plugins.guard_cache`
 from __future__ import annotations
 
 import difflib
+import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numba
@@ -155,6 +172,45 @@ class TableSnapshot:
 
 
 @dataclass(frozen=True)
+class Param:
+    """One parameter an entry declares: its ``name`` (set as ``<field>.<name>``, e.g.
+    ``reward.weight``), ``default``, the closed bounds ``[lo, hi]`` it is validated inside, its
+    ``unit`` and a one-line ``help``. Every parameter is a float: the entry reads it from its
+    parameter array (``params[k]`` for the k-th declared one)."""
+
+    name: str
+    default: float
+    lo: float = -math.inf
+    hi: float = math.inf
+    unit: str = ""
+    help: str = ""
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise ValueError(f"a parameter needs an identifier for its name, got {self.name!r}")
+        for what in ("default", "lo", "hi"):
+            v = getattr(self, what)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or math.isnan(v):
+                raise ValueError(f"parameter {self.name!r}: {what}={v!r} must be a number")
+        if not self.lo <= self.default <= self.hi or not math.isfinite(self.default):
+            raise ValueError(
+                f"parameter {self.name!r}: default={self.default!r} must be finite and lie in [{self.lo}, {self.hi}]"
+            )
+
+    def check(self, value, where: str) -> float:
+        """``value`` as a float, or ``ValueError`` naming ``where`` (e.g. ``reward.weight``) and the value."""
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise ValueError(f"{where}={value!r} must be a number")
+        if math.isnan(value) or not self.lo <= value <= self.hi:
+            raise ValueError(f"{where}={value!r} is outside [{self.lo:g}, {self.hi:g}] ({self.help or self.name})")
+        return float(value)
+
+    def bounds(self) -> str:
+        """``[lo, hi]`` in words, for listings."""
+        return f"[{self.lo:g}, {self.hi:g}]"
+
+
+@dataclass(frozen=True)
 class Variant:
     """One entry of a :class:`VariantTable`.
 
@@ -165,6 +221,9 @@ class Variant:
         kernel: the compiled per-env function (``None`` for kinds the kernel does not call).
         build: the Python-side builder (``None`` where the kind needs none).
         builtin: True for the package's own entries, which cannot be removed.
+        params: the entry's :class:`Param` declarations, in the order of its parameter array.
+        options: the kind's other per-entry settings (the table's ``options``, with their
+            defaults filled in; e.g. a true motion's ``init`` hook and ``aux_states``).
     """
 
     name: str
@@ -173,6 +232,28 @@ class Variant:
     kernel: Any = None
     build: Callable | None = None
     builtin: bool = False
+    params: tuple = ()
+    options: dict = field(default_factory=dict)
+
+    def param(self, name: str) -> Param:
+        """The declaration of parameter ``name``; ``ValueError`` naming the entry's parameters."""
+        for p in self.params:
+            if p.name == name:
+                return p
+        known = [p.name for p in self.params]
+        close = difflib.get_close_matches(str(name), known, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        listed = f"its parameters are {', '.join(known)}" if known else "it has no parameters"
+        raise ValueError(f"{self.name!r} has no parameter {name!r}{hint}: {listed}")
+
+    def param_values(self, given=None, where: str = "") -> np.ndarray:
+        """The entry's parameter array: ``given`` (``{name: value}``, validated) over the defaults."""
+        given = dict(given or {})
+        prefix = f"{where}." if where else ""
+        for k in given:
+            self.param(k)
+        out = np.array([p.check(given[p.name], prefix + p.name) if p.name in given else p.default for p in self.params])
+        return np.ascontiguousarray(out, dtype=np.float64).reshape(len(self.params))
 
 
 @dataclass
@@ -187,6 +268,8 @@ class VariantTable:
     kind: str
     field: str
     signature: Any = None
+    #: the kind's per-entry settings beyond the function, builder and parameters, with defaults
+    options: dict = field(default_factory=dict)
     _entries: dict[str, Variant] = field(default_factory=dict, repr=False)
 
     def register(
@@ -197,6 +280,8 @@ class VariantTable:
         doc: str,
         build: Callable | None = None,
         builtin: bool = False,
+        params=(),
+        **options,
     ) -> Callable:
         """Add the variant ``name``; usable as a decorator on the kernel's Python function.
 
@@ -205,8 +290,10 @@ class VariantTable:
         function has no source file, as in a notebook), or an already compiled numba
         function whose one signature is the table's. Returns the compiled function.
         ``build``: the entry's Python-side builder (see the table's owner for its arguments).
-        Raises ``ValueError`` for a taken or empty name, a missing or extra kernel, or a kernel
-        compiled for another signature.
+        ``params``: the entry's :class:`Param` declarations; ``options``: the kind's settings
+        (:attr:`options` names them).
+        Raises ``ValueError`` for a taken or empty name, a missing or extra kernel, a kernel
+        compiled for another signature, a parameter declared twice or an unknown option.
         """
         if not isinstance(name, str) or not name.strip() or name != name.strip():
             raise ValueError(f"a {self.kind} variant needs a non-empty name without edge spaces, got {name!r}")
@@ -214,10 +301,24 @@ class VariantTable:
             raise ValueError(f"{self.kind} variant {name!r} is already registered")
         if not isinstance(doc, str) or not doc.strip():
             raise ValueError(f"{self.kind} variant {name!r} needs a one-line doc")
+        params = tuple(params)
+        if not all(isinstance(p, Param) for p in params):
+            raise ValueError(
+                f"{self.kind} variant {name!r}: params must be variants.Param declarations, got {params!r}"
+            )
+        if len({p.name for p in params}) != len(params):
+            raise ValueError(f"{self.kind} variant {name!r} declares a parameter twice: {[p.name for p in params]}")
+        unknown = sorted(set(options) - set(self.options))
+        if unknown:
+            raise ValueError(
+                f"{self.kind} variant {name!r}: unknown option(s) {unknown}; {self.kind} entries take "
+                f"{sorted(self.options) or 'none'}"
+            )
+        opts = {**self.options, **options}
 
         def add(fn):
             compiled = self._compile(name, fn, builtin)
-            self._entries[name] = Variant(name, len(self._entries), doc, compiled, build, builtin)
+            self._entries[name] = Variant(name, len(self._entries), doc, compiled, build, builtin, params, opts)
             return compiled
 
         if self.signature is None:
@@ -263,7 +364,7 @@ class VariantTable:
         del self._entries[name]
         for k, (n, e) in enumerate(list(self._entries.items())):
             if e.code != k:
-                self._entries[n] = Variant(e.name, k, e.doc, e.kernel, e.build, e.builtin)
+                self._entries[n] = replace(e, code=k)
 
     def __getitem__(self, name: str) -> Variant:
         try:
@@ -314,6 +415,15 @@ class VariantTable:
     def describe(self) -> str:
         """``name: doc`` lines, one per entry (for ``--help`` texts and docs)."""
         return "\n".join(f"{e.name}: {e.doc}" for e in self._entries.values())
+
+    def param_rows(self) -> list[tuple[str, str, str, str, str]]:
+        """``(field.name, default, unit, bounds, help)`` per declared parameter of every entry
+        (``python -m uavtrack_env.settings`` lists them)."""
+        return [
+            (f"{self.field}.{p.name}", f"{p.default:g}", p.unit, p.bounds(), f"[{e.name}] {p.help}")
+            for e in self._entries.values()
+            for p in e.params
+        ]
 
 
 # -- the import-time self-test ---------------------------------------------------------------

@@ -39,8 +39,16 @@ from .models import filters, kinematics, rng, sensors
 from .models.filters import ScanModel, filter_scratch, predict_one, track_update_one
 from .models.kinematics import uav_step_one
 from .models.sensors import measure_one
-from .models.targets import MotionModel, TrueMotion, as_truth_step, filter_model, motion_params, truth_in_model_order
-from .rewards import REWARD_TABLE, info_logdet_one, position_information_logdet, reward_one
+from .models.targets import (
+    MotionModel,
+    TrueMotion,
+    TruthContext,
+    as_truth_step,
+    filter_model,
+    motion_params,
+    truth_in_model_order,
+)
+from .rewards import REWARD_TABLE, RewardContext, info_logdet_one, position_information_logdet, reward_one
 from .scenarios import Scenario
 from .team import TeamPicture
 
@@ -63,6 +71,7 @@ class WorldState(NamedTuple):
     track_status: np.ndarray
     nis_window: np.ndarray
     start_range: np.ndarray
+    truth_aux: np.ndarray
 
 
 class StepConstants(NamedTuple):
@@ -71,8 +80,9 @@ class StepConstants(NamedTuple):
     Each field is the ``Scenario`` field of the same name, except the derived ones below.
 
     ``a = 1/sigma_r^2`` and ``inv_st2 = 1/sigma_theta^2``: the scans' information weights;
-    ``pi``, ``pj``: the indices of x and y in the filter state. (Flat, not nested: numba's
-    threaded loop cannot pass a record inside a record.)
+    ``pi``, ``pj``: the indices of x and y in the filter state; ``reward_code``, ``truth_code``:
+    the selected entries; ``truth_draws``: the true motion's ``noise_draws``. (Flat, not nested:
+    numba's threaded loop cannot pass a record inside a record.)
     """
 
     dt: float
@@ -101,12 +111,14 @@ class StepConstants(NamedTuple):
     pj: int
     reward_code: int
     truth_code: int
+    truth_draws: int
 
 
 class StepModels(NamedTuple):
     """The models a step runs: filter ``(F, Q)``, the true motion's per-axis ``(F_true, L_true,
-    schedule)``, the track options ``tpar`` (``filters.track_params``), and the reward and
-    true-motion tables' entry points (``VariantTable.addresses``, as the World took them).
+    schedule)``, the track options ``tpar`` (``filters.track_params``), the reward and
+    true-motion tables' entry points (``VariantTable.addresses``, as the World took them) and the
+    selected entries' parameter arrays (``Variant.param_values`` of the scenario's values).
 
     The filter's size token ``dims`` (``filters.dims``) travels beside the record: numba's
     threaded loop cannot pass a tuple inside a record.
@@ -120,6 +132,8 @@ class StepModels(NamedTuple):
     tpar: np.ndarray
     rewards: np.ndarray
     truths: np.ndarray
+    reward_params: np.ndarray
+    truth_params: np.ndarray
 
 
 @njit(cache=True)
@@ -145,18 +159,21 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
     sm = ScanModel(pi, pj, c.a, c.inv_st2, c.min_fuse_range)
     scratch = filter_scratch(n, N)
     x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
-    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(2 * m.F_true.shape[0]), np.empty(2 * N)
+    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(c.truth_draws), np.empty(2 * N)
+    n_aux = s.truth_aux.shape[1]
+    new_aux = np.empty(n_aux)
     stride = np.uint64(rng.STEP_STRIDE)
     truth_step = as_truth_step(m.truths[c.truth_code, 0], m.truths[c.truth_code, 1])
     # the arrays taken out of the records once: a field read inside the loops costs a reference
     # count each time (measured ~2 ns a read; ~5 % of a step with the reads in the loops)
     F, Q, F_true, L_true, schedule, tpar, rewards = m.F, m.Q, m.F_true, m.L_true, m.schedule, m.tpar, m.rewards
+    reward_params, truth_params = m.reward_params, m.truth_params
     t, info_logdet = s.t, s.info_logdet
     for b in range(b0, b1):
         # one view of each env's rows for all its steps: every view costs a reference count
         pos_b, hd_b, sp_b, tr_b, act_b = s.uav_pos[b], s.uav_heading[b], s.uav_speed[b], s.truth[b], actions[b]
         x_b, P_b, Y_b, z_b, det_b = s.x[b], s.P[b], s.Y[b], s.z[b], s.detected[b]
-        tk_b, nis_b, r0_b = s.track_status[b], s.nis_window[b], s.start_range[b]
+        tk_b, nis_b, r0_b, aux_b = s.track_status[b], s.nis_window[b], s.start_range[b], s.truth_aux[b]
         key = s.keys[b]
         tot = 0.0
         for _ in range(n_steps):
@@ -165,9 +182,14 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
                     pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], c.dt, c.omega_max, c.v_min, c.v_max
                 )
             counter = np.uint64(t[b] + 1) * stride
-            truth_step(F_true, L_true, schedule, c.dt, tr_b, t[b] * c.dt, key, counter, new_truth, truth_noise)
+            tctx = TruthContext(
+                F_true, L_true, schedule, c.dt, tr_b, aux_b, t[b] * c.dt, pos_b, key, counter, truth_noise
+            )
+            truth_step(tctx, truth_params, new_truth, new_aux)
             for q in range(6):
                 tr_b[q] = new_truth[q]
+            for q in range(n_aux):
+                aux_b[q] = new_aux[q]
             measure_one(
                 key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, z_b, det_b,
                 scan_noise,
@@ -178,9 +200,11 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
             )
             t[b] += 1
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
-            last_reward[b] = reward_one(
-                rewards, c.reward_code, x_b, P_b, pi, pj, info_logdet[b], prev, pos_b, tr_b, det_b, c, r0_b, t[b] * c.dt
-            )
+            rctx = RewardContext(
+                x_b, P_b, pi, pj, info_logdet[b], prev, pos_b, hd_b, sp_b, act_b, tr_b, aux_b, z_b, det_b, r0_b,
+                t[b] * c.dt, c.dt, c.a, c.inv_st2,
+            )  # fmt: skip
+            last_reward[b] = reward_one(rewards, c.reward_code, reward_params, rctx, c)
             tot += last_reward[b]
         total[b] = tot
 
@@ -241,7 +265,7 @@ class World:
 
     Arrays (B envs, N UAVs, n filter states):
         uav_pos ``(B, N, 2)``, uav_heading ``(B, N)``, uav_speed ``(B, N)``;
-        truth ``(B, 6)`` as ``[x, vx, ax, y, vy, ay]``;
+        truth ``(B, 6)`` as ``[x, vx, ax, y, vy, ay]``; truth_aux ``(B, k)`` the true motion's own states;
         x ``(B, n)``, P and Y ``(B, n, n)``: the fused estimate, covariance, information;
         t ``(B,)`` steps taken this episode; z ``(B, N, 2)`` and detected ``(B, N)``: last scan;
         track_status ``(B, filters.N_STATUS)`` and nis_window ``(B, W, 2)``: the track status.
@@ -270,12 +294,14 @@ class World:
         #: the filter's motion model (the scenario's ``filter_model`` entry of ``targets.FILTER_TABLE``)
         self.motion_model = filter_model(sc)
         #: the true target motion (the scenario's ``target_truth`` entry of ``targets.TRUTH_TABLE``)
-        self.truth_motion = TrueMotion(sc.target_truth, sc.dt, **motion_params(sc))
+        self.truth_motion = TrueMotion(sc.target_truth, sc.dt, params=sc.truth_params, **motion_params(sc))
         n = self.motion_model.dim
         self.uav_pos = np.zeros((B, N, 2))
         self.uav_heading = np.zeros((B, N))
         self.uav_speed = np.zeros((B, N))
         self.truth = np.zeros((B, 6))
+        #: ``(B, k)`` the true motion's own extra states (its entry's ``aux_states``; k = 0 for the built-ins)
+        self.truth_aux = np.zeros((B, self.truth_motion.aux_states))
         self.x = np.zeros((B, n))
         self.P = np.tile(np.eye(n), (B, 1, 1))
         self.Y = np.tile(np.eye(n), (B, 1, 1))
@@ -293,6 +319,9 @@ class World:
         self.start_range = np.zeros((B, N))
         # what the step kernel takes, fixed at construction like the models (a snapshot of the tables)
         self._reward_table = REWARD_TABLE.addresses()  # held: the kernel calls into these entries
+        reward_entry = REWARD_TABLE[sc.reward]
+        #: the selected reward's parameter array (its declared defaults under ``Scenario.reward_params``)
+        self.reward_params = reward_entry.param_values(sc.reward_params, REWARD_TABLE.field)
         a, inv_st2 = _inverse_square(float(sc.sigma_r)), _inverse_square(float(sc.sigma_theta))
         i, j = self.motion_model.pos_idx
         tm = self.truth_motion
@@ -302,8 +331,9 @@ class World:
             min_fuse_range=max(float(sc.min_fuse_range), 0.0),
             pi=int(i),
             pj=int(j),
-            reward_code=REWARD_TABLE[sc.reward].code,
+            reward_code=reward_entry.code,
             truth_code=tm.code,
+            truth_draws=tm.noise_draws,
         )
         # every other field is the scenario's field of that name: a new constant is one field there
         consts = StepConstants(
@@ -318,6 +348,8 @@ class World:
             sc.track_params(),
             self._reward_table.addresses,
             tm.table.addresses,
+            self.reward_params,
+            tm.params,
         )
         # (consts, models, dims) as the kernels take them: the records as plain tuples
         self._kernel_args = (tuple(consts), tuple(models), filters.dims(n))
@@ -420,9 +452,8 @@ class World:
         v0 = sc.target_velocity0
         truth[:, 0], truth[:, 3] = txy[:, 0], txy[:, 1]
         truth[:, 1], truth[:, 4] = v0[0], v0[1]
-        if sc.target_truth == "maneuver":
-            acc = self.truth_motion.acceleration(np.zeros(B))
-            truth[:, 2], truth[:, 5] = acc[:, 0], acc[:, 1]
+        aux = self.truth_motion.initial_state(truth, keys)  # the entry's hook (the manoeuvre's acceleration)
+        txy = np.ascontiguousarray(truth[:, ::3])  # where the hook left the target
         counter = np.zeros(B, dtype=np.uint64)
         z, det = sensors.measure(keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect)
         cue = txy + sc.cue_std * g[:, part["cue_xy"]]
@@ -443,6 +474,7 @@ class World:
         )
         self.uav_pos[idx], self.uav_heading[idx], self.uav_speed[idx] = pos, heading, sc.v_cruise
         self.truth[idx], self.x[idx], self.Y[idx], self.P[idx] = truth, x, Y, P
+        self.truth_aux[idx] = aux
         self.z[idx], self.detected[idx] = z, det
         self.t[idx] = 0
         self.info_logdet[idx] = position_information_logdet(P, self.motion_model)

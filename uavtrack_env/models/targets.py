@@ -11,7 +11,7 @@ metrics with :func:`truth_in_model_order`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from numba import njit, types
@@ -184,29 +184,49 @@ def scheduled_acceleration(schedule, t):
     return ax, ay
 
 
-#: The numba signature of every true-motion entry: ``(F, L, schedule, dt, truth, t, key, counter,
-#: out, z) -> None`` advances one env's true state ``truth`` ``(6,)`` (``[x, vx, ax, y, vy, ay]``)
-#: from time ``t`` into ``out``. ``F``, ``L`` ``(k, k)`` and ``schedule`` ``(rows, 4)`` are what the
-#: entry's builder returned; ``key``, ``counter`` the env's random stream at this step (draw with
-#: ``rng.normal_into(key, counter + NOISE_STREAM, z)``: at most 16 draws); ``z`` ``(2 k,)`` scratch.
-TRUTH_SIGNATURE = types.void(
-    types.float64[:, ::1],
-    types.float64[:, ::1],
-    types.float64[:, ::1],
-    types.float64,
-    types.float64[::1],
-    types.float64,
-    types.uint64,
-    types.uint64,
-    types.float64[::1],
-    types.float64[::1],
+class TruthContext(NamedTuple):
+    """What a true-motion entry may read about one env at a step (the record the kernel passes).
+
+    ``F``, ``L`` ``(k, k)`` and ``schedule`` ``(rows, 4)``: what the entry's builder returned;
+    ``dt`` [s]; ``truth`` ``(6,)``: the true ``[x, vx, ax, y, vy, ay]`` at time ``t`` [s];
+    ``aux``: the entry's own extra states (``aux_states`` of them, see :data:`TRUTH_TABLE`);
+    ``uav`` ``(N, 2)``: the UAVs' positions after their move this step (an evasive target reads
+    them); ``key``, ``counter``: the env's random stream at this step (draw with
+    ``rng.normal_into(key, counter + NOISE_STREAM, z)``: at most 16 draws); ``z``: scratch of
+    the entry's ``noise_draws`` entries. A motion that needs more adds a field here (and where
+    the kernel builds the record); no other entry changes.
+    """
+
+    F: np.ndarray
+    L: np.ndarray
+    schedule: np.ndarray
+    dt: float
+    truth: np.ndarray
+    aux: np.ndarray
+    t: float
+    uav: np.ndarray
+    key: np.uint64
+    counter: np.uint64
+    z: np.ndarray
+
+
+_F1, _F2 = types.float64[::1], types.float64[:, ::1]
+#: The record's numba type (field for field :class:`TruthContext`)
+TRUTH_CONTEXT_TYPE = types.NamedTuple(
+    [_F2, _F2, _F2, types.float64, _F1, _F1, types.float64, _F2, types.uint64, types.uint64, _F1], TruthContext
 )
+#: The numba signature of every true-motion entry: ``(ctx, params, out, aux_out) -> None``
+#: advances one env's true state from ``ctx.t`` by ``ctx.dt``: the kinematic state into ``out``
+#: ``(6,)`` and the entry's own states into ``aux_out`` (``aux_states`` entries). ``params``: the
+#: entry's parameter values, in the order of its ``variants.Param`` declarations.
+TRUTH_SIGNATURE = types.void(TRUTH_CONTEXT_TYPE, _F1, _F1, _F1)
 
 
-def _linear_gaussian_step(F, L, schedule, dt, truth, t, key, counter, out, z):
+def _linear_gaussian_step(ctx, params, out, aux_out):
     # per axis x+ = F x + L w, w ~ N(0, I): the model's own process noise (F, L per axis, k x k)
+    F, L, truth, z = ctx.F, ctx.L, ctx.truth, ctx.z
     k = F.shape[0]
-    _rng.normal_into(key, counter + np.uint64(NOISE_STREAM), z)
+    _rng.normal_into(ctx.key, ctx.counter + np.uint64(NOISE_STREAM), z)
     for axis in range(2):
         base = 3 * axis
         for i in range(k):
@@ -221,10 +241,11 @@ def _linear_gaussian_step(F, L, schedule, dt, truth, t, key, counter, out, z):
             out[base + 2] = 0.0
 
 
-def _scheduled_step(F, L, schedule, dt, truth, t, key, counter, out, z):
+def _scheduled_step(ctx, params, out, aux_out):
     # exact integration of the piecewise-constant scripted acceleration over [t, t + dt)
-    ax, ay = scheduled_acceleration(schedule, t)
-    nx, ny = scheduled_acceleration(schedule, t + dt)  # the state's acceleration at t + dt, as at reset
+    truth, dt = ctx.truth, ctx.dt
+    ax, ay = scheduled_acceleration(ctx.schedule, ctx.t)
+    nx, ny = scheduled_acceleration(ctx.schedule, ctx.t + dt)  # the state's acceleration at t + dt, as at reset
     out[0] = truth[0] + dt * truth[1] + 0.5 * dt * dt * ax
     out[1] = truth[1] + dt * ax
     out[2] = nx
@@ -241,25 +262,46 @@ scheduled_step.__doc__ = "True step of a deterministic acceleration schedule, in
 _NO_SCHEDULE = np.zeros((0, 4))
 
 
-def _cv_truth(dt, *, q, alpha, sigma2, schedule):
+def _cv_truth(dt, *, q, alpha, sigma2, schedule, params):
     F, Q = cv_axis(dt, q)
     return F, psd_sqrt(Q), _NO_SCHEDULE
 
 
-def _singer_truth(dt, *, q, alpha, sigma2, schedule):
+def _singer_truth(dt, *, q, alpha, sigma2, schedule, params):
     F, Q = singer_axis(dt, alpha, sigma2)
     return F, psd_sqrt(Q), _NO_SCHEDULE
 
 
-def _maneuver_truth(dt, *, q, alpha, sigma2, schedule):
+def _maneuver_truth(dt, *, q, alpha, sigma2, schedule, params):
     rows = np.asarray(schedule, dtype=np.float64).reshape(-1, 4)
     return np.zeros((3, 3)), np.zeros((3, 3)), rows
 
 
-#: The true target motions: ``Scenario.target_truth`` names an entry. An entry's ``build(dt, *, q,
-#: alpha, sigma2, schedule)`` (the scenario's ``q_cv``, ``singer_alpha``, ``singer_sigma2``,
-#: ``maneuver_schedule``) returns ``(F, L, schedule)`` for its kernel (:data:`TRUTH_SIGNATURE`).
-TRUTH_TABLE = VariantTable("true motion", "target_truth", TRUTH_SIGNATURE)
+def _no_matrices(dt, *, q, alpha, sigma2, schedule, params):
+    # an entry without a builder: it reads its parameters and context, no matrices
+    return np.zeros((2, 2)), np.zeros((2, 2)), _NO_SCHEDULE
+
+
+def _maneuver_init(truth, aux, *, motion, keys):
+    # the state at reset carries the schedule's acceleration at t = 0, as every later step's does
+    acc = motion.acceleration(np.zeros(len(truth)))
+    truth[:, 2], truth[:, 5] = acc[:, 0], acc[:, 1]
+
+
+#: The true target motions: ``Scenario.target_truth`` names an entry. An entry gives its kernel
+#: (:data:`TRUTH_SIGNATURE`), its parameters (``params=``, ``variants.Param``; set as
+#: ``target_truth.<name>``) and the options below; its ``build(dt, *, q, alpha, sigma2, schedule,
+#: params)`` (the scenario's ``q_cv``, ``singer_alpha``, ``singer_sigma2``, ``maneuver_schedule``
+#: and the entry's parameter array) returns ``(F, L, schedule)`` for the record (no builder: 2x2
+#: zeros and no schedule). Options: ``init(truth, aux, *, motion, keys)``, the initial-state hook,
+#: edits the ``(B, 6)`` states a reset starts from the scenario (position, velocity, zero
+#: acceleration) and the ``(B, aux_states)`` extra states (zeros) in place (``motion``: the
+#: :class:`TrueMotion`; ``keys``: the envs' stream keys, for a random start through ``rng``);
+#: ``aux_states``: how many extra states the entry keeps per env (``World.truth_aux``);
+#: ``noise_draws``: the size of the record's ``z`` (default twice the builder's ``k``).
+TRUTH_TABLE = VariantTable(
+    "true motion", "target_truth", TRUTH_SIGNATURE, options={"init": None, "aux_states": 0, "noise_draws": None}
+)
 as_truth_step = function_caster(TRUTH_SIGNATURE)
 TRUTH_TABLE.register(
     "cv", linear_gaussian_step, doc="constant velocity with white-noise acceleration", build=_cv_truth, builtin=True
@@ -277,6 +319,7 @@ TRUTH_TABLE.register(
     doc="scripted piecewise-constant acceleration (the paper's manoeuvre)",
     build=_maneuver_truth,
     builtin=True,
+    init=_maneuver_init,
 )
 
 
@@ -304,7 +347,8 @@ def __getattr__(name):
 
 
 def motion_params(scenario: Scenario) -> dict:
-    """The keyword arguments the motion tables' builders take, read from a scenario."""
+    """The keyword arguments the motion tables' builders share, read from a scenario (a true
+    motion's builder gets its parameter array besides, ``params``)."""
     return dict(
         q=scenario.q_cv, alpha=scenario.singer_alpha, sigma2=scenario.singer_sigma2, schedule=scenario.maneuver_schedule
     )
@@ -319,11 +363,14 @@ def filter_model(scenario: Scenario) -> MotionModel:
 
 
 @njit(cache=True, error_model="numpy")
-def _truth_step_batch(addresses, code, F, L, schedule, dt, truth, t, keys, counter, out):
-    z = np.empty(2 * F.shape[0])
+def _truth_step_batch(
+    addresses, code, params, F, L, schedule, dt, truth, aux, t, uav, keys, counter, draws, out, aux_out
+):
+    z = np.empty(draws)
     step = as_truth_step(addresses[code, 0], addresses[code, 1])
     for b in range(truth.shape[0]):
-        step(F, L, schedule, dt, truth[b], t[b], keys[b], counter[b], out[b], z)
+        ctx = TruthContext(F, L, schedule, dt, truth[b], aux[b], t[b], uav[b], keys[b], counter[b], z)
+        step(ctx, params, out[b], aux_out[b])
 
 
 class TrueMotion:
@@ -332,17 +379,31 @@ class TrueMotion:
 
     ``cv`` and ``singer`` sample the model's own process noise (paper §5.1-5.2);
     ``maneuver`` is the deterministic acceleration schedule of paper §5.3, given as
-    ``(t_start, t_end, ax, ay)`` rows, integrated exactly over each step.
+    ``(t_start, t_end, ax, ay)`` rows, integrated exactly over each step. ``params``: the
+    entry's parameter values by name (validated; unset ones take their defaults).
     """
 
     STREAM = NOISE_STREAM
 
-    def __init__(self, kind: str, dt: float, *, q: float = 0.0, alpha: float = 1.0, sigma2: float = 0.0, schedule=()):
+    def __init__(
+        self,
+        kind: str,
+        dt: float,
+        *,
+        q: float = 0.0,
+        alpha: float = 1.0,
+        sigma2: float = 0.0,
+        schedule=(),
+        params: dict | None = None,
+    ):
         if kind not in TRUTH_TABLE:
             raise ValueError(f"unknown true target motion {kind!r}; use one of {TRUTH_TABLE.names}")
         self.kind, self.dt = kind, dt
         entry = TRUTH_TABLE[kind]
-        F, L, sched = entry.build(dt, q=q, alpha=alpha, sigma2=sigma2, schedule=schedule)
+        #: the entry's parameter array, as its kernel reads it
+        self.params = entry.param_values(params, TRUTH_TABLE.field)
+        build = entry.build or _no_matrices
+        F, L, sched = build(dt, q=q, alpha=alpha, sigma2=sigma2, schedule=schedule, params=self.params.copy())
         self.F_axis = np.ascontiguousarray(F, dtype=np.float64)
         self.L_axis = np.ascontiguousarray(L, dtype=np.float64)
         self.schedule = np.ascontiguousarray(np.asarray(sched, dtype=np.float64).reshape(-1, 4))
@@ -350,6 +411,12 @@ class TrueMotion:
         if self.F_axis.shape != (k, k) or self.L_axis.shape != (k, k) or k not in (2, 3):
             raise ValueError(f"true motion {kind!r} must build 2x2 or 3x3 per-axis F and L, got {F.shape}, {L.shape}")
         self.order = k
+        opts = entry.options
+        #: extra states per env the entry keeps (``World.truth_aux``) and the size of its scratch ``z``
+        self.aux_states = _count(opts["aux_states"], f"true motion {kind!r}: aux_states", 0, 1 << 16)
+        draws = 2 * k if opts["noise_draws"] is None else opts["noise_draws"]
+        self.noise_draws = _count(draws, f"true motion {kind!r}: noise_draws", 0, _rng.STREAMS["truth"][1])
+        self._init = opts["init"]
         #: the entry's code and the table's entry points as this object was built (a snapshot)
         self.code, self.table = entry.code, TRUTH_TABLE.addresses()
 
@@ -357,22 +424,60 @@ class TrueMotion:
         """``(B, 2)`` scripted acceleration at times ``t`` (zero outside the schedule)."""
         return np.array([scheduled_acceleration(self.schedule, float(ti)) for ti in t]).reshape(-1, 2)
 
-    def step(self, truth: np.ndarray, t: np.ndarray, keys: np.ndarray, counter: np.ndarray) -> np.ndarray:
-        """Advance ``(B, 6)`` true states from times ``t`` by one step."""
+    def initial_state(self, truth: np.ndarray, keys: np.ndarray) -> np.ndarray:
+        """Apply the entry's initial-state hook to the ``(B, 6)`` reset states ``truth`` (in place)
+        and return the ``(B, aux_states)`` extra states it starts (zeros without a hook)."""
+        aux = np.zeros((len(truth), self.aux_states))
+        if self._init is not None:
+            self._init(truth, aux, motion=self, keys=keys)
+        if not (np.isfinite(truth).all() and np.isfinite(aux).all()):
+            raise ValueError(f"true motion {self.kind!r}: its initial-state hook left non-finite states")
+        return aux
+
+    def step(
+        self,
+        truth: np.ndarray,
+        t: np.ndarray,
+        keys: np.ndarray,
+        counter: np.ndarray,
+        aux: np.ndarray | None = None,
+        uav: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Advance ``(B, 6)`` true states from times ``t`` by one step; ``aux`` ``(B, aux_states)``
+        (zeros if None) is advanced in place; ``uav`` ``(B, N, 2)`` the UAVs the record shows
+        (none if None)."""
         truth = np.ascontiguousarray(truth, dtype=np.float64)
         B = len(truth)
         out = np.empty_like(truth)
+        if aux is None:
+            aux = np.zeros((B, self.aux_states))
+        if aux.shape != (B, self.aux_states) or aux.dtype != np.float64 or not aux.flags.c_contiguous:
+            raise ValueError(f"aux must be a C-contiguous float64 array of shape {(B, self.aux_states)}")
+        uav = np.zeros((B, 0, 2)) if uav is None else np.ascontiguousarray(uav, dtype=np.float64)
+        aux_out = np.empty_like(aux)
         _truth_step_batch(
             self.table.addresses,
             self.code,
+            self.params,
             self.F_axis,
             self.L_axis,
             self.schedule,
             float(self.dt),
             truth,
+            aux,
             np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))),
+            uav,
             np.ascontiguousarray(keys, dtype=np.uint64),
             np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
+            self.noise_draws,
             out,
+            aux_out,
         )
+        aux[...] = aux_out
         return out
+
+
+def _count(v, what: str, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+        raise ValueError(f"{what}={v!r} must be an integer in [{lo}, {hi}]")
+    return int(v)

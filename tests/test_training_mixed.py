@@ -141,3 +141,30 @@ def test_mixed_config_checks():
     ]:
         with pytest.raises(ValueError, match=match):
             TrainConfig(**kw)
+
+
+def test_init_from_starts_a_fresh_run_from_a_saved_models_weights(trained, tmp_path):
+    """``--init-from`` (a fine-tune): the new run's network before any update is the saved one,
+    decision for decision; a model of another layout or a missing file is refused by name."""
+    from baselines.learned import load_ppo
+    from training.config import TrainConfig
+    from training.train_ppo import InitMismatch, init_weights, make_env, make_model
+
+    cfg, final = trained
+    ft = TrainConfig(out=str(tmp_path / "ft"), **{**PPO_MIXED, "seed": cfg.seed + 7, "init_from": str(final)})
+    base, env = make_env(ft)
+    model = make_model(ft, env, None)
+    assert not np.allclose(_params(model), _params(load_ppo(final)))  # another seed: other random weights
+    init_weights(model, ft.init_from)
+    assert np.array_equal(_params(model), _params(load_ppo(final)))
+    obs = env.reset()
+    a_new, _ = model.predict(obs, deterministic=True)
+    a_src, _ = load_ppo(final).predict(obs, deterministic=True)
+    assert np.array_equal(a_new, a_src)
+
+    plain = TrainConfig(out=str(tmp_path / "plain"), num_envs=2, n_steps=16, batch_size=32, net_arch=[8])
+    _, penv = make_env(plain)
+    with pytest.raises(InitMismatch, match="other layers"):
+        init_weights(make_model(plain, penv, None), str(final))
+    with pytest.raises(ValueError, match="init_from: model file not found: 'nope.zip'"):
+        TrainConfig(out=str(tmp_path / "x"), init_from="nope.zip")

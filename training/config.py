@@ -191,6 +191,11 @@ class TrainConfig(RunConfig):
     features_extractor_kwargs: dict = opt(
         {}, "extractor options as JSON, e.g. '{\"hidden\": 64}' (max_partners is filled in)"
     )
+    init_from: str = opt(
+        "",
+        "a model zip (path or shipped name) whose weights a fresh run starts from, for a fine-tune under "
+        "changed rewards or rules: same network, observation and action layout; '' starts from random weights",
+    )
     eval_also: str = opt(
         "",
         "more held-out scenarios evaluated with eval_scenario, comma-separated (e.g. paper-2uav,paper-4uav): "
@@ -226,6 +231,13 @@ class TrainConfig(RunConfig):
             )
         self._check_run()
         self._check_padded()
+        if not isinstance(self.init_from, str):
+            raise ValueError(f"init_from must be a model zip path or '', got {self.init_from!r}")
+        if self.init_from:
+            from baselines.learned import resolve_model
+
+            if not resolve_model(self.init_from).is_file():
+                raise ValueError(f"init_from: model file not found: {self.init_from!r}")
         rollout = self.n_steps * self.n_slots()
         if rollout > MAX_ROLLOUT:
             raise ValueError(

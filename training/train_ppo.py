@@ -104,6 +104,30 @@ def make_model(cfg: TrainConfig, env, out: Path | None, seed: bool = True) -> PP
     )
 
 
+class InitMismatch(ValueError):
+    """``--init-from`` names a model whose network does not fit this run's."""
+
+
+def init_weights(model: PPO, path: str) -> None:
+    """Copy a saved model's policy weights (actor, critic, log std) into ``model``: a fine-tune.
+
+    The optimiser's moments and the reward normaliser start afresh, as in any new run; refused,
+    naming the first differing tensor, unless the two networks have the same layout.
+    """
+    src = load_ppo(path).policy.state_dict()
+    dst = model.policy.state_dict()
+    if src.keys() != dst.keys():
+        raise InitMismatch(f"--init-from {path}: its network has other layers ({sorted(src.keys() ^ dst.keys())[:3]})")
+    for k, v in src.items():
+        if v.shape != dst[k].shape:
+            raise InitMismatch(
+                f"--init-from {path}: {k} is {tuple(v.shape)} there, {tuple(dst[k].shape)} here "
+                "(a different observation layout, extractor or net_arch)"
+            )
+    model.policy.load_state_dict(src)
+    print(f"starting from the weights of {path}", file=sys.stderr)
+
+
 def train(cfg: TrainConfig) -> Path:
     """Run (or resume) training; returns the path of the final model."""
     torch.set_num_threads(cfg.torch_threads)
@@ -134,6 +158,8 @@ def train(cfg: TrainConfig) -> Path:
         print(f"resuming from {zip_path} at {model.num_timesteps} timesteps", file=sys.stderr)
     if model is None:
         model = make_model(cfg, env, out)
+        if cfg.init_from:
+            init_weights(model, cfg.init_from)
     cfg.save(out / "config.json")
     evalcb = EvalAndCheckpoint(cfg, out, env if isinstance(env, VecNormalize) else None)
     evalcb.verbose = 1
@@ -173,7 +199,10 @@ def main(argv=None) -> None:
             cfg.check_resume(Path(cfg.out) / "config.json")
         except ValueError as e:
             raise SystemExit(f"train_ppo: {e}") from None
-    train(cfg)
+    try:
+        train(cfg)
+    except InitMismatch as e:
+        raise SystemExit(f"train_ppo: {e}") from None
 
 
 if __name__ == "__main__":

@@ -145,3 +145,14 @@ docs: $(DOCS_STAMP)
 
 docs-serve: $(DOCS_STAMP)
 	NO_MKDOCS_2_WARNING=1 $(DOCS_VENV)/bin/mkdocs serve
+
+# The HTML report in a real browser (tests/test_report.py): Debian's chromium, installed with
+# apt-get where it is missing and this runs as root, driven by playwright (the [browser] extra);
+# no browser build is downloaded. Without a chromium the test skips, saying why (-rs).
+.PHONY: test-browser
+test-browser: $(STAMP)
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 \
+		&& apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } \
+		|| echo "test-browser: no chromium and none installable here (Debian: apt-get install chromium)"
+	$(BIN)/python -c 'import playwright' 2>/dev/null || $(BIN)/python -m pip install -q -e ".[browser]"
+	$(BIN)/python -m pytest -q -n 0 -rs tests/test_report.py -k browser

@@ -99,21 +99,27 @@ def replay_data(tracks: dict, dt: float = 1.0, standoff: float = 0.0, frames: in
 
 
 def _inline(text: str) -> str:
-    # the md tables' inline markup: `code` and **bold**, the rest escaped
+    # the md's inline markup: `code`, **bold** and *emphasis*, the rest escaped
     out = html.escape(text, quote=False)
     out = re.sub(r"`([^`]+)`", r"<code>\1</code>", out)
-    return re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", out)
+    out = re.sub(r"\*\*([^*]+)\*\*", r"<b>\1</b>", out)
+    return re.sub(r"(?<![\w*])\*([^*\s](?:[^*]*[^*\s])?)\*(?![\w*])", r"<em>\1</em>", out)
 
 
 def markdown_to_html(md: str) -> str:
     """The subset of markdown the leaderboard writes: headings, pipe tables, images, paragraphs.
 
-    Images are left as ``<img>`` with their path (the caller embeds them); anything else is a
-    paragraph, escaped.
+    Images are left as ``<img>`` with their path (the caller embeds them); consecutive text
+    lines are one paragraph (as markdown reads a wrapped paragraph), escaped; ``> `` lines a note.
     """
-    out, table = [], []
+    out, table, para = [], [], []
 
     def flush():
+        if para:
+            kind, lines = para[0], para[1:]
+            cls = ' class="note"' if kind == "note" else ""
+            out.append(f"<p{cls}>{_inline(' '.join(lines))}</p>")
+            para.clear()
         if table:
             rows = [[c.strip() for c in line.strip().strip("|").split("|")] for line in table]
             head, body = rows[0], [r for r in rows[1:] if not all(re.fullmatch(r":?-{3,}:?", c) for c in r)]
@@ -126,22 +132,37 @@ def markdown_to_html(md: str) -> str:
             )
             table.clear()
 
+    def text(kind, line):
+        if para and para[0] != kind:
+            flush()
+        if not para:
+            para.append(kind)
+        para.append(line.strip())
+
     for line in md.splitlines():
         if line.lstrip().startswith("|"):
+            if para:
+                flush()
             table.append(line)
             continue
-        flush()
+        if table:
+            flush()
         if not line.strip():
-            continue
-        if m := re.match(r"(#{1,4}) (.*)", line):
+            flush()
+        elif m := re.match(r"(#{1,4}) (.*)", line):
+            flush()
             n = len(m.group(1))
             out.append(f"<h{n}>{_inline(m.group(2))}</h{n}>")
         elif imgs := re.findall(r"!\[([^\]]*)\]\(([^)]+)\)", line):
+            flush()
             out += [f'<img alt="{html.escape(a)}" src="{html.escape(s)}">' for a, s in imgs]
         elif line.startswith("> "):
-            out.append(f'<p class="note">{_inline(line[2:])}</p>')
+            text("note", line[2:])
+        elif line.startswith("- "):  # a list item starts its own paragraph
+            flush()
+            text("p", line)
         else:
-            out.append(f"<p>{_inline(line)}</p>")
+            text("p", line)
     flush()
     return "\n".join(out)
 

@@ -23,6 +23,18 @@ def test_markdown_tables_become_html_tables_escaped():
     assert "<td><code>feedback</code></td>" in out and "<td>&lt;x&gt;</td>" in out
 
 
+def test_wrapped_lines_are_one_paragraph_items_and_notes_apart():
+    md = "How to *read*\na table, wrapped.\n\n- note: `a` skipped\n- note: `b` skipped\n> small\n> sample\nafter"
+    out = report.markdown_to_html(md).split("\n")
+    assert out == [
+        "<p>How to <em>read</em> a table, wrapped.</p>",
+        "<p>- note: <code>a</code> skipped</p>",
+        "<p>- note: <code>b</code> skipped</p>",
+        '<p class="note">small sample</p>',
+        "<p>after</p>",
+    ]
+
+
 def test_replay_data_subsamples_and_rounds():
     T = 1501
     t = np.arange(T, dtype=float)
@@ -131,34 +143,72 @@ def test_player_plays_and_scrubs_under_node(page, tmp_path):
     assert res["scrubbed"]["max"] == len(d["t"]) - 1
 
 
-def _browser():
+#: Chromium's switches for a test: no sandbox (CI runs as root), and nothing that reaches the
+#: network on its own (updates, sync, field trials); playwright gives it a fresh profile
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def _browser() -> tuple[str | None, str]:
+    """(the chromium to drive, "") or (None, why the browser test cannot run here)."""
     chromium = next(
         (shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None
     )
+    if chromium is None:
+        return None, "no chromium on PATH (Debian: apt-get install chromium; `make test-browser`)"
     try:
         import playwright.sync_api  # noqa: F401
     except ImportError:
-        return None
-    return chromium
+        return None, "playwright is not installed (pip install -e '.[browser]'; `make test-browser`)"
+    return chromium, ""
 
 
-@pytest.mark.skipif(_browser() is None, reason="no chromium with playwright installed here (nothing is downloaded)")
+@pytest.mark.skipif(_browser()[0] is None, reason=f"browser test skipped: {_browser()[1]}; nothing is downloaded")
 def test_page_renders_in_a_real_browser_and_a_replay_advances(page, tmp_path):
+    """Chromium (Debian's, driven by playwright; never a downloaded build) opens the page from
+    disk: no console error, every table and image there, and the first replay, played, moves its
+    frame, slider, readout and canvas on. The screenshot goes to the test's tmp dir."""
     from playwright.sync_api import sync_playwright
 
-    out, _ = page
+    out, text = page
+    errors = []
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=_browser())
-        tab = browser.new_page()
-        errors = []
-        tab.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-        tab.on("pageerror", lambda e: errors.append(str(e)))
-        tab.goto((out / "leaderboard.html").as_uri())
-        first = tab.locator(".replay").first
-        assert first.get_attribute("data-frame") == "0"
-        first.locator("button").click()
-        tab.wait_for_timeout(500)
-        assert int(first.get_attribute("data-frame")) > 0
-        tab.screenshot(path=str(tmp_path / "report.png"), full_page=True)
-        browser.close()
+        browser = p.chromium.launch(executable_path=_browser()[0], args=CHROMIUM_ARGS, timeout=120_000)
+        try:
+            tab = browser.new_page(viewport={"width": 1280, "height": 900})
+            tab.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            tab.on("pageerror", lambda e: errors.append(str(e)))
+            tab.on("requestfailed", lambda r: errors.append(f"request failed: {r.url}"))
+            tab.goto((out / "leaderboard.html").as_uri(), wait_until="load")
+            assert tab.locator("table").count() == text.count("<table>") > 0
+            # every embedded figure decoded (a broken data URI has naturalWidth 0)
+            widths = tab.eval_on_selector_all("img", "els => els.map(e => e.naturalWidth)")
+            assert widths and min(widths) > 0, widths
+            first = tab.locator(".replay").first
+            assert first.get_attribute("data-frame") == "0"
+            before = {
+                "label": first.locator("span").text_content(),
+                "canvas": first.locator("canvas").evaluate("c => c.toDataURL()"),
+            }
+            first.locator("button").click()
+            tab.wait_for_function("el => +el.dataset.frame >= 5", arg=first.element_handle(), timeout=30_000)
+            first.locator("button").click()  # pause, so the frame read below is the one drawn
+            frame = int(first.get_attribute("data-frame"))
+            assert frame >= 5 and first.locator("button").text_content() == "play"
+            assert int(first.locator("input").input_value()) == frame
+            assert first.locator("span").text_content() != before["label"]
+            assert first.locator("canvas").evaluate("c => c.toDataURL()") != before["canvas"]
+            shot = tmp_path / "report.png"
+            tab.screenshot(path=str(shot), full_page=True)
+            assert shot.stat().st_size > 10_000
+        finally:
+            browser.close()
     assert not errors, errors

@@ -96,7 +96,9 @@ def _leaderboard(plugin_root, out, backend, *extra):
             "--set",
             "horizon=60",
             f"target_truth={TRUTH}",
+            "target_truth.omega=0.02",
             f"reward={REWARD}",
+            "reward.weight=2",
             "--backend",
             backend,
             "--workers",
@@ -116,7 +118,13 @@ def test_the_leaderboard_runs_a_plugin_policy_truth_and_reward(plugin_root, tmp_
     r = _leaderboard(plugin_root, tmp_path, backend)
     assert r.returncode == 0, r.stderr
     board = json.loads((tmp_path / "leaderboard.json").read_text())
-    assert board["config"]["overrides"] == {"horizon": 60, "target_truth": TRUTH, "reward": REWARD}
+    assert board["config"]["overrides"] == {
+        "horizon": 60,
+        "target_truth": TRUTH,
+        "target_truth.omega": 0.02,
+        "reward": REWARD,
+        "reward.weight": 2,
+    }
     text = (tmp_path / "leaderboard.md").read_text()
     assert POLICY in text and "pursuit" in text
 
@@ -137,12 +145,13 @@ def test_train_ppo_trains_on_a_plugin_reward_and_truth(plugin_root, tmp_path):
     r = _run(
         ["-m", "training.train_ppo", "--plugin", PKG, "--reward", REWARD, *PPO_FLAGS]
         + ["--total-timesteps", "256", "--eval-every", "0", "--checkpoint-every", "0", "--out", str(out)]
-        + ["--set", f"target_truth={TRUTH}", "horizon=200"],
+        + ["--set", f"target_truth={TRUTH}", "target_truth.omega=0.02", "horizon=200"],
         _env(plugin_root),
     )
     assert r.returncode == 0, r.stderr
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["reward"] == REWARD and cfg["overrides"]["target_truth"] == TRUTH
+    assert cfg["overrides"]["target_truth.omega"] == 0.02
     assert (out / "final_model.zip").stat().st_size > 0
 
 
@@ -163,7 +172,8 @@ from uavtrack_env import plugins
 
 print(json.dumps({"loaded": plugins.load_plugins(), "dt": uavtrack_env.scenarios.get("paper-2uav").dt}))
 env = uavtrack_env.parallel_env(
-    "paper-2uav", target_truth="demo_turn", reward="demo_neg_range_km", reward_scale=1.0, action_repeat=1
+    "paper-2uav", target_truth="demo_turn", reward="demo_neg_range_km", reward_scale=1.0, action_repeat=1,
+    **{"reward.weight": 2.0, "target_truth.omega": 0.02},
 )
 obs, infos = env.reset(seed=3)
 policy = baselines.make_policy("uavplug_demo.policies:Circle", env)
@@ -195,15 +205,19 @@ def test_an_entry_point_plugin_loads_by_itself_in_parallel_env(plugin_root, tmp_
     rows = np.array(rows)
     reward, x, vx, y, vy = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4]
     action, uav = rows[:, 5:7], rows[:, 7:].reshape(len(rows), -1, 2)
-    # the plugin's reward: minus the mean UAV-target range in km (no penalties are on in paper-2uav)
+    # the plugin's reward: minus its weight (2, set by name) times the mean UAV-target range in km
+    # (no penalties are on in paper-2uav)
     ranges = np.hypot(uav[..., 0] - x[:, None], uav[..., 1] - y[:, None])
-    np.testing.assert_allclose(reward, -ranges.mean(axis=1) / 1000.0, rtol=1e-12)
-    # its truth turns at 0.01 rad/s: constant speed, the heading advancing w dt a step, about a
-    # fixed centre (p + (-vy, vx) / w)
+    np.testing.assert_allclose(reward, -2.0 * ranges.mean(axis=1) / 1000.0, rtol=1e-12)
+    # its truth starts north (its initial-state hook) and turns at the 0.02 rad/s set by name:
+    # constant speed, the heading advancing w dt a step, about a fixed centre (p + (-vy, vx) / w)
+    w = 0.02
     speed = np.hypot(vx, vy)
     assert abs(speed - speed[0]).max() < 1e-9 * speed[0]
-    np.testing.assert_allclose(np.diff(np.unwrap(np.arctan2(vy, vx))), 0.01 * head["dt"], rtol=1e-9)
-    cx, cy = x - vy / 0.01, y + vx / 0.01
+    heading = np.unwrap(np.arctan2(vy, vx))
+    assert heading[0] == pytest.approx(np.pi / 2 + w * head["dt"], rel=1e-12)  # one step after north
+    np.testing.assert_allclose(np.diff(heading), w * head["dt"], rtol=1e-9)
+    cx, cy = x - vy / w, y + vx / w
     assert abs(cx - cx[0]).max() < 1e-6 and abs(cy - cy[0]).max() < 1e-6
     assert (action == [1.0, 0.0]).all()  # the plugin's policy flew
 

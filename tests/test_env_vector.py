@@ -105,6 +105,64 @@ def test_auto_reset_continues_streams_like_parallel_reset():
         np.testing.assert_allclose(np.stack(list(first.values())), obs[2 * b : 2 * b + 2], atol=1e-6)
 
 
+def test_quiet_slots_share_one_read_only_empty_info():
+    """Slots with nothing to report get NO_INFO (read-only; its copies are plain dicts), the
+    slots whose episode ended fresh dicts with their own last observation; observations are
+    new arrays each step, so one kept across a step or an auto-reset does not change."""
+    import copy
+    import pickle
+
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from uavtrack_env.vector import NO_INFO
+
+    venv = uavtrack_env.vector_env(3, "paper-2uav", seed=1, horizon=4)
+    kept = [venv.reset()]
+    kept_copies = [kept[0].copy()]
+    rng = np.random.default_rng(2)
+    for k in range(4):
+        obs, _, dones, infos = venv.step(_actions(rng, 3, 2))
+        assert type(infos) is list and len(infos) == 6
+        if k < 3:
+            assert not dones.any() and all(i is NO_INFO for i in infos)
+            kept.append(obs)
+            kept_copies.append(obs.copy())
+    assert dones.all() and len({id(i) for i in infos}) == 6  # one fresh dict a finished slot
+    last = np.stack([i["terminal_observation"] for i in infos])
+    assert not np.array_equal(last, obs)  # the last observation, not the new episode's first
+    for a, b in zip(kept, kept_copies):
+        np.testing.assert_array_equal(a, b)
+    infos[0]["extra"] = 1  # a finished slot's dict is the caller's
+    assert NO_INFO == {} and len(NO_INFO) == 0 and NO_INFO.get("episode") is None and "x" not in NO_INFO
+    for write in (
+        lambda d: d.__setitem__("x", 1),
+        lambda d: d.update(x=1),
+        lambda d: d.setdefault("x", 1),
+        lambda d: d.pop("x", None),
+        lambda d: d.clear(),
+    ):
+        with pytest.raises(TypeError, match="read-only: copy it first"):
+            write(NO_INFO)
+    assert NO_INFO == {}
+    for c in (
+        NO_INFO.copy(),
+        dict(NO_INFO),
+        copy.copy(NO_INFO),
+        copy.deepcopy(NO_INFO),
+        pickle.loads(pickle.dumps(NO_INFO)),
+    ):
+        assert type(c) is dict and c == {}
+        c["x"] = 1
+    # SB3's wrappers write only into the finished slots' infos: episode stats and normalised
+    # terminal observations arrive there, and nothing leaks into NO_INFO
+    wrapped = VecNormalize(VecMonitor(uavtrack_env.vector_env(2, "paper-2uav", seed=3, horizon=3)))
+    wrapped.reset()
+    for _ in range(3):
+        _, _, dones, infos = wrapped.step(np.zeros((4, 2)))
+    assert dones.all() and all(i["episode"]["l"] == 3 and "terminal_observation" in i for i in infos)
+    assert NO_INFO == {}
+
+
 def test_vector_env_bad_actions():
     venv = uavtrack_env.vector_env(3, "paper-2uav", seed=0)
     venv.reset()

@@ -117,7 +117,7 @@ def reference_state(world, b: int) -> list[tuple[str, float]]:
 
 
 def _assert_matches(obs: np.ndarray, world, max_partners: int | None) -> None:
-    B, N = world.num_envs, world.n_uavs
+    B, N = world.n_envs, world.n_uavs
     assert obs.shape == (B, N, obs_dim(N, max_partners)) and obs.dtype == np.float32
     wrong = []
     for b in range(B):
@@ -133,7 +133,7 @@ def _assert_matches(obs: np.ndarray, world, max_partners: int | None) -> None:
 
 
 def _assert_state_matches(state: np.ndarray, world) -> None:
-    B, N = world.num_envs, world.n_uavs
+    B, N = world.n_envs, world.n_uavs
     assert state.shape == (B, state_dim(N)) and state.dtype == np.float32
     wrong = []
     for b in range(B):
@@ -173,8 +173,8 @@ def test_every_entry_matches_the_table(name, over, steps, seed):
         _assert_matches(observe(w, max_partners=K), w, K)
     _assert_state_matches(global_state(w), w)
     # the uncertainty entry reads det P_pos through info_logdet: the two agree on a live World
-    i, j = w.model.pos_idx
-    log_det = np.array([math.log(np.linalg.det(w.P[b][np.ix_([i, j], [i, j])])) for b in range(w.num_envs)])
+    i, j = w.motion_model.pos_idx
+    log_det = np.array([math.log(np.linalg.det(w.P[b][np.ix_([i, j], [i, j])])) for b in range(w.n_envs)])
     np.testing.assert_allclose(-w.info_logdet, log_det, rtol=1e-9, atol=1e-9)
 
 
@@ -193,7 +193,7 @@ def test_one_uav_has_no_partner_entries():
 def test_clipped_entries_hit_their_ends():
     w = _world("random-3uav", steps=12, seed=6, horizon=100)
     sc = w.scenario
-    m = w.model
+    m = w.motion_model
     est = w.estimate_xy.copy()
     # env 0: UAV 0 5000 km out, UAV 1 half a metre from the estimate (below the 1 m floor),
     # speeds beyond both ends, a target velocity no UAV can match, a nearly exact estimate
@@ -227,3 +227,56 @@ def test_clipped_entries_hit_their_ends():
     assert abs(obs[2, 0, partner[0, 1]] - math.log(3.0) / 5.0) <= ATOL  # log(3 m / 1 m), not log(3 / 0.5)
     state = global_state(w)
     assert state[0, 0] == 1.0 and state[0, 4] == 1.0 and state[0, 9] == -1.0
+
+
+def _compiled_sin_cos():
+    from numba import njit
+
+    @njit
+    def sin_cos(x):
+        s, c = np.empty_like(x), np.empty_like(x)
+        for q in range(x.size):
+            s[q], c[q] = np.sin(x[q]), np.cos(x[q])
+        return s, c
+
+    return sin_cos
+
+
+def test_compiled_sin_is_odd_and_cos_even_to_the_bit():
+    """observe computes sin, cos of each partner separation once per pair and mirrors them
+    (sin(-d) = -sin(d), cos(-d) = cos(d)): that is exact only if the libm the kernels call is
+    symmetric to the bit, checked here on separations across (-2 pi, 2 pi) and its edges."""
+    sin_cos = _compiled_sin_cos()
+    rng = np.random.default_rng(11)
+    x = np.concatenate(
+        [
+            rng.uniform(-2 * np.pi, 2 * np.pi, 200_000),
+            rng.uniform(-1e-3, 1e-3, 1000),
+            np.array([0.0, np.pi, np.pi / 2, np.pi / 4, 3 * np.pi / 4, 2 * np.pi, 1e-300, 0.126, 0.855469, 2.426265]),
+        ]
+    )
+    x = np.concatenate([x, np.nextafter(x, np.inf), np.nextafter(x, -np.inf)])
+    s, c = sin_cos(x)
+    s_neg, c_neg = sin_cos(-x)
+    assert np.array_equal(s_neg, -s) and np.array_equal(c_neg, c)
+
+
+@pytest.mark.parametrize("n_uavs", [2, 3, 5])
+def test_partner_sin_cos_are_those_of_each_ordered_pair(n_uavs):
+    """Each partner entry is exactly float32(sin(phi_j - phi_i)), float32(cos(...)) of the
+    compiled libm on that ordered pair, with phi the kernels' own bearing: the per-pair sharing
+    changes no bit (the oracle test above allows ATOL; this one does not)."""
+    from uavtrack_env.models.fim import bearing_from_target_scalar
+
+    sin_cos = _compiled_sin_cos()
+    starts = tuple((3000.0 * math.cos(2.0 * k), 3000.0 * math.sin(2.0 * k) - 8000.0) for k in range(n_uavs))
+    w = _world("random-3uav", B=4, steps=7, seed=n_uavs, n_uavs=n_uavs, uav_starts=starts)
+    obs = observe(w)
+    for b in range(w.n_envs):
+        ex, ey = (float(v) for v in w.estimate_xy[b])
+        phi = np.array([bearing_from_target_scalar(*w.uav_pos[b, i], ex, ey) for i in range(n_uavs)])
+        for i in range(n_uavs):
+            js = [(i + k) % n_uavs for k in range(1, n_uavs)]
+            s, c = sin_cos(phi[js] - phi[i])
+            np.testing.assert_array_equal(obs[b, i, 8::3][: n_uavs - 1], s.astype(np.float32))
+            np.testing.assert_array_equal(obs[b, i, 9::3][: n_uavs - 1], c.astype(np.float32))

@@ -110,6 +110,12 @@ def _observe_batch(b0, b1, uav, heading, speed, x, idx, info_logdet, t, n_steps,
     mask0 = 8 + 3 * slots
     r = np.empty(N)
     phi = np.empty(N)
+    # sin, cos of the separation phi_j - phi_i, once per pair: phi_i - phi_j is exactly its
+    # negative (IEEE subtraction), and libm's sin is odd and cos even to the bit (glibc reduces
+    # |x| and sets the sign; tests/test_observations.py checks it on this machine's libm), so
+    # the mirrored entries are the numbers a second call would give
+    sep_sin = np.empty((N, N))
+    sep_cos = np.empty((N, N))
     for b in range(b0, b1):
         ex, ey, evx, evy = x[b, idx[0]], x[b, idx[1]], x[b, idx[2]], x[b, idx[3]]
         unc = _uncertainty_scalar(info_logdet[b])
@@ -118,6 +124,12 @@ def _observe_batch(b0, b1, uav, heading, speed, x, idx, info_logdet, t, n_steps,
             dx, dy = uav[b, i, 0] - ex, uav[b, i, 1] - ey  # target -> UAV
             r[i] = np.hypot(dx, dy)
             phi[i] = bearing_from_target_scalar(uav[b, i, 0], uav[b, i, 1], ex, ey)
+        for i in range(N):
+            for j in range(i + 1, N):
+                d = phi[j] - phi[i]
+                sd, cd = np.sin(d), np.cos(d)
+                sep_sin[i, j], sep_sin[j, i] = sd, -sd
+                sep_cos[i, j] = sep_cos[j, i] = cd
         for i in range(N):
             los = phi[i] + np.pi
             beta = heading[b, i] - los
@@ -135,10 +147,9 @@ def _observe_batch(b0, b1, uav, heading, speed, x, idx, info_logdet, t, n_steps,
             o[7] = _clip1(tfrac)
             for k in range(1, N):
                 j = (i + k) % N
-                d = phi[j] - phi[i]
                 base = 8 + 3 * (k - 1)
-                o[base] = np.sin(d)
-                o[base + 1] = np.cos(d)
+                o[base] = sep_sin[i, j]
+                o[base + 1] = sep_cos[i, j]
                 o[base + 2] = _clip1(np.log(max(r[j], 1.0) / max(r[i], 1.0)) / 5.0)
             if padded:
                 for k in range(slots):
@@ -247,24 +258,19 @@ def global_state(world) -> np.ndarray:
     """``(B, state_dim)`` float32 global state (whole team and fused estimate)."""
     sc = world.scenario
     B, N = world.num_envs, world.n_uavs
-    rel = (world.uav_pos - world.estimate_xy[:, None, :]) / 200_000.0
-    per_uav = np.concatenate(
-        [
-            rel,
-            np.sin(world.uav_heading)[..., None],
-            np.cos(world.uav_heading)[..., None],
-            fraction_from_speed(world.uav_speed, sc.v_min, sc.v_max)[..., None],
-        ],
-        axis=-1,
-    ).reshape(B, 5 * N)
-    tail = np.stack(
-        [
-            world.estimate_vel[:, 0] / sc.v_max,
-            world.estimate_vel[:, 1] / sc.v_max,
-            _uncertainty(world),
-            world.t / sc.n_steps,
-            world.detected.sum(axis=1) / N,
-        ],
-        axis=-1,
-    )
-    return np.clip(np.concatenate([per_uav, tail], axis=1), -1.0, 1.0).astype(np.float32)
+    # filled in place, column block by block, each by the same numpy call on the same
+    # contiguous input as a concatenation of the blocks would use (so the same numbers): a
+    # dozen small arrays fewer, which was most of the cost for a lone env
+    out = np.empty((B, 5 * N + 5))
+    per_uav = out[:, : 5 * N].reshape(B, N, 5)
+    per_uav[..., :2] = (world.uav_pos - world.estimate_xy[:, None, :]) / 200_000.0
+    per_uav[..., 2] = np.sin(world.uav_heading)
+    per_uav[..., 3] = np.cos(world.uav_heading)
+    per_uav[..., 4] = fraction_from_speed(world.uav_speed, sc.v_min, sc.v_max)
+    vel = world.estimate_vel
+    out[:, 5 * N] = vel[:, 0] / sc.v_max
+    out[:, 5 * N + 1] = vel[:, 1] / sc.v_max
+    out[:, 5 * N + 2] = _uncertainty(world)
+    out[:, 5 * N + 3] = world.t / sc.n_steps
+    out[:, 5 * N + 4] = world.detected.sum(axis=1) / N
+    return np.clip(out, -1.0, 1.0, out=out).astype(np.float32)

@@ -10,7 +10,11 @@ Two counts, two names: ``n_envs`` is B, the envs (independent tracking problems)
 SB3 needs it; the ``num_envs=`` keyword of ``vector_env(...)`` is the older name of ``n_envs``.
 
 The per-slot info dicts stay light (SB3 wants one dict per slot per step); the team
-picture and the truth are batched arrays on ``team()`` and ``truth()``.
+picture and the truth are batched arrays on ``team()`` and ``truth()``. A slot with nothing
+to report (every slot but those whose episode just ended) gets :data:`NO_INFO`, one shared
+empty dict that refuses writes: SB3 only reads the infos of such slots (``.get``, ``in``,
+``copy()``; its wrappers write only into the infos that hold a ``terminal_observation``, which
+are fresh dicts), and building B·N empty dicts a step cost a tenth of a 4096-env step.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from . import scenarios as _scenarios
 from .actions import action_space, check_action_batch
-from .observations import global_state, obs_dim, observe, state_dim
+from .observations import Observer, global_state, obs_dim, state_dim
 from .parallel import record_env0
 from .team import TeamPicture
 from .world import World
@@ -40,6 +44,38 @@ def resolve_n_envs(n_envs: int | None, num_envs: int | None, default: int = 1) -
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
+
+
+class _NoInfo(dict):
+    """An empty info dict that refuses writes (:data:`NO_INFO`, shared by every quiet slot)."""
+
+    __slots__ = ()
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError(
+            "this slot's info is NO_INFO, one empty dict shared by every slot with nothing to report, "
+            "and read-only: copy it first (info = dict(info)) to add entries"
+        )
+
+    __setitem__ = __delitem__ = __ior__ = update = setdefault = pop = popitem = clear = _refuse
+
+    def __repr__(self) -> str:
+        return "{}"
+
+    # a copy, a deep copy or an unpickled one is a plain dict of its own, free to write
+    def __copy__(self) -> dict:
+        return {}
+
+    def __deepcopy__(self, memo) -> dict:
+        return {}
+
+    def __reduce__(self):
+        return dict, ()
+
+
+#: The info of a slot with nothing to report this step: an empty, read-only ``dict`` (its
+#: ``copy()`` is a plain, writable one), the same object in every such slot and every step.
+NO_INFO = _NoInfo()
 
 
 class SlotVecEnv(VecEnv):
@@ -107,6 +143,10 @@ class SlotVecEnv(VecEnv):
             w.reset(seeds=None if seeds is None else seeds[self._env0[k] : self._env0[k + 1]])
         self._reset_seeds()
         self._reset_options()
+
+    def _quiet_infos(self) -> list[dict[str, Any]]:
+        # one list a step (callers may keep it), every entry the shared NO_INFO
+        return [NO_INFO] * self.n_slots
 
     @staticmethod
     def _mark_truncated(infos: list[dict[str, Any]], obs: np.ndarray, slots) -> None:
@@ -177,6 +217,7 @@ class UavTrackVecEnv(SlotVecEnv):
         self.state_space = spaces.Box(-1.0, 1.0, (state_dim(self.n_agents),), np.float32)
         obs_space = spaces.Box(-1.0, 1.0, (obs_dim(self.n_agents, self.scenario.max_partners),), np.float32)
         self._init_slots([self.world], obs_space)
+        self._observer = Observer(self.world)
         if seed is not None:
             self.seed(seed)
 
@@ -203,7 +244,7 @@ class UavTrackVecEnv(SlotVecEnv):
         done = self.world.truncated
         dones = np.repeat(done, self.n_agents)
         obs = self._flat_obs()
-        infos: list[dict[str, Any]] = [{} for _ in range(self.n_slots)]
+        infos = self._quiet_infos()
         if done.any():
             self._mark_truncated(infos, obs, np.flatnonzero(dones))
             self.world.reset(mask=done)
@@ -256,4 +297,6 @@ class UavTrackVecEnv(SlotVecEnv):
         return global_state(self.world)
 
     def _flat_obs(self) -> np.ndarray:
-        return observe(self.world).reshape(self.n_slots, -1)
+        # a new array each step, as SB3's own VecEnvs hand out (a caller may keep the last
+        # one): allocating it costs ~1 us, the compiled observe writes it in place
+        return self._observer().reshape(self.n_slots, -1)

@@ -169,15 +169,7 @@ def main(argv=None) -> dict:
         torch.set_num_threads(args.torch_threads)
     info = common.machine_info()
     notes = {}
-    try:
-        import vmas  # noqa: F401
-
-        have_vmas = True
-    except ImportError as e:
-        if common.peers_required():
-            raise
-        have_vmas = False
-        notes["vmas"] = f"vmas not installed ({e}); `make bench` installs it via the [bench] extra"
+    have_vmas = common.have_peer(("vmas",), "vmas", "`make bench` installs it via the [bench] extra", notes)
     jax = None
     if args.no_jax:
         notes["jaxmarl"] = "skipped (--no-jax)"

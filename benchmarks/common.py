@@ -65,6 +65,22 @@ def peers_required() -> bool:
     return os.environ.get(REQUIRE_PEERS_VAR, "") not in ("", "0")
 
 
+def have_peer(modules: tuple[str, ...], name: str, hint: str, notes: dict) -> bool:
+    """True when every module of a peer imports; else a note under ``notes[name]`` saying why and
+    ``hint`` (how to install it), or the ImportError itself where peers are required."""
+    import importlib
+
+    try:
+        for m in modules:
+            importlib.import_module(m)
+    except ImportError as e:
+        if peers_required():
+            raise
+        notes[name] = f"{name} not installed ({e}); {hint}"
+        return False
+    return True
+
+
 def simple_spread():
     """MPE2's ``simple_spread`` module under whichever versioned name the installed mpe2 has.
 

@@ -131,6 +131,30 @@ def test_batched_env_passes_check_env_specs(name, overrides):
         assert torch.equal(a[f], b["team", f]), f
 
 
+@pytest.mark.parametrize("infos", [True, "scalars", False])
+def test_unchecked_tensordicts_equal_the_checked_ones(infos):
+    """On the CPU each step's tensordict is built without TensorDict's per-value checks: the
+    checked constructor, on the same seeds and actions, gives the same keys, shapes, dtypes
+    and values, through an auto-reset (horizon 3, 7 steps)."""
+    envs = [uavtrack_env.torchrl_env(2, "paper-3uav", seed=4, horizon=3, infos=infos) for _ in range(2)]
+    assert envs[0]._unchecked
+    envs[1]._unchecked = False
+    tds = [e.reset() for e in envs]
+    g = torch.Generator().manual_seed(5)
+    for _ in range(7):
+        act = torch.rand(2, 3, 2, generator=g) * 2 - 1
+        outs = []
+        for k, e in enumerate(envs):
+            tds[k].set(("uav", "action"), act.clone())
+            out, tds[k] = e.step_and_maybe_reset(tds[k])
+            outs.append(out)
+        a, b = (o.exclude(("uav", "action")) for o in outs)
+        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        for key in b.keys(True, True):
+            assert a[key].dtype == b[key].dtype and torch.equal(a[key], b[key]), key
+        assert a.batch_size == b.batch_size and a["next", "uav"].batch_size == b["next", "uav"].batch_size == (2, 3)
+
+
 def _replay_parallel(name, seed, acts, horizon, episodes):
     """What parallel_env gives for one env: per decision (obs, reward, state, done, infos),
     episode after episode, the first seeded and the next ones continuing the stream."""

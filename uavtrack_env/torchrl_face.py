@@ -53,7 +53,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from . import scenarios as _scenarios
-from .observations import global_state, obs_dim, observe, state_dim
+from .observations import Observer, global_state, obs_dim, state_dim
 from .team import TeamPicture
 from .vector import resolve_n_envs
 from .world import World
@@ -181,6 +181,9 @@ class UavTrackTorchRLEnv(EnvBase):
         self.n_agents = N = self.scenario.n_uavs
         self.possible_agents = [f"uav_{i}" for i in range(N)]
         self.with_infos = infos
+        self._observer = Observer(self.world)
+        self._group_batch = torch.Size([B, N])
+        self._unchecked = self.device.type == "cpu" and hasattr(TensorDict, "_new_unsafe")
         # per env, the seed its next reset uses (None: continue its stream)
         self._pending: list[int | None] = [None] * B
         self._make_specs()
@@ -250,33 +253,41 @@ class UavTrackTorchRLEnv(EnvBase):
         return self._output(reward=reward)
 
     def _output(self, reward: np.ndarray | None) -> TensorDictBase:
-        B, N, dev = self.n_envs, self.n_agents, self.device
-        done = torch.from_numpy(self.world.truncated.copy())[:, None]
+        B, N = self.n_envs, self.n_agents
+        done_np = self.world.truncated
+        done = torch.from_numpy(done_np[:, None])  # a new array: truncated is computed per call
         never = torch.zeros_like(done)
-
-        def per_uav(x: torch.Tensor) -> torch.Tensor:
-            return x[:, None].expand(B, N, *x.shape[1:]).clone()
-
+        # per UAV: the env's flags and reward repeated, as new arrays (np.repeat copies)
+        done_uav = torch.from_numpy(np.repeat(done_np, N).reshape(B, N, 1))
         group = {
-            "observation": torch.from_numpy(observe(self.world)),
-            "done": per_uav(done),
-            "terminated": per_uav(never),
-            "truncated": per_uav(done),
+            "observation": torch.from_numpy(self._observer()),
+            "done": done_uav,
+            "terminated": torch.zeros_like(done_uav),
+            "truncated": done_uav.clone(),
         }
         if reward is not None:
-            group["reward"] = per_uav(torch.from_numpy(reward.astype(np.float32))[:, None])
+            group["reward"] = torch.from_numpy(np.repeat(reward.astype(np.float32), N).reshape(B, N, 1))
         out = {
-            GROUP: TensorDict(group, batch_size=(B, N)),
+            GROUP: self._tensordict(group, self._group_batch),
             "state": torch.from_numpy(global_state(self.world)),
             "done": done,
             "terminated": never,
             "truncated": done.clone(),
         }
         if self.with_infos:
-            # nested dicts of tensors: TensorDict nests them itself (from_dict looks up an import
-            # spec per value, which doubled the whole step at B = 1)
+            # nested dicts of tensors: the constructor nests them itself (from_dict looks up an
+            # import spec per value, which doubled the whole step at B = 1)
             out["info"] = _as_tensors(self._info_arrays())
-        return TensorDict(out, batch_size=(B,), device=dev)
+        return self._tensordict(out, self.batch_size)
+
+    def _tensordict(self, source: dict, batch_size: torch.Size) -> TensorDictBase:
+        # TensorDict(...) validates every value's shape and device, and was half of a B = 1
+        # step. On a CPU env every value above is a new CPU tensor built with its spec's shape
+        # (check_env_specs, tested, checks them), so the unchecked constructor TorchRL's own
+        # gym-like envs use is safe; on another device the checked one also moves them there.
+        if self._unchecked:
+            return TensorDict._new_unsafe(source, batch_size=batch_size, device=self.device)
+        return TensorDict(source, batch_size=batch_size, device=self.device)
 
     def _info_arrays(self) -> dict:
         # the ParallelEnv's infos, batched, plus the one number a logger plots first

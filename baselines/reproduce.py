@@ -33,7 +33,9 @@ from uavtrack_env.fim import bearings_from_target
 from . import backends, figures, metrics, stats
 from .atomic import write_json, write_text
 from .evaluation import EpisodeSpec, merge
-from .leaderboard import APPROACH_S, int_at_least, markdown_table, summary_row
+from .leaderboard import int_at_least
+from .ranking import APPROACH_S, summary_row
+from .tables import markdown_table
 
 PAPER = ["paper-2uav", "paper-3uav", "paper-4uav"]
 MANEUVER = ["maneuver-2uav", "maneuver-3uav", "maneuver-4uav"]
@@ -209,26 +211,24 @@ def _t(v) -> str:
 
 
 # -- the analyses ----------------------------------------------------------------------------
-def windows_table(res: dict, seeds: list[int], arrivals: dict) -> tuple[list[str], dict]:
-    """Feedback vs LGVF over the four windows: markdown lines and the numbers."""
-    md = [
-        "| scenario | window | pos RMS feedback [m] | pos RMS LGVF [m] | paired difference [m] | position cut | "
-        "vel RMS feedback [m/s] | vel RMS LGVF [m/s] | velocity cut |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
+#: The four windows of the feedback-vs-LGVF table [s] (``None``: until a UAV reaches R0, per seed).
+WINDOWS = {
+    "0-800 s": (0.0, APPROACH_S),
+    "100-800 s": (100.0, APPROACH_S),
+    "until a UAV reaches R0": None,
+    "whole episode": (0.0, None),
+}
+
+
+def windows_numbers(res: dict, seeds: list[int], arrivals: dict) -> dict:
+    """Feedback vs LGVF over the :data:`WINDOWS`, per paper scenario."""
     out = {}
     for sc in PAPER:
         fb, lg = res[f"{sc}/feedback"], res[f"{sc}/lgvf"]
         t_end = np.minimum(arrivals[f"{sc}/feedback"], arrivals[f"{sc}/lgvf"])
-        wins = {
-            "0-800 s": (0.0, APPROACH_S),
-            "100-800 s": (100.0, APPROACH_S),
-            "until a UAV reaches R0": None,
-            "whole episode": (0.0, None),
-        }
         head = {k: stats.mean_ci(window_rms(r, "pos_sq", 0.0, 100.0)) for k, r in (("feedback", fb), ("lgvf", lg))}
         out[sc] = {"arrival_median_s": float(np.median(t_end)), "pos_0_100": {k: e.as_dict() for k, e in head.items()}}
-        for name, w in wins.items():
+        for name, w in WINDOWS.items():
             if w is None:
                 vals = {
                     k: (until_rms(r, "pos_sq", t_end), until_rms(r, "vel_sq", t_end))
@@ -250,15 +250,34 @@ def windows_table(res: dict, seeds: list[int], arrivals: dict) -> tuple[list[str
                 "vel_lgvf": stats.mean_ci(vl).as_dict(),
                 "vel_cut_pct": cv.as_dict(),
             }
-            label = name if w is not None else f"until a UAV reaches R0 (median {np.median(t_end):.0f} s)"
+    return out
+
+
+def _e(d: dict) -> stats.Estimate:
+    # an Estimate back from its as_dict() form
+    return stats.Estimate(**d)
+
+
+def windows_md(win: dict) -> list[str]:
+    """The windows table and its note, from :func:`windows_numbers`."""
+    md = [
+        "| scenario | window | pos RMS feedback [m] | pos RMS LGVF [m] | paired difference [m] | position cut | "
+        "vel RMS feedback [m/s] | vel RMS LGVF [m/s] | velocity cut |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for sc in PAPER:
+        for name, w in WINDOWS.items():
+            r = win[sc][name]
+            label = name if w is not None else f"until a UAV reaches R0 (median {win[sc]['arrival_median_s']:.0f} s)"
             md.append(
-                f"| {sc} | {label} | {stats.mean_ci(pf).fmt()} | {stats.mean_ci(pl).fmt()} | "
-                f"{d.diff.fmt()} | {_pct_fmt(cp)} | {stats.mean_ci(vf).fmt('{:.3f}')} | "
-                f"{stats.mean_ci(vl).fmt('{:.3f}')} | {_pct_fmt(cv)} |"
+                f"| {sc} | {label} | {_e(r['pos_feedback']).fmt()} | {_e(r['pos_lgvf']).fmt()} | "
+                f"{_e(r['pos_diff']['diff']).fmt()} | {_pct_fmt(_e(r['pos_cut_pct']))} | "
+                f"{_e(r['vel_feedback']).fmt('{:.3f}')} | {_e(r['vel_lgvf']).fmt('{:.3f}')} | "
+                f"{_pct_fmt(_e(r['vel_cut_pct']))} |"
             )
     md.append("")
-    f2, l2 = (stats.Estimate(**out["paper-2uav"]["pos_0_100"][k]) for k in ("feedback", "lgvf"))
-    c0, c1 = (stats.Estimate(**out["paper-2uav"][w]["pos_cut_pct"]) for w in ("0-800 s", "100-800 s"))
+    f2, l2 = (stats.Estimate(**win["paper-2uav"]["pos_0_100"][k]) for k in ("feedback", "lgvf"))
+    c0, c1 = (stats.Estimate(**win["paper-2uav"][w]["pos_cut_pct"]) for w in ("0-800 s", "100-800 s"))
     md.append(
         f"What the window does: over the first 100 s both policies have large errors "
         f"(paper-2uav: feedback {f2.fmt()} m, LGVF {l2.fmt()} m, several times their later level): the "
@@ -267,20 +286,20 @@ def windows_table(res: dict, seeds: list[int], arrivals: dict) -> tuple[list[str
         f"0-800 s mean and pull the cut to {c0.fmt('{:.1f}')} %; without them (100-800 s) it is "
         f"{c1.fmt('{:.1f}')} %. The paper's window is unknown, so both are in the claims table.\n"
     )
-    return md, out
+    return md
 
 
-def gate_table(res: dict) -> tuple[list[str], dict]:
+#: The two LGVF forms of the gate table: label, run key.
+GATE_FORMS = (("gated (default, ρ ≤ 1.5 R0)", "lgvf"), ("always on", "lgvf-always"))
+
+
+def gate_numbers(res: dict) -> dict:
     """The LGVF phase-keeping gate: the 0-800 s cut against gated and always-on LGVF."""
-    md = [
-        "| scenario | LGVF form | pos RMS LGVF 0-800 s [m] | position cut | velocity cut | δ between UAVs at 800 s (seed 0) |",
-        "|---|---|---|---|---|---|",
-    ]
     out = {}
     for sc in PAPER:
         fb = res[f"{sc}/feedback"]
         pf, vf = window_rms(fb, "pos_sq", 0, APPROACH_S), window_rms(fb, "vel_sq", 0, APPROACH_S)
-        for form, key in (("gated (default, ρ ≤ 1.5 R0)", "lgvf"), ("always on", "lgvf-always")):
+        for _, key in GATE_FORMS:
             lg = res[f"{sc}/{key}"]
             pl, vl = window_rms(lg, "pos_sq", 0, APPROACH_S), window_rms(lg, "vel_sq", 0, APPROACH_S)
             cp, cv = cut(pf, pl), cut(vf, vl)
@@ -294,20 +313,27 @@ def gate_table(res: dict) -> tuple[list[str], dict]:
                 "vel_cut_pct": cv.as_dict(),
                 "spread_800s_deg": float(spread),
             }
-            md.append(
-                f"| {sc} | {form} | {stats.mean_ci(pl).fmt()} | {_pct_fmt(cp)} | {_pct_fmt(cv)} | {spread:.0f}° |"
-            )
-    return md, out
+    return out
 
 
-def entropy_table(res: dict) -> tuple[list[str], dict]:
-    """Feedback vs RHO: entropy gap in nats (paired) with the percentage beside, formation, latency."""
+def gate_md(gate: dict) -> list[str]:
+    """The gate table, from :func:`gate_numbers`."""
     md = [
-        "| scenario | entropy feedback [nats] | entropy RHO [nats] | gap feedback − RHO [nats] | gap [%] | "
-        "formed feedback | formed RHO | median formation feedback | median formation RHO | latency feedback [µs] | "
-        "latency RHO [µs] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | LGVF form | pos RMS LGVF 0-800 s [m] | position cut | velocity cut | δ between UAVs at 800 s (seed 0) |",
+        "|---|---|---|---|---|---|",
     ]
+    for sc in PAPER:
+        for form, key in GATE_FORMS:
+            r = gate[sc][key]
+            md.append(
+                f"| {sc} | {form} | {_e(r['pos_lgvf']).fmt()} | {_pct_fmt(_e(r['pos_cut_pct']))} | "
+                f"{_pct_fmt(_e(r['vel_cut_pct']))} | {r['spread_800s_deg']:.0f}° |"
+            )
+    return md
+
+
+def entropy_numbers(res: dict) -> dict:
+    """Feedback vs RHO: entropy gap in nats (paired) with the percentage beside, formation, latency."""
     out = {}
     for sc in PAPER:
         fb, rh = res[f"{sc}/feedback"], res[f"{sc}/rho"]
@@ -329,13 +355,27 @@ def entropy_table(res: dict) -> tuple[list[str], dict]:
             "latency_feedback_us": fb["latency_us"],
             "latency_rho_us": rh["latency_us"],
         }
+    return out
+
+
+def entropy_md(ent: dict) -> list[str]:
+    """The feedback-vs-RHO table, from :func:`entropy_numbers`."""
+    md = [
+        "| scenario | entropy feedback [nats] | entropy RHO [nats] | gap feedback − RHO [nats] | gap [%] | "
+        "formed feedback | formed RHO | median formation feedback | median formation RHO | latency feedback [µs] | "
+        "latency RHO [µs] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for sc in PAPER:
+        r = ent[sc]
         md.append(
-            f"| {sc} | {stats.mean_ci(hf).fmt('{:.3f}')} | {stats.mean_ci(hr).fmt('{:.3f}')} | "
-            f"{gap.diff.fmt('{:+.3f}')} | {pct.fmt('{:+.2f}')} | {_pct_fmt(formation_rate(fb), '{:.0f}')} | "
-            f"{_pct_fmt(formation_rate(rh), '{:.0f}')} | {_t(_nanmedian(tf))} | {_t(_nanmedian(tr))} | "
-            f"{fb['latency_us']:.0f} | {rh['latency_us']:.0f} |"
+            f"| {sc} | {_e(r['entropy_feedback']).fmt('{:.3f}')} | {_e(r['entropy_rho']).fmt('{:.3f}')} | "
+            f"{_e(r['gap_nats']['diff']).fmt('{:+.3f}')} | {_e(r['gap_pct']).fmt('{:+.2f}')} | "
+            f"{_pct_fmt(_e(r['formation_rate_feedback']), '{:.0f}')} | "
+            f"{_pct_fmt(_e(r['formation_rate_rho']), '{:.0f}')} | {_t(r['formation_median_feedback_s'])} | "
+            f"{_t(r['formation_median_rho_s'])} | {r['latency_feedback_us']:.0f} | {r['latency_rho_us']:.0f} |"
         )
-    return md, out
+    return md
 
 
 def _nanmedian(x) -> float:
@@ -343,7 +383,16 @@ def _nanmedian(x) -> float:
     return float(np.nanmedian(x)) if np.isfinite(x).any() else float("nan")
 
 
-def three_uav_table(res: dict, seeds: list[int]) -> tuple[list[str], dict]:
+#: The paper-3uav feedback variants of the formation table: label, run key.
+THREE_UAV_VARIANTS = (
+    ("default starts, 1500 s (the page's run)", "feedback"),
+    ("default starts, the first restoration (1° switch, UAV 2 unpaced)", "feedback-1deg-unpaced"),
+    ("wider starts (±40 km across the line of sight), 1500 s", "feedback-wide"),
+    (f"default starts, {LONG_HORIZON_S:.0f} s horizon", "feedback-long"),
+)
+
+
+def three_uav_numbers(res: dict, seeds: list[int]) -> dict:
     """paper-3uav feedback: formation by variant, with the bearing-rate bound."""
     sc = scenarios.get("paper-3uav")
     starts = np.asarray(sc.uav_starts if sc.uav_starts is not None else scenarios.default_starts(sc.n_uavs), float)
@@ -353,18 +402,8 @@ def three_uav_table(res: dict, seeds: list[int]) -> tuple[list[str], dict]:
     d13 = abs(math.remainder(phi0[2] - phi0[0], 2 * math.pi))
     r0 = float(np.linalg.norm(rel, axis=1).mean())
     t_bound = (2 * math.pi / 3 - d13) * r0 / (2 * sc.v_cruise)
-    md = [
-        "| variant | formed by the horizon (within 5°) | median formation time | formation error at the horizon, median |",
-        "|---|---|---|---|",
-    ]
-    variants = [
-        ("default starts, 1500 s (the page's run)", "feedback"),
-        ("default starts, the first restoration (1° switch, UAV 2 unpaced)", "feedback-1deg-unpaced"),
-        ("wider starts (±40 km across the line of sight), 1500 s", "feedback-wide"),
-        (f"default starts, {LONG_HORIZON_S:.0f} s horizon", "feedback-long"),
-    ]
     out = {"bound_s": t_bound, "delta13_start_deg": math.degrees(d13), "range_start_m": r0}
-    for label, key in variants:
+    for _, key in THREE_UAV_VARIANTS:
         r = res[f"paper-3uav/{key}"]
         rate, t = formation_rate(r), _nanmedian(ttf(r))
         fe = np.degrees(r["series"]["form_err"][:, -1])
@@ -374,8 +413,22 @@ def three_uav_table(res: dict, seeds: list[int]) -> tuple[list[str], dict]:
             "final_formation_err_deg_median": float(np.median(fe)),
             "min_formation_err_deg_median": float(np.median(np.degrees(r["series"]["form_err"].min(axis=1)))),
         }
-        md.append(f"| {label} | {_pct_fmt(rate, '{:.0f}')} | {_t(t)} | {np.median(fe):.1f}° |")
-    return md, out
+    return out
+
+
+def three_uav_md(three: dict) -> list[str]:
+    """The 3-UAV formation table, from :func:`three_uav_numbers`."""
+    md = [
+        "| variant | formed by the horizon (within 5°) | median formation time | formation error at the horizon, median |",
+        "|---|---|---|---|",
+    ]
+    for label, key in THREE_UAV_VARIANTS:
+        r = three[key]
+        md.append(
+            f"| {label} | {_pct_fmt(_e(r['formation_rate_pct']), '{:.0f}')} | {_t(r['formation_median_s'])} | "
+            f"{r['final_formation_err_deg_median']:.1f}° |"
+        )
+    return md
 
 
 #: Windows [s] of the Fig. 22(b) check: before the 550 s change, the rise after it, the rest of
@@ -400,9 +453,40 @@ def fig22_values(r: dict) -> dict:
     return v
 
 
-def maneuver_tables(res: dict) -> tuple[list[str], dict]:
+def _sigma2_key(s2: float) -> str:
+    # the run of the σ²_a sensitivity: the default value is the main feedback run
+    return "maneuver-2uav/feedback" if s2 == SIGMA2_VALUES[0] else f"maneuver-2uav/feedback-s2={s2}"
+
+
+def maneuver_numbers(res: dict) -> dict:
     """The Fig. 22(b) velocity-error check and the σ²_a sensitivity against NEES."""
     out = {}
+    for sc in MANEUVER:
+        for p in ("feedback", "lgvf"):
+            v = fig22_values(res[f"{sc}/{p}"])
+            out.setdefault(sc, {})[p] = {
+                k: (v[k].as_dict() if k in ("rise", "excess") else stats.mean_ci(v[k]).as_dict()) for k in v
+            }
+    for s2 in SIGMA2_VALUES:
+        r = res[_sigma2_key(s2)]
+        v = fig22_values(r)
+        row = summary_row(r)
+        vw, pw = window_rms(r, "vel_sq"), window_rms(r, "pos_sq")
+        out.setdefault("sigma2", {})[str(s2)] = {
+            "rise": v["rise"].as_dict(),
+            "excess": v["excess"].as_dict(),
+            "vel_after_end": stats.mean_ci(v["after_end"]).as_dict(),
+            "vel_whole": stats.mean_ci(vw).as_dict(),
+            "pos_whole": stats.mean_ci(pw).as_dict(),
+            "anees": row["anees"],
+            "anees_band": row["anees_band"],
+            "anees_in_band": row["anees_in_band"],
+        }
+    return out
+
+
+def maneuver_md(man: dict) -> list[str]:
+    """The Fig. 22(b) table and the σ²_a table, from :func:`maneuver_numbers`."""
     md = [
         "The paper's Fig. 22(b): the velocity error grows over 550-1000 s, when the acceleration "
         "switches from (+0.075, −0.075) to (−0.15, +0.15) m/s². Per seed, the RMS velocity error over "
@@ -415,14 +499,11 @@ def maneuver_tables(res: dict) -> tuple[list[str], dict]:
     ]
     for sc in MANEUVER:
         for p in ("feedback", "lgvf"):
-            v = fig22_values(res[f"{sc}/{p}"])
-            out.setdefault(sc, {})[p] = {
-                k: (v[k].as_dict() if k in ("rise", "excess") else stats.mean_ci(v[k]).as_dict()) for k in v
-            }
+            v = man[sc][p]
             md.append(
                 f"| {sc} | {p} | "
-                + " | ".join(stats.mean_ci(v[k]).fmt("{:.3f}") for k in FIG22_WINDOWS)
-                + f" | {v['rise'].diff.fmt('{:+.3f}')} | {v['excess'].diff.fmt('{:+.3f}')} |"
+                + " | ".join(_e(v[k]).fmt("{:.3f}") for k in FIG22_WINDOWS)
+                + f" | {_e(v['rise']['diff']).fmt('{:+.3f}')} | {_e(v['excess']['diff']).fmt('{:+.3f}')} |"
             )
     md += [
         "",
@@ -437,32 +518,19 @@ def maneuver_tables(res: dict) -> tuple[list[str], dict]:
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for s2 in SIGMA2_VALUES:
-        r = res["maneuver-2uav/feedback" if s2 == SIGMA2_VALUES[0] else f"maneuver-2uav/feedback-s2={s2}"]
-        v = fig22_values(r)
-        row = summary_row(r)
-        vw, pw = window_rms(r, "vel_sq"), window_rms(r, "pos_sq")
-        out.setdefault("sigma2", {})[str(s2)] = {
-            "rise": v["rise"].as_dict(),
-            "excess": v["excess"].as_dict(),
-            "vel_after_end": stats.mean_ci(v["after_end"]).as_dict(),
-            "vel_whole": stats.mean_ci(vw).as_dict(),
-            "pos_whole": stats.mean_ci(pw).as_dict(),
-            "anees": row["anees"],
-            "anees_band": row["anees_band"],
-            "anees_in_band": row["anees_in_band"],
-        }
-        lo, hi = row["anees_band"]
+        r = man["sigma2"][str(s2)]
+        lo, hi = r["anees_band"]
         md.append(
-            f"| {s2} | {v['rise'].diff.fmt('{:+.3f}')} | {v['excess'].diff.fmt('{:+.3f}')} | "
-            f"{stats.mean_ci(v['after_end']).fmt('{:.3f}')} | {stats.mean_ci(vw).fmt('{:.3f}')} | "
-            f"{stats.mean_ci(pw).fmt()} | {row['anees']:.2f} | [{lo:.2f}, {hi:.2f}] | "
-            f"{100 * row['anees_in_band']:.0f} % |"
+            f"| {s2} | {_e(r['rise']['diff']).fmt('{:+.3f}')} | {_e(r['excess']['diff']).fmt('{:+.3f}')} | "
+            f"{_e(r['vel_after_end']).fmt('{:.3f}')} | {_e(r['vel_whole']).fmt('{:.3f}')} | "
+            f"{_e(r['pos_whole']).fmt()} | {r['anees']:.2f} | [{lo:.2f}, {hi:.2f}] | "
+            f"{100 * r['anees_in_band']:.0f} % |"
         )
-    return md, out
+    return md
 
 
-def claims(res: dict, win: dict, ent: dict, three: dict, man: dict) -> tuple[list[str], list[dict]]:
-    """The claims table: each paper claim, the paper's figure, ours with its CI, direction and ratio."""
+def claim_rows(res: dict, win: dict, ent: dict, three: dict, man: dict) -> list[dict]:
+    """The claims table's rows: each paper claim, the paper's figure, ours with its CI, direction and ratio."""
     rows = []
 
     def add(claim, paper, paper_val, ours: stats.Estimate | None, ours_txt, same, setup):
@@ -588,6 +656,11 @@ def claims(res: dict, win: dict, ent: dict, three: dict, man: dict) -> tuple[lis
         all(a < b / 10 for a, b in lat),
         "median latency per team decision, on this (shared) machine",
     )
+    return rows
+
+
+def claims_md(rows: list[dict]) -> list[str]:
+    """The claims table, from :func:`claim_rows`."""
     md = ["| claim | paper | ours (95 % CI) | same direction? | ours / paper | set-up |", "|---|---|---|---|---|---|"]
     for r in rows:
         ratio = "–" if r["ratio"] is None else f"{r['ratio']:.2f}"
@@ -595,7 +668,7 @@ def claims(res: dict, win: dict, ent: dict, three: dict, man: dict) -> tuple[lis
             f"| {r['claim']} | {r['paper']} | {r['ours_text']} | {'yes' if r['same_direction'] else '**no**'} | "
             f"{ratio} | {r['setup']} |"
         )
-    return md, rows
+    return md
 
 
 def figures_for(res: dict, out_fig: Path) -> dict[str, list[Path]]:
@@ -630,10 +703,7 @@ def figures_for(res: dict, out_fig: Path) -> dict[str, list[Path]]:
             figures.trajectories(sub, out_fig / f"s53_{sc}_trajectories.png", f"{sc}: trajectories"),
             figures.errors(sub, out_fig / f"s53_{sc}_errors.png", f"{sc}: RMSE and entropy"),
         ]
-    sens = {
-        f"σ²_a = {s2}": res["maneuver-2uav/feedback" if s2 == SIGMA2_VALUES[0] else f"maneuver-2uav/feedback-s2={s2}"]
-        for s2 in SIGMA2_VALUES
-    }
+    sens = {f"σ²_a = {s2}": res[_sigma2_key(s2)] for s2 in SIGMA2_VALUES}
     figs["sigma2"] = [
         figures.errors(sens, out_fig / "s53_sigma2_errors.png", "maneuver-2uav feedback: σ²_a sensitivity")
     ]
@@ -644,22 +714,48 @@ def _img(paths) -> str:
     return "\n".join(f"![{p.stem}](figures/{p.name})" for p in paths) + "\n"
 
 
-def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str, args) -> tuple[str, dict]:
-    """The markdown page and its numbers."""
-    out_fig = Path(args.out) / "figures"
-    win_md, win = windows_table(res, seeds, arrivals)
-    gate_md, gate = gate_table(res)
-    ent_md, ent = entropy_table(res)
-    three_md, three = three_uav_table(res, seeds)
-    man_md, man = maneuver_tables(res)
-    claim_md, claim_rows = claims(res, win, ent, three, man)
-    figs = figures_for(res, out_fig)
+def results(res: dict, seeds: list[int], arrivals: dict) -> dict:
+    """Every number of the page, by section (what ``results.json`` holds besides the run's facts)."""
+    win = windows_numbers(res, seeds, arrivals)
+    gate = gate_numbers(res)
+    ent = entropy_numbers(res)
+    three = three_uav_numbers(res, seeds)
+    man = maneuver_numbers(res)
     rows = {sc: {p: summary_row(res[f"{sc}/{p}"]) for p in ("feedback", "rho", "lgvf")} for sc in PAPER}
     rows.update({sc: {p: summary_row(res[f"{sc}/{p}"]) for p in ("feedback", "lgvf")} for sc in MANEUVER})
-    g2 = gate["paper-2uav"]
+    return {
+        "claims": claim_rows(res, win, ent, three, man),
+        "windows": win,
+        "gate": gate,
+        "entropy": ent,
+        "three_uav": three,
+        "maneuver": man,
+        "rows": rows,
+    }
+
+
+def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str, args) -> tuple[str, dict]:
+    """The markdown page and its numbers: :func:`results` first, the figures, then :func:`render`."""
+    numbers = results(res, seeds, arrivals)
+    figs = figures_for(res, Path(args.out) / "figures")
+    data = {
+        "command": command,
+        "episodes": len(seeds),
+        "seed": seeds[0],
+        "wall_s": wall,
+        "version": uavtrack_env.__version__,
+        **numbers,
+    }
+    return render(data, figs, seeds), data
+
+
+def render(data: dict, figs: dict[str, list[Path]], seeds: list[int]) -> str:
+    """The markdown page from the numbers of :func:`page` (``data``) and the figures' paths."""
+    command, wall, rows, three = data["command"], data["wall_s"], data["rows"], data["three_uav"]
+    g2 = data["gate"]["paper-2uav"]
     md = [
         "# Reproducing the paper with uavtrack\n",
-        f"Generated by `{command}` (uavtrack {uavtrack_env.__version__}; {len(seeds)} Monte Carlo trials per policy "
+        f"Generated by `{command}` (uavtrack {data['version']}; {len(seeds)} Monte Carlo trials per policy "
         f"and scenario, seeds {seeds[0]}…{seeds[-1]}, the same seeds for every policy; {wall:.0f} s wall time on "
         f"{os.cpu_count()} cores, {platform.machine()}). The committed `docs/results.md` is regenerated with "
         "`python -m baselines.reproduce --out docs`; without `--out` the page goes to `out/reproduce/`. Every number "
@@ -668,7 +764,7 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
         "size of the paper's findings can be compared. Intervals are 95 % bootstrap intervals over seeds; "
         "differences and cuts are paired per seed.\n",
         "## Claims\n",
-        *claim_md,
+        *claims_md(data["claims"]),
         "",
         "A cut is `1 − mean(feedback)/mean(LGVF)` of the per-seed RMS error over the window (its interval a paired "
         "bootstrap); the entropy gap is the mean per-seed difference of time-mean entropies, in nats, with the "
@@ -680,14 +776,14 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
         "no UAV can reach the 20 km standoff before ~850 s. Per seed, the RMS error `sqrt(mean_t |p̂ − p|²)` over "
         f'each window; "until a UAV reaches R0" ends, per seed, when the first UAV of either policy comes within '
         f"{ARRIVE_R / 1000:.0f} km (LGVF meets its circle from outside and never crosses R0).\n",
-        *win_md,
+        *windows_md(data["windows"]),
         "",
         "### What the LGVF phase-keeping gate does\n",
         "LGVF keeps its UAVs' phases on the orbit by speed. Applied from t = 0 (the always-on form) it sets the two "
         "speeds to 70 and 130 m/s for the whole approach and spreads the bearings, i.e. the baseline triangulates "
         "while approaching; the paper's LGVF runs show the UAVs arriving together. The default gate applies phase "
         "keeping only within 1.5 R0. Same seeds, 0-800 s window, feedback against each form:\n",
-        *gate_md,
+        *gate_md(data["gate"]),
         "",
         f"With the gate the 2-UAV position cut is {stats.Estimate(**g2['lgvf']['pos_cut_pct']).fmt('{:.1f}')} % "
         f"(always on: {stats.Estimate(**g2['lgvf-always']['pos_cut_pct']).fmt('{:.1f}')} %): the phase-keeping "
@@ -699,7 +795,7 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
         "information entropy within 0.339 % (2 UAVs) and 0.153 % (3 UAVs) of RHO's. Entropy "
         "`H = ½ ln((2πe)^n det P)` of the filter's 4-state covariance with the state in m and m/s; formation: "
         "within 5° of the optimal separations (seen from the true target).\n",
-        *ent_md,
+        *entropy_md(data["entropy"]),
         "",
         "### The 3-UAV two-stage law and its formation\n",
         f"Stage 1 spreads UAVs 1 and 3 toward δ13 = 90° and switches to stage 2 within 5° of it; UAV 2 is paced in "
@@ -710,14 +806,14 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
         "fly sideways: stage 1 first turns UAVs 1 and 3 away from the target (k e > π/2), and stage 2 converges "
         "asymptotically, its error falling with the range ratio flown. So from these starts the formation is "
         "tight against the horizon:\n",
-        *three_md,
+        *three_uav_md(three),
         "",
         _img(figs["three"]),
         *[_img(figs[sc][:2]) for sc in PAPER],
         "## §5.3 Manoeuvring target\n",
         "The true target follows the paper's scripted accelerations (±0.075 m/s² per axis over 200-550 s, ∓0.15 m/s² "
         "over 550-1000 s); the filter uses the Singer model (α = 0.9, σ²_a = 0.66 m²/s⁴ unless stated).\n",
-        *man_md,
+        *maneuver_md(data["maneuver"]),
         "",
         _img(figs["sigma2"]),
         *[f"### {sc}\n\n" + markdown_table(rows[sc]) + "\n\n" + _img(figs[sc]) for sc in MANEUVER],
@@ -725,21 +821,7 @@ def page(res: dict, seeds: list[int], arrivals: dict, wall: float, command: str,
         "All metrics of each policy (time-mean RMSE over trials; `pos RMSE ≤800 s` the 0-800 s window):\n",
         *[f"### {sc}\n\n" + markdown_table(rows[sc]) + "\n" for sc in PAPER],
     ]
-    data = {
-        "command": command,
-        "episodes": len(seeds),
-        "seed": seeds[0],
-        "wall_s": wall,
-        "version": uavtrack_env.__version__,
-        "claims": claim_rows,
-        "windows": win,
-        "gate": gate,
-        "entropy": ent,
-        "three_uav": three,
-        "maneuver": man,
-        "rows": rows,
-    }
-    return "\n".join(md), data
+    return "\n".join(md)
 
 
 # -- command line ----------------------------------------------------------------------------

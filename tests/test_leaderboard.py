@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from tiny import skip_without_training_stack
 
-from baselines import backends, leaderboard, tasks
+from baselines import backends, leaderboard, outputs, ranking, specs, tables, tasks
 from baselines.evaluation import EpisodeSpec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -153,43 +153,43 @@ def test_ties_share_a_rank_and_violators_are_unranked():
         "d": (seeds, base + 2.0 + 0.5 + rng.normal(0, 0.01, 40)),
         "v": (seeds, base - 3.0),
     }
-    r = leaderboard.rank_policies(per_seed, {"v": 4})
+    r = ranking.rank_policies(per_seed, {"v": 4})
     assert r["v"] == {"rank": None, "tied": False, "excluded": True, "order": 4}
     first, second = sorted(["a", "b"], key=lambda p: per_seed[p][1].mean())
     assert r[first]["rank"] == 1 and r[second] == {"rank": 1, "tied": True, "excluded": False, "order": 1}
     assert r["c"]["rank"] == 3 and not r["c"]["tied"] and r["d"]["rank"] == 4
-    allowed = leaderboard.rank_policies(per_seed, {"v": 4}, allow_violations=True)
+    allowed = ranking.rank_policies(per_seed, {"v": 4}, allow_violations=True)
     assert allowed["v"]["rank"] == 1 and not allowed["v"]["excluded"]
-    assert leaderboard.rank_text({"rank": 1, "tied": True}) == "=1" and leaderboard.rank_text({"excluded": True}) == "✗"
+    assert tables.rank_text({"rank": 1, "tied": True}) == "=1" and tables.rank_text({"excluded": True}) == "✗"
 
 
 def test_pairs_on_the_seeds_both_ran():
     per_seed = {"a": ([1, 2, 3], np.array([1.0, 2.0, 3.0])), "b": ([3, 2, 9], np.array([4.0, 2.5, 0.0]))}
-    d = leaderboard.compare(per_seed, "a", "b")  # seeds 2 and 3: differences -0.5 and -1
+    d = ranking.compare(per_seed, "a", "b")  # seeds 2 and 3: differences -0.5 and -1
     assert d.diff.mean == pytest.approx(-0.75) and d.diff.n == 2 and d.p_improve == 1.0
 
 
 # -- policy specs ---------------------------------------------------------------------------------
 def test_policy_parameters_and_labels(tmp_path):
     skip_without_training_stack()  # ppo: labels
-    assert leaderboard.split_params("feedback[k=[2.0,2.0],handover=false]") == (
+    assert specs.split_params("feedback[k=[2.0,2.0],handover=false]") == (
         "feedback",
         {"k": [2.0, 2.0], "handover": False},
     )
-    assert leaderboard.split_params("mypkg.mod:MyPolicy") == ("mypkg.mod:MyPolicy", {})
-    assert leaderboard.split_params("ppo:runs/a/best.zip[deterministic=false]") == (
+    assert specs.split_params("mypkg.mod:MyPolicy") == ("mypkg.mod:MyPolicy", {})
+    assert specs.split_params("ppo:runs/a/best.zip[deterministic=false]") == (
         "ppo:runs/a/best.zip",
         {"deterministic": False},
     )
     for bad in ("feedback[k]", "feedback[k=1", "[k=1]"):
         with pytest.raises(ValueError, match="parameter|name\\[key=value|policy name"):
-            leaderboard.split_params(bad)
+            specs.split_params(bad)
     for d in ("a", "b"):
         (tmp_path / d).mkdir()
         shutil.copy(SHIPPED, tmp_path / d / "m.zip")
         shutil.copy(SHIPPED.with_suffix(".json"), tmp_path / d / "m.json")
-    specs = [f"ppo:{tmp_path / 'a' / 'm.zip'}", f"ppo:{tmp_path / 'b' / 'm.zip'}", "lgvf", "lgvf[v_d=80.0]"]
-    labels = leaderboard.unique_labels(specs)
+    given = [f"ppo:{tmp_path / 'a' / 'm.zip'}", f"ppo:{tmp_path / 'b' / 'm.zip'}", "lgvf", "lgvf[v_d=80.0]"]
+    labels = specs.unique_labels(given)
     assert list(labels.values()) == ["ppo:a/m", "ppo:b/m", "lgvf", "lgvf[v_d=80.0]"]
     out = tmp_path / "out"
     rows = leaderboard.main(
@@ -197,7 +197,7 @@ def test_policy_parameters_and_labels(tmp_path):
             "--scenarios",
             "paper-2uav",
             "--policies",
-            *specs,
+            *given,
             "--episodes",
             "2",
             "--set",
@@ -281,7 +281,7 @@ def test_the_command_line_turns_bad_input_into_a_usage_error(tmp_path):
 
 def test_shipped_models_are_found_by_name(tmp_path, monkeypatch):
     skip_without_training_stack()
-    from baselines.learned import SHIPPED_MODELS, model_config, resolve_model
+    from baselines.model_zip import SHIPPED_MODELS, model_config, resolve_model
 
     assert resolve_model("ppo_general") == SHIPPED_MODELS / "ppo_general.zip"
     assert resolve_model("ppo_general.zip") == SHIPPED_MODELS / "ppo_general.zip"
@@ -431,8 +431,8 @@ def test_a_second_run_into_the_same_out_is_refused_and_a_dead_holder_frees_it(tm
         [
             sys.executable,
             "-c",
-            "import sys, time; from pathlib import Path; from baselines import leaderboard\n"
-            "with leaderboard.out_lock(Path(sys.argv[1])):\n    print('held', flush=True); time.sleep(60)",
+            "import sys, time; from pathlib import Path; from baselines import outputs\n"
+            "with outputs.out_lock(Path(sys.argv[1])):\n    print('held', flush=True); time.sleep(60)",
             str(out),
         ],
         stdout=subprocess.PIPE,
@@ -464,7 +464,7 @@ def test_the_output_lock_admits_one_holder_in_every_race(tmp_path):
         def contend():
             gate.wait()
             try:
-                with leaderboard.out_lock(out):
+                with outputs.out_lock(out):
                     with guard:
                         inside[0] += 1
                         most[0] = max(most[0], inside[0])
@@ -486,7 +486,7 @@ def test_the_output_lock_admits_one_holder_in_every_race(tmp_path):
 def test_a_lock_path_that_is_a_directory_is_a_clear_refusal(tmp_path):
     (tmp_path / ".lock").mkdir()
     with pytest.raises(SystemExit, match="is a directory, not a lock file"):
-        with leaderboard.out_lock(tmp_path):
+        with outputs.out_lock(tmp_path):
             pass
 
 
@@ -624,12 +624,12 @@ def test_evaluate_returns_records_and_the_wall_time_as_a_field(tmp_path):
     assert ev["paper-2uav"] is ev.results["paper-2uav"] and set(ev["paper-2uav"]) == {"pursuit", "feedback"}
     assert ev["paper-2uav"]["pursuit"]["seeds"] == [7, 8]
     args = {"seeds": [7, 8], "command": "test", "workers": None, "backend": "serial", "overrides": {"horizon": 20.0}}
-    leaderboard.write_outputs(ev, tmp_path, args, reference="feedback", write_figures=False)
+    outputs.write_outputs(ev, tmp_path, args, reference="feedback", write_figures=False)
     rec = _strict(tmp_path / "leaderboard.json")
     assert rec["wall_s"] == ev.wall_s and rec["partial"] is False
     assert list(rec["episodes"]["paper-2uav"]) == ["pursuit", "feedback"]
     # a plain mapping of the same results writes the same tables, the wall time unknown
-    leaderboard.write_outputs(dict(ev), tmp_path / "plain", args, reference="feedback", write_figures=False)
+    outputs.write_outputs(dict(ev), tmp_path / "plain", args, reference="feedback", write_figures=False)
     plain = _strict(tmp_path / "plain" / "leaderboard.json")
     assert plain["summary"] == rec["summary"] and plain["episodes"] == rec["episodes"]
     assert plain["wall_s"] is None  # NaN, written as JSON's missing number
@@ -731,18 +731,18 @@ def _small_set(horizon=20.0, seeds=(7, 8)):
 
 def test_output_set_is_stamped_and_read_back_as_one_run(tmp_path):
     ev, args = _small_set()
-    leaderboard.write_outputs(ev, tmp_path, args, reference="feedback")
-    rec = leaderboard.read_outputs(tmp_path)
+    outputs.write_outputs(ev, tmp_path, args, reference="feedback")
+    rec = outputs.read_outputs(tmp_path)
     rid = rec["run_id"]
     assert re.fullmatch(r"\d{8}T\d{6}Z-[0-9a-f]{8}", rid)
     assert f"run id `{rid}`" in (tmp_path / "leaderboard.md").read_text()
     with open(tmp_path / "leaderboard.csv", newline="") as f:
         assert {r["run_id"] for r in csv.DictReader(f)} == {rid}
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(leaderboard.STAGING_PREFIX)]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(outputs.STAGING_PREFIX)]
     assert (tmp_path / "figures" / "paper-2uav_distribution.png").is_file()
     # a second run writes a new id into every table
-    leaderboard.write_outputs(ev, tmp_path, args, reference="feedback", write_figures=False)
-    assert leaderboard.read_outputs(tmp_path)["run_id"] != rid
+    outputs.write_outputs(ev, tmp_path, args, reference="feedback", write_figures=False)
+    assert outputs.read_outputs(tmp_path)["run_id"] != rid
 
 
 def test_a_failure_while_writing_leaves_the_old_set_whole(tmp_path, monkeypatch):
@@ -751,35 +751,35 @@ def test_a_failure_while_writing_leaves_the_old_set_whole(tmp_path, monkeypatch)
     import errno
 
     ev, args = _small_set()
-    leaderboard.write_outputs(ev, tmp_path, args, reference="feedback", write_figures=False)
-    before = {n: (tmp_path / n).read_bytes() for n in leaderboard.OUTPUT_TABLES}
+    outputs.write_outputs(ev, tmp_path, args, reference="feedback", write_figures=False)
+    before = {n: (tmp_path / n).read_bytes() for n in outputs.OUTPUT_TABLES}
 
     def full_disk(path, record):
         raise OSError(errno.ENOSPC, "No space left on device", str(path))
 
-    monkeypatch.setattr(leaderboard, "write_json", full_disk)
+    monkeypatch.setattr(outputs, "write_json", full_disk)
     ev2, _ = _small_set(horizon=30.0)
     with pytest.raises(OSError, match="No space"):
-        leaderboard.write_outputs(ev2, tmp_path, args, reference="feedback", write_figures=False)
-    assert {n: (tmp_path / n).read_bytes() for n in leaderboard.OUTPUT_TABLES} == before
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(leaderboard.STAGING_PREFIX)]
-    leaderboard.read_outputs(tmp_path)
+        outputs.write_outputs(ev2, tmp_path, args, reference="feedback", write_figures=False)
+    assert {n: (tmp_path / n).read_bytes() for n in outputs.OUTPUT_TABLES} == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(outputs.STAGING_PREFIX)]
+    outputs.read_outputs(tmp_path)
 
 
 def test_a_mixed_or_unstamped_set_is_refused_by_name(tmp_path):
     ev, args = _small_set()
-    leaderboard.write_outputs(ev, tmp_path / "a", args, reference="feedback", write_figures=False)
-    leaderboard.write_outputs(ev, tmp_path / "b", args, reference="feedback", write_figures=False)
+    outputs.write_outputs(ev, tmp_path / "a", args, reference="feedback", write_figures=False)
+    outputs.write_outputs(ev, tmp_path / "b", args, reference="feedback", write_figures=False)
     # what a crash between two renames would leave: b's csv and md beside a's json
     for name in ("leaderboard.csv", "leaderboard.md"):
         (tmp_path / "a" / name).write_bytes((tmp_path / "b" / name).read_bytes())
     with pytest.raises(ValueError, match=r"mixed or unstamped output set \(leaderboard.md: \d{8}T"):
-        leaderboard.read_outputs(tmp_path / "a")
+        outputs.read_outputs(tmp_path / "a")
     rec = json.loads((tmp_path / "b" / "leaderboard.json").read_text())
     del rec["run_id"]
     (tmp_path / "b" / "leaderboard.json").write_text(json.dumps(rec))
     with pytest.raises(ValueError, match="leaderboard.json: no run id"):
-        leaderboard.read_outputs(tmp_path / "b")
+        outputs.read_outputs(tmp_path / "b")
     (tmp_path / "b" / "leaderboard.md").unlink()
     with pytest.raises(ValueError, match="leaderboard.md is missing"):
-        leaderboard.read_outputs(tmp_path / "b")
+        outputs.read_outputs(tmp_path / "b")

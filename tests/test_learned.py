@@ -17,7 +17,7 @@ import pytest
 
 import uavtrack_env
 from baselines import make_policy, policy_class
-from baselines.learned import load_ppo, safe_custom_objects
+from baselines.model_zip import load_ppo, safe_custom_objects
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "baselines" / "models" / "ppo_paper-2uav.zip"
@@ -131,7 +131,7 @@ def _random_obs(width, K=None, rows=400, seed=0):
 
 @pytest.mark.parametrize("path, K", [(SHIPPED, None), (GENERAL, 5)])
 def test_fast_actor_matches_predict_on_shipped_models(path, K):
-    from baselines.learned import FastActor
+    from baselines.actor import FastActor
 
     sb3 = load_ppo(path)
     actor = FastActor.from_sb3(sb3.policy)
@@ -149,7 +149,7 @@ def _tiny_partner_set_ppo(activation, net_arch, seed=0):
     import torch
     from stable_baselines3 import PPO
 
-    from training.extractor import policy_kwargs
+    from baselines.extractor import policy_kwargs
 
     venv = uavtrack_env.mixed_vector_env({"random-2uav": 1, "random-4uav": 1}, seed=0, horizon=20)
     model = PPO(
@@ -173,7 +173,7 @@ def _tiny_partner_set_ppo(activation, net_arch, seed=0):
 def test_fast_actor_matches_predict_on_fresh_partner_set_model(act_name, net_arch):
     import torch
 
-    from baselines.learned import FastActor
+    from baselines.actor import FastActor
 
     model = _tiny_partner_set_ppo(getattr(torch.nn, act_name), net_arch)
     actor = FastActor.from_sb3(model.policy)
@@ -189,7 +189,8 @@ def test_unknown_architecture_falls_back_to_predict():
     import torch
     from stable_baselines3 import PPO
 
-    from baselines.learned import FastActor, PPOPolicy
+    from baselines.actor import FastActor
+    from baselines.learned import PPOPolicy
 
     env = uavtrack_env.parallel_env("paper-2uav")
     venv = uavtrack_env.vector_env(1, "paper-2uav", seed=0)
@@ -260,7 +261,7 @@ def test_kernel_tanh_is_tanh_to_float32_rounding():
     from gymnasium import spaces
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from baselines.learned import FastActor
+    from baselines.actor import FastActor
 
     policy = ActorCriticPolicy(
         spaces.Box(-np.inf, np.inf, (1,), np.float32),
@@ -390,7 +391,34 @@ def test_size_bounds_refuse_before_building(tmp_path):
         (wide_net, "at most 16 layers"),
     ):
         r = _bounded(
-            "from baselines.learned import load_ppo\n"
+            "from baselines.model_zip import load_ppo\n"
             f"try:\n    load_ppo({str(path)!r})\nexcept ValueError as e:\n    print('REFUSED', e)\n"
         )
         assert r.returncode == 0 and "REFUSED" in r.stdout and bound in r.stdout, (path, r.stdout, r.stderr[-2000:])
+
+
+def test_loading_and_flying_a_partner_set_model_imports_nothing_of_training():
+    """Inference sits below training: the shipped partner-set model loads, rebuilds its extractor
+    and flies its fast path without ``training`` (its features extractor lives in baselines)."""
+    code = (
+        "import sys, numpy as np, uavtrack_env\n"
+        "from baselines import make_policy\n"
+        "env = uavtrack_env.parallel_env('paper-3uav')\n"
+        "pol = make_policy('ppo:ppo_general', env)\n"
+        "fe = pol.sb3.policy.features_extractor\n"
+        "print(type(fe).__module__, type(fe).__name__, pol.fast_actor is not None, fe.max_partners)\n"
+        "print(sorted(m for m in sys.modules if m == 'training' or m.startswith('training.')))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stdout.strip().splitlines()
+    assert lines[-2] == "baselines.extractor PartnerSetExtractor True 5"
+    assert lines[-1] == "[]"
+
+
+def test_training_extractor_is_the_one_class():
+    """``training.extractor`` (where older code and SB3's own pickles name it) is the same class."""
+    import training.extractor
+    from baselines.extractor import PartnerSetExtractor
+
+    assert training.extractor.PartnerSetExtractor is PartnerSetExtractor

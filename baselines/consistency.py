@@ -72,7 +72,7 @@ def run_consistency(
         obs = observe(world) if pol.uses_observations else None
         world.act(pol.act_batch(world.team(), obs), on_substep=record)
     wall = time.perf_counter() - t0
-    i, j = world.model.pos_idx
+    i, j = world.motion_model.pos_idx
     err = world.x - world.truth_state()
     final = np.hypot(err[:, i], err[:, j])
     claimed = 3.0 * np.sqrt(world.P[:, i, i] + world.P[:, j, j])
@@ -84,7 +84,7 @@ def run_consistency(
         "overrides": overrides,
         "seeds": seeds,
         "nees_mean": float(sums.sum() / (count[0] * len(seeds))),
-        "nees_band": list(metrics.nees_band(len(seeds), world.model.dim)),
+        "nees_band": list(metrics.nees_band(len(seeds), world.motion_model.dim)),
         "final_err": final.tolist(),
         "claimed_3sigma": claimed.tolist(),
         "err_ratio": (final / claimed).tolist(),

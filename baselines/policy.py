@@ -48,26 +48,12 @@ class Policy:
         self._latency_s: list[float] = []
         self.rng = np.random.default_rng()
 
-    @property
-    def n(self) -> int:
-        """The UAV count N (the older name of :attr:`n_uavs`)."""
-        return self.n_uavs
-
-    @property
-    def model(self):
-        """The filter's MotionModel (the older name of :attr:`motion_model`)."""
-        return self.motion_model
-
-    @model.setter
-    def model(self, value) -> None:
-        self.motion_model = value
-
     @classmethod
     def from_env(cls, env, **params) -> Self:
-        """Build for a ParallelEnv, a VecEnv or a World (anything with ``.scenario`` and a model)."""
+        """Build for a ParallelEnv, a VecEnv or a World (anything with ``.scenario`` and a
+        ``.motion_model``, or a ``.world`` that has one)."""
         src = env.world if hasattr(env, "world") else env
-        model = src.motion_model if hasattr(src, "motion_model") else src.model
-        return cls(env.scenario, model, **params)
+        return cls(env.scenario, src.motion_model, **params)
 
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode (clears any plan; reseeds stochastic policies)."""

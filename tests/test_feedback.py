@@ -279,7 +279,7 @@ def _world_run(n, steps, law="auto", layout="fan", handover=True, stop_range=Non
     )
     w = ue.World(sc, B)
     w.reset(seeds=list(range(B)))
-    pol = FeedbackGuidance(sc, w.model, law=law, layout=layout, handover=handover)
+    pol = FeedbackGuidance(sc, w.motion_model, law=law, layout=layout, handover=handover)
     pol.reset(0)
     for _ in range(sc.n_steps):
         if stop_range is not None and np.linalg.norm(w.uav_pos - w.target_xy[:, None], axis=-1).min() < stop_range:
@@ -400,7 +400,7 @@ def _approach_errors(cls, sc, seeds, stop=None):
     """Squared position errors ``(T, M)`` until any UAV of any trial is within 1.1 R0 (or ``stop``)."""
     w = ue.World(sc, len(seeds))
     w.reset(seeds=list(seeds))
-    pol = cls(sc, w.model)
+    pol = cls(sc, w.motion_model)
     pol.reset(0)
     err2 = []
     for t in range(sc.n_steps if stop is None else stop):
@@ -495,7 +495,7 @@ def _paper3_run(steps, seeds=(0, 1, 2, 3), **kw):
     sc = ue.scenarios.get("paper-3uav")
     w = ue.World(sc, len(seeds))
     w.reset(seeds=list(seeds))
-    pol = FeedbackGuidance(sc, w.model, **kw)
+    pol = FeedbackGuidance(sc, w.motion_model, **kw)
     pol.reset(0)
     lead, stage = [], []
     for _ in range(steps):

@@ -86,12 +86,12 @@ def test_speed_command_is_vd_plus_kv_r0_error_clipped():
     e = phase_errors(np.arctan2(xy[..., 1], xy[..., 0]))
     assert np.allclose(speed, np.clip(110.0 + 0.002 * R0 * e, 70.0, 130.0))
     with pytest.raises(ValueError):
-        LGVF(env.scenario, env.world.model, standoff=-1.0)
+        LGVF(env.scenario, env.world.motion_model, standoff=-1.0)
     with pytest.raises(ValueError):
-        LGVF(env.scenario, env.world.model, direction=0)
+        LGVF(env.scenario, env.world.motion_model, direction=0)
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="gate"):
-            LGVF(env.scenario, env.world.model, gate=bad)
+            LGVF(env.scenario, env.world.motion_model, gate=bad)
 
 
 def test_phase_keeping_acts_only_inside_the_gate():
@@ -152,7 +152,7 @@ def test_converges_to_the_circle_and_holds_the_phase_separation(n):
     )
     w = ue.World(sc, 3)
     w.reset(seeds=[0, 1, 2])
-    pol = LGVF(sc, w.model)
+    pol = LGVF(sc, w.motion_model)
     pol.reset(0)
     want = np.array([90.0, 270.0]) if n == 2 else np.full(n, 360.0 / n)
     for t in range(sc.n_steps):
@@ -174,7 +174,7 @@ def test_moving_target_orbit_on_paper_2uav():
     sc = ue.scenarios.get("paper-2uav", horizon=2600.0)
     w = ue.World(sc, 2)
     w.reset(seeds=[3, 4])
-    pol = LGVF(sc, w.model)
+    pol = LGVF(sc, w.motion_model)
     for t in range(sc.n_steps):
         w.act(pol.act_batch(w.team()))
         if t >= sc.n_steps - 200:

@@ -72,7 +72,7 @@ def test_pcrlb_matches_batch_fisher_information(monkeypatch):
     w.reset(seeds=[0])
     bound = metrics.PCRLB(w)
     J0 = np.linalg.inv(bound.P[0])
-    F = w.model.F
+    F = w.motion_model.F
     Finv = np.linalg.inv(F)
     traces, Ms = [], []
     for _ in range(40):
@@ -299,7 +299,7 @@ def test_run_episodes_every_step_equals_a_step_by_step_evaluation(monkeypatch):
     w.reset(seeds=[5, 6])
     flown, anchor = metrics.PCRLB(w), metrics.PCRLB(w)
     start = w.start_range.copy()
-    pol = Straight(sc, w.model)
+    pol = Straight(sc, w.motion_model)
     for k in range(30):
         w.act(pol.act_batch(w.team()))
         err = w.x - w.truth_state()

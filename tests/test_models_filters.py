@@ -282,7 +282,7 @@ def test_world_reset_initialises_from_first_scan():
         w.uav_pos,
         w.z,
         w.detected,
-        w.model,
+        w.motion_model,
         sc.sigma_r,
         sc.sigma_theta,
         sc.init_vel_std,

@@ -15,7 +15,7 @@ from uavtrack_env.world import World
 def _oracle(world, K):
     """Every entry recomputed in float64 from the World's attributes (module docstring table)."""
     sc = world.scenario
-    B, N = world.num_envs, world.n_uavs
+    B, N = world.n_envs, world.n_uavs
     out = np.zeros((B, N, OWN_DIM + (PARTNER_DIM + 1) * K))
     est, vel = world.estimate_xy, world.estimate_vel
     d = world.uav_pos - est[:, None, :]
@@ -30,7 +30,7 @@ def _oracle(world, K):
     )
     out[..., 4] = np.clip((rel[..., 0] * np.cos(los) + rel[..., 1] * np.sin(los)) / (2 * sc.v_max), -1, 1)
     out[..., 5] = np.clip((-rel[..., 0] * np.sin(los) + rel[..., 1] * np.cos(los)) / (2 * sc.v_max), -1, 1)
-    i, j = world.model.pos_idx
+    i, j = world.motion_model.pos_idx
     sd = np.sqrt(np.sqrt(np.linalg.det(world.P[:, [i, j]][:, :, [i, j]])))
     out[..., 6] = np.clip(np.log10(sd) / 4.0, -1, 1)[:, None]
     out[..., 7] = np.clip(world.t / sc.n_steps, -1, 1)[:, None]

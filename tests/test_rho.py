@@ -44,7 +44,7 @@ def _ranges(w):
 # -- the model inside the objective ----------------------------------------------------
 def test_path_matches_the_simulator_kinematics():
     sc, w = _world("paper-3uav", B=2, steps=0)
-    pol = RecedingHorizon(sc, w.model)
+    pol = RecedingHorizon(sc, w.motion_model)
     u = np.random.default_rng(0).uniform(-1, 1, (2, 3, pol.Np))
     pts, _ = pol.path(u, w.uav_pos, w.uav_heading)
     pos, hd = w.uav_pos.copy(), w.uav_heading.copy()
@@ -59,7 +59,7 @@ def test_path_matches_the_simulator_kinematics():
 def test_information_part_matches_the_information_form(name):
     # oracle: docs/model.md §3.3 literally, Y_{j+1} = (F Y_j^-1 F^T + Q)^-1 + E J_N E^T with explicit inverses
     sc, w = _world(name, B=2, steps=40)
-    pol = RecedingHorizon(sc, w.model, closing_weight=0.0)
+    pol = RecedingHorizon(sc, w.motion_model, closing_weight=0.0)
     team = TeamPicture.of(w)
     ctx = pol.context(team)
     u = np.random.default_rng(1).uniform(-1, 1, (2, sc.n_uavs, pol.Np))
@@ -67,8 +67,8 @@ def test_information_part_matches_the_information_form(name):
     f, _ = pol.objective(u, ctx, parts=parts)
     np.testing.assert_allclose(f, parts["info"])
     pts, _ = pol.path(u, ctx["pos0"], ctx["psi0"])
-    Fm, Qm = w.model.power(pol.m).F, w.model.power(pol.m).Q
-    i, j = w.model.pos_idx
+    Fm, Qm = w.motion_model.power(pol.m).F, w.motion_model.power(pol.m).Q
+    i, j = w.motion_model.pos_idx
     Y = filters.spd_inverse(team.covariance)
     x = team.estimate.copy()
     ref = np.zeros(2)
@@ -78,7 +78,7 @@ def test_information_part_matches_the_information_form(name):
         J = sensors.position_information(r, th, sc.sigma_r, sc.sigma_theta).sum(axis=1)
         Y = filters.spd_inverse(Fm @ filters.spd_inverse(Y) @ Fm.T + Qm)
         Y[:, [i, i, j, j], [i, j, i, j]] += J.reshape(-1, 4)
-        ref += -filters.logdet_2x2(filters.position_block(filters.spd_inverse(Y), w.model))
+        ref += -filters.logdet_2x2(filters.position_block(filters.spd_inverse(Y), w.motion_model))
     np.testing.assert_allclose(f, ref, rtol=1e-9, atol=1e-7)
 
 
@@ -89,7 +89,7 @@ def test_gradient_matches_central_differences(name, steps):
     # steps=900 with 45 degree headings brings the UAVs within a few km, where the range
     # penalty and the 1/r^2 bearing information are active
     sc, w = _world(name, B=2, steps=steps)
-    pol = RecedingHorizon(sc, w.model)
+    pol = RecedingHorizon(sc, w.motion_model)
     ctx = pol.context(TeamPicture.of(w))
     rng = np.random.default_rng(7)
     eps = 1e-6
@@ -108,9 +108,9 @@ def test_gradient_matches_central_differences(name, steps):
 
 def test_no_nan_when_a_uav_sits_on_the_estimate():
     sc, w = _world("paper-2uav", B=1, steps=5)
-    pol = RecedingHorizon(sc, w.model)
+    pol = RecedingHorizon(sc, w.motion_model)
     team = TeamPicture.of(w)
-    est = team.estimate[0, list(w.model.pos_idx)]
+    est = team.estimate[0, list(w.motion_model.pos_idx)]
     states = team.uav_states.copy()
     states[0, 0, :2] = est  # on the estimate
     states[0, 1, :2] = est + [30.0, -20.0]  # inside the range clamp
@@ -151,7 +151,7 @@ def test_plan_is_never_worse_than_its_warm_starts():
         lambda p, t: np.ones((4, 3, p.Np)),
         lambda p, t: -np.ones((4, 3, p.Np)),
     ]
-    pol = RecedingHorizon(sc, w.model, warm_starts=("feedback", "pursuit", "straight", *guesses), maxiter=5)
+    pol = RecedingHorizon(sc, w.motion_model, warm_starts=("feedback", "pursuit", "straight", *guesses), maxiter=5)
     team = TeamPicture.of(w)
     ctx = pol.context(team)
     u = pol.plan(team)
@@ -160,7 +160,7 @@ def test_plan_is_never_worse_than_its_warm_starts():
     assert (f >= best - 1e-12).all()
     np.testing.assert_allclose(f, pol.last_solve["f"])
     # and over an episode, with the shifted plan among the starts
-    pol = RecedingHorizon(sc, w.model, replan_every=5)
+    pol = RecedingHorizon(sc, w.motion_model, replan_every=5)
     for _ in range(60):
         team = TeamPicture.of(w)
         w.act(pol.act_batch(team))
@@ -171,7 +171,7 @@ def test_plan_is_never_worse_than_its_warm_starts():
 
 def test_shift_keeps_the_old_headings_at_the_new_planning_points():
     sc, w = _world("paper-2uav", B=3, steps=0)
-    pol = RecedingHorizon(sc, w.model)
+    pol = RecedingHorizon(sc, w.motion_model)
     u = np.random.default_rng(5).uniform(-1, 1, (3, 2, pol.Np))
     np.testing.assert_allclose(pol.shift(u, np.zeros(3, int)), u, rtol=0, atol=1e-15)
     one = pol.shift(u, np.full(3, pol.m))
@@ -190,10 +190,10 @@ def test_shift_keeps_the_old_headings_at_the_new_planning_points():
 @pytest.mark.skipif(not HAS_FEEDBACK, reason="baselines.feedback not available")
 def test_feedback_warm_start_is_used_and_leaves_its_latches_alone():
     sc, w = _world("paper-3uav", B=2, steps=0)
-    pol = RecedingHorizon(sc, w.model, replan_every=10)
+    pol = RecedingHorizon(sc, w.motion_model, replan_every=10)
     w.act(pol.act_batch(w.team()))
     assert "feedback" in pol.last_solve["candidates"]
-    ref = policy_class("feedback")(sc, w.model)
+    ref = policy_class("feedback")(sc, w.motion_model)
     for _ in range(200):
         team = TeamPicture.of(w)
         ref.act_batch(team)
@@ -205,7 +205,7 @@ def test_feedback_warm_start_is_used_and_leaves_its_latches_alone():
 
 def test_replan_interval_and_plan_following():
     sc, w = _world("paper-2uav", B=1, steps=0)
-    pol = RecedingHorizon(sc, w.model, replan_every=15, step_multiple=10)
+    pol = RecedingHorizon(sc, w.motion_model, replan_every=15, step_multiple=10)
     acts = []
     for _ in range(30):
         a = pol.act_batch(w.team())
@@ -228,7 +228,7 @@ def test_replan_interval_and_plan_following():
 
 def test_batched_envs_reset_independently():
     sc, w = _world("paper-2uav", B=3, steps=0)
-    pol = RecedingHorizon(sc, w.model, replan_every=10)
+    pol = RecedingHorizon(sc, w.motion_model, replan_every=10)
     for _ in range(25):
         w.act(pol.act_batch(w.team()))
     w.reset(seeds=[9], mask=np.array([False, True, False]))
@@ -239,7 +239,7 @@ def test_batched_envs_reset_independently():
 
 def test_parameter_validation():
     sc = scenarios.get("paper-2uav")
-    model = World(sc).model
+    model = World(sc).motion_model
     for bad in (
         {"horizon_steps": 0},
         {"step_multiple": 1.5},
@@ -271,7 +271,7 @@ def _episode(pol, w):
 
 def test_closes_in_when_the_uavs_start_heading_away():
     sc, w = _world("paper-2uav", B=1, steps=0, uav_heading0=np.deg2rad(225.0))
-    pol = RecedingHorizon(sc, w.model, replan_every=10)
+    pol = RecedingHorizon(sc, w.motion_model, replan_every=10)
     r0, r1, _ = _episode(pol, w)
     assert (r1 < 0.6 * r0).all(), (r0, r1)
 
@@ -281,7 +281,7 @@ def test_closes_in_from_a_warm_start_that_flies_away():
     # away, and the only warm starts the shifted plan and a plan that keeps fleeing
     starts = ((-30_000.0, 80_000.0), (80_000.0, -30_000.0))
     sc, w = _world("paper-2uav", B=1, steps=0, uav_starts=starts, uav_heading0=np.deg2rad(225.0))
-    pol = RecedingHorizon(sc, w.model, replan_every=10, warm_starts=("shift", _flee))
+    pol = RecedingHorizon(sc, w.motion_model, replan_every=10, warm_starts=("shift", _flee))
     r0, r1, rmax = _episode(pol, w)
     assert (r1 < 0.5 * r0).all(), (r0, r1)
     assert (rmax < r0 + 5_000.0).all(), rmax
@@ -292,7 +292,7 @@ def test_information_alone_is_myopic():
     # geometry over turning back, and the same trap flies away (what the paper's Fig. 12 shows)
     starts = ((-30_000.0, 80_000.0), (80_000.0, -30_000.0))
     sc, w = _world("paper-2uav", B=1, steps=0, uav_starts=starts, uav_heading0=np.deg2rad(225.0), horizon=600.0)
-    pol = RecedingHorizon(sc, w.model, replan_every=10, closing_weight=0.0, warm_starts=("shift", _flee))
+    pol = RecedingHorizon(sc, w.motion_model, replan_every=10, closing_weight=0.0, warm_starts=("shift", _flee))
     r0, r1, _ = _episode(pol, w)
     assert (r1 > r0 + 30_000.0).all(), (r0, r1)
 
@@ -308,7 +308,7 @@ def test_approaches_inside_its_closing_cone_and_forms_the_geometry_before_feedba
     times = {}
     for cls in (RecedingHorizon, FeedbackGuidance):
         sc, w = _world("paper-2uav", B=2, steps=0, seeds=[1000, 1001], horizon=1200.0)
-        pol = cls(sc, w.model)
+        pol = cls(sc, w.motion_model)
         r0 = _ranges(w).copy()
         err = []
         for k in range(sc.n_steps):
@@ -326,7 +326,7 @@ def test_hands_over_to_the_orbit_and_stops_planning():
     (it never enters the 15 km keep-out radius), and an env whose UAVs all handed over plans no more."""
     starts = ((60_000.0, 60_000.0), (100_000.0, 60_000.0))  # 28 km from the target
     sc, w = _world("paper-2uav", B=1, steps=0, uav_starts=starts, horizon=900.0)
-    pol = RecedingHorizon(sc, w.model, replan_every=10)
+    pol = RecedingHorizon(sc, w.motion_model, replan_every=10)
     closest = np.inf
     for _ in range(sc.n_steps):
         w.act(pol.act_batch(w.team()))
@@ -334,7 +334,7 @@ def test_hands_over_to_the_orbit_and_stops_planning():
     assert pol.handed.all() and closest > 17_000.0, (pol.handed, closest)
     assert abs(_ranges(w) - 20_000.0).max() < 1_500.0, _ranges(w)
     assert len(pol.plan_latency_s) < sc.n_steps / 10 - 20  # planning stopped once both were on the orbit
-    off = RecedingHorizon(sc, w.model, handover=False)
+    off = RecedingHorizon(sc, w.motion_model, handover=False)
     assert off.handed is None
 
 
@@ -361,7 +361,7 @@ def test_runs_through_the_pettingzoo_adapter(name):
 def test_decision_latency_budget():
     # docs/model.md §3.3 / the benchmark's target: <= 20 ms per team decision at N = 4, Np = 9, m = 10
     sc, w = _world("paper-4uav", B=1, steps=0)
-    pol = RecedingHorizon(sc, w.model)
+    pol = RecedingHorizon(sc, w.motion_model)
     for _ in range(300):
         w.act(pol.act_batch(w.team()))
     assert pol.median_latency_us() <= 20_000.0, pol.median_latency_us()
@@ -379,7 +379,7 @@ def test_direct_solver_replays_scipy_minimize_bit_for_bit(monkeypatch, maxiter):
     if not rho.DIRECT_LBFGSB:
         pytest.skip("this scipy goes through minimize itself")
     sc, w = _world("paper-4uav", B=3, steps=40)
-    pol = RecedingHorizon(sc, w.model, maxiter=maxiter)
+    pol = RecedingHorizon(sc, w.motion_model, maxiter=maxiter)
     for _ in range(3):  # a previous plan, so the shifted warm start is among the candidates
         w.act(pol.act_batch(TeamPicture.of(w)))
     team = TeamPicture.of(w)

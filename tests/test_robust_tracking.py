@@ -40,7 +40,7 @@ def _scripted_run(name, seeds, **over):
     w = World(sc, num_envs=len(seeds))
     w.reset(seeds=list(seeds))
     N = sc.n_uavs
-    i, j = w.model.pos_idx
+    i, j = w.motion_model.pos_idx
     acc = np.zeros(len(seeds))
     ph = np.arange(N)[None, :]
     while not w.truncated.all():
@@ -103,13 +103,13 @@ def _policy_run(name, policy, seeds, **over):
     w.reset(seeds=list(seeds))
     pol = make_policy(policy, w)
     pol.reset(seed=seeds[0])
-    i, j = w.model.pos_idx
+    i, j = w.motion_model.pos_idx
     eta = [0.0]
     xs = []
 
     def rec(w):
         # the largest nonlinearity index any scan met, from the prior the next step will predict
-        xp, Pp, _ = filters.predict(w.x, w.P, w.model)
+        xp, Pp, _ = filters.predict(w.x, w.P, w.motion_model)
         lam = np.linalg.eigvalsh(Pp[:, [i, j]][:, :, [i, j]])[:, -1]
         r = np.maximum(np.hypot(*(xp[:, None, [i, j]] - w.uav_pos).transpose(2, 0, 1)), w.scenario.min_fuse_range)
         eta[0] = max(eta[0], float((lam[:, None] / (r * w.scenario.sigma_r)).max()))
@@ -223,7 +223,7 @@ def _overflight_nees(p_detect, max_range, B=16, steps=800):
     w.reset(seeds=list(range(B)))
     g = np.random.default_rng(3)
     total, n, min_r = 0.0, 0, np.inf
-    i, j = w.model.pos_idx
+    i, j = w.motion_model.pos_idx
     for k in range(steps):
         d = w.target_xy - w.uav_pos[:, 0]
         turn = np.empty((B, 2))
@@ -239,7 +239,7 @@ def _overflight_nees(p_detect, max_range, B=16, steps=800):
     ratio = np.hypot(e[:, i], e[:, j]) / (3 * np.sqrt(w.P[:, i, i] + w.P[:, j, j]))
     from baselines.metrics import nees_band
 
-    return total / n, nees_band(B, w.model.dim), ratio.max(), min_r
+    return total / n, nees_band(B, w.motion_model.dim), ratio.max(), min_r
 
 
 @pytest.mark.parametrize("p_detect,max_range", [(1.0, 20_000.0), (0.1, math.inf)])
@@ -355,9 +355,9 @@ def _corrupt(offset, std, steps=30):
     for _ in range(20):
         w.step(np.zeros((2, 2)), np.zeros((2, 2)))
     assert w.team()["track_consistent"].all()
-    i, j = w.model.pos_idx
+    i, j = w.motion_model.pos_idx
     w.x[1, i] += offset
-    w.P[1] = np.diag(np.where(np.isin(np.arange(w.model.dim), (i, j)), std**2, 1.0))
+    w.P[1] = np.diag(np.where(np.isin(np.arange(w.motion_model.dim), (i, j)), std**2, 1.0))
     w.Y[1] = np.linalg.inv(w.P[1])
     flags = []
     for _ in range(steps):

@@ -47,7 +47,7 @@ def test_offset_pursuit_fans_out_by_bearing_and_hands_over():
     sc = ue.scenarios.get("paper-3uav")
     w = World(sc, num_envs=1)
     w.reset(seeds=[0])
-    pol = OffsetPursuit(sc, w.model)
+    pol = OffsetPursuit(sc, w.motion_model)
     team = w.team()
     d = team.uav_states[0, :, :2] - pol.estimate_xy(team)[0]
     theta = np.arctan2(d[:, 1], d[:, 0])
@@ -58,11 +58,11 @@ def test_offset_pursuit_fans_out_by_bearing_and_hands_over():
     turn_sign = np.sign(np.angle(np.exp(1j * (want - team.uav_states[0, :, 2]))))
     assert np.array_equal(np.sign(a[0, :, 0]), turn_sign), (a, want)
     with pytest.raises(ValueError, match="offset_deg"):
-        OffsetPursuit(sc, w.model, offset_deg=90)
+        OffsetPursuit(sc, w.motion_model, offset_deg=90)
     near = ue.scenarios.get("paper-3uav", uav_starts=((50e3, 80e3), (80e3, 50e3), (110e3, 80e3)), horizon=900.0)
     w = World(near, num_envs=1)
     w.reset(seeds=[0])
-    pol = OffsetPursuit(near, w.model)
+    pol = OffsetPursuit(near, w.motion_model)
     closest = np.inf
     while not w.truncated.all():
         w.act(pol.act_batch(w.team()))
@@ -74,7 +74,7 @@ def test_pursuit_flies_at_the_estimate_at_cruise_speed():
     sc = ue.Scenario(n_uavs=3, target_speed=0.0, q_cv=0.0, horizon=300.0, start_jitter_heading=1.0)
     w = ue.World(sc, 4)
     w.reset(seeds=[0, 1, 2, 3])
-    pol = Pursuit(sc, w.model)
+    pol = Pursuit(sc, w.motion_model)
     team = TeamPicture.of(w)
     psi, v = pol.guidance(team)
     d = w.estimate_xy[:, None] - w.uav_pos

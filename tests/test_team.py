@@ -110,7 +110,7 @@ def test_policies_take_the_picture_or_the_old_dict_alike():
     # a picture derived with dataclasses.replace steers by its own fields
     p = TeamPicture.of(w)
     est = p.estimate.copy()
-    est[:, w.model.pos_idx[0]] += 5_000.0
+    est[:, w.motion_model.pos_idx[0]] += 5_000.0
     moved = replace(p, estimate=est)
     pol = make_policy("pursuit", w)
     assert not np.array_equal(pol.guidance(moved)[0], pol.guidance(p)[0])

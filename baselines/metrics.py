@@ -345,9 +345,11 @@ def episode_headlines(pos_sq: np.ndarray, dt: float, window, names=HEADLINES) ->
 
 
 def episode_rms(sq_err: np.ndarray, dt: float, window: tuple[float, float | None] = (0.0, None)) -> np.ndarray:
-    """Per-episode RMS error over the time window ``[t0, t1)`` [s] of squared errors ``(M, T)`` -> ``(M,)``.
+    """Per-episode RMS error over the time window ``(t0, t1]`` [s] of squared errors ``(M, T)`` -> ``(M,)``.
 
-    Step ``k`` (0-based) holds the error at time ``(k + 1) dt``; ``t1 = None`` is the horizon.
+    Step ``k`` (0-based) holds the error at time ``(k + 1) dt`` and counts when
+    ``t0 < (k + 1) dt <= t1`` (so ``(0, 800]`` ends with the step at 800 s and ``(800, None]`` begins
+    with the step after it); ``t1 = None`` is the horizon.
     A per-episode value is what a confidence interval over seeds needs.
     """
     sq_err = np.asarray(sq_err)

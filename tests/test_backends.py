@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import sys
 import time
 
 import pytest
@@ -62,27 +63,72 @@ def test_worker_errors_propagate_and_workers_are_validated():
             backends.run_tasks(_tasks(1), workers=w)
 
 
-def test_ctrl_c_during_the_ray_wait_loop_is_a_flag_not_an_exception():
-    """``backends._CtrlC``: inside, SIGINT sets ``hit`` (it cannot be lost inside a callback);
-    outside, the previous handler is back; off the main thread it changes nothing."""
+class _StandInRay:
+    """The few calls ``run_tasks_ray`` makes of a Ray that is already running (so the run neither
+    starts nor stops one), finishing one task per ``wait``. With ``ctrl_c_at`` a Ctrl-C arrives
+    inside that ``wait`` call and, as inside Ray's C callbacks, a ``KeyboardInterrupt`` raised
+    there is swallowed: only a handler that records it lets the driver see it."""
+
+    def __init__(self, ctrl_c_at=None):
+        self.ctrl_c_at, self.waits, self.cancelled = ctrl_c_at, 0, []
+
+    def is_initialized(self):
+        return True
+
+    def remote(self, **options):
+        # ray.remote(**options)(function) -> an object whose .remote(...) submits a call: here a ref
+        task = type("Task", (), {"remote": staticmethod(lambda task, plugin_names: ("ref", tuple(task[1])))})
+        return lambda function: task
+
+    def wait(self, pending, num_returns, timeout):
+        import signal
+
+        self.waits += 1
+        if self.waits == self.ctrl_c_at:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.2)  # Python runs the handler at its next check, at once in practice
+            except KeyboardInterrupt:  # what Ray does with one raised inside a callback: lost
+                pass
+        return pending[:1], pending[1:]
+
+    def get(self, ref):
+        return {"seeds": list(ref[1])}
+
+    def cancel(self, ref):
+        self.cancelled.append(ref)
+
+
+def test_ctrl_c_inside_the_ray_wait_loop_stops_the_run_with_what_finished(monkeypatch):
+    """A Ctrl-C that arrives while Ray holds the thread (where an exception would be lost)
+    still stops ``run_tasks_ray``: ``Interrupted`` carries the finished chunks, the rest of this
+    call's tasks are cancelled on the shared Ray, and the previous SIGINT handler is back."""
+    import signal
+
+    fake = _StandInRay(ctrl_c_at=2)
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    tasks = _tasks(4)
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(backends.Interrupted) as e:
+        backends.run_tasks_ray(tasks)
+    assert [r["seeds"] if r else None for r in e.value.results] == [[0, 100], [1, 101], None, None]
+    assert len(fake.cancelled) == 4  # every ref of this call (finished ones are a no-op in Ray)
+    assert signal.getsignal(signal.SIGINT) is before
+    assert fake.waits == 2  # stopped at the wait the Ctrl-C came in, not run to the end
+
+
+def test_the_ray_wait_loop_runs_off_the_main_thread_without_touching_sigint(monkeypatch):
+    """Off the main thread no handler can be set: the run goes through, SIGINT's handler unchanged."""
     import signal
     import threading
 
-    before = signal.getsignal(signal.SIGINT)
-    with backends._CtrlC() as ctrl_c:
-        assert not ctrl_c.hit
-        os.kill(os.getpid(), signal.SIGINT)  # no KeyboardInterrupt here
-        for _ in range(100):  # Python runs the handler at its next check, at once in practice
-            if ctrl_c.hit:
-                break
-            time.sleep(0.01)
-        assert ctrl_c.hit
-    assert signal.getsignal(signal.SIGINT) is before
-    seen = []
-    t = threading.Thread(target=lambda: seen.append(backends._CtrlC().__enter__()._previous))
+    monkeypatch.setitem(sys.modules, "ray", _StandInRay())
+    before, out = signal.getsignal(signal.SIGINT), []
+    t = threading.Thread(target=lambda: out.append(backends.run_tasks_ray(_tasks(3))))
     t.start()
     t.join()
-    assert seen == [None] and signal.getsignal(signal.SIGINT) is before
+    assert [r["seeds"] for r in out[0]] == [[0, 100], [1, 101], [2, 102]]
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 def _children(pid: int) -> list[int]:

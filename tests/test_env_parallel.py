@@ -264,22 +264,30 @@ def test_max_cycles_sets_the_episode_length():
         uavtrack_env.parallel_env(max_cycles=5, horizon=100.0)
 
 
-def test_human_mode_without_display_warns_once(monkeypatch):
-    import warnings
+def test_human_mode_without_display_warns_once():
+    """Two human-mode envs in one fresh process (so no earlier env has warned yet), no display:
+    one warning, from the first, none from the second."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
 
-    from uavtrack_env import render
-
-    monkeypatch.setattr(render, "_warned_headless", False)
-    monkeypatch.delenv("DISPLAY", raising=False)
-    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        for _ in range(2):
-            env = uavtrack_env.parallel_env("paper-2uav", render_mode="human", horizon=5.0)
-            env.reset(seed=0)
-            env.step({a: np.zeros(2) for a in env.agents})
-            env.close()
-    assert sum("no window can open" in str(w.message) for w in caught) == 1
+    code = (
+        "import warnings, numpy as np, uavtrack_env\n"
+        "with warnings.catch_warnings(record=True) as caught:\n"
+        "    warnings.simplefilter('always')\n"
+        "    for _ in range(2):\n"
+        "        env = uavtrack_env.parallel_env('paper-2uav', render_mode='human', horizon=5.0)\n"
+        "        env.reset(seed=0)\n"
+        "        env.step({a: np.zeros(2) for a in env.agents})\n"
+        "        env.close()\n"
+        "        print('warnings so far:', sum('no window can open' in str(w.message) for w in caught))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-c", code], cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split("\n")[:2] == ["warnings so far: 1", "warnings so far: 1"], r.stdout
 
 
 def test_deepcopy_and_pickle_mid_episode_continue_the_episode_bit_for_bit():
@@ -325,7 +333,7 @@ def test_infos_kept_across_steps_do_not_change_and_read_late_are_the_step_s():
             "delta": bearing_separations(w.uav_pos, w.estimate_xy)[0],
             "time": float(w.t[0] * env.scenario.dt),
             "gated_scans": int(w.track_status[0, 2]),
-            "target": truth_in_model_order(w.truth, w.model)[0].copy(),
+            "target": truth_in_model_order(w.truth, w.motion_model)[0].copy(),
         }
 
     _, infos = env.reset(seed=4)

@@ -4,7 +4,9 @@
 
 Registry names: ``feedback``, ``rho``, ``lgvf``, ``pursuit``, ``offset_pursuit``, ``random``; ``ppo:<model.zip>``
 loads a Stable-Baselines3 model; ``rllib:<checkpoint>`` an RLlib checkpoint of
-``training.train_rllib`` (``pip install .[rllib]``); ``module:Class`` loads any user Policy subclass.
+``training.train_rllib`` (``pip install .[rllib]``); ``benchmarl:<run>`` a run of
+``training.benchmarl_train`` (``[benchmarl]``); ``module:Class`` loads any user Policy subclass. The
+``<kind>:`` prefixes are registered in one table, ``baselines.specs.SPEC_KINDS``.
 
 ``module:Class`` imports and runs that module: it is trusted code, like a model zip's
 ``vecnormalize*.pkl`` (``ppo:<zip>`` itself loads without unpickling; see ``baselines.learned``).
@@ -42,20 +44,22 @@ def names() -> list[str]:
 
 
 def policy_class(name: str) -> type:
-    """Resolve a registry name or ``module:Class`` to a Policy class."""
+    """Resolve a registry name, ``<kind>:<path>`` (after its kind's check) or ``module:Class`` to a Policy class."""
+    from .specs import kinds_text, spec_kind
+
+    learned = spec_kind(name)
+    if learned is not None:
+        kind, path = learned
+        if kind.check is not None:
+            kind.resolve(kind.check)(path)  # fails before any work: nothing at path, or its library missing
+        return kind.resolve(kind.policy)
     if name in REGISTRY:
         mod, cls = REGISTRY[name]
-    elif name.startswith("rllib:"):
-        from .learned_rllib import RLlibPolicy, check_checkpoint
-
-        check_checkpoint(name[6:])  # fails before any work: no checkpoint, or RLlib missing
-        return RLlibPolicy
-    elif ":" in name and not name.startswith(("ppo:", "rllib:")):
+    elif ":" in name:
         mod, cls = name.split(":", 1)
     else:
         raise ValueError(
-            f"unknown policy {name!r}; registered: {', '.join(names())}, "
-            "or ppo:<model.zip>, rllib:<checkpoint>, or module:Class"
+            f"unknown policy {name!r}; registered: {', '.join(names())}, or {kinds_text()}, or module:Class"
         )
     plugins.guard_cache(mod)  # a user's numba cache compiled from other sources goes first
     try:
@@ -74,14 +78,11 @@ def policy_class(name: str) -> type:
 
 def make_policy(name: str, env, **params) -> Policy:
     """Build policy ``name`` for ``env`` (a ParallelEnv or VecEnv) with its parameters."""
-    if name.startswith("ppo:"):
-        from .learned import PPOPolicy
+    from .specs import spec_kind
 
-        return PPOPolicy.from_env(env, path=name[4:], **params)
-    if name.startswith("rllib:"):
-        from .learned_rllib import RLlibPolicy
-
-        return RLlibPolicy.from_env(env, path=name[6:], **params)
+    learned = spec_kind(name)
+    if learned is not None:  # <kind>:<path>: the class gets the path as its own parameter
+        return policy_class(name).from_env(env, path=learned[1], **params)
     return policy_class(name).from_env(env, **params)
 
 

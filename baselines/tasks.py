@@ -213,22 +213,22 @@ def eval_seeds(episodes: int, first: int = EVAL_SEED0) -> list[int]:
 def used_seeds(policy: str) -> list[range]:
     """The seed ranges a learned policy's card says it used (training envs, model selection).
 
-    For ``ppo:<zip>``: ``seed … seed + num_envs - 1`` (the training envs' seeds; later episodes
+    Each ``<kind>:`` of ``baselines.specs.SPEC_KINDS`` names where its card keeps them: for
+    ``ppo:<zip>``, ``seed … seed + num_envs - 1`` (the training envs' seeds; later episodes
     continue those streams) and ``eval_seed … eval_seed + eval_episodes - 1`` (best-model
-    selection) from the config JSON beside the zip. A model without a card is assumed to have
-    seen all of ``TRAIN_SEEDS`` and ``VALIDATION_SEEDS``. Scripted policies: none.
+    selection) from the config JSON beside the zip; for ``benchmarl:<run>``, the ``used_seeds``
+    of the run's ``uavtrack_card.json`` (its training and evaluation envs). A model without a
+    card is assumed to have seen all of ``TRAIN_SEEDS`` and ``VALIDATION_SEEDS``. Scripted
+    policies, and kinds that record no seeds (``rllib:``): none.
     """
-    if not policy.startswith("ppo:"):
-        return []
-    from .learned import model_config
+    from .specs import spec_kind
 
-    cfg = model_config(Path(policy[4:]))
-    if not cfg:
-        return [TRAIN_SEEDS, VALIDATION_SEEDS]
-    out = [range(int(cfg.get("seed", 0)), int(cfg.get("seed", 0)) + int(cfg.get("num_envs", 1)))]
-    if "eval_seed" in cfg:
-        out.append(range(int(cfg["eval_seed"]), int(cfg["eval_seed"]) + int(cfg.get("eval_episodes", 1))))
-    return out
+    learned = spec_kind(policy)
+    if learned is None or learned[0].used_seeds is None:
+        return []
+    kind, path = learned
+    seen = kind.resolve(kind.used_seeds)(Path(path))
+    return [TRAIN_SEEDS, VALIDATION_SEEDS] if seen is None else list(seen)
 
 
 def check_seeds(policy: str, seeds) -> None:

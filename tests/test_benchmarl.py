@@ -110,6 +110,30 @@ def test_tiny_mappo_run_writes_checkpoint_and_card(tmp_path):
     scalars = next(Path(card["folder"]).glob("*/scalars"))
     assert (scalars / "collection_info_position_error.csv").exists()
     _flies_on_the_leaderboards_route(card)
+    _ranked_by_its_spec_and_refused_on_its_training_seeds(card, tmp_path)
+
+
+def _ranked_by_its_spec_and_refused_on_its_training_seeds(card, tmp_path):
+    """``benchmarl:<run>`` on the leaderboard: scored beside feedback on the held-out seeds, its
+    row the episodes the run's policy flies; refused before any work on the seeds it trained on."""
+    from baselines import leaderboard
+
+    run = f"benchmarl:{card['folder']}"
+    argv = ["--episodes", "2", "--set", "horizon=20", "--backend", "serial", "--no-progress", "--no-figures"]
+    rows = leaderboard.main(
+        ["--task", "approach-3", "--policies", "feedback", run, "--out", str(tmp_path / "lb"), *argv]
+    )
+    label = f"benchmarl:{Path(card['folder']).stem}"
+    assert set(rows["approach-3"]) == {"feedback", label}
+    row = rows["approach-3"][label]
+    assert row["headline_n"] == 2 and row["reference"] == "feedback" and np.isfinite(row["headline_mean"])
+    record = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())
+    assert [e["seed"] for e in record["episodes"]["approach-3"][label]] == tasks.eval_seeds(2)
+    with pytest.raises(ValueError, match=r"used seeds 5…8 in training or model selection .* seeds 5…6"):
+        leaderboard.main(
+            ["--scenarios", "paper-3uav", "--seed", "5", "--policies", run, "--out", str(tmp_path / "x"), *argv]
+        )
+    assert not (tmp_path / "x").exists()
 
 
 def _flies_on_the_leaderboards_route(card):

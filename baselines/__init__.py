@@ -17,6 +17,7 @@ from __future__ import annotations
 import importlib
 import traceback
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import uavtrack_env
 from uavtrack_env import plugins
@@ -25,7 +26,19 @@ from uavtrack_env.numba_cache import refresh as _refresh_numba_cache
 # the guidance kernels inline uavtrack_env's compiled helpers: a change there also drops these
 _refresh_numba_cache(Path(__file__).resolve().parent, Path(uavtrack_env.__file__).resolve().parent)
 
-from .policy import Policy  # noqa: E402
+if TYPE_CHECKING:
+    from .policy import Policy
+
+
+def __getattr__(name: str):
+    # Policy (and the compiled helpers it imports) loads on first use, so that importing a
+    # command line of this package (its --help) loads no numba kernel
+    if name == "Policy":
+        from .policy import Policy
+
+        return Policy
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 # name -> (module, class), imported on first use so that e.g. torch loads only for RHO/PPO
 REGISTRY = {
@@ -71,19 +84,31 @@ def policy_class(name: str) -> type:
         raise ValueError(f"policy {name!r}: cannot import module {mod!r} ({why})") from None
     except AttributeError:
         raise ValueError(f"policy {name!r}: module {mod!r} has no attribute {cls!r}") from None
+    from .policy import Policy
+
     if not (isinstance(obj, type) and issubclass(obj, Policy)):
         raise ValueError(f"policy {name!r} is {obj!r}, not a subclass of baselines.Policy")
     return obj
 
 
 def make_policy(name: str, env, **params) -> Policy:
-    """Build policy ``name`` for ``env`` (a ParallelEnv or VecEnv) with its parameters."""
+    """Build policy ``name`` for ``env`` (a ParallelEnv or VecEnv) with its parameters.
+
+    ``keepout_shield=RADIUS`` [m], accepted by every policy, puts :mod:`baselines.shield` after
+    it: no UAV inside that radius of the estimate keeps closing (e.g.
+    ``ppo:ppo_general[keepout_shield=18500]``).
+    """
+    from .shield import check_radius
     from .specs import spec_kind
 
+    shield = check_radius(params.pop("keepout_shield", 0.0))
     learned = spec_kind(name)
     if learned is not None:  # <kind>:<path>: the class gets the path as its own parameter
-        return policy_class(name).from_env(env, path=learned[1], **params)
-    return policy_class(name).from_env(env, **params)
+        policy = policy_class(name).from_env(env, path=learned[1], **params)
+    else:
+        policy = policy_class(name).from_env(env, **params)
+    policy.keepout_shield = shield
+    return policy
 
 
 __all__ = ["Policy", "make_policy", "names", "policy_class", "REGISTRY"]

@@ -24,6 +24,8 @@ import numpy as np
 from uavtrack_env.models.kinematics import clip, fraction_from_speed, turn_fraction_for_heading
 from uavtrack_env.team import TeamPicture
 
+from .shield import keepout_shield
+
 
 class Policy:
     """Base class: subclasses implement :meth:`decide`; timing and adapters live here.
@@ -38,6 +40,8 @@ class Policy:
     uses_observations = False
     #: set by decide() when it returned a held decision (not timed as a decision)
     held = False
+    #: radius [m] of the keep-out shield applied after every decision (0: none; baselines.shield)
+    keepout_shield = 0.0
 
     def __init__(self, scenario, model):
         self.scenario = scenario
@@ -77,6 +81,8 @@ class Policy:
         self.held = False
         t0 = time.perf_counter()
         a = self.decide(team, obs)
+        if self.keepout_shield:  # every step, held decisions too: the shield is not a decision
+            a = keepout_shield(a, team.uav_states, self.estimate_xy(team), self.keepout_shield, self.scenario)
         if not self.held:  # a call that only repeats a held decision is not a decision
             self._latency_s.append((time.perf_counter() - t0) / team.uav_states.shape[0])
         return clip(a, -1.0, 1.0)

@@ -1,0 +1,95 @@
+"""The keep-out shield (``baselines.shield``): its geometry by hand, and, flown on a policy that
+dives straight at the estimate, it keeps every UAV outside the standoff of the true target."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from baselines.shield import check_radius, keepout_shield, shield_radius
+from uavtrack_env import scenarios
+
+SC = scenarios.get("paper-2uav")
+
+
+def _states(*uavs):
+    return np.array([uavs], dtype=float)  # (1, N, 4): x, y, heading, speed
+
+
+def test_only_a_uav_inside_the_radius_and_closing_is_turned():
+    target = np.array([[0.0, 0.0]])
+    st = _states(
+        (-10_000.0, 0.0, 0.0, 110.0),  # inside, flying at the target
+        (-30_000.0, 0.0, 0.0, 110.0),  # outside, flying at it
+        (-10_000.0, 0.0, np.pi, 110.0),  # inside, flying away
+        (0.0, -10_000.0, np.pi / 2 - 0.3, 110.0),  # inside, closing, 0.3 rad right of the LOS
+    )
+    act = np.array([[[0.2, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, 0.7]]])
+    out = keepout_shield(act, st, target, 15_000.0, SC)
+    assert np.array_equal(out[..., 1], act[..., 1])  # speed commands kept
+    assert np.array_equal(out[0, 1], act[0, 1]) and np.array_equal(out[0, 2], act[0, 2])
+    # head-on: beta = 0 takes the left tangent, a full left turn (90 degrees is 30 steps away)
+    assert out[0, 0, 0] == 1.0
+    # 0.3 rad right of the LOS (beta < 0): the right tangent, a full right turn
+    assert out[0, 3, 0] == -1.0
+    assert np.array_equal(act, np.array([[[0.2, 0.7]] * 4]))  # the input is not modified
+
+
+def test_near_the_tangent_the_turn_is_only_what_is_left():
+    """0.01 rad short of the tangent: the turn fraction is what reaches it in one step."""
+    st = _states((-10_000.0, 0.0, np.pi / 2 - 0.01, 110.0))
+    out = keepout_shield(np.zeros((1, 1, 2)), st, np.array([[0.0, 0.0]]), 15_000.0, SC)
+    assert out[0, 0, 0] == pytest.approx(0.01 / (SC.dt * SC.omega_max))
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), "18000", True])
+def test_a_bad_radius_is_refused_by_name(bad):
+    with pytest.raises(ValueError, match="keepout_shield must be a radius"):
+        check_radius(bad)
+
+
+def test_the_radius_rule():
+    assert shield_radius(SC, 15_000.0) == pytest.approx(15_000.0 + SC.v_max / SC.omega_max + 1000.0)
+
+
+def test_a_diving_policy_shielded_keeps_the_standoff_of_the_truth():
+    """A policy that flies straight at the estimate enters any keep-out; shielded at
+    :func:`shield_radius`, no UAV comes within 15 km of the true target (and without the
+    shield it does), on the paper's starts and the randomised ones."""
+    from baselines.policy import Policy
+    from uavtrack_env.world import World
+
+    class Dive(Policy):
+        def decide(self, team, obs):
+            d = self.estimate_xy(team)[:, None, :] - team.uav_states[..., :2]
+            return self.command(team, np.arctan2(d[..., 1], d[..., 0]))
+
+    for name in ("paper-3uav", "random-3uav"):
+        sc = scenarios.get(name, horizon=1300.0)  # the dive reaches the target by ~1050 s
+        closest = {}
+        for radius in (0.0, shield_radius(sc, 15_000.0)):
+            world = World(sc, num_envs=2)
+            world.reset(seeds=[200000, 200001])
+            pol = Dive(sc, world.motion_model)
+            pol.keepout_shield = radius  # what make_policy(..., keepout_shield=radius) sets
+            near = np.inf
+            while not world.truncated.all():
+                world.act(pol.act_batch(world.team()))
+                truth = world.truth_state()[:, list(world.motion_model.pos_idx)]
+                gap = world.uav_states()[..., :2] - truth[:, None, :]
+                near = min(near, float(np.hypot(gap[..., 0], gap[..., 1]).min()))
+            closest[radius] = near
+        assert closest[0.0] < 5_000.0, closest  # the dive goes over the target
+        assert closest[shield_radius(sc, 15_000.0)] > 15_000.0, closest
+
+
+def test_any_spec_takes_the_shield_and_a_bad_one_is_refused():
+    import baselines
+    from uavtrack_env.world import World
+
+    world = World(SC, num_envs=1)
+    world.reset(seeds=[200000])
+    assert baselines.make_policy("feedback", world).keepout_shield == 0.0
+    assert baselines.make_policy("feedback", world, keepout_shield=18500).keepout_shield == 18500.0
+    with pytest.raises(ValueError, match="keepout_shield must be a radius.*'far'"):
+        baselines.make_policy("feedback", world, keepout_shield="far")

@@ -97,7 +97,8 @@ class PCRLB:
 
     For linear-Gaussian motion and additive Gaussian sensor noise the recursion is the
     information filter's, with Jacobians at the *true* target:
-    ``J_{k+1} = (F J_k⁻¹ Fᵀ + Q)⁻¹ + Σ_i H_iᵀ R⁻¹ H_i(p_i, x_true)``. It reuses the filter's
+    ``J_{k+1} = (F J_k⁻¹ Fᵀ + Q)⁻¹ + Σ_i H_iᵀ R⁻¹ H_i(p_i, x_true)``, each scan's information
+    from the scenario's sensor entry (``sensors.SENSOR_TABLE``). It reuses the filter's
     per-env steps (``filters.predict_one``/``filters.fuse_one``) linearised at the truth with
     noise-free scans, in one compiled loop over the steps and envs.
     """
@@ -107,7 +108,10 @@ class PCRLB:
         self.P = world.P.copy()  # the prior information of the filter's first scan
         model, sc = world.motion_model, world.scenario
         self._dims = filters.dims(model.dim)
-        self._sm = filters.scan_model(model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range)
+        # the scenario's sensor entry (its information and Jacobian), as the filter reads it
+        self._sm = filters.scan_model(
+            model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range, sensor=sc.sensor, params=sc.sensor_params
+        )
 
     def step(self, uav_pos: np.ndarray | None = None) -> np.ndarray:
         """Advance after ``world.step``; returns ``tr`` of the position block of the bound.

@@ -30,8 +30,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, types
 
-from .models.filters import position_logdet_one
-from .models.sensors import information_entries
+from .models.filters import SCAN_MODEL_TYPE, ScanModel, position_logdet_one, scan_information
 from .models.targets import MotionModel
 from .rules import corridor_one
 from .variants import VariantTable, function_caster
@@ -48,7 +47,8 @@ class RewardContext(NamedTuple):
     motion's own extra states (``targets.TruthContext``); ``z`` ``(N, 2)`` and ``detected``
     ``(N,)``: this step's scans; ``start_range`` ``(N,)``: each UAV's range at reset; ``time``
     [s] after the step and ``dt``; ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``: the scans'
-    information weights. A reward that needs more adds a field here (and where the kernel builds
+    information weights; ``scan``: the filter's ``filters.ScanModel`` (the scenario's sensor
+    entry: ``filters.scan_information(ctx.scan, r, c, s)`` is one scan's information). A reward that needs more adds a field here (and where the kernel builds
     the record, :func:`reward_one`'s caller); no other entry changes.
     """
 
@@ -71,13 +71,14 @@ class RewardContext(NamedTuple):
     dt: float
     a: float
     inv_st2: float
+    scan: ScanModel
 
 
 _F1, _F2 = types.float64[::1], types.float64[:, ::1]
 #: The record's numba type (field for field :class:`RewardContext`)
 REWARD_CONTEXT_TYPE = types.NamedTuple(
     [_F1, _F2, types.int64, types.int64, types.float64, types.float64, _F2, _F1, _F1, _F2, _F1, _F1, _F2]
-    + [types.boolean[::1], _F1, types.float64, types.float64, types.float64, types.float64],
+    + [types.boolean[::1], _F1, types.float64, types.float64, types.float64, types.float64, SCAN_MODEL_TYPE],
     RewardContext,
 )
 #: The numba signature of every reward entry: ``(ctx, params) -> float``, ``ctx`` a
@@ -100,13 +101,14 @@ def info_gain(ctx, params):
     "fim_logdet", doc="log det of the team's position FIM at the estimated target (the paper's objective)", builtin=True
 )
 def fim_logdet(ctx, params):
-    """``log det J_N`` of the instantaneous position FIM at the UAVs and the estimate (docs/model.md §2)."""
+    """``log det J_N`` of the instantaneous position FIM at the UAVs and the estimate (docs/model.md §2),
+    each scan's information from the scenario's sensor entry."""
     x, uav = ctx.x, ctx.uav
     j00 = j01 = j11 = 0.0
     for k in range(uav.shape[0]):
         dx, dy = x[ctx.pi] - uav[k, 0], x[ctx.pj] - uav[k, 1]
         th = np.arctan2(dy, dx)
-        i00, i01, i11 = information_entries(np.hypot(dx, dy), np.cos(th), np.sin(th), ctx.a, ctx.inv_st2)
+        i00, i01, i11 = scan_information(ctx.scan, np.hypot(dx, dy), np.cos(th), np.sin(th))
         j00 += i00
         j01 += i01
         j11 += i11

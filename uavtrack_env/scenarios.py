@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
-from .models.sensors import MAX_UAVS
+from .models.sensors import MAX_UAVS, SENSOR_TABLE
 from .models.targets import FILTER_TABLE, TRUTH_TABLE
 from .rewards import REWARD_TABLE
 
@@ -33,7 +33,7 @@ PAPER_MANEUVER = ((200.0, 550.0, 0.075, -0.075), (550.0, 1000.0, -0.15, 0.15))
 def __getattr__(name):
     # the valid names come from the variant tables when asked for, so a variant registered later
     # (rewards.REWARD_TABLE, targets.TRUTH_TABLE, targets.FILTER_TABLE) is accepted at once
-    tables = {"REWARDS": REWARD_TABLE, "TRUTHS": TRUTH_TABLE, "FILTERS": FILTER_TABLE}
+    tables = {"REWARDS": REWARD_TABLE, "TRUTHS": TRUTH_TABLE, "FILTERS": FILTER_TABLE, "SENSORS": SENSOR_TABLE}
     if name in tables:
         return tables[name].names
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
@@ -135,6 +135,8 @@ class Scenario:
     maneuver_schedule: tuple = PAPER_MANEUVER
     truth_params: dict = field(default_factory=dict)  # {name: value} of the target_truth entry's parameters
     # sensors
+    sensor: str = "range_bearing"  # an entry of the sensor table (models/sensors.py)
+    sensor_params: dict = field(default_factory=dict)  # {name: value} of the sensor entry's parameters
     sigma_r: float = 10.0
     sigma_theta: float = 0.1 * DEG
     max_range: float = math.inf
@@ -357,7 +359,7 @@ class Scenario:
             or self.action_repeat < 1
         ):
             bad("action_repeat", "must be an integer >= 1")
-        for table in (TRUTH_TABLE, FILTER_TABLE, REWARD_TABLE):
+        for table in (TRUTH_TABLE, FILTER_TABLE, REWARD_TABLE, SENSOR_TABLE):
             if getattr(self, table.field) not in table:
                 bad(table.field, f"must be one of {table.names}")
         for table in PARAM_TABLES:
@@ -436,6 +438,8 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "singer_sigma2": ("m²/s⁴", "Singer model's acceleration variance"),
     "maneuver_schedule": ("s, m/s²", "((t0, t1, ax, ay), ...) accelerations of the maneuver truth"),
     "truth_params": ("", "the true motion's own parameters, {name: value} (set one as --set target_truth.NAME=V)"),
+    "sensor": ("", "the UAVs' sensor: an entry of the sensor table (see below)"),
+    "sensor_params": ("", "the sensor's own parameters, {name: value} (set one as --set sensor.NAME=V)"),
     "sigma_r": ("m", "range noise std"),
     "sigma_theta": ("rad", "bearing noise std (the paper's 0.1° is 0.001745 rad)"),
     "max_range": ("m", "detection range (inf: unlimited)"),
@@ -503,8 +507,13 @@ def field_bounds(name: str) -> str:
         text = f"None or |v| <= {_BOUNDS['target_speed'][1]:g} per axis"
     elif name == "maneuver_schedule":
         text = f"rows with t1 >= t0, |a| <= {MAX_ACCELERATION:g} per axis"
-    elif name in ("target_truth", "filter_model", "reward"):
-        table = {"target_truth": TRUTH_TABLE, "filter_model": FILTER_TABLE, "reward": REWARD_TABLE}[name]
+    elif name in ("target_truth", "filter_model", "reward", "sensor"):
+        table = {
+            "target_truth": TRUTH_TABLE,
+            "filter_model": FILTER_TABLE,
+            "reward": REWARD_TABLE,
+            "sensor": SENSOR_TABLE,
+        }[name]
         text = "one of " + ", ".join(table.names)
     elif name in PARAM_FIELDS.values():
         text = "the entry's parameters (listed below)"
@@ -543,8 +552,8 @@ def _random(n: int) -> Scenario:
 
 #: The variant tables whose entries declare parameters, and the Scenario field holding the values
 #: by table field (``reward`` -> ``reward_params``; the override ``reward.weight`` sets one)
-PARAM_FIELDS = {"target_truth": "truth_params", "reward": "reward_params"}
-PARAM_TABLES = (TRUTH_TABLE, REWARD_TABLE)
+PARAM_FIELDS = {"target_truth": "truth_params", "reward": "reward_params", "sensor": "sensor_params"}
+PARAM_TABLES = (TRUTH_TABLE, REWARD_TABLE, SENSOR_TABLE)
 
 
 _PRESETS = {

@@ -18,7 +18,7 @@ import argparse
 import math
 from dataclasses import fields
 
-from . import plugins, scenarios
+from . import plugins  # scenarios (compiled kernels) after parsing: --help stays instant
 
 
 def _fmt(v) -> str:
@@ -34,6 +34,8 @@ def field_rows(preset: str = "paper-2uav") -> list[tuple[str, str, str, str, str
 
     Angles are radians; their default is also given in degrees.
     """
+    from . import scenarios
+
     sc = scenarios.get(preset)
     rows = []
     for f in fields(sc):
@@ -49,6 +51,8 @@ def field_rows(preset: str = "paper-2uav") -> list[tuple[str, str, str, str, str
 def param_rows() -> list[tuple[str, str, str, str, str]]:
     """``(field.name, default, unit, allowed, meaning)`` per parameter an entry of a variant table
     declares (``meaning`` starts with the entry's name in brackets)."""
+    from . import scenarios
+
     return [row for table in scenarios.PARAM_TABLES for row in table.param_rows()]
 
 
@@ -65,10 +69,13 @@ def _table(head, rows, markdown: bool) -> list[str]:
 
 def registered() -> dict[str, list[str]]:
     """The names each table and registry accepts now (built-ins plus anything plugins added)."""
+    from . import scenarios
+
     out = {
         "target_truth": list(scenarios.TRUTH_TABLE.names),
         "filter_model": list(scenarios.FILTER_TABLE.names),
         "reward": list(scenarios.REWARD_TABLE.names),
+        "sensor": list(scenarios.SENSOR_TABLE.names),
         "presets": scenarios.names(),
     }
     try:  # the policies and tasks live a layer up; list them where that layer is installed
@@ -102,6 +109,8 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", action="store_true", help="print a markdown table")
     plugins.add_plugin_argument(ap)
     args = ap.parse_args(argv)
+    from . import scenarios
+
     plugins.load_plugins(args.plugin)
     if args.preset not in scenarios.names():
         ap.error(f"--preset {args.preset!r}: not a preset; presets: {', '.join(scenarios.names())}")

@@ -270,6 +270,9 @@ class VariantTable:
     signature: Any = None
     #: the kind's per-entry settings beyond the function, builder and parameters, with defaults
     options: dict = field(default_factory=dict)
+    #: options that are compiled functions besides the kernel: ``{option: numba signature}``; an
+    #: entry must give each (a plain function, compiled here like the kernel)
+    functions: dict = field(default_factory=dict)
     _entries: dict[str, Variant] = field(default_factory=dict, repr=False)
 
     def register(
@@ -308,16 +311,21 @@ class VariantTable:
             )
         if len({p.name for p in params}) != len(params):
             raise ValueError(f"{self.kind} variant {name!r} declares a parameter twice: {[p.name for p in params]}")
-        unknown = sorted(set(options) - set(self.options))
+        unknown = sorted(set(options) - set(self.options) - set(self.functions))
         if unknown:
             raise ValueError(
                 f"{self.kind} variant {name!r}: unknown option(s) {unknown}; {self.kind} entries take "
-                f"{sorted(self.options) or 'none'}"
+                f"{sorted({*self.options, *self.functions}) or 'none'}"
             )
+        missing = sorted(set(self.functions) - set(options))
+        if missing:
+            raise ValueError(f"{self.kind} variant {name!r} needs the compiled function(s) {missing}")
         opts = {**self.options, **options}
 
         def add(fn):
             compiled = self._compile(name, fn, builtin)
+            for option, sig in self.functions.items():
+                opts[option] = self._compile(f"{name}.{option}", opts[option], builtin, sig)
             self._entries[name] = Variant(name, len(self._entries), doc, compiled, build, builtin, params, opts)
             return compiled
 
@@ -328,16 +336,17 @@ class VariantTable:
             return None
         return add if kernel is None else add(kernel)
 
-    def _compile(self, name: str, fn, builtin: bool = False):
-        if self.signature is None:
+    def _compile(self, name: str, fn, builtin: bool = False, signature=None):
+        signature = self.signature if signature is None else signature
+        if signature is None:
             return None
         if fn is None or not callable(fn):
-            raise ValueError(f"{self.kind} variant {name!r} needs a function with signature {self.signature}")
+            raise ValueError(f"{self.kind} variant {name!r} needs a function with signature {signature}")
         if hasattr(fn, "py_func"):  # a numba dispatcher: it must be compiled for exactly our signature
             sigs = [tuple(s) for s in fn.signatures]
-            if sigs != [tuple(self.signature.args)]:
+            if sigs != [tuple(signature.args)]:
                 raise ValueError(
-                    f"{self.kind} variant {name!r} is compiled for {fn.signatures}, not {self.signature}; "
+                    f"{self.kind} variant {name!r} is compiled for {fn.signatures}, not {signature}; "
                     "pass the plain Python function and the table compiles it"
                 )
             return fn
@@ -346,11 +355,11 @@ class VariantTable:
             # import name) before this compile loads it, as our own packages do at import
             plugins.guard_cache(fn.__module__)
         try:
-            return njit(self.signature, cache=True, error_model="numpy")(fn)
+            return njit(signature, cache=True, error_model="numpy")(fn)
         except RuntimeError as e:  # defined in a notebook, a REPL or ``python -c``: no file to cache beside
             if "no locator available" not in str(e):
                 raise
-            return njit(self.signature, error_model="numpy")(fn)
+            return njit(signature, error_model="numpy")(fn)
 
     def unregister(self, name: str) -> None:
         """Remove a variant that was not built in (tests and notebooks); Worlds built already keep it.
@@ -401,14 +410,22 @@ class VariantTable:
         """The compiled functions in code order."""
         return tuple(e.kernel for e in self._entries.values())
 
-    def addresses(self) -> TableSnapshot:
-        """The compiled entry points in code order, as the step kernel takes them (row = code)."""
-        if self.signature is None:
-            raise ValueError(f"{self.kind} variants have no compiled functions")
-        fns = self.kernels()
+    def addresses(self, function: str | None = None) -> TableSnapshot:
+        """The compiled entry points in code order, as the step kernel takes them (row = code):
+        of the entries' kernels, or of their compiled option ``function`` (:attr:`functions`)."""
+        if function is None:
+            if self.signature is None:
+                raise ValueError(f"{self.kind} variants have no compiled functions")
+            fns, sig = self.kernels(), self.signature
+        elif function in self.functions:
+            fns, sig = tuple(e.options[function] for e in self._entries.values()), self.functions[function]
+        else:
+            raise ValueError(
+                f"{self.kind} entries have no compiled function {function!r}; they have {list(self.functions)}"
+            )
         out = np.empty((len(fns), 2), dtype=np.int64)
         for k, fn in enumerate(fns):
-            out[k] = entry_points(fn, self.signature)
+            out[k] = entry_points(fn, sig)
         out.flags.writeable = False  # a wrong address is a crash, not an error
         return TableSnapshot(out, fns)
 

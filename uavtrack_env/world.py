@@ -38,7 +38,7 @@ from . import rules
 from .models import filters, kinematics, rng, sensors
 from .models.filters import ScanModel, filter_scratch, predict_one, track_update_one
 from .models.kinematics import uav_step_one
-from .models.sensors import measure_one
+from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
 from .models.targets import (
     MotionModel,
     TrueMotion,
@@ -81,7 +81,8 @@ class StepConstants(NamedTuple):
 
     ``a = 1/sigma_r^2`` and ``inv_st2 = 1/sigma_theta^2``: the scans' information weights;
     ``pi``, ``pj``: the indices of x and y in the filter state; ``reward_code``, ``truth_code``:
-    the selected entries; ``truth_draws``: the true motion's ``noise_draws``. (Flat, not nested:
+    the selected entries (``sensor_code`` the scenario's ``sensors.SENSOR_TABLE`` entry);
+    ``truth_draws``: the true motion's ``noise_draws``. (Flat, not nested:
     numba's threaded loop cannot pass a record inside a record.)
     """
 
@@ -112,13 +113,16 @@ class StepConstants(NamedTuple):
     reward_code: int
     truth_code: int
     truth_draws: int
+    sensor_code: int
 
 
 class StepModels(NamedTuple):
     """The models a step runs: filter ``(F, Q)``, the true motion's per-axis ``(F_true, L_true,
     schedule)``, the track options ``tpar`` (``filters.track_params``), the reward and
     true-motion tables' entry points (``VariantTable.addresses``, as the World took them) and the
-    selected entries' parameter arrays (``Variant.param_values`` of the scenario's values).
+    selected entries' parameter arrays (``Variant.param_values`` of the scenario's values); the
+    sensor table's measurement entry points ``sensors`` and its information, Jacobian and weight
+    entry points ``sensor_funcs`` (``sensors.sensor_functions``).
 
     The filter's size token ``dims`` (``filters.dims``) travels beside the record: numba's
     threaded loop cannot pass a tuple inside a record.
@@ -134,6 +138,9 @@ class StepModels(NamedTuple):
     truths: np.ndarray
     reward_params: np.ndarray
     truth_params: np.ndarray
+    sensors: np.ndarray
+    sensor_funcs: np.ndarray
+    sensor_params: np.ndarray
 
 
 @njit(cache=True)
@@ -156,14 +163,16 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
     N = s.uav_heading.shape[1]
     n = s.x.shape[1]
     pi, pj = c.pi, c.pj
-    sm = ScanModel(pi, pj, c.a, c.inv_st2, c.min_fuse_range)
+    sm = ScanModel(pi, pj, c.a, c.inv_st2, c.min_fuse_range, c.sensor_code, m.sensor_funcs, m.sensor_params)
     scratch = filter_scratch(n, N)
     x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
-    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(c.truth_draws), np.empty(2 * N)
+    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
     n_aux = s.truth_aux.shape[1]
     new_aux = np.empty(n_aux)
     stride = np.uint64(rng.STEP_STRIDE)
     truth_step = as_truth_step(m.truths[c.truth_code, 0], m.truths[c.truth_code, 1])
+    measure = as_measure(m.sensors[c.sensor_code, 0], m.sensors[c.sensor_code, 1])
+    sensor_params = m.sensor_params
     # the arrays taken out of the records once: a field read inside the loops costs a reference
     # count each time (measured ~2 ns a read; ~5 % of a step with the reads in the loops)
     F, Q, F_true, L_true, schedule, tpar, rewards = m.F, m.Q, m.F_true, m.L_true, m.schedule, m.tpar, m.rewards
@@ -190,10 +199,10 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
                 tr_b[q] = new_truth[q]
             for q in range(n_aux):
                 aux_b[q] = new_aux[q]
-            measure_one(
-                key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, z_b, det_b,
-                scan_noise,
-            )  # fmt: skip
+            sctx = ScanContext(
+                key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, scan_noise
+            )
+            measure(sctx, sensor_params, z_b, det_b)
             predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, scratch)
             track_update_one(
                 dims, x_pred, P_pred, Y_pred, pos_b, z_b, det_b, sm, tpar, tk_b, nis_b, x_b, Y_b, P_b, scratch
@@ -202,7 +211,7 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
             rctx = RewardContext(
                 x_b, P_b, pi, pj, info_logdet[b], prev, pos_b, hd_b, sp_b, act_b, tr_b, aux_b, z_b, det_b, r0_b,
-                t[b] * c.dt, c.dt, c.a, c.inv_st2,
+                t[b] * c.dt, c.dt, c.a, c.inv_st2, sm,
             )  # fmt: skip
             last_reward[b] = reward_one(rewards, c.reward_code, reward_params, rctx, c)
             tot += last_reward[b]
@@ -305,7 +314,10 @@ class World:
         self.x = np.zeros((B, n))
         self.P = np.tile(np.eye(n), (B, 1, 1))
         self.Y = np.tile(np.eye(n), (B, 1, 1))
-        self.z = np.zeros((B, N, 2))
+        #: the scenario's sensor (its ``sensors.SENSOR_TABLE`` entry) and that entry's parameter array
+        self.sensor = sensor_entry(sc.sensor)
+        self.sensor_params = self.sensor.param_values(sc.sensor_params, SENSOR_TABLE.field)
+        self.z = np.zeros((B, N, self.sensor.options["dim"]))
         self.detected = np.zeros((B, N), dtype=bool)
         self.t = np.zeros(B, dtype=np.int64)
         self.info_logdet = np.zeros(B)
@@ -319,6 +331,10 @@ class World:
         self.start_range = np.zeros((B, N))
         # what the step kernel takes, fixed at construction like the models (a snapshot of the tables)
         self._reward_table = REWARD_TABLE.addresses()  # held: the kernel calls into these entries
+        self._sensor_table = SENSOR_TABLE.addresses()
+        self._sensor_snapshots = tuple(SENSOR_TABLE.addresses(f) for f in SENSOR_FUNCTIONS)  # held, as above
+        self._sensor_funcs = np.ascontiguousarray(np.hstack([snap.addresses for snap in self._sensor_snapshots]))
+        self._sensor_funcs.flags.writeable = False
         reward_entry = REWARD_TABLE[sc.reward]
         #: the selected reward's parameter array (its declared defaults under ``Scenario.reward_params``)
         self.reward_params = reward_entry.param_values(sc.reward_params, REWARD_TABLE.field)
@@ -334,6 +350,7 @@ class World:
             reward_code=reward_entry.code,
             truth_code=tm.code,
             truth_draws=tm.noise_draws,
+            sensor_code=self.sensor.code,
         )
         # every other field is the scenario's field of that name: a new constant is one field there
         consts = StepConstants(
@@ -345,11 +362,14 @@ class World:
             tm.F_axis,
             tm.L_axis,
             tm.schedule,
-            sc.track_params(),
+            self._track_params(sc),
             self._reward_table.addresses,
             tm.table.addresses,
             self.reward_params,
             tm.params,
+            self._sensor_table.addresses,
+            self._sensor_funcs,
+            self.sensor_params,
         )
         # (consts, models, dims) as the kernels take them: the records as plain tuples
         self._kernel_args = (tuple(consts), tuple(models), filters.dims(n))
@@ -357,6 +377,13 @@ class World:
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
         self.started = np.zeros(B, dtype=bool)
         self._all_started = False
+
+    def _track_params(self, sc: Scenario) -> np.ndarray:
+        # a sensor whose one scan fixes no point cannot initiate: no converted update, no restart
+        tpar = sc.track_params()
+        if not self.sensor.options["initiates"]:
+            tpar[filters.TP_INIT] = tpar[filters.TP_REINIT] = np.inf
+        return tpar
 
     @property
     def num_envs(self) -> int:
@@ -455,7 +482,10 @@ class World:
         aux = self.truth_motion.initial_state(truth, keys)  # the entry's hook (the manoeuvre's acceleration)
         txy = np.ascontiguousarray(truth[:, ::3])  # where the hook left the target
         counter = np.zeros(B, dtype=np.uint64)
-        z, det = sensors.measure(keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect)
+        z, det = sensors.measure(
+            keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect,
+            sensor=sc.sensor, params=self.sensor_params,
+        )  # fmt: skip
         cue = txy + sc.cue_std * g[:, part["cue_xy"]]
         x, Y, P = filters.initialise(
             pos,
@@ -471,6 +501,8 @@ class World:
             iterate_index=sc.track_iterate_index,
             iterations=sc.track_iterations,
             min_fuse_range=sc.min_fuse_range,
+            sensor=sc.sensor,
+            sensor_params=sc.sensor_params,
         )
         self.uav_pos[idx], self.uav_heading[idx], self.uav_speed[idx] = pos, heading, sc.v_cruise
         self.truth[idx], self.x[idx], self.Y[idx], self.P[idx] = truth, x, Y, P

@@ -22,10 +22,20 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types
 
 from .kinematics import wrap_scalar
-from .sensors import information_entries, jacobian_entries, position_information
+from .sensors import (
+    RANGE_BEARING,
+    as_information,
+    as_jacobian,
+    as_weights,
+    information_entries,
+    jacobian_entries,
+    position_information,
+    sensor_entry,
+    sensor_functions,
+)
 from .targets import MotionModel
 
 
@@ -54,11 +64,14 @@ def dims(n: int) -> tuple:
 
 
 class ScanModel(NamedTuple):
-    """The measurement constants every update takes (one record instead of five arguments).
+    """The measurement constants every update takes (one record instead of eight arguments).
 
     ``pi``, ``pj``: indices of x and y in the state; ``a = 1/sigma_r^2``,
     ``inv_st2 = 1/sigma_theta^2`` (the scan's information weights); ``min_range``: scans from a
-    UAV closer than this to the target are not fused (the zero-range guard).
+    UAV closer than this to the target are not fused (the zero-range guard); ``sensor``: the
+    scenario's entry of ``sensors.SENSOR_TABLE`` (its code), ``funcs`` the table's information
+    and Jacobian entry points (``sensors.sensor_functions``) and ``params`` the entry's parameter
+    array: :func:`scan_information` and :func:`scan_jacobian` read them.
     """
 
     pi: int
@@ -66,6 +79,18 @@ class ScanModel(NamedTuple):
     a: float
     inv_st2: float
     min_range: float
+    sensor: int
+    funcs: np.ndarray
+    params: np.ndarray
+
+
+#: The record's numba type as the step kernel builds it (the entry points read-only), for
+#: signatures that carry it (``rewards.RewardContext``)
+SCAN_MODEL_TYPE = types.NamedTuple(
+    [types.int64, types.int64, types.float64, types.float64, types.float64, types.int64]
+    + [types.Array(types.int64, 2, "C", readonly=True), types.float64[::1]],
+    ScanModel,
+)
 
 
 class FilterScratch(NamedTuple):
@@ -82,10 +107,60 @@ class FilterScratch(NamedTuple):
     use2: np.ndarray
 
 
-def scan_model(model: MotionModel, sigma_r: float, sigma_theta: float, min_fuse_range: float) -> ScanModel:
-    """The :class:`ScanModel` of a motion model and sensor (``min_fuse_range`` floored at 0)."""
+def scan_model(
+    model: MotionModel,
+    sigma_r: float,
+    sigma_theta: float,
+    min_fuse_range: float,
+    *,
+    sensor: str = "range_bearing",
+    params: dict | None = None,
+) -> ScanModel:
+    """The :class:`ScanModel` of a motion model and sensor (``min_fuse_range`` floored at 0;
+    ``sensor`` an entry of ``sensors.SENSOR_TABLE``, ``params`` its parameters by name)."""
     i, j = model.pos_idx
-    return ScanModel(int(i), int(j), 1.0 / sigma_r**2, 1.0 / sigma_theta**2, max(float(min_fuse_range), 0.0))
+    entry = sensor_entry(sensor)
+    return ScanModel(
+        int(i),
+        int(j),
+        1.0 / sigma_r**2,
+        1.0 / sigma_theta**2,
+        max(float(min_fuse_range), 0.0),
+        entry.code,
+        sensor_functions(),
+        entry.param_values(params, "sensor"),
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def scan_information(sm, r, c, s):
+    """``(j00, j01, j11)``: one scan's position information ``H^T R^-1 H`` from the scenario's
+    sensor entry (``sm.sensor``), the target at range ``r`` along the line of sight ``(c, s)``.
+
+    The built-in ``range_bearing`` (code 0) is inlined: it runs on every scan of every step, and
+    an indirect call would keep the compiler from folding it into the update; any other entry
+    is called through its address (the numbers of both paths are the entry's own)."""
+    if sm.sensor == RANGE_BEARING:
+        return information_entries(r, c, s, sm.a, sm.inv_st2)
+    return as_information(sm.funcs[sm.sensor, 0], sm.funcs[sm.sensor, 1])(r, c, s, sm.a, sm.inv_st2, sm.params)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def scan_jacobian(sm, r, c, s):
+    """``(h00, h01, h10, h11)``: one scan's Jacobian rows from the scenario's sensor entry
+    (inlined for ``range_bearing``, as :func:`scan_information`)."""
+    if sm.sensor == RANGE_BEARING:
+        return jacobian_entries(r, c, s)
+    return as_jacobian(sm.funcs[sm.sensor, 2], sm.funcs[sm.sensor, 3])(r, c, s, sm.params)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def scan_weights(sm, r):
+    """``(w0, w1)``: the diagonal of one scan's ``R^-1`` at range ``r`` from the scenario's sensor
+    entry (for ``range_bearing``, inlined, ``(a, inv_st2)``)."""
+    if sm.sensor == RANGE_BEARING:
+        return sm.a, sm.inv_st2
+    return as_weights(sm.funcs[sm.sensor, 4], sm.funcs[sm.sensor, 5])(r, sm.a, sm.inv_st2, sm.params)
 
 
 @njit(cache=True)
@@ -315,7 +390,7 @@ def info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, converted, x_o
     or measured when converted) is not above ``min_range`` are skipped.
     """
     n = len(dims)
-    pi, pj, a, inv_st2, min_range = sm.pi, sm.pj, sm.a, sm.inv_st2, sm.min_range
+    pi, pj, min_range = sm.pi, sm.pj, sm.min_range
     j00 = j01 = j11 = g0 = g1 = quad = 0.0
     used = 0
     ox, oy = x_lin[pi] - x_pred[pi], x_lin[pj] - x_pred[pj]
@@ -327,7 +402,7 @@ def info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, converted, x_o
             if not r > min_range:
                 continue
             c, s, d0, d1 = converted_offset(uav[k], z[k], x_pred[pi], x_pred[pj])
-            i00, i01, i11 = information_entries(r, c, s, a, inv_st2)
+            i00, i01, i11 = scan_information(sm, r, c, s)
             e0 = i00 * d0 + i01 * d1
             e1 = i01 * d0 + i11 * d1
             g0 += e0
@@ -340,13 +415,14 @@ def info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, converted, x_o
                 continue
             th = np.arctan2(dy, dx)
             c, s = dx / r, dy / r  # cos and sin of th, without the trigonometry
-            i00, i01, i11 = information_entries(r, c, s, a, inv_st2)
-            h00, h01, h10, h11 = jacobian_entries(r, c, s)
+            i00, i01, i11 = scan_information(sm, r, c, s)
+            h00, h01, h10, h11 = scan_jacobian(sm, r, c, s)
             # the offset terms are exact zeros for the EKF (x_lin = x-), which leaves its numbers unchanged
             vr = z[k, 0] - r + (h00 * ox + h01 * oy)
             vt = wrap_scalar(z[k, 1] - th) + (h10 * ox + h11 * oy)
-            nr = vr * a
-            nt = vt * inv_st2
+            w0, w1 = scan_weights(sm, r)
+            nr = vr * w0
+            nt = vt * w1
             g0 += h00 * nr + h10 * nt
             g1 += h01 * nr + h11 * nt
             quad += vr * nr + vt * nt
@@ -690,13 +766,13 @@ def _track_update_batch(dims, x_pred, P_pred, Y_pred, uav, z, use, sm, tpar, sta
         )  # fmt: skip
 
 
-def _scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range) -> tuple:
+def _scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, params) -> tuple:
     # the batched updates' scan inputs, as their kernels take them: (uav, z, use, ScanModel)
     return (
         np.ascontiguousarray(uav_xy, dtype=np.float64),
         np.ascontiguousarray(z, dtype=np.float64),
         np.ascontiguousarray(use, dtype=np.bool_),
-        scan_model(model, sigma_r, sigma_theta, min_fuse_range),
+        scan_model(model, sigma_r, sigma_theta, min_fuse_range, sensor=sensor, params=params),
     )
 
 
@@ -714,9 +790,13 @@ def track_update(
     tpar: np.ndarray,
     status: np.ndarray,
     nis_buf: np.ndarray,
+    *,
+    sensor: str = "range_bearing",
+    sensor_params: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Batched :func:`track_update_one`: ``(x, Y, P)`` after the update; ``status`` ``(B, N_STATUS)``
-    int64 and ``nis_buf`` ``(B, W, 2)`` are updated in place (the prior arrays are not touched)."""
+    int64 and ``nis_buf`` ``(B, W, 2)`` are updated in place (the prior arrays are not touched).
+    ``sensor``, ``sensor_params``: the ``sensors.SENSOR_TABLE`` entry and its parameters."""
     x_pred = np.array(x_pred, dtype=np.float64)
     Y_pred = np.array(Y_pred, dtype=np.float64)
     P_pred = np.ascontiguousarray(P_pred, dtype=np.float64)
@@ -726,7 +806,7 @@ def track_update(
         x_pred,
         P_pred,
         Y_pred,
-        *_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range),
+        *_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params),
         np.ascontiguousarray(tpar, dtype=np.float64),
         status,
         nis_buf,
@@ -754,6 +834,9 @@ def fuse(
     sigma_r: float,
     sigma_theta: float,
     min_fuse_range: float = 0.0,
+    *,
+    sensor: str = "range_bearing",
+    sensor_params: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Measurement update fusing all UAVs' scans in information form (docs/model.md §1.4).
 
@@ -768,6 +851,8 @@ def fuse(
         min_fuse_range: scans from a UAV closer than this to the *predicted* target
             are skipped: the bearing Jacobian grows as ``1/r`` and the linearisation
             is meaningless over the target (the zero-range guard).
+        sensor, sensor_params: the ``sensors.SENSOR_TABLE`` entry (its information and
+            Jacobian) and its parameters by name.
     Returns:
         ``(x, Y, P)`` after the update.
     """
@@ -778,7 +863,7 @@ def fuse(
         dims(model.dim),
         x_pred,
         Y_pred,
-        *_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range),
+        *_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params),
         x,
         Y,
         P,
@@ -801,6 +886,8 @@ def initialise(
     iterate_index: float = np.inf,
     iterations: int = 5,
     min_fuse_range: float = 0.0,
+    sensor: str = "range_bearing",
+    sensor_params: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First estimate from the first scan (docs/model.md §1.4, chosen; §6 for the refinement).
 
@@ -818,12 +905,20 @@ def initialise(
     information taken there. The default ``inf`` (and the paper's sensor, ``kappa ~ 0.03``)
     leaves the closed form untouched.
 
+    ``sensor``, ``sensor_params``: the ``sensors.SENSOR_TABLE`` entry whose information ``J_i``
+    is (a sensor whose scans do not fix a point, ``initiates=False``, starts every env from the cue).
+
     Returns ``(x, Y, P)``.
     """
     B, N = uav_xy.shape[:2]
+    if not sensor_entry(sensor).options["initiates"]:
+        use = np.zeros_like(use, dtype=bool)  # one scan fixes no point: the cue starts the track
     w = use.astype(np.float64)
     pts = uav_xy + z[..., 0:1] * np.stack([np.cos(z[..., 1]), np.sin(z[..., 1])], axis=-1)
-    Ji = position_information(np.abs(z[..., 0]), z[..., 1], sigma_r, sigma_theta) * w[..., None, None]
+    Ji = (
+        position_information(np.abs(z[..., 0]), z[..., 1], sigma_r, sigma_theta, sensor=sensor, params=sensor_params)
+        * w[..., None, None]
+    )
     J = Ji.sum(axis=1)
     rhs = np.einsum("bnij,bnj->bi", Ji, pts)
     none = w.sum(axis=1) == 0
@@ -852,7 +947,9 @@ def initialise(
             dims(n),
             x[bent],
             Y0,
-            *_scan_args(uav_xy[bent], z[bent], use[bent], model, sigma_r, sigma_theta, min_fuse_range),
+            *_scan_args(
+                uav_xy[bent], z[bent], use[bent], model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params
+            ),
             int(iterations),
             xb,
             Yb,

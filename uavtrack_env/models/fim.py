@@ -31,12 +31,20 @@ def _as_xy(uav_xy, target_xy):
 
 
 def position_fim(
-    uav_xy: ArrayLike, target_xy: ArrayLike, sigma_r: float = 10.0, sigma_theta: float = np.deg2rad(0.1)
+    uav_xy: ArrayLike,
+    target_xy: ArrayLike,
+    sigma_r: float = 10.0,
+    sigma_theta: float = np.deg2rad(0.1),
+    *,
+    sensor: str = "range_bearing",
+    params: dict | None = None,
 ) -> np.ndarray:
-    """Position Fisher information ``(..., 2, 2)`` of UAVs ``(..., N, 2)`` on a target ``(..., 2)``."""
+    """Position Fisher information ``(..., 2, 2)`` of UAVs ``(..., N, 2)`` on a target ``(..., 2)``:
+    the sum of each scan's information from ``sensors.SENSOR_TABLE`` entry ``sensor`` (its FIM
+    contribution; ``params`` its parameters by name)."""
     uav_xy, target_xy = _as_xy(uav_xy, target_xy)
     r, th = range_bearing(uav_xy, target_xy)
-    return position_information(r, th, sigma_r, sigma_theta).sum(axis=-3)
+    return position_information(r, th, sigma_r, sigma_theta, sensor=sensor, params=params).sum(axis=-3)
 
 
 def _bearing_from_target(ux, uy, tx, ty):

@@ -1,16 +1,38 @@
-"""Range/bearing sensors on every UAV (docs/model.md §1.3, paper §2.4).
+"""The sensors on every UAV: a table of sensor models, range/bearing built in (docs/model.md §1.3,
+paper §2.4).
 
     z_i = [r_i, theta_i] + v_i,   r_i = |p_t - p_i|,
     theta_i = atan2(y_t - y_i, x_t - x_i),   v_i ~ N(0, diag(sigma_r^2, sigma_theta^2))
 
 Arrays carry batch axes first: UAV positions ``(B, N, 2)``, target positions ``(B, 2)``.
+
+:data:`SENSOR_TABLE` holds the sensor models on the footing of the other variant tables
+(``Scenario.sensor`` names an entry, ``Scenario.sensor_params`` / ``--set sensor.NAME=V`` its
+declared parameters). An entry gives, each compiled for the table's signature: the measurement
+(its kernel, :data:`MEASURE_SIGNATURE`: one env's scans from a :class:`ScanContext`), its
+information entries (``information``, :data:`INFORMATION_SIGNATURE`: ``H^T R^-1 H`` of one scan
+in the position, which summed over the UAVs is the FIM contribution), its Jacobian entries
+(``jacobian``, :data:`JACOBIAN_SIGNATURE`), its noise weights (``weights``, the diagonal of
+``R^-1``, :data:`WEIGHTS_SIGNATURE`), its measurement dimension (``dim``) and what the
+filter's track initiation may do with one scan (``initiates``: True where one scan fixes a point,
+converted as a (range, bearing) pair; False leaves initiation to the external cue and switches
+the converted update and the restart off). The filter (``filters.scan_information``,
+``filters.scan_jacobian``), the FIM helpers (:func:`position_information`, ``fim.position_fim``),
+the ``fim_logdet`` reward and the PCRLB read the scenario's entry through its ``ScanModel``.
+The filter's residual and its track-management indices (gate, nonlinearity and curvature
+indices, docs/model.md §6) are the range/bearing ones: an entry today is a 2-dimensional
+(range, bearing)-like scan with its own noise law; bearing-only and range-only (another ``dim``)
+need the filter's residual from the entry too.
 """
 
 from __future__ import annotations
 
-import numpy as np
-from numba import njit
+from typing import NamedTuple
 
+import numpy as np
+from numba import njit, types
+
+from ..variants import VariantTable, function_caster
 from . import rng as _rng
 from .kinematics import wrap_scalar
 
@@ -62,30 +84,47 @@ def _jacobian_flat(r, th, out):
         out[k, 0, 0], out[k, 0, 1], out[k, 1, 0], out[k, 1, 1] = h
 
 
-def position_information(r: np.ndarray, theta: np.ndarray, sigma_r: float, sigma_theta: float) -> np.ndarray:
-    """Per-UAV position information ``H^T R^-1 H`` as ``(..., N, 2, 2)``.
+def position_information(
+    r: np.ndarray,
+    theta: np.ndarray,
+    sigma_r: float,
+    sigma_theta: float,
+    *,
+    sensor: str = "range_bearing",
+    params: dict | None = None,
+) -> np.ndarray:
+    """Per-UAV position information ``H^T R^-1 H`` as ``(..., N, 2, 2)``: the ``information``
+    of :data:`SENSOR_TABLE` entry ``sensor`` (``params``: its parameters by name).
 
-    With ``u = (cos theta, sin theta)`` and ``n = (-sin theta, cos theta)``, the
-    Jacobian rows are ``u`` (range) and ``n / r`` (bearing), so
+    For ``range_bearing``, with ``u = (cos theta, sin theta)`` and ``n = (-sin theta, cos theta)``,
+    the Jacobian rows are ``u`` (range) and ``n / r`` (bearing), so
     ``H^T R^-1 H = a u u^T + b n n^T`` with ``a = 1/sigma_r^2``, ``b = 1/(sigma_theta r)^2``.
     """
+    entry = sensor_entry(sensor)
     r, theta = np.broadcast_arrays(np.asarray(r, dtype=np.float64), np.asarray(theta, dtype=np.float64))
     out = np.empty((r.size, 2, 2))
-    _information_flat(
-        np.ascontiguousarray(r).reshape(-1),
-        np.ascontiguousarray(theta).reshape(-1),
-        1.0 / sigma_r**2,
-        1.0 / sigma_theta**2,
-        out,
-    )
+    flat = (np.ascontiguousarray(r).reshape(-1), np.ascontiguousarray(theta).reshape(-1))
+    a, inv_st2 = 1.0 / sigma_r**2, 1.0 / sigma_theta**2
+    if entry.code == RANGE_BEARING:
+        _information_flat(*flat, a, inv_st2, out)
+    else:
+        _information_table(sensor_functions(), entry.code, entry.param_values(params, "sensor"), *flat, a, inv_st2, out)
     return out.reshape(r.shape + (2, 2))
 
 
-def jacobian_position(r: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """``d[r, theta]/d[x_t, y_t]`` as ``(..., N, 2, 2)`` (range clamped at RANGE_EPS)."""
+def jacobian_position(
+    r: np.ndarray, theta: np.ndarray, *, sensor: str = "range_bearing", params: dict | None = None
+) -> np.ndarray:
+    """``d z/d[x_t, y_t]`` as ``(..., N, 2, 2)``: the ``jacobian`` of entry ``sensor`` (for
+    ``range_bearing``, ``d[r, theta]/d[x_t, y_t]``, range clamped at RANGE_EPS)."""
+    entry = sensor_entry(sensor)
     r, theta = np.broadcast_arrays(np.asarray(r, dtype=np.float64), np.asarray(theta, dtype=np.float64))
     out = np.empty((r.size, 2, 2))
-    _jacobian_flat(np.ascontiguousarray(r).reshape(-1), np.ascontiguousarray(theta).reshape(-1), out)
+    flat = (np.ascontiguousarray(r).reshape(-1), np.ascontiguousarray(theta).reshape(-1))
+    if entry.code == RANGE_BEARING:
+        _jacobian_flat(*flat, out)
+    else:
+        _jacobian_table(sensor_functions(), entry.code, entry.param_values(params, "sensor"), *flat, out)
     return out.reshape(r.shape + (2, 2))
 
 
@@ -107,26 +146,6 @@ def measure_one(key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_de
             detected[k] = False
 
 
-@njit(cache=True, error_model="numpy")
-def _measure_batch(keys, counter, uav, target, sigma_r, sigma_theta, max_range, p_detect, z, detected):
-    noise = np.empty(2 * uav.shape[1])
-    for b in range(uav.shape[0]):
-        measure_one(
-            keys[b],
-            counter[b],
-            uav[b],
-            target[b, 0],
-            target[b, 1],
-            sigma_r,
-            sigma_theta,
-            max_range,
-            p_detect,
-            z[b],
-            detected[b],
-            noise,
-        )
-
-
 def measure(
     keys: np.ndarray,
     counter: np.ndarray,
@@ -136,8 +155,12 @@ def measure(
     sigma_theta: float,
     max_range: float = np.inf,
     p_detect: float = 1.0,
+    *,
+    sensor: str = "range_bearing",
+    params: dict | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Noisy scans of the true target by every UAV.
+    """Noisy scans of the true target by every UAV: the measurement of :data:`SENSOR_TABLE`
+    entry ``sensor`` (``params``: its parameters by name, or its parameter array).
 
     Returns:
         ``z`` ``(B, N, 2)`` as [range, bearing] (bearing wrapped), and ``detected``
@@ -145,10 +168,20 @@ def measure(
         missed (probability ``1 - p_detect``). Undetected rows carry no information
         and must be ignored by the filter.
     """
+    entry = sensor_entry(sensor)
     B, N = uav_xy.shape[:2]
-    z = np.empty((B, N, 2))
+    z = np.empty((B, N, entry.options["dim"]))
     detected = np.empty((B, N), dtype=np.bool_)
-    _measure_batch(
+    if isinstance(params, np.ndarray):
+        values = np.ascontiguousarray(params, dtype=np.float64)
+        if values.shape != (len(entry.params),):
+            raise ValueError(f"sensor {sensor!r} takes {len(entry.params)} parameters, got an array {values.shape}")
+    else:
+        values = entry.param_values(params, "sensor")
+    _measure_table(
+        SENSOR_TABLE.addresses().addresses,
+        entry.code,
+        values,
         np.ascontiguousarray(keys, dtype=np.uint64),
         np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
         np.ascontiguousarray(uav_xy, dtype=np.float64),
@@ -161,3 +194,145 @@ def measure(
         detected,
     )
     return z, detected
+
+
+# -- the sensor table ---------------------------------------------------------------------------
+class ScanContext(NamedTuple):
+    """What a sensor entry's measurement may read about one env at a step (the record the kernel
+    passes): the env's random stream (``key``, ``counter``; draw the noise with
+    ``rng.normal_into(key, counter + NOISE_STREAM, noise)`` and detections with
+    ``rng.uniform_one(key, counter + DETECT_STREAM, k)``), the UAVs ``uav`` ``(N, 2)``, the true
+    target ``(tx, ty)``, the scenario's ``sigma_r``, ``sigma_theta``, ``max_range``, ``p_detect``
+    and ``noise``: scratch of ``dim * N`` entries."""
+
+    key: np.uint64
+    counter: np.uint64
+    uav: np.ndarray
+    tx: float
+    ty: float
+    sigma_r: float
+    sigma_theta: float
+    max_range: float
+    p_detect: float
+    noise: np.ndarray
+
+
+_F1, _F2, _F = types.float64[::1], types.float64[:, ::1], types.float64
+#: The record's numba type (field for field :class:`ScanContext`)
+SCAN_CONTEXT_TYPE = types.NamedTuple([types.uint64, types.uint64, _F2, _F, _F, _F, _F, _F, _F, _F1], ScanContext)
+#: A sensor entry's measurement: ``(ctx, params, z, detected) -> None`` writes one env's scans
+#: ``z`` ``(N, dim)`` and ``detected`` ``(N,)`` (False: no information; the filter skips it).
+MEASURE_SIGNATURE = types.void(SCAN_CONTEXT_TYPE, _F1, _F2, types.boolean[::1])
+#: A sensor entry's information entries: ``(r, c, s, a, inv_st2, params) -> (j00, j01, j11)``, one
+#: scan's ``H^T R^-1 H`` in the target position, the target at range ``r`` along the line of sight
+#: ``(c, s)`` from the UAV; ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2`` the scenario's noise.
+INFORMATION_SIGNATURE = types.UniTuple(_F, 3)(_F, _F, _F, _F, _F, _F1)
+#: A sensor entry's Jacobian entries: ``(r, c, s, params) -> (h00, h01, h10, h11)``, the rows
+#: ``d z / d (x_t, y_t)`` of its two measurement components.
+JACOBIAN_SIGNATURE = types.UniTuple(_F, 4)(_F, _F, _F, _F1)
+#: A sensor entry's noise weights: ``(r, a, inv_st2, params) -> (w0, w1)``, the diagonal of
+#: ``R^-1`` of one scan at range ``r`` (the filter weighs the innovations with it; it must agree
+#: with ``information``: ``H^T diag(w) H``).
+WEIGHTS_SIGNATURE = types.UniTuple(_F, 2)(_F, _F, _F, _F1)
+
+#: The sensor models: ``Scenario.sensor`` names an entry (docs/contributing.md, "Adding a variant").
+SENSOR_TABLE = VariantTable(
+    "sensor",
+    "sensor",
+    MEASURE_SIGNATURE,
+    options={"dim": 2, "initiates": True},
+    functions={"information": INFORMATION_SIGNATURE, "jacobian": JACOBIAN_SIGNATURE, "weights": WEIGHTS_SIGNATURE},
+)
+as_measure = function_caster(MEASURE_SIGNATURE)
+as_information = function_caster(INFORMATION_SIGNATURE)
+as_jacobian = function_caster(JACOBIAN_SIGNATURE)
+as_weights = function_caster(WEIGHTS_SIGNATURE)
+#: The entry the filter inlines (its code): every other entry is called through its address
+RANGE_BEARING = 0
+#: The measurement dimensions the filter supports today (a later issue adds 1 for range-only and
+#: bearing-only with the residual from the entry)
+SUPPORTED_DIMS = (2,)
+
+
+def _range_bearing_measure(ctx, params, z, detected):
+    measure_one(
+        ctx.key, ctx.counter, ctx.uav, ctx.tx, ctx.ty, ctx.sigma_r, ctx.sigma_theta, ctx.max_range, ctx.p_detect,
+        z, detected, ctx.noise,
+    )  # fmt: skip
+
+
+def _range_bearing_information(r, c, s, a, inv_st2, params):
+    return information_entries(r, c, s, a, inv_st2)
+
+
+def _range_bearing_jacobian(r, c, s, params):
+    return jacobian_entries(r, c, s)
+
+
+def _range_bearing_weights(r, a, inv_st2, params):
+    return a, inv_st2
+
+
+SENSOR_TABLE.register(
+    "range_bearing",
+    _range_bearing_measure,
+    doc="range and bearing, noise N(0, diag(sigma_r^2, sigma_theta^2)) (the paper's sensor)",
+    builtin=True,
+    information=_range_bearing_information,
+    jacobian=_range_bearing_jacobian,
+    weights=_range_bearing_weights,
+)
+assert SENSOR_TABLE["range_bearing"].code == RANGE_BEARING
+
+
+def sensor_entry(name: str):
+    """The table entry ``name``, refusing a measurement dimension the filter does not support."""
+    entry = SENSOR_TABLE[name]
+    if entry.options["dim"] not in SUPPORTED_DIMS:
+        raise ValueError(
+            f"sensor {name!r} has dim={entry.options['dim']!r}; the filter supports {SUPPORTED_DIMS} today"
+        )
+    return entry
+
+
+#: The compiled functions of an entry, in the column pairs of :func:`sensor_functions`
+SENSOR_FUNCTIONS = ("information", "jacobian", "weights")
+
+
+def sensor_functions() -> np.ndarray:
+    """``(entries, 6)`` int64, per sensor code the entry points of its ``information`` (columns 0,
+    1), ``jacobian`` (2, 3) and ``weights`` (4, 5), as ``filters.ScanModel.funcs`` takes them
+    (read-only). The table's entries hold the compiled functions (a World holds its own
+    :meth:`VariantTable.addresses` snapshots as well)."""
+    out = np.hstack([SENSOR_TABLE.addresses(f).addresses for f in SENSOR_FUNCTIONS])
+    out = np.ascontiguousarray(out)
+    out.flags.writeable = False
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _information_table(funcs, code, params, r, th, a, inv_st2, out):
+    info = as_information(funcs[code, 0], funcs[code, 1])
+    for k in range(r.shape[0]):
+        j00, j01, j11 = info(r[k], np.cos(th[k]), np.sin(th[k]), a, inv_st2, params)
+        out[k, 0, 0], out[k, 0, 1], out[k, 1, 0], out[k, 1, 1] = j00, j01, j01, j11
+
+
+@njit(cache=True, error_model="numpy")
+def _jacobian_table(funcs, code, params, r, th, out):
+    jac = as_jacobian(funcs[code, 2], funcs[code, 3])
+    for k in range(r.shape[0]):
+        out[k, 0, 0], out[k, 0, 1], out[k, 1, 0], out[k, 1, 1] = jac(r[k], np.cos(th[k]), np.sin(th[k]), params)
+
+
+@njit(cache=True, error_model="numpy")
+def _measure_table(
+    addresses, code, params, keys, counter, uav, target, sigma_r, sigma_theta, max_range, p_detect, z, det
+):
+    noise = np.empty(z.shape[1] * z.shape[2])
+    measure = as_measure(addresses[code, 0], addresses[code, 1])
+    for b in range(uav.shape[0]):
+        ctx = ScanContext(
+            keys[b], counter[b], uav[b], target[b, 0], target[b, 1], sigma_r, sigma_theta, max_range, p_detect, noise
+        )
+        measure(ctx, params, z[b], det[b])

@@ -104,9 +104,33 @@ class EvalAndCheckpoint(BaseCallback):
 
     def _on_step(self) -> bool:
         n = self.model.num_timesteps
-        if self.cfg.eval_every and n >= self._next_eval:
-            self._next_eval += self.cfg.eval_every
-            s = self.evaluate()
+        if self.cfg.checkpoint_every and n >= self._next_ckpt:
+            while self._next_ckpt <= n:
+                self._next_ckpt += self.cfg.checkpoint_every
+            self._ckpt_due = True  # taken at the next rollout start, after this rollout's update
+        return True
+
+    def _on_rollout_start(self) -> None:
+        self._evaluate_if_due()  # first: a crash mid-evaluation resumes from the checkpoint before
+        if self._ckpt_due:
+            self._ckpt_due = False
+            self.checkpoint()
+
+    def _on_training_end(self) -> None:
+        self._evaluate_if_due()  # the last update has no rollout after it
+
+    def _evaluate_if_due(self) -> None:
+        """Evaluate between rollouts, after the update, once ``eval_every`` steps have passed:
+        the weights evaluated have learned from exactly ``num_timesteps`` steps, and that one
+        number labels the evaluation everywhere (the ``[eval @ N]`` line, TensorBoard's and
+        ``progress.csv``'s step, ``best.json``, the checkpoint of the same step, the curves)."""
+        n = self.model.num_timesteps
+        if not (self.cfg.eval_every and n >= self._next_eval):
+            return
+        self._next_eval = (n // self.cfg.eval_every + 1) * self.cfg.eval_every
+        s = self.evaluate()
+        logged = {
+            f"eval/{k}": s[k]
             for k in (
                 "pos_rmse_mean",
                 "vel_rmse_mean",
@@ -115,34 +139,25 @@ class EvalAndCheckpoint(BaseCallback):
                 "return_mean",
                 "final_formation_err_deg",
                 "violation_rate",
-            ):
-                self.logger.record(f"eval/{k}", s[k])
-            # a model that breaks a rule never displaces one that keeps them (fewer violations first)
-            if _selection_key(s) < self.best:
-                self.best = _selection_key(s)
-                self.cfg.save(self.out / "best_model.json")
-                write_bytes(self.out / "best_model.zip", (self.out / "eval_current.zip").read_bytes())
-                write_json(self.out / "best.json", {**s, "timesteps": n})
-            also = {}
-            for name in self.cfg.eval_scenarios()[1:]:
-                also[name] = self.evaluate(name, save=False)["pos_rmse_mean"]
-                self.logger.record(eval_tag(name), also[name])
-            if self.verbose:
-                extra = "".join(f", {k} {v:.2f} m" for k, v in also.items())
-                print(
-                    f"[eval @ {n}] pos RMSE {s['pos_rmse_mean']:.2f} m, {s['violation_rate']:.0%} of episodes "
-                    f"break a rule (best {self.best[1]:.2f} m at {self.best[0]:.0%}){extra}"
-                )
-        if self.cfg.checkpoint_every and n >= self._next_ckpt:
-            while self._next_ckpt <= n:
-                self._next_ckpt += self.cfg.checkpoint_every
-            self._ckpt_due = True  # taken at the next rollout start, after this rollout's update
-        return True
-
-    def _on_rollout_start(self) -> None:
-        if self._ckpt_due:
-            self._ckpt_due = False
-            self.checkpoint()
+            )
+        }
+        # a model that breaks a rule never displaces one that keeps them (fewer violations first)
+        if _selection_key(s) < self.best:
+            self.best = _selection_key(s)
+            self.cfg.save(self.out / "best_model.json")
+            write_bytes(self.out / "best_model.zip", (self.out / "eval_current.zip").read_bytes())
+            write_json(self.out / "best.json", {**s, "timesteps": n})
+        also = {}
+        for name in self.cfg.eval_scenarios()[1:]:
+            also[name] = self.evaluate(name, save=False)["pos_rmse_mean"]
+            logged[eval_tag(name)] = also[name]
+        log_at_step(self.logger, logged, n)
+        if self.verbose:
+            extra = "".join(f", {k} {v:.2f} m" for k, v in also.items())
+            print(
+                f"[eval @ {n}] pos RMSE {s['pos_rmse_mean']:.2f} m, {s['violation_rate']:.0%} of episodes "
+                f"break a rule (best {self.best[1]:.2f} m at {self.best[0]:.0%}){extra}"
+            )
 
     def checkpoint(self) -> Path:
         """Save ``checkpoints/ppo_<steps>_steps.zip`` (the reward normaliser first, then the zip,
@@ -151,6 +166,67 @@ class EvalAndCheckpoint(BaseCallback):
         if self.venv_norm is not None:
             save_with(self.ckpt_dir / f"vecnormalize_{n}_steps.pkl", lambda p: self.venv_norm.save(str(p)))
         return self.save_model(self.ckpt_dir / f"ppo_{n}_steps.zip")
+
+
+def log_at_step(logger, values: dict, step: int) -> None:
+    """Write ``values`` to every log output now, at ``step``, leaving what SB3 has recorded
+    for its next dump (the update's ``train/*``) where it was: SB3 would otherwise write
+    them at the end of the next rollout, one rollout after the event."""
+    pending = [dict(d) for d in (logger.name_to_value, logger.name_to_count, logger.name_to_excluded)]
+    for d in (logger.name_to_value, logger.name_to_count, logger.name_to_excluded):
+        d.clear()
+    try:
+        for k, v in values.items():
+            logger.record(k, v)
+        logger.record(CsvProgress.STEP_KEY, step)
+        logger.dump(step=step)
+    finally:
+        for d, saved in zip((logger.name_to_value, logger.name_to_count, logger.name_to_excluded), pending):
+            d.update(saved)
+
+
+def final_step(start: int, total: int, rollout: int) -> int:
+    """The step count a run from ``start`` towards ``total`` ends at: PPO collects whole
+    rollouts of ``rollout`` steps, and stops at the first rollout end at or past ``total``."""
+    if rollout <= 0:
+        raise ValueError(f"a rollout has at least one step, got rollout={rollout!r}")
+    return start + max(0, -(-(total - start) // rollout)) * rollout
+
+
+class StepProgressBar(BaseCallback):
+    """A progress bar of the model's own step count (what the logs, checkpoints and curves say),
+    from where the run starts (a resumed one from its checkpoint) to where PPO really stops
+    (whole rollouts: :func:`final_step`); says so when that is past ``--total-timesteps``."""
+
+    def __init__(self, file=None):
+        super().__init__()
+        self.file = file
+        self.pbar = None
+        self.start = self.end = 0
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        self.start = int(self.model.num_timesteps)
+        total = int(self.locals["total_timesteps"])  # SB3 has added the resumed steps to it
+        rollout = int(self.model.n_steps * self.model.n_envs)
+        self.end = final_step(self.start, total, rollout)
+        out = self.file or sys.stderr
+        if self.end != total:
+            print(
+                f"training to {self.end} timesteps: PPO collects whole rollouts of {rollout}, "
+                f"the first to end at or past --total-timesteps {total}",
+                file=out,
+            )
+        self.pbar = tqdm(total=self.end, initial=self.start, unit="steps", file=out, dynamic_ncols=True)
+
+    def _on_step(self) -> bool:
+        self.pbar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.pbar.refresh()
+        self.pbar.close()
 
 
 #: Hyperparameters a checkpoint zip carries (plain JSON in its ``data``) that must equal the run's
@@ -225,7 +301,8 @@ def latest_checkpoint(out: Path, cfg=None, exclude=()) -> tuple[Path, Path | Non
 class CsvProgress(BaseCallback):
     """Writes every logged value to ``progress.csv`` in the run folder, beside TensorBoard's log.
 
-    One row per SB3 log dump (one per rollout), one column per key (the union over the run; a
+    One row per rollout (SB3's log dump, and an evaluation logged at the same step merged into
+    it), one column per key (the union over the run; a
     key missing from a row is empty), ``time/total_timesteps`` first. The file is rewritten
     atomically at each dump (a few hundred rows at most for our budgets), so it is never half a
     row; on ``--resume`` the rows up to the checkpoint's step count are kept and the rest (the
@@ -254,7 +331,13 @@ class CsvProgress(BaseCallback):
             def write(self, key_values, key_excluded, step=0):
                 row = {k: v for k, v in key_values.items() if not _excluded(key_excluded.get(k))}
                 row = {k: v for k, v in row.items() if isinstance(v, (int, float, np.integer, np.floating, str))}
-                owner.rows.append(row)
+                last = owner.rows[-1] if owner.rows else {}
+                if CsvProgress.STEP_KEY in row and _as_steps(last.get(CsvProgress.STEP_KEY)) == _as_steps(
+                    row[CsvProgress.STEP_KEY]
+                ):
+                    last.update(row)  # an evaluation logged at its rollout's step: the same row
+                else:
+                    owner.rows.append(row)
                 owner.flush()
 
             def close(self):

@@ -2,8 +2,9 @@
 
     python -m training.curves runs/a runs/b --out curve.png
 
-Reads each run's held-out evaluations (``eval/pos_rmse_mean`` in its TensorBoard log, written
-by ``training.callbacks.EvalAndCheckpoint``) and draws them against timesteps, with horizontal
+Reads each run's held-out evaluations (``eval/pos_rmse_mean`` in its ``progress.csv``, or in
+its TensorBoard log for a run older than that file; written by
+``training.callbacks.EvalAndCheckpoint``) and draws them against timesteps, with horizontal
 lines at the level feedback guidance, RHO and LGVF reach on the *same* evaluation scenario and
 seeds (taken from the first run's config), so a curve crossing a line means what it says.
 """
@@ -38,21 +39,51 @@ def _tag(run: str | Path, scenario: str | None) -> str:
 
 
 def eval_curve(run: str | Path, scenario: str | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(timesteps, eval RMSE)`` of a run directory (every TensorBoard log under ``run/tb``), on
-    its ``eval_scenario`` or on one of its ``eval_also`` scenarios."""
+    """``(timesteps, eval RMSE)`` of a run directory, on its ``eval_scenario`` or on one of its
+    ``eval_also`` scenarios.
+
+    Read from the run's ``progress.csv``, the log a ``--resume`` cuts back to its checkpoint, so
+    the curve has the steps the log and the ``[eval @ N]`` lines have and nothing of a crashed
+    stretch the resumed run trained again; a run from before that log is read from its
+    TensorBoard files (every log under ``run/tb``, later files winning a repeated step)."""
+    tag = _tag(run, scenario)
+    points = _csv_points(Path(run, "progress.csv"), tag)
+    if points is None:
+        points = _tensorboard_points(Path(run, "tb"), tag)
+    if not points:
+        raise ValueError(f"{run}: no {tag} in its logs (was eval_every 0, or the scenario not evaluated?)")
+    steps = np.array(sorted(points))
+    return steps, np.array([points[s] for s in steps])
+
+
+def _csv_points(path: Path, tag: str) -> dict[int, float] | None:
+    """``{step: value}`` of ``tag`` in a ``progress.csv``; None where there is no such file."""
+    import csv
+
+    if not path.is_file():
+        return None
+    with open(path, newline="", encoding="utf-8") as f:
+        return {
+            int(float(r["time/total_timesteps"])): float(r[tag])
+            for r in csv.DictReader(f)
+            if r.get(tag) not in (None, "") and r.get("time/total_timesteps") not in (None, "")
+        }
+
+
+def _tensorboard_points(tb: Path, tag: str) -> dict[int, float]:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    tag = _tag(run, scenario)
+    def order(d: Path):  # PPO_2 after PPO_1 and before PPO_10
+        head, _, num = d.name.rpartition("_")
+        return (head, int(num)) if num.isdigit() else (d.name, -1)
+
     points: dict[int, float] = {}
-    for d in sorted({p.parent for p in Path(run, "tb").rglob("events.out.tfevents.*")}):
+    for d in sorted({p.parent for p in tb.rglob("events.out.tfevents.*")}, key=order):
         acc = EventAccumulator(str(d), size_guidance={"scalars": 0})
         acc.Reload()
         if tag in acc.Tags().get("scalars", []):
             points.update({e.step: e.value for e in acc.Scalars(tag)})  # a resume repeats steps
-    if not points:
-        raise ValueError(f"{run}: no {tag} in its TensorBoard logs (was eval_every 0, or the scenario not evaluated?)")
-    steps = np.array(sorted(points))
-    return steps, np.array([points[s] for s in steps])
+    return points
 
 
 def levels(cfg: dict, policies=tuple(LEVELS), scenario: str | None = None) -> dict[str, float]:

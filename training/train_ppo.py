@@ -55,7 +55,7 @@ from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 import uavtrack_env
 from baselines.learned import load_ppo, policy_kwargs_from_config
 
-from .callbacks import CsvProgress, EvalAndCheckpoint, TrackingMetrics, latest_checkpoint, save_model
+from .callbacks import CsvProgress, EvalAndCheckpoint, StepProgressBar, TrackingMetrics, latest_checkpoint, save_model
 from .config import TrainConfig
 
 
@@ -168,9 +168,12 @@ def train(cfg: TrainConfig) -> Path:
     if remaining > 0:
         model.learn(
             total_timesteps=remaining,
-            callback=CallbackList([TrackingMetrics(base), evalcb, CsvProgress(out / "progress.csv")]),
+            callback=CallbackList(
+                [TrackingMetrics(base), evalcb, CsvProgress(out / "progress.csv")]
+                + ([StepProgressBar()] if cfg.progress else [])  # the model's own step count, not SB3's bar
+            ),
             reset_num_timesteps=ckpt is None,
-            progress_bar=cfg.progress,
+            progress_bar=False,
             tb_log_name="PPO",
         )
         evalcb.checkpoint()

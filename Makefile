@@ -75,10 +75,12 @@ test-newest:
 BENCH_ARGS ?=
 JAX_VENV := $(VENV)/jax
 # The benchmarks (benchmarks/README.md): peers from the [bench] extra, JaxMARL best-effort in
-# its own venv (skipped with a note where it does not install), then every script -> RESULTS.md
+# its own venv (skipped with a note where it does not install), the TorchRL figure's venv
+# (.venv/marl, the [marl] extra with VMAS) best-effort too, then every script -> RESULTS.md
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q torch==2.13.0 -e ".[bench]"
 	-test -x $(JAX_VENV)/bin/python || ($(PY) -m venv $(JAX_VENV) && timeout 600 $(JAX_VENV)/bin/python -m pip install -q "jaxmarl>=0.2") || (rm -rf $(JAX_VENV); echo "jaxmarl did not install: its figure is skipped")
+	-$(MAKE) $(MARL_STAMP) || echo ".venv/marl did not build: the TorchRL figure is skipped"
 	UAVTRACK_BENCH_REQUIRE_PEERS=1 $(BIN)/python benchmarks/make_results.py $(BENCH_ARGS)
 
 # The scale-out extras (docs/scaling.md) in their own venv, since RLlib pins gymnasium to one

@@ -314,7 +314,8 @@ def main(argv=None) -> dict:
         B = max(sizes)
         prof_run = make_ours(B, 3 if args.quick else 10, seed=1)
         out["profile"] = common.profile(prof_run, text_path=common.results_dir(args) / f"{NAME}_profile.txt")
-        out["profile"]["num_envs"] = B
+        if out["profile"]:  # None where pyinstrument is not installed
+            out["profile"]["num_envs"] = B
         common.print_profile(out["profile"], f"vector_env({B}).step")
     path = common.write_json(NAME, out, args)
     print(f"wrote {path}")

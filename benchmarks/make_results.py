@@ -23,9 +23,13 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import common  # noqa: E402
 
-BENCHES = ["parallel", "vector", "ppo", "latency", "reproduce", "before_after"]
-#: rendered when their JSON exists, run only when named (``--only ppo_scaling``: up to ~75 min)
-OPTIONAL = ["ppo_scaling"]
+BENCHES = ["parallel", "vector", "cost", "torchrl", "ppo", "latency", "reproduce", "before_after"]
+#: rendered when their JSON exists, run only when named (``--only ppo_scaling``: up to ~75 min;
+#: ``--only suite``: the leaderboard suite, ~20 min, or its recorded wall time: bench_suite.py)
+OPTIONAL = ["ppo_scaling", "suite"]
+#: benchmarks that need another venv's interpreter (torchrl conflicts with nothing here, but keeps
+#: .venv's torch the only one `make test` sees): run with it where it exists, else skipped
+INTERPRETERS = {"torchrl": common.ROOT / ".venv" / "marl" / "bin" / "python"}
 TITLES = {
     "parallel": "1. Single-env PettingZoo step rate",
     "vector": "2. Batched throughput",
@@ -34,13 +38,22 @@ TITLES = {
     "reproduce": "5. Paper reproduction wall time",
     "before_after": "Before and after the compiled step, in the same run",
     "ppo_scaling": "6. PPO batch geometry: throughput and time to level",
+    "torchrl": "7. The batched TorchRL env against VMAS's TorchRL env",
+    "cost": "8. Cost of one env-step beside its floor",
+    "suite": "9. The leaderboard suite's wall time",
 }
 
 
 def run_all(names, quick: bool, extra: dict[str, list[str]]) -> dict:
     walls = {}
     for n in names:
-        cmd = [sys.executable, str(common.HERE / f"bench_{n}.py")] + (["--quick"] if quick else []) + extra.get(n, [])
+        python = INTERPRETERS.get(n, Path(sys.executable))
+        if not python.exists():
+            why = f"{python.relative_to(common.ROOT)} not found (`make test-marl` builds it)"
+            print(f"\n=== {TITLES[n]}: skipped, {why}", flush=True)
+            walls[n] = {"wall_s": 0.0, "returncode": None, "skipped": why}
+            continue
+        cmd = [str(python), str(common.HERE / f"bench_{n}.py")] + (["--quick"] if quick else []) + extra.get(n, [])
         print(
             f"\n=== {TITLES[n]}: {' '.join(Path(c).name if i == 1 else c for i, c in enumerate(cmd[1:], 1))}",
             flush=True,
@@ -263,6 +276,127 @@ def _scaling_table(run: dict, bps) -> list[str]:
     ]
 
 
+def summary_rows_more(res: dict) -> list[str]:
+    """The summary table's rows for figures 7-9 (where their JSON exists)."""
+    md = []
+    tr = res.get("torchrl")
+    if tr and tr.get("results"):
+        cells = [
+            f"B={b}: {tr['results'][b]['ratio_vs_vmas']['median']:.2f}x"
+            for b in sorted(tr["results"], key=int)
+            if "ratio_vs_vmas" in tr["results"][b]
+        ]
+        big = str(max(int(b) for b in tr["results"]))
+        md.append(
+            f"| 7. torchrl_env({big}) {tr['scenario']} | "
+            f"{f0(tr['results'][big]['uavtrack']['agent_steps_per_s'])} agent steps/s | "
+            f"VMAS {tr['vmas_scenario']} TorchRL env (N={tr['n_agents']}) | {', '.join(cells) or '-'} | - | - |"
+        )
+    co = res.get("cost")
+    if co and co.get("results"):
+        worst = max(co["results"].values(), key=lambda r: (r["n_envs"], r["n_uavs"]))
+        md.append(
+            f"| 8. kernel µs per env-step, B={worst['n_envs']} N={worst['n_uavs']} | "
+            f"{worst['kernel']['us_per_env_step']:.2f} µs | floor {worst['floor']['us_per_env_step']:.2f} µs | "
+            f"{worst['kernel_over_floor']['median']:.2f}x the floor | - | - |"
+        )
+    su = res.get("suite")
+    if su:
+        t = su["targets"].get("wall")
+        md.append(
+            f"| 9. `{su['command']}` | {su['wall_s']:.0f} s ({su['wall_s'] / 60:.1f} min, {su['how']}) | | | "
+            f"<= 900 s | {verdict(t) if t else '-'} |"
+        )
+    else:
+        md.append(
+            "| 9. the leaderboard suite, 200 episodes | not in this run (`benchmarks/bench_suite.py`) | | | "
+            "<= 900 s | - |"
+        )
+    return md
+
+
+def torchrl_section(tr: dict | None) -> list[str]:
+    """Figure 7: our batched TorchRL env against VMAS's own TorchRL env, same run."""
+    if not tr:
+        return []
+    md = [
+        f"## {TITLES['torchrl']}",
+        "",
+        f"`uavtrack_env.torchrl_env(B, '{tr['scenario']}')` (N = {tr['n_agents']} UAVs in one group, its "
+        "default `infos=True`, auto-reset at the horizon) vs `torchrl.envs.libs.vmas.VmasEnv("
+        f"'{tr['vmas_scenario']}', num_envs=B, n_agents={tr['n_agents']}, device='cpu')`, both driven by "
+        "`env.step_and_maybe_reset(td)` as a TorchRL collector does, random actions drawn before the clock, "
+        f"torch threads 1, {tr['rounds']} alternating rounds; medians, ratio = median of the per-round ratios.",
+        "",
+        "| B | uavtrack env/s | uavtrack agent/s | VMAS env/s | VMAS agent/s | x VMAS [min-max] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for b in sorted(tr["results"], key=int):
+        r = tr["results"][b]
+        cells = [b, f0(r["uavtrack"]["env_steps_per_s"]["median"]), f0(r["uavtrack"]["agent_steps_per_s"])]
+        if "vmas" in r:
+            q = r["ratio_vs_vmas"]
+            cells += [
+                f0(r["vmas"]["env_steps_per_s"]["median"]),
+                f0(r["vmas"]["agent_steps_per_s"]),
+                f"{q['median']:.2f} [{q['min']:.2f}-{q['max']:.2f}]",
+            ]
+        else:
+            cells += ["-"] * 3
+        md.append("| " + " | ".join(str(c) for c in cells) + " |")
+    md.append("")
+    md += [f"- **{k}**: {note}" for k, note in tr.get("notes", {}).items()]
+    return md + ["", f"_{machine_line(tr['machine'])}_", ""]
+
+
+def cost_section(co: dict | None) -> list[str]:
+    """Table 8: µs per env-step of the kernel and of vector_env, beside the floor."""
+    if not co:
+        return []
+    md = [
+        f"## {TITLES['cost']}",
+        "",
+        "µs per env-step on one thread (`benchmarks/bench_cost.py`): **kernel** = `World.act` (its action check and "
+        "the compiled step); "
+        "**vector_env** = `vector_env(B, threads=1).step` (checks, kernel, observations, infos); **floor** = a "
+        "compiled loop of only what no implementation can skip per env-step: two 4x4 SPD inverses (the EIF's "
+        "predict and fusion), 2N Gaussian draws and N `atan2`, through the kernel's own routines. "
+        f"{co['rounds']} alternating rounds, medians.",
+        "",
+        "| N | B | floor µs | kernel µs | vector_env µs | kernel / floor | vector_env / kernel |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in co["results"].values():
+        md.append(
+            f"| {r['n_uavs']} | {r['n_envs']} | {r['floor']['us_per_env_step']:.2f} | "
+            f"{r['kernel']['us_per_env_step']:.2f} | {r['vector_env']['us_per_env_step']:.2f} | "
+            f"{r['kernel_over_floor']['median']:.2f} | {r['vector_over_kernel']['median']:.2f} |"
+        )
+    return md + ["", f"_{machine_line(co['machine'])}_", ""]
+
+
+def suite_section(su: dict | None) -> list[str]:
+    """Section 9: the suite's wall time, from results/suite.json (timed or recorded)."""
+    md = [f"## {TITLES['suite']}", ""]
+    if not su:
+        return md + [
+            "Not measured in this run: `make bench` leaves out the ~20 min suite. Time it on a quiet machine "
+            "with `python benchmarks/bench_suite.py` (or record a wall time measured elsewhere with "
+            "`--record SECONDS --note ...`), then `python benchmarks/make_results.py --render-only`.",
+            "",
+        ]
+    t = su["targets"].get("wall")
+    note = f" ({su['note']})" if su.get("note") else ""
+    return md + [
+        f"`{su['command']}`: **{su['wall_s']:.0f} s ({su['wall_s'] / 60:.1f} min)**, exit {su['returncode']}, "
+        f"{su['how']}{note}; target <= 15 min: "
+        f"{verdict(t) if t else '- (not the 200-episode suite)'}.",
+        "",
+        f"_{machine_line(su['machine'])}_",
+        "",
+    ]
+
+
 def render(res: dict, walls: dict, quick: bool) -> str:
     any_m = next((r["machine"] for r in res.values() if r and "machine" in r), {})
     v = dict(any_m.get("versions", {}))
@@ -339,6 +473,15 @@ def render(res: dict, walls: dict, quick: bool) -> str:
             f"| 2. batch curve rises to {big} | {' → '.join(f0(x) for x in vv['targets']['rising']['curve_env_steps_per_s'])} "
             f"env steps/s | | | rising | {'**met**' if vv['targets']['rising']['met'] else '**missed**'} |"
         )
+        tj = vv["targets"].get("jaxmarl_ratio_4096")
+        if tj:
+            one = r.get("agent_ratio_vs_jaxmarl_1thread")
+            one = f"; {one['median']:.2f}x on 1 thread" if one else ""
+            md.append(
+                f"| 2. vector_env({big}) vs JaxMARL, agent steps/s | {tj['value']:.2f}x "
+                f"(default threads){one} | "
+                f"JaxMARL MPE spread | {tj['value']:.2f}x | >= 2x | {verdict(tj)} |"
+            )
     pp = res.get("ppo")
     if pp:
         peer = pp.get("peer", {})
@@ -373,6 +516,7 @@ def render(res: dict, walls: dict, quick: bool) -> str:
                 f"| 5. `{rp['command']}` | {rp['wall_s']:.0f} s ({rp['status']}) | | | <= 600 s | "
                 f"{verdict(t) if t else rp.get('target_note', '-')} |"
             )
+    md += summary_rows_more(res)
     md.append("")
     # sections
     if p:
@@ -570,11 +714,19 @@ def render(res: dict, walls: dict, quick: bool) -> str:
                 md.append("")
             md += hot_spots(rp.get("profile"), title=rp.get("profile", {}).get("what", ""))
     md += ppo_scaling(res)
+    md += torchrl_section(res.get("torchrl"))
+    md += cost_section(res.get("cost"))
+    md += suite_section(res.get("suite"))
     md += misses_explained(res)
     md += before_after(res)
     if walls:
         md += ["## Benchmark wall times", "", "| script | wall s | exit |", "|---|---|---|"]
-        md += [f"| bench_{n}.py | {w['wall_s']:.0f} | {w['returncode']} |" for n, w in walls.items()]
+        md += [
+            f"| bench_{n}.py | {w['wall_s']:.0f} | {w['returncode']} |"
+            if not w.get("skipped")
+            else f"| bench_{n}.py | - | skipped: {w['skipped']} |"
+            for n, w in walls.items()
+        ]
         md.append("")
     md += ["Raw figures (every round, machine info, thread settings, versions) are in `benchmarks/results/*.json`.", ""]
     return "\n".join(md)

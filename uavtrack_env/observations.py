@@ -190,8 +190,8 @@ class Observer:
         #: the World observed
         self.world = world
         #: ``(B, N, obs_dim)``, the shape of what a call returns
-        self.shape = (world.num_envs, N, obs_dim(N, max_partners))
-        m = world.model
+        self.shape = (world.n_envs, N, obs_dim(N, max_partners))
+        m = world.motion_model
         self._idx = np.array(m.pos_idx + m.vel_idx, dtype=np.int64)
         padded = max_partners is not None
         # n_steps, v_min, v_max, partner slots (N - 1 unpadded), padded
@@ -202,7 +202,7 @@ class Observer:
             int(max_partners) if padded else N - 1,
             padded,
         )
-        self._chunks = min(getattr(world, "threads", 1), world.num_envs)
+        self._chunks = min(getattr(world, "threads", 1), world.n_envs)
 
     def __call__(self, out: np.ndarray | None = None) -> np.ndarray:
         """``(B, N, obs_dim)`` float32 observations, into ``out`` if given (same shape and dtype)."""
@@ -257,7 +257,7 @@ def pad_observations(obs: np.ndarray, max_partners: int) -> np.ndarray:
 def global_state(world) -> np.ndarray:
     """``(B, state_dim)`` float32 global state (whole team and fused estimate)."""
     sc = world.scenario
-    B, N = world.num_envs, world.n_uavs
+    B, N = world.n_envs, world.n_uavs
     # filled in place, column block by block, each by the same numpy call on the same
     # contiguous input as a concatenation of the blocks would use (so the same numbers): a
     # dozen small arrays fewer, which was most of the cost for a lone env

@@ -63,7 +63,7 @@ from uavtrack_env.team import TeamPicture
 
 from .lgvf import HandOver
 from .policy import Policy
-from .rho_objective import objective_batch, path_batch
+from .rho_objective import fly_segment, objective_batch, path_batch
 
 #: Bounds of one plan: planning steps, and simulator steps (Np * m) it spans
 MAX_HORIZON_STEPS = 200
@@ -455,11 +455,12 @@ class RecedingHorizon(Policy):
         for j in range(self.Np):
             tgt = tgt0 if j == 0 else ctx["target"][:, j - 1]
             cmd = heading_cmd(pos, psi, tgt, j)
-            u[..., j] = np.clip(wrap_angle(cmd - psi) / (self.m * self._aw), -1.0, 1.0)
-            p, ps = self.path(u[..., j : j + 1], pos, psi)
-            pos = p[..., -1, :]
-            psi = ps[..., -1] + self._aw * u[..., j]
+            u[..., j], pos, psi = self._fly(wrap_angle(cmd - psi) / (self.m * self._aw), pos, psi)
         return u
+
+    def _fly(self, cmd, pos, psi):
+        # one rollout segment, compiled: clip, then m steps of docs/model.md §1.1
+        return fly_segment(np.ascontiguousarray(cmd, dtype=np.float64), pos, psi, self.m, self._aw, self._dv)
 
     def _feedback(self):
         """The FeedbackGuidance behind the ``"feedback"`` warm start (None if not importable).
@@ -507,10 +508,7 @@ class RecedingHorizon(Policy):
                 time=ctx["time"] + j * self.m * self.scenario.dt,
             )
             # decide(), not act_batch(): the rollouts are not decisions to time
-            u[..., j] = np.clip(np.asarray(fb.decide(picture, None))[..., 0], -1.0, 1.0)
-            p, ps = self.path(u[..., j : j + 1], pos, psi)
-            pos = p[..., -1, :]
-            psi = ps[..., -1] + self._aw * u[..., j]
+            u[..., j], pos, psi = self._fly(np.asarray(fb.decide(picture, None))[..., 0], pos, psi)
         return u
 
 

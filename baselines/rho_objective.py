@@ -60,23 +60,30 @@ def scan_information_vjp(d0, d1, s, se, s0, a, c, jb00, jb01, jb11):
 def plan_path(u, pos0, psi0, m, aw, dv, pts, psi, cpsi, spsi):
     """Fill ``pts (N, Np, 2)`` (positions at the planning points), ``psi (N, Np m)`` (step headings)
     and their ``cos``, ``sin`` for one env's plan ``u (N, Np)``: docs/model.md §1.1 at Ts
-    resolution, summed in the order of ``RecedingHorizon.path``'s cumulative sums."""
+    resolution, summed in the order of the numpy path's cumulative sums; ``cos``, ``sin`` are exact
+    at each segment's start and rotated by the segment's turn in between (~1e-15 relative)."""
     N, Np = u.shape
     for i in range(N):
         turned = 0.0
         x = 0.0
         y = 0.0
-        for k in range(Np * m):
+        for j in range(Np):
+            # within a segment the heading turns by aw u_j a step: rotate (cos, sin) by it rather
+            # than call cos and sin at every step (they were two thirds of an evaluation)
+            v = u[i, j]
             hd = psi0[i] + aw * turned
-            psi[i, k] = hd
-            cpsi[i, k] = np.cos(hd)
-            spsi[i, k] = np.sin(hd)
-            x += dv * cpsi[i, k]
-            y += dv * spsi[i, k]
-            if k % m == m - 1:
-                pts[i, k // m, 0] = pos0[i, 0] + x
-                pts[i, k // m, 1] = pos0[i, 1] + y
-            turned += u[i, k // m]
+            ck, sk = np.cos(hd), np.sin(hd)
+            cd, sd = np.cos(aw * v), np.sin(aw * v)
+            for r in range(m):
+                k = j * m + r
+                psi[i, k] = psi0[i] + aw * turned
+                cpsi[i, k], spsi[i, k] = ck, sk
+                x += dv * ck
+                y += dv * sk
+                ck, sk = ck * cd - sk * sd, sk * cd + ck * sd
+                turned += v
+            pts[i, j, 0] = pos0[i, 0] + x
+            pts[i, j, 1] = pos0[i, 1] + y
 
 
 @njit(cache=True, error_model="numpy")
@@ -88,6 +95,36 @@ def path_batch(u, pos0, psi0, m, aw, dv, pts, psi):
     spsi = np.empty((N, k * m))
     for b in range(B):
         plan_path(u[b], pos0[b], psi0[b], m, aw, dv, pts[b], psi[b], cpsi, spsi)
+
+
+@njit(cache=True, error_model="numpy")
+def fly_segment(cmd, pos, psi, m, aw, dv):
+    """One planning segment of a rollout: the turn fractions ``cmd (B, N)`` clipped to [-1, 1] as
+    ``np.clip`` does (NaN passes), held for ``m`` steps from ``pos (B, N, 2)``, ``psi (B, N)``.
+
+    Returns ``(u, pos', psi')``, new arrays, in the arithmetic of :func:`plan_path` for a
+    one-segment plan followed by ``psi' = psi_{m-1} + aw u``, the rollouts' update.
+    """
+    B, N = cmd.shape
+    u = np.empty((B, N, 1))
+    pts = np.empty((B, N, 1, 2))
+    steps = np.empty((N, m))
+    cpsi = np.empty((N, m))
+    spsi = np.empty((N, m))
+    psi_out = np.empty((B, N))
+    for b in range(B):
+        for i in range(N):
+            v = cmd[b, i]
+            if v > 1.0:
+                v = 1.0
+            elif v < -1.0:
+                v = -1.0
+            u[b, i, 0] = v
+        plan_path(u[b], pos[b], psi[b], m, aw, dv, pts[b], steps, cpsi, spsi)
+        for i in range(N):
+            psi_out[b, i] = steps[i, m - 1] + aw * u[b, i, 0]
+    u, pos_out = u[:, :, 0].copy(), pts[:, :, 0, :].copy()
+    return u, pos_out, psi_out
 
 
 @njit(cache=True, error_model="numpy")

@@ -15,7 +15,7 @@ import pytest
 from baselines.rho import RecedingHorizon
 from baselines.rho_objective import scan_information, scan_information_vjp
 from uavtrack_env import scenarios
-from uavtrack_env.models import sensors
+from uavtrack_env.models import kinematics, sensors
 from uavtrack_env.team import TeamPicture
 from uavtrack_env.world import World
 
@@ -203,3 +203,38 @@ def test_objective_refuses_a_plan_of_the_wrong_shape():
     pol, ctx = _setup("paper-2uav", 1, 0)
     with pytest.raises(ValueError, match=r"\(1, 2, 8\)"):
         pol.objective(np.zeros((1, 2, pol.Np - 1)), ctx)
+
+
+def _rollout_np(pol, ctx, heading_cmd):
+    # RecedingHorizon.rollout before the compiled segment: clip, then the numpy path of one segment
+    pos, psi = ctx["pos0"].copy(), ctx["psi0"].copy()
+    tgt0 = ctx["x0"][:, pol._pi]
+    u = np.zeros(psi.shape + (pol.Np,))
+    for j in range(pol.Np):
+        tgt = tgt0 if j == 0 else ctx["target"][:, j - 1]
+        cmd = heading_cmd(pos, psi, tgt, j)
+        u[..., j] = np.clip(kinematics.wrap_angle(cmd - psi) / (pol.m * pol._aw), -1.0, 1.0)
+        p, ps = _path_np(pol, u[..., j : j + 1], pos, psi)
+        pos = p[..., -1, :]
+        psi = ps[..., -1] + pol._aw * u[..., j]
+    return u
+
+
+def test_rollouts_fly_the_segments_of_the_numpy_path():
+    pol, ctx = _setup("paper-3uav", 2, 100)
+
+    def pursue(pos, psi, tgt, j):
+        return np.arctan2(tgt[:, None, 1] - pos[..., 1], tgt[:, None, 0] - pos[..., 0])
+
+    def weave(pos, psi, tgt, j):
+        return psi + 2.5 * (-1) ** j  # more than a segment's turn: saturates both ways
+
+    for heading in (pursue, weave):
+        u = pol.rollout(ctx, heading)
+        np.testing.assert_allclose(u, _rollout_np(pol, ctx, heading), rtol=0, atol=1e-12)
+    assert set(np.unique(u)) == {-1.0, 1.0}
+    # np.clip's semantics: out-of-range fractions saturate, NaN passes through
+    cmd = np.array([[2.0, -3.0, np.nan]])
+    u, pos, psi = pol._fly(cmd, np.zeros((1, 3, 2)), np.zeros((1, 3)))
+    np.testing.assert_array_equal(u, [[1.0, -1.0, np.nan]])
+    assert np.isnan(pos[0, 2]).all() and np.isfinite(pos[0, :2]).all()

@@ -20,11 +20,7 @@ import time
 
 import numpy as np
 
-from uavtrack_env import plugins, scenarios
-from uavtrack_env.observations import observe
-from uavtrack_env.world import World
-
-from . import make_policy, metrics
+from uavtrack_env import plugins  # the compiled kernels after parsing: --help stays quick
 
 #: The sensing conditions of the page's table: label -> scenario overrides.
 CONDITIONS = {
@@ -46,6 +42,12 @@ def run_consistency(
     (their quotient), ``track`` (the World's per-env track counters at the end, where it has
     them) and ``wall_s``.
     """
+    from uavtrack_env import scenarios
+    from uavtrack_env.observations import observe
+    from uavtrack_env.world import World
+
+    from . import make_policy, metrics
+
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise ValueError("seeds must not be empty")
@@ -114,6 +116,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="write the raw results here")
     plugins.add_plugin_argument(ap)
     args = plugins.parse_args(ap, argv)
+    from uavtrack_env import scenarios
+
     extra = scenarios.parse_overrides(args.set)
     if args.horizon is not None:
         extra["horizon"] = args.horizon

@@ -82,7 +82,9 @@ class Policy:
         t0 = time.perf_counter()
         a = self.decide(team, obs)
         if self.keepout_shield:  # every step, held decisions too: the shield is not a decision
-            a = keepout_shield(a, team.uav_states, self.estimate_xy(team), self.keepout_shield, self.scenario)
+            a = keepout_shield(
+                a, team.uav_states, self.estimate_xy(team), self.estimate_vel(team), self.keepout_shield, self.scenario
+            )
         if not self.held:  # a call that only repeats a held decision is not a decision
             self._latency_s.append((time.perf_counter() - t0) / team.uav_states.shape[0])
         return clip(a, -1.0, 1.0)

@@ -25,7 +25,7 @@ def test_only_a_uav_inside_the_radius_and_closing_is_turned():
         (0.0, -10_000.0, np.pi / 2 - 0.3, 110.0),  # inside, closing, 0.3 rad right of the LOS
     )
     act = np.array([[[0.2, 0.7], [0.2, 0.7], [0.2, 0.7], [0.2, 0.7]]])
-    out = keepout_shield(act, st, target, 15_000.0, SC)
+    out = keepout_shield(act, st, target, np.zeros((1, 2)), 15_000.0, SC)
     assert np.array_equal(out[..., 1], act[..., 1])  # speed commands kept
     assert np.array_equal(out[0, 1], act[0, 1]) and np.array_equal(out[0, 2], act[0, 2])
     # head-on: beta = 0 takes the left tangent, a full left turn (90 degrees is 30 steps away)
@@ -35,11 +35,18 @@ def test_only_a_uav_inside_the_radius_and_closing_is_turned():
     assert np.array_equal(act, np.array([[[0.2, 0.7]] * 4]))  # the input is not modified
 
 
-def test_near_the_tangent_the_turn_is_only_what_is_left():
-    """0.01 rad short of the tangent: the turn fraction is what reaches it in one step."""
-    st = _states((-10_000.0, 0.0, np.pi / 2 - 0.01, 110.0))
-    out = keepout_shield(np.zeros((1, 1, 2)), st, np.array([[0.0, 0.0]]), 15_000.0, SC)
-    assert out[0, 0, 0] == pytest.approx(0.01 / (SC.dt * SC.omega_max))
+def test_the_turn_lasts_while_the_range_closes_against_the_targets_velocity():
+    """A still target: closing ends at 90° off the line of sight; a target coming toward the UAV
+    at half its speed moves that to 120° (cos = -0.5); one going away, to 60°."""
+    still = np.array([[0.0, 0.0]])
+    for vel, edge in (((0.0, 0.0), 90.0), ((-55.0, 0.0), 120.0), ((55.0, 0.0), 60.0)):
+        for off, expect in ((-0.5, 1.0), (+0.5, 0.3)):  # degrees inside / outside the edge
+            st = _states((-10_000.0, 0.0, np.radians(edge + off), 110.0))
+            out = keepout_shield(np.full((1, 1, 2), 0.3), st, still, np.array([vel]), 15_000.0, SC)
+            assert out[0, 0, 0] == expect, (vel, edge, off)
+            mirrored = _states((-10_000.0, 0.0, -np.radians(edge + off), 110.0))
+            out = keepout_shield(np.full((1, 1, 2), 0.3), mirrored, still, np.array([vel]), 15_000.0, SC)
+            assert out[0, 0, 0] == (-expect if expect == 1.0 else expect)
 
 
 @pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), "18000", True])

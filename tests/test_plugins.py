@@ -24,7 +24,7 @@ from uavtrack_env import plugins
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "contributing.md"
 PKG = "uavplug_demo"
-REWARD, TRUTH, POLICY = "demo_neg_range_km", "demo_turn", f"{PKG}.policies:Circle"
+REWARD, TRUTH, SENSOR, POLICY = "demo_neg_range_km", "demo_turn", "demo_sharp_bearing", f"{PKG}.policies:Circle"
 
 
 def _doc_files() -> dict[str, str]:
@@ -99,6 +99,8 @@ def _leaderboard(plugin_root, out, backend, *extra):
             "target_truth.omega=0.02",
             f"reward={REWARD}",
             "reward.weight=2",
+            f"sensor={SENSOR}",
+            "sensor.factor=0.5",
             "--backend",
             backend,
             "--workers",
@@ -124,6 +126,8 @@ def test_the_leaderboard_runs_a_plugin_policy_truth_and_reward(plugin_root, tmp_
         "target_truth.omega": 0.02,
         "reward": REWARD,
         "reward.weight": 2,
+        "sensor": SENSOR,
+        "sensor.factor": 0.5,
     }
     text = (tmp_path / "leaderboard.md").read_text()
     assert POLICY in text and "pursuit" in text
@@ -167,25 +171,30 @@ def test_without_the_plugin_its_names_are_a_usage_error(capsys):
 # folder on sys.path, as pip would leave it, and no --plugin anywhere
 PARALLEL = """
 import json
+import numpy as np
 import uavtrack_env, baselines
 from uavtrack_env import plugins
 
 print(json.dumps({"loaded": plugins.load_plugins(), "dt": uavtrack_env.scenarios.get("paper-2uav").dt}))
 env = uavtrack_env.parallel_env(
     "paper-2uav", target_truth="demo_turn", reward="demo_neg_range_km", reward_scale=1.0, action_repeat=1,
-    **{"reward.weight": 2.0, "target_truth.omega": 0.02},
+    sensor="demo_sharp_bearing", **{"reward.weight": 2.0, "target_truth.omega": 0.02, "sensor.factor": 0.5},
 )
 obs, infos = env.reset(seed=3)
 policy = baselines.make_policy("uavplug_demo.policies:Circle", env)
 policy.reset(seed=3)
-rows = []
+rows, bearing_resid = [], []
 for _ in range(40):
     actions = policy.act(obs, infos)
     obs, rewards, term, trunc, infos = env.step(actions)
     truth = infos["uav_0"]["truth"]["target"]  # [x, vx, y, vy]: the CV filter's order
     uav = infos["uav_0"]["team"]["uav_states"][:, :2]
     rows.append([rewards["uav_0"], *map(float, truth), *map(float, actions["uav_0"]), *map(float, uav.ravel())])
+    w = env.world  # the plugin's sensor: its bearing residuals, in units of the scenario's sigma_theta
+    d = w.target_xy[0] - w.uav_pos[0]
+    bearing_resid += list((w.z[0, :, 1] - np.arctan2(d[:, 1], d[:, 0])) / w.scenario.sigma_theta)
 print(json.dumps(rows))
+print(json.dumps({"sensor": env.world.scenario.sensor, "bearing_resid": bearing_resid}))
 """
 
 
@@ -200,7 +209,7 @@ def test_an_entry_point_plugin_loads_by_itself_in_parallel_env(plugin_root, tmp_
     _dist_info(tmp_path)
     r = _run(["-c", PARALLEL], _env(tmp_path, plugin_root))
     assert r.returncode == 0, r.stderr
-    head, rows = (json.loads(line) for line in r.stdout.strip().splitlines()[-2:])
+    head, rows, scans = (json.loads(line) for line in r.stdout.strip().splitlines()[-3:])
     assert head["loaded"] == [PKG]
     rows = np.array(rows)
     reward, x, vx, y, vy = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4]
@@ -220,6 +229,9 @@ def test_an_entry_point_plugin_loads_by_itself_in_parallel_env(plugin_root, tmp_
     cx, cy = x - vy / w, y + vx / w
     assert abs(cx - cx[0]).max() < 1e-6 and abs(cy - cy[0]).max() < 1e-6
     assert (action == [1.0, 0.0]).all()  # the plugin's policy flew
+    # the plugin's sensor measured: bearing noise 0.5 sigma_theta (80 scans: the std within ~25 %)
+    assert scans["sensor"] == SENSOR and len(scans["bearing_resid"]) == 80
+    assert 0.35 < np.std(scans["bearing_resid"]) < 0.65
 
 
 def test_entry_point_discovery_and_its_switch(tmp_path, monkeypatch):

@@ -238,3 +238,47 @@ def test_rollouts_fly_the_segments_of_the_numpy_path():
     u, pos, psi = pol._fly(cmd, np.zeros((1, 3, 2)), np.zeros((1, 3)))
     np.testing.assert_array_equal(u, [[1.0, -1.0, np.nan]])
     assert np.isnan(pos[0, 2]).all() and np.isfinite(pos[0, :2]).all()
+
+
+class _NumpyRHO(RecedingHorizon):
+    """The planner as it stood before the compiled objective: the oracle objective, path and rollout segments."""
+
+    def objective(self, u, ctx, grad=False, parts=None):
+        return _objective_np(self, u, ctx, grad)
+
+    def path(self, u, pos0, psi0):
+        return _path_np(self, u, pos0, psi0)
+
+    def _fly(self, cmd, pos, psi):
+        u = np.clip(cmd, -1.0, 1.0)
+        p, ps = _path_np(self, u[..., None], pos, psi)
+        return u, p[..., -1, :], ps[..., -1] + self._aw * u
+
+
+@pytest.mark.parametrize("name", ["paper-3uav", "maneuver-2uav"])
+def test_solves_on_real_episodes_are_never_worse_than_the_numpy_planners(name):
+    # planning problems as an episode meets them: the compiled planner flies the episode, and at
+    # chosen steps both planners solve the same decision from the same state (warm starts,
+    # latches, previous plan); the compiled solve may round differently, never end worse
+    sc = scenarios.get(name)
+    B = 3
+    w = World(sc, num_envs=B)
+    w.reset(seeds=[200_000 + i for i in range(B)])
+    pol = RecedingHorizon(sc, w.model)
+    pol.reset(0)
+    gaps = []
+    for step in range(301):
+        team = TeamPicture.of(w)
+        if step in (0, 1, 2, 40, 150, 300):
+            new, old = copy.deepcopy(pol), copy.deepcopy(pol)
+            old.__class__ = _NumpyRHO
+            new.decide(team, None)
+            old.decide(team, None)
+            assert new.last_solve["start"] == old.last_solve["start"]
+            np.testing.assert_allclose(new.last_solve["f_start"], old.last_solve["f_start"], rtol=1e-10)
+            gaps.append(new.last_solve["f"] - old.last_solve["f"])
+        w.act(pol.decide(team, None))
+    gaps = np.concatenate(gaps)
+    assert gaps.size == 6 * B
+    # tol: the solver stops once an iteration gains less than tol nats per env
+    assert gaps.min() >= -pol.tol, gaps

@@ -219,6 +219,58 @@ def test_act_repeats_the_decision_and_stops_at_the_horizon():
     np.testing.assert_array_equal(a.x, b.x)
 
 
+def test_acting_or_stepping_at_the_horizon_is_refused_naming_the_env():
+    sc = scenarios.get("paper-2uav", horizon=6.0, action_repeat=3)
+    w = World(sc, num_envs=2)
+    w.reset(seeds=[1, 2])
+    u = np.zeros((2, 2, 2))
+    w.act(u)
+    w.act(u)
+    assert (w.t == 6).all() and w.truncated.all()
+    before = w.snapshot()
+    for call in (lambda: w.act(u), lambda: w.step(np.zeros((2, 2)), np.zeros((2, 2)))):
+        with pytest.raises(RuntimeError, match=r"env 0 of the World is at the horizon \(6 steps\): reset it"):
+            call()
+    for k, v in before.items():  # refused before anything moved
+        np.testing.assert_array_equal(getattr(w, k), v, err_msg=k)
+    w.reset(mask=np.array([True, False]))
+    with pytest.raises(RuntimeError, match="env 1 of the World is at the horizon"):
+        w.act(u)
+
+
+@pytest.mark.parametrize("on_substep", [None, "record"])
+def test_in_a_batch_reset_at_different_times_each_env_takes_its_own_repeat(on_substep):
+    """Env 1 reset 2 steps after env 0: near the horizon env 0 stops there while env 1 takes its
+    full ``action_repeat``; each env's numbers are those of a lone env flown alike."""
+    sc = scenarios.get("random-2uav", horizon=10.0, action_repeat=3)
+    w = World(sc, num_envs=2)
+    w.reset(seeds=[5, 6])
+    w.step(np.zeros((2, 2)), np.zeros((2, 2)))
+    w.step(np.zeros((2, 2)), np.zeros((2, 2)))
+    w.reset(seeds=[6], mask=np.array([False, True]))  # env 1 starts again: t = (2, 0)
+    lone = [World(sc), World(sc)]
+    lone[0].reset(seeds=[5])
+    lone[1].reset(seeds=[6])
+    for _ in range(2):
+        lone[0].step(np.zeros((1, 2)), np.zeros((1, 2)))
+    seen = []
+    record = (lambda world: seen.append(world.t.copy())) if on_substep else None
+    ts = []
+    for k in range(3):  # env 0: 2 -> 5 -> 8 -> 10 (2 steps); env 1: 0 -> 3 -> 6 -> 9
+        u = _actions(2, 2, k, [5, 6])
+        total = w.act(u, on_substep=record)
+        ts.append(w.t.tolist())
+        for b in range(2):
+            want = lone[b].act(u[b : b + 1])
+            assert total[b] == want[0]
+    assert ts == [[5, 3], [8, 6], [10, 9]]
+    for k in STATE:
+        for b in range(2):
+            np.testing.assert_array_equal(getattr(w, k)[b], getattr(lone[b], k)[0], err_msg=k)
+    if on_substep:
+        assert [t.tolist() for t in seen[-3:]] == [[9, 7], [10, 8], [10, 9]]
+
+
 def test_act_without_on_substep_equals_act_with_it():
     """The one-call path (all ``action_repeat`` steps in one kernel call) and the step-by-step path
     (``on_substep`` given) give the same state and reward."""

@@ -150,14 +150,15 @@ def _inverse_square(v):
 
 
 @njit(cache=True, error_model="numpy")
-def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, models, dims):
-    """``n_steps`` steps of envs ``b0 .. b1 - 1``, updating the state arrays in place.
+def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, dims):
+    """``n_steps`` steps of envs ``b0 .. b1 - 1``, each stopping at step ``horizon`` (an env of a
+    batch reset later keeps stepping when an older one stops), updating the state arrays in place.
 
     ``actions`` ``(B, N, 2)``; ``state``, ``consts``, ``models``: plain tuples in the field order
     of :class:`WorldState`, :class:`StepConstants`, :class:`StepModels` (rebuilt as those records
     here: numba types a plain tuple in C, a named one in Python at ~10 us a call); ``dims``: the
     filter's size token. ``last_reward`` gets each env's reward of the last step, ``total`` the
-    sum over the steps.
+    sum over the steps (an env that takes no step, being at the horizon, gets 0 for both).
     """
     s, c, m = WorldState(*state), StepConstants(*consts), StepModels(*models)
     N = s.uav_heading.shape[1]
@@ -185,7 +186,10 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
         tk_b, nis_b, r0_b, aux_b = s.track_status[b], s.nis_window[b], s.start_range[b], s.truth_aux[b]
         key = s.keys[b]
         tot = 0.0
+        last_reward[b] = 0.0
         for _ in range(n_steps):
+            if t[b] >= horizon:
+                break
             for i in range(N):
                 pos_b[i, 0], pos_b[i, 1], hd_b[i], sp_b[i] = uav_step_one(
                     pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], c.dt, c.omega_max, c.v_min, c.v_max
@@ -219,12 +223,12 @@ def _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, m
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def _advance_threads(n_chunks, n_steps, actions, state, last_reward, total, consts, models, dims):
+def _advance_threads(n_chunks, n_steps, horizon, actions, state, last_reward, total, consts, models, dims):
     """:func:`_advance_envs` on ``n_chunks`` contiguous slices of the batch, one per thread."""
     B = actions.shape[0]
     for k in prange(n_chunks):
         b0, b1 = k * B // n_chunks, (k + 1) * B // n_chunks
-        _advance_envs(b0, b1, n_steps, actions, state, last_reward, total, consts, models, dims)
+        _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, dims)
 
 
 #: Envs per thread under ``threads=None`` (fewer envs: one thread). A thread's slice must outlast
@@ -517,21 +521,36 @@ class World:
         self.started[idx] = True
 
     def act(self, actions: np.ndarray, on_substep: Callable[[World], None] | None = None) -> np.ndarray:
-        """Apply one decision ``(B, N, 2)`` for ``action_repeat`` steps (fewer at the horizon).
+        """Apply one decision ``(B, N, 2)`` for ``action_repeat`` steps, each env stopping at
+        the horizon (so in a batch reset at different times every env takes its own
+        ``min(action_repeat, steps left)``).
 
-        Returns the team reward summed over the steps taken. ``on_substep(world)`` is called
-        after each step (the env faces use it to record tracks for rendering).
+        Returns each env's team reward summed over the steps it took. ``on_substep(world)`` is
+        called after each step (the env faces use it to record tracks for rendering).
+        ``RuntimeError`` if an env is at the horizon already: reset it first.
         """
         actions = self._check_actions(actions)
-        remaining = self.scenario.n_steps - int(self.t.max())
-        n = max(1, min(self.scenario.action_repeat, remaining))
+        self._check_horizon()
+        n = self.scenario.action_repeat
         if on_substep is None:
             return self._advance(actions, n)
+        n = min(n, self.scenario.n_steps - int(self.t.min()))
         total = np.zeros(self.n_envs)
         for _ in range(n):
             total += self._advance(actions, 1)
             on_substep(self)
         return total
+
+    def _check_horizon(self) -> None:
+        # stepping past the horizon would run the models beyond the episode (and its
+        # bookkeeping) with no sign of it: refuse, naming the env
+        horizon = self.scenario.n_steps
+        if int(self.t.max()) >= horizon:
+            b = int(np.flatnonzero(self.t >= horizon)[0])
+            raise RuntimeError(
+                f"env {b} of the World is at the horizon ({horizon} steps): reset it before stepping "
+                "(world.reset(mask=world.truncated))"
+            )
 
     def _check_actions(self, actions) -> np.ndarray:
         """``(B, N, 2)`` finite real actions as contiguous float64; ``ValueError`` naming env and UAV.
@@ -574,7 +593,9 @@ class World:
         """
         shape = (self.n_envs, self.n_uavs)
         actions = np.stack([np.broadcast_to(turn_frac, shape), np.broadcast_to(speed_frac, shape)], axis=-1)
-        return self._advance(self._check_actions(actions), 1)
+        actions = self._check_actions(actions)
+        self._check_horizon()
+        return self._advance(actions, 1)
 
     def _advance(self, actions: np.ndarray, n_steps: int) -> np.ndarray:
         # in place, as reset() does: a fresh copy of every array per step cost more than the
@@ -583,9 +604,10 @@ class World:
         state = _state_arrays(self)
         last, total = np.empty(self.n_envs), np.empty(self.n_envs)
         chunks = min(self.threads, self.n_envs)
+        horizon = self.scenario.n_steps
         if chunks > 1:
-            run_threaded(_advance_threads, chunks, n_steps, actions, state, last, total, *self._kernel_args)
+            run_threaded(_advance_threads, chunks, n_steps, horizon, actions, state, last, total, *self._kernel_args)
         else:
-            _advance_envs(0, self.n_envs, n_steps, actions, state, last, total, *self._kernel_args)
+            _advance_envs(0, self.n_envs, n_steps, horizon, actions, state, last, total, *self._kernel_args)
         self.last_reward = last
         return total

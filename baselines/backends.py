@@ -24,10 +24,12 @@ import tempfile
 import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from typing import TYPE_CHECKING
 
 from uavtrack_env import plugins
 
-from .evaluation import EpisodeSpec, run_episodes
+if TYPE_CHECKING:
+    from .evaluation import EpisodeSpec
 
 #: Episodes per task: each task steps this many episodes as one batch.
 CHUNK = 25
@@ -91,6 +93,14 @@ def chunks(seeds, size: int = CHUNK) -> list[list[int]]:
     """Split seeds into consecutive chunks of ``size``."""
     seeds = list(seeds)
     return [seeds[i : i + size] for i in range(0, len(seeds), size)]
+
+
+def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
+    """``evaluation.run_episodes``, imported on first use: importing the backends (a command
+    line's ``--help``) loads no compiled kernel."""
+    from .evaluation import run_episodes as run
+
+    return run(spec, seeds, record_tracks=record_tracks)
 
 
 def _task(args):

@@ -23,16 +23,27 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from uavtrack_env import plugins, scenarios
+from uavtrack_env import plugins
 
 from . import backends, tasks
 from . import names as policy_names
-from .evaluation import SERIES, TRACK_SERIES, EpisodeSpec, Evaluation, merge
-from .outputs import out_lock, read_outputs, write_outputs
-from .ranking import DEFAULT_REFERENCE, Unit
-from .specs import check_policy, forget_loaded, kinds_text, shipped_models, split_params, unique_labels
-from .tables import MIN_EPISODES_FOR_CI, ranked_table, small_sample_note, suite_table
+from .specs import (
+    DEFAULT_REFERENCE,
+    check_policy,
+    forget_loaded,
+    kinds_text,
+    shipped_models,
+    split_params,
+    unique_labels,
+)
+
+# Only light modules above, so that --help answers at once: the evaluation, the tables and the
+# files (numba kernels, scipy, matplotlib) are imported inside the functions that use them.
+if TYPE_CHECKING:
+    from .evaluation import Evaluation
+    from .ranking import Unit
 
 __all__ = [
     "DEFAULT_SCENARIOS",
@@ -43,9 +54,19 @@ __all__ = [
     "main",
     "memory_budget",
     "plan",
-    "read_outputs",  # the reading side of the files this CLI writes (docs/guide/trust.md)
     "run_units",
 ]
+
+
+def __getattr__(name: str):
+    # read_outputs stays reachable here, where the docs name it, without importing the outputs
+    # module (matplotlib, the tables) for every import of the command line
+    if name == "read_outputs":
+        from .outputs import read_outputs
+
+        return read_outputs
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 DEFAULT_SCENARIOS = ["paper-2uav", "paper-3uav", "paper-4uav", "maneuver-2uav", "maneuver-3uav", "maneuver-4uav"]
 
@@ -74,6 +95,8 @@ def run_units(
     With ``keep_partial``, Ctrl-C returns what finished (``partial=True``; a policy keeps the
     seed chunks it finished) instead of raising.
     """
+    from .evaluation import EpisodeSpec, Evaluation, merge
+
     jobs, keys = [], []
     for u in units:
         for label, spec in u.policies.items():
@@ -113,6 +136,8 @@ def evaluate(
     address: str | None = None,
 ) -> Evaluation:
     """Run every policy on every scenario; ``result[scenario][label]`` is a merged result, ``result.wall_s`` the time."""
+    from .ranking import Unit
+
     labels = unique_labels(list(dict.fromkeys(policies)))
     units = [
         Unit(sc, sc, dict(overrides), tasks.WHOLE_EPISODE, policies={v: k for k, v in labels.items()})
@@ -240,8 +265,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-#: Bytes one evaluated episode keeps per step until the outputs are written (its per-step series)
-BYTES_PER_STEP = 8 * (len(SERIES) + len(TRACK_SERIES) + 1)
+def bytes_per_step() -> int:
+    """Bytes one evaluated episode keeps per step until the outputs are written (its per-step series)."""
+    from .evaluation import SERIES, TRACK_SERIES
+
+    return 8 * (len(SERIES) + len(TRACK_SERIES) + 1)
 
 
 def memory_budget() -> int:
@@ -254,19 +282,24 @@ def memory_budget() -> int:
 
 def check_memory(episodes: int, n_steps: list[int], n_policies: int) -> None:
     """Refuse, before any work, a run whose per-step results would not fit :func:`memory_budget`."""
-    need = episodes * sum(n_steps) * n_policies * BYTES_PER_STEP
+    step = bytes_per_step()
+    need = episodes * sum(n_steps) * n_policies * step
     budget = memory_budget()
     if need > budget:
-        per = sum(n_steps) * n_policies * BYTES_PER_STEP
+        per = sum(n_steps) * n_policies * step
         raise ValueError(
             f"--episodes {episodes}: {n_policies} policies x {sum(n_steps)} steps of tables keep "
-            f"{BYTES_PER_STEP} B a step and episode, {need / 2**30:.1f} GiB in all, more than half this machine's "
+            f"{step} B a step and episode, {need / 2**30:.1f} GiB in all, more than half this machine's "
             f"memory ({budget / 2**30:.1f} GiB); at most {max(budget // per, 1)} episodes here"
         )
 
 
 def plan(args) -> tuple[list[Unit], list[int], dict]:
     """Units, seeds and args record from parsed ``args``; every check runs here, before any work."""
+    from uavtrack_env import scenarios
+
+    from .ranking import Unit
+
     forget_loaded()  # a model file may have changed since an earlier run in this process
     overrides = scenarios.parse_overrides(args.set)
     if args.task or args.suite:
@@ -324,6 +357,9 @@ def main(argv=None, exit_on_bad_input: bool = False) -> dict:
     """
     parser = build_parser()
     args = plugins.parse_args(parser, argv)  # before any scenario or policy is built
+    from .outputs import out_lock, write_outputs
+    from .tables import MIN_EPISODES_FOR_CI, ranked_table, small_sample_note, suite_table
+
     if args.address is not None and args.backend != "ray":
         raise SystemExit("--address needs --backend ray")
     try:

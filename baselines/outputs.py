@@ -28,7 +28,8 @@ import uavtrack_env
 from . import figures, report, tasks
 from .atomic import write_json, write_text
 from .evaluation import Evaluation, episode_records
-from .ranking import DEFAULT_REFERENCE, Unit, headline_values, unit_summary
+from .ranking import Unit, headline_values, unit_summary
+from .specs import DEFAULT_REFERENCE
 from .tables import (
     ALL_METRICS_NOTE,
     MIN_EPISODES_FOR_CI,

@@ -22,8 +22,6 @@ RMSE_TIMES = (300, 600, 900, 1200, 1500)
 #: End of the "approach stage" window [s] for the approach RMSE: from about 113 km at the
 #: 110 m/s cruise speed no UAV reaches the 20 km standoff before ~850 s.
 APPROACH_S = tasks.APPROACH_WINDOW[1]
-#: The policy label paired differences are taken against unless told otherwise.
-DEFAULT_REFERENCE = "feedback"
 
 
 @dataclass

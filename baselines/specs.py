@@ -24,6 +24,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 MODELS_DIR = Path(__file__).parent / "models"
+#: The policy label the leaderboard's paired differences are taken against unless told otherwise.
+DEFAULT_REFERENCE = "feedback"
 
 
 @dataclass(frozen=True)

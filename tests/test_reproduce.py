@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from baselines import reproduce
+from baselines import experiments, reproduce
 
 
 @pytest.mark.parametrize(
@@ -27,7 +27,7 @@ def test_bad_numbers_fail_before_any_work(argv, needle, monkeypatch, capsys, tmp
     def no_work(*a, **k):
         raise AssertionError("work started on bad input")
 
-    monkeypatch.setattr(reproduce, "execute", no_work)
+    monkeypatch.setattr(experiments, "execute", no_work)
     with pytest.raises(SystemExit) as exc:
         reproduce.main(argv + ["--out", str(tmp_path / "o")])
     assert exc.value.code == 2
@@ -60,12 +60,12 @@ def test_window_and_until_rms_against_direct_sums():
     rng = np.random.default_rng(0)
     sq = rng.uniform(0, 50, (5, 30))
     res = _fake(sq, dt=2.0)  # 30 steps of 2 s: step k ends at 2(k+1) s
-    got = reproduce.window_rms(res, "pos_sq", 10.0, 40.0)
+    got = experiments.window_rms(res, "pos_sq", 10.0, 40.0)
     want = [math.sqrt(np.mean(sq[m, 5:20])) for m in range(5)]
     assert np.allclose(got, want)
-    assert np.allclose(reproduce.window_rms(res, "vel_sq"), np.sqrt(sq.mean(axis=1) / 100.0))
+    assert np.allclose(experiments.window_rms(res, "vel_sq"), np.sqrt(sq.mean(axis=1) / 100.0))
     t_end = np.array([2.0, 10.0, 60.0, 100.0, 0.0])  # the last clamps to one step, 100 s to the horizon
-    got = reproduce.until_rms(res, "pos_sq", t_end)
+    got = experiments.until_rms(res, "pos_sq", t_end)
     want = [math.sqrt(np.mean(sq[m, :k])) for m, k in enumerate([1, 5, 30, 30, 1])]
     assert np.allclose(got, want)
 
@@ -73,14 +73,14 @@ def test_window_and_until_rms_against_direct_sums():
 def test_cut_is_the_paired_ratio_of_means():
     rng = np.random.default_rng(1)
     ref = rng.uniform(10, 20, 60)
-    exact = reproduce.cut(0.4 * ref, ref)  # every seed 60 % lower: a zero-width interval
+    exact = experiments.cut(0.4 * ref, ref)  # every seed 60 % lower: a zero-width interval
     assert np.isclose(exact.mean, 60.0) and np.isclose(exact.lo, 60.0) and np.isclose(exact.hi, 60.0)
     noisy = 0.5 * ref + rng.normal(0, 1.0, 60)
-    est = reproduce.cut(noisy, ref)
+    est = experiments.cut(noisy, ref)
     assert np.isclose(est.mean, 100 * (1 - noisy.mean() / ref.mean()))
     assert est.lo < est.mean < est.hi and est.lo > 40 and est.hi < 60
     # pairing: the same values shuffled across seeds give a wider interval
-    shuffled = reproduce.cut(rng.permutation(noisy), ref)
+    shuffled = experiments.cut(rng.permutation(noisy), ref)
     assert (shuffled.hi - shuffled.lo) > (est.hi - est.lo)
 
 
@@ -89,7 +89,7 @@ def _cheap_plan():
     return [replace(r, policy="pursuit") if r.policy == "rho" else r for r in _REAL_PLAN()]
 
 
-_REAL_PLAN = reproduce.plan
+_REAL_PLAN = experiments.plan
 
 
 def _check_page(out):
@@ -131,10 +131,18 @@ def _check_page(out):
 
 def test_small_run_writes_the_page_and_its_claims_table(tmp_path, monkeypatch):
     """The README's command at 2 episodes (RHO swapped for pursuit to keep it quick), serial."""
-    monkeypatch.setattr(reproduce, "plan", _cheap_plan)
+    monkeypatch.setattr(experiments, "plan", _cheap_plan)
+    drawn, real_figures = {}, experiments.figures_for
+    monkeypatch.setattr(
+        experiments, "figures_for", lambda res, out_fig: drawn.setdefault("figs", real_figures(res, out_fig))
+    )
     out = tmp_path / "page"
     reproduce.main(["--episodes", "2", "--out", str(out), "--backend", "serial", "--no-progress"])
     _check_page(out)
+    # the page is rendered from its numbers alone: results.json, read back, renders the same page
+    data = json.loads((out / "results.json").read_text())
+    seeds = list(range(data["seed"], data["seed"] + data["episodes"]))
+    assert experiments.render(data, drawn["figs"], seeds) == (out / "results.md").read_text()
 
 
 @pytest.mark.slow

@@ -264,7 +264,7 @@ def test_solves_on_real_episodes_are_never_worse_than_the_numpy_planners(name):
     B = 3
     w = World(sc, num_envs=B)
     w.reset(seeds=[200_000 + i for i in range(B)])
-    pol = RecedingHorizon(sc, w.model)
+    pol = RecedingHorizon(sc, w.motion_model)
     pol.reset(0)
     gaps = []
     for step in range(301):

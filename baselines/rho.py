@@ -14,7 +14,8 @@ Solver: bounded quasi-Newton (scipy L-BFGS-B) on the exact analytic gradient, on
 problem over all envs that re-plan (the objective is a sum over envs). Each env starts from
 the better of its warm starts (the previous plan shifted to the present, the feedback
 guidance's controls rolled out over the horizon, ...) and keeps the start wherever the
-solver did not improve on it, so a plan is never worse than its warm start.
+solver did not improve on it, so a plan is never worse than its warm start. The objective and
+its gradient are one compiled call over all envs of the solve (:mod:`baselines.rho_objective`).
 
 Beyond the paper: the information alone is myopic. At 100 km the range scans carry some
 400 times the information of the bearing scans (docs/model.md §2, R ~ 17), so once the bearings are

@@ -298,14 +298,11 @@ def objective_batch(u, pos0, psi0, target, P0, F, Q, p0, p1, m, aw, dv, a, c, s0
         for i in range(N):
             G0 = 0.0
             G1 = 0.0
-            for j in range(Np):
-                g[b, i, j] = 0.0
-            later = 0.0  # sum of dpsi over the points J >= j
+            later = 0.0  # sum of dpsi over the points J >= j (u_j turns every later point by aw m)
             for j in range(Np - 1, -1, -1):
                 later += dpsi[i, j]
-                g[b, i, j] += aw * m * later
-            # walk the steps backwards: W accumulates df/dpsi_k, each step k feeds the segments
-            # j < k / m by min(k - m j, m) steps of turn
+                g[b, i, j] = aw * m * later
+            # w_k = df/dpsi_k, walked backwards; u_j turns step k by aw min(max(k - m j, 0), m)
             wsum = 0.0  # sum over steps k >= (j + 1) m of w_k
             for j in range(Np - 1, -1, -1):
                 G0 += gp[i, j, 0]

@@ -96,18 +96,20 @@ def make_policy(name: str, env, **params) -> Policy:
 
     ``keepout_shield=RADIUS`` [m], accepted by every policy, puts :mod:`baselines.shield` after
     it: no UAV inside that radius of the estimate keeps closing (e.g.
-    ``ppo:ppo_general[keepout_shield=18500]``).
+    ``feedback[keepout_shield=18500]``; a ``ppo:`` model whose config names a radius flies behind
+    it unless given ``keepout_shield=0``).
     """
     from .shield import check_radius
     from .specs import spec_kind
 
-    shield = check_radius(params.pop("keepout_shield", 0.0))
+    shield = params.pop("keepout_shield", None)
     learned = spec_kind(name)
     if learned is not None:  # <kind>:<path>: the class gets the path as its own parameter
         policy = policy_class(name).from_env(env, path=learned[1], **params)
     else:
         policy = policy_class(name).from_env(env, **params)
-    policy.keepout_shield = shield
+    if shield is not None:  # else the class's own default (a model's config may name one)
+        policy.keepout_shield = check_radius(shield)
     return policy
 
 

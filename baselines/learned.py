@@ -30,6 +30,7 @@ from .model_zip import (
     safe_custom_objects,
 )
 from .policy import Policy
+from .shield import check_radius
 
 __all__ = [
     "LearnedPolicy",
@@ -149,6 +150,8 @@ class PPOPolicy(LearnedPolicy):
         self.sb3 = sb3_model
         self.deterministic = deterministic
         saved = model_config(path) if path else {}
+        # a shield the model's card argues for flies by default; [keepout_shield=0] turns it off
+        self.keepout_shield = check_radius(saved.get("keepout_shield", 0.0))
         if path and not saved and decision_interval is None:
             warnings.warn(
                 f"model {path} has no training config beside it ({Path(path).with_suffix('.json').name} or "

@@ -100,3 +100,21 @@ def test_any_spec_takes_the_shield_and_a_bad_one_is_refused():
     assert baselines.make_policy("feedback", world, keepout_shield=18500).keepout_shield == 18500.0
     with pytest.raises(ValueError, match="keepout_shield must be a radius.*'far'"):
         baselines.make_policy("feedback", world, keepout_shield="far")
+
+
+def test_the_shipped_general_model_flies_behind_its_cards_shield_unless_told_not_to():
+    import json
+    from pathlib import Path
+
+    import baselines
+    from uavtrack_env.world import World
+
+    card = Path(__file__).resolve().parents[1] / "baselines" / "models" / "ppo_general.json"
+    radius = json.loads(card.read_text())["keepout_shield"]
+    assert radius >= shield_radius(scenarios.get("paper-4uav"), 15_000.0)
+    world = World(scenarios.get("paper-3uav"), num_envs=1)
+    world.reset(seeds=[200000])
+    assert baselines.make_policy("ppo:ppo_general", world).keepout_shield == radius
+    assert baselines.make_policy("ppo:ppo_general", world, keepout_shield=0).keepout_shield == 0.0
+    two = World(scenarios.get("paper-2uav"), num_envs=1)
+    assert baselines.make_policy("ppo:ppo_paper-2uav", two).keepout_shield == 0.0  # its card names none

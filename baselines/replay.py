@@ -2,11 +2,11 @@
 
     python -m baselines.leaderboard --quick --replay feedback lgvf     # out/leaderboard/replays/*.gif
 
-Left: the scene [km]: UAV tracks and their lines of sight to the target, the true target and
-its track, the estimate, and the task's keep-out circle about the true target (red while a
-UAV is inside it). Right: the estimate's error seen from the true target [m], with the filter's
+Left: the scene [km]: UAV tracks (``uav_0``, ... as the env names them) and their lines of
+sight to the target, the true target and its track, the estimate, and the task's keep-out
+circle about the true target (red while a UAV is inside it). Right: the estimate's error seen from the true target [m], with the filter's
 3-σ position ellipse, zoomed to the current error (the ellipse shrinks from kilometres to
-metres over an episode). Time and error in the corner.
+metres over an episode). Time and error in the corner; one legend below both panels.
 
 The figure is drawn once; each frame restores that background and redraws only the moving
 artists (blitting on the Agg canvas), and the episode is subsampled to ``frames`` frames, so a
@@ -69,7 +69,8 @@ def write_gif(
     idx = frame_indices(len(truth), frames)
     n = uav.shape[1]
     km = 1e-3
-    fig, (ax, ax_err) = plt.subplots(1, 2, figsize=(8.4, 4.2), dpi=dpi, gridspec_kw={"width_ratios": [1.35, 1]})
+    fig, (ax, ax_err) = plt.subplots(1, 2, figsize=(8.4, 4.7), dpi=dpi, gridspec_kw={"width_ratios": [1.35, 1]})
+    fig.subplots_adjust(bottom=0.24)  # room for the one legend, below the panels and off the data
     fig.suptitle(title, fontsize=10)
     pts = np.concatenate([uav.reshape(-1, 2), truth])
     lo, hi = pts.min(axis=0) - standoff - 3e3, pts.max(axis=0) + standoff + 3e3
@@ -80,14 +81,13 @@ def write_gif(
     ax.set_ylabel("y [km]")
     ax.grid(alpha=0.3)
     colors = [f"C{i % 10}" for i in range(n)]
-    trails = [ax.plot([], [], lw=1.0, color=c)[0] for c in colors]
+    trails = [ax.plot([], [], lw=1.0, color=c, label=f"uav_{i}")[0] for i, c in enumerate(colors)]  # the env's names
     heads = [ax.plot([], [], "o", ms=4, color=c)[0] for c in colors]
     los = [ax.plot([], [], ":", lw=0.7, color=c)[0] for c in colors]
     (target_trail,) = ax.plot([], [], "k-", lw=1.2)
     (target,) = ax.plot([], [], "k*", ms=9, label="target")
     (estimate,) = ax.plot([], [], "rx", ms=6, label="estimate")
     (keepout,) = ax.plot([], [], "--", lw=0.9, color="0.5", label=f"keep-out {standoff / 1e3:.0f} km")
-    ax.legend(loc="lower right", fontsize=7)
     clock = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=8, family="monospace")
     ax_err.set_title("estimate error seen from the true target", fontsize=8)
     ax_err.set_aspect("equal", adjustable="box")
@@ -102,7 +102,8 @@ def write_gif(
     scale = ax_err.text(0.03, 0.97, "", transform=ax_err.transAxes, va="top", fontsize=8, family="monospace")
     (err_dot,) = ax_err.plot([], [], "rx", ms=7)
     (ell,) = ax_err.plot([], [], "r-", lw=1.0, label="3-σ ellipse")
-    ax_err.legend(loc="upper right", fontsize=7, framealpha=0.9)
+    handles = [*trails, target, estimate, *([keepout] if standoff > 0 else []), ell]
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 5), fontsize=7, frameon=False)
 
     def draw(k):
         upto = slice(0, k + 1)

@@ -51,3 +51,25 @@ def test_write_gif_frames_and_file(tmp_path):
         im.convert("RGB")  # the last frame decodes
     assert [p.name for p in path.parent.iterdir()] == ["r.gif"]  # no temp file left behind
     assert wall < 20.0  # blitting: about a second here; generous for a loaded CI machine
+
+
+def test_replay_names_the_uavs_and_keeps_its_legend_off_the_panels(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    figs, close = [], plt.close
+    monkeypatch.setattr(plt, "close", lambda fig: (figs.append(fig), close(fig)))
+    replay.write_gif(_tracks(n=3), tmp_path / "r.gif", standoff=15_000.0, frames=4)
+    fig = figs[0]
+    (leg,) = fig.legends
+    assert [t.get_text() for t in leg.get_texts()] == [
+        "uav_0", "uav_1", "uav_2", "target", "estimate", "keep-out 15 km", "3-σ ellipse"
+    ]  # fmt: skip
+    assert not any(ax.get_legend() for ax in fig.axes)
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    r = canvas.get_renderer()
+    box = leg.get_window_extent(r)
+    for ax in fig.axes:
+        a = ax.get_window_extent(r)
+        assert box.y1 <= a.y0 or box.x1 <= a.x0 or a.x1 <= box.x0, (box, a)  # beside or below, never on

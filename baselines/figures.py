@@ -42,6 +42,9 @@ def _finish(plt, fig, path: Path, title: str) -> Path:
     fig.suptitle(textwrap.fill(title, max(24, int(fig.get_figwidth() * 10))))
     if not fig.get_layout_engine():  # the constrained layout places the outside legends itself
         fig.tight_layout()
+    else:  # laid out once at the saving dpi first: a single pass at save puts the suptitle and
+        fig.set_dpi(110)  # the outside legend over the middle panel's title and x label
+        fig.draw_without_rendering()
     try:  # temp file + rename: Ctrl-C mid-save never leaves a truncated PNG
         save_with(path, lambda tmp: fig.savefig(tmp, dpi=110, format=Path(path).suffix.lstrip(".") or "png"))
     finally:

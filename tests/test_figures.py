@@ -196,3 +196,18 @@ def test_a_long_title_wraps_inside_a_narrow_figure(tmp_path, drawn):
     box = _px(fig, fig._suptitle)
     assert "\n" in fig._suptitle.get_text()
     assert 0 <= box.x0 and box.x1 <= fig.bbox.width and box.y1 <= fig.bbox.height
+
+
+def test_the_saved_layout_keeps_titles_and_legend_apart(tmp_path, drawn):
+    """As saved (the layout of the save itself, not one redone afterwards): the suptitle above
+    every panel title, the outside legend below every x label."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    figures.trajectories(_results(3), tmp_path / "t.png", "approach-2: trajectories (seed 200000)")
+    fig = drawn[0]
+    r = FigureCanvasAgg(fig).get_renderer()  # no draw: the positions the save laid out
+    axes = _data_axes(fig)
+    top = max(ax.title.get_window_extent(r).y1 for ax in axes)
+    low = min(ax.xaxis.label.get_window_extent(r).y0 for ax in axes)
+    assert fig._suptitle.get_window_extent(r).y0 >= top - 1
+    assert fig.legends[0].get_window_extent(r).y1 <= low + 1

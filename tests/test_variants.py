@@ -298,3 +298,21 @@ def test_pyproject_pins_numba_to_the_tested_range_and_this_numba_is_in_it():
     pins = [d for d in deps["dependencies"] if Requirement(d).name == "numba"]
     assert pins == [f"numba{variants.TESTED_NUMBA}"]
     assert Version(numba.__version__) in SpecifierSet(variants.TESTED_NUMBA)
+
+
+def test_a_borrowed_view_reads_and_writes_the_array_and_holds_no_reference():
+    import sys
+
+    @njit
+    def through_borrow(a):
+        v = variants.borrow(a)
+        v[1] = 7.0  # writes reach the array
+        pair = (v, v)  # a record of borrowed views: no reference counts
+        return pair[0][0] + pair[1][1] + v.shape[0]
+
+    a = np.array([1.0, 2.0, 3.0])
+    before = sys.getrefcount(a)
+    assert through_borrow(a) == 1.0 + 7.0 + 3 and a[1] == 7.0
+    assert sys.getrefcount(a) == before
+    with pytest.raises(Exception, match="borrow"):
+        njit(lambda x: variants.borrow(x))(1.0)  # arrays only

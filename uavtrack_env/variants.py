@@ -125,6 +125,33 @@ def function_caster(signature: Signature) -> Callable:
     return as_function
 
 
+@intrinsic
+def borrow(typingctx, arr):
+    """``borrow(a)``, in compiled code: a view of array ``a`` that holds no reference (its NRT
+    meminfo and parent are null), for the records the kernel passes to table entries.
+
+    Why: numba counts references atomically for every array put into a record and for every
+    member of a record passed to a compiled call; with a dozen arrays per record and three
+    records per env-step that cost ~0.5 us per env-step (measured: a record of three arrays
+    through a table entry, 250 ns a call, borrowed 55 ns). A borrowed view is valid while ``a``
+    is: take it only of arrays the caller holds for the whole call (the step kernel's state and
+    scratch), and never return or store it.
+    """
+    if not isinstance(arr, types.Array):
+        return None
+
+    def codegen(context, builder, sig, args):
+        src = context.make_array(sig.args[0])(context, builder, value=args[0])
+        out = context.make_array(sig.return_type)(context, builder)
+        for name in ("nitems", "itemsize", "data", "shape", "strides"):
+            setattr(out, name, getattr(src, name))
+        out.meminfo = cgutils.get_null_value(out.meminfo.type)
+        out.parent = cgutils.get_null_value(out.parent.type)
+        return out._getvalue()
+
+    return arr(arr), codegen
+
+
 def _check_function_struct(fn_type) -> None:
     """``MechanismError`` unless numba's struct for ``fn_type`` has the void-pointer members
     :func:`function_caster` fills: a renamed member would otherwise fail deep inside a compile."""

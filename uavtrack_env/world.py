@@ -51,6 +51,7 @@ from .models.targets import (
 from .rewards import REWARD_TABLE, RewardContext, info_logdet_one, position_information_logdet, reward_one
 from .scenarios import Scenario
 from .team import TeamPicture
+from .variants import borrow
 
 
 class WorldState(NamedTuple):
@@ -149,6 +150,12 @@ def _inverse_square(v):
     return 1.0 / v**2
 
 
+@njit(cache=True)
+def _hold(a, b):
+    # a use of arrays whose borrowed views (variants.borrow) a kernel reads until here
+    return a.size + b.size
+
+
 @njit(cache=True, error_model="numpy")
 def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, dims):
     """``n_steps`` steps of envs ``b0 .. b1 - 1``, each stopping at step ``horizon`` (an env of a
@@ -164,26 +171,39 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     N = s.uav_heading.shape[1]
     n = s.x.shape[1]
     pi, pj = c.pi, c.pj
-    sm = ScanModel(pi, pj, c.a, c.inv_st2, c.min_fuse_range, c.sensor_code, m.sensor_funcs, m.sensor_params)
+    # every array that goes into a record is borrowed (variants.borrow): the records cost no
+    # reference counts (~0.5 us an env-step otherwise); the arrays live for the whole call
+    sensor_params = borrow(m.sensor_params)
+    sm = ScanModel(pi, pj, c.a, c.inv_st2, c.min_fuse_range, c.sensor_code, borrow(m.sensor_funcs), sensor_params)
     scratch = filter_scratch(n, N)
     x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
-    new_truth, truth_noise, scan_noise = np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
+    new_truth, truth_noise_owner, scan_noise_owner = np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
+    truth_noise, scan_noise = borrow(truth_noise_owner), borrow(scan_noise_owner)  # the owners are held to the end
     n_aux = s.truth_aux.shape[1]
     new_aux = np.empty(n_aux)
     stride = np.uint64(rng.STEP_STRIDE)
     truth_step = as_truth_step(m.truths[c.truth_code, 0], m.truths[c.truth_code, 1])
     measure = as_measure(m.sensors[c.sensor_code, 0], m.sensors[c.sensor_code, 1])
-    sensor_params = m.sensor_params
     # the arrays taken out of the records once: a field read inside the loops costs a reference
     # count each time (measured ~2 ns a read; ~5 % of a step with the reads in the loops)
     F, Q, F_true, L_true, schedule, tpar, rewards = m.F, m.Q, m.F_true, m.L_true, m.schedule, m.tpar, m.rewards
-    reward_params, truth_params = m.reward_params, m.truth_params
+    reward_params, truth_params = borrow(m.reward_params), borrow(m.truth_params)
+    F_true, L_true, schedule = borrow(F_true), borrow(L_true), borrow(schedule)
     t, info_logdet = s.t, s.info_logdet
     for b in range(b0, b1):
         # one view of each env's rows for all its steps: every view costs a reference count
         pos_b, hd_b, sp_b, tr_b, act_b = s.uav_pos[b], s.uav_heading[b], s.uav_speed[b], s.truth[b], actions[b]
         x_b, P_b, Y_b, z_b, det_b = s.x[b], s.P[b], s.Y[b], s.z[b], s.detected[b]
         tk_b, nis_b, r0_b, aux_b = s.track_status[b], s.nis_window[b], s.start_range[b], s.truth_aux[b]
+        pos_b, hd_b, sp_b, tr_b, act_b = borrow(pos_b), borrow(hd_b), borrow(sp_b), borrow(tr_b), borrow(act_b)
+        x_b, P_b, z_b, det_b, r0_b, aux_b = (
+            borrow(x_b),
+            borrow(P_b),
+            borrow(z_b),
+            borrow(det_b),
+            borrow(r0_b),
+            borrow(aux_b),
+        )
         key = s.keys[b]
         tot = 0.0
         last_reward[b] = 0.0
@@ -220,6 +240,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             last_reward[b] = reward_one(rewards, c.reward_code, reward_params, rctx, c)
             tot += last_reward[b]
         total[b] = tot
+    _hold(truth_noise_owner, scan_noise_owner)  # numba frees an array after its last use: this is it
 
 
 @njit(cache=True, error_model="numpy", parallel=True)

@@ -16,7 +16,7 @@ from numba import njit
 from scipy import stats
 
 from uavtrack_env import rules
-from uavtrack_env.models import filters
+from uavtrack_env.models import information_filter
 from uavtrack_env.models.fim import bearing_separations, optimal_bearings
 
 
@@ -99,7 +99,7 @@ class PCRLB:
     information filter's, with Jacobians at the *true* target:
     ``J_{k+1} = (F J_k⁻¹ Fᵀ + Q)⁻¹ + Σ_i H_iᵀ R⁻¹ H_i(p_i, x_true)``, each scan's information
     from the scenario's sensor entry (``sensors.SENSOR_TABLE``). It reuses the filter's
-    per-env steps (``filters.predict_one``/``filters.fuse_one``) linearised at the truth with
+    per-env steps (``information_filter.predict_one``/``fuse_one``) linearised at the truth with
     noise-free scans, in one compiled loop over the steps and envs.
     """
 
@@ -107,9 +107,9 @@ class PCRLB:
         self.world = world
         self.P = world.P.copy()  # the prior information of the filter's first scan
         model, sc = world.motion_model, world.scenario
-        self._dims = filters.dims(model.dim)
+        self._dims = information_filter.dims(model.dim)
         # the scenario's sensor entry (its information and Jacobian), as the filter reads it
-        self._sm = filters.scan_model(
+        self._sm = information_filter.scan_model(
             model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range, sensor=sc.sensor, params=sc.sensor_params
         )
 
@@ -147,17 +147,20 @@ class PCRLB:
 
 @njit(cache=True, error_model="numpy")
 def _pcrlb_steps(dims, truth, uav, detected, P, F, Q, sm, traces):
-    # the filter's own per-env predict and EKF update, so the bound rounds as filters.predict /
-    # filters.fuse do; the scans only enter P through the geometry, so noise-free z = 0 will do
+    # the filter's own per-env predict and EKF update, so the bound rounds as
+    # information_filter.predict / fuse do; the scans only enter P through the geometry, so
+    # noise-free z = 0 will do
     n = len(dims)
-    scratch = filters.filter_scratch(n, 0)
+    scratch = information_filter.filter_scratch(n, 0)
     x_pred, x_out = np.empty(n), np.empty(n)
     P_pred, Y_pred, Y_out = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
     z = np.zeros((uav.shape[2], 2))
     for s in range(truth.shape[0]):
         for b in range(truth.shape[1]):
-            filters.predict_one(dims, truth[s, b], P[b], F, Q, x_pred, P_pred, Y_pred, scratch)
-            filters.fuse_one(dims, truth[s, b], Y_pred, uav[s, b], z, detected[s, b], sm, x_out, Y_out, P[b], scratch)
+            information_filter.predict_one(dims, truth[s, b], P[b], F, Q, x_pred, P_pred, Y_pred, scratch)
+            information_filter.fuse_one(
+                dims, truth[s, b], Y_pred, uav[s, b], z, detected[s, b], sm, x_out, Y_out, P[b], scratch
+            )
             traces[s, b] = P[b, sm.pi, sm.pi] + P[b, sm.pj, sm.pj]
 
 

@@ -30,7 +30,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, types
 
-from .models.filters import SCAN_MODEL_TYPE, ScanModel, position_logdet_one, scan_information
+from .models.information_filter import SCAN_MODEL_TYPE, ScanModel, position_logdet_one, scan_information
 from .models.targets import MotionModel
 from .rules import corridor_one
 from .variants import VariantTable, function_caster
@@ -47,8 +47,9 @@ class RewardContext(NamedTuple):
     motion's own extra states (``targets.TruthContext``); ``z`` ``(N, 2)`` and ``detected``
     ``(N,)``: this step's scans; ``start_range`` ``(N,)``: each UAV's range at reset; ``time``
     [s] after the step and ``dt``; ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``: the scans'
-    information weights; ``scan``: the filter's ``filters.ScanModel`` (the scenario's sensor
-    entry: ``filters.scan_information(ctx.scan, r, c, s)`` is one scan's information). A reward that needs more adds a field here (and where the kernel builds
+    information weights; ``scan``: the filter's ``information_filter.ScanModel`` (the
+    scenario's sensor entry: ``information_filter.scan_information(ctx.scan, r, c, s)`` is one
+    scan's information). A reward that needs more adds a field here (and where the kernel builds
     the record, :func:`reward_one`'s caller); no other entry changes.
     """
 

@@ -235,10 +235,10 @@ class Scenario:
         return self.target_speed * np.array([math.cos(self.target_heading), math.sin(self.target_heading)])
 
     def track_params(self) -> np.ndarray:
-        """The track-management constants as the filter kernels take them (``filters.track_params``)."""
-        from .models import filters
+        """The track-management constants as the filter kernels take them (``tracking.track_params``)."""
+        from .models import tracking
 
-        return filters.track_params(
+        return tracking.track_params(
             self.track_init_index,
             self.track_iterate_index,
             self.track_iterations,

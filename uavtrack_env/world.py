@@ -6,7 +6,7 @@ One step, for every env at once (no Python loop over envs):
 
 A decision runs as one compiled kernel, ``_advance_envs``, that calls each model's own
 per-env function (``kinematics.uav_step_one``, the scenario's ``targets.TRUTH_TABLE`` entry,
-``sensors.measure_one``, ``filters.predict_one``/``track_update_one``, ``rewards.reward_one``
+``sensors.measure_one``, ``information_filter.predict_one``, ``tracking.track_update_one``, ``rewards.reward_one``
 with the scenario's ``rewards.REWARD_TABLE`` entry) for all ``action_repeat`` steps; the batched
 numpy functions of those modules loop over the same per-env functions, so there is one
 implementation of each model. The kernel takes three records, built here and nowhere else:
@@ -35,8 +35,8 @@ import numpy as np
 from numba import njit, prange
 
 from . import rules
-from .models import filters, kinematics, rng, sensors
-from .models.filters import ScanModel, filter_scratch, predict_one, track_update_one
+from .models import information_filter, kinematics, rng, sensors, tracking
+from .models.information_filter import ScanModel, filter_scratch, predict_one
 from .models.kinematics import uav_step_one
 from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
 from .models.targets import (
@@ -48,6 +48,7 @@ from .models.targets import (
     motion_params,
     truth_in_model_order,
 )
+from .models.tracking import track_update_one
 from .rewards import REWARD_TABLE, RewardContext, info_logdet_one, position_information_logdet, reward_one
 from .scenarios import Scenario
 from .team import TeamPicture
@@ -119,13 +120,13 @@ class StepConstants(NamedTuple):
 
 class StepModels(NamedTuple):
     """The models a step runs: filter ``(F, Q)``, the true motion's per-axis ``(F_true, L_true,
-    schedule)``, the track options ``tpar`` (``filters.track_params``), the reward and
+    schedule)``, the track options ``tpar`` (``tracking.track_params``), the reward and
     true-motion tables' entry points (``VariantTable.addresses``, as the World took them) and the
     selected entries' parameter arrays (``Variant.param_values`` of the scenario's values); the
     sensor table's measurement entry points ``sensors`` and its information, Jacobian and weight
     entry points ``sensor_funcs`` (``sensors.sensor_functions``).
 
-    The filter's size token ``dims`` (``filters.dims``) travels beside the record: numba's
+    The filter's size token ``dims`` (``information_filter.dims``) travels beside the record: numba's
     threaded loop cannot pass a tuple inside a record.
     """
 
@@ -302,7 +303,7 @@ class World:
         truth ``(B, 6)`` as ``[x, vx, ax, y, vy, ay]``; truth_aux ``(B, k)`` the true motion's own states;
         x ``(B, n)``, P and Y ``(B, n, n)``: the fused estimate, covariance, information;
         t ``(B,)`` steps taken this episode; z ``(B, N, 2)`` and detected ``(B, N)``: last scan;
-        track_status ``(B, filters.N_STATUS)`` and nis_window ``(B, W, 2)``: the track status.
+        track_status ``(B, tracking.N_STATUS)`` and nis_window ``(B, W, 2)``: the track status.
 
     Steps and resets update these arrays in place: copy what you keep (``team()``,
     ``truth_state()`` and the env faces' observations and infos are copies already).
@@ -348,8 +349,8 @@ class World:
         self.info_logdet = np.zeros(B)
         self.last_reward = np.zeros(B)
         self.keys = rng.keys_from_seeds([None] * B)
-        #: ``(B, filters.N_STATUS)`` int64 track status (columns ``filters.ST_*``; see ``team()``)
-        self.track_status = np.zeros((B, filters.N_STATUS), dtype=np.int64)
+        #: ``(B, tracking.N_STATUS)`` int64 track status (columns ``tracking.ST_*``; see ``team()``)
+        self.track_status = np.zeros((B, tracking.N_STATUS), dtype=np.int64)
         #: ``(B, W, 2)`` the windowed NIS test's (NIS, dof) per step with a scan
         self.nis_window = np.zeros((B, sc.track_nis_window, 2))
         #: ``(B, N)`` each UAV's range to the true target at reset: the arrival corridor's start (rules.py)
@@ -397,7 +398,7 @@ class World:
             self.sensor_params,
         )
         # (consts, models, dims) as the kernels take them: the records as plain tuples
-        self._kernel_args = (tuple(consts), tuple(models), filters.dims(n))
+        self._kernel_args = (tuple(consts), tuple(models), information_filter.dims(n))
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
         self.started = np.zeros(B, dtype=bool)
@@ -407,7 +408,7 @@ class World:
         # a sensor whose one scan fixes no point cannot initiate: no converted update, no restart
         tpar = sc.track_params()
         if not self.sensor.options["initiates"]:
-            tpar[filters.TP_INIT] = tpar[filters.TP_REINIT] = np.inf
+            tpar[tracking.TP_INIT] = tpar[tracking.TP_REINIT] = np.inf
         return tpar
 
     @property
@@ -512,7 +513,7 @@ class World:
             sensor=sc.sensor, params=self.sensor_params,
         )  # fmt: skip
         cue = txy + sc.cue_std * g[:, part["cue_xy"]]
-        x, Y, P = filters.initialise(
+        x, Y, P = tracking.initialise(
             pos,
             z,
             det,
@@ -536,7 +537,7 @@ class World:
         self.t[idx] = 0
         self.info_logdet[idx] = position_information_logdet(P, self.motion_model)
         self.track_status[idx] = 0
-        self.track_status[idx, filters.ST_SINCE] = np.where(det.any(axis=1), 0, 1)
+        self.track_status[idx, tracking.ST_SINCE] = np.where(det.any(axis=1), 0, 1)
         self.nis_window[idx] = 0.0
         self.start_range[idx] = rules.ranges(pos, txy)
         self.started[idx] = True

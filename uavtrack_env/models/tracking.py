@@ -1,0 +1,472 @@
+"""Track management around the information filter (docs/model.md §6): the first estimate, the
+validation gate, initiation from the scans, the iterated update, the restart after repeated
+gating and the windowed NIS test, each acting only where the prior is wide compared with the
+scan or after a coast, so that the nominal case runs exactly the plain update of
+``models/information_filter.py``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from .information_filter import (
+    batch_scan_args,
+    cartesian_innovation,
+    dims,
+    embed_position,
+    filter_scratch,
+    fuse_one,
+    info_update_one,
+    spd_inverse,
+)
+from .sensors import position_information, sensor_entry
+from .targets import MotionModel
+
+# -- track management (docs/model.md §6) ---------------------------------------------------------
+#
+# The update above is what the paper's nominal case needs. Off it (sensing that starts late or
+# is sparse), the prior a scan meets can be kilometres wide, and one update linearised at its
+# mean moves the estimate far with a covariance that believes it. ``track_update_one`` wraps
+# the update with the steps a tracker adds, each acting only where the prior is *wide*, or after
+# a coast, so that the nominal case runs exactly the plain update.
+
+#: Columns of the per-env track status array (int64).
+ST_AGE, ST_SINCE, ST_GATED, ST_REINIT, ST_GATED_RUN, ST_ITERATED, ST_GUARDED, ST_HEAD, ST_INCONSISTENT = range(9)
+N_STATUS = 9
+#: Entries of the track parameters array (see :func:`track_params`).
+TP_INIT, TP_ITERATE, TP_ITERATIONS, TP_GATE, TP_GATE_COAST, TP_REINIT, TP_NIS_Z, TP_VEL_STD, TP_ACC_STD = range(9)
+
+
+def track_params(
+    init_index: float,
+    iterate_index: float,
+    iterations: int,
+    gate: float,
+    gate_coast: int,
+    reinit_gated: int,
+    nis_level: float,
+    vel_std: float,
+    acc_std: float,
+) -> np.ndarray:
+    """The ``tpar`` array :func:`track_update_one` takes (see ``Scenario.track_*`` for each option).
+
+    ``gate`` is a probability, stored as the chi-square(2) threshold ``-2 ln(1 - gate)`` (inf for 1);
+    ``nis_level`` as its standard normal quantile (for the Wilson-Hilferty bound).
+    """
+    from statistics import NormalDist
+
+    gate_d2 = np.inf if gate >= 1.0 else -2.0 * np.log1p(-gate)
+    return np.array(
+        [
+            init_index,
+            iterate_index,
+            iterations,
+            gate_d2,
+            gate_coast,
+            reinit_gated,
+            NormalDist().inv_cdf(nis_level),
+            vel_std,
+            acc_std,
+        ],
+        dtype=np.float64,
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def prior_spread(P, pi, pj) -> float:
+    """``lambda_max`` of the 2x2 position block of ``P`` [m^2] (closed form)."""
+    p00, p01, p11 = P[pi, pi], 0.5 * (P[pi, pj] + P[pj, pi]), P[pj, pj]
+    h = 0.5 * (p00 - p11)
+    return 0.5 * (p00 + p11) + np.sqrt(h * h + p01 * p01)
+
+
+@njit(cache=True, error_model="numpy")
+def nonlinearity_index(lam, r, sigma_r, min_range) -> float:
+    """``eta = lambda_max(P-_pos) / (r sigma_r)``: twice the range curvature over the prior, in sigma_r.
+
+    A range ``r(p)`` bends by ``|d_perp|^2 / (2 r)`` over an offset ``d``, so over the prior's
+    spread the linearised range errs by about ``eta / 2`` standard deviations of the scan.
+    ``r`` is the measured range, floored at ``min_range`` and ``sigma_r``.
+    """
+    return lam / (max(r, min_range, sigma_r) * sigma_r)
+
+
+@njit(cache=True, error_model="numpy")
+def curvature_index(r, a, inv_st2) -> float:
+    """``kappa = r sigma_theta^2 / sigma_r``: a scan's own bearing spread against its range accuracy.
+
+    A scan places the target on an arc of radius ``r`` about ``r sigma_theta`` wide; over one
+    cross-range sigma the arc leaves its tangent by ``r sigma_theta^2 / 2``, ``kappa / 2``
+    standard deviations of the range. The converted update (and the first estimate) use the
+    tangent at the measured point, so above ``kappa ~ 1`` they misplace the intersection of
+    several scans by far more than the information they claim (docs/model.md §6). ``a = 1/sigma_r^2``,
+    ``inv_st2 = 1/sigma_theta^2`` as in :class:`ScanModel`.
+    """
+    return r * np.sqrt(a) / inv_st2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def refine_one(dims, x_pred, Y_pred, x_start, uav, z, use, sm, passes, x_out, Y_out, P_out, scratch):
+    """Gauss-Newton passes of the linearised update from ``x_start``; returns ``(nis, n_fused)``.
+
+    Each pass is :func:`info_update_one` linearised at ``x_lin`` (against the prior
+    ``x_pred``, ``Y_pred``), then ``x_lin <- x``; it stops after ``passes`` or once a pass moves
+    the position by under 1 mm. ``x_start = x_pred`` with one pass is the EKF update; from the
+    converted update's result it corrects the tangent-at-the-measurement error
+    (:func:`curvature_index`). ``x_start`` may alias ``x_out``.
+    """
+    pi, pj = sm.pi, sm.pj
+    x_lin = scratch.x_lin
+    for i in range(len(dims)):
+        x_lin[i] = x_start[i]
+    nis, used = 0.0, 0
+    for it in range(passes):
+        nis, used = info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, False, x_out, Y_out, P_out, scratch)
+        dx, dy = x_out[pi] - x_lin[pi], x_out[pj] - x_lin[pj]
+        for i in range(len(dims)):
+            x_lin[i] = x_out[i]
+        if used == 0 or dx * dx + dy * dy < 1e-6:
+            break
+    return nis, used
+
+
+@njit(cache=True, error_model="numpy")
+def max_curvature_index(z, use, sm) -> float:
+    """The largest :func:`curvature_index` over one env's used scans above ``min_range`` (0 if none)."""
+    kappa = 0.0
+    for k in range(z.shape[0]):
+        if use[k] and z[k, 0] > sm.min_range:
+            kappa = max(kappa, curvature_index(z[k, 0], sm.a, sm.inv_st2))
+    return kappa
+
+
+@njit(cache=True, error_model="numpy")
+def gate_distance(P, pi, pj, d0, d1, r, c, s, a, inv_st2) -> float:
+    """One scan's ``d^2 = delta^T (P_pos + J^-1)^-1 delta`` for a Cartesian innovation ``delta``.
+
+    ``J^-1 = sigma_r^2 u u^T + (r sigma_theta)^2 n n^T`` is the scan's own position covariance
+    (``u = (c, s)`` the line of sight, ``n`` its normal). For a linearised scan, ``delta = nu_r u +
+    r nu_theta n`` is its polar innovation mapped through ``H^-1``, and ``d^2`` equals
+    ``nu^T (H P H^T + R)^-1 nu``; for a converted scan ``delta = p_i - x-_pos``. A consistent
+    filter gives ``d^2 ~ chi-square(2)``.
+    """
+    vr, vt = 1.0 / a, r * r / inv_st2
+    s00 = P[pi, pi] + vr * c * c + vt * s * s
+    s01 = 0.5 * (P[pi, pj] + P[pj, pi]) + (vr - vt) * c * s
+    s11 = P[pj, pj] + vr * s * s + vt * c * c
+    det = s00 * s11 - s01 * s01
+    return (s11 * d0 * d0 - 2.0 * s01 * d0 * d1 + s00 * d1 * d1) / det
+
+
+@njit(cache=True, error_model="numpy")
+def chi2_upper(dof, zq) -> float:
+    """Wilson-Hilferty ``chi-square_dof`` quantile at the normal quantile ``zq``.
+
+    Within 3 % of the exact quantile at the 99.9 % level for dof >= 2, within 0.5 % from dof 20
+    (the windowed test's usual range).
+    """
+    h = 2.0 / (9.0 * dof)
+    v = 1.0 - h + zq * np.sqrt(h)
+    return dof * v * v * v
+
+
+@njit(cache=True, error_model="numpy")
+def track_update_one(
+    dims, x_pred, P_pred, Y_pred, uav, z, use, sm, tpar, status, nis_buf, x_out, Y_out, P_out, scratch
+):
+    """One env's scan update with track management, and its track status; returns ``n_fused``.
+
+    Per step, with ``lambda = lambda_max(P-_pos)`` and each detecting scan's
+    ``eta_i = lambda / (r_i sigma_r)`` (:func:`nonlinearity_index`), ``eta = max_i eta_i``:
+
+    1. *Guard.* Nothing below acts unless ``eta > tpar[TP_ITERATE]`` or this step is the
+       ``tpar[TP_GATE_COAST]``-th or later since the last fused scan; otherwise this is exactly
+       :func:`fuse_one` (the paper's update). After a coast alone, steps 2 and 4 act and the
+       update is the single EKF pass.
+    2. *Validation gate.* Scan i with ``d_i^2 > -2 ln(1 - P_gate)`` (:func:`gate_distance`,
+       innovation about the prior) is counted as gated and not fused.
+    3. *Update.* ``eta > tpar[TP_INIT]``: the converted-measurement update (initiation from the
+       scans, :func:`info_update_one` with ``converted``); else ``tpar[TP_ITERATIONS]``
+       Gauss-Newton passes ``x_lin <- x`` of the linearised update (the iterated EKF; stops when a
+       pass moves the position by under 1 mm); one pass is the EKF.
+    4. *Re-initialisation.* After ``tpar[TP_REINIT]`` consecutive steps in which every detecting
+       scan was gated, the track restarts from this step's scans as a reset does: position
+       ``(sum J_i)^-1 sum J_i p_i`` with information ``sum J_i``, velocity ``N(0, vel_std^2 I)``
+       (Singer acceleration ``N(0, acc_std^2 I)``).
+    5. *Bent scans.* A converted update or a restart whose scans have a
+       :func:`curvature_index` above ``tpar[TP_ITERATE]`` (large bearing noise) starts
+       ``tpar[TP_ITERATIONS]`` Gauss-Newton passes (:func:`refine_one`) on the same scans and
+       prior, counted as iterated: the tangents at the measured points would otherwise fix
+       the position where no range arc passes, with a covariance that believes it.
+
+    Status (``status`` row, columns ``ST_*``): steps since (re)start, steps since a fused scan,
+    gated scans, (re)initialisations (converted updates plus restarts), iterated updates,
+    guarded steps, and the windowed NIS test: ``nis_buf`` ``(W, 2)`` keeps (NIS, dof) of the
+    last W steps with a scan (gated scans enter with their ``d_i^2``); the track is flagged
+    inconsistent when their sum exceeds the chi-square(sum dof) quantile at the normal quantile
+    ``tpar[TP_NIS_Z]`` (:func:`chi2_upper`), and stays flagged until the test has passed on W
+    steps with scans in a row (``status[ST_INCONSISTENT]`` counts the passes still needed; 0 is
+    consistent): the flag clears only on a window that holds none of the innovations that failed
+    it. A restart clears it.
+
+    ``sm``: the :class:`ScanModel`; ``scratch``: a :class:`FilterScratch`; ``x_pred``/``Y_pred``
+    may be overwritten (by a restart).
+    """
+    n = len(dims)
+    N = uav.shape[0]
+    pi, pj, a, inv_st2, min_range = sm.pi, sm.pj, sm.a, sm.inv_st2, sm.min_range
+    use2 = scratch.use2
+    sigma_r = 1.0 / np.sqrt(a)
+    lam = prior_spread(P_pred, pi, pj)
+    eta = 0.0
+    n_det = 0
+    for k in range(N):
+        if use[k]:
+            n_det += 1
+            eta = max(eta, nonlinearity_index(lam, z[k, 0], sigma_r, min_range))
+    status[ST_AGE] += 1
+    guarded = n_det > 0 and (eta > tpar[TP_ITERATE] or status[ST_SINCE] + 1 >= tpar[TP_GATE_COAST])
+    extra_nis = 0.0
+    n_gated = 0
+    if not guarded:
+        nis, used = fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch)
+    else:
+        status[ST_GUARDED] += 1
+        converted = eta > tpar[TP_INIT]
+        n_tested = 0
+        for k in range(N):
+            use2[k] = use[k]
+            if not use[k]:
+                continue
+            r, c, s, d0, d1 = cartesian_innovation(uav[k], z[k], x_pred[pi], x_pred[pj], converted)
+            if not r > min_range:
+                continue
+            n_tested += 1
+            d2 = gate_distance(P_pred, pi, pj, d0, d1, r, c, s, a, inv_st2)
+            if not d2 <= tpar[TP_GATE]:
+                use2[k] = False
+                n_gated += 1
+                extra_nis += d2 if np.isfinite(d2) else 1e300
+        status[ST_GATED] += n_gated
+        restart = False
+        if n_tested > 0 and n_gated == n_tested:
+            status[ST_GATED_RUN] += 1
+            if status[ST_GATED_RUN] >= tpar[TP_REINIT]:
+                restart = True
+        elif n_tested > 0:
+            status[ST_GATED_RUN] = 0
+        if restart:
+            for k in range(N):
+                if use[k] and z[k, 0] > min_range:
+                    break
+            else:
+                restart = False  # no scan to restart from (all inside min_range): coast instead
+        if restart:
+            # the prior is discarded: position from the scans alone, motion from the reset's prior
+            for i in range(n):
+                x_pred[i] = 0.0
+                for j in range(n):
+                    Y_pred[i, j] = 0.0
+            # the state's order per axis (2: [p, v], 3: [p, v, a]) is the distance between x and y
+            for d in range(1, pj - pi):
+                std = tpar[TP_VEL_STD] if d == 1 else tpar[TP_ACC_STD]
+                for q in (pi + d, pj + d):
+                    Y_pred[q, q] = 1.0 / std**2
+            nis, used = info_update_one(
+                dims, x_pred, Y_pred, x_pred, uav, z, use, sm, True, x_out, Y_out, P_out, scratch
+            )
+            if max_curvature_index(z, use, sm) > tpar[TP_ITERATE]:
+                refine_one(
+                    dims, x_pred, Y_pred, x_out, uav, z, use, sm, int(tpar[TP_ITERATIONS]), x_out, Y_out, P_out, scratch
+                )
+                status[ST_ITERATED] += 1
+            status[ST_REINIT] += 1
+            status[ST_AGE] = 0
+            status[ST_GATED_RUN] = 0
+            status[ST_HEAD] = 0
+            status[ST_INCONSISTENT] = 0  # a new track: nothing of the old one's verdict carries over
+            for w in range(nis_buf.shape[0]):
+                nis_buf[w, 0] = nis_buf[w, 1] = 0.0
+            # a restart's "innovation" is against no prior: it says nothing about consistency
+            nis, extra_nis, n_gated = 0.0, 0.0, 0
+        elif converted:
+            nis, used = info_update_one(
+                dims, x_pred, Y_pred, x_pred, uav, z, use2, sm, True, x_out, Y_out, P_out, scratch
+            )
+            if used > 0:
+                status[ST_REINIT] += 1
+                if max_curvature_index(z, use2, sm) > tpar[TP_ITERATE]:
+                    nis, used = refine_one(
+                        dims, x_pred, Y_pred, x_out, uav, z, use2, sm, int(tpar[TP_ITERATIONS]),
+                        x_out, Y_out, P_out, scratch,
+                    )  # fmt: skip
+                    status[ST_ITERATED] += 1
+        else:
+            # after a mere coast the prior is narrow and the iterations would not move the estimate
+            passes = int(tpar[TP_ITERATIONS]) if eta > tpar[TP_ITERATE] else 1
+            nis, used = refine_one(dims, x_pred, Y_pred, x_pred, uav, z, use2, sm, passes, x_out, Y_out, P_out, scratch)
+            if passes > 1 and used > 0:
+                status[ST_ITERATED] += 1
+    status[ST_SINCE] = 0 if used > 0 else status[ST_SINCE] + 1
+    if used + n_gated > 0:
+        W = nis_buf.shape[0]
+        h = status[ST_HEAD]
+        nis_buf[h, 0] = nis + extra_nis
+        nis_buf[h, 1] = 2.0 * (used + n_gated)
+        status[ST_HEAD] = (h + 1) % W
+        tot = dof = 0.0
+        for w in range(W):
+            tot += nis_buf[w, 0]
+            dof += nis_buf[w, 1]
+        if tot > chi2_upper(dof, tpar[TP_NIS_Z]):
+            status[ST_INCONSISTENT] = W  # W passing tests in a row to clear: a window none of it failed
+        elif status[ST_INCONSISTENT] > 0:
+            status[ST_INCONSISTENT] -= 1
+    return used
+
+
+@njit(cache=True, error_model="numpy")
+def _track_update_batch(dims, x_pred, P_pred, Y_pred, uav, z, use, sm, tpar, status, nis_buf, x_out, Y_out, P_out):
+    scratch = filter_scratch(len(dims), uav.shape[1])
+    for b in range(x_pred.shape[0]):
+        track_update_one(
+            dims, x_pred[b], P_pred[b], Y_pred[b], uav[b], z[b], use[b], sm, tpar, status[b], nis_buf[b],
+            x_out[b], Y_out[b], P_out[b], scratch,
+        )  # fmt: skip
+
+
+def track_update(
+    x_pred: np.ndarray,
+    P_pred: np.ndarray,
+    Y_pred: np.ndarray,
+    uav_xy: np.ndarray,
+    z: np.ndarray,
+    use: np.ndarray,
+    model: MotionModel,
+    sigma_r: float,
+    sigma_theta: float,
+    min_fuse_range: float,
+    tpar: np.ndarray,
+    status: np.ndarray,
+    nis_buf: np.ndarray,
+    *,
+    sensor: str = "range_bearing",
+    sensor_params: dict | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Batched :func:`track_update_one`: ``(x, Y, P)`` after the update; ``status`` ``(B, N_STATUS)``
+    int64 and ``nis_buf`` ``(B, W, 2)`` are updated in place (the prior arrays are not touched).
+    ``sensor``, ``sensor_params``: the ``sensors.SENSOR_TABLE`` entry and its parameters."""
+    x_pred = np.array(x_pred, dtype=np.float64)
+    Y_pred = np.array(Y_pred, dtype=np.float64)
+    P_pred = np.ascontiguousarray(P_pred, dtype=np.float64)
+    x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
+    _track_update_batch(
+        dims(model.dim),
+        x_pred,
+        P_pred,
+        Y_pred,
+        *batch_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params),
+        np.ascontiguousarray(tpar, dtype=np.float64),
+        status,
+        nis_buf,
+        x,
+        Y,
+        P,
+    )
+    return x, Y, P
+
+
+def initialise(
+    uav_xy: np.ndarray,
+    z: np.ndarray,
+    use: np.ndarray,
+    model: MotionModel,
+    sigma_r: float,
+    sigma_theta: float,
+    vel_std: float,
+    acc_std: float,
+    fallback_xy: np.ndarray,
+    fallback_std: float,
+    *,
+    iterate_index: float = np.inf,
+    iterations: int = 5,
+    min_fuse_range: float = 0.0,
+    sensor: str = "range_bearing",
+    sensor_params: dict | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First estimate from the first scan (docs/model.md §1.4, chosen; §6 for the refinement).
+
+    Each detecting UAV's scan converts to a Cartesian point ``p_i`` with information
+    ``J_i = H_i^T R^-1 H_i`` (evaluated at the measurement). The fused position is
+    ``(sum J_i)^-1 sum J_i p_i`` with information ``sum J_i``; velocity has prior
+    ``N(0, vel_std^2 I)`` and (Singer) acceleration ``N(0, acc_std^2 I)``. An env
+    where no UAV detected the target starts from an external cue
+    ``N(fallback_xy, fallback_std^2 I)`` instead.
+
+    Where a scan's :func:`curvature_index` exceeds ``iterate_index`` (large bearing noise:
+    the tangents at the measured points cross far from where the range arcs do), the fused
+    point only starts up to ``iterations`` Gauss-Newton passes on all the scans
+    (:func:`refine_one`, no position prior): the maximum-likelihood position, with the
+    information taken there. The default ``inf`` (and the paper's sensor, ``kappa ~ 0.03``)
+    leaves the closed form untouched.
+
+    ``sensor``, ``sensor_params``: the ``sensors.SENSOR_TABLE`` entry whose information ``J_i``
+    is (a sensor whose scans do not fix a point, ``initiates=False``, starts every env from the cue).
+
+    Returns ``(x, Y, P)``.
+    """
+    B, N = uav_xy.shape[:2]
+    if not sensor_entry(sensor).options["initiates"]:
+        use = np.zeros_like(use, dtype=bool)  # one scan fixes no point: the cue starts the track
+    w = use.astype(np.float64)
+    pts = uav_xy + z[..., 0:1] * np.stack([np.cos(z[..., 1]), np.sin(z[..., 1])], axis=-1)
+    Ji = (
+        position_information(np.abs(z[..., 0]), z[..., 1], sigma_r, sigma_theta, sensor=sensor, params=sensor_params)
+        * w[..., None, None]
+    )
+    J = Ji.sum(axis=1)
+    rhs = np.einsum("bnij,bnj->bi", Ji, pts)
+    none = w.sum(axis=1) == 0
+    if none.any():
+        J[none] = np.eye(2) / fallback_std**2
+        rhs[none] = fallback_xy[none] / fallback_std**2
+    J = 0.5 * (J + np.swapaxes(J, -1, -2))
+    pos = np.linalg.solve(J, rhs[..., None])[..., 0]
+    n = model.dim
+    i, j = model.pos_idx
+    x = np.zeros((B, n))
+    x[:, i], x[:, j] = pos[:, 0], pos[:, 1]
+    Y = embed_position(J, model)
+    for d in range(1, model.order):  # velocity, then (Singer) acceleration
+        std = vel_std if d == 1 else acc_std
+        Y[:, i + d, i + d] = Y[:, j + d, j + d] = 1.0 / std**2
+    P = spd_inverse(Y)
+    kappa = np.where(use & (z[..., 0] > min_fuse_range), np.abs(z[..., 0]) * sigma_theta**2 / sigma_r, 0.0)
+    bent = np.flatnonzero(kappa.max(axis=1) > iterate_index)
+    if bent.size:
+        Y0 = Y[bent].copy()
+        Y0[:, [i, j]] = 0.0
+        Y0[:, :, [i, j]] = 0.0  # the motion prior only: the scans alone place the target
+        xb, Yb, Pb = np.empty((bent.size, n)), np.empty_like(Y0), np.empty_like(Y0)
+        _refine_batch(
+            dims(n),
+            x[bent],
+            Y0,
+            *batch_scan_args(
+                uav_xy[bent], z[bent], use[bent], model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params
+            ),
+            int(iterations),
+            xb,
+            Yb,
+            Pb,
+        )
+        x[bent], Y[bent], P[bent] = xb, Yb, Pb
+    return x, Y, P
+
+
+@njit(cache=True, error_model="numpy")
+def _refine_batch(dims, x0, Y0, uav, z, use, sm, passes, x_out, Y_out, P_out):
+    scratch = filter_scratch(len(dims), uav.shape[1])
+    for b in range(x0.shape[0]):
+        refine_one(dims, x0[b], Y0[b], x0[b], uav[b], z[b], use[b], sm, passes, x_out[b], Y_out[b], P_out[b], scratch)

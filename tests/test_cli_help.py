@@ -31,16 +31,19 @@ def test_help_says_each_default_once(module):
 #: (numba), plotting, the learners and the cluster layer
 HEAVY = ("numba", "matplotlib", "torch", "stable_baselines3", "ray", "tensorboard", "scipy", "pettingzoo")
 #: The command lines whose --help loads none of them
-LIGHT_HELP = [
-    "uavtrack_env.settings",
-    "training.curves",
-    "baselines.leaderboard",
-    "baselines.reproduce",
-    "baselines.consistency",
-]
+LIGHT_HELP = ["training.curves"]
 #: Those that still do, and the import that makes them (each a file outside this test's reach):
 #: strict, so the day one is fixed its marker must go and it joins LIGHT_HELP
+_EAGER_INIT = (
+    "uavtrack_env/__init__.py imports the compiled World at import (a lazy PEP 562 package init made "
+    "this light, but ppo: episodes in spawned pool workers then failed in numba, 'NRT_adapt_ndarray_to_python: "
+    "descr is NULL' from baselines/actor.py's cached kernel: reverted)"
+)
 HEAVY_HELP = {
+    "uavtrack_env.settings": _EAGER_INIT,
+    "baselines.consistency": _EAGER_INIT,
+    "baselines.leaderboard": _EAGER_INIT,
+    "baselines.reproduce": _EAGER_INIT,
     "training.train_ppo": "training/config.py imports uavtrack_env.scenarios at module level (a help string "
     "lists scenarios.REWARDS); train_ppo.py imports torch and SB3 at module level",
     "training.train_rllib": "training/config.py (as above)",

@@ -81,7 +81,7 @@ class Renderer:
             ax.plot([p[0] * km, est_now[0] * km], [p[1] * km, est_now[1] * km], ":", color=line.get_color(), lw=0.8)
         ax.plot(truth[:, 0] * km, truth[:, 1] * km, "k-", lw=1.5, label="target (true)")
         ax.plot(est[:, 0] * km, est[:, 1] * km, "r--", lw=1.0, label="target (estimate)")
-        ell = ellipse_points(est_now, position_block(world.P[0], world.model))
+        ell = ellipse_points(est_now, position_block(world.P[0], world.motion_model))
         ax.plot(ell[:, 0] * km, ell[:, 1] * km, "r-", lw=1.0, label="3-sigma")
         ax.set_xlabel("x [km]")
         ax.set_ylabel("y [km]")

@@ -5,7 +5,7 @@
     picture["estimate"]                    # the same array: the dict-style access older code uses
 
 ``B`` is the number of envs, ``N`` the number of UAVs, ``n`` the size of the filter's state
-(``world.model.dim``). Scripted policies decide from this picture alone; they never read the truth.
+(``world.motion_model.dim``). Scripted policies decide from this picture alone; they never read the truth.
 """
 
 from __future__ import annotations

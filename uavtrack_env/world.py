@@ -40,7 +40,6 @@ from .models.information_filter import ScanModel, filter_scratch, predict_one
 from .models.kinematics import uav_step_one
 from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
 from .models.targets import (
-    MotionModel,
     TrueMotion,
     TruthContext,
     as_truth_step,
@@ -410,16 +409,6 @@ class World:
         if not self.sensor.options["initiates"]:
             tpar[tracking.TP_INIT] = tpar[tracking.TP_REINIT] = np.inf
         return tpar
-
-    @property
-    def num_envs(self) -> int:
-        """B, the number of envs (the older name of :attr:`n_envs`)."""
-        return self.n_envs
-
-    @property
-    def model(self) -> MotionModel:
-        """The filter's motion model (the older name of :attr:`motion_model`)."""
-        return self.motion_model
 
     #: What an episode in flight is: the kernel's state arrays and the episode bookkeeping
     #: (everything else is rebuilt from the scenario; the tables' entry points are per process)

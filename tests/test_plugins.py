@@ -149,13 +149,15 @@ def test_train_ppo_trains_on_a_plugin_reward_and_truth(plugin_root, tmp_path):
     r = _run(
         ["-m", "training.train_ppo", "--plugin", PKG, "--reward", REWARD, *PPO_FLAGS]
         + ["--total-timesteps", "256", "--eval-every", "0", "--checkpoint-every", "0", "--out", str(out)]
-        + ["--set", f"target_truth={TRUTH}", "target_truth.omega=0.02", "horizon=200"],
+        + ["--set", f"target_truth={TRUTH}", "target_truth.omega=0.02", "reward.weight=2", "horizon=200"],
         _env(plugin_root),
     )
     assert r.returncode == 0, r.stderr
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["reward"] == REWARD and cfg["overrides"]["target_truth"] == TRUTH
-    assert cfg["overrides"]["target_truth.omega"] == 0.02
+    # the reward's own parameter reaches the held-out evaluation's scenarios too (they once
+    # kept the default reward and refused it)
+    assert cfg["overrides"]["target_truth.omega"] == 0.02 and cfg["overrides"]["reward.weight"] == 2
     assert (out / "final_model.zip").stat().st_size > 0
 
 

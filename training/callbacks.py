@@ -98,7 +98,7 @@ class EvalAndCheckpoint(BaseCallback):
         if save:
             self.save_model(path)
         seeds = range(self.cfg.eval_seed, self.cfg.eval_seed + self.cfg.eval_episodes)
-        overrides = {**self.cfg.overrides, **tasks.RULE_OVERRIDES}
+        overrides = {**self.cfg.eval_overrides(), **tasks.RULE_OVERRIDES}
         spec = EpisodeSpec(f"ppo:{path}", scenario or self.cfg.eval_scenario, overrides=overrides)
         return summarise_episodes(spec, seeds)
 

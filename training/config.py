@@ -82,12 +82,18 @@ class CommandLineConfig:
         """Scenario overrides of the training env: ``overrides`` plus the decision interval and reward."""
         return {**self.overrides, "action_repeat": self.action_repeat, "reward": self.reward}
 
+    def eval_overrides(self) -> dict:
+        """Scenario overrides of the held-out evaluation: ``overrides`` with the training reward, so
+        that a ``reward.NAME=V`` parameter is set on the reward it belongs to (the evaluation
+        scores position error; the reward is only what the episode's return reports)."""
+        return {**self.overrides, "reward": self.reward}
+
     def _check_scenarios(self) -> None:
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a dict of scenario fields, got {self.overrides!r}")
         scenarios.check_overrides(self.overrides)
         scenarios.get(self.scenario, **self.scenario_overrides())
-        scenarios.get(self.eval_scenario, **self.overrides)
+        scenarios.get(self.eval_scenario, **self.eval_overrides())
 
     def _check(self, positive_int=(), nonneg_int=(), positive=(), nonneg=(), finite=()) -> None:
         """``ValueError`` naming the first field outside its range (types included)."""
@@ -260,7 +266,7 @@ class TrainConfig(RunConfig):
             if n and n not in names:
                 names.append(n)
         for n in names[1:]:
-            scenarios.get(n, **self.overrides)  # an unknown name or a bad override fails here, before training
+            scenarios.get(n, **self.eval_overrides())  # an unknown name or a bad override fails here, before training
         return names
 
     def n_slots(self) -> int:
@@ -284,7 +290,7 @@ class TrainConfig(RunConfig):
                 self.max_partners = max(sc.n_uavs for sc in mixed) - 1
         else:
             mixed = [scenarios.get(self.scenario, **self.scenario_overrides())]
-        evals = [scenarios.get(n, **self.overrides) for n in self.eval_scenarios()]
+        evals = [scenarios.get(n, **self.eval_overrides()) for n in self.eval_scenarios()]
         if self.max_partners:
             for sc in [*mixed, *evals]:
                 scenarios.get(sc, max_partners=self.max_partners)  # names a team too large for the slots

@@ -490,7 +490,7 @@ def evaluate(checkpoint: Path, cfg: RLlibConfig, write: bool = True) -> dict:
     from baselines.evaluation import EpisodeSpec, summarise_episodes
 
     seeds = list(range(100_000, 100_000 + cfg.eval_episodes))
-    s = summarise_episodes(EpisodeSpec(f"rllib:{checkpoint}", cfg.eval_scenario, overrides=dict(cfg.overrides)), seeds)
+    s = summarise_episodes(EpisodeSpec(f"rllib:{checkpoint}", cfg.eval_scenario, overrides=cfg.eval_overrides()), seeds)
     pos_rmse = float(s["pos_rmse_mean"])
     row = {
         "scenario": cfg.eval_scenario,

@@ -238,6 +238,7 @@ CHANGED = dict(
     max_partners=3,
     features_extractor="partner_set",
     features_extractor_kwargs={"hidden": 16},
+    init_from="ppo_paper-2uav",
     eval_also="paper-4uav",
 )
 

@@ -56,17 +56,18 @@ class Run:
 
 #: What changed in the claims since the previous committed run, and why (kept with the page)
 CHANGES = (
-    "**What changed since the previous run (commit f1bde3b).** The RHO rows come from a reworked planner "
-    "(docs/model.md §3.3): its range-opening penalty became a closing cone (headings within 60° of the line "
-    "of sight cost nothing, `closing_cos = 0.5`) and, like feedback guidance, it hands over to the LGVF orbit "
-    "inside R0 = 20 km. The approach is now part of every benchmark task (the arrival rule, docs/model.md "
-    "§4.4): with the old penalty RHO's farthest UAV was still ~110 km out at 800 s and ~35-46 km at "
-    "1500 s, and it entered the 15 km keep-out radius on most 6-UAV episodes. Against the previous run: "
-    "RHO's formation medians 721, 1071 and 824 s (were 743, 1252 and 840 s; N = 2, 3, 4), so the closing "
-    "cone did not cost it the earlier geometry; the entropy gaps feedback − RHO +0.041 and +0.114 nats (were "
-    "+0.041 and +0.107; N = 2, 3). Every claim keeps its direction. Feedback guidance and LGVF did not "
-    "change; their rows are the same to the last digit. Latencies depend on the machine's load (this run "
-    "shared 2 cores with two PPO trainings).\n"
+    "**What changed since the previous run (commit 0b22c77).** RHO's planning objective and its gradient are "
+    "now one compiled call per evaluation (`baselines/rho_objective.py`): the same maths, equal to the earlier "
+    "numpy code to about 1e-12, so only the last bits of its rounding moved. On the constant-velocity presets "
+    "below its rows agree to the digits shown, but for one: the median time to the 3-UAV geometry is 1074 s "
+    "(was 1071 s; one interval bound of the entropy gap moved by 0.001 nats). RHO now decides in about 0.5 ms "
+    "a team decision (was 1.0-1.7 ms). Feedback guidance and LGVF did not change: their numbers are the same to "
+    "the last digit (only their latencies, which depend on the machine's load, moved). The figures have the "
+    "new layout (shared scales, the legend outside the panels). The run before that (commit f1bde3b) reworked "
+    "the planner (docs/model.md §3.3): its range-opening penalty became a closing cone (headings within 60° of "
+    "the line of sight cost nothing, `closing_cos = 0.5`) and it hands over to the LGVF orbit inside "
+    "R0 = 20 km, because the approach is part of every benchmark task (docs/model.md §4.4); its formation "
+    "medians then went from 743, 1252 and 840 s to 721, 1071 and 824 s (N = 2, 3, 4).\n"
 )
 
 

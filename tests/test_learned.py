@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from tiny import skip_without_training_stack
 
 import uavtrack_env
 from baselines import make_policy, policy_class
@@ -46,6 +47,7 @@ def test_a_zip_without_its_config_warns_with_the_interval_it_assumes(tmp_path):
 def test_loading_and_flying_a_partner_set_model_imports_nothing_of_training():
     """Inference sits below training: the shipped partner-set model loads, rebuilds its extractor
     and flies its fast path without ``training`` (its features extractor lives in baselines)."""
+    skip_without_training_stack()  # a subprocess: its missing SB3 would read as a failure
     code = (
         "import sys, numpy as np, uavtrack_env\n"
         "from baselines import make_policy\n"

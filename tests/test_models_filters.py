@@ -562,9 +562,7 @@ def test_chi2_upper_and_prior_spread():
         A = g.normal(size=(6, 6))
         P = A @ A.T
         assert np.isclose(filters.prior_spread(P, 0, 3), np.linalg.eigvalsh(P[np.ix_([0, 3], [0, 3])])[-1])
-    assert filters.track_params(10, 1, 5, 0.999, 10, 3, 0.999, 15, 1)[filters.TP_GATE] == pytest.approx(
-        stats.chi2.ppf(0.999, 2)
-    )
+    assert filters.track_params(10, 1, 5, 0.999, 10, 3, 0.999, 15, 1).gate_d2 == pytest.approx(stats.chi2.ppf(0.999, 2))
 
 
 def _tpar(sc=None):
@@ -579,8 +577,9 @@ def _track_update(model, x, P, uav, z, status=None, use=None):
     use = np.ones((B, len(uav)), bool) if use is None else use
     Y = np.linalg.inv(P)[None]
     out = filters.track_update(
-        x[None], P[None], Y, uav[None], z[None], use, model, SR, ST, 0.0, _tpar(), status, nis_buf
-    )
+        x[None], P[None], Y, uav_xy=uav[None], z=z[None], use=use, model=model, sigma_r=SR, sigma_theta=ST,
+        params=_tpar(), status=status, nis_buf=nis_buf,
+    )  # fmt: skip
     return out, status, nis_buf
 
 
@@ -643,8 +642,8 @@ def test_the_flag_clears_only_after_a_full_window_of_passing_tests():
     flags, sums = [], []
     for _ in range(8):
         filters.track_update(
-            x[None], P[None], np.linalg.inv(P)[None], uav[None], z[None], np.ones((1, 2), bool), model, SR, ST,
-            0.0, _tpar(), status, nis_buf,
+            x[None], P[None], np.linalg.inv(P)[None], uav_xy=uav[None], z=z[None], use=np.ones((1, 2), bool),
+            model=model, sigma_r=SR, sigma_theta=ST, params=_tpar(), status=status, nis_buf=nis_buf,
         )  # fmt: skip
         flags.append(int(status[0, filters.ST_INCONSISTENT]))
         sums.append(nis_buf[0, :, 0].sum())

@@ -47,7 +47,7 @@ from .models.targets import (
     motion_params,
     truth_in_model_order,
 )
-from .models.tracking import track_update_one
+from .models.tracking import Estimate, Scans, TrackParams, TrackState, track_update_one
 from .rewards import REWARD_TABLE, RewardContext, info_logdet_one, position_information_logdet, reward_one
 from .scenarios import Scenario
 from .team import TeamPicture
@@ -119,14 +119,14 @@ class StepConstants(NamedTuple):
 
 class StepModels(NamedTuple):
     """The models a step runs: filter ``(F, Q)``, the true motion's per-axis ``(F_true, L_true,
-    schedule)``, the track options ``tpar`` (``tracking.track_params``), the reward and
-    true-motion tables' entry points (``VariantTable.addresses``, as the World took them) and the
+    schedule)``, the reward and true-motion tables' entry points (``VariantTable.addresses``, as the World took them) and the
     selected entries' parameter arrays (``Variant.param_values`` of the scenario's values); the
     sensor table's measurement entry points ``sensors`` and its information, Jacobian and weight
     entry points ``sensor_funcs`` (``sensors.sensor_functions``).
 
-    The filter's size token ``dims`` (``information_filter.dims``) travels beside the record: numba's
-    threaded loop cannot pass a tuple inside a record.
+    The track options (a ``tracking.TrackParams``) and the filter's size token ``dims``
+    (``information_filter.dims``) travel beside the record: numba's threaded loop cannot pass a
+    tuple inside a record.
     """
 
     F: np.ndarray
@@ -134,7 +134,6 @@ class StepModels(NamedTuple):
     F_true: np.ndarray
     L_true: np.ndarray
     schedule: np.ndarray
-    tpar: np.ndarray
     rewards: np.ndarray
     truths: np.ndarray
     reward_params: np.ndarray
@@ -157,17 +156,19 @@ def _hold(a, b):
 
 
 @njit(cache=True, error_model="numpy")
-def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, dims):
+def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, track, dims):
     """``n_steps`` steps of envs ``b0 .. b1 - 1``, each stopping at step ``horizon`` (an env of a
     batch reset later keeps stepping when an older one stops), updating the state arrays in place.
 
     ``actions`` ``(B, N, 2)``; ``state``, ``consts``, ``models``: plain tuples in the field order
     of :class:`WorldState`, :class:`StepConstants`, :class:`StepModels` (rebuilt as those records
-    here: numba types a plain tuple in C, a named one in Python at ~10 us a call); ``dims``: the
-    filter's size token. ``last_reward`` gets each env's reward of the last step, ``total`` the
-    sum over the steps (an env that takes no step, being at the horizon, gets 0 for both).
+    here: numba types a plain tuple in C, a named one in Python at ~10 us a call); ``track``: the
+    ``tracking.TrackParams`` as a plain tuple, likewise; ``dims``: the filter's size token.
+    ``last_reward`` gets each env's reward of the last step, ``total`` the sum over the steps (an
+    env that takes no step, being at the horizon, gets 0 for both).
     """
     s, c, m = WorldState(*state), StepConstants(*consts), StepModels(*models)
+    tp = TrackParams(*track)
     N = s.uav_heading.shape[1]
     n = s.x.shape[1]
     pi, pj = c.pi, c.pj
@@ -177,6 +178,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     sm = ScanModel(pi, pj, c.a, c.inv_st2, c.min_fuse_range, c.sensor_code, borrow(m.sensor_funcs), sensor_params)
     scratch = filter_scratch(n, N)
     x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
+    prior = Estimate(borrow(x_pred), borrow(P_pred), borrow(Y_pred))  # held to the end, as below
     new_truth, truth_noise_owner, scan_noise_owner = np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
     truth_noise, scan_noise = borrow(truth_noise_owner), borrow(scan_noise_owner)  # the owners are held to the end
     n_aux = s.truth_aux.shape[1]
@@ -186,7 +188,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     measure = as_measure(m.sensors[c.sensor_code, 0], m.sensors[c.sensor_code, 1])
     # the arrays taken out of the records once: a field read inside the loops costs a reference
     # count each time (measured ~2 ns a read; ~5 % of a step with the reads in the loops)
-    F, Q, F_true, L_true, schedule, tpar, rewards = m.F, m.Q, m.F_true, m.L_true, m.schedule, m.tpar, m.rewards
+    F, Q, F_true, L_true, schedule, rewards = m.F, m.Q, m.F_true, m.L_true, m.schedule, m.rewards
     reward_params, truth_params = borrow(m.reward_params), borrow(m.truth_params)
     F_true, L_true, schedule = borrow(F_true), borrow(L_true), borrow(schedule)
     t, info_logdet = s.t, s.info_logdet
@@ -196,14 +198,17 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
         x_b, P_b, Y_b, z_b, det_b = s.x[b], s.P[b], s.Y[b], s.z[b], s.detected[b]
         tk_b, nis_b, r0_b, aux_b = s.track_status[b], s.nis_window[b], s.start_range[b], s.truth_aux[b]
         pos_b, hd_b, sp_b, tr_b, act_b = borrow(pos_b), borrow(hd_b), borrow(sp_b), borrow(tr_b), borrow(act_b)
-        x_b, P_b, z_b, det_b, r0_b, aux_b = (
+        x_b, P_b, Y_b, z_b, det_b, r0_b, aux_b = (
             borrow(x_b),
             borrow(P_b),
+            borrow(Y_b),
             borrow(z_b),
             borrow(det_b),
             borrow(r0_b),
             borrow(aux_b),
         )
+        scans_b, post_b = Scans(pos_b, z_b, det_b), Estimate(x_b, P_b, Y_b)
+        track_b = TrackState(borrow(tk_b), borrow(nis_b))
         key = s.keys[b]
         tot = 0.0
         last_reward[b] = 0.0
@@ -228,9 +233,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             )
             measure(sctx, sensor_params, z_b, det_b)
             predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, scratch)
-            track_update_one(
-                dims, x_pred, P_pred, Y_pred, pos_b, z_b, det_b, sm, tpar, tk_b, nis_b, x_b, Y_b, P_b, scratch
-            )
+            track_update_one(dims, prior, scans_b, sm, tp, track_b, post_b, scratch)
             t[b] += 1
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
             rctx = RewardContext(
@@ -244,12 +247,12 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def _advance_threads(n_chunks, n_steps, horizon, actions, state, last_reward, total, consts, models, dims):
+def _advance_threads(n_chunks, n_steps, horizon, actions, state, last_reward, total, consts, models, track, dims):
     """:func:`_advance_envs` on ``n_chunks`` contiguous slices of the batch, one per thread."""
     B = actions.shape[0]
     for k in prange(n_chunks):
         b0, b1 = k * B // n_chunks, (k + 1) * B // n_chunks
-        _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, dims)
+        _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, track, dims)
 
 
 #: Envs per thread under ``threads=None`` (fewer envs: one thread). A thread's slice must outlast
@@ -387,7 +390,6 @@ class World:
             tm.F_axis,
             tm.L_axis,
             tm.schedule,
-            self._track_params(sc),
             self._reward_table.addresses,
             tm.table.addresses,
             self.reward_params,
@@ -396,19 +398,21 @@ class World:
             self._sensor_funcs,
             self.sensor_params,
         )
-        # (consts, models, dims) as the kernels take them: the records as plain tuples
-        self._kernel_args = (tuple(consts), tuple(models), information_filter.dims(n))
+        #: the track-management options the step runs (the scenario's, see :meth:`_track_params`)
+        self.track_params = self._track_params(sc)
+        # (consts, models, track, dims) as the kernels take them: the records as plain tuples
+        self._kernel_args = (tuple(consts), tuple(models), tuple(self.track_params), information_filter.dims(n))
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
         self.started = np.zeros(B, dtype=bool)
         self._all_started = False
 
-    def _track_params(self, sc: Scenario) -> np.ndarray:
+    def _track_params(self, sc: Scenario) -> tracking.TrackParams:
         # a sensor whose one scan fixes no point cannot initiate: no converted update, no restart
-        tpar = sc.track_params()
+        tp = sc.track_params()
         if not self.sensor.options["initiates"]:
-            tpar[tracking.TP_INIT] = tpar[tracking.TP_REINIT] = np.inf
-        return tpar
+            tp = tp._replace(init_index=np.inf, reinit_gated=np.inf)
+        return tp
 
     #: What an episode in flight is: the kernel's state arrays and the episode bookkeeping
     #: (everything else is rebuilt from the scenario; the tables' entry points are per process)

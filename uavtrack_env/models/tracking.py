@@ -7,6 +7,8 @@ scan or after a coast, so that the nominal case runs exactly the plain update of
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -34,8 +36,55 @@ from .targets import MotionModel
 #: Columns of the per-env track status array (int64).
 ST_AGE, ST_SINCE, ST_GATED, ST_REINIT, ST_GATED_RUN, ST_ITERATED, ST_GUARDED, ST_HEAD, ST_INCONSISTENT = range(9)
 N_STATUS = 9
-#: Entries of the track parameters array (see :func:`track_params`).
-TP_INIT, TP_ITERATE, TP_ITERATIONS, TP_GATE, TP_GATE_COAST, TP_REINIT, TP_NIS_Z, TP_VEL_STD, TP_ACC_STD = range(9)
+
+
+class TrackParams(NamedTuple):
+    """The track-management options :func:`track_update_one` takes (:func:`track_params` builds
+    it from the ``Scenario.track_*`` options; every field a float, so one compiled type serves all).
+
+    ``init_index``: ``eta`` above which a scan initiates (the converted update); ``iterate_index``:
+    ``eta`` (and ``kappa``) above which the update is gated and iterated; ``iterations``: its
+    Gauss-Newton passes; ``gate_d2``: the validation gate as a chi-square(2) threshold;
+    ``gate_coast``: gate from this step since the last fused scan; ``reinit_gated``: restart after
+    this many all-gated steps in a row; ``nis_z``: the windowed NIS test's level as a standard
+    normal quantile; ``vel_std``, ``acc_std``: a restart's motion prior [m/s, m/s^2].
+    """
+
+    init_index: float
+    iterate_index: float
+    iterations: float
+    gate_d2: float
+    gate_coast: float
+    reinit_gated: float
+    nis_z: float
+    vel_std: float
+    acc_std: float
+
+
+class Estimate(NamedTuple):
+    """One env's filter state as :func:`track_update_one` reads (the prior) or writes it (the
+    posterior): state ``x`` ``(n,)``, covariance ``P`` and information ``Y`` ``(n, n)``."""
+
+    x: np.ndarray
+    P: np.ndarray
+    Y: np.ndarray
+
+
+class Scans(NamedTuple):
+    """One env's scans: sensor positions ``uav`` ``(N, 2)``, measurements ``z`` ``(N, d)`` and
+    ``use`` ``(N,)`` bool, the scans to fuse (the detections)."""
+
+    uav: np.ndarray
+    z: np.ndarray
+    use: np.ndarray
+
+
+class TrackState(NamedTuple):
+    """One env's track bookkeeping, updated in place: ``status`` ``(N_STATUS,)`` int64 (columns
+    ``ST_*``) and ``nis`` ``(W, 2)``, the windowed NIS test's (NIS, dof) of the last W scan steps."""
+
+    status: np.ndarray
+    nis: np.ndarray
 
 
 def track_params(
@@ -48,8 +97,8 @@ def track_params(
     nis_level: float,
     vel_std: float,
     acc_std: float,
-) -> np.ndarray:
-    """The ``tpar`` array :func:`track_update_one` takes (see ``Scenario.track_*`` for each option).
+) -> TrackParams:
+    """The :class:`TrackParams` :func:`track_update_one` takes (see ``Scenario.track_*`` for each option).
 
     ``gate`` is a probability, stored as the chi-square(2) threshold ``-2 ln(1 - gate)`` (inf for 1);
     ``nis_level`` as its standard normal quantile (for the Wilson-Hilferty bound).
@@ -57,20 +106,9 @@ def track_params(
     from statistics import NormalDist
 
     gate_d2 = np.inf if gate >= 1.0 else -2.0 * np.log1p(-gate)
-    return np.array(
-        [
-            init_index,
-            iterate_index,
-            iterations,
-            gate_d2,
-            gate_coast,
-            reinit_gated,
-            NormalDist().inv_cdf(nis_level),
-            vel_std,
-            acc_std,
-        ],
-        dtype=np.float64,
-    )
+    values = (init_index, iterate_index, iterations, gate_d2, gate_coast, reinit_gated)
+    # float64 rounding of every field, as the float array these options once travelled in had
+    return TrackParams(*(float(np.float64(v)) for v in (*values, NormalDist().inv_cdf(nis_level), vel_std, acc_std)))
 
 
 @njit(cache=True, error_model="numpy")
@@ -172,31 +210,34 @@ def chi2_upper(dof, zq) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def track_update_one(
-    dims, x_pred, P_pred, Y_pred, uav, z, use, sm, tpar, status, nis_buf, x_out, Y_out, P_out, scratch
-):
+def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
     """One env's scan update with track management, and its track status; returns ``n_fused``.
+
+    ``prior``: the prediction, an :class:`Estimate` (its ``x`` and ``Y`` may be overwritten, by a
+    restart); ``scans``: the env's :class:`Scans`; ``sm``: the :class:`ScanModel`; ``tp``: the
+    :class:`TrackParams`; ``track``: the env's :class:`TrackState`, updated in place; ``post``: the
+    :class:`Estimate` written; ``scratch``: a :class:`FilterScratch`.
 
     Per step, with ``lambda = lambda_max(P-_pos)`` and each detecting scan's
     ``eta_i = lambda / (r_i sigma_r)`` (:func:`nonlinearity_index`), ``eta = max_i eta_i``:
 
-    1. *Guard.* Nothing below acts unless ``eta > tpar[TP_ITERATE]`` or this step is the
-       ``tpar[TP_GATE_COAST]``-th or later since the last fused scan; otherwise this is exactly
+    1. *Guard.* Nothing below acts unless ``eta > tp.iterate_index`` or this step is the
+       ``tp.gate_coast``-th or later since the last fused scan; otherwise this is exactly
        :func:`fuse_one` (the paper's update). After a coast alone, steps 2 and 4 act and the
        update is the single EKF pass.
     2. *Validation gate.* Scan i with ``d_i^2 > -2 ln(1 - P_gate)`` (:func:`gate_distance`,
        innovation about the prior) is counted as gated and not fused.
-    3. *Update.* ``eta > tpar[TP_INIT]``: the converted-measurement update (initiation from the
-       scans, :func:`info_update_one` with ``converted``); else ``tpar[TP_ITERATIONS]``
+    3. *Update.* ``eta > tp.init_index``: the converted-measurement update (initiation from the
+       scans, :func:`info_update_one` with ``converted``); else ``tp.iterations``
        Gauss-Newton passes ``x_lin <- x`` of the linearised update (the iterated EKF; stops when a
        pass moves the position by under 1 mm); one pass is the EKF.
-    4. *Re-initialisation.* After ``tpar[TP_REINIT]`` consecutive steps in which every detecting
+    4. *Re-initialisation.* After ``tp.reinit_gated`` consecutive steps in which every detecting
        scan was gated, the track restarts from this step's scans as a reset does: position
        ``(sum J_i)^-1 sum J_i p_i`` with information ``sum J_i``, velocity ``N(0, vel_std^2 I)``
        (Singer acceleration ``N(0, acc_std^2 I)``).
     5. *Bent scans.* A converted update or a restart whose scans have a
-       :func:`curvature_index` above ``tpar[TP_ITERATE]`` (large bearing noise) starts
-       ``tpar[TP_ITERATIONS]`` Gauss-Newton passes (:func:`refine_one`) on the same scans and
+       :func:`curvature_index` above ``tp.iterate_index`` (large bearing noise) starts
+       ``tp.iterations`` Gauss-Newton passes (:func:`refine_one`) on the same scans and
        prior, counted as iterated: the tangents at the measured points would otherwise fix
        the position where no range arc passes, with a covariance that believes it.
 
@@ -205,14 +246,16 @@ def track_update_one(
     guarded steps, and the windowed NIS test: ``nis_buf`` ``(W, 2)`` keeps (NIS, dof) of the
     last W steps with a scan (gated scans enter with their ``d_i^2``); the track is flagged
     inconsistent when their sum exceeds the chi-square(sum dof) quantile at the normal quantile
-    ``tpar[TP_NIS_Z]`` (:func:`chi2_upper`), and stays flagged until the test has passed on W
+    ``tp.nis_z`` (:func:`chi2_upper`), and stays flagged until the test has passed on W
     steps with scans in a row (``status[ST_INCONSISTENT]`` counts the passes still needed; 0 is
     consistent): the flag clears only on a window that holds none of the innovations that failed
     it. A restart clears it.
 
-    ``sm``: the :class:`ScanModel`; ``scratch``: a :class:`FilterScratch`; ``x_pred``/``Y_pred``
-    may be overwritten (by a restart).
     """
+    x_pred, P_pred, Y_pred = prior
+    uav, z, use = scans
+    status, nis_buf = track
+    x_out, P_out, Y_out = post
     n = len(dims)
     N = uav.shape[0]
     pi, pj, a, inv_st2, min_range = sm.pi, sm.pj, sm.a, sm.inv_st2, sm.min_range
@@ -226,14 +269,14 @@ def track_update_one(
             n_det += 1
             eta = max(eta, nonlinearity_index(lam, z[k, 0], sigma_r, min_range))
     status[ST_AGE] += 1
-    guarded = n_det > 0 and (eta > tpar[TP_ITERATE] or status[ST_SINCE] + 1 >= tpar[TP_GATE_COAST])
+    guarded = n_det > 0 and (eta > tp.iterate_index or status[ST_SINCE] + 1 >= tp.gate_coast)
     extra_nis = 0.0
     n_gated = 0
     if not guarded:
         nis, used = fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch)
     else:
         status[ST_GUARDED] += 1
-        converted = eta > tpar[TP_INIT]
+        converted = eta > tp.init_index
         n_tested = 0
         for k in range(N):
             use2[k] = use[k]
@@ -244,7 +287,7 @@ def track_update_one(
                 continue
             n_tested += 1
             d2 = gate_distance(P_pred, pi, pj, d0, d1, r, c, s, a, inv_st2)
-            if not d2 <= tpar[TP_GATE]:
+            if not d2 <= tp.gate_d2:
                 use2[k] = False
                 n_gated += 1
                 extra_nis += d2 if np.isfinite(d2) else 1e300
@@ -252,7 +295,7 @@ def track_update_one(
         restart = False
         if n_tested > 0 and n_gated == n_tested:
             status[ST_GATED_RUN] += 1
-            if status[ST_GATED_RUN] >= tpar[TP_REINIT]:
+            if status[ST_GATED_RUN] >= tp.reinit_gated:
                 restart = True
         elif n_tested > 0:
             status[ST_GATED_RUN] = 0
@@ -270,15 +313,15 @@ def track_update_one(
                     Y_pred[i, j] = 0.0
             # the state's order per axis (2: [p, v], 3: [p, v, a]) is the distance between x and y
             for d in range(1, pj - pi):
-                std = tpar[TP_VEL_STD] if d == 1 else tpar[TP_ACC_STD]
+                std = tp.vel_std if d == 1 else tp.acc_std
                 for q in (pi + d, pj + d):
                     Y_pred[q, q] = 1.0 / std**2
             nis, used = info_update_one(
                 dims, x_pred, Y_pred, x_pred, uav, z, use, sm, True, x_out, Y_out, P_out, scratch
             )
-            if max_curvature_index(z, use, sm) > tpar[TP_ITERATE]:
+            if max_curvature_index(z, use, sm) > tp.iterate_index:
                 refine_one(
-                    dims, x_pred, Y_pred, x_out, uav, z, use, sm, int(tpar[TP_ITERATIONS]), x_out, Y_out, P_out, scratch
+                    dims, x_pred, Y_pred, x_out, uav, z, use, sm, int(tp.iterations), x_out, Y_out, P_out, scratch
                 )
                 status[ST_ITERATED] += 1
             status[ST_REINIT] += 1
@@ -296,15 +339,15 @@ def track_update_one(
             )
             if used > 0:
                 status[ST_REINIT] += 1
-                if max_curvature_index(z, use2, sm) > tpar[TP_ITERATE]:
+                if max_curvature_index(z, use2, sm) > tp.iterate_index:
                     nis, used = refine_one(
-                        dims, x_pred, Y_pred, x_out, uav, z, use2, sm, int(tpar[TP_ITERATIONS]),
+                        dims, x_pred, Y_pred, x_out, uav, z, use2, sm, int(tp.iterations),
                         x_out, Y_out, P_out, scratch,
                     )  # fmt: skip
                     status[ST_ITERATED] += 1
         else:
             # after a mere coast the prior is narrow and the iterations would not move the estimate
-            passes = int(tpar[TP_ITERATIONS]) if eta > tpar[TP_ITERATE] else 1
+            passes = int(tp.iterations) if eta > tp.iterate_index else 1
             nis, used = refine_one(dims, x_pred, Y_pred, x_pred, uav, z, use2, sm, passes, x_out, Y_out, P_out, scratch)
             if passes > 1 and used > 0:
                 status[ST_ITERATED] += 1
@@ -319,7 +362,7 @@ def track_update_one(
         for w in range(W):
             tot += nis_buf[w, 0]
             dof += nis_buf[w, 1]
-        if tot > chi2_upper(dof, tpar[TP_NIS_Z]):
+        if tot > chi2_upper(dof, tp.nis_z):
             status[ST_INCONSISTENT] = W  # W passing tests in a row to clear: a window none of it failed
         elif status[ST_INCONSISTENT] > 0:
             status[ST_INCONSISTENT] -= 1
@@ -327,52 +370,68 @@ def track_update_one(
 
 
 @njit(cache=True, error_model="numpy")
-def _track_update_batch(dims, x_pred, P_pred, Y_pred, uav, z, use, sm, tpar, status, nis_buf, x_out, Y_out, P_out):
-    scratch = filter_scratch(len(dims), uav.shape[1])
-    for b in range(x_pred.shape[0]):
+def _track_update_batch(dims, prior, scans, sm, tp, track, post):
+    # the records hold (B, ...) arrays; each env's rows go to track_update_one as its records
+    scratch = filter_scratch(len(dims), scans.uav.shape[1])
+    for b in range(prior.x.shape[0]):
         track_update_one(
-            dims, x_pred[b], P_pred[b], Y_pred[b], uav[b], z[b], use[b], sm, tpar, status[b], nis_buf[b],
-            x_out[b], Y_out[b], P_out[b], scratch,
-        )  # fmt: skip
+            dims,
+            Estimate(prior.x[b], prior.P[b], prior.Y[b]),
+            Scans(scans.uav[b], scans.z[b], scans.use[b]),
+            sm,
+            tp,
+            TrackState(track.status[b], track.nis[b]),
+            Estimate(post.x[b], post.P[b], post.Y[b]),
+            scratch,
+        )
 
 
 def track_update(
     x_pred: np.ndarray,
     P_pred: np.ndarray,
     Y_pred: np.ndarray,
+    *,
     uav_xy: np.ndarray,
     z: np.ndarray,
     use: np.ndarray,
     model: MotionModel,
     sigma_r: float,
     sigma_theta: float,
-    min_fuse_range: float,
-    tpar: np.ndarray,
+    params: TrackParams,
     status: np.ndarray,
     nis_buf: np.ndarray,
-    *,
+    min_fuse_range: float = 0.0,
     sensor: str = "range_bearing",
     sensor_params: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Batched :func:`track_update_one`: ``(x, Y, P)`` after the update; ``status`` ``(B, N_STATUS)``
-    int64 and ``nis_buf`` ``(B, W, 2)`` are updated in place (the prior arrays are not touched).
-    ``sensor``, ``sensor_params``: the ``sensors.SENSOR_TABLE`` entry and its parameters."""
+    """Batched :func:`track_update_one` of the prediction ``(x_pred, P_pred, Y_pred)``: ``(x, Y, P)``
+    after the update; ``status`` ``(B, N_STATUS)`` int64 and ``nis_buf`` ``(B, W, 2)`` are updated in
+    place (the prior arrays are not touched).
+
+    ``uav_xy``, ``z``, ``use``: the scans as :func:`~uavtrack_env.models.information_filter.fuse`
+    takes them; ``params``: the :class:`TrackParams` (``Scenario.track_params()``); ``sensor``,
+    ``sensor_params``: the ``sensors.SENSOR_TABLE`` entry and its parameters.
+    """
+    if not isinstance(params, TrackParams):
+        raise TypeError(f"params must be a TrackParams (tracking.track_params), got {type(params).__name__}")
+    status = np.asarray(status)
+    if status.dtype != np.int64 or status.ndim != 2 or status.shape[1] != N_STATUS or not status.flags.writeable:
+        raise ValueError(f"status must be a writeable (B, {N_STATUS}) int64 array, got {status.dtype}{status.shape}")
     x_pred = np.array(x_pred, dtype=np.float64)
     Y_pred = np.array(Y_pred, dtype=np.float64)
     P_pred = np.ascontiguousarray(P_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
+    uav, zz, uu, sm = batch_scan_args(
+        uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params
+    )
     _track_update_batch(
         dims(model.dim),
-        x_pred,
-        P_pred,
-        Y_pred,
-        *batch_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params),
-        np.ascontiguousarray(tpar, dtype=np.float64),
-        status,
-        nis_buf,
-        x,
-        Y,
-        P,
+        Estimate(x_pred, P_pred, Y_pred),
+        Scans(uav, zz, uu),
+        sm,
+        TrackParams(*(float(v) for v in params)),
+        TrackState(status, nis_buf),
+        Estimate(x, P, Y),
     )
     return x, Y, P
 

@@ -127,6 +127,13 @@ test-marl: $(MARL_STAMP) $(BENCHMARL_STAMP)
 	UAVTRACK_REQUIRE_MARL=1 OMP_NUM_THREADS=1 $(MARL_VENV)/bin/python -m pytest -q -p no:xdist tests/test_torchrl_env.py
 	UAVTRACK_REQUIRE_MARL=1 OMP_NUM_THREADS=1 $(BENCHMARL_VENV)/bin/python -m pytest -q -p no:xdist tests/test_torchrl_env.py tests/test_benchmarl.py
 
+# CI's MARL check (issue 27): only .venv/benchmarl (torchrl 0.11 is in it too), then the TorchRL
+# env's spec checks and replay identity, and a tiny MAPPO training whose checkpoint the leaderboard
+# ranks (`benchmarl:<run>`, refused on its training seeds); measured from a fresh clone: docs/marl.md
+.PHONY: test-marl-ci
+test-marl-ci: $(BENCHMARL_STAMP)
+	UAVTRACK_REQUIRE_MARL=1 OMP_NUM_THREADS=1 $(BENCHMARL_VENV)/bin/python -m pytest -q -p no:xdist tests/test_torchrl_env.py tests/test_benchmarl.py
+
 clean:
 	rm -rf $(VENV) out .pytest_cache
 

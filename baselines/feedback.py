@@ -30,6 +30,7 @@ is the paper's (UAV 1 = index 0).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, vectorize
@@ -263,33 +264,51 @@ def lyapunov_rate(x, k, speed, r, beta_max: float = BETA_MAX) -> np.ndarray:
     return -(x * speed * np.sin(np.clip(np.asarray(k) * x, -beta_max, beta_max)) / r).sum(axis=-1)
 
 
+class GuideParams(NamedTuple):
+    """What :class:`FeedbackGuidance` steers with, as its compiled decision takes it (one record
+    in place of sixteen arguments; built per decision from the policy's attributes).
+
+    ``ix``, ``iy``, ``ivx``, ``ivy``: indices of the target's position and velocity in the
+    estimate; ``k`` ``(N,)``: the gains; ``paper``: the paper's laws (else the general law's ``x``
+    is given); ``stage_threshold``: the 3-UAV law's stage-2 switch, ``π/2 - stage_tol`` [rad];
+    ``beta_max`` [rad]; ``handover``, ``standoff`` [m] and ``kv_r0 = handover_k_v * standoff``
+    [m/s]: the LGVF orbit; ``v_cruise``, ``v_min``, ``v_max`` [m/s]: the scenario's speeds;
+    ``pace_gain`` [1/s], negative for no pacing; ``stage1_aim``: ``π/2 + stage_aim`` [rad].
+    """
+
+    ix: int
+    iy: int
+    ivx: int
+    ivy: int
+    k: np.ndarray
+    paper: bool
+    stage_threshold: float
+    beta_max: float
+    handover: bool
+    standoff: float
+    kv_r0: float
+    v_cruise: float
+    v_min: float
+    v_max: float
+    pace_gain: float
+    stage1_aim: float
+
+
 @njit(cache=True)
-def _guide_kernel(
-    states,
-    est,
-    ix,
-    iy,
-    ivx,
-    ivy,
-    k,
-    paper,
-    x_general,
-    stage_held,
-    stage_threshold,
-    beta_max,
-    handover,
-    handed_held,
-    time,
-    standoff,
-    kv_r0,
-    v_cruise,
-    v_min,
-    v_max,
-    pace_gain,
-    stage1_aim,
-):
+def _guide_kernel(states, est, time, stage_held, handed_held, x_general, params):
     # FeedbackGuidance.guidance for B envs in one call; an empty held latch starts afresh.
     # Returns heading, speed, the new stage and hand-over latches and whether any UAV is handed.
+    # ``params``: a GuideParams as a plain tuple (numba types a named one in Python, ~us a call).
+    p = GuideParams(*params)
+    ix, iy, ivx, ivy, k, paper = p.ix, p.iy, p.ivx, p.ivy, p.k, p.paper
+    stage_threshold, beta_max, handover, standoff, kv_r0 = (
+        p.stage_threshold,
+        p.beta_max,
+        p.handover,
+        p.standoff,
+        p.kv_r0,
+    )
+    v_cruise, v_min, v_max, pace_gain, stage1_aim = p.v_cruise, p.v_min, p.v_max, p.pace_gain, p.stage1_aim
     B, N = states.shape[0], states.shape[1]
     heading, speed = np.empty((B, N)), np.empty((B, N))
     stage, handed = np.zeros(B, np.bool_), np.zeros((B, N), np.bool_)
@@ -331,6 +350,19 @@ def _guide_kernel(
                     )
                     speed[b, i] = clip_scalar(v_cruise + kv_r0 * x[i], v_min, v_max)
     return heading, speed, stage, handed, any_handed
+
+
+class _Steers:
+    """A :class:`FeedbackGuidance` attribute that :class:`GuideParams` is built from: setting it
+    drops the cached record. Set-only (no ``__get__``), so a read finds the instance's own value
+    at plain attribute speed; a decision pays nothing for the cache."""
+
+    def __set_name__(self, owner, name):
+        self.name = name
+
+    def __set__(self, obj, value):
+        obj.__dict__[self.name] = value
+        obj.__dict__["_guide_params"] = None
 
 
 _NO_STAGE, _NO_HANDED, _NO_X = np.zeros(0, np.bool_), np.zeros((0, 0), np.bool_), np.zeros((0, 0))
@@ -375,6 +407,10 @@ class FeedbackGuidance(Policy):
     """
 
     name = "feedback"
+    # what GuideParams reads: a new value rebuilds it at the next decision
+    scenario, motion_model, k, law, beta_max = _Steers(), _Steers(), _Steers(), _Steers(), _Steers()
+    handover, standoff, handover_k_v, stage_tol = _Steers(), _Steers(), _Steers(), _Steers()
+    pace_gain, stage_aim = _Steers(), _Steers()
 
     def __init__(
         self,
@@ -503,7 +539,6 @@ class FeedbackGuidance(Policy):
 
     def _guide(self, team: TeamPicture):
         # guidance() and whether any UAV flies the orbit (else every speed is v_cruise)
-        sc = self.scenario
         s, est = np.asarray(team.uav_states), np.asarray(team.estimate)
         if s.ndim != 3 or s.shape[1] != self.n_uavs or s.shape[2] < 3 or est.ndim != 2 or len(est) != len(s):
             raise ValueError(
@@ -523,36 +558,44 @@ class FeedbackGuidance(Policy):
         held = self._handed
         if not (self.handover and held is not None and held.shape == (B, self.n_uavs)):
             held = _NO_HANDED
-        (i, j), (vi, vj) = self.motion_model.pos_idx, self.motion_model.vel_idx
-        heading, speed, stage, handed, any_handed = _guide_kernel(
-            s,
-            est,
-            i,
-            j,
-            vi,
-            vj,
-            self.k,
-            self.law == "paper",
-            x_general,
-            st,
-            HALF_PI - self.stage_tol,
-            self.beta_max,
-            self.handover,
-            held,
-            t,
-            self.standoff,
-            self.handover_k_v * self.standoff,
-            float(sc.v_cruise),
-            float(sc.v_min),
-            float(sc.v_max),
-            -1.0 if self.pace_gain is None else self.pace_gain,
-            HALF_PI + self.stage_aim,
-        )
+        heading, speed, stage, handed, any_handed = _guide_kernel(s, est, t, st, held, x_general, self._params())
         if paper3:
             self._stage2 = stage
         if self.handover:
             self._handed = handed
         return heading, speed, any_handed
+
+    def _params(self) -> tuple:
+        # the GuideParams of the attributes as they are now, as the kernel takes it (cached: an
+        # attribute it reads drops the cache when set, see _Steers)
+        p = self._guide_params
+        if p is None:
+            p = self._guide_params = self._build_params()
+        return p
+
+    def _build_params(self) -> tuple:
+        sc = self.scenario
+        (i, j), (vi, vj) = self.motion_model.pos_idx, self.motion_model.vel_idx
+        return tuple(
+            GuideParams(
+                ix=i,
+                iy=j,
+                ivx=vi,
+                ivy=vj,
+                k=self.k,
+                paper=self.law == "paper",
+                stage_threshold=HALF_PI - self.stage_tol,
+                beta_max=self.beta_max,
+                handover=self.handover,
+                standoff=self.standoff,
+                kv_r0=self.handover_k_v * self.standoff,
+                v_cruise=float(sc.v_cruise),
+                v_min=float(sc.v_min),
+                v_max=float(sc.v_max),
+                pace_gain=-1.0 if self.pace_gain is None else self.pace_gain,
+                stage1_aim=HALF_PI + self.stage_aim,
+            )
+        )
 
     def decide(self, team: TeamPicture, obs) -> np.ndarray:
         """``(B, N, 2)`` actions from :meth:`guidance` through the turn-rate limit (docs/model.md §1.1)."""

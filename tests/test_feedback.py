@@ -454,6 +454,22 @@ def test_guidance_kernel_agrees_with_the_public_laws_and_rejects_bad_shapes():
         errors_four(np.zeros(3))
 
 
+def test_guidance_follows_an_attribute_set_after_the_first_decision():
+    """The compiled decision steers with the policy's attributes as they are now: a gain or limit
+    set between two decisions changes the second, exactly as a policy built with it would steer."""
+    rng = np.random.default_rng(5)
+    phi = rng.uniform(-np.pi, np.pi, (8, 3))
+    team = _team(_place(phi, rng.uniform(25_000, 90_000, (8, 3))), np.zeros((8, 3)))
+    pol = _policy(3, "paper")
+    pol.guidance(team)
+    pol.k, pol.beta_max = np.array([0.7, 0.8, 0.9]), 0.5
+    pol.reset()
+    fresh = _policy(3, "paper", k=(0.7, 0.8, 0.9), beta_max=0.5)
+    for a, b in zip(pol.guidance(team), fresh.guidance(team)):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(pol.guidance(team)[0], _policy(3, "paper").guidance(team)[0])
+
+
 # -- the 3-UAV law's switch and UAV 2's pacing -------------------------------------------
 def test_pacing_moves_only_uav_2_in_stage_1_and_follows_its_rule():
     """Stage 1: UAVs 1 and 3 fly the same commands with or without pacing (so V̇ is unchanged:

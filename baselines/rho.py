@@ -64,7 +64,7 @@ from uavtrack_env.team import TeamPicture
 
 from .lgvf import HandOver
 from .policy import Policy
-from .rho_objective import fly_segment, objective_batch, path_batch
+from .rho_objective import fly_segment, objective_batch, path_batch, plan_sensor
 
 #: Bounds of one plan: planning steps, and simulator steps (Np * m) it spans
 MAX_HORIZON_STEPS = 200
@@ -77,7 +77,10 @@ class RecedingHorizon(Policy):
     """RHO of docs/model.md §3.3: maximise the predicted position information over ``Np`` steps of ``m Ts``.
 
     Args:
-        scenario, model: as for every :class:`Policy` (the filter's MotionModel gives F, Q).
+        scenario, model: as for every :class:`Policy` (the filter's MotionModel gives F, Q). The
+            scenario's sensor entry gives the information of a planned scan and its derivative
+            (``plan_information``, ``plan_information_vjp``); one without them is refused with a
+            ``ValueError`` naming it.
         horizon_steps: ``Np``, planning steps (paper: 9).
         step_multiple: ``m``, simulator steps per planning step (docs/model.md §3.3, chosen: 10).
         replan_every: simulator steps between re-plans; in between the plan is flown
@@ -122,6 +125,9 @@ class RecedingHorizon(Policy):
         feedback_params: dict | None = None,
     ):
         super().__init__(scenario, model)
+        # the scenario's sensor entry gives the information of a planned scan and its derivative;
+        # an entry without them is refused here, before any planning
+        self._sensor, self._sensor_keep = plan_sensor(scenario)
         for name, v in (
             ("horizon_steps", horizon_steps),
             ("step_multiple", step_multiple),
@@ -163,8 +169,7 @@ class RecedingHorizon(Policy):
         # F_m^j x0 for j = 1..Np gives the predicted target of every planning point
         self._Fpow = np.stack([np.linalg.matrix_power(self._F, j) for j in range(1, self.Np + 1)])
         self._pi = list(model.pos_idx)
-        self._a = 1.0 / sc.sigma_r**2
-        self._c = 1.0 / sc.sigma_theta**2
+        self._a, self._c = self._sensor.a, self._sensor.inv_st2
         self._s0 = self.min_range**2
         self._aw = sc.dt * sc.omega_max  # heading change of one step at full turn
         self._dv = sc.dt * sc.v_cruise  # distance of one step
@@ -412,8 +417,7 @@ class RecedingHorizon(Policy):
             self.m,
             self._aw,
             self._dv,
-            self._a,
-            self._c,
+            self._sensor,
             self._s0,
             self.closing_weight,
             self.closing_cos,

@@ -7,53 +7,57 @@ implementation that ``RecedingHorizon.objective`` carried before, loop for loop 
 that implementation as their oracle), without the Python per-planning-step loop and the
 hundreds of small temporaries it made per evaluation.
 
-The information of one planned scan is kept in two small functions, :func:`scan_information` and
-:func:`scan_information_vjp` (its derivative), so that a different sensor model is one swap of the
-pair; :func:`scan_information` takes its entries from the sensor model's own
-``sensors.information_entries``.
+The information of one planned scan, and its derivative, come from the scenario's sensor entry
+(``sensors.SENSOR_TABLE``, its ``plan_information`` and ``plan_information_vjp``), carried in a
+:class:`PlanSensor` record: the built-in ``range_bearing`` is inlined
+(``sensors.planning_information`` and ``sensors.planning_information_vjp``), any other entry is
+called through its address, as the filter does.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
-from uavtrack_env.models.sensors import information_entries
+from uavtrack_env.models import sensors
+from uavtrack_env.models.sensors import (
+    as_plan_information,
+    as_plan_information_vjp,
+    planning_information,
+    planning_information_vjp,
+)
 
 
-@njit(cache=True, error_model="numpy")
-def scan_information(d0, d1, s, se, a, c):
-    """``(j00, j01, j11)``: the position information of a scan from offset ``d`` (UAV to target).
+class PlanSensor(NamedTuple):
+    """The sensor RHO plans with (docs/model.md §3.3), as :func:`objective_batch` reads it:
+    ``inline`` (the built-in range_bearing, whose pair is inlined), ``funcs`` ``(4,)`` int64 the
+    entry points of the entry's ``plan_information`` and ``plan_information_vjp``
+    (``sensors.planning_functions``), its parameter array ``params``, and the scenario's
+    ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``."""
 
-    ``s = |d|^2``, ``se = max(s, min_range^2)``. Outside the range clamp this is the sensor's own
-    ``a u u^T + (c / r^2) n n^T`` (docs/model.md §2). Inside it (``s < se``) the line of sight is
-    scaled by ``|d| / min_range`` and the clamped bearing information ``c / se`` stays as an
-    isotropic floor, ``J = (c / se) I + (a - c / se) d d^T / se``, which is finite and smooth up to
-    ``d = 0`` (the planner's clamp, module notes of :mod:`baselines.rho`).
-    """
-    rho = np.sqrt(se)
-    # rho >= min_range; information_entries' own clamp (RANGE_EPS, 1e-6 m) lies below any sane one
-    j00, j01, j11 = information_entries(rho, d0 / rho, d1 / rho, a, c)
-    floor = (c / se) * ((se - s) / se)
-    return j00 + floor, j01, j11 + floor
+    inline: bool
+    funcs: np.ndarray
+    params: np.ndarray
+    a: float
+    inv_st2: float
 
 
-@njit(cache=True, error_model="numpy")
-def scan_information_vjp(d0, d1, s, se, s0, a, c, jb00, jb01, jb11):
-    """``d tr(Jbar J(d)) / d d`` for :func:`scan_information`'s ``J`` and a symmetric ``Jbar``.
-
-    ``J = b I + h d d^T`` with ``b = c / se``, ``h = (a - b) / se`` (both forms of the clamp), so
-    ``tr(Jbar J) = b tr Jbar + h q`` with ``q = d^T Jbar d``; ``se`` moves with ``d`` only outside
-    the clamp. Returns ``(g0, g1)``.
-    """
-    b = c / se
-    h = (a - b) / se
-    tr = jb00 + jb11
-    jd0 = jb00 * d0 + jb01 * d1
-    jd1 = jb01 * d0 + jb11 * d1
-    q = d0 * jd0 + d1 * jd1
-    dg_dse = -(c * tr + a * q) / (se * se) + 2.0 * c * q / (se * se * se) if s > s0 else 0.0
-    return 2.0 * (dg_dse * d0 + h * jd0), 2.0 * (dg_dse * d1 + h * jd1)
+def plan_sensor(scenario) -> tuple[PlanSensor, object]:
+    """The :class:`PlanSensor` of ``scenario``'s sensor entry and what keeps its compiled functions
+    alive (hold it as long as the record); ``ValueError`` naming the sensor where its entry gives
+    no planning pair (``sensors.planning_functions``)."""
+    snapshot = sensors.planning_functions(scenario.sensor)
+    entry = sensors.SENSOR_TABLE[scenario.sensor]
+    record = PlanSensor(
+        entry.code == sensors.RANGE_BEARING,
+        snapshot.addresses,
+        entry.param_values(scenario.sensor_params, "sensor"),
+        1.0 / scenario.sigma_r**2,
+        1.0 / scenario.sigma_theta**2,
+    )
+    return record, snapshot
 
 
 @njit(cache=True, error_model="numpy")
@@ -151,13 +155,13 @@ def _add_direct(Pbar, P, p0, p1):
 
 
 @njit(cache=True, error_model="numpy")
-def objective_batch(u, pos0, psi0, target, P0, F, Q, p0, p1, m, aw, dv, a, c, s0, cw, cc, want_grad, f, info, pen, g):
+def objective_batch(u, pos0, psi0, target, P0, F, Q, p0, p1, m, aw, dv, sensor, s0, cw, cc, want_grad, f, info, pen, g):
     """RHO's objective for every env of a stacked solve, and its gradient if ``want_grad``.
 
     Inputs per env ``b``: plans ``u (B, N, Np)``, UAV starts ``pos0 (B, N, 2)``, ``psi0 (B, N)``,
     predicted targets ``target (B, Np, 2)``, covariances ``P0 (B, n, n)``; the m-step model ``F``,
     ``Q``; position indices ``p0, p1``; ``m`` steps a segment, ``aw = Ts omega_max``, ``dv = Ts v``;
-    the sensor's ``a = 1/sigma_r^2``, ``c = 1/sigma_theta^2``; the clamp ``s0 = min_range^2``; the
+    the sensor, a :class:`PlanSensor` (its planning information and derivative); the clamp ``s0 = min_range^2``; the
     closing cone's weight ``cw`` and edge ``cc``. Writes ``f``, ``info``, ``pen`` ``(B,)`` and, if
     ``want_grad``, ``g = df/du (B, N, Np)``. The formulas are those of
     ``RecedingHorizon.objective``'s docstring (covariance form with 2 x 2 solves, exact reverse sweep).
@@ -165,6 +169,9 @@ def objective_batch(u, pos0, psi0, target, P0, F, Q, p0, p1, m, aw, dv, a, c, s0
     B, N, Np = u.shape
     n = F.shape[0]
     M = Np * m
+    a, c, params = sensor.a, sensor.inv_st2, sensor.params
+    plan_info = as_plan_information(sensor.funcs[0], sensor.funcs[1])
+    plan_vjp = as_plan_information_vjp(sensor.funcs[2], sensor.funcs[3])
     pts = np.empty((N, Np, 2))
     psi = np.empty((N, M))
     cpsi = np.empty((N, M))
@@ -202,7 +209,10 @@ def objective_batch(u, pos0, psi0, target, P0, F, Q, p0, p1, m, aw, dv, a, c, s0
                 d[i, j, 0], d[i, j, 1] = d0, d1
                 s[i, j] = d0 * d0 + d1 * d1
                 se[i, j] = max(s[i, j], s0)
-                j00, j01, j11 = scan_information(d0, d1, s[i, j], se[i, j], a, c)
+                if sensor.inline:
+                    j00, j01, j11 = planning_information(d0, d1, s[i, j], se[i, j], a, c)
+                else:
+                    j00, j01, j11 = plan_info(d0, d1, s[i, j], se[i, j], a, c, params)
                 J[j, 0] += j00
                 J[j, 1] += j01
                 J[j, 2] += j11
@@ -286,7 +296,11 @@ def objective_batch(u, pos0, psi0, target, P0, F, Q, p0, p1, m, aw, dv, a, c, s0
         for i in range(N):
             for j in range(Np):
                 d0, d1 = d[i, j, 0], d[i, j, 1]
-                g0, g1 = scan_information_vjp(d0, d1, s[i, j], se[i, j], s0, a, c, Jbar[j, 0], Jbar[j, 1], Jbar[j, 2])
+                jb00, jb01, jb11 = Jbar[j, 0], Jbar[j, 1], Jbar[j, 2]
+                if sensor.inline:
+                    g0, g1 = planning_information_vjp(d0, d1, s[i, j], se[i, j], s0, a, c, jb00, jb01, jb11)
+                else:
+                    g0, g1 = plan_vjp(d0, d1, s[i, j], se[i, j], s0, a, c, jb00, jb01, jb11, params)
                 rho = np.sqrt(se[i, j])
                 dcb = 2.0 * cw * opening[i, j]  # df/dcos(beta)
                 dpsi[i, j] = dcb * (ch[i, j] * d1 - sh[i, j] * d0) / rho

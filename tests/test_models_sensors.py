@@ -74,3 +74,37 @@ def test_detection_probability_and_max_range():
     assert abs(p - 0.7) < 6 * math.sqrt(0.7 * 0.3 / B)
     _, det_all = sensors.measure(keys, np.zeros(B, dtype=np.uint64), uav, tgt, SR, ST)
     assert det_all.all()
+
+
+def test_planning_information_is_the_sensor_model_outside_the_clamp_and_the_old_form_inside():
+    # the information RHO plans with (docs/model.md §3.3), the range clamped at min_range = 100 m
+    a, c, s0 = 1.0 / 25.0**2, 1.0 / 0.02**2, 100.0**2
+    for d0, d1 in [(3.0e4, -4.0e4), (-1.0e5, 2.0e3), (150.0, 20.0), (60.0, -30.0), (0.0, 0.0), (5.0, 0.0)]:
+        s = d0 * d0 + d1 * d1
+        se = max(s, s0)
+        got = np.array(sensors.planning_information(d0, d1, s, se, a, c))
+        # the old planner's form, J = b I + h d d^T with b = c / se, h = (a - b) / se
+        b, h = c / se, (a - c / se) / se
+        old = np.array([b + h * d0 * d0, h * d0 * d1, b + h * d1 * d1])
+        np.testing.assert_allclose(got, old, rtol=1e-12, atol=1e-12 * np.abs(old).max())
+        if s >= s0:  # outside the clamp: the sensor's own entries (docs/model.md §2)
+            r = np.sqrt(s)
+            ref = sensors.position_information(r, np.arctan2(d1, d0), 25.0, 0.02)
+            np.testing.assert_allclose(got, [ref[0, 0], ref[0, 1], ref[1, 1]], rtol=1e-12)
+
+
+def test_planning_information_vjp_matches_central_differences():
+    a, c, s0 = 1.0 / 25.0**2, 1.0 / 0.02**2, 100.0**2
+    jb = (0.7, -0.3, 1.9)
+    for d0, d1 in [(3.0e4, -4.0e4), (150.0, 20.0), (60.0, -30.0)]:
+
+        def tr(x, y):
+            s = x * x + y * y
+            j00, j01, j11 = sensors.planning_information(x, y, s, max(s, s0), a, c)
+            return jb[0] * j00 + 2 * jb[1] * j01 + jb[2] * j11
+
+        s = d0 * d0 + d1 * d1
+        g = sensors.planning_information_vjp(d0, d1, s, max(s, s0), s0, a, c, *jb)
+        e = 1e-4 * max(abs(d0), abs(d1))
+        num = ((tr(d0 + e, d1) - tr(d0 - e, d1)) / (2 * e), (tr(d0, d1 + e) - tr(d0, d1 - e)) / (2 * e))
+        np.testing.assert_allclose(g, num, rtol=1e-6)

@@ -1,8 +1,9 @@
 """The sensor table (uavtrack_env/models/sensors.py SENSOR_TABLE): range_bearing is its first entry,
 and a sensor registered from outside (a range/bearing sensor whose range noise grows with the
 range, a parameter of its own) is what the World measures with, what the filter fuses, what the
-FIM helpers and the PCRLB sum: checked against hand computations, and, at zero growth, bit for
-bit against the built-in sensor through the table's indirect path."""
+FIM helpers and the PCRLB sum and what RHO plans with (its planning pair): checked against hand
+computations and finite differences, and, at zero growth, bit for bit against the built-in sensor
+through the table's indirect path."""
 
 from __future__ import annotations
 
@@ -11,12 +12,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from baselines import metrics
+from baselines import make_policy, metrics
+from baselines.rho import RecedingHorizon
 from uavtrack_env import scenarios
 from uavtrack_env.models import filters, fim, rng, sensors
 from uavtrack_env.models.kinematics import wrap_scalar
 from uavtrack_env.models.sensors import SENSOR_TABLE, information_entries, jacobian_entries
 from uavtrack_env.models.targets import cv_model
+from uavtrack_env.team import TeamPicture
 from uavtrack_env.variants import Param
 from uavtrack_env.world import World
 
@@ -55,6 +58,26 @@ def _toy_jacobian(r, c, s, params):
     return jacobian_entries(r, c, s)
 
 
+def _toy_plan_information(d0, d1, s, se, a, inv_st2, params):
+    # range_bearing's planning form with the toy's range information at the clamped range sqrt(se)
+    g = 1.0 + params[0] * np.sqrt(se) / SCALE
+    return sensors.planning_information(d0, d1, s, se, a / (g * g), inv_st2)
+
+
+def _toy_plan_information_vjp(d0, d1, s, se, s0, a, inv_st2, jb00, jb01, jb11, params):
+    # range_bearing's derivative at the toy's a(se), plus the part of a(se) moving with se (outside
+    # the clamp): tr(Jbar J) holds a(se) q / se, q = d^T Jbar d, and d se / d d = 2 d
+    rho = np.sqrt(se)
+    g = 1.0 + params[0] * rho / SCALE
+    g0, g1 = sensors.planning_information_vjp(d0, d1, s, se, s0, a / (g * g), inv_st2, jb00, jb01, jb11)
+    if s > s0:
+        q = d0 * (jb00 * d0 + jb01 * d1) + d1 * (jb01 * d0 + jb11 * d1)
+        da_dse = -a * params[0] / (SCALE * g * g * g * rho)
+        k = 2.0 * q * da_dse / se
+        g0, g1 = g0 + k * d0, g1 + k * d1
+    return g0, g1
+
+
 @pytest.fixture
 def toy():
     SENSOR_TABLE.register(
@@ -65,6 +88,8 @@ def toy():
         information=_toy_information,
         jacobian=_toy_jacobian,
         weights=_toy_weights,
+        plan_information=_toy_plan_information,
+        plan_information_vjp=_toy_plan_information_vjp,
     )
     yield "growing_range_noise"
     SENSOR_TABLE.unregister("growing_range_noise")
@@ -224,3 +249,120 @@ def test_sensor_entries_and_parameters_are_refused_clearly(toy):
         scenarios.get("paper-2uav", **{"sensor.growth": 1})
     with pytest.raises(ValueError, match="sensor=.*must be one of"):
         scenarios.get("paper-2uav", sensor="sonar")
+
+
+# -- RHO plans with the scenario's sensor (docs/model.md §3.3) -----------------------------------
+def _planner(sc, B=2, steps=40, **params):
+    w = World(sc, B)
+    w.reset(seeds=list(range(B)))
+    for _ in range(steps):
+        w.act(np.zeros((B, sc.n_uavs, 2)))
+    pol = RecedingHorizon(sc, w.motion_model, **params)
+    return w, pol, pol.context(TeamPicture.of(w))
+
+
+def test_the_toy_planning_pair_is_its_information_and_the_exact_derivative(toy):
+    params = np.array([2.0])
+    a, c, s0 = 1.0 / 25.0**2, 1.0 / 0.02**2, 100.0**2
+    jb = (0.7, -0.3, 1.9)
+    for d0, d1 in [(3.0e4, -4.0e4), (-7.0e4, 2.0e3), (150.0, 20.0), (60.0, -30.0)]:
+        s = d0 * d0 + d1 * d1
+        if s > s0:  # outside the clamp: the entry's own information (checked above by hand)
+            ref = sensors.position_information(
+                np.sqrt(s), np.arctan2(d1, d0), 25.0, 0.02, sensor=toy, params={"growth": 2.0}
+            )
+            got = _toy_plan_information(d0, d1, s, s, a, c, params)
+            np.testing.assert_allclose(got, [ref[0, 0], ref[0, 1], ref[1, 1]], rtol=1e-12)
+
+        def tr(x, y):
+            s = x * x + y * y
+            j00, j01, j11 = _toy_plan_information(x, y, s, max(s, s0), a, c, params)
+            return jb[0] * j00 + 2 * jb[1] * j01 + jb[2] * j11
+
+        g = _toy_plan_information_vjp(d0, d1, s, max(s, s0), s0, a, c, *jb, params)
+        e = 1e-4 * max(abs(d0), abs(d1))
+        num = ((tr(d0 + e, d1) - tr(d0 - e, d1)) / (2 * e), (tr(d0, d1 + e) - tr(d0, d1 - e)) / (2 * e))
+        np.testing.assert_allclose(g, num, rtol=1e-6)
+
+
+def test_rho_plans_with_the_scenario_sensor_information(toy):
+    # oracle: docs/model.md §3.3 literally, Y_{j+1} = (F Y_j^-1 F^T + Q)^-1 + E J_N E^T, J_N the toy's FIM
+    sc = scenarios.get("paper-3uav", sensor=toy, **{"sensor.growth": 2.0})
+    w, pol, ctx = _planner(sc, closing_weight=0.0)
+    u = np.random.default_rng(1).uniform(-1, 1, (2, sc.n_uavs, pol.Np))
+    f, _ = pol.objective(u, ctx)
+    pts, _ = pol.path(u, ctx["pos0"], ctx["psi0"])
+    mm = w.motion_model.power(pol.m)
+    i, j = w.motion_model.pos_idx
+    team = TeamPicture.of(w)
+    Y, x, ref = filters.spd_inverse(team.covariance), team.estimate.copy(), np.zeros(2)
+    for step in range(pol.Np):
+        x = x @ mm.F.T
+        J = np.stack([fim.position_fim(pts[b, :, step], x[b, [i, j]], sc.sigma_r, sc.sigma_theta, sensor=toy,
+                                       params={"growth": 2.0}) for b in range(2)])  # fmt: skip
+        Y = filters.spd_inverse(mm.F @ filters.spd_inverse(Y) @ mm.F.T + mm.Q)
+        Y[:, [i, i, j, j], [i, j, i, j]] += J.reshape(-1, 4)
+        ref += -filters.logdet_2x2(filters.position_block(filters.spd_inverse(Y), w.motion_model))
+    np.testing.assert_allclose(f, ref, rtol=1e-9, atol=1e-7)
+    # and the growth is seen: range_bearing's objective differs
+    rb = RecedingHorizon(replace(sc, sensor="range_bearing", sensor_params={}), w.motion_model, closing_weight=0.0)
+    assert (np.abs(rb.objective(u, ctx)[0] - f) > 1e-3).all()
+
+
+@pytest.mark.parametrize("params", [{}, {"min_range": 1.5e5}])  # the second: inside the range clamp
+def test_rho_gradient_with_the_scenario_sensor_matches_central_differences(toy, params):
+    sc = scenarios.get("paper-3uav", sensor=toy, **{"sensor.growth": 2.0})
+    _, pol, ctx = _planner(sc, **params)
+    u = np.random.default_rng(7).uniform(-0.95, 0.95, (2, sc.n_uavs, pol.Np))
+    _, g = pol.objective(u, ctx, grad=True)
+    eps = 1e-6
+    # one entry of u moved at a time: only its env's objective moves (the others' differences are 0)
+    steps = eps * np.eye(u.size).reshape(-1, *u.shape)
+    num = np.array([(pol.objective(u + e, ctx)[0] - pol.objective(u - e, ctx)[0]).sum() for e in steps])
+    num = num.reshape(u.shape) / (2 * eps)
+    scale = max(np.abs(num).max(), 1e-3)
+    assert np.abs(g - num).max() <= 1e-5 * scale + 1e-7, (np.abs(g - num).max(), scale)
+
+
+def _rho_decisions(sc, steps=80, **params):
+    w = World(sc, 2)
+    w.reset(seeds=[7, 8])
+    pol = RecedingHorizon(sc, w.motion_model, **params)
+    pol.reset(0)
+    out = []
+    for _ in range(steps):
+        a = pol.act_batch(w.team())
+        out.append((a, pol.last_solve["f"]))
+        w.act(a)
+    return out
+
+
+@pytest.mark.parametrize("params", [{}, {"handover": False, "min_range": 1.5e5}])
+def test_rho_at_zero_growth_decides_as_with_range_bearing_bit_for_bit(toy, params):
+    # the toy's pair goes through the objective's indirect call, range_bearing's is inlined
+    base = scenarios.get("paper-3uav")
+    ref = _rho_decisions(base, **params)
+    got = _rho_decisions(scenarios.get(base, sensor=toy, **{"sensor.growth": 0.0}), **params)
+    for (a, f), (b, g) in zip(ref, got):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(f, g)
+    grown = _rho_decisions(scenarios.get(base, sensor=toy, **{"sensor.growth": 2.0}), steps=3, **params)
+    assert not all(np.array_equal(a, b) for (a, _), (b, _) in zip(ref, grown))
+
+
+def test_rho_refuses_a_sensor_without_its_planning_pair(toy):
+    e = SENSOR_TABLE[toy]
+    kw = {k: e.options[k] for k in ("information", "jacobian", "weights")}
+    SENSOR_TABLE.register("unplanned", e.kernel, doc="the toy without its planning pair", params=e.params, **kw)
+    try:
+        sc = scenarios.get("paper-2uav", sensor="unplanned")
+        w = World(sc, 1)  # the World measures and fuses with it; RHO cannot plan with it
+        with pytest.raises(ValueError, match=r"RHO cannot plan with sensor 'unplanned'.*plan_information_vjp"):
+            RecedingHorizon(sc, w.motion_model)
+        with pytest.raises(ValueError, match="RHO cannot plan with sensor 'unplanned'"):
+            make_policy("rho", w)
+    finally:
+        SENSOR_TABLE.unregister("unplanned")
+    with pytest.raises(ValueError, match="gives plan_information without plan_information_vjp"):
+        SENSOR_TABLE.register("half_planned", e.kernel, doc="half", plan_information=_toy_plan_information, **kw)
+    assert "half_planned" not in SENSOR_TABLE

@@ -19,6 +19,11 @@ converted as a (range, bearing) pair; False leaves initiation to the external cu
 the converted update and the restart off). The filter (``filters.scan_information``,
 ``filters.scan_jacobian``), the FIM helpers (:func:`position_information`, ``fim.position_fim``),
 the ``fim_logdet`` reward and the PCRLB read the scenario's entry through its ``ScanModel``.
+An entry may also give what RHO plans with (docs/model.md §3.3): ``plan_information``
+(:data:`PLAN_INFORMATION_SIGNATURE`, the information of a planned scan from the UAV-target
+offset, with the planner's range clamp) and its derivative ``plan_information_vjp``
+(:data:`PLAN_VJP_SIGNATURE`); ``range_bearing``'s are :func:`planning_information` and
+:func:`planning_information_vjp`. RHO refuses an entry without them (:func:`planning_functions`).
 The filter's residual and its track-management indices (gate, nonlinearity and curvature
 indices, docs/model.md §6) are the range/bearing ones: an entry today is a 2-dimensional
 (range, bearing)-like scan with its own noise law; bearing-only and range-only (another ``dim``)
@@ -32,7 +37,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, types
 
-from ..variants import VariantTable, function_caster
+from ..variants import TableSnapshot, VariantTable, entry_points, function_caster
 from . import rng as _rng
 from .kinematics import wrap_scalar
 
@@ -68,6 +73,44 @@ def jacobian_entries(r, c, s):
     """``d[r, theta]/d[x_t, y_t]`` of one scan as ``(h00, h01, h10, h11)``: rows ``u``, ``n / r``."""
     rr = max(r, RANGE_EPS)
     return c, s, -s / rr, c / rr
+
+
+@njit(cache=True, error_model="numpy")
+def planning_information(d0, d1, s, se, a, inv_st2):
+    """``(j00, j01, j11)``: the position information RHO plans with for a range/bearing scan from
+    the offset ``d`` (UAV to target), docs/model.md §2 and §3.3.
+
+    ``s = |d|^2``, ``se = max(s, min_range^2)``. Outside the range clamp this is the sensor's own
+    ``a u u^T + (inv_st2 / r^2) n n^T`` (:func:`information_entries`). Inside it (``s < se``) the
+    line of sight is scaled by ``|d| / min_range`` and the clamped bearing information
+    ``inv_st2 / se`` stays as an isotropic floor, ``J = (inv_st2 / se) I + (a - inv_st2 / se) d d^T / se``,
+    which is finite and smooth up to ``d = 0`` (the planner's clamp, module notes of ``baselines.rho``).
+    """
+    rho = np.sqrt(se)
+    # rho >= min_range; information_entries' own clamp (RANGE_EPS, 1e-6 m) lies below any sane one
+    j00, j01, j11 = information_entries(rho, d0 / rho, d1 / rho, a, inv_st2)
+    floor = (inv_st2 / se) * ((se - s) / se)
+    return j00 + floor, j01, j11 + floor
+
+
+@njit(cache=True, error_model="numpy")
+def planning_information_vjp(d0, d1, s, se, s0, a, inv_st2, jb00, jb01, jb11):
+    """``d tr(Jbar J(d)) / d d`` for :func:`planning_information`'s ``J`` and a symmetric ``Jbar``
+    (docs/model.md §3.3); returns ``(g0, g1)``.
+
+    ``J = b I + h d d^T`` with ``b = inv_st2 / se``, ``h = (a - b) / se`` (both forms of the clamp),
+    so ``tr(Jbar J) = b tr Jbar + h q`` with ``q = d^T Jbar d``; ``se`` moves with ``d`` only
+    outside the clamp (``s > s0``, ``s0 = min_range^2``).
+    """
+    c = inv_st2
+    b = c / se
+    h = (a - b) / se
+    tr = jb00 + jb11
+    jd0 = jb00 * d0 + jb01 * d1
+    jd1 = jb01 * d0 + jb11 * d1
+    q = d0 * jd0 + d1 * jd1
+    dg_dse = -(c * tr + a * q) / (se * se) + 2.0 * c * q / (se * se * se) if s > s0 else 0.0
+    return 2.0 * (dg_dse * d0 + h * jd0), 2.0 * (dg_dse * d1 + h * jd1)
 
 
 @njit(cache=True, error_model="numpy")
@@ -235,18 +278,50 @@ JACOBIAN_SIGNATURE = types.UniTuple(_F, 4)(_F, _F, _F, _F1)
 #: with ``information``: ``H^T diag(w) H``).
 WEIGHTS_SIGNATURE = types.UniTuple(_F, 2)(_F, _F, _F, _F1)
 
+#: What RHO plans with (optional): ``(d0, d1, s, se, a, inv_st2, params) -> (j00, j01, j11)``, the
+#: position information of a planned scan from the offset ``d`` (UAV to target), ``s = |d|^2``,
+#: ``se = max(s, min_range^2)`` (the planner's range clamp): outside the clamp the entry's
+#: ``information`` at range ``sqrt(s)`` along ``d / sqrt(s)``, inside it a finite continuation
+#: smooth in ``d`` up to ``d = 0`` (range_bearing's: :func:`planning_information`).
+PLAN_INFORMATION_SIGNATURE = types.UniTuple(_F, 3)(_F, _F, _F, _F, _F, _F, _F1)
+#: Its derivative (optional, given with it): ``(d0, d1, s, se, s0, a, inv_st2, jb00, jb01, jb11,
+#: params) -> (g0, g1)``, ``d tr(Jbar J(d)) / d d`` for a symmetric ``Jbar``, ``s0 = min_range^2``
+#: (range_bearing's: :func:`planning_information_vjp`).
+PLAN_VJP_SIGNATURE = types.UniTuple(_F, 2)(_F, _F, _F, _F, _F, _F, _F, _F, _F, _F, _F1)
+#: The compiled functions an entry may leave out (``None``), with their signatures: RHO's pair.
+PLANNING_FUNCTIONS = {"plan_information": PLAN_INFORMATION_SIGNATURE, "plan_information_vjp": PLAN_VJP_SIGNATURE}
+
+
+class SensorTable(VariantTable):
+    """The :class:`VariantTable` of sensors, whose entries may also give RHO's planning pair
+    (:data:`PLANNING_FUNCTIONS`): both or neither, compiled at ``register`` like the others."""
+
+    def register(self, name, kernel=None, *, builtin=False, **options):
+        """:meth:`VariantTable.register`, compiling ``plan_information`` and
+        ``plan_information_vjp`` where given (``ValueError`` for one without the other)."""
+        given = [k for k in PLANNING_FUNCTIONS if options.get(k) is not None]
+        if len(given) == 1:
+            (missing,) = set(PLANNING_FUNCTIONS) - set(given)
+            raise ValueError(f"sensor variant {name!r} gives {given[0]} without {missing}: RHO needs both")
+        for option in given:
+            options[option] = self._compile(f"{name}.{option}", options[option], builtin, PLANNING_FUNCTIONS[option])
+        return super().register(name, kernel, builtin=builtin, **options)
+
+
 #: The sensor models: ``Scenario.sensor`` names an entry (docs/contributing.md, "Adding a variant").
-SENSOR_TABLE = VariantTable(
+SENSOR_TABLE = SensorTable(
     "sensor",
     "sensor",
     MEASURE_SIGNATURE,
-    options={"dim": 2, "initiates": True},
+    options={"dim": 2, "initiates": True, **dict.fromkeys(PLANNING_FUNCTIONS)},
     functions={"information": INFORMATION_SIGNATURE, "jacobian": JACOBIAN_SIGNATURE, "weights": WEIGHTS_SIGNATURE},
 )
 as_measure = function_caster(MEASURE_SIGNATURE)
 as_information = function_caster(INFORMATION_SIGNATURE)
 as_jacobian = function_caster(JACOBIAN_SIGNATURE)
 as_weights = function_caster(WEIGHTS_SIGNATURE)
+as_plan_information = function_caster(PLAN_INFORMATION_SIGNATURE)
+as_plan_information_vjp = function_caster(PLAN_VJP_SIGNATURE)
 #: The entry the filter inlines (its code): every other entry is called through its address
 RANGE_BEARING = 0
 #: The measurement dimensions the filter supports today (a later issue adds 1 for range-only and
@@ -273,6 +348,14 @@ def _range_bearing_weights(r, a, inv_st2, params):
     return a, inv_st2
 
 
+def _range_bearing_plan_information(d0, d1, s, se, a, inv_st2, params):
+    return planning_information(d0, d1, s, se, a, inv_st2)
+
+
+def _range_bearing_plan_information_vjp(d0, d1, s, se, s0, a, inv_st2, jb00, jb01, jb11, params):
+    return planning_information_vjp(d0, d1, s, se, s0, a, inv_st2, jb00, jb01, jb11)
+
+
 SENSOR_TABLE.register(
     "range_bearing",
     _range_bearing_measure,
@@ -281,6 +364,8 @@ SENSOR_TABLE.register(
     information=_range_bearing_information,
     jacobian=_range_bearing_jacobian,
     weights=_range_bearing_weights,
+    plan_information=_range_bearing_plan_information,
+    plan_information_vjp=_range_bearing_plan_information_vjp,
 )
 assert SENSOR_TABLE["range_bearing"].code == RANGE_BEARING
 
@@ -293,6 +378,26 @@ def sensor_entry(name: str):
             f"sensor {name!r} has dim={entry.options['dim']!r}; the filter supports {SUPPORTED_DIMS} today"
         )
     return entry
+
+
+def planning_functions(name: str) -> TableSnapshot:
+    """Sensor ``name``'s planning pair as RHO's objective calls it: ``addresses`` ``(4,)`` int64,
+    the entry points of its ``plan_information`` (0, 1) and ``plan_information_vjp`` (2, 3)
+    (read-only), ``keep`` the compiled functions. ``ValueError`` naming the sensor and what it
+    lacks where its entry gives no planning pair."""
+    entry = SENSOR_TABLE[name]
+    if entry.options["plan_information"] is None:
+        raise ValueError(
+            f"RHO cannot plan with sensor {name!r}: its entry gives no plan_information and "
+            "plan_information_vjp (the information of a planned scan and its derivative, which RHO's "
+            "objective and gradient need); register them with the sensor "
+            "(docs/contributing.md, 'A sensor, step by step')"
+        )
+    fns = tuple(entry.options[option] for option in PLANNING_FUNCTIONS)
+    out = np.array([a for fn, sig in zip(fns, PLANNING_FUNCTIONS.values()) for a in entry_points(fn, sig)])
+    out = out.astype(np.int64)
+    out.flags.writeable = False  # a wrong address is a crash, not an error
+    return TableSnapshot(out, fns)
 
 
 #: The compiled functions of an entry, in the column pairs of :func:`sensor_functions`

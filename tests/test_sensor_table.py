@@ -116,6 +116,16 @@ def test_range_bearing_is_the_first_entry_and_the_scenario_default():
         5e4, 0.6, 0.8, 0.01, 3e5
     )
     assert e.options["jacobian"](5e4, 0.6, 0.8, np.zeros(0)) == jacobian_entries(5e4, 0.6, 0.8)
+    # and its planning pair (what RHO plans with) is the module's planning functions', inside the
+    # range clamp (s < s0) and outside it
+    for d0, d1, s0 in ((3e4, -4e4, 1e4), (60.0, -30.0, 1e4)):
+        s = d0 * d0 + d1 * d1
+        args = (d0, d1, s, max(s, s0))
+        assert e.options["plan_information"](*args, 0.01, 3e5, np.zeros(0)) == sensors.planning_information(
+            *args, 0.01, 3e5
+        )
+        vjp = (*args, s0, 0.01, 3e5, 0.7, -0.3, 1.9)
+        assert e.options["plan_information_vjp"](*vjp, np.zeros(0)) == sensors.planning_information_vjp(*vjp)
 
 
 @pytest.mark.parametrize("sc_name", ["paper-3uav", "maneuver-2uav"])

@@ -6,7 +6,9 @@ Every re-plan solves, for all envs of the batch at once,
     P_{j+1} = (  (F_m P_j F_m^T + Q_m)^-1 + E J_N(p_{j+1}, F_m^{j+1} x0) E^T  )^-1,   P_0 = team covariance
     u in [-1, 1]^{N x Np}:  turn-rate fractions, each held for m steps of Ts, speed = v_cruise
 
-with ``E`` the ``n x 2`` selector of the position states and ``J_N`` the position FIM of docs/model.md §2.
+with ``E`` the ``n x 2`` selector of the position states and ``J_N`` the position FIM of docs/model.md §2,
+summed from the scenario's sensor entry (``sensors.SENSOR_TABLE``: its ``plan_information`` and the
+derivative ``plan_information_vjp``; RHO refuses a sensor without them).
 The UAV path is integrated at Ts resolution with the simulator's own explicit-Euler step
 (docs/model.md §1.1), so the planned points are the points the simulator will fly.
 

@@ -161,8 +161,8 @@ def objective_batch(u, pos0, psi0, target, P0, F, Q, p0, p1, m, aw, dv, sensor, 
     Inputs per env ``b``: plans ``u (B, N, Np)``, UAV starts ``pos0 (B, N, 2)``, ``psi0 (B, N)``,
     predicted targets ``target (B, Np, 2)``, covariances ``P0 (B, n, n)``; the m-step model ``F``,
     ``Q``; position indices ``p0, p1``; ``m`` steps a segment, ``aw = Ts omega_max``, ``dv = Ts v``;
-    the sensor, a :class:`PlanSensor` (its planning information and derivative); the clamp ``s0 = min_range^2``; the
-    closing cone's weight ``cw`` and edge ``cc``. Writes ``f``, ``info``, ``pen`` ``(B,)`` and, if
+    the sensor, a :class:`PlanSensor` (the information of a planned scan and its derivative); the
+    clamp ``s0 = min_range^2``; the closing cone's weight ``cw`` and edge ``cc``. Writes ``f``, ``info``, ``pen`` ``(B,)`` and, if
     ``want_grad``, ``g = df/du (B, N, Np)``. The formulas are those of
     ``RecedingHorizon.objective``'s docstring (covariance form with 2 x 2 solves, exact reverse sweep).
     """

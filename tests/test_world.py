@@ -15,7 +15,15 @@ import pytest
 
 from uavtrack_env import scenarios
 from uavtrack_env.team import TeamPicture
-from uavtrack_env.world import ENVS_PER_THREAD, World, auto_threads
+from uavtrack_env.world import (
+    ENVS_PER_THREAD,
+    StepModels,
+    World,
+    WorldState,
+    auto_threads,
+    pack_models,
+    unpack_models,
+)
 
 DEG = math.pi / 180.0
 STATE = ("uav_pos", "uav_heading", "uav_speed", "truth", "x", "P", "Y", "z", "detected", "t", "track_status")
@@ -414,3 +422,59 @@ def test_integer_and_float32_actions_are_accepted_as_float64():
     a.act(np.ones((1, 2, 2), dtype=np.int64))
     b.act(np.ones((1, 2, 2), dtype=np.float64))
     np.testing.assert_array_equal(a.uav_pos, b.uav_pos)
+
+
+# -- the records the step kernel takes ---------------------------------------------------------
+def test_the_world_owns_one_state_record_and_an_assigned_array_is_the_one_stepped():
+    sc = scenarios.get("paper-2uav")
+    a, b = World(sc, num_envs=2), World(sc, num_envs=2)
+    for w in (a, b):
+        w.reset(seeds=[3, 4])
+    assert isinstance(a.state, WorldState)
+    assert all(getattr(a, f) is arr for f, arr in zip(WorldState._fields, a.state))
+    P = a.P.copy()
+    a.P = P  # replaced in the record: the step updates this array now
+    assert a.state.P is P
+    for k in range(3):
+        a.act(_actions(2, 2, k, [3, 4]))
+        b.act(_actions(2, 2, k, [3, 4]))
+    assert a.P is P and np.array_equal(P, b.P) and np.array_equal(a.x, b.x)
+
+
+@pytest.mark.parametrize(
+    "value",
+    [np.zeros((2, 3, 3)), np.zeros((2, 4, 4), dtype=np.float32), np.zeros((2, 4, 8))[:, :, ::2], [[0.0]]],
+    ids=["shape", "dtype", "strided", "list"],
+)
+def test_assigning_a_state_array_the_step_was_not_typed_for_is_refused_naming_it(value):
+    w = World(scenarios.get("paper-2uav"), num_envs=2)
+    before = w.P
+    with pytest.raises(ValueError, match=r"World\.P must stay a writeable C-contiguous float64\(2, 4, 4\)"):
+        w.P = value
+    assert w.P is before and w.state.P is before
+
+
+def test_step_models_travel_packed_and_come_back_field_for_field():
+    g = np.random.default_rng(0)
+    entry_points = [np.arange(r * c).reshape(r, c) + 100 * r for r, c in ((3, 2), (4, 2), (2, 2), (2, 6))]
+    models = StepModels(
+        F=g.normal(size=(6, 6)),
+        Q=g.normal(size=(6, 6)),
+        F_true=g.normal(size=(3, 3)),
+        L_true=g.normal(size=(3, 3)),
+        schedule=g.normal(size=(2, 4)),
+        rewards=entry_points[0],
+        truths=entry_points[1],
+        reward_params=g.normal(size=2),
+        truth_params=np.zeros(0),
+        sensors=entry_points[2],
+        sensor_funcs=entry_points[3],
+        sensor_params=g.normal(size=3),
+    )
+    back = unpack_models(tuple(pack_models(models)))
+    assert isinstance(back, StepModels)
+    for name, want, got in zip(StepModels._fields, models, back):
+        np.testing.assert_array_equal(got[:, : want.shape[1]] if want.ndim == 2 else got, want, err_msg=name)
+    assert not back.rewards.flags.writeable  # entry points: a wrong address is a crash
+    with pytest.raises(ValueError, match="StepModels.L_true"):
+        pack_models(models._replace(L_true=np.zeros((2, 2))))

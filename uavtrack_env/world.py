@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable, Sequence
-from operator import attrgetter
 from typing import NamedTuple
 
 import numpy as np
@@ -55,7 +54,21 @@ from .variants import borrow
 
 
 class WorldState(NamedTuple):
-    """The arrays a step updates in place, as the step kernel takes them (see :class:`World`)."""
+    """The arrays a step updates in place, as the step kernel takes them (B envs, N UAVs, n
+    filter states; a :class:`World` owns one, ``World.state``, and shows each field as its
+    attribute of that name).
+
+    ``uav_pos`` ``(B, N, 2)``, ``uav_heading``, ``uav_speed`` ``(B, N)``; ``truth`` ``(B, 6)``
+    as ``[x, vx, ax, y, vy, ay]``; ``x`` ``(B, n)``, ``P`` and ``Y`` ``(B, n, n)``: the fused
+    estimate, covariance and information; ``z`` ``(B, N, d)`` and ``detected`` ``(B, N)``: the
+    last scan; ``t`` ``(B,)`` int64 steps taken this episode; ``keys`` the envs' stream keys
+    (``models.rng``); ``info_logdet`` ``(B,)``: log det of the position information;
+    ``track_status`` ``(B, tracking.N_STATUS)`` int64 (columns ``tracking.ST_*``, see
+    ``World.team()``) and ``nis_window`` ``(B, W, 2)``: the windowed NIS test's (NIS, dof) per
+    step with a scan; ``start_range`` ``(B, N)``: each UAV's range to the true target at reset,
+    the arrival corridor's start (``rules.py``); ``truth_aux`` ``(B, k)``: the true motion's own
+    extra states (its entry's ``aux_states``; k = 0 for the built-ins).
+    """
 
     uav_pos: np.ndarray
     uav_heading: np.ndarray
@@ -119,14 +132,15 @@ class StepConstants(NamedTuple):
 
 class StepModels(NamedTuple):
     """The models a step runs: filter ``(F, Q)``, the true motion's per-axis ``(F_true, L_true,
-    schedule)``, the reward and true-motion tables' entry points (``VariantTable.addresses``, as the World took them) and the
-    selected entries' parameter arrays (``Variant.param_values`` of the scenario's values); the
-    sensor table's measurement entry points ``sensors`` and its information, Jacobian and weight
-    entry points ``sensor_funcs`` (``sensors.sensor_functions``).
+    schedule)``, the reward and true-motion tables' entry points (``VariantTable.addresses``, as
+    the World took them) and the selected entries' parameter arrays (``Variant.param_values`` of
+    the scenario's values); the sensor table's measurement entry points ``sensors`` and its
+    information, Jacobian and weight entry points ``sensor_funcs`` (``sensors.sensor_functions``).
 
-    The track options (a ``tracking.TrackParams``) and the filter's size token ``dims``
-    (``information_filter.dims``) travel beside the record: numba's threaded loop cannot pass a
-    tuple inside a record.
+    The kernel reads this record; it travels packed (:class:`PackedModels`, :func:`pack_models`),
+    and the track options (a ``tracking.TrackParams``) and the filter's size token ``dims``
+    (``information_filter.dims``) travel beside it: numba's threaded loop cannot pass a tuple
+    inside a record.
     """
 
     F: np.ndarray
@@ -141,6 +155,96 @@ class StepModels(NamedTuple):
     sensors: np.ndarray
     sensor_funcs: np.ndarray
     sensor_params: np.ndarray
+
+
+class PackedModels(NamedTuple):
+    """A :class:`StepModels` as the kernel call takes it: two arrays and their sizes.
+
+    Every array a compiled call takes costs its unboxing (~0.1 us an array measured, a tenth of
+    a lone env's step for a dozen); packed, the models are two. ``numbers``: ``F``, ``Q``,
+    ``F_true``, ``L_true``, ``schedule``, ``reward_params``, ``truth_params``, ``sensor_params``
+    flat, in that order; ``entry_points`` ``(rows, 6)`` int64, read-only: the rows of ``rewards``,
+    ``truths``, ``sensors`` (columns 0, 1) and ``sensor_funcs``, in that order.
+    :func:`unpack_models` gives the record back as views.
+    """
+
+    numbers: np.ndarray
+    entry_points: np.ndarray
+    n_states: int
+    k_true: int
+    schedule_rows: int
+    n_reward_params: int
+    n_truth_params: int
+    n_sensor_params: int
+    n_rewards: int
+    n_truths: int
+    n_sensors: int
+
+
+#: :class:`StepModels` fields by where :class:`PackedModels` keeps them
+_PACKED_NUMBERS = ("F", "Q", "F_true", "L_true", "schedule", "reward_params", "truth_params", "sensor_params")
+_PACKED_ENTRY_POINTS = ("rewards", "truths", "sensors", "sensor_funcs")
+
+
+def pack_models(models: StepModels) -> PackedModels:
+    """The :class:`PackedModels` of ``models`` (copies; :func:`unpack_models` inverts it)."""
+    if set(_PACKED_NUMBERS + _PACKED_ENTRY_POINTS) != set(StepModels._fields):
+        raise TypeError("pack_models does not cover StepModels' fields: a new field needs its place in both")
+    n, k = models.F.shape[0], models.F_true.shape[0]
+    shapes = dict(F=(n, n), Q=(n, n), F_true=(k, k), L_true=(k, k), schedule=(len(models.schedule), 4))
+    for name, shape in shapes.items():
+        if getattr(models, name).shape != shape:
+            raise ValueError(f"StepModels.{name} is {getattr(models, name).shape}, packing expects {shape}")
+    numbers = np.concatenate([np.asarray(getattr(models, f), dtype=np.float64).ravel() for f in _PACKED_NUMBERS])
+    width = models.sensor_funcs.shape[1]
+    rows = []
+    for f in _PACKED_ENTRY_POINTS:
+        a = np.asarray(getattr(models, f), dtype=np.int64)
+        rows.append(np.pad(a, ((0, 0), (0, width - a.shape[1]))))
+    entry_points = np.ascontiguousarray(np.vstack(rows))
+    entry_points.flags.writeable = False  # a wrong address is a crash, not an error
+    return PackedModels(
+        numbers,
+        entry_points,
+        n,
+        k,
+        len(models.schedule),
+        len(models.reward_params),
+        len(models.truth_params),
+        len(models.sensor_params),
+        len(models.rewards),
+        len(models.truths),
+        len(models.sensors),
+    )
+
+
+@njit(cache=True, inline="always")
+def unpack_models(p):
+    """The :class:`StepModels` of a :class:`PackedModels` (as a plain tuple), as views of its two
+    arrays (compiled; in the field order :func:`pack_models` wrote)."""
+    v, e = p[0], p[1]
+    n, k, rows, nr, nt, ns, er, et, es = p[2], p[3], p[4], p[5], p[6], p[7], p[8], p[9], p[10]
+    o1 = n * n
+    o2 = o1 + n * n
+    o3 = o2 + k * k
+    o4 = o3 + k * k
+    o5 = o4 + 4 * rows
+    o6 = o5 + nr
+    o7 = o6 + nt
+    return StepModels(
+        v[0:o1].reshape((n, n)),
+        v[o1:o2].reshape((n, n)),
+        v[o2:o3].reshape((k, k)),
+        v[o3:o4].reshape((k, k)),
+        v[o4:o5].reshape((rows, 4)),
+        e[0:er],
+        e[er : er + et],
+        v[o5:o6],
+        v[o6:o7],
+        e[er + et : er + et + es],
+        e[er + et + es : er + et + 2 * es],
+        v[o7 : o7 + ns],
+    )
 
 
 @njit(cache=True)
@@ -161,13 +265,13 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     batch reset later keeps stepping when an older one stops), updating the state arrays in place.
 
     ``actions`` ``(B, N, 2)``; ``state``, ``consts``, ``models``: plain tuples in the field order
-    of :class:`WorldState`, :class:`StepConstants`, :class:`StepModels` (rebuilt as those records
+    of :class:`WorldState`, :class:`StepConstants`, :class:`PackedModels` (rebuilt as records
     here: numba types a plain tuple in C, a named one in Python at ~10 us a call); ``track``: the
     ``tracking.TrackParams`` as a plain tuple, likewise; ``dims``: the filter's size token.
     ``last_reward`` gets each env's reward of the last step, ``total`` the sum over the steps (an
     env that takes no step, being at the horizon, gets 0 for both).
     """
-    s, c, m = WorldState(*state), StepConstants(*consts), StepModels(*models)
+    s, c, m = WorldState(*state), StepConstants(*consts), unpack_models(models)
     tp = TrackParams(*track)
     N = s.uav_heading.shape[1]
     n = s.x.shape[1]
@@ -287,8 +391,33 @@ def run_threaded(kernel, *args):
     return out
 
 
-#: ``_state_arrays(world)``: the World's :class:`WorldState` arrays as a plain tuple (one C call)
-_state_arrays = attrgetter(*WorldState._fields)
+class _StateArray:
+    """A :class:`World` attribute that is a field of its :class:`WorldState`.
+
+    Set-only (no ``__get__``): a read finds the World's own array at plain attribute speed. An
+    assignment must keep what the compiled step was typed for and indexes by (dtype, shape,
+    C order, writeable): anything else would recompile it or write out of bounds, so it is
+    refused naming the field; the new array then replaces the old one in the record.
+    """
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __set__(self, world: World, value) -> None:
+        old = world._state._asdict()[self.name]
+        if not (
+            isinstance(value, np.ndarray)
+            and value.dtype == old.dtype
+            and value.shape == old.shape
+            and value.flags.c_contiguous
+            and value.flags.writeable
+        ):
+            got = f"{value.dtype}{value.shape}" if isinstance(value, np.ndarray) else type(value).__name__
+            raise ValueError(
+                f"World.{self.name} must stay a writeable C-contiguous {old.dtype}{old.shape} array "
+                f"(the step updates it in place), got {got}; assign into it (world.{self.name}[...] = v) instead"
+            )
+        world._own(world._state._replace(**{self.name: value}))
 
 
 def _readonly(view: np.ndarray) -> np.ndarray:
@@ -333,30 +462,30 @@ class World:
         #: the true target motion (the scenario's ``target_truth`` entry of ``targets.TRUTH_TABLE``)
         self.truth_motion = TrueMotion(sc.target_truth, sc.dt, params=sc.truth_params, **motion_params(sc))
         n = self.motion_model.dim
-        self.uav_pos = np.zeros((B, N, 2))
-        self.uav_heading = np.zeros((B, N))
-        self.uav_speed = np.zeros((B, N))
-        self.truth = np.zeros((B, 6))
-        #: ``(B, k)`` the true motion's own extra states (its entry's ``aux_states``; k = 0 for the built-ins)
-        self.truth_aux = np.zeros((B, self.truth_motion.aux_states))
-        self.x = np.zeros((B, n))
-        self.P = np.tile(np.eye(n), (B, 1, 1))
-        self.Y = np.tile(np.eye(n), (B, 1, 1))
         #: the scenario's sensor (its ``sensors.SENSOR_TABLE`` entry) and that entry's parameter array
         self.sensor = sensor_entry(sc.sensor)
         self.sensor_params = self.sensor.param_values(sc.sensor_params, SENSOR_TABLE.field)
-        self.z = np.zeros((B, N, self.sensor.options["dim"]))
-        self.detected = np.zeros((B, N), dtype=bool)
-        self.t = np.zeros(B, dtype=np.int64)
-        self.info_logdet = np.zeros(B)
         self.last_reward = np.zeros(B)
-        self.keys = rng.keys_from_seeds([None] * B)
-        #: ``(B, tracking.N_STATUS)`` int64 track status (columns ``tracking.ST_*``; see ``team()``)
-        self.track_status = np.zeros((B, tracking.N_STATUS), dtype=np.int64)
-        #: ``(B, W, 2)`` the windowed NIS test's (NIS, dof) per step with a scan
-        self.nis_window = np.zeros((B, sc.track_nis_window, 2))
-        #: ``(B, N)`` each UAV's range to the true target at reset: the arrival corridor's start (rules.py)
-        self.start_range = np.zeros((B, N))
+        self._own(
+            WorldState(
+                uav_pos=np.zeros((B, N, 2)),
+                uav_heading=np.zeros((B, N)),
+                uav_speed=np.zeros((B, N)),
+                truth=np.zeros((B, 6)),
+                x=np.zeros((B, n)),
+                P=np.tile(np.eye(n), (B, 1, 1)),
+                Y=np.tile(np.eye(n), (B, 1, 1)),
+                z=np.zeros((B, N, self.sensor.options["dim"])),
+                detected=np.zeros((B, N), dtype=bool),
+                t=np.zeros(B, dtype=np.int64),
+                keys=rng.keys_from_seeds([None] * B),
+                info_logdet=np.zeros(B),
+                track_status=np.zeros((B, tracking.N_STATUS), dtype=np.int64),
+                nis_window=np.zeros((B, sc.track_nis_window, 2)),
+                start_range=np.zeros((B, N)),
+                truth_aux=np.zeros((B, self.truth_motion.aux_states)),
+            )
+        )
         # what the step kernel takes, fixed at construction like the models (a snapshot of the tables)
         self._reward_table = REWARD_TABLE.addresses()  # held: the kernel calls into these entries
         self._sensor_table = SENSOR_TABLE.addresses()
@@ -400,12 +529,28 @@ class World:
         )
         #: the track-management options the step runs (the scenario's, see :meth:`_track_params`)
         self.track_params = self._track_params(sc)
+        packed = pack_models(models)
+        # the World's parameter arrays are the ones the kernel reads (views of the packed numbers)
+        views = unpack_models(tuple(packed))
+        self.reward_params, self.sensor_params = views.reward_params, views.sensor_params
         # (consts, models, track, dims) as the kernels take them: the records as plain tuples
-        self._kernel_args = (tuple(consts), tuple(models), tuple(self.track_params), information_filter.dims(n))
+        self._kernel_args = (tuple(consts), tuple(packed), tuple(self.track_params), information_filter.dims(n))
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
         self.started = np.zeros(B, dtype=bool)
         self._all_started = False
+
+    def _own(self, state: WorldState) -> None:
+        # the record the kernel steps and, for plain-speed reads, each array as an attribute
+        self._state = state
+        self._state_args = tuple(state)  # as the kernel takes it: a plain tuple (typed in C)
+        self.__dict__.update(state._asdict())
+
+    @property
+    def state(self) -> WorldState:
+        """The arrays a step updates, as one :class:`WorldState` (each is also this World's
+        attribute of that name; assigning one, ``world.P = ...``, replaces it in the record)."""
+        return self._state
 
     def _track_params(self, sc: Scenario) -> tracking.TrackParams:
         # a sensor whose one scan fixes no point cannot initiate: no converted update, no restart
@@ -614,9 +759,8 @@ class World:
 
     def _advance(self, actions: np.ndarray, n_steps: int) -> np.ndarray:
         # in place, as reset() does: a fresh copy of every array per step cost more than the
-        # step itself for a small batch. The tuple is rebuilt per call so that an array
-        # replaced by assignment (``world.P = ...``) is still the one stepped.
-        state = _state_arrays(self)
+        # step itself for a small batch
+        state = self._state_args
         last, total = np.empty(self.n_envs), np.empty(self.n_envs)
         chunks = min(self.threads, self.n_envs)
         horizon = self.scenario.n_steps
@@ -626,3 +770,8 @@ class World:
             _advance_envs(0, self.n_envs, n_steps, horizon, actions, state, last, total, *self._kernel_args)
         self.last_reward = last
         return total
+
+
+for _name in WorldState._fields:
+    setattr(World, _name, _StateArray(_name))  # reads stay plain; assignments keep the record whole
+del _name

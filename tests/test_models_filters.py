@@ -198,16 +198,32 @@ def test_fuse_skips_unused_and_close_scans():
     uav = np.array([[[0.0, 0.0], [1000.0, 2050.0]]])  # UAV 2 is 50 m from the estimate
     z = np.array([[[2240.0, 1.1], [55.0, 1.5]]])
     # unused everywhere: nothing changes
-    x1, Y1, P1 = filters.fuse(x, Y, uav, z, np.array([[False, False]]), model, 10.0, 1e-3)
+    x1, Y1, P1 = filters.fuse(
+        x, Y, uav_xy=uav, z=z, use=np.array([[False, False]]), model=model, sigma_r=10.0, sigma_theta=1e-3
+    )
     np.testing.assert_allclose(x1, x, rtol=1e-14)
     np.testing.assert_allclose(Y1, Y, rtol=1e-14)
     # the 50 m scan is skipped under a 100 m guard: same as fusing UAV 1 alone
-    xa, Ya, _ = filters.fuse(x, Y, uav, z, np.array([[True, True]]), model, 10.0, 1e-3, min_fuse_range=100.0)
-    xb, Yb, _ = filters.fuse(x, Y, uav[:, :1], z[:, :1], np.array([[True]]), model, 10.0, 1e-3)
+    xa, Ya, _ = filters.fuse(
+        x,
+        Y,
+        uav_xy=uav,
+        z=z,
+        use=np.array([[True, True]]),
+        model=model,
+        sigma_r=10.0,
+        sigma_theta=1e-3,
+        min_fuse_range=100.0,
+    )
+    xb, Yb, _ = filters.fuse(
+        x, Y, uav_xy=uav[:, :1], z=z[:, :1], use=np.array([[True]]), model=model, sigma_r=10.0, sigma_theta=1e-3
+    )
     np.testing.assert_allclose(xa, xb, rtol=1e-14)
     np.testing.assert_allclose(Ya, Yb, rtol=1e-14)
     # without the guard it is fused
-    xc, Yc, _ = filters.fuse(x, Y, uav, z, np.array([[True, True]]), model, 10.0, 1e-3)
+    xc, Yc, _ = filters.fuse(
+        x, Y, uav_xy=uav, z=z, use=np.array([[True, True]]), model=model, sigma_r=10.0, sigma_theta=1e-3
+    )
     assert not np.allclose(Yc, Ya)
 
 
@@ -220,8 +236,12 @@ def test_fuse_wraps_bearing_innovation():
     th_hat = np.arctan2(1e-3, -10_000.0)  # just below pi
     z_cross = np.array([[[10_000.0, th_hat + 2e-4 - 2 * np.pi]]])  # +2e-4 rad, written across the cut
     z_plain = np.array([[[10_000.0, th_hat + 2e-4]]])
-    xa, _, _ = filters.fuse(x, Y, uav, z_cross, np.ones((1, 1), bool), model, 10.0, 1e-3)
-    xb, _, _ = filters.fuse(x, Y, uav, z_plain, np.ones((1, 1), bool), model, 10.0, 1e-3)
+    xa, _, _ = filters.fuse(
+        x, Y, uav_xy=uav, z=z_cross, use=np.ones((1, 1), bool), model=model, sigma_r=10.0, sigma_theta=1e-3
+    )
+    xb, _, _ = filters.fuse(
+        x, Y, uav_xy=uav, z=z_plain, use=np.ones((1, 1), bool), model=model, sigma_r=10.0, sigma_theta=1e-3
+    )
     np.testing.assert_allclose(xa, xb, atol=1e-9)
     assert abs(xa[0, 2] - x[0, 2]) < 10.0  # a 2e-4 rad innovation moves y by < 2 m, not 60 km
 
@@ -239,7 +259,16 @@ def test_initialise_is_information_weighted_fusion(model):
     use[3] = False  # no scan at all: the external cue
     cue = g.uniform(-1e5, 1e5, (B, 2))
     x, Y, P = filters.initialise(
-        uav, z, use, model, sr, st, vel_std=15.0, acc_std=1.0, fallback_xy=cue, fallback_std=5000.0
+        uav,
+        z,
+        use,
+        model=model,
+        sigma_r=sr,
+        sigma_theta=st,
+        vel_std=15.0,
+        acc_std=1.0,
+        fallback_xy=cue,
+        fallback_std=5000.0,
     )
     n = model.dim
     ix, iy = model.pos_idx
@@ -282,13 +311,13 @@ def test_world_reset_initialises_from_first_scan():
         w.uav_pos,
         w.z,
         w.detected,
-        w.motion_model,
-        sc.sigma_r,
-        sc.sigma_theta,
-        sc.init_vel_std,
-        sc.init_acc_std,
-        w.target_xy,
-        sc.cue_std,
+        model=w.motion_model,
+        sigma_r=sc.sigma_r,
+        sigma_theta=sc.sigma_theta,
+        vel_std=sc.init_vel_std,
+        acc_std=sc.init_acc_std,
+        fallback_xy=w.target_xy,
+        fallback_std=sc.cue_std,
     )
     np.testing.assert_array_equal(w.x, x)
     np.testing.assert_array_equal(w.Y, Y)
@@ -587,7 +616,16 @@ def test_track_update_is_the_plain_fuse_for_a_narrow_prior():
     model = cv_model(1.0, 0.01)
     x, P, uav, z = _wide_problem(model, seed=1, spread=50.0)
     (xo, Yo, Po), status, _ = _track_update(model, x, P, uav, z)
-    xf, Yf, Pf = filters.fuse(x[None], np.linalg.inv(P)[None], uav[None], z[None], np.ones((1, 2), bool), model, SR, ST)
+    xf, Yf, Pf = filters.fuse(
+        x[None],
+        np.linalg.inv(P)[None],
+        uav_xy=uav[None],
+        z=z[None],
+        use=np.ones((1, 2), bool),
+        model=model,
+        sigma_r=SR,
+        sigma_theta=ST,
+    )
     assert np.array_equal(xo, xf) and np.array_equal(Yo, Yf) and np.array_equal(Po, Pf)
     assert status[0, filters.ST_GUARDED] == 0 and status[0, filters.ST_SINCE] == 0
 
@@ -616,13 +654,31 @@ def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
     status = np.zeros((1, filters.N_STATUS), np.int64)
     (xo, Yo, Po), status, nis_buf = _track_update(model, x, P, uav, z, status=status)
     assert status[0, filters.ST_GATED] == 2 and status[0, filters.ST_GATED_RUN] == 1
-    xp, _, _ = filters.fuse(x[None], np.linalg.inv(P)[None], uav[None], z[None], np.zeros((1, 2), bool), model, SR, ST)
+    xp, _, _ = filters.fuse(
+        x[None],
+        np.linalg.inv(P)[None],
+        uav_xy=uav[None],
+        z=z[None],
+        use=np.zeros((1, 2), bool),
+        model=model,
+        sigma_r=SR,
+        sigma_theta=ST,
+    )
     np.testing.assert_array_equal(xo, xp)  # nothing fused: the prediction
     assert status[0, filters.ST_INCONSISTENT] == 20 and status[0, filters.ST_SINCE] == 1  # flagged: 20 passes to clear
     status[0, filters.ST_GATED_RUN] = 2  # the third gated step in a row restarts the track
     (xo, Yo, Po), status, _ = _track_update(model, x, P, uav, z, status=status)
     xi, Yi, Pi = filters.initialise(
-        uav[None], z[None], np.ones((1, 2), bool), model, SR, ST, 15.0, 1.0, np.zeros((1, 2)), 1.0
+        uav[None],
+        z[None],
+        np.ones((1, 2), bool),
+        model=model,
+        sigma_r=SR,
+        sigma_theta=ST,
+        vel_std=15.0,
+        acc_std=1.0,
+        fallback_xy=np.zeros((1, 2)),
+        fallback_std=1.0,
     )
     np.testing.assert_allclose(xo, xi, atol=1e-6)
     np.testing.assert_allclose(Yo, Yi, rtol=1e-9)
@@ -682,9 +738,11 @@ def test_first_estimate_with_large_bearing_noise_is_the_range_arcs_intersection(
     uav = np.array([[112_000.0, 0.0], [112_000.0 * np.cos(0.052), 112_000.0 * np.sin(0.052)]])
     d = target - uav
     z = np.stack([np.hypot(d[:, 0], d[:, 1]), np.arctan2(d[:, 1], d[:, 0]) + np.array([1.0, -0.8]) * st], axis=1)
-    args = (uav[None], z[None], np.ones((1, 2), bool), model, SR, st, 15.0, 1.0, np.zeros((1, 2)), 1.0)
-    x_old, _, P_old = filters.initialise(*args)  # the closed form: tangents at the measured points
-    x, Y, P = filters.initialise(*args, iterate_index=1.0)
+    args = (uav[None], z[None], np.ones((1, 2), bool))
+    kw = dict(model=model, sigma_r=SR, sigma_theta=st, vel_std=15.0, acc_std=1.0)
+    kw.update(fallback_xy=np.zeros((1, 2)), fallback_std=1.0)
+    x_old, _, P_old = filters.initialise(*args, **kw)  # the closed form: tangents at the measured points
+    x, Y, P = filters.initialise(*args, **kw, iterate_index=1.0)
     exact = _circle_intersection(uav[0], z[0, 0], uav[1], z[1, 0], near=x[0, [0, 2]])
     err_old = np.hypot(*(x_old[0, [0, 2]] - target))
     claimed_old = np.sqrt(np.linalg.eigvalsh(P_old[0][np.ix_([0, 2], [0, 2])])[-1])
@@ -700,9 +758,10 @@ def test_first_estimate_unchanged_for_the_paper_sensor():
     sc = scenarios.get("paper-3uav")
     w = World(sc, num_envs=4)
     w.reset(seeds=[0, 1, 2, 3])
-    args = (w.uav_pos, w.z, w.detected, w.motion_model, sc.sigma_r, sc.sigma_theta, sc.init_vel_std, sc.init_acc_std)
-    cue = np.zeros((4, 2))
-    plain = filters.initialise(*args, cue, sc.cue_std)
-    guarded = filters.initialise(*args, cue, sc.cue_std, iterate_index=sc.track_iterate_index)
+    args = (w.uav_pos, w.z, w.detected)
+    kw = dict(model=w.motion_model, sigma_r=sc.sigma_r, sigma_theta=sc.sigma_theta, vel_std=sc.init_vel_std)
+    kw.update(acc_std=sc.init_acc_std, fallback_xy=np.zeros((4, 2)), fallback_std=sc.cue_std)
+    plain = filters.initialise(*args, **kw)
+    guarded = filters.initialise(*args, **kw, iterate_index=sc.track_iterate_index)
     for a, b in zip(plain, guarded):
         np.testing.assert_array_equal(a, b)

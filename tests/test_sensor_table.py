@@ -172,7 +172,18 @@ def test_the_filter_update_fuses_the_sensor_information_and_weights(toy):
     Y_pred = np.tile(np.diag([1e-4, 1e-2, 1e-4, 1e-2]), (B, 1, 1))
     z, _ = sensors.measure(rng.keys_from_seeds(list(range(B))), 0, uav, target, SR, ST, sensor=toy)
     use = np.ones((B, N), bool)
-    x, Y, P = filters.fuse(x_pred, Y_pred, uav, z, use, model, SR, ST, sensor=toy, sensor_params={"growth": 3.0})
+    x, Y, P = filters.fuse(
+        x_pred,
+        Y_pred,
+        uav_xy=uav,
+        z=z,
+        use=use,
+        model=model,
+        sigma_r=SR,
+        sigma_theta=ST,
+        sensor=toy,
+        sensor_params={"growth": 3.0},
+    )
     for b in range(B):  # the EKF information update by hand: H at the prediction, R with the toy's law
         H, Rinv, nu = [], [], []
         for k in range(N):

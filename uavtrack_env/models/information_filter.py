@@ -468,6 +468,7 @@ def _fuse_batch(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out):
 def fuse(
     x_pred: np.ndarray,
     Y_pred: np.ndarray,
+    *,
     uav_xy: np.ndarray,
     z: np.ndarray,
     use: np.ndarray,
@@ -475,7 +476,6 @@ def fuse(
     sigma_r: float,
     sigma_theta: float,
     min_fuse_range: float = 0.0,
-    *,
     sensor: str = "range_bearing",
     sensor_params: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

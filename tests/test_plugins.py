@@ -91,6 +91,7 @@ def _leaderboard(plugin_root, out, backend, *extra):
             "--policies",
             POLICY,
             "pursuit",
+            "rho",
             "--episodes",
             "2",
             "--set",
@@ -130,7 +131,7 @@ def test_the_leaderboard_runs_a_plugin_policy_truth_and_reward(plugin_root, tmp_
         "sensor.factor": 0.5,
     }
     text = (tmp_path / "leaderboard.md").read_text()
-    assert POLICY in text and "pursuit" in text
+    assert POLICY in text and "pursuit" in text and "rho" in text
 
 
 def test_a_plugin_that_fails_in_a_worker_shows_the_workers_traceback(plugin_root, tmp_path):

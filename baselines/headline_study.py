@@ -28,9 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import metrics, tasks
 from .atomic import write_json
-from .evaluation import EpisodeSpec, run_episodes
 
 LAWS = ("feedback", "rho", "lgvf")
 READOUT = ("offset_pursuit",)
@@ -45,6 +43,9 @@ def effect(a: np.ndarray, b: np.ndarray) -> float:
 
 def study(episodes: int, first_seed: int = 2000, task_names=None) -> dict:
     """Per task: every candidate's value per policy and the paired effects between the laws."""
+    from . import metrics, tasks  # the compiled episodes load here, so that --help answers at once
+    from .evaluation import EpisodeSpec, run_episodes
+
     seeds = list(range(first_seed, first_seed + episodes))
     if seeds[-1] >= tasks.TRAIN_SEEDS.stop:
         raise ValueError("the study runs on training-range seeds only")
@@ -68,12 +69,10 @@ def study(episodes: int, first_seed: int = 2000, task_names=None) -> dict:
     return out
 
 
-#: Simplicity order for the tie rule (fewest choices first)
-SIMPLER = metrics.HEADLINES
-
-
 def choose(result: dict) -> tuple[str, dict]:
     """The criterion of the module docstring: ``(chosen candidate, {candidate: score})``."""
+    from .metrics import HEADLINES as SIMPLER  # the simplicity order of the tie rule (fewest choices first)
+
     scores = {c: float(np.median([result[t][c]["power"] for t in result])) for c in SIMPLER}
     best = max(scores.values())
     return next(c for c in SIMPLER if scores[c] >= 0.9 * best), scores
@@ -81,6 +80,8 @@ def choose(result: dict) -> tuple[str, dict]:
 
 def markdown(result: dict) -> str:
     """Power per task and candidate, with the score and the choice."""
+    from .metrics import HEADLINES as SIMPLER
+
     chosen, scores = choose(result)
     head = "| candidate | " + " | ".join(result) + " | score |"
     lines = [head, "|" + "---|" * (len(result) + 2)]

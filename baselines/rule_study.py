@@ -16,21 +16,25 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from uavtrack_env import rules
-from uavtrack_env.world import World
-
-from . import make_policy, tasks
 from .atomic import write_json
+
+# the compiled World and the policies load inside the study, so that --help answers at once
+if TYPE_CHECKING:
+    from . import tasks
 
 LAWS = ("feedback", "lgvf")
 
 
 def flown_ranges(policy: str, task: tasks.Task, seeds) -> tuple[np.ndarray, object]:
     """``(M, T + 1, N)`` ranges [m] of every UAV to the true target (step 0 = the start), and the scenario."""
-    from uavtrack_env import scenarios
+    from uavtrack_env import rules, scenarios
+    from uavtrack_env.world import World
+
+    from . import make_policy
 
     sc = scenarios.get(task.scenario, **task.scenario_overrides())
     w = World(sc, num_envs=len(seeds))
@@ -62,6 +66,10 @@ def kappa_max(R: np.ndarray, sc) -> float:
 
 def study(episodes: int, first_seed: int = 1000) -> dict:
     """Per task and law: the statistics the rules' numbers are chosen from (see the module docstring)."""
+    from uavtrack_env import rules
+
+    from . import tasks
+
     seeds = list(range(first_seed, first_seed + episodes))
     if seeds[-1] >= tasks.TRAIN_SEEDS.stop:
         raise ValueError("the study runs on training-range seeds only")

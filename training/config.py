@@ -14,7 +14,11 @@ import math
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-from uavtrack_env import plugins, scenarios
+import uavtrack_env
+from uavtrack_env import plugins
+
+# uavtrack_env.scenarios (the compiled variant tables) loads on first use through the package's
+# lazy names, so that a command line's --help answers in well under a second
 
 #: Transitions in one rollout at most (n_steps x SB3 slots), checked before the env is built
 MAX_ROLLOUT = 10_000_000
@@ -91,9 +95,9 @@ class CommandLineConfig:
     def _check_scenarios(self) -> None:
         if not isinstance(self.overrides, dict):
             raise ValueError(f"overrides must be a dict of scenario fields, got {self.overrides!r}")
-        scenarios.check_overrides(self.overrides)
-        scenarios.get(self.scenario, **self.scenario_overrides())
-        scenarios.get(self.eval_scenario, **self.eval_overrides())
+        uavtrack_env.scenarios.check_overrides(self.overrides)
+        uavtrack_env.scenarios.get(self.scenario, **self.scenario_overrides())
+        uavtrack_env.scenarios.get(self.eval_scenario, **self.eval_overrides())
 
     def _check(self, positive_int=(), nonneg_int=(), positive=(), nonneg=(), finite=()) -> None:
         """``ValueError`` naming the first field outside its range (types included)."""
@@ -118,7 +122,7 @@ class RunConfig(CommandLineConfig):
     eval_scenario: str = opt("paper-2uav", "held-out evaluation scenario")
     overrides: dict = opt({}, "scenario field overrides for training and evaluation (--set key=value)")
     action_repeat: int = opt(10, "simulation steps per decision (the decision interval in s at dt = 1)")
-    reward: str = opt("info_gain", f"team reward: one of {', '.join(scenarios.REWARDS)}")
+    reward: str = opt("info_gain", "team reward: a registered reward (`python -m uavtrack_env.settings` lists them)")
     seed: int = opt(0, "seed of the learner and of training env b (seeded seed + b)")
     gamma: float = opt(0.99, "discount factor, in (0, 1]")
     net_arch: list = opt([64, 64], "hidden layer sizes of the policy and value networks")
@@ -266,14 +270,16 @@ class TrainConfig(RunConfig):
             if n and n not in names:
                 names.append(n)
         for n in names[1:]:
-            scenarios.get(n, **self.eval_overrides())  # an unknown name or a bad override fails here, before training
+            uavtrack_env.scenarios.get(
+                n, **self.eval_overrides()
+            )  # an unknown name or a bad override fails here, before training
         return names
 
     def n_slots(self) -> int:
         """SB3 slots (env x UAV) of the training env: ``num_envs`` split over the mix, or of one scenario."""
         envs = self.mix() if self.scenario_mix else {self.scenario: self.num_envs}
         over = self.scenario_overrides()
-        return sum(n * scenarios.get(name, **over).n_uavs for name, n in envs.items())
+        return sum(n * uavtrack_env.scenarios.get(name, **over).n_uavs for name, n in envs.items())
 
     def mix(self) -> dict:
         """``{scenario: num_envs}`` of ``scenario_mix`` (``num_envs`` split by weight)."""
@@ -285,15 +291,15 @@ class TrainConfig(RunConfig):
     def _check_padded(self) -> None:
         self._check(nonneg_int=("max_partners",))
         if self.scenario_mix:
-            mixed = [scenarios.get(name, **self.scenario_overrides()) for name in self.mix()]
+            mixed = [uavtrack_env.scenarios.get(name, **self.scenario_overrides()) for name in self.mix()]
             if self.max_partners == 0:
                 self.max_partners = max(sc.n_uavs for sc in mixed) - 1
         else:
-            mixed = [scenarios.get(self.scenario, **self.scenario_overrides())]
-        evals = [scenarios.get(n, **self.eval_overrides()) for n in self.eval_scenarios()]
+            mixed = [uavtrack_env.scenarios.get(self.scenario, **self.scenario_overrides())]
+        evals = [uavtrack_env.scenarios.get(n, **self.eval_overrides()) for n in self.eval_scenarios()]
         if self.max_partners:
             for sc in [*mixed, *evals]:
-                scenarios.get(sc, max_partners=self.max_partners)  # names a team too large for the slots
+                uavtrack_env.scenarios.get(sc, max_partners=self.max_partners)  # names a team too large for the slots
         if self.features_extractor not in ("", "partner_set"):
             raise ValueError(f"features_extractor must be '' or 'partner_set', got {self.features_extractor!r}")
         if not isinstance(self.features_extractor_kwargs, dict):
@@ -380,7 +386,7 @@ def config_from_args(cls, argv, prog: str, description: str):
     a = vars(plugins.parse_args(p, argv))  # the plugins' variants exist before the config is checked
     a.pop("plugin")
     try:
-        overrides = scenarios.parse_overrides(a.pop("set"))
+        overrides = uavtrack_env.scenarios.parse_overrides(a.pop("set"))
         if a.get("resume"):
             overrides = _resume_defaults(p, argv, a, overrides)
         return cls(overrides=overrides, **a)

@@ -46,21 +46,22 @@ import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
-from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import CallbackList
-from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
-
-import uavtrack_env
-from baselines.learned import load_ppo, policy_kwargs_from_config
-
-from .callbacks import CsvProgress, EvalAndCheckpoint, StepProgressBar, TrackingMetrics, latest_checkpoint, save_model
 from .config import TrainConfig
+
+# torch, SB3 and the compiled env are imported where they are used, so that `--help` answers
+# in well under a second (tests/test_cli_help.py)
+if TYPE_CHECKING:
+    from stable_baselines3 import PPO
 
 
 def make_env(cfg: TrainConfig):
     """The training VecEnv (monitored; rewards normalised if configured)."""
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    import uavtrack_env
+
     if cfg.scenario_mix:
         base = uavtrack_env.mixed_vector_env(
             cfg.mix(), seed=cfg.seed, max_partners=cfg.max_partners, threads=cfg.env_threads, **cfg.scenario_overrides()
@@ -82,6 +83,10 @@ def make_model(cfg: TrainConfig, env, out: Path | None, seed: bool = True) -> PP
     ``out``: TensorBoard logs go to ``out/tb`` (None: no logs); ``seed=False`` leaves the
     learner unseeded (for envs that cannot be seeded, e.g. SuperSuit's).
     """
+    from stable_baselines3 import PPO
+
+    from baselines.learned import policy_kwargs_from_config
+
     return PPO(
         "MlpPolicy",
         env,
@@ -114,6 +119,8 @@ def init_weights(model: PPO, path: str) -> None:
     The optimiser's moments and the reward normaliser start afresh, as in any new run; refused,
     naming the first differing tensor, unless the two networks have the same layout.
     """
+    from baselines.learned import load_ppo
+
     src = load_ppo(path).policy.state_dict()
     dst = model.policy.state_dict()
     if src.keys() != dst.keys():
@@ -130,6 +137,21 @@ def init_weights(model: PPO, path: str) -> None:
 
 def train(cfg: TrainConfig) -> Path:
     """Run (or resume) training; returns the path of the final model."""
+    import torch
+    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from baselines.learned import load_ppo
+
+    from .callbacks import (
+        CsvProgress,
+        EvalAndCheckpoint,
+        StepProgressBar,
+        TrackingMetrics,
+        latest_checkpoint,
+        save_model,
+    )
+
     torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.out)
     if cfg.resume:

@@ -21,21 +21,49 @@ from .numba_cache import refresh as _refresh_numba_cache
 # before any compiled function is loaded: a cache compiled from other sources is dropped
 _refresh_numba_cache(Path(__file__).resolve().parent)
 
-from . import fim, scenarios  # noqa: E402
-from .parallel import UavTrackParallelEnv  # noqa: E402
-from .scenarios import Scenario  # noqa: E402
-from .team import TeamPicture  # noqa: E402
-from .world import World  # noqa: E402
-
 if TYPE_CHECKING:  # the SB3 and AEC faces import their libraries only when asked for
     from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
+    from . import fim, scenarios
     from .aec import CheckedParallelToAEC
     from .mixed import MixedVecEnv
+    from .parallel import UavTrackParallelEnv
+    from .scenarios import Scenario
+    from .team import TeamPicture
     from .torchrl_face import UavTrackTorchRLEnv
     from .vector import UavTrackVecEnv
+    from .world import World
 
 __version__ = "0.1.0"
+
+#: Names imported on first use (PEP 562), so ``import uavtrack_env`` (every CLI's ``--help``,
+#: ``uavtrack_env.plugins``, ``uavtrack_env.settings``) loads no compiled kernel, PettingZoo
+#: or SciPy until something needs them: ``{name: (submodule, attribute or None)}``
+_LAZY = {
+    "fim": ("fim", None),
+    "scenarios": ("scenarios", None),
+    "Scenario": ("scenarios", "Scenario"),
+    "UavTrackParallelEnv": ("parallel", "UavTrackParallelEnv"),
+    "TeamPicture": ("team", "TeamPicture"),
+    "World": ("world", "World"),
+}
+
+
+def __getattr__(name: str):
+    import importlib
+    import importlib.util
+
+    if name in _LAZY:
+        module, attr = _LAZY[name]
+        value = importlib.import_module(f"{__name__}.{module}")
+        value = value if attr is None else getattr(value, attr)
+    elif not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+        value = importlib.import_module(f"{__name__}.{name}")  # uavtrack_env.world and the like
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "parallel_env",
@@ -61,6 +89,8 @@ def parallel_env(
 
     ``max_cycles``: decisions per episode, PettingZoo's usual option (sets the horizon).
     """
+    from .parallel import UavTrackParallelEnv
+
     return UavTrackParallelEnv(scenario, render_mode=render_mode, max_cycles=max_cycles, **overrides)
 
 

@@ -33,7 +33,7 @@ demo: $(STAMP)
 	$(BIN)/python -m baselines.leaderboard --quick --replay feedback ppo:ppo_paper-2uav --out out/demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 -q
+	$(BIN)/python -m pytest -n 2 -q --durations=15
 
 # ruff (pinned in the lint extra, configured in pyproject.toml): lint, and the format checked, not applied
 lint: $(STAMP)

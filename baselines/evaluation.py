@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from uavtrack_env import rules, scenarios
-from uavtrack_env.models import filters
 from uavtrack_env.models.fim import bearing_separations
 from uavtrack_env.models.targets import truth_in_model_order
 from uavtrack_env.observations import observe
@@ -38,7 +37,8 @@ SERIES = (
 )
 #: Track status per step (TeamPicture's fields of the same names; the three counters are cumulative over the episode)
 TRACK_SERIES = ("track_consistent", "steps_since_detection", "gated_scans", "track_reinits", "iterated_updates")
-_TRACK_COLS = (filters.ST_SINCE, filters.ST_GATED, filters.ST_REINIT, filters.ST_ITERATED)
+#: their ``filters.TRACK_STATUS`` fields (after ``track_consistent``, read from ``inconsistent``)
+_TRACK_COLS = ("since", "gated", "reinit", "iterated")
 
 
 @dataclass
@@ -191,9 +191,9 @@ class _Recorder:
         start = np.tile(self.start_range, (S, 1))
         put("corridor_excess", (rng - rules.corridor(start, flat["t"][:, None] * sc.dt, sc)).max(axis=1))
         status = flat["status"]
-        put("track_consistent", status[:, filters.ST_INCONSISTENT] == 0)
+        put("track_consistent", status["inconsistent"] == 0)
         for key, col in zip(TRACK_SERIES[1:], _TRACK_COLS):
-            put(key, status[:, col])
+            put(key, status[col])
         if self.record_tracks:
             P0 = b["P"][:, 0]
             self._track_parts.append(

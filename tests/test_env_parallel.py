@@ -332,7 +332,7 @@ def test_infos_kept_across_steps_do_not_change_and_read_late_are_the_step_s():
             "covariance": w.P[0].copy(),
             "delta": bearing_separations(w.uav_pos, w.estimate_xy)[0],
             "time": float(w.t[0] * env.scenario.dt),
-            "gated_scans": int(w.track_status[0, 2]),
+            "gated_scans": int(w.track_status["gated"][0]),
             "target": truth_in_model_order(w.truth, w.motion_model)[0].copy(),
         }
 

@@ -317,7 +317,7 @@ def test_run_episodes_every_step_equals_a_step_by_step_evaluation(monkeypatch):
             "min_sep": metrics.min_separation(w.uav_pos),
             "corridor_excess": (r - rules.corridor(start, (k + 1) * sc.dt, sc)).max(axis=1),
             "reward": w.last_reward,
-            "steps_since_detection": w.track_status[:, 1],
+            "steps_since_detection": w.track_status["since"],
         }
         for key, v in want.items():
             assert np.array_equal(s[key][:, k], v), (key, k)

@@ -601,7 +601,7 @@ def _tpar(sc=None):
 
 def _track_update(model, x, P, uav, z, status=None, use=None):
     B = 1
-    status = np.zeros((B, filters.N_STATUS), np.int64) if status is None else status
+    status = filters.track_status(B) if status is None else status
     nis_buf = np.zeros((B, 20, 2))
     use = np.ones((B, len(uav)), bool) if use is None else use
     Y = np.linalg.inv(P)[None]
@@ -627,7 +627,7 @@ def test_track_update_is_the_plain_fuse_for_a_narrow_prior():
         sigma_theta=ST,
     )
     assert np.array_equal(xo, xf) and np.array_equal(Yo, Yf) and np.array_equal(Po, Pf)
-    assert status[0, filters.ST_GUARDED] == 0 and status[0, filters.ST_SINCE] == 0
+    assert status["guarded"][0] == 0 and status["since"][0] == 0
 
 
 def test_track_update_modes_by_nonlinearity_index():
@@ -636,13 +636,13 @@ def test_track_update_modes_by_nonlinearity_index():
     x, P, uav, z = _wide_problem(model, seed=0, spread=3000.0)
     (xo, _, Po), status, _ = _track_update(model, x, P, uav, z)
     np.testing.assert_array_equal(xo[0], _info_update(model, x, P, uav, z, converted=True)[0])
-    assert status[0, filters.ST_REINIT] == 1 and status[0, filters.ST_ITERATED] == 0
+    assert status["reinit"][0] == 1 and status["iterated"][0] == 0
     # ~700 m wide: 1 < eta < 10, the iterated update
     x, P, uav, z = _wide_problem(model, seed=0, spread=700.0)
     lam = np.linalg.eigvalsh(P[np.ix_([0, 2], [0, 2])])[-1]
     assert 1 < lam / (z[:, 0].min() * SR) < 10
     (xo, _, _), status, _ = _track_update(model, x, P, uav, z)
-    assert status[0, filters.ST_ITERATED] == 1 and status[0, filters.ST_REINIT] == 0
+    assert status["iterated"][0] == 1 and status["reinit"][0] == 0
     assert not np.array_equal(xo[0], _info_update(model, x, P, uav, z)[0])
 
 
@@ -651,9 +651,9 @@ def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
     x, P, uav, z = _wide_problem(model, seed=4, spread=1000.0)
     x = x.copy()
     x[0] += 15_000.0  # 15 sigma off: every scan is gated
-    status = np.zeros((1, filters.N_STATUS), np.int64)
+    status = filters.track_status(1)
     (xo, Yo, Po), status, nis_buf = _track_update(model, x, P, uav, z, status=status)
-    assert status[0, filters.ST_GATED] == 2 and status[0, filters.ST_GATED_RUN] == 1
+    assert status["gated"][0] == 2 and status["gated_run"][0] == 1
     xp, _, _ = filters.fuse(
         x[None],
         np.linalg.inv(P)[None],
@@ -665,8 +665,8 @@ def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
         sigma_theta=ST,
     )
     np.testing.assert_array_equal(xo, xp)  # nothing fused: the prediction
-    assert status[0, filters.ST_INCONSISTENT] == 20 and status[0, filters.ST_SINCE] == 1  # flagged: 20 passes to clear
-    status[0, filters.ST_GATED_RUN] = 2  # the third gated step in a row restarts the track
+    assert status["inconsistent"][0] == 20 and status["since"][0] == 1  # flagged: 20 passes to clear
+    status["gated_run"][0] = 2  # the third gated step in a row restarts the track
     (xo, Yo, Po), status, _ = _track_update(model, x, P, uav, z, status=status)
     xi, Yi, Pi = filters.initialise(
         uav[None],
@@ -682,8 +682,29 @@ def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
     )
     np.testing.assert_allclose(xo, xi, atol=1e-6)
     np.testing.assert_allclose(Yo, Yi, rtol=1e-9)
-    assert status[0, filters.ST_REINIT] == 1 and status[0, filters.ST_AGE] == 0
-    assert status[0, filters.ST_INCONSISTENT] == 0
+    assert status["reinit"][0] == 1 and status["age"][0] == 0
+    assert status["inconsistent"][0] == 0
+
+
+def test_track_update_refuses_options_or_status_of_another_kind():
+    """The track options are a TrackParams and the status TRACK_STATUS records: the old float
+    array of options and (B, 9) int64 columns are refused, not read by position."""
+    model = cv_model(1.0, 0.01)
+    x, P, uav, z = _wide_problem(model, seed=1, spread=50.0)
+    kw = dict(uav_xy=uav[None], z=z[None], use=np.ones((1, 2), bool), model=model, sigma_r=SR, sigma_theta=ST)
+    prior = (x[None], P[None], np.linalg.inv(P)[None])
+    nis_buf = np.zeros((1, 20, 2))
+    with pytest.raises(TypeError, match="TrackParams"):
+        filters.track_update(*prior, **kw, params=np.array(_tpar()), status=filters.track_status(1), nis_buf=nis_buf)
+    with pytest.raises(ValueError, match="TRACK_STATUS records"):
+        filters.track_update(*prior, **kw, params=_tpar(), status=np.zeros((1, 9), np.int64), nis_buf=nis_buf)
+    with pytest.raises(TypeError, match="TRACK_STATUS"):
+        filters.status_columns(np.zeros((1, 9), np.int64))
+    status = filters.track_status(3)
+    status["reinit"] = [1, 2, 3]
+    cols = filters.status_columns(status)  # a view, one column a field in declaration order
+    assert cols.shape == (3, len(filters.TRACK_STATUS.names)) and np.shares_memory(cols, status)
+    np.testing.assert_array_equal(cols[:, filters.TRACK_STATUS.names.index("reinit")], [1, 2, 3])
 
 
 def test_the_flag_clears_only_after_a_full_window_of_passing_tests():
@@ -692,7 +713,7 @@ def test_the_flag_clears_only_after_a_full_window_of_passing_tests():
     until the window's sum first drops below its quantile (which the 4th step's would)."""
     model = cv_model(1.0, 0.01)
     x, P, uav, z = _wide_problem(model, seed=1, spread=50.0)  # narrow: the plain update, NIS ~ chi2(4)
-    status = np.zeros((1, filters.N_STATUS), np.int64)
+    status = filters.track_status(1)
     nis_buf = np.zeros((1, 4, 2))
     nis_buf[0, 3] = (1e6, 2.0)  # an old failing entry, overwritten by the 4th step
     flags, sums = [], []
@@ -701,7 +722,7 @@ def test_the_flag_clears_only_after_a_full_window_of_passing_tests():
             x[None], P[None], np.linalg.inv(P)[None], uav_xy=uav[None], z=z[None], use=np.ones((1, 2), bool),
             model=model, sigma_r=SR, sigma_theta=ST, params=_tpar(), status=status, nis_buf=nis_buf,
         )  # fmt: skip
-        flags.append(int(status[0, filters.ST_INCONSISTENT]))
+        flags.append(int(status["inconsistent"][0]))
         sums.append(nis_buf[0, :, 0].sum())
     assert sums[3] < 50 < sums[2]  # the failing entry left the window at the 4th step
     assert flags == [4, 4, 4, 3, 2, 1, 0, 0]

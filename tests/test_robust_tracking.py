@@ -92,8 +92,8 @@ def test_nominal_numbers_equal_the_filter_before_track_management(name):
     np.testing.assert_allclose(rms, _BEFORE[name][0], rtol=1e-12, atol=0)
     np.testing.assert_allclose(final_x, _BEFORE[name][1], rtol=1e-12, atol=0)
     ts = w.track_status
-    assert (ts[:, filters.ST_GUARDED] == 0).all() and (ts[:, filters.ST_GATED] == 0).all()
-    assert (ts[:, filters.ST_REINIT] == 0).all() and (ts[:, filters.ST_ITERATED] == 0).all()
+    assert (ts["guarded"] == 0).all() and (ts["gated"] == 0).all()
+    assert (ts["reinit"] == 0).all() and (ts["iterated"] == 0).all()
 
 
 def _policy_run(name, policy, seeds, **over):
@@ -133,8 +133,8 @@ def _policy_run(name, policy, seeds, **over):
 def test_nominal_policies_never_trigger_track_management(name, policy, seeds):
     w, xs, eta = _policy_run(name, policy, seeds)
     ts = w.track_status
-    assert (ts[:, filters.ST_GUARDED] == 0).all(), ts
-    assert (ts[:, filters.ST_REINIT] == 0).all() and (ts[:, filters.ST_GATED] == 0).all()
+    assert (ts["guarded"] == 0).all(), ts
+    assert (ts["reinit"] == 0).all() and (ts["gated"] == 0).all()
     # not by a hair: the widest prior any scan met is far below the iterate threshold
     assert eta < 0.2 * w.scenario.track_iterate_index, eta
     w_off, xs_off, _ = _policy_run(name, policy, seeds, **OFF)
@@ -163,7 +163,7 @@ def test_shipped_model_never_triggers_track_management():
         return w, np.array(xs)
 
     w, xs = run()
-    assert (w.track_status[:, filters.ST_GUARDED] == 0).all()
+    assert (w.track_status["guarded"] == 0).all()
     assert np.array_equal(xs, run(**OFF)[1])
 
 
@@ -173,7 +173,7 @@ def test_shipped_model_never_triggers_track_management():
 def test_nominal_policies_never_trigger_track_management_many_seeds(name, policy):
     seeds = tuple(range(4)) if policy == "rho" else tuple(range(16))
     w, _, eta = _policy_run(name, policy, seeds)
-    assert (w.track_status[:, filters.ST_GUARDED] == 0).all()
+    assert (w.track_status["guarded"] == 0).all()
     assert eta < 0.2 * w.scenario.track_iterate_index, eta
 
 
@@ -337,8 +337,8 @@ def _fly(w, acts):
 def test_track_status_replays_bit_for_bit_and_ignores_threads():
     acts = np.random.default_rng(0).uniform(-1, 1, (600, 6, 2, 2))
     batch = _fly(_sparse_world(6), acts)
-    assert batch.track_status[:, filters.ST_GUARDED].sum() > 0  # the new logic really ran
-    assert batch.track_status[:, filters.ST_REINIT].sum() > 0
+    assert batch.track_status["guarded"].sum() > 0  # the new logic really ran
+    assert batch.track_status["reinit"].sum() > 0
     threaded = _fly(_sparse_world(6, threads=2), acts)
     for name in ("x", "P", "Y", "track_status", "nis_window"):
         assert np.array_equal(getattr(batch, name), getattr(threaded, name)), name
@@ -376,7 +376,7 @@ def test_corrupted_wide_track_is_gated_flagged_and_restarted():
     assert np.hypot(*(w.estimate_xy[1] - w.target_xy[1])) < 100.0
     # env 0 untouched: the plain filter
     assert team["gated_scans"][0] == 0 and team["track_reinits"][0] == 0
-    assert (w.track_status[0, filters.ST_GUARDED]) == 0
+    assert (w.track_status["guarded"][0]) == 0
 
 
 def test_corrupted_narrow_track_is_flagged_not_gated():

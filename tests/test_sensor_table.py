@@ -256,7 +256,7 @@ def test_a_sensor_that_cannot_initiate_starts_from_the_cue_and_never_restarts():
         assert ref.Y[0, 0, 0] > 1e-4
         for _ in range(30):
             w.step(np.zeros((4, 2)), np.zeros((4, 2)))
-        assert (w.track_status[:, filters.ST_REINIT] == 0).all()
+        assert (w.track_status["reinit"] == 0).all()
     finally:
         SENSOR_TABLE.unregister("no_initiation")
 

@@ -9,7 +9,6 @@ import pytest
 
 import uavtrack_env as ue
 from baselines import make_policy
-from uavtrack_env.models import filters
 from uavtrack_env.team import TeamPicture
 
 
@@ -33,14 +32,14 @@ def test_picture_is_built_from_the_world_arrays():
     np.testing.assert_array_equal(p.covariance, w.P)
     np.testing.assert_array_equal(p.time, w.t * w.scenario.dt)
     for name, col in [
-        ("track_age", filters.ST_AGE),
-        ("steps_since_detection", filters.ST_SINCE),
-        ("gated_scans", filters.ST_GATED),
-        ("track_reinits", filters.ST_REINIT),
-        ("iterated_updates", filters.ST_ITERATED),
+        ("track_age", "age"),
+        ("steps_since_detection", "since"),
+        ("gated_scans", "gated"),
+        ("track_reinits", "reinit"),
+        ("iterated_updates", "iterated"),
     ]:
-        np.testing.assert_array_equal(getattr(p, name), w.track_status[:, col])
-    np.testing.assert_array_equal(p.track_consistent, w.track_status[:, filters.ST_INCONSISTENT] == 0)
+        np.testing.assert_array_equal(getattr(p, name), w.track_status[col])
+    np.testing.assert_array_equal(p.track_consistent, w.track_status["inconsistent"] == 0)
     assert p.track_consistent.dtype == bool
     # delta: the angle at the estimated target between each pair of UAVs, from plain trigonometry
     ex, ey = w.estimate_xy[:, 0], w.estimate_xy[:, 1]
@@ -165,12 +164,12 @@ def _oracle_env(w, b):
         "covariance": w.P[b].copy(),
         "delta": bearing_separations(w.uav_pos, w.estimate_xy)[b],
         "time": (w.t * w.scenario.dt)[b],
-        "track_age": st[filters.ST_AGE],
-        "steps_since_detection": st[filters.ST_SINCE],
-        "gated_scans": st[filters.ST_GATED],
-        "track_reinits": st[filters.ST_REINIT],
-        "iterated_updates": st[filters.ST_ITERATED],
-        "track_consistent": np.bool_(st[filters.ST_INCONSISTENT] == 0),
+        "track_age": st["age"],
+        "steps_since_detection": st["since"],
+        "gated_scans": st["gated"],
+        "track_reinits": st["reinit"],
+        "iterated_updates": st["iterated"],
+        "track_consistent": np.bool_(st["inconsistent"] == 0),
     }
 
 

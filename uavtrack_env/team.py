@@ -20,6 +20,11 @@ from numba import njit
 from .models import filters
 from .models.kinematics import wrap_scalar
 
+# the column of each track-status field in ``World.status_columns`` (the record's declaration order)
+_AGE, _SINCE, _GATED, _REINIT, _ITERATED, _INCONSISTENT = (
+    filters.TRACK_STATUS.names.index(f) for f in ("age", "since", "gated", "reinit", "iterated", "inconsistent")
+)
+
 
 @njit(cache=True, error_model="numpy")
 def _abs_wrapped_differences(phi, out):
@@ -92,7 +97,7 @@ class TeamPicture:
     def of(cls, world) -> TeamPicture:
         """The picture of every env of ``world`` (copies of its public arrays; docs/model.md §6.6)."""
         # one transposed copy of the status: its rows are the counters (views, not five copies)
-        ts = world.track_status.T.copy()
+        ts = world.status_columns.T.copy()
         pic = object.__new__(cls)
         # filled without the frozen dataclass's __init__ (one object.__setattr__ a field, ~3 us of a
         # B = 1 decision): this runs every decision of every face, and the fields are exactly these
@@ -102,12 +107,12 @@ class TeamPicture:
             covariance=world.P.copy(),
             delta=separations(world.uav_pos, world.estimate_xy),
             time=world.t * world.scenario.dt,
-            track_age=ts[filters.ST_AGE],
-            steps_since_detection=ts[filters.ST_SINCE],
-            gated_scans=ts[filters.ST_GATED],
-            track_reinits=ts[filters.ST_REINIT],
-            iterated_updates=ts[filters.ST_ITERATED],
-            track_consistent=ts[filters.ST_INCONSISTENT] == 0,
+            track_age=ts[_AGE],
+            steps_since_detection=ts[_SINCE],
+            gated_scans=ts[_GATED],
+            track_reinits=ts[_REINIT],
+            iterated_updates=ts[_ITERATED],
+            track_consistent=ts[_INCONSISTENT] == 0,
         )
         return pic
 
@@ -239,10 +244,9 @@ class TeamInfo(MutableMapping):
         """Env ``b``'s picture of ``world`` now (copied at once; its arrays are made when first read)."""
         N, n = world.n_uavs, world.x.shape[1]
         f = np.empty(4 * N + n + n * n)
-        i = np.empty(world.track_status.shape[1] + 1, dtype=np.int64)
-        _pack_env(
-            b, world.uav_pos, world.uav_heading, world.uav_speed, world.x, world.P, world.track_status, world.t, f, i
-        )
+        status = world.status_columns
+        i = np.empty(status.shape[1] + 1, dtype=np.int64)
+        _pack_env(b, world.uav_pos, world.uav_heading, world.uav_speed, world.x, world.P, status, world.t, f, i)
         return cls(f, i, N, n, world.motion_model.order, world.scenario.dt)
 
     def _fields(self) -> dict:
@@ -258,12 +262,12 @@ class TeamInfo(MutableMapping):
                 "covariance": f[4 * N + n :].reshape(n, n),
                 "delta": separations(uav[None, :, :2], est[None, :: self._order])[0],
                 "time": (st[-1:] * self._dt)[0],
-                "track_age": st[filters.ST_AGE],
-                "steps_since_detection": st[filters.ST_SINCE],
-                "gated_scans": st[filters.ST_GATED],
-                "track_reinits": st[filters.ST_REINIT],
-                "iterated_updates": st[filters.ST_ITERATED],
-                "track_consistent": st[filters.ST_INCONSISTENT] == 0,
+                "track_age": st[_AGE],
+                "steps_since_detection": st[_SINCE],
+                "gated_scans": st[_GATED],
+                "track_reinits": st[_REINIT],
+                "iterated_updates": st[_ITERATED],
+                "track_consistent": st[_INCONSISTENT] == 0,
             }
         return d
 

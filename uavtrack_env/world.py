@@ -63,7 +63,7 @@ class WorldState(NamedTuple):
     estimate, covariance and information; ``z`` ``(B, N, d)`` and ``detected`` ``(B, N)``: the
     last scan; ``t`` ``(B,)`` int64 steps taken this episode; ``keys`` the envs' stream keys
     (``models.rng``); ``info_logdet`` ``(B,)``: log det of the position information;
-    ``track_status`` ``(B, tracking.N_STATUS)`` int64 (columns ``tracking.ST_*``, see
+    ``track_status`` ``(B,)`` ``tracking.TRACK_STATUS`` records (int64 counters by name, see
     ``World.team()``) and ``nis_window`` ``(B, W, 2)``: the windowed NIS test's (NIS, dof) per
     step with a scan; ``start_range`` ``(B, N)``: each UAV's range to the true target at reset,
     the arrival corridor's start (``rules.py``); ``truth_aux`` ``(B, k)``: the true motion's own
@@ -312,7 +312,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             borrow(aux_b),
         )
         scans_b, post_b = Scans(pos_b, z_b, det_b), Estimate(x_b, P_b, Y_b)
-        track_b = TrackState(borrow(tk_b), borrow(nis_b))
+        track_b = TrackState(tk_b, borrow(nis_b))  # a record row is a pointer: nothing to count
         key = s.keys[b]
         tot = 0.0
         last_reward[b] = 0.0
@@ -434,7 +434,7 @@ class World:
         truth ``(B, 6)`` as ``[x, vx, ax, y, vy, ay]``; truth_aux ``(B, k)`` the true motion's own states;
         x ``(B, n)``, P and Y ``(B, n, n)``: the fused estimate, covariance, information;
         t ``(B,)`` steps taken this episode; z ``(B, N, 2)`` and detected ``(B, N)``: last scan;
-        track_status ``(B, tracking.N_STATUS)`` and nis_window ``(B, W, 2)``: the track status.
+        track_status ``(B,)`` (``tracking.TRACK_STATUS`` records) and nis_window ``(B, W, 2)``: the track status.
 
     Steps and resets update these arrays in place: copy what you keep (``team()``,
     ``truth_state()`` and the env faces' observations and infos are copies already).
@@ -480,7 +480,7 @@ class World:
                 t=np.zeros(B, dtype=np.int64),
                 keys=rng.keys_from_seeds([None] * B),
                 info_logdet=np.zeros(B),
-                track_status=np.zeros((B, tracking.N_STATUS), dtype=np.int64),
+                track_status=tracking.track_status(B),
                 nis_window=np.zeros((B, sc.track_nis_window, 2)),
                 start_range=np.zeros((B, N)),
                 truth_aux=np.zeros((B, self.truth_motion.aux_states)),
@@ -545,6 +545,10 @@ class World:
         self._state = state
         self._state_args = tuple(state)  # as the kernel takes it: a plain tuple (typed in C)
         self.__dict__.update(state._asdict())
+        #: ``(B, len(tracking.TRACK_STATUS.names))`` int64 view of :attr:`track_status`, one column a
+        #: field in declaration order (``tracking.status_columns``). Made here, once: numpy's view of a
+        #: structured array costs ~1 us, and the team picture copies the status every decision
+        self.status_columns = tracking.status_columns(state.track_status)
 
     @property
     def state(self) -> WorldState:
@@ -675,7 +679,7 @@ class World:
         self.t[idx] = 0
         self.info_logdet[idx] = position_information_logdet(P, self.motion_model)
         self.track_status[idx] = 0
-        self.track_status[idx, tracking.ST_SINCE] = np.where(det.any(axis=1), 0, 1)
+        self.track_status["since"][idx] = np.where(det.any(axis=1), 0, 1)
         self.nis_window[idx] = 0.0
         self.start_range[idx] = rules.ranges(pos, txy)
         self.started[idx] = True

@@ -35,16 +35,7 @@ from .information_filter import (  # noqa: F401
     spd_inverse_one,
 )
 from .tracking import (  # noqa: F401
-    N_STATUS,
-    ST_AGE,
-    ST_GATED,
-    ST_GATED_RUN,
-    ST_GUARDED,
-    ST_HEAD,
-    ST_INCONSISTENT,
-    ST_ITERATED,
-    ST_REINIT,
-    ST_SINCE,
+    TRACK_STATUS,
     Estimate,
     Scans,
     TrackParams,
@@ -57,7 +48,9 @@ from .tracking import (  # noqa: F401
     nonlinearity_index,
     prior_spread,
     refine_one,
+    status_columns,
     track_params,
+    track_status,
     track_update,
     track_update_one,
 )

@@ -33,9 +33,33 @@ from .targets import MotionModel
 # the update with the steps a tracker adds, each acting only where the prior is *wide*, or after
 # a coast, so that the nominal case runs exactly the plain update.
 
-#: Columns of the per-env track status array (int64).
-ST_AGE, ST_SINCE, ST_GATED, ST_REINIT, ST_GATED_RUN, ST_ITERATED, ST_GUARDED, ST_HEAD, ST_INCONSISTENT = range(9)
-N_STATUS = 9
+#: One env's track status, a record of int64 counters (``World.track_status`` is a ``(B,)`` array
+#: of them; :func:`track_update_one` updates a row in place, field by name): ``age`` steps since
+#: the track (re)started, ``since`` steps since a fused scan, ``gated`` gated scans, ``reinit``
+#: (re)initialisations (converted updates plus restarts), ``gated_run`` consecutive all-gated
+#: steps, ``iterated`` iterated updates, ``guarded`` guarded steps, ``head`` the NIS window's next
+#: slot, ``inconsistent`` passes of the windowed NIS test still needed to clear the flag (0:
+#: consistent). A record, not columns: numba reads and writes a field of a row in place, as it
+#: did a column, and the bytes are those of the int64 columns this once was.
+TRACK_STATUS = np.dtype(
+    [
+        (name, np.int64)
+        for name in ("age", "since", "gated", "reinit", "gated_run", "iterated", "guarded", "head", "inconsistent")
+    ]
+)
+
+
+def track_status(n_envs: int) -> np.ndarray:
+    """``(n_envs,)`` zeroed :data:`TRACK_STATUS` records (a new track's status)."""
+    return np.zeros(int(n_envs), dtype=TRACK_STATUS)
+
+
+def status_columns(status: np.ndarray) -> np.ndarray:
+    """``(..., len(TRACK_STATUS.names))`` int64 view of :data:`TRACK_STATUS` records, one column a
+    field in declaration order (for copying many rows or fields at once)."""
+    if status.dtype != TRACK_STATUS:
+        raise TypeError(f"want TRACK_STATUS records, got dtype {status.dtype}")
+    return status.view(np.int64).reshape(status.shape + (len(TRACK_STATUS.names),))
 
 
 class TrackParams(NamedTuple):
@@ -80,8 +104,9 @@ class Scans(NamedTuple):
 
 
 class TrackState(NamedTuple):
-    """One env's track bookkeeping, updated in place: ``status`` ``(N_STATUS,)`` int64 (columns
-    ``ST_*``) and ``nis`` ``(W, 2)``, the windowed NIS test's (NIS, dof) of the last W scan steps."""
+    """One env's track bookkeeping, updated in place: ``status`` one :data:`TRACK_STATUS` record
+    (a row of ``World.track_status``) and ``nis`` ``(W, 2)``, the windowed NIS test's (NIS, dof)
+    of the last W scan steps."""
 
     status: np.ndarray
     nis: np.ndarray
@@ -241,13 +266,13 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
        prior, counted as iterated: the tangents at the measured points would otherwise fix
        the position where no range arc passes, with a covariance that believes it.
 
-    Status (``status`` row, columns ``ST_*``): steps since (re)start, steps since a fused scan,
+    Status (the :data:`TRACK_STATUS` record ``track.status``, fields by name): steps since (re)start, steps since a fused scan,
     gated scans, (re)initialisations (converted updates plus restarts), iterated updates,
     guarded steps, and the windowed NIS test: ``nis_buf`` ``(W, 2)`` keeps (NIS, dof) of the
     last W steps with a scan (gated scans enter with their ``d_i^2``); the track is flagged
     inconsistent when their sum exceeds the chi-square(sum dof) quantile at the normal quantile
     ``tp.nis_z`` (:func:`chi2_upper`), and stays flagged until the test has passed on W
-    steps with scans in a row (``status[ST_INCONSISTENT]`` counts the passes still needed; 0 is
+    steps with scans in a row (``status.inconsistent`` counts the passes still needed; 0 is
     consistent): the flag clears only on a window that holds none of the innovations that failed
     it. A restart clears it.
 
@@ -268,14 +293,14 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
         if use[k]:
             n_det += 1
             eta = max(eta, nonlinearity_index(lam, z[k, 0], sigma_r, min_range))
-    status[ST_AGE] += 1
-    guarded = n_det > 0 and (eta > tp.iterate_index or status[ST_SINCE] + 1 >= tp.gate_coast)
+    status.age += 1
+    guarded = n_det > 0 and (eta > tp.iterate_index or status.since + 1 >= tp.gate_coast)
     extra_nis = 0.0
     n_gated = 0
     if not guarded:
         nis, used = fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch)
     else:
-        status[ST_GUARDED] += 1
+        status.guarded += 1
         converted = eta > tp.init_index
         n_tested = 0
         for k in range(N):
@@ -291,14 +316,14 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
                 use2[k] = False
                 n_gated += 1
                 extra_nis += d2 if np.isfinite(d2) else 1e300
-        status[ST_GATED] += n_gated
+        status.gated += n_gated
         restart = False
         if n_tested > 0 and n_gated == n_tested:
-            status[ST_GATED_RUN] += 1
-            if status[ST_GATED_RUN] >= tp.reinit_gated:
+            status.gated_run += 1
+            if status.gated_run >= tp.reinit_gated:
                 restart = True
         elif n_tested > 0:
-            status[ST_GATED_RUN] = 0
+            status.gated_run = 0
         if restart:
             for k in range(N):
                 if use[k] and z[k, 0] > min_range:
@@ -323,12 +348,12 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
                 refine_one(
                     dims, x_pred, Y_pred, x_out, uav, z, use, sm, int(tp.iterations), x_out, Y_out, P_out, scratch
                 )
-                status[ST_ITERATED] += 1
-            status[ST_REINIT] += 1
-            status[ST_AGE] = 0
-            status[ST_GATED_RUN] = 0
-            status[ST_HEAD] = 0
-            status[ST_INCONSISTENT] = 0  # a new track: nothing of the old one's verdict carries over
+                status.iterated += 1
+            status.reinit += 1
+            status.age = 0
+            status.gated_run = 0
+            status.head = 0
+            status.inconsistent = 0  # a new track: nothing of the old one's verdict carries over
             for w in range(nis_buf.shape[0]):
                 nis_buf[w, 0] = nis_buf[w, 1] = 0.0
             # a restart's "innovation" is against no prior: it says nothing about consistency
@@ -338,34 +363,34 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
                 dims, x_pred, Y_pred, x_pred, uav, z, use2, sm, True, x_out, Y_out, P_out, scratch
             )
             if used > 0:
-                status[ST_REINIT] += 1
+                status.reinit += 1
                 if max_curvature_index(z, use2, sm) > tp.iterate_index:
                     nis, used = refine_one(
                         dims, x_pred, Y_pred, x_out, uav, z, use2, sm, int(tp.iterations),
                         x_out, Y_out, P_out, scratch,
                     )  # fmt: skip
-                    status[ST_ITERATED] += 1
+                    status.iterated += 1
         else:
             # after a mere coast the prior is narrow and the iterations would not move the estimate
             passes = int(tp.iterations) if eta > tp.iterate_index else 1
             nis, used = refine_one(dims, x_pred, Y_pred, x_pred, uav, z, use2, sm, passes, x_out, Y_out, P_out, scratch)
             if passes > 1 and used > 0:
-                status[ST_ITERATED] += 1
-    status[ST_SINCE] = 0 if used > 0 else status[ST_SINCE] + 1
+                status.iterated += 1
+    status.since = 0 if used > 0 else status.since + 1
     if used + n_gated > 0:
         W = nis_buf.shape[0]
-        h = status[ST_HEAD]
+        h = status.head
         nis_buf[h, 0] = nis + extra_nis
         nis_buf[h, 1] = 2.0 * (used + n_gated)
-        status[ST_HEAD] = (h + 1) % W
+        status.head = (h + 1) % W
         tot = dof = 0.0
         for w in range(W):
             tot += nis_buf[w, 0]
             dof += nis_buf[w, 1]
         if tot > chi2_upper(dof, tp.nis_z):
-            status[ST_INCONSISTENT] = W  # W passing tests in a row to clear: a window none of it failed
-        elif status[ST_INCONSISTENT] > 0:
-            status[ST_INCONSISTENT] -= 1
+            status.inconsistent = W  # W passing tests in a row to clear: a window none of it failed
+        elif status.inconsistent > 0:
+            status.inconsistent -= 1
     return used
 
 
@@ -405,7 +430,7 @@ def track_update(
     sensor_params: dict | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Batched :func:`track_update_one` of the prediction ``(x_pred, P_pred, Y_pred)``: ``(x, Y, P)``
-    after the update; ``status`` ``(B, N_STATUS)`` int64 and ``nis_buf`` ``(B, W, 2)`` are updated in
+    after the update; ``status`` ``(B,)`` :data:`TRACK_STATUS` records and ``nis_buf`` ``(B, W, 2)`` are updated in
     place (the prior arrays are not touched).
 
     ``uav_xy``, ``z``, ``use``: the scans as :func:`~uavtrack_env.models.information_filter.fuse`
@@ -415,8 +440,11 @@ def track_update(
     if not isinstance(params, TrackParams):
         raise TypeError(f"params must be a TrackParams (tracking.track_params), got {type(params).__name__}")
     status = np.asarray(status)
-    if status.dtype != np.int64 or status.ndim != 2 or status.shape[1] != N_STATUS or not status.flags.writeable:
-        raise ValueError(f"status must be a writeable (B, {N_STATUS}) int64 array, got {status.dtype}{status.shape}")
+    if status.dtype != TRACK_STATUS or status.ndim != 1 or not status.flags.writeable:
+        raise ValueError(
+            f"status must be a writeable (B,) array of TRACK_STATUS records (tracking.track_status(B)), "
+            f"got {status.dtype}{status.shape}"
+        )
     x_pred = np.array(x_pred, dtype=np.float64)
     Y_pred = np.array(Y_pred, dtype=np.float64)
     P_pred = np.ascontiguousarray(P_pred, dtype=np.float64)

@@ -470,21 +470,18 @@ def _wide_problem(model, seed=0, spread=3000.0, n_uavs=2):
 def _info_update(model, x, P, uav, z, x_lin=None, converted=False):
     n = model.dim
     Y = np.linalg.inv(P)
-    out = [np.empty(n), np.empty((n, n)), np.empty((n, n))]
+    post = filters.Estimate(np.empty(n), np.empty((n, n)), np.empty((n, n)))
     nis, used = filters.info_update_one(
         filters.dims(n),
-        x,
-        Y,
+        filters.Estimate(x, P, Y),
         x if x_lin is None else x_lin,
-        uav,
-        z,
-        np.ones(len(uav), bool),
+        filters.Scans(uav, z, np.ones(len(uav), bool)),
         filters.scan_model(model, SR, ST, 0.0),
         converted,
-        *out,
+        post,
         filters.filter_scratch(n, len(uav)),
     )
-    return (*out, nis, used)
+    return post.x, post.Y, post.P, nis, used
 
 
 @pytest.mark.parametrize("model", [cv_model(1.0, 0.01), singer_model(1.0, 0.9, 0.66)])

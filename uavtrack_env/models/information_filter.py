@@ -88,6 +88,25 @@ SCAN_MODEL_TYPE = types.NamedTuple(
 )
 
 
+class Estimate(NamedTuple):
+    """One env's filter state as the per-env updates (:func:`info_update_one`,
+    ``tracking.track_update_one``) read it (the prior) or write it (the posterior): state ``x``
+    ``(n,)``, covariance ``P`` and information ``Y`` ``(n, n)``."""
+
+    x: np.ndarray
+    P: np.ndarray
+    Y: np.ndarray
+
+
+class Scans(NamedTuple):
+    """One env's scans: sensor positions ``uav`` ``(N, 2)``, measurements ``z`` ``(N, d)`` and
+    ``use`` ``(N,)`` bool, the scans to fuse (the detections)."""
+
+    uav: np.ndarray
+    z: np.ndarray
+    use: np.ndarray
+
+
 class FilterScratch(NamedTuple):
     """Work arrays of one env's filter step, allocated once per kernel call (:func:`filter_scratch`).
 
@@ -361,10 +380,12 @@ def cartesian_innovation(uav, z, px, py, converted):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, converted, x_out, Y_out, P_out, scratch):
+def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
     """One env's information-form scan update, linearised at ``x_lin``; returns ``(nis, n_fused)``.
 
-    ``sm``: the :class:`ScanModel`; ``scratch``: a :class:`FilterScratch` (``L``, ``Linv`` used).
+    ``prior``: the prediction ``x-``, ``Y-`` (an :class:`Estimate`; its ``P`` is not read);
+    ``scans``: the env's :class:`Scans`; ``sm``: the :class:`ScanModel`; ``post``: the
+    :class:`Estimate` written; ``scratch``: a :class:`FilterScratch` (``L``, ``Linv`` used).
 
     Linearised (``converted`` False), each used scan i with ``H_i`` and ``h_i`` taken at ``x_lin``::
 
@@ -385,6 +406,9 @@ def info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, converted, x_o
     or measured when converted) is not above ``min_range`` are skipped.
     """
     n = len(dims)
+    x_pred, Y_pred = prior.x, prior.Y
+    uav, z, use = scans
+    x_out, P_out, Y_out = post
     pi, pj, min_range = sm.pi, sm.pj, sm.min_range
     j00 = j01 = j11 = g0 = g1 = quad = 0.0
     used = 0
@@ -445,7 +469,8 @@ def info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, converted, x_o
 def fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch):
     """One env's EKF measurement update (see :func:`fuse`): :func:`info_update_one` linearised at
     the prediction; returns ``(nis, n_fused)``."""
-    return info_update_one(dims, x_pred, Y_pred, x_pred, uav, z, use, sm, False, x_out, Y_out, P_out, scratch)
+    prior, post = Estimate(x_pred, Y_pred, Y_pred), Estimate(x_out, P_out, Y_out)  # the prior's P is unread
+    return info_update_one(dims, prior, x_pred, Scans(uav, z, use), sm, False, post, scratch)
 
 
 def batch_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, params) -> tuple:

@@ -13,12 +13,13 @@ import numpy as np
 from numba import njit
 
 from .information_filter import (
+    Estimate,
+    Scans,
     batch_scan_args,
     cartesian_innovation,
     dims,
     embed_position,
     filter_scratch,
-    fuse_one,
     info_update_one,
     spd_inverse,
 )
@@ -83,24 +84,6 @@ class TrackParams(NamedTuple):
     nis_z: float
     vel_std: float
     acc_std: float
-
-
-class Estimate(NamedTuple):
-    """One env's filter state as :func:`track_update_one` reads (the prior) or writes it (the
-    posterior): state ``x`` ``(n,)``, covariance ``P`` and information ``Y`` ``(n, n)``."""
-
-    x: np.ndarray
-    P: np.ndarray
-    Y: np.ndarray
-
-
-class Scans(NamedTuple):
-    """One env's scans: sensor positions ``uav`` ``(N, 2)``, measurements ``z`` ``(N, d)`` and
-    ``use`` ``(N,)`` bool, the scans to fuse (the detections)."""
-
-    uav: np.ndarray
-    z: np.ndarray
-    use: np.ndarray
 
 
 class TrackState(NamedTuple):
@@ -170,22 +153,24 @@ def curvature_index(r, a, inv_st2) -> float:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def refine_one(dims, x_pred, Y_pred, x_start, uav, z, use, sm, passes, x_out, Y_out, P_out, scratch):
+def refine_one(dims, prior, x_start, scans, sm, passes, post, scratch):
     """Gauss-Newton passes of the linearised update from ``x_start``; returns ``(nis, n_fused)``.
 
-    Each pass is :func:`info_update_one` linearised at ``x_lin`` (against the prior
-    ``x_pred``, ``Y_pred``), then ``x_lin <- x``; it stops after ``passes`` or once a pass moves
-    the position by under 1 mm. ``x_start = x_pred`` with one pass is the EKF update; from the
-    converted update's result it corrects the tangent-at-the-measurement error
-    (:func:`curvature_index`). ``x_start`` may alias ``x_out``.
+    Each pass is :func:`info_update_one` linearised at ``x_lin`` (against the prior, an
+    :class:`Estimate` whose ``x`` and ``Y`` it reads, on the :class:`Scans` ``scans``), then
+    ``x_lin <- x``; it stops after ``passes`` or once a pass moves the position by under 1 mm.
+    ``x_start = prior.x`` with one pass is the EKF update; from the converted update's result it
+    corrects the tangent-at-the-measurement error (:func:`curvature_index`). ``x_start`` may
+    alias ``post.x``, the :class:`Estimate` written.
     """
     pi, pj = sm.pi, sm.pj
+    x_out = post.x
     x_lin = scratch.x_lin
     for i in range(len(dims)):
         x_lin[i] = x_start[i]
     nis, used = 0.0, 0
     for it in range(passes):
-        nis, used = info_update_one(dims, x_pred, Y_pred, x_lin, uav, z, use, sm, False, x_out, Y_out, P_out, scratch)
+        nis, used = info_update_one(dims, prior, x_lin, scans, sm, False, post, scratch)
         dx, dy = x_out[pi] - x_lin[pi], x_out[pj] - x_lin[pj]
         for i in range(len(dims)):
             x_lin[i] = x_out[i]
@@ -298,9 +283,10 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
     extra_nis = 0.0
     n_gated = 0
     if not guarded:
-        nis, used = fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch)
+        nis, used = info_update_one(dims, prior, x_pred, scans, sm, False, post, scratch)  # fuse_one's update
     else:
         status.guarded += 1
+        gated = Scans(uav, z, use2)  # the scans that pass the gate (use2, filled below)
         converted = eta > tp.init_index
         n_tested = 0
         for k in range(N):
@@ -341,13 +327,9 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
                 std = tp.vel_std if d == 1 else tp.acc_std
                 for q in (pi + d, pj + d):
                     Y_pred[q, q] = 1.0 / std**2
-            nis, used = info_update_one(
-                dims, x_pred, Y_pred, x_pred, uav, z, use, sm, True, x_out, Y_out, P_out, scratch
-            )
+            nis, used = info_update_one(dims, prior, x_pred, scans, sm, True, post, scratch)
             if max_curvature_index(z, use, sm) > tp.iterate_index:
-                refine_one(
-                    dims, x_pred, Y_pred, x_out, uav, z, use, sm, int(tp.iterations), x_out, Y_out, P_out, scratch
-                )
+                refine_one(dims, prior, x_out, scans, sm, int(tp.iterations), post, scratch)
                 status.iterated += 1
             status.reinit += 1
             status.age = 0
@@ -359,21 +341,16 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
             # a restart's "innovation" is against no prior: it says nothing about consistency
             nis, extra_nis, n_gated = 0.0, 0.0, 0
         elif converted:
-            nis, used = info_update_one(
-                dims, x_pred, Y_pred, x_pred, uav, z, use2, sm, True, x_out, Y_out, P_out, scratch
-            )
+            nis, used = info_update_one(dims, prior, x_pred, gated, sm, True, post, scratch)
             if used > 0:
                 status.reinit += 1
                 if max_curvature_index(z, use2, sm) > tp.iterate_index:
-                    nis, used = refine_one(
-                        dims, x_pred, Y_pred, x_out, uav, z, use2, sm, int(tp.iterations),
-                        x_out, Y_out, P_out, scratch,
-                    )  # fmt: skip
+                    nis, used = refine_one(dims, prior, x_out, gated, sm, int(tp.iterations), post, scratch)
                     status.iterated += 1
         else:
             # after a mere coast the prior is narrow and the iterations would not move the estimate
             passes = int(tp.iterations) if eta > tp.iterate_index else 1
-            nis, used = refine_one(dims, x_pred, Y_pred, x_pred, uav, z, use2, sm, passes, x_out, Y_out, P_out, scratch)
+            nis, used = refine_one(dims, prior, x_pred, gated, sm, passes, post, scratch)
             if passes > 1 and used > 0:
                 status.iterated += 1
     status.since = 0 if used > 0 else status.since + 1
@@ -556,4 +533,5 @@ def initialise(
 def _refine_batch(dims, x0, Y0, uav, z, use, sm, passes, x_out, Y_out, P_out):
     scratch = filter_scratch(len(dims), uav.shape[1])
     for b in range(x0.shape[0]):
-        refine_one(dims, x0[b], Y0[b], x0[b], uav[b], z[b], use[b], sm, passes, x_out[b], Y_out[b], P_out[b], scratch)
+        prior, post = Estimate(x0[b], Y0[b], Y0[b]), Estimate(x_out[b], P_out[b], Y_out[b])  # the prior's P is unread
+        refine_one(dims, prior, x0[b], Scans(uav[b], z[b], use[b]), sm, passes, post, scratch)

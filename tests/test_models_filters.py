@@ -609,20 +609,17 @@ def _track_update(model, x, P, uav, z, status=None, use=None):
     return out, status, nis_buf
 
 
+def _plain_fuse(model, x, P, uav, z, use):
+    # the paper's update of one env's prior (x, P) on its scans, as a batch of one
+    Y = np.linalg.inv(P)[None]
+    return filters.fuse(x[None], Y, uav_xy=uav[None], z=z[None], use=use, model=model, sigma_r=SR, sigma_theta=ST)
+
+
 def test_track_update_is_the_plain_fuse_for_a_narrow_prior():
     model = cv_model(1.0, 0.01)
     x, P, uav, z = _wide_problem(model, seed=1, spread=50.0)
     (xo, Yo, Po), status, _ = _track_update(model, x, P, uav, z)
-    xf, Yf, Pf = filters.fuse(
-        x[None],
-        np.linalg.inv(P)[None],
-        uav_xy=uav[None],
-        z=z[None],
-        use=np.ones((1, 2), bool),
-        model=model,
-        sigma_r=SR,
-        sigma_theta=ST,
-    )
+    xf, Yf, Pf = _plain_fuse(model, x, P, uav, z, np.ones((1, 2), bool))
     assert np.array_equal(xo, xf) and np.array_equal(Yo, Yf) and np.array_equal(Po, Pf)
     assert status["guarded"][0] == 0 and status["since"][0] == 0
 
@@ -651,16 +648,7 @@ def test_gated_scans_are_not_fused_and_repeated_gating_restarts_like_a_reset():
     status = filters.track_status(1)
     (xo, Yo, Po), status, nis_buf = _track_update(model, x, P, uav, z, status=status)
     assert status["gated"][0] == 2 and status["gated_run"][0] == 1
-    xp, _, _ = filters.fuse(
-        x[None],
-        np.linalg.inv(P)[None],
-        uav_xy=uav[None],
-        z=z[None],
-        use=np.zeros((1, 2), bool),
-        model=model,
-        sigma_r=SR,
-        sigma_theta=ST,
-    )
+    xp, _, _ = _plain_fuse(model, x, P, uav, z, np.zeros((1, 2), bool))
     np.testing.assert_array_equal(xo, xp)  # nothing fused: the prediction
     assert status["inconsistent"][0] == 20 and status["since"][0] == 1  # flagged: 20 passes to clear
     status["gated_run"][0] = 2  # the third gated step in a row restarts the track

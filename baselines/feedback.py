@@ -416,6 +416,7 @@ class FeedbackGuidance(Policy):
         self,
         scenario,
         model,
+        *,
         k=None,
         law: str = "auto",
         layout: str = "fan",

@@ -217,6 +217,7 @@ class LGVF(Policy):
         self,
         scenario,
         model,
+        *,
         standoff: float = 20_000.0,
         v_d: float | None = None,
         k_v: float = 0.005,

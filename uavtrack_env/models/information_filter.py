@@ -473,7 +473,7 @@ def fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch
     return info_update_one(dims, prior, x_pred, Scans(uav, z, use), sm, False, post, scratch)
 
 
-def batch_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, params) -> tuple:
+def batch_scan_args(uav_xy, z, use, *, model, sigma_r, sigma_theta, min_fuse_range, sensor, params) -> tuple:
     """The batched updates' scan inputs as their kernels take them: ``(uav, z, use, ScanModel)``."""
     return (
         np.ascontiguousarray(uav_xy, dtype=np.float64),
@@ -529,7 +529,17 @@ def fuse(
         dims(model.dim),
         x_pred,
         Y_pred,
-        *batch_scan_args(uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params),
+        *batch_scan_args(
+            uav_xy,
+            z,
+            use,
+            model=model,
+            sigma_r=sigma_r,
+            sigma_theta=sigma_theta,
+            min_fuse_range=min_fuse_range,
+            sensor=sensor,
+            params=sensor_params,
+        ),
         x,
         Y,
         P,

@@ -426,9 +426,8 @@ def track_update(
     Y_pred = np.array(Y_pred, dtype=np.float64)
     P_pred = np.ascontiguousarray(P_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
-    uav, zz, uu, sm = batch_scan_args(
-        uav_xy, z, use, model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params
-    )
+    scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=sensor)
+    uav, zz, uu, sm = batch_scan_args(uav_xy, z, use, model=model, **scan_kw, params=sensor_params)
     _track_update_batch(
         dims(model.dim),
         Estimate(x_pred, P_pred, Y_pred),
@@ -518,7 +517,15 @@ def initialise(
             x[bent],
             Y0,
             *batch_scan_args(
-                uav_xy[bent], z[bent], use[bent], model, sigma_r, sigma_theta, min_fuse_range, sensor, sensor_params
+                uav_xy[bent],
+                z[bent],
+                use[bent],
+                model=model,
+                sigma_r=sigma_r,
+                sigma_theta=sigma_theta,
+                min_fuse_range=min_fuse_range,
+                sensor=sensor,
+                params=sensor_params,
             ),
             int(iterations),
             xb,

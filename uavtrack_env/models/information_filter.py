@@ -474,20 +474,25 @@ def fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch
 
 
 def batch_scan_args(uav_xy, z, use, *, model, sigma_r, sigma_theta, min_fuse_range, sensor, params) -> tuple:
-    """The batched updates' scan inputs as their kernels take them: ``(uav, z, use, ScanModel)``."""
-    return (
+    """The batched updates' scan inputs as their kernels take them: ``(Scans, ScanModel)``, the
+    :class:`Scans` of ``(B, ...)`` arrays."""
+    scans = Scans(
         np.ascontiguousarray(uav_xy, dtype=np.float64),
         np.ascontiguousarray(z, dtype=np.float64),
         np.ascontiguousarray(use, dtype=np.bool_),
-        scan_model(model, sigma_r, sigma_theta, min_fuse_range, sensor=sensor, params=params),
     )
+    return scans, scan_model(model, sigma_r, sigma_theta, min_fuse_range, sensor=sensor, params=params)
 
 
 @njit(cache=True, error_model="numpy")
-def _fuse_batch(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out):
+def _fuse_batch(dims, prior, scans, sm, post):
+    # the records hold (B, ...) arrays; each env's rows go to info_update_one as its records
     scratch = filter_scratch(len(dims), 0)
-    for b in range(x_pred.shape[0]):
-        fuse_one(dims, x_pred[b], Y_pred[b], uav[b], z[b], use[b], sm, x_out[b], Y_out[b], P_out[b], scratch)
+    for b in range(prior.x.shape[0]):
+        env_prior = Estimate(prior.x[b], prior.Y[b], prior.Y[b])  # the prior's P is unread
+        env_scans = Scans(scans.uav[b], scans.z[b], scans.use[b])
+        env_post = Estimate(post.x[b], post.P[b], post.Y[b])
+        info_update_one(dims, env_prior, env_prior.x, env_scans, sm, False, env_post, scratch)  # fuse_one's update
 
 
 def fuse(
@@ -525,23 +530,16 @@ def fuse(
     x_pred = np.ascontiguousarray(x_pred, dtype=np.float64)
     Y_pred = np.ascontiguousarray(Y_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
-    _fuse_batch(
-        dims(model.dim),
-        x_pred,
-        Y_pred,
-        *batch_scan_args(
-            uav_xy,
-            z,
-            use,
-            model=model,
-            sigma_r=sigma_r,
-            sigma_theta=sigma_theta,
-            min_fuse_range=min_fuse_range,
-            sensor=sensor,
-            params=sensor_params,
-        ),
-        x,
-        Y,
-        P,
+    scans, sm = batch_scan_args(
+        uav_xy,
+        z,
+        use,
+        model=model,
+        sigma_r=sigma_r,
+        sigma_theta=sigma_theta,
+        min_fuse_range=min_fuse_range,
+        sensor=sensor,
+        params=sensor_params,
     )
+    _fuse_batch(dims(model.dim), Estimate(x_pred, Y_pred, Y_pred), scans, sm, Estimate(x, P, Y))
     return x, Y, P

@@ -427,11 +427,11 @@ def track_update(
     P_pred = np.ascontiguousarray(P_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
     scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=sensor)
-    uav, zz, uu, sm = batch_scan_args(uav_xy, z, use, model=model, **scan_kw, params=sensor_params)
+    scans, sm = batch_scan_args(uav_xy, z, use, model=model, **scan_kw, params=sensor_params)
     _track_update_batch(
         dims(model.dim),
         Estimate(x_pred, P_pred, Y_pred),
-        Scans(uav, zz, uu),
+        scans,
         sm,
         TrackParams(*(float(v) for v in params)),
         TrackState(status, nis_buf),
@@ -512,33 +512,29 @@ def initialise(
         Y0[:, [i, j]] = 0.0
         Y0[:, :, [i, j]] = 0.0  # the motion prior only: the scans alone place the target
         xb, Yb, Pb = np.empty((bent.size, n)), np.empty_like(Y0), np.empty_like(Y0)
-        _refine_batch(
-            dims(n),
-            x[bent],
-            Y0,
-            *batch_scan_args(
-                uav_xy[bent],
-                z[bent],
-                use[bent],
-                model=model,
-                sigma_r=sigma_r,
-                sigma_theta=sigma_theta,
-                min_fuse_range=min_fuse_range,
-                sensor=sensor,
-                params=sensor_params,
-            ),
-            int(iterations),
-            xb,
-            Yb,
-            Pb,
+        scans, sm = batch_scan_args(
+            uav_xy[bent],
+            z[bent],
+            use[bent],
+            model=model,
+            sigma_r=sigma_r,
+            sigma_theta=sigma_theta,
+            min_fuse_range=min_fuse_range,
+            sensor=sensor,
+            params=sensor_params,
         )
+        _refine_batch(dims(n), Estimate(x[bent], Y0, Y0), scans, sm, int(iterations), Estimate(xb, Pb, Yb))
         x[bent], Y[bent], P[bent] = xb, Yb, Pb
     return x, Y, P
 
 
 @njit(cache=True, error_model="numpy")
-def _refine_batch(dims, x0, Y0, uav, z, use, sm, passes, x_out, Y_out, P_out):
-    scratch = filter_scratch(len(dims), uav.shape[1])
-    for b in range(x0.shape[0]):
-        prior, post = Estimate(x0[b], Y0[b], Y0[b]), Estimate(x_out[b], P_out[b], Y_out[b])  # the prior's P is unread
-        refine_one(dims, prior, x0[b], Scans(uav[b], z[b], use[b]), sm, passes, post, scratch)
+def _refine_batch(dims, prior, scans, sm, passes, post):
+    # the records hold (B, ...) arrays; each env's rows go to refine_one as its records
+    scratch = filter_scratch(len(dims), scans.uav.shape[1])
+    for b in range(prior.x.shape[0]):
+        env_prior = Estimate(prior.x[b], prior.Y[b], prior.Y[b])  # the prior's P is unread
+        env_post = Estimate(post.x[b], post.P[b], post.Y[b])
+        refine_one(
+            dims, env_prior, env_prior.x, Scans(scans.uav[b], scans.z[b], scans.use[b]), sm, passes, env_post, scratch
+        )

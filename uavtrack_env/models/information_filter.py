@@ -530,16 +530,7 @@ def fuse(
     x_pred = np.ascontiguousarray(x_pred, dtype=np.float64)
     Y_pred = np.ascontiguousarray(Y_pred, dtype=np.float64)
     x, Y, P = np.empty_like(x_pred), np.empty_like(Y_pred), np.empty_like(Y_pred)
-    scans, sm = batch_scan_args(
-        uav_xy,
-        z,
-        use,
-        model=model,
-        sigma_r=sigma_r,
-        sigma_theta=sigma_theta,
-        min_fuse_range=min_fuse_range,
-        sensor=sensor,
-        params=sensor_params,
-    )
+    scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=sensor)
+    scans, sm = batch_scan_args(uav_xy, z, use, model=model, **scan_kw, params=sensor_params)
     _fuse_batch(dims(model.dim), Estimate(x_pred, Y_pred, Y_pred), scans, sm, Estimate(x, P, Y))
     return x, Y, P

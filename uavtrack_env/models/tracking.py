@@ -512,17 +512,8 @@ def initialise(
         Y0[:, [i, j]] = 0.0
         Y0[:, :, [i, j]] = 0.0  # the motion prior only: the scans alone place the target
         xb, Yb, Pb = np.empty((bent.size, n)), np.empty_like(Y0), np.empty_like(Y0)
-        scans, sm = batch_scan_args(
-            uav_xy[bent],
-            z[bent],
-            use[bent],
-            model=model,
-            sigma_r=sigma_r,
-            sigma_theta=sigma_theta,
-            min_fuse_range=min_fuse_range,
-            sensor=sensor,
-            params=sensor_params,
-        )
+        scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=sensor)
+        scans, sm = batch_scan_args(uav_xy[bent], z[bent], use[bent], model=model, **scan_kw, params=sensor_params)
         _refine_batch(dims(n), Estimate(x[bent], Y0, Y0), scans, sm, int(iterations), Estimate(xb, Pb, Yb))
         x[bent], Y[bent], P[bent] = xb, Yb, Pb
     return x, Y, P

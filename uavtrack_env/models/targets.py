@@ -363,13 +363,15 @@ def filter_model(scenario: Scenario) -> MotionModel:
 
 
 @njit(cache=True, error_model="numpy")
-def _truth_step_batch(
-    addresses, code, params, F, L, schedule, dt, truth, aux, t, uav, keys, counter, draws, out, aux_out
-):
-    z = np.empty(draws)
+def _truth_step_batch(addresses, code, params, batch, out, aux_out):
+    # batch: a TruthContext whose per-env fields (truth, aux, t, uav, key, counter) hold (B, ...)
+    # arrays and whose z is the scratch; each env's rows go to the entry as its own record
     step = as_truth_step(addresses[code, 0], addresses[code, 1])
-    for b in range(truth.shape[0]):
-        ctx = TruthContext(F, L, schedule, dt, truth[b], aux[b], t[b], uav[b], keys[b], counter[b], z)
+    for b in range(batch.truth.shape[0]):
+        ctx = TruthContext(
+            batch.F, batch.L, batch.schedule, batch.dt, batch.truth[b], batch.aux[b], batch.t[b], batch.uav[b],
+            batch.key[b], batch.counter[b], batch.z,
+        )  # fmt: skip
         step(ctx, params, out[b], aux_out[b])
 
 
@@ -455,24 +457,20 @@ class TrueMotion:
             raise ValueError(f"aux must be a C-contiguous float64 array of shape {(B, self.aux_states)}")
         uav = np.zeros((B, 0, 2)) if uav is None else np.ascontiguousarray(uav, dtype=np.float64)
         aux_out = np.empty_like(aux)
-        _truth_step_batch(
-            self.table.addresses,
-            self.code,
-            self.params,
-            self.F_axis,
-            self.L_axis,
-            self.schedule,
-            float(self.dt),
-            truth,
-            aux,
-            np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))),
-            uav,
-            np.ascontiguousarray(keys, dtype=np.uint64),
-            np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
-            self.noise_draws,
-            out,
-            aux_out,
+        batch = TruthContext(
+            F=self.F_axis,
+            L=self.L_axis,
+            schedule=self.schedule,
+            dt=float(self.dt),
+            truth=truth,
+            aux=aux,
+            t=np.ascontiguousarray(np.broadcast_to(np.asarray(t, dtype=np.float64), (B,))),
+            uav=uav,
+            key=np.ascontiguousarray(keys, dtype=np.uint64),
+            counter=np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
+            z=np.empty(self.noise_draws),
         )
+        _truth_step_batch(self.table.addresses, self.code, self.params, batch, out, aux_out)
         aux[...] = aux_out
         return out
 

@@ -18,6 +18,7 @@ from scipy import stats
 from uavtrack_env import rules
 from uavtrack_env.models import information_filter
 from uavtrack_env.models.fim import bearing_separations, optimal_bearings
+from uavtrack_env.models.sensors import SENSOR_TABLE, sensor_functions
 
 
 def entropy(P: np.ndarray) -> np.ndarray:
@@ -101,9 +102,14 @@ class PCRLB:
     from the scenario's sensor entry (``sensors.SENSOR_TABLE``). It reuses the filter's
     per-env steps (``information_filter.predict_one``/``fuse_one``) linearised at the truth with
     noise-free scans, in one compiled loop over the steps and envs.
+
+    ``sensor`` (and ``sensor_params``, its parameters by name): the bound of the same flown
+    trajectory had every UAV carried that ``SENSOR_TABLE`` entry instead of the scenario's, at the
+    scenario's ``sigma_r`` and ``sigma_theta`` (e.g. ``"bearing_only"``, which no World flies yet:
+    only its information enters the bound, docs/model.md §4.3).
     """
 
-    def __init__(self, world):
+    def __init__(self, world, *, sensor: str | None = None, sensor_params: dict | None = None):
         self.world = world
         self.P = world.P.copy()  # the prior information of the filter's first scan
         model, sc = world.motion_model, world.scenario
@@ -112,6 +118,16 @@ class PCRLB:
         self._sm = information_filter.scan_model(
             model, sc.sigma_r, sc.sigma_theta, sc.min_fuse_range, sensor=sc.sensor, params=sc.sensor_params
         )
+        if sensor is not None:
+            # another entry's information: the bound's update reads only scan_information for P
+            # (its Jacobian and weights meet the z = 0 scans in the discarded state update), so
+            # an entry the filter cannot fly (one-component scans) is bounded exactly too
+            entry = SENSOR_TABLE[sensor]
+            self._sm = self._sm._replace(
+                sensor=entry.code, funcs=sensor_functions(), params=entry.param_values(sensor_params, "sensor")
+            )
+        elif sensor_params is not None:
+            raise ValueError("PCRLB: sensor_params without sensor (the scenario's own come from the scenario)")
 
     def step(self, uav_pos: np.ndarray | None = None) -> np.ndarray:
         """Advance after ``world.step``; returns ``tr`` of the position block of the bound.

@@ -1,4 +1,6 @@
-"""Range/bearing sensors (docs/model.md §1.3): geometry by hand, noise statistics over many envs.
+"""The sensors (docs/model.md §1.3): range/bearing geometry by hand, noise statistics over many
+envs; the one-component entries (bearing_only, range_only): their scans, information, Jacobian,
+RHO's planning pair and its derivative, and the filter's refusal to fly them.
 
 Every random check uses fixed keys (deterministic); tolerances are 6 standard errors.
 """
@@ -8,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from scipy import stats
 
 from uavtrack_env.models import rng, sensors
@@ -108,3 +111,182 @@ def test_planning_information_vjp_matches_central_differences():
         e = 1e-4 * max(abs(d0), abs(d1))
         num = ((tr(d0 + e, d1) - tr(d0 - e, d1)) / (2 * e), (tr(d0, d1 + e) - tr(d0, d1 - e)) / (2 * e))
         np.testing.assert_allclose(g, num, rtol=1e-6)
+
+
+# -- the one-component entries: bearing_only and range_only (docs/model.md §1.3, issue 25) --------
+ONE_COMPONENT = {"bearing_only": ("bearing",), "range_only": ("range",)}
+
+
+def test_each_entry_declares_its_components():
+    table = sensors.SENSOR_TABLE
+    assert table.names[:3] == ("range_bearing", "bearing_only", "range_only")
+    rb = table["range_bearing"].options
+    assert rb["dim"] == 2 and rb["components"] == ("range", "bearing") and rb["initiates"]
+    for name, comps in ONE_COMPONENT.items():
+        o = table[name].options
+        assert o["dim"] == 1 and o["components"] == comps and not o["initiates"]
+        assert o["plan_information"] is not None and o["plan_information_vjp"] is not None
+        assert table[name].params == ()
+
+
+def test_one_component_scans_are_the_columns_of_range_bearings_bit_for_bit():
+    # the same draws: a passive team's bearings are an active team's, so paired runs share noise
+    B, N = 64, 4
+    g = np.random.default_rng(2)
+    uav = g.uniform(-6e4, 6e4, (B, N, 2))
+    tgt = g.uniform(-6e4, 6e4, (B, 2))
+    keys = rng.keys_from_seeds(list(range(B)))
+    counter = np.arange(B, dtype=np.uint64) * np.uint64(rng.STEP_STRIDE)
+    args = (keys, counter, uav, tgt, SR, ST, 7e4, 0.6)
+    z, det = sensors.measure(*args)
+    for name, col in (("range_only", 0), ("bearing_only", 1)):
+        z1, det1 = sensors.measure(*args, sensor=name)
+        assert z1.shape == (B, N, 1)
+        np.testing.assert_array_equal(z1[..., 0], z[..., col])
+        np.testing.assert_array_equal(det1, det)
+    assert 0 < det.mean() < 1  # both the range limit and the misses were exercised
+
+
+def test_one_component_information_is_the_row_HtRinvH_and_its_jacobian_the_derivative():
+    g = np.random.default_rng(4)
+    r = g.uniform(1e2, 1e5, (5, 3))
+    th = g.uniform(-np.pi, np.pi, (5, 3))
+    u = np.stack([np.cos(th), np.sin(th)], axis=-1)
+    w = np.stack([-np.sin(th), np.cos(th)], axis=-1)
+    hand = {
+        "bearing_only": np.einsum("...i,...j->...ij", w, w) / (ST**2 * r[..., None, None] ** 2),
+        "range_only": np.einsum("...i,...j->...ij", u, u) / SR**2,
+    }
+    weights = {"bearing_only": 1 / ST**2, "range_only": 1 / SR**2}
+    for name in ONE_COMPONENT:
+        J = sensors.position_information(r, th, SR, ST, sensor=name)
+        np.testing.assert_allclose(J, hand[name], rtol=1e-12, atol=1e-30)
+        H = sensors.jacobian_position(r, th, sensor=name)
+        assert H.shape == (5, 3, 1, 2)
+        np.testing.assert_allclose(J, weights[name] * np.einsum("...ki,...kj->...ij", H, H), rtol=1e-12)
+        e = sensors.SENSOR_TABLE[name].options
+        # the weights the filter would read, with the second row and weight zero
+        assert e["weights"](3e4, 1 / SR**2, 1 / ST**2, np.zeros(0)) == (weights[name], 0.0)
+        assert e["jacobian"](3e4, 0.6, 0.8, np.zeros(0))[2:] == (0.0, 0.0)
+    # the two parts add to range_bearing's information
+    both = sum(sensors.position_information(r, th, SR, ST, sensor=n) for n in ONE_COMPONENT)
+    np.testing.assert_allclose(both, sensors.position_information(r, th, SR, ST), rtol=1e-12)
+    # the Jacobian rows against central differences of the measurement of the target position
+    uav = np.array([[1e3, -2e3], [4e4, 3e4]])
+    tgt = np.array([2.5e4, 1.5e4])
+    r0, th0 = sensors.range_bearing(uav[None], tgt[None])
+    for name, meas in (
+        ("range_only", lambda t: np.hypot(*(t - uav).T)),
+        ("bearing_only", lambda t: np.arctan2(*(t - uav).T[::-1])),
+    ):
+        H = sensors.jacobian_position(r0, th0, sensor=name)[0, :, 0]
+        num = np.stack([(meas(tgt + e) - meas(tgt - e)) / 2e-3 for e in 1e-3 * np.eye(2)], axis=-1)
+        np.testing.assert_allclose(H, num, rtol=1e-6)
+
+
+@pytest.mark.parametrize("name", list(ONE_COMPONENT))
+def test_one_component_planning_pairs_are_the_information_and_its_exact_derivative(name):
+    # RHO's pair (docs/model.md §3.3): outside the range clamp the entry's own information, inside
+    # a finite continuation; the derivative against central differences on both sides
+    e = sensors.SENSOR_TABLE[name].options
+    plan, vjp, none = e["plan_information"], e["plan_information_vjp"], np.zeros(0)
+    a, c, s0 = 1.0 / 25.0**2, 1.0 / 0.02**2, 100.0**2
+    jb = (0.7, -0.3, 1.9)
+    for d0, d1 in [(3.0e4, -4.0e4), (-7.0e4, 2.0e3), (150.0, 20.0), (60.0, -30.0), (5.0, 1.0)]:
+        s = d0 * d0 + d1 * d1
+        if s > s0:
+            ref = sensors.position_information(np.sqrt(s), np.arctan2(d1, d0), 25.0, 0.02, sensor=name)
+            np.testing.assert_allclose(plan(d0, d1, s, s, a, c, none), [ref[0, 0], ref[0, 1], ref[1, 1]], rtol=1e-12)
+
+        def tr(x, y):
+            s = x * x + y * y
+            j00, j01, j11 = plan(x, y, s, max(s, s0), a, c, none)
+            return jb[0] * j00 + 2 * jb[1] * j01 + jb[2] * j11
+
+        got = vjp(d0, d1, s, max(s, s0), s0, a, c, *jb, none)
+        h = 1e-4 * max(abs(d0), abs(d1))
+        num = ((tr(d0 + h, d1) - tr(d0 - h, d1)) / (2 * h), (tr(d0, d1 + h) - tr(d0, d1 - h)) / (2 * h))
+        np.testing.assert_allclose(got, num, rtol=1e-6, atol=1e-9 * max(abs(g) for g in num))
+    assert np.isfinite(plan(0.0, 0.0, 0.0, s0, a, c, none)).all()  # over the target: finite
+    assert np.isfinite(vjp(0.0, 0.0, 0.0, s0, s0, a, c, *jb, none)).all()
+    assert sensors.planning_functions(name).addresses.shape == (4,)  # RHO can plan with it
+
+
+def test_the_table_checks_the_declared_components():
+    rb = sensors.SENSOR_TABLE["range_bearing"]
+    kw = {k: rb.options[k] for k in ("information", "jacobian", "weights")}
+    cases = [
+        ({"dim": 3, "components": ("a", "b", "c")}, "dim=3 must be 1 or 2"),
+        ({"dim": 1}, r"components=\('range', 'bearing'\) must be a tuple of 1 distinct names"),
+        ({"dim": 1, "components": ("bearing",)}, "fixes no point; give initiates=False"),
+        ({"components": ("range", "range")}, "must be a tuple of 2 distinct names"),
+        ({"components": ["range", "bearing"]}, "must be a tuple"),
+    ]
+    for options, message in cases:
+        with pytest.raises(ValueError, match=message):
+            sensors.SENSOR_TABLE.register("bad_components", rb.kernel, doc="bad", **kw, **options)
+        assert "bad_components" not in sensors.SENSOR_TABLE
+
+
+def test_the_filter_refuses_an_entry_it_cannot_fly_naming_it():
+    assert sensors.filter_refusal("range_bearing") is None
+    assert sensors.sensor_entry("range_bearing") is sensors.SENSOR_TABLE["range_bearing"]
+    for name in ONE_COMPONENT:
+        with pytest.raises(
+            ValueError, match=rf"sensor '{name}' gives 1-component scans.*the filter reads two-component"
+        ):
+            sensors.sensor_entry(name)
+        assert f"{name} is usable for the FIM, geometry and PCRLB helpers" in sensors.filter_refusal(name)
+        assert "issue 25" in sensors.filter_refusal(name)
+
+
+def test_rho_plans_with_a_passive_sensors_information_and_exact_gradient():
+    # RHO's objective and gradient (docs/model.md §3.3) with bearing_only's pair, called through its
+    # address: the oracle is the recursion with fim.position_fim(sensor="bearing_only"). No World
+    # flies bearing_only yet, so the planner is built on range_bearing and handed the passive pair.
+    from types import SimpleNamespace
+
+    from baselines.rho import RecedingHorizon
+    from baselines.rho_objective import plan_sensor
+    from uavtrack_env import scenarios
+    from uavtrack_env.models import filters, fim
+    from uavtrack_env.team import TeamPicture
+    from uavtrack_env.world import World
+
+    sc = scenarios.get("paper-3uav")
+    w = World(sc, 2)
+    w.reset(seeds=[0, 1])
+    for _ in range(40):
+        w.act(np.zeros((2, sc.n_uavs, 2)))
+    team = TeamPicture.of(w)
+    for name in ONE_COMPONENT:
+        pol = RecedingHorizon(sc, w.motion_model, closing_weight=0.0)
+        ctx = pol.context(team)
+        pol._sensor, pol._sensor_keep = plan_sensor(
+            SimpleNamespace(sensor=name, sensor_params={}, sigma_r=sc.sigma_r, sigma_theta=sc.sigma_theta)
+        )
+        assert not pol._sensor.inline
+        u = np.random.default_rng(1).uniform(-0.95, 0.95, (2, sc.n_uavs, pol.Np))
+        f, grad = pol.objective(u, ctx, grad=True)
+        pts, _ = pol.path(u, ctx["pos0"], ctx["psi0"])
+        mm = w.motion_model.power(pol.m)
+        i, j = w.motion_model.pos_idx
+        Y, x, ref = filters.spd_inverse(team.covariance), team.estimate.copy(), np.zeros(2)
+        for step in range(pol.Np):
+            x = x @ mm.F.T
+            J = np.stack(
+                [
+                    fim.position_fim(pts[b, :, step], x[b, [i, j]], sc.sigma_r, sc.sigma_theta, sensor=name)
+                    for b in range(2)
+                ]
+            )
+            Y = filters.spd_inverse(mm.F @ filters.spd_inverse(Y) @ mm.F.T + mm.Q)
+            Y[:, [i, i, j, j], [i, j, i, j]] += J.reshape(-1, 4)
+            ref += -filters.logdet_2x2(filters.position_block(filters.spd_inverse(Y), w.motion_model))
+        np.testing.assert_allclose(f, ref, rtol=1e-9, atol=1e-7)
+        eps = 1e-6
+        steps = eps * np.eye(u.size).reshape(-1, *u.shape)
+        num = np.array([(pol.objective(u + e, ctx)[0] - pol.objective(u - e, ctx)[0]).sum() for e in steps])
+        num = num.reshape(u.shape) / (2 * eps)
+        scale = max(np.abs(num).max(), 1e-3)
+        assert np.abs(grad - num).max() <= 1e-5 * scale + 1e-7, (name, np.abs(grad - num).max(), scale)

@@ -204,3 +204,26 @@ def test_sizes_and_vector_fields_are_bounded_before_any_work(override, field):
     refused when the scenario is built, naming the field and its bound."""
     with pytest.raises(ValueError, match=f"{field}=.*(must|gives)"):
         scenarios.get("paper-2uav", **override)
+
+
+@pytest.mark.parametrize("sensor,component", [("bearing_only", "bearing"), ("range_only", "range")])
+def test_a_sensor_the_filter_cannot_fly_yet_is_refused_before_any_work(sensor, component):
+    # one-component scans (issue 25): the filter's residual reads (range, bearing) pairs, so the
+    # scenario refuses them naming the sensor, whichever face builds it
+    why = rf"sensor='{sensor}' gives 1-component scans \({component}\); the filter reads two-component"
+    with pytest.raises(ValueError, match=why):
+        scenarios.get("paper-2uav", sensor=sensor)
+    with pytest.raises(ValueError, match=why):
+        scenarios.get("paper-3uav", **scenarios.parse_overrides([f"sensor={sensor}"]))
+    with pytest.raises(ValueError, match=why):
+        replace(scenarios.get("paper-2uav"), sensor=sensor)
+    with pytest.raises(ValueError, match=rf"{sensor} is usable for the FIM, geometry and PCRLB helpers.*issue 25"):
+        uavtrack_env.parallel_env("paper-2uav", sensor=sensor)
+    # and a World handed one anyway (validation bypassed) refuses it too, through the filter's lookup
+    sc = scenarios.get("paper-2uav")
+    object.__setattr__(sc, "sensor", sensor)
+    with pytest.raises(ValueError, match=rf"sensor '{sensor}' gives 1-component scans"):
+        uavtrack_env.World(sc, 1)
+    # the settings listing says which entries a World flies
+    assert scenarios.field_bounds("sensor").startswith("one of range_bearing (")
+    assert sensor in scenarios.field_bounds("sensor")

@@ -5,7 +5,9 @@ from .models.fim import (  # noqa: F401
     bearings_from_target,
     det_fim_closed_form,
     geometry_residual,
+    information_weights,
     optimal_bearings,
+    optimal_geometry,
     position_fim,
 )
 
@@ -13,6 +15,8 @@ __all__ = [
     "position_fim",
     "det_fim_closed_form",
     "optimal_bearings",
+    "optimal_geometry",
+    "information_weights",
     "bearing_separations",
     "bearings_from_target",
     "geometry_residual",

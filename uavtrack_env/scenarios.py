@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
 
-from .models.sensors import MAX_UAVS, SENSOR_TABLE
+from .models.sensors import MAX_UAVS, SENSOR_TABLE, filter_refusal
 from .models.targets import FILTER_TABLE, TRUTH_TABLE
 from .rewards import REWARD_TABLE
 
@@ -362,6 +362,11 @@ class Scenario:
         for table in (TRUTH_TABLE, FILTER_TABLE, REWARD_TABLE, SENSOR_TABLE):
             if getattr(self, table.field) not in table:
                 bad(table.field, f"must be one of {table.names}")
+        # a sensor the filter cannot fly yet (one-component scans, issue 25): refused here, before
+        # a World, a pool of workers or a leaderboard starts on it
+        why = filter_refusal(self.sensor)
+        if why is not None:
+            bad("sensor", why)
         for table in PARAM_TABLES:
             entry, pfield = table[getattr(self, table.field)], PARAM_FIELDS[table.field]
             try:
@@ -515,6 +520,12 @@ def field_bounds(name: str) -> str:
             "sensor": SENSOR_TABLE,
         }[name]
         text = "one of " + ", ".join(table.names)
+        if name == "sensor":  # the entries a World cannot fly yet are listed, and refused, apart
+            flown = [s for s in table.names if filter_refusal(s) is None]
+            text = "one of " + ", ".join(flown)
+            if len(flown) < len(table.names):
+                others = ", ".join(s for s in table.names if s not in flown)
+                text += f" ({others}: FIM, geometry, RHO-pair and PCRLB helpers only, issue 25)"
     elif name in PARAM_FIELDS.values():
         text = "the entry's parameters (listed below)"
     elif name == "max_range":

@@ -1,16 +1,24 @@
-"""Fisher information of a UAV team's range/bearing scans and its optimal geometry (docs/model.md §2).
+"""Fisher information of a UAV team's scans and its optimal geometry (docs/model.md §2).
 
 The instantaneous position FIM of N UAVs is ``J_N = sum_i H_i^T R^-1 H_i``. With
-``a = 1/sigma_r^2`` and ``b_i = 1/(sigma_theta r_i)^2``:
+``a = 1/sigma_r^2`` and ``b_i = 1/(sigma_theta r_i)^2``, for range/bearing scans:
 
     det J_N = N a sum_i b_i + sum_{i<j} (a - b_i)(a - b_j) sin^2(delta_ij)
 
 where ``delta_ij`` is the angle at the target between UAVs i and j. Far from the
 target ``b_i << a`` and the ``sin^2`` terms dominate, so spreading the bearings
 (triangulation) pays more than closing the range.
+
+Every helper takes the sensor (an entry of ``sensors.SENSOR_TABLE``, or one per UAV): the
+built-in ``bearing_only`` and ``range_only`` drop one of the two terms (``a = 0`` or ``b_i = 0``
+per UAV, :func:`det_fim_closed_form`); at equal ranges all three share the optimal placements
+(:func:`optimal_bearings`), and :func:`optimal_geometry` finds the optimum numerically where no
+closed form holds (unequal ranges, mixed sensors, user entries).
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from numba import njit
@@ -18,6 +26,11 @@ from numpy.typing import ArrayLike
 
 from .kinematics import wrap_angle
 from .sensors import position_information, range_bearing
+
+#: The entries whose information is ``a_i u u^T + b_i w w^T`` with the scenario's ``a`` and
+#: ``b_i = 1/(sigma_theta r_i)^2`` or zero (docs/model.md §2): which of the two terms each keeps.
+#: The closed forms (:func:`det_fim_closed_form`, :func:`optimal_bearings`) hold for these.
+CLOSED_FORM_SENSORS = {"range_bearing": (True, True), "bearing_only": (False, True), "range_only": (True, False)}
 
 
 def _as_xy(uav_xy, target_xy):
@@ -30,21 +43,66 @@ def _as_xy(uav_xy, target_xy):
     return uav_xy, target_xy
 
 
+def _per_uav(sensor, params, n: int) -> tuple[tuple[str, ...], tuple]:
+    """``(sensors, params)`` one per UAV: a name (and its params dict) for the team, or sequences of ``n``."""
+    if isinstance(sensor, str):
+        return (sensor,) * n, (params,) * n
+    if not isinstance(sensor, Sequence) or not all(isinstance(s, str) for s in sensor):
+        raise ValueError(f"sensor={sensor!r} must be an entry name or a sequence of one name per UAV")
+    if len(sensor) != n:
+        raise ValueError(f"sensor: {len(sensor)} entries for {n} UAVs ({list(sensor)!r})")
+    if params is None:
+        params = (None,) * n
+    elif isinstance(params, Mapping) or len(params) != n:
+        raise ValueError(f"params: per-UAV sensors take one dict (or None) per UAV, got {params!r}")
+    return tuple(sensor), tuple(params)
+
+
 def position_fim(
     uav_xy: ArrayLike,
     target_xy: ArrayLike,
     sigma_r: float = 10.0,
     sigma_theta: float = np.deg2rad(0.1),
     *,
-    sensor: str = "range_bearing",
-    params: dict | None = None,
+    sensor: str | Sequence[str] = "range_bearing",
+    params: dict | Sequence[dict | None] | None = None,
 ) -> np.ndarray:
     """Position Fisher information ``(..., 2, 2)`` of UAVs ``(..., N, 2)`` on a target ``(..., 2)``:
     the sum of each scan's information from ``sensors.SENSOR_TABLE`` entry ``sensor`` (its FIM
-    contribution; ``params`` its parameters by name)."""
+    contribution; ``params`` its parameters by name), or per UAV from ``sensor`` a sequence of
+    ``N`` names (``params`` then one dict or None per UAV)."""
     uav_xy, target_xy = _as_xy(uav_xy, target_xy)
     r, th = range_bearing(uav_xy, target_xy)
-    return position_information(r, th, sigma_r, sigma_theta, sensor=sensor, params=params).sum(axis=-3)
+    if isinstance(sensor, str):
+        return position_information(r, th, sigma_r, sigma_theta, sensor=sensor, params=params).sum(axis=-3)
+    names, plist = _per_uav(sensor, params, r.shape[-1])
+    parts = [
+        position_information(r[..., i], th[..., i], sigma_r, sigma_theta, sensor=s, params=p)
+        for i, (s, p) in enumerate(zip(names, plist))
+    ]
+    return np.sum(parts, axis=0)
+
+
+def information_weights(
+    r: ArrayLike, sigma_r: float = 10.0, sigma_theta: float = np.deg2rad(0.1), *, sensor="range_bearing"
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(a_i, b_i)``, each ``(..., N)``: the range and bearing weights of docs/model.md §2,
+    ``J_i = a_i u u^T + b_i w w^T``, of UAVs at ranges ``r`` carrying ``sensor`` (a closed-form
+    entry of :data:`CLOSED_FORM_SENSORS`, or one per UAV): ``a_i = 1/sigma_r^2`` or 0, ``b_i =
+    1/(sigma_theta r_i)^2`` or 0. ``ValueError`` for an entry without the closed form."""
+    r = np.asarray(r, dtype=np.float64)
+    names, _ = _per_uav(sensor, None, r.shape[-1])
+    unknown = sorted({s for s in names if s not in CLOSED_FORM_SENSORS})
+    if unknown:
+        raise ValueError(
+            f"sensor {unknown[0]!r} has no closed form here (the closed forms cover {sorted(CLOSED_FORM_SENSORS)}); "
+            "use position_fim and optimal_geometry"
+        )
+    keep_a = np.array([CLOSED_FORM_SENSORS[s][0] for s in names])
+    keep_b = np.array([CLOSED_FORM_SENSORS[s][1] for s in names])
+    a = np.where(keep_a, 1.0 / sigma_r**2, 0.0) * np.ones_like(r)
+    b = np.where(keep_b, 1.0 / (sigma_theta * r) ** 2, 0.0)
+    return a, b
 
 
 def _bearing_from_target(ux, uy, tx, ty):
@@ -71,11 +129,28 @@ def bearing_separations(uav_xy: ArrayLike, target_xy: ArrayLike) -> np.ndarray:
 
 
 def det_fim_closed_form(
-    uav_xy: ArrayLike, target_xy: ArrayLike, sigma_r: float = 10.0, sigma_theta: float = np.deg2rad(0.1)
+    uav_xy: ArrayLike,
+    target_xy: ArrayLike,
+    sigma_r: float = 10.0,
+    sigma_theta: float = np.deg2rad(0.1),
+    *,
+    sensor: str | Sequence[str] = "range_bearing",
 ) -> np.ndarray:
-    """``det J_N`` by the closed form of docs/model.md §2 (``(...)``)."""
+    """``det J_N`` by the closed form of docs/model.md §2 (``(...)``), for ``sensor`` a closed-form
+    entry (:data:`CLOSED_FORM_SENSORS`) or one per UAV: with per-UAV weights ``(a_i, b_i)``
+    (:func:`information_weights`),
+    ``det J_N = sum_i a_i b_i + sum_{i<j} [a_i b_j + a_j b_i + (a_i - b_i)(a_j - b_j) sin^2 delta_ij]``
+    (bearing only: ``sum_{i<j} b_i b_j sin^2 delta_ij``; range only: ``a^2 sum_{i<j} sin^2 delta_ij``)."""
     uav_xy, target_xy = _as_xy(uav_xy, target_xy)
     r, _ = range_bearing(uav_xy, target_xy)
+    if sensor != "range_bearing":
+        a, b = information_weights(r, sigma_r, sigma_theta, sensor=sensor)
+        sin2 = np.sin(bearing_separations(uav_xy, target_xy)) ** 2
+        ai, aj, bi, bj = a[..., :, None], a[..., None, :], b[..., :, None], b[..., None, :]
+        pair = ai * bj + aj * bi + (ai - bi) * (aj - bj) * sin2
+        iu = np.triu_indices(r.shape[-1], 1)
+        return (a * b).sum(axis=-1) + pair[..., iu[0], iu[1]].sum(axis=-1)
+    # range_bearing: the shared-a form, as it always was computed
     n = r.shape[-1]
     a = 1.0 / sigma_r**2
     b = 1.0 / (sigma_theta * r) ** 2
@@ -93,21 +168,102 @@ def geometry_residual(phi: ArrayLike) -> np.ndarray:
     return np.abs(np.exp(2j * phi).sum(axis=-1)) / phi.shape[-1]
 
 
-def optimal_bearings(n: int, layout: str = "fan", center: float = 0.0) -> np.ndarray:
+def optimal_bearings(n: int, layout: str = "fan", center: float = 0.0, *, sensor: str = "range_bearing") -> np.ndarray:
     """Bearings (from the target) of an optimal placement of ``n`` UAVs at equal range.
 
     ``"fan"``: ``phi_i = center + (i - (n-1)/2) pi / n``, optimal for any n >= 1
     (n = 2: 90 deg apart; n = 3: 60/120 deg). ``"paired"`` (even n >= 4): the fan of
     n/2 slots with each slot taken twice, UAV i in slot ``i mod n/2``; for n = 4 this is
     the paper's two pairs 90 deg apart (delta_13 = delta_24 = 0).
+
+    ``sensor``: every entry of :data:`CLOSED_FORM_SENSORS` has these optima (docs/model.md §2: at
+    equal ranges ``det J_N`` is ``N^2 a b + (a - b)^2 S``, ``b^2 S`` or ``a^2 S`` with
+    ``S = sum_{i<j} sin^2 delta_ij``, all largest where ``sum_i e^{2j phi_i} = 0``); another entry
+    is refused (:func:`optimal_geometry` finds its optimum numerically).
     """
     if not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
+    if sensor not in CLOSED_FORM_SENSORS:
+        raise ValueError(
+            f"sensor {sensor!r} has no closed-form optimum here (those cover {sorted(CLOSED_FORM_SENSORS)}); "
+            "use optimal_geometry"
+        )
     if layout == "fan":
         return wrap_angle(center + (np.arange(n) - (n - 1) / 2.0) * np.pi / n)
     if layout == "paired":
         if n < 4 or n % 2:
             raise ValueError(f"layout 'paired' needs an even n >= 4, got n={n}")
-        half = optimal_bearings(n // 2, "fan", center)
+        half = optimal_bearings(n // 2, "fan", center, sensor=sensor)
         return half[np.arange(n) % (n // 2)]
     raise ValueError(f"unknown layout {layout!r}; use 'fan' or 'paired'")
+
+
+def _bearing_logdet(phi, r, sigma_r, sigma_theta, names, plist, h):
+    """``log det J_N`` of UAVs at ranges ``r`` and bearings ``phi`` (from the target), and its
+    gradient in ``phi`` (each UAV's information differentiated by central differences of step ``h``)."""
+    n = len(phi)
+    # the line of sight from UAV i to the target is the bearing from the target plus pi; phi - h,
+    # phi and phi + h in one call per UAV
+    th = np.stack([phi - h, phi, phi + h]) + np.pi
+    J = np.stack(
+        [
+            position_information(np.full(3, r[i]), th[:, i], sigma_r, sigma_theta, sensor=s, params=p)
+            for i, (s, p) in enumerate(zip(names, plist))
+        ]
+    )  # (N, 3, 2, 2)
+    total = J[:, 1].sum(axis=0)
+    sign, logdet = np.linalg.slogdet(total)
+    # a rank-deficient J (one range-only UAV, collinear bearing-only ones) rounds to a det of
+    # ~1e-16 of its trace squared: singular, not a placement that fixes the position
+    if sign <= 0 or np.exp(logdet) <= 1e-13 * np.trace(total) ** 2:
+        return -np.inf, np.zeros(n)
+    inv = np.linalg.inv(total)
+    dJ = (J[:, 2] - J[:, 0]) / (2.0 * h)
+    return logdet, np.einsum("ij,nji->n", inv, dJ)
+
+
+def optimal_geometry(
+    ranges: ArrayLike,
+    sigma_r: float = 10.0,
+    sigma_theta: float = np.deg2rad(0.1),
+    *,
+    sensor: str | Sequence[str] = "range_bearing",
+    params: dict | Sequence[dict | None] | None = None,
+    starts: int = 24,
+    seed: int = 0,
+) -> tuple[np.ndarray, float]:
+    """Bearings ``phi`` ``(N,)`` (seen from the target, in (-pi, pi]) of UAVs at the fixed
+    ``ranges`` ``(N,)`` that maximise ``log det J_N`` (docs/model.md §2), and that maximum, found
+    numerically: BFGS from ``starts`` random starts drawn with ``seed`` (no closed form is
+    assumed), the gradient from central differences of each UAV's information.
+
+    ``sensor``: any entry of ``sensors.SENSOR_TABLE``, or one per UAV (``params`` as
+    :func:`position_fim` takes them). For the closed-form entries at equal ranges the fan is
+    optimal already; this is for what has no closed form (unequal ranges, mixed sensors, user
+    entries). The optimum is a set (a common rotation, and mirroring a UAV through the target,
+    keep ``det J_N``): compare separations, or ``det``. ``log det`` is ``-inf`` where no
+    placement fixes the position (one range-only UAV).
+    """
+    from scipy.optimize import minimize
+
+    r = np.asarray(ranges, dtype=np.float64)
+    if r.ndim != 1 or len(r) < 1 or not (np.isfinite(r) & (r > 0)).all():
+        raise ValueError(f"ranges={ranges!r} must be a non-empty sequence of positive finite ranges")
+    n = len(r)
+    names, plist = _per_uav(sensor, params, n)
+    if not isinstance(starts, (int, np.integer)) or starts < 1:
+        raise ValueError(f"starts={starts!r} must be a positive integer")
+    h = 1e-6  # rad: the information is smooth in the bearing; central differences err ~h^2
+
+    def f(phi):
+        v, g = _bearing_logdet(phi, r, sigma_r, sigma_theta, names, plist, h)
+        return (np.inf, g) if not np.isfinite(v) else (-v, -g)
+
+    g = np.random.default_rng(seed)
+    best_phi, best = np.zeros(n), np.inf
+    for _ in range(starts):
+        x0 = g.uniform(-np.pi, np.pi, n)
+        res = minimize(f, x0, jac=True, method="BFGS", options={"gtol": 1e-10, "maxiter": 500})
+        if np.isfinite(res.fun) and res.fun < best:
+            best_phi, best = res.x, res.fun
+    return wrap_angle(best_phi), float(-best)

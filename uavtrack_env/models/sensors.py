@@ -1,5 +1,5 @@
 """The sensors on every UAV: a table of sensor models, range/bearing built in (docs/model.md §1.3,
-paper §2.4).
+paper §2.4), with its bearing-only and range-only parts beside it.
 
     z_i = [r_i, theta_i] + v_i,   r_i = |p_t - p_i|,
     theta_i = atan2(y_t - y_i, x_t - x_i),   v_i ~ N(0, diag(sigma_r^2, sigma_theta^2))
@@ -24,10 +24,15 @@ An entry may also give what RHO plans with (docs/model.md §3.3): ``plan_informa
 offset, with the planner's range clamp) and its derivative ``plan_information_vjp``
 (:data:`PLAN_VJP_SIGNATURE`); ``range_bearing``'s are :func:`planning_information` and
 :func:`planning_information_vjp`. RHO refuses an entry without them (:func:`planning_functions`).
-The filter's residual and its track-management indices (gate, nonlinearity and curvature
-indices, docs/model.md §6) are the range/bearing ones: an entry today is a 2-dimensional
-(range, bearing)-like scan with its own noise law; bearing-only and range-only (another ``dim``)
-need the filter's residual from the entry too.
+An entry declares its measurement components (``components``, one name per row of ``z``, and
+``dim`` their number, 1 or 2): ``range_bearing`` is ``("range", "bearing")``; the passive
+``bearing_only`` and the ``range_only`` entries (docs/model.md §1.3) are one-component scans whose
+Jacobian and weights fill the first row and leave the second zero. The FIM helpers, the optimal
+geometry (``fim``), RHO's planning pair and the PCRLB (``metrics.PCRLB(world, sensor=...)``) take
+every entry. The filter's residual and its track-management indices (gate, nonlinearity and
+curvature indices, docs/model.md §6) are the range/bearing ones, so only an entry with the
+components :data:`FILTER_COMPONENTS` can be flown by a World today (:func:`filter_refusal`,
+:func:`sensor_entry`; ``Scenario`` refuses the others before any work).
 """
 
 from __future__ import annotations
@@ -143,7 +148,7 @@ def position_information(
     the Jacobian rows are ``u`` (range) and ``n / r`` (bearing), so
     ``H^T R^-1 H = a u u^T + b n n^T`` with ``a = 1/sigma_r^2``, ``b = 1/(sigma_theta r)^2``.
     """
-    entry = sensor_entry(sensor)
+    entry = SENSOR_TABLE[sensor]  # any entry: the FIM helpers do not need the filter's residual
     r, theta = np.broadcast_arrays(np.asarray(r, dtype=np.float64), np.asarray(theta, dtype=np.float64))
     out = np.empty((r.size, 2, 2))
     flat = (np.ascontiguousarray(r).reshape(-1), np.ascontiguousarray(theta).reshape(-1))
@@ -158,9 +163,10 @@ def position_information(
 def jacobian_position(
     r: np.ndarray, theta: np.ndarray, *, sensor: str = "range_bearing", params: dict | None = None
 ) -> np.ndarray:
-    """``d z/d[x_t, y_t]`` as ``(..., N, 2, 2)``: the ``jacobian`` of entry ``sensor`` (for
-    ``range_bearing``, ``d[r, theta]/d[x_t, y_t]``, range clamped at RANGE_EPS)."""
-    entry = sensor_entry(sensor)
+    """``d z/d[x_t, y_t]`` as ``(..., N, dim, 2)``: the ``jacobian`` of entry ``sensor``, one row
+    per measurement component (for ``range_bearing``, ``d[r, theta]/d[x_t, y_t]``, range clamped
+    at RANGE_EPS)."""
+    entry = SENSOR_TABLE[sensor]
     r, theta = np.broadcast_arrays(np.asarray(r, dtype=np.float64), np.asarray(theta, dtype=np.float64))
     out = np.empty((r.size, 2, 2))
     flat = (np.ascontiguousarray(r).reshape(-1), np.ascontiguousarray(theta).reshape(-1))
@@ -168,7 +174,8 @@ def jacobian_position(
         _jacobian_flat(*flat, out)
     else:
         _jacobian_table(sensor_functions(), entry.code, entry.param_values(params, "sensor"), *flat, out)
-    return out.reshape(r.shape + (2, 2))
+    dim = entry.options["dim"]
+    return out.reshape(r.shape + (2, 2))[..., :dim, :]  # a one-component entry's second row is zero
 
 
 @njit(cache=True, error_model="numpy")
@@ -184,6 +191,32 @@ def measure_one(key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_de
         r = np.sqrt(dx * dx + dy * dy)  # not hypot: its overflow guard is moot at these scales and slow
         z[k, 0] = r + sigma_r * noise[2 * k]
         z[k, 1] = wrap_scalar(np.arctan2(dy, dx) + sigma_theta * noise[2 * k + 1])
+        detected[k] = r <= max_range
+        if p_detect < 1.0 and not _rng.uniform_one(key, counter + np.uint64(DETECT_STREAM), k) < p_detect:
+            detected[k] = False
+
+
+@njit(cache=True, error_model="numpy")
+def measure_component(
+    key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_detect, component, z, detected
+):  # fmt: skip
+    """One env's one-component scans into ``z`` ``(N, 1)``: component ``component`` (0 range,
+    1 bearing, wrapped) of :func:`measure_one`'s scans, from the same draws and detections.
+
+    The ``2 N`` normals are drawn as :func:`measure_one` draws them (Box-Muller pairs depend on
+    how many are drawn), so a ``bearing_only`` or ``range_only`` team's scans are the matching
+    column of a ``range_bearing`` team's, bit for bit: passive and active runs share their noise.
+    """
+    n = uav.shape[0]
+    noise = np.empty(2 * n)  # the entry's own: the context's scratch holds dim * N = N
+    _rng.normal_into(key, counter + np.uint64(NOISE_STREAM), noise)
+    for k in range(n):
+        dx, dy = tx - uav[k, 0], ty - uav[k, 1]
+        r = np.sqrt(dx * dx + dy * dy)
+        if component == 0:
+            z[k, 0] = r + sigma_r * noise[2 * k]
+        else:
+            z[k, 0] = wrap_scalar(np.arctan2(dy, dx) + sigma_theta * noise[2 * k + 1])
         detected[k] = r <= max_range
         if p_detect < 1.0 and not _rng.uniform_one(key, counter + np.uint64(DETECT_STREAM), k) < p_detect:
             detected[k] = False
@@ -206,12 +239,13 @@ def measure(
     entry ``sensor`` (``params``: its parameters by name, or its parameter array).
 
     Returns:
-        ``z`` ``(B, N, 2)`` as [range, bearing] (bearing wrapped), and ``detected``
+        ``z`` ``(B, N, dim)``, the entry's components (for ``range_bearing`` [range, bearing],
+        bearing wrapped), and ``detected``
         ``(B, N)``: False where the target is beyond ``max_range`` or the scan
         missed (probability ``1 - p_detect``). Undetected rows carry no information
         and must be ignored by the filter.
     """
-    entry = sensor_entry(sensor)
+    entry = SENSOR_TABLE[sensor]
     B, N = uav_xy.shape[:2]
     z = np.empty((B, N, entry.options["dim"]))
     detected = np.empty((B, N), dtype=np.bool_)
@@ -292,13 +326,41 @@ PLAN_VJP_SIGNATURE = types.UniTuple(_F, 2)(_F, _F, _F, _F, _F, _F, _F, _F, _F, _
 PLANNING_FUNCTIONS = {"plan_information": PLAN_INFORMATION_SIGNATURE, "plan_information_vjp": PLAN_VJP_SIGNATURE}
 
 
+#: The most measurement components an entry may declare: the Jacobian and weight signatures
+#: carry two rows
+MAX_DIM = 2
+#: The components of ``range_bearing``, the default of an entry that declares none
+RANGE_BEARING_COMPONENTS = ("range", "bearing")
+
+
 class SensorTable(VariantTable):
     """The :class:`VariantTable` of sensors, whose entries may also give RHO's planning pair
-    (:data:`PLANNING_FUNCTIONS`): both or neither, compiled at ``register`` like the others."""
+    (:data:`PLANNING_FUNCTIONS`): both or neither, compiled at ``register`` like the others; and
+    whose entries declare their measurement components (``dim``, ``components``)."""
 
     def register(self, name, kernel=None, *, builtin=False, **options):
         """:meth:`VariantTable.register`, compiling ``plan_information`` and
-        ``plan_information_vjp`` where given (``ValueError`` for one without the other)."""
+        ``plan_information_vjp`` where given (``ValueError`` for one without the other), and
+        checking the declared components: ``dim`` in 1..:data:`MAX_DIM`, ``components`` that
+        many distinct names (default ``("range", "bearing")``), and ``initiates=False`` for a
+        one-component scan (it fixes no point)."""
+        dim = options.get("dim", self.options["dim"])
+        components = options.get("components", self.options["components"])
+        if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or not 1 <= dim <= MAX_DIM:
+            raise ValueError(f"sensor variant {name!r}: dim={dim!r} must be 1 or 2 (the rows of its Jacobian)")
+        if (
+            not isinstance(components, tuple)
+            or len(components) != dim
+            or len(set(components)) != dim
+            or not all(isinstance(c, str) and c for c in components)
+        ):
+            raise ValueError(
+                f"sensor variant {name!r}: components={components!r} must be a tuple of {dim} distinct "
+                f"names, one per measurement component (dim={dim})"
+            )
+        if dim < 2 and options.get("initiates", self.options["initiates"]):
+            raise ValueError(f"sensor variant {name!r}: a {dim}-component scan fixes no point; give initiates=False")
+        options["dim"] = int(dim)
         given = [k for k in PLANNING_FUNCTIONS if options.get(k) is not None]
         if len(given) == 1:
             (missing,) = set(PLANNING_FUNCTIONS) - set(given)
@@ -313,7 +375,7 @@ SENSOR_TABLE = SensorTable(
     "sensor",
     "sensor",
     MEASURE_SIGNATURE,
-    options={"dim": 2, "initiates": True, **dict.fromkeys(PLANNING_FUNCTIONS)},
+    options={"dim": 2, "components": RANGE_BEARING_COMPONENTS, "initiates": True, **dict.fromkeys(PLANNING_FUNCTIONS)},
     functions={"information": INFORMATION_SIGNATURE, "jacobian": JACOBIAN_SIGNATURE, "weights": WEIGHTS_SIGNATURE},
 )
 as_measure = function_caster(MEASURE_SIGNATURE)
@@ -324,9 +386,10 @@ as_plan_information = function_caster(PLAN_INFORMATION_SIGNATURE)
 as_plan_information_vjp = function_caster(PLAN_VJP_SIGNATURE)
 #: The entry the filter inlines (its code): every other entry is called through its address
 RANGE_BEARING = 0
-#: The measurement dimensions the filter supports today (a later issue adds 1 for range-only and
-#: bearing-only with the residual from the entry)
-SUPPORTED_DIMS = (2,)
+#: The measurement components the filter reads today: its residual (``z - h``, bearing wrapped)
+#: and its track-management indices are range/bearing ones (the decentralised-fusion issue, 25,
+#: adds the residual from the entry for one-component scans)
+FILTER_COMPONENTS = RANGE_BEARING_COMPONENTS
 
 
 def _range_bearing_measure(ctx, params, z, detected):
@@ -370,14 +433,119 @@ SENSOR_TABLE.register(
 assert SENSOR_TABLE["range_bearing"].code == RANGE_BEARING
 
 
-def sensor_entry(name: str):
-    """The table entry ``name``, refusing a measurement dimension the filter does not support."""
+# -- the one-component sensors (docs/model.md §1.3): range_bearing's rows, one at a time ----------
+# Each is range_bearing with one component removed: its measurement is that column of
+# range_bearing's scans (measure_component), its information range_bearing's with the other
+# weight zero (a = 0: w w^T / (sigma_theta^2 r^2); inv_st2 = 0: u u^T / sigma_r^2), its Jacobian
+# and weights the remaining row in row 0 (row 1 zero), and RHO's pair range_bearing's pair with
+# that weight zero (exact: both formulas are linear in a and inv_st2).
+def _bearing_only_measure(ctx, params, z, detected):
+    measure_component(
+        ctx.key, ctx.counter, ctx.uav, ctx.tx, ctx.ty, ctx.sigma_r, ctx.sigma_theta, ctx.max_range, ctx.p_detect,
+        1, z, detected,
+    )  # fmt: skip
+
+
+def _bearing_only_information(r, c, s, a, inv_st2, params):
+    return information_entries(r, c, s, 0.0, inv_st2)
+
+
+def _bearing_only_jacobian(r, c, s, params):
+    rr = max(r, RANGE_EPS)
+    return -s / rr, c / rr, 0.0, 0.0
+
+
+def _bearing_only_weights(r, a, inv_st2, params):
+    return inv_st2, 0.0
+
+
+def _bearing_only_plan_information(d0, d1, s, se, a, inv_st2, params):
+    return planning_information(d0, d1, s, se, 0.0, inv_st2)
+
+
+def _bearing_only_plan_information_vjp(d0, d1, s, se, s0, a, inv_st2, jb00, jb01, jb11, params):
+    return planning_information_vjp(d0, d1, s, se, s0, 0.0, inv_st2, jb00, jb01, jb11)
+
+
+def _range_only_measure(ctx, params, z, detected):
+    measure_component(
+        ctx.key, ctx.counter, ctx.uav, ctx.tx, ctx.ty, ctx.sigma_r, ctx.sigma_theta, ctx.max_range, ctx.p_detect,
+        0, z, detected,
+    )  # fmt: skip
+
+
+def _range_only_information(r, c, s, a, inv_st2, params):
+    return information_entries(r, c, s, a, 0.0)
+
+
+def _range_only_jacobian(r, c, s, params):
+    return c, s, 0.0, 0.0
+
+
+def _range_only_weights(r, a, inv_st2, params):
+    return a, 0.0
+
+
+def _range_only_plan_information(d0, d1, s, se, a, inv_st2, params):
+    return planning_information(d0, d1, s, se, a, 0.0)
+
+
+def _range_only_plan_information_vjp(d0, d1, s, se, s0, a, inv_st2, jb00, jb01, jb11, params):
+    return planning_information_vjp(d0, d1, s, se, s0, a, 0.0, jb00, jb01, jb11)
+
+
+# registered as a user registers a sensor (docs/contributing.md, "A sensor, step by step")
+SENSOR_TABLE.register(
+    "bearing_only",
+    _bearing_only_measure,
+    doc="bearing only (passive), noise N(0, sigma_theta^2); FIM, geometry, RHO and PCRLB only (issue 25)",
+    builtin=True,
+    dim=1,
+    components=("bearing",),
+    initiates=False,
+    information=_bearing_only_information,
+    jacobian=_bearing_only_jacobian,
+    weights=_bearing_only_weights,
+    plan_information=_bearing_only_plan_information,
+    plan_information_vjp=_bearing_only_plan_information_vjp,
+)
+SENSOR_TABLE.register(
+    "range_only",
+    _range_only_measure,
+    doc="range only, noise N(0, sigma_r^2); FIM, geometry, RHO and PCRLB only (issue 25)",
+    builtin=True,
+    dim=1,
+    components=("range",),
+    initiates=False,
+    information=_range_only_information,
+    jacobian=_range_only_jacobian,
+    weights=_range_only_weights,
+    plan_information=_range_only_plan_information,
+    plan_information_vjp=_range_only_plan_information_vjp,
+)
+
+
+def filter_refusal(name: str) -> str | None:
+    """Why a World cannot fly sensor ``name`` today (its components are not
+    :data:`FILTER_COMPONENTS`, the scans the filter's residual reads), or None where it can."""
     entry = SENSOR_TABLE[name]
-    if entry.options["dim"] not in SUPPORTED_DIMS:
-        raise ValueError(
-            f"sensor {name!r} has dim={entry.options['dim']!r}; the filter supports {SUPPORTED_DIMS} today"
-        )
-    return entry
+    components = entry.options["components"]
+    if components == FILTER_COMPONENTS:
+        return None
+    return (
+        f"gives {entry.options['dim']}-component scans ({', '.join(components)}); the filter reads "
+        "two-component (range, bearing) scans, so no World can fly it yet; "
+        f"{name} is usable for the FIM, geometry and PCRLB helpers (fim.position_fim, "
+        f"fim.optimal_geometry, metrics.PCRLB(world, sensor={name!r})) and RHO's planning pair (issue 25)"
+    )
+
+
+def sensor_entry(name: str):
+    """The table entry ``name`` for the filter, refusing one it cannot fly (:func:`filter_refusal`)."""
+    why = filter_refusal(name)
+    if why is not None:
+        raise ValueError(f"sensor {name!r} {why}")
+    return SENSOR_TABLE[name]
 
 
 def planning_functions(name: str) -> TableSnapshot:

@@ -29,6 +29,7 @@ nav:
       - Scaling out: scaling.md
   - Model reference: model.md
   - Results: results.md
+  - MARL algorithms: marl.md
   - Contributing: contributing.md
   - API reference:
       - uavtrack_env: api/uavtrack_env.md

@@ -2,15 +2,15 @@
 paper's scripted laws on approach-2, approach-3, approach-4 and maneuver-3, three training seeds
 each at one fixed budget, scored by the leaderboard on its held-out seeds (docs/marl.md).
 
-    .venv/benchmarl/bin/python -m training.marl_study                   # everything (~60-70 min, see below)
+    .venv/benchmarl/bin/python -m training.marl_study                   # everything (~43 min here, see below)
     .venv/benchmarl/bin/python -m training.marl_study --phase report    # docs/marl.md's tables + figures (s)
 
-**How long.** Measured on the shared 2-core VM (busy, load ~4-6 from other jobs): the 48
-trainings take ~50-60 min one after another (BenchMARL's on-policy runs ~30 s each, MASAC ~70 s,
-SB3 PPO ~40-150 s with the team size), the four leaderboard rounds ~4 min, the scripted levels
-and the trajectories ~1 min; ``--phase report`` alone takes seconds. Each training is one
-process on one thread (``OMP_NUM_THREADS=1``, ``torch.set_num_threads(1)``), run sequentially;
-the phases resume: a run whose record is in ``docs/marl/runs.json`` is not trained again.
+**How long.** Measured on the shared 2-core VM (load 3-7 from other jobs): the 48 trainings
+took 2410 s (40 min) one after another (median per run, process start to end: MAPPO and IPPO
+50 s, MASAC 80 s, SB3 PPO 15 s), the scripted levels 24 s, the four leaderboard rounds 111 s,
+the trajectories 6 s; ``--phase report`` alone takes seconds. Each training is one process on
+one thread (``OMP_NUM_THREADS=1``, ``torch.set_num_threads(1)``), run sequentially; the
+phases resume: a run whose record is in ``docs/marl/runs.json`` is not trained again.
 
 Phases (``--phase all`` runs them in this order):
 
@@ -101,10 +101,22 @@ def _n_uavs(task: str) -> int:
     return scenarios.get(t.scenario, **t.scenario_overrides()).n_uavs
 
 
-def _write_json(path: Path, data) -> None:
+def _write_json(path: Path, data, indent: int | None = 1) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
+    tmp.write_text(json.dumps(data, indent=indent, separators=None if indent else (",", ":")) + "\n")
     os.replace(tmp, path)
+
+
+def _save_png(fig, path: Path) -> None:
+    """The figure as a small PNG: 64-colour palette, optimised."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=72)
+    buf.seek(0)
+    Image.open(buf).convert("RGB").quantize(64).save(path, optimize=True)
 
 
 def _load_runs() -> dict:
@@ -356,7 +368,7 @@ def phase_tracks(args) -> None:
             rel = tr["uav"][::20] - tr["truth"][::20, None, :]
             out[task][label] = np.round(rel / 1e3, 1).tolist()
     _write_json(DOCS / "tracks.json", {"episode_seed": 200_000, "every_s": 20, "unit": "km from the true target",
-                                       "tracks": out})  # fmt: skip
+                                       "tracks": out}, indent=None)  # fmt: skip
 
 
 def _fmt_ci(m, lo, hi) -> str:
@@ -367,6 +379,60 @@ def _fmt_d(r) -> str:
     if r["vs_feedback"] is None:
         return "(reference)"
     return f"{r['vs_feedback']:+.2f} [{r['vs_lo']:+.2f}, {r['vs_hi']:+.2f}]"
+
+
+def _episode_headlines() -> dict:
+    """``(task, policy, train seed) -> (episode seeds, headlines)`` from ``episodes.csv.gz``."""
+    out = {}
+    with gzip.open(DOCS / "episodes.csv.gz", "rt") as f:
+        for r in csv.DictReader(f):
+            k = (r["task"], r["policy"], r["train_seed"])
+            out.setdefault(k, ([], []))
+            out[k][0].append(int(r["episode_seed"]))
+            out[k][1].append(float(r["mean_pos_error_m"]))
+    return out
+
+
+def _paired(eps, task, a: tuple, b: tuple) -> str:
+    """The paired difference ``a - b`` on the task's episodes, with the leaderboard's bootstrap."""
+    from baselines import stats
+
+    (sa, va), (sb, vb) = eps[(task, *a)], eps[(task, *b)]
+    d = stats.paired(va, vb, seeds=sa, reference_seeds=sb).diff
+    return f"{d.mean:+.2f} [{d.lo:+.2f}, {d.hi:+.2f}]"
+
+
+def summary_table() -> str:
+    """Per task and learner: how many of its runs kept the rules on every held-out episode, and
+    the best of those against LGVF and RHO (paired, on the same seeds)."""
+    rows, eps = _results(), _episode_headlines()
+    lines = [
+        "| task | learner | runs within the rules (of 3) | best such run: mean pos error [m] (95 % CI) "
+        "| Δ vs LGVF [m] | Δ vs RHO [m] |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task in TASKS:
+        for name in (*SCRIPTED, "ppo_general"):
+            r = next(r for r in rows if r["task"] == task and r["policy"] == name and r["kind"] != "learned")
+            ok = "yes" if not r["excluded"] else "no"
+            vs = [_paired(eps, task, (name, ""), (ref, "")) if ref != name else "–" for ref in ("lgvf", "rho")]
+            label = name if name != "ppo_general" else "ppo_general (shipped)"
+            lines.append(
+                f"| {task} | {label} | {ok} | {_fmt_ci(r['mean_pos_error_m'], r['lo'], r['hi'])} | {vs[0]} | {vs[1]} |"
+            )
+        for learner in LEARNERS:
+            runs = [r for r in rows if r["task"] == task and r["policy"] == learner]
+            ok = [r for r in runs if not r["excluded"]]
+            if not ok:
+                lines.append(f"| {task} | {learner} | 0 | – | – | – |")
+                continue
+            b = min(ok, key=lambda r: r["mean_pos_error_m"])
+            vs = [_paired(eps, task, (learner, b["seed"]), (ref, "")) for ref in ("lgvf", "rho")]
+            lines.append(
+                f"| {task} | {learner} | {len(ok)} | {_fmt_ci(b['mean_pos_error_m'], b['lo'], b['hi'])} "
+                f"(seed {b['seed']}) | {vs[0]} | {vs[1]} |"
+            )
+    return "\n".join(lines)
 
 
 def render_tables() -> str:
@@ -398,6 +464,16 @@ def render_tables() -> str:
         "the same for every policy), under its rules: a policy with a UAV inside 15 km of the true target, "
         "or outside its arrival corridor, in any episode is listed but not ranked (✗). Δ is the paired "
         "difference to feedback guidance on the same seeds; every interval is the leaderboard's 95 % one.",
+        "",
+        "### Summary",
+        "",
+        "Within the rules: no violating episode among the 50 (what the leaderboard ranks). "
+        "Δ: the paired difference on the same 50 seeds (`baselines.stats.paired`, the leaderboard's "
+        "bootstrap), negative = lower error than the law it is compared with.",
+        "",
+        summary_table(),
+        "",
+        "### Every run",
         "",
     ]
     for task in TASKS:
@@ -453,7 +529,7 @@ def plot_curves() -> None:
                 ax.set_ylabel("training return per episode" if q == "return" else "mean position error [m]")
     axes[0, 0].legend(fontsize=7, loc="lower right")
     fig.tight_layout()
-    fig.savefig(DOCS / "curves.png", dpi=72)
+    _save_png(fig, DOCS / "curves.png")
     plt.close(fig)
 
 
@@ -477,11 +553,11 @@ def plot_tracks() -> None:
         ax.plot(0, 0, "r+")
         ax.set_aspect("equal")
         ax.set_title(f"{task}, seed 200000")
+        ax.legend(fontsize=6, loc="best")
         ax.set_xlabel("x from target [km]")
     axes[0].set_ylabel("y from target [km]")
-    axes[0].legend(fontsize=7, loc="lower left")
     fig.tight_layout()
-    fig.savefig(DOCS / "tracks.png", dpi=72)
+    _save_png(fig, DOCS / "tracks.png")
     plt.close(fig)
 
 

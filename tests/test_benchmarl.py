@@ -197,3 +197,20 @@ def test_bad_input_is_refused_before_any_work(tmp_path):
         "render": False,
     }
     assert not list(tmp_path.iterdir())  # nothing was written
+
+
+def test_marl_page_is_rendered_from_the_committed_records():
+    """docs/marl.md's study section is what training.marl_study renders from docs/marl/ (the
+    results page comes from committed run records), and every run spent the one budget."""
+    from training import marl_study
+
+    page = marl_study.PAGE.read_text()
+    section = page.split("<!-- study:begin -->\n")[1].split("\n<!-- study:end -->")[0]
+    assert section == marl_study.render_tables()
+    data = marl_study._load_runs()
+    grid = {(t, a, s) for t in marl_study.TASKS for a in marl_study.LEARNERS for s in marl_study.SEEDS}
+    assert {(r["task"], r["learner"], r["seed"]) for r in data["runs"]} == grid
+    assert len(data["runs"]) == len(grid)
+    for r in data["runs"]:
+        assert r["frames"] == marl_study.FRAMES == data["budget"]["frames"]
+        assert r["agent_steps"] == data["budget"]["agent_steps"][r["task"]] == r["curve"]["agent_steps"][-1]

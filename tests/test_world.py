@@ -439,6 +439,9 @@ def test_the_world_owns_one_state_record_and_an_assigned_array_is_the_one_steppe
         a.act(_actions(2, 2, k, [3, 4]))
         b.act(_actions(2, 2, k, [3, 4]))
     assert a.P is P and np.array_equal(P, b.P) and np.array_equal(a.x, b.x)
+    status = a.track_status.copy()
+    a.track_status = status  # the int64 view the team picture copies follows the new array
+    assert np.shares_memory(a.status_columns, status) and a.team().track_age.tolist() == status["age"].tolist()
 
 
 @pytest.mark.parametrize(

@@ -9,11 +9,13 @@ per-env function (``kinematics.uav_step_one``, the scenario's ``targets.TRUTH_TA
 ``sensors.measure_one``, ``information_filter.predict_one``, ``tracking.track_update_one``, ``rewards.reward_one``
 with the scenario's ``rewards.REWARD_TABLE`` entry) for all ``action_repeat`` steps; the batched
 numpy functions of those modules loop over the same per-env functions, so there is one
-implementation of each model. The kernel takes three records, built here and nowhere else:
-:class:`WorldState` (the arrays it updates), :class:`StepConstants` (the scenario's numbers) and
-:class:`StepModels` (matrices, track options, the variant tables' entry points). One call per decision is
-what makes a lone env and a small batch fast: the per-call overhead of a dozen numpy calls
-per step, not the arithmetic, dominated there. With ``threads > 1`` the batch is split into
+implementation of each model. The kernel takes four records, built here and nowhere else:
+:class:`WorldState` (the arrays it updates, the one the World owns), :class:`StepConstants` (the
+scenario's numbers), :class:`StepModels` (matrices and the variant tables' entry points and
+parameters, packed into two arrays as :class:`PackedModels`) and ``tracking.TrackParams`` (the
+track options). One call per decision is what makes a lone env and a small batch fast: the
+per-call overhead of a dozen numpy calls per step, not the arithmetic, dominated there; what is
+left of it is the unboxing of the call's arguments, hence the packing. With ``threads > 1`` the batch is split into
 slices run by ``_advance_threads`` on numba's thread pool; each env is still stepped alone
 by the same code, so the numbers do not depend on the thread count. ``threads=None`` picks
 the count from the batch size (:func:`auto_threads`).
@@ -434,7 +436,8 @@ class World:
         truth ``(B, 6)`` as ``[x, vx, ax, y, vy, ay]``; truth_aux ``(B, k)`` the true motion's own states;
         x ``(B, n)``, P and Y ``(B, n, n)``: the fused estimate, covariance, information;
         t ``(B,)`` steps taken this episode; z ``(B, N, 2)`` and detected ``(B, N)``: last scan;
-        track_status ``(B,)`` (``tracking.TRACK_STATUS`` records) and nis_window ``(B, W, 2)``: the track status.
+        track_status ``(B,)`` ``tracking.TRACK_STATUS`` records and nis_window ``(B, W, 2)``: the
+        track status (:class:`WorldState` has every field; ``state`` is the record itself).
 
     Steps and resets update these arrays in place: copy what you keep (``team()``,
     ``truth_state()`` and the env faces' observations and infos are copies already).

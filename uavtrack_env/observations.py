@@ -43,6 +43,8 @@ its length still follows N, so a centralised critic is for one team size.)
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
@@ -101,11 +103,40 @@ def _clip1(v):
     return clip_scalar(v, -1.0, 1.0)
 
 
+class ObservedArrays(NamedTuple):
+    """The World arrays an observation reads (``World`` attributes of the same names, but
+    ``uav_pos`` as ``uav``), as the compiled observer takes them (a plain tuple of this order)."""
+
+    uav: np.ndarray
+    heading: np.ndarray
+    speed: np.ndarray
+    x: np.ndarray
+    info_logdet: np.ndarray
+    t: np.ndarray
+
+
+class ObserveOptions(NamedTuple):
+    """What an observation of one scenario's World depends on, worked out once (:class:`Observer`):
+    ``idx`` ``(4,)`` where x, y, vx, vy sit in the filter state; ``n_steps`` the horizon in steps;
+    ``v_min``, ``v_max`` [m/s]; ``slots`` the partner slots (N - 1 unpadded); ``padded``: the
+    layout pads to ``slots`` partners with a mask."""
+
+    idx: np.ndarray
+    n_steps: float
+    v_min: float
+    v_max: float
+    slots: int
+    padded: bool
+
+
 @njit(cache=True)
-def _observe_batch(b0, b1, uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, v_max, slots, padded, out):
+def _observe_batch(b0, b1, arrays, options, out):
     # envs b0 .. b1 - 1, one env and UAV at a time: a dozen scalars each, where numpy would make
-    # ~40 temporaries; idx: where x, y, vx, vy sit in the filter state; slots: partner slots
-    # (N - 1 unpadded)
+    # ~40 temporaries. arrays, options: an ObservedArrays and an ObserveOptions as plain tuples
+    # (numba types a plain tuple in C, a named one in Python at microseconds a call)
+    a, opt = ObservedArrays(*arrays), ObserveOptions(*options)
+    uav, heading, speed, x, info_logdet, t = a.uav, a.heading, a.speed, a.x, a.info_logdet, a.t
+    idx, n_steps, v_min, v_max, slots, padded = opt.idx, opt.n_steps, opt.v_min, opt.v_max, opt.slots, opt.padded
     N = heading.shape[1]
     mask0 = 8 + 3 * slots
     r = np.empty(N)
@@ -159,15 +190,12 @@ def _observe_batch(b0, b1, uav, heading, speed, x, idx, info_logdet, t, n_steps,
 
 
 @njit(cache=True, parallel=True)
-def _observe_threads(n_chunks, uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min, v_max, slots, padded, out):
+def _observe_threads(n_chunks, arrays, options, out):
     # _observe_batch on n_chunks contiguous slices of the batch, one per thread: each env is
     # still observed alone by the same code, so the thread count changes no number
-    B = heading.shape[0]
+    B = out.shape[0]
     for k in prange(n_chunks):
-        _observe_batch(
-            k * B // n_chunks, (k + 1) * B // n_chunks, uav, heading, speed, x, idx, info_logdet, t, n_steps, v_min,
-            v_max, slots, padded, out,
-        )  # fmt: skip
+        _observe_batch(k * B // n_chunks, (k + 1) * B // n_chunks, arrays, options, out)
 
 
 class Observer:
@@ -180,7 +208,7 @@ class Observer:
     with ``threads > 1`` is observed in as many slices, on numba's thread pool, as it steps.
     """
 
-    __slots__ = ("world", "shape", "_idx", "_consts", "_chunks")
+    __slots__ = ("world", "shape", "_options", "_chunks")
 
     def __init__(self, world, max_partners: int | None = None):
         sc = world.scenario
@@ -192,16 +220,16 @@ class Observer:
         #: ``(B, N, obs_dim)``, the shape of what a call returns
         self.shape = (world.n_envs, N, obs_dim(N, max_partners))
         m = world.motion_model
-        self._idx = np.array(m.pos_idx + m.vel_idx, dtype=np.int64)
         padded = max_partners is not None
-        # n_steps, v_min, v_max, partner slots (N - 1 unpadded), padded
-        self._consts = (
-            float(sc.n_steps),
-            float(sc.v_min),
-            float(sc.v_max),
-            int(max_partners) if padded else N - 1,
-            padded,
+        options = ObserveOptions(
+            idx=np.array(m.pos_idx + m.vel_idx, dtype=np.int64),
+            n_steps=float(sc.n_steps),
+            v_min=float(sc.v_min),
+            v_max=float(sc.v_max),
+            slots=int(max_partners) if padded else N - 1,
+            padded=padded,
         )
+        self._options = tuple(options)  # as the kernel takes it
         self._chunks = min(getattr(world, "threads", 1), world.n_envs)
 
     def __call__(self, out: np.ndarray | None = None) -> np.ndarray:
@@ -211,11 +239,11 @@ class Observer:
         elif out.shape != self.shape or out.dtype != np.float32:
             raise ValueError(f"out must be a float32 array of shape {self.shape}, got {out.dtype} {out.shape}")
         w = self.world
-        args = (w.uav_pos, w.uav_heading, w.uav_speed, w.x, self._idx, w.info_logdet, w.t, *self._consts, out)
+        arrays = (w.uav_pos, w.uav_heading, w.uav_speed, w.x, w.info_logdet, w.t)  # an ObservedArrays
         if self._chunks > 1:
-            run_threaded(_observe_threads, self._chunks, *args)
+            run_threaded(_observe_threads, self._chunks, arrays, self._options, out)
         else:
-            _observe_batch(0, self.shape[0], *args)
+            _observe_batch(0, self.shape[0], arrays, self._options, out)
         return out
 
 

@@ -588,7 +588,17 @@ def test_chi2_upper_and_prior_spread():
         A = g.normal(size=(6, 6))
         P = A @ A.T
         assert np.isclose(filters.prior_spread(P, 0, 3), np.linalg.eigvalsh(P[np.ix_([0, 3], [0, 3])])[-1])
-    assert filters.track_params(10, 1, 5, 0.999, 10, 3, 0.999, 15, 1).gate_d2 == pytest.approx(stats.chi2.ppf(0.999, 2))
+    assert filters.track_params(
+        init_index=10,
+        iterate_index=1,
+        iterations=5,
+        gate=0.999,
+        gate_coast=10,
+        reinit_gated=3,
+        nis_level=0.999,
+        vel_std=15,
+        acc_std=1,
+    ).gate_d2 == pytest.approx(stats.chi2.ppf(0.999, 2))
 
 
 def _tpar(sc=None):

@@ -17,12 +17,16 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .models.sensors import MAX_UAVS, SENSOR_TABLE, filter_refusal
 from .models.targets import FILTER_TABLE, TRUTH_TABLE
 from .rewards import REWARD_TABLE
+
+if TYPE_CHECKING:
+    from .models.tracking import TrackParams
 
 DEG = math.pi / 180.0
 
@@ -234,20 +238,20 @@ class Scenario:
             return np.asarray(self.target_v0)
         return self.target_speed * np.array([math.cos(self.target_heading), math.sin(self.target_heading)])
 
-    def track_params(self) -> np.ndarray:
+    def track_params(self) -> TrackParams:
         """The track-management constants as the filter kernels take them (``tracking.track_params``)."""
         from .models import tracking
 
         return tracking.track_params(
-            self.track_init_index,
-            self.track_iterate_index,
-            self.track_iterations,
-            self.track_gate,
-            self.track_gate_coast,
-            self.track_reinit_gated,
-            self.track_nis_level,
-            self.init_vel_std,
-            self.init_acc_std,
+            init_index=self.track_init_index,
+            iterate_index=self.track_iterate_index,
+            iterations=self.track_iterations,
+            gate=self.track_gate,
+            gate_coast=self.track_gate_coast,
+            reinit_gated=self.track_reinit_gated,
+            nis_level=self.track_nis_level,
+            vel_std=self.init_vel_std,
+            acc_std=self.init_acc_std,
         )
 
     def to_dict(self) -> dict:

@@ -96,6 +96,7 @@ class TrackState(NamedTuple):
 
 
 def track_params(
+    *,
     init_index: float,
     iterate_index: float,
     iterations: int,

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from oracles import check_planning_pair
 from scipy import stats
 
 from uavtrack_env.models import rng, sensors
@@ -189,26 +190,13 @@ def test_one_component_planning_pairs_are_the_information_and_its_exact_derivati
     # RHO's pair (docs/model.md §3.3): outside the range clamp the entry's own information, inside
     # a finite continuation; the derivative against central differences on both sides
     e = sensors.SENSOR_TABLE[name].options
-    plan, vjp, none = e["plan_information"], e["plan_information_vjp"], np.zeros(0)
-    a, c, s0 = 1.0 / 25.0**2, 1.0 / 0.02**2, 100.0**2
-    jb = (0.7, -0.3, 1.9)
-    for d0, d1 in [(3.0e4, -4.0e4), (-7.0e4, 2.0e3), (150.0, 20.0), (60.0, -30.0), (5.0, 1.0)]:
-        s = d0 * d0 + d1 * d1
-        if s > s0:
-            ref = sensors.position_information(np.sqrt(s), np.arctan2(d1, d0), 25.0, 0.02, sensor=name)
-            np.testing.assert_allclose(plan(d0, d1, s, s, a, c, none), [ref[0, 0], ref[0, 1], ref[1, 1]], rtol=1e-12)
 
-        def tr(x, y):
-            s = x * x + y * y
-            j00, j01, j11 = plan(x, y, s, max(s, s0), a, c, none)
-            return jb[0] * j00 + 2 * jb[1] * j01 + jb[2] * j11
+    def information(r, th):
+        return sensors.position_information(r, th, 25.0, 0.02, sensor=name)
 
-        got = vjp(d0, d1, s, max(s, s0), s0, a, c, *jb, none)
-        h = 1e-4 * max(abs(d0), abs(d1))
-        num = ((tr(d0 + h, d1) - tr(d0 - h, d1)) / (2 * h), (tr(d0, d1 + h) - tr(d0, d1 - h)) / (2 * h))
-        np.testing.assert_allclose(got, num, rtol=1e-6, atol=1e-9 * max(abs(g) for g in num))
-    assert np.isfinite(plan(0.0, 0.0, 0.0, s0, a, c, none)).all()  # over the target: finite
-    assert np.isfinite(vjp(0.0, 0.0, 0.0, s0, s0, a, c, *jb, none)).all()
+    check_planning_pair(
+        e["plan_information"], e["plan_information_vjp"], information, np.zeros(0), 100.0**2, 1 / 25.0**2, 1 / 0.02**2
+    )
     assert sensors.planning_functions(name).addresses.shape == (4,)  # RHO can plan with it
 
 

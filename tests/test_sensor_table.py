@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from oracles import check_planning_pair
 
 from baselines import make_policy, metrics
 from baselines.rho import RecedingHorizon
@@ -283,27 +284,13 @@ def _planner(sc, B=2, steps=40, **params):
 
 
 def test_the_toy_planning_pair_is_its_information_and_the_exact_derivative(toy):
+    def information(r, th):  # the entry's own information (checked above by hand)
+        return sensors.position_information(r, th, 25.0, 0.02, sensor=toy, params={"growth": 2.0})
+
     params = np.array([2.0])
-    a, c, s0 = 1.0 / 25.0**2, 1.0 / 0.02**2, 100.0**2
-    jb = (0.7, -0.3, 1.9)
-    for d0, d1 in [(3.0e4, -4.0e4), (-7.0e4, 2.0e3), (150.0, 20.0), (60.0, -30.0)]:
-        s = d0 * d0 + d1 * d1
-        if s > s0:  # outside the clamp: the entry's own information (checked above by hand)
-            ref = sensors.position_information(
-                np.sqrt(s), np.arctan2(d1, d0), 25.0, 0.02, sensor=toy, params={"growth": 2.0}
-            )
-            got = _toy_plan_information(d0, d1, s, s, a, c, params)
-            np.testing.assert_allclose(got, [ref[0, 0], ref[0, 1], ref[1, 1]], rtol=1e-12)
-
-        def tr(x, y):
-            s = x * x + y * y
-            j00, j01, j11 = _toy_plan_information(x, y, s, max(s, s0), a, c, params)
-            return jb[0] * j00 + 2 * jb[1] * j01 + jb[2] * j11
-
-        g = _toy_plan_information_vjp(d0, d1, s, max(s, s0), s0, a, c, *jb, params)
-        e = 1e-4 * max(abs(d0), abs(d1))
-        num = ((tr(d0 + e, d1) - tr(d0 - e, d1)) / (2 * e), (tr(d0, d1 + e) - tr(d0, d1 - e)) / (2 * e))
-        np.testing.assert_allclose(g, num, rtol=1e-6)
+    check_planning_pair(
+        _toy_plan_information, _toy_plan_information_vjp, information, params, 100.0**2, 1 / 25.0**2, 1 / 0.02**2
+    )
 
 
 def test_rho_plans_with_the_scenario_sensor_information(toy):

@@ -1,14 +1,14 @@
-"""The MARL study of issue 27 (item 4): MAPPO, IPPO and MASAC (BenchMARL) against SB3 PPO and the
+"""The MARL study of issue 27 (item 4): MAPPO, IPPO, MASAC and MADDPG (BenchMARL) against SB3 PPO and the
 paper's scripted laws on approach-2, approach-3, approach-4 and maneuver-3, three training seeds
 each at one fixed budget, scored by the leaderboard on its held-out seeds (docs/marl.md).
 
-    .venv/benchmarl/bin/python -m training.marl_study                   # everything (~43 min here, see below)
+    .venv/benchmarl/bin/python -m training.marl_study                   # everything (~55 min here, see below)
     .venv/benchmarl/bin/python -m training.marl_study --phase report    # docs/marl.md's tables + figures (s)
 
-**How long.** Measured on the shared 2-core VM (load 3-7 from other jobs): the 48 trainings
-took 2410 s (40 min) one after another (median per run, process start to end: MAPPO and IPPO
-50 s, MASAC 80 s, SB3 PPO 15 s), the scripted levels 24 s, the four leaderboard rounds 111 s,
-the trajectories 6 s; ``--phase report`` alone takes seconds. Each training is one process on
+**How long.** Measured on the shared 2-core VM (load 3-7 from other jobs): the 60 trainings
+took 3035 s (50.5 min) one after another (median per run, process start to end: MAPPO and IPPO
+50 s, MADDPG 53 s, MASAC 80 s, SB3 PPO 15 s), the scripted levels 24 s, the four leaderboard
+rounds 131 s, the trajectories 8 s; ``--phase report`` alone takes seconds. Each training is one process on
 one thread (``OMP_NUM_THREADS=1``, ``torch.set_num_threads(1)``), run sequentially; the
 phases resume: a run whose record is in ``docs/marl/runs.json`` is not trained again.
 
@@ -59,7 +59,7 @@ DOCS = ROOT / "docs" / "marl"
 PAGE = ROOT / "docs" / "marl.md"
 
 TASKS = ("approach-2", "approach-3", "approach-4", "maneuver-3")
-BENCHMARL = ("mappo", "ippo", "masac")
+BENCHMARL = ("mappo", "ippo", "masac", "maddpg")
 LEARNERS = (*BENCHMARL, "sb3_ppo")
 SEEDS = (0, 100, 200)  # training envs seed+0..15: disjoint streams per seed
 SCRIPTED = ("feedback", "rho", "lgvf")
@@ -505,7 +505,7 @@ def plot_curves() -> None:
 
     data = _load_runs()
     levels = json.loads((DOCS / "levels.json").read_text())["levels"]
-    colors = {"mappo": "C0", "ippo": "C1", "masac": "C2", "sb3_ppo": "C3"}
+    colors = {"mappo": "C0", "ippo": "C1", "masac": "C2", "sb3_ppo": "C3", "maddpg": "C4"}
     lstyle = {"feedback": "--", "rho": ":", "lgvf": "-."}
     fig, axes = plt.subplots(2, len(TASKS), figsize=(4 * len(TASKS), 6.2), sharex="col", squeeze=False)
     for j, task in enumerate(TASKS):
@@ -542,7 +542,7 @@ def plot_tracks() -> None:
     tracks = json.loads((DOCS / "tracks.json").read_text())["tracks"]
     fig, axes = plt.subplots(1, len(TASKS), figsize=(4 * len(TASKS), 4.2), squeeze=False)
     axes = axes[0]
-    colors = ["k", "C0", "C1", "C2", "C3"]
+    colors = ["k", "C0", "C1", "C2", "C4", "C3"]
     for ax, task in zip(axes, TASKS):
         for c, (label, tr) in zip(colors, tracks[task].items()):
             a = np.array(tr)

@@ -81,3 +81,20 @@ def test_lazy_package_names_resolve():
     )
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
+
+
+def test_benchmarl_trainer_without_its_extra_says_what_to_install():
+    """Where BenchMARL is not installed (the main venv), its trainer's --help is one clear line."""
+    import importlib.util
+
+    if importlib.util.find_spec("benchmarl") is not None:
+        pytest.skip("BenchMARL is installed here: its --help runs (tests/test_benchmarl.py)")
+    r = subprocess.run(
+        [sys.executable, "-m", "training.benchmarl_train", "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 1
+    assert "needs the [benchmarl] extra" in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -25,14 +25,23 @@ import time
 from dataclasses import asdict, fields
 from pathlib import Path
 
-import yaml
-
 from baselines import tasks as _tasks
 from baselines.atomic import save_with, write_json
 from uavtrack_env import scenarios as _scenarios
 
 from .benchmarl_policy import CARD, POLICY, card_fields
-from .benchmarl_tasks import CONFIG_DIR, UavTrackTask
+
+try:
+    import yaml
+
+    from .benchmarl_tasks import CONFIG_DIR, UavTrackTask
+except ModuleNotFoundError as e:  # the [benchmarl] extra is not in this interpreter
+    if __name__ == "__main__":  # a command line says so in one line; an import raises as usual
+        raise SystemExit(
+            f"python -m training.benchmarl_train needs the [benchmarl] extra (no module {e.name!r} here): "
+            "`make test-marl` builds .venv/benchmarl with it"
+        ) from None
+    raise
 
 
 def parse_sets(pairs: list[str] | None, what: str) -> dict:

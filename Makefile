@@ -130,6 +130,10 @@ test-marl: $(MARL_STAMP) $(BENCHMARL_STAMP)
 # CI's MARL check (issue 27): only .venv/benchmarl (torchrl 0.11 is in it too), then the TorchRL
 # env's spec checks and replay identity, and a tiny MAPPO training whose checkpoint the leaderboard
 # ranks (`benchmarl:<run>`, refused on its training seeds); measured from a fresh clone: docs/marl.md
+# BenchMARL and TorchRL in .venv/benchmarl, for the README's MARL commands
+.PHONY: install-benchmarl
+install-benchmarl: $(BENCHMARL_STAMP)
+
 .PHONY: test-marl-ci
 test-marl-ci: $(BENCHMARL_STAMP)
 	UAVTRACK_REQUIRE_MARL=1 OMP_NUM_THREADS=1 $(BENCHMARL_VENV)/bin/python -m pytest -q -p no:xdist tests/test_torchrl_env.py tests/test_benchmarl.py

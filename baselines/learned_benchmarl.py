@@ -1,9 +1,10 @@
 """A policy trained by ``training.benchmarl_train`` as a team policy: ``benchmarl:<run>`` (needs the
 ``[benchmarl]`` extra, in its own venv ``.venv/benchmarl``).
 
-    python -m baselines.leaderboard --task approach-3 --policies feedback benchmarl:runs/benchmarl/<run>
+    python -m baselines.leaderboard --task approach-3 --policies feedback benchmarl:runs/mappo
 
-``<run>`` is the run's experiment folder, its ``uavtrack_card.json`` or a checkpoint inside it.
+``<run>`` is the run's experiment folder, its ``uavtrack_card.json``, a checkpoint inside it, or
+the trainer's ``--out`` folder where that holds one run.
 The trainer saves the collection policy (BenchMARL's actor with its action head) as ``policy.pt``
 beside the card; it decides for all ``B * N`` UAVs of a batch in one forward pass, with the
 deterministic action (the mode of its distribution) unless ``deterministic=False``.
@@ -35,11 +36,18 @@ CARD, POLICY = "uavtrack_card.json", "policy.pt"
 
 
 def run_folder(path: str | Path) -> Path:
-    """The experiment folder of ``path`` (the folder, its card, or a checkpoint inside it)."""
+    """The experiment folder of ``path``: the folder, its card, a checkpoint inside it, or the
+    trainer's ``--out`` folder where that holds exactly one run."""
     p = Path(path)
     for cand in (p, p.parent, p.parent.parent):
         if (cand / CARD).is_file():
             return cand
+    runs = sorted(c for c in p.iterdir() if (c / CARD).is_file()) if p.is_dir() else []
+    if len(runs) == 1:
+        return runs[0]
+    if runs:  # BenchMARL names each run folder itself: which one is meant cannot be guessed
+        names = ", ".join(r.name for r in runs)
+        raise ValueError(f"{str(path)!r} holds {len(runs)} BenchMARL runs ({names}): name one of them")
     raise ValueError(f"no BenchMARL run of training.benchmarl_train at {str(path)!r} (no {CARD} there or above)")
 
 

@@ -113,6 +113,33 @@ def test_tiny_mappo_run_writes_checkpoint_and_card(tmp_path):
     _ranked_by_its_spec_and_refused_on_its_training_seeds(card, tmp_path)
 
 
+def test_readme_commands_train_mappo_and_rank_it(tmp_path):
+    """The README's two MARL commands, at a tiny size: the trainer's ``--out`` folder is what the
+    leaderboard's ``benchmarl:`` spec names, and the run is ranked beside the laws."""
+    import shlex
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / "README.md").read_text().splitlines()
+    prefix = ".venv/benchmarl/bin/python -m "
+    cmds = [shlex.split(line.split("  #")[0]) for line in readme if line.startswith(prefix)]
+    assert [c[2] for c in cmds] == ["training.benchmarl_train", "baselines.leaderboard"]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    tiny = [x for k, v in TINY.items() for x in ("--set", f"{k}={v}")]
+    train = [sys.executable, *cmds[0][1:], *tiny, "--task-set", "horizon=20"]
+    r = subprocess.run(train, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    small = ["--episodes", "2", "--set", "horizon=20", "--backend", "serial", "--no-progress", "--no-figures"]
+    rank = [sys.executable, *cmds[1][1:], *small, "--out", str(tmp_path / "lb")]
+    r = subprocess.run(rank, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    episodes = json.loads((tmp_path / "lb" / "leaderboard.json").read_text())["episodes"]["approach-3"]
+    learned = [label for label in episodes if label.startswith("benchmarl:")]
+    assert {"feedback", "rho"} <= set(episodes) and len(learned) == 1
+    assert [e["seed"] for e in episodes[learned[0]]] == tasks.eval_seeds(2)
+
+
 def _ranked_by_its_spec_and_refused_on_its_training_seeds(card, tmp_path):
     """``benchmarl:<run>`` on the leaderboard: scored beside feedback on the held-out seeds, its
     row the episodes the run's policy flies; refused before any work on the seeds it trained on."""

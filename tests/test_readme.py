@@ -77,6 +77,8 @@ def shrink(cmd: str, scratch: Path) -> list[str] | None:
     args = shlex.split(cmd)
     if args[0] == "make" or args[0] == "pip" or (args[0] == "tensorboard"):
         return None  # make: CI runs it; pip: installs; tensorboard: an outside tool (its logdir is checked)
+    if args[0] == ".venv/benchmarl/bin/python":
+        return None  # the MARL extras' venv: tests/test_benchmarl.py runs these (make test-marl-ci)
     assert args[:2] == ["python", "-m"], f"README command without a shrink rule: {cmd}"
     module, rest = args[2], args[3:]
     if "ray" in rest or "--address" in rest or module == "training.train_rllib":

@@ -57,6 +57,21 @@ def test_a_benchmarl_run_is_refused_with_the_reason_before_any_work(tmp_path):
         policy_class(f"benchmarl:{folder}")
 
 
+def test_a_benchmarl_spec_may_name_the_trainers_out_folder_of_one_run(tmp_path):
+    from baselines.learned_benchmarl import run_folder
+
+    folder = _run(tmp_path)
+    assert run_folder(tmp_path) == folder  # the README's `benchmarl:runs/mappo`
+    assert run_folder(folder / "checkpoints" / "checkpoint_160.pt") == folder
+    second = tmp_path / "mappo_approach_3_again"
+    second.mkdir()
+    (second / "uavtrack_card.json").write_text((folder / "uavtrack_card.json").read_text())
+    with pytest.raises(
+        ValueError, match=r"holds 2 BenchMARL runs \(mappo_approach_3, mappo_approach_3_again\): name one"
+    ):
+        run_folder(tmp_path)
+
+
 @pytest.mark.skipif(HAS_BENCHMARL, reason="BenchMARL is installed here (its venv runs the real round trip)")
 def test_benchmarl_spec_says_what_to_install_where_benchmarl_is_missing(tmp_path, monkeypatch):
     folder = _run(tmp_path)

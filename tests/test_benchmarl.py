@@ -171,6 +171,7 @@ def _flies_on_the_leaderboards_route(card):
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     from baselines.evaluation import EpisodeSpec, run_episodes
+    from baselines.learned_benchmarl import run_folder
     from training.benchmarl_policy import BenchMARLPolicy
 
     spec = tasks.get("approach-3")
@@ -198,8 +199,12 @@ def _flies_on_the_leaderboards_route(card):
     pol.reset(tasks.EVAL_SEED0)
     with pytest.raises(ValueError, match="flies teams of 3 UAVs, but scenario 'paper-2uav' has 2"):
         BenchMARLPolicy.from_env(uavtrack_env.parallel_env("paper-2uav"), path=card["folder"])
+    # the trainer's --out folder names its one run; a folder without one is refused
+    assert run_folder(Path(card["folder"]).parent) == Path(card["folder"])
+    empty = Path(card["folder"]).parent / "empty" / "deeper"
+    empty.mkdir(parents=True)
     with pytest.raises(ValueError, match="no BenchMARL run of training.benchmarl_train at"):
-        BenchMARLPolicy.from_env(uavtrack_env.parallel_env("paper-3uav"), path=Path(card["folder"]).parent)
+        BenchMARLPolicy.from_env(uavtrack_env.parallel_env("paper-3uav"), path=empty)
 
 
 def test_bad_input_is_refused_before_any_work(tmp_path):

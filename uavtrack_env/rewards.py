@@ -98,6 +98,9 @@ def info_gain(ctx, params):
     return ctx.info_logdet - ctx.prev_info_logdet
 
 
+INFO_GAIN = REWARD_TABLE["info_gain"].code
+
+
 @REWARD_TABLE.register(
     "fim_logdet", doc="log det of the team's position FIM at the estimated target (the paper's objective)", builtin=True
 )
@@ -218,8 +221,11 @@ def reward_one(addresses, code, params, ctx, c):
 
     ``c``: the step constants (``world.StepConstants``: the penalties and ``reward_scale``).
     """
-    reward = _as_reward(addresses[code, 0], addresses[code, 1])
-    r = reward(ctx, params)
+    if code == INFO_GAIN:  # the default called directly, so the compiler sees through the record
+        r = info_gain(ctx, params)
+    else:
+        reward = _as_reward(addresses[code, 0], addresses[code, 1])
+        r = reward(ctx, params)
     uav, truth = ctx.uav, ctx.truth
     r = penalised_one(r, uav, truth, c.min_separation, c.separation_penalty, c.keepout_radius, c.keepout_penalty)
     r = arrival_penalised_one(r, uav, truth, ctx.start_range, ctx.time, c)

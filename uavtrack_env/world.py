@@ -15,7 +15,11 @@ scenario's numbers), :class:`StepModels` (matrices and the variant tables' entry
 parameters, packed into two arrays as :class:`PackedModels`) and ``tracking.TrackParams`` (the
 track options). One call per decision is what makes a lone env and a small batch fast: the
 per-call overhead of a dozen numpy calls per step, not the arithmetic, dominated there; what is
-left of it is the unboxing of the call's arguments, hence the packing. With ``threads > 1`` the batch is split into
+left of it is the unboxing of the call's arguments, hence the packing. A user's entry is called
+through its address with its context record; the built-in defaults (the linear-Gaussian truth,
+``range_bearing``, ``info_gain``) are called directly, so the compiler sees through their records:
+the same functions, bit for bit, ~10 % faster an env-step at ``action_repeat`` 10 than through
+the address. With ``threads > 1`` the batch is split into
 slices run by ``_advance_threads`` on numba's thread pool; each env is still stepped alone
 by the same code, so the numbers do not depend on the thread count. ``threads=None`` picks
 the count from the batch size (:func:`auto_threads`).
@@ -41,10 +45,12 @@ from .models.information_filter import ScanModel, filter_scratch, predict_one
 from .models.kinematics import uav_step_one
 from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
 from .models.targets import (
+    LINEAR_TRUTHS,
     TrueMotion,
     TruthContext,
     as_truth_step,
     filter_model,
+    linear_gaussian_step,
     motion_params,
     truth_in_model_order,
 )
@@ -329,7 +335,10 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             tctx = TruthContext(
                 F_true, L_true, schedule, c.dt, tr_b, aux_b, t[b] * c.dt, pos_b, key, counter, truth_noise
             )
-            truth_step(tctx, truth_params, new_truth, new_aux)
+            if c.truth_code == LINEAR_TRUTHS[0] or c.truth_code == LINEAR_TRUTHS[1]:
+                linear_gaussian_step(tctx, truth_params, new_truth, new_aux)  # directly, as the sensor below
+            else:
+                truth_step(tctx, truth_params, new_truth, new_aux)
             for q in range(6):
                 tr_b[q] = new_truth[q]
             for q in range(n_aux):
@@ -337,7 +346,13 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             sctx = ScanContext(
                 key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, scan_noise
             )
-            measure(sctx, sensor_params, z_b, det_b)
+            if c.sensor_code == sensors.RANGE_BEARING:  # the built-in called directly: no record in memory
+                sensors.measure_one(
+                    key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect,
+                    z_b, det_b, scan_noise,
+                )  # fmt: skip
+            else:
+                measure(sctx, sensor_params, z_b, det_b)
             predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, scratch)
             track_update_one(dims, prior, scans_b, sm, tp, track_b, post_b, scratch)
             t[b] += 1

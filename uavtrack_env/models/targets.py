@@ -313,6 +313,8 @@ TRUTH_TABLE.register(
     build=_singer_truth,
     builtin=True,
 )
+#: the entries whose step is :func:`linear_gaussian_step`: the kernel calls it directly
+LINEAR_TRUTHS = (TRUTH_TABLE["cv"].code, TRUTH_TABLE["singer"].code)
 TRUTH_TABLE.register(
     "maneuver",
     scheduled_step,

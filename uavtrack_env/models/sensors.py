@@ -203,23 +203,15 @@ def measure_component(
     """One env's one-component scans into ``z`` ``(N, 1)``: component ``component`` (0 range,
     1 bearing, wrapped) of :func:`measure_one`'s scans, from the same draws and detections.
 
-    The ``2 N`` normals are drawn as :func:`measure_one` draws them (Box-Muller pairs depend on
-    how many are drawn), so a ``bearing_only`` or ``range_only`` team's scans are the matching
-    column of a ``range_bearing`` team's, bit for bit: passive and active runs share their noise.
+    It runs :func:`measure_one` itself and keeps one column, so a ``bearing_only`` or ``range_only``
+    team's scans are the matching column of a ``range_bearing`` team's, bit for bit: passive and
+    active runs share their noise (the Box-Muller pairs depend on how many normals are drawn).
     """
     n = uav.shape[0]
-    noise = np.empty(2 * n)  # the entry's own: the context's scratch holds dim * N = N
-    _rng.normal_into(key, counter + np.uint64(NOISE_STREAM), noise)
+    both, noise = np.empty((n, 2)), np.empty(2 * n)  # the entry's own: the context's scratch holds dim * N = N
+    measure_one(key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_detect, both, detected, noise)
     for k in range(n):
-        dx, dy = tx - uav[k, 0], ty - uav[k, 1]
-        r = np.sqrt(dx * dx + dy * dy)
-        if component == 0:
-            z[k, 0] = r + sigma_r * noise[2 * k]
-        else:
-            z[k, 0] = wrap_scalar(np.arctan2(dy, dx) + sigma_theta * noise[2 * k + 1])
-        detected[k] = r <= max_range
-        if p_detect < 1.0 and not _rng.uniform_one(key, counter + np.uint64(DETECT_STREAM), k) < p_detect:
-            detected[k] = False
+        z[k, 0] = both[k, component]
 
 
 def measure(

@@ -343,15 +343,15 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
                 tr_b[q] = new_truth[q]
             for q in range(n_aux):
                 aux_b[q] = new_aux[q]
-            sctx = ScanContext(
-                key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, scan_noise
-            )
             if c.sensor_code == sensors.RANGE_BEARING:  # the built-in called directly: no record in memory
                 sensors.measure_one(
                     key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect,
                     z_b, det_b, scan_noise,
                 )  # fmt: skip
             else:
+                sctx = ScanContext(
+                    key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, scan_noise
+                )
                 measure(sctx, sensor_params, z_b, det_b)
             predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, scratch)
             track_update_one(dims, prior, scans_b, sm, tp, track_b, post_b, scratch)

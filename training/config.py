@@ -269,10 +269,8 @@ class TrainConfig(RunConfig):
         for n in (n.strip() for n in self.eval_also.split(",")):
             if n and n not in names:
                 names.append(n)
-        for n in names[1:]:
-            uavtrack_env.scenarios.get(
-                n, **self.eval_overrides()
-            )  # an unknown name or a bad override fails here, before training
+        for n in names[1:]:  # an unknown name or a bad override fails here, before training
+            uavtrack_env.scenarios.get(n, **self.eval_overrides())
         return names
 
     def n_slots(self) -> int:

@@ -38,15 +38,9 @@ __version__ = "0.1.0"
 
 #: Names imported on first use (PEP 562), so ``import uavtrack_env`` (every CLI's ``--help``,
 #: ``uavtrack_env.plugins``, ``uavtrack_env.settings``) loads no compiled kernel, PettingZoo
-#: or SciPy until something needs them: ``{name: (submodule, attribute or None)}``
-_LAZY = {
-    "fim": ("fim", None),
-    "scenarios": ("scenarios", None),
-    "Scenario": ("scenarios", "Scenario"),
-    "UavTrackParallelEnv": ("parallel", "UavTrackParallelEnv"),
-    "TeamPicture": ("team", "TeamPicture"),
-    "World": ("world", "World"),
-}
+#: or SciPy until something needs them: ``{name: submodule}`` for the classes; a submodule's own
+#: name (``fim``, ``scenarios``, ``world``, ...) loads that submodule
+_LAZY = {"Scenario": "scenarios", "UavTrackParallelEnv": "parallel", "TeamPicture": "team", "World": "world"}
 
 
 def __getattr__(name: str):
@@ -54,9 +48,7 @@ def __getattr__(name: str):
     import importlib.util
 
     if name in _LAZY:
-        module, attr = _LAZY[name]
-        value = importlib.import_module(f"{__name__}.{module}")
-        value = value if attr is None else getattr(value, attr)
+        value = getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
     elif not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
         value = importlib.import_module(f"{__name__}.{name}")  # uavtrack_env.world and the like
     else:

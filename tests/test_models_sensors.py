@@ -216,22 +216,51 @@ def test_the_table_checks_the_declared_components():
         assert "bad_components" not in sensors.SENSOR_TABLE
 
 
-def test_the_filter_refuses_an_entry_it_cannot_fly_naming_it():
-    assert sensors.filter_refusal("range_bearing") is None
-    assert sensors.sensor_entry("range_bearing") is sensors.SENSOR_TABLE["range_bearing"]
-    for name in ONE_COMPONENT:
+def test_the_filter_flies_the_passive_entries_and_refuses_components_it_cannot_read():
+    # the filter reads (range, bearing), bearing-only and range-only scans (issue 25); an entry
+    # declaring another component (a Doppler rate here) is refused, naming it and what is read
+    for name in ("range_bearing", *ONE_COMPONENT):
+        assert sensors.filter_refusal(name) is None
+        assert sensors.sensor_entry(name) is sensors.SENSOR_TABLE[name]
+    rb = sensors.SENSOR_TABLE["bearing_only"]
+    kw = {k: rb.options[k] for k in ("information", "jacobian", "weights")}
+    sensors.SENSOR_TABLE.register(
+        "doppler_only", rb.kernel, doc="a rate", dim=1, components=("doppler",), initiates=False, **kw
+    )
+    try:
         with pytest.raises(
-            ValueError, match=rf"sensor '{name}' gives 1-component scans.*the filter reads two-component"
+            ValueError, match=r"sensor 'doppler_only' gives 1-component scans \(doppler\); the filter reads scans"
         ):
-            sensors.sensor_entry(name)
-        assert f"{name} is usable for the FIM, geometry and PCRLB helpers" in sensors.filter_refusal(name)
-        assert "issue 25" in sensors.filter_refusal(name)
+            sensors.sensor_entry("doppler_only")
+        why = sensors.filter_refusal("doppler_only")
+        assert "(range, bearing; range; bearing)" in why
+        assert "doppler_only is usable for the FIM, geometry and PCRLB helpers" in why
+        # the swapped order is not a layout the filter reads either (its gate reads row 0 as the range)
+        sensors.SENSOR_TABLE.register("bearing_range", rb.kernel, doc="swapped", components=("bearing", "range"), **kw)
+        assert "gives 2-component scans (bearing, range)" in sensors.filter_refusal("bearing_range")
+    finally:
+        for name in ("doppler_only", "bearing_range"):
+            if name in sensors.SENSOR_TABLE:
+                sensors.SENSOR_TABLE.unregister(name)
+
+
+def test_the_component_codes_are_derived_from_the_declaration_never_given():
+    codes = {
+        name: sensors.SENSOR_TABLE[name].options["component_codes"](np.zeros(0)) for name in sensors.SENSOR_TABLE.names
+    }
+    assert codes["range_bearing"] == (0, 1) and codes["bearing_only"] == (1, -1) and codes["range_only"] == (0, -1)
+    assert sensors.sensor_functions().shape == (len(sensors.SENSOR_TABLE), 2 * len(sensors.SENSOR_FUNCTIONS))
+    rb = sensors.SENSOR_TABLE["range_bearing"]
+    kw = {k: rb.options[k] for k in ("information", "jacobian", "weights", "component_codes")}
+    with pytest.raises(ValueError, match="component_codes is derived from components"):
+        sensors.SENSOR_TABLE.register("given_codes", rb.kernel, doc="bad", **kw)
+    assert "given_codes" not in sensors.SENSOR_TABLE
 
 
 def test_rho_plans_with_a_passive_sensors_information_and_exact_gradient():
     # RHO's objective and gradient (docs/model.md §3.3) with bearing_only's pair, called through its
-    # address: the oracle is the recursion with fim.position_fim(sensor="bearing_only"). No World
-    # flies bearing_only yet, so the planner is built on range_bearing and handed the passive pair.
+    # address: the oracle is the recursion with fim.position_fim(sensor="bearing_only"). The planner
+    # is built on a range_bearing World and handed the passive pair, so the team's picture is fixed.
     from types import SimpleNamespace
 
     from baselines.rho import RecedingHorizon

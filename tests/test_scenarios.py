@@ -206,24 +206,42 @@ def test_sizes_and_vector_fields_are_bounded_before_any_work(override, field):
         scenarios.get("paper-2uav", **override)
 
 
-@pytest.mark.parametrize("sensor,component", [("bearing_only", "bearing"), ("range_only", "range")])
-def test_a_sensor_the_filter_cannot_fly_yet_is_refused_before_any_work(sensor, component):
-    # one-component scans (issue 25): the filter's residual reads (range, bearing) pairs, so the
-    # scenario refuses them naming the sensor, whichever face builds it
-    why = rf"sensor='{sensor}' gives 1-component scans \({component}\); the filter reads two-component"
-    with pytest.raises(ValueError, match=why):
-        scenarios.get("paper-2uav", sensor=sensor)
-    with pytest.raises(ValueError, match=why):
-        scenarios.get("paper-3uav", **scenarios.parse_overrides([f"sensor={sensor}"]))
-    with pytest.raises(ValueError, match=why):
-        replace(scenarios.get("paper-2uav"), sensor=sensor)
-    with pytest.raises(ValueError, match=rf"{sensor} is usable for the FIM, geometry and PCRLB helpers.*issue 25"):
-        uavtrack_env.parallel_env("paper-2uav", sensor=sensor)
-    # and a World handed one anyway (validation bypassed) refuses it too, through the filter's lookup
-    sc = scenarios.get("paper-2uav")
-    object.__setattr__(sc, "sensor", sensor)
-    with pytest.raises(ValueError, match=rf"sensor '{sensor}' gives 1-component scans"):
-        uavtrack_env.World(sc, 1)
-    # the settings listing says which entries a World flies
-    assert scenarios.field_bounds("sensor").startswith("one of range_bearing (")
-    assert sensor in scenarios.field_bounds("sensor")
+def test_a_sensor_whose_scans_the_filter_cannot_read_is_refused_before_any_work():
+    # the filter reads (range, bearing), bearing-only and range-only scans (issue 25); an entry
+    # declaring another layout (a Doppler rate here) is refused naming it, whichever face builds it
+    from uavtrack_env.models import sensors
+
+    rb = sensors.SENSOR_TABLE["bearing_only"]
+    kw = {k: rb.options[k] for k in ("information", "jacobian", "weights")}
+    sensors.SENSOR_TABLE.register(
+        "doppler_only", rb.kernel, doc="a rate", dim=1, components=("doppler",), initiates=False, **kw
+    )
+    try:
+        why = r"sensor='doppler_only' gives 1-component scans \(doppler\); the filter reads scans"
+        with pytest.raises(ValueError, match=why):
+            scenarios.get("paper-2uav", sensor="doppler_only")
+        with pytest.raises(ValueError, match=why):
+            scenarios.get("paper-3uav", **scenarios.parse_overrides(["sensor=doppler_only"]))
+        with pytest.raises(ValueError, match=why):
+            replace(scenarios.get("paper-2uav"), sensor="doppler_only")
+        with pytest.raises(ValueError, match=r"doppler_only is usable for the FIM, geometry and PCRLB helpers"):
+            uavtrack_env.parallel_env("paper-2uav", sensor="doppler_only")
+        # and a World handed one anyway (validation bypassed) refuses it too, through the filter's lookup
+        sc = scenarios.get("paper-2uav")
+        object.__setattr__(sc, "sensor", "doppler_only")
+        with pytest.raises(ValueError, match=r"sensor 'doppler_only' gives 1-component scans"):
+            uavtrack_env.World(sc, 1)
+        # the settings listing names the entries a World flies, and this one apart
+        assert scenarios.field_bounds("sensor").endswith(
+            "(doppler_only: FIM, geometry, RHO-pair and PCRLB helpers only)"
+        )
+    finally:
+        sensors.SENSOR_TABLE.unregister("doppler_only")
+    assert scenarios.field_bounds("sensor") == "one of range_bearing, bearing_only, range_only"
+
+
+@pytest.mark.parametrize("sensor", ["bearing_only", "range_only"])
+def test_the_passive_sensors_build_on_every_face(sensor):
+    assert scenarios.get("paper-2uav", sensor=sensor).sensor == sensor
+    assert scenarios.get("paper-3uav", **scenarios.parse_overrides([f"sensor={sensor}"])).sensor == sensor
+    assert uavtrack_env.parallel_env("paper-2uav", sensor=sensor).scenario.sensor == sensor

@@ -27,7 +27,10 @@ from numba import njit, types
 
 from .kinematics import wrap_scalar
 from .sensors import (
+    BEARING_COMPONENT,
     RANGE_BEARING,
+    RANGE_COMPONENT,
+    as_component_codes,
     as_information,
     as_jacobian,
     as_weights,
@@ -175,6 +178,25 @@ def scan_weights(sm, r):
     if sm.sensor == RANGE_BEARING:
         return sm.a, sm.inv_st2
     return as_weights(sm.funcs[sm.sensor, 4], sm.funcs[sm.sensor, 5])(r, sm.a, sm.inv_st2, sm.params)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def scan_components(sm):
+    """``(c0, c1)``: the component code of each row of the scenario's scans (``sensors``: range
+    0, bearing 1, -1 past the entry's ``dim``), from the entry's declared ``components``
+    (inlined as ``(0, 1)`` for ``range_bearing``)."""
+    if sm.sensor == RANGE_BEARING:
+        return RANGE_COMPONENT, BEARING_COMPONENT
+    return as_component_codes(sm.funcs[sm.sensor, 6], sm.funcs[sm.sensor, 7])(sm.params)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def component_residual(code, z, r, th):
+    """One scan row's residual ``z - h`` by its component ``code``: against the range ``r`` (range,
+    0) or the bearing ``th``, wrapped to (-pi, pi] (bearing, 1)."""
+    if code == RANGE_COMPONENT:
+        return z - r
+    return wrap_scalar(z - th)
 
 
 @njit(cache=True)
@@ -402,8 +424,15 @@ def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
     (``E`` embeds the position block), which with a wide prior is the reset's initiation from
     the scan. ``nis`` is the scans' joint normalised innovation squared
     ``nu^T (H P- H^T + R)^-1 nu = sum_i nu_i^T R^-1 nu_i - g^T P g`` (Woodbury, ``g`` the summed
-    gradient), with ``2 n_fused`` degrees of freedom. Scans whose range (predicted at ``x_lin``,
+    gradient), with ``dim n_fused`` degrees of freedom. Scans whose range (predicted at ``x_lin``,
     or measured when converted) is not above ``min_range`` are skipped.
+
+    The residual is read by component (:func:`scan_components`): a (range, bearing) scan's two
+    rows are the inlined loop below; a one-component scan's one row is
+    ``nu_i = z_i[0] - h_i(x_lin) + H_i (x_lin - x-)`` of its component (:func:`component_residual`,
+    a bearing wrapped) with the entry's Jacobian row 0 and weight ``w0`` (its row 1 is zero). A
+    one-component scan fixes no point, so ``converted`` is read only for (range, bearing) scans:
+    a one-component update is always the linearised one.
     """
     n = len(dims)
     x_pred, Y_pred = prior.x, prior.Y
@@ -413,10 +442,26 @@ def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
     j00 = j01 = j11 = g0 = g1 = quad = 0.0
     used = 0
     ox, oy = x_lin[pi] - x_pred[pi], x_lin[pj] - x_pred[pj]
+    c0, c1 = scan_components(sm)
+    one = c1 < 0  # a one-component scan: its row 0 is the component c0
     for k in range(uav.shape[0]):
         if not use[k]:
             continue
-        if converted:
+        if one:
+            dx, dy = x_lin[pi] - uav[k, 0], x_lin[pj] - uav[k, 1]
+            r = np.sqrt(dx * dx + dy * dy)
+            if not r > min_range:
+                continue
+            c, s = dx / r, dy / r
+            i00, i01, i11 = scan_information(sm, r, c, s)
+            h00, h01, _, _ = scan_jacobian(sm, r, c, s)
+            w0, _ = scan_weights(sm, r)
+            v = component_residual(c0, z[k, 0], r, np.arctan2(dy, dx)) + (h00 * ox + h01 * oy)
+            nv = v * w0
+            g0 += h00 * nv
+            g1 += h01 * nv
+            quad += v * nv
+        elif converted:
             r = z[k, 0]
             if not r > min_range:
                 continue
@@ -517,7 +562,8 @@ def fuse(
 
     Args:
         x_pred, Y_pred: predicted state ``(B, n)`` and information ``(B, n, n)``.
-        uav_xy: ``(B, N, 2)`` sensor positions; z: ``(B, N, 2)`` [range, bearing] scans.
+        uav_xy: ``(B, N, 2)`` sensor positions; z: ``(B, N, dim)`` scans, the entry's components
+            (``range_bearing``: [range, bearing]).
         use: ``(B, N)`` bool, scans to fuse (detections).
         min_fuse_range: scans from a UAV closer than this to the *predicted* target
             are skipped: the bearing Jacobian grows as ``1/r`` and the linearisation

@@ -17,7 +17,7 @@ in the position, which summed over the UAVs is the FIM contribution), its Jacobi
 filter's track initiation may do with one scan (``initiates``: True where one scan fixes a point,
 converted as a (range, bearing) pair; False leaves initiation to the external cue and switches
 the converted update and the restart off). The filter (``filters.scan_information``,
-``filters.scan_jacobian``), the FIM helpers (:func:`position_information`, ``fim.position_fim``),
+``filters.scan_jacobian``, ``filters.scan_components``), the FIM helpers (:func:`position_information`, ``fim.position_fim``),
 the ``fim_logdet`` reward and the PCRLB read the scenario's entry through its ``ScanModel``.
 An entry may also give what RHO plans with (docs/model.md §3.3): ``plan_information``
 (:data:`PLAN_INFORMATION_SIGNATURE`, the information of a planned scan from the UAV-target
@@ -29,10 +29,13 @@ An entry declares its measurement components (``components``, one name per row o
 ``bearing_only`` and the ``range_only`` entries (docs/model.md §1.3) are one-component scans whose
 Jacobian and weights fill the first row and leave the second zero. The FIM helpers, the optimal
 geometry (``fim``), RHO's planning pair and the PCRLB (``metrics.PCRLB(world, sensor=...)``) take
-every entry. The filter's residual and its track-management indices (gate, nonlinearity and
-curvature indices, docs/model.md §6) are the range/bearing ones, so only an entry with the
-components :data:`FILTER_COMPONENTS` can be flown by a World today (:func:`filter_refusal`,
-:func:`sensor_entry`; ``Scenario`` refuses the others before any work).
+every entry. The filter reads the declaration through the entry's ``component_codes`` (derived
+by the table, :func:`component_codes`: range 0, bearing 1 per row of ``z``): its residual is
+``z - h`` of each row's component (a bearing wrapped), weighted by the entry's Jacobian and
+weights, and its gate and NIS test count ``dim`` degrees of freedom a scan (docs/model.md §1.3,
+§6). A World flies every entry whose components are one of :data:`FILTER_COMPONENTS` (range and
+bearing, bearing only, range only); one declaring other components (say a Doppler rate) is
+refused (:func:`filter_refusal`, :func:`sensor_entry`; ``Scenario`` refuses it before any work).
 """
 
 from __future__ import annotations
@@ -323,6 +326,58 @@ PLANNING_FUNCTIONS = {"plan_information": PLAN_INFORMATION_SIGNATURE, "plan_info
 MAX_DIM = 2
 #: The components of ``range_bearing``, the default of an entry that declares none
 RANGE_BEARING_COMPONENTS = ("range", "bearing")
+#: The codes of the components the filter reads (its residual ``z - h`` by component: a range
+#: against the predicted range, a bearing against the predicted bearing, wrapped), and of a row
+#: an entry does not have
+RANGE_COMPONENT, BEARING_COMPONENT, NO_COMPONENT = 0, 1, -1
+COMPONENT_CODES = {"range": RANGE_COMPONENT, "bearing": BEARING_COMPONENT}
+#: An entry's component codes as the filter reads them: ``(params) -> (c0, c1)``, the code of
+#: each row of ``z`` (:data:`NO_COMPONENT` past ``dim``). Derived by the table from the entry's
+#: ``components`` (:func:`component_codes`), never written by hand.
+COMPONENTS_SIGNATURE = types.UniTuple(types.int64, 2)(_F1)
+
+
+# Why the declaration reaches the compiled filter as a function of its own: the filter's record
+# (``information_filter.ScanModel``) carries the entry's code and the table's entry points
+# (``sensor_functions``), and every World snapshots those column pairs by SENSOR_FUNCTIONS. One
+# more column pair, the entry's component codes, lets the residual pick ``z - h`` per row by
+# component (range 0, bearing 1) from what the entry declared, with no per-entry branch in the
+# filter and no new field in the record (whose type is part of every reward entry's signature).
+# One compiled constant per layout the filter reads: a layout is a handful of ints, and numba's
+# disk cache needs module-level functions (a closure over the codes would not cache).
+def _codes_range_bearing(params):
+    return RANGE_COMPONENT, BEARING_COMPONENT
+
+
+def _codes_range(params):
+    return RANGE_COMPONENT, NO_COMPONENT
+
+
+def _codes_bearing(params):
+    return BEARING_COMPONENT, NO_COMPONENT
+
+
+def _codes_unread(params):
+    return NO_COMPONENT, NO_COMPONENT
+
+
+_COMPONENT_CODE_FUNCTIONS = {
+    RANGE_BEARING_COMPONENTS: _codes_range_bearing,
+    ("range",): _codes_range,
+    ("bearing",): _codes_bearing,
+}
+_COMPONENT_CODE_FUNCTIONS = {k: njit(COMPONENTS_SIGNATURE, cache=True)(f) for k, f in _COMPONENT_CODE_FUNCTIONS.items()}
+_CODES_UNREAD = njit(COMPONENTS_SIGNATURE, cache=True)(_codes_unread)
+#: The component layouts the filter flies: its residual, gate and track-management indices are
+#: written for these (docs/model.md §1.3, §6); an entry declaring another is refused by a World
+FILTER_COMPONENTS = tuple(_COMPONENT_CODE_FUNCTIONS)
+
+
+def component_codes(components: tuple[str, ...]):
+    """The compiled ``component_codes`` function (:data:`COMPONENTS_SIGNATURE`) of an entry with
+    measurement ``components``: its rows' codes for a layout of :data:`FILTER_COMPONENTS`, else
+    :data:`NO_COMPONENT` for both rows (a layout the filter does not read)."""
+    return _COMPONENT_CODE_FUNCTIONS.get(tuple(components), _CODES_UNREAD)
 
 
 class SensorTable(VariantTable):
@@ -335,7 +390,12 @@ class SensorTable(VariantTable):
         ``plan_information_vjp`` where given (``ValueError`` for one without the other), and
         checking the declared components: ``dim`` in 1..:data:`MAX_DIM`, ``components`` that
         many distinct names (default ``("range", "bearing")``), and ``initiates=False`` for a
-        one-component scan (it fixes no point)."""
+        one-component scan (it fixes no point). The entry's ``component_codes`` function is
+        derived from ``components`` here (:func:`component_codes`); it is never given."""
+        if "component_codes" in options:
+            raise ValueError(
+                f"sensor variant {name!r}: component_codes is derived from components; declare components instead"
+            )
         dim = options.get("dim", self.options["dim"])
         components = options.get("components", self.options["components"])
         if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or not 1 <= dim <= MAX_DIM:
@@ -353,6 +413,7 @@ class SensorTable(VariantTable):
         if dim < 2 and options.get("initiates", self.options["initiates"]):
             raise ValueError(f"sensor variant {name!r}: a {dim}-component scan fixes no point; give initiates=False")
         options["dim"] = int(dim)
+        options["component_codes"] = component_codes(components)
         given = [k for k in PLANNING_FUNCTIONS if options.get(k) is not None]
         if len(given) == 1:
             (missing,) = set(PLANNING_FUNCTIONS) - set(given)
@@ -368,7 +429,12 @@ SENSOR_TABLE = SensorTable(
     "sensor",
     MEASURE_SIGNATURE,
     options={"dim": 2, "components": RANGE_BEARING_COMPONENTS, "initiates": True, **dict.fromkeys(PLANNING_FUNCTIONS)},
-    functions={"information": INFORMATION_SIGNATURE, "jacobian": JACOBIAN_SIGNATURE, "weights": WEIGHTS_SIGNATURE},
+    functions={
+        "information": INFORMATION_SIGNATURE,
+        "jacobian": JACOBIAN_SIGNATURE,
+        "weights": WEIGHTS_SIGNATURE,
+        "component_codes": COMPONENTS_SIGNATURE,
+    },
 )
 as_measure = function_caster(MEASURE_SIGNATURE)
 as_information = function_caster(INFORMATION_SIGNATURE)
@@ -376,12 +442,9 @@ as_jacobian = function_caster(JACOBIAN_SIGNATURE)
 as_weights = function_caster(WEIGHTS_SIGNATURE)
 as_plan_information = function_caster(PLAN_INFORMATION_SIGNATURE)
 as_plan_information_vjp = function_caster(PLAN_VJP_SIGNATURE)
+as_component_codes = function_caster(COMPONENTS_SIGNATURE)
 #: The entry the filter inlines (its code): every other entry is called through its address
 RANGE_BEARING = 0
-#: The measurement components the filter reads today: its residual (``z - h``, bearing wrapped)
-#: and its track-management indices are range/bearing ones (the decentralised-fusion issue, 25,
-#: adds the residual from the entry for one-component scans)
-FILTER_COMPONENTS = RANGE_BEARING_COMPONENTS
 
 
 def _range_bearing_measure(ctx, params, z, detected):
@@ -490,7 +553,7 @@ def _range_only_plan_information_vjp(d0, d1, s, se, s0, a, inv_st2, jb00, jb01, 
 SENSOR_TABLE.register(
     "bearing_only",
     _bearing_only_measure,
-    doc="bearing only (passive), noise N(0, sigma_theta^2); FIM, geometry, RHO and PCRLB only (issue 25)",
+    doc="bearing only (passive), noise N(0, sigma_theta^2); a team initiates by intersecting its bearings, else from the cue",
     builtin=True,
     dim=1,
     components=("bearing",),
@@ -504,7 +567,7 @@ SENSOR_TABLE.register(
 SENSOR_TABLE.register(
     "range_only",
     _range_only_measure,
-    doc="range only, noise N(0, sigma_r^2); FIM, geometry, RHO and PCRLB only (issue 25)",
+    doc="range only, noise N(0, sigma_r^2); a track starts from the cue",
     builtin=True,
     dim=1,
     components=("range",),
@@ -518,17 +581,19 @@ SENSOR_TABLE.register(
 
 
 def filter_refusal(name: str) -> str | None:
-    """Why a World cannot fly sensor ``name`` today (its components are not
-    :data:`FILTER_COMPONENTS`, the scans the filter's residual reads), or None where it can."""
+    """Why a World cannot fly sensor ``name`` (its components are not one of the layouts
+    :data:`FILTER_COMPONENTS`, the scans the filter's residual and track management read), or
+    None where it can."""
     entry = SENSOR_TABLE[name]
     components = entry.options["components"]
-    if components == FILTER_COMPONENTS:
+    if components in FILTER_COMPONENTS:
         return None
+    readable = "; ".join(", ".join(c) for c in FILTER_COMPONENTS)
     return (
         f"gives {entry.options['dim']}-component scans ({', '.join(components)}); the filter reads "
-        "two-component (range, bearing) scans, so no World can fly it yet; "
+        f"scans whose components are one of ({readable}), so no World can fly it; "
         f"{name} is usable for the FIM, geometry and PCRLB helpers (fim.position_fim, "
-        f"fim.optimal_geometry, metrics.PCRLB(world, sensor={name!r})) and RHO's planning pair (issue 25)"
+        f"fim.optimal_geometry, metrics.PCRLB(world, sensor={name!r})) and RHO's planning pair"
     )
 
 
@@ -561,12 +626,13 @@ def planning_functions(name: str) -> TableSnapshot:
 
 
 #: The compiled functions of an entry, in the column pairs of :func:`sensor_functions`
-SENSOR_FUNCTIONS = ("information", "jacobian", "weights")
+SENSOR_FUNCTIONS = ("information", "jacobian", "weights", "component_codes")
 
 
 def sensor_functions() -> np.ndarray:
-    """``(entries, 6)`` int64, per sensor code the entry points of its ``information`` (columns 0,
-    1), ``jacobian`` (2, 3) and ``weights`` (4, 5), as ``filters.ScanModel.funcs`` takes them
+    """``(entries, 8)`` int64, per sensor code the entry points of its ``information`` (columns 0,
+    1), ``jacobian`` (2, 3), ``weights`` (4, 5) and ``component_codes`` (6, 7), as
+    ``filters.ScanModel.funcs`` takes them
     (read-only). The table's entries hold the compiled functions (a World holds its own
     :meth:`VariantTable.addresses` snapshots as well)."""
     out = np.hstack([SENSOR_TABLE.addresses(f).addresses for f in SENSOR_FUNCTIONS])

@@ -17,13 +17,17 @@ from .information_filter import (
     Scans,
     batch_scan_args,
     cartesian_innovation,
+    component_residual,
     dims,
     embed_position,
     filter_scratch,
     info_update_one,
+    scan_components,
+    scan_jacobian,
+    scan_weights,
     spd_inverse,
 )
-from .sensors import position_information, sensor_entry
+from .sensors import BEARING_COMPONENT, position_information, sensor_entry
 from .targets import MotionModel
 
 # -- track management (docs/model.md §6) ---------------------------------------------------------
@@ -69,10 +73,12 @@ class TrackParams(NamedTuple):
 
     ``init_index``: ``eta`` above which a scan initiates (the converted update); ``iterate_index``:
     ``eta`` (and ``kappa``) above which the update is gated and iterated; ``iterations``: its
-    Gauss-Newton passes; ``gate_d2``: the validation gate as a chi-square(2) threshold;
-    ``gate_coast``: gate from this step since the last fused scan; ``reinit_gated``: restart after
-    this many all-gated steps in a row; ``nis_z``: the windowed NIS test's level as a standard
-    normal quantile; ``vel_std``, ``acc_std``: a restart's motion prior [m/s, m/s^2].
+    Gauss-Newton passes; ``gate_d2``: the validation gate as a chi-square(2) threshold (a
+    two-component scan's); ``gate_coast``: gate from this step since the last fused scan;
+    ``reinit_gated``: restart after this many all-gated steps in a row; ``nis_z``: the windowed
+    NIS test's level as a standard normal quantile; ``vel_std``, ``acc_std``: a restart's motion
+    prior [m/s, m/s^2]; ``gate_d1``: the same gate as a chi-square(1) threshold, a one-component
+    scan's (last, so that the fields before it keep their places).
     """
 
     init_index: float
@@ -84,6 +90,7 @@ class TrackParams(NamedTuple):
     nis_z: float
     vel_std: float
     acc_std: float
+    gate_d1: float
 
 
 class TrackState(NamedTuple):
@@ -109,15 +116,18 @@ def track_params(
 ) -> TrackParams:
     """The :class:`TrackParams` :func:`track_update_one` takes (see ``Scenario.track_*`` for each option).
 
-    ``gate`` is a probability, stored as the chi-square(2) threshold ``-2 ln(1 - gate)`` (inf for 1);
+    ``gate`` is a probability, stored as the chi-square(2) threshold ``-2 ln(1 - gate)`` (inf for 1)
+    and the chi-square(1) one ``Phi^-1((1 + gate) / 2)^2`` (a one-component scan's);
     ``nis_level`` as its standard normal quantile (for the Wilson-Hilferty bound).
     """
     from statistics import NormalDist
 
     gate_d2 = np.inf if gate >= 1.0 else -2.0 * np.log1p(-gate)
+    gate_d1 = np.inf if gate >= 1.0 else NormalDist().inv_cdf(0.5 + 0.5 * gate) ** 2
     values = (init_index, iterate_index, iterations, gate_d2, gate_coast, reinit_gated)
+    tail = (NormalDist().inv_cdf(nis_level), vel_std, acc_std, gate_d1)
     # float64 rounding of every field, as the float array these options once travelled in had
-    return TrackParams(*(float(np.float64(v)) for v in (*values, NormalDist().inv_cdf(nis_level), vel_std, acc_std)))
+    return TrackParams(*(float(np.float64(v)) for v in (*values, *tail)))
 
 
 @njit(cache=True, error_model="numpy")
@@ -137,6 +147,20 @@ def nonlinearity_index(lam, r, sigma_r, min_range) -> float:
     ``r`` is the measured range, floored at ``min_range`` and ``sigma_r``.
     """
     return lam / (max(r, min_range, sigma_r) * sigma_r)
+
+
+@njit(cache=True, error_model="numpy")
+def bearing_nonlinearity_index(lam, r, sigma_theta, min_range) -> float:
+    """``eta = lambda_max(P-_pos) / (r^2 sigma_theta)``: a bearing's curvature over the prior, in sigma_theta.
+
+    A bearing ``atan2`` from range ``r`` bends by ``d_u d_n / r^2`` over an offset ``d`` (along and
+    across the line of sight), at most ``|d|^2 / (2 r^2)``: over the prior's spread the
+    linearised bearing errs by about ``eta / 2`` standard deviations of the scan, the same
+    reading as :func:`nonlinearity_index`'s. A bearing-only scan measures no range, so ``r`` is
+    the predicted one (floored at ``min_range``).
+    """
+    rr = max(r, min_range, 1e-6)
+    return lam / (rr * rr * sigma_theta)
 
 
 @njit(cache=True, error_model="numpy")
@@ -209,6 +233,31 @@ def gate_distance(P, pi, pj, d0, d1, r, c, s, a, inv_st2) -> float:
 
 
 @njit(cache=True, error_model="numpy")
+def component_gate_distance(P, pi, pj, v, h0, h1, w) -> float:
+    """One one-component scan's ``d^2 = nu^2 / (h P_pos h^T + 1/w)``: its residual ``v`` about the
+    prior, its Jacobian row ``h = (h0, h1)`` and noise weight ``w = 1/sigma^2``; a consistent
+    filter gives ``d^2 ~ chi-square(1)``."""
+    s = P[pi, pi] * h0 * h0 + (P[pi, pj] + P[pj, pi]) * h0 * h1 + P[pj, pj] * h1 * h1 + 1.0 / w
+    return v * v / s
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def component_prior_gate(uav, zk, x_pred, P, sm, code) -> tuple[float, float]:
+    """``(r, d^2)`` of one one-component scan ``zk`` (component ``code``) from ``uav`` against the
+    prior ``x_pred``, ``P``: the predicted range and :func:`component_gate_distance` of the
+    residual about the prior (``d^2`` 0 where ``r`` is not above ``min_range``: not tested)."""
+    pi, pj = sm.pi, sm.pj
+    dx, dy = x_pred[pi] - uav[0], x_pred[pj] - uav[1]
+    r = np.sqrt(dx * dx + dy * dy)
+    if not r > sm.min_range:
+        return r, 0.0
+    h0, h1, _, _ = scan_jacobian(sm, r, dx / r, dy / r)
+    w, _ = scan_weights(sm, r)
+    v = component_residual(code, zk[0], r, np.arctan2(dy, dx))
+    return r, component_gate_distance(P, pi, pj, v, h0, h1, w)
+
+
+@njit(cache=True, error_model="numpy")
 def chi2_upper(dof, zq) -> float:
     """Wilson-Hilferty ``chi-square_dof`` quantile at the normal quantile ``zq``.
 
@@ -271,6 +320,9 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
     N = uav.shape[0]
     pi, pj, a, inv_st2, min_range = sm.pi, sm.pj, sm.a, sm.inv_st2, sm.min_range
     use2 = scratch.use2
+    c0, c1 = scan_components(sm)
+    one = c1 < 0  # a one-component scan (its component c0): no converted point, 1 dof a scan
+    bearing_only = one and c0 == BEARING_COMPONENT
     sigma_r = 1.0 / np.sqrt(a)
     lam = prior_spread(P_pred, pi, pj)
     eta = 0.0
@@ -278,7 +330,12 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
     for k in range(N):
         if use[k]:
             n_det += 1
-            eta = max(eta, nonlinearity_index(lam, z[k, 0], sigma_r, min_range))
+            if bearing_only:  # no measured range: the bearing's curvature at the predicted one
+                dx, dy = x_pred[pi] - uav[k, 0], x_pred[pj] - uav[k, 1]
+                eta_k = bearing_nonlinearity_index(lam, np.sqrt(dx * dx + dy * dy), 1.0 / np.sqrt(inv_st2), min_range)
+                eta = max(eta, eta_k)
+            else:
+                eta = max(eta, nonlinearity_index(lam, z[k, 0], sigma_r, min_range))
     status.age += 1
     guarded = n_det > 0 and (eta > tp.iterate_index or status.since + 1 >= tp.gate_coast)
     extra_nis = 0.0
@@ -288,18 +345,23 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
     else:
         status.guarded += 1
         gated = Scans(uav, z, use2)  # the scans that pass the gate (use2, filled below)
-        converted = eta > tp.init_index
+        converted = eta > tp.init_index and not one  # one component fixes no point to convert
         n_tested = 0
         for k in range(N):
             use2[k] = use[k]
             if not use[k]:
                 continue
-            r, c, s, d0, d1 = cartesian_innovation(uav[k], z[k], x_pred[pi], x_pred[pj], converted)
+            if one:
+                r, d2 = component_prior_gate(uav[k], z[k], x_pred, P_pred, sm, c0)
+                gate_d2 = tp.gate_d1
+            else:
+                r, c, s, d0, d1 = cartesian_innovation(uav[k], z[k], x_pred[pi], x_pred[pj], converted)
+                d2 = gate_distance(P_pred, pi, pj, d0, d1, r, c, s, a, inv_st2) if r > min_range else 0.0
+                gate_d2 = tp.gate_d2
             if not r > min_range:
                 continue
             n_tested += 1
-            d2 = gate_distance(P_pred, pi, pj, d0, d1, r, c, s, a, inv_st2)
-            if not d2 <= tp.gate_d2:
+            if not d2 <= gate_d2:
                 use2[k] = False
                 n_gated += 1
                 extra_nis += d2 if np.isfinite(d2) else 1e300
@@ -311,6 +373,8 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
                 restart = True
         elif n_tested > 0:
             status.gated_run = 0
+        if restart and one:
+            restart = False  # one step's one-component scans fix no point to restart from: coast
         if restart:
             for k in range(N):
                 if use[k] and z[k, 0] > min_range:
@@ -359,7 +423,7 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
         W = nis_buf.shape[0]
         h = status.head
         nis_buf[h, 0] = nis + extra_nis
-        nis_buf[h, 1] = 2.0 * (used + n_gated)
+        nis_buf[h, 1] = (1.0 if one else 2.0) * (used + n_gated)  # dim dof a scan
         status.head = (h + 1) % W
         tot = dof = 0.0
         for w in range(W):
@@ -476,19 +540,31 @@ def initialise(
     leaves the closed form untouched.
 
     ``sensor``, ``sensor_params``: the ``sensors.SENSOR_TABLE`` entry whose information ``J_i``
-    is (a sensor whose scans do not fix a point, ``initiates=False``, starts every env from the cue).
+    is. A sensor whose one scan fixes no point (``initiates=False``) starts every env from the
+    cue, except a bearing-only one (components ``("bearing",)``), whose detecting UAVs'
+    bearings are intersected where they cross clearly (:func:`intersect_bearings`). A range-only
+    team starts from the cue: two range circles cross at two mirror points, and at the presets'
+    ranges (~100 km) over baselines of km the circles of any number of UAVs are near tangent
+    across the line of sight, so a trilateration fixes the cross-range position no better than
+    the cue while its linearised covariance is no guide to its error.
 
     Returns ``(x, Y, P)``.
     """
     B, N = uav_xy.shape[:2]
-    if not sensor_entry(sensor).options["initiates"]:
-        use = np.zeros_like(use, dtype=bool)  # one scan fixes no point: the cue starts the track
-    w = use.astype(np.float64)
-    pts = uav_xy + z[..., 0:1] * np.stack([np.cos(z[..., 1]), np.sin(z[..., 1])], axis=-1)
-    Ji = (
-        position_information(np.abs(z[..., 0]), z[..., 1], sigma_r, sigma_theta, sensor=sensor, params=sensor_params)
-        * w[..., None, None]
-    )
+    entry = sensor_entry(sensor)
+    detected = np.asarray(use, dtype=bool)
+    w = detected.astype(np.float64) if entry.options["initiates"] else np.zeros((B, N))
+    use = w > 0  # one scan that fixes no point starts nothing: the cue (or the intersection below)
+    if entry.options["initiates"]:
+        pts = uav_xy + z[..., 0:1] * np.stack([np.cos(z[..., 1]), np.sin(z[..., 1])], axis=-1)
+        Ji = (
+            position_information(
+                np.abs(z[..., 0]), z[..., 1], sigma_r, sigma_theta, sensor=sensor, params=sensor_params
+            )
+            * w[..., None, None]
+        )
+    else:
+        pts, Ji = np.zeros((B, N, 2)), np.zeros((B, N, 2, 2))
     J = Ji.sum(axis=1)
     rhs = np.einsum("bnij,bnj->bi", Ji, pts)
     none = w.sum(axis=1) == 0
@@ -517,7 +593,89 @@ def initialise(
         scans, sm = batch_scan_args(uav_xy[bent], z[bent], use[bent], model=model, **scan_kw, params=sensor_params)
         _refine_batch(dims(n), Estimate(x[bent], Y0, Y0), scans, sm, int(iterations), Estimate(xb, Pb, Yb))
         x[bent], Y[bent], P[bent] = xb, Yb, Pb
+    if entry.options["components"] == ("bearing",):
+        scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=sensor)
+        hit, xb, Yb, Pb = intersect_bearings(
+            uav_xy, z, detected, model=model, motion_prior=Y, iterations=iterations, **scan_kw, params=sensor_params
+        )
+        x[hit], Y[hit], P[hit] = xb[hit], Yb[hit], Pb[hit]
     return x, Y, P
+
+
+#: The largest bearing nonlinearity index (:func:`bearing_nonlinearity_index`) of its own spread
+#: at which a bearing intersection starts a track (:func:`intersect_bearings`) **(chosen)**: 1,
+#: the filter's own ``track_iterate_index`` default, below which it trusts one linearised update
+INTERSECTION_INDEX = 1.0
+
+
+def intersect_bearings(
+    uav_xy: np.ndarray,
+    z: np.ndarray,
+    use: np.ndarray,
+    *,
+    model: MotionModel,
+    motion_prior: np.ndarray,
+    sigma_r: float,
+    sigma_theta: float,
+    min_fuse_range: float = 0.0,
+    iterations: int = 5,
+    sensor: str = "bearing_only",
+    params: dict | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The least-squares intersection of each env's bearings ``z`` ``(B, N, 1)`` from ``uav_xy``
+    (the scans ``use``), with its linearised covariance: ``(hit, x, Y, P)``, ``hit`` ``(B,)``
+    True where it starts a track (docs/model.md §6).
+
+    The pseudo-linear solution ``(sum n_i n_i^T)^-1 sum n_i n_i^T p_i`` (``n_i`` the normal of
+    bearing i, each line weighted alike) starts ``iterations`` Gauss-Newton passes on the
+    bearings with no position prior (:func:`refine_one`; the motion blocks of ``motion_prior``,
+    ``(B, n, n)``, are kept): the maximum-likelihood point, with information
+    ``sum_i n_i n_i^T / (sigma_theta r_i)^2`` taken there (the linearised least-squares
+    covariance). It is used where at least two UAVs detect, the point lies ahead of every
+    detecting UAV beyond ``min_fuse_range``, and its own spread is linear enough for the filter:
+    ``lambda_max(P_pos) / (r_min^2 sigma_theta) <= INTERSECTION_INDEX`` (the bearing nonlinearity
+    index of the intersection, ``r_min`` the nearest detecting UAV's range). For two UAVs at equal
+    range with bearings ``gamma`` apart that index is ``sigma_theta / (1 - |cos gamma|)``, so the
+    rule asks ``gamma >= arccos(1 - sigma_theta) ~ sqrt(2 sigma_theta)``: 3.4 deg at the paper's
+    0.1 deg noise, 24 deg at 5 deg, a separation below which the crossing's depth is too
+    uncertain for its linearised covariance to describe it (near-parallel lines, one detection,
+    or lines crossing behind a UAV start from the cue instead).
+    """
+    B, N = uav_xy.shape[:2]
+    use = np.asarray(use, dtype=bool) & np.isfinite(z[..., 0])
+    b = np.where(use, z[..., 0], 0.0)
+    nrm = np.stack([-np.sin(b), np.cos(b)], axis=-1) * use[..., None]
+    A = np.einsum("bni,bnj->bij", nrm, nrm)
+    rhs = np.einsum("bni,bnj,bnj->bi", nrm, nrm, uav_xy)
+    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] ** 2
+    ok = (use.sum(axis=1) >= 2) & (det > 1e-12)  # unit normals: det = sum sin^2 of the pairs' angles
+    n = model.dim
+    i, j = model.pos_idx
+    start = np.zeros((B, n))
+    safe = np.where(ok[:, None, None], A, np.eye(2))
+    start[:, [i, j]] = np.linalg.solve(safe, np.where(ok[:, None], rhs, 0.0)[..., None])[..., 0]
+    Y0 = np.array(motion_prior, dtype=np.float64)
+    Y0[:, [i, j]] = 0.0
+    Y0[:, :, [i, j]] = 0.0  # the motion prior only: the bearings alone place the target
+    x, Y, P = start.copy(), np.empty_like(Y0), np.empty_like(Y0)
+    rows = np.flatnonzero(ok)
+    if rows.size:
+        scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=sensor)
+        scans, sm = batch_scan_args(uav_xy[rows], z[rows], use[rows], model=model, **scan_kw, params=params)
+        xb, Yb, Pb = np.empty((rows.size, n)), np.empty((rows.size, n, n)), np.empty((rows.size, n, n))
+        prior = Estimate(start[rows], Y0[rows], Y0[rows])
+        _refine_batch(dims(n), prior, scans, sm, max(int(iterations), 1), Estimate(xb, Pb, Yb))
+        x[rows], Y[rows], P[rows] = xb, Yb, Pb
+    d = x[:, None, [i, j]] - uav_xy  # UAV to the intersection
+    r = np.hypot(d[..., 0], d[..., 1])
+    ahead = np.einsum("bni,bni->bn", d, np.stack([np.cos(b), np.sin(b)], axis=-1)) > 0.0
+    ok &= np.where(use, ahead & (r > min_fuse_range), True).all(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lam = np.linalg.eigvalsh(np.where(ok[:, None, None], P[:, [i, j]][:, :, [i, j]], np.eye(2)))[:, -1]
+        r_min = np.where(use, r, np.inf).min(axis=1)
+        index = lam / (np.maximum(r_min, max(min_fuse_range, 1e-6)) ** 2 * sigma_theta)
+    hit = ok & np.isfinite(x).all(axis=1) & (index <= INTERSECTION_INDEX)
+    return hit, x, Y, P
 
 
 @njit(cache=True, error_model="numpy")

@@ -97,20 +97,32 @@ def make_policy(name: str, env, **params) -> Policy:
     ``keepout_shield=RADIUS`` [m], accepted by every policy, puts :mod:`baselines.shield` after
     it: no UAV inside that radius of the estimate keeps closing (e.g.
     ``feedback[keepout_shield=18500]``; a ``ppo:`` model whose config names a radius flies behind
-    it unless given ``keepout_shield=0``).
+    it unless given ``keepout_shield=0``). On a networked scenario (``Scenario.networked``) the
+    policy is a :class:`~baselines.decentralised.DecentralisedPolicy`: one copy per UAV, each
+    flying its UAV from its own picture.
     """
     from .shield import check_radius
     from .specs import spec_kind
 
     shield = params.pop("keepout_shield", None)
     learned = spec_kind(name)
-    if learned is not None:  # <kind>:<path>: the class gets the path as its own parameter
-        policy = policy_class(name).from_env(env, path=learned[1], **params)
-    else:
-        policy = policy_class(name).from_env(env, **params)
-    if shield is not None:  # else the class's own default (a model's config may name one)
-        policy.keepout_shield = check_radius(shield)
-    return policy
+
+    def build() -> Policy:
+        if learned is not None:  # <kind>:<path>: the class gets the path as its own parameter
+            policy = policy_class(name).from_env(env, path=learned[1], **params)
+        else:
+            policy = policy_class(name).from_env(env, **params)
+        if shield is not None:  # else the class's own default (a model's config may name one)
+            policy.keepout_shield = check_radius(shield)
+        return policy
+
+    if not env.scenario.networked:
+        return build()
+    # on a network each UAV flies its own copy from its own picture (baselines/decentralised.py)
+    from .decentralised import DecentralisedPolicy
+
+    world = env.world if hasattr(env, "world") else env
+    return DecentralisedPolicy([build() for _ in range(env.scenario.n_uavs)], world)
 
 
 __all__ = ["Policy", "make_policy", "names", "policy_class", "REGISTRY"]

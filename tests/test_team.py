@@ -170,6 +170,7 @@ def _oracle_env(w, b):
         "track_reinits": st["reinit"],
         "iterated_updates": st["iterated"],
         "track_consistent": np.bool_(st["inconsistent"] == 0),
+        "state_age": np.zeros(w.n_uavs, dtype=np.int64),  # a perfect network: every state is current
     }
 
 

@@ -34,11 +34,16 @@ bit (``pad_observations`` turns one into the other). Slots keep the cyclic order
 network meant for any N should not rely on it: ``training.extractor`` pools the slots
 symmetrically and ignores absent ones.
 
+**On a network** (``Scenario.networked``, docs/model.md §7): agent i's row is computed from its
+own filter (estimate and position information) and the partner positions it last received,
+by the same formulas; on a perfect network these are the fused ones, so nothing changes.
+
 Global state for a centralised critic (``5 N + 5`` entries in [-1, 1]): per UAV its
 position relative to the estimated target / 200 km (2), sin/cos heading (2), speed as
 above (1); then the estimate's velocity / v_max (2), its position uncertainty as above,
 the time fraction, and the number of UAVs detecting the target / N. (It is not padded:
-its length still follows N, so a centralised critic is for one team size.)
+its length still follows N, so a centralised critic is for one team size. On a network it is
+still the fused picture and the true UAV states: a centralised critic is privileged by design.)
 """
 
 from __future__ import annotations
@@ -129,6 +134,57 @@ class ObserveOptions(NamedTuple):
     padded: bool
 
 
+@njit(cache=True, inline="always")
+def _observe_env(uav, heading, speed, est, unc, tfrac, i0, i1, opt, work, out):
+    # rows i0 .. i1 - 1 of one env's observations, seen from the estimate est = (x, y, vx, vy), with
+    # the UAV positions uav (N, 2) and own headings/speeds; work = (r, phi, sep_sin, sep_cos) scratch
+    v_min, v_max, slots, padded = opt.v_min, opt.v_max, opt.slots, opt.padded
+    r, phi, sep_sin, sep_cos = work
+    ex, ey, evx, evy = est
+    N = uav.shape[0]
+    mask0 = 8 + 3 * slots
+    for i in range(N):
+        dx, dy = uav[i, 0] - ex, uav[i, 1] - ey  # target -> UAV
+        r[i] = np.hypot(dx, dy)
+        phi[i] = bearing_from_target_scalar(uav[i, 0], uav[i, 1], ex, ey)
+    # sin, cos of the separation phi_j - phi_i, once per pair: phi_i - phi_j is exactly its
+    # negative (IEEE subtraction), and libm's sin is odd and cos even to the bit (glibc reduces
+    # |x| and sets the sign; tests/test_observations.py checks it on this machine's libm), so
+    # the mirrored entries are the numbers a second call would give
+    for i in range(N):
+        for j in range(i + 1, N):
+            d = phi[j] - phi[i]
+            sd, cd = np.sin(d), np.cos(d)
+            sep_sin[i, j], sep_sin[j, i] = sd, -sd
+            sep_cos[i, j] = sep_cos[j, i] = cd
+    for i in range(i0, i1):
+        los = phi[i] + np.pi
+        beta = heading[i] - los
+        o = out[i]
+        o[0] = fraction_from_speed_scalar(speed[i], v_min, v_max)
+        o[1] = np.sin(beta)
+        o[2] = np.cos(beta)
+        o[3] = _clip1(np.log10(max(r[i], 1.0) / 1000.0) / 3.0)
+        vx = evx - speed[i] * np.cos(heading[i])
+        vy = evy - speed[i] * np.sin(heading[i])
+        c, s = np.cos(los), np.sin(los)
+        o[4] = _clip1((vx * c + vy * s) / (2.0 * v_max))
+        o[5] = _clip1((-vx * s + vy * c) / (2.0 * v_max))
+        o[6] = _clip1(unc)
+        o[7] = _clip1(tfrac)
+        for k in range(1, N):
+            j = (i + k) % N
+            base = 8 + 3 * (k - 1)
+            o[base] = sep_sin[i, j]
+            o[base + 1] = sep_cos[i, j]
+            o[base + 2] = _clip1(np.log(max(r[j], 1.0) / max(r[i], 1.0)) / 5.0)
+        if padded:
+            for k in range(slots):
+                o[mask0 + k] = 1.0 if k < N - 1 else 0.0
+            for q in range(8 + 3 * (N - 1), mask0):
+                o[q] = 0.0
+
+
 @njit(cache=True)
 def _observe_batch(b0, b1, arrays, options, out):
     # envs b0 .. b1 - 1, one env and UAV at a time: a dozen scalars each, where numpy would make
@@ -136,57 +192,29 @@ def _observe_batch(b0, b1, arrays, options, out):
     # (numba types a plain tuple in C, a named one in Python at microseconds a call)
     a, opt = ObservedArrays(*arrays), ObserveOptions(*options)
     uav, heading, speed, x, info_logdet, t = a.uav, a.heading, a.speed, a.x, a.info_logdet, a.t
-    idx, n_steps, v_min, v_max, slots, padded = opt.idx, opt.n_steps, opt.v_min, opt.v_max, opt.slots, opt.padded
+    idx, n_steps = opt.idx, opt.n_steps
     N = heading.shape[1]
-    mask0 = 8 + 3 * slots
-    r = np.empty(N)
-    phi = np.empty(N)
-    # sin, cos of the separation phi_j - phi_i, once per pair: phi_i - phi_j is exactly its
-    # negative (IEEE subtraction), and libm's sin is odd and cos even to the bit (glibc reduces
-    # |x| and sets the sign; tests/test_observations.py checks it on this machine's libm), so
-    # the mirrored entries are the numbers a second call would give
-    sep_sin = np.empty((N, N))
-    sep_cos = np.empty((N, N))
+    work = (np.empty(N), np.empty(N), np.empty((N, N)), np.empty((N, N)))
     for b in range(b0, b1):
-        ex, ey, evx, evy = x[b, idx[0]], x[b, idx[1]], x[b, idx[2]], x[b, idx[3]]
+        est = (x[b, idx[0]], x[b, idx[1]], x[b, idx[2]], x[b, idx[3]])
         unc = _uncertainty_scalar(info_logdet[b])
-        tfrac = t[b] / n_steps
+        _observe_env(uav[b], heading[b], speed[b], est, unc, t[b] / n_steps, 0, N, opt, work, out[b])
+
+
+@njit(cache=True)
+def _observe_local(known, x, info_logdet, t, options, out):
+    # every env's agents on a network, each from its own filter (x (B, N, n), info_logdet (B, N))
+    # and the partner states it holds (known (B, N, N, 4)): one _observe_env per agent, its own row
+    opt = ObserveOptions(*options)
+    idx, n_steps = opt.idx, opt.n_steps
+    N = x.shape[1]
+    work = (np.empty(N), np.empty(N), np.empty((N, N)), np.empty((N, N)))
+    for b in range(x.shape[0]):
         for i in range(N):
-            dx, dy = uav[b, i, 0] - ex, uav[b, i, 1] - ey  # target -> UAV
-            r[i] = np.hypot(dx, dy)
-            phi[i] = bearing_from_target_scalar(uav[b, i, 0], uav[b, i, 1], ex, ey)
-        for i in range(N):
-            for j in range(i + 1, N):
-                d = phi[j] - phi[i]
-                sd, cd = np.sin(d), np.cos(d)
-                sep_sin[i, j], sep_sin[j, i] = sd, -sd
-                sep_cos[i, j] = sep_cos[j, i] = cd
-        for i in range(N):
-            los = phi[i] + np.pi
-            beta = heading[b, i] - los
-            o = out[b, i]
-            o[0] = fraction_from_speed_scalar(speed[b, i], v_min, v_max)
-            o[1] = np.sin(beta)
-            o[2] = np.cos(beta)
-            o[3] = _clip1(np.log10(max(r[i], 1.0) / 1000.0) / 3.0)
-            vx = evx - speed[b, i] * np.cos(heading[b, i])
-            vy = evy - speed[b, i] * np.sin(heading[b, i])
-            c, s = np.cos(los), np.sin(los)
-            o[4] = _clip1((vx * c + vy * s) / (2.0 * v_max))
-            o[5] = _clip1((-vx * s + vy * c) / (2.0 * v_max))
-            o[6] = _clip1(unc)
-            o[7] = _clip1(tfrac)
-            for k in range(1, N):
-                j = (i + k) % N
-                base = 8 + 3 * (k - 1)
-                o[base] = sep_sin[i, j]
-                o[base + 1] = sep_cos[i, j]
-                o[base + 2] = _clip1(np.log(max(r[j], 1.0) / max(r[i], 1.0)) / 5.0)
-            if padded:
-                for k in range(slots):
-                    o[mask0 + k] = 1.0 if k < N - 1 else 0.0
-                for q in range(8 + 3 * (N - 1), mask0):
-                    o[q] = 0.0
+            xi, kn = x[b, i], known[b, i]
+            est = (xi[idx[0]], xi[idx[1]], xi[idx[2]], xi[idx[3]])
+            unc = _uncertainty_scalar(info_logdet[b, i])
+            _observe_env(kn[:, :2], kn[:, 2], kn[:, 3], est, unc, t[b] / n_steps, i, i + 1, opt, work, out[b])
 
 
 @njit(cache=True, parallel=True)
@@ -239,6 +267,10 @@ class Observer:
         elif out.shape != self.shape or out.dtype != np.float32:
             raise ValueError(f"out must be a float32 array of shape {self.shape}, got {out.dtype} {out.shape}")
         w = self.world
+        if w.network is not None:  # each agent from its own filter and the partner states it holds
+            net = w.network
+            _observe_local(net.known, net.x[:, :, 0], net.info_logdet, w.t, self._options, out)
+            return out
         arrays = (w.uav_pos, w.uav_heading, w.uav_speed, w.x, w.info_logdet, w.t)  # an ObservedArrays
         if self._chunks > 1:
             run_threaded(_observe_threads, self._chunks, arrays, self._options, out)

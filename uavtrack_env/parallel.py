@@ -30,17 +30,18 @@ def _truth_index(model) -> np.ndarray:
     return idx
 
 
-def team_infos(world, b: int = 0) -> dict:
+def team_infos(world, b: int = 0, uav: int | None = None) -> dict:
     """``{"team": ..., "truth": ...}`` for env ``b`` of a World (unbatched arrays).
 
     ``"team"`` is env ``b``'s ``TeamPicture`` as a mapping field name -> array (a
     ``team.TeamInfo``: copied now, its arrays made on first read; the values of
     ``TeamPicture.of(world).env(b)``), the form PettingZoo infos take;
     ``TeamPicture.from_mapping`` turns a batched one back into the dataclass. ``"truth"`` is
-    ``{"target": (n,)}``, the true state in the filter's ordering (a copy).
+    ``{"target": (n,)}``, the true state in the filter's ordering (a copy). ``uav``: on a network,
+    UAV ``uav``'s own picture (``TeamInfo.of(world, b, uav)``); the truth is everyone's.
     """
     return {
-        "team": TeamInfo.of(world, b),
+        "team": TeamInfo.of(world, b, uav),
         "truth": {"target": world.truth[b].take(_truth_index(world.motion_model))},
     }
 
@@ -192,8 +193,11 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
         return dict(zip(self.possible_agents, self._observe()[0]))
 
     def _infos(self) -> dict:
-        # one info for every agent (it is the team's), as before; see team_infos
-        return dict.fromkeys(self.possible_agents, team_infos(self.world))
+        # one info for every agent on a perfect network (the team's picture is everyone's); on a
+        # network each agent's own (docs/model.md §7.4)
+        if self.world.network is None:
+            return dict.fromkeys(self.possible_agents, team_infos(self.world))
+        return {a: team_infos(self.world, 0, i) for i, a in enumerate(self.possible_agents)}
 
     def _record(self, world) -> None:
         record_env0(self._history, world)

@@ -55,11 +55,14 @@ def default_starts(n_uavs: int) -> tuple[tuple[float, float], ...]:
 
 
 #: Float fields that may be ``inf`` (switching something off); every other one must be finite.
-_MAY_BE_INF = ("max_range", "track_init_index", "track_iterate_index")
+_MAY_BE_INF = ("max_range", "track_init_index", "track_iterate_index", "comm_range")
 #: Steps in one episode at most (see ``validate``: the evaluation records every step)
 MAX_STEPS = 1_000_000
 #: The windowed NIS test's length at most [steps] (it is allocated per env)
 MAX_NIS_WINDOW = 10_000
+#: The longest message delay [steps]: each env keeps this many steps of scans (and each UAV
+#: re-runs its filter over them, docs/model.md §7.3), so the bound caps both memory and work
+MAX_COMM_DELAY = 50
 #: |x|, |y| of any start [m]: 1e8 m, far beyond any sensor, keeps squared ranges inside float64's exact integers
 MAX_POSITION = 1e8
 #: |a| per axis of a scripted manoeuvre [m/s²] (100 g)
@@ -145,6 +148,11 @@ class Scenario:
     sigma_theta: float = 0.1 * DEG
     max_range: float = math.inf
     p_detect: float = 1.0
+    # the network (docs/model.md §7): which scans and states reach which UAV. The defaults are a
+    # perfect network (one fused filter, today's numbers); any other value gives each UAV a filter
+    comm_range: float = math.inf  # a message crosses a link no longer than this [m]; inf = unlimited
+    p_link: float = 1.0  # probability that one directed message of one step is delivered
+    comm_delay: int = 0  # steps a delivered message takes (at most MAX_COMM_DELAY)
     # filter initialisation and guards
     init_vel_std: float = 15.0
     init_acc_std: float = 1.0
@@ -225,6 +233,12 @@ class Scenario:
     def n_steps(self) -> int:
         """Simulation steps in one episode."""
         return int(round(self.horizon / self.dt))
+
+    @property
+    def networked(self) -> bool:
+        """True where the network is not perfect (a finite ``comm_range``, ``p_link < 1`` or a
+        ``comm_delay``): each UAV then keeps its own filter (docs/model.md §7)."""
+        return math.isfinite(self.comm_range) or self.p_link < 1.0 or self.comm_delay > 0
 
     @property
     def starts(self) -> np.ndarray:
@@ -357,6 +371,16 @@ class Scenario:
             bad("horizon", f"must be a whole number of steps of dt={self.dt} (nearest: {self.n_steps * self.dt:g})")
         if not 0.0 < self.p_detect <= 1.0:
             bad("p_detect", "must lie in (0, 1]")
+        if not 0.0 <= self.p_link <= 1.0:
+            bad("p_link", "must lie in [0, 1] (a message's delivery probability)")
+        if not self.comm_range >= 0.0:
+            bad("comm_range", "must be >= 0 [m] (inf: unlimited)")
+        if not 0 <= self.comm_delay <= MAX_COMM_DELAY:
+            bad(
+                "comm_delay",
+                f"must be an integer in [0, {MAX_COMM_DELAY}] steps: the filters keep {MAX_COMM_DELAY} "
+                "steps of scans to fold a late message in",
+            )
         if (
             not isinstance(self.action_repeat, (int, np.integer))
             or isinstance(self.action_repeat, bool)
@@ -366,7 +390,7 @@ class Scenario:
         for table in (TRUTH_TABLE, FILTER_TABLE, REWARD_TABLE, SENSOR_TABLE):
             if getattr(self, table.field) not in table:
                 bad(table.field, f"must be one of {table.names}")
-        # a sensor the filter cannot fly yet (one-component scans, issue 25): refused here, before
+        # a sensor whose scans the filter cannot read (a layout it has no residual for): refused here, before
         # a World, a pool of workers or a leaderboard starts on it
         why = filter_refusal(self.sensor)
         if why is not None:
@@ -453,6 +477,9 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "sigma_theta": ("rad", "bearing noise std (the paper's 0.1° is 0.001745 rad)"),
     "max_range": ("m", "detection range (inf: unlimited)"),
     "p_detect": ("", "probability that a scan in range detects the target"),
+    "comm_range": ("m", "longest link a message crosses (inf: unlimited)"),
+    "p_link": ("", "probability that one directed message of one step is delivered"),
+    "comm_delay": ("steps", "steps a delivered message takes"),
     "init_vel_std": ("m/s", "std of the first estimate's velocity"),
     "init_acc_std": ("m/s²", "std of the first estimate's acceleration (Singer filter)"),
     "cue_std": ("m", "std of the external cue a track starts from when no UAV detects at reset"),
@@ -524,16 +551,22 @@ def field_bounds(name: str) -> str:
             "sensor": SENSOR_TABLE,
         }[name]
         text = "one of " + ", ".join(table.names)
-        if name == "sensor":  # the entries a World cannot fly yet are listed, and refused, apart
+        if name == "sensor":  # an entry whose scans the filter cannot read is listed, and refused, apart
             flown = [s for s in table.names if filter_refusal(s) is None]
             text = "one of " + ", ".join(flown)
             if len(flown) < len(table.names):
                 others = ", ".join(s for s in table.names if s not in flown)
-                text += f" ({others}: FIM, geometry, RHO-pair and PCRLB helpers only, issue 25)"
+                text += f" ({others}: FIM, geometry, RHO-pair and PCRLB helpers only)"
     elif name in PARAM_FIELDS.values():
         text = "the entry's parameters (listed below)"
     elif name == "max_range":
         text = "> 0 or inf"
+    elif name == "comm_range":
+        text = ">= 0 or inf"
+    elif name == "p_link":
+        text = "[0, 1]"
+    elif name == "comm_delay":
+        text = f"integer in [0, {MAX_COMM_DELAY}]"
     elif name in ("uav_heading0", "target_heading"):
         text = "finite"
     elif name in ("start_jitter_heading", "standoff"):

@@ -87,17 +87,30 @@ class TeamPicture:
     iterated_updates: np.ndarray
     #: ``(B,)`` bool: False while the windowed NIS test rejects the track
     track_consistent: np.ndarray
+    #: ``(B, N)`` int: steps since each UAV state in ``uav_states`` was sent (0 for the picture's
+    #: own UAV, and for every UAV on a perfect network); None in a hand-made picture that leaves it out
+    state_age: np.ndarray | None = None
 
     #: the field names in declaration order (the keys of the old dict); set below the class
     FIELDS: ClassVar[tuple[str, ...]] = ()
-    #: the track-status fields (``track_age`` on), docs/model.md §6.6
+    #: the track-status fields (``track_age`` to ``track_consistent``), docs/model.md §6.6
     TRACK_FIELDS: ClassVar[tuple[str, ...]] = ()
+    #: the fields a mapping may leave out (``from_mapping``) and ``build`` fills
+    OPTIONAL_FIELDS: ClassVar[tuple[str, ...]] = ("state_age",)
 
     @classmethod
-    def of(cls, world) -> TeamPicture:
-        """The picture of every env of ``world`` (copies of its public arrays; docs/model.md §6.6)."""
-        # one transposed copy of the status: its rows are the counters (views, not five copies)
-        ts = world.status_columns.T.copy()
+    def of(cls, world, uav: int | None = None) -> TeamPicture:
+        """The picture of every env of ``world`` (copies of its public arrays; docs/model.md §6.6).
+
+        ``uav``: UAV ``uav``'s own picture on a network (docs/model.md §7): its filter's estimate
+        and track status, the partner states it last received and their age. On a perfect network
+        (``world.network`` None) every UAV's picture is the fused one, and ``uav`` changes nothing.
+        """
+        if uav is not None:
+            if isinstance(uav, bool) or not isinstance(uav, (int, np.integer)) or not 0 <= uav < world.n_uavs:
+                raise ValueError(f"uav={uav!r} must be an integer in [0, {world.n_uavs - 1}]")
+            if world.network is not None:
+                return cls._local(world, int(uav))
         pic = object.__new__(cls)
         # filled without the frozen dataclass's __init__ (one object.__setattr__ a field, ~3 us of a
         # B = 1 decision): this runs every decision of every face, and the fields are exactly these
@@ -107,6 +120,16 @@ class TeamPicture:
             covariance=world.P.copy(),
             delta=separations(world.uav_pos, world.estimate_xy),
             time=world.t * world.scenario.dt,
+            # one transposed copy of the status: its rows are the counters (views, not five copies)
+            **cls._status(world.status_columns.T.copy()),
+            state_age=np.zeros((world.n_envs, world.n_uavs), dtype=np.int64),
+        )
+        return pic
+
+    @staticmethod
+    def _status(ts: np.ndarray) -> dict:
+        # the track-status fields from the transposed status columns (one row a counter)
+        return dict(
             track_age=ts[_AGE],
             steps_since_detection=ts[_SINCE],
             gated_scans=ts[_GATED],
@@ -114,7 +137,23 @@ class TeamPicture:
             iterated_updates=ts[_ITERATED],
             track_consistent=ts[_INCONSISTENT] == 0,
         )
-        return pic
+
+    @classmethod
+    def _local(cls, world, i: int) -> TeamPicture:
+        # UAV i's picture on a network: its current filter and what it holds of its partners
+        net = world.network
+        known = net.known[:, i].copy()
+        est = net.x[:, i, 0].copy()
+        m = world.motion_model
+        return cls(
+            uav_states=known,
+            estimate=est,
+            covariance=net.P[:, i, 0].copy(),
+            delta=separations(np.ascontiguousarray(known[..., :2]), np.ascontiguousarray(est[:, :: m.order])),
+            time=world.t * world.scenario.dt,
+            **cls._status(filters.status_columns(np.ascontiguousarray(net.status[:, i, 0])).T.copy()),
+            state_age=world.t[:, None] - net.known_t[:, i],
+        )
 
     @classmethod
     def build(cls, uav_states, estimate, covariance, delta, time, **track) -> TeamPicture:
@@ -124,12 +163,13 @@ class TeamPicture:
         ``track_consistent`` True, one per env (``B = len(uav_states)``).
         """
         uav_states = np.asarray(uav_states)
-        unknown = sorted(set(track) - set(cls.TRACK_FIELDS))
+        unknown = sorted(set(track) - set(cls.TRACK_FIELDS) - set(cls.OPTIONAL_FIELDS))
         if unknown:
             raise ValueError(f"unknown track-status field(s) {unknown}; they are {', '.join(cls.TRACK_FIELDS)}")
         B = uav_states.shape[0]
         status = {k: np.zeros(B, dtype=np.int64) for k in cls.TRACK_FIELDS[:-1]}
         status["track_consistent"] = np.ones(B, dtype=bool)
+        status["state_age"] = np.zeros(uav_states.shape[:2], dtype=np.int64)
         status.update(track)
         return cls(
             uav_states, np.asarray(estimate), np.asarray(covariance), np.asarray(delta), np.asarray(time), **status
@@ -147,14 +187,14 @@ class TeamPicture:
         if not hasattr(team, "keys"):
             raise ValueError(f"a team picture must be a TeamPicture or a mapping, got {type(team).__name__}")
         names = cls.FIELDS
-        missing = [k for k in names if k not in team]
+        missing = [k for k in names if k not in team and k not in cls.OPTIONAL_FIELDS]
         if missing:
             raise ValueError(f"team picture lacks {', '.join(map(repr, missing))} (it needs {', '.join(names)})")
-        return cls(**{k: team[k] for k in names})
+        return cls(**{k: team[k] for k in names if k in team})
 
     def take(self, idx) -> TeamPicture:
         """The picture of the envs ``idx`` (an index array or a boolean mask over the B envs)."""
-        return type(self)(**{k: np.asarray(getattr(self, k))[idx] for k in self.FIELDS})
+        return type(self)(**{k: np.asarray(v)[idx] for k, v in self.items() if v is not None})
 
     def env(self, b: int) -> dict:
         """Env ``b``'s picture as a plain dict of unbatched arrays (what the PettingZoo infos carry)."""
@@ -186,8 +226,9 @@ class TeamPicture:
 
 
 TeamPicture.FIELDS = tuple(f.name for f in fields(TeamPicture))
-TeamPicture.TRACK_FIELDS = TeamPicture.FIELDS[TeamPicture.FIELDS.index("track_age") :]
-assert TeamPicture.TRACK_FIELDS[-1] == "track_consistent"  # the one flag after the counters
+TeamPicture.TRACK_FIELDS = TeamPicture.FIELDS[
+    TeamPicture.FIELDS.index("track_age") : TeamPicture.FIELDS.index("track_consistent") + 1
+]
 
 
 @njit(cache=True)
@@ -240,8 +281,16 @@ class TeamInfo(MutableMapping):
         self._data: dict | None = None
 
     @classmethod
-    def of(cls, world, b: int = 0) -> TeamInfo:
-        """Env ``b``'s picture of ``world`` now (copied at once; its arrays are made when first read)."""
+    def of(cls, world, b: int = 0, uav: int | None = None) -> TeamInfo:
+        """Env ``b``'s picture of ``world`` now (copied at once; its arrays are made when first read).
+
+        ``uav``: UAV ``uav``'s own picture on a network (``TeamPicture.of(world, uav).env(b)``,
+        built at once); on a perfect network every UAV's picture is the fused one.
+        """
+        if uav is not None and world.network is not None:
+            info = cls(None, None, world.n_uavs, world.x.shape[1], world.motion_model.order, world.scenario.dt)
+            info._data = TeamPicture.of(world, uav).take([b]).env(0)
+            return info
         N, n = world.n_uavs, world.x.shape[1]
         f = np.empty(4 * N + n + n * n)
         status = world.status_columns
@@ -268,6 +317,7 @@ class TeamInfo(MutableMapping):
                 "track_reinits": st[_REINIT],
                 "iterated_updates": st[_ITERATED],
                 "track_consistent": st[_INCONSISTENT] == 0,
+                "state_age": np.zeros(N, dtype=np.int64),
             }
         return d
 

@@ -41,6 +41,7 @@ from numba import njit, prange
 
 from . import rules
 from .models import information_filter, kinematics, rng, sensors, tracking
+from .models.decentralised import NetworkState, NetworkWork, network_state, network_update_one, reset_network
 from .models.information_filter import ScanModel, filter_scratch, predict_one
 from .models.kinematics import uav_step_one
 from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
@@ -127,6 +128,9 @@ class StepConstants(NamedTuple):
     arrival_closing: float
     arrival_penalty: float
     reward_scale: float
+    comm_range: float
+    p_link: float
+    comm_delay: float
     a: float
     inv_st2: float
     min_fuse_range: float
@@ -268,14 +272,16 @@ def _hold(a, b):
 
 
 @njit(cache=True, error_model="numpy")
-def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, track, dims):
+def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, track, dims, net):
     """``n_steps`` steps of envs ``b0 .. b1 - 1``, each stopping at step ``horizon`` (an env of a
     batch reset later keeps stepping when an older one stops), updating the state arrays in place.
 
     ``actions`` ``(B, N, 2)``; ``state``, ``consts``, ``models``: plain tuples in the field order
     of :class:`WorldState`, :class:`StepConstants`, :class:`PackedModels` (rebuilt as records
     here: numba types a plain tuple in C, a named one in Python at ~10 us a call); ``track``: the
-    ``tracking.TrackParams`` as a plain tuple, likewise; ``dims``: the filter's size token.
+    ``tracking.TrackParams`` as a plain tuple, likewise; ``dims``: the filter's size token;
+    ``net``: None on a perfect network (the branch below is compiled out), else the
+    ``decentralised.NetworkState`` as a plain tuple, whose per-UAV filters step after the fused one.
     ``last_reward`` gets each env's reward of the last step, ``total`` the sum over the steps (an
     env that takes no step, being at the horizon, gets 0 for both).
     """
@@ -304,6 +310,11 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     reward_params, truth_params = borrow(m.reward_params), borrow(m.truth_params)
     F_true, L_true, schedule = borrow(F_true), borrow(L_true), borrow(schedule)
     t, info_logdet = s.t, s.info_logdet
+    if net is not None:
+        net_state = NetworkState(*net)
+        net_prior = Estimate(np.empty(n), np.empty((n, n)), np.empty((n, n)))
+        net_work = NetworkWork(net_prior, scratch, np.empty(N, np.bool_))
+        delay = int(c.comm_delay)
     for b in range(b0, b1):
         # one view of each env's rows for all its steps: every view costs a reference count
         pos_b, hd_b, sp_b, tr_b, act_b = s.uav_pos[b], s.uav_heading[b], s.uav_speed[b], s.truth[b], actions[b]
@@ -356,6 +367,11 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, scratch)
             track_update_one(dims, prior, scans_b, sm, tp, track_b, post_b, scratch)
             t[b] += 1
+            if net is not None:
+                network_update_one(
+                    dims, b, t[b], key, delay, c.comm_range, c.p_link, scans_b, hd_b, sp_b, net_state, F, Q, sm, tp,
+                    net_work,
+                )  # fmt: skip
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
             rctx = RewardContext(
                 x_b, P_b, pi, pj, info_logdet[b], prev, pos_b, hd_b, sp_b, act_b, tr_b, aux_b, z_b, det_b, r0_b,
@@ -368,12 +384,12 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def _advance_threads(n_chunks, n_steps, horizon, actions, state, last_reward, total, consts, models, track, dims):
+def _advance_threads(n_chunks, n_steps, horizon, actions, state, last_reward, total, consts, models, track, dims, net):
     """:func:`_advance_envs` on ``n_chunks`` contiguous slices of the batch, one per thread."""
     B = actions.shape[0]
     for k in prange(n_chunks):
         b0, b1 = k * B // n_chunks, (k + 1) * B // n_chunks
-        _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, track, dims)
+        _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, consts, models, track, dims, net)
 
 
 #: Envs per thread under ``threads=None`` (fewer envs: one thread). A thread's slice must outlast
@@ -553,6 +569,13 @@ class World:
         self.reward_params, self.sensor_params = views.reward_params, views.sensor_params
         # (consts, models, track, dims) as the kernels take them: the records as plain tuples
         self._kernel_args = (tuple(consts), tuple(packed), tuple(self.track_params), information_filter.dims(n))
+        #: the per-UAV filters and message buffers (``decentralised.NetworkState``) of a scenario
+        #: whose network is not perfect (``Scenario.networked``); None on a perfect one, where every
+        #: UAV's filter is the fused one (``x``, ``P``, ``Y``) bit for bit and only that one runs
+        self.network = None
+        if sc.networked:
+            self.network = network_state(B, N, n, self.sensor.options["dim"], sc.track_nis_window, int(sc.comm_delay))
+        self._net_args = None if self.network is None else tuple(self.network)
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
         self.started = np.zeros(B, dtype=bool)
@@ -585,15 +608,25 @@ class World:
     #: (everything else is rebuilt from the scenario; the tables' entry points are per process)
     EPISODE_ARRAYS = (*WorldState._fields, "last_reward", "episode", "started")
 
+    def _episode_arrays(self) -> dict[str, np.ndarray]:
+        # EPISODE_ARRAYS, and on a networked World its NetworkState's arrays as "network.<field>"
+        out = {k: getattr(self, k) for k in self.EPISODE_ARRAYS}
+        if self.network is not None:
+            out.update({f"network.{k}": v for k, v in self.network._asdict().items()})
+        return out
+
     def snapshot(self) -> dict[str, np.ndarray]:
-        """Copies of the arrays that make the episodes in flight (:data:`EPISODE_ARRAYS`): with
-        :meth:`restore` on a World of the same scenario and size, the next steps are bit-identical."""
-        return {k: getattr(self, k).copy() for k in self.EPISODE_ARRAYS}
+        """Copies of the arrays that make the episodes in flight (:data:`EPISODE_ARRAYS`, and a
+        networked World's ``network.*`` arrays): with :meth:`restore` on a World of the same
+        scenario and size, the next steps are bit-identical."""
+        return {k: v.copy() for k, v in self._episode_arrays().items()}
 
     def restore(self, snap: dict[str, np.ndarray]) -> None:
         """Load a :meth:`snapshot` (of a World of the same scenario and number of envs) in place."""
-        for k in self.EPISODE_ARRAYS:
-            dst, src = getattr(self, k), np.asarray(snap[k])
+        for k, dst in self._episode_arrays().items():
+            if k not in snap:
+                raise ValueError(f"snapshot lacks {k!r} (a snapshot of a World of another scenario?)")
+            src = np.asarray(snap[k])
             if src.shape != dst.shape or src.dtype != dst.dtype:
                 raise ValueError(f"snapshot's {k} is {src.dtype}{src.shape}, this World's {dst.dtype}{dst.shape}")
             dst[...] = src
@@ -624,10 +657,23 @@ class World:
         """``(B, N, 4)`` as ``[x, y, heading, speed]``."""
         return np.concatenate([self.uav_pos, self.uav_heading[..., None], self.uav_speed[..., None]], axis=-1)
 
-    def team(self) -> TeamPicture:
+    def team(self, uav: int | None = None) -> TeamPicture:
         """The picture a real team shares: its own states, the fused estimate and its track status
-        (batched; a :class:`~uavtrack_env.team.TeamPicture` of copies, fields documented there)."""
-        return TeamPicture.of(self)
+        (batched; a :class:`~uavtrack_env.team.TeamPicture` of copies, fields documented there).
+
+        On a network (``Scenario.networked``) no UAV holds that picture: ``team(uav=i)`` is UAV
+        ``i``'s own (its filter, the partner states it last received and their ``state_age``), and
+        ``team()`` the fused one, what a perfect network would give (a reference for evaluation;
+        ``baselines.make_policy`` flies each UAV from its own picture). On a perfect network they
+        are one picture."""
+        return TeamPicture.of(self, uav)
+
+    def pictures(self) -> tuple[TeamPicture, ...]:
+        """Every UAV's own picture, ``(team(uav=0), ..., team(uav=N-1))`` (one shared object, N times,
+        on a perfect network)."""
+        if self.network is None:
+            return (TeamPicture.of(self),) * self.n_uavs
+        return tuple(TeamPicture.of(self, i) for i in range(self.n_uavs))
 
     def truth_state(self) -> np.ndarray:
         """``(B, n)`` true target states in the filter's ordering (a copy; evaluation only)."""
@@ -700,6 +746,12 @@ class World:
         self.track_status["since"][idx] = np.where(det.any(axis=1), 0, 1)
         self.nis_window[idx] = 0.0
         self.start_range[idx] = rules.ranges(pos, txy)
+        if self.network is not None:
+            states = np.concatenate([pos, heading[..., None], np.full((B, N, 1), float(sc.v_cruise))], axis=-1)
+            reset_network(
+                self.network, idx, x=x, P=P, Y=Y, uav_states=states, z=z, detected=det,
+                info_logdet=self.info_logdet[idx],
+            )  # fmt: skip
         self.started[idx] = True
 
     def act(self, actions: np.ndarray, on_substep: Callable[[World], None] | None = None) -> np.ndarray:
@@ -786,10 +838,11 @@ class World:
         last, total = np.empty(self.n_envs), np.empty(self.n_envs)
         chunks = min(self.threads, self.n_envs)
         horizon = self.scenario.n_steps
+        args = (n_steps, horizon, actions, state, last, total, *self._kernel_args, self._net_args)
         if chunks > 1:
-            run_threaded(_advance_threads, chunks, n_steps, horizon, actions, state, last, total, *self._kernel_args)
+            run_threaded(_advance_threads, chunks, *args)
         else:
-            _advance_envs(0, self.n_envs, n_steps, horizon, actions, state, last, total, *self._kernel_args)
+            _advance_envs(0, self.n_envs, *args)
         self.last_reward = last
         return total
 

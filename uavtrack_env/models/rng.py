@@ -32,6 +32,10 @@ laid out once, here:
   from a second key, ``derive_keys(episode key, RESET_SALT)``, so resets never share
   a number with steps. :func:`reset_layout` slices that block: start positions,
   start headings, the target's start position, the cue.
+* **Links.** A lossy network (``models.links``) draws from a third key,
+  ``derive_keys(episode key, links.LINK_SALT)``: draw ``i N + j`` after ``step * N**2`` decides
+  the message UAV ``j`` sends UAV ``i`` at that step, so links never share a number with steps or
+  resets, and a perfect network draws nothing.
 
 The offsets are frozen, not tidy: moving one changes every trajectory, every seeded
 test and every published result. The compiled kernels read these constants when
@@ -144,6 +148,12 @@ def derive_keys(keys: np.ndarray, salt: np.ndarray | int) -> np.ndarray:
     """New keys from old ones and a salt (e.g. the episode index), vectorised."""
     with np.errstate(over="ignore"):
         return _mix(_mix(keys ^ _M2) + np.asarray(salt, dtype=np.uint64) * _GOLDEN)
+
+
+@njit(cache=True, error_model="numpy")
+def derive_key_one(key, salt):
+    """:func:`derive_keys` of one key and salt (uint64 scalars), in compiled code."""
+    return _mix1(_mix1(key ^ _M2) + salt * _GOLDEN)
 
 
 @njit(cache=True, error_model="numpy")

@@ -64,5 +64,5 @@ def deliveries(keys: np.ndarray, step: int, uav: np.ndarray, comm_range: float, 
     uav = np.ascontiguousarray(uav, dtype=np.float64)
     out = np.empty(uav.shape[:2] + (uav.shape[1],), dtype=bool)
     for b in range(len(keys)):
-        deliver_one(link_key(keys[b]), int(step), uav[b], float(comm_range), float(p_link), out[b])
+        deliver_one(np.uint64(link_key(keys[b])), int(step), uav[b], float(comm_range), float(p_link), out[b])
     return out

@@ -55,7 +55,7 @@ def default_starts(n_uavs: int) -> tuple[tuple[float, float], ...]:
 
 
 #: Float fields that may be ``inf`` (switching something off); every other one must be finite.
-_MAY_BE_INF = ("max_range", "track_init_index", "track_iterate_index", "comm_range")
+_MAY_BE_INF = ("max_range", "fov", "track_init_index", "track_iterate_index", "comm_range")
 #: Steps in one episode at most (see ``validate``: the evaluation records every step)
 MAX_STEPS = 1_000_000
 #: The windowed NIS test's length at most [steps] (it is allocated per env)
@@ -148,6 +148,7 @@ class Scenario:
     sigma_theta: float = 0.1 * DEG
     max_range: float = math.inf
     p_detect: float = 1.0
+    fov: float = math.inf  # field of view, full angle about the heading [rad]; inf (or >= 2 pi) = all round
     # the network (docs/model.md §7): which scans and states reach which UAV. The defaults are a
     # perfect network (one fused filter, today's numbers); any other value gives each UAV a filter
     comm_range: float = math.inf  # a message crosses a link no longer than this [m]; inf = unlimited
@@ -325,6 +326,7 @@ class Scenario:
             "cue_std",
             "singer_alpha",
             "max_range",
+            "fov",
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float, np.floating, np.integer)) and v > 0 and not math.isnan(v)):
@@ -477,6 +479,7 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "sigma_theta": ("rad", "bearing noise std (the paper's 0.1° is 0.001745 rad)"),
     "max_range": ("m", "detection range (inf: unlimited)"),
     "p_detect": ("", "probability that a scan in range detects the target"),
+    "fov": ("rad", "sensor field of view, full angle about the heading (inf: all round)"),
     "comm_range": ("m", "longest link a message crosses (inf: unlimited)"),
     "p_link": ("", "probability that one directed message of one step is delivered"),
     "comm_delay": ("steps", "steps a delivered message takes"),
@@ -559,7 +562,7 @@ def field_bounds(name: str) -> str:
                 text += f" ({others}: FIM, geometry, RHO-pair and PCRLB helpers only)"
     elif name in PARAM_FIELDS.values():
         text = "the entry's parameters (listed below)"
-    elif name == "max_range":
+    elif name in ("max_range", "fov"):
         text = "> 0 or inf"
     elif name == "comm_range":
         text = ">= 0 or inf"

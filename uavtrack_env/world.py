@@ -61,6 +61,9 @@ from .scenarios import Scenario
 from .team import TeamPicture
 from .variants import borrow
 
+#: A field of view at or above this sees all round (the kernel skips the test)
+TWO_PI = 2.0 * np.pi
+
 
 class WorldState(NamedTuple):
     """The arrays a step updates in place, as the step kernel takes them (B envs, N UAVs, n
@@ -117,6 +120,7 @@ class StepConstants(NamedTuple):
     sigma_theta: float
     max_range: float
     p_detect: float
+    fov: float
     min_separation: float
     separation_penalty: float
     keepout_radius: float
@@ -364,6 +368,8 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
                     key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, scan_noise
                 )
                 measure(sctx, sensor_params, z_b, det_b)
+            if c.fov < TWO_PI:  # a sector sensor: a target outside it is not detected
+                sensors.field_of_view_one(pos_b, hd_b, tr_b[0], tr_b[3], c.fov, det_b)
             predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, scratch)
             track_update_one(dims, prior, scans_b, sm, tp, track_b, post_b, scratch)
             t[b] += 1
@@ -718,6 +724,7 @@ class World:
             keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect,
             sensor=sc.sensor, params=self.sensor_params,
         )  # fmt: skip
+        sensors.field_of_view(pos, heading, txy, sc.fov, det)
         cue = txy + sc.cue_std * g[:, part["cue_xy"]]
         x, Y, P = tracking.initialise(
             pos,

@@ -217,6 +217,36 @@ def measure_component(
         z[k, 0] = both[k, component]
 
 
+@njit(cache=True, error_model="numpy")
+def field_of_view_one(uav, heading, tx, ty, fov, detected) -> None:
+    """Clear ``detected[k]`` where the target at ``(tx, ty)`` lies outside UAV ``k``'s field of view:
+    a sector of full angle ``fov`` [rad] about its heading (``uav`` ``(N, 2)``, ``heading`` ``(N,)``).
+
+    The test reads the true line of sight, so a scan's noise never moves it across the edge;
+    ``fov >= 2 pi`` sees all round. A sector rather than a gain pattern: an out-of-view target
+    gives no scan at all, as with ``max_range`` (docs/model.md §1.3).
+    """
+    half = 0.5 * fov
+    for k in range(uav.shape[0]):
+        off = wrap_scalar(np.arctan2(ty - uav[k, 1], tx - uav[k, 0]) - heading[k])
+        if abs(off) > half:
+            detected[k] = False
+
+
+def field_of_view(uav_xy: np.ndarray, heading: np.ndarray, target_xy: np.ndarray, fov: float, detected: np.ndarray):
+    """:func:`field_of_view_one` of every env, in place on ``detected`` ``(B, N)`` (``uav_xy``
+    ``(B, N, 2)``, ``heading`` ``(B, N)``, ``target_xy`` ``(B, 2)``); returns ``detected``."""
+    if fov >= 2.0 * np.pi:
+        return detected
+    uav_xy = np.ascontiguousarray(uav_xy, dtype=np.float64)
+    heading = np.ascontiguousarray(heading, dtype=np.float64)
+    for b in range(uav_xy.shape[0]):
+        field_of_view_one(
+            uav_xy[b], heading[b], float(target_xy[b, 0]), float(target_xy[b, 1]), float(fov), detected[b]
+        )
+    return detected
+
+
 def measure(
     keys: np.ndarray,
     counter: np.ndarray,

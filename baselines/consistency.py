@@ -112,7 +112,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="paper-2uav")
     ap.add_argument("--seeds", type=int, default=32)
     ap.add_argument("--horizon", type=float, default=None, help="seconds (default: the scenario's)")
-    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="extra scenario overrides")
+    ap.add_argument(
+        "--set", nargs="*", action="extend", default=[], metavar="KEY=VALUE", help="extra scenario overrides"
+    )
     ap.add_argument("--json", default=None, help="write the raw results here")
     plugins.add_plugin_argument(ap)
     args = plugins.parse_args(ap, argv)

@@ -256,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--set",
         nargs="*",
+        action="extend",  # a repeated --set adds to the earlier ones, never replaces them
         metavar="KEY=VALUE",
         help="scenario field overrides for every task, e.g. horizon=300 (default: none)",
     )

@@ -376,6 +376,7 @@ def config_from_args(cls, argv, prog: str, description: str):
     p.add_argument(
         "--set",
         nargs="*",
+        action="extend",  # a repeated --set adds to the earlier ones, never replaces them
         metavar="KEY=VALUE",
         default=[],
         help="scenario field overrides for training and evaluation, e.g. --set p_detect=0.9",

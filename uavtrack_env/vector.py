@@ -284,9 +284,11 @@ class UavTrackVecEnv(SlotVecEnv):
             self._renderer = None
 
     # -- batched views -----------------------------------------------------------------
-    def team(self) -> TeamPicture:
-        """The team picture of every env as batched arrays (a ``TeamPicture``; see ``World.team``)."""
-        return TeamPicture.of(self.world)
+    def team(self, uav: int | None = None) -> TeamPicture:
+        """The team picture of every env as batched arrays (a ``TeamPicture``; see ``World.team``):
+        on a network (``Scenario.networked``) ``uav=i`` gives UAV ``i``'s own picture, and the
+        default the fused reference one."""
+        return TeamPicture.of(self.world, uav)
 
     def truth(self) -> dict:
         """``{"target": (n_envs, n)}`` true target states, for evaluation only."""

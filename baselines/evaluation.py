@@ -39,6 +39,11 @@ SERIES = (
 TRACK_SERIES = ("track_consistent", "steps_since_detection", "gated_scans", "track_reinits", "iterated_updates")
 #: their ``filters.TRACK_STATUS`` fields (after ``track_consistent``, read from ``inconsistent``)
 _TRACK_COLS = ("since", "gated", "reinit", "iterated")
+#: The series only a networked scenario's run holds (``Scenario.networked``; see :class:`_Recorder`):
+#: ``uav_pos_sq`` and ``uav_nees`` ``(M, T, N)`` per UAV from its own filter, the fused filter's
+#: ``fused_pos_sq`` and ``fused_nees``, ``disagreement_sq`` (``metrics.disagreement_sq``) and
+#: ``messages_delivered`` (cumulative over the episode), each ``(M, T)``
+NETWORK_SERIES = ("uav_pos_sq", "uav_nees", "fused_pos_sq", "fused_nees", "disagreement_sq", "messages_delivered")
 
 
 @dataclass
@@ -63,7 +68,9 @@ RECORD_BLOCK = 256
 def run_episodes(spec: EpisodeSpec, seeds, record_tracks: bool = True) -> dict:
     """Run one episode per seed; returns per-step series ``(M, T)`` and per-episode records.
 
-    Returns a dict with ``series`` (``SERIES`` plus ``reward``, each ``(M, T)``), ``seeds``,
+    Returns a dict with ``series`` (``SERIES`` plus ``reward``, each ``(M, T)``, and on a
+    networked scenario :data:`NETWORK_SERIES`; see :class:`_Recorder` for what the estimate's
+    series mean there), ``seeds``,
     ``latency_us`` (median per team decision), ``wall_s`` and, if ``record_tracks``, the
     first episode's ``tracks`` (UAV positions ``(T+1, N, 2)``, true and estimated target).
     """
@@ -105,6 +112,16 @@ class _Recorder:
     all the block's steps and envs at once, and the two bounds advance in one compiled loop
     (``metrics.PCRLB.advance``). Every metric is a per-env, per-step function of the state, so
     the numbers equal a step-by-step evaluation bit for bit.
+
+    **On a network** (``World.network`` set) no UAV holds the fused estimate, so the estimate's
+    series (``pos_sq``, ``vel_sq``, ``entropy``, ``nees``) are the mean over the UAVs of each
+    UAV's own filter (``NetworkState`` current filter ``[:, i, 0]``): what the agents know, and
+    what the task headline (read from ``pos_sq``) ranks. The fused filter's error and NEES,
+    computed from every scan whether delivered or not, stay beside them as ``fused_pos_sq`` and
+    ``fused_nees`` with the other :data:`NETWORK_SERIES`. On a perfect network every local filter
+    is the fused one, the World keeps none, and the series are the fused filter's as before.
+    The bounds (``crlb_pos``, ``crlb_opt``) and the track status stay the fused filter's: every
+    scan of the flown trajectory, a lower bound on each local filter too.
     """
 
     def __init__(self, world: World, record_tracks: bool):
@@ -125,6 +142,13 @@ class _Recorder:
             "status": np.empty((S, M) + w.track_status.shape[1:], dtype=w.track_status.dtype),
             "t": np.empty((S, M), dtype=w.t.dtype),
         }
+        self.net = w.network
+        if self.net is not None:
+            self.series.update({k: np.empty((M, T, N)) for k in NETWORK_SERIES[:2]})
+            self.series.update({k: np.empty((M, T)) for k in NETWORK_SERIES[2:]})
+            self.buf["net_x"] = np.empty((S, M, N, n))
+            self.buf["net_P"] = np.empty((S, M, N, n, n))
+            self.buf["delivered"] = np.empty((S, M), dtype=self.net.delivered.dtype)
         self.fill, self.k0 = 0, 0
         self.record_tracks = record_tracks
         pi = list(w.motion_model.pos_idx)
@@ -148,6 +172,10 @@ class _Recorder:
         b["reward"][i] = w.last_reward
         b["status"][i] = w.track_status
         b["t"][i] = w.t
+        if self.net is not None:
+            b["net_x"][i] = self.net.x[:, :, 0]
+            b["net_P"][i] = self.net.P[:, :, 0]
+            b["delivered"][i] = self.net.delivered
         self.fill = i + 1
         if self.fill == len(b["x"]):
             self.flush()
@@ -173,10 +201,13 @@ class _Recorder:
         def put(key, values):
             out[key][:, ks] = np.asarray(values).reshape(S, M).T
 
-        put("pos_sq", (err[:, pi] ** 2).sum(axis=1))
-        put("vel_sq", (err[:, vi] ** 2).sum(axis=1))
-        put("entropy", metrics.entropy(flat["P"]))
-        put("nees", metrics.nees(err, flat["P"]))
+        if self.net is None:
+            put("pos_sq", (err[:, pi] ** 2).sum(axis=1))
+            put("vel_sq", (err[:, vi] ** 2).sum(axis=1))
+            put("entropy", metrics.entropy(flat["P"]))
+            put("nees", metrics.nees(err, flat["P"]))
+        else:
+            self._put_network(flat, err, truth_m, ks)
         put("form_err", metrics.formation_error(bearing_separations(uav, target_xy)))
         truth_steps = truth_m.reshape(S, M, -1)
         out["crlb_pos"][:, ks] = self.pcrlb.advance(truth_steps, b["uav"], b["detected"]).T
@@ -201,6 +232,31 @@ class _Recorder:
                  P0[:, pi][:, :, pi])
             )  # fmt: skip
 
+    def _put_network(self, flat: dict, err: np.ndarray, truth_m: np.ndarray, ks: slice) -> None:
+        # the estimate's series from each UAV's own filter (the class docstring), the fused beside
+        out, M = self.series, self.world.n_envs
+        model = self.world.motion_model
+        pi, vi = list(model.pos_idx), list(model.vel_idx)
+        S = len(err) // M
+        own = flat["net_x"] - truth_m[:, None, :]  # (S M, N, n)
+        own_P = flat["net_P"]
+        uav_sq, uav_nees = (own[..., pi] ** 2).sum(axis=-1), metrics.nees(own, own_P)
+
+        def put(key, values):
+            values = np.asarray(values)
+            out[key][:, ks] = values.reshape((S, M) + values.shape[1:]).swapaxes(0, 1)
+
+        put("uav_pos_sq", uav_sq)
+        put("uav_nees", uav_nees)
+        put("pos_sq", uav_sq.mean(axis=-1))
+        put("vel_sq", (own[..., vi] ** 2).sum(axis=-1).mean(axis=-1))
+        put("entropy", metrics.entropy(own_P).mean(axis=-1))
+        put("nees", uav_nees.mean(axis=-1))
+        put("fused_pos_sq", (err[:, pi] ** 2).sum(axis=1))
+        put("fused_nees", metrics.nees(err, flat["P"]))
+        put("disagreement_sq", metrics.disagreement_sq(flat["net_x"][..., pi]))
+        put("messages_delivered", flat["delivered"])
+
     def tracks(self) -> dict:
         """The first episode's replay: UAV positions ``(T+1, N, 2)``, true and estimated target
         ``(T+1, 2)`` and the estimate's position covariance ``(T+1, 2, 2)``."""
@@ -222,7 +278,9 @@ def summarise_episodes(spec: EpisodeSpec, seeds) -> dict:
 
 def episode_records(result: dict, window: tuple = (0.0, None)) -> list[dict]:
     """Per-episode scalar records (one dict per seed) for the JSON output; ``window`` is the
-    headline's (its end places ``far_range_window_m``)."""
+    headline's (its end places ``far_range_window_m``). A networked run's records also carry
+    ``metrics.network_record``'s scalars (per-UAV and fused error and NEES, disagreement,
+    messages delivered); every other run's are unchanged."""
     s = result["series"]
     ttf = metrics.time_to_formation(s["form_err"], result["dt"])
     return [
@@ -246,9 +304,21 @@ def episode_records(result: dict, window: tuple = (0.0, None)) -> list[dict]:
                 window[1],
             ),
             **_track_record(s, m),
+            **_network_record(s, m),
         }
         for m, seed in enumerate(result["seeds"])
     ]
+
+
+def _network_record(s: dict, m: int) -> dict:
+    """Episode ``m``'s network scalars (``metrics.network_record``); none off a network, so a
+    perfect network's records are exactly what they were."""
+    if "uav_pos_sq" not in s:
+        return {}
+    return metrics.network_record(
+        s["uav_pos_sq"][m], s["uav_nees"][m], s["fused_pos_sq"][m], s["fused_nees"][m], s["disagreement_sq"][m],
+        s["messages_delivered"][m], s["uav_pos_sq"].shape[2],
+    )  # fmt: skip
 
 
 def _bound_record(s: dict, m: int, dt: float, window: tuple) -> dict:

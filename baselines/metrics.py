@@ -235,6 +235,60 @@ def summarise(series: dict, dt: float, n_state: int) -> dict:
     }
 
 
+# -- a team on a network: each UAV's own filter -------------------------------------------
+def disagreement_sq(pos_est: np.ndarray) -> np.ndarray:
+    """Mean over the UAV pairs ``i < j`` of the squared distance [m²] between their position
+    estimates, ``(..., N, 2)`` -> ``(...)``; 0 for a single UAV (no pair to disagree).
+
+    The square root of its time mean is an episode's ``disagreement_rms``: how far apart, RMS over
+    pairs and steps, the UAVs of a networked team believe the target is. On a perfect network
+    every UAV holds the fused estimate and it is 0.
+    """
+    pos_est = np.asarray(pos_est, dtype=np.float64)
+    N = pos_est.shape[-2]
+    if N < 2:
+        return np.zeros(pos_est.shape[:-2])
+    i, j = np.triu_indices(N, 1)
+    return ((pos_est[..., i, :] - pos_est[..., j, :]) ** 2).sum(axis=-1).mean(axis=-1)
+
+
+def delivery_rate(delivered, n_steps: int, n_uavs: int) -> float | None:
+    """Share of the messages a team could have exchanged that arrived: ``delivered`` (messages
+    between distinct UAVs over ``n_steps`` steps, ``NetworkState.delivered``) over the
+    ``n_steps N (N - 1)`` directed messages sent; ``None`` for a single UAV (nothing to send)."""
+    if n_steps < 1:
+        raise ValueError(f"delivery_rate: n_steps must be >= 1, got {n_steps!r}")
+    if n_uavs < 2:
+        return None
+    return float(delivered) / (n_steps * n_uavs * (n_uavs - 1))
+
+
+def network_record(uav_pos_sq, uav_nees, fused_pos_sq, fused_nees, disagreement, delivered, n_uavs: int) -> dict:
+    """One networked episode's scalars from its per-step series (``(T, N)`` for the per-UAV ones,
+    ``(T,)`` the others; ``delivered`` the cumulative count of messages delivered, ``(T,)``).
+
+    ``uav_pos_rms``: RMS over steps and UAVs of each UAV's error from its own filter (the
+    episode's ``pos_rms`` on a network, since its ``pos_sq`` is the mean over UAVs);
+    ``uav_pos_rms_worst``: the worst UAV's RMS; ``uav_nees``: mean over steps and UAVs of each
+    UAV's NEES of its own filter; ``fused_pos_rms``, ``fused_nees``: the same of the fused filter
+    (every scan at once: what a perfect network would have given, from the same flights);
+    ``disagreement_rms``: ``sqrt`` of the time mean of :func:`disagreement_sq`;
+    ``messages_delivered`` and ``delivery_rate`` (:func:`delivery_rate`).
+    """
+    uav_pos_sq, delivered = np.asarray(uav_pos_sq, dtype=np.float64), np.asarray(delivered)
+    T = uav_pos_sq.shape[0]
+    return {
+        "uav_pos_rms": float(np.sqrt(uav_pos_sq.mean())),
+        "uav_pos_rms_worst": float(np.sqrt(uav_pos_sq.mean(axis=0)).max()),
+        "uav_nees": float(np.mean(uav_nees)),
+        "fused_pos_rms": float(np.sqrt(np.mean(fused_pos_sq))),
+        "fused_nees": float(np.mean(fused_nees)),
+        "disagreement_rms": float(np.sqrt(np.mean(disagreement))),
+        "messages_delivered": int(delivered[-1]),
+        "delivery_rate": delivery_rate(int(delivered[-1]), T, n_uavs),
+    }
+
+
 # -- the rules, scored from the truth ----------------------------------------------------
 def min_separation(uav_pos: np.ndarray) -> np.ndarray:
     """Per env the closest UAV-UAV distance [m], ``(B, N, 2)`` -> ``(B,)``; ``inf`` for a single UAV."""

@@ -38,6 +38,31 @@ slowest of the paper's laws anyone may fall, not how a team should approach. It 
 arrival inside the horizon from 113 km (its deadline there is ~2500 s); it forbids retreating and
 loitering: a team that flies away, or holds its range through the window, leaves it.
 
+**The network and passive tasks** (issue 25) keep the paper's starts, target and both rules, and
+change one thing each. ``comms-N`` flies the team over lossy links (docs/model.md §7): each
+directed message of a step is delivered with probability ``COMMS_P_LINK`` = 0.7, only across
+``COMMS_RANGE`` = 100 km, and ``COMMS_DELAY`` = 1 step late; every UAV decides from its own filter
+(``baselines.make_policy`` wraps the policy per UAV), and the headline's ``pos_sq`` is the mean
+over the UAVs of each one's own squared error (``baselines.evaluation``), which on a perfect
+network is the fused error, so it ranks what the agents know. The numbers were measured with
+feedback guidance and LGVF on training seeds 1000-1031 (``baselines.rule_study.flown_ranges``; ``python -m baselines.degradation_study``
+maps the ladders on held-out seeds): LGVF keeps its team within 12 km during the approach and
+30 km on the orbit, so only ``p_link`` drops its links (70 % delivered); feedback guidance spreads
+its UAVs to 100-118 km apart (N = 2, 3; 60-77 km for N = 4), so the range cuts its links for
+much of the approach (43 % of its messages delivered up to 800 s for N = 2, 60 % for N = 3, 70 %
+for N = 4). 100 km keeps a margin to a cliff: below about 75 km the 3-UAV feedback law, steering
+from stale partner states, keeps spreading its outer UAVs and leaves the arrival corridor (11 of
+16 episodes at 70 km, 6 of 6 at 60 km); at 100 km no episode of either law breaks a rule (ranges
+open to 1.16 r_i(0) at most, the fastest closing the worst episode admits is 0.89 v, the
+corridor's closest margin 21.9 km, the closest approach 17.7 km), though feedback guidance's
+3-UAV team gets every UAV inside 35 km in only 38 % of the episodes (LGVF: all). A one-step delay costs up to a third more wall time (the
+exact re-run, 2.4 s against 1.8 s for 32 episodes of feedback, 4 UAVs) and about 0.5 m of headline.
+``passive-N`` gives every UAV the bearing-only sensor (``sensor="bearing_only"``, the filter
+initiates by crossing the team's bearings): both laws keep both rules on training seeds
+1000-1031 (closest 17.6 km, ranges open to 1.14 r_i(0) at most, closing admitted to 0.97 v, the
+corridor's closest margin 23.9 km), the error starts at 1.5-3.5 km and settles to 11-16 m by the
+horizon (16 seeds); the laws fly the ranges they fly with range and bearing.
+
 **The seed split.** Seeds are disjoint by range, so no evaluation episode was ever seen in
 training or used to pick a model (``training.train_ppo`` seeds its envs ``seed + b`` from
 ``TRAIN_SEEDS`` and selects its best model on ``VALIDATION_SEEDS``, its ``eval_seed``):
@@ -97,6 +122,12 @@ HEADLINE_LABELS = {
     "pos_log_after": "geometric-mean pos error after 100 s [m]",
     "t_acc": "time to 10 m [s]",
 }
+#: The lossy links of the ``comms-N`` tasks (module docstring: measured so that they really cut
+#: links during the approach yet both paper laws keep the rules): delivery probability of one
+#: directed message per step, the longest link [m] and the delay [steps]
+COMMS_P_LINK = 0.7
+COMMS_RANGE = 100_000.0
+COMMS_DELAY = 1
 #: End of the approach window [s]: from about 113 km at 110 m/s no UAV reaches R0 before ~850 s.
 APPROACH_WINDOW = (0.0, 800.0)
 WHOLE_EPISODE = (0.0, None)
@@ -139,17 +170,19 @@ def _t(task, scenario, description, window=APPROACH_WINDOW, **overrides):
     return Task(task, scenario, description, window=window, overrides=overrides)
 
 
+def _per_n(task, scenario, description, window=APPROACH_WINDOW, sizes=(2, 3, 4), **overrides):
+    # one task per team size: ``{n}`` in the three strings is the number of UAVs
+    return [_t(task.format(n=n), scenario.format(n=n), description.format(n=n), window, **overrides) for n in sizes]
+
+
 TASKS = {
     t.name: t
     for t in [
-        *[
-            _t(
-                f"approach-{n}",
-                f"paper-{n}uav",
-                f"the paper's {n}-UAV starts, constant-velocity target; position error over the approach stage",
-            )
-            for n in (2, 3, 4)
-        ],
+        *_per_n(
+            "approach-{n}",
+            "paper-{n}uav",
+            "the paper's {n}-UAV starts, constant-velocity target; position error over the approach stage",
+        ),
         _t(
             "approach-6",
             "paper-2uav",
@@ -157,25 +190,36 @@ TASKS = {
             "position error over the approach stage",
             n_uavs=6,
         ),
-        *[
-            _t(
-                f"maneuver-{n}",
-                f"maneuver-{n}uav",
-                f"{n} UAVs, the paper's manoeuvring target, Singer filter; position error over the whole episode",
-                window=WHOLE_EPISODE,
-            )
-            for n in (2, 3, 4)
-        ],
-        *[
-            _t(
-                f"random-{n}",
-                f"random-{n}uav",
-                f"{n} UAVs, randomised starts (2 km, 30°) and target (15 km): "
-                "generalisation; position error over the whole episode",
-                window=WHOLE_EPISODE,
-            )
-            for n in (2, 3, 4)
-        ],
+        *_per_n(
+            "maneuver-{n}",
+            "maneuver-{n}uav",
+            "{n} UAVs, the paper's manoeuvring target, Singer filter; position error over the whole episode",
+            WHOLE_EPISODE,
+        ),
+        *_per_n(
+            "random-{n}",
+            "random-{n}uav",
+            "{n} UAVs, randomised starts (2 km, 30°) and target (15 km): "
+            "generalisation; position error over the whole episode",
+            WHOLE_EPISODE,
+        ),
+        *_per_n(
+            "comms-{n}",
+            "paper-{n}uav",
+            f"the paper's {{n}}-UAV starts over lossy links (each message delivered with p = {COMMS_P_LINK}, "
+            f"within {COMMS_RANGE / 1e3:.0f} km, {COMMS_DELAY} step late): decentralised fusion; "
+            "mean position error of the UAVs' own filters over the approach stage",
+            p_link=COMMS_P_LINK,
+            comm_range=COMMS_RANGE,
+            comm_delay=COMMS_DELAY,
+        ),
+        *_per_n(
+            "passive-{n}",
+            "paper-{n}uav",
+            "the paper's {n}-UAV starts with bearing-only sensors: passive tracking; "
+            "position error over the approach stage",
+            sensor="bearing_only",
+        ),
     ]
 }
 #: Default episodes per policy and task: enough to separate feedback guidance from LGVF on

@@ -35,6 +35,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from ..variants import borrow
 from .information_filter import Estimate, Scans, position_logdet_one, predict_one
 from .links import deliver_one, link_key
 from .tracking import TRACK_STATUS, TrackState, track_update_one
@@ -118,14 +119,13 @@ assert TRACK_STATUS.names == (
 
 
 @njit(cache=True, error_model="numpy")
-def _filter_step(dims, net, b, i, s, F, Q, scans, sm, tp, work):
-    # one predict + track-managed update of UAV i's filter s (0 current, 1 settled), in place
-    x, P, Y = net.x[b, i, s], net.P[b, i, s], net.Y[b, i, s]
+def _filter_step(dims, f, i, s, F, Q, scans, sm, tp, work):
+    # one predict + track-managed update of UAV i's filter s (0 current, 1 settled), in place;
+    # f: the env's (x, P, Y, status, nis) rows, borrowed (no reference counts on their views)
+    x, P, Y = f[0][i, s], f[1][i, s], f[2][i, s]
     prior = work.prior
     predict_one(dims, x, P, F, Q, prior.x, prior.P, prior.Y, work.scratch)
-    track_update_one(
-        dims, prior, scans, sm, tp, TrackState(net.status[b, i, s], net.nis[b, i, s]), Estimate(x, P, Y), work.scratch
-    )
+    track_update_one(dims, prior, scans, sm, tp, TrackState(f[3][i, s], f[4][i, s]), Estimate(x, P, Y), work.scratch)
 
 
 @njit(cache=True, error_model="numpy")
@@ -138,10 +138,17 @@ def network_update_one(dims, b, step, key, delay, comm_range, p_link, scans, hea
     N = heading.shape[0]
     D = net.ring_z.shape[1]
     slot = step % D
-    ring_xy, ring_z, ring_det, ring_link = net.ring_xy[b], net.ring_z[b], net.ring_det[b], net.ring_link[b]
+    # the env's rows borrowed once (variants.borrow): each view below would otherwise cost an
+    # atomic reference count, and there are dozens per UAV and step; net outlives the call
+    ring_xy, ring_z, ring_det = borrow(net.ring_xy[b]), borrow(net.ring_z[b]), borrow(net.ring_det[b])
+    ring_link, ring_hs = borrow(net.ring_link[b]), borrow(net.ring_hs[b])
+    known, known_t = borrow(net.known[b]), borrow(net.known_t[b])
+    x_b, P_b, Y_b, nis_b = borrow(net.x[b]), borrow(net.P[b]), borrow(net.Y[b]), borrow(net.nis[b])
+    st_b = borrow(net.status[b])
+    f = (x_b, P_b, Y_b, st_b, nis_b)
     for j in range(N):
         ring_xy[slot, j, 0], ring_xy[slot, j, 1] = scans.uav[j, 0], scans.uav[j, 1]
-        net.ring_hs[b, slot, j, 0], net.ring_hs[b, slot, j, 1] = heading[j], speed[j]
+        ring_hs[slot, j, 0], ring_hs[slot, j, 1] = heading[j], speed[j]
         ring_det[slot, j] = scans.use[j]
         for q in range(ring_z.shape[2]):
             ring_z[slot, j, q] = scans.z[j, q]
@@ -154,29 +161,29 @@ def network_update_one(dims, b, step, key, delay, comm_range, p_link, scans, hea
             s0 = k0 % D
             for j in range(N):
                 use[j] = ring_det[s0, j] and ring_link[s0, i, j]
-            _filter_step(dims, net, b, i, s, F, Q, Scans(ring_xy[s0], ring_z[s0], use), sm, tp, work)
+            _filter_step(dims, f, i, s, F, Q, Scans(ring_xy[s0], ring_z[s0], use), sm, tp, work)
             for j in range(N):
                 if j != i and ring_link[s0, i, j]:
-                    net.known[b, i, j, 0], net.known[b, i, j, 1] = ring_xy[s0, j, 0], ring_xy[s0, j, 1]
-                    net.known[b, i, j, 2], net.known[b, i, j, 3] = net.ring_hs[b, s0, j, 0], net.ring_hs[b, s0, j, 1]
-                    net.known_t[b, i, j] = k0
+                    known[i, j, 0], known[i, j, 1] = ring_xy[s0, j, 0], ring_xy[s0, j, 1]
+                    known[i, j, 2], known[i, j, 3] = ring_hs[s0, j, 0], ring_hs[s0, j, 1]
+                    known_t[i, j] = k0
         if delay > 0:
             # the current filter: the settled one re-run over the steps whose partner scans are still
             # in flight, with the UAV's own scans only
-            net.x[b, i, 0, :] = net.x[b, i, 1, :]
-            net.P[b, i, 0, :, :] = net.P[b, i, 1, :, :]
-            net.Y[b, i, 0, :, :] = net.Y[b, i, 1, :, :]
-            net.nis[b, i, 0, :, :] = net.nis[b, i, 1, :, :]
-            _copy_status(net.status[b, i, 0], net.status[b, i, 1])
+            x_b[i, 0, :] = x_b[i, 1, :]
+            P_b[i, 0, :, :] = P_b[i, 1, :, :]
+            Y_b[i, 0, :, :] = Y_b[i, 1, :, :]
+            nis_b[i, 0, :, :] = nis_b[i, 1, :, :]
+            _copy_status(st_b[i, 0], st_b[i, 1])
             for k in range(max(k0 + 1, 1), step + 1):
                 sk = k % D
                 for j in range(N):
                     use[j] = j == i and ring_det[sk, j]
-                _filter_step(dims, net, b, i, 0, F, Q, Scans(ring_xy[sk], ring_z[sk], use), sm, tp, work)
-        net.known[b, i, i, 0], net.known[b, i, i, 1] = scans.uav[i, 0], scans.uav[i, 1]
-        net.known[b, i, i, 2], net.known[b, i, i, 3] = heading[i], speed[i]
-        net.known_t[b, i, i] = step
-        net.info_logdet[b, i] = -position_logdet_one(net.P[b, i, 0], sm.pi, sm.pj)
+                _filter_step(dims, f, i, 0, F, Q, Scans(ring_xy[sk], ring_z[sk], use), sm, tp, work)
+        known[i, i, 0], known[i, i, 1] = scans.uav[i, 0], scans.uav[i, 1]
+        known[i, i, 2], known[i, i, 3] = heading[i], speed[i]
+        known_t[i, i] = step
+        net.info_logdet[b, i] = -position_logdet_one(P_b[i, 0], sm.pi, sm.pj)
 
 
 def reset_network(net: NetworkState, idx: np.ndarray, *, x, P, Y, uav_states, z, detected, info_logdet) -> None:

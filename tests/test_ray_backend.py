@@ -48,8 +48,10 @@ def local_ray():
 def _tasks():
     seeds = list(range(12))
     tasks = []
-    for pol, sc in (("random", "paper-2uav"), ("feedback", "paper-3uav"), ("lgvf", "maneuver-2uav")):
-        spec = EpisodeSpec(pol, sc, overrides={"horizon": 40})
+    lossy = {"p_link": 0.5, "comm_range": 40e3, "comm_delay": 1}  # each UAV flying from its own filter
+    cases = (("random", "paper-2uav", {}), ("feedback", "paper-3uav", {}), ("lgvf", "maneuver-2uav", {}))
+    for pol, sc, net in (*cases, ("feedback", "paper-3uav", lossy)):
+        spec = EpisodeSpec(pol, sc, overrides={"horizon": 40, **net})
         tasks += [(spec, c, k == 0) for k, c in enumerate(backends.chunks(seeds, 5))]
     return tasks
 

@@ -72,6 +72,20 @@ def test_env_under_rllibs_gymnasium():
     assert int(gymnasium.__version__.split(".")[0]) == 1
 
 
+def test_rllibs_wrapper_runs_a_lossy_network_with_each_agent_on_its_own_filter():
+    """RLlib's PettingZoo wrapper over a networked scenario (issue 25): each agent's observation is
+    its own UAV's (``observe`` on the World's per-UAV filters)."""
+    from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
+
+    env = ParallelPettingZooEnv(uavtrack_env.parallel_env("paper-3uav", horizon=60, p_link=0.5, comm_range=40e3))
+    obs, _ = env.reset(seed=2)
+    for _ in range(10):
+        obs, *_ = env.step({a: np.zeros(2, np.float32) for a in obs})
+    world = env.par_env.world
+    assert world.network is not None
+    np.testing.assert_array_equal(np.stack([obs[f"uav_{i}"] for i in range(3)]), observe(world)[0])
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     out = tmp_path_factory.mktemp("rllib") / "run"

@@ -283,6 +283,21 @@ def test_intersection_acceptance_is_the_closed_form_index():
     np.testing.assert_array_equal(hit, [True, False])
 
 
+def test_intersection_refuses_a_fit_that_does_not_explain_its_bearings():
+    # one bearing a half-turn off: Gauss-Newton runs away along the lines to ~1e10 m, where the
+    # last linearised covariance still passes the index; the residual test refuses it
+    uav = np.array([[[0.0, 0.0], [10_000.0, 0.0]]])
+    th = np.arctan2(5e3 - uav[0, :, 1], 5e3 - uav[0, :, 0]) + [np.pi, 0.0]
+    prior = np.diag([0, 1 / 225, 0, 1 / 225.0])[None]
+    kw = dict(model=cv_model(1.0, 0.01), motion_prior=prior, sigma_r=10.0, sigma_theta=np.deg2rad(5), iterations=10)
+    hit, x, _, _ = intersect_bearings(uav, th[None, :, None], np.ones((1, 2), bool), **kw)
+    assert not hit[0] and np.abs(x).max() > 1e9
+    # the same lines without the half-turn cross at (5 km, 5 km) and start a track
+    th = th - [np.pi, 0.0]
+    hit, x, _, _ = intersect_bearings(uav, th[None, :, None], np.ones((1, 2), bool), **kw)
+    assert hit[0] and np.allclose(x[0, [0, 2]], 5e3)
+
+
 def test_intersection_respects_min_fuse_range():
     """A crossing within min_fuse_range of a detecting UAV starts nothing (its bearing Jacobian is unusable there)."""
     target = np.array([1_000.0, 500.0])

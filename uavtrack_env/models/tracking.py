@@ -606,6 +606,9 @@ def initialise(
 #: at which a bearing intersection starts a track (:func:`intersect_bearings`) **(chosen)**: 1,
 #: the filter's own ``track_iterate_index`` default, below which it trusts one linearised update
 INTERSECTION_INDEX = 1.0
+#: The level of the chi-square test (one degree of freedom a bearing) that the intersection's
+#: bearing residuals pass before it starts a track **(chosen)**: the filter's own gate default
+INTERSECTION_FIT_LEVEL = 0.999
 
 
 def intersect_bearings(
@@ -632,7 +635,10 @@ def intersect_bearings(
     ``(B, n, n)``, are kept): the maximum-likelihood point, with information
     ``sum_i n_i n_i^T / (sigma_theta r_i)^2`` taken there (the linearised least-squares
     covariance). It is used where at least two UAVs detect, the point lies ahead of every
-    detecting UAV beyond ``min_fuse_range``, and its own spread is linear enough for the filter:
+    detecting UAV beyond ``min_fuse_range``, its lines of sight explain the bearings (the
+    residuals' ``sum (nu_i / sigma_theta)^2`` within the chi-square bound of
+    :data:`INTERSECTION_FIT_LEVEL`, one degree of freedom a bearing: a Gauss-Newton run that
+    went astray is refused), and its own spread is linear enough for the filter:
     ``lambda_max(P_pos) / (r_min^2 sigma_theta) <= INTERSECTION_INDEX`` (the bearing nonlinearity
     index of the intersection, ``r_min`` the nearest detecting UAV's range). For two UAVs at equal
     range with bearings ``gamma`` apart that index is ``sigma_theta / (1 - |cos gamma|)``, so the
@@ -641,6 +647,8 @@ def intersect_bearings(
     uncertain for its linearised covariance to describe it (near-parallel lines, one detection,
     or lines crossing behind a UAV start from the cue instead).
     """
+    from statistics import NormalDist
+
     B, N = uav_xy.shape[:2]
     use = np.asarray(use, dtype=bool) & np.isfinite(z[..., 0])
     b = np.where(use, z[..., 0], 0.0)
@@ -674,7 +682,15 @@ def intersect_bearings(
         lam = np.linalg.eigvalsh(np.where(ok[:, None, None], P[:, [i, j]][:, :, [i, j]], np.eye(2)))[:, -1]
         r_min = np.where(use, r, np.inf).min(axis=1)
         index = lam / (np.maximum(r_min, max(min_fuse_range, 1e-6)) ** 2 * sigma_theta)
-    hit = ok & np.isfinite(x).all(axis=1) & (index <= INTERSECTION_INDEX)
+    # the fit must explain its own bearings: Gauss-Newton can run away along near-parallel lines
+    # (or lines a half-turn off) to a point whose lines of sight miss the scans by tens of degrees
+    # while its last linearised covariance still looks tight, so a chi-square test of the residuals
+    with np.errstate(invalid="ignore"):
+        miss = np.angle(np.exp(1j * (b - np.arctan2(d[..., 1], d[..., 0])))) / sigma_theta
+    zq = NormalDist().inv_cdf(INTERSECTION_FIT_LEVEL)
+    bound = np.array([chi2_upper(float(max(k, 1)), zq) for k in use.sum(axis=1)])  # Wilson-Hilferty, as the NIS test
+    fit = np.where(use, miss**2, 0.0).sum(axis=1) <= bound
+    hit = ok & np.isfinite(x).all(axis=1) & (index <= INTERSECTION_INDEX) & fit
     return hit, x, Y, P
 
 

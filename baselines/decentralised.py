@@ -1,6 +1,6 @@
 """Decentralised flying on a network: each UAV runs its own copy of a policy on its own picture.
 
-On a network (``Scenario.networked``, docs/model.md §7) no UAV holds the fused picture. Each UAV
+On a network (``Scenario.networked``, docs/model.md §8) no UAV holds the fused picture. Each UAV
 ``i`` runs a copy of the policy, as a real team would load the same law onto every aircraft:
 copy ``i`` decides for the whole team from UAV ``i``'s picture (``World.team(uav=i)``: its own
 filter, the partner states it last received) and only UAV ``i``'s row of that decision is

@@ -4,7 +4,7 @@ Four cases of ``World(paper-4uav)`` stepped side by side in alternating rounds, 
 random actions (sampled before the clock): the perfect network (one fused filter, today's
 path), a lossy one (``p_link`` 0.5: a filter per UAV, each fusing the scans delivered to it),
 a lossy one cut by range (``comm_range`` 40 km) and a lossy one with a 3-step delay (the exact
-re-run: d + 1 filter steps per UAV and step, docs/model.md §7.3). The goal: a lossy network
+re-run: d + 1 filter steps per UAV and step, docs/model.md §8.3). The goal: a lossy network
 costs at most 2x the perfect step.
 
     python benchmarks/bench_network.py [--quick] [--envs 4096]

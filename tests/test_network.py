@@ -1,4 +1,4 @@
-"""Decentralised fusion over lossy links (docs/model.md §7): the links, the per-UAV filters and
+"""Decentralised fusion over lossy links (docs/model.md §8): the links, the per-UAV filters and
 the per-agent pictures, against oracles that do not go through the network kernel.
 
 The oracles: on a network that delivers everything, each UAV's filter is the fused filter (bit
@@ -113,7 +113,7 @@ def test_a_perfect_network_is_the_fused_filter_under_rho_too():
 class _Replay:
     """Each UAV's filters from the World's recorded scans and ``links.deliveries``: the settled
     filter takes step ``k - d``'s delivered scans, the current one re-runs the settled one over the
-    later steps with the UAV's own scans (docs/model.md §7.3)."""
+    later steps with the UAV's own scans (docs/model.md §8.3)."""
 
     def __init__(self, w: World):
         sc = w.scenario

@@ -1,6 +1,6 @@
 """A networked scenario through every face (issue 25): AEC, the SB3 VecEnv, the leaderboard's
 backends with scripted and learned policies, and a PPO training run. Each face reads the
-per-UAV filters (docs/model.md §7): the tests check that it does, not only that it runs."""
+per-UAV filters (docs/model.md §8): the tests check that it does, not only that it runs."""
 
 from __future__ import annotations
 

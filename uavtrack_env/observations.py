@@ -34,7 +34,7 @@ bit (``pad_observations`` turns one into the other). Slots keep the cyclic order
 network meant for any N should not rely on it: ``training.extractor`` pools the slots
 symmetrically and ignores absent ones.
 
-**On a network** (``Scenario.networked``, docs/model.md §7): agent i's row is computed from its
+**On a network** (``Scenario.networked``, docs/model.md §8): agent i's row is computed from its
 own filter (estimate and position information) and the partner positions it last received,
 by the same formulas; on a perfect network these are the fused ones, so nothing changes.
 

@@ -194,7 +194,7 @@ class UavTrackParallelEnv(ParallelEnv, EzPickle):
 
     def _infos(self) -> dict:
         # one info for every agent on a perfect network (the team's picture is everyone's); on a
-        # network each agent's own (docs/model.md §7.4)
+        # network each agent's own (docs/model.md §8.4)
         if self.world.network is None:
             return dict.fromkeys(self.possible_agents, team_infos(self.world))
         return {a: team_infos(self.world, 0, i) for i, a in enumerate(self.possible_agents)}

@@ -61,7 +61,7 @@ MAX_STEPS = 1_000_000
 #: The windowed NIS test's length at most [steps] (it is allocated per env)
 MAX_NIS_WINDOW = 10_000
 #: The longest message delay [steps]: each env keeps this many steps of scans (and each UAV
-#: re-runs its filter over them, docs/model.md §7.3), so the bound caps both memory and work
+#: re-runs its filter over them, docs/model.md §8.3), so the bound caps both memory and work
 MAX_COMM_DELAY = 50
 #: |x|, |y| of any start [m]: 1e8 m, far beyond any sensor, keeps squared ranges inside float64's exact integers
 MAX_POSITION = 1e8
@@ -149,7 +149,7 @@ class Scenario:
     max_range: float = math.inf
     p_detect: float = 1.0
     fov: float = math.inf  # field of view, full angle about the heading [rad]; inf (or >= 2 pi) = all round
-    # the network (docs/model.md §7): which scans and states reach which UAV. The defaults are a
+    # the network (docs/model.md §8): which scans and states reach which UAV. The defaults are a
     # perfect network (one fused filter, today's numbers); any other value gives each UAV a filter
     comm_range: float = math.inf  # a message crosses a link no longer than this [m]; inf = unlimited
     p_link: float = 1.0  # probability that one directed message of one step is delivered
@@ -238,7 +238,7 @@ class Scenario:
     @property
     def networked(self) -> bool:
         """True where the network is not perfect (a finite ``comm_range``, ``p_link < 1`` or a
-        ``comm_delay``): each UAV then keeps its own filter (docs/model.md §7)."""
+        ``comm_delay``): each UAV then keeps its own filter (docs/model.md §8)."""
         return math.isfinite(self.comm_range) or self.p_link < 1.0 or self.comm_delay > 0
 
     @property

@@ -102,7 +102,7 @@ class TeamPicture:
     def of(cls, world, uav: int | None = None) -> TeamPicture:
         """The picture of every env of ``world`` (copies of its public arrays; docs/model.md §6.6).
 
-        ``uav``: UAV ``uav``'s own picture on a network (docs/model.md §7): its filter's estimate
+        ``uav``: UAV ``uav``'s own picture on a network (docs/model.md §8): its filter's estimate
         and track status, the partner states it last received and their age. On a perfect network
         (``world.network`` None) every UAV's picture is the fused one, and ``uav`` changes nothing.
         """

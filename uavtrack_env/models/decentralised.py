@@ -1,4 +1,4 @@
-"""A filter per UAV, fed by what the links deliver (docs/model.md §7.2-7.3).
+"""A filter per UAV, fed by what the links deliver (docs/model.md §8.2-8.3).
 
 Each UAV ``i`` keeps its own information filter. At every step it predicts and adds the
 information of the scans it holds for that step: its own and those of the partners whose
@@ -189,7 +189,7 @@ def network_update_one(dims, b, step, key, delay, comm_range, p_link, scans, hea
 def reset_network(net: NetworkState, idx: np.ndarray, *, x, P, Y, uav_states, z, detected, info_logdet) -> None:
     """Start the envs ``idx`` of ``net``: every UAV's filters at the team's first estimate
     (``x``, ``P``, ``Y`` of the envs ``idx``: the initiation from the first scans and the cue is
-    shared before the episode, docs/model.md §7.2), the messages of step 0 (``uav_states``
+    shared before the episode, docs/model.md §8.2), the messages of step 0 (``uav_states``
     ``(M, N, 4)``, ``z``, ``detected``) in slot 0, every link of them delivered, and every
     partner's start state known, sent at step 0."""
     M, N = uav_states.shape[:2]

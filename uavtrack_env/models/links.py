@@ -1,4 +1,4 @@
-"""The radio links between the UAVs: which message reaches whom (docs/model.md §7.1).
+"""The radio links between the UAVs: which message reaches whom (docs/model.md §8.1).
 
 Every step each UAV broadcasts one message: its scan (its position, the measurement and whether
 it detected) and its own state (position, heading, speed). The message UAV ``j`` sends UAV ``i``

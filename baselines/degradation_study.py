@@ -40,11 +40,11 @@ P_LINKS = (1.0, 0.9, 0.7, 0.5, 0.3)
 COMM_RANGES = (math.inf, 100e3, 50e3, 20e3, 10e3, 5e3)
 #: The policies of the default run: the paper's three laws and the shipped learned model
 POLICIES = ("feedback", "lgvf", "rho", "ppo:ppo_paper-2uav")
-#: Episodes per policy and cell of the default run, sized by RHO: on a network every UAV plans
-#: for the whole team (one RHO per UAV), 0.6 s an episode on a perfect network, 2.7 s at
-#: p_link = 0.3 and 5.7 s at 5 km (a 2-core VM), where the other three policies take 0.03 s; at
-#: 30 episodes the default run takes about 10 min (50 episodes without RHO: under 1 min)
-EPISODES = 30
+#: Episodes per policy and cell of the default run (the leaderboard's default), sized by RHO: on
+#: a network every UAV plans for the whole team (one RHO per UAV), 5-24 s for a cell of 30
+#: episodes where the other three policies take 0.4-1.7 s (a 2-core VM); the default run took
+#: 3.0 min at 30 episodes, so about 5 min at 50
+EPISODES = 50
 BASE_TASK = "approach-2"
 #: ``--quick``: a smoke run of seconds (a short horizon, two rungs a ladder, the scripted laws)
 QUICK = {
@@ -112,6 +112,7 @@ def _summary(values: dict, perfect: dict, seeds: list[int]) -> dict:
         "arrival_violations": int(values["arrival_violation"].sum()),
         "episodes": len(seeds),
         "per_seed_headline": [float(v) for v in values["headline"]],
+        "wall_s": float(values["wall_s"]),
     }
 
 
@@ -156,8 +157,9 @@ def study(
                     spec = EpisodeSpec(pol, task.scenario, overrides=task.scenario_overrides({**ov, **extra}))
                     res = run_episodes(spec, seeds, record_tracks=False)
                     cache[key][pol] = cell_values(res, task.window, task.metric)
+                    cache[key][pol]["wall_s"] = time.perf_counter() - t1
                     if progress is not None:
-                        progress(f"{ladder}={value:g} {pol}: {time.perf_counter() - t1:.1f} s")
+                        progress(f"{ladder}={value:g} {pol}: {cache[key][pol]['wall_s']:.1f} s")
             cells.append({"value": value, "overrides": ov, "policies": cache[key]})
         ladders[ladder] = cells
     perfect = cache[()]
@@ -228,7 +230,8 @@ def _net_cell(s: dict, rung: dict) -> str:
 
 
 def findings(result: dict) -> list[str]:
-    """One line per policy: its headline on the perfect network and on each ladder's last rung."""
+    """One line per policy: its headline on the perfect network and on each ladder's last rung; and
+    how far the fused filter's headline (the flights' share of the loss) moves in any cell."""
     out = []
     for pol in result["policies"]:
         perfect = result["ladders"]["p_link"][0]["policies"][pol]
@@ -239,8 +242,8 @@ def findings(result: dict) -> list[str]:
             d = s["vs_perfect"]["diff"]
             rel = d["mean"] / perfect["headline"]["mean"] if perfect["headline"]["mean"] else math.nan
             broke = (
-                f", {s['violations']}/{s['episodes']} episodes break a rule (keep-out "
-                f"{s['standoff_violations']}, arrival {s['arrival_violations']})"
+                f", {s['violations']}/{s['episodes']} episodes break a rule: keep-out "
+                f"{s['standoff_violations']}, arrival {s['arrival_violations']}"
                 if s["violations"]
                 else ""
             )
@@ -249,6 +252,26 @@ def findings(result: dict) -> list[str]:
                 f"{s['delivery_rate']:.0%} of messages delivered{broke})"
             )
         out.append(f"- **{pol}**: " + "; ".join(parts) + ".")
+    # how much of the loss is the flights changing rather than the information not arriving
+    shift = max(
+        abs(
+            c["policies"][p]["fused_headline"]["mean"]
+            - result["ladders"]["p_link"][0]["policies"][p]["headline"]["mean"]
+        )
+        for cells in result["ladders"].values()
+        for c in cells
+        for p in result["policies"]
+    )
+    floor = min(result["ladders"]["p_link"][0]["policies"][p]["headline"]["mean"] for p in result["policies"])
+    why = (
+        "what a policy loses is the scans that did not reach each UAV, not a worse flight"
+        if shift <= 0.05 * floor
+        else "part of what a policy loses is its flights, flown from worse pictures"
+    )
+    out.append(
+        f"- The fused filter's headline on the same flights moves by at most {shift:.1f} m from the perfect "
+        f"network's in any cell: {why}."
+    )
     return out
 
 

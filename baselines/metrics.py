@@ -3,7 +3,10 @@
 Per step and trial: squared position/velocity errors, the filter's entropy
 ``H = ½ ln((2πe)^n det P)``, the NEES ``eᵀ P⁻¹ e``, the true bearing separations and the
 posterior Cramér–Rao bound of the flown trajectory. Over M trials: RMSE(t), time means,
-time to formation, PCRLB efficiency, average NEES against its 95 % χ² band.
+time to formation, PCRLB efficiency, average NEES against its 95 % χ² band. On a network (each
+UAV its own filter): the disagreement between the UAVs' estimates, the share of messages
+delivered, and an episode's network record (``baselines.evaluation`` says which filter each
+series reads there).
 """
 
 from __future__ import annotations

@@ -45,23 +45,25 @@ directed message of a step is delivered with probability ``COMMS_P_LINK`` = 0.7,
 (``baselines.make_policy`` wraps the policy per UAV), and the headline's ``pos_sq`` is the mean
 over the UAVs of each one's own squared error (``baselines.evaluation``), which on a perfect
 network is the fused error, so it ranks what the agents know. The numbers were measured with
-feedback guidance and LGVF on training seeds 1000-1031 (``baselines.rule_study.flown_ranges``; ``python -m baselines.degradation_study``
-maps the ladders on held-out seeds): LGVF keeps its team within 12 km during the approach and
-30 km on the orbit, so only ``p_link`` drops its links (70 % delivered); feedback guidance spreads
-its UAVs to 100-118 km apart (N = 2, 3; 60-77 km for N = 4), so the range cuts its links for
-much of the approach (43 % of its messages delivered up to 800 s for N = 2, 60 % for N = 3, 70 %
-for N = 4). 100 km keeps a margin to a cliff: below about 75 km the 3-UAV feedback law, steering
-from stale partner states, keeps spreading its outer UAVs and leaves the arrival corridor (11 of
-16 episodes at 70 km, 6 of 6 at 60 km); at 100 km no episode of either law breaks a rule (ranges
-open to 1.16 r_i(0) at most, the fastest closing the worst episode admits is 0.89 v, the
-corridor's closest margin 21.9 km, the closest approach 17.7 km), though feedback guidance's
-3-UAV team gets every UAV inside 35 km in only 38 % of the episodes (LGVF: all). A one-step delay costs up to a third more wall time (the
-exact re-run, 2.4 s against 1.8 s for 32 episodes of feedback, 4 UAVs) and about 0.5 m of headline.
-``passive-N`` gives every UAV the bearing-only sensor (``sensor="bearing_only"``, the filter
-initiates by crossing the team's bearings): both laws keep both rules on training seeds
-1000-1031 (closest 17.6 km, ranges open to 1.14 r_i(0) at most, closing admitted to 0.97 v, the
-corridor's closest margin 23.9 km), the error starts at 1.5-3.5 km and settles to 11-16 m by the
-horizon (16 seeds); the laws fly the ranges they fly with range and bearing.
+feedback guidance and LGVF on training seeds 1000-1031 (``baselines.rule_study.flown_ranges``;
+``python -m baselines.degradation_study`` maps the ladders on held-out seeds): LGVF keeps its
+team within 12 km during the approach and 30 km on the orbit, so only ``p_link`` drops its links
+(70 % delivered); feedback guidance spreads its UAVs to 100-118 km apart (N = 2, 3; 60-77 km for
+N = 4), so the range cuts its links for much of the approach (43 % of its messages delivered up
+to 800 s for N = 2, 60 % for N = 3, 70 % for N = 4). 100 km keeps a margin to a cliff: with a
+shorter range the 3-UAV feedback law, steering from stale partner states, keeps spreading its
+outer UAVs and leaves the arrival corridor (11 of 16 episodes at 70 km, 6 of 6 at 60 km; none
+of 16 at 80 km without the delay). At 100 km no episode of either law breaks a rule (ranges open
+to 1.16 r_i(0) at most, the fastest closing the worst episode admits is 0.89 v, the corridor's
+closest margin 21.9 km, the closest approach 17.7 km), though feedback guidance's 3-UAV team
+gets every UAV inside 35 km in only 38 % of the episodes (LGVF: all). A one-step delay costs up
+to a third more wall time (the exact re-run: 2.4 s against 1.8 s for 32 episodes of feedback
+guidance, 4 UAVs) and about 0.5 m of headline. ``passive-N`` gives every UAV the bearing-only
+sensor (``sensor="bearing_only"``; the filter initiates by crossing the team's bearings): both
+laws keep both rules on training seeds 1000-1031 (closest 17.6 km, ranges open to 1.14 r_i(0) at
+most, closing admitted to 0.97 v, the corridor's closest margin 23.9 km), the error starts at
+1.5-3.5 km and settles to 11-16 m by the horizon (16 seeds); the laws fly the ranges they fly
+with range and bearing.
 
 **The seed split.** Seeds are disjoint by range, so no evaluation episode was ever seen in
 training or used to pick a model (``training.train_ppo`` seeds its envs ``seed + b`` from

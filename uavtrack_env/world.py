@@ -580,7 +580,9 @@ class World:
         #: UAV's filter is the fused one (``x``, ``P``, ``Y``) bit for bit and only that one runs
         self.network = None
         if sc.networked:
-            self.network = network_state(B, N, n, self.sensor.options["dim"], sc.track_nis_window, int(sc.comm_delay))
+            self.network = network_state(
+                B, N, n=n, dz=self.sensor.options["dim"], window=sc.track_nis_window, delay=int(sc.comm_delay)
+            )
         self._net_args = None if self.network is None else tuple(self.network)
         self.episode = np.zeros(B, dtype=np.int64)
         #: ``(B,)`` True once an env has been reset: the arrays above are placeholders before that
@@ -724,7 +726,7 @@ class World:
             keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect,
             sensor=sc.sensor, params=self.sensor_params,
         )  # fmt: skip
-        sensors.field_of_view(pos, heading, txy, sc.fov, det)
+        sensors.field_of_view(pos, heading, txy, fov=sc.fov, detected=det)
         cue = txy + sc.cue_std * g[:, part["cue_xy"]]
         x, Y, P = tracking.initialise(
             pos,

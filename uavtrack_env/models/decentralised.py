@@ -74,7 +74,7 @@ class NetworkState(NamedTuple):
     delivered: np.ndarray
 
 
-def network_state(n_envs: int, n_uavs: int, n: int, dz: int, window: int, delay: int) -> NetworkState:
+def network_state(n_envs: int, n_uavs: int, *, n: int, dz: int, window: int, delay: int) -> NetworkState:
     """A zeroed :class:`NetworkState` (identity covariances), filled by ``World.reset``."""
     B, N, D = int(n_envs), int(n_uavs), int(delay) + 1
     eye = np.broadcast_to(np.eye(n), (B, N, 2, n, n))

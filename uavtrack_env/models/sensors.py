@@ -233,7 +233,7 @@ def field_of_view_one(uav, heading, tx, ty, fov, detected) -> None:
             detected[k] = False
 
 
-def field_of_view(uav_xy: np.ndarray, heading: np.ndarray, target_xy: np.ndarray, fov: float, detected: np.ndarray):
+def field_of_view(uav_xy: np.ndarray, heading: np.ndarray, target_xy: np.ndarray, *, fov: float, detected: np.ndarray):
     """:func:`field_of_view_one` of every env, in place on ``detected`` ``(B, N)`` (``uav_xy``
     ``(B, N, 2)``, ``heading`` ``(B, N)``, ``target_xy`` ``(B, 2)``); returns ``detected``."""
     if fov >= 2.0 * np.pi:

@@ -316,3 +316,21 @@ def test_a_borrowed_view_reads_and_writes_the_array_and_holds_no_reference():
     assert sys.getrefcount(a) == before
     with pytest.raises(Exception, match="borrow"):
         njit(lambda x: variants.borrow(x))(1.0)  # arrays only
+
+
+def test_an_optional_compiled_function_is_compiled_where_given_and_none_where_not():
+    sig = types.float64(types.float64)
+    table = VariantTable("thing", "thing", sig, functions={"grad": sig}, optional_functions={"hess": sig})
+
+    def f(x):
+        return 2.0 * x
+
+    plain = table.register("plain", f, doc="no hessian", grad=f)
+    full = table.register("full", f, doc="with a hessian", grad=f, hess=lambda x: 0.0 * x + 3.0)
+    assert table["plain"].options["hess"] is None
+    assert table["full"].options["hess"](1.0) == 3.0 and table["full"].options["hess"].signatures == [(types.float64,)]
+    assert plain(2.0) == full(2.0) == 4.0
+    with pytest.raises(ValueError, match=r"unknown option\(s\) \['hessian'\].*'grad', 'hess'"):
+        table.register("typo", f, doc="misspelt", grad=f, hessian=f)
+    with pytest.raises(ValueError, match="needs a function with signature"):
+        table.register("bad", f, doc="not callable", grad=f, hess=3.0)

@@ -300,6 +300,9 @@ class VariantTable:
     #: options that are compiled functions besides the kernel: ``{option: numba signature}``; an
     #: entry must give each (a plain function, compiled here like the kernel)
     functions: dict = field(default_factory=dict)
+    #: compiled-function options an entry may leave out: ``{option: numba signature}``; compiled
+    #: here where given, None where not (e.g. a sensor's planning pair, which only RHO reads)
+    optional_functions: dict = field(default_factory=dict)
     _entries: dict[str, Variant] = field(default_factory=dict, repr=False)
 
     def register(
@@ -338,21 +341,25 @@ class VariantTable:
             )
         if len({p.name for p in params}) != len(params):
             raise ValueError(f"{self.kind} variant {name!r} declares a parameter twice: {[p.name for p in params]}")
-        unknown = sorted(set(options) - set(self.options) - set(self.functions))
+        known = {*self.options, *self.functions, *self.optional_functions}
+        unknown = sorted(set(options) - known)
         if unknown:
             raise ValueError(
                 f"{self.kind} variant {name!r}: unknown option(s) {unknown}; {self.kind} entries take "
-                f"{sorted({*self.options, *self.functions}) or 'none'}"
+                f"{sorted(known) or 'none'}"
             )
         missing = sorted(set(self.functions) - set(options))
         if missing:
             raise ValueError(f"{self.kind} variant {name!r} needs the compiled function(s) {missing}")
-        opts = {**self.options, **options}
+        opts = {**dict.fromkeys(self.optional_functions), **self.options, **options}
 
         def add(fn):
             compiled = self._compile(name, fn, builtin)
             for option, sig in self.functions.items():
                 opts[option] = self._compile(f"{name}.{option}", opts[option], builtin, sig)
+            for option, sig in self.optional_functions.items():
+                if opts[option] is not None:
+                    opts[option] = self._compile(f"{name}.{option}", opts[option], builtin, sig)
             self._entries[name] = Variant(name, len(self._entries), doc, compiled, build, builtin, params, opts)
             return compiled
 

@@ -412,12 +412,12 @@ def component_codes(components: tuple[str, ...]):
 
 class SensorTable(VariantTable):
     """The :class:`VariantTable` of sensors, whose entries may also give RHO's planning pair
-    (:data:`PLANNING_FUNCTIONS`): both or neither, compiled at ``register`` like the others; and
+    (:data:`PLANNING_FUNCTIONS`, the table's optional compiled functions): both or neither; and
     whose entries declare their measurement components (``dim``, ``components``)."""
 
     def register(self, name, kernel=None, *, builtin=False, **options):
-        """:meth:`VariantTable.register`, compiling ``plan_information`` and
-        ``plan_information_vjp`` where given (``ValueError`` for one without the other), and
+        """:meth:`VariantTable.register`, refusing ``plan_information`` without
+        ``plan_information_vjp`` or the reverse (``ValueError``; the table compiles them), and
         checking the declared components: ``dim`` in 1..:data:`MAX_DIM`, ``components`` that
         many distinct names (default ``("range", "bearing")``), and ``initiates=False`` for a
         one-component scan (it fixes no point). The entry's ``component_codes`` function is
@@ -448,8 +448,6 @@ class SensorTable(VariantTable):
         if len(given) == 1:
             (missing,) = set(PLANNING_FUNCTIONS) - set(given)
             raise ValueError(f"sensor variant {name!r} gives {given[0]} without {missing}: RHO needs both")
-        for option in given:
-            options[option] = self._compile(f"{name}.{option}", options[option], builtin, PLANNING_FUNCTIONS[option])
         return super().register(name, kernel, builtin=builtin, **options)
 
 
@@ -458,13 +456,14 @@ SENSOR_TABLE = SensorTable(
     "sensor",
     "sensor",
     MEASURE_SIGNATURE,
-    options={"dim": 2, "components": RANGE_BEARING_COMPONENTS, "initiates": True, **dict.fromkeys(PLANNING_FUNCTIONS)},
+    options={"dim": 2, "components": RANGE_BEARING_COMPONENTS, "initiates": True},
     functions={
         "information": INFORMATION_SIGNATURE,
         "jacobian": JACOBIAN_SIGNATURE,
         "weights": WEIGHTS_SIGNATURE,
         "component_codes": COMPONENTS_SIGNATURE,
     },
+    optional_functions=PLANNING_FUNCTIONS,
 )
 as_measure = function_caster(MEASURE_SIGNATURE)
 as_information = function_caster(INFORMATION_SIGNATURE)

@@ -39,7 +39,7 @@ arrival inside the horizon from 113 km (its deadline there is ~2500 s); it forbi
 loitering: a team that flies away, or holds its range through the window, leaves it.
 
 **The network and passive tasks** (issue 25) keep the paper's starts, target and both rules, and
-change one thing each. ``comms-N`` flies the team over lossy links (docs/model.md §7): each
+change one thing each. ``comms-N`` flies the team over lossy links (docs/model.md §8): each
 directed message of a step is delivered with probability ``COMMS_P_LINK`` = 0.7, only across
 ``COMMS_RANGE`` = 100 km, and ``COMMS_DELAY`` = 1 step late; every UAV decides from its own filter
 (``baselines.make_policy`` wraps the policy per UAV), and the headline's ``pos_sq`` is the mean

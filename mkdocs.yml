@@ -18,6 +18,7 @@ nav:
       - Installation and tests: guide/install.md
       - Policies and the leaderboard: guide/policies-and-leaderboard.md
       - Tasks and rules: tasks.md
+      - Lossy links, by policy: degradation.md
       - Training: guide/training.md
       - The environment: guide/environment.md
       - Reproducing the paper: guide/reproduce.md

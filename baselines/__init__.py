@@ -99,7 +99,9 @@ def make_policy(name: str, env, **params) -> Policy:
     ``feedback[keepout_shield=18500]``; a ``ppo:`` model whose config names a radius flies behind
     it unless given ``keepout_shield=0``). On a networked scenario (``Scenario.networked``) the
     policy is a :class:`~baselines.decentralised.DecentralisedPolicy`: one copy per UAV, each
-    flying its UAV from its own picture.
+    flying its UAV from its own picture; a policy that reads only each agent's observation
+    (``reads_team`` False, no shield: the learned ones) is already decentralised and is returned
+    as it is.
     """
     from .shield import check_radius
     from .specs import spec_kind
@@ -118,11 +120,14 @@ def make_policy(name: str, env, **params) -> Policy:
 
     if not env.scenario.networked:
         return build()
+    first = build()
+    if not first.reads_team and not first.keepout_shield:
+        return first  # each agent's row from its own observation: decentralised as it stands
     # on a network each UAV flies its own copy from its own picture (baselines/decentralised.py)
     from .decentralised import DecentralisedPolicy
 
     world = env.world if hasattr(env, "world") else env
-    return DecentralisedPolicy([build() for _ in range(env.scenario.n_uavs)], world)
+    return DecentralisedPolicy([first] + [build() for _ in range(env.scenario.n_uavs - 1)], world)
 
 
 __all__ = ["Policy", "make_policy", "names", "policy_class", "REGISTRY"]

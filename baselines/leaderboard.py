@@ -266,11 +266,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def bytes_per_step() -> int:
-    """Bytes one evaluated episode keeps per step until the outputs are written (its per-step series)."""
-    from .evaluation import SERIES, TRACK_SERIES
+def bytes_per_step(scenario=None) -> int:
+    """Bytes one evaluated episode keeps per step until the outputs are written (its per-step
+    series; on a networked ``scenario`` also the network's, two of them per UAV)."""
+    from .evaluation import NETWORK_SERIES, SERIES, TRACK_SERIES
 
-    return 8 * (len(SERIES) + len(TRACK_SERIES) + 1)
+    base = 8 * (len(SERIES) + len(TRACK_SERIES) + 1)
+    if scenario is None or not scenario.networked:
+        return base
+    return base + 8 * (len(NETWORK_SERIES) + 2 * (scenario.n_uavs - 1))  # uav_pos_sq, uav_nees: N each
 
 
 def memory_budget() -> int:
@@ -281,16 +285,18 @@ def memory_budget() -> int:
         return 8 * 2**30
 
 
-def check_memory(episodes: int, n_steps: list[int], n_policies: int) -> None:
-    """Refuse, before any work, a run whose per-step results would not fit :func:`memory_budget`."""
-    step = bytes_per_step()
-    need = episodes * sum(n_steps) * n_policies * step
+def check_memory(episodes: int, n_steps: list[int], n_policies: int, *, step_bytes: list[int] | None = None) -> None:
+    """Refuse, before any work, a run whose per-step results would not fit :func:`memory_budget`
+    (``step_bytes``: each unit's :func:`bytes_per_step`, the plain one's by default)."""
+    step_bytes = step_bytes or [bytes_per_step()] * len(n_steps)
+    step = max(step_bytes)
+    need = episodes * n_policies * sum(n * b for n, b in zip(n_steps, step_bytes))
     budget = memory_budget()
     if need > budget:
-        per = sum(n_steps) * n_policies * step
+        per = need // episodes
         raise ValueError(
             f"--episodes {episodes}: {n_policies} policies x {sum(n_steps)} steps of tables keep "
-            f"{step} B a step and episode, {need / 2**30:.1f} GiB in all, more than half this machine's "
+            f"up to {step} B a step and episode, {need / 2**30:.1f} GiB in all, more than half this machine's "
             f"memory ({budget / 2**30:.1f} GiB); at most {max(budget // per, 1)} episodes here"
         )
 
@@ -320,7 +326,8 @@ def plan(args) -> tuple[list[Unit], list[int], dict]:
     built = {u.key: u.build() for u in units}  # unknown scenarios, bad --set values: fail now
     explicit = args.policies is not None
     specs = list(dict.fromkeys(args.policies or (policy_names() + shipped_models())))
-    check_memory(episodes, [sc.n_steps for sc in built.values()], len(specs))
+    scs = list(built.values())
+    check_memory(episodes, [sc.n_steps for sc in scs], len(specs), step_bytes=[bytes_per_step(sc) for sc in scs])
     seeds = (
         tasks.eval_seeds(episodes, args.seed)
         if units[0].task is not None

@@ -56,6 +56,8 @@ class LearnedPolicy(Policy):
     """
 
     uses_observations = True
+    #: each row of the batch from that agent's observation only (decide reads no picture)
+    reads_team = False
     #: how error messages name the network
     network = "model"
 

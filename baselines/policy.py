@@ -42,6 +42,10 @@ class Policy:
     held = False
     #: radius [m] of the keep-out shield applied after every decision (0: none; baselines.shield)
     keepout_shield = 0.0
+    #: whether decide() reads the team picture; False for a policy that decides each agent's
+    #: action from that agent's observation alone, which on a network is already the agent's own
+    #: (``make_policy`` then flies it as it is, not as one copy per UAV)
+    reads_team = True
 
     def __init__(self, scenario, model):
         self.scenario = scenario

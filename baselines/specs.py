@@ -206,7 +206,7 @@ def check_policy(spec: str, scenario) -> None:
     try:
         pol = make_policy(name, World(scenario, num_envs=1), **params)
         if name.startswith("ppo:"):
-            _LOADED[name] = pol.sb3
+            _LOADED[name] = getattr(pol, "copies", [pol])[0].sb3  # a shielded one flies a copy per UAV on a network
     except (ValueError, TypeError, ImportError, AttributeError, FileNotFoundError) as e:
         raise ValueError(f"policy {spec!r} cannot run scenario {scenario.name!r}: {e}") from e
     if not isinstance(pol, Policy):

@@ -95,3 +95,16 @@ def test_the_leaderboard_cli_runs_a_lossy_network_given_by_repeated_sets(tmp_pat
         + ["--workers", "1", "--no-progress"]
     )
     assert np.isfinite(summary["paper-2uav"]["feedback"]["pos_rmse_mean"])
+
+
+def test_the_leaderboards_memory_check_counts_what_a_networked_episode_keeps():
+    from baselines import leaderboard
+    from baselines.evaluation import run_episodes
+    from uavtrack_env import scenarios
+
+    for overrides in ({}, LOSSY):
+        spec = EpisodeSpec("feedback", "paper-3uav", overrides={"horizon": 20, **overrides})
+        res = run_episodes(spec, [200_000], record_tracks=False)
+        T = res["series"]["pos_sq"].shape[1]
+        kept = sum(v.size * 8 for v in res["series"].values()) // T  # every series counted as float64
+        assert kept == leaderboard.bytes_per_step(scenarios.get("paper-3uav", **overrides))

@@ -135,6 +135,12 @@ class UavTrackTask(Task):
     RANDOM_2 = None
     RANDOM_3 = None
     RANDOM_4 = None
+    COMMS_2 = None
+    COMMS_3 = None
+    COMMS_4 = None
+    PASSIVE_2 = None
+    PASSIVE_3 = None
+    PASSIVE_4 = None
 
     @staticmethod
     def associated_class():

@@ -1,0 +1,4 @@
+# passive-2 (baselines.tasks): the paper's 2-UAV starts with bearing-only sensors: passive tracking; position error over the approach stage
+# The leaderboard's scenario and rules; `overrides` adds scenario fields on top (e.g. horizon: 200)
+task: passive-2
+overrides: {}

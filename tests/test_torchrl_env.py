@@ -103,7 +103,12 @@ def test_pettingzoo_env_passes_wrapper_options():
 
 @pytest.mark.parametrize(
     "name, overrides",
-    [("paper-3uav", {}), ("maneuver-4uav", {"max_partners": 5}), ("random-2uav", {"action_repeat": 2})],
+    [
+        ("paper-3uav", {}),
+        ("maneuver-4uav", {"max_partners": 5}),
+        ("random-2uav", {"action_repeat": 2}),
+        ("paper-3uav", {"p_link": 0.5, "comm_range": 40e3, "comm_delay": 1, "sensor": "bearing_only"}),
+    ],
 )
 def test_batched_env_passes_check_env_specs(name, overrides):
     env = uavtrack_env.torchrl_env(3, name, seed=0, **overrides)

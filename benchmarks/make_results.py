@@ -26,7 +26,7 @@ import common  # noqa: E402
 BENCHES = ["parallel", "vector", "cost", "torchrl", "ppo", "latency", "reproduce", "before_after"]
 #: rendered when their JSON exists, run only when named (``--only ppo_scaling``: up to ~75 min;
 #: ``--only suite``: the leaderboard suite, ~20 min, or its recorded wall time: bench_suite.py)
-OPTIONAL = ["ppo_scaling", "suite"]
+OPTIONAL = ["ppo_scaling", "suite", "network"]
 #: benchmarks that need another venv's interpreter (torchrl conflicts with nothing here, but keeps
 #: .venv's torch the only one `make test` sees): run with it where it exists, else skipped
 INTERPRETERS = {"torchrl": common.ROOT / ".venv" / "marl" / "bin" / "python"}
@@ -41,6 +41,7 @@ TITLES = {
     "torchrl": "7. The batched TorchRL env against VMAS's TorchRL env",
     "cost": "8. Cost of one env-step beside its floor",
     "suite": "9. The leaderboard suite's wall time",
+    "network": "10. The cost of a lossy network",
 }
 
 
@@ -397,6 +398,29 @@ def suite_section(su: dict | None) -> list[str]:
     ]
 
 
+def network_section(nw: dict | None) -> list[str]:
+    """Section 10: the batched step on a perfect and on lossy networks, from results/network.json."""
+    md = [f"## {TITLES['network']}", ""]
+    if not nw:
+        return md + ["Not measured in this run: `python benchmarks/bench_network.py` (~2 min).", ""]
+    md += [
+        f"`World({nw['scenario']!r})`, {nw['num_envs']} envs, N = {nw['n_agents']}, one thread, random actions "
+        f"sampled before the clock, {nw['steps_per_round']} steps a round, cases in alternating rounds. A lossy "
+        "network gives each UAV its own filter (docs/model.md §8): N filters, each fusing up to N scans, beside "
+        "the fused one the reward reads.",
+        "",
+        "| case | agent steps/s (median) | step time x the perfect network's | goal |",
+        "|---|---|---|---|",
+    ]
+    for name, c in nw["cases"].items():
+        t = nw["targets"].get(name)
+        goal = f"<= {t['goal']:g}x: {verdict(t)}" if t else "(reference)"
+        md.append(
+            f"| {name} | {f0(c['agent_steps_per_s']['median'])} | {c['cost_x_perfect']['median']:.2f}x | {goal} |"
+        )
+    return md + ["", f"_{machine_line(nw['machine'])}_", ""]
+
+
 def render(res: dict, walls: dict, quick: bool) -> str:
     any_m = next((r["machine"] for r in res.values() if r and "machine" in r), {})
     v = dict(any_m.get("versions", {}))
@@ -717,6 +741,7 @@ def render(res: dict, walls: dict, quick: bool) -> str:
     md += torchrl_section(res.get("torchrl"))
     md += cost_section(res.get("cost"))
     md += suite_section(res.get("suite"))
+    md += network_section(res.get("network"))
     md += misses_explained(res)
     md += before_after(res)
     if walls:

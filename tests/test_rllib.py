@@ -113,6 +113,17 @@ def test_smoke_run_writes_checkpoints_and_logs(trained):
     assert (out / "ray_results").is_dir()
 
 
+def test_rllib_trains_on_a_lossy_network(tmp_path):
+    """One RLlib iteration on a networked scenario (issue 25): each agent learns from its own UAV's
+    observation, and the run records the network it trained on."""
+    out = tmp_path / "run"
+    r = _train(out, 1, "--set", "p_link=0.5", "--set", "comm_range=40000")
+    assert r.returncode == 0, r.stderr[-4000:]
+    cfg = json.loads((out / "checkpoint" / "uavtrack_config.json").read_text())
+    assert {"p_link": 0.5, "comm_range": 40000}.items() <= cfg["overrides"].items()
+    assert np.isfinite(json.loads((out / "eval.json").read_text())["pos_rmse_mean"])
+
+
 def test_resume_continues_iterations(trained, tmp_path):
     out, _ = trained
     run = tmp_path / "run"

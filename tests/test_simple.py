@@ -28,6 +28,8 @@ TEAM_KEYS = {
     "track_reinits",
     "iterated_updates",
     "track_consistent",
+    # each partner state's age in steps (0 on a perfect network; docs/model.md §8.4)
+    "state_age",
 }
 
 

@@ -71,7 +71,9 @@ def main(argv=None) -> dict:
         "n_agents": N_AGENTS,
         "steps_per_round": steps,
         "cases": {n: {"overrides": CASES[n], "agent_steps_per_s": rates[n], "cost_x_perfect": cost[n]} for n in CASES},
-        "targets": {n: common.target(cost[n]["median"], GOAL_COST, higher_is_better=False) for n in CASES if n != "perfect"},
+        "targets": {
+            n: common.target(cost[n]["median"], GOAL_COST, higher_is_better=False) for n in CASES if n != "perfect"
+        },
         "machine": common.machine_info(),
     }
     rows = [[n, common.fmt(r["median"]), f"{cost[n]['median']:.2f}x"] for n, r in rates.items()]

@@ -418,6 +418,13 @@ def network_section(nw: dict | None) -> list[str]:
         md.append(
             f"| {name} | {f0(c['agent_steps_per_s']['median'])} | {c['cost_x_perfect']['median']:.2f}x | {goal} |"
         )
+    md += [
+        "",
+        "Why a lossy step costs this much: each UAV's filter step (predict and track-managed update) costs "
+        "about what the fused filter's does, a large share of the whole perfect step, so N exact local filters "
+        "cost about 1 + N x that share; a delay of d re-runs d + 1 filter steps per UAV. The breakdown and "
+        "the route to the 2x goal: docs/model.md §8.5.",
+    ]
     return md + ["", f"_{machine_line(nw['machine'])}_", ""]
 
 

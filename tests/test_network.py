@@ -56,7 +56,7 @@ def test_links_deliver_at_the_rate_asked_within_range_only():
     # 3 UAVs: 0 and 1 are 10 km apart, 2 is 50 km from both; comm_range 30 km cuts every link to 2
     keys = rng.keys_from_seeds(list(range(40)))
     uav = np.broadcast_to(np.array([[0.0, 0.0], [10e3, 0.0], [5e3, 50e3]]), (40, 3, 2))
-    got = np.stack([links.deliveries(keys, k, uav, 30e3, 0.7) for k in range(1, 51)])  # (T, B, N, N)
+    got = np.stack([links.deliveries(keys, k, uav, comm_range=30e3, p_link=0.7) for k in range(1, 51)])  # (T, B, N, N)
     assert got[..., [0, 1, 2], [0, 1, 2]].all()  # a UAV holds its own scan
     assert not got[..., 2, :2].any() and not got[..., :2, 2].any()  # out of range: never
     pair = np.concatenate([got[..., 0, 1].ravel(), got[..., 1, 0].ravel()])
@@ -66,11 +66,11 @@ def test_links_deliver_at_the_rate_asked_within_range_only():
     both = (got[..., 0, 1] & got[..., 1, 0]).mean()
     assert abs(both - 0.49) < 4 * np.sqrt(0.49 * 0.51 / (n / 2))
     # a lone env draws the links it draws in a batch, and each step its own
-    assert np.array_equal(links.deliveries(keys[7:8], 3, uav[7:8], 30e3, 0.7)[0], got[2, 7])
+    assert np.array_equal(links.deliveries(keys[7:8], 3, uav[7:8], comm_range=30e3, p_link=0.7)[0], got[2, 7])
     assert not np.array_equal(got[0], got[1])
     # the extremes take no draw: everything in range, or nothing between distinct UAVs
-    assert links.deliveries(keys, 1, uav, np.inf, 1.0).all()
-    none = links.deliveries(keys, 1, uav, np.inf, 0.0)
+    assert links.deliveries(keys, 1, uav, comm_range=np.inf, p_link=1.0).all()
+    none = links.deliveries(keys, 1, uav, comm_range=np.inf, p_link=0.0)
     assert none.sum() == 40 * 3  # the diagonal only
 
 
@@ -146,7 +146,7 @@ class _Replay:
                 w.uav_pos.copy(),
                 w.z.copy(),
                 w.detected.copy(),
-                links.deliveries(w.keys, k, w.uav_pos, sc.comm_range, sc.p_link),
+                links.deliveries(w.keys, k, w.uav_pos, comm_range=sc.comm_range, p_link=sc.p_link),
             )
         )
         self.current = []

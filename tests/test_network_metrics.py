@@ -54,7 +54,9 @@ def _by_hand(overrides: dict, seeds) -> dict:
         keep["x"].append(w.x.copy())
         keep["P"].append(w.P.copy())
         keep["delivered"].append(w.network.delivered.copy())
-        keep["links"].append(links.deliveries(w.keys, int(w.t[0]), w.uav_pos, sc.comm_range, sc.p_link))
+        keep["links"].append(
+            links.deliveries(w.keys, int(w.t[0]), w.uav_pos, comm_range=sc.comm_range, p_link=sc.p_link)
+        )
 
     while not w.truncated.all():
         w.act(pol.act_batch(w.team(), None), on_substep=record)

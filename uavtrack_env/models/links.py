@@ -57,7 +57,7 @@ def deliver_one(lkey, step, uav, comm_range, p_link, out) -> int:
     return n
 
 
-def deliveries(keys: np.ndarray, step: int, uav: np.ndarray, comm_range: float, p_link: float) -> np.ndarray:
+def deliveries(keys: np.ndarray, step: int, uav: np.ndarray, *, comm_range: float, p_link: float) -> np.ndarray:
     """``(B, N, N)`` bool, :func:`deliver_one` of every env (``keys`` ``(B,)`` episode keys,
     ``uav`` ``(B, N, 2)``): the links of step ``step`` as the World's step draws them."""
     keys = np.ascontiguousarray(keys, dtype=np.uint64)

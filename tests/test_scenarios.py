@@ -245,3 +245,10 @@ def test_the_passive_sensors_build_on_every_face(sensor):
     assert scenarios.get("paper-2uav", sensor=sensor).sensor == sensor
     assert scenarios.get("paper-3uav", **scenarios.parse_overrides([f"sensor={sensor}"])).sensor == sensor
     assert uavtrack_env.parallel_env("paper-2uav", sensor=sensor).scenario.sensor == sensor
+
+
+def test_a_sensor_list_is_refused_saying_one_sensor_serves_the_team():
+    # a sensor per UAV is not supported yet: a list says so, naming the field, before any work
+    for value in (("range_bearing", "bearing_only"), ["bearing_only", "bearing_only"]):
+        with pytest.raises(ValueError, match=r"sensor=.*for the whole team; a sensor per UAV is not supported yet"):
+            scenarios.get("paper-2uav", sensor=value)

@@ -389,6 +389,12 @@ class Scenario:
             or self.action_repeat < 1
         ):
             bad("action_repeat", "must be an integer >= 1")
+        if isinstance(self.sensor, (list, tuple)):  # said apart from a misspelt name: the list is the news
+            bad(
+                "sensor",
+                f"must name one entry of {SENSOR_TABLE.names} for the whole team; a sensor per UAV "
+                "is not supported yet",
+            )
         for table in (TRUTH_TABLE, FILTER_TABLE, REWARD_TABLE, SENSOR_TABLE):
             if getattr(self, table.field) not in table:
                 bad(table.field, f"must be one of {table.names}")

@@ -16,7 +16,7 @@ import numpy as np
 
 from uavtrack_env.team import TeamPicture
 
-from .policy import Policy
+from .policy import Policy, picture_of
 
 
 class DecentralisedPolicy(Policy):
@@ -61,13 +61,8 @@ class DecentralisedPolicy(Policy):
 
     def act(self, observations: dict, infos: dict) -> dict:
         """PettingZoo adapter (B = 1): each agent's copy reads that agent's own ``infos[agent]["team"]``."""
-        agents = list(observations)
-        self._pictures = tuple(
-            TeamPicture.from_mapping({k: np.asarray(v)[None] for k, v in infos[a]["team"].items()}) for a in agents
-        )
+        self._pictures = tuple(picture_of(infos[a]) for a in observations)
         try:
-            obs = np.stack([observations[a] for a in agents])[None]
-            a = self.act_batch(self._pictures[0], obs)[0].astype(np.float32)
+            return super().act(observations, infos)
         finally:
             self._pictures = None
-        return {agent: a[int(agent.split("_")[1])] for agent in agents}

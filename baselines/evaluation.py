@@ -199,7 +199,9 @@ class _Recorder:
         ks = slice(self.k0, self.k0 + S)
 
         def put(key, values):
-            out[key][:, ks] = np.asarray(values).reshape(S, M).T
+            # (S M, ...) rows, step-major, into the series' (M, T, ...) columns of this block
+            values = np.asarray(values)
+            out[key][:, ks] = values.reshape((S, M) + values.shape[1:]).swapaxes(0, 1)
 
         if self.net is None:
             put("pos_sq", (err[:, pi] ** 2).sum(axis=1))
@@ -207,7 +209,7 @@ class _Recorder:
             put("entropy", metrics.entropy(flat["P"]))
             put("nees", metrics.nees(err, flat["P"]))
         else:
-            self._put_network(flat, err, truth_m, ks)
+            self._put_network(put, flat, err, truth_m, pi, vi)
         put("form_err", metrics.formation_error(bearing_separations(uav, target_xy)))
         truth_steps = truth_m.reshape(S, M, -1)
         out["crlb_pos"][:, ks] = self.pcrlb.advance(truth_steps, b["uav"], b["detected"]).T
@@ -232,20 +234,13 @@ class _Recorder:
                  P0[:, pi][:, :, pi])
             )  # fmt: skip
 
-    def _put_network(self, flat: dict, err: np.ndarray, truth_m: np.ndarray, ks: slice) -> None:
-        # the estimate's series from each UAV's own filter (the class docstring), the fused beside
-        out, M = self.series, self.world.n_envs
-        model = self.world.motion_model
-        pi, vi = list(model.pos_idx), list(model.vel_idx)
-        S = len(err) // M
+    @staticmethod
+    def _put_network(put, flat: dict, err: np.ndarray, truth_m: np.ndarray, pi: list, vi: list) -> None:
+        # the estimate's series from each UAV's own filter (the class docstring), the fused beside;
+        # put: flush's writer of (S M, ...) rows into the block's columns
         own = flat["net_x"] - truth_m[:, None, :]  # (S M, N, n)
         own_P = flat["net_P"]
         uav_sq, uav_nees = (own[..., pi] ** 2).sum(axis=-1), metrics.nees(own, own_P)
-
-        def put(key, values):
-            values = np.asarray(values)
-            out[key][:, ks] = values.reshape((S, M) + values.shape[1:]).swapaxes(0, 1)
-
         put("uav_pos_sq", uav_sq)
         put("uav_nees", uav_nees)
         put("pos_sq", uav_sq.mean(axis=-1))

@@ -27,6 +27,11 @@ from uavtrack_env.team import TeamPicture
 from .shield import keepout_shield
 
 
+def picture_of(info: dict) -> TeamPicture:
+    """The batched (B = 1) ``TeamPicture`` of one agent's PettingZoo ``info`` (its ``"team"``)."""
+    return TeamPicture.from_mapping({k: np.asarray(v)[None] for k, v in info["team"].items()})
+
+
 class Policy:
     """Base class: subclasses implement :meth:`decide`; timing and adapters live here.
 
@@ -96,7 +101,7 @@ class Policy:
     def act(self, observations: dict, infos: dict) -> dict:
         """PettingZoo adapter: per-agent dicts in, per-agent actions out (B = 1)."""
         agents = list(observations)
-        team = TeamPicture.from_mapping({k: np.asarray(v)[None] for k, v in infos[agents[0]]["team"].items()})
+        team = picture_of(infos[agents[0]])
         obs = np.stack([observations[a] for a in agents])[None]
         a = self.act_batch(team, obs)[0].astype(np.float32)
         return {agent: a[int(agent.split("_")[1])] for agent in agents}

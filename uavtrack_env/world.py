@@ -44,6 +44,7 @@ from .models import information_filter, kinematics, rng, sensors, tracking
 from .models.decentralised import NetworkState, NetworkWork, network_state, network_update_one, reset_network
 from .models.information_filter import ScanModel, filter_scratch, predict_one
 from .models.kinematics import uav_step_one
+from .models.links import link_key
 from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
 from .models.targets import (
     LINEAR_TRUTHS,
@@ -337,6 +338,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
         scans_b, post_b = Scans(pos_b, z_b, det_b), Estimate(x_b, P_b, Y_b)
         track_b = TrackState(tk_b, borrow(nis_b))  # a record row is a pointer: nothing to count
         key = s.keys[b]
+        lkey = link_key(key) if net is not None else key  # the env's link stream, derived once
         tot = 0.0
         last_reward[b] = 0.0
         for _ in range(n_steps):
@@ -375,7 +377,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             t[b] += 1
             if net is not None:
                 network_update_one(
-                    dims, b, t[b], key, delay, c.comm_range, c.p_link, scans_b, hd_b, sp_b, net_state, F, Q, sm, tp,
+                    dims, b, t[b], lkey, delay, c.comm_range, c.p_link, scans_b, hd_b, sp_b, net_state, F, Q, sm, tp,
                     net_work,
                 )  # fmt: skip
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
@@ -755,11 +757,10 @@ class World:
         self.track_status["since"][idx] = np.where(det.any(axis=1), 0, 1)
         self.nis_window[idx] = 0.0
         self.start_range[idx] = rules.ranges(pos, txy)
-        if self.network is not None:
-            states = np.concatenate([pos, heading[..., None], np.full((B, N, 1), float(sc.v_cruise))], axis=-1)
+        if self.network is not None:  # every UAV's filter starts as the fused one just set
             reset_network(
-                self.network, idx, x=x, P=P, Y=Y, uav_states=states, z=z, detected=det,
-                info_logdet=self.info_logdet[idx],
+                self.network, idx, x=x, P=P, Y=Y, status=self.track_status[idx], info_logdet=self.info_logdet[idx],
+                uav_states=self.uav_states()[idx], z=z, detected=det,
             )  # fmt: skip
         self.started[idx] = True
 

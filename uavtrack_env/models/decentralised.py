@@ -37,7 +37,7 @@ from numba import njit
 
 from ..variants import borrow
 from .information_filter import Estimate, Scans, position_logdet_one, predict_one
-from .links import deliver_one, link_key
+from .links import deliver_one
 from .tracking import TRACK_STATUS, TrackState, track_update_one
 
 
@@ -129,10 +129,10 @@ def _filter_step(dims, f, i, s, F, Q, scans, sm, tp, work):
 
 
 @njit(cache=True, error_model="numpy")
-def network_update_one(dims, b, step, key, delay, comm_range, p_link, scans, heading, speed, net, F, Q, sm, tp, work):
+def network_update_one(dims, b, step, lkey, delay, comm_range, p_link, scans, heading, speed, net, F, Q, sm, tp, work):
     """Env ``b``'s step ``step`` (from 1) on the network: its messages (``scans`` this step's
     ``Scans``, ``heading``, ``speed`` ``(N,)`` the senders' states) enter the buffers, the links are
-    drawn (``models.links``, ``key`` the env's episode key), and every UAV's filters advance
+    drawn (``models.links``; ``lkey`` the env's ``links.link_key``), and every UAV's filters advance
     (module docstring; ``delay`` in steps, ``net`` a :class:`NetworkState`, ``F``, ``Q`` the filter's
     motion, ``sm``, ``tp`` the scan model and track options, ``work`` a :class:`NetworkWork`)."""
     N = heading.shape[0]
@@ -152,7 +152,7 @@ def network_update_one(dims, b, step, key, delay, comm_range, p_link, scans, hea
         ring_det[slot, j] = scans.use[j]
         for q in range(ring_z.shape[2]):
             ring_z[slot, j, q] = scans.z[j, q]
-    net.delivered[b] += deliver_one(link_key(key), step, scans.uav, comm_range, p_link, ring_link[slot])
+    net.delivered[b] += deliver_one(lkey, step, scans.uav, comm_range, p_link, ring_link[slot])
     k0 = step - delay  # the step whose messages arrive now
     s = 1 if delay > 0 else 0  # the settled filter (the current one when nothing is late)
     use = work.use
@@ -186,18 +186,17 @@ def network_update_one(dims, b, step, key, delay, comm_range, p_link, scans, hea
         net.info_logdet[b, i] = -position_logdet_one(P_b[i, 0], sm.pi, sm.pj)
 
 
-def reset_network(net: NetworkState, idx: np.ndarray, *, x, P, Y, uav_states, z, detected, info_logdet) -> None:
-    """Start the envs ``idx`` of ``net``: every UAV's filters at the team's first estimate
-    (``x``, ``P``, ``Y`` of the envs ``idx``: the initiation from the first scans and the cue is
-    shared before the episode, docs/model.md §8.2), the messages of step 0 (``uav_states``
+def reset_network(net: NetworkState, idx: np.ndarray, *, x, P, Y, status, info_logdet, uav_states, z, detected) -> None:
+    """Start the envs ``idx`` of ``net``: every UAV's filters at the team's first estimate and
+    track status (``x``, ``P``, ``Y``, ``status``, ``info_logdet`` of the envs ``idx``, as the
+    World's reset left them: the initiation from the first scans and the cue is shared before the
+    episode, docs/model.md §8.2), an empty NIS window, the messages of step 0 (``uav_states``
     ``(M, N, 4)``, ``z``, ``detected``) in slot 0, every link of them delivered, and every
     partner's start state known, sent at step 0."""
-    M, N = uav_states.shape[:2]
     net.x[idx] = x[:, None, None]
     net.P[idx] = P[:, None, None]
     net.Y[idx] = Y[:, None, None]
-    net.status[idx] = 0
-    net.status["since"][idx] = np.where(detected.any(axis=1), 0, 1)[:, None, None]
+    net.status[idx] = status[:, None, None]
     net.nis[idx] = 0.0
     net.info_logdet[idx] = info_logdet[:, None]
     for name in ("ring_xy", "ring_hs", "ring_z", "ring_det", "ring_link"):

@@ -240,11 +240,14 @@ def field_of_view(uav_xy: np.ndarray, heading: np.ndarray, target_xy: np.ndarray
         return detected
     uav_xy = np.ascontiguousarray(uav_xy, dtype=np.float64)
     heading = np.ascontiguousarray(heading, dtype=np.float64)
-    for b in range(uav_xy.shape[0]):
-        field_of_view_one(
-            uav_xy[b], heading[b], float(target_xy[b, 0]), float(target_xy[b, 1]), float(fov), detected[b]
-        )
+    _field_of_view_batch(uav_xy, heading, np.ascontiguousarray(target_xy, dtype=np.float64), float(fov), detected)
     return detected
+
+
+@njit(cache=True, error_model="numpy")
+def _field_of_view_batch(uav_xy, heading, target_xy, fov, detected):
+    for b in range(uav_xy.shape[0]):
+        field_of_view_one(uav_xy[b], heading[b], target_xy[b, 0], target_xy[b, 1], fov, detected[b])
 
 
 def measure(

@@ -118,6 +118,7 @@ def _summary(values: dict, perfect: dict, seeds: list[int]) -> dict:
 
 def study(
     task_name: str = BASE_TASK,
+    *,
     policies=POLICIES,
     episodes: int = EPISODES,
     p_links=P_LINKS,
@@ -396,7 +397,16 @@ def main(argv=None) -> dict:
     if a.episodes < 2:
         p.error(f"--episodes must be >= 2 (an interval needs several seeds), got {a.episodes}")
     try:
-        res = study(a.task, a.policies, a.episodes, a.p_links, a.comm_ranges, a.horizon, a.seed, progress=print)
+        res = study(
+            a.task,
+            policies=a.policies,
+            episodes=a.episodes,
+            p_links=a.p_links,
+            comm_ranges=a.comm_ranges,
+            horizon=a.horizon,
+            first_seed=a.seed,
+            progress=print,
+        )
     except ValueError as e:
         p.error(str(e))
     args = argv if argv is not None else sys.argv[1:]

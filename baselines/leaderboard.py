@@ -127,6 +127,7 @@ def run_units(
 def evaluate(
     policies,
     scenario_names,
+    *,
     episodes: int,
     seed: int,
     overrides: dict,
@@ -427,7 +428,7 @@ def main(argv=None, exit_on_bad_input: bool = False) -> dict:
             results,
             out,
             args_dict,
-            units,
+            units=units,
             reference=args.reference,
             allow_violations=args.allow_violations,
             replay=args.replay,

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from functools import cache
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -159,16 +160,30 @@ class PCRLB:
         w = self.world
         P = np.ascontiguousarray(self.P, dtype=np.float64)
         traces = np.empty((S, B))
-        _pcrlb_steps(self._dims, truth, uav_pos, detected, P, w.motion_model.F, w.motion_model.Q, self._sm, traces)
+        scans = RecordedScans(truth, uav_pos, detected)
+        _pcrlb_steps(self._dims, scans, P, w.motion_model.F, w.motion_model.Q, self._sm, traces)
         self.P = P
         return traces
 
 
+class RecordedScans(NamedTuple):
+    """The ``S`` recorded steps :meth:`PCRLB.advance` bounds, as its compiled loop takes them.
+
+    ``truth`` ``(S, B, n)`` the true states in the filter's ordering, ``uav`` ``(S, B, N, 2)``
+    where the scans are taken, ``detected`` ``(S, B, N)`` which scans count.
+    """
+
+    truth: np.ndarray
+    uav: np.ndarray
+    detected: np.ndarray
+
+
 @njit(cache=True, error_model="numpy")
-def _pcrlb_steps(dims, truth, uav, detected, P, F, Q, sm, traces):
+def _pcrlb_steps(dims, scans, P, F, Q, sm, traces):
     # the filter's own per-env predict and EKF update, so the bound rounds as
     # information_filter.predict / fuse do; the scans only enter P through the geometry, so
     # noise-free z = 0 will do
+    truth, uav, detected = scans.truth, scans.uav, scans.detected
     n = len(dims)
     scratch = information_filter.filter_scratch(n, 0)
     x_pred, x_out = np.empty(n), np.empty(n)
@@ -315,6 +330,7 @@ def rule_distances(uav_pos: np.ndarray, target_xy: np.ndarray) -> tuple[np.ndarr
 def rule_record(
     min_range: np.ndarray,
     min_sep: np.ndarray,
+    *,
     dt: float,
     standoff: float,
     max_range: np.ndarray | None = None,

@@ -126,6 +126,7 @@ def write_outputs(
     results: Evaluation | Mapping[str, dict],
     out: Path,
     args_dict: dict,
+    *,
     units: list[Unit] | None = None,
     reference: str | None = DEFAULT_REFERENCE,
     allow_violations: bool = False,
@@ -149,7 +150,16 @@ def write_outputs(
     stage = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=out))
     try:
         summaries, staged = _stage_outputs(
-            results, stage, args_dict, units, reference, allow_violations, replay, wall, partial, write_figures
+            results,
+            stage,
+            args_dict,
+            units=units,
+            reference=reference,
+            allow_violations=allow_violations,
+            replay=replay,
+            wall=wall,
+            partial=partial,
+            write_figures=write_figures,
         )
         figs = _publish(stage, out, staged)
     finally:
@@ -208,7 +218,9 @@ def read_outputs(out: str | os.PathLike) -> dict:
     return record
 
 
-def _stage_outputs(results, out, args_dict, units, reference, allow_violations, replay, wall, partial, write_figures):
+def _stage_outputs(
+    results, out, args_dict, *, units, reference, allow_violations, replay, wall, partial, write_figures
+):
     # everything write_outputs publishes, written into the staging folder ``out``
     from . import replay as replays
 

@@ -45,6 +45,7 @@ def ellipse_points(cov: np.ndarray, n_sigma: float = 3.0) -> np.ndarray:
 def write_gif(
     tracks: dict,
     path: str | Path,
+    *,
     title: str = "",
     dt: float = 1.0,
     standoff: float = 0.0,

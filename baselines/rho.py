@@ -113,6 +113,7 @@ class RecedingHorizon(Policy):
         self,
         scenario,
         model,
+        *,
         horizon_steps: int = 9,
         step_multiple: int = 10,
         replan_every: int = 1,

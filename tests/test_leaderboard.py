@@ -546,7 +546,14 @@ def test_evaluate_returns_records_and_the_wall_time_as_a_field(tmp_path):
     from baselines.evaluation import Evaluation
 
     ev = leaderboard.evaluate(
-        ["pursuit", "feedback"], ["paper-2uav"], 2, 7, {"horizon": 20.0}, "serial", None, show_progress=False
+        ["pursuit", "feedback"],
+        ["paper-2uav"],
+        episodes=2,
+        seed=7,
+        overrides={"horizon": 20.0},
+        backend="serial",
+        workers=None,
+        show_progress=False,
     )
     assert isinstance(ev, Evaluation) and not ev.partial
     assert isinstance(ev.wall_s, float) and ev.wall_s > 0

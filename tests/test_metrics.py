@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -135,7 +137,7 @@ def test_rule_distances_brute_force():
         assert r[b] == pytest.approx(min(np.linalg.norm(uav[b, i] - tgt[b]) for i in range(3)))
         assert sep[b] == pytest.approx(min(np.linalg.norm(uav[b, i] - uav[b, j]) for i in range(3) for j in range(i)))
     assert np.isinf(metrics.rule_distances(uav[:, :1], tgt)[1]).all()
-    rec = metrics.rule_record(np.array([9.0, 4.0, 6.0, 3.0]), np.array([7.0, 5.0, 8.0, 9.0]), 2.0, 5.0)
+    rec = metrics.rule_record(np.array([9.0, 4.0, 6.0, 3.0]), np.array([7.0, 5.0, 8.0, 9.0]), dt=2.0, standoff=5.0)
     assert rec == {
         "min_range_m": 3.0,
         "min_separation_m": 5.0,
@@ -143,21 +145,23 @@ def test_rule_distances_brute_force():
         "standoff_violation": True,
         "violation": True,
     }
-    assert metrics.rule_record(np.array([1.0]), np.array([np.inf]), 1.0, 0.0)["violation"] is False
+    assert metrics.rule_record(np.array([1.0]), np.array([np.inf]), dt=1.0, standoff=0.0)["violation"] is False
 
 
 def test_arrival_record_by_hand():
     """Arrival time, the farthest UAV at the window's end and at the horizon, time outside the corridor."""
     far = np.array([50.0, 40.0, 30.0, 20.0, 25.0])  # steps at t = 2, 4, 6, 8, 10 s
     excess = np.array([-1.0, 2.0, 3.0, -4.0, -5.0])
-    rec = metrics.rule_record(np.full(5, 100.0), np.full(5, np.inf), 2.0, 10.0, far, excess, 30.0, 4.0)
+    # the same keep-out series (every UAV 100 m out, alone) under each arrival case
+    rule = functools.partial(metrics.rule_record, np.full(5, 100.0), np.full(5, np.inf), dt=2.0)
+    rec = rule(standoff=10.0, max_range=far, corridor_excess=excess, arrival_radius=30.0, window_end=4.0)
     assert rec["arrival_time_s"] == 6.0 and rec["far_range_window_m"] == 40.0 and rec["far_range_end_m"] == 25.0
     assert rec["time_outside_s"] == 4.0 and rec["arrival_violation"] and rec["violation"]
     assert not rec["standoff_violation"]
-    never = metrics.rule_record(np.full(5, 100.0), np.full(5, np.inf), 2.0, 10.0, far + 100, -np.ones(5), 30.0)
+    never = rule(standoff=10.0, max_range=far + 100, corridor_excess=-np.ones(5), arrival_radius=30.0)
     assert never["arrival_time_s"] is None and not never["violation"] and never["far_range_window_m"] == 125.0
     # no rule (radius 0): never a violation, whatever the excess
-    off = metrics.rule_record(np.full(5, 100.0), np.full(5, np.inf), 2.0, 0.0, far, excess, 0.0)
+    off = rule(standoff=0.0, max_range=far, corridor_excess=excess, arrival_radius=0.0)
     assert not off["arrival_violation"] and off["time_outside_s"] == 0.0 and off["arrival_time_s"] is None
 
 

@@ -54,9 +54,15 @@ def test_a_lock_path_that_is_a_directory_is_a_clear_refusal(tmp_path):
 
 def _small_set(horizon=20.0, seeds=(7, 8)):
     ev = leaderboard.evaluate(
-        ["pursuit", "feedback"], ["paper-2uav"], len(seeds), seeds[0], {"horizon": horizon}, "serial", None,
+        ["pursuit", "feedback"],
+        ["paper-2uav"],
+        episodes=len(seeds),
+        seed=seeds[0],
+        overrides={"horizon": horizon},
+        backend="serial",
+        workers=None,
         show_progress=False,
-    )  # fmt: skip
+    )
     args = {"seeds": list(seeds), "command": "test", "workers": None, "backend": "serial", "overrides": {}}
     return ev, args
 

@@ -41,8 +41,15 @@ from numba import njit, prange
 
 from . import rules
 from .models import information_filter, kinematics, rng, sensors, tracking
-from .models.decentralised import NetworkState, NetworkWork, network_state, network_update_one, reset_network
-from .models.information_filter import ScanModel, filter_scratch, predict_one
+from .models.decentralised import (
+    NetworkStep,
+    NetworkWork,
+    borrowed_network,
+    network_state,
+    network_update_one,
+    reset_network,
+)
+from .models.information_filter import FilterScratch, ScanModel, filter_scratch, predict_one
 from .models.kinematics import uav_step_one
 from .models.links import link_key
 from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
@@ -316,10 +323,17 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     F_true, L_true, schedule = borrow(F_true), borrow(L_true), borrow(schedule)
     t, info_logdet = s.t, s.info_logdet
     if net is not None:
-        net_state = NetworkState(*net)
-        net_prior = Estimate(np.empty(n), np.empty((n, n)), np.empty((n, n)))
-        net_work = NetworkWork(net_prior, scratch, np.empty(N, np.bool_))
-        delay = int(c.comm_delay)
+        # the update's records hold borrowed views only (no reference counts per UAV and step);
+        # the owners are held to the end, as below
+        net_x, net_P, net_Y, net_use = np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty(N, np.bool_)
+        net_scratch = FilterScratch(
+            borrow(scratch.L), borrow(scratch.Linv), borrow(scratch.FP), borrow(scratch.x_lin), borrow(scratch.use2)
+        )
+        net_work = NetworkWork(Estimate(borrow(net_x), borrow(net_P), borrow(net_Y)), net_scratch, borrow(net_use))
+        net_step = NetworkStep(
+            dims, borrow(F), borrow(Q), sm, tp, int(c.comm_delay), c.comm_range, c.p_link, borrowed_network(net),
+            net_work,
+        )  # fmt: skip
     for b in range(b0, b1):
         # one view of each env's rows for all its steps: every view costs a reference count
         pos_b, hd_b, sp_b, tr_b, act_b = s.uav_pos[b], s.uav_heading[b], s.uav_speed[b], s.truth[b], actions[b]
@@ -376,10 +390,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             track_update_one(dims, prior, scans_b, sm, tp, track_b, post_b, scratch)
             t[b] += 1
             if net is not None:
-                network_update_one(
-                    dims, b, t[b], lkey, delay, c.comm_range, c.p_link, scans_b, hd_b, sp_b, net_state, F, Q, sm, tp,
-                    net_work,
-                )  # fmt: skip
+                network_update_one(net_step, b, t[b], lkey, scans_b, hd_b, sp_b)
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
             rctx = RewardContext(
                 x_b, P_b, pi, pj, info_logdet[b], prev, pos_b, hd_b, sp_b, act_b, tr_b, aux_b, z_b, det_b, r0_b,
@@ -389,6 +400,8 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             tot += last_reward[b]
         total[b] = tot
     _hold(truth_noise_owner, scan_noise_owner)  # numba frees an array after its last use: this is it
+    if net is not None:
+        _hold(net_x, net_P) + _hold(net_Y, net_use)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)

@@ -306,7 +306,11 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     # reference counts (~0.5 us an env-step otherwise); the arrays live for the whole call
     sensor_params = borrow(m.sensor_params)
     sm = ScanModel(pi, pj, c.a, c.inv_st2, c.min_fuse_range, c.sensor_code, borrow(m.sensor_funcs), sensor_params)
-    scratch = filter_scratch(n, N)
+    scratch_owner = filter_scratch(n, N)
+    scratch = FilterScratch(
+        borrow(scratch_owner.L), borrow(scratch_owner.Linv), borrow(scratch_owner.FP), borrow(scratch_owner.x_lin),
+        borrow(scratch_owner.use2),
+    )  # fmt: skip  # held to the end, as below
     x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
     prior = Estimate(borrow(x_pred), borrow(P_pred), borrow(Y_pred))  # held to the end, as below
     new_truth, truth_noise_owner, scan_noise_owner = np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
@@ -320,16 +324,13 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     # count each time (measured ~2 ns a read; ~5 % of a step with the reads in the loops)
     F, Q, F_true, L_true, schedule, rewards = m.F, m.Q, m.F_true, m.L_true, m.schedule, m.rewards
     reward_params, truth_params = borrow(m.reward_params), borrow(m.truth_params)
-    F_true, L_true, schedule = borrow(F_true), borrow(L_true), borrow(schedule)
+    F_true, L_true, schedule, rewards = borrow(F_true), borrow(L_true), borrow(schedule), borrow(rewards)
     t, info_logdet = s.t, s.info_logdet
     if net is not None:
         # the update's records hold borrowed views only (no reference counts per UAV and step);
         # the owners are held to the end, as below
         net_x, net_P, net_Y, net_use = np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty(N, np.bool_)
-        net_scratch = FilterScratch(
-            borrow(scratch.L), borrow(scratch.Linv), borrow(scratch.FP), borrow(scratch.x_lin), borrow(scratch.use2)
-        )
-        net_work = NetworkWork(Estimate(borrow(net_x), borrow(net_P), borrow(net_Y)), net_scratch, borrow(net_use))
+        net_work = NetworkWork(Estimate(borrow(net_x), borrow(net_P), borrow(net_Y)), scratch, borrow(net_use))
         net_step = NetworkStep(
             dims, borrow(F), borrow(Q), sm, tp, int(c.comm_delay), c.comm_range, c.p_link, borrowed_network(net),
             net_work,
@@ -374,15 +375,12 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
                 tr_b[q] = new_truth[q]
             for q in range(n_aux):
                 aux_b[q] = new_aux[q]
-            if c.sensor_code == sensors.RANGE_BEARING:  # the built-in called directly: no record in memory
-                sensors.measure_one(
-                    key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect,
-                    z_b, det_b, scan_noise,
-                )  # fmt: skip
+            sctx = ScanContext(
+                key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, scan_noise
+            )
+            if c.sensor_code == sensors.RANGE_BEARING:  # the built-in called directly, not through its address
+                sensors.measure_one(sctx, z_b, det_b)
             else:
-                sctx = ScanContext(
-                    key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, scan_noise
-                )
                 measure(sctx, sensor_params, z_b, det_b)
             if c.fov < TWO_PI:  # a sector sensor: a target outside it is not detected
                 sensors.field_of_view_one(pos_b, hd_b, tr_b[0], tr_b[3], c.fov, det_b)
@@ -400,6 +398,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             tot += last_reward[b]
         total[b] = tot
     _hold(truth_noise_owner, scan_noise_owner)  # numba frees an array after its last use: this is it
+    _hold(scratch_owner.L, scratch_owner.use2)  # the record, and so each of its arrays
     if net is not None:
         _hold(net_x, net_P) + _hold(net_Y, net_use)
 

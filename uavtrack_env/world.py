@@ -49,7 +49,7 @@ from .models.decentralised import (
     network_update_one,
     reset_network,
 )
-from .models.information_filter import FilterScratch, ScanModel, filter_scratch, predict_one
+from .models.information_filter import FilterScratch, LinearMotion, ScanModel, filter_scratch, predict_one
 from .models.kinematics import uav_step_one
 from .models.links import link_key
 from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
@@ -313,6 +313,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     )  # fmt: skip  # held to the end, as below
     x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
     prior = Estimate(borrow(x_pred), borrow(P_pred), borrow(Y_pred))  # held to the end, as below
+    motion = LinearMotion(borrow(m.F), borrow(m.Q))
     new_truth, truth_noise_owner, scan_noise_owner = np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
     truth_noise, scan_noise = borrow(truth_noise_owner), borrow(scan_noise_owner)  # the owners are held to the end
     n_aux = s.truth_aux.shape[1]
@@ -322,7 +323,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     measure = as_measure(m.sensors[c.sensor_code, 0], m.sensors[c.sensor_code, 1])
     # the arrays taken out of the records once: a field read inside the loops costs a reference
     # count each time (measured ~2 ns a read; ~5 % of a step with the reads in the loops)
-    F, Q, F_true, L_true, schedule, rewards = m.F, m.Q, m.F_true, m.L_true, m.schedule, m.rewards
+    F_true, L_true, schedule, rewards = m.F_true, m.L_true, m.schedule, m.rewards
     reward_params, truth_params = borrow(m.reward_params), borrow(m.truth_params)
     F_true, L_true, schedule, rewards = borrow(F_true), borrow(L_true), borrow(schedule), borrow(rewards)
     t, info_logdet = s.t, s.info_logdet
@@ -332,7 +333,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
         net_x, net_P, net_Y, net_use = np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty(N, np.bool_)
         net_work = NetworkWork(Estimate(borrow(net_x), borrow(net_P), borrow(net_Y)), scratch, borrow(net_use))
         net_step = NetworkStep(
-            dims, borrow(F), borrow(Q), sm, tp, int(c.comm_delay), c.comm_range, c.p_link, borrowed_network(net),
+            dims, motion, sm, tp, int(c.comm_delay), c.comm_range, c.p_link, borrowed_network(net),
             net_work,
         )  # fmt: skip
     for b in range(b0, b1):
@@ -384,7 +385,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
                 measure(sctx, sensor_params, z_b, det_b)
             if c.fov < TWO_PI:  # a sector sensor: a target outside it is not detected
                 sensors.field_of_view_one(pos_b, hd_b, tr_b[0], tr_b[3], c.fov, det_b)
-            predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, scratch)
+            predict_one(dims, post_b, motion, prior, scratch)
             track_update_one(dims, prior, scans_b, sm, tp, track_b, post_b, scratch)
             t[b] += 1
             if net is not None:

@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from ..variants import borrow
-from .information_filter import Estimate, ScanModel, Scans, position_logdet_one, predict_one
+from .information_filter import Estimate, LinearMotion, ScanModel, Scans, position_logdet_one, predict_one
 from .links import deliver_one
 from .tracking import TRACK_STATUS, TrackParams, TrackState, track_update_one
 
@@ -132,13 +132,12 @@ assert TRACK_STATUS.names == (
 
 class NetworkStep(NamedTuple):
     """What every env's :func:`network_update_one` of one kernel call shares: ``dims`` the filter's
-    size token, ``F``, ``Q`` its motion, ``sm`` the ``ScanModel``, ``tp`` the ``TrackParams``,
+    size token, ``motion`` its ``LinearMotion``, ``sm`` the ``ScanModel``, ``tp`` the ``TrackParams``,
     the links' ``delay`` (steps), ``comm_range`` (m) and ``p_link``, ``net`` the
     :class:`NetworkState` and ``work`` a :class:`NetworkWork`."""
 
     dims: tuple
-    F: np.ndarray
-    Q: np.ndarray
+    motion: LinearMotion
     sm: ScanModel
     tp: TrackParams
     delay: int
@@ -155,7 +154,7 @@ def _filter_step(ns, f, i, s, scans):
     x, P, Y = f[0][i, s], f[1][i, s], f[2][i, s]
     work = ns.work
     prior = work.prior
-    predict_one(ns.dims, x, P, ns.F, ns.Q, prior.x, prior.P, prior.Y, work.scratch)
+    predict_one(ns.dims, Estimate(x, P, Y), ns.motion, prior, work.scratch)
     track_update_one(
         ns.dims, prior, scans, ns.sm, ns.tp, TrackState(f[3][i, s], f[4][i, s]), Estimate(x, P, Y), work.scratch
     )

@@ -50,7 +50,7 @@ from .models.decentralised import (
     reset_network,
 )
 from .models.information_filter import FilterScratch, LinearMotion, ScanModel, filter_scratch, predict_one
-from .models.kinematics import uav_step_one
+from .models.kinematics import UavLimits, uav_step_one
 from .models.links import link_key
 from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
 from .models.targets import (
@@ -314,6 +314,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
     prior = Estimate(borrow(x_pred), borrow(P_pred), borrow(Y_pred))  # held to the end, as below
     motion = LinearMotion(borrow(m.F), borrow(m.Q))
+    limits = UavLimits(c.dt, c.omega_max, c.v_min, c.v_max)
     new_truth, truth_noise_owner, scan_noise_owner = np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
     truth_noise, scan_noise = borrow(truth_noise_owner), borrow(scan_noise_owner)  # the owners are held to the end
     n_aux = s.truth_aux.shape[1]
@@ -362,7 +363,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
                 break
             for i in range(N):
                 pos_b[i, 0], pos_b[i, 1], hd_b[i], sp_b[i] = uav_step_one(
-                    pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], c.dt, c.omega_max, c.v_min, c.v_max
+                    pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], limits
                 )
             counter = np.uint64(t[b] + 1) * stride
             tctx = TruthContext(

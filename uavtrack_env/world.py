@@ -315,10 +315,13 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     prior = Estimate(borrow(x_pred), borrow(P_pred), borrow(Y_pred))  # held to the end, as below
     motion = LinearMotion(borrow(m.F), borrow(m.Q))
     limits = UavLimits(c.dt, c.omega_max, c.v_min, c.v_max)
-    new_truth, truth_noise_owner, scan_noise_owner = np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
+    new_truth_owner, truth_noise_owner, scan_noise_owner = (
+        np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
+    )  # fmt: skip
     truth_noise, scan_noise = borrow(truth_noise_owner), borrow(scan_noise_owner)  # the owners are held to the end
     n_aux = s.truth_aux.shape[1]
-    new_aux = np.empty(n_aux)
+    new_aux_owner = np.empty(n_aux)
+    new_truth, new_aux = borrow(new_truth_owner), borrow(new_aux_owner)
     stride = np.uint64(rng.STEP_STRIDE)
     truth_step = as_truth_step(m.truths[c.truth_code, 0], m.truths[c.truth_code, 1])
     measure = as_measure(m.sensors[c.sensor_code, 0], m.sensors[c.sensor_code, 1])
@@ -337,23 +340,19 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             dims, motion, sm, tp, int(c.comm_delay), c.comm_range, c.p_link, borrowed_network(net),
             net_work,
         )  # fmt: skip
+    # the batch's arrays borrowed once: a view of a borrowed array holds no reference either, so
+    # each env's rows below cost no atomic reference counts (two dozen an env-step otherwise)
+    uav_pos, uav_heading, uav_speed, truth, acts = (
+        borrow(s.uav_pos), borrow(s.uav_heading), borrow(s.uav_speed), borrow(s.truth), borrow(actions)
+    )  # fmt: skip
+    xs, Ps, Ys, zs, dets = borrow(s.x), borrow(s.P), borrow(s.Y), borrow(s.z), borrow(s.detected)
+    tks, niss, r0s, auxs = borrow(s.track_status), borrow(s.nis_window), borrow(s.start_range), borrow(s.truth_aux)
     for b in range(b0, b1):
-        # one view of each env's rows for all its steps: every view costs a reference count
-        pos_b, hd_b, sp_b, tr_b, act_b = s.uav_pos[b], s.uav_heading[b], s.uav_speed[b], s.truth[b], actions[b]
-        x_b, P_b, Y_b, z_b, det_b = s.x[b], s.P[b], s.Y[b], s.z[b], s.detected[b]
-        tk_b, nis_b, r0_b, aux_b = s.track_status[b], s.nis_window[b], s.start_range[b], s.truth_aux[b]
-        pos_b, hd_b, sp_b, tr_b, act_b = borrow(pos_b), borrow(hd_b), borrow(sp_b), borrow(tr_b), borrow(act_b)
-        x_b, P_b, Y_b, z_b, det_b, r0_b, aux_b = (
-            borrow(x_b),
-            borrow(P_b),
-            borrow(Y_b),
-            borrow(z_b),
-            borrow(det_b),
-            borrow(r0_b),
-            borrow(aux_b),
-        )
+        pos_b, hd_b, sp_b, tr_b, act_b = uav_pos[b], uav_heading[b], uav_speed[b], truth[b], acts[b]
+        x_b, P_b, Y_b, z_b, det_b = xs[b], Ps[b], Ys[b], zs[b], dets[b]
+        tk_b, nis_b, r0_b, aux_b = tks[b], niss[b], r0s[b], auxs[b]
         scans_b, post_b = Scans(pos_b, z_b, det_b), Estimate(x_b, P_b, Y_b)
-        track_b = TrackState(tk_b, borrow(nis_b))  # a record row is a pointer: nothing to count
+        track_b = TrackState(tk_b, nis_b)
         key = s.keys[b]
         lkey = link_key(key) if net is not None else key  # the env's link stream, derived once
         tot = 0.0
@@ -400,6 +399,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             tot += last_reward[b]
         total[b] = tot
     _hold(truth_noise_owner, scan_noise_owner)  # numba frees an array after its last use: this is it
+    _hold(new_truth_owner, new_aux_owner)
     _hold(scratch_owner.L, scratch_owner.use2)  # the record, and so each of its arrays
     if net is not None:
         _hold(net_x, net_P) + _hold(net_Y, net_use)

@@ -739,7 +739,7 @@ class World:
         txy = np.ascontiguousarray(truth[:, ::3])  # where the hook left the target
         counter = np.zeros(B, dtype=np.uint64)
         z, det = sensors.measure(
-            keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect,
+            keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, max_range=sc.max_range, p_detect=sc.p_detect,
             sensor=sc.sensor, params=self.sensor_params,
         )  # fmt: skip
         sensors.field_of_view(pos, heading, txy, fov=sc.fov, detected=det)

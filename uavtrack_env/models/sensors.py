@@ -159,7 +159,9 @@ def position_information(
     if entry.code == RANGE_BEARING:
         _information_flat(*flat, a, inv_st2, out)
     else:
-        _information_table(sensor_functions(), entry.code, entry.param_values(params, "sensor"), *flat, a, inv_st2, out)
+        _information_table(
+            sensor_functions(), entry.code, entry.param_values(params, "sensor"), *flat, (a, inv_st2), out
+        )
     return out.reshape(r.shape + (2, 2))
 
 
@@ -261,9 +263,9 @@ def measure(
     target_xy: np.ndarray,
     sigma_r: float,
     sigma_theta: float,
+    *,
     max_range: float = np.inf,
     p_detect: float = 1.0,
-    *,
     sensor: str = "range_bearing",
     params: dict | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -668,7 +670,8 @@ def sensor_functions() -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def _information_table(funcs, code, params, r, th, a, inv_st2, out):
+def _information_table(funcs, code, params, r, th, weights, out):
+    a, inv_st2 = weights  # the scenario's 1/sigma_r^2, 1/sigma_theta^2
     info = as_information(funcs[code, 0], funcs[code, 1])
     for k in range(r.shape[0]):
         j00, j01, j11 = info(r[k], np.cos(th[k]), np.sin(th[k]), a, inv_st2, params)

@@ -106,14 +106,16 @@ def _law_four(p0, p1, p2, p3):
     return eA, eB, eg, -eA - h, -eB + h, eA - h, eB + h
 
 
-@njit(cache=True)
-def _pace_middle(phi1, phi2, phi3, r1, r2, r3, beta1, beta3, v_cruise, v_min, v_max, gain):
-    # 3-UAV stage 1: UAV 2's (heading offset, speed) so that its range tracks the outer UAVs'
-    want = v_cruise * 0.5 * (math.cos(beta1) + math.cos(beta3)) - gain * (0.5 * (r1 + r3) - r2)
-    if want >= v_min:
-        return 0.0, min(want, v_max)
-    mid = phi1 + 0.5 * wrap_scalar(phi3 - phi1)
-    return -_sign(wrap_scalar(mid - phi2)) * math.acos(max(want / v_min, -1.0)), v_min
+@njit(cache=True, inline="always")
+def _pace_middle(phi, r, beta, p):
+    # 3-UAV stage 1: UAV 2's (heading offset, speed) so that its range tracks the outer UAVs', from
+    # the bearings phi, ranges r and the law's offsets beta (3,) and p, a GuideParams (its speeds
+    # and pace_gain). Inlined: a call would count references to the arrays and p's gains.
+    want = p.v_cruise * 0.5 * (math.cos(beta[0]) + math.cos(beta[2])) - p.pace_gain * (0.5 * (r[0] + r[2]) - r[1])
+    if want >= p.v_min:
+        return 0.0, min(want, p.v_max)
+    mid = phi[0] + 0.5 * wrap_scalar(phi[2] - phi[0])
+    return -_sign(wrap_scalar(mid - phi[1])) * math.acos(max(want / p.v_min, -1.0)), p.v_min
 
 
 @njit(cache=True)
@@ -332,9 +334,7 @@ def _guide_kernel(states, est, time, stage_held, handed_held, x_general, params)
             beta[i] = _offset_nb(k[i] * x[i], beta_max)
             speed[b, i] = v_cruise
         if paper and N == 3 and not st and pace_gain >= 0.0:
-            beta[1], speed[b, 1] = _pace_middle(
-                phi[0], phi[1], phi[2], rho[0], rho[1], rho[2], beta[0], beta[2], v_cruise, v_min, v_max, pace_gain
-            )
+            beta[1], speed[b, 1] = _pace_middle(phi, rho, beta, p)
             if speed[b, 1] != v_cruise:
                 any_handed = True  # not every speed is v_cruise
         for i in range(N):

@@ -22,6 +22,7 @@ from scipy import stats
 from uavtrack_env import rules
 from uavtrack_env.models import information_filter
 from uavtrack_env.models.fim import bearing_separations, optimal_bearings
+from uavtrack_env.models.information_filter import Estimate, LinearMotion, Scans
 from uavtrack_env.models.sensors import SENSOR_TABLE, sensor_functions
 
 
@@ -161,7 +162,7 @@ class PCRLB:
         P = np.ascontiguousarray(self.P, dtype=np.float64)
         traces = np.empty((S, B))
         scans = RecordedScans(truth, uav_pos, detected)
-        _pcrlb_steps(self._dims, scans, P, w.motion_model.F, w.motion_model.Q, self._sm, traces)
+        _pcrlb_steps(self._dims, scans, P, LinearMotion(w.motion_model.F, w.motion_model.Q), self._sm, traces)
         self.P = P
         return traces
 
@@ -179,7 +180,7 @@ class RecordedScans(NamedTuple):
 
 
 @njit(cache=True, error_model="numpy")
-def _pcrlb_steps(dims, scans, P, F, Q, sm, traces):
+def _pcrlb_steps(dims, scans, P, motion, sm, traces):
     # the filter's own per-env predict and EKF update, so the bound rounds as
     # information_filter.predict / fuse do; the scans only enter P through the geometry, so
     # noise-free z = 0 will do
@@ -188,12 +189,15 @@ def _pcrlb_steps(dims, scans, P, F, Q, sm, traces):
     scratch = information_filter.filter_scratch(n, 0)
     x_pred, x_out = np.empty(n), np.empty(n)
     P_pred, Y_pred, Y_out = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
+    prior = Estimate(x_pred, P_pred, Y_pred)
     z = np.zeros((uav.shape[2], 2))
     for s in range(truth.shape[0]):
         for b in range(truth.shape[1]):
-            information_filter.predict_one(dims, truth[s, b], P[b], F, Q, x_pred, P_pred, Y_pred, scratch)
+            Pb = P[b]
+            information_filter.predict_one(dims, Estimate(truth[s, b], Pb, Pb), motion, prior, scratch)
+            linearised = Estimate(truth[s, b], Y_pred, Y_pred)  # at the truth; the prior's P is unread
             information_filter.fuse_one(
-                dims, truth[s, b], Y_pred, uav[s, b], z, detected[s, b], sm, x_out, Y_out, P[b], scratch
+                dims, linearised, Scans(uav[s, b], z, detected[s, b]), sm, Estimate(x_out, Pb, Y_out), scratch
             )
             traces[s, b] = P[b, sm.pi, sm.pi] + P[b, sm.pj, sm.pj]
 

@@ -376,9 +376,7 @@ class RecedingHorizon(Policy):
             u,
             np.ascontiguousarray(pos0, dtype=np.float64),
             np.ascontiguousarray(psi0, dtype=np.float64),
-            self.m,
-            self._aw,
-            self._dv,
+            self._flight(),
             pts,
             psi,
         )
@@ -407,29 +405,19 @@ class RecedingHorizon(Policy):
         f, info, pen = np.empty(B), np.empty(B), np.empty(B)
         g = np.empty((B, N, self.Np) if grad else (0, 0, 0))
         c = {k: np.ascontiguousarray(ctx[k], dtype=np.float64) for k in ("pos0", "psi0", "target", "P0")}
-        objective_batch(
-            u,
-            c["pos0"],
-            c["psi0"],
-            c["target"],
-            c["P0"],
+        # the records as plain tuples of their fields (baselines.rho_objective says why)
+        model = (
             self._F,
             self._Q,
             self._pi[0],
             self._pi[1],
-            self.m,
-            self._aw,
-            self._dv,
-            self._sensor,
+            self._flight(),
+            tuple(self._sensor),
             self._s0,
             self.closing_weight,
             self.closing_cos,
-            grad,
-            f,
-            info,
-            pen,
-            g,
         )
+        objective_batch(u, (c["pos0"], c["psi0"], c["target"], c["P0"]), model, grad, (f, info, pen, g))
         if parts is not None:
             parts["info"], parts["penalty"] = info, pen
         return f, (g if grad else None)
@@ -468,7 +456,11 @@ class RecedingHorizon(Policy):
 
     def _fly(self, cmd, pos, psi):
         # one rollout segment, compiled: clip, then m steps of docs/model.md §1.1
-        return fly_segment(np.ascontiguousarray(cmd, dtype=np.float64), pos, psi, self.m, self._aw, self._dv)
+        return fly_segment(np.ascontiguousarray(cmd, dtype=np.float64), pos, psi, self._flight())
+
+    def _flight(self) -> tuple:
+        # the PlanFlight of the attributes as they are now, as the kernels take it (a plain tuple)
+        return (self.m, self._aw, self._dv)
 
     def _feedback(self):
         """The FeedbackGuidance behind the ``"feedback"`` warm start (None if not importable).

@@ -12,6 +12,12 @@ The information of one planned scan, and its derivative, come from the scenario'
 :class:`PlanSensor` record: the built-in ``range_bearing`` is inlined
 (``sensors.planning_information`` and ``sensors.planning_information_vjp``), any other entry is
 called through its address, as the filter does.
+
+The kernels take their constants and outputs as records (:class:`PlanFlight`, :class:`PlanModel`,
+:class:`PlanContext`, :class:`ObjectiveOut`, :class:`PlanPath`). Called from Python, a record goes
+in as a plain tuple of its fields in order and is named inside: numba types a NamedTuple argument
+in Python (~1 us a record, a call; an evaluation at B = 1 is ~12 us), a plain tuple in C. A
+NamedTuple is accepted too.
 """
 
 from __future__ import annotations
@@ -44,6 +50,67 @@ class PlanSensor(NamedTuple):
     inv_st2: float
 
 
+class PlanFlight(NamedTuple):
+    """How a plan is flown (docs/model.md §1.1 at Ts resolution): ``m`` simulator steps a planning
+    segment, ``aw = Ts omega_max`` [rad] the turn of one step at full rate, ``dv = Ts v_cruise`` [m]
+    the distance of one step."""
+
+    m: int
+    aw: float
+    dv: float
+
+
+class PlanPath(NamedTuple):
+    """One env's planned path as :func:`plan_path` writes it: ``pts (N, Np, 2)`` [m] the positions
+    at the planning points, ``psi (N, Np m)`` [rad] the step headings, ``cpsi``, ``spsi`` their
+    ``cos``, ``sin``."""
+
+    pts: np.ndarray
+    psi: np.ndarray
+    cpsi: np.ndarray
+    spsi: np.ndarray
+
+
+class PlanModel(NamedTuple):
+    """What :func:`objective_batch` plans with, fixed for a policy: the m-step motion model ``F``,
+    ``Q`` ``(n, n)``; ``p0``, ``p1`` the indices of the target's position in the state; ``flight``
+    a :class:`PlanFlight`; ``sensor`` a :class:`PlanSensor`; ``s0 = min_range^2`` [m^2] the range
+    clamp; the closing cone's weight ``closing_weight`` (per unit ``(closing_cos - cos beta)^2`` and
+    planning point) and edge ``closing_cos``. From Python the nested records are plain tuples too."""
+
+    F: np.ndarray
+    Q: np.ndarray
+    p0: int
+    p1: int
+    flight: PlanFlight
+    sensor: PlanSensor
+    s0: float
+    closing_weight: float
+    closing_cos: float
+
+
+class PlanContext(NamedTuple):
+    """What one solve plans from (``RecedingHorizon.context``), per env ``b``: UAV starts
+    ``pos0 (B, N, 2)`` [m] and ``psi0 (B, N)`` [rad], the predicted target ``target (B, Np, 2)`` [m]
+    at the planning points, the covariance ``P0 (B, n, n)``."""
+
+    pos0: np.ndarray
+    psi0: np.ndarray
+    target: np.ndarray
+    P0: np.ndarray
+
+
+class ObjectiveOut(NamedTuple):
+    """Where :func:`objective_batch` writes: the objective ``f``, its information part ``info`` and
+    the closing cone's penalty ``pen`` [nats] ``(B,)``, and ``g = df/du (B, N, Np)`` (any shape
+    when no gradient is asked)."""
+
+    f: np.ndarray
+    info: np.ndarray
+    pen: np.ndarray
+    g: np.ndarray
+
+
 def plan_sensor(scenario) -> tuple[PlanSensor, object]:
     """The :class:`PlanSensor` of ``scenario``'s sensor entry and what keeps its compiled functions
     alive (hold it as long as the record); ``ValueError`` naming the sensor where its entry gives
@@ -60,12 +127,16 @@ def plan_sensor(scenario) -> tuple[PlanSensor, object]:
     return record, snapshot
 
 
-@njit(cache=True, error_model="numpy")
-def plan_path(u, pos0, psi0, m, aw, dv, pts, psi, cpsi, spsi):
-    """Fill ``pts (N, Np, 2)`` (positions at the planning points), ``psi (N, Np m)`` (step headings)
-    and their ``cos``, ``sin`` for one env's plan ``u (N, Np)``: docs/model.md §1.1 at Ts
+# inlined: called, it took references to its records' arrays at every env (fly_segment ~10 %
+# slower, measured); inlined, the records cost nothing
+@njit(cache=True, error_model="numpy", inline="always")
+def plan_path(u, pos0, psi0, flight, path):
+    """Fill ``path``, a :class:`PlanPath`, for one env's plan ``u (N, Np)`` from ``pos0 (N, 2)``,
+    ``psi0 (N,)`` flown as ``flight`` (a :class:`PlanFlight`): docs/model.md §1.1 at Ts
     resolution, summed in the order of the numpy path's cumulative sums; ``cos``, ``sin`` are exact
     at each segment's start and rotated by the segment's turn in between (~1e-15 relative)."""
+    m, aw, dv = flight.m, flight.aw, flight.dv
+    pts, psi, cpsi, spsi = path.pts, path.psi, path.cpsi, path.spsi
     N, Np = u.shape
     for i in range(N):
         turned = 0.0
@@ -91,24 +162,28 @@ def plan_path(u, pos0, psi0, m, aw, dv, pts, psi, cpsi, spsi):
 
 
 @njit(cache=True, error_model="numpy")
-def path_batch(u, pos0, psi0, m, aw, dv, pts, psi):
-    """:func:`plan_path` for every env: ``u (B, N, k)``, ``pos0 (B, N, 2)``, ``psi0 (B, N)`` into
-    ``pts (B, N, k, 2)`` and ``psi (B, N, k m)``."""
+def path_batch(u, pos0, psi0, flight, pts, psi):
+    """:func:`plan_path` for every env: ``u (B, N, k)``, ``pos0 (B, N, 2)``, ``psi0 (B, N)`` flown as
+    ``flight`` (a :class:`PlanFlight`) into ``pts (B, N, k, 2)`` and ``psi (B, N, k m)``."""
+    flight = PlanFlight(*flight)
     B, N, k = u.shape
-    cpsi = np.empty((N, k * m))
-    spsi = np.empty((N, k * m))
+    cpsi = np.empty((N, k * flight.m))
+    spsi = np.empty((N, k * flight.m))
     for b in range(B):
-        plan_path(u[b], pos0[b], psi0[b], m, aw, dv, pts[b], psi[b], cpsi, spsi)
+        plan_path(u[b], pos0[b], psi0[b], flight, PlanPath(pts[b], psi[b], cpsi, spsi))
 
 
 @njit(cache=True, error_model="numpy")
-def fly_segment(cmd, pos, psi, m, aw, dv):
+def fly_segment(cmd, pos, psi, flight):
     """One planning segment of a rollout: the turn fractions ``cmd (B, N)`` clipped to [-1, 1] as
-    ``np.clip`` does (NaN passes), held for ``m`` steps from ``pos (B, N, 2)``, ``psi (B, N)``.
+    ``np.clip`` does (NaN passes), held for ``m`` steps from ``pos (B, N, 2)``, ``psi (B, N)``
+    (``flight``, a :class:`PlanFlight`, gives ``m``, ``aw``, ``dv``).
 
     Returns ``(u, pos', psi')``, new arrays, in the arithmetic of :func:`plan_path` for a
     one-segment plan followed by ``psi' = psi_{m-1} + aw u``, the rollouts' update.
     """
+    flight = PlanFlight(*flight)
+    m, aw = flight.m, flight.aw
     B, N = cmd.shape
     u = np.empty((B, N, 1))
     pts = np.empty((B, N, 1, 2))
@@ -124,7 +199,7 @@ def fly_segment(cmd, pos, psi, m, aw, dv):
             elif v < -1.0:
                 v = -1.0
             u[b, i, 0] = v
-        plan_path(u[b], pos[b], psi[b], m, aw, dv, pts[b], steps, cpsi, spsi)
+        plan_path(u[b], pos[b], psi[b], flight, PlanPath(pts[b], steps, cpsi, spsi))
         for i in range(N):
             psi_out[b, i] = steps[i, m - 1] + aw * u[b, i, 0]
     u, pos_out = u[:, :, 0].copy(), pts[:, :, 0, :].copy()
@@ -155,27 +230,32 @@ def _add_direct(Pbar, P, p0, p1):
 
 
 @njit(cache=True, error_model="numpy")
-def objective_batch(u, pos0, psi0, target, P0, F, Q, p0, p1, m, aw, dv, sensor, s0, cw, cc, want_grad, f, info, pen, g):
+def objective_batch(u, ctx, model, want_grad, out):
     """RHO's objective for every env of a stacked solve, and its gradient if ``want_grad``.
 
-    Inputs per env ``b``: plans ``u (B, N, Np)``, UAV starts ``pos0 (B, N, 2)``, ``psi0 (B, N)``,
-    predicted targets ``target (B, Np, 2)``, covariances ``P0 (B, n, n)``; the m-step model ``F``,
-    ``Q``; position indices ``p0, p1``; ``m`` steps a segment, ``aw = Ts omega_max``, ``dv = Ts v``;
-    the sensor, a :class:`PlanSensor` (the information of a planned scan and its derivative); the
-    clamp ``s0 = min_range^2``; the closing cone's weight ``cw`` and edge ``cc``. Writes ``f``, ``info``, ``pen`` ``(B,)`` and, if
-    ``want_grad``, ``g = df/du (B, N, Np)``. The formulas are those of
-    ``RecedingHorizon.objective``'s docstring (covariance form with 2 x 2 solves, exact reverse sweep).
+    Plans ``u (B, N, Np)`` from ``ctx``, a :class:`PlanContext` (UAV starts, predicted targets,
+    covariances), with ``model``, a :class:`PlanModel` (the m-step motion model, the flight, the
+    sensor, whose :class:`PlanSensor` gives the information of a planned scan and its derivative,
+    the range clamp and the closing cone). Writes ``f``, ``info``, ``pen`` ``(B,)`` of ``out``, an
+    :class:`ObjectiveOut`, and, if ``want_grad``, its ``g = df/du (B, N, Np)``. The formulas are
+    those of ``RecedingHorizon.objective``'s docstring (covariance form with 2 x 2 solves, exact
+    reverse sweep).
     """
+    ctx, model, out = PlanContext(*ctx), PlanModel(*model), ObjectiveOut(*out)
+    flight, sensor = PlanFlight(*model.flight), PlanSensor(*model.sensor)
+    pos0, psi0, target, P0 = ctx.pos0, ctx.psi0, ctx.target, ctx.P0
+    F, Q, p0, p1, s0 = model.F, model.Q, model.p0, model.p1, model.s0
+    m, aw, dv = flight.m, flight.aw, flight.dv
+    cw, cc = model.closing_weight, model.closing_cos
+    f, info, pen, g = out.f, out.info, out.pen, out.g
     B, N, Np = u.shape
     n = F.shape[0]
     M = Np * m
     a, c, params = sensor.a, sensor.inv_st2, sensor.params
     plan_info = as_plan_information(sensor.funcs[0], sensor.funcs[1])
     plan_vjp = as_plan_information_vjp(sensor.funcs[2], sensor.funcs[3])
-    pts = np.empty((N, Np, 2))
-    psi = np.empty((N, M))
-    cpsi = np.empty((N, M))
-    spsi = np.empty((N, M))
+    path = PlanPath(np.empty((N, Np, 2)), np.empty((N, M)), np.empty((N, M)), np.empty((N, M)))
+    pts, psi, cpsi, spsi = path
     d = np.empty((N, Np, 2))
     s = np.empty((N, Np))
     se = np.empty((N, Np))
@@ -198,7 +278,7 @@ def objective_batch(u, pos0, psi0, target, P0, F, Q, p0, p1, m, aw, dv, sensor, 
     gp = np.empty((N, Np, 2))
     dpsi = np.empty((N, Np))
     for b in range(B):
-        plan_path(u[b], pos0[b], psi0[b], m, aw, dv, pts, psi, cpsi, spsi)
+        plan_path(u[b], pos0[b], psi0[b], flight, path)
         for j in range(Np):
             J[j, 0] = 0.0
             J[j, 1] = 0.0

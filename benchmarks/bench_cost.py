@@ -43,8 +43,10 @@ def _floor_kernel():
     from uavtrack_env.models import filters, rng
 
     @njit(cache=True)
-    def floor(A, keys, pos, n_steps, dims, out, L, Linv, draws):
-        # per env-step: 2 SPD inverses, 2N normals, N atan2; the sum keeps every result live
+    def floor(A, keys, pos, n_steps, dims, scratch):
+        # per env-step: 2 SPD inverses, 2N normals, N atan2; the sum keeps every result live;
+        # scratch = (out, L, Linv) 4x4 and draws (2N,)
+        out, L, Linv, draws = scratch
         acc = 0.0
         B, N = pos.shape[0], pos.shape[1]
         for s in range(n_steps):
@@ -69,11 +71,10 @@ def make_floor(B: int, N: int, n_steps: int, seed: int = 0):
     A = M @ np.swapaxes(M, 1, 2) + STATE_DIM * np.eye(STATE_DIM)  # well conditioned: never repaired
     keys = g.integers(1, 2**63, B, dtype=np.uint64)
     pos = g.normal(scale=1e4, size=(B, N, 2))
-    scratch = [np.empty((STATE_DIM, STATE_DIM)) for _ in range(3)]
-    draws = np.empty(2 * N)
+    scratch = tuple(np.empty((STATE_DIM, STATE_DIM)) for _ in range(3)) + (np.empty(2 * N),)
 
     def run():
-        floor(A, keys, pos, n_steps, dims, *scratch, draws)
+        floor(A, keys, pos, n_steps, dims, scratch)
         return B * n_steps
 
     return run

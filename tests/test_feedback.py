@@ -213,7 +213,9 @@ def _run(pol, pos, steps, vfun=None):
         rs.append(r)
         kx.append(pol.k * np.abs(pol.errors(phi, stages[-1] if stages else None)[1]))
         a = pol.act_batch(team)
-        pos, heading, _ = kinematics.step(pos, heading, a[..., 0], a[..., 1], sc.dt, sc.omega_max, sc.v_min, sc.v_max)
+        pos, heading, _ = kinematics.step(
+            pos, heading, a[..., 0], a[..., 1], dt=sc.dt, omega_max=sc.omega_max, v_min=sc.v_min, v_max=sc.v_max
+        )
     st = np.array(stages) if stages else None
     return np.array(Vs), np.array(rs), np.array(kx), st
 

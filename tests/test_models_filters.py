@@ -569,7 +569,7 @@ def test_gate_distance_is_the_polar_innovation_test():
         S = H @ P[np.ix_([i, j], [i, j])] @ H.T + np.diag([SR**2, ST**2])
         c, s = np.cos(th0), np.sin(th0)
         d0, d1 = nu[0] * c - r0 * nu[1] * s, nu[0] * s + r0 * nu[1] * c  # H^-1 nu
-        d2 = filters.gate_distance(P, i, j, d0, d1, r0, c, s, 1 / SR**2, 1 / ST**2)
+        d2 = filters.gate_distance(P, filters.scan_model(model, SR, ST, 0.0), d0, d1, r0, c, s)
         np.testing.assert_allclose(d2, nu @ np.linalg.solve(S, nu), rtol=1e-8)
 
 

@@ -138,10 +138,10 @@ def test_one_component_scans_are_the_columns_of_range_bearings_bit_for_bit():
     tgt = g.uniform(-6e4, 6e4, (B, 2))
     keys = rng.keys_from_seeds(list(range(B)))
     counter = np.arange(B, dtype=np.uint64) * np.uint64(rng.STEP_STRIDE)
-    args = (keys, counter, uav, tgt, SR, ST, 7e4, 0.6)
-    z, det = sensors.measure(*args)
+    args = (keys, counter, uav, tgt, SR, ST)
+    z, det = sensors.measure(*args, max_range=7e4, p_detect=0.6)
     for name, col in (("range_only", 0), ("bearing_only", 1)):
-        z1, det1 = sensors.measure(*args, sensor=name)
+        z1, det1 = sensors.measure(*args, max_range=7e4, p_detect=0.6, sensor=name)
         assert z1.shape == (B, N, 1)
         np.testing.assert_array_equal(z1[..., 0], z[..., col])
         np.testing.assert_array_equal(det1, det)

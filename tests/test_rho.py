@@ -50,7 +50,9 @@ def test_path_matches_the_simulator_kinematics():
     pos, hd = w.uav_pos.copy(), w.uav_heading.copy()
     frac = kinematics.fraction_from_speed(sc.v_cruise, sc.v_min, sc.v_max)
     for k in range(pol.Np * pol.m):
-        pos, hd, _ = kinematics.step(pos, hd, u[..., k // pol.m], frac, sc.dt, sc.omega_max, sc.v_min, sc.v_max)
+        pos, hd, _ = kinematics.step(
+            pos, hd, u[..., k // pol.m], frac, dt=sc.dt, omega_max=sc.omega_max, v_min=sc.v_min, v_max=sc.v_max
+        )
         if (k + 1) % pol.m == 0:
             np.testing.assert_allclose(pts[..., (k + 1) // pol.m - 1, :], pos, rtol=0, atol=1e-7)
 

@@ -135,9 +135,12 @@ class ObserveOptions(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def _observe_env(uav, heading, speed, est, unc, tfrac, i0, i1, opt, work, out):
-    # rows i0 .. i1 - 1 of one env's observations, seen from the estimate est = (x, y, vx, vy), with
-    # the UAV positions uav (N, 2) and own headings/speeds; work = (r, phi, sep_sin, sep_cos) scratch
+def _observe_env(team, seen, i0, i1, opt, work, out):
+    # rows i0 .. i1 - 1 of one env's observations; team = (uav (N, 2), heading, speed (N,)), the
+    # UAV states; seen = (est, unc, tfrac): the estimate (x, y, vx, vy), its uncertainty feature and
+    # the time fraction; work = (r, phi, sep_sin, sep_cos) scratch
+    uav, heading, speed = team
+    est, unc, tfrac = seen
     v_min, v_max, slots, padded = opt.v_min, opt.v_max, opt.slots, opt.padded
     r, phi, sep_sin, sep_cos = work
     ex, ey, evx, evy = est
@@ -198,7 +201,7 @@ def _observe_batch(b0, b1, arrays, options, out):
     for b in range(b0, b1):
         est = (x[b, idx[0]], x[b, idx[1]], x[b, idx[2]], x[b, idx[3]])
         unc = _uncertainty_scalar(info_logdet[b])
-        _observe_env(uav[b], heading[b], speed[b], est, unc, t[b] / n_steps, 0, N, opt, work, out[b])
+        _observe_env((uav[b], heading[b], speed[b]), (est, unc, t[b] / n_steps), 0, N, opt, work, out[b])
 
 
 @njit(cache=True)
@@ -214,7 +217,7 @@ def _observe_local(known, x, info_logdet, t, options, out):
             xi, kn = x[b, i], known[b, i]
             est = (xi[idx[0]], xi[idx[1]], xi[idx[2]], xi[idx[3]])
             unc = _uncertainty_scalar(info_logdet[b, i])
-            _observe_env(kn[:, :2], kn[:, 2], kn[:, 3], est, unc, t[b] / n_steps, i, i + 1, opt, work, out[b])
+            _observe_env((kn[:, :2], kn[:, 2], kn[:, 3]), (est, unc, t[b] / n_steps), i, i + 1, opt, work, out[b])
 
 
 @njit(cache=True, parallel=True)

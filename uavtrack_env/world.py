@@ -41,9 +41,16 @@ from numba import njit, prange
 
 from . import rules
 from .models import information_filter, kinematics, rng, sensors, tracking
-from .models.decentralised import NetworkState, NetworkWork, network_state, network_update_one, reset_network
-from .models.information_filter import ScanModel, filter_scratch, predict_one
-from .models.kinematics import uav_step_one
+from .models.decentralised import (
+    NetworkStep,
+    NetworkWork,
+    borrowed_network,
+    network_state,
+    network_update_one,
+    reset_network,
+)
+from .models.information_filter import FilterScratch, LinearMotion, ScanModel, filter_scratch, predict_one
+from .models.kinematics import UavLimits, uav_step_one
 from .models.links import link_key
 from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
 from .models.targets import (
@@ -299,44 +306,53 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     # reference counts (~0.5 us an env-step otherwise); the arrays live for the whole call
     sensor_params = borrow(m.sensor_params)
     sm = ScanModel(pi, pj, c.a, c.inv_st2, c.min_fuse_range, c.sensor_code, borrow(m.sensor_funcs), sensor_params)
-    scratch = filter_scratch(n, N)
+    scratch_owner = filter_scratch(n, N)
+    scratch = FilterScratch(
+        borrow(scratch_owner.L), borrow(scratch_owner.Linv), borrow(scratch_owner.FP), borrow(scratch_owner.x_lin),
+        borrow(scratch_owner.use2),
+    )  # fmt: skip  # held to the end, as below
     x_pred, P_pred, Y_pred = np.empty(n), np.empty((n, n)), np.empty((n, n))
     prior = Estimate(borrow(x_pred), borrow(P_pred), borrow(Y_pred))  # held to the end, as below
-    new_truth, truth_noise_owner, scan_noise_owner = np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
+    motion = LinearMotion(borrow(m.F), borrow(m.Q))
+    limits = UavLimits(c.dt, c.omega_max, c.v_min, c.v_max)
+    new_truth_owner, truth_noise_owner, scan_noise_owner = (
+        np.empty(6), np.empty(c.truth_draws), np.empty(s.z.shape[2] * N)
+    )  # fmt: skip
     truth_noise, scan_noise = borrow(truth_noise_owner), borrow(scan_noise_owner)  # the owners are held to the end
     n_aux = s.truth_aux.shape[1]
-    new_aux = np.empty(n_aux)
+    new_aux_owner = np.empty(n_aux)
+    new_truth, new_aux = borrow(new_truth_owner), borrow(new_aux_owner)
     stride = np.uint64(rng.STEP_STRIDE)
     truth_step = as_truth_step(m.truths[c.truth_code, 0], m.truths[c.truth_code, 1])
     measure = as_measure(m.sensors[c.sensor_code, 0], m.sensors[c.sensor_code, 1])
     # the arrays taken out of the records once: a field read inside the loops costs a reference
     # count each time (measured ~2 ns a read; ~5 % of a step with the reads in the loops)
-    F, Q, F_true, L_true, schedule, rewards = m.F, m.Q, m.F_true, m.L_true, m.schedule, m.rewards
+    F_true, L_true, schedule, rewards = m.F_true, m.L_true, m.schedule, m.rewards
     reward_params, truth_params = borrow(m.reward_params), borrow(m.truth_params)
-    F_true, L_true, schedule = borrow(F_true), borrow(L_true), borrow(schedule)
+    F_true, L_true, schedule, rewards = borrow(F_true), borrow(L_true), borrow(schedule), borrow(rewards)
     t, info_logdet = s.t, s.info_logdet
     if net is not None:
-        net_state = NetworkState(*net)
-        net_prior = Estimate(np.empty(n), np.empty((n, n)), np.empty((n, n)))
-        net_work = NetworkWork(net_prior, scratch, np.empty(N, np.bool_))
-        delay = int(c.comm_delay)
+        # the update's records hold borrowed views only (no reference counts per UAV and step);
+        # the owners are held to the end, as below
+        net_x, net_P, net_Y, net_use = np.empty(n), np.empty((n, n)), np.empty((n, n)), np.empty(N, np.bool_)
+        net_work = NetworkWork(Estimate(borrow(net_x), borrow(net_P), borrow(net_Y)), scratch, borrow(net_use))
+        net_step = NetworkStep(
+            dims, motion, sm, tp, int(c.comm_delay), c.comm_range, c.p_link, borrowed_network(net),
+            net_work,
+        )  # fmt: skip
+    # the batch's arrays borrowed once: a view of a borrowed array holds no reference either, so
+    # each env's rows below cost no atomic reference counts (two dozen an env-step otherwise)
+    uav_pos, uav_heading, uav_speed, truth, acts = (
+        borrow(s.uav_pos), borrow(s.uav_heading), borrow(s.uav_speed), borrow(s.truth), borrow(actions)
+    )  # fmt: skip
+    xs, Ps, Ys, zs, dets = borrow(s.x), borrow(s.P), borrow(s.Y), borrow(s.z), borrow(s.detected)
+    tks, niss, r0s, auxs = borrow(s.track_status), borrow(s.nis_window), borrow(s.start_range), borrow(s.truth_aux)
     for b in range(b0, b1):
-        # one view of each env's rows for all its steps: every view costs a reference count
-        pos_b, hd_b, sp_b, tr_b, act_b = s.uav_pos[b], s.uav_heading[b], s.uav_speed[b], s.truth[b], actions[b]
-        x_b, P_b, Y_b, z_b, det_b = s.x[b], s.P[b], s.Y[b], s.z[b], s.detected[b]
-        tk_b, nis_b, r0_b, aux_b = s.track_status[b], s.nis_window[b], s.start_range[b], s.truth_aux[b]
-        pos_b, hd_b, sp_b, tr_b, act_b = borrow(pos_b), borrow(hd_b), borrow(sp_b), borrow(tr_b), borrow(act_b)
-        x_b, P_b, Y_b, z_b, det_b, r0_b, aux_b = (
-            borrow(x_b),
-            borrow(P_b),
-            borrow(Y_b),
-            borrow(z_b),
-            borrow(det_b),
-            borrow(r0_b),
-            borrow(aux_b),
-        )
+        pos_b, hd_b, sp_b, tr_b, act_b = uav_pos[b], uav_heading[b], uav_speed[b], truth[b], acts[b]
+        x_b, P_b, Y_b, z_b, det_b = xs[b], Ps[b], Ys[b], zs[b], dets[b]
+        tk_b, nis_b, r0_b, aux_b = tks[b], niss[b], r0s[b], auxs[b]
         scans_b, post_b = Scans(pos_b, z_b, det_b), Estimate(x_b, P_b, Y_b)
-        track_b = TrackState(tk_b, borrow(nis_b))  # a record row is a pointer: nothing to count
+        track_b = TrackState(tk_b, nis_b)
         key = s.keys[b]
         lkey = link_key(key) if net is not None else key  # the env's link stream, derived once
         tot = 0.0
@@ -346,7 +362,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
                 break
             for i in range(N):
                 pos_b[i, 0], pos_b[i, 1], hd_b[i], sp_b[i] = uav_step_one(
-                    pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], c.dt, c.omega_max, c.v_min, c.v_max
+                    pos_b[i, 0], pos_b[i, 1], hd_b[i], act_b[i, 0], act_b[i, 1], limits
                 )
             counter = np.uint64(t[b] + 1) * stride
             tctx = TruthContext(
@@ -360,26 +376,20 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
                 tr_b[q] = new_truth[q]
             for q in range(n_aux):
                 aux_b[q] = new_aux[q]
-            if c.sensor_code == sensors.RANGE_BEARING:  # the built-in called directly: no record in memory
-                sensors.measure_one(
-                    key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect,
-                    z_b, det_b, scan_noise,
-                )  # fmt: skip
+            sctx = ScanContext(
+                key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, scan_noise
+            )
+            if c.sensor_code == sensors.RANGE_BEARING:  # the built-in called directly, not through its address
+                sensors.measure_one(sctx, z_b, det_b)
             else:
-                sctx = ScanContext(
-                    key, counter, pos_b, tr_b[0], tr_b[3], c.sigma_r, c.sigma_theta, c.max_range, c.p_detect, scan_noise
-                )
                 measure(sctx, sensor_params, z_b, det_b)
             if c.fov < TWO_PI:  # a sector sensor: a target outside it is not detected
                 sensors.field_of_view_one(pos_b, hd_b, tr_b[0], tr_b[3], c.fov, det_b)
-            predict_one(dims, x_b, P_b, F, Q, x_pred, P_pred, Y_pred, scratch)
+            predict_one(dims, post_b, motion, prior, scratch)
             track_update_one(dims, prior, scans_b, sm, tp, track_b, post_b, scratch)
             t[b] += 1
             if net is not None:
-                network_update_one(
-                    dims, b, t[b], lkey, delay, c.comm_range, c.p_link, scans_b, hd_b, sp_b, net_state, F, Q, sm, tp,
-                    net_work,
-                )  # fmt: skip
+                network_update_one(net_step, b, t[b], lkey, scans_b, hd_b, sp_b)
             prev, info_logdet[b] = info_logdet[b], info_logdet_one(P_b, pi, pj)
             rctx = RewardContext(
                 x_b, P_b, pi, pj, info_logdet[b], prev, pos_b, hd_b, sp_b, act_b, tr_b, aux_b, z_b, det_b, r0_b,
@@ -389,6 +399,10 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             tot += last_reward[b]
         total[b] = tot
     _hold(truth_noise_owner, scan_noise_owner)  # numba frees an array after its last use: this is it
+    _hold(new_truth_owner, new_aux_owner)
+    _hold(scratch_owner.L, scratch_owner.use2)  # the record, and so each of its arrays
+    if net is not None:
+        _hold(net_x, net_P) + _hold(net_Y, net_use)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
@@ -725,7 +739,7 @@ class World:
         txy = np.ascontiguousarray(truth[:, ::3])  # where the hook left the target
         counter = np.zeros(B, dtype=np.uint64)
         z, det = sensors.measure(
-            keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, sc.max_range, sc.p_detect,
+            keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, max_range=sc.max_range, p_detect=sc.p_detect,
             sensor=sc.sensor, params=self.sensor_params,
         )  # fmt: skip
         sensors.field_of_view(pos, heading, txy, fov=sc.fov, detected=det)

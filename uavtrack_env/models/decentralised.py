@@ -36,9 +36,9 @@ import numpy as np
 from numba import njit
 
 from ..variants import borrow
-from .information_filter import Estimate, Scans, position_logdet_one, predict_one
+from .information_filter import Estimate, LinearMotion, ScanModel, Scans, position_logdet_one, predict_one
 from .links import deliver_one
-from .tracking import TRACK_STATUS, TrackState, track_update_one
+from .tracking import TRACK_STATUS, TrackParams, TrackState, track_update_one
 
 
 class NetworkState(NamedTuple):
@@ -96,6 +96,18 @@ def network_state(n_envs: int, n_uavs: int, *, n: int, dz: int, window: int, del
     )
 
 
+@njit(cache=True)
+def borrowed_network(net):
+    """The :class:`NetworkState` ``net`` (a plain tuple of its fields) as a record of borrowed views
+    (``variants.borrow``): passing it to the per-env update then counts no references. Valid while
+    ``net`` is, so only inside the kernel call that holds it."""
+    return NetworkState(
+        borrow(net[0]), borrow(net[1]), borrow(net[2]), borrow(net[3]), borrow(net[4]), borrow(net[5]),
+        borrow(net[6]), borrow(net[7]), borrow(net[8]), borrow(net[9]), borrow(net[10]), borrow(net[11]),
+        borrow(net[12]), borrow(net[13]),
+    )  # fmt: skip
+
+
 class NetworkWork(NamedTuple):
     """Work arrays of :func:`network_update_one`, allocated once per kernel call: ``prior`` the
     prediction (an ``Estimate``), ``scratch`` the filter's ``FilterScratch``, ``use`` ``(N,)`` bool."""
@@ -118,23 +130,43 @@ assert TRACK_STATUS.names == (
 )  # fmt: skip  # _copy_status copies exactly these
 
 
-@njit(cache=True, error_model="numpy")
-def _filter_step(dims, f, i, s, F, Q, scans, sm, tp, work):
+class NetworkStep(NamedTuple):
+    """What every env's :func:`network_update_one` of one kernel call shares: ``dims`` the filter's
+    size token, ``motion`` its ``LinearMotion``, ``sm`` the ``ScanModel``, ``tp`` the ``TrackParams``,
+    the links' ``delay`` (steps), ``comm_range`` (m) and ``p_link``, ``net`` the
+    :class:`NetworkState` and ``work`` a :class:`NetworkWork`."""
+
+    dims: tuple
+    motion: LinearMotion
+    sm: ScanModel
+    tp: TrackParams
+    delay: int
+    comm_range: float
+    p_link: float
+    net: NetworkState
+    work: NetworkWork
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _filter_step(ns, f, i, s, scans):
     # one predict + track-managed update of UAV i's filter s (0 current, 1 settled), in place;
     # f: the env's (x, P, Y, status, nis) rows, borrowed (no reference counts on their views)
     x, P, Y = f[0][i, s], f[1][i, s], f[2][i, s]
+    work = ns.work
     prior = work.prior
-    predict_one(dims, x, P, F, Q, prior.x, prior.P, prior.Y, work.scratch)
-    track_update_one(dims, prior, scans, sm, tp, TrackState(f[3][i, s], f[4][i, s]), Estimate(x, P, Y), work.scratch)
+    predict_one(ns.dims, Estimate(x, P, Y), ns.motion, prior, work.scratch)
+    track_update_one(
+        ns.dims, prior, scans, ns.sm, ns.tp, TrackState(f[3][i, s], f[4][i, s]), Estimate(x, P, Y), work.scratch
+    )
 
 
 @njit(cache=True, error_model="numpy")
-def network_update_one(dims, b, step, lkey, delay, comm_range, p_link, scans, heading, speed, net, F, Q, sm, tp, work):
+def network_update_one(ns, b, step, lkey, scans, heading, speed):
     """Env ``b``'s step ``step`` (from 1) on the network: its messages (``scans`` this step's
     ``Scans``, ``heading``, ``speed`` ``(N,)`` the senders' states) enter the buffers, the links are
     drawn (``models.links``; ``lkey`` the env's ``links.link_key``), and every UAV's filters advance
-    (module docstring; ``delay`` in steps, ``net`` a :class:`NetworkState`, ``F``, ``Q`` the filter's
-    motion, ``sm``, ``tp`` the scan model and track options, ``work`` a :class:`NetworkWork`)."""
+    (module docstring; ``ns`` a :class:`NetworkStep`)."""
+    net, delay, sm = ns.net, ns.delay, ns.sm
     N = heading.shape[0]
     D = net.ring_z.shape[1]
     slot = step % D
@@ -152,16 +184,16 @@ def network_update_one(dims, b, step, lkey, delay, comm_range, p_link, scans, he
         ring_det[slot, j] = scans.use[j]
         for q in range(ring_z.shape[2]):
             ring_z[slot, j, q] = scans.z[j, q]
-    net.delivered[b] += deliver_one(lkey, step, scans.uav, comm_range, p_link, ring_link[slot])
+    net.delivered[b] += deliver_one(lkey, step, scans.uav, ns.comm_range, ns.p_link, ring_link[slot])
     k0 = step - delay  # the step whose messages arrive now
     s = 1 if delay > 0 else 0  # the settled filter (the current one when nothing is late)
-    use = work.use
+    use = ns.work.use
     for i in range(N):
         if k0 >= 1:
             s0 = k0 % D
             for j in range(N):
                 use[j] = ring_det[s0, j] and ring_link[s0, i, j]
-            _filter_step(dims, f, i, s, F, Q, Scans(ring_xy[s0], ring_z[s0], use), sm, tp, work)
+            _filter_step(ns, f, i, s, Scans(ring_xy[s0], ring_z[s0], use))
             for j in range(N):
                 if j != i and ring_link[s0, i, j]:
                     known[i, j, 0], known[i, j, 1] = ring_xy[s0, j, 0], ring_xy[s0, j, 1]
@@ -179,7 +211,7 @@ def network_update_one(dims, b, step, lkey, delay, comm_range, p_link, scans, he
                 sk = k % D
                 for j in range(N):
                     use[j] = j == i and ring_det[sk, j]
-                _filter_step(dims, f, i, 0, F, Q, Scans(ring_xy[sk], ring_z[sk], use), sm, tp, work)
+                _filter_step(ns, f, i, 0, Scans(ring_xy[sk], ring_z[sk], use))
         known[i, i, 0], known[i, i, 1] = scans.uav[i, 0], scans.uav[i, 1]
         known[i, i, 2], known[i, i, 3] = heading[i], speed[i]
         known_t[i, i] = step

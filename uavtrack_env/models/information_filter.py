@@ -91,6 +91,14 @@ SCAN_MODEL_TYPE = types.NamedTuple(
 )
 
 
+class LinearMotion(NamedTuple):
+    """The filter's motion over one step, as :func:`predict_one` takes it: ``x' = F x + w``,
+    ``w ~ N(0, Q)`` (``F``, ``Q`` ``(n, n)``)."""
+
+    F: np.ndarray
+    Q: np.ndarray
+
+
 class Estimate(NamedTuple):
     """One env's filter state as the per-env updates (:func:`info_update_one`,
     ``tracking.track_update_one``) read it (the prior) or write it (the posterior): state ``x``
@@ -279,9 +287,16 @@ def _spd_inverse_batch(dims, A, out):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def predict_one(dims, x, P, F, Q, x_out, P_out, Y_out, scratch):
-    """One env's time update into ``(x_out, P_out, Y_out)`` (``scratch``: a :class:`FilterScratch`)."""
+def predict_one(dims, est, motion, out, scratch):
+    """One env's time update of the :class:`Estimate` ``est`` (its ``Y`` is not read) by the
+    :class:`LinearMotion` ``motion`` into the :class:`Estimate` ``out`` (``scratch``: a
+    :class:`FilterScratch`)::
+
+        x- = F x,   P- = F P F^T + Q,   Y- = (P-)^-1
+    """
     n = len(dims)
+    x, P, F, Q = est.x, est.P, motion.F, motion.Q
+    x_out, P_out, Y_out = out.x, out.P, out.Y
     FP = scratch.FP
     for i in range(n):
         v = 0.0
@@ -304,10 +319,13 @@ def predict_one(dims, x, P, F, Q, x_out, P_out, Y_out, scratch):
 
 
 @njit(cache=True, error_model="numpy")
-def _predict_batch(dims, x, P, F, Q, x_out, P_out, Y_out):
+def _predict_batch(dims, est, motion, out):
+    # the records hold (B, ...) arrays; each env's rows go to predict_one as its records
     scratch = filter_scratch(len(dims), 0)
-    for b in range(x.shape[0]):
-        predict_one(dims, x[b], P[b], F, Q, x_out[b], P_out[b], Y_out[b], scratch)
+    for b in range(est.x.shape[0]):
+        predict_one(
+            dims, Estimate(est.x[b], est.P[b], est.P[b]), motion, Estimate(out.x[b], out.P[b], out.Y[b]), scratch
+        )
 
 
 def spd_inverse(A: np.ndarray) -> np.ndarray:
@@ -360,7 +378,8 @@ def predict(x: np.ndarray, P: np.ndarray, model: MotionModel) -> tuple[np.ndarra
     x = np.ascontiguousarray(x, dtype=np.float64)
     P = np.ascontiguousarray(P, dtype=np.float64)
     x_pred, P_pred, Y_pred = np.empty_like(x), np.empty_like(P), np.empty_like(P)
-    _predict_batch(dims(model.dim), x, P, model.F, model.Q, x_pred, P_pred, Y_pred)
+    est, out = Estimate(x, P, P), Estimate(x_pred, P_pred, Y_pred)  # the input's Y is unread
+    _predict_batch(dims(model.dim), est, LinearMotion(model.F, model.Q), out)
     return x_pred, P_pred, Y_pred
 
 
@@ -511,11 +530,11 @@ def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def fuse_one(dims, x_pred, Y_pred, uav, z, use, sm, x_out, Y_out, P_out, scratch):
-    """One env's EKF measurement update (see :func:`fuse`): :func:`info_update_one` linearised at
-    the prediction; returns ``(nis, n_fused)``."""
-    prior, post = Estimate(x_pred, Y_pred, Y_pred), Estimate(x_out, P_out, Y_out)  # the prior's P is unread
-    return info_update_one(dims, prior, x_pred, Scans(uav, z, use), sm, False, post, scratch)
+def fuse_one(dims, prior, scans, sm, post, scratch):
+    """One env's EKF measurement update (see :func:`fuse`) of the :class:`Estimate` ``prior`` (its
+    ``P`` is not read) by the :class:`Scans` ``scans`` into ``post``: :func:`info_update_one`
+    linearised at the prediction; returns ``(nis, n_fused)``."""
+    return info_update_one(dims, prior, prior.x, scans, sm, False, post, scratch)
 
 
 def batch_scan_args(uav_xy, z, use, *, model, sigma_r, sigma_theta, min_fuse_range, sensor, params) -> tuple:

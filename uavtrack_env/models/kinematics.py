@@ -12,6 +12,8 @@ as a real autopilot would fly it.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, vectorize
 from numpy.typing import ArrayLike
@@ -95,10 +97,22 @@ def turn_fraction_for_heading(psi_cmd: ArrayLike, psi: ArrayLike, dt: float, ome
     return clip(wrap_angle(np.asarray(psi_cmd) - psi) / (dt * omega_max), -1.0, 1.0)
 
 
+class UavLimits(NamedTuple):
+    """The airframe's constants a step reads: ``dt`` [s], the turn-rate limit ``omega_max``
+    [rad/s] and the speed range ``v_min``, ``v_max`` [m/s] (the Scenario fields of those names)."""
+
+    dt: float
+    omega_max: float
+    v_min: float
+    v_max: float
+
+
 @njit(cache=True, error_model="numpy")
-def uav_step_one(x, y, psi, turn_frac, speed_frac, dt, omega_max, v_min, v_max):
-    """One UAV, one step: ``(x, y, psi, speed)`` after it (the formula :func:`step` batches)."""
-    speed = _speed(speed_frac, v_min, v_max)
+def uav_step_one(x, y, psi, turn_frac, speed_frac, limits):
+    """One UAV, one step: ``(x, y, psi, speed)`` after it, within the :class:`UavLimits`
+    ``limits`` (the formula :func:`step` batches)."""
+    dt, omega_max = limits.dt, limits.omega_max
+    speed = _speed(speed_frac, limits.v_min, limits.v_max)
     return (
         x + dt * speed * np.cos(psi),
         y + dt * speed * np.sin(psi),
@@ -108,10 +122,11 @@ def uav_step_one(x, y, psi, turn_frac, speed_frac, dt, omega_max, v_min, v_max):
 
 
 @njit(cache=True, error_model="numpy")
-def _step_flat(pos, heading, turn, speed_frac, dt, omega_max, v_min, v_max, pos_out, heading_out, speed_out):
+def _step_flat(pos, heading, turn, speed_frac, limits, out):
+    pos_out, heading_out, speed_out = out
     for k in range(heading.shape[0]):
         pos_out[k, 0], pos_out[k, 1], heading_out[k], speed_out[k] = uav_step_one(
-            pos[k, 0], pos[k, 1], heading[k], turn[k], speed_frac[k], dt, omega_max, v_min, v_max
+            pos[k, 0], pos[k, 1], heading[k], turn[k], speed_frac[k], limits
         )
 
 
@@ -120,6 +135,7 @@ def step(
     heading: ArrayLike,
     turn_frac: ArrayLike,
     speed_frac: ArrayLike,
+    *,
     dt: float,
     omega_max: float,
     v_min: float,
@@ -148,12 +164,7 @@ def step(
         flat(heading),
         flat(turn_frac),
         flat(speed_frac),
-        float(dt),
-        float(omega_max),
-        float(v_min),
-        float(v_max),
-        pos_out,
-        heading_out,
-        speed_out,
+        UavLimits(float(dt), float(omega_max), float(v_min), float(v_max)),
+        (pos_out, heading_out, speed_out),
     )
     return pos_out.reshape(shape + (2,)), heading_out.reshape(shape), speed_out.reshape(shape)

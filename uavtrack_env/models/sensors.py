@@ -159,7 +159,9 @@ def position_information(
     if entry.code == RANGE_BEARING:
         _information_flat(*flat, a, inv_st2, out)
     else:
-        _information_table(sensor_functions(), entry.code, entry.param_values(params, "sensor"), *flat, a, inv_st2, out)
+        _information_table(
+            sensor_functions(), entry.code, entry.param_values(params, "sensor"), *flat, (a, inv_st2), out
+        )
     return out.reshape(r.shape + (2, 2))
 
 
@@ -181,12 +183,14 @@ def jacobian_position(
     return out.reshape(r.shape + (2, 2))[..., :dim, :]  # a one-component entry's second row is zero
 
 
-@njit(cache=True, error_model="numpy")
-def measure_one(key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_detect, z, detected, noise):
-    """One env's scans of the target at ``(tx, ty)`` by UAVs ``uav`` ``(N, 2)``, into ``z``, ``detected``.
-
-    ``noise``: ``(2 N,)`` scratch for the normals. The formula :func:`measure` batches.
+@njit(cache=True, error_model="numpy", inline="always")
+def measure_one(ctx, z, detected):
+    """One env's scans of the target at ``(ctx.tx, ctx.ty)`` by UAVs ``ctx.uav`` ``(N, 2)`` (``ctx``
+    a :class:`ScanContext`, its ``noise`` ``(2 N,)`` scratch for the normals), into ``z``,
+    ``detected``. The formula :func:`measure` batches.
     """
+    key, counter, uav, tx, ty, noise = ctx.key, ctx.counter, ctx.uav, ctx.tx, ctx.ty, ctx.noise
+    sigma_r, sigma_theta, max_range, p_detect = ctx.sigma_r, ctx.sigma_theta, ctx.max_range, ctx.p_detect
     n = uav.shape[0]
     _rng.normal_into(key, counter + np.uint64(NOISE_STREAM), noise)
     for k in range(n):
@@ -200,19 +204,21 @@ def measure_one(key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_de
 
 
 @njit(cache=True, error_model="numpy")
-def measure_component(
-    key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_detect, component, z, detected
-):  # fmt: skip
+def measure_component(ctx, component, z, detected):
     """One env's one-component scans into ``z`` ``(N, 1)``: component ``component`` (0 range,
-    1 bearing, wrapped) of :func:`measure_one`'s scans, from the same draws and detections.
+    1 bearing, wrapped) of :func:`measure_one`'s scans of the :class:`ScanContext` ``ctx``, from the
+    same draws and detections.
 
     It runs :func:`measure_one` itself and keeps one column, so a ``bearing_only`` or ``range_only``
     team's scans are the matching column of a ``range_bearing`` team's, bit for bit: passive and
     active runs share their noise (the Box-Muller pairs depend on how many normals are drawn).
     """
-    n = uav.shape[0]
+    n = ctx.uav.shape[0]
     both, noise = np.empty((n, 2)), np.empty(2 * n)  # the entry's own: the context's scratch holds dim * N = N
-    measure_one(key, counter, uav, tx, ty, sigma_r, sigma_theta, max_range, p_detect, both, detected, noise)
+    own = ScanContext(
+        ctx.key, ctx.counter, ctx.uav, ctx.tx, ctx.ty, ctx.sigma_r, ctx.sigma_theta, ctx.max_range, ctx.p_detect, noise
+    )
+    measure_one(own, both, detected)
     for k in range(n):
         z[k, 0] = both[k, component]
 
@@ -257,9 +263,9 @@ def measure(
     target_xy: np.ndarray,
     sigma_r: float,
     sigma_theta: float,
+    *,
     max_range: float = np.inf,
     p_detect: float = 1.0,
-    *,
     sensor: str = "range_bearing",
     params: dict | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -287,14 +293,13 @@ def measure(
         SENSOR_TABLE.addresses().addresses,
         entry.code,
         values,
-        np.ascontiguousarray(keys, dtype=np.uint64),
-        np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
-        np.ascontiguousarray(uav_xy, dtype=np.float64),
-        np.ascontiguousarray(target_xy, dtype=np.float64),
-        float(sigma_r),
-        float(sigma_theta),
-        float(max_range),
-        float(p_detect),
+        (
+            np.ascontiguousarray(keys, dtype=np.uint64),
+            np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
+            np.ascontiguousarray(uav_xy, dtype=np.float64),
+            np.ascontiguousarray(target_xy, dtype=np.float64),
+        ),
+        (float(sigma_r), float(sigma_theta), float(max_range), float(p_detect)),
         z,
         detected,
     )
@@ -480,10 +485,7 @@ RANGE_BEARING = 0
 
 
 def _range_bearing_measure(ctx, params, z, detected):
-    measure_one(
-        ctx.key, ctx.counter, ctx.uav, ctx.tx, ctx.ty, ctx.sigma_r, ctx.sigma_theta, ctx.max_range, ctx.p_detect,
-        z, detected, ctx.noise,
-    )  # fmt: skip
+    measure_one(ctx, z, detected)
 
 
 def _range_bearing_information(r, c, s, a, inv_st2, params):
@@ -527,10 +529,7 @@ assert SENSOR_TABLE["range_bearing"].code == RANGE_BEARING
 # and weights the remaining row in row 0 (row 1 zero), and RHO's pair range_bearing's pair with
 # that weight zero (exact: both formulas are linear in a and inv_st2).
 def _bearing_only_measure(ctx, params, z, detected):
-    measure_component(
-        ctx.key, ctx.counter, ctx.uav, ctx.tx, ctx.ty, ctx.sigma_r, ctx.sigma_theta, ctx.max_range, ctx.p_detect,
-        1, z, detected,
-    )  # fmt: skip
+    measure_component(ctx, 1, z, detected)
 
 
 def _bearing_only_information(r, c, s, a, inv_st2, params):
@@ -555,10 +554,7 @@ def _bearing_only_plan_information_vjp(d0, d1, s, se, s0, a, inv_st2, jb00, jb01
 
 
 def _range_only_measure(ctx, params, z, detected):
-    measure_component(
-        ctx.key, ctx.counter, ctx.uav, ctx.tx, ctx.ty, ctx.sigma_r, ctx.sigma_theta, ctx.max_range, ctx.p_detect,
-        0, z, detected,
-    )  # fmt: skip
+    measure_component(ctx, 0, z, detected)
 
 
 def _range_only_information(r, c, s, a, inv_st2, params):
@@ -674,7 +670,8 @@ def sensor_functions() -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def _information_table(funcs, code, params, r, th, a, inv_st2, out):
+def _information_table(funcs, code, params, r, th, weights, out):
+    a, inv_st2 = weights  # the scenario's 1/sigma_r^2, 1/sigma_theta^2
     info = as_information(funcs[code, 0], funcs[code, 1])
     for k in range(r.shape[0]):
         j00, j01, j11 = info(r[k], np.cos(th[k]), np.sin(th[k]), a, inv_st2, params)
@@ -689,9 +686,10 @@ def _jacobian_table(funcs, code, params, r, th, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _measure_table(
-    addresses, code, params, keys, counter, uav, target, sigma_r, sigma_theta, max_range, p_detect, z, det
-):
+def _measure_table(addresses, code, params, envs, noise_model, z, det):
+    # envs: (keys, counter, uav, target) of the batch; noise_model: (sigma_r, sigma_theta, max_range, p_detect)
+    keys, counter, uav, target = envs
+    sigma_r, sigma_theta, max_range, p_detect = noise_model
     noise = np.empty(z.shape[1] * z.shape[2])
     measure = as_measure(addresses[code, 0], addresses[code, 1])
     for b in range(uav.shape[0]):

@@ -215,8 +215,11 @@ def max_curvature_index(z, use, sm) -> float:
 
 
 @njit(cache=True, error_model="numpy")
-def gate_distance(P, pi, pj, d0, d1, r, c, s, a, inv_st2) -> float:
-    """One scan's ``d^2 = delta^T (P_pos + J^-1)^-1 delta`` for a Cartesian innovation ``delta``.
+def gate_distance(P, sm, d0, d1, r, c, s) -> float:
+    """One scan's ``d^2 = delta^T (P_pos + J^-1)^-1 delta`` for a Cartesian innovation
+    ``delta = (d0, d1)`` from a target at range ``r`` along the line of sight ``(c, s)``; ``P`` the
+    prior covariance, whose position block and the scan weights (``pi``, ``pj``, ``a``,
+    ``inv_st2``) the ``ScanModel`` ``sm`` gives.
 
     ``J^-1 = sigma_r^2 u u^T + (r sigma_theta)^2 n n^T`` is the scan's own position covariance
     (``u = (c, s)`` the line of sight, ``n`` its normal). For a linearised scan, ``delta = nu_r u +
@@ -224,7 +227,8 @@ def gate_distance(P, pi, pj, d0, d1, r, c, s, a, inv_st2) -> float:
     ``nu^T (H P H^T + R)^-1 nu``; for a converted scan ``delta = p_i - x-_pos``. A consistent
     filter gives ``d^2 ~ chi-square(2)``.
     """
-    vr, vt = 1.0 / a, r * r / inv_st2
+    pi, pj = sm.pi, sm.pj
+    vr, vt = 1.0 / sm.a, r * r / sm.inv_st2
     s00 = P[pi, pi] + vr * c * c + vt * s * s
     s01 = 0.5 * (P[pi, pj] + P[pj, pi]) + (vr - vt) * c * s
     s11 = P[pj, pj] + vr * s * s + vt * c * c
@@ -356,7 +360,7 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
                 gate_d2 = tp.gate_d1
             else:
                 r, c, s, d0, d1 = cartesian_innovation(uav[k], z[k], x_pred[pi], x_pred[pj], converted)
-                d2 = gate_distance(P_pred, pi, pj, d0, d1, r, c, s, a, inv_st2) if r > min_range else 0.0
+                d2 = gate_distance(P_pred, sm, d0, d1, r, c, s) if r > min_range else 0.0
                 gate_d2 = tp.gate_d2
             if not r > min_range:
                 continue

@@ -4,6 +4,7 @@ internals the tables rely on are checked at import and fail loudly, naming the n
 
 from __future__ import annotations
 
+import ast
 import re
 import tomllib
 import warnings
@@ -334,3 +335,59 @@ def test_an_optional_compiled_function_is_compiled_where_given_and_none_where_no
         table.register("typo", f, doc="misspelt", grad=f, hessian=f)
     with pytest.raises(ValueError, match="needs a function with signature"):
         table.register("bad", f, doc="not callable", grad=f, hess=3.0)
+
+
+#: calls that allocate an array (or a record of arrays) a kernel owns for the call
+_ALLOCATORS = {"empty", "zeros", "ones", "full", "empty_like", "zeros_like", "filter_scratch"}
+
+
+def _base_name(node):
+    while isinstance(node, (ast.Attribute, ast.Subscript)):
+        node = node.value
+    return node.id if isinstance(node, ast.Name) else None
+
+
+def _unheld_borrows(source: str) -> dict[str, set[str]]:
+    """Per function of ``source``: the arrays it allocates, borrows and never passes to
+    ``_hold``. numba frees a local at its last use, so a borrowed view of one outliving that use
+    reads (and writes) freed memory: the heap corruption of 37588ce (issue 23 note)."""
+    found = {}
+    for fn in ast.walk(ast.parse(source)):
+        if not isinstance(fn, ast.FunctionDef):
+            continue
+        allocated, borrowed, held = set(), set(), set()
+        for node in ast.walk(fn):
+            if isinstance(node, ast.Assign):
+                pairs = []
+                for target in node.targets:
+                    if isinstance(target, ast.Tuple) and isinstance(node.value, ast.Tuple):
+                        pairs += zip(target.elts, node.value.elts)
+                    else:
+                        pairs.append((target, node.value))
+                for target, value in pairs:
+                    func = value.func if isinstance(value, ast.Call) else None
+                    name = getattr(func, "attr", getattr(func, "id", None))
+                    if isinstance(target, ast.Name) and name in _ALLOCATORS:
+                        allocated.add(target.id)
+            elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
+                names = {_base_name(a) for a in node.args} - {None}
+                if node.func.id == "borrow":
+                    borrowed |= names
+                elif node.func.id == "_hold":
+                    held |= names
+        if (borrowed & allocated) - held:
+            found[fn.name] = (borrowed & allocated) - held
+    return found
+
+
+def test_every_array_a_kernel_allocates_and_borrows_is_held_to_the_end():
+    root = Path(variants.__file__).parent
+    sources = {p: p.read_text() for p in sorted(root.rglob("*.py")) if "borrow(" in p.read_text()}
+    assert root / "world.py" in sources  # the step kernel borrows: the scan sees it
+    assert {str(p.relative_to(root)): _unheld_borrows(s) for p, s in sources.items()} == {
+        str(p.relative_to(root)): {} for p in sources
+    }
+    # the check finds the bug it exists for: 37588ce borrowed the prediction's owners, dropped
+    # their last use and so let numba free them mid-kernel
+    broken = (root / "world.py").read_text().replace("_hold(x_pred, P_pred)", "_hold(P_pred, P_pred)")
+    assert _unheld_borrows(broken) == {"_advance_envs": {"x_pred"}}

@@ -400,6 +400,7 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
         total[b] = tot
     _hold(truth_noise_owner, scan_noise_owner)  # numba frees an array after its last use: this is it
     _hold(new_truth_owner, new_aux_owner)
+    _hold(x_pred, P_pred) + _hold(Y_pred, Y_pred)  # prior's owners: predict_one writes them through prior
     _hold(scratch_owner.L, scratch_owner.use2)  # the record, and so each of its arrays
     if net is not None:
         _hold(net_x, net_P) + _hold(net_Y, net_use)

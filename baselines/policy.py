@@ -24,7 +24,7 @@ import numpy as np
 from uavtrack_env.models.kinematics import clip, fraction_from_speed, turn_fraction_for_heading
 from uavtrack_env.team import TeamPicture
 
-from .shield import keepout_shield
+from .shield import shield_estimate
 
 
 def picture_of(info: dict) -> TeamPicture:
@@ -56,6 +56,8 @@ class Policy:
         self.scenario = scenario
         #: the filter's MotionModel: the state ordering of ``estimate``
         self.motion_model = model
+        # where the shield reads the target's x, y, vx, vy in the estimate
+        self._shield_idx = np.array(tuple(model.pos_idx) + tuple(model.vel_idx), dtype=np.int64)
         #: N, the UAVs of the team
         self.n_uavs = scenario.n_uavs
         self._latency_s: list[float] = []
@@ -91,9 +93,7 @@ class Policy:
         t0 = time.perf_counter()
         a = self.decide(team, obs)
         if self.keepout_shield:  # every step, held decisions too: the shield is not a decision
-            a = keepout_shield(
-                a, team.uav_states, self.estimate_xy(team), self.estimate_vel(team), self.keepout_shield, self.scenario
-            )
+            a = shield_estimate(a, team.uav_states, team.estimate, idx=self._shield_idx, radius=self.keepout_shield)
         if not self.held:  # a call that only repeats a held decision is not a decision
             self._latency_s.append((time.perf_counter() - t0) / team.uav_states.shape[0])
         return clip(a, -1.0, 1.0)

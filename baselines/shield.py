@@ -20,8 +20,9 @@ geometry has formed). ``radius = standoff + v_max / omega_max + 1 km`` is :func:
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from uavtrack_env.models.kinematics import wrap_angle
+from uavtrack_env.models.kinematics import wrap_scalar
 
 
 def shield_radius(scenario, standoff: float, margin: float = 1000.0) -> float:
@@ -59,13 +60,41 @@ def keepout_shield(
     out = np.array(actions, dtype=float, copy=True)
     if radius == 0:
         return out
-    dx = target_xy[:, None, 0] - uav_states[..., 0]
-    dy = target_xy[:, None, 1] - uav_states[..., 1]
-    los = np.arctan2(dy, dx)
-    psi, speed = uav_states[..., 2], np.maximum(uav_states[..., 3], 1e-9)
-    beta = wrap_angle(psi - los)  # 0: flying at the target
-    toward = -(target_vel[:, None, 0] * np.cos(los) + target_vel[:, None, 1] * np.sin(los))  # v_t . (-u)
-    act = (np.hypot(dx, dy) < radius) & (speed * np.cos(beta) + toward > 0.0)
-    # full turn away from the line of sight, on the side the UAV points to (beta = 0: left)
-    out[..., 0] = np.where(act, np.where(beta >= 0.0, 1.0, -1.0), out[..., 0])
+    est = np.concatenate([np.asarray(target_xy, dtype=float), np.asarray(target_vel, dtype=float)], axis=-1)
+    _shield_batch(out, np.asarray(uav_states, dtype=float), est, _XY_VEL, float(radius))
     return out
+
+
+#: where :func:`keepout_shield` puts x, y, vx, vy in the estimate it hands the kernel
+_XY_VEL = np.arange(4, dtype=np.int64)
+
+
+def shield_estimate(
+    actions: np.ndarray, uav_states: np.ndarray, estimate: np.ndarray, *, idx, radius: float
+) -> np.ndarray:
+    """:func:`keepout_shield` reading the target's position and velocity straight from a filter
+    state ``estimate (B, n)`` at ``idx = (x, y, vx, vy)`` (what a policy's team picture holds):
+    the same actions, without the copies that picking the columns out first would make."""
+    check_radius(radius)
+    out = np.array(actions, dtype=float, copy=True)
+    if radius:
+        _shield_batch(out, uav_states, estimate, idx, float(radius))
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _shield_batch(out, uav_states, est, idx, radius):
+    # in place on out (B, N, 2): one UAV at a time, the formulas of keepout_shield's docstring;
+    # compiled because in numpy the shield was half a learned policy's decision (two dozen
+    # temporaries for a few UAVs)
+    for b in range(out.shape[0]):
+        tx, ty, tvx, tvy = est[b, idx[0]], est[b, idx[1]], est[b, idx[2]], est[b, idx[3]]
+        for i in range(out.shape[1]):
+            dx, dy = tx - uav_states[b, i, 0], ty - uav_states[b, i, 1]
+            los = np.arctan2(dy, dx)
+            speed = uav_states[b, i, 3] if uav_states[b, i, 3] > 1e-9 else 1e-9
+            beta = wrap_scalar(uav_states[b, i, 2] - los)  # 0: flying at the target
+            toward = -(tvx * np.cos(los) + tvy * np.sin(los))  # v_t . (-u)
+            if np.hypot(dx, dy) < radius and speed * np.cos(beta) + toward > 0.0:
+                # full turn away from the line of sight, on the side the UAV points to (beta = 0: left)
+                out[b, i, 0] = 1.0 if beta >= 0.0 else -1.0

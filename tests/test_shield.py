@@ -6,8 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.shield import check_radius, keepout_shield, shield_radius
+from baselines.shield import check_radius, keepout_shield, shield_estimate, shield_radius
 from uavtrack_env import scenarios
+from uavtrack_env.models.kinematics import wrap_angle
 
 SC = scenarios.get("paper-2uav")
 
@@ -118,3 +119,31 @@ def test_the_shipped_general_model_flies_behind_its_cards_shield_unless_told_not
     assert baselines.make_policy("ppo:ppo_general", world, keepout_shield=0).keepout_shield == 0.0
     two = World(scenarios.get("paper-2uav"), num_envs=1)
     assert baselines.make_policy("ppo:ppo_paper-2uav", two).keepout_shield == 0.0  # its card names none
+
+
+def _shield_by_arrays(actions, st, target_xy, target_vel, radius):
+    # the docstring's formulas over whole arrays, as the shield computed them before it was compiled
+    out = actions.copy()
+    dx, dy = target_xy[:, None, 0] - st[..., 0], target_xy[:, None, 1] - st[..., 1]
+    los = np.arctan2(dy, dx)
+    beta = wrap_angle(st[..., 2] - los)
+    toward = -(target_vel[:, None, 0] * np.cos(los) + target_vel[:, None, 1] * np.sin(los))
+    act = (np.hypot(dx, dy) < radius) & (np.maximum(st[..., 3], 1e-9) * np.cos(beta) + toward > 0.0)
+    out[..., 0] = np.where(act, np.where(beta >= 0.0, 1.0, -1.0), out[..., 0])
+    return out
+
+
+def test_the_compiled_shield_turns_exactly_the_uavs_the_array_formulas_turn():
+    rng = np.random.default_rng(7)
+    B, N = 20_000, 4
+    st = np.concatenate(
+        [rng.uniform(-30e3, 30e3, (B, N, 2)), rng.uniform(-4, 4, (B, N, 1)), rng.uniform(0, 130, (B, N, 1))], axis=-1
+    )
+    target, vel, act = rng.uniform(-5e3, 5e3, (B, 2)), rng.uniform(-10, 10, (B, 2)), rng.uniform(-1, 1, (B, N, 2))
+    want = _shield_by_arrays(act, st, target, vel, 18_500.0)
+    assert 0.05 < (want[..., 0] != act[..., 0]).mean() < 0.5  # the draw exercises both branches
+    assert np.array_equal(keepout_shield(act, st, target, vel, 18_500.0, SC), want)
+    # straight from a filter state laid out (vx, x, vy, y): the same turns
+    est = np.stack([vel[:, 0], target[:, 0], vel[:, 1], target[:, 1]], axis=-1)
+    assert np.array_equal(shield_estimate(act, st, est, idx=np.array([1, 3, 0, 2]), radius=18_500.0), want)
+    assert np.array_equal(shield_estimate(act, st, est, idx=np.array([1, 3, 0, 2]), radius=0.0), act)  # 0: off

@@ -135,7 +135,11 @@ def borrow(typingctx, arr):
     records per env-step that cost ~0.5 us per env-step (measured: a record of three arrays
     through a table entry, 250 ns a call, borrowed 55 ns). A borrowed view is valid while ``a``
     is: take it only of arrays the caller holds for the whole call (the step kernel's state and
-    scratch), and never return or store it.
+    scratch), and never return or store it. numba frees a local array after its *last use*, and a
+    borrowed view is not a use: a kernel that borrows an array it allocated must use the owner
+    after the view's last read (``world._hold``), or the view reads and writes freed memory (a
+    heap corruption that surfaced as crashes in unrelated tests; ``tests/test_variants.py``
+    checks every module's borrows for a hold).
     """
     if not isinstance(arr, types.Array):
         return None

@@ -176,6 +176,31 @@ def misses_explained(res: dict) -> list[str]:
             ),
             "",
         ]
+    tj = vv["targets"].get("jaxmarl_ratio_4096") if vv else None
+    if tj and tj["value"] is not None and not tj["met"]:
+        big = max(vv["results"], key=int)
+        r = vv["results"][big]
+        ratio, jx = r["agent_ratio_vs_jaxmarl"], r["jaxmarl"]["env_steps_per_s"]
+        ours, one = r["uavtrack"]["env_steps_per_s"], r.get("uavtrack_threads1", {}).get("env_steps_per_s")
+        spread = lambda q: f"{f0(q['median'])} ({f0(q['min'])}-{f0(q['max'])})"  # noqa: E731
+        md += [
+            f"### Why vector_env({big}) misses 2x JaxMARL",
+            "",
+            f"The median per-round ratio is {ratio['median']:.2f}x ({ratio['min']:.2f}-{ratio['max']:.2f}x over the "
+            f"rounds): {tj['shortfall_factor']:.2f}x short. Env steps/s, median (range over the rounds): ours "
+            f"{spread(ours)} on the default threads"
+            + (f", {spread(one)} on one" if one else "")
+            + f"; JaxMARL's spread {spread(jx)}. Both share the 2 cores with whatever else runs, and on this "
+            "host JaxMARL's figure drifts between runs more than ours, so the ratio of one run is a sample, "
+            "not a constant. Where our step goes (a `perf` profile of "
+            "`vector_env(4096).step` on one thread, 2026-12-25, commit d23f89c): 53 % compiled code, 43 % "
+            "libm (sincos 14 %, atan2 10 %, log and log1p 10 %, sin and cos 7 %), 2 % Python. The libm calls "
+            "are the model's (the Box-Muller draws, the bearings, the observation's angles and log ranges) and "
+            "their bits are the replay's: a faster vector libm would move every number. What is left is SIMD "
+            "across envs of the compiled part, or a cheaper observation layout (a change to the learned "
+            "models' input).",
+            "",
+        ]
     return (
         ["## Misses: by how much, and why", "", "Profiles of the misses are in their sections above.", ""] + md
         if md

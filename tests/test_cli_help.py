@@ -18,6 +18,7 @@ CLIS = [
     "uavtrack_env.settings",
     "baselines.headline_study",
     "baselines.rule_study",
+    "baselines.passive_geometry",
     "training.train_ppo",
     "training.train_rllib",
 ]

@@ -452,6 +452,31 @@ def test_unequal_bearing_only_ranges_move_the_optimum_off_the_fan():
     assert np.log(fan_det) < logdet - 1e-3
 
 
+@pytest.mark.parametrize(
+    "r, closes",
+    [
+        ((5e4, 5e4, 5e4), True),  # equal: the fan's N^2 b^2 / 4
+        ((4e4, 5e4, 6e4), True),  # the weighted doubled bearings close a polygon: B^2 / 4
+        ((2e4, 2.5e4, 3e4, 3.5e4), True),
+        ((1e4, 3e4, 8e4), False),  # the nearest UAV outweighs the rest: b_max (B - b_max)
+        ((2e4, 5e4, 9e4, 1.2e5), False),
+    ],
+)
+def test_the_bearing_only_maximum_at_unequal_ranges_is_the_numerical_optimum(r, closes):
+    # docs/model.md §2: det J = (B^2 - |sum b e^{2j phi}|^2) / 4, maximised in closed form; the
+    # oracle is optimal_geometry's search over the bearings (BFGS from random starts)
+    _, logdet = fim.optimal_geometry(r, sensor="bearing_only", starts=48)
+    assert np.log(fim.bearing_only_max_det(r, ST)) == pytest.approx(logdet, abs=1e-6)
+    b = 1.0 / (ST * np.asarray(r)) ** 2
+    assert (b.max() <= b.sum() / 2) == closes  # both branches are exercised
+
+
+def test_the_bearing_only_maximum_refuses_bad_ranges():
+    for bad in ([], [1e4, -1.0], [np.nan, 1e4]):
+        with pytest.raises(ValueError, match="ranges"):
+            fim.bearing_only_max_det(bad)
+
+
 def test_optimal_geometry_rejects_bad_input():
     for bad in ([], [1e4, -1.0], [[1e4]], [np.inf]):
         with pytest.raises(ValueError, match="ranges"):

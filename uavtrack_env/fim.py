@@ -1,6 +1,7 @@
 """Public Fisher-information helpers (docs/model.md §2); see ``uavtrack_env.models.fim``."""
 
 from .models.fim import (  # noqa: F401
+    bearing_only_max_det,
     bearing_separations,
     bearings_from_target,
     det_fim_closed_form,
@@ -16,6 +17,7 @@ __all__ = [
     "det_fim_closed_form",
     "optimal_bearings",
     "optimal_geometry",
+    "bearing_only_max_det",
     "information_weights",
     "bearing_separations",
     "bearings_from_target",

@@ -198,6 +198,23 @@ def optimal_bearings(n: int, layout: str = "fan", center: float = 0.0, *, sensor
     raise ValueError(f"unknown layout {layout!r}; use 'fan' or 'paired'")
 
 
+def bearing_only_max_det(ranges: ArrayLike, sigma_theta: float = np.deg2rad(0.1)) -> np.ndarray:
+    """The largest ``det J_N`` of bearing-only UAVs at ``ranges`` ``(..., N)`` over their bearings
+    (docs/model.md §2), ``(...)``.
+
+    With ``b_i = 1/(sigma_theta r_i)^2``, ``B = sum_i b_i`` and ``b_max`` the largest,
+    ``det J_N = sum_{i<j} b_i b_j sin^2 delta_ij = (B^2 - |sum_i b_i e^{2j phi_i}|^2) / 4``, so the
+    maximum is ``B^2 / 4`` where the doubled bearings weighted by ``b_i`` can close a polygon
+    (``b_max <= B / 2``), else ``b_max (B - b_max)``: every other UAV 90 deg from the nearest one.
+    At equal ranges this is ``N^2 b^2 / 4``, the fan's."""
+    r = np.asarray(ranges, dtype=np.float64)
+    if r.ndim < 1 or r.shape[-1] < 1 or not (np.isfinite(r) & (r > 0)).all():
+        raise ValueError(f"ranges must be positive finite ranges, shape (..., N); got {ranges!r}")
+    b = 1.0 / (sigma_theta * r) ** 2
+    total, top = b.sum(axis=-1), b.max(axis=-1)
+    return np.where(top <= 0.5 * total, 0.25 * total**2, top * (total - top))
+
+
 def _bearing_logdet(phi, r, sigma_r, sigma_theta, names, plist, h):
     """``log det J_N`` of UAVs at ranges ``r`` and bearings ``phi`` (from the target), and its
     gradient in ``phi`` (each UAV's information differentiated by central differences of step ``h``)."""
@@ -239,8 +256,9 @@ def optimal_geometry(
 
     ``sensor``: any entry of ``sensors.SENSOR_TABLE``, or one per UAV (``params`` as
     :func:`position_fim` takes them). For the closed-form entries at equal ranges the fan is
-    optimal already; this is for what has no closed form (unequal ranges, mixed sensors, user
-    entries). The optimum is a set (a common rotation, and mirroring a UAV through the target,
+    optimal already; this is for what has no closed form (the bearings at unequal ranges, mixed
+    sensors, user entries; the bearing-only *maximum* at unequal ranges is
+    :func:`bearing_only_max_det`). The optimum is a set (a common rotation, and mirroring a UAV through the target,
     keep ``det J_N``): compare separations, or ``det``. ``log det`` is ``-inf`` where no
     placement fixes the position (one range-only UAV).
     """

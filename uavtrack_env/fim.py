@@ -10,6 +10,8 @@ from .models.fim import (  # noqa: F401
     optimal_bearings,
     optimal_geometry,
     position_fim,
+    team_max_bearings,
+    team_max_det,
 )
 
 __all__ = [
@@ -18,6 +20,8 @@ __all__ = [
     "optimal_bearings",
     "optimal_geometry",
     "bearing_only_max_det",
+    "team_max_det",
+    "team_max_bearings",
     "information_weights",
     "bearing_separations",
     "bearings_from_target",

@@ -12,8 +12,9 @@ target ``b_i << a`` and the ``sin^2`` terms dominate, so spreading the bearings
 Every helper takes the sensor (an entry of ``sensors.SENSOR_TABLE``, or one per UAV): the
 built-in ``bearing_only`` and ``range_only`` drop one of the two terms (``a = 0`` or ``b_i = 0``
 per UAV, :func:`det_fim_closed_form`); at equal ranges all three share the optimal placements
-(:func:`optimal_bearings`), and :func:`optimal_geometry` finds the optimum numerically where no
-closed form holds (unequal ranges, mixed sensors, user entries).
+(:func:`optimal_bearings`); the largest det over the bearings at any ranges, mixed teams included,
+is :func:`team_max_det` (reached at :func:`team_max_bearings`), and :func:`optimal_geometry` finds
+the optimum numerically where no closed form holds (user entries).
 """
 
 from __future__ import annotations
@@ -215,6 +216,83 @@ def bearing_only_max_det(ranges: ArrayLike, sigma_theta: float = np.deg2rad(0.1)
     return np.where(top <= 0.5 * total, 0.25 * total**2, top * (total - top))
 
 
+def _team_weights(ranges, sigma_r, sigma_theta, sensor):
+    # (|c_i|, sign c_i < 0, A + B) of the closed-form entries at ranges (..., N), c_i = a_i - b_i
+    r = np.asarray(ranges, dtype=np.float64)
+    if r.ndim < 1 or r.shape[-1] < 1 or not (np.isfinite(r) & (r > 0)).all():
+        raise ValueError(f"ranges must be positive finite ranges, shape (..., N); got {ranges!r}")
+    a, b = information_weights(r, sigma_r, sigma_theta, sensor=sensor)
+    c = a - b
+    return np.abs(c), c < 0, (a + b).sum(axis=-1)
+
+
+def team_max_det(
+    ranges: ArrayLike,
+    sigma_r: float = 10.0,
+    sigma_theta: float = np.deg2rad(0.1),
+    *,
+    sensor: str | Sequence[str] = "range_bearing",
+) -> np.ndarray:
+    """The largest ``det J_N`` over the bearings of UAVs at ``ranges`` ``(..., N)`` carrying
+    ``sensor`` (a closed-form entry of :data:`CLOSED_FORM_SENSORS`, or one per UAV: a mixed team),
+    ``(...)`` (docs/model.md §2).
+
+    Each scan adds ``a_i u uᵀ + b_i n nᵀ`` (:func:`information_weights`). Writing ``u uᵀ`` and
+    ``n nᵀ`` as ``(I ± R(2 theta))/2``, with ``R`` the reflection of doubled angle, gives
+    ``det J_N = ((A + B)^2 - |sum_i c_i e^{2j phi_i}|^2) / 4`` where ``A``, ``B`` sum the weights
+    and ``c_i = a_i - b_i``. The bearings choose only the directions of the ``|c_i|``-long
+    vectors, so the shortest resultant is 0 where they can close a polygon (the longest at most
+    half their sum) and else the longest less all the others: the maximum is ``(A + B)^2 / 4``,
+    or ``((A + B)^2 - (2 max|c_i| - sum|c_i|)^2) / 4``. Bearing only is
+    :func:`bearing_only_max_det`; :func:`team_max_bearings` gives bearings that reach it.
+    ``ValueError`` for an entry without the closed form (use :func:`optimal_geometry`)."""
+    w, _, total = _team_weights(ranges, sigma_r, sigma_theta, sensor)
+    short = np.maximum(2.0 * w.max(axis=-1) - w.sum(axis=-1), 0.0)
+    return 0.25 * (total**2 - short**2)
+
+
+def team_max_bearings(
+    ranges: ArrayLike,
+    sigma_r: float = 10.0,
+    sigma_theta: float = np.deg2rad(0.1),
+    *,
+    sensor: str | Sequence[str] = "range_bearing",
+) -> np.ndarray:
+    """Bearings ``(..., N)`` (from the target, in (-pi, pi]) at which UAVs at ``ranges`` carrying
+    ``sensor`` reach :func:`team_max_det` (docs/model.md §2).
+
+    The maximisers are a family (a common rotation, mirroring a UAV through the target, and,
+    where the ``|c_i|`` close a polygon with room to spare, a continuum of polygons); this is one
+    of them. Where they cannot close, the strongest UAV's doubled bearing points one way and every
+    other's the opposite way. Where they can, the UAVs sorted by ``|c_i|`` (largest first) form
+    three groups, the longest prefix whose weights sum to at most half the total, the next UAV,
+    and the rest, and each group shares one doubled bearing: the triangle of the three group sums
+    (none above half the total). A UAV with ``c_i < 0`` (its bearing information the larger)
+    turns its doubled bearing by pi, i.e. its bearing by 90 deg. At equal ranges and N = 2, 3 this
+    is the 90 deg pair and the fan; for N = 4 the paired layout."""
+    w, negative, _ = _team_weights(ranges, sigma_r, sigma_theta, sensor)
+    order = np.argsort(-w, axis=-1, kind="stable")
+    ws = np.take_along_axis(w, order, axis=-1)
+    total = ws.sum(axis=-1, keepdims=True)
+    prefix = np.cumsum(ws, axis=-1)
+    k = np.minimum((prefix <= 0.5 * total * (1 + 1e-12)).sum(axis=-1, keepdims=True), ws.shape[-1] - 1)
+    k = np.maximum(k, 1)  # the strongest UAV leads the first group whatever the rounding
+    l1 = np.take_along_axis(prefix, k - 1, axis=-1)
+    l2 = np.take_along_axis(ws, k, axis=-1) if ws.shape[-1] > 1 else np.zeros_like(l1)
+    l3 = total - l1 - l2
+    closes = 2.0 * ws[..., :1] <= total
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos2 = np.clip((l3**2 - l1**2 - l2**2) / (2.0 * l1 * l2), -1.0, 1.0)
+    th2 = np.where(closes & (l2 > 0), np.arccos(np.nan_to_num(cos2, nan=-1.0)), np.pi)
+    th3 = np.angle(-(l1 + l2 * np.exp(1j * th2)))
+    th3 = np.where(closes, th3, np.pi)
+    idx = np.arange(ws.shape[-1])
+    alpha_sorted = np.where(idx < k, 0.0, np.where(idx == k, th2, th3))
+    alpha = np.empty_like(alpha_sorted)
+    np.put_along_axis(alpha, order, alpha_sorted, axis=-1)
+    return wrap_angle(0.5 * (alpha + np.where(negative, np.pi, 0.0)))
+
+
 def _bearing_logdet(phi, r, sigma_r, sigma_theta, names, plist, h):
     """``log det J_N`` of UAVs at ranges ``r`` and bearings ``phi`` (from the target), and its
     gradient in ``phi`` (each UAV's information differentiated by central differences of step ``h``)."""
@@ -257,8 +335,8 @@ def optimal_geometry(
     ``sensor``: any entry of ``sensors.SENSOR_TABLE``, or one per UAV (``params`` as
     :func:`position_fim` takes them). For the closed-form entries at equal ranges the fan is
     optimal already; this is for what has no closed form (the bearings at unequal ranges, mixed
-    sensors, user entries; the bearing-only *maximum* at unequal ranges is
-    :func:`bearing_only_max_det`). The optimum is a set (a common rotation, and mirroring a UAV through the target,
+    sensors, user entries; for the closed-form entries the *maximum* at any ranges is
+    :func:`team_max_det`, :func:`bearing_only_max_det` for a bearing-only team). The optimum is a set (a common rotation, and mirroring a UAV through the target,
     keep ``det J_N``): compare separations, or ``det``. ``log det`` is ``-inf`` where no
     placement fixes the position (one range-only UAV).
     """

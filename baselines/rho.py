@@ -7,8 +7,9 @@ Every re-plan solves, for all envs of the batch at once,
     u in [-1, 1]^{N x Np}:  turn-rate fractions, each held for m steps of Ts, speed = v_cruise
 
 with ``E`` the ``n x 2`` selector of the position states and ``J_N`` the position FIM of docs/model.md §2,
-summed from the scenario's sensor entry (``sensors.SENSOR_TABLE``: its ``plan_information`` and the
-derivative ``plan_information_vjp``; RHO refuses a sensor without them).
+summed from the scenario's sensor entry, or from each UAV's own entry in a mixed team
+(``sensors.SENSOR_TABLE``: its ``plan_information`` and the derivative ``plan_information_vjp``;
+RHO refuses a sensor without them).
 The UAV path is integrated at Ts resolution with the simulator's own explicit-Euler step
 (docs/model.md §1.1), so the planned points are the points the simulator will fly.
 
@@ -80,9 +81,9 @@ class RecedingHorizon(Policy):
 
     Args:
         scenario, model: as for every :class:`Policy` (the filter's MotionModel gives F, Q). The
-            scenario's sensor entry gives the information of a planned scan and its derivative
-            (``plan_information``, ``plan_information_vjp``); one without them is refused with a
-            ``ValueError`` naming it.
+            scenario's sensor entry, or each UAV's in a mixed team, gives the information of a
+            planned scan and its derivative (``plan_information``, ``plan_information_vjp``); one
+            without them is refused with a ``ValueError`` naming it.
         horizon_steps: ``Np``, planning steps (paper: 9).
         step_multiple: ``m``, simulator steps per planning step (docs/model.md §3.3, chosen: 10).
         replan_every: simulator steps between re-plans; in between the plan is flown
@@ -128,9 +129,11 @@ class RecedingHorizon(Policy):
         feedback_params: dict | None = None,
     ):
         super().__init__(scenario, model)
-        # the scenario's sensor entry gives the information of a planned scan and its derivative;
-        # an entry without them is refused here, before any planning
+        # the scenario's sensor entry (or each UAV's) gives the information of a planned scan and
+        # its derivative; an entry without them is refused here, before any planning
         self._sensor, self._sensor_keep = plan_sensor(scenario)
+        if len(self._sensor.funcs) not in (1, self.n_uavs):
+            raise ValueError(f"sensor={scenario.sensor!r}: give one entry for the team or one per UAV ({self.n_uavs})")
         for name, v in (
             ("horizon_steps", horizon_steps),
             ("step_multiple", step_multiple),

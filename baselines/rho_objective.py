@@ -11,7 +11,9 @@ The information of one planned scan, and its derivative, come from the scenario'
 (``sensors.SENSOR_TABLE``, its ``plan_information`` and ``plan_information_vjp``), carried in a
 :class:`PlanSensor` record: the built-in ``range_bearing`` is inlined
 (``sensors.planning_information`` and ``sensors.planning_information_vjp``), any other entry is
-called through its address, as the filter does.
+called through its address, as the filter does. A mixed team (``Scenario.sensor`` one entry per
+UAV) carries one row of addresses and parameters per UAV, and each UAV's scans are planned with
+its own entry's pair; a uniform team keeps the one row and the code path it always had.
 
 The kernels take their constants and outputs as records (:class:`PlanFlight`, :class:`PlanModel`,
 :class:`PlanContext`, :class:`ObjectiveOut`, :class:`PlanPath`). Called from Python, a record goes
@@ -34,14 +36,17 @@ from uavtrack_env.models.sensors import (
     planning_information,
     planning_information_vjp,
 )
+from uavtrack_env.variants import borrow
 
 
 class PlanSensor(NamedTuple):
-    """The sensor RHO plans with (docs/model.md §3.3), as :func:`objective_batch` reads it:
-    ``inline`` (the built-in range_bearing, whose pair is inlined), ``funcs`` ``(4,)`` int64 the
-    entry points of the entry's ``plan_information`` and ``plan_information_vjp``
-    (``sensors.planning_functions``), its parameter array ``params``, and the scenario's
-    ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``."""
+    """The sensors RHO plans with (docs/model.md §3.3), as :func:`objective_batch` reads them:
+    ``inline`` (every UAV carries the built-in range_bearing, whose pair is inlined), ``funcs``
+    ``(K, 4)`` int64 the entry points of an entry's ``plan_information`` and
+    ``plan_information_vjp`` (``sensors.planning_functions``) and ``params`` ``(K, P)`` its
+    parameter array (zero-padded to the longest), one row for the whole team (``K = 1``) or one
+    per UAV (``K = N``, a mixed team; the kernel reads row ``i`` for UAV ``i`` unchecked), and the
+    scenario's ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``."""
 
     inline: bool
     funcs: np.ndarray
@@ -112,19 +117,39 @@ class ObjectiveOut(NamedTuple):
 
 
 def plan_sensor(scenario) -> tuple[PlanSensor, object]:
-    """The :class:`PlanSensor` of ``scenario``'s sensor entry and what keeps its compiled functions
-    alive (hold it as long as the record); ``ValueError`` naming the sensor where its entry gives
-    no planning pair (``sensors.planning_functions``)."""
-    snapshot = sensors.planning_functions(scenario.sensor)
-    entry = sensors.SENSOR_TABLE[scenario.sensor]
+    """The :class:`PlanSensor` of ``scenario``'s sensor (one entry for the team, or one per UAV:
+    ``sensor_params`` must then be empty and each entry plans with its declared defaults) and what
+    keeps the compiled functions alive (hold it as long as the record); ``ValueError`` naming the
+    sensor where an entry gives no planning pair (``sensors.planning_functions``)."""
+    if isinstance(scenario.sensor, str):
+        names, given = (scenario.sensor,), scenario.sensor_params
+    else:
+        names, given = tuple(scenario.sensor), {}
+        if scenario.sensor_params:
+            raise ValueError(
+                f"sensor_params={scenario.sensor_params!r} with a sensor per UAV ({list(names)!r}): "
+                "each UAV's entry plans with its declared defaults"
+            )
+        if len(set(names)) == 1:
+            names = names[:1]  # one name repeated is the uniform team
+    snapshots, rows = [], []
+    for k, name in enumerate(names):
+        try:
+            snapshots.append(sensors.planning_functions(name))
+        except ValueError as e:
+            raise ValueError(f"{e} (UAV {k} of the sensors {list(names)!r})" if len(names) > 1 else str(e)) from None
+        rows.append(sensors.SENSOR_TABLE[name].param_values(given, "sensor"))
+    params = np.zeros((len(rows), max(len(p) for p in rows)))
+    for k, p in enumerate(rows):
+        params[k, : len(p)] = p
     record = PlanSensor(
-        entry.code == sensors.RANGE_BEARING,
-        snapshot.addresses,
-        entry.param_values(scenario.sensor_params, "sensor"),
+        all(sensors.SENSOR_TABLE[name].code == sensors.RANGE_BEARING for name in names),
+        np.ascontiguousarray(np.stack([s.addresses for s in snapshots])),
+        params,
         1.0 / scenario.sigma_r**2,
         1.0 / scenario.sigma_theta**2,
     )
-    return record, snapshot
+    return record, tuple(snapshots)
 
 
 # inlined: called, it took references to its records' arrays at every env (fly_segment ~10 %
@@ -235,8 +260,8 @@ def objective_batch(u, ctx, model, want_grad, out):
 
     Plans ``u (B, N, Np)`` from ``ctx``, a :class:`PlanContext` (UAV starts, predicted targets,
     covariances), with ``model``, a :class:`PlanModel` (the m-step motion model, the flight, the
-    sensor, whose :class:`PlanSensor` gives the information of a planned scan and its derivative,
-    the range clamp and the closing cone). Writes ``f``, ``info``, ``pen`` ``(B,)`` of ``out``, an
+    sensor, whose :class:`PlanSensor` gives the information of a planned scan and its derivative
+    for the team or for each UAV, the range clamp and the closing cone). Writes ``f``, ``info``, ``pen`` ``(B,)`` of ``out``, an
     :class:`ObjectiveOut`, and, if ``want_grad``, its ``g = df/du (B, N, Np)``. The formulas are
     those of ``RecedingHorizon.objective``'s docstring (covariance form with 2 x 2 solves, exact
     reverse sweep).
@@ -251,9 +276,17 @@ def objective_batch(u, ctx, model, want_grad, out):
     B, N, Np = u.shape
     n = F.shape[0]
     M = Np * m
-    a, c, params = sensor.a, sensor.inv_st2, sensor.params
-    plan_info = as_plan_information(sensor.funcs[0], sensor.funcs[1])
-    plan_vjp = as_plan_information_vjp(sensor.funcs[2], sensor.funcs[3])
+    a, c, funcs, rows = sensor.a, sensor.inv_st2, sensor.funcs, sensor.params
+    K = funcs.shape[0]
+    # K is 1 or N (plan_sensor, RecedingHorizon check it: no check here, where a raise measurably
+    # slowed every call). A uniform team casts its pair once; a mixed team casts UAV i's row at
+    # each use (a cast is a struct of two pointers, free next to the call)
+    # borrowed rows: the caller holds the record's arrays for the call, and a view that holds a
+    # reference costs its count at every call of the entry
+    params = borrow(rows[0])
+    plan_info = as_plan_information(funcs[0, 0], funcs[0, 1])
+    plan_vjp = as_plan_information_vjp(funcs[0, 2], funcs[0, 3])
+    per_uav = K > 1 and not sensor.inline
     path = PlanPath(np.empty((N, Np, 2)), np.empty((N, M)), np.empty((N, M)), np.empty((N, M)))
     pts, psi, cpsi, spsi = path
     d = np.empty((N, Np, 2))
@@ -291,6 +324,9 @@ def objective_batch(u, ctx, model, want_grad, out):
                 se[i, j] = max(s[i, j], s0)
                 if sensor.inline:
                     j00, j01, j11 = planning_information(d0, d1, s[i, j], se[i, j], a, c)
+                elif per_uav:
+                    own = as_plan_information(funcs[i, 0], funcs[i, 1])
+                    j00, j01, j11 = own(d0, d1, s[i, j], se[i, j], a, c, borrow(rows[i]))
                 else:
                     j00, j01, j11 = plan_info(d0, d1, s[i, j], se[i, j], a, c, params)
                 J[j, 0] += j00
@@ -379,6 +415,9 @@ def objective_batch(u, ctx, model, want_grad, out):
                 jb00, jb01, jb11 = Jbar[j, 0], Jbar[j, 1], Jbar[j, 2]
                 if sensor.inline:
                     g0, g1 = planning_information_vjp(d0, d1, s[i, j], se[i, j], s0, a, c, jb00, jb01, jb11)
+                elif per_uav:
+                    own_vjp = as_plan_information_vjp(funcs[i, 2], funcs[i, 3])
+                    g0, g1 = own_vjp(d0, d1, s[i, j], se[i, j], s0, a, c, jb00, jb01, jb11, borrow(rows[i]))
                 else:
                     g0, g1 = plan_vjp(d0, d1, s[i, j], se[i, j], s0, a, c, jb00, jb01, jb11, params)
                 rho = np.sqrt(se[i, j])

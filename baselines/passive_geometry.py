@@ -13,7 +13,13 @@ and from the true UAV and target positions:
 
     python -m baselines.passive_geometry --tasks passive-3 passive-4 --episodes 3
 
-docs/model.md §3.1 quotes its table.
+A mixed team (a sensor per UAV) is measured from the FIM alone, with no World: the fan's det at
+equal ranges over the closed-form maximum (:func:`uavtrack_env.fim.team_max_det`), for the best
+and the worst assignment of the UAVs to its slots (:func:`fan_efficiency`):
+
+    python -m baselines.passive_geometry --mixed range_bearing,bearing_only,bearing_only --ranges-km 100 50 20
+
+docs/model.md §3.1 quotes both tables.
 """
 
 from __future__ import annotations
@@ -49,6 +55,39 @@ def bearing_only_det(phi: np.ndarray, r: np.ndarray, sigma_theta: float) -> floa
     b = 1.0 / (sigma_theta * r) ** 2
     s2 = np.sin(phi[:, None] - phi[None, :]) ** 2
     return float(0.5 * (b[:, None] * b[None, :] * s2).sum())
+
+
+def fan_efficiency(sensor, r: float, sigma_r: float = 10.0, sigma_theta: float = np.deg2rad(0.1)) -> tuple:
+    """``(worst, best)`` over the assignments of the UAVs carrying ``sensor`` (one closed-form entry
+    per UAV) to the fan's slots, of the fan's ``det J_N`` at the common range ``r`` [m] over the
+    largest det at that range (docs/model.md §2, :func:`uavtrack_env.fim.team_max_det`)."""
+    from itertools import permutations
+
+    from uavtrack_env.fim import optimal_bearings, position_fim, team_max_det
+
+    names = (sensor,) if isinstance(sensor, str) else tuple(sensor)
+    if not (np.isfinite(r) and r > 0):
+        raise ValueError(f"r={r!r} must be a positive finite range [m]")
+    n = len(names)
+    ranges = np.full(n, float(r))
+    best = float(team_max_det(ranges, sigma_r, sigma_theta, sensor=names))
+    fan = optimal_bearings(n)
+    slots = np.array(list(permutations(range(n))))  # n! <= 720 for the teams a World flies
+    phi = fan[slots]
+    uav = np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
+    det = np.linalg.det(position_fim(uav, np.zeros((len(slots), 2)), sigma_r, sigma_theta, sensor=names))
+    return float(det.min() / best), float(det.max() / best)
+
+
+def mixed_markdown(teams: Sequence, ranges_km: Sequence[float]) -> str:
+    """:func:`fan_efficiency` of each team at each range as a markdown table."""
+    head = "| team | " + " | ".join(f"{r:g} km" for r in ranges_km) + " |\n|---|" + "---|" * len(ranges_km) + "\n"
+    rows = []
+    for team in teams:
+        cells = [fan_efficiency(team, 1e3 * r) for r in ranges_km]
+        text = " | ".join(f"{lo:.3f}" if abs(hi - lo) < 5e-4 else f"{lo:.3f}-{hi:.3f}" for lo, hi in cells)
+        rows.append(f"| {', '.join(team)} | {text} |\n")
+    return head + "".join(rows)
 
 
 def episode(task: str, seed: int, policy: str = "feedback", horizon: int | None = None) -> dict:
@@ -116,7 +155,16 @@ def main(argv=None) -> list:
     ap.add_argument("--policy", default="feedback", help="policy spec (make_policy)")
     ap.add_argument("--horizon", type=int, default=None, help="override the episode length [steps]")
     ap.add_argument("--json", default=None, help="also write the rows here")
+    ap.add_argument(
+        "--mixed", nargs="+", default=None, help="mixed teams, each a,b,c (one sensor per UAV): the fan from the FIM"
+    )
+    ap.add_argument("--ranges-km", nargs="+", type=float, default=[100.0, 50.0, 20.0], help="with --mixed")
     args = ap.parse_args(argv)
+    if args.mixed:
+        teams = [tuple(t.split(",")) for t in args.mixed]
+        table = mixed_markdown(teams, args.ranges_km)  # a bad sensor or range fails here, naming it
+        print(table, end="")
+        return table
     if args.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {args.episodes}")
     for name in args.tasks:  # an unknown task fails here, naming it, before any episode runs

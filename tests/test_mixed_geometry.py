@@ -126,3 +126,23 @@ def test_bad_input_is_refused_naming_it():
                 f([1e4, 2e4], sensor=(RB,))
     finally:
         SENSOR_TABLE.unregister("user_rb")
+
+
+def test_the_fan_of_a_mixed_team_measured_from_the_fim(capsys):
+    # baselines.passive_geometry's FIM-only measure (docs/model.md §3.1): the fan is the maximum
+    # for a uniform team, about half of it for one active UAV among passive ones whatever the slots
+    from baselines import passive_geometry as pg
+
+    for team in ((RB,) * 3, (BO,) * 4, (RO,) * 3):
+        lo, hi = pg.fan_efficiency(team, 5e4)
+        assert lo == pytest.approx(1.0, rel=1e-9) and hi == pytest.approx(1.0, rel=1e-9)
+    lo, hi = pg.fan_efficiency((RB, BO, BO), 1e5)
+    a, b = 1 / SR**2, 1 / (ST * 1e5) ** 2
+    assert lo == pytest.approx(hi, rel=1e-9) and lo == pytest.approx(((a + 3 * b) ** 2 - a**2) / (4 * a * 3 * b))
+    lo, hi = pg.fan_efficiency((RB, RB, BO, BO), 1e5)  # the slots matter here: active UAVs 90 deg apart
+    assert lo < 0.51 and hi == pytest.approx(1.0, rel=1e-9)
+    table = pg.main(["--mixed", "range_bearing,bearing_only,bearing_only", "--ranges-km", "100", "20"])
+    assert "| range_bearing, bearing_only, bearing_only | 0.502 | 0.562 |" in table
+    assert table in capsys.readouterr().out
+    with pytest.raises(ValueError, match="r=-1"):
+        pg.fan_efficiency((RB, BO), -1.0)

@@ -471,7 +471,7 @@ def _info_update(model, x, P, uav, z, x_lin=None, converted=False):
     n = model.dim
     Y = np.linalg.inv(P)
     post = filters.Estimate(np.empty(n), np.empty((n, n)), np.empty((n, n)))
-    nis, used = filters.info_update_one(
+    nis, used, dof = filters.info_update_one(
         filters.dims(n),
         filters.Estimate(x, P, Y),
         x if x_lin is None else x_lin,
@@ -481,6 +481,7 @@ def _info_update(model, x, P, uav, z, x_lin=None, converted=False):
         post,
         filters.filter_scratch(n, len(uav)),
     )
+    assert dof == 2 * used  # (range, bearing) scans: two components each
     return post.x, post.Y, post.P, nis, used
 
 

@@ -167,9 +167,14 @@ class _Replay:
             assert (w.network.status[:, i, 0] == self.current[i][2]).all()
 
 
-@pytest.mark.parametrize("delay", [0, 2])
-def test_each_uavs_filter_is_a_replay_of_the_scans_its_links_delivered(delay):
-    w = _world(p_link=0.5, comm_range=30e3, comm_delay=delay)
+@pytest.mark.parametrize(
+    "delay, sensor",
+    [(0, "range_bearing"), (2, "range_bearing"), (2, ("range_bearing", "bearing_only", "range_only"))],
+    ids=["nodelay", "delay", "delay-mixed"],
+)
+def test_each_uavs_filter_is_a_replay_of_the_scans_its_links_delivered(delay, sensor):
+    # a team with a sensor per UAV (issue 25 item 4) carries NaN-padded scans in its messages
+    w = _world(p_link=0.5, comm_range=30e3, comm_delay=delay, sensor=sensor)
     replay = _Replay(w)
     _fly(w, "feedback", 50, on_substep=replay.record)
     # the estimates really differ between UAVs, and from the fused one: the test is not the identity

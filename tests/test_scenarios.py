@@ -247,8 +247,13 @@ def test_the_passive_sensors_build_on_every_face(sensor):
     assert uavtrack_env.parallel_env("paper-2uav", sensor=sensor).scenario.sensor == sensor
 
 
-def test_a_sensor_list_is_refused_saying_one_sensor_serves_the_team():
-    # a sensor per UAV is not supported yet: a list says so, naming the field, before any work
-    for value in (("range_bearing", "bearing_only"), ["bearing_only", "bearing_only"]):
-        with pytest.raises(ValueError, match=r"sensor=.*for the whole team; a sensor per UAV is not supported yet"):
-            scenarios.get("paper-2uav", sensor=value)
+def test_a_sensor_list_is_one_entry_per_uav_and_its_length_is_checked():
+    # a sensor per UAV (tests/test_mixed_sensors.py flies it): a list of the wrong length is
+    # refused naming the field, before any work; one name repeated is the one-entry team
+    assert scenarios.get("paper-2uav", sensor=("range_bearing", "bearing_only")).sensor == (
+        "range_bearing",
+        "bearing_only",
+    )
+    assert scenarios.get("paper-2uav", sensor=["bearing_only", "bearing_only"]).sensor == "bearing_only"
+    with pytest.raises(ValueError, match=r"sensor=.*3 entries for 2 UAVs"):
+        scenarios.get("paper-2uav", sensor=("range_bearing",) * 2 + ("bearing_only",))

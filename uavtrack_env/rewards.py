@@ -48,7 +48,7 @@ class RewardContext(NamedTuple):
     ``(N,)``: this step's scans; ``start_range`` ``(N,)``: each UAV's range at reset; ``time``
     [s] after the step and ``dt``; ``a = 1/sigma_r^2``, ``inv_st2 = 1/sigma_theta^2``: the scans'
     information weights; ``scan``: the filter's ``information_filter.ScanModel`` (the
-    scenario's sensor entry: ``information_filter.scan_information(ctx.scan, r, c, s)`` is one
+    scenario's sensor entry: ``information_filter.scan_information(ctx.scan, k, r, c, s)`` is one
     scan's information). A reward that needs more adds a field here (and where the kernel builds
     the record, :func:`reward_one`'s caller); no other entry changes.
     """
@@ -112,7 +112,7 @@ def fim_logdet(ctx, params):
     for k in range(uav.shape[0]):
         dx, dy = x[ctx.pi] - uav[k, 0], x[ctx.pj] - uav[k, 1]
         th = np.arctan2(dy, dx)
-        i00, i01, i11 = scan_information(ctx.scan, np.hypot(dx, dy), np.cos(th), np.sin(th))
+        i00, i01, i11 = scan_information(ctx.scan, k, np.hypot(dx, dy), np.cos(th), np.sin(th))
         j00 += i00
         j01 += i01
         j11 += i11

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .models.sensors import MAX_UAVS, SENSOR_TABLE, filter_refusal
+from .models.sensors import MAX_UAVS, SENSOR_TABLE, filter_refusal, team_sensors
 from .models.targets import FILTER_TABLE, TRUTH_TABLE
 from .rewards import REWARD_TABLE
 
@@ -41,6 +41,22 @@ def __getattr__(name):
     if name in tables:
         return tables[name].names
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _sensor_field(sensor, scenario_name):
+    # Scenario.sensor as the World reads it: a name, or a tuple of names (one per UAV) where they
+    # differ. A list, or "a,b,c" from the command line, becomes that tuple; a tuple of one name
+    # repeated becomes the name, so a uniform team flies the one-entry path whatever way it was said
+    if isinstance(sensor, str) and "," in sensor:
+        sensor = tuple(s.strip() for s in sensor.split(","))
+    if isinstance(sensor, (list, tuple)):
+        if not sensor or not all(isinstance(s, str) for s in sensor):
+            raise ValueError(
+                f"scenario {scenario_name!r}: sensor={sensor!r} must be an entry name or a sequence of one name per UAV"
+            )
+        sensor = tuple(sensor)
+        return sensor[0] if len(set(sensor)) == 1 else sensor
+    return sensor
 
 
 def default_starts(n_uavs: int) -> tuple[tuple[float, float], ...]:
@@ -142,7 +158,7 @@ class Scenario:
     maneuver_schedule: tuple = PAPER_MANEUVER
     truth_params: dict = field(default_factory=dict)  # {name: value} of the target_truth entry's parameters
     # sensors
-    sensor: str = "range_bearing"  # an entry of the sensor table (models/sensors.py)
+    sensor: str | tuple = "range_bearing"  # an entry of the sensor table (models/sensors.py), or one per UAV
     sensor_params: dict = field(default_factory=dict)  # {name: value} of the sensor entry's parameters
     sigma_r: float = 10.0
     sigma_theta: float = 0.1 * DEG
@@ -222,6 +238,7 @@ class Scenario:
         for name, nested in (("uav_starts", True), ("target_xy0", False), ("target_v0", False)):
             object.__setattr__(self, name, floats(name, nested))
         object.__setattr__(self, "maneuver_schedule", floats("maneuver_schedule", True))
+        object.__setattr__(self, "sensor", _sensor_field(self.sensor, self.name))
         for name in PARAM_FIELDS.values():
             v = getattr(self, name)
             if not isinstance(v, Mapping) or not all(isinstance(k, str) for k in v):
@@ -234,6 +251,16 @@ class Scenario:
     def n_steps(self) -> int:
         """Simulation steps in one episode."""
         return int(round(self.horizon / self.dt))
+
+    @property
+    def sensors(self) -> tuple[str, ...]:
+        """The sensor entry of each UAV (``sensor`` for the whole team, or its per-UAV names)."""
+        return team_sensors(self.sensor, self.n_uavs)
+
+    @property
+    def mixed_sensors(self) -> bool:
+        """True where the UAVs carry different sensors (``sensor`` a per-UAV tuple)."""
+        return isinstance(self.sensor, tuple)
 
     @property
     def networked(self) -> bool:
@@ -389,21 +416,32 @@ class Scenario:
             or self.action_repeat < 1
         ):
             bad("action_repeat", "must be an integer >= 1")
-        if isinstance(self.sensor, (list, tuple)):  # said apart from a misspelt name: the list is the news
-            bad(
-                "sensor",
-                f"must name one entry of {SENSOR_TABLE.names} for the whole team; a sensor per UAV "
-                "is not supported yet",
-            )
+        if isinstance(self.sensor, tuple):  # one entry per UAV (__post_init__ made it a tuple of names)
+            if len(self.sensor) != self.n_uavs:
+                bad("sensor", f"has {len(self.sensor)} entries for {self.n_uavs} UAVs: give one per UAV")
+            for k, name in enumerate(self.sensor):
+                if name not in SENSOR_TABLE:
+                    bad("sensor", f"entry {k} ({name!r}) must be one of {SENSOR_TABLE.names}")
+            if self.sensor_params:
+                bad(
+                    "sensor_params",
+                    "must be empty with a sensor per UAV: each UAV's entry flies its declared defaults "
+                    "(parameters by UAV are not supported)",
+                )
         for table in (TRUTH_TABLE, FILTER_TABLE, REWARD_TABLE, SENSOR_TABLE):
+            if table is SENSOR_TABLE and isinstance(self.sensor, tuple):
+                continue  # checked by entry above
             if getattr(self, table.field) not in table:
                 bad(table.field, f"must be one of {table.names}")
         # a sensor whose scans the filter cannot read (a layout it has no residual for): refused here, before
         # a World, a pool of workers or a leaderboard starts on it
-        why = filter_refusal(self.sensor)
-        if why is not None:
-            bad("sensor", why)
+        for name in dict.fromkeys(self.sensors):
+            why = filter_refusal(name)
+            if why is not None:
+                bad("sensor", f"{name!r} {why}" if isinstance(self.sensor, tuple) else why)
         for table in PARAM_TABLES:
+            if table is SENSOR_TABLE and isinstance(self.sensor, tuple):
+                continue  # each entry's defaults (sensor_params is empty, checked above)
             entry, pfield = table[getattr(self, table.field)], PARAM_FIELDS[table.field]
             try:
                 entry.param_values(getattr(self, pfield), table.field)
@@ -479,7 +517,7 @@ FIELD_DOCS: dict[str, tuple[str, str]] = {
     "singer_sigma2": ("m²/s⁴", "Singer model's acceleration variance"),
     "maneuver_schedule": ("s, m/s²", "((t0, t1, ax, ay), ...) accelerations of the maneuver truth"),
     "truth_params": ("", "the true motion's own parameters, {name: value} (set one as --set target_truth.NAME=V)"),
-    "sensor": ("", "the UAVs' sensor: an entry of the sensor table (see below)"),
+    "sensor": ("", "the UAVs' sensor: an entry of the sensor table (see below), or one per UAV (--set sensor=a,b,c)"),
     "sensor_params": ("", "the sensor's own parameters, {name: value} (set one as --set sensor.NAME=V)"),
     "sigma_r": ("m", "range noise std"),
     "sigma_theta": ("rad", "bearing noise std (the paper's 0.1° is 0.001745 rad)"),

@@ -52,7 +52,15 @@ from .models.decentralised import (
 from .models.information_filter import FilterScratch, LinearMotion, ScanModel, filter_scratch, predict_one
 from .models.kinematics import UavLimits, uav_step_one
 from .models.links import link_key
-from .models.sensors import SENSOR_FUNCTIONS, SENSOR_TABLE, ScanContext, as_measure, sensor_entry
+from .models.sensors import (
+    SENSOR_FUNCTIONS,
+    SENSOR_TABLE,
+    ScanContext,
+    as_measure,
+    sensor_entry,
+    team_dim,
+    team_sensor_params,
+)
 from .models.targets import (
     LINEAR_TRUTHS,
     TrueMotion,
@@ -159,7 +167,7 @@ class StepModels(NamedTuple):
     schedule)``, the reward and true-motion tables' entry points (``VariantTable.addresses``, as
     the World took them) and the selected entries' parameter arrays (``Variant.param_values`` of
     the scenario's values); the sensor table's measurement entry points ``sensors`` and its
-    information, Jacobian and weight entry points ``sensor_funcs`` (``sensors.sensor_functions``).
+    information, Jacobian and weight entry points ``sensor_funcs`` (``sensors.sensor_functions``);
 
     The kernel reads this record; it travels packed (:class:`PackedModels`, :func:`pack_models`),
     and the track options (a ``tracking.TrackParams``) and the filter's size token ``dims``
@@ -324,7 +332,8 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
     new_truth, new_aux = borrow(new_truth_owner), borrow(new_aux_owner)
     stride = np.uint64(rng.STEP_STRIDE)
     truth_step = as_truth_step(m.truths[c.truth_code, 0], m.truths[c.truth_code, 1])
-    measure = as_measure(m.sensors[c.sensor_code, 0], m.sensors[c.sensor_code, 1])
+    own_code = max(c.sensor_code, 0)  # a mixed team (MIXED, -1) measures per entry below, not through this one
+    measure = as_measure(m.sensors[own_code, 0], m.sensors[own_code, 1])
     # the arrays taken out of the records once: a field read inside the loops costs a reference
     # count each time (measured ~2 ns a read; ~5 % of a step with the reads in the loops)
     F_true, L_true, schedule, rewards = m.F_true, m.L_true, m.schedule, m.rewards
@@ -381,6 +390,8 @@ def _advance_envs(b0, b1, n_steps, horizon, actions, state, last_reward, total, 
             )
             if c.sensor_code == sensors.RANGE_BEARING:  # the built-in called directly, not through its address
                 sensors.measure_one(sctx, z_b, det_b)
+            elif c.sensor_code == sensors.MIXED:
+                sensors.measure_mixed(sctx, sensor_params, z_b, det_b)  # the entry's own arguments
             else:
                 measure(sctx, sensor_params, z_b, det_b)
             if c.fov < TWO_PI:  # a sector sensor: a target outside it is not detected
@@ -519,9 +530,15 @@ class World:
         #: the true target motion (the scenario's ``target_truth`` entry of ``targets.TRUTH_TABLE``)
         self.truth_motion = TrueMotion(sc.target_truth, sc.dt, params=sc.truth_params, **motion_params(sc))
         n = self.motion_model.dim
-        #: the scenario's sensor (its ``sensors.SENSOR_TABLE`` entry) and that entry's parameter array
-        self.sensor = sensor_entry(sc.sensor)
-        self.sensor_params = self.sensor.param_values(sc.sensor_params, SENSOR_TABLE.field)
+        #: each UAV's sensor (its ``sensors.SENSOR_TABLE`` entry), and the team's: the entry of a
+        #: one-entry team, None where the UAVs fly different entries (``Scenario.mixed_sensors``)
+        self.sensors = tuple(sensor_entry(name) for name in sc.sensors)
+        self.sensor = None if sc.mixed_sensors else self.sensors[0]
+        #: the team's sensor parameter array, as the kernel reads it: a one-entry team's values of
+        #: ``sensor_params``, a mixed team's per-UAV table and entries' defaults (``sensors.team_sensor_params``)
+        self.sensor_params = team_sensor_params(sc.sensors, sc.sensor_params or None)
+        #: the width of a scan ``z``: the widest entry's ``dim`` (a narrower entry's rows end in NaN)
+        self.scan_dim = team_dim(sc.sensors)
         self.last_reward = np.zeros(B)
         self._own(
             WorldState(
@@ -532,7 +549,7 @@ class World:
                 x=np.zeros((B, n)),
                 P=np.tile(np.eye(n), (B, 1, 1)),
                 Y=np.tile(np.eye(n), (B, 1, 1)),
-                z=np.zeros((B, N, self.sensor.options["dim"])),
+                z=np.zeros((B, N, self.scan_dim)),
                 detected=np.zeros((B, N), dtype=bool),
                 t=np.zeros(B, dtype=np.int64),
                 keys=rng.keys_from_seeds([None] * B),
@@ -564,7 +581,7 @@ class World:
             reward_code=reward_entry.code,
             truth_code=tm.code,
             truth_draws=tm.noise_draws,
-            sensor_code=self.sensor.code,
+            sensor_code=sensors.MIXED if sc.mixed_sensors else self.sensor.code,
         )
         # every other field is the scenario's field of that name: a new constant is one field there
         consts = StepConstants(
@@ -598,7 +615,7 @@ class World:
         self.network = None
         if sc.networked:
             self.network = network_state(
-                B, N, n=n, dz=self.sensor.options["dim"], window=sc.track_nis_window, delay=int(sc.comm_delay)
+                B, N, n=n, dz=self.scan_dim, window=sc.track_nis_window, delay=int(sc.comm_delay)
             )
         self._net_args = None if self.network is None else tuple(self.network)
         self.episode = np.zeros(B, dtype=np.int64)
@@ -623,9 +640,9 @@ class World:
         return self._state
 
     def _track_params(self, sc: Scenario) -> tracking.TrackParams:
-        # a sensor whose one scan fixes no point cannot initiate: no converted update, no restart
+        # a team none of whose scans fixes a point cannot initiate: no converted update, no restart
         tp = sc.track_params()
-        if not self.sensor.options["initiates"]:
+        if not any(entry.options["initiates"] for entry in self.sensors):
             tp = tp._replace(init_index=np.inf, reinit_gated=np.inf)
         return tp
 
@@ -741,7 +758,7 @@ class World:
         counter = np.zeros(B, dtype=np.uint64)
         z, det = sensors.measure(
             keys, counter, pos, txy, sc.sigma_r, sc.sigma_theta, max_range=sc.max_range, p_detect=sc.p_detect,
-            sensor=sc.sensor, params=self.sensor_params,
+            sensor=sc.sensor, params=None if sc.mixed_sensors else self.sensor_params,
         )  # fmt: skip
         sensors.field_of_view(pos, heading, txy, fov=sc.fov, detected=det)
         cue = txy + sc.cue_std * g[:, part["cue_xy"]]

@@ -28,6 +28,7 @@ from numba import njit, types
 from .kinematics import wrap_scalar
 from .sensors import (
     BEARING_COMPONENT,
+    MIXED,
     RANGE_BEARING,
     RANGE_COMPONENT,
     as_component_codes,
@@ -38,6 +39,8 @@ from .sensors import (
     jacobian_entries,
     sensor_entry,
     sensor_functions,
+    team_sensor_params,
+    uav_row,
 )
 from .targets import MotionModel
 
@@ -69,7 +72,10 @@ class ScanModel(NamedTuple):
     UAV closer than this to the target are not fused (the zero-range guard); ``sensor``: the
     scenario's entry of ``sensors.SENSOR_TABLE`` (its code), ``funcs`` the table's information
     and Jacobian entry points (``sensors.sensor_functions``) and ``params`` the entry's parameter
-    array: :func:`scan_information` and :func:`scan_jacobian` read them.
+    array: :func:`scan_information` and :func:`scan_jacobian` read them. A team whose UAVs fly
+    different entries has ``sensor = sensors.MIXED`` and ``params`` its per-UAV table followed by
+    its entries' parameters (``sensors.team_sensor_params``): scan ``k`` then reads UAV ``k``'s
+    entry and slice (:func:`uav_sensor`).
     """
 
     pi: int
@@ -142,60 +148,81 @@ def scan_model(
     params: dict | None = None,
 ) -> ScanModel:
     """The :class:`ScanModel` of a motion model and sensor (``min_fuse_range`` floored at 0;
-    ``sensor`` an entry of ``sensors.SENSOR_TABLE``, ``params`` its parameters by name)."""
+    ``sensor`` an entry of ``sensors.SENSOR_TABLE``, ``params`` its parameters by name, or a
+    sequence of one entry per UAV, each flying its defaults)."""
     i, j = model.pos_idx
-    entry = sensor_entry(sensor)
+    names = (sensor,) if isinstance(sensor, str) else tuple(sensor)
+    values = team_sensor_params(names, params)
+    code = sensor_entry(names[0]).code if len(set(names)) == 1 else MIXED
     return ScanModel(
         int(i),
         int(j),
         1.0 / sigma_r**2,
         1.0 / sigma_theta**2,
         max(float(min_fuse_range), 0.0),
-        entry.code,
+        code,
         sensor_functions(),
-        entry.param_values(params, "sensor"),
+        values,
     )
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def scan_information(sm, r, c, s):
-    """``(j00, j01, j11)``: one scan's position information ``H^T R^-1 H`` from the scenario's
-    sensor entry (``sm.sensor``), the target at range ``r`` along the line of sight ``(c, s)``.
+def uav_sensor(sm, k):
+    """``(code, params)``: the sensor entry scan ``k`` of the :class:`ScanModel` ``sm`` reads, and
+    that entry's parameter array (the team's, unless ``sm.sensor`` is ``sensors.MIXED``)."""
+    code, start, stop = sm.sensor, 0, len(sm.params)
+    if code == MIXED:
+        code, start, stop, _ = uav_row(sm.params, k)
+    return code, sm.params[start:stop]
 
-    The built-in ``range_bearing`` (code 0) is inlined: it runs on every scan of every step, and
-    an indirect call would keep the compiler from folding it into the update; any other entry
-    is called through its address (the numbers of both paths are the entry's own)."""
+
+@njit(cache=True, error_model="numpy", inline="always")
+def scan_information(sm, k, r, c, s):
+    """``(j00, j01, j11)``: scan ``k``'s position information ``H^T R^-1 H`` from its sensor entry
+    (the scenario's, ``sm.sensor``, or UAV ``k``'s in a mixed team, :func:`uav_sensor`), the
+    target at range ``r`` along the line of sight ``(c, s)``.
+
+    The built-in ``range_bearing`` (code 0) of a one-entry team is inlined: it runs on every scan
+    of every step, and an indirect call would keep the compiler from folding it into the update;
+    any other entry, and every entry of a mixed team, is called through its address (the numbers
+    of both paths are the entry's own). A mixed team's lookup is scalar reads before that one
+    call: a call of its own in these inlined functions slowed the one-entry update by a sixth
+    (measured), though never taken there."""
     if sm.sensor == RANGE_BEARING:
         return information_entries(r, c, s, sm.a, sm.inv_st2)
-    return as_information(sm.funcs[sm.sensor, 0], sm.funcs[sm.sensor, 1])(r, c, s, sm.a, sm.inv_st2, sm.params)
+    code, params = uav_sensor(sm, k)
+    return as_information(sm.funcs[code, 0], sm.funcs[code, 1])(r, c, s, sm.a, sm.inv_st2, params)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def scan_jacobian(sm, r, c, s):
-    """``(h00, h01, h10, h11)``: one scan's Jacobian rows from the scenario's sensor entry
-    (inlined for ``range_bearing``, as :func:`scan_information`)."""
+def scan_jacobian(sm, k, r, c, s):
+    """``(h00, h01, h10, h11)``: scan ``k``'s Jacobian rows from its sensor entry (inlined for a
+    one-entry ``range_bearing`` team, as :func:`scan_information`)."""
     if sm.sensor == RANGE_BEARING:
         return jacobian_entries(r, c, s)
-    return as_jacobian(sm.funcs[sm.sensor, 2], sm.funcs[sm.sensor, 3])(r, c, s, sm.params)
+    code, params = uav_sensor(sm, k)
+    return as_jacobian(sm.funcs[code, 2], sm.funcs[code, 3])(r, c, s, params)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def scan_weights(sm, r):
-    """``(w0, w1)``: the diagonal of one scan's ``R^-1`` at range ``r`` from the scenario's sensor
-    entry (for ``range_bearing``, inlined, ``(a, inv_st2)``)."""
+def scan_weights(sm, k, r):
+    """``(w0, w1)``: the diagonal of scan ``k``'s ``R^-1`` at range ``r`` from its sensor entry
+    (for a one-entry ``range_bearing`` team, inlined, ``(a, inv_st2)``)."""
     if sm.sensor == RANGE_BEARING:
         return sm.a, sm.inv_st2
-    return as_weights(sm.funcs[sm.sensor, 4], sm.funcs[sm.sensor, 5])(r, sm.a, sm.inv_st2, sm.params)
+    code, params = uav_sensor(sm, k)
+    return as_weights(sm.funcs[code, 4], sm.funcs[code, 5])(r, sm.a, sm.inv_st2, params)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def scan_components(sm):
-    """``(c0, c1)``: the component code of each row of the scenario's scans (``sensors``: range
-    0, bearing 1, -1 past the entry's ``dim``), from the entry's declared ``components``
-    (inlined as ``(0, 1)`` for ``range_bearing``)."""
+def scan_components(sm, k):
+    """``(c0, c1)``: the component code of each row of scan ``k`` (``sensors``: range 0, bearing 1,
+    -1 past the entry's ``dim``), from its entry's declared ``components`` (inlined as ``(0, 1)``
+    for a one-entry ``range_bearing`` team)."""
     if sm.sensor == RANGE_BEARING:
         return RANGE_COMPONENT, BEARING_COMPONENT
-    return as_component_codes(sm.funcs[sm.sensor, 6], sm.funcs[sm.sensor, 7])(sm.params)
+    code, params = uav_sensor(sm, k)
+    return as_component_codes(sm.funcs[code, 6], sm.funcs[code, 7])(params)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -422,7 +449,7 @@ def cartesian_innovation(uav, z, px, py, converted):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
-    """One env's information-form scan update, linearised at ``x_lin``; returns ``(nis, n_fused)``.
+    """One env's information-form scan update, linearised at ``x_lin``; returns ``(nis, n_fused, dof)``.
 
     ``prior``: the prediction ``x-``, ``Y-`` (an :class:`Estimate`; its ``P`` is not read);
     ``scans``: the env's :class:`Scans`; ``sm``: the :class:`ScanModel`; ``post``: the
@@ -443,7 +470,7 @@ def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
     (``E`` embeds the position block), which with a wide prior is the reset's initiation from
     the scan. ``nis`` is the scans' joint normalised innovation squared
     ``nu^T (H P- H^T + R)^-1 nu = sum_i nu_i^T R^-1 nu_i - g^T P g`` (Woodbury, ``g`` the summed
-    gradient), with ``dim n_fused`` degrees of freedom. Scans whose range (predicted at ``x_lin``,
+    gradient), with ``dof`` degrees of freedom (the fused scans' components). Scans whose range (predicted at ``x_lin``,
     or measured when converted) is not above ``min_range`` are skipped.
 
     The residual is read by component (:func:`scan_components`): a (range, bearing) scan's two
@@ -459,22 +486,24 @@ def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
     x_out, P_out, Y_out = post
     pi, pj, min_range = sm.pi, sm.pj, sm.min_range
     j00 = j01 = j11 = g0 = g1 = quad = 0.0
-    used = 0
+    used = dof = 0
     ox, oy = x_lin[pi] - x_pred[pi], x_lin[pj] - x_pred[pj]
-    c0, c1 = scan_components(sm)
-    one = c1 < 0  # a one-component scan: its row 0 is the component c0
+    mixed = sm.sensor == MIXED  # each scan its own entry's components (else the team's, read once)
+    c0, c1 = scan_components(sm, 0)
     for k in range(uav.shape[0]):
         if not use[k]:
             continue
-        if one:
+        if mixed:
+            c0, c1 = scan_components(sm, k)
+        if c1 < 0:  # a one-component scan: its row 0 is the component c0
             dx, dy = x_lin[pi] - uav[k, 0], x_lin[pj] - uav[k, 1]
             r = np.sqrt(dx * dx + dy * dy)
             if not r > min_range:
                 continue
             c, s = dx / r, dy / r
-            i00, i01, i11 = scan_information(sm, r, c, s)
-            h00, h01, _, _ = scan_jacobian(sm, r, c, s)
-            w0, _ = scan_weights(sm, r)
+            i00, i01, i11 = scan_information(sm, k, r, c, s)
+            h00, h01, _, _ = scan_jacobian(sm, k, r, c, s)
+            w0, _ = scan_weights(sm, k, r)
             v = component_residual(c0, z[k, 0], r, np.arctan2(dy, dx)) + (h00 * ox + h01 * oy)
             nv = v * w0
             g0 += h00 * nv
@@ -485,7 +514,7 @@ def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
             if not r > min_range:
                 continue
             c, s, d0, d1 = converted_offset(uav[k], z[k], x_pred[pi], x_pred[pj])
-            i00, i01, i11 = scan_information(sm, r, c, s)
+            i00, i01, i11 = scan_information(sm, k, r, c, s)
             e0 = i00 * d0 + i01 * d1
             e1 = i01 * d0 + i11 * d1
             g0 += e0
@@ -498,12 +527,12 @@ def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
                 continue
             th = np.arctan2(dy, dx)
             c, s = dx / r, dy / r  # cos and sin of th, without the trigonometry
-            i00, i01, i11 = scan_information(sm, r, c, s)
-            h00, h01, h10, h11 = scan_jacobian(sm, r, c, s)
+            i00, i01, i11 = scan_information(sm, k, r, c, s)
+            h00, h01, h10, h11 = scan_jacobian(sm, k, r, c, s)
             # the offset terms are exact zeros for the EKF (x_lin = x-), which leaves its numbers unchanged
             vr = z[k, 0] - r + (h00 * ox + h01 * oy)
             vt = wrap_scalar(z[k, 1] - th) + (h10 * ox + h11 * oy)
-            w0, w1 = scan_weights(sm, r)
+            w0, w1 = scan_weights(sm, k, r)
             nr = vr * w0
             nt = vt * w1
             g0 += h00 * nr + h10 * nt
@@ -513,6 +542,7 @@ def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
         j01 += i01
         j11 += i11
         used += 1
+        dof += 1 if c1 < 0 else 2
     for i in range(n):
         for j in range(i, n):
             v = 0.5 * (Y_pred[i, j] + Y_pred[j, i])
@@ -526,7 +556,7 @@ def info_update_one(dims, prior, x_lin, scans, sm, converted, post, scratch):
     for i in range(n):
         x_out[i] = x_pred[i] + P_out[i, pi] * g0 + P_out[i, pj] * g1
     nis = quad - (g0 * (P_out[pi, pi] * g0 + P_out[pi, pj] * g1) + g1 * (P_out[pj, pi] * g0 + P_out[pj, pj] * g1))
-    return nis, used
+    return nis, used, dof
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -534,7 +564,8 @@ def fuse_one(dims, prior, scans, sm, post, scratch):
     """One env's EKF measurement update (see :func:`fuse`) of the :class:`Estimate` ``prior`` (its
     ``P`` is not read) by the :class:`Scans` ``scans`` into ``post``: :func:`info_update_one`
     linearised at the prediction; returns ``(nis, n_fused)``."""
-    return info_update_one(dims, prior, prior.x, scans, sm, False, post, scratch)
+    nis, used, _ = info_update_one(dims, prior, prior.x, scans, sm, False, post, scratch)
+    return nis, used
 
 
 def batch_scan_args(uav_xy, z, use, *, model, sigma_r, sigma_theta, min_fuse_range, sensor, params) -> tuple:

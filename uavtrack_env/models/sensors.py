@@ -270,39 +270,43 @@ def measure(
     params: dict | np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Noisy scans of the true target by every UAV: the measurement of :data:`SENSOR_TABLE`
-    entry ``sensor`` (``params``: its parameters by name, or its parameter array).
+    entry ``sensor`` (``params``: its parameters by name, or its parameter array), or of one
+    entry per UAV (``sensor`` a sequence of names; each entry's defaults; :func:`measure_mixed`).
 
     Returns:
         ``z`` ``(B, N, dim)``, the entry's components (for ``range_bearing`` [range, bearing],
-        bearing wrapped), and ``detected``
+        bearing wrapped; a per-UAV team: each UAV's entry's, NaN past its ``dim``), and ``detected``
         ``(B, N)``: False where the target is beyond ``max_range`` or the scan
         missed (probability ``1 - p_detect``). Undetected rows carry no information
         and must be ignored by the filter.
     """
-    entry = SENSOR_TABLE[sensor]
     B, N = uav_xy.shape[:2]
-    z = np.empty((B, N, entry.options["dim"]))
+    envs = (
+        np.ascontiguousarray(keys, dtype=np.uint64),
+        np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
+        np.ascontiguousarray(uav_xy, dtype=np.float64),
+        np.ascontiguousarray(target_xy, dtype=np.float64),
+    )
+    noise_model = (float(sigma_r), float(sigma_theta), float(max_range), float(p_detect))
+    names = team_sensors(sensor, N)
     detected = np.empty((B, N), dtype=np.bool_)
+    if len(set(names)) > 1:  # one entry per UAV
+        if isinstance(params, np.ndarray):
+            raise ValueError("sensor: a per-UAV team takes its entries' defaults, not a parameter array")
+        z = np.empty((B, N, team_dim(names)))
+        values = team_sensor_params(names, params)
+        _measure_mixed_table(values, envs, noise_model, z, detected)
+        return z, detected
+    sensor = names[0]
+    entry = SENSOR_TABLE[sensor]
+    z = np.empty((B, N, entry.options["dim"]))
     if isinstance(params, np.ndarray):
         values = np.ascontiguousarray(params, dtype=np.float64)
         if values.shape != (len(entry.params),):
             raise ValueError(f"sensor {sensor!r} takes {len(entry.params)} parameters, got an array {values.shape}")
     else:
         values = entry.param_values(params, "sensor")
-    _measure_table(
-        SENSOR_TABLE.addresses().addresses,
-        entry.code,
-        values,
-        (
-            np.ascontiguousarray(keys, dtype=np.uint64),
-            np.ascontiguousarray(np.broadcast_to(np.asarray(counter, dtype=np.uint64), (B,))),
-            np.ascontiguousarray(uav_xy, dtype=np.float64),
-            np.ascontiguousarray(target_xy, dtype=np.float64),
-        ),
-        (float(sigma_r), float(sigma_theta), float(max_range), float(p_detect)),
-        z,
-        detected,
-    )
+    _measure_table(SENSOR_TABLE.addresses().addresses, entry.code, values, envs, noise_model, z, detected)
     return z, detected
 
 
@@ -482,6 +486,14 @@ as_plan_information_vjp = function_caster(PLAN_VJP_SIGNATURE)
 as_component_codes = function_caster(COMPONENTS_SIGNATURE)
 #: The entry the filter inlines (its code): every other entry is called through its address
 RANGE_BEARING = 0
+#: The code a team's record carries where its UAVs fly different entries (``Scenario.sensor`` a
+#: per-UAV tuple): each scan then reads its UAV's row of the table at the head of the team's
+#: parameter array (:func:`team_sensor_params`)
+MIXED = -1
+#: Entries of a UAV's row in a mixed team's parameter array: its entry's code, the slice
+#: ``[start, stop)`` of the array that entry reads, its measurement ``dim`` and the two entry
+#: points of its measurement (:func:`team_sensor_params`)
+UAV_ROW = 6
 
 
 def _range_bearing_measure(ctx, params, z, detected):
@@ -625,6 +637,72 @@ def filter_refusal(name: str) -> str | None:
     )
 
 
+def team_sensors(sensor, n_uavs: int) -> tuple[str, ...]:
+    """The sensor entry name of each of ``n_uavs`` UAVs: ``sensor`` a name (the whole team's) or
+    a sequence of one name per UAV (``Scenario.sensor``); ``ValueError`` naming the field for a
+    list of the wrong length or an entry that is not a name."""
+    if isinstance(sensor, str):
+        return (sensor,) * int(n_uavs)
+    names = tuple(sensor)
+    if not all(isinstance(s, str) for s in names):
+        raise ValueError(f"sensor={sensor!r} must be an entry name or a sequence of one name per UAV")
+    if len(names) != n_uavs:
+        raise ValueError(f"sensor: {len(names)} entries ({list(names)!r}) for {n_uavs} UAVs: give one per UAV")
+    return names
+
+
+def team_sensor_params(names, params: dict | None = None) -> np.ndarray:
+    """The parameter array a team whose UAVs fly the entries ``names`` (one per UAV) reads: one
+    entry's values of ``params`` (by name) where every UAV flies it, else the per-UAV table
+    followed by each distinct entry's defaults, once each in order of first use. Row ``k`` of the
+    table is :data:`UAV_ROW` numbers at ``UAV_ROW * k``: the entry's code, the start and stop of
+    its values in this array, its ``dim`` (:func:`uav_row` reads them) and its measurement's two
+    entry points (:func:`measure_mixed` calls it through them): integers, exact in a float64
+    below 2^53 (checked; user-space addresses are below 2^47).
+
+    Why in the parameter array and not records or arguments of their own: the filter's record
+    (``information_filter.ScanModel``) is an argument of the compiled track update, and one more
+    array in it cost a fifth of the update (measured: 1.0 -> 1.25 us an env at 4096 envs), and a
+    measurement call in the step kernel with arguments the kernel did not pass already cost a
+    sixth of the step, though a one-entry team takes neither path. The array is this process's:
+    its addresses mean nothing in another. Entries the filter cannot fly are refused
+    (:func:`sensor_entry`)."""
+    names = tuple(names)
+    if len(set(names)) == 1:
+        return sensor_entry(names[0]).param_values(params, "sensor")
+    if params:
+        raise ValueError(f"sensor_params={params!r}: a team of several sensor entries flies each entry's defaults")
+    head = np.zeros(UAV_ROW * len(names))
+    values, start = [], {}
+    offset = len(head)
+    measures = SENSOR_TABLE.addresses().addresses
+    if not (measures < 2**53).all():
+        raise RuntimeError("a measurement entry point is above 2^53: a float64 cannot hold it exactly")
+    for k, name in enumerate(names):
+        entry = sensor_entry(name)
+        if name not in start:
+            start[name] = offset
+            values.append(entry.param_values(None, "sensor"))
+            offset += len(entry.params)
+        row = (entry.code, start[name], start[name] + len(entry.params), entry.options["dim"], *measures[entry.code])
+        head[UAV_ROW * k : UAV_ROW * (k + 1)] = row
+    return np.ascontiguousarray(np.concatenate([head, *values]), dtype=np.float64)
+
+
+@njit(cache=True, inline="always")
+def uav_row(params, k):
+    """``(code, start, stop, dim)`` of UAV ``k`` in a mixed team's parameter array
+    (:func:`team_sensor_params`)."""
+    r = UAV_ROW * k
+    return int(params[r]), int(params[r + 1]), int(params[r + 2]), int(params[r + 3])
+
+
+def team_dim(names) -> int:
+    """The width of a team's scans ``z`` ``(..., N, dim)``: the largest ``dim`` of its entries (a UAV
+    whose entry has fewer components leaves the rest of its row NaN)."""
+    return max(SENSOR_TABLE[name].options["dim"] for name in names)
+
+
 def sensor_entry(name: str):
     """The table entry ``name`` for the filter, refusing one it cannot fly (:func:`filter_refusal`)."""
     why = filter_refusal(name)
@@ -683,6 +761,54 @@ def _jacobian_table(funcs, code, params, r, th, out):
     jac = as_jacobian(funcs[code, 2], funcs[code, 3])
     for k in range(r.shape[0]):
         out[k, 0, 0], out[k, 0, 1], out[k, 1, 0], out[k, 1, 1] = jac(r[k], np.cos(th[k]), np.sin(th[k]), params)
+
+
+@njit(cache=True, error_model="numpy")
+def measure_mixed(ctx, params, z, detected):
+    """One env's scans by a team whose UAVs fly different entries, into ``z`` ``(N, dim)`` (the
+    team's widest entry) and ``detected`` ``(N,)``: each distinct entry (the rows of the team's
+    parameter array ``params``, :func:`team_sensor_params`, with their measurements' entry
+    points) measures the whole team from the same :class:`ScanContext` ``ctx``, and each UAV
+    keeps its own entry's row, NaN past that entry's ``dim``.
+
+    Every entry reads the same counter-based draws, so a UAV's scan is the one its entry would
+    give it in a team of that entry alone (the built-ins: the matching columns of a
+    ``range_bearing`` scan, see :func:`measure_component`). The arguments are a sensor entry's
+    (``MEASURE_SIGNATURE``): the step kernel calls it where it would call the entry.
+    """
+    N = ctx.uav.shape[0]
+    buf, det_buf = np.empty(2 * N), np.empty(N, np.bool_)
+    for k in range(N):
+        code, start, stop, dim = uav_row(params, k)
+        seen = False
+        for q in range(k):
+            seen = seen or uav_row(params, q)[0] == code
+        if seen:
+            continue
+        zk = buf[: N * dim].reshape((N, dim))
+        if code == RANGE_BEARING:
+            measure_one(ctx, zk, det_buf)
+        else:
+            r = UAV_ROW * k
+            own = as_measure(np.int64(params[r + 4]), np.int64(params[r + 5]))
+            own(ctx, params[start:stop], zk, det_buf)
+        for q in range(k, N):
+            if uav_row(params, q)[0] == code:
+                for c in range(z.shape[1]):
+                    z[q, c] = zk[q, c] if c < dim else np.nan
+                detected[q] = det_buf[q]
+
+
+@njit(cache=True, error_model="numpy")
+def _measure_mixed_table(params, envs, noise_model, z, det):
+    keys, counter, uav, target = envs
+    sigma_r, sigma_theta, max_range, p_detect = noise_model
+    noise = np.empty(2 * z.shape[1])
+    for b in range(uav.shape[0]):
+        ctx = ScanContext(
+            keys[b], counter[b], uav[b], target[b, 0], target[b, 1], sigma_r, sigma_theta, max_range, p_detect, noise
+        )
+        measure_mixed(ctx, params, z[b], det[b])
 
 
 @njit(cache=True, error_model="numpy")

@@ -27,7 +27,7 @@ from .information_filter import (
     scan_weights,
     spd_inverse,
 )
-from .sensors import BEARING_COMPONENT, position_information, sensor_entry
+from .sensors import BEARING_COMPONENT, MIXED, RANGE_COMPONENT, position_information, sensor_entry, team_sensors
 from .targets import MotionModel
 
 # -- track management (docs/model.md §6) ---------------------------------------------------------
@@ -179,7 +179,7 @@ def curvature_index(r, a, inv_st2) -> float:
 
 @njit(cache=True, error_model="numpy", inline="always")
 def refine_one(dims, prior, x_start, scans, sm, passes, post, scratch):
-    """Gauss-Newton passes of the linearised update from ``x_start``; returns ``(nis, n_fused)``.
+    """Gauss-Newton passes of the linearised update from ``x_start``; returns ``(nis, n_fused, dof)``.
 
     Each pass is :func:`info_update_one` linearised at ``x_lin`` (against the prior, an
     :class:`Estimate` whose ``x`` and ``Y`` it reads, on the :class:`Scans` ``scans``), then
@@ -193,23 +193,24 @@ def refine_one(dims, prior, x_start, scans, sm, passes, post, scratch):
     x_lin = scratch.x_lin
     for i in range(len(dims)):
         x_lin[i] = x_start[i]
-    nis, used = 0.0, 0
+    nis, used, dof = 0.0, 0, 0
     for it in range(passes):
-        nis, used = info_update_one(dims, prior, x_lin, scans, sm, False, post, scratch)
+        nis, used, dof = info_update_one(dims, prior, x_lin, scans, sm, False, post, scratch)
         dx, dy = x_out[pi] - x_lin[pi], x_out[pj] - x_lin[pj]
         for i in range(len(dims)):
             x_lin[i] = x_out[i]
         if used == 0 or dx * dx + dy * dy < 1e-6:
             break
-    return nis, used
+    return nis, used, dof
 
 
 @njit(cache=True, error_model="numpy")
 def max_curvature_index(z, use, sm) -> float:
-    """The largest :func:`curvature_index` over one env's used scans above ``min_range`` (0 if none)."""
+    """The largest :func:`curvature_index` over one env's used (range, bearing) scans above
+    ``min_range`` (0 if none: a one-component scan has no measured arc to bend)."""
     kappa = 0.0
     for k in range(z.shape[0]):
-        if use[k] and z[k, 0] > sm.min_range:
+        if use[k] and z[k, 0] > sm.min_range and scan_components(sm, k)[1] >= 0:
             kappa = max(kappa, curvature_index(z[k, 0], sm.a, sm.inv_st2))
     return kappa
 
@@ -246,8 +247,8 @@ def component_gate_distance(P, pi, pj, v, h0, h1, w) -> float:
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def component_prior_gate(uav, zk, x_pred, P, sm, code) -> tuple[float, float]:
-    """``(r, d^2)`` of one one-component scan ``zk`` (component ``code``) from ``uav`` against the
+def component_prior_gate(uav, zk, x_pred, P, sm, k, code) -> tuple[float, float]:
+    """``(r, d^2)`` of one one-component scan ``zk`` (scan ``k``, component ``code``) from ``uav`` against the
     prior ``x_pred``, ``P``: the predicted range and :func:`component_gate_distance` of the
     residual about the prior (``d^2`` 0 where ``r`` is not above ``min_range``: not tested)."""
     pi, pj = sm.pi, sm.pj
@@ -255,8 +256,8 @@ def component_prior_gate(uav, zk, x_pred, P, sm, code) -> tuple[float, float]:
     r = np.sqrt(dx * dx + dy * dy)
     if not r > sm.min_range:
         return r, 0.0
-    h0, h1, _, _ = scan_jacobian(sm, r, dx / r, dy / r)
-    w, _ = scan_weights(sm, r)
+    h0, h1, _, _ = scan_jacobian(sm, k, r, dx / r, dy / r)
+    w, _ = scan_weights(sm, k, r)
     v = component_residual(code, zk[0], r, np.arctan2(dy, dx))
     return r, component_gate_distance(P, pi, pj, v, h0, h1, w)
 
@@ -324,39 +325,46 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
     N = uav.shape[0]
     pi, pj, a, inv_st2, min_range = sm.pi, sm.pj, sm.a, sm.inv_st2, sm.min_range
     use2 = scratch.use2
-    c0, c1 = scan_components(sm)
-    one = c1 < 0  # a one-component scan (its component c0): no converted point, 1 dof a scan
-    bearing_only = one and c0 == BEARING_COMPONENT
     sigma_r = 1.0 / np.sqrt(a)
     lam = prior_spread(P_pred, pi, pj)
     eta = 0.0
     n_det = 0
+    n_two = 0  # detecting (range, bearing) scans: only these fix a point (convert, restart)
+    # every scan's components are the team's entry's, except in a mixed team (read per scan there:
+    # kept off the one-entry path, where a per-scan lookup cost ~5 % of the update, measured)
+    mixed = sm.sensor == MIXED
+    c0, c1 = scan_components(sm, 0)  # c1 < 0: a one-component scan, no converted point, 1 dof
     for k in range(N):
         if use[k]:
             n_det += 1
-            if bearing_only:  # no measured range: the bearing's curvature at the predicted one
+            if mixed:
+                c0, c1 = scan_components(sm, k)
+            n_two += c1 >= 0
+            if c1 < 0 and c0 == BEARING_COMPONENT:  # no measured range: the bearing's curvature at the predicted one
                 dx, dy = x_pred[pi] - uav[k, 0], x_pred[pj] - uav[k, 1]
                 eta_k = bearing_nonlinearity_index(lam, np.sqrt(dx * dx + dy * dy), 1.0 / np.sqrt(inv_st2), min_range)
                 eta = max(eta, eta_k)
-            else:
+            elif c0 == RANGE_COMPONENT:
                 eta = max(eta, nonlinearity_index(lam, z[k, 0], sigma_r, min_range))
     status.age += 1
     guarded = n_det > 0 and (eta > tp.iterate_index or status.since + 1 >= tp.gate_coast)
     extra_nis = 0.0
-    n_gated = 0
+    n_gated = gated_dof = 0
     if not guarded:
-        nis, used = info_update_one(dims, prior, x_pred, scans, sm, False, post, scratch)  # fuse_one's update
+        nis, used, dof = info_update_one(dims, prior, x_pred, scans, sm, False, post, scratch)  # fuse_one's update
     else:
         status.guarded += 1
         gated = Scans(uav, z, use2)  # the scans that pass the gate (use2, filled below)
-        converted = eta > tp.init_index and not one  # one component fixes no point to convert
+        converted = eta > tp.init_index and n_two > 0  # one component fixes no point to convert
         n_tested = 0
         for k in range(N):
             use2[k] = use[k]
             if not use[k]:
                 continue
-            if one:
-                r, d2 = component_prior_gate(uav[k], z[k], x_pred, P_pred, sm, c0)
+            if mixed:
+                c0, c1 = scan_components(sm, k)
+            if c1 < 0:
+                r, d2 = component_prior_gate(uav[k], z[k], x_pred, P_pred, sm, k, c0)
                 gate_d2 = tp.gate_d1
             else:
                 r, c, s, d0, d1 = cartesian_innovation(uav[k], z[k], x_pred[pi], x_pred[pj], converted)
@@ -368,6 +376,7 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
             if not d2 <= gate_d2:
                 use2[k] = False
                 n_gated += 1
+                gated_dof += 1 if c1 < 0 else 2
                 extra_nis += d2 if np.isfinite(d2) else 1e300
         status.gated += n_gated
         restart = False
@@ -377,15 +386,20 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
                 restart = True
         elif n_tested > 0:
             status.gated_run = 0
-        if restart and one:
+        if restart and n_two == 0:
             restart = False  # one step's one-component scans fix no point to restart from: coast
         if restart:
             for k in range(N):
-                if use[k] and z[k, 0] > min_range:
+                if use[k] and z[k, 0] > min_range and scan_components(sm, k)[1] >= 0:
                     break
             else:
                 restart = False  # no scan to restart from (all inside min_range): coast instead
         if restart:
+            # the restart's scans (use2, the gate's mask no longer needed): every detecting one,
+            # but in a mixed team its (range, bearing) ones alone, since a one-component scan
+            # linearised at the discarded prior (zeroed below) would place nothing
+            for k in range(N):
+                use2[k] = use[k] and (not mixed or scan_components(sm, k)[1] >= 0)
             # the prior is discarded: position from the scans alone, motion from the reset's prior
             for i in range(n):
                 x_pred[i] = 0.0
@@ -396,9 +410,9 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
                 std = tp.vel_std if d == 1 else tp.acc_std
                 for q in (pi + d, pj + d):
                     Y_pred[q, q] = 1.0 / std**2
-            nis, used = info_update_one(dims, prior, x_pred, scans, sm, True, post, scratch)
-            if max_curvature_index(z, use, sm) > tp.iterate_index:
-                refine_one(dims, prior, x_out, scans, sm, int(tp.iterations), post, scratch)
+            nis, used, dof = info_update_one(dims, prior, x_pred, gated, sm, True, post, scratch)
+            if max_curvature_index(z, use2, sm) > tp.iterate_index:
+                refine_one(dims, prior, x_out, gated, sm, int(tp.iterations), post, scratch)
                 status.iterated += 1
             status.reinit += 1
             status.age = 0
@@ -408,18 +422,18 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
             for w in range(nis_buf.shape[0]):
                 nis_buf[w, 0] = nis_buf[w, 1] = 0.0
             # a restart's "innovation" is against no prior: it says nothing about consistency
-            nis, extra_nis, n_gated = 0.0, 0.0, 0
+            nis, extra_nis, n_gated, gated_dof = 0.0, 0.0, 0, 0
         elif converted:
-            nis, used = info_update_one(dims, prior, x_pred, gated, sm, True, post, scratch)
+            nis, used, dof = info_update_one(dims, prior, x_pred, gated, sm, True, post, scratch)
             if used > 0:
                 status.reinit += 1
                 if max_curvature_index(z, use2, sm) > tp.iterate_index:
-                    nis, used = refine_one(dims, prior, x_out, gated, sm, int(tp.iterations), post, scratch)
+                    nis, used, dof = refine_one(dims, prior, x_out, gated, sm, int(tp.iterations), post, scratch)
                     status.iterated += 1
         else:
             # after a mere coast the prior is narrow and the iterations would not move the estimate
             passes = int(tp.iterations) if eta > tp.iterate_index else 1
-            nis, used = refine_one(dims, prior, x_pred, gated, sm, passes, post, scratch)
+            nis, used, dof = refine_one(dims, prior, x_pred, gated, sm, passes, post, scratch)
             if passes > 1 and used > 0:
                 status.iterated += 1
     status.since = 0 if used > 0 else status.since + 1
@@ -427,7 +441,7 @@ def track_update_one(dims, prior, scans, sm, tp, track, post, scratch):
         W = nis_buf.shape[0]
         h = status.head
         nis_buf[h, 0] = nis + extra_nis
-        nis_buf[h, 1] = (1.0 if one else 2.0) * (used + n_gated)  # dim dof a scan
+        nis_buf[h, 1] = float(dof + gated_dof)  # a scan's components: its dof
         status.head = (h + 1) % W
         tot = dof = 0.0
         for w in range(W):
@@ -555,6 +569,14 @@ def initialise(
     Returns ``(x, Y, P)``.
     """
     B, N = uav_xy.shape[:2]
+    names = team_sensors(sensor, N)
+    if len(set(names)) > 1:
+        return _initialise_mixed(
+            uav_xy, z, use, names, model=model, sigma_r=sigma_r, sigma_theta=sigma_theta, vel_std=vel_std,
+            acc_std=acc_std, fallback_xy=fallback_xy, fallback_std=fallback_std, iterate_index=iterate_index,
+            iterations=iterations, min_fuse_range=min_fuse_range,
+        )  # fmt: skip
+    sensor = names[0]
     entry = sensor_entry(sensor)
     detected = np.asarray(use, dtype=bool)
     w = detected.astype(np.float64) if entry.options["initiates"] else np.zeros((B, N))
@@ -569,6 +591,24 @@ def initialise(
         )
     else:
         pts, Ji = np.zeros((B, N, 2)), np.zeros((B, N, 2, 2))
+    x, Y, P = _initial_estimate(
+        pts, Ji, w, model=model, vel_std=vel_std, acc_std=acc_std, fallback_xy=fallback_xy, fallback_std=fallback_std
+    )
+    kappa = np.where(use & (z[..., 0] > min_fuse_range), np.abs(z[..., 0]) * sigma_theta**2 / sigma_r, 0.0)
+    scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=sensor)
+    _refine_bent(x, Y, P, kappa > iterate_index, uav_xy, z, use, model, iterations, scan_kw, sensor_params)
+    if entry.options["components"] == ("bearing",):
+        hit, xb, Yb, Pb = intersect_bearings(
+            uav_xy, z, detected, model=model, motion_prior=Y, iterations=iterations, **scan_kw, params=sensor_params
+        )
+        x[hit], Y[hit], P[hit] = xb[hit], Yb[hit], Pb[hit]
+    return x, Y, P
+
+
+def _initial_estimate(pts, Ji, w, *, model, vel_std, acc_std, fallback_xy, fallback_std):
+    # the closed form of initialise's docstring: (sum J_i)^-1 sum J_i p_i over the scans weighted w,
+    # the cue where an env has none, and the motion prior
+    B = pts.shape[0]
     J = Ji.sum(axis=1)
     rhs = np.einsum("bnij,bnj->bi", Ji, pts)
     none = w.sum(axis=1) == 0
@@ -586,22 +626,64 @@ def initialise(
         std = vel_std if d == 1 else acc_std
         Y[:, i + d, i + d] = Y[:, j + d, j + d] = 1.0 / std**2
     P = spd_inverse(Y)
-    kappa = np.where(use & (z[..., 0] > min_fuse_range), np.abs(z[..., 0]) * sigma_theta**2 / sigma_r, 0.0)
-    bent = np.flatnonzero(kappa.max(axis=1) > iterate_index)
-    if bent.size:
-        Y0 = Y[bent].copy()
-        Y0[:, [i, j]] = 0.0
-        Y0[:, :, [i, j]] = 0.0  # the motion prior only: the scans alone place the target
-        xb, Yb, Pb = np.empty((bent.size, n)), np.empty_like(Y0), np.empty_like(Y0)
-        scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=sensor)
-        scans, sm = batch_scan_args(uav_xy[bent], z[bent], use[bent], model=model, **scan_kw, params=sensor_params)
-        _refine_batch(dims(n), Estimate(x[bent], Y0, Y0), scans, sm, int(iterations), Estimate(xb, Pb, Yb))
-        x[bent], Y[bent], P[bent] = xb, Yb, Pb
-    if entry.options["components"] == ("bearing",):
-        scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=sensor)
+    return x, Y, P
+
+
+def _refine_bent(x, Y, P, bent_scans, uav_xy, z, use, model, iterations, scan_kw, params):
+    # initialise's refinement, in place: envs with a bent scan (bent_scans (B, N)) get Gauss-Newton
+    # passes on their scans `use` from the closed form, with the motion prior only
+    bent = np.flatnonzero(bent_scans.any(axis=1))
+    if not bent.size:
+        return
+    n = model.dim
+    i, j = model.pos_idx
+    Y0 = Y[bent].copy()
+    Y0[:, [i, j]] = 0.0
+    Y0[:, :, [i, j]] = 0.0  # the motion prior only: the scans alone place the target
+    xb, Yb, Pb = np.empty((bent.size, n)), np.empty_like(Y0), np.empty_like(Y0)
+    scans, sm = batch_scan_args(uav_xy[bent], z[bent], use[bent], model=model, **scan_kw, params=params)
+    _refine_batch(dims(n), Estimate(x[bent], Y0, Y0), scans, sm, int(iterations), Estimate(xb, Pb, Yb))
+    x[bent], Y[bent], P[bent] = xb, Yb, Pb
+
+
+def _initialise_mixed(uav_xy, z, use, names, **kw):
+    """:func:`initialise` of a team whose UAVs fly different entries (``names``, one per UAV; each
+    its defaults): the closed form from the detecting UAVs whose scans fix a point
+    (``initiates``), their bent scans refined with every detecting scan; an env where none of
+    those detects starts from the intersection of its UAVs' bearings where one crosses clearly
+    (each UAV's bearing component, :func:`intersect_bearings`), else from the cue."""
+    B, N = uav_xy.shape[:2]
+    sigma_r, sigma_theta, min_fuse_range = kw["sigma_r"], kw["sigma_theta"], kw["min_fuse_range"]
+    entries = [sensor_entry(name) for name in names]
+    detected = np.asarray(use, dtype=bool)
+    fixes = np.array([e.options["initiates"] for e in entries])  # (N,) a scan of this UAV fixes a point
+    w = (detected & fixes).astype(np.float64)
+    pts, Ji = np.zeros((B, N, 2)), np.zeros((B, N, 2, 2))
+    for name in dict.fromkeys(n for n, f in zip(names, fixes) if f):
+        k = np.array([n == name for n in names])
+        r, th = np.abs(z[:, k, 0]), z[:, k, 1]
+        pts[:, k] = uav_xy[:, k] + r[..., None] * np.stack([np.cos(th), np.sin(th)], axis=-1)
+        Ji[:, k] = position_information(r, th, sigma_r, sigma_theta, sensor=name) * w[:, k, None, None]
+    motion = {f: kw[f] for f in ("model", "vel_std", "acc_std", "fallback_xy", "fallback_std")}
+    x, Y, P = _initial_estimate(pts, Ji, w, **motion)
+    with np.errstate(invalid="ignore"):
+        kappa = np.where((w > 0) & (z[..., 0] > min_fuse_range), np.abs(z[..., 0]) * sigma_theta**2 / sigma_r, 0.0)
+    scan_kw = dict(sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range, sensor=names)
+    # the bent envs' passes run on every detecting scan of an env that has a point to start from
+    refine_use = detected & (w.sum(axis=1) > 0)[:, None]
+    _refine_bent(
+        x, Y, P, kappa > kw["iterate_index"], uav_xy, z, refine_use, kw["model"], kw["iterations"], scan_kw, None
+    )
+    column = [e.options["components"].index("bearing") if "bearing" in e.options["components"] else -1 for e in entries]
+    has_bearing = np.array([c >= 0 for c in column])
+    none = w.sum(axis=1) == 0
+    if none.any() and has_bearing.sum() >= 2:
+        zb = np.stack([z[:, k, c] if c >= 0 else np.full(B, np.nan) for k, c in enumerate(column)], axis=1)[..., None]
         hit, xb, Yb, Pb = intersect_bearings(
-            uav_xy, z, detected, model=model, motion_prior=Y, iterations=iterations, **scan_kw, params=sensor_params
-        )
+            uav_xy, zb, detected & has_bearing, model=kw["model"], motion_prior=Y, iterations=kw["iterations"],
+            sigma_r=sigma_r, sigma_theta=sigma_theta, min_fuse_range=min_fuse_range,
+        )  # fmt: skip
+        hit &= none
         x[hit], Y[hit], P[hit] = xb[hit], Yb[hit], Pb[hit]
     return x, Y, P
 

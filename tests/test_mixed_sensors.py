@@ -217,3 +217,56 @@ def test_pcrlb_of_a_mixed_team_is_the_closed_form_step():
         Y = np.linalg.inv(model.F @ P0[b] @ model.F.T + model.Q)
         Y[np.ix_([i, j], [i, j])] += J
         np.testing.assert_allclose(bound.P[b], np.linalg.inv(Y), rtol=1e-7, atol=1e-9)
+
+
+# -- the faces ----------------------------------------------------------------------------------
+def test_pettingzoo_api_and_seed_tests_pass_with_a_sensor_per_uav():
+    from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
+
+    import uavtrack_env
+
+    kw = dict(horizon=60, sensor=TEAM)
+    parallel_api_test(uavtrack_env.parallel_env("paper-3uav", **kw), num_cycles=80)
+    parallel_seed_test(lambda: uavtrack_env.parallel_env("paper-3uav", **kw), num_cycles=40)
+    api_test(uavtrack_env.env("paper-3uav", p_link=0.5, comm_delay=1, **kw), num_cycles=40)
+
+
+def test_leaderboard_backends_agree_on_a_mixed_team_with_the_shipped_model():
+    from tiny import skip_without_training_stack
+
+    from baselines import backends
+    from baselines.evaluation import EpisodeSpec
+
+    skip_without_training_stack()
+    tasks = []
+    for policy in ("feedback", "rho", "ppo:ppo_general"):
+        spec = EpisodeSpec(policy, "paper-3uav", overrides={"horizon": 200, "sensor": PASSIVE_LED})
+        tasks += [(spec, c, k == 0) for k, c in enumerate(backends.chunks(range(200_000, 200_004), 2))]
+    serial = backends.run_tasks(tasks, backend="serial")
+    pooled = backends.run_tasks(tasks, backend="process", workers=2)
+    for s, p in zip(serial, pooled):
+        for k in s["series"]:
+            np.testing.assert_array_equal(s["series"][k], p["series"][k], err_msg=k)
+        assert np.isfinite(s["series"]["pos_sq"]).all()
+
+
+def test_ppo_trains_with_a_sensor_per_uav(tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from tiny import PPO_FLAGS, skip_without_training_stack
+
+    skip_without_training_stack()
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable, "-m", "training.train_ppo", "--out", str(out), "--total-timesteps", "128", *PPO_FLAGS,
+        "--set", "horizon=200", "sensor=range_bearing,bearing_only",
+    ]  # fmt: skip
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run(
+        cmd, cwd=root, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 0, r.stderr[-4000:]
+    assert (out / "final_model.zip").exists()

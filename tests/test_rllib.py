@@ -124,6 +124,16 @@ def test_rllib_trains_on_a_lossy_network(tmp_path):
     assert np.isfinite(json.loads((out / "eval.json").read_text())["pos_rmse_mean"])
 
 
+def test_rllib_trains_with_a_sensor_per_uav(tmp_path):
+    """One RLlib iteration on a team with a sensor per UAV (issue 25 item 4), recorded as trained."""
+    out = tmp_path / "run"
+    r = _train(out, 1, "--set", "sensor=range_bearing,bearing_only")
+    assert r.returncode == 0, r.stderr[-4000:]
+    cfg = json.loads((out / "checkpoint" / "uavtrack_config.json").read_text())
+    assert cfg["overrides"]["sensor"] == "range_bearing,bearing_only"
+    assert np.isfinite(json.loads((out / "eval.json").read_text())["pos_rmse_mean"])
+
+
 def test_resume_continues_iterations(trained, tmp_path):
     out, _ = trained
     run = tmp_path / "run"

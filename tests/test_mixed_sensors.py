@@ -232,7 +232,7 @@ def test_pettingzoo_api_and_seed_tests_pass_with_a_sensor_per_uav():
 
 
 def test_leaderboard_backends_agree_on_a_mixed_team_with_the_shipped_model():
-    from tiny import skip_without_training_stack
+    from tiny import backends_agree, skip_without_training_stack
 
     from baselines import backends
     from baselines.evaluation import EpisodeSpec
@@ -242,12 +242,8 @@ def test_leaderboard_backends_agree_on_a_mixed_team_with_the_shipped_model():
     for policy in ("feedback", "rho", "ppo:ppo_general"):
         spec = EpisodeSpec(policy, "paper-3uav", overrides={"horizon": 200, "sensor": PASSIVE_LED})
         tasks += [(spec, c, k == 0) for k, c in enumerate(backends.chunks(range(200_000, 200_004), 2))]
-    serial = backends.run_tasks(tasks, backend="serial")
-    pooled = backends.run_tasks(tasks, backend="process", workers=2)
-    for s, p in zip(serial, pooled):
-        for k in s["series"]:
-            np.testing.assert_array_equal(s["series"][k], p["series"][k], err_msg=k)
-        assert np.isfinite(s["series"]["pos_sq"]).all()
+    for result in backends_agree(tasks):
+        assert np.isfinite(result["series"]["pos_sq"]).all()
 
 
 def test_ppo_trains_with_a_sensor_per_uav(tmp_path):

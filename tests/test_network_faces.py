@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from tiny import PPO_FLAGS, skip_without_training_stack
+from tiny import PPO_FLAGS, backends_agree, skip_without_training_stack
 
 import uavtrack_env
 from baselines import backends
@@ -51,11 +51,7 @@ def test_the_leaderboard_backends_agree_on_a_lossy_network_with_the_shipped_mode
     for policy in ("feedback", "ppo:ppo_paper-2uav"):
         spec = EpisodeSpec(policy, "paper-2uav", overrides={"horizon": 300, **LOSSY})
         tasks += [(spec, c, k == 0) for k, c in enumerate(backends.chunks(range(200_000, 200_004), 2))]
-    serial = backends.run_tasks(tasks, backend="serial")
-    pooled = backends.run_tasks(tasks, backend="process", workers=2)
-    for s, p in zip(serial, pooled):
-        for k in s["series"]:
-            np.testing.assert_array_equal(s["series"][k], p["series"][k], err_msg=k)
+    serial = backends_agree(tasks)
     # a lossy network costs the decentralised team accuracy against a perfect one, same seeds
     perfect = backends.run_tasks(
         [(EpisodeSpec("feedback", "paper-2uav", overrides={"horizon": 300}), list(range(200_000, 200_004)), True)],

@@ -83,3 +83,18 @@ def skip_without_training_stack() -> None:
     """
     if MISSING:
         pytest.skip(f"needs {' and '.join(sorted(MISSING))} (not installed in this venv)")
+
+
+def backends_agree(tasks) -> list[dict]:
+    """Run leaderboard ``tasks`` on the serial and the process backend (2 workers), assert every
+    recorded series is equal bit for bit, and return the serial results."""
+    import numpy as np
+
+    from baselines import backends
+
+    serial = backends.run_tasks(tasks, backend="serial")
+    pooled = backends.run_tasks(tasks, backend="process", workers=2)
+    for s, p in zip(serial, pooled):
+        for k in s["series"]:
+            np.testing.assert_array_equal(s["series"][k], p["series"][k], err_msg=k)
+    return serial

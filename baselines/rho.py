@@ -131,8 +131,10 @@ class RecedingHorizon(Policy):
         super().__init__(scenario, model)
         # the scenario's sensor entry (or each UAV's) gives the information of a planned scan and
         # its derivative; an entry without them is refused here, before any planning
-        self._sensor, self._sensor_keep = plan_sensor(scenario)
-        if len(self._sensor.funcs) not in (1, self.n_uavs):
+        #: the sensors the objective plans with (a ``rho_objective.PlanSensor``: the team's entry, or
+        #: one per UAV), and what keeps their compiled functions alive (replace both together)
+        self.sensor, self.sensor_keep = plan_sensor(scenario)
+        if len(self.sensor.funcs) not in (1, self.n_uavs):
             raise ValueError(f"sensor={scenario.sensor!r}: give one entry for the team or one per UAV ({self.n_uavs})")
         for name, v in (
             ("horizon_steps", horizon_steps),
@@ -175,7 +177,7 @@ class RecedingHorizon(Policy):
         # F_m^j x0 for j = 1..Np gives the predicted target of every planning point
         self._Fpow = np.stack([np.linalg.matrix_power(self._F, j) for j in range(1, self.Np + 1)])
         self._pi = list(model.pos_idx)
-        self._a, self._c = self._sensor.a, self._sensor.inv_st2
+        self._a, self._c = self.sensor.a, self.sensor.inv_st2
         self._s0 = self.min_range**2
         self._aw = sc.dt * sc.omega_max  # heading change of one step at full turn
         self._dv = sc.dt * sc.v_cruise  # distance of one step
@@ -415,7 +417,7 @@ class RecedingHorizon(Policy):
             self._pi[0],
             self._pi[1],
             self._flight(),
-            tuple(self._sensor),
+            tuple(self.sensor),
             self._s0,
             self.closing_weight,
             self.closing_cos,

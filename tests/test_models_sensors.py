@@ -279,10 +279,10 @@ def test_rho_plans_with_a_passive_sensors_information_and_exact_gradient():
     for name in ONE_COMPONENT:
         pol = RecedingHorizon(sc, w.motion_model, closing_weight=0.0)
         ctx = pol.context(team)
-        pol._sensor, pol._sensor_keep = plan_sensor(
+        pol.sensor, pol.sensor_keep = plan_sensor(
             SimpleNamespace(sensor=name, sensor_params={}, sigma_r=sc.sigma_r, sigma_theta=sc.sigma_theta)
         )
-        assert not pol._sensor.inline
+        assert not pol.sensor.inline
         u = np.random.default_rng(1).uniform(-0.95, 0.95, (2, sc.n_uavs, pol.Np))
         f, grad = pol.objective(u, ctx, grad=True)
         pts, _ = pol.path(u, ctx["pos0"], ctx["psi0"])

@@ -44,11 +44,11 @@ def test_a_uniform_team_said_per_uav_plans_bit_for_bit_as_said_once(sensor):
     # (range_bearing inlined, bearing_only called once cast): the same numbers, bit for bit
     w, team = _picture()
     _, pol, ctx = _planner(sensor, w, team)
-    rec = pol._sensor
+    rec = pol.sensor
     assert rec.funcs.shape == (1, 4) and rec.inline == (sensor == RB)
     u = np.random.default_rng(3).uniform(-1, 1, (2, 3, pol.Np))
     f, g = pol.objective(u, ctx, grad=True)
-    pol._sensor = PlanSensor(False, np.tile(rec.funcs, (3, 1)), np.tile(rec.params, (3, 1)), rec.a, rec.inv_st2)
+    pol.sensor = PlanSensor(False, np.tile(rec.funcs, (3, 1)), np.tile(rec.params, (3, 1)), rec.a, rec.inv_st2)
     f2, g2 = pol.objective(u, ctx, grad=True)
     np.testing.assert_array_equal(f, f2)
     np.testing.assert_array_equal(g, g2)
@@ -78,7 +78,7 @@ def _information_form(pol, w, team, pts, sensor):
 def test_the_mixed_objective_is_the_recursion_with_each_uavs_own_information():
     w, team = _picture()
     _, pol, ctx = _planner(MIXED, w, team, closing_weight=0.0)
-    assert pol._sensor.funcs.shape == (3, 4) and not pol._sensor.inline
+    assert pol.sensor.funcs.shape == (3, 4) and not pol.sensor.inline
     u = np.random.default_rng(1).uniform(-1, 1, (2, 3, pol.Np))
     f, _ = pol.objective(u, ctx)
     pts, _ = pol.path(u, ctx["pos0"], ctx["psi0"])

@@ -199,6 +199,14 @@ def optimal_bearings(n: int, layout: str = "fan", center: float = 0.0, *, sensor
     raise ValueError(f"unknown layout {layout!r}; use 'fan' or 'paired'")
 
 
+def _team_ranges(ranges) -> np.ndarray:
+    # the ranges (..., N) the closed-form maxima take, refused unless positive and finite
+    r = np.asarray(ranges, dtype=np.float64)
+    if r.ndim < 1 or r.shape[-1] < 1 or not (np.isfinite(r) & (r > 0)).all():
+        raise ValueError(f"ranges must be positive finite ranges, shape (..., N); got {ranges!r}")
+    return r
+
+
 def bearing_only_max_det(ranges: ArrayLike, sigma_theta: float = np.deg2rad(0.1)) -> np.ndarray:
     """The largest ``det J_N`` of bearing-only UAVs at ``ranges`` ``(..., N)`` over their bearings
     (docs/model.md §2), ``(...)``.
@@ -208,9 +216,7 @@ def bearing_only_max_det(ranges: ArrayLike, sigma_theta: float = np.deg2rad(0.1)
     maximum is ``B^2 / 4`` where the doubled bearings weighted by ``b_i`` can close a polygon
     (``b_max <= B / 2``), else ``b_max (B - b_max)``: every other UAV 90 deg from the nearest one.
     At equal ranges this is ``N^2 b^2 / 4``, the fan's."""
-    r = np.asarray(ranges, dtype=np.float64)
-    if r.ndim < 1 or r.shape[-1] < 1 or not (np.isfinite(r) & (r > 0)).all():
-        raise ValueError(f"ranges must be positive finite ranges, shape (..., N); got {ranges!r}")
+    r = _team_ranges(ranges)
     b = 1.0 / (sigma_theta * r) ** 2
     total, top = b.sum(axis=-1), b.max(axis=-1)
     return np.where(top <= 0.5 * total, 0.25 * total**2, top * (total - top))
@@ -218,9 +224,7 @@ def bearing_only_max_det(ranges: ArrayLike, sigma_theta: float = np.deg2rad(0.1)
 
 def _team_weights(ranges, sigma_r, sigma_theta, sensor):
     # (|c_i|, sign c_i < 0, A + B) of the closed-form entries at ranges (..., N), c_i = a_i - b_i
-    r = np.asarray(ranges, dtype=np.float64)
-    if r.ndim < 1 or r.shape[-1] < 1 or not (np.isfinite(r) & (r > 0)).all():
-        raise ValueError(f"ranges must be positive finite ranges, shape (..., N); got {ranges!r}")
+    r = _team_ranges(ranges)
     a, b = information_weights(r, sigma_r, sigma_theta, sensor=sensor)
     c = a - b
     return np.abs(c), c < 0, (a + b).sum(axis=-1)

@@ -135,57 +135,59 @@ class ObserveOptions(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def _observe_env(team, seen, i0, i1, opt, work, out):
-    # rows i0 .. i1 - 1 of one env's observations; team = (uav (N, 2), heading, speed (N,)), the
-    # UAV states; seen = (est, unc, tfrac): the estimate (x, y, vx, vy), its uncertainty feature and
-    # the time fraction; work = (r, phi, sep_sin, sep_cos) scratch
-    uav, heading, speed = team
+def _observe_env(b, rows, seen, opt, uavs, sep, out):
+    # rows (i0, i1) of env b's observations out[b]; uavs (6, N): x, y, heading, speed of each UAV
+    # as the observer holds them (the caller fills these), then r, phi (scratch); sep (2, N, N):
+    # the pair separations' sin, cos (scratch); seen = (est, unc, tfrac): the estimate
+    # (x, y, vx, vy), its uncertainty feature and the time fraction. Arrays come as arguments and
+    # are indexed whole, never sliced or unpacked from a tuple: either makes a new reference that
+    # numba's runtime counts with atomic instructions, and those counts were a fifth of this
+    # loop's time (perf, 4096 envs)
+    i0, i1 = rows
     est, unc, tfrac = seen
     v_min, v_max, slots, padded = opt.v_min, opt.v_max, opt.slots, opt.padded
-    r, phi, sep_sin, sep_cos = work
     ex, ey, evx, evy = est
-    N = uav.shape[0]
+    N = uavs.shape[1]
     mask0 = 8 + 3 * slots
     for i in range(N):
-        dx, dy = uav[i, 0] - ex, uav[i, 1] - ey  # target -> UAV
-        r[i] = np.hypot(dx, dy)
-        phi[i] = bearing_from_target_scalar(uav[i, 0], uav[i, 1], ex, ey)
+        dx, dy = uavs[0, i] - ex, uavs[1, i] - ey  # target -> UAV
+        uavs[4, i] = np.hypot(dx, dy)
+        uavs[5, i] = bearing_from_target_scalar(uavs[0, i], uavs[1, i], ex, ey)
     # sin, cos of the separation phi_j - phi_i, once per pair: phi_i - phi_j is exactly its
     # negative (IEEE subtraction), and libm's sin is odd and cos even to the bit (glibc reduces
     # |x| and sets the sign; tests/test_observations.py checks it on this machine's libm), so
     # the mirrored entries are the numbers a second call would give
     for i in range(N):
         for j in range(i + 1, N):
-            d = phi[j] - phi[i]
+            d = uavs[5, j] - uavs[5, i]
             sd, cd = np.sin(d), np.cos(d)
-            sep_sin[i, j], sep_sin[j, i] = sd, -sd
-            sep_cos[i, j] = sep_cos[j, i] = cd
+            sep[0, i, j], sep[0, j, i] = sd, -sd
+            sep[1, i, j] = sep[1, j, i] = cd
     for i in range(i0, i1):
-        los = phi[i] + np.pi
-        beta = heading[i] - los
-        o = out[i]
-        o[0] = fraction_from_speed_scalar(speed[i], v_min, v_max)
-        o[1] = np.sin(beta)
-        o[2] = np.cos(beta)
-        o[3] = _clip1(np.log10(max(r[i], 1.0) / 1000.0) / 3.0)
-        vx = evx - speed[i] * np.cos(heading[i])
-        vy = evy - speed[i] * np.sin(heading[i])
+        los = uavs[5, i] + np.pi
+        beta = uavs[2, i] - los
+        out[b, i, 0] = fraction_from_speed_scalar(uavs[3, i], v_min, v_max)
+        out[b, i, 1] = np.sin(beta)
+        out[b, i, 2] = np.cos(beta)
+        out[b, i, 3] = _clip1(np.log10(max(uavs[4, i], 1.0) / 1000.0) / 3.0)
+        vx = evx - uavs[3, i] * np.cos(uavs[2, i])
+        vy = evy - uavs[3, i] * np.sin(uavs[2, i])
         c, s = np.cos(los), np.sin(los)
-        o[4] = _clip1((vx * c + vy * s) / (2.0 * v_max))
-        o[5] = _clip1((-vx * s + vy * c) / (2.0 * v_max))
-        o[6] = _clip1(unc)
-        o[7] = _clip1(tfrac)
+        out[b, i, 4] = _clip1((vx * c + vy * s) / (2.0 * v_max))
+        out[b, i, 5] = _clip1((-vx * s + vy * c) / (2.0 * v_max))
+        out[b, i, 6] = _clip1(unc)
+        out[b, i, 7] = _clip1(tfrac)
         for k in range(1, N):
             j = (i + k) % N
             base = 8 + 3 * (k - 1)
-            o[base] = sep_sin[i, j]
-            o[base + 1] = sep_cos[i, j]
-            o[base + 2] = _clip1(np.log(max(r[j], 1.0) / max(r[i], 1.0)) / 5.0)
+            out[b, i, base] = sep[0, i, j]
+            out[b, i, base + 1] = sep[1, i, j]
+            out[b, i, base + 2] = _clip1(np.log(max(uavs[4, j], 1.0) / max(uavs[4, i], 1.0)) / 5.0)
         if padded:
             for k in range(slots):
-                o[mask0 + k] = 1.0 if k < N - 1 else 0.0
+                out[b, i, mask0 + k] = 1.0 if k < N - 1 else 0.0
             for q in range(8 + 3 * (N - 1), mask0):
-                o[q] = 0.0
+                out[b, i, q] = 0.0
 
 
 @njit(cache=True)
@@ -197,11 +199,13 @@ def _observe_batch(b0, b1, arrays, options, out):
     uav, heading, speed, x, info_logdet, t = a.uav, a.heading, a.speed, a.x, a.info_logdet, a.t
     idx, n_steps = opt.idx, opt.n_steps
     N = heading.shape[1]
-    work = (np.empty(N), np.empty(N), np.empty((N, N)), np.empty((N, N)))
+    uavs, sep = np.empty((6, N)), np.empty((2, N, N))  # _observe_env's work
     for b in range(b0, b1):
+        for i in range(N):
+            uavs[0, i], uavs[1, i], uavs[2, i], uavs[3, i] = uav[b, i, 0], uav[b, i, 1], heading[b, i], speed[b, i]
         est = (x[b, idx[0]], x[b, idx[1]], x[b, idx[2]], x[b, idx[3]])
         unc = _uncertainty_scalar(info_logdet[b])
-        _observe_env((uav[b], heading[b], speed[b]), (est, unc, t[b] / n_steps), 0, N, opt, work, out[b])
+        _observe_env(b, (0, N), (est, unc, t[b] / n_steps), opt, uavs, sep, out)
 
 
 @njit(cache=True)
@@ -211,13 +215,15 @@ def _observe_local(known, x, info_logdet, t, options, out):
     opt = ObserveOptions(*options)
     idx, n_steps = opt.idx, opt.n_steps
     N = x.shape[1]
-    work = (np.empty(N), np.empty(N), np.empty((N, N)), np.empty((N, N)))
+    uavs, sep = np.empty((6, N)), np.empty((2, N, N))  # _observe_env's work
     for b in range(x.shape[0]):
         for i in range(N):
-            xi, kn = x[b, i], known[b, i]
-            est = (xi[idx[0]], xi[idx[1]], xi[idx[2]], xi[idx[3]])
+            for j in range(N):
+                for q in range(4):
+                    uavs[q, j] = known[b, i, j, q]
+            est = (x[b, i, idx[0]], x[b, i, idx[1]], x[b, i, idx[2]], x[b, i, idx[3]])
             unc = _uncertainty_scalar(info_logdet[b, i])
-            _observe_env((kn[:, :2], kn[:, 2], kn[:, 3]), (est, unc, t[b] / n_steps), i, i + 1, opt, work, out[b])
+            _observe_env(b, (i, i + 1), (est, unc, t[b] / n_steps), opt, uavs, sep, out)
 
 
 @njit(cache=True, parallel=True)

@@ -53,12 +53,18 @@ def make_case(overrides: dict, B: int, steps: int, seed: int = 0):
     return run
 
 
-def main(argv=None) -> dict:
-    """Run the cases, print the table and write ``results/network.json``."""
-    p = common.parser(__doc__.splitlines()[0])
+def parse_args(argv, description: str):
+    """``(args, num_envs)``: common's options and ``--envs`` (64 envs with ``--quick``), which the
+    network benchmarks share."""
+    p = common.parser(description)
     p.add_argument("--envs", type=int, default=4096, help="num_envs of every case (default 4096)")
     args = p.parse_args(argv)
-    B = 64 if args.quick else args.envs
+    return args, 64 if args.quick else args.envs
+
+
+def main(argv=None) -> dict:
+    """Run the cases, print the table and write ``results/network.json``."""
+    args, B = parse_args(argv, __doc__.splitlines()[0])
     steps = 3 if args.quick else 20
     rates = common.interleaved(
         {name: make_case(ov, B, steps) for name, ov in CASES.items()}, rounds=common.repeats(args, 5)

@@ -31,6 +31,7 @@ import common  # noqa: E402
 NAME = "network_floor"
 ROOT = Path(__file__).resolve().parents[1]
 CASES = {"perfect": bench_network.CASES["perfect"], "lossy": bench_network.CASES["lossy"]}
+EXACT, FLOOR = "exact filters (the shipped step)", "local filters that only predict (the floor)"
 
 #: the local filter's update in ``decentralised._filter_step``, and what the floor puts there
 UPDATE = """    track_update_one(
@@ -67,7 +68,8 @@ def child(envs: int, steps: int, rounds: int) -> dict:
 
 def run_variant(path: Path | None, envs: int, steps: int, rounds: int) -> dict:
     """:func:`child` in a fresh interpreter importing the package from ``path`` (None: the checkout)."""
-    here, pkg_root = str(Path(__file__).resolve().parent), str(path or ROOT)
+    root = path or ROOT
+    here, pkg_root = str(Path(__file__).resolve().parent), str(root)
     # common puts the checkout first on sys.path when imported: the variant's root goes back in
     # front of it before anything imports the package
     code = (
@@ -80,7 +82,7 @@ def run_variant(path: Path | None, envs: int, steps: int, rounds: int) -> dict:
         raise RuntimeError(f"the timing child failed ({out.returncode}):\n{out.stderr[-2000:]}")
     line = [ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")][-1]
     res = json.loads(line[len("RESULT ") :])
-    want = (path or ROOT) / "uavtrack_env"
+    want = root / "uavtrack_env"
     if Path(res["package"]).resolve() != want.resolve():  # an installed copy shadowed the one asked for
         raise RuntimeError(f"the timing child imported {res['package']}, not {want}")
     return res
@@ -88,16 +90,13 @@ def run_variant(path: Path | None, envs: int, steps: int, rounds: int) -> dict:
 
 def main(argv=None) -> dict:
     """Time both variants, print the table and write ``results/network_floor.json``."""
-    p = common.parser(__doc__.splitlines()[0])
-    p.add_argument("--envs", type=int, default=4096, help="num_envs of every case (default 4096)")
-    args = p.parse_args(argv)
-    B = 64 if args.quick else args.envs
+    args, B = bench_network.parse_args(argv, __doc__.splitlines()[0])
     steps = 3 if args.quick else 15
     rounds = common.repeats(args, 8)
     with tempfile.TemporaryDirectory(prefix="uavtrack-floor-") as tmp:
         variants = {
-            "exact filters (the shipped step)": run_variant(None, B, steps, rounds),
-            "local filters that only predict (the floor)": run_variant(predict_only_copy(Path(tmp)), B, steps, rounds),
+            EXACT: run_variant(None, B, steps, rounds),
+            FLOOR: run_variant(predict_only_copy(Path(tmp)), B, steps, rounds),
         }
     out = {"scenario": bench_network.SCENARIO, "num_envs": B, "steps_per_round": steps, "variants": {}}
     rows = []
@@ -108,7 +107,7 @@ def main(argv=None) -> dict:
         rows.append(
             [name, common.fmt(r["lossy"]["median"]), f"{cost['median']:.2f}x ({cost['min']:.2f}-{cost['max']:.2f})"]
         )
-    floor = out["variants"]["local filters that only predict (the floor)"]["cost_x_perfect"]["median"]
+    floor = out["variants"][FLOOR]["cost_x_perfect"]["median"]
     out["goal_x_perfect"] = bench_network.GOAL_COST
     out["floor_below_goal"] = bool(floor <= bench_network.GOAL_COST)
     out["machine"] = common.machine_info()

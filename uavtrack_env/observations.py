@@ -139,10 +139,10 @@ def _observe_env(b, rows, seen, opt, uavs, sep, out):
     # rows (i0, i1) of env b's observations out[b]; uavs (6, N): x, y, heading, speed of each UAV
     # as the observer holds them (the caller fills these), then r, phi (scratch); sep (2, N, N):
     # the pair separations' sin, cos (scratch); seen = (est, unc, tfrac): the estimate
-    # (x, y, vx, vy), its uncertainty feature and the time fraction. Arrays come as arguments and
-    # are indexed whole, never sliced or unpacked from a tuple: either makes a new reference that
-    # numba's runtime counts with atomic instructions, and those counts were a fifth of this
-    # loop's time (perf, 4096 envs)
+    # (x, y, vx, vy), its uncertainty feature and the time fraction. Arrays are indexed whole,
+    # never sliced or unpacked from a tuple: each of those makes a new reference that numba's
+    # runtime counts with atomic instructions, and the counts were about a fifth of this loop's
+    # time (perf, 4096 envs). The three array arguments are still counted once per call.
     i0, i1 = rows
     est, unc, tfrac = seen
     v_min, v_max, slots, padded = opt.v_min, opt.v_max, opt.slots, opt.padded
